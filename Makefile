@@ -1,0 +1,46 @@
+# One-command setup, demo, tests and benchmarks. Works on a fresh machine with Python >= 3.11
+# and access to PyPI: `make setup` creates .venv and installs the pinned dependencies itself.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= out
+PKGS   := src/auv_msgs_util src/auv_plant_sim src/auv_sonar_servo
+export AMENT_PREFIX_PATH := $(abspath $(VENV))
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: setup demo test bench reproduce colcon clean help
+
+help:
+	@echo "make setup      create .venv and install pinned dependencies + the three packages (idempotent)"
+	@echo "make demo       run the main job (writes into $(OUT)/)"
+	@echo "make test       run the whole test suite"
+	@echo "make bench      run the benchmarks (ratios measured side by side)"
+	@echo "make reproduce  reproduce the paper's Figures 3-10 into $(OUT)/paper"
+	@echo "make colcon     colcon build the three ament_python packages into install/"
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt constraints.txt $(addsuffix /setup.py,$(PKGS))
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --disable-pip-version-check -r requirements.txt -c constraints.txt
+	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation $(addprefix -e ,$(PKGS))
+	@touch $@
+
+demo: setup
+	$(BIN)/auv-servo run --out $(OUT)/demo
+
+reproduce: setup
+	$(BIN)/auv-servo reproduce --out $(OUT)/paper
+
+test: setup
+	$(BIN)/python -m pytest -q tests
+
+bench: setup
+	$(BIN)/python benchmarks/run_all.py
+
+colcon: setup
+	. $(BIN)/activate && colcon build --base-paths src --build-base build --install-base install
+
+clean:
+	rm -rf build install log $(OUT) .pytest_cache

@@ -1,0 +1,1 @@
+"""auv_msgs_util."""
