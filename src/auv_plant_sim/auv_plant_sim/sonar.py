@@ -1,0 +1,179 @@
+"""Forward-looking sonar model: range to a fixed target with noise and faults (pure numpy core).
+
+The vehicle moves along the surge axis toward a target fixed at ``target_position`` [m]; the
+true range is ``target_position - x``. Each return adds noise (uniform +-A, the paper's model,
+or Gaussian with standard deviation A) and may suffer a fault:
+
+* spike: a transient outlier, the range plus a uniform offset in ``[spike_min, spike_max]``;
+* dropout: no return, reported as ``+inf`` (REP-117), lasting ``dropout_duration`` seconds;
+* out of range: ``+inf`` above ``max_range`` (no return), ``-inf`` below ``min_range``.
+
+Scheduled dropout windows ``[(t_start, t_end), ...]`` model a planned loss of signal.
+All random draws come from one seeded :class:`numpy.random.Generator`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from auv_msgs_util.validation import require_choice, require_int, require_range
+
+NOISE_MODELS = ('none', 'uniform', 'gaussian')
+
+
+@dataclass(frozen=True)
+class SonarParams:
+    """Sonar model parameters (SI units), validated on construction.
+
+    Attributes
+    ----------
+    target_position : float
+        Target position on the surge axis [m].
+    noise_model : {'none', 'uniform', 'gaussian'}
+        Range noise distribution.
+    noise_amplitude : float
+        Uniform half-width or Gaussian standard deviation [m], >= 0.
+    spike_probability : float
+        Probability that a return is a spike, in [0, 1].
+    spike_min, spike_max : float
+        Range of the spike offset added to the true range [m], spike_min <= spike_max.
+    dropout_probability : float
+        Probability per return that a dropout starts, in [0, 1].
+    dropout_duration : float
+        Length of a random dropout [s], >= 0.
+    dropout_windows : tuple of (float, float)
+        Scheduled dropouts ``(t_start, t_end)`` [s].
+    min_range, max_range : float
+        Measurable range [m], 0 <= min_range < max_range.
+    field_of_view : float
+        Beam width [rad], in (0, pi].
+    """
+
+    target_position: float = 5.048
+    noise_model: str = 'none'
+    noise_amplitude: float = 0.0
+    spike_probability: float = 0.0
+    spike_min: float = 1.0
+    spike_max: float = 3.0
+    dropout_probability: float = 0.0
+    dropout_duration: float = 0.5
+    dropout_windows: tuple[tuple[float, float], ...] = field(default_factory=tuple)
+    min_range: float = 0.1
+    max_range: float = 50.0
+    field_of_view: float = 0.2
+
+    def __post_init__(self) -> None:
+        require_range('target_position', self.target_position, unit='m')
+        require_choice('noise_model', self.noise_model, NOISE_MODELS)
+        require_range('noise_amplitude', self.noise_amplitude, ge=0.0, unit='m')
+        require_range('spike_probability', self.spike_probability, ge=0.0, le=1.0)
+        require_range('spike_min', self.spike_min, unit='m')
+        require_range('spike_max', self.spike_max, ge=float(self.spike_min), unit='m')
+        require_range('dropout_probability', self.dropout_probability, ge=0.0, le=1.0)
+        require_range('dropout_duration', self.dropout_duration, ge=0.0, unit='s')
+        require_range('min_range', self.min_range, ge=0.0, unit='m')
+        require_range('max_range', self.max_range, gt=float(self.min_range), unit='m')
+        require_range('field_of_view', self.field_of_view, gt=0.0, le=math.pi, unit='rad')
+        windows = []
+        for i, window in enumerate(self.dropout_windows):
+            if len(window) != 2:
+                raise ValueError(f'dropout_windows[{i}] = {window!r} is not allowed: '
+                                 'must be a pair (t_start, t_end) in s')
+            t0 = require_range(f'dropout_windows[{i}][0]', window[0], ge=0.0, unit='s')
+            t1 = require_range(f'dropout_windows[{i}][1]', window[1], ge=t0, unit='s')
+            windows.append((t0, t1))
+        object.__setattr__(self, 'dropout_windows', tuple(windows))
+
+    @property
+    def noise_variance(self) -> float:
+        """Variance of the range noise [m^2] implied by the model and amplitude."""
+        if self.noise_model == 'uniform':
+            return self.noise_amplitude ** 2 / 3.0
+        if self.noise_model == 'gaussian':
+            return self.noise_amplitude ** 2
+        return 0.0
+
+    def replace(self, **changes: Any) -> 'SonarParams':
+        """Return a copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+
+class SonarModel:
+    """A batch of sonars sharing one seeded random generator.
+
+    Parameters
+    ----------
+    params : SonarParams
+        Model parameters.
+    seed : int
+        Seed of the random generator (>= 0). The same seed gives the same returns.
+    batch_shape : tuple of int
+        Number of independent sonars (one per scenario).
+    """
+
+    def __init__(self, params: SonarParams, seed: int = 0,
+                 batch_shape: tuple[int, ...] = ()) -> None:
+        self.params = params
+        self.seed = require_int('seed', seed, ge=0)
+        self.batch_shape = tuple(batch_shape)
+        self.rng = np.random.default_rng(self.seed)
+        self._dropout_until = np.full(self.batch_shape, -math.inf)
+
+    def true_range(self, x: ArrayLike) -> np.ndarray:
+        """Geometric range [m] from vehicle position ``x`` [m] to the target."""
+        return self.params.target_position - np.asarray(x, dtype=float)
+
+    def measure(self, x: ArrayLike, t: float) -> np.ndarray:
+        """Return one sonar return per vehicle at time ``t`` [s].
+
+        Parameters
+        ----------
+        x : array_like, shape batch_shape
+            Vehicle positions [m].
+        t : float
+            Time of the return [s] (for dropout durations and windows).
+
+        Returns
+        -------
+        numpy.ndarray
+            Measured ranges [m]; ``+inf`` for no return, ``-inf`` below ``min_range``.
+        """
+        p = self.params
+        r_true = np.broadcast_to(self.true_range(x), self.batch_shape).astype(float)
+        shape = self.batch_shape
+        if p.noise_model == 'uniform':
+            noise = self.rng.uniform(-p.noise_amplitude, p.noise_amplitude, shape)
+        elif p.noise_model == 'gaussian':
+            noise = self.rng.normal(0.0, p.noise_amplitude, shape)
+        else:
+            noise = np.zeros(shape)
+        r = r_true + noise
+        if p.spike_probability > 0.0:
+            spike = self.rng.random(shape) < p.spike_probability
+            offset = self.rng.uniform(p.spike_min, p.spike_max, shape)
+            r = np.where(spike, r + offset, r)
+        if p.dropout_probability > 0.0:
+            start = (self.rng.random(shape) < p.dropout_probability) & (self._dropout_until < t)
+            self._dropout_until = np.where(start, t + p.dropout_duration, self._dropout_until)
+        dropped = self._dropout_until > t
+        if any(t0 <= t < t1 for t0, t1 in p.dropout_windows):
+            dropped = np.ones(shape, dtype=bool)
+        r = np.where(r > p.max_range, math.inf, r)
+        r = np.where(r < p.min_range, -math.inf, r)
+        r = np.where(dropped, math.inf, r)
+        return r if shape else np.asarray(float(r))
+
+
+def uniform_noise_amplitude_for_variance(variance: float) -> float:
+    """Half-width [m] of the uniform distribution with the given variance [m^2]."""
+    return math.sqrt(3.0 * require_range('variance', variance, ge=0.0, unit='m^2'))
+
+
+def window_list(pairs: Sequence[Sequence[float]]) -> tuple[tuple[float, float], ...]:
+    """Convert a YAML list of ``[t_start, t_end]`` pairs to the tuple form SonarParams wants."""
+    return tuple((float(a), float(b)) for a, b in pairs)

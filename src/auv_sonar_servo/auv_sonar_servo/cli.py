@@ -1,0 +1,69 @@
+"""``auv-servo``: the project's command line (run the graph, reproduce the paper, work on bags).
+
+Each sub-command lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; this file only dispatches. User errors (bad scenario, unreadable bag,
+invalid parameter) print one line ``auv-servo: error: ...`` and exit 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+# sub-command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    'run': ('auv_sonar_servo.run_graph',
+            'run the node graph on a scenario (sim time by default), record a bag, print metrics'),
+    'reproduce': ('auv_sonar_servo.reproduce',
+                  "reproduce the paper's Figures 3-10 from the pure cores (PNG + summary.json)"),
+    'analyze': ('auv_msgs_util.analysis',
+                'metrics and plots from a recorded bag, optionally compared with others'),
+    'reestimate': ('auv_sonar_servo.reestimate',
+                   'rerun the range estimator over a bag with other tunings, write a new bag'),
+    'bag': ('auv_msgs_util.bag_tools', 'bag utilities: info, repair'),
+}
+
+
+class UserError(Exception):
+    """An error caused by the user's input: reported in one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with one sub-parser per available sub-command."""
+    parser = argparse.ArgumentParser(
+        prog='auv-servo',
+        description='Sliding-mode acoustic servoing for an AUV (ROS 2 Jazzy): run the node '
+                    'graph, reproduce the paper, record and analyse MCAP bags.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    for name, (module_name, help_text) in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name and module_name.startswith(exc.name):
+                continue  # sub-command not installed in this build
+            raise
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``auv-servo``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._module.run(args) or 0)
+    except (UserError, ValueError, OSError) as exc:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f'auv-servo: error: {message}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print('auv-servo: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,285 @@
+"""Closed-loop scenario simulation from the pure cores: plant, sonar, range estimator and
+sliding-mode controller at their own rates, vectorised over a batch of scenarios.
+
+Frames: the plant integrates the ground position ``x`` [m] in ``odom``; the sonar target is at
+``sonar.target_position``; the estimator and controller work in the target-fixed frame, where
+the vehicle sits at ``x - target_position = -range`` and the setpoint ``setpoint_m`` is a
+(negative) stand-off position. The paper's 10 ft step is ``initial 0, target 5.048 m,
+setpoint -2.0 m``.
+
+At every plant tick ``t_k = k / plant_rate_hz``: timed events apply; the sonar returns (on its
+ticks) feed the estimator; the controller (on its ticks) computes the propeller command from
+the newest estimate; the plant advances to ``t_{k+1}`` with the held command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from auv_msgs_util.validation import require_int, require_range
+from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step
+from auv_plant_sim.sonar import SonarModel, SonarParams, window_list
+from auv_sonar_servo.range_estimator import RangeEstimator, RangeEstimatorParams
+from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
+
+SECTIONS = {'plant': SurgeParams, 'sonar': SonarParams, 'estimator': RangeEstimatorParams,
+            'controller': SlidingModeParams}
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """Everything one closed-loop run needs (SI units).
+
+    ``estimator = None`` feeds the controller perfect state measurements (the paper's Fig. 3).
+    ``events`` is a list of ``{'t': seconds, '<section>': {field: value}}`` applied once at
+    the first plant tick at or after ``t``.
+    """
+
+    name: str = 'paper_step'
+    description: str = ''
+    duration_s: float = 60.0
+    seed: int = 1
+    initial_position_m: float = 0.0
+    setpoint_m: float = -2.0
+    plant: SurgeParams = field(default_factory=SurgeParams)
+    sonar: SonarParams = field(default_factory=SonarParams)
+    estimator: RangeEstimatorParams | None = field(default_factory=RangeEstimatorParams)
+    controller: SlidingModeParams = field(default_factory=SlidingModeParams)
+    plant_rate_hz: float = 100.0
+    sonar_rate_hz: float = 20.0
+    control_rate_hz: float = 20.0
+    events: tuple[dict[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        require_range('duration_s', self.duration_s, gt=0.0, unit='s')
+        require_int('seed', self.seed, ge=0)
+        require_range('initial_position_m', self.initial_position_m, unit='m')
+        require_range('setpoint_m', self.setpoint_m, unit='m')
+        for name in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz'):
+            require_range(name, getattr(self, name), gt=0.0, le=10000.0, unit='Hz')
+            ratio = self.plant_rate_hz / getattr(self, name)
+            if name != 'plant_rate_hz' and abs(ratio - round(ratio)) > 1e-9:
+                raise ValueError(f'{name} = {getattr(self, name)} is not allowed: must divide '
+                                 f'plant_rate_hz = {self.plant_rate_hz} (Hz)')
+        for i, event in enumerate(self.events):
+            if 't' not in event:
+                raise ValueError(f'events[{i}] = {event!r} is not allowed: needs a time t (s)')
+            require_range(f'events[{i}].t', event['t'], ge=0.0, unit='s')
+            for key in event:
+                if key != 't' and key not in SECTIONS:
+                    raise ValueError(f'events[{i}].{key} is not allowed: sections are '
+                                     + ', '.join(SECTIONS))
+
+    @property
+    def setpoint_odom_m(self) -> float:
+        """Setpoint as a ground position in ``odom`` [m]."""
+        return self.sonar.target_position + self.setpoint_m
+
+    def replace(self, **changes: Any) -> 'Scenario':
+        """Return a copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+
+def _section(cls: type, data: Mapping[str, Any] | None, where: str) -> Any:
+    data = dict(data or {})
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f'{where}.{unknown[0]} is not a known field: allowed are '
+                         + ', '.join(sorted(names)))
+    if cls is SonarParams and 'dropout_windows' in data:
+        data['dropout_windows'] = window_list(data['dropout_windows'])
+    for key in ('initial_variance', 'max_variance'):
+        if key in data:
+            data[key] = tuple(data[key])
+    return cls(**data)
+
+
+def scenario_from_dict(data: Mapping[str, Any], *, where: str = 'scenario') -> Scenario:
+    """Build a :class:`Scenario` from the ``scenario:`` mapping of a YAML file."""
+    data = dict(data)
+    fields = {f.name for f in dataclasses.fields(Scenario)}
+    unknown = sorted(set(data) - fields - {'rates'})
+    if unknown:
+        raise ValueError(f'{where}.{unknown[0]} is not a known field: allowed are '
+                         + ', '.join(sorted(fields)))
+    rates = data.pop('rates', {}) or {}
+    for key, value in rates.items():
+        if key not in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz'):
+            raise ValueError(f'{where}.rates.{key} is not a known rate: allowed are '
+                             'plant_rate_hz, sonar_rate_hz, control_rate_hz')
+        data[key] = value
+    for name, cls in SECTIONS.items():
+        if name == 'estimator' and data.get(name, {}) in ('perfect', None) and name in data:
+            data[name] = None
+            continue
+        data[name] = _section(cls, data.get(name), f'{where}.{name}')
+    data['events'] = tuple(dict(e) for e in data.get('events', ()) or ())
+    return Scenario(**data)
+
+
+def config_dir() -> Path:
+    """The directory holding the shipped parameter and scenario YAML files."""
+    here = Path(__file__).resolve()
+    for candidate in (here.parents[3] / 'config', here.parents[1] / 'config'):
+        if (candidate / 'scenarios').is_dir():
+            return candidate
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('auv_sonar_servo')) / 'config'
+    except Exception:  # pragma: no cover - only without any install
+        return here.parents[3] / 'config'
+
+
+def available_scenarios() -> list[str]:
+    """Names of the scenarios shipped in ``config/scenarios``."""
+    return sorted(p.stem for p in (config_dir() / 'scenarios').glob('*.yaml'))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by shipped name (``config/scenarios/NAME.yaml``) or from a YAML file."""
+    path = Path(name_or_path)
+    if path.suffix not in ('.yaml', '.yml'):
+        path = config_dir() / 'scenarios' / f'{name_or_path}.yaml'
+        if not path.is_file():
+            raise ValueError(f'scenario {str(name_or_path)!r} is not known: shipped scenarios are '
+                             + ', '.join(available_scenarios()))
+    if not path.is_file():
+        raise ValueError(f'scenario file {str(path)!r} does not exist')
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f'scenario file {str(path)!r} is not valid YAML: '
+                         f'{str(exc).splitlines()[0]}') from None
+    if not isinstance(doc, dict) or not isinstance(doc.get('scenario'), dict):
+        raise ValueError(f'scenario file {str(path)!r} must hold a mapping under "scenario:"')
+    return scenario_from_dict(doc['scenario'], where=f'{path.name}: scenario')
+
+
+@dataclass
+class SimulationResult:
+    """Time histories of a closed-loop run, arrays of shape ``(T, *batch_shape)``.
+
+    Positions are in the target frame [m] (``-range``); ``n`` in rad/s; ``thrust`` the lagged
+    thrust per unit mass [m/s^2]. Estimator arrays are NaN for perfect-state runs.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    xdot: np.ndarray
+    n: np.ndarray
+    thrust: np.ndarray
+    x_est: np.ndarray
+    xdot_est: np.ndarray
+    x_est_std: np.ndarray
+    sigma: np.ndarray
+    lambda1_x_err: np.ndarray
+    lambda2_z: np.ndarray
+    z: np.ndarray
+    switching: np.ndarray
+    range_measured: np.ndarray
+    nis: np.ndarray
+    setpoint: np.ndarray
+    counts: dict[str, np.ndarray]
+    scenario: Scenario
+
+
+def _apply_event(event: Mapping[str, Any], plant: SurgeParams, sonar: SonarModel,
+                 estimator: RangeEstimator | None,
+                 controller: SlidingModeController) -> SurgeParams:
+    if 'plant' in event:
+        plant = plant.replace(**event['plant'])
+    if 'sonar' in event:
+        sonar.params = sonar.params.replace(**event['sonar'])
+    if 'estimator' in event and estimator is not None:
+        estimator.params = estimator.params.replace(**event['estimator'])
+    if 'controller' in event:
+        controller.params = controller.params.replace(**event['controller'])
+    return plant
+
+
+def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
+             record: bool = True, seed: int | None = None) -> SimulationResult:
+    """Run ``scenario`` for ``duration_s`` on a batch of identical vehicles.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run.
+    batch_shape : tuple of int
+        Independent copies (different noise draws from one seeded generator).
+    record : bool
+        Keep full time histories; False keeps only the final sample (for sweeps).
+    seed : int, optional
+        Overrides ``scenario.seed``.
+    """
+    sc = scenario
+    plant = sc.plant
+    dt = 1.0 / sc.plant_rate_hz
+    steps = int(round(sc.duration_s * sc.plant_rate_hz))
+    sonar_div = int(round(sc.plant_rate_hz / sc.sonar_rate_hz))
+    control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
+    shape = tuple(batch_shape)
+    sonar = SonarModel(sc.sonar, seed=sc.seed if seed is None else seed, batch_shape=shape)
+    estimator = RangeEstimator(sc.estimator, shape) if sc.estimator is not None else None
+    controller = SlidingModeController(sc.controller, shape)
+    state = initial_state(shape, x0=sc.initial_position_m)
+    n_cmd = np.zeros(shape)
+    pending = sorted(sc.events, key=lambda e: e['t'])
+
+    names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
+             'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'range_measured', 'nis',
+             'setpoint')
+    rows = steps + 1 if record else 1
+    hist = {k: np.full((rows,) + shape, np.nan) for k in names}
+    last = {k: np.full(shape, np.nan) for k in names}
+    last['n'] = np.zeros(shape)
+    for k in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
+        last[k] = np.zeros(shape)
+    setpoint = sc.setpoint_m
+    t = 0.0
+    for k in range(steps + 1):
+        t = k * dt
+        while pending and pending[0]['t'] <= t + 1e-12:
+            event = pending.pop(0)
+            plant = _apply_event(event, plant, sonar, estimator, controller)
+            setpoint = float(event.get('setpoint_m', setpoint))
+        target = sonar.params.target_position
+        x_t = state[..., 0] - target
+        xdot_t = state[..., 1] + plant.current
+        if k % sonar_div == 0:
+            r = sonar.measure(state[..., 0], t)
+            last['range_measured'] = r
+            if estimator is not None:
+                res = estimator.step(r, dt * sonar_div if k else 0.0)
+                last['nis'] = res.nis
+                last['x_est'] = -estimator.range
+                last['xdot_est'] = -estimator.range_rate
+                last['x_est_std'] = estimator.range_std
+        if k % control_div == 0 and k < steps + 1:
+            if estimator is None:
+                x_in, xdot_in, ok = x_t, xdot_t, np.ones(shape, dtype=bool)
+            else:
+                x_in, xdot_in, ok = last['x_est'], last['xdot_est'], estimator.initialized
+            out = controller.step(np.where(ok, x_in, setpoint), np.where(ok, xdot_in, 0.0),
+                                  dt * control_div, x_com=setpoint)
+            n_cmd = np.where(ok, out.n, 0.0)
+            last.update(n=n_cmd, sigma=out.sigma, lambda1_x_err=out.lambda1_x_err,
+                        lambda2_z=out.lambda2_z, z=out.z, switching=out.switching)
+        last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
+                    setpoint=np.full(shape, setpoint))
+        row = k if record else 0
+        for name in names:
+            hist[name][row] = last[name]
+        if k < steps:
+            state = surge_step(state, n_cmd, plant, dt)
+    t_axis = np.arange(rows) * dt if record else np.array([t])
+    counts = estimator.counts if estimator is not None else {}
+    return SimulationResult(t=t_axis, counts=counts, scenario=sc, **hist)

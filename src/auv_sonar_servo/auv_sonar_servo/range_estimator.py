@@ -1,0 +1,282 @@
+"""Gated constant-acceleration Kalman filter on sonar range (pure numpy core).
+
+Paper eq. (14)-(15): the state is range, range rate and range acceleration, driven by white
+jerk noise; the measurement is the range plus white noise::
+
+    x = [r, r_dot, r_ddot],   x[k+1] = F(dt) x[k] + w,   w ~ N(0, Q(dt)),   z = r + v,  v ~ N(0, R)
+
+``Q(dt)`` is the discretised continuous white-jerk model with spectral density
+``process_noise`` [m^2/s^5] (the same matrix as ``filterpy.common.Q_continuous_white_noise``);
+``R = measurement_noise`` [m^2]. A large process noise relative to measurement noise gives a
+fast filter, the converse a slow one (the paper's Fig. 9 and 10).
+
+Fault handling, per measurement:
+
+* invalid (NaN, +-inf, outside ``[min_range, max_range]``): never reaches the filter;
+* innovation gate: the normalised innovation squared ``NIS = y^2 / S`` is compared with
+  ``gate_threshold`` (chi-square, 1 degree of freedom); above it the return is rejected;
+* re-acquisition: after ``reacquire_count`` consecutive rejections the filter re-initialises
+  its range on the newest return (a genuine jump is followed, not ignored forever); every
+  accepted update resets the consecutive-rejection counter;
+* the covariance diagonal is capped at ``max_variance`` (scaled congruently, so it stays
+  positive definite) to bound its growth during long dropouts.
+
+Every array has a leading batch shape so that one code path serves a node and a sweep.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from auv_msgs_util.validation import require_int, require_range
+
+ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
+STATUS_NAMES = ('accepted', 'rejected', 'invalid', 'reacquired', 'initialized', 'uninitialized')
+
+
+@dataclass(frozen=True)
+class RangeEstimatorParams:
+    """Filter tuning (SI units), validated on construction.
+
+    Attributes
+    ----------
+    process_noise : float
+        White-jerk spectral density q [m^2/s^5], > 0.
+    measurement_noise : float
+        Range measurement variance R [m^2], > 0.
+    gate_threshold : float
+        NIS above which a return is rejected, > 0; ``inf`` opens the gate.
+        9.0 is a 3-sigma gate, 10.83 the chi-square 99.9 % point.
+    reacquire_count : int
+        Consecutive rejections after which the filter re-acquires on the newest return, >= 1.
+    initial_variance : tuple of 3 float
+        Diagonal of the covariance at initialisation [m^2, m^2/s^2, m^2/s^4], each > 0.
+    max_variance : tuple of 3 float
+        Cap of the covariance diagonal, each >= the initial variance.
+    min_range, max_range : float
+        Valid return interval [m], 0 <= min_range < max_range.
+    """
+
+    process_noise: float = 1.0
+    measurement_noise: float = 0.01
+    gate_threshold: float = 10.83
+    reacquire_count: int = 10
+    initial_variance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    max_variance: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    min_range: float = 0.0
+    max_range: float = math.inf
+
+    def __post_init__(self) -> None:
+        require_range('process_noise', self.process_noise, gt=0.0, unit='m^2/s^5')
+        require_range('measurement_noise', self.measurement_noise, gt=0.0, unit='m^2')
+        require_range('gate_threshold', self.gate_threshold, gt=0.0, allow_inf=True)
+        require_int('reacquire_count', self.reacquire_count, ge=1)
+        for name in ('initial_variance', 'max_variance'):
+            value = tuple(getattr(self, name))
+            if len(value) != 3:
+                raise ValueError(f'{name} = {value!r} is not allowed: must be 3 variances '
+                                 '(range m^2, rate m^2/s^2, acceleration m^2/s^4)')
+            for i, v in enumerate(value):
+                require_range(f'{name}[{i}]', v, gt=0.0, allow_inf=(name == 'max_variance'))
+            object.__setattr__(self, name, tuple(float(v) for v in value))
+        for i, (v0, vmax) in enumerate(zip(self.initial_variance, self.max_variance)):
+            if vmax < v0:
+                raise ValueError(f'max_variance[{i}] = {vmax} is not allowed: must be >= '
+                                 f'initial_variance[{i}] = {v0}')
+        require_range('min_range', self.min_range, ge=0.0, unit='m')
+        require_range('max_range', self.max_range, gt=float(self.min_range), unit='m',
+                      allow_inf=True)
+
+    def replace(self, **changes: Any) -> 'RangeEstimatorParams':
+        """Return a copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+
+class UpdateResult(NamedTuple):
+    """Outcome of one :meth:`RangeEstimator.update`, batch-shaped.
+
+    Attributes
+    ----------
+    status : ndarray of int
+        One of ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED.
+    nis : ndarray
+        Normalised innovation squared (NaN where the return was invalid).
+    """
+
+    status: np.ndarray
+    nis: np.ndarray
+
+
+def transition_matrix(dt: float) -> np.ndarray:
+    """Constant-acceleration state transition ``F(dt)`` (3 x 3)."""
+    return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+
+
+def process_covariance(dt: float, q: float) -> np.ndarray:
+    """Discretised continuous white-jerk process covariance ``Q(dt)`` (3 x 3)."""
+    return q * np.array([
+        [dt ** 5 / 20.0, dt ** 4 / 8.0, dt ** 3 / 6.0],
+        [dt ** 4 / 8.0, dt ** 3 / 3.0, dt ** 2 / 2.0],
+        [dt ** 3 / 6.0, dt ** 2 / 2.0, dt],
+    ])
+
+
+class RangeEstimator:
+    """A batch of gated constant-acceleration Kalman filters on range.
+
+    Parameters
+    ----------
+    params : RangeEstimatorParams
+        Tuning; may be replaced between steps (``estimator.params = ...``).
+    batch_shape : tuple of int
+        Number of independent filters.
+    x0 : array_like, shape (..., 3), optional
+        Initial state. Without it each filter initialises on its first valid return.
+    P0 : array_like, shape (..., 3, 3), optional
+        Initial covariance (default ``diag(initial_variance)``).
+    """
+
+    def __init__(self, params: RangeEstimatorParams, batch_shape: tuple[int, ...] = (),
+                 x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
+        self.params = params
+        self.batch_shape = tuple(batch_shape)
+        self.x = np.zeros(self.batch_shape + (3,))
+        self.P = np.broadcast_to(np.diag(params.initial_variance),
+                                 self.batch_shape + (3, 3)).copy()
+        self.initialized = np.zeros(self.batch_shape, dtype=bool)
+        if x0 is not None:
+            self.x[...] = x0
+            self.initialized[...] = True
+        if P0 is not None:
+            self.P[...] = P0
+        self.consecutive_rejects = np.zeros(self.batch_shape, dtype=np.int64)
+        self.counts = {name: np.zeros(self.batch_shape, dtype=np.int64)
+                       for name in STATUS_NAMES}
+        self.last_nis = np.full(self.batch_shape, np.nan)
+        self._cache_key: tuple[float, float] | None = None
+        self._F = self._FT = self._Q = None
+
+    # -- model ---------------------------------------------------------------------------
+    def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = (dt, self.params.process_noise)
+        if key != self._cache_key:
+            self._F = transition_matrix(dt)
+            self._FT = self._F.T.copy()
+            self._Q = process_covariance(dt, self.params.process_noise)
+            self._cache_key = key
+        return self._F, self._FT, self._Q
+
+    def predict(self, dt: float) -> None:
+        """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay."""
+        if not dt >= 0.0 or not math.isfinite(dt):
+            raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
+        if dt == 0.0:
+            return
+        F, FT, Q = self._matrices(dt)
+        x_new = self.x @ FT
+        P_new = F @ self.P @ FT + Q
+        if self.initialized.all():
+            self.x, self.P = x_new, P_new
+        else:
+            init = self.initialized[..., None]
+            self.x = np.where(init, x_new, self.x)
+            self.P = np.where(init[..., None], P_new, self.P)
+        self._bound_covariance()
+
+    def _bound_covariance(self) -> None:
+        vmax = np.asarray(self.params.max_variance)
+        diag = np.diagonal(self.P, axis1=-2, axis2=-1)
+        if np.all(diag <= vmax):
+            return
+        scale = np.sqrt(np.minimum(1.0, vmax / np.maximum(diag, 1e-300)))
+        self.P = self.P * scale[..., :, None] * scale[..., None, :]
+
+    def update(self, z: ArrayLike) -> UpdateResult:
+        """Incorporate one range return per filter, with validity check and innovation gate.
+
+        Parameters
+        ----------
+        z : array_like, batch-shaped
+            Measured range [m]; NaN or +-inf (REP-117 no-return codes) are invalid.
+
+        Returns
+        -------
+        UpdateResult
+            Per-filter status and NIS.
+        """
+        p = self.params
+        z = np.broadcast_to(np.asarray(z, dtype=float), self.batch_shape)
+        valid = np.isfinite(z) & (z >= p.min_range) & (z <= p.max_range)
+        P = self.P
+        R = p.measurement_noise
+        S = P[..., 0, 0] + R
+        y = np.where(valid, z, 0.0) - self.x[..., 0]
+        nis = np.where(valid, y * y / S, np.nan)
+        accept = valid & self.initialized & (nis <= p.gate_threshold)
+        reject = valid & self.initialized & ~accept
+        reacquire = reject & (self.consecutive_rejects + 1 >= p.reacquire_count)
+        reject = reject & ~reacquire
+        initialize = valid & ~self.initialized
+
+        status = np.full(self.batch_shape, UNINITIALIZED, dtype=np.int64)
+        status[...] = np.where(valid, status, INVALID)
+        status[...] = np.where(accept, ACCEPTED, status)
+        status[...] = np.where(reject, REJECTED, status)
+        status[...] = np.where(reacquire, REACQUIRED, status)
+        status[...] = np.where(initialize, INITIALIZED, status)
+
+        if accept.any():
+            K = P[..., :, 0] / S[..., None]                       # (..., 3)
+            x_new = self.x + K * y[..., None]
+            # Joseph form (I-KH) P (I-KH)^T + K R K^T, as filterpy does, for symmetry.
+            IKH = np.broadcast_to(np.eye(3), P.shape).copy()
+            IKH[..., :, 0] -= K
+            P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + R * K[..., :, None] * K[..., None, :]
+            a = accept[..., None]
+            self.x = np.where(a, x_new, self.x)
+            self.P = np.where(a[..., None], P_new, self.P)
+        fresh = initialize | reacquire
+        if fresh.any():
+            x_fresh = self.x.copy()
+            x_fresh[..., 0] = np.where(valid, z, 0.0)
+            x_fresh[..., 1] = np.where(initialize, 0.0, self.x[..., 1])
+            x_fresh[..., 2] = 0.0
+            P0 = np.broadcast_to(np.diag(p.initial_variance), P.shape)
+            f = fresh[..., None]
+            self.x = np.where(f, x_fresh, self.x)
+            self.P = np.where(f[..., None], P0, self.P)
+            self.initialized = self.initialized | initialize
+
+        self.consecutive_rejects = np.where(reject, self.consecutive_rejects + 1,
+                                            np.where(accept | fresh, 0,
+                                                     self.consecutive_rejects))
+        for code, name in enumerate(STATUS_NAMES):
+            self.counts[name] += status == code
+        self.last_nis = nis
+        return UpdateResult(status, nis)
+
+    def step(self, z: ArrayLike, dt: float) -> UpdateResult:
+        """``predict(dt)`` then ``update(z)``."""
+        self.predict(dt)
+        return self.update(z)
+
+    # -- outputs -------------------------------------------------------------------------
+    @property
+    def range(self) -> np.ndarray:
+        """Estimated range [m]."""
+        return self.x[..., 0]
+
+    @property
+    def range_rate(self) -> np.ndarray:
+        """Estimated range rate [m/s]."""
+        return self.x[..., 1]
+
+    @property
+    def range_std(self) -> np.ndarray:
+        """Standard deviation of the range estimate [m]."""
+        return np.sqrt(self.P[..., 0, 0])

@@ -1,0 +1,229 @@
+"""Sliding-mode position controller with integral action and anti-windup (pure numpy core).
+
+Paper eq. (3)-(11), with the control law corrected as in NOTES.md (the printed eq. 10 swaps
+lambda1/lambda2, flips the drag sign and puts beta^-1 outside the root)::
+
+    x~ = x - x_com,   x~dot = xdot - xdot_com,   dz/dt = x~,  |z| <= z_limit
+    sigma  = x~dot + lambda1 x~ + lambda2 z
+    u_hat  = xdot - current_hat
+    n2     = xddot_com - lambda1 x~dot - lambda2 x~ + alpha_hat u_hat|u_hat| - eta B(sigma/phi)
+    n      = sign(n2) sqrt(|n2| / beta_hat),   clipped to +-max_propeller_speed
+
+``B`` is the boundary layer, ``sat`` (eq. 9) or ``tanh``. With exact model estimates this gives
+``dsigma/dt = -eta B(sigma/phi)``. While the output saturates the integrator is frozen.
+
+All functions broadcast over a leading batch axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from auv_msgs_util.validation import require_choice, require_range, require_range_array
+
+BOUNDARY_LAYERS = ('sat', 'tanh')
+
+_ALPHA_SI = (1.0 / 18.8) / 0.3048
+_BETA_SI = (1.0 / 910024.0) * 0.3048 / (2.0 * math.pi / 60.0) ** 2
+
+
+@dataclass(frozen=True, eq=False)
+class SlidingModeParams:
+    """Controller gains and model estimates (SI units), validated on construction.
+
+    Attributes
+    ----------
+    lambda1 : float
+        Surface gain on the position error [1/s], > 0.
+    lambda2 : float
+        Surface gain on the integral of the error [1/s^2], >= 0 (0 disables integral action).
+    eta : float
+        Reaching-law switching strength [m/s^2], >= 0; stability needs eta > |delta f|.
+    phi : float
+        Boundary-layer width [m/s], > 0.
+    boundary_layer : {'sat', 'tanh'}
+        Smoothing of the switching term.
+    z_limit : float
+        Anti-windup clamp of the error integral [m s], > 0.
+    alpha_hat, beta_hat : float
+        Estimates of the drag [1/m] and thrust [m/(s^2 (rad/s)^2)] coefficients, > 0.
+    current_hat : float
+        Estimate of the ocean current [m/s].
+    max_propeller_speed : float
+        Output limit [rad/s], > 0 (``inf`` for none).
+    """
+
+    lambda1: Any = 1.0
+    lambda2: Any = 1.0
+    eta: Any = 0.3048
+    phi: Any = 0.3048
+    boundary_layer: str = 'sat'
+    z_limit: Any = 1.5
+    alpha_hat: Any = _ALPHA_SI
+    beta_hat: Any = _BETA_SI
+    current_hat: Any = -1.0 * 0.3048
+    max_propeller_speed: Any = 400.0
+
+    def __post_init__(self) -> None:
+        checks = {
+            'lambda1': dict(gt=0.0, unit='1/s'),
+            'lambda2': dict(ge=0.0, unit='1/s^2'),
+            'eta': dict(ge=0.0, unit='m/s^2'),
+            'phi': dict(gt=0.0, unit='m/s'),
+            'z_limit': dict(gt=0.0, unit='m s'),
+            'alpha_hat': dict(gt=0.0, unit='1/m'),
+            'beta_hat': dict(gt=0.0, unit='m/(s^2 (rad/s)^2)'),
+            'current_hat': dict(unit='m/s'),
+            'max_propeller_speed': dict(gt=0.0, unit='rad/s', allow_inf=True),
+        }
+        for name, bounds in checks.items():
+            object.__setattr__(self, name,
+                               require_range_array(name, getattr(self, name), **bounds))
+        require_choice('boundary_layer', self.boundary_layer, BOUNDARY_LAYERS)
+
+    def replace(self, **changes: Any) -> 'SlidingModeParams':
+        """Return a copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+
+class ControlOutput(NamedTuple):
+    """One controller evaluation; every field has the batch shape.
+
+    Attributes
+    ----------
+    n : ndarray
+        Propeller speed command after the limit [rad/s].
+    n_unlimited : ndarray
+        Command before the limit [rad/s].
+    saturated : ndarray of bool
+        True where the limit was active (the integrator was frozen).
+    sigma : ndarray
+        Sliding surface [m/s].
+    lambda1_x_err : ndarray
+        Term ``lambda1 x~`` [m/s].
+    lambda2_z : ndarray
+        Term ``lambda2 z`` [m/s].
+    z : ndarray
+        Error integral used in this evaluation [m s].
+    switching : ndarray
+        Switching term ``eta B(sigma/phi)`` [m/s^2].
+    x_err, xdot_err : ndarray
+        Position [m] and velocity [m/s] errors.
+    """
+
+    n: np.ndarray
+    n_unlimited: np.ndarray
+    saturated: np.ndarray
+    sigma: np.ndarray
+    lambda1_x_err: np.ndarray
+    lambda2_z: np.ndarray
+    z: np.ndarray
+    switching: np.ndarray
+    x_err: np.ndarray
+    xdot_err: np.ndarray
+
+
+def sat(s: ArrayLike) -> np.ndarray:
+    """Saturation ``clip(s, -1, 1)`` of the normalised surface ``s = sigma/phi`` (eq. 9)."""
+    return np.clip(s, -1.0, 1.0)
+
+
+def boundary_layer(s: ArrayLike, kind: str = 'sat') -> np.ndarray:
+    """Smoothed sign of the normalised surface ``s``: ``sat`` (eq. 9) or ``tanh``."""
+    if kind == 'sat':
+        return sat(s)
+    if kind == 'tanh':
+        return np.tanh(s)
+    raise ValueError(f"boundary_layer = {kind!r} is not allowed: must be one of 'sat', 'tanh'")
+
+
+def sliding_surface(x_err: ArrayLike, xdot_err: ArrayLike, z: ArrayLike,
+                    lambda1: ArrayLike, lambda2: ArrayLike) -> np.ndarray:
+    """Sliding surface ``sigma = x~dot + lambda1 x~ + lambda2 z`` [m/s] (eq. 6)."""
+    return np.asarray(xdot_err) + lambda1 * np.asarray(x_err) + lambda2 * np.asarray(z)
+
+
+def control_law(params: SlidingModeParams, x: ArrayLike, xdot: ArrayLike, z: ArrayLike,
+                x_com: ArrayLike = 0.0, xdot_com: ArrayLike = 0.0,
+                xddot_com: ArrayLike = 0.0) -> ControlOutput:
+    """Evaluate the sliding-mode law for estimated position ``x`` [m] and speed ``xdot`` [m/s].
+
+    Parameters
+    ----------
+    params : SlidingModeParams
+        Gains and model estimates.
+    x, xdot : array_like
+        Estimated ground position [m] and speed [m/s].
+    z : array_like
+        Clamped error integral [m s].
+    x_com, xdot_com, xddot_com : array_like
+        Commanded position [m], speed [m/s] and acceleration [m/s^2].
+
+    Returns
+    -------
+    ControlOutput
+        The command and every term of the surface.
+    """
+    p = params
+    x_err = np.asarray(x, dtype=float) - x_com
+    xdot_err = np.asarray(xdot, dtype=float) - xdot_com
+    z = np.asarray(z, dtype=float)
+    l1x = p.lambda1 * x_err
+    l2z = p.lambda2 * z
+    sigma = xdot_err + l1x + l2z
+    switching = p.eta * boundary_layer(sigma / p.phi, p.boundary_layer)
+    u_hat = np.asarray(xdot, dtype=float) - p.current_hat
+    n2 = (xddot_com - p.lambda1 * xdot_err - p.lambda2 * x_err
+          + p.alpha_hat * u_hat * np.abs(u_hat) - switching)
+    n_unlimited = np.sign(n2) * np.sqrt(np.abs(n2) / p.beta_hat)
+    n = np.clip(n_unlimited, -p.max_propeller_speed, p.max_propeller_speed)
+    saturated = np.abs(n_unlimited) > p.max_propeller_speed
+    return ControlOutput(n, n_unlimited, saturated, sigma, l1x, l2z, z, switching,
+                         x_err, xdot_err)
+
+
+def integrate_error(z: ArrayLike, x_err: ArrayLike, dt: float, z_limit: ArrayLike,
+                    frozen: ArrayLike = False) -> np.ndarray:
+    """One anti-windup integrator step: ``clip(z + dt x~, -z_limit, z_limit)`` (eq. 4, 11).
+
+    Where ``frozen`` is true (output saturated) ``z`` is kept as it is.
+    """
+    z = np.asarray(z, dtype=float)
+    z_new = np.clip(z + dt * np.asarray(x_err, dtype=float), -z_limit, z_limit)
+    return np.where(frozen, z, z_new)
+
+
+class SlidingModeController:
+    """Stateful wrapper holding the error integral of a batch of controllers.
+
+    Parameters
+    ----------
+    params : SlidingModeParams
+        Gains and estimates; may be replaced between steps (``controller.params = ...``).
+    batch_shape : tuple of int
+        Number of independent controllers.
+    """
+
+    def __init__(self, params: SlidingModeParams, batch_shape: tuple[int, ...] = ()) -> None:
+        self.params = params
+        self.batch_shape = tuple(batch_shape)
+        self.z = np.zeros(self.batch_shape)
+
+    def reset(self) -> None:
+        """Zero the error integral."""
+        self.z = np.zeros(self.batch_shape)
+
+    def step(self, x: ArrayLike, xdot: ArrayLike, dt: float, x_com: ArrayLike = 0.0,
+             xdot_com: ArrayLike = 0.0, xddot_com: ArrayLike = 0.0) -> ControlOutput:
+        """Evaluate the law with the current integral, then advance the integral by ``dt`` [s]."""
+        require_range('dt', dt, ge=0.0, unit='s')
+        # Re-clamp in case z_limit was lowered live.
+        self.z = np.clip(self.z, -self.params.z_limit, self.params.z_limit)
+        out = control_law(self.params, x, xdot, self.z, x_com, xdot_com, xddot_com)
+        self.z = integrate_error(self.z, out.x_err, dt, self.params.z_limit, out.saturated)
+        return out
