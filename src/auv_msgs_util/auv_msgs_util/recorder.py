@@ -1,0 +1,347 @@
+"""Record ROS 2 topics into a rosbag2-compatible MCAP bag (``ros2 run auv_msgs_util record``).
+
+Subscriptions are raw (CDR bytes, no deserialization). Each message is logged at its
+receive time on the node clock (sim time when ``use_sim_time`` is set, so bags line up
+with ``/clock``) and published-at the sender's DDS source timestamp.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import signal
+import sys
+import time
+from datetime import datetime
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.signals import SignalHandlerOptions
+
+from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, message_definition,
+                                        qos_profile_to_yaml)
+
+__all__ = ['BagRecorder', 'import_message_type', 'main', 'request_qos_for']
+
+
+def import_message_type(type_name: str) -> type:
+    """Return the Python class for ``pkg/msg/Type`` (``importlib`` of ``pkg.msg``).
+
+    Raises
+    ------
+    BagError
+        If the type name is malformed or its package is not importable.
+    """
+    parts = type_name.split('/')
+    if len(parts) != 3 or not all(parts):
+        raise BagError(f"message type name {type_name!r} is not of the form 'pkg/msg/Type'")
+    pkg, kind, name = parts
+    try:
+        module = importlib.import_module(f'{pkg}.{kind}')
+        return getattr(module, name)
+    except (ImportError, AttributeError):
+        raise BagError(f'message type {type_name} is not installed (no Python module '
+                       f'{pkg}.{kind}.{name})') from None
+
+
+def request_qos_for(endpoint_profiles: Sequence[QoSProfile], depth: int = 1000) -> QoSProfile:
+    """QoS a recorder should request to connect to every offering publisher (as rosbag2).
+
+    Reliable only if all publishers are reliable, transient-local only if all are;
+    keep-last ``depth`` so bursts at 100 Hz are not dropped.
+    """
+    reliable = bool(endpoint_profiles) and all(
+        p.reliability == ReliabilityPolicy.RELIABLE for p in endpoint_profiles)
+    latched = bool(endpoint_profiles) and all(
+        p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in endpoint_profiles)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def _is_hidden(topic: str) -> bool:
+    return any(part.startswith('_') for part in topic.split('/') if part)
+
+
+class BagRecorder(Node):
+    """Node that records topics to a rosbag2 MCAP bag.
+
+    Parameters
+    ----------
+    bag_dir
+        Bag folder to create (must not exist or be empty).
+    topics
+        Topics to record (relative names are resolved against the node namespace).
+    all_topics
+        Record every topic that appears (periodic discovery); hidden topics are skipped
+        unless ``include_hidden``.
+    node_name
+        ROS node name.
+    context
+        rclpy context to create the node in (default context when ``None``).
+    exclude
+        Topics never recorded.
+    discovery_period_s
+        How often the graph is scanned for new publishers [s].
+    queue_depth
+        Keep-last depth of each subscription.
+    flush_period_s
+        Maximum time before received data reaches the disk [s].
+    compression
+        MCAP chunk compression (``'zstd'`` or ``'none'``).
+    include_hidden
+        Also record hidden topics with ``--all``.
+    node_kwargs
+        Passed to :class:`rclpy.node.Node`.
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be created (before any ROS entity is made).
+    """
+
+    def __init__(self, bag_dir: str | os.PathLike[str], topics: Iterable[str] | None = None,
+                 all_topics: bool = False, *, node_name: str = 'bag_recorder',
+                 context: Context | None = None, exclude: Iterable[str] = (),
+                 discovery_period_s: float = 0.5, queue_depth: int = 1000,
+                 flush_period_s: float = 1.0, compression: str = 'zstd',
+                 include_hidden: bool = False, **node_kwargs: Any) -> None:
+        topic_list = list(topics or [])
+        if not topic_list and not all_topics:
+            raise BagError('nothing to record: give topics or all_topics=True')
+        writer = Rosbag2Writer(bag_dir, compression=compression,
+                               flush_period_s=flush_period_s)
+        try:
+            super().__init__(node_name, context=context, **node_kwargs)
+        except Exception:
+            writer.close()
+            raise
+        self._writer = writer
+        self._all = bool(all_topics)
+        self._wanted = [self.resolve_topic_name(t) for t in topic_list]
+        self._exclude = {self.resolve_topic_name(t) for t in exclude}
+        self._include_hidden = include_hidden
+        self._depth = int(queue_depth)
+        self._subs: dict[str, Any] = {}
+        self._warned: set[str] = set()
+        self._closed = False
+        self.error: BagError | None = None
+        self.on_error: Callable[[BagError], None] | None = None
+        self._discovery_timer = self.create_timer(discovery_period_s, self._discover)
+        self._flush_timer = self.create_timer(min(0.25, flush_period_s / 2.0),
+                                              self._writer.maybe_flush)
+        self._discover()
+
+    # -- public API ----------------------------------------------------------------------
+    @property
+    def bag_dir(self) -> str:
+        """The bag folder being written."""
+        return str(self._writer.bag_dir)
+
+    def subscribed_topics(self) -> dict[str, str]:
+        """Topic -> type of the topics currently being recorded."""
+        return self._writer.topics
+
+    def recorded_counts(self) -> dict[str, int]:
+        """Messages written so far per topic (compare with what publishers sent)."""
+        return self._writer.message_counts()
+
+    def discover_now(self) -> None:
+        """Scan the ROS graph for recordable topics immediately."""
+        self._discover()
+
+    def close(self) -> None:
+        """Stop recording, finish the bag (summary + metadata.yaml) and destroy the node."""
+        if self._closed:
+            return
+        self._closed = True
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        try:
+            self._writer.close()
+        finally:
+            self.destroy_node()
+
+    # -- internals -----------------------------------------------------------------------
+    def _warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.get_logger().warning(text)
+
+    def _discover(self) -> None:
+        if self._closed or self.error is not None:
+            return
+        try:
+            graph = dict(self.get_topic_names_and_types())
+        except Exception:  # noqa: BLE001 - graph query fails only during shutdown
+            return
+        if self._all:
+            candidates = [t for t in graph
+                          if self._include_hidden or not _is_hidden(t)]
+        else:
+            candidates = [t for t in self._wanted if t in graph]
+        for topic in candidates:
+            if topic in self._subs or topic in self._exclude:
+                continue
+            types = graph[topic]
+            if len(types) != 1:
+                self._warn_once(topic, f'not recording {topic}: it has several types {types}')
+                continue
+            self._subscribe(topic, types[0])
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        infos = self.get_publishers_info_by_topic(topic)
+        if not infos:
+            return  # only subscribers so far; QoS offers unknown, try again later
+        try:
+            msg_type = import_message_type(type_name)
+            try:
+                schema = message_definition(type_name)
+            except BagError as exc:
+                self._warn_once(topic + '#schema', f'{topic}: {exc}; schema left empty')
+                schema = ''
+            profiles = [i.qos_profile for i in infos]
+            type_hash = str(infos[0].topic_type_hash)
+            self._writer.add_topic(topic, type_name, schema_text=schema,
+                                   qos_profiles_yaml=qos_profile_to_yaml(profiles),
+                                   type_hash='' if type_hash == 'INVALID' else type_hash)
+        except BagError as exc:
+            self._warn_once(topic, f'not recording {topic}: {exc}')
+            return
+        writer_write = self._writer.write
+        clock_now = self.get_clock().now
+
+        def callback(data: bytes, info: dict[str, Any]) -> None:
+            log_ns = clock_now().nanoseconds
+            try:
+                writer_write(topic, data, log_ns, info.get('source_timestamp') or log_ns)
+            except BagError as exc:
+                self._on_write_error(exc)
+
+        self._subs[topic] = self.create_subscription(
+            msg_type, topic, callback, request_qos_for(profiles, self._depth), raw=True)
+        self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _on_write_error(self, exc: BagError) -> None:
+        if self.error is not None:
+            return
+        self.error = exc
+        self.get_logger().error(str(exc))
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        if self.on_error is not None:
+            self.on_error(exc)
+
+
+def _default_bag_name() -> str:
+    return datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='record',
+        description='Record ROS 2 topics into a rosbag2-compatible MCAP bag folder '
+                    '(metadata.yaml + <name>_0.mcap, zstd chunks). Stop with Ctrl-C or '
+                    'SIGTERM: the bag is finished cleanly. Data reaches the disk at least '
+                    'every --flush-period seconds; a killed recorder leaves a prefix that '
+                    'auv_msgs_util.rosbag2_mcap.repair_bag() completes.',
+        epilog='ROS arguments go after --ros-args, e.g. '
+               '--ros-args -r __node:=rec -p use_sim_time:=true')
+    p.add_argument('topics', nargs='*', metavar='TOPIC', help='topics to record')
+    p.add_argument('-a', '--all', action='store_true',
+                   help='record all topics, including ones that appear later')
+    p.add_argument('-o', '--output', metavar='DIR',
+                   help='bag folder to create (default: rosbag2_YYYY_MM_DD-HH_MM_SS)')
+    p.add_argument('-x', '--exclude', action='append', default=[], metavar='TOPIC',
+                   help='topic not to record (repeatable)')
+    p.add_argument('--include-hidden', action='store_true',
+                   help='with --all, also record hidden topics')
+    p.add_argument('-d', '--max-duration', type=float, default=None, metavar='S',
+                   help='stop after S seconds [s]')
+    p.add_argument('--flush-period', type=float, default=1.0, metavar='S',
+                   help='maximum time before data reaches the disk [s] (default 1.0)')
+    p.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
+                   help='MCAP chunk compression (default zstd)')
+    p.add_argument('--queue-depth', type=int, default=1000, metavar='N',
+                   help='subscription keep-last depth (default 1000)')
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run auv_msgs_util record``; returns the exit code."""
+    full = list(sys.argv if argv is None else [sys.argv[0], *argv])
+    user_args = rclpy.utilities.remove_ros_args(full)[1:]
+    parser = _parser()
+    args = parser.parse_args(user_args)
+    if not args.topics and not args.all:
+        parser.error('give at least one TOPIC or --all')
+    if args.topics and args.all:
+        parser.error('give either TOPICs or --all, not both')
+    if args.flush_period <= 0:
+        parser.error('--flush-period must be > 0')
+    stop = {'flag': False}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop['flag'] = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    context = Context()
+    try:
+        rclpy.init(args=full, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+        print(f'record: error: cannot initialize ROS: {str(exc).splitlines()[0]}',
+              file=sys.stderr)
+        return 2
+    recorder: BagRecorder | None = None
+    try:
+        try:
+            recorder = BagRecorder(args.output or _default_bag_name(), args.topics,
+                                   all_topics=args.all, context=context,
+                                   exclude=args.exclude, flush_period_s=args.flush_period,
+                                   compression=args.compression,
+                                   include_hidden=args.include_hidden,
+                                   queue_depth=args.queue_depth)
+        except BagError as exc:
+            print(f'record: error: {exc}', file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        deadline = (time.monotonic() + args.max_duration) if args.max_duration else None
+        while not stop['flag'] and recorder.error is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            executor.spin_once(timeout_sec=0.05)
+        executor.remove_node(recorder)
+        failed = recorder.error
+        try:
+            recorder.close()
+        except BagError as exc:
+            failed = failed or exc
+        recorder = None
+        executor.shutdown(timeout_sec=1.0)
+        if failed is not None:
+            print(f'record: error: {failed}', file=sys.stderr)
+            return 1
+        return 0
+    finally:
+        if recorder is not None:
+            try:
+                recorder.close()
+            except BagError:
+                pass
+        if context.ok():
+            rclpy.shutdown(context=context)
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
