@@ -116,8 +116,8 @@ class BagPlayer(Node):
         self.loop = loop
         self.clock_period_s = 1.0 / clock_rate_hz
         self.published = 0
-        self._stop = False
-        self._publishers = {
+        self._stop_requested = False
+        self._bag_pubs = {
             name: self.create_publisher(types[name], name,
                                         offered_qos_to_profile(
                                             info.topics[name].offered_qos_profiles,
@@ -127,11 +127,11 @@ class BagPlayer(Node):
 
     def topic_publishers(self) -> dict[str, Any]:
         """Topic -> rclpy publisher."""
-        return dict(self._publishers)
+        return dict(self._bag_pubs)
 
     def stop(self) -> None:
         """Ask :meth:`play` to return after the current message."""
-        self._stop = True
+        self._stop_requested = True
 
     def _publish_clock(self, bag_ns: int) -> None:
         if self._clock_pub is not None:
@@ -163,7 +163,7 @@ class BagPlayer(Node):
         stop = should_stop or (lambda: False)
 
         def stopped() -> bool:
-            return self._stop or stop() or not self.context.ok()
+            return self._stop_requested or stop() or not self.context.ok()
 
         count = 0
         while True:
@@ -180,7 +180,7 @@ class BagPlayer(Node):
                     if stopped():
                         return count
                 self._publish_clock(msg.log_time_ns)
-                self._publishers[msg.topic].publish(msg.data)
+                self._bag_pubs[msg.topic].publish(msg.data)
                 count += 1
                 self.published += 1
             if not self.loop:
