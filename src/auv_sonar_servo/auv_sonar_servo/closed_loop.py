@@ -55,6 +55,7 @@ class Scenario:
     plant_rate_hz: float = 100.0
     sonar_rate_hz: float = 20.0
     control_rate_hz: float = 20.0
+    truth_rate_hz: float = 20.0
     events: tuple[dict[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
@@ -62,7 +63,7 @@ class Scenario:
         require_int('seed', self.seed, ge=0)
         require_range('initial_position_m', self.initial_position_m, unit='m')
         require_range('setpoint_m', self.setpoint_m, unit='m')
-        for name in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz'):
+        for name in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz', 'truth_rate_hz'):
             require_range(name, getattr(self, name), gt=0.0, le=10000.0, unit='Hz')
             ratio = self.plant_rate_hz / getattr(self, name)
             if name != 'plant_rate_hz' and abs(ratio - round(ratio)) > 1e-9:
@@ -112,9 +113,9 @@ def scenario_from_dict(data: Mapping[str, Any], *, where: str = 'scenario') -> S
                          + ', '.join(sorted(fields)))
     rates = data.pop('rates', {}) or {}
     for key, value in rates.items():
-        if key not in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz'):
+        if key not in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz', 'truth_rate_hz'):
             raise ValueError(f'{where}.rates.{key} is not a known rate: allowed are '
-                             'plant_rate_hz, sonar_rate_hz, control_rate_hz')
+                             'plant_rate_hz, sonar_rate_hz, control_rate_hz, truth_rate_hz')
         data[key] = value
     for name, cls in SECTIONS.items():
         if name == 'estimator' and data.get(name, {}) in ('perfect', None) and name in data:
@@ -263,7 +264,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 last['x_est'] = -estimator.range
                 last['xdot_est'] = -estimator.range_rate
                 last['x_est_std'] = estimator.range_std
-        if k % control_div == 0 and k < steps + 1:
+        if k % control_div == 0 and k > 0:  # like a ROS timer: first tick one period in
             if estimator is None:
                 x_in, xdot_in, ok = x_t, xdot_t, np.ones(shape, dtype=bool)
             else:

@@ -1,0 +1,147 @@
+"""Declarative ROS 2 parameters for the thin nodes: one table per node, descriptors with units
+and ranges, integer-to-double coercion, and validation by the pure cores.
+
+A node lists :class:`ParamSpec` rows, calls :func:`declare_parameters`, and gives
+:func:`install_parameter_handlers` a function that applies a batch of changes to its core
+(raising ``ValueError`` to refuse them). A refused set keeps the old value and returns the
+core's one-line reason, which ``ros2 param set`` prints as ``Setting parameter failed: ...``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Sequence
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter.
+
+    Attributes
+    ----------
+    name : str
+        Parameter name.
+    default : bool, int, float or str
+        Default value; its Python type fixes the parameter type.
+    description : str
+        What it is, with its unit.
+    low, high : float, optional
+        Inclusive range published in the descriptor (both needed for a range).
+    read_only : bool
+        True where a live change cannot be honoured (rates, seeds, topology).
+    choices : tuple of str
+        Allowed values of a string parameter (listed in ``additional_constraints``).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = False
+    choices: tuple[str, ...] = ()
+
+    @property
+    def type(self) -> type:
+        """Python type of the parameter."""
+        return type(self.default)
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The ParameterDescriptor advertised for this parameter."""
+        d = ParameterDescriptor(name=self.name, type=_TYPES[self.type],
+                                description=self.description, read_only=self.read_only)
+        constraints = []
+        if self.low is not None and self.high is not None:
+            if self.type is float:
+                d.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.low), to_value=float(self.high), step=0.0)]
+            elif self.type is int:
+                d.integer_range = [IntegerRange(from_value=int(self.low),
+                                                to_value=int(self.high), step=1)]
+        if self.choices:
+            constraints.append('one of: ' + ', '.join(self.choices))
+        d.additional_constraints = '; '.join(constraints)
+        return d
+
+
+def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare every spec on ``node`` (overrides from YAML / ``-p`` apply); return the values.
+
+    A string parameter whose override is not among its ``choices`` raises ``ValueError``.
+    """
+    values = {}
+    for spec in specs:
+        value = node.declare_parameter(spec.name, spec.default, spec.descriptor()).value
+        if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if spec.choices and value not in spec.choices:
+            raise ValueError(f'{spec.name} = {value!r} is not allowed: must be one of '
+                             + ', '.join(repr(c) for c in spec.choices))
+        values[spec.name] = value
+    return values
+
+
+def install_parameter_handlers(node: Node, specs: Sequence[ParamSpec],
+                               apply: Callable[[dict[str, Any]], None]) -> None:
+    """Coerce integers given for doubles, validate string choices, and hand changes to ``apply``.
+
+    ``apply(changes)`` receives ``{name: value}`` for the parameters being set; it must apply
+    all of them or raise ``ValueError`` (its message becomes the rejection reason).
+    """
+    by_name = {s.name: s for s in specs}
+
+    def pre_set(parameters: list[Parameter]) -> list[Parameter]:
+        out = []
+        for param in parameters:
+            spec = by_name.get(param.name)
+            if (spec is not None and spec.type is float
+                    and param.type_ == Parameter.Type.INTEGER):
+                param = Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
+            out.append(param)
+        return out
+
+    def on_set(parameters: list[Parameter]) -> SetParametersResult:
+        changes = {}
+        for param in parameters:
+            spec = by_name.get(param.name)
+            if spec is None:
+                continue  # e.g. use_sim_time, handled by rclpy
+            value = param.value
+            if spec.type is float and isinstance(value, float) and math.isnan(value):
+                return SetParametersResult(
+                    successful=False, reason=f'{param.name} = nan is not allowed: must be a '
+                                             'finite number')
+            if spec.choices and value not in spec.choices:
+                return SetParametersResult(
+                    successful=False, reason=f'{param.name} = {value!r} is not allowed: must '
+                                             'be one of ' + ', '.join(map(repr, spec.choices)))
+            changes[param.name] = value
+        if changes:
+            try:
+                apply(changes)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc).splitlines()[0])
+        return SetParametersResult(successful=True)
+
+    node.add_pre_set_parameters_callback(pre_set)
+    node.add_on_set_parameters_callback(on_set)
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time to integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int, msg_type: Any = None) -> Any:
+    """Integer nanoseconds to builtin_interfaces/Time."""
+    from builtin_interfaces.msg import Time
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))

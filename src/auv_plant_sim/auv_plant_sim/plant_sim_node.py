@@ -1,0 +1,264 @@
+"""``plant_sim`` node: the AUV surge dynamics and its sonar, as a thin adapter over the cores.
+
+Publishes ``/sonar/range`` (sensor_msgs/Range), ``/truth/odom`` (nav_msgs/Odometry, ground
+truth in ``odom``) and ``/thruster/thrust`` (geometry_msgs/WrenchStamped, actual lagged thrust
+in N); subscribes ``/thruster/command`` (sensor_msgs/JointState, joint ``propeller``, rad/s).
+
+Time: with ``publish_clock`` false the plant steps on a timer of its own clock (wall time, or
+``/clock`` if ``use_sim_time``). With ``publish_clock`` true it owns simulated time: each step
+advances by exactly one plant period and publishes ``/clock`` (so no other node's timer is
+ever skipped), paced at ``sim_speed`` times real time (0 = as fast as possible), or driven
+step by step by an in-process runner through :meth:`PlantSimNode.advance`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState, Range
+
+from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
+                                      install_parameter_handlers, ns_to_stamp, stamp_to_ns)
+from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step, thrust_newtons
+from auv_plant_sim.sonar import NOISE_MODELS, SonarModel, SonarParams
+
+PLANT_FIELDS = ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass')
+SONAR_FIELDS = ('target_position', 'noise_model', 'noise_amplitude', 'spike_probability',
+                'spike_min', 'spike_max', 'dropout_probability', 'dropout_duration',
+                'min_range', 'max_range', 'field_of_view')
+
+_P = SurgeParams()
+_S = SonarParams()
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('plant_rate_hz', 100.0, 'Integration rate of the plant [Hz]', 1.0, 2000.0,
+              read_only=True),
+    ParamSpec('sonar_rate_hz', 20.0, 'Sonar ping rate [Hz]; must divide plant_rate_hz',
+              0.1, 1000.0, read_only=True),
+    ParamSpec('truth_rate_hz', 100.0, 'Rate of /truth/odom and /thruster/thrust [Hz]; must '
+              'divide plant_rate_hz', 0.1, 2000.0, read_only=True),
+    ParamSpec('publish_clock', False, 'Own simulated time: step by one plant period and '
+              'publish /clock', read_only=True),
+    ParamSpec('sim_speed', 1.0, 'With publish_clock: simulated seconds per wall second '
+              '(0 = as fast as possible)', 0.0, 10000.0, read_only=True),
+    ParamSpec('initial_position', 0.0, 'Initial ground position x0 in odom [m]',
+              read_only=True),
+    ParamSpec('seed', 1, 'Seed of the sonar noise and fault generator', 0, 2**31 - 1,
+              read_only=True),
+    ParamSpec('command_timeout_s', 1.0, 'Propeller command older than this is dropped to '
+              'zero speed [s]', 0.0, 3600.0),
+    ParamSpec('alpha', float(_P.alpha), 'Quadratic drag coefficient alpha [1/m], > 0'),
+    ParamSpec('beta', float(_P.beta), 'Thrust coefficient beta [m/(s^2 (rad/s)^2)], > 0'),
+    ParamSpec('current', float(_P.current), 'Ocean current along surge u_cx [m/s]',
+              -10.0, 10.0),
+    ParamSpec('tau', float(_P.tau), 'Thruster lag time constant [s], 0 = no lag', 0.0, 60.0),
+    ParamSpec('max_propeller_speed', float(_P.max_propeller_speed),
+              'Propeller speed limit [rad/s], > 0'),
+    ParamSpec('mass', float(_P.mass), 'Vehicle mass incl. added mass, for thrust in N [kg]'),
+    ParamSpec('target_position', _S.target_position, 'Sonar target position in odom [m]'),
+    ParamSpec('noise_model', _S.noise_model, 'Range noise model', choices=NOISE_MODELS),
+    ParamSpec('noise_amplitude', _S.noise_amplitude, 'Uniform half-width or Gaussian std of '
+              'range noise [m]', 0.0, 100.0),
+    ParamSpec('spike_probability', _S.spike_probability, 'Probability a return is a spike',
+              0.0, 1.0),
+    ParamSpec('spike_min', _S.spike_min, 'Smallest spike offset [m]'),
+    ParamSpec('spike_max', _S.spike_max, 'Largest spike offset [m], >= spike_min'),
+    ParamSpec('dropout_probability', _S.dropout_probability, 'Probability per return that a '
+              'dropout (no return, +inf) starts', 0.0, 1.0),
+    ParamSpec('dropout_duration', _S.dropout_duration, 'Length of a random dropout [s]',
+              0.0, 3600.0),
+    ParamSpec('min_range', _S.min_range, 'Sonar minimum range [m]; closer reads -inf', 0.0,
+              1000.0),
+    ParamSpec('max_range', _S.max_range, 'Sonar maximum range [m]; farther reads +inf', 0.0,
+              10000.0),
+    ParamSpec('field_of_view', _S.field_of_view, 'Sonar beam width [rad]', 0.0, math.pi),
+    ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
+)
+
+_RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class PlantSimNode(Node):
+    """Surge dynamics + sonar node (see module docstring)."""
+
+    def __init__(self, node_name: str = 'plant_sim', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        v = declare_parameters(self, PARAMS)
+        self.plant_params = SurgeParams(**{k: v[k] for k in PLANT_FIELDS})
+        self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS}), seed=v['seed'])
+        self.plant_rate_hz = v['plant_rate_hz']
+        self.dt = 1.0 / self.plant_rate_hz
+        self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
+        self.truth_div = self._divider('truth_rate_hz', v['truth_rate_hz'])
+        self.command_timeout_s = v['command_timeout_s']
+        self.frame_id = v['frame_id']
+        self.publish_clock = v['publish_clock']
+        self.state = initial_state(x0=v['initial_position'])
+        self.step_count = 0
+        self.n_command = 0.0
+        self.command_stamp_ns: int | None = None
+        self.command_received_ns: int | None = None
+        self.commands_received = 0
+        self.published = {'/sonar/range': 0, '/truth/odom': 0, '/thruster/thrust': 0,
+                          '/clock': 0}
+        install_parameter_handlers(self, PARAMS, self._apply_parameters)
+
+        self.range_pub = self.create_publisher(Range, '/sonar/range', _RELIABLE)
+        self.odom_pub = self.create_publisher(Odometry, '/truth/odom', _RELIABLE)
+        self.thrust_pub = self.create_publisher(WrenchStamped, '/thruster/thrust', _RELIABLE)
+        self.create_subscription(JointState, '/thruster/command', self._on_command, _RELIABLE)
+        self.clock_pub = None
+        self.timer = None
+        if self.publish_clock:
+            self.sim_time_ns = 0
+            self.clock_pub = self.create_publisher(
+                ClockMsg, '/clock', QoSProfile(depth=1,
+                                               reliability=ReliabilityPolicy.BEST_EFFORT))
+            speed = v['sim_speed']
+            period = self.dt / speed if speed > 0 else 0.0
+            self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+            self.timer = self.create_timer(period, self.advance, clock=self._wall)
+            self.publish_clock_now()
+        else:
+            self.sim_time_ns = self.get_clock().now().nanoseconds
+            self.timer = self.create_timer(self.dt, self._on_timer)
+
+    # -- configuration -------------------------------------------------------------------
+    def _divider(self, name: str, rate: float) -> int:
+        ratio = self.plant_rate_hz / rate
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f'{name} = {rate} is not allowed: must divide plant_rate_hz = '
+                             f'{self.plant_rate_hz} (Hz)')
+        return int(round(ratio))
+
+    def _apply_parameters(self, changes: dict[str, Any]) -> None:
+        plant = {k: changes[k] for k in PLANT_FIELDS if k in changes}
+        sonar = {k: changes[k] for k in SONAR_FIELDS if k in changes}
+        new_plant = self.plant_params.replace(**plant) if plant else self.plant_params
+        new_sonar = self.sonar.params.replace(**sonar) if sonar else self.sonar.params
+        if 'command_timeout_s' in changes:
+            self.command_timeout_s = float(changes['command_timeout_s'])
+        self.plant_params = new_plant
+        self.sonar.params = new_sonar
+
+    # -- I/O -----------------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            i = list(msg.name).index('propeller') if msg.name else 0
+            n = float(msg.velocity[i])
+        except (ValueError, IndexError):
+            self.get_logger().warn('ignoring /thruster/command without a propeller velocity',
+                                   throttle_duration_sec=5.0)
+            return
+        if not math.isfinite(n):
+            self.get_logger().warn(f'ignoring non-finite propeller command {n}',
+                                   throttle_duration_sec=5.0)
+            return
+        self.n_command = n
+        self.command_stamp_ns = stamp_to_ns(msg.header.stamp)
+        self.command_received_ns = self.sim_time_ns
+        self.commands_received += 1
+
+    def _active_command(self) -> float:
+        if self.command_received_ns is None:
+            return 0.0
+        if (self.sim_time_ns - self.command_received_ns) * 1e-9 > self.command_timeout_s:
+            return 0.0
+        return self.n_command
+
+    def publish_clock_now(self) -> None:
+        """Publish the current simulated time on /clock (publish_clock mode)."""
+        if self.clock_pub is not None:
+            self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(self.sim_time_ns)))
+            self.published['/clock'] += 1
+
+    def publish_sensors(self) -> None:
+        """Publish the sonar return and ground truth due at the current step."""
+        stamp = ns_to_stamp(self.sim_time_ns)
+        t = self.sim_time_ns * 1e-9
+        if self.step_count % self.sonar_div == 0:
+            r = float(self.sonar.measure(self.state[0], t))
+            p = self.sonar.params
+            msg = Range(radiation_type=Range.ULTRASOUND, field_of_view=float(p.field_of_view),
+                        min_range=float(p.min_range), max_range=float(p.max_range), range=r,
+                        variance=float(p.noise_variance))
+            msg.header.stamp = stamp
+            msg.header.frame_id = self.frame_id
+            self.range_pub.publish(msg)
+            self.published['/sonar/range'] += 1
+        if self.step_count % self.truth_div == 0:
+            odom = Odometry()
+            odom.header.stamp = stamp
+            odom.header.frame_id = 'odom'
+            odom.child_frame_id = 'base_link'
+            odom.pose.pose.position.x = float(self.state[0])
+            odom.pose.pose.orientation.w = 1.0
+            odom.twist.twist.linear.x = float(self.state[1] + self.plant_params.current)
+            self.odom_pub.publish(odom)
+            wrench = WrenchStamped()
+            wrench.header.stamp = stamp
+            wrench.header.frame_id = 'base_link'
+            wrench.wrench.force.x = float(thrust_newtons(self.state, self.plant_params))
+            self.thrust_pub.publish(wrench)
+            self.published['/truth/odom'] += 1
+            self.published['/thruster/thrust'] += 1
+
+    def integrate(self) -> None:
+        """Advance the dynamics by one plant period with the active command held."""
+        self.state = surge_step(self.state, self._active_command(), self.plant_params, self.dt)
+        self.step_count += 1
+
+    def advance(self) -> None:
+        """One simulated step (publish_clock mode): sensors and /clock at t, then integrate."""
+        self.publish_sensors()
+        self.publish_clock_now()
+        self.integrate()
+        self.sim_time_ns = int(round(self.step_count * self.dt * 1e9))
+
+    def _on_timer(self) -> None:
+        self.sim_time_ns = self.get_clock().now().nanoseconds
+        self.publish_sensors()
+        self.integrate()
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time of the plant [s]."""
+        return self.sim_time_ns * 1e-9
+
+    @property
+    def position(self) -> float:
+        """Ground position x [m]."""
+        return float(self.state[0])
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run auv_plant_sim plant_sim``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantSimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'plant_sim: error: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,181 @@
+"""``range_estimator`` node: the gated Kalman range filter as a thin adapter over its core.
+
+Subscribes ``/sonar/range`` (sensor_msgs/Range). For every return it predicts to the return's
+stamp and updates (invalid returns, REP-117 +-inf and NaN, never reach the filter; outliers are
+gated), then publishes ``/range_estimate`` (nav_msgs/Odometry in the target-fixed frame
+``sonar_target``: position x = -range, velocity x = -range rate, with variances) and, at
+``diagnostics_rate_hz``, ``/diagnostics`` (NIS, accepted / rejected / invalid / re-acquired
+counts, STALE when no return arrived for ``stale_timeout_s``).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Range
+
+from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
+                                      install_parameter_handlers, stamp_to_ns)
+from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
+                                             REJECTED, RangeEstimator, RangeEstimatorParams)
+
+_E = RangeEstimatorParams()
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('process_noise', _E.process_noise, 'White-jerk spectral density q [m^2/s^5], > 0;'
+              ' larger = faster filter'),
+    ParamSpec('measurement_noise', _E.measurement_noise, 'Range measurement variance R [m^2],'
+              ' > 0; larger = slower filter'),
+    ParamSpec('gate_threshold', _E.gate_threshold, 'Innovation gate on NIS (chi-square, 1 dof)'
+              '; 10.83 = 99.9 %; inf opens the gate'),
+    ParamSpec('reacquire_count', _E.reacquire_count, 'Consecutive rejections after which the '
+              'filter re-acquires on the newest return', 1, 1000000),
+    ParamSpec('min_range', _E.min_range, 'Returns below this are invalid [m]', 0.0, 1e6),
+    ParamSpec('max_range', 1000.0, 'Returns above this are invalid [m]', 0.0, 1e6),
+    ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2]'),
+    ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
+    ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
+              read_only=True),
+    ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
+              read_only=True),
+)
+FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacquire_count',
+                 'min_range', 'max_range')
+
+_RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class RangeEstimatorNode(Node):
+    """Gated Kalman range estimator node (see module docstring)."""
+
+    def __init__(self, node_name: str = 'range_estimator', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        v = declare_parameters(self, PARAMS)
+        params = RangeEstimatorParams(
+            **{k: v[k] for k in FILTER_FIELDS},
+            max_variance=(v['max_range_variance'],) + _E.max_variance[1:])
+        self.estimator = RangeEstimator(params)
+        self.stale_timeout_s = v['stale_timeout_s']
+        self.frame_id = v['frame_id']
+        self.last_stamp_ns: int | None = None
+        self.last_receive_ns: int | None = None
+        self.received = 0
+        self.processed = 0
+        self.published = 0
+        self.out_of_order = 0
+        install_parameter_handlers(self, PARAMS, self._apply_parameters)
+        self.estimate_pub = self.create_publisher(Odometry, '/range_estimate', _RELIABLE)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
+        self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
+        self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
+
+    def _apply_parameters(self, changes: dict[str, Any]) -> None:
+        fields = {k: changes[k] for k in FILTER_FIELDS if k in changes}
+        if 'max_range_variance' in changes:
+            fields['max_variance'] = ((changes['max_range_variance'],)
+                                      + self.estimator.params.max_variance[1:])
+        new = self.estimator.params.replace(**fields) if fields else self.estimator.params
+        if 'stale_timeout_s' in changes:
+            self.stale_timeout_s = float(changes['stale_timeout_s'])
+        self.estimator.params = new
+
+    def _on_range(self, msg: Range) -> None:
+        self.received += 1
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        self.last_receive_ns = self.get_clock().now().nanoseconds
+        if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
+            self.out_of_order += 1  # duplicate or backwards stamp: cannot predict backwards
+            return
+        dt = 0.0 if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
+        self.last_stamp_ns = stamp_ns
+        self.estimator.step(float(msg.range), dt)
+        self.processed += 1
+        if self.estimator.initialized:
+            self.estimate_pub.publish(self._odometry(msg.header.stamp))
+            self.published += 1
+
+    def _odometry(self, stamp: Any) -> Odometry:
+        est = self.estimator
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.header.frame_id = self.frame_id
+        odom.child_frame_id = 'base_link'
+        odom.pose.pose.position.x = -float(est.range)
+        odom.pose.pose.orientation.w = 1.0
+        odom.twist.twist.linear.x = -float(est.range_rate)
+        pose_cov = [0.0] * 36
+        pose_cov[0] = float(est.P[0, 0])
+        twist_cov = [0.0] * 36
+        twist_cov[0] = float(est.P[1, 1])
+        odom.pose.covariance = pose_cov
+        odom.twist.covariance = twist_cov
+        return odom
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The estimator's current health as a DiagnosticStatus."""
+        est = self.estimator
+        counts = {k: int(v) for k, v in est.counts.items()}
+        now = self.get_clock().now().nanoseconds
+        age = None if self.last_receive_ns is None else (now - self.last_receive_ns) * 1e-9
+        status = DiagnosticStatus(name='range_estimator', hardware_id='sonar')
+        if age is None or age > self.stale_timeout_s:
+            status.level = DiagnosticStatus.STALE
+            status.message = 'no sonar returns' if age is None else f'no sonar return for {age:.2f} s'
+        elif int(est.consecutive_rejects) > 0:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'{int(est.consecutive_rejects)} consecutive returns rejected by the gate'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'tracking'
+        values = {
+            'nis': f'{float(est.last_nis):.4g}',
+            'gate_threshold': f'{est.params.gate_threshold:.4g}',
+            'accepted': counts['accepted'] + counts['initialized'],
+            'rejected': counts['rejected'],
+            'invalid': counts['invalid'],
+            'reacquired': counts['reacquired'],
+            'out_of_order': self.out_of_order,
+            'consecutive_rejects': int(est.consecutive_rejects),
+            'range_m': f'{float(est.range):.4f}',
+            'range_std_m': f'{float(est.range_std):.4g}',
+            'sonar_age_s': 'never' if age is None else f'{age:.3f}',
+        }
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        return status
+
+    def publish_diagnostics(self) -> None:
+        """Publish /diagnostics now."""
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self.diag_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run auv_sonar_servo range_estimator``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RangeEstimatorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'range_estimator: error: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,327 @@
+"""``auv-servo run``: the whole node graph in one process, on one executor.
+
+On sim time (the default) the plant owns ``/clock`` and the runner steps it one plant period at
+a time, in lockstep with the graph: the sonar return at ``t_k`` is filtered and reaches the
+controller, then ``/clock`` moves to ``t_k`` and the controller's timer (on its ticks) sends the
+command the plant then holds over ``[t_k, t_k+1)``. So a run is as fast as the middleware
+allows and repeatable. ``--realtime`` runs every node on the wall clock instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from auv_msgs_util.metrics import step_response_metrics
+from auv_plant_sim.plant_sim_node import PLANT_FIELDS, SONAR_FIELDS, PlantSimNode
+from auv_sonar_servo.closed_loop import Scenario, available_scenarios, load_scenario
+from auv_sonar_servo.range_estimator_node import FILTER_FIELDS, RangeEstimatorNode
+from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingModeControllerNode
+
+DEFAULT_SCENARIO = 'paper_step'
+GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
+                '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock')
+
+
+class GraphError(RuntimeError):
+    """The graph stopped making progress (a bug or a starved executor), with what was waited for."""
+
+
+def _param(name: str, value: Any) -> Parameter:
+    if isinstance(value, (np.floating, np.integer)):
+        value = value.item()
+    if isinstance(value, float) and math.isinf(value):
+        value = 1e6 if value > 0 else -1e6
+    return Parameter(name, value=value)
+
+
+def node_overrides(scenario: Scenario, *, sim_time: bool) -> dict[str, list[Parameter]]:
+    """Parameter overrides of each node that make the graph run ``scenario``."""
+    if scenario.estimator is None:
+        raise ValueError(f'scenario {scenario.name!r} feeds perfect state (estimator: perfect); '
+                         'the node graph needs an estimator section')
+    plant = [_param(k, getattr(scenario.plant, k)) for k in PLANT_FIELDS]
+    plant += [_param(k, getattr(scenario.sonar, k)) for k in SONAR_FIELDS]
+    plant += [_param('plant_rate_hz', float(scenario.plant_rate_hz)),
+              _param('sonar_rate_hz', float(scenario.sonar_rate_hz)),
+              _param('truth_rate_hz', float(scenario.truth_rate_hz)),
+              _param('seed', int(scenario.seed)),
+              _param('initial_position', float(scenario.initial_position_m)),
+              _param('publish_clock', sim_time),
+              _param('sim_speed', 1.0)]
+    est = [_param(k, getattr(scenario.estimator, k)) for k in FILTER_FIELDS]
+    est.append(_param('max_range_variance', scenario.estimator.max_variance[0]))
+    ctl = [_param(k, getattr(scenario.controller, k)) for k in LAW_FIELDS]
+    ctl += [_param('setpoint', float(scenario.setpoint_m)),
+            _param('control_rate_hz', float(scenario.control_rate_hz))]
+    use_sim = [Parameter('use_sim_time', value=sim_time)]
+    return {'plant_sim': plant, 'range_estimator': est + use_sim,
+            'sliding_mode_controller': ctl + use_sim}
+
+
+def make_executor(kind: str, context: Context) -> Any:
+    """``events`` (rclpy.experimental.EventsExecutor) or ``single`` (SingleThreadedExecutor)."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f"executor = {kind!r} is not allowed: must be 'events' or 'single'")
+
+
+@dataclass
+class RunResult:
+    """Histories sampled at every plant step and the metrics of a graph run."""
+
+    t: np.ndarray
+    x: np.ndarray               # target frame [m]
+    n: np.ndarray               # propeller command held by the plant [rad/s]
+    setpoint: np.ndarray
+    metrics: dict[str, Any]
+    published: dict[str, int] = field(default_factory=dict)
+    bag: Path | None = None
+
+
+class Graph:
+    """The three nodes of the servo loop (plus an optional recorder) on one executor."""
+
+    def __init__(self, scenario: Scenario, *, context: Context, sim_time: bool = True,
+                 executor: str = 'events', record_dir: Path | None = None) -> None:
+        self.scenario = scenario
+        self.context = context
+        self.sim_time = sim_time
+        overrides = node_overrides(scenario, sim_time=sim_time)
+        kw = dict(context=context)
+        self.plant = PlantSimNode(parameter_overrides=overrides['plant_sim'], **kw)
+        self.estimator = RangeEstimatorNode(parameter_overrides=overrides['range_estimator'],
+                                            **kw)
+        self.controller = SlidingModeControllerNode(
+            parameter_overrides=overrides['sliding_mode_controller'], **kw)
+        if sim_time:
+            self.plant.timer.cancel()  # the runner steps the plant in lockstep instead
+        self.nodes = {'plant_sim': self.plant, 'range_estimator': self.estimator,
+                      'sliding_mode_controller': self.controller}
+        self.recorder = None
+        if record_dir is not None:
+            from auv_msgs_util.recorder import BagRecorder
+            self.recorder = BagRecorder(record_dir, topics=list(GRAPH_TOPICS), context=context,
+                                        use_sim_time=sim_time)
+        self.executor = make_executor(executor, context)
+        for node in self.all_nodes():
+            self.executor.add_node(node)
+
+    def all_nodes(self) -> list[Any]:
+        """Every node of the graph, recorder included."""
+        return list(self.nodes.values()) + ([self.recorder] if self.recorder else [])
+
+    def spin_until(self, condition: Callable[[], bool], what: str, timeout_s: float = 5.0) -> None:
+        """Spin the executor until ``condition()`` holds, or raise GraphError after timeout."""
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                raise GraphError(f'graph stalled: waited {timeout_s} s for {what}')
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def set_parameters(self, node_name: str, values: dict[str, Any]) -> None:
+        """Set parameters on a node through its validated path; raise ValueError if refused."""
+        node = self.nodes[node_name]
+        results = node.set_parameters([_param(k, v) for k, v in values.items()])
+        for (name, _), result in zip(values.items(), results):
+            if not result.successful:
+                raise ValueError(f'{node_name}.{name}: {result.reason}')
+
+    def step_sim(self) -> None:
+        """Advance the graph by one plant period in lockstep (sim-time mode)."""
+        plant, est, ctl = self.plant, self.estimator, self.controller
+        if plant.step_count % plant.sonar_div == 0:
+            handled = est.received + 1
+            plant.publish_sensors()
+            self.spin_until(lambda: est.received >= handled, 'the sonar return at the estimator')
+            self.spin_until(lambda: ctl.estimates_received >= est.published,
+                            'the estimate at the controller')
+        else:
+            plant.publish_sensors()
+        control_tick = plant.step_count > 0 and plant.step_count % self.control_div == 0
+        commands = plant.commands_received + 1
+        plant.publish_clock_now()
+        if control_tick:
+            self.spin_until(lambda: plant.commands_received >= commands,
+                            'the propeller command at the plant')
+        # Between control ticks nothing the plant needs is in flight; queued messages (for
+        # the recorder, diagnostics) are served by the next spin.
+        plant.integrate()
+        plant.sim_time_ns = int(round(plant.step_count * plant.dt * 1e9))
+
+    @property
+    def control_div(self) -> int:
+        """Plant steps per control period."""
+        return int(round(self.scenario.plant_rate_hz / self.scenario.control_rate_hz))
+
+    def close(self) -> None:
+        """Finish the recording and destroy the nodes."""
+        if self.recorder is not None:
+            # let in-flight messages reach the recorder before closing the bag
+            end = time.monotonic() + 0.3
+            while time.monotonic() < end:
+                self.executor.spin_once(timeout_sec=0.02)
+            self.recorder.close()
+        self.executor.shutdown()
+        for node in self.all_nodes():
+            node.destroy_node()
+
+
+def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
+                 context: Context | None = None, realtime: bool = False,
+                 executor: str = 'events', record_dir: Path | None = None,
+                 progress: Callable[[float], None] | None = None) -> RunResult:
+    """Run ``scenario`` through the node graph and return histories and metrics."""
+    own_context = context is None
+    if own_context:
+        context = Context()
+        rclpy.init(context=context)
+    duration = scenario.duration_s if duration_s is None else duration_s
+    graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
+                  record_dir=record_dir)
+    plant = graph.plant
+    steps = int(round(duration * scenario.plant_rate_hz))
+    target = plant.sonar.params.target_position
+    t, x, n, sp = [], [], [], []
+    events = sorted(scenario.events, key=lambda e: e['t'])
+    sections = {'plant': 'plant_sim', 'sonar': 'plant_sim', 'estimator': 'range_estimator',
+                'controller': 'sliding_mode_controller'}
+    wall0 = time.perf_counter()
+    try:
+        if not realtime:
+            plant.publish_clock_now()
+            for k in range(steps + 1):
+                sim_t = plant.sim_time_s
+                while events and events[0]['t'] <= sim_t + 1e-12:
+                    event = events.pop(0)
+                    for section, values in event.items():
+                        if section in sections:
+                            graph.set_parameters(sections[section], values)
+                t.append(sim_t)
+                x.append(plant.position - plant.sonar.params.target_position)
+                n.append(plant._active_command())
+                sp.append(graph.controller.setpoint)
+                if k == steps:
+                    break
+                graph.step_sim()
+                if progress and k % 500 == 0:
+                    progress(sim_t / duration)
+        else:
+            start = plant.get_clock().now().nanoseconds
+            while True:
+                graph.executor.spin_once(timeout_sec=0.005)
+                elapsed = (plant.sim_time_ns - start) * 1e-9
+                if plant.step_count and (not t or plant.sim_time_s != t[-1]):
+                    t.append(elapsed)
+                    x.append(plant.position - target)
+                    n.append(plant._active_command())
+                    sp.append(graph.controller.setpoint)
+                if elapsed >= duration:
+                    break
+    finally:
+        wall = time.perf_counter() - wall0
+        published = dict(plant.published)
+        graph.close()
+        if own_context:
+            rclpy.try_shutdown(context=context)
+    t_arr, x_arr, n_arr = np.asarray(t), np.asarray(x), np.asarray(n)
+    m = step_response_metrics(t_arr, x_arr, float(sp[-1]),
+                              scenario.initial_position_m - target, command=n_arr)
+    metrics = {
+        'scenario': scenario.name,
+        'final_error_m': m['final_error'],
+        'overshoot_m': m['overshoot'],
+        'settling_time_s': m['settling_time_s'],
+        'iae_m_s': m['iae'],
+        'late_p2p_m': m['late_p2p'],
+        'late_propeller_std_rad_s': m['late_command_std'],
+        'duration_s': m['duration_s'],
+        'wall_time_s': wall,
+        'real_time_factor': m['duration_s'] / wall if wall > 0 else math.inf,
+        'mode': 'realtime' if realtime else 'sim_time',
+        'executor': executor,
+        'estimator_counts': {k: int(v) for k, v in graph.estimator.estimator.counts.items()},
+        'failsafe_cycles': graph.controller.failsafe_cycles,
+    }
+    return RunResult(t_arr, x_arr, n_arr, np.asarray(sp), metrics, published, record_dir)
+
+
+# -- command line -----------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``auv-servo run``."""
+    parser.add_argument('--scenario', default=DEFAULT_SCENARIO, metavar='NAME|FILE.yaml',
+                        help='shipped scenario name or a scenario YAML file '
+                             f'(default {DEFAULT_SCENARIO}; shipped: '
+                             f'{", ".join(available_scenarios())})')
+    parser.add_argument('--duration', type=float, default=None, metavar='S',
+                        help="simulated seconds to run (default: the scenario's duration_s)")
+    parser.add_argument('--out', type=Path, default=Path('out/run'), metavar='DIR',
+                        help='output directory for metrics.json and the bag (default out/run)')
+    parser.add_argument('--realtime', action='store_true',
+                        help='run on the wall clock instead of as-fast-as-possible sim time')
+    parser.add_argument('--executor', choices=('events', 'single'), default='events',
+                        help='rclpy executor: experimental EventsExecutor (default) or '
+                             'SingleThreadedExecutor')
+    parser.add_argument('--no-record', action='store_true',
+                        help='do not record the graph topics to OUT/bag')
+
+
+def _print_metrics(metrics: dict[str, Any]) -> None:
+    rows = [('scenario', metrics['scenario']), ('mode', metrics['mode']),
+            ('simulated time', f"{metrics['duration_s']:.2f} s"),
+            ('wall time', f"{metrics['wall_time_s']:.2f} s"),
+            ('real-time factor', f"{metrics['real_time_factor']:.1f}x"),
+            ('final error', f"{metrics['final_error_m']:+.4f} m"),
+            ('overshoot', f"{metrics['overshoot_m']:.4f} m"),
+            ('settling time (2 %)', 'not settled' if metrics['settling_time_s'] is None
+             else f"{metrics['settling_time_s']:.2f} s"),
+            ('IAE', f"{metrics['iae_m_s']:.3f} m s"),
+            ('late propeller std', f"{metrics['late_propeller_std_rad_s']:.2f} rad/s"),
+            ('sonar accepted/rejected/invalid',
+             '{accepted}/{rejected}/{invalid}'.format(**metrics['estimator_counts'])),
+            ('failsafe cycles', str(metrics['failsafe_cycles']))]
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        print(f'{key:<{width}}  {value}')
+
+
+def run(args: argparse.Namespace) -> int:
+    """``auv-servo run``."""
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    bag = None if args.no_record else out / 'bag'
+    if bag is not None and bag.exists():
+        import shutil
+        shutil.rmtree(bag)
+
+    def progress(fraction: float) -> None:
+        print(f'\r  running {scenario.name}: {100 * fraction:5.1f} %', end='', file=sys.stderr,
+              flush=True)
+
+    result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
+                          executor=args.executor, record_dir=bag,
+                          progress=progress if sys.stderr.isatty() else None)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    (out / 'metrics.json').write_text(json.dumps(result.metrics, indent=2) + '\n')
+    _print_metrics(result.metrics)
+    print(f'metrics: {out / "metrics.json"}' + (f'   bag: {bag}' if bag else ''))
+    return 0

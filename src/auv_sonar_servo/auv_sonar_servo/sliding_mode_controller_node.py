@@ -1,0 +1,209 @@
+"""``sliding_mode_controller`` node: the sliding-mode law as a thin adapter over its core.
+
+Subscribes ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/setpoint``
+(geometry_msgs/PointStamped, x = commanded position in the target frame, m). At
+``control_rate_hz`` publishes ``/thruster/command`` (sensor_msgs/JointState, joint
+``propeller``, velocity in rad/s, stamped with the estimate it used), ``/controller/state``
+(sensor_msgs/JointState whose names are the surface terms and whose positions are their
+values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited), and
+at ``diagnostics_rate_hz`` ``/diagnostics``.
+
+Failsafe: when the newest estimate is older than ``estimate_timeout_s`` or not finite the
+node commands zero propeller speed, freezes the integrator and reports ERROR; it resumes from
+the held integrator, without a jump, when fresh estimates return.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
+                                      install_parameter_handlers, stamp_to_ns)
+from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
+                                          SlidingModeParams)
+
+_C = SlidingModeParams()
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('lambda1', float(_C.lambda1), 'Surface gain on position error lambda1 [1/s], > 0',
+              1e-6, 1e3),
+    ParamSpec('lambda2', float(_C.lambda2), 'Surface gain on the error integral lambda2 '
+              '[1/s^2], >= 0; 0 disables integral action', 0.0, 1e3),
+    ParamSpec('eta', float(_C.eta), 'Reaching-law switching strength eta [m/s^2], >= 0',
+              0.0, 1e3),
+    ParamSpec('phi', float(_C.phi), 'Boundary-layer width phi [m/s], > 0', 1e-6, 1e3),
+    ParamSpec('boundary_layer', _C.boundary_layer, 'Switching smoothing: sat or tanh',
+              choices=BOUNDARY_LAYERS),
+    ParamSpec('z_limit', float(_C.z_limit), 'Anti-windup clamp of the error integral [m s], > 0',
+              1e-6, 1e6),
+    ParamSpec('alpha_hat', float(_C.alpha_hat), 'Estimated drag coefficient [1/m], > 0'),
+    ParamSpec('beta_hat', float(_C.beta_hat), 'Estimated thrust coefficient '
+              '[m/(s^2 (rad/s)^2)], > 0'),
+    ParamSpec('current_hat', float(_C.current_hat), 'Estimated ocean current [m/s]',
+              -10.0, 10.0),
+    ParamSpec('max_propeller_speed', float(_C.max_propeller_speed), 'Command limit [rad/s]; '
+              'the integrator freezes while saturated', 1e-3, 1e5),
+    ParamSpec('setpoint', float(-2.0), 'Commanded position in the target frame [m] (negative '
+              '= stand-off in front of the target); /setpoint overrides it'),
+    ParamSpec('control_rate_hz', 20.0, 'Control loop rate [Hz]', 0.1, 2000.0, read_only=True),
+    ParamSpec('estimate_timeout_s', 0.5, 'Estimate older than this triggers the failsafe [s]',
+              1e-3, 3600.0),
+    ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
+              read_only=True),
+)
+LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', 'alpha_hat',
+              'beta_hat', 'current_hat', 'max_propeller_speed')
+STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err', 'xdot_err',
+               'n_unlimited')
+
+_RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class SlidingModeControllerNode(Node):
+    """Sliding-mode position controller node (see module docstring)."""
+
+    def __init__(self, node_name: str = 'sliding_mode_controller', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        v = declare_parameters(self, PARAMS)
+        self.controller = SlidingModeController(
+            SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}))
+        self.setpoint = v['setpoint']
+        self.estimate_timeout_s = v['estimate_timeout_s']
+        self.period = 1.0 / v['control_rate_hz']
+        self.estimate: tuple[int, float, float] | None = None   # stamp ns, x, xdot
+        self.estimates_received = 0
+        self.last_control_ns: int | None = None
+        self.failsafe_reason: str | None = 'no estimate yet'
+        self.failsafe_cycles = 0
+        self.cycles = 0
+        self.last_output = None
+        install_parameter_handlers(self, PARAMS, self._apply_parameters)
+        self.command_pub = self.create_publisher(JointState, '/thruster/command', _RELIABLE)
+        self.state_pub = self.create_publisher(JointState, '/controller/state', _RELIABLE)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
+        self.create_subscription(Odometry, '/range_estimate', self._on_estimate, _RELIABLE)
+        self.create_subscription(PointStamped, '/setpoint', self._on_setpoint, _RELIABLE)
+        self.create_timer(self.period, self.control_step)
+        self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
+
+    def _apply_parameters(self, changes: dict[str, Any]) -> None:
+        law = {k: changes[k] for k in LAW_FIELDS if k in changes}
+        new = self.controller.params.replace(**law) if law else self.controller.params
+        if 'setpoint' in changes:
+            self.setpoint = float(changes['setpoint'])
+        if 'estimate_timeout_s' in changes:
+            self.estimate_timeout_s = float(changes['estimate_timeout_s'])
+        self.controller.params = new
+
+    def _on_estimate(self, msg: Odometry) -> None:
+        self.estimate = (stamp_to_ns(msg.header.stamp), float(msg.pose.pose.position.x),
+                         float(msg.twist.twist.linear.x))
+        self.estimates_received += 1
+
+    def _on_setpoint(self, msg: PointStamped) -> None:
+        if not math.isfinite(msg.point.x):
+            self.get_logger().warn(f'ignoring non-finite setpoint {msg.point.x}')
+            return
+        self.setpoint = float(msg.point.x)
+
+    def control_step(self) -> None:
+        """One control cycle: command from the newest estimate, or failsafe zero."""
+        now_ns = self.get_clock().now().nanoseconds
+        dt = self.period if self.last_control_ns is None else min(
+            max((now_ns - self.last_control_ns) * 1e-9, 0.0), 5.0 * self.period)
+        self.last_control_ns = now_ns
+        self.cycles += 1
+        reason = None
+        if self.estimate is None:
+            reason = 'no estimate yet'
+        else:
+            stamp_ns, x, xdot = self.estimate
+            age = (now_ns - stamp_ns) * 1e-9
+            if age > self.estimate_timeout_s:
+                reason = f'estimate is {age:.3f} s old (timeout {self.estimate_timeout_s} s)'
+            elif not (math.isfinite(x) and math.isfinite(xdot)):
+                reason = 'estimate is not finite'
+        command = JointState(name=['propeller'])
+        if reason is not None:
+            self.failsafe_reason = reason
+            self.failsafe_cycles += 1
+            command.header.stamp = self.get_clock().now().to_msg()
+            command.velocity = [0.0]
+            self.command_pub.publish(command)
+            return
+        self.failsafe_reason = None
+        out = self.controller.step(x, xdot, dt, x_com=self.setpoint)
+        self.last_output = out
+        command.header.stamp.sec = stamp_ns // 1_000_000_000
+        command.header.stamp.nanosec = stamp_ns % 1_000_000_000
+        command.velocity = [float(out.n)]
+        self.command_pub.publish(command)
+        state = JointState(name=list(STATE_NAMES))
+        state.header.stamp = command.header.stamp
+        state.position = [float(out.sigma), float(out.lambda1_x_err), float(out.lambda2_z),
+                          float(out.z), float(out.switching), float(out.x_err),
+                          float(out.xdot_err), float(out.n_unlimited)]
+        self.state_pub.publish(state)
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The controller's current health as a DiagnosticStatus."""
+        status = DiagnosticStatus(name='sliding_mode_controller', hardware_id='thruster')
+        out = self.last_output
+        if self.failsafe_reason is not None:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f'failsafe: {self.failsafe_reason}; commanding zero speed'
+        elif out is not None and bool(out.saturated):
+            status.level = DiagnosticStatus.WARN
+            status.message = 'propeller command saturated; integrator frozen'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'tracking'
+        values = {'setpoint_m': self.setpoint, 'cycles': self.cycles,
+                  'failsafe_cycles': self.failsafe_cycles,
+                  'z': float(self.controller.z)}
+        if out is not None:
+            values.update(sigma=float(out.sigma), x_err=float(out.x_err), n=float(out.n))
+        status.values = [KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
+                         for k, v in values.items()]
+        return status
+
+    def publish_diagnostics(self) -> None:
+        """Publish /diagnostics now."""
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self.diag_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run auv_sonar_servo sliding_mode_controller``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SlidingModeControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'sliding_mode_controller: error: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
