@@ -1,0 +1,156 @@
+"""Benchmarks of the pure cores, ratios measured side by side in one run.
+
+(a) Closed loop vectorised over a batch of scenarios versus the same scalar loop in plain
+    Python, in vehicle-steps per second (one vehicle-step = one plant tick of one scenario).
+    Two variants: perfect state (plant + controller) and full (plant + sonar + estimator +
+    controller). The scalar run is shorter and scaled by its step count.
+(b) One RangeEstimator predict+update versus filterpy's KalmanFilter predict()+update() on the
+    same measurements, with the results compared.
+
+Usage: ``.venv/bin/python benchmarks/bench_cores.py [--quick]``.
+Targets: (a) >= 1e7 vehicle-steps/s and >= 100x the scalar loop; (b) <= 1/3 of filterpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import numpy as np
+
+
+def _best_of(fn, repeat):
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_closed_loop(quick: bool) -> list[dict]:
+    from auv_sonar_servo.closed_loop import Scenario, simulate
+
+    batch = 1000 if quick else 10_000
+    duration = 6.0 if quick else 60.0
+    scalar_duration = 2.0 if quick else 5.0
+    rows = []
+    for variant, estimator in (('perfect state', None), ('full (sonar+KF)', 'default')):
+        kw = {} if estimator else {'estimator': None}
+        sc = Scenario(duration_s=duration, **kw)
+        sc_scalar = Scenario(duration_s=scalar_duration, **kw)
+        steps = int(round(sc.duration_s * sc.plant_rate_hz))
+        steps_scalar = int(round(sc_scalar.duration_s * sc_scalar.plant_rate_hz))
+        t_batch = _best_of(lambda: simulate(sc, batch_shape=(batch,), record=False), 1)
+        t_scalar = _best_of(lambda: simulate(sc_scalar, batch_shape=(), record=False),
+                            1 if quick else 2)
+        vb = batch * steps / t_batch
+        vs = steps_scalar / t_scalar
+        rows.append(dict(case=f'closed loop, {variant}', batch=batch, duration_s=duration,
+                         batch_time_s=t_batch, batch_vehicle_steps_per_s=vb,
+                         scalar_vehicle_steps_per_s=vs, ratio=vb / vs,
+                         meets_1e7=vb >= 1e7, meets_100x=vb / vs >= 100.0))
+    return rows
+
+
+def bench_estimator(quick: bool) -> dict:
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    from auv_sonar_servo.range_estimator import (
+        RangeEstimator, RangeEstimatorParams, transition_matrix)
+
+    n = 2000 if quick else 20_000
+    dt, q, r = 0.05, 1.0, 0.01
+    t = np.arange(n) * dt
+    zs = 10.0 - 0.3 * t + 0.01 * t * t / 2 + np.random.default_rng(0).normal(0, 0.1, n)
+    zs = [float(z) for z in zs]
+    x0 = np.array([10.0, 0.0, 0.0])
+    P0 = np.eye(3)
+
+    def run_ours():
+        est = RangeEstimator(RangeEstimatorParams(process_noise=q, measurement_noise=r,
+                                                  gate_threshold=math.inf,
+                                                  max_variance=(math.inf,) * 3),
+                             x0=x0, P0=P0)
+        xs = np.empty((n, 3))
+        for i, z in enumerate(zs):
+            est.predict(dt)
+            est.update(z)
+            xs[i] = est.x
+        return est, xs
+
+    def run_filterpy():
+        kf = KalmanFilter(dim_x=3, dim_z=1)
+        kf.F = transition_matrix(dt)
+        kf.H = np.array([[1.0, 0.0, 0.0]])
+        kf.Q = Q_continuous_white_noise(3, dt, q)
+        kf.R = np.array([[r]])
+        kf.x = x0.reshape(3, 1).copy()
+        kf.P = P0.copy()
+        xs = np.empty((n, 3))
+        for i, z in enumerate(zs):
+            kf.predict()
+            kf.update(z)
+            xs[i] = kf.x[:, 0]
+        return kf, xs
+
+    results = {}
+    times = {'ours': math.inf, 'filterpy': math.inf}
+    for _ in range(3):                          # interleaved, best of 3
+        for name, fn in (('ours', run_ours), ('filterpy', run_filterpy)):
+            t0 = time.perf_counter()
+            results[name] = fn()
+            times[name] = min(times[name], time.perf_counter() - t0)
+    (est, xs_ours), (kf, xs_fp) = results['ours'], results['filterpy']
+    max_dx = float(np.max(np.abs(xs_ours - xs_fp)))
+    max_dP = float(np.max(np.abs(est.P - kf.P)))
+    us_ours = times['ours'] / n * 1e6
+    us_fp = times['filterpy'] / n * 1e6
+    return dict(case='RangeEstimator predict+update vs filterpy', updates=n,
+                ours_us_per_update=us_ours, filterpy_us_per_update=us_fp,
+                ratio_ours_over_filterpy=us_ours / us_fp, meets_one_third=us_ours <= us_fp / 3,
+                max_abs_dx=max_dx, max_abs_dP=max_dP, results_equal_1e9=max(max_dx, max_dP) < 1e-9)
+
+
+def format_table(result: dict) -> str:
+    lines = [f"$ {result['command']}", '',
+             '| case | batch | batch veh-steps/s | scalar veh-steps/s | ratio | >=1e7 | >=100x |',
+             '|---|---|---|---|---|---|---|']
+    for row in result['closed_loop']:
+        lines.append(f"| {row['case']} | {row['batch']} x {row['duration_s']:g} s | "
+                     f"{row['batch_vehicle_steps_per_s']:.3g} | "
+                     f"{row['scalar_vehicle_steps_per_s']:.3g} | {row['ratio']:.0f}x | "
+                     f"{'yes' if row['meets_1e7'] else 'NO'} | "
+                     f"{'yes' if row['meets_100x'] else 'NO'} |")
+    e = result['estimator']
+    lines += ['', '| case | updates | ours us/update | filterpy us/update | ours/filterpy | '
+              '<=1/3 | max abs diff x, P |', '|---|---|---|---|---|---|---|',
+              f"| {e['case']} | {e['updates']} | {e['ours_us_per_update']:.2f} | "
+              f"{e['filterpy_us_per_update']:.2f} | {e['ratio_ours_over_filterpy']:.3f} | "
+              f"{'yes' if e['meets_one_third'] else 'NO'} | "
+              f"{e['max_abs_dx']:.1e}, {e['max_abs_dP']:.1e} |"]
+    return '\n'.join(lines)
+
+
+def run(quick: bool = False) -> dict:
+    """Run the core benchmarks; return a JSON-serialisable dict with a ``table`` string."""
+    cmd = 'python benchmarks/bench_cores.py' + (' --quick' if quick else '')
+    result = dict(name='cores', quick=quick, command=cmd,
+                  closed_loop=bench_closed_loop(quick), estimator=bench_estimator(quick))
+    result['table'] = format_table(result)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='small sizes, for a smoke test')
+    args = ap.parse_args(argv)
+    print(run(quick=args.quick)['table'])
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
