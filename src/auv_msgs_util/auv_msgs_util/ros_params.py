@@ -19,7 +19,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
+          list: ParameterType.PARAMETER_DOUBLE_ARRAY}
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,8 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
         value = node.declare_parameter(spec.name, spec.default, spec.descriptor()).value
         if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
+        if spec.type is list:
+            value = [float(v) for v in value]
         if spec.choices and value not in spec.choices:
             raise ValueError(f'{spec.name} = {value!r} is not allowed: must be one of '
                              + ', '.join(repr(c) for c in spec.choices))
@@ -106,6 +109,10 @@ def install_parameter_handlers(node: Node, specs: Sequence[ParamSpec],
             if (spec is not None and spec.type is float
                     and param.type_ == Parameter.Type.INTEGER):
                 param = Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
+            elif (spec is not None and spec.type is list
+                    and param.type_ == Parameter.Type.INTEGER_ARRAY):
+                param = Parameter(param.name, Parameter.Type.DOUBLE_ARRAY,
+                                  [float(v) for v in param.value])
             out.append(param)
         return out
 
@@ -141,7 +148,7 @@ def stamp_to_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def ns_to_stamp(ns: int, msg_type: Any = None) -> Any:
+def ns_to_stamp(ns: int) -> Any:
     """Integer nanoseconds to builtin_interfaces/Time."""
     from builtin_interfaces.msg import Time
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))

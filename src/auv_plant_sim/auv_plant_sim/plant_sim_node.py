@@ -82,10 +82,21 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_range', _S.max_range, 'Sonar maximum range [m]; farther reads +inf', 0.0,
               10000.0),
     ParamSpec('field_of_view', _S.field_of_view, 'Sonar beam width [rad]', 0.0, math.pi),
+    ParamSpec('dropout_windows', [0.0, 0.0], 'Scheduled sonar dropouts as flattened '
+              '[t_start, t_end, ...] pairs of sim time [s]; [0, 0] = none'),
     ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
 )
 
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _windows(flat: Any) -> tuple[tuple[float, float], ...]:
+    values = [float(v) for v in flat]
+    if len(values) % 2:
+        raise ValueError(f'dropout_windows = {values} is not allowed: must hold pairs '
+                         '[t_start, t_end, ...] (s)')
+    pairs = tuple((values[i], values[i + 1]) for i in range(0, len(values), 2))
+    return tuple(p for p in pairs if p != (0.0, 0.0))
 
 
 class PlantSimNode(Node):
@@ -95,7 +106,9 @@ class PlantSimNode(Node):
         super().__init__(node_name, **kwargs)
         v = declare_parameters(self, PARAMS)
         self.plant_params = SurgeParams(**{k: v[k] for k in PLANT_FIELDS})
-        self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS}), seed=v['seed'])
+        self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS},
+                                            dropout_windows=_windows(v['dropout_windows'])),
+                                seed=v['seed'])
         self.plant_rate_hz = v['plant_rate_hz']
         self.dt = 1.0 / self.plant_rate_hz
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
@@ -144,6 +157,8 @@ class PlantSimNode(Node):
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         plant = {k: changes[k] for k in PLANT_FIELDS if k in changes}
         sonar = {k: changes[k] for k in SONAR_FIELDS if k in changes}
+        if 'dropout_windows' in changes:
+            sonar['dropout_windows'] = _windows(changes['dropout_windows'])
         new_plant = self.plant_params.replace(**plant) if plant else self.plant_params
         new_sonar = self.sonar.params.replace(**sonar) if sonar else self.sonar.params
         if 'command_timeout_s' in changes:

@@ -41,6 +41,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_range', 1000.0, 'Returns above this are invalid [m]', 0.0, 1e6),
     ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2]'),
     ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
+    ParamSpec('coast_timeout_s', 0.5, 'Without an accepted return for this long the estimate is '
+              'no longer published (predictions only bridge shorter gaps) [s]', 0.0, 3600.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
     ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
@@ -63,6 +65,8 @@ class RangeEstimatorNode(Node):
             max_variance=(v['max_range_variance'],) + _E.max_variance[1:])
         self.estimator = RangeEstimator(params)
         self.stale_timeout_s = v['stale_timeout_s']
+        self.coast_timeout_s = v['coast_timeout_s']
+        self.last_accepted_ns: int | None = None
         self.frame_id = v['frame_id']
         self.last_stamp_ns: int | None = None
         self.last_receive_ns: int | None = None
@@ -84,6 +88,8 @@ class RangeEstimatorNode(Node):
         new = self.estimator.params.replace(**fields) if fields else self.estimator.params
         if 'stale_timeout_s' in changes:
             self.stale_timeout_s = float(changes['stale_timeout_s'])
+        if 'coast_timeout_s' in changes:
+            self.coast_timeout_s = float(changes['coast_timeout_s'])
         self.estimator.params = new
 
     def _on_range(self, msg: Range) -> None:
@@ -95,9 +101,12 @@ class RangeEstimatorNode(Node):
             return
         dt = 0.0 if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
         self.last_stamp_ns = stamp_ns
-        self.estimator.step(float(msg.range), dt)
+        result = self.estimator.step(float(msg.range), dt)
         self.processed += 1
-        if self.estimator.initialized:
+        if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
+            self.last_accepted_ns = stamp_ns
+        if (self.last_accepted_ns is not None
+                and (stamp_ns - self.last_accepted_ns) * 1e-9 <= self.coast_timeout_s):
             self.estimate_pub.publish(self._odometry(msg.header.stamp))
             self.published += 1
 
@@ -128,6 +137,12 @@ class RangeEstimatorNode(Node):
         if age is None or age > self.stale_timeout_s:
             status.level = DiagnosticStatus.STALE
             status.message = 'no sonar returns' if age is None else f'no sonar return for {age:.2f} s'
+        elif (self.last_accepted_ns is not None and self.last_stamp_ns is not None
+              and (self.last_stamp_ns - self.last_accepted_ns) * 1e-9 > self.coast_timeout_s):
+            status.level = DiagnosticStatus.ERROR
+            status.message = ('no accepted return for '
+                              f'{(self.last_stamp_ns - self.last_accepted_ns) * 1e-9:.2f} s; '
+                              'estimate withheld')
         elif int(est.consecutive_rejects) > 0:
             status.level = DiagnosticStatus.WARN
             status.message = f'{int(est.consecutive_rejects)} consecutive returns rejected by the gate'

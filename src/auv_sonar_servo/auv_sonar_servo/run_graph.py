@@ -116,8 +116,9 @@ class Graph:
         self.recorder = None
         if record_dir is not None:
             from auv_msgs_util.recorder import BagRecorder
-            self.recorder = BagRecorder(record_dir, topics=list(GRAPH_TOPICS), context=context,
-                                        use_sim_time=sim_time)
+            self.recorder = BagRecorder(
+                record_dir, topics=list(GRAPH_TOPICS), context=context,
+                parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.executor = make_executor(executor, context)
         for node in self.all_nodes():
             self.executor.add_node(node)
@@ -154,9 +155,11 @@ class Graph:
         else:
             plant.publish_sensors()
         control_tick = plant.step_count > 0 and plant.step_count % self.control_div == 0
-        commands = plant.commands_received + 1
-        plant.publish_clock_now()
         if control_tick:
+            # /clock moves one control period (the fastest timer in the graph) at a time, so
+            # no timer is ever skipped; the controller's timer then sends its command.
+            commands = plant.commands_received + 1
+            plant.publish_clock_now()
             self.spin_until(lambda: plant.commands_received >= commands,
                             'the propeller command at the plant')
         # Between control ticks nothing the plant needs is in flight; queued messages (for

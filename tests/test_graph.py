@@ -1,0 +1,157 @@
+"""The node graph on sim time, in one process: closed loop, live tuning, failsafe.
+
+Each test runs the three nodes on an rclpy executor in its own Context (see conftest.py for
+the domain isolation). Runs are short (tens of simulated seconds) and deterministic: the plant
+owns /clock and the runner steps the graph in lockstep.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+
+from auv_sonar_servo.closed_loop import load_scenario, simulate
+from auv_sonar_servo.run_graph import Graph, run_scenario
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def quiet_scenario(**changes):
+    """The paper step without sonar noise (deterministic analytic steady states)."""
+    sc = load_scenario('paper_step')
+    return sc.replace(sonar=sc.sonar.replace(noise_model='none', noise_amplitude=0.0), **changes)
+
+
+def test_closed_loop_reaches_setpoint_and_matches_core(context):
+    sc = load_scenario('paper_step').replace(duration_s=25.0)
+    result = run_scenario(sc, context=context)
+    core = simulate(sc)
+    # Reaches the setpoint under a -4 ft/s current with noisy sonar ...
+    assert abs(result.x[-1] - sc.setpoint_m) < 0.05
+    assert result.metrics['settling_time_s'] is not None
+    # ... and follows the pure-core simulation of the same scenario sample by sample.
+    assert result.x.shape == core.x.shape
+    assert np.max(np.abs(result.x - core.x)) < 1e-4
+
+
+def test_live_lambda2_zero_leaves_the_predicted_offset(context):
+    sc = quiet_scenario(duration_s=90.0, events=({'t': 20.0, 'controller': {'lambda2': 0.0}},))
+    result = run_scenario(sc, context=context)
+    c, p = sc.controller, sc.plant
+    u, u_hat = -p.current, -c.current_hat          # water-relative speeds at rest
+    delta_f = p.alpha * u * abs(u) - c.alpha_hat * u_hat * abs(u_hat)
+    # dsigma/dt = -delta_f - eta sigma/phi = 0 inside the boundary layer, sigma = lambda1 x~.
+    predicted = -c.phi * delta_f / (c.eta * c.lambda1)
+    offset = result.x[-1] - sc.setpoint_m
+    before = result.x[np.searchsorted(result.t, 19.9)] - sc.setpoint_m
+    assert abs(before) < 0.01                         # integral action had removed the offset
+    assert offset == pytest.approx(predicted, abs=0.005)
+    assert abs(offset) > 0.05
+    # and the core simulation with the same live change agrees
+    assert simulate(sc).x[-1] == pytest.approx(result.x[-1], abs=1e-5)
+
+
+def _set(graph: Graph, client: AsyncParameterClient, **values):
+    future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    graph.spin_until(future.done, 'the parameter service reply')
+    return future.result().results
+
+
+def test_parameter_services_validate_and_apply(context):
+    graph = Graph(quiet_scenario(), context=context)
+    try:
+        tester = rclpy.create_node('param_tester', context=context)
+        graph.executor.add_node(tester)
+        client = AsyncParameterClient(tester, 'sliding_mode_controller')
+        graph.spin_until(lambda: client.wait_for_services(timeout_sec=0.0), 'parameter services')
+        ctl = graph.controller
+
+        (r,) = _set(graph, client, phi=-1.0)
+        assert not r.successful and 'phi' in r.reason and 'Min: 1e-06' in r.reason
+        assert float(ctl.controller.params.phi) == pytest.approx(0.3048)
+
+        (r,) = _set(graph, client, eta=2)              # an INTEGER, as `ros2 param set` sends
+        assert r.successful
+        assert ctl.get_parameter('eta').value == 2.0
+        assert isinstance(ctl.get_parameter('eta').value, float)
+        assert float(ctl.controller.params.eta) == 2.0
+
+        (r,) = _set(graph, client, lambda1=math.nan)
+        assert not r.successful
+        assert float(ctl.controller.params.lambda1) == 1.0
+
+        (r,) = _set(graph, client, boundary_layer='sign')
+        assert not r.successful and 'sat' in r.reason and 'tanh' in r.reason
+        (r,) = _set(graph, client, boundary_layer='tanh')
+        assert r.successful and ctl.controller.params.boundary_layer == 'tanh'
+
+        (r,) = _set(graph, client, control_rate_hz=50.0)
+        assert not r.successful and 'read-only' in r.reason
+
+        est_client = AsyncParameterClient(tester, 'range_estimator')
+        graph.spin_until(lambda: est_client.wait_for_services(timeout_sec=0.0), 'services')
+        (r,) = _set(graph, est_client, measurement_noise=0.0)
+        assert not r.successful and 'measurement_noise' in r.reason
+        (r,) = _set(graph, est_client, process_noise=3)
+        assert r.successful and graph.estimator.estimator.params.process_noise == 3.0
+
+        plant_client = AsyncParameterClient(tester, 'plant_sim')
+        graph.spin_until(lambda: plant_client.wait_for_services(timeout_sec=0.0), 'services')
+        (r,) = _set(graph, plant_client, tau=-0.5)
+        assert not r.successful and 'tau' in r.reason
+        (r,) = _set(graph, plant_client, current=-0.5)
+        assert r.successful and float(graph.plant.plant_params.current) == -0.5
+        (r,) = _set(graph, plant_client, noise_model='laplace')
+        assert not r.successful and 'uniform' in r.reason
+    finally:
+        graph.close()
+
+
+def test_stale_sonar_triggers_failsafe_then_recovers_without_jump(context):
+    sc = quiet_scenario(duration_s=40.0)
+    graph = Graph(sc, context=context)
+    # 3 s with no sonar return after the vehicle has settled
+    graph.set_parameters('plant_sim', {'dropout_windows': [20.0, 23.0]})
+    plant, ctl = graph.plant, graph.controller
+    log = []
+    try:
+        plant.publish_clock_now()
+        while plant.sim_time_s < sc.duration_s:
+            graph.step_sim()
+            if plant.step_count % graph.control_div == 0:
+                log.append((plant.sim_time_s, plant._active_command(), ctl.failsafe_reason,
+                            float(ctl.controller.z), plant.position - sc.sonar.target_position,
+                            ctl.diagnostic_status().level))
+    finally:
+        graph.close()
+    t = np.array([row[0] for row in log])
+    n = np.array([row[1] for row in log])
+    failsafe = np.array([row[2] is not None for row in log])
+    z = np.array([row[3] for row in log])
+    x = np.array([row[4] for row in log])
+    during = (t > 21.2) & (t < 23.0)
+    assert failsafe[during].all(), 'controller must be in failsafe during a 3 s dropout'
+    assert np.all(n[during] == 0.0)
+    assert all(row[5] == DiagnosticStatus.ERROR for row, d in zip(log, during) if d)
+    assert not failsafe[(t > 5.0) & (t < 20.0)].any()
+    # integrator frozen while in failsafe: no wind-up
+    assert np.ptp(z[during]) == 0.0
+    after = t > 23.5
+    assert not failsafe[after].any(), 'controller must resume when returns come back'
+    assert abs(x[-1] - sc.setpoint_m) < 0.05
+    # no jump: the largest excursion after recovery stays small
+    assert np.max(np.abs(x[after] - sc.setpoint_m)) < 1.0
