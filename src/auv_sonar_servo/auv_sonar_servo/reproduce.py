@@ -324,19 +324,35 @@ def _fig7(res: dict[str, SimulationResult]):
     return fig
 
 
+def fig8_reference() -> Scenario:
+    """Fig. 8 with the fast controller (phi = 1 ft/s), drawn dashed for contrast only."""
+    return paper_scenario('fig8_reference_phi_1', 'Fig. 8 reference: phi = 1 ft/s, no noise, '
+                          'fast KF', current_hat_ft_s=-3.0, phi_ft_s=1.0,
+                          estimator=_filter(KF_FAST_Q))
+
+
 def _fig8(res: dict[str, SimulationResult]):
     r = res['fig8_slow_controller']
+    ref = simulate(fig8_reference())
     fig, ax = _new_figure(3, height=2.7)
-    _position_axes(ax[0, 0], [(r, r'$\phi$ = 20 ft/s')],
+    _position_axes(ax[0, 0], [(r, r'slow controller $\phi$ = 20 ft/s')],
                    r'Fig. 8  Response using a slow controller ($\phi$ = 20 ft/s, no noise, '
                    'fast Kalman filter)')
+    ax[0, 0].plot(ref.t, _position_ft(ref), color='0.5', ls=':', lw=1.2,
+                  label=r'for contrast: fast controller $\phi$ = 1 ft/s')
+    ax[0, 0].legend(loc='lower right', fontsize=8)
     err = _position_ft(r) - _command_ft(r)
-    ax[1, 0].plot(r.t, err, lw=1.2, color='C0')
+    ax[1, 0].plot(ref.t, _position_ft(ref) - _command_ft(ref), color='0.5', ls=':', lw=1.2,
+                  label=r'$\phi$ = 1 ft/s')
+    ax[1, 0].plot(r.t, err, lw=1.2, color='C0', label=r'$\phi$ = 20 ft/s')
+    ax[1, 0].legend(loc='lower right', fontsize=8)
     ax[1, 0].axhline(0.0, color='k', ls='--', lw=0.9)
     ax[1, 0].set_ylim(-1.0, 1.0)
     ax[1, 0].set_ylabel(r'error $\tilde x$ [ft]')
     ax[1, 0].set_title(f'position error, zoomed: steady offset {err[-1]:+.2f} ft')
-    _rpm_axes(ax[2, 0], r, r'$\phi$ = 20 ft/s')
+    _rpm_axes(ax[2, 0], ref, r'$\phi$ = 1 ft/s', color='0.5', ls=':')
+    _rpm_axes(ax[2, 0], r, r'$\phi$ = 20 ft/s', color='C0')
+    ax[2, 0].legend(loc='upper right', fontsize=8)
     ax[2, 0].set_title('propeller speed command')
     ax[2, 0].set_xlabel('time t [s]')
     return fig
