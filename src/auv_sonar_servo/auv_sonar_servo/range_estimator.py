@@ -177,6 +177,9 @@ class RangeEstimator:
             raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
         if dt == 0.0:
             return
+        if not self.batch_shape:
+            self._predict_scalar(dt)
+            return
         F, FT, Q = self._matrices(dt)
         x_new = self.x @ FT
         P_new = F @ self.P @ FT + Q
@@ -187,6 +190,35 @@ class RangeEstimator:
             self.x = np.where(init, x_new, self.x)
             self.P = np.where(init[..., None], P_new, self.P)
         self._bound_covariance()
+
+    def _predict_scalar(self, dt: float) -> None:
+        # Fast path for one filter (batch_shape == ()): the same arithmetic as the vectorised
+        # path on Python floats, which avoids numpy's per-call overhead on 3x3 arrays.
+        if not self.initialized:
+            return
+        x0, x1, x2 = self.x.tolist()
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = self.P.tolist()
+        h = 0.5 * dt * dt
+        q = self.params.process_noise
+        # A = F P
+        a00, a01, a02 = p00 + dt * p10 + h * p20, p01 + dt * p11 + h * p21, p02 + dt * p12 + h * p22
+        a10, a11, a12 = p10 + dt * p20, p11 + dt * p21, p12 + dt * p22
+        # F P F^T + Q
+        dt2 = dt * dt
+        dt3 = dt2 * dt
+        P = [[a00 + dt * a01 + h * a02 + q * (dt3 * dt2 / 20.0),
+              a01 + dt * a02 + q * (dt2 * dt2 / 8.0), a02 + q * (dt3 / 6.0)],
+             [a10 + dt * a11 + h * a12 + q * (dt2 * dt2 / 8.0),
+              a11 + dt * a12 + q * (dt3 / 3.0), a12 + q * (dt2 / 2.0)],
+             [p20 + dt * p21 + h * p22 + q * (dt3 / 6.0),
+              p21 + dt * p22 + q * (dt2 / 2.0), p22 + q * dt]]
+        self.x = np.array((x0 + dt * x1 + h * x2, x1 + dt * x2, x2))
+        vmax = self.params.max_variance
+        d = (P[0][0], P[1][1], P[2][2])
+        if d[0] > vmax[0] or d[1] > vmax[1] or d[2] > vmax[2]:
+            sc = [math.sqrt(min(1.0, vmax[i] / max(d[i], 1e-300))) for i in range(3)]
+            P = [[P[i][j] * sc[i] * sc[j] for j in range(3)] for i in range(3)]
+        self.P = np.array(P)
 
     def _bound_covariance(self) -> None:
         vmax = np.asarray(self.params.max_variance)
@@ -209,6 +241,8 @@ class RangeEstimator:
         UpdateResult
             Per-filter status and NIS.
         """
+        if not self.batch_shape:
+            return self._update_scalar(z)
         p = self.params
         z = np.broadcast_to(np.asarray(z, dtype=float), self.batch_shape)
         valid = np.isfinite(z) & (z >= p.min_range) & (z <= p.max_range)
@@ -259,6 +293,57 @@ class RangeEstimator:
             self.counts[name] += status == code
         self.last_nis = nis
         return UpdateResult(status, nis)
+
+    def _update_scalar(self, z: ArrayLike) -> UpdateResult:
+        # Fast path for one filter (batch_shape == ()), the same arithmetic as update() on
+        # Python floats: Joseph form (I-KH) P (I-KH)^T + R K K^T written out for H = [1 0 0].
+        p = self.params
+        z = float(z)
+        valid = math.isfinite(z) and p.min_range <= z <= p.max_range
+        initialized = bool(self.initialized)
+        nis = math.nan
+        if not valid:
+            status = INVALID
+        else:
+            x0, x1, x2 = self.x.tolist()
+            P = self.P.tolist()
+            R = p.measurement_noise
+            S = P[0][0] + R
+            y = z - x0
+            nis = y * y / S          # reported also on initialisation, as update() does
+            if not initialized:
+                status = INITIALIZED
+            elif nis <= p.gate_threshold:
+                status = ACCEPTED
+                (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
+                k0, k1, k2 = p00 / S, p10 / S, p20 / S
+                self.x = np.array((x0 + k0 * y, x1 + k1 * y, x2 + k2 * y))
+                # M = (I - K H) P: row i is P[i] - K[i] P[0]; then M (I - K H)^T + R K K^T.
+                m00, m01, m02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
+                m10, m11, m12 = p10 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
+                m20, m21, m22 = p20 - k2 * p00, p21 - k2 * p01, p22 - k2 * p02
+                rk0, rk1, rk2 = R * k0, R * k1, R * k2
+                self.P = np.array((
+                    (m00 - m00 * k0 + rk0 * k0, m01 - m00 * k1 + rk0 * k1, m02 - m00 * k2 + rk0 * k2),
+                    (m10 - m10 * k0 + rk1 * k0, m11 - m10 * k1 + rk1 * k1, m12 - m10 * k2 + rk1 * k2),
+                    (m20 - m20 * k0 + rk2 * k0, m21 - m20 * k1 + rk2 * k1, m22 - m20 * k2 + rk2 * k2)))
+            elif int(self.consecutive_rejects) + 1 >= p.reacquire_count:
+                status = REACQUIRED
+            else:
+                status = REJECTED
+        if status == INITIALIZED or status == REACQUIRED:
+            x1 = 0.0 if status == INITIALIZED else float(self.x[1])
+            self.x = np.array((z, x1, 0.0))
+            self.P = np.diag(p.initial_variance)
+            self.initialized = np.asarray(True)
+        if status == REJECTED:
+            self.consecutive_rejects = self.consecutive_rejects + 1
+        elif status != INVALID and self.consecutive_rejects:
+            self.consecutive_rejects = np.zeros((), dtype=np.int64)
+        count = self.counts[STATUS_NAMES[status]]
+        count[()] = count.item() + 1        # in place, cheaper than += on a 0-d array
+        self.last_nis = np.asarray(nis)
+        return UpdateResult(np.asarray(status, dtype=np.int64), self.last_nis)
 
     def step(self, z: ArrayLike, dt: float) -> UpdateResult:
         """``predict(dt)`` then ``update(z)``."""
