@@ -17,11 +17,11 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Range
 
+from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
@@ -175,21 +175,7 @@ class RangeEstimatorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run auv_sonar_servo range_estimator``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RangeEstimatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'range_estimator: error: {exc}', file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(RangeEstimatorNode, 'range_estimator', args)
 
 
 if __name__ == '__main__':

@@ -19,16 +19,15 @@ import math
 import sys
 from typing import Any
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
@@ -188,21 +187,7 @@ class SlidingModeControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run auv_sonar_servo sliding_mode_controller``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SlidingModeControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'sliding_mode_controller: error: {exc}', file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SlidingModeControllerNode, 'sliding_mode_controller', args)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,10 @@
+# ros2 run auv_sonar_servo range_estimator --ros-args --params-file config/range_estimator.yaml
+range_estimator:
+  ros__parameters:
+    use_sim_time: true
+    process_noise: 10.0        # fast filter, m^2/s^5
+    measurement_noise: 0.00774 # (0.5 ft)^2/3 in m^2
+    gate_threshold: 10.83      # chi-square(1) 99.9 %
+    reacquire_count: 10
+    stale_timeout_s: 0.5
+    coast_timeout_s: 0.5

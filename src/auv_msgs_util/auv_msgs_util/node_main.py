@@ -1,0 +1,48 @@
+"""The ``main()`` every node executable shares: init, spin, clean exit on Ctrl-C / SIGTERM."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from typing import Any, Callable, Sequence
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+
+def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None = None) -> int:
+    """Create the node with ``factory`` and spin it until SIGINT or SIGTERM.
+
+    The signals only set a flag that the spin loop checks every 0.1 s, so a callback is never
+    interrupted half-way and the node is destroyed before the context: exit status 0. Invalid
+    parameters given at start-up print one line ``prog: error: ...`` and exit 2.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    executor = SingleThreadedExecutor()
+    code = 0
+    try:
+        node = factory()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ValueError as exc:
+        print(f'{prog}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
+        code = 2
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return code
