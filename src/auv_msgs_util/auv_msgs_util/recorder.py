@@ -111,7 +111,11 @@ class BagRecorder(Node):
                  context: Context | None = None, exclude: Iterable[str] = (),
                  discovery_period_s: float = 0.5, queue_depth: int = 1000,
                  flush_period_s: float = 1.0, compression: str = 'zstd',
-                 include_hidden: bool = False, **node_kwargs: Any) -> None:
+                 include_hidden: bool = False, message_info: bool = True,
+                 **node_kwargs: Any) -> None:
+        # rclpy.experimental.EventsExecutor cannot deliver MessageInfo (two-argument raw
+        # callbacks fail with SystemError); without it publish time = receive time.
+        self._message_info = message_info
         topic_list = list(topics or [])
         if not topic_list and not all_topics:
             raise BagError('nothing to record: give topics or all_topics=True')
@@ -218,12 +222,21 @@ class BagRecorder(Node):
         writer_write = self._writer.write
         clock_now = self.get_clock().now
 
-        def callback(data: bytes, info: dict[str, Any]) -> None:
+        def callback_with_info(data: bytes, info: dict[str, Any]) -> None:
             log_ns = clock_now().nanoseconds
             try:
                 writer_write(topic, data, log_ns, info.get('source_timestamp') or log_ns)
             except BagError as exc:
                 self._on_write_error(exc)
+
+        def callback_without_info(data: bytes) -> None:
+            log_ns = clock_now().nanoseconds
+            try:
+                writer_write(topic, data, log_ns, log_ns)
+            except BagError as exc:
+                self._on_write_error(exc)
+
+        callback = callback_with_info if self._message_info else callback_without_info
 
         self._subs[topic] = self.create_subscription(
             msg_type, topic, callback, request_qos_for(profiles, self._depth), raw=True)

@@ -17,6 +17,7 @@ import heapq
 import io
 import mmap
 import os
+import sys
 import struct
 import threading
 import time
@@ -276,6 +277,8 @@ def msg_dependencies(text: str, package: str) -> list[str]:
 
 def _find_msg_file(package: str, name: str) -> Path:
     prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    # ROS 2 wheels from PyPI install share/<pkg>/msg into the interpreter's prefix.
+    prefixes.append(sys.prefix)
     for prefix in prefixes:
         candidate = Path(prefix) / 'share' / package / 'msg' / f'{name}.msg'
         if candidate.is_file():

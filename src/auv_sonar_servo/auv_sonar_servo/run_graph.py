@@ -118,6 +118,7 @@ class Graph:
             from auv_msgs_util.recorder import BagRecorder
             self.recorder = BagRecorder(
                 record_dir, topics=list(GRAPH_TOPICS), context=context,
+                message_info=(executor != 'events'),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.executor = make_executor(executor, context)
         for node in self.all_nodes():
