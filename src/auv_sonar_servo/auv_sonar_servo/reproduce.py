@@ -218,8 +218,11 @@ def _rpm(result: SimulationResult) -> np.ndarray:
 
 def _new_figure(rows: int, cols: int = 1, height: float = 3.0, width: float = 9.0,
                 sharex: bool = True):
-    from matplotlib.figure import Figure  # Agg canvas; no global pyplot state
+    # An explicit Agg canvas: no pyplot, no global backend switch, works headless.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
     fig = Figure(figsize=(width, height * rows), layout='constrained')
+    FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, sharex=sharex, squeeze=False)
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
@@ -259,9 +262,9 @@ def _fig3(res: dict[str, SimulationResult]):
 
 def _fig4(res: dict[str, SimulationResult]):
     fig, ax = _new_figure(2, height=3.2)
-    for row, (name, label) in enumerate([('fig3_integral', r'with integral control, $\lambda_2$ = 1'),
-                                         ('fig3_no_integral',
-                                          r'without integral control, $\lambda_2$ = 0')]):
+    panels = [('fig3_integral', r'with integral control, $\lambda_2$ = 1'),
+              ('fig3_no_integral', r'without integral control, $\lambda_2$ = 0')]
+    for row, (name, label) in enumerate(panels):
         r = res[name]
         a = ax[row, 0]
         a.plot(r.t, r.sigma / FT, label=r'$\sigma(t)$', lw=1.6, color='k')
@@ -392,8 +395,6 @@ _DRAW = {'fig3': _fig3, 'fig4': _fig4, 'fig5': _fig5, 'fig6': _fig6, 'fig7': _fi
 
 def draw_figures(results: dict[str, SimulationResult], out_dir: Path) -> list[Path]:
     """Write ``figN.png`` for every figure whose cases are all in ``results``."""
-    import matplotlib
-    matplotlib.use('Agg', force=False)
     written = []
     for fig_name, needed in FIGURES.items():
         if not all(c in results for c in needed):
