@@ -1,0 +1,946 @@
+"""``auv-servo analyze``: metrics and plots from recorded rosbag2 MCAP bags.
+
+Reads a bag with a fast, validating MCAP scanner (chunk and data-section CRCs, record bounds,
+statistics and ``rosbag2`` metadata counts: a truncated, bit-flipped or non-MCAP input raises
+:class:`~auv_msgs_util.rosbag2_mcap.BagError`) and decodes only the fields it needs straight from
+the CDR bytes (``sensor_msgs/Range``, ``nav_msgs/Odometry``, ``sensor_msgs/JointState``,
+``geometry_msgs/PointStamped``); ``/diagnostics`` (a few Hz) goes through
+``rclpy.serialization.deserialize_message``.
+
+Metrics (``DIR/metrics.json``, one entry per bag): settling time, overshoot, steady-state
+error, IAE, propeller chatter, estimator error against truth, sonar rejections / invalid
+returns, failsafe time. Plots (``DIR/*.png``): position and setpoint, propeller speed,
+sliding-surface terms (the paper's Fig. 4), estimate vs truth with a +-2 sigma band, NIS with
+its gate. ``--compare`` overlays further bags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import mmap
+import os
+import struct
+import sys
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import yaml
+import zstandard
+
+from auv_msgs_util.metrics import step_response_metrics
+from auv_msgs_util.rosbag2_mcap import MCAP_MAGIC, BagError
+
+__all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'add_arguments', 'run',
+           'decode_range', 'decode_odometry', 'decode_joint_state']
+
+PROGRESS_THRESHOLD = 100_000
+LATE_WINDOW_S = 10.0
+
+
+class AnalysisError(ValueError):
+    """Bad input to the analysis (one-line message; ``auv-servo`` prints it, exit 2)."""
+
+
+# --------------------------------------------------------------------------------------
+# CDR field decoders (little-endian CDR; offsets relative to the 4-byte encapsulation)
+# --------------------------------------------------------------------------------------
+_I4 = struct.Struct('<i')
+_U4 = struct.Struct('<I')
+_II = struct.Struct('<iI')
+_RANGE_TAIL = struct.Struct('<fffff')
+_D3 = struct.Struct('<ddd')
+_D1 = struct.Struct('<d')
+
+
+def _header(data: bytes) -> tuple[float, int]:
+    """(stamp [s], offset after frame_id, relative to the CDR body) of a std_msgs/Header."""
+    if len(data) < 16 or data[1] != 1:
+        raise AnalysisError('message is not little-endian CDR')
+    sec, nsec = _II.unpack_from(data, 4)
+    (n,) = _U4.unpack_from(data, 12)
+    return sec + nsec * 1e-9, 12 + n
+
+
+def _align(pos: int, a: int) -> int:
+    return (pos + a - 1) & ~(a - 1)
+
+
+def decode_range(data: bytes) -> tuple[float, float, float, float]:
+    """(stamp [s], range, min_range, max_range) of a CDR sensor_msgs/msg/Range."""
+    t, p = _header(data)
+    p = _align(p + 1, 4)  # after radiation_type (uint8)
+    _fov, rmin, rmax, r, _var = _RANGE_TAIL.unpack_from(data, p + 4)
+    return t, r, rmin, rmax
+
+
+def decode_odometry(data: bytes) -> tuple[float, float, float, float, float]:
+    """(stamp [s], position x, twist linear x, pose cov[0], twist cov[0]) of nav_msgs/Odometry."""
+    t, p = _header(data)
+    p = _align(p, 4)
+    (n,) = _U4.unpack_from(data, p + 4)
+    p = _align(p + 4 + n, 8)
+    (x,) = _D1.unpack_from(data, p + 4)
+    pc = p + 7 * 8
+    (pc0,) = _D1.unpack_from(data, pc + 4)
+    tw = pc + 36 * 8
+    (vx,) = _D1.unpack_from(data, tw + 4)
+    (tc0,) = _D1.unpack_from(data, tw + 6 * 8 + 4)
+    return t, x, vx, pc0, tc0
+
+
+def decode_joint_state(data: bytes) -> tuple[float, list[str], list[float], list[float]]:
+    """(stamp [s], names, positions, velocities) of a CDR sensor_msgs/msg/JointState."""
+    t, p = _header(data)
+    p = _align(p, 4)
+    (count,) = _U4.unpack_from(data, p + 4)
+    p += 4
+    names = []
+    for _ in range(count):
+        p = _align(p, 4)
+        (n,) = _U4.unpack_from(data, p + 4)
+        names.append(data[p + 8:p + 8 + n - 1].decode('utf-8', 'replace'))
+        p += 4 + n
+    arrays = []
+    for _ in range(2):
+        p = _align(p, 4)
+        (m,) = _U4.unpack_from(data, p + 4)
+        p += 4
+        if m:
+            p = _align(p, 8)
+            arrays.append(list(struct.unpack_from(f'<{m}d', data, p + 4)))
+            p += 8 * m
+        else:
+            arrays.append([])
+    return t, names, arrays[0], arrays[1]
+
+
+def decode_point_stamped_x(data: bytes) -> tuple[float, float]:
+    """(stamp [s], point.x) of a CDR geometry_msgs/msg/PointStamped."""
+    t, p = _header(data)
+    p = _align(p, 8)
+    (x,) = _D1.unpack_from(data, p + 4)
+    return t, x
+
+
+# --------------------------------------------------------------------------------------
+# Fast validating MCAP scan
+# --------------------------------------------------------------------------------------
+_REC = struct.Struct('<BQ')
+_MSG = struct.Struct('<HIQQ')
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
+_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_DATA_END, _OP_STATISTICS, _OP_METADATA = 7, 8, 15, 11, 12
+
+
+def _read_str(buf: Any, p: int) -> tuple[str, int]:
+    (n,) = _U4.unpack_from(buf, p)
+    end = p + 4 + n
+    if end > len(buf):
+        raise _Bad('string overruns its record')
+    return bytes(buf[p + 4:end]).decode('utf-8'), end
+
+
+def _read_map(buf: Any, p: int) -> tuple[dict[str, str], int]:
+    (n,) = _U4.unpack_from(buf, p)
+    end = p + 4 + n
+    if end > len(buf):
+        raise _Bad('map overruns its record')
+    p += 4
+    out = {}
+    while p < end:
+        k, p = _read_str(buf, p)
+        v, p = _read_str(buf, p)
+        out[k] = v
+    return out, p
+
+
+class _Bad(Exception):
+    pass
+
+
+@dataclass
+class _Channel:
+    topic: str
+    schema_id: int
+    type_name: str = ''
+
+
+@dataclass
+class _ScanState:
+    schemas: dict[int, str] = field(default_factory=dict)
+    channels: dict[int, _Channel] = field(default_factory=dict)
+    handlers: dict[int, Any] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    stats_total: int | None = None
+    stats_counts: dict[int, int] = field(default_factory=dict)
+    total: int = 0
+
+
+def _schema(body: Any, st: _ScanState) -> None:
+    (sid,) = struct.unpack_from('<H', body, 0)
+    name, _ = _read_str(body, 2)
+    st.schemas[sid] = name
+
+
+def _channel(body: Any, st: _ScanState, on_channel: Any) -> None:
+    cid, sid = struct.unpack_from('<HH', body, 0)
+    topic, p = _read_str(body, 4)
+    _enc, p = _read_str(body, p)
+    _md, p = _read_map(body, p)
+    if cid in st.channels:
+        return
+    if sid and sid not in st.schemas:
+        raise _Bad(f'channel {cid} refers to unknown schema {sid}')
+    ch = _Channel(topic, sid, st.schemas.get(sid, ''))
+    st.channels[cid] = ch
+    st.handlers[cid] = on_channel(ch)
+    st.counts[cid] = 0
+
+
+def _records(data: Any, st: _ScanState, on_channel: Any, top: bool) -> None:
+    """Parse the records of a decompressed chunk (``top`` False)."""
+    pos, n = 0, len(data)
+    unpack_rec, unpack_msg = _REC.unpack_from, _MSG.unpack_from
+    handlers, counts = st.handlers, st.counts
+    while pos < n:
+        if pos + 9 > n:
+            raise _Bad('chunk ends inside a record header')
+        op, length = unpack_rec(data, pos)
+        start = pos + 9
+        end = start + length
+        if end > n:
+            raise _Bad('chunk record overruns its chunk')
+        if op == _OP_MESSAGE:
+            if length < 22:
+                raise _Bad('message record too short')
+            cid, _seq, log_t, _pub = unpack_msg(data, start)
+            h = handlers.get(cid, _MISSING)
+            if h is _MISSING:
+                raise _Bad(f'message refers to unknown channel {cid}')
+            counts[cid] += 1
+            if h is not None:
+                h(data[start + 22:end], log_t)
+        elif op == _OP_SCHEMA:
+            _schema(data[start:end], st)
+        elif op == _OP_CHANNEL:
+            _channel(data[start:end], st, on_channel)
+        else:
+            raise _Bad(f'unexpected record opcode {op:#x} inside a chunk')
+        pos = end
+
+
+_MISSING = object()
+
+
+def _bag_files(path: Path) -> tuple[list[Path], int | None]:
+    if not path.exists():
+        raise BagError(f'bag not found: {path}')
+    if path.is_file():
+        return [path], None
+    meta = path / 'metadata.yaml'
+    if meta.is_file():
+        try:
+            info = yaml.safe_load(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+            files = [path / str(f) for f in info['relative_file_paths']]
+            count = int(info.get('message_count', 0))
+        except (yaml.YAMLError, KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:
+            raise BagError(f'{meta} is not valid rosbag2 metadata: '
+                           f'{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}'
+                           ) from None
+        if info.get('storage_identifier') != 'mcap':
+            raise BagError(f'{path} uses storage {info.get("storage_identifier")!r}, '
+                           'only mcap is supported')
+        for f in files:
+            if not f.is_file():
+                raise BagError(f'bag file listed in {meta} is missing: {f.name}')
+        return files, count
+    files = sorted(path.glob('*.mcap'))
+    if not files:
+        raise BagError(f'{path} contains no metadata.yaml and no .mcap file')
+    return files, None
+
+
+def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = None) -> int:
+    """Validate a bag and call the handler ``on_channel(channel)`` returns for each message.
+
+    ``on_channel(ch)`` gets a channel (``topic``, ``type_name``) and returns ``None`` (skip its
+    messages) or ``handler(cdr_bytes, log_time_ns)``. ``progress(n_bytes)`` is called per
+    chunk. Messages arrive in file order. Returns the number of messages.
+
+    Raises
+    ------
+    BagError
+        Missing, not MCAP, truncated or corrupted input (one-line reason).
+    """
+    files, _ = _bag_files(Path(path))
+    total = 0
+    for f in files:
+        total += _scan_file(f, on_channel, progress)
+    return total
+
+
+def _scan_file(path: Path, on_channel: Any, progress: Any) -> int:
+    try:
+        fh = open(path, 'rb')
+    except OSError as exc:
+        raise BagError(f'cannot open bag file {path}: {exc.strerror or exc}') from None
+    st = _ScanState()
+    with fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size < 8 or fh.read(8) != MCAP_MAGIC:
+            raise BagError(f'{path} is not an MCAP file (bad magic bytes)')
+        buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            _scan_top(buf, size, st, on_channel, progress)
+        except _Bad as exc:
+            raise BagError(f'{path} is corrupted or truncated: {exc}') from None
+        except (struct.error, UnicodeDecodeError, ValueError, IndexError,
+                zstandard.ZstdError) as exc:
+            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise BagError(f'{path} is corrupted: malformed record ({msg})') from None
+        finally:
+            buf.close()
+    n = sum(st.counts.values())
+    if st.stats_total is not None and (st.stats_total != n or any(
+            st.stats_counts.get(k, 0) != v for k, v in st.counts.items() if v)):
+        raise BagError(f'{path} is corrupted: statistics do not match its messages')
+    rec = st.metadata.get('rosbag2')
+    if rec is not None:
+        try:
+            meta = yaml.safe_load(rec.get('serialized_metadata', ''))
+            listed = int(meta['message_count'])
+        except (yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+            raise BagError(f'{path} has a corrupted rosbag2 metadata record') from exc
+        if listed != n:
+            raise BagError(f'{path} is corrupted: rosbag2 metadata counts do not match messages')
+    return n
+
+
+def _scan_top(buf: Any, size: int, st: _ScanState, on_channel: Any, progress: Any) -> None:
+    pos = 8
+    first = True
+    while True:
+        if pos + 9 > size:
+            raise _Bad('file ends inside a record header (truncated)')
+        op, length = _REC.unpack_from(buf, pos)
+        start, end = pos + 9, pos + 9 + length
+        if end > size:
+            raise _Bad(f'record at byte {pos} overruns the end of the file (truncated)')
+        if first:
+            if op != _OP_HEADER:
+                raise _Bad('first record is not an MCAP header')
+            profile, _ = _read_str(buf, start)
+            if profile != 'ros2':
+                raise _Bad(f"MCAP profile is {profile!r}, expected 'ros2'")
+            first = False
+        elif op == _OP_CHUNK:
+            if length < 40:
+                raise _Bad('chunk record too short')
+            _t0, _t1, usize, ucrc, clen = struct.unpack_from('<QQQII', buf, start)
+            comp = bytes(buf[start + 32:start + 32 + clen]).decode('utf-8')
+            (dlen,) = struct.unpack_from('<Q', buf, start + 32 + clen)
+            if 40 + clen + dlen != length:
+                raise _Bad('chunk payload size does not match its record')
+            payload = buf[start + 40 + clen:end]
+            if comp == 'zstd':
+                try:
+                    data = zstandard.ZstdDecompressor().decompress(payload,
+                                                                   max_output_size=usize)
+                except zstandard.ZstdError as exc:
+                    raise _Bad(f'chunk does not decompress ({exc})') from None
+            elif comp == '':
+                data = payload
+            elif comp == 'lz4':
+                try:
+                    import lz4.frame  # type: ignore[import-not-found]
+                except ImportError:
+                    raise _Bad('lz4 chunk but the lz4 module is not installed') from None
+                data = lz4.frame.decompress(payload)
+            else:
+                raise _Bad(f'unsupported chunk compression {comp!r}')
+            if len(data) != usize:
+                raise _Bad('chunk decompresses to the wrong size')
+            if ucrc and zlib.crc32(data) != ucrc:
+                raise _Bad(f'chunk CRC mismatch at byte {pos}')
+            _records(data, st, on_channel, False)
+            if progress is not None:
+                progress(end - pos)
+        elif op == _OP_MESSAGE:
+            if length < 22:
+                raise _Bad('message record too short')
+            cid, _seq, log_t, _pub = _MSG.unpack_from(buf, start)
+            h = st.handlers.get(cid, _MISSING)
+            if h is _MISSING:
+                raise _Bad(f'message refers to unknown channel {cid}')
+            st.counts[cid] += 1
+            if h is not None:
+                h(bytes(buf[start + 22:end]), log_t)
+        elif op == _OP_SCHEMA:
+            _schema(buf[start:end], st)
+        elif op == _OP_CHANNEL:
+            _channel(buf[start:end], st, on_channel)
+        elif op == _OP_METADATA:
+            name, p = _read_str(buf, start)
+            st.metadata[name], _ = _read_map(buf, p)
+        elif op == _OP_DATA_END:
+            (crc,) = _U4.unpack_from(buf, start) if length >= 4 else (0,)
+            if crc and zlib.crc32(buf[0:pos]) != crc:
+                raise _Bad('data section CRC mismatch (file is corrupted)')
+        elif op == _OP_STATISTICS:
+            (total,) = struct.unpack_from('<Q', buf, start)
+            (mlen,) = _U4.unpack_from(buf, start + 42)
+            p, stop = start + 46, start + 46 + mlen
+            counts = {}
+            while p + 10 <= stop:
+                cid, c = struct.unpack_from('<HQ', buf, p)
+                counts[cid] = c
+                p += 10
+            st.stats_total, st.stats_counts = total, counts
+        elif op == _OP_FOOTER:
+            _sstart, _soff, scrc = struct.unpack_from('<QQI', buf, start)
+            if bytes(buf[end:end + 8]) != MCAP_MAGIC or end + 8 != size:
+                raise _Bad('missing or damaged closing magic after the footer')
+            if scrc:
+                s0 = _sstart or pos
+                if zlib.crc32(buf[s0:pos + 25]) != scrc:
+                    raise _Bad('summary CRC mismatch (file is corrupted)')
+            return
+        elif op == _OP_HEADER:
+            raise _Bad(f'second MCAP header at byte {pos}')
+        pos = end
+
+
+# --------------------------------------------------------------------------------------
+# Series extraction
+# --------------------------------------------------------------------------------------
+@dataclass
+class BagSeries:
+    """Time series decoded from one bag (times in s, header stamps)."""
+
+    name: str
+    range_t: np.ndarray
+    range_z: np.ndarray
+    truth_t: np.ndarray
+    truth_x: np.ndarray
+    truth_v: np.ndarray
+    est_t: np.ndarray
+    est_x: np.ndarray
+    est_v: np.ndarray
+    est_var: np.ndarray
+    est_var_v: np.ndarray
+    cmd_t: np.ndarray
+    cmd: np.ndarray
+    state_t: np.ndarray
+    state: dict[str, np.ndarray]
+    diag_t: np.ndarray
+    nis: np.ndarray
+    gate: np.ndarray
+    estimator_last: dict[str, str]
+    controller_t: np.ndarray
+    controller_level: np.ndarray
+    controller_last: dict[str, str]
+    setpoint_topic: float | None
+    message_count: int
+
+
+class _Collector:
+    def __init__(self) -> None:
+        self.range: list[tuple] = []
+        self.truth: list[tuple] = []
+        self.est: list[tuple] = []
+        self.cmd: list[tuple] = []
+        self.state_t: list[float] = []
+        self.state_names: list[str] | None = None
+        self.state_rows: list[list[float]] = []
+        self.diag: list[bytes] = []
+        self.setpoint: list[tuple] = []
+        self.problems: list[str] = []
+
+    def on_channel(self, ch: _Channel) -> Any:
+        t = ch.type_name
+        topic = ch.topic
+        if topic == '/sonar/range' and t == 'sensor_msgs/msg/Range':
+            return self._wrap(self.range.append, decode_range, topic)
+        if t == 'nav_msgs/msg/Odometry' and topic in ('/truth/odom', '/range_estimate'):
+            out = self.truth if topic == '/truth/odom' else self.est
+            return self._wrap(out.append, decode_odometry, topic)
+        if topic == '/thruster/command' and t == 'sensor_msgs/msg/JointState':
+            return self._wrap(self.cmd.append, _command, topic)
+        if topic == '/controller/state' and t == 'sensor_msgs/msg/JointState':
+            return self._state
+        if topic == '/setpoint' and t == 'geometry_msgs/msg/PointStamped':
+            return self._wrap(self.setpoint.append, decode_point_stamped_x, topic)
+        if topic == '/diagnostics' and t == 'diagnostic_msgs/msg/DiagnosticArray':
+            return lambda data, _t: self.diag.append(bytes(data))
+        return None
+
+    def _wrap(self, append: Any, decode: Any, topic: str) -> Any:
+        def handler(data: Any, _log_t: int) -> None:
+            try:
+                append(decode(data))
+            except (struct.error, AnalysisError, IndexError):
+                raise AnalysisError(f'{topic}: message does not decode as its type') from None
+        return handler
+
+    def _state(self, data: Any, _log_t: int) -> None:
+        try:
+            t, names, pos, _vel = decode_joint_state(data)
+        except (struct.error, AnalysisError, IndexError, UnicodeDecodeError):
+            raise AnalysisError('/controller/state: message does not decode') from None
+        if self.state_names is None:
+            self.state_names = names
+        if names != self.state_names or len(pos) != len(names):
+            idx = {n: i for i, n in enumerate(names)}
+            pos = [pos[idx[n]] if n in idx and idx[n] < len(pos) else math.nan
+                   for n in self.state_names]
+        self.state_t.append(t)
+        self.state_rows.append(pos)
+
+
+def _command(data: Any) -> tuple[float, float]:
+    t, _names, _pos, vel = decode_joint_state(data)
+    return t, (vel[0] if vel else math.nan)
+
+
+def _cols(rows: list[tuple], k: int) -> list[np.ndarray]:
+    if not rows:
+        return [np.zeros(0) for _ in range(k)]
+    a = np.asarray(rows, dtype=float)
+    return [a[:, i] for i in range(k)]
+
+
+def _sorted(t: np.ndarray, *cols: np.ndarray) -> list[np.ndarray]:
+    if t.size and np.any(np.diff(t) < 0):
+        order = np.argsort(t, kind='stable')
+        return [t[order]] + [c[order] for c in cols]
+    return [t, *cols]
+
+
+def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -> BagSeries:
+    """Decode the analysis topics of a bag (see module docstring).
+
+    Raises
+    ------
+    BagError
+        Unreadable, truncated or corrupted bag.
+    AnalysisError
+        A message does not decode as its declared type.
+    """
+    p = Path(path)
+    files, meta_count = _bag_files(p)
+    col = _Collector()
+    bar = None
+    if progress is None:
+        size = sum(f.stat().st_size for f in files)
+        est = meta_count if meta_count is not None else size // 100
+        progress = est > PROGRESS_THRESHOLD
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=sum(f.stat().st_size for f in files), unit='B', unit_scale=True,
+                   desc=f'reading {p.name}', file=sys.stderr, leave=False)
+    try:
+        n = scan_bag(p, col.on_channel, progress=bar.update if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+    diag_t, nis, gate, ctl_t, ctl_level = [], [], [], [], []
+    est_last: dict[str, str] = {}
+    ctl_last: dict[str, str] = {}
+    for data in col.diag:
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except Exception:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
+            raise AnalysisError('/diagnostics: message does not decode') from None
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        for s in msg.status:
+            values = {kv.key: kv.value for kv in s.values}
+            if s.name == 'range_estimator':
+                est_last = values
+                diag_t.append(t)
+                nis.append(_float(values.get('nis')))
+                gate.append(_float(values.get('gate_threshold')))
+            elif s.name == 'sliding_mode_controller':
+                ctl_last = values
+                ctl_t.append(t)
+                ctl_level.append(s.level[0] if isinstance(s.level, bytes) else int(s.level))
+    rt, rz, _rmin, _rmax = _cols(col.range, 4)
+    tt, tx, tv, _, _ = _cols(col.truth, 5)
+    et, ex, ev, evar, evarv = _cols(col.est, 5)
+    ct, cv = _cols(col.cmd, 2)
+    rt, rz = _sorted(rt, rz)
+    tt, tx, tv = _sorted(tt, tx, tv)
+    et, ex, ev, evar, evarv = _sorted(et, ex, ev, evar, evarv)
+    ct, cv = _sorted(ct, cv)
+    st_t = np.asarray(col.state_t, dtype=float)
+    rows = np.asarray(col.state_rows, dtype=float).reshape(len(col.state_rows), -1)
+    order = np.argsort(st_t, kind='stable')
+    state = {name: rows[order, i] for i, name in enumerate(col.state_names or [])}
+    return BagSeries(
+        name=p.name, range_t=rt, range_z=rz, truth_t=tt, truth_x=tx, truth_v=tv,
+        est_t=et, est_x=ex, est_v=ev, est_var=evar, est_var_v=evarv, cmd_t=ct, cmd=cv,
+        state_t=st_t[order], state=state, diag_t=np.asarray(diag_t), nis=np.asarray(nis),
+        gate=np.asarray(gate), estimator_last=est_last, controller_t=np.asarray(ctl_t),
+        controller_level=np.asarray(ctl_level, dtype=int), controller_last=ctl_last,
+        setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n)
+
+
+def _float(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _int(v: Any) -> int | None:
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
+# --------------------------------------------------------------------------------------
+# Metrics
+# --------------------------------------------------------------------------------------
+def _clean(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+def derive_target_position(s: BagSeries) -> float | None:
+    """Odom-frame target position: median of truth x + sonar range at the return stamps
+    (target-frame position = -range), else truth x - estimate x at the estimate stamps."""
+    if s.truth_t.size < 2:
+        return None
+    ok = (s.range_t >= s.truth_t[0]) & (s.range_t <= s.truth_t[-1]) & np.isfinite(s.range_z)
+    if ok.sum() >= 3:
+        truth = np.interp(s.range_t[ok], s.truth_t, s.truth_x)
+        return float(np.median(truth + s.range_z[ok]))
+    if s.est_t.size == 0:
+        return None
+    ok = (s.est_t >= s.truth_t[0]) & (s.est_t <= s.truth_t[-1]) & np.isfinite(s.est_x)
+    if not ok.any():
+        return None
+    truth = np.interp(s.est_t[ok], s.truth_t, s.truth_x)
+    return float(np.median(truth - s.est_x[ok]))
+
+
+def derive_setpoint(s: BagSeries) -> tuple[float | None, str]:
+    """The controller's setpoint (target frame) and where it came from."""
+    if s.setpoint_topic is not None and math.isfinite(s.setpoint_topic):
+        return float(s.setpoint_topic), '/setpoint'
+    sp = _float(s.controller_last.get('setpoint_m'))
+    if math.isfinite(sp):
+        return sp, 'controller diagnostics'
+    xe = s.state.get('x_err')
+    if xe is not None and s.est_t.size >= 2 and s.state_t.size:
+        ok = (s.state_t >= s.est_t[0]) & (s.state_t <= s.est_t[-1]) & np.isfinite(xe)
+        if ok.any():
+            est = np.interp(s.state_t[ok], s.est_t, s.est_x)
+            return float(np.median(est - xe[ok])), 'estimate - x_err'
+    return None, 'unknown'
+
+
+def _position(s: BagSeries, target: float | None) -> tuple[np.ndarray, np.ndarray, str]:
+    if s.truth_t.size and target is not None:
+        return s.truth_t, s.truth_x - target, 'truth'
+    return s.est_t, s.est_x, 'estimate'
+
+
+def _failsafe_time(s: BagSeries) -> tuple[float, str]:
+    if s.controller_t.size >= 2:
+        dt = np.diff(s.controller_t)
+        err = s.controller_level[:-1] >= 2
+        return float(np.sum(dt[err])), 'diagnostics'
+    if s.cmd_t.size >= 2:
+        dt = np.diff(s.cmd_t)
+        return float(np.sum(dt[s.cmd[:-1] == 0.0])), 'zero commands'
+    return 0.0, 'none'
+
+
+def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
+                    target_position: float | None = None) -> dict[str, Any]:
+    """Metrics of one decoded bag (see module docstring)."""
+    if target_position is None:
+        target_position = derive_target_position(s)
+        target_src = 'derived from truth and estimate' if target_position is not None else None
+    else:
+        target_src = '--target-position'
+    if setpoint is None:
+        setpoint, sp_src = derive_setpoint(s)
+    else:
+        sp_src = '--setpoint'
+    t, x, pos_src = _position(s, target_position)
+    out: dict[str, Any] = {
+        'bag': s.name, 'message_count': s.message_count,
+        'setpoint_m': setpoint, 'setpoint_source': sp_src,
+        'target_position_m': target_position, 'target_position_source': target_src,
+        'position_source': pos_src,
+    }
+    if t.size and setpoint is not None:
+        m = step_response_metrics(t, x, setpoint, float(x[0]), late_window=LATE_WINDOW_S)
+        out.update({
+            'initial_position_m': float(x[0]),
+            'final_position_m': float(x[-1]),
+            'final_error_m': m['final_error'],
+            'steady_state_error_m': float(np.mean(x[t >= t[-1] - LATE_WINDOW_S]) - setpoint),
+            'overshoot_m': m['overshoot'],
+            'settling_time_s': (None if m['settling_time_s'] is None
+                                else m['settling_time_s'] - float(t[0])),
+            'iae_m_s': m['iae'],
+            'late_p2p_m': m['late_p2p'],
+            'duration_s': m['duration_s'],
+        })
+    elif t.size == 0:
+        raise AnalysisError(f'{s.name}: no position data (/truth/odom or /range_estimate)')
+    if s.cmd_t.size:
+        late = s.cmd_t >= s.cmd_t[-1] - LATE_WINDOW_S
+        out['late_propeller_std_rad_s'] = float(np.std(s.cmd[late]))
+        out['propeller_total_variation_rad_s'] = float(np.sum(np.abs(np.diff(s.cmd))))
+    if s.truth_t.size >= 2 and s.est_t.size and target_position is not None:
+        ok = (s.est_t >= s.truth_t[0]) & (s.est_t <= s.truth_t[-1])
+        if ok.any():
+            tx = np.interp(s.est_t[ok], s.truth_t, s.truth_x) - target_position
+            tv = np.interp(s.est_t[ok], s.truth_t, s.truth_v)
+            out['estimator'] = {
+                'samples': int(ok.sum()),
+                'position_rmse_m': float(np.sqrt(np.mean((s.est_x[ok] - tx) ** 2))),
+                'velocity_rmse_m_s': float(np.sqrt(np.mean((s.est_v[ok] - tv) ** 2))),
+                'position_max_abs_error_m': float(np.max(np.abs(s.est_x[ok] - tx))),
+            }
+    last = s.estimator_last
+    out['sonar'] = {
+        'returns': int(s.range_t.size),
+        'invalid_nonfinite': int(np.sum(~np.isfinite(s.range_z))),
+        'accepted': _int(last.get('accepted')),
+        'rejected': _int(last.get('rejected')),
+        'invalid': _int(last.get('invalid')),
+        'reacquired': _int(last.get('reacquired')),
+        'last_nis': _float(last.get('nis')),
+        'gate_threshold': _float(last.get('gate_threshold')),
+    }
+    ft, src = _failsafe_time(s)
+    out['failsafe_time_s'] = ft
+    out['failsafe_source'] = src
+    out['failsafe_cycles'] = _int(s.controller_last.get('failsafe_cycles'))
+    return _clean(out)
+
+
+# --------------------------------------------------------------------------------------
+# Plots
+# --------------------------------------------------------------------------------------
+def _plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    multi = len(runs) > 1
+    t0s = [_t0(s) for s, _ in runs]
+    written: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        path = out / name
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+
+    # position and setpoint
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, ((s, m), t0) in enumerate(zip(runs, t0s)):
+        c = colors[i % len(colors)]
+        t, x, src = _position(s, m.get('target_position_m'))
+        ax.plot(t - t0, x, color=c, lw=1.3, label=f'{s.name} ({src})' if multi else f'position ({src})')
+        if m.get('setpoint_m') is not None:
+            ax.axhline(m['setpoint_m'], color=c, ls='--', lw=1,
+                       label=f'{s.name} setpoint' if multi else 'setpoint')
+    ax.set(xlabel='time [s]', ylabel='position in target frame [m]',
+           title='Vehicle position and setpoint')
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'position.png')
+
+    # propeller speed
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, ((s, _m), t0) in enumerate(zip(runs, t0s)):
+        ax.plot(s.cmd_t - t0, s.cmd, color=colors[i % len(colors)], lw=0.8,
+                label=s.name if multi else 'propeller command')
+    ax.set(xlabel='time [s]', ylabel='propeller speed [rad/s]', title='Propeller command')
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'propeller.png')
+
+    # sliding surface (Fig. 4)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    styles = {'sigma': '-', 'lambda1_x_err': '--', 'lambda2_z': ':'}
+    labels = {'sigma': r'$\sigma$', 'lambda1_x_err': r'$\lambda_1\tilde{x}$',
+              'lambda2_z': r'$\lambda_2 z$'}
+    for i, ((s, _m), t0) in enumerate(zip(runs, t0s)):
+        for key, ls in styles.items():
+            if key in s.state:
+                c = colors[i % len(colors)] if multi else colors[list(styles).index(key)]
+                ax.plot(s.state_t - t0, s.state[key], color=c, ls=ls, lw=1.2,
+                        label=f'{s.name} {labels[key]}' if multi else labels[key])
+    ax.axhline(0.0, color='k', lw=0.6)
+    ax.set(xlabel='time [s]', ylabel='[m]', title='Sliding surface terms (cf. paper Fig. 4)')
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'sliding_surface.png')
+
+    # estimate vs truth
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for i, ((s, m), t0) in enumerate(zip(runs, t0s)):
+        c = colors[i % len(colors)]
+        sd = np.sqrt(np.clip(s.est_var, 0.0, None))
+        name = f'{s.name} ' if multi else ''
+        ax.fill_between(s.est_t - t0, s.est_x - 2 * sd, s.est_x + 2 * sd, color=c, alpha=0.25,
+                        lw=0, label=f'{name}estimate $\\pm 2\\sigma$')
+        ax.plot(s.est_t - t0, s.est_x, color=c, lw=1, label=f'{name}estimate')
+        tp = m.get('target_position_m')
+        if s.truth_t.size and tp is not None:
+            ax.plot(s.truth_t - t0, s.truth_x - tp, color='k' if not multi else c, ls='--',
+                    lw=1, label=f'{name}truth')
+            if s.est_t.size:
+                err = s.est_x - (np.interp(s.est_t, s.truth_t, s.truth_x) - tp)
+                ax2.plot(s.est_t - t0, err, color=c, lw=0.8, label=f'{name}error')
+                ax2.fill_between(s.est_t - t0, -2 * sd, 2 * sd, color=c, alpha=0.2, lw=0,
+                                 label=f'{name}$\\pm 2\\sigma$')
+    ax.set(ylabel='position in target frame [m]', title='Range estimate vs truth')
+    ax2.set(xlabel='time [s]', ylabel='estimate - truth [m]')
+    for a in (ax, ax2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    save(fig, 'estimate.png')
+
+    # NIS with gate
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, ((s, _m), t0) in enumerate(zip(runs, t0s)):
+        c = colors[i % len(colors)]
+        name = f'{s.name} ' if multi else ''
+        ax.plot(s.diag_t - t0, s.nis, color=c, marker='.', ms=3, lw=0.8, label=f'{name}NIS')
+        if s.gate.size:
+            ax.plot(s.diag_t - t0, s.gate, color=c, ls='--', lw=1, label=f'{name}gate')
+    ax.set_yscale('symlog', linthresh=1.0)
+    ax.set(xlabel='time [s]', ylabel='NIS', title='Normalised innovation squared and gate')
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, 'nis.png')
+    return written
+
+
+def _t0(s: BagSeries) -> float:
+    starts = [a[0] for a in (s.truth_t, s.est_t, s.range_t, s.cmd_t) if a.size]
+    return float(min(starts)) if starts else 0.0
+
+
+# --------------------------------------------------------------------------------------
+# API and CLI
+# --------------------------------------------------------------------------------------
+def analyze_bag(path: str | os.PathLike[str], *, setpoint: float | None = None,
+                target_position: float | None = None, out_dir: str | os.PathLike[str] | None
+                = None, compare: Iterable[str | os.PathLike[str]] = (),
+                progress: bool | None = None) -> dict[str, Any]:
+    """Metrics of ``path`` (and of the ``compare`` bags); plots and metrics.json in ``out_dir``.
+
+    Returns
+    -------
+    dict
+        The metrics of ``path``; with ``compare``, ``{'bags': [metrics, ...]}`` as written
+        to ``metrics.json`` (the first entry is ``path``).
+
+    Raises
+    ------
+    BagError
+        Unreadable, truncated or corrupted bag (one-line message).
+    AnalysisError
+        Bag without the needed data.
+    """
+    runs = []
+    for p in [path, *compare]:
+        s = load_series(p, progress=progress)
+        runs.append((s, compute_metrics(s, setpoint=setpoint, target_position=target_position)))
+    result: dict[str, Any] = runs[0][1] if len(runs) == 1 else {'bags': [m for _, m in runs]}
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        plots = _plots(runs, out)
+        doc = {'bags': [m for _, m in runs], 'plots': [p.name for p in plots]}
+        (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n')
+    return result
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``auv-servo analyze``."""
+    parser.add_argument('bag', metavar='BAG', help='bag folder or .mcap file')
+    parser.add_argument('--out', metavar='DIR', default=None,
+                        help='output directory for metrics.json and PNG plots '
+                             '(default: out/analysis/<bag name>)')
+    parser.add_argument('--compare', metavar='BAG2', nargs='+', default=[],
+                        help='further bags overlaid on the same plots')
+    parser.add_argument('--setpoint', metavar='M', type=float, default=None,
+                        help='setpoint in the target frame [m] (default: from the bag)')
+    parser.add_argument('--target-position', metavar='M', type=float, default=None,
+                        help='sonar target position in odom [m] (default: derived)')
+
+
+def _fmt(v: Any, unit: str = '', spec: str = '.4f') -> str:
+    if v is None:
+        return 'n/a'
+    return f'{v:{spec}}{unit}'
+
+
+def run(args: argparse.Namespace) -> int:
+    """``auv-servo analyze``."""
+    for name in ('setpoint', 'target_position'):
+        v = getattr(args, name)
+        if v is not None and not math.isfinite(v):
+            raise AnalysisError(f'--{name.replace("_", "-")} must be finite, got {v}')
+    out = Path(args.out) if args.out else Path('out') / 'analysis' / Path(args.bag).name
+    try:
+        analyze_bag(args.bag, setpoint=args.setpoint, target_position=args.target_position,
+                    out_dir=out, compare=args.compare)
+    except BagError as exc:
+        raise AnalysisError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
+    doc = json.loads((out / 'metrics.json').read_text())
+    for m in doc['bags']:
+        est = m.get('estimator') or {}
+        sonar = m['sonar']
+        rows = [
+            ('bag', m['bag']), ('messages', str(m['message_count'])),
+            ('setpoint', f"{_fmt(m['setpoint_m'], ' m', '+.3f')} ({m['setpoint_source']})"),
+            ('final error', _fmt(m.get('final_error_m'), ' m', '+.4f')),
+            ('steady-state error (last 10 s)', _fmt(m.get('steady_state_error_m'), ' m', '+.4f')),
+            ('overshoot', _fmt(m.get('overshoot_m'), ' m')),
+            ('settling time (2 %)', _fmt(m.get('settling_time_s'), ' s', '.2f')),
+            ('IAE', _fmt(m.get('iae_m_s'), ' m s', '.3f')),
+            ('late propeller std', _fmt(m.get('late_propeller_std_rad_s'), ' rad/s', '.2f')),
+            ('propeller total variation', _fmt(m.get('propeller_total_variation_rad_s'),
+                                               ' rad/s', '.0f')),
+            ('estimator position RMSE', _fmt(est.get('position_rmse_m'), ' m')),
+            ('estimator velocity RMSE', _fmt(est.get('velocity_rmse_m_s'), ' m/s')),
+            ('sonar accepted/rejected/invalid',
+             f"{sonar['accepted']}/{sonar['rejected']}/{sonar['invalid']}"
+             f" (non-finite returns {sonar['invalid_nonfinite']})"),
+            ('failsafe time', f"{_fmt(m['failsafe_time_s'], ' s', '.2f')} "
+                              f"({m['failsafe_source']})"),
+        ]
+        width = max(len(k) for k, _ in rows)
+        for k, v in rows:
+            print(f'{k:<{width}}  {v}')
+        print()
+    print(f'metrics: {out / "metrics.json"}   plots: ' + ', '.join(doc['plots']))
+    return 0
