@@ -579,7 +579,8 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
     et, ex, ev, evar, evarv = _sorted(et, ex, ev, evar, evarv)
     ct, cv = _sorted(ct, cv)
     st_t = np.asarray(col.state_t, dtype=float)
-    rows = np.asarray(col.state_rows, dtype=float).reshape(len(col.state_rows), -1)
+    rows = (np.asarray(col.state_rows, dtype=float) if col.state_rows
+            else np.zeros((0, len(col.state_names or []))))
     order = np.argsort(st_t, kind='stable')
     state = {name: rows[order, i] for i, name in enumerate(col.state_names or [])}
     return BagSeries(
@@ -796,7 +797,8 @@ def _plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list[Path
                 ax.plot(s.state_t - t0, s.state[key], color=c, ls=ls, lw=1.2,
                         label=f'{s.name} {labels[key]}' if multi else labels[key])
     ax.axhline(0.0, color='k', lw=0.6)
-    ax.set(xlabel='time [s]', ylabel='[m]', title='Sliding surface terms (cf. paper Fig. 4)')
+    ax.set(xlabel='time [s]', ylabel='sliding-surface terms [m/s]',
+           title='Sliding surface terms (cf. paper Fig. 4)')
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     save(fig, 'sliding_surface.png')
@@ -819,6 +821,13 @@ def _plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list[Path
                 ax2.plot(s.est_t - t0, err, color=c, lw=0.8, label=f'{name}error')
                 ax2.fill_between(s.est_t - t0, -2 * sd, 2 * sd, color=c, alpha=0.2, lw=0,
                                  label=f'{name}$\\pm 2\\sigma$')
+    errs = [np.abs(s.est_x - (np.interp(s.est_t, s.truth_t, s.truth_x) - m['target_position_m']))
+            for s, m in runs if s.est_t.size and s.truth_t.size
+            and m.get('target_position_m') is not None]
+    if errs:
+        lim = 1.5 * max(float(np.percentile(e, 99)) for e in errs)
+        if lim > 0:
+            ax2.set_ylim(-lim, lim)
     ax.set(ylabel='position in target frame [m]', title='Range estimate vs truth')
     ax2.set(xlabel='time [s]', ylabel='estimate - truth [m]')
     for a in (ax, ax2):

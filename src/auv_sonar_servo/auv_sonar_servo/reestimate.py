@@ -1,0 +1,249 @@
+"""``auv-servo reestimate``: rerun the range estimator over a recorded bag with other tunings.
+
+Runs the pure :class:`~auv_sonar_servo.range_estimator.RangeEstimator` over the recorded
+``/sonar/range`` exactly like the ``range_estimator`` node (message stamps give dt, duplicate or
+backwards stamps are skipped, estimates are withheld ``coast_timeout_s`` after the last accepted
+return), and writes a new bag with the original ``/sonar/range`` and ``/truth/odom`` plus the new
+``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/diagnostics`` (at
+``diagnostics_rate_hz`` of stamp time), so ``auv-servo analyze A --compare B`` compares tunings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
+                                        message_definition, read_bag_info)
+
+__all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate', 'run']
+
+COPIED_TOPICS = ('/sonar/range', '/truth/odom')
+EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id')
+
+
+class ReestimateError(ValueError):
+    """Bad input to ``auv-servo reestimate`` (one-line message, exit 2)."""
+
+
+def _defaults() -> dict[str, Any]:
+    from auv_sonar_servo.range_estimator_node import PARAMS
+    return {p.name: p.default for p in PARAMS}
+
+
+def load_params(params_file: str | None = None, sets: list[str] = ()) -> dict[str, Any]:
+    """Node defaults, then ``range_estimator: ros__parameters`` of the YAML, then ``--set``."""
+    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    values = _defaults()
+    known = set(FILTER_FIELDS) | set(EXTRA_FIELDS)
+    ignored = {'use_sim_time', 'stale_timeout_s'}
+    updates: list[tuple[str, Any, str]] = []
+    if params_file:
+        try:
+            doc = yaml.safe_load(Path(params_file).read_text(encoding='utf-8'))
+        except yaml.YAMLError as exc:
+            raise ReestimateError(f'{params_file} is not valid YAML: '
+                                  f'{str(exc).splitlines()[0]}') from None
+        node = None
+        if isinstance(doc, dict):
+            for key in ('range_estimator', '/range_estimator', '/**'):
+                if isinstance(doc.get(key), dict) and 'ros__parameters' in doc[key]:
+                    node = doc[key]['ros__parameters']
+                    break
+        if not isinstance(node, dict):
+            raise ReestimateError(f'{params_file} has no range_estimator: ros__parameters '
+                                  'mapping')
+        updates += [(str(k), v, params_file) for k, v in node.items()]
+    for item in sets:
+        name, sep, text = item.partition('=')
+        if not sep or not name:
+            raise ReestimateError(f'--set {item!r} is not of the form NAME=VALUE')
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            value = text
+        if isinstance(value, str) and value.lower() in ('inf', '+inf', '.inf'):
+            value = math.inf
+        updates.append((name.strip(), value, '--set'))
+    for name, value, src in updates:
+        if name in ignored:
+            continue
+        if name not in known:
+            raise ReestimateError(f'{src}: unknown range_estimator parameter {name!r} '
+                                  f'(known: {", ".join(sorted(known))})')
+        default = values[name]
+        if isinstance(default, bool) or isinstance(value, bool):
+            raise ReestimateError(f'{name} = {value!r} is not allowed: must be a number')
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            if not isinstance(value, (int, float)):
+                raise ReestimateError(f'{name} = {value!r} is not allowed: must be a number')
+            if isinstance(default, int) and not isinstance(default, bool):
+                if float(value) != int(value):
+                    raise ReestimateError(f'{name} = {value!r} is not allowed: must be an '
+                                          'integer')
+                value = int(value)
+            else:
+                value = float(value)
+        values[name] = value
+    for name in ('coast_timeout_s', 'diagnostics_rate_hz'):
+        v = values[name]
+        if not (math.isfinite(v) and v > 0 or (name == 'coast_timeout_s' and v == 0)):
+            raise ReestimateError(f'{name} = {v!r} is not allowed: must be a finite number > 0')
+    return values
+
+
+def _estimator_params(values: dict[str, Any]) -> Any:
+    from auv_sonar_servo.range_estimator import RangeEstimatorParams
+    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    base = RangeEstimatorParams()
+    try:
+        return RangeEstimatorParams(
+            **{k: values[k] for k in FILTER_FIELDS},
+            max_variance=(values['max_range_variance'],) + base.max_variance[1:])
+    except (TypeError, ValueError) as exc:
+        raise ReestimateError(str(exc).splitlines()[0]) from None
+
+
+def reestimate(bag: str, out: str, values: dict[str, Any]) -> dict[str, Any]:
+    """Rerun the estimator over ``bag`` and write ``out``; returns counts and the RMSE."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+
+    from auv_msgs_util.analysis import compute_metrics, decode_range, load_series
+    from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
+                                                 RangeEstimator)
+
+    params = _estimator_params(values)
+    info = read_bag_info(bag)
+    if '/sonar/range' not in info.topics:
+        raise ReestimateError(f'{bag} has no /sonar/range topic')
+    est = RangeEstimator(params)
+    coast = float(values['coast_timeout_s'])
+    diag_period_ns = int(round(1e9 / float(values['diagnostics_rate_hz'])))
+    frame_id = str(values['frame_id'])
+    writer = Rosbag2Writer(out)
+    try:
+        for topic in COPIED_TOPICS:
+            ti = info.topics.get(topic)
+            if ti is not None:
+                writer.add_topic(topic, ti.type_name, schema_text=ti.schema_text or None,
+                                 qos_profiles_yaml=ti.offered_qos_profiles,
+                                 type_hash=ti.type_hash)
+        for topic, type_name in (('/range_estimate', 'nav_msgs/msg/Odometry'),
+                                 ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')):
+            ti = info.topics.get(topic)
+            if ti is not None and ti.type_name == type_name:
+                writer.add_topic(topic, type_name, schema_text=ti.schema_text or None,
+                                 qos_profiles_yaml=ti.offered_qos_profiles,
+                                 type_hash=ti.type_hash)
+            else:
+                writer.add_topic(topic, type_name, schema_text=message_definition(type_name))
+        last_stamp = last_accepted = next_diag = None
+        out_of_order = published = 0
+        odom = Odometry()
+        odom.header.frame_id = frame_id
+        odom.child_frame_id = 'base_link'
+        odom.pose.pose.orientation.w = 1.0
+        for m in iter_messages(bag, COPIED_TOPICS):
+            writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+            if m.topic != '/sonar/range':
+                continue
+            try:
+                _t, z, _rmin, _rmax = decode_range(m.data)
+            except Exception:  # noqa: BLE001 - any decode failure is bad input
+                raise ReestimateError(f'{bag}: a /sonar/range message does not decode') \
+                    from None
+            stamp_ns = int.from_bytes(m.data[4:8], 'little', signed=True) * 10**9 \
+                + int.from_bytes(m.data[8:12], 'little')
+            sec, nsec = divmod(stamp_ns, 10**9)
+            if last_stamp is not None and stamp_ns <= last_stamp:
+                out_of_order += 1
+                continue
+            dt = 0.0 if last_stamp is None else (stamp_ns - last_stamp) * 1e-9
+            last_stamp = stamp_ns
+            result = est.step(float(z), dt)
+            if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
+                last_accepted = stamp_ns
+            if last_accepted is not None and (stamp_ns - last_accepted) * 1e-9 <= coast:
+                odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nsec
+                odom.pose.pose.position.x = -float(est.range)
+                odom.twist.twist.linear.x = -float(est.range_rate)
+                pc = [0.0] * 36
+                pc[0] = float(est.P[0, 0])
+                tc = [0.0] * 36
+                tc[0] = float(est.P[1, 1])
+                odom.pose.covariance = pc
+                odom.twist.covariance = tc
+                writer.write('/range_estimate', serialize_message(odom), m.log_time_ns)
+                published += 1
+            if next_diag is None:
+                next_diag = stamp_ns + diag_period_ns
+            elif stamp_ns >= next_diag:
+                next_diag += diag_period_ns * max(1, (stamp_ns - next_diag) // diag_period_ns
+                                                  + 1)
+                counts = {k: int(v) for k, v in est.counts.items()}
+                status = DiagnosticStatus(name='range_estimator', hardware_id='sonar',
+                                          message='reestimated')
+                status.level = (DiagnosticStatus.WARN if int(est.consecutive_rejects)
+                                else DiagnosticStatus.OK)
+                kv = {'nis': f'{float(est.last_nis):.4g}',
+                      'gate_threshold': f'{params.gate_threshold:.4g}',
+                      'accepted': counts['accepted'] + counts['initialized'],
+                      'rejected': counts['rejected'], 'invalid': counts['invalid'],
+                      'reacquired': counts['reacquired'], 'out_of_order': out_of_order,
+                      'consecutive_rejects': int(est.consecutive_rejects),
+                      'range_m': f'{float(est.range):.4f}',
+                      'range_std_m': f'{float(est.range_std):.4g}'}
+                status.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+                arr = DiagnosticArray()
+                arr.header.stamp.sec, arr.header.stamp.nanosec = sec, nsec
+                arr.status = [status]
+                writer.write('/diagnostics', serialize_message(arr), m.log_time_ns)
+    finally:
+        writer.close()
+    counts = {k: int(v) for k, v in est.counts.items()}
+    metrics = compute_metrics(load_series(out, progress=False), setpoint=0.0)
+    return {'accepted': counts['accepted'] + counts['initialized'],
+            'rejected': counts['rejected'], 'invalid': counts['invalid'],
+            'reacquired': counts['reacquired'], 'out_of_order': out_of_order,
+            'published': published,
+            'position_rmse_m': (metrics.get('estimator') or {}).get('position_rmse_m'),
+            'velocity_rmse_m_s': (metrics.get('estimator') or {}).get('velocity_rmse_m_s'),
+            'out': str(out)}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``auv-servo reestimate``."""
+    parser.add_argument('bag', metavar='BAG', help='recorded bag folder or .mcap file')
+    parser.add_argument('--params', metavar='FILE.yaml', default=None,
+                        help='ROS parameter file (range_estimator: ros__parameters: {...})')
+    parser.add_argument('--set', metavar='NAME=VALUE', action='append', default=[],
+                        help='override one estimator parameter (repeatable), e.g. '
+                             '--set process_noise=0.001')
+    parser.add_argument('--out', metavar='BAG2', default=None,
+                        help='new bag folder (default: <BAG>_reestimated)')
+
+
+def run(args: argparse.Namespace) -> int:
+    """``auv-servo reestimate``."""
+    values = load_params(args.params, args.set)
+    _estimator_params(values)
+    out = args.out or str(Path(args.bag).resolve()) + '_reestimated'
+    try:
+        r = reestimate(args.bag, out, values)
+    except BagError as exc:
+        raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
+    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    print('parameters: ' + ', '.join(f'{k}={values[k]}' for k in FILTER_FIELDS))
+    print(f"sonar accepted/rejected/invalid: {r['accepted']}/{r['rejected']}/{r['invalid']}"
+          f"  (re-acquired {r['reacquired']}, out of order {r['out_of_order']})")
+    rmse = r['position_rmse_m']
+    print('position RMSE vs truth: ' + ('n/a (no /truth/odom)' if rmse is None
+                                       else f'{rmse:.4f} m'))
+    print(f'bag: {out}')
+    return 0
