@@ -879,9 +879,12 @@ def analyze_bag(path: str | os.PathLike[str], *, setpoint: float | None = None,
         Bag without the needed data.
     """
     runs = []
-    for p in [path, *compare]:
+    for i, p in enumerate([path, *compare]):
         s = load_series(p, progress=progress)
-        runs.append((s, compute_metrics(s, setpoint=setpoint, target_position=target_position)))
+        sp = setpoint
+        if sp is None and i > 0 and derive_setpoint(s)[0] is None:
+            sp = runs[0][1].get('setpoint_m')  # e.g. a reestimated bag: same run, same setpoint
+        runs.append((s, compute_metrics(s, setpoint=sp, target_position=target_position)))
     result: dict[str, Any] = runs[0][1] if len(runs) == 1 else {'bags': [m for _, m in runs]}
     if out_dir is not None:
         out = Path(out_dir)
