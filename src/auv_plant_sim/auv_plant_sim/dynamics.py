@@ -80,6 +80,12 @@ class SurgeParams:
         """Return a copy with some fields changed (validated again)."""
         return replace(self, **changes)
 
+    @property
+    def is_scalar(self) -> bool:
+        """True when every field is a plain float (one vehicle, not a sweep)."""
+        return all(isinstance(getattr(self, f), float) for f in
+                   ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass'))
+
 
 def initial_state(batch_shape: tuple[int, ...] = (), x0: ArrayLike = 0.0,
                   u0: ArrayLike = 0.0) -> np.ndarray:
@@ -157,38 +163,54 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
     if not dt > 0.0 or not math.isfinite(dt):
         raise ValueError(f'dt = {dt} is not allowed: must be > 0 and finite (s)')
     state = np.asarray(state, dtype=float)
-    n = clip_propeller_speed(n, params)
-    f_inf = np.broadcast_to(bollard_thrust(n, params.beta), state.shape[:-1])
-    alpha = params.alpha
-    current = params.current
-    tau = np.asarray(params.tau, dtype=float)
-    lagged = bool(np.any(tau > 0.0))
     h = dt / substeps
-    x = state[..., X].copy()
-    u = state[..., U].copy()
-    f_c = state[..., F_C].copy()
-    if lagged:
-        safe_tau = np.where(tau > 0.0, tau, 1.0)
-        lag_on = tau > 0.0
-        d_half = np.where(lag_on, np.exp(-0.5 * h / safe_tau), 0.0)
-        d_full = np.where(lag_on, np.exp(-h / safe_tau), 0.0)
+    alpha, current = params.alpha, params.current
+    if state.shape == (STATE_SIZE,) and np.ndim(n) == 0 and params.is_scalar:
+        # One vehicle (a node's step): the same arithmetic on Python floats, which avoids
+        # numpy's per-call overhead on 0-d arrays (about 10x faster, equal to 1e-15).
+        limit = params.max_propeller_speed
+        n = min(max(float(n), -limit), limit)
+        f_inf = params.beta * n * abs(n)
+        x, u, f_c = float(state[X]), float(state[U]), float(state[F_C])
+        if params.tau > 0.0:
+            d_half, d_full = math.exp(-0.5 * h / params.tau), math.exp(-h / params.tau)
+        else:
+            d_half = d_full = None
+        select = (lambda f, g: f) if d_half is not None else None
+    else:
+        n = clip_propeller_speed(n, params)
+        f_inf = np.broadcast_to(bollard_thrust(n, params.beta), state.shape[:-1])
+        tau = np.asarray(params.tau, dtype=float)
+        x = state[..., X].copy()
+        u = state[..., U].copy()
+        f_c = state[..., F_C].copy()
+        d_half = d_full = None
+        select = None
+        if bool(np.any(tau > 0.0)):
+            safe_tau = np.where(tau > 0.0, tau, 1.0)
+            lag_on = tau > 0.0
+            d_half = np.where(lag_on, np.exp(-0.5 * h / safe_tau), 0.0)
+            d_full = np.where(lag_on, np.exp(-h / safe_tau), 0.0)
+            select = lambda f, g: np.where(lag_on, f, g)  # noqa: E731
     for _ in range(substeps):
-        if lagged:
-            f0 = np.where(lag_on, f_c, f_inf)
+        if select is not None:
+            f0 = select(f_c, f_inf)
             f_half = _thrust_at(f0, f_inf, d_half)
             f_end = _thrust_at(f0, f_inf, d_full)
         else:
             f0 = f_half = f_end = f_inf
-        k1u = -alpha * u * np.abs(u) + f0
+        k1u = -alpha * u * abs(u) + f0
         u2 = u + 0.5 * h * k1u
-        k2u = -alpha * u2 * np.abs(u2) + f_half
+        k2u = -alpha * u2 * abs(u2) + f_half
         u3 = u + 0.5 * h * k2u
-        k3u = -alpha * u3 * np.abs(u3) + f_half
+        k3u = -alpha * u3 * abs(u3) + f_half
         u4 = u + h * k3u
-        k4u = -alpha * u4 * np.abs(u4) + f_end
+        k4u = -alpha * u4 * abs(u4) + f_end
         x = x + h / 6.0 * (u + 2.0 * u2 + 2.0 * u3 + u4) + h * current
         u = u + h / 6.0 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
         f_c = f_end
+    if not isinstance(x, np.ndarray):
+        return np.array([x, u, f_c])
     out = np.empty(np.broadcast_shapes(state.shape, x.shape + (STATE_SIZE,)))
     out[..., X] = x
     out[..., U] = u

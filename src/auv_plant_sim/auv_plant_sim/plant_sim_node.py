@@ -125,7 +125,7 @@ class PlantSimNode(Node):
         self.published = {'/sonar/range': 0, '/truth/odom': 0, '/thruster/thrust': 0,
                           '/clock': 0}
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
-
+        self._make_messages()
         self.range_pub = self.create_publisher(Range, '/sonar/range', _RELIABLE)
         self.odom_pub = self.create_publisher(Odometry, '/truth/odom', _RELIABLE)
         self.thrust_pub = self.create_publisher(WrenchStamped, '/thruster/thrust', _RELIABLE)
@@ -197,32 +197,41 @@ class PlantSimNode(Node):
             self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(self.sim_time_ns)))
             self.published['/clock'] += 1
 
+    def _make_messages(self) -> None:
+        # Messages are built once and refilled each step (message construction dominates
+        # the cost of a publish in rclpy).
+        self._range_msg = Range(radiation_type=Range.ULTRASOUND)
+        self._range_msg.header.frame_id = self.frame_id
+        self._odom_msg = Odometry()
+        self._odom_msg.header.frame_id = 'odom'
+        self._odom_msg.child_frame_id = 'base_link'
+        self._odom_msg.pose.pose.orientation.w = 1.0
+        self._wrench_msg = WrenchStamped()
+        self._wrench_msg.header.frame_id = 'base_link'
+
     def publish_sensors(self) -> None:
         """Publish the sonar return and ground truth due at the current step."""
-        stamp = ns_to_stamp(self.sim_time_ns)
+        sec, nanosec = divmod(self.sim_time_ns, 1_000_000_000)
         t = self.sim_time_ns * 1e-9
         if self.step_count % self.sonar_div == 0:
-            r = float(self.sonar.measure(self.state[0], t))
             p = self.sonar.params
-            msg = Range(radiation_type=Range.ULTRASOUND, field_of_view=float(p.field_of_view),
-                        min_range=float(p.min_range), max_range=float(p.max_range), range=r,
-                        variance=float(p.noise_variance))
-            msg.header.stamp = stamp
-            msg.header.frame_id = self.frame_id
+            msg = self._range_msg
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            msg.field_of_view = float(p.field_of_view)
+            msg.min_range = float(p.min_range)
+            msg.max_range = float(p.max_range)
+            msg.range = float(self.sonar.measure(self.state[0], t))
+            msg.variance = float(p.noise_variance)
             self.range_pub.publish(msg)
             self.published['/sonar/range'] += 1
         if self.step_count % self.truth_div == 0:
-            odom = Odometry()
-            odom.header.stamp = stamp
-            odom.header.frame_id = 'odom'
-            odom.child_frame_id = 'base_link'
+            odom = self._odom_msg
+            odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nanosec
             odom.pose.pose.position.x = float(self.state[0])
-            odom.pose.pose.orientation.w = 1.0
             odom.twist.twist.linear.x = float(self.state[1] + self.plant_params.current)
             self.odom_pub.publish(odom)
-            wrench = WrenchStamped()
-            wrench.header.stamp = stamp
-            wrench.header.frame_id = 'base_link'
+            wrench = self._wrench_msg
+            wrench.header.stamp.sec, wrench.header.stamp.nanosec = sec, nanosec
             wrench.wrench.force.x = float(thrust_newtons(self.state, self.plant_params))
             self.thrust_pub.publish(wrench)
             self.published['/truth/odom'] += 1

@@ -75,6 +75,10 @@ class RangeEstimatorNode(Node):
         self.published = 0
         self.out_of_order = 0
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
+        self._odom_msg = Odometry()     # refilled for every estimate
+        self._odom_msg.header.frame_id = self.frame_id
+        self._odom_msg.child_frame_id = 'base_link'
+        self._odom_msg.pose.pose.orientation.w = 1.0
         self.estimate_pub = self.create_publisher(Odometry, '/range_estimate', _RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
         self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
@@ -112,19 +116,12 @@ class RangeEstimatorNode(Node):
 
     def _odometry(self, stamp: Any) -> Odometry:
         est = self.estimator
-        odom = Odometry()
+        odom = self._odom_msg
         odom.header.stamp = stamp
-        odom.header.frame_id = self.frame_id
-        odom.child_frame_id = 'base_link'
         odom.pose.pose.position.x = -float(est.range)
-        odom.pose.pose.orientation.w = 1.0
         odom.twist.twist.linear.x = -float(est.range_rate)
-        pose_cov = [0.0] * 36
-        pose_cov[0] = float(est.P[0, 0])
-        twist_cov = [0.0] * 36
-        twist_cov[0] = float(est.P[1, 1])
-        odom.pose.covariance = pose_cov
-        odom.twist.covariance = twist_cov
+        odom.pose.covariance[0] = float(est.P[0, 0])
+        odom.twist.covariance[0] = float(est.P[1, 1])
         return odom
 
     def diagnostic_status(self) -> DiagnosticStatus:

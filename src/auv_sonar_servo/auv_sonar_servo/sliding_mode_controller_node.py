@@ -88,6 +88,8 @@ class SlidingModeControllerNode(Node):
         self.cycles = 0
         self.last_output = None
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
+        self._command_msg = JointState(name=['propeller'])     # refilled every cycle
+        self._state_msg = JointState(name=list(STATE_NAMES))
         self.command_pub = self.create_publisher(JointState, '/thruster/command', _RELIABLE)
         self.state_pub = self.create_publisher(JointState, '/controller/state', _RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
@@ -133,7 +135,7 @@ class SlidingModeControllerNode(Node):
                 reason = f'estimate is {age:.3f} s old (timeout {self.estimate_timeout_s} s)'
             elif not (math.isfinite(x) and math.isfinite(xdot)):
                 reason = 'estimate is not finite'
-        command = JointState(name=['propeller'])
+        command = self._command_msg
         if reason is not None:
             self.failsafe_reason = reason
             self.failsafe_cycles += 1
@@ -148,8 +150,9 @@ class SlidingModeControllerNode(Node):
         command.header.stamp.nanosec = stamp_ns % 1_000_000_000
         command.velocity = [float(out.n)]
         self.command_pub.publish(command)
-        state = JointState(name=list(STATE_NAMES))
-        state.header.stamp = command.header.stamp
+        state = self._state_msg
+        state.header.stamp.sec = command.header.stamp.sec
+        state.header.stamp.nanosec = command.header.stamp.nanosec
         state.position = [float(out.sigma), float(out.lambda1_x_err), float(out.lambda2_z),
                           float(out.z), float(out.switching), float(out.x_err),
                           float(out.xdot_err), float(out.n_unlimited)]
