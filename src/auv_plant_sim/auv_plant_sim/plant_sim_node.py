@@ -33,10 +33,15 @@ from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
 from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step, thrust_newtons
 from auv_plant_sim.sonar import NOISE_MODELS, SonarModel, SonarParams
 
+__all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
+           'flatten_windows']
+
 PLANT_FIELDS = ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass')
 SONAR_FIELDS = ('target_position', 'noise_model', 'noise_amplitude', 'spike_probability',
                 'spike_min', 'spike_max', 'dropout_probability', 'dropout_duration',
-                'min_range', 'max_range', 'field_of_view')
+                'bad_value_probability', 'stamp_disorder_probability', 'min_range',
+                'max_range', 'field_of_view')
+WINDOW_FIELDS = ('dropout_windows', 'frozen_windows')
 
 _P = SurgeParams()
 _S = SonarParams()
@@ -84,16 +89,28 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('field_of_view', _S.field_of_view, 'Sonar beam width [rad]', 0.0, math.pi),
     ParamSpec('dropout_windows', [0.0, 0.0], 'Scheduled sonar dropouts as flattened '
               '[t_start, t_end, ...] pairs of sim time [s]; [0, 0] = none'),
+    ParamSpec('frozen_windows', [0.0, 0.0], 'Intervals in which the sonar repeats its last '
+              'return, flattened [t_start, t_end, ...] pairs [s]; [0, 0] = none'),
+    ParamSpec('bad_value_probability', _S.bad_value_probability, 'Probability a return is '
+              'replaced by NaN, +-inf, a negative or an out-of-range value', 0.0, 1.0),
+    ParamSpec('stamp_disorder_probability', _S.stamp_disorder_probability, 'Probability a sonar stamp is a duplicate of '
+              'the previous one or one period behind it', 0.0, 1.0),
     ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
 )
 
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def _windows(flat: Any) -> tuple[tuple[float, float], ...]:
+def flatten_windows(pairs: Any) -> list[float]:
+    """``((t0, t1), ...)`` to the flattened ``[t0, t1, ...]`` form of the window parameters."""
+    flat = [float(v) for pair in pairs for v in pair]
+    return flat or [0.0, 0.0]
+
+
+def _windows(name: str, flat: Any) -> tuple[tuple[float, float], ...]:
     values = [float(v) for v in flat]
     if len(values) % 2:
-        raise ValueError(f'dropout_windows = {values} is not allowed: must hold pairs '
+        raise ValueError(f'{name} = {values} is not allowed: must hold pairs '
                          '[t_start, t_end, ...] (s)')
     pairs = tuple((values[i], values[i + 1]) for i in range(0, len(values), 2))
     return tuple(p for p in pairs if p != (0.0, 0.0))
@@ -107,8 +124,9 @@ class PlantSimNode(Node):
         v = declare_parameters(self, PARAMS)
         self.plant_params = SurgeParams(**{k: v[k] for k in PLANT_FIELDS})
         self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS},
-                                            dropout_windows=_windows(v['dropout_windows'])),
+                                            **{k: _windows(k, v[k]) for k in WINDOW_FIELDS}),
                                 seed=v['seed'])
+        self._last_sonar_stamp_ns: int | None = None
         self.plant_rate_hz = v['plant_rate_hz']
         self.dt = 1.0 / self.plant_rate_hz
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
@@ -157,8 +175,10 @@ class PlantSimNode(Node):
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         plant = {k: changes[k] for k in PLANT_FIELDS if k in changes}
         sonar = {k: changes[k] for k in SONAR_FIELDS if k in changes}
-        if 'dropout_windows' in changes:
-            sonar['dropout_windows'] = _windows(changes['dropout_windows'])
+        for key in WINDOW_FIELDS:
+            if key in changes:
+                sonar[key] = _windows(key, changes[key])
+
         new_plant = self.plant_params.replace(**plant) if plant else self.plant_params
         new_sonar = self.sonar.params.replace(**sonar) if sonar else self.sonar.params
         if 'command_timeout_s' in changes:
@@ -209,6 +229,18 @@ class PlantSimNode(Node):
         self._wrench_msg = WrenchStamped()
         self._wrench_msg.header.frame_id = 'base_link'
 
+    def _sonar_stamp_ns(self) -> int:
+        # A faulty driver (stamp_disorder fault) repeats or steps back its stamps.
+        stamp = self.sim_time_ns
+        last = self._last_sonar_stamp_ns
+        p = self.sonar.params.stamp_disorder_probability
+        if last is not None and p > 0.0 and self.sonar.rng.random() < p:
+            period_ns = int(round(self.dt * self.sonar_div * 1e9))
+            stamp = last if self.sonar.rng.random() < 0.5 else last - period_ns
+        else:
+            self._last_sonar_stamp_ns = stamp
+        return stamp
+
     def publish_sensors(self) -> None:
         """Publish the sonar return and ground truth due at the current step."""
         sec, nanosec = divmod(self.sim_time_ns, 1_000_000_000)
@@ -216,7 +248,8 @@ class PlantSimNode(Node):
         if self.step_count % self.sonar_div == 0:
             p = self.sonar.params
             msg = self._range_msg
-            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            stamp_ns = self._sonar_stamp_ns()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
             msg.field_of_view = float(p.field_of_view)
             msg.min_range = float(p.min_range)
             msg.max_range = float(p.max_range)

@@ -6,7 +6,11 @@ or Gaussian with standard deviation A) and may suffer a fault:
 
 * spike: a transient outlier, the range plus a uniform offset in ``[spike_min, spike_max]``;
 * dropout: no return, reported as ``+inf`` (REP-117), lasting ``dropout_duration`` seconds;
-* out of range: ``+inf`` above ``max_range`` (no return), ``-inf`` below ``min_range``.
+* out of range: ``+inf`` above ``max_range`` (no return), ``-inf`` below ``min_range``;
+* bad value: with ``bad_value_probability`` the return is replaced by one of NaN, +inf, -inf,
+  a negative range, a finite value below ``min_range`` or above ``max_range`` (what a faulty
+  driver sends, to exercise the receivers' validity checks);
+* frozen: inside ``frozen_windows`` the sonar repeats its last return bit for bit.
 
 Scheduled dropout windows ``[(t_start, t_end), ...]`` model a planned loss of signal.
 All random draws come from one seeded :class:`numpy.random.Generator`.
@@ -48,6 +52,13 @@ class SonarParams:
         Length of a random dropout [s], >= 0.
     dropout_windows : tuple of (float, float)
         Scheduled dropouts ``(t_start, t_end)`` [s].
+    bad_value_probability : float
+        Probability that a return is replaced by an invalid value, in [0, 1].
+    stamp_disorder_probability : float
+        Probability that a return's stamp repeats or steps back (applied by the ROS node to
+        message stamps; the pure core has no stamps), in [0, 1].
+    frozen_windows : tuple of (float, float)
+        Intervals ``(t_start, t_end)`` [s] during which the last return is repeated.
     min_range, max_range : float
         Measurable range [m], 0 <= min_range < max_range.
     field_of_view : float
@@ -63,6 +74,9 @@ class SonarParams:
     dropout_probability: float = 0.0
     dropout_duration: float = 0.5
     dropout_windows: tuple[tuple[float, float], ...] = field(default_factory=tuple)
+    bad_value_probability: float = 0.0
+    stamp_disorder_probability: float = 0.0
+    frozen_windows: tuple[tuple[float, float], ...] = field(default_factory=tuple)
     min_range: float = 0.1
     max_range: float = 50.0
     field_of_view: float = 0.2
@@ -76,18 +90,22 @@ class SonarParams:
         require_range('spike_max', self.spike_max, ge=float(self.spike_min), unit='m')
         require_range('dropout_probability', self.dropout_probability, ge=0.0, le=1.0)
         require_range('dropout_duration', self.dropout_duration, ge=0.0, unit='s')
+        require_range('bad_value_probability', self.bad_value_probability, ge=0.0, le=1.0)
+        require_range('stamp_disorder_probability', self.stamp_disorder_probability, ge=0.0,
+                      le=1.0)
         require_range('min_range', self.min_range, ge=0.0, unit='m')
         require_range('max_range', self.max_range, gt=float(self.min_range), unit='m')
         require_range('field_of_view', self.field_of_view, gt=0.0, le=math.pi, unit='rad')
-        windows = []
-        for i, window in enumerate(self.dropout_windows):
-            if len(window) != 2:
-                raise ValueError(f'dropout_windows[{i}] = {window!r} is not allowed: '
-                                 'must be a pair (t_start, t_end) in s')
-            t0 = require_range(f'dropout_windows[{i}][0]', window[0], ge=0.0, unit='s')
-            t1 = require_range(f'dropout_windows[{i}][1]', window[1], ge=t0, unit='s')
-            windows.append((t0, t1))
-        object.__setattr__(self, 'dropout_windows', tuple(windows))
+        for name in ('dropout_windows', 'frozen_windows'):
+            windows = []
+            for i, window in enumerate(getattr(self, name)):
+                if len(window) != 2:
+                    raise ValueError(f'{name}[{i}] = {window!r} is not allowed: '
+                                     'must be a pair (t_start, t_end) in s')
+                t0 = require_range(f'{name}[{i}][0]', window[0], ge=0.0, unit='s')
+                t1 = require_range(f'{name}[{i}][1]', window[1], ge=t0, unit='s')
+                windows.append((t0, t1))
+            object.__setattr__(self, name, tuple(windows))
 
     @property
     def noise_variance(self) -> float:
@@ -123,6 +141,7 @@ class SonarModel:
         self.batch_shape = tuple(batch_shape)
         self.rng = np.random.default_rng(self.seed)
         self._dropout_until = np.full(self.batch_shape, -math.inf)
+        self._last_return: np.ndarray | None = None
 
     def true_range(self, x: ArrayLike) -> np.ndarray:
         """Geometric range [m] from vehicle position ``x`` [m] to the target."""
@@ -166,6 +185,15 @@ class SonarModel:
         r = np.where(r > p.max_range, math.inf, r)
         r = np.where(r < p.min_range, -math.inf, r)
         r = np.where(dropped, math.inf, r)
+        if p.bad_value_probability > 0.0:
+            bad = self.rng.random(shape) < p.bad_value_probability
+            kind = self.rng.integers(0, 6, shape)
+            values = np.array([math.nan, math.inf, -math.inf, -1.0, 0.5 * p.min_range,
+                               2.0 * p.max_range])
+            r = np.where(bad, values[kind], r)
+        if self._last_return is not None and any(t0 <= t < t1 for t0, t1 in p.frozen_windows):
+            r = self._last_return.copy()
+        self._last_return = np.array(r, dtype=float)
         return r if shape else np.asarray(float(r))
 
 

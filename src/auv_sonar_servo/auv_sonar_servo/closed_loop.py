@@ -95,8 +95,9 @@ def _section(cls: type, data: Mapping[str, Any] | None, where: str) -> Any:
     if unknown:
         raise ValueError(f'{where}.{unknown[0]} is not a known field: allowed are '
                          + ', '.join(sorted(names)))
-    if cls is SonarParams and 'dropout_windows' in data:
-        data['dropout_windows'] = window_list(data['dropout_windows'])
+    for key in ('dropout_windows', 'frozen_windows'):
+        if cls is SonarParams and key in data:
+            data[key] = window_list(data[key])
     for key in ('initial_variance', 'max_variance'):
         if key in data:
             data[key] = tuple(data[key])

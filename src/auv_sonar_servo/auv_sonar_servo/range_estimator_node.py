@@ -1,11 +1,16 @@
 """``range_estimator`` node: the gated Kalman range filter as a thin adapter over its core.
 
 Subscribes ``/sonar/range`` (sensor_msgs/Range). For every return it predicts to the return's
-stamp and updates (invalid returns, REP-117 +-inf and NaN, never reach the filter; outliers are
-gated), then publishes ``/range_estimate`` (nav_msgs/Odometry in the target-fixed frame
+stamp and updates (invalid returns, REP-117 +-inf and NaN or values outside the message's own
+``[min_range, max_range]``, never reach the filter; outliers are gated), then publishes ``/range_estimate`` (nav_msgs/Odometry in the target-fixed frame
 ``sonar_target``: position x = -range, velocity x = -range rate, with variances) and, at
 ``diagnostics_rate_hz``, ``/diagnostics`` (NIS, accepted / rejected / invalid / re-acquired
 counts, STALE when no return arrived for ``stale_timeout_s``).
+
+Before the filter, each message is screened: a wrong ``frame_id`` or ``radiation_type`` (a
+foreign publisher), a duplicate or backwards stamp, or a return arriving faster than
+``max_rate_hz`` (a flood) is dropped and counted; ``frozen_count`` bit-identical returns in a
+row flag a frozen sonar. Each of these shows on ``/diagnostics``.
 """
 
 from __future__ import annotations
@@ -45,6 +50,14 @@ PARAMS: tuple[ParamSpec, ...] = (
               'no longer published (predictions only bridge shorter gaps) [s]', 0.0, 3600.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
+    ParamSpec('expected_frame_id', 'sonar', 'Only returns with this frame_id are used '
+              '(empty = any)'),
+    ParamSpec('expected_radiation_type', 0, 'Only returns of this radiation_type are used '
+              '(0 ULTRASOUND, 1 INFRARED, -1 = any)', -1, 1),
+    ParamSpec('max_rate_hz', 200.0, 'Returns closer than 1/max_rate_hz (by stamp) to the '
+              'last used one are dropped as a flood [Hz]', 0.1, 1e6),
+    ParamSpec('frozen_count', 10, 'This many bit-identical returns in a row flag a frozen '
+              'sonar', 2, 1000000),
     ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
               read_only=True),
 )
@@ -73,7 +86,11 @@ class RangeEstimatorNode(Node):
         self.received = 0
         self.processed = 0
         self.published = 0
-        self.out_of_order = 0
+        self.screened = {'foreign': 0, 'out_of_order': 0, 'flood': 0}
+        self._screened_reported: dict[str, int] = {}
+        self.identical_run = 0
+        self._last_value: float | None = None
+        self._screen_params(v)
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._odom_msg = Odometry()     # refilled for every estimate
         self._odom_msg.header.frame_id = self.frame_id
@@ -83,6 +100,12 @@ class RangeEstimatorNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
         self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
+
+    def _screen_params(self, values: dict[str, Any]) -> None:
+        for key in ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
+                    'frozen_count'):
+            if key in values:
+                setattr(self, key, values[key])
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         fields = {k: changes[k] for k in FILTER_FIELDS if k in changes}
@@ -94,18 +117,33 @@ class RangeEstimatorNode(Node):
             self.stale_timeout_s = float(changes['stale_timeout_s'])
         if 'coast_timeout_s' in changes:
             self.coast_timeout_s = float(changes['coast_timeout_s'])
+        self._screen_params(changes)
         self.estimator.params = new
 
     def _on_range(self, msg: Range) -> None:
         self.received += 1
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self.last_receive_ns = self.get_clock().now().nanoseconds
-        if self.last_stamp_ns is not None and stamp_ns <= self.last_stamp_ns:
-            self.out_of_order += 1  # duplicate or backwards stamp: cannot predict backwards
+        if ((self.expected_frame_id and msg.header.frame_id != self.expected_frame_id)
+                or (self.expected_radiation_type >= 0
+                    and msg.radiation_type != self.expected_radiation_type)):
+            self.screened['foreign'] += 1
             return
+        if self.last_stamp_ns is not None:
+            if stamp_ns <= self.last_stamp_ns:
+                self.screened['out_of_order'] += 1   # cannot predict backwards
+                return
+            if (stamp_ns - self.last_stamp_ns) * 1e-9 < 1.0 / self.max_rate_hz:
+                self.screened['flood'] += 1
+                return
         dt = 0.0 if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
         self.last_stamp_ns = stamp_ns
-        result = self.estimator.step(float(msg.range), dt)
+        value = float(msg.range)
+        self.identical_run = self.identical_run + 1 if value == self._last_value else 1
+        self._last_value = value
+        if not (msg.min_range <= value <= msg.max_range):
+            value = math.nan       # REP-117: outside the sensor's own interval is invalid
+        result = self.estimator.step(value, dt)
         self.processed += 1
         if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
             self.last_accepted_ns = stamp_ns
@@ -140,9 +178,17 @@ class RangeEstimatorNode(Node):
             status.message = ('no accepted return for '
                               f'{(self.last_stamp_ns - self.last_accepted_ns) * 1e-9:.2f} s; '
                               'estimate withheld')
+        elif self.identical_run >= self.frozen_count:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'sonar frozen: {self.identical_run} identical returns in a row'
         elif int(est.consecutive_rejects) > 0:
             status.level = DiagnosticStatus.WARN
             status.message = f'{int(est.consecutive_rejects)} consecutive returns rejected by the gate'
+        elif any(self.screened[k] > self._screened_reported.get(k, 0) for k in self.screened):
+            status.level = DiagnosticStatus.WARN
+            status.message = 'dropped returns since last report: ' + ', '.join(
+                f'{k} {self.screened[k] - self._screened_reported.get(k, 0)}'
+                for k in self.screened if self.screened[k] > self._screened_reported.get(k, 0))
         else:
             status.level = DiagnosticStatus.OK
             status.message = 'tracking'
@@ -153,7 +199,11 @@ class RangeEstimatorNode(Node):
             'rejected': counts['rejected'],
             'invalid': counts['invalid'],
             'reacquired': counts['reacquired'],
-            'out_of_order': self.out_of_order,
+            'out_of_order': self.screened['out_of_order'],
+            'foreign': self.screened['foreign'],
+            'flood': self.screened['flood'],
+            'identical_run': self.identical_run,
+            'frozen': self.identical_run >= self.frozen_count,
             'consecutive_rejects': int(est.consecutive_rejects),
             'range_m': f'{float(est.range):.4f}',
             'range_std_m': f'{float(est.range_std):.4g}',
@@ -167,6 +217,7 @@ class RangeEstimatorNode(Node):
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [self.diagnostic_status()]
+        self._screened_reported = dict(self.screened)
         self.diag_pub.publish(msg)
 
 

@@ -25,7 +25,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from auv_msgs_util.metrics import step_response_metrics
-from auv_plant_sim.plant_sim_node import PLANT_FIELDS, SONAR_FIELDS, PlantSimNode
+from auv_plant_sim.plant_sim_node import (PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS,
+                                          PlantSimNode, flatten_windows)
 from auv_sonar_servo.closed_loop import Scenario, available_scenarios, load_scenario
 from auv_sonar_servo.range_estimator_node import FILTER_FIELDS, RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingModeControllerNode
@@ -54,6 +55,7 @@ def node_overrides(scenario: Scenario, *, sim_time: bool) -> dict[str, list[Para
                          'the node graph needs an estimator section')
     plant = [_param(k, getattr(scenario.plant, k)) for k in PLANT_FIELDS]
     plant += [_param(k, getattr(scenario.sonar, k)) for k in SONAR_FIELDS]
+    plant += [_param(k, flatten_windows(getattr(scenario.sonar, k))) for k in WINDOW_FIELDS]
     plant += [_param('plant_rate_hz', float(scenario.plant_rate_hz)),
               _param('sonar_rate_hz', float(scenario.sonar_rate_hz)),
               _param('truth_rate_hz', float(scenario.truth_rate_hz)),
@@ -215,6 +217,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                     event = events.pop(0)
                     for section, values in event.items():
                         if section in sections:
+                            values = {k: flatten_windows(v) if k in WINDOW_FIELDS else v
+                                      for k, v in values.items()}
                             graph.set_parameters(sections[section], values)
                 t.append(sim_t)
                 x.append(plant.position - plant.sonar.params.target_position)

@@ -56,6 +56,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('setpoint', float(-2.0), 'Commanded position in the target frame [m] (negative '
               '= stand-off in front of the target); /setpoint overrides it'),
     ParamSpec('control_rate_hz', 20.0, 'Control loop rate [Hz]', 0.1, 2000.0, read_only=True),
+    ParamSpec('trigger', 'timer', 'timer: command at control_rate_hz from the newest estimate; '
+              'estimate: command as soon as each estimate arrives (lowest latency), the timer '
+              'then only watches for stale estimates', choices=('timer', 'estimate'),
+              read_only=True),
     ParamSpec('estimate_timeout_s', 0.5, 'Estimate older than this triggers the failsafe [s]',
               1e-3, 3600.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
@@ -78,6 +82,7 @@ class SlidingModeControllerNode(Node):
         self.controller = SlidingModeController(
             SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}))
         self.setpoint = v['setpoint']
+        self.trigger = v['trigger']
         self.estimate_timeout_s = v['estimate_timeout_s']
         self.period = 1.0 / v['control_rate_hz']
         self.estimate: tuple[int, float, float] | None = None   # stamp ns, x, xdot
@@ -95,7 +100,7 @@ class SlidingModeControllerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
         self.create_subscription(Odometry, '/range_estimate', self._on_estimate, _RELIABLE)
         self.create_subscription(PointStamped, '/setpoint', self._on_setpoint, _RELIABLE)
-        self.create_timer(self.period, self.control_step)
+        self.create_timer(self.period, self._on_timer)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
@@ -111,6 +116,25 @@ class SlidingModeControllerNode(Node):
         self.estimate = (stamp_to_ns(msg.header.stamp), float(msg.pose.pose.position.x),
                          float(msg.twist.twist.linear.x))
         self.estimates_received += 1
+        if self.trigger == 'estimate':
+            self.control_step()
+
+    def _on_timer(self) -> None:
+        if self.trigger == 'timer':
+            self.control_step()
+        elif self._failsafe_reason(self.get_clock().now().nanoseconds) is not None:
+            self.control_step()     # publishes the failsafe zero command
+
+    def _failsafe_reason(self, now_ns: int) -> str | None:
+        if self.estimate is None:
+            return 'no estimate yet'
+        stamp_ns, x, xdot = self.estimate
+        age = (now_ns - stamp_ns) * 1e-9
+        if age > self.estimate_timeout_s:
+            return f'estimate is {age:.3f} s old (timeout {self.estimate_timeout_s} s)'
+        if not (math.isfinite(x) and math.isfinite(xdot)):
+            return 'estimate is not finite'
+        return None
 
     def _on_setpoint(self, msg: PointStamped) -> None:
         if not math.isfinite(msg.point.x):
@@ -125,16 +149,7 @@ class SlidingModeControllerNode(Node):
             max((now_ns - self.last_control_ns) * 1e-9, 0.0), 5.0 * self.period)
         self.last_control_ns = now_ns
         self.cycles += 1
-        reason = None
-        if self.estimate is None:
-            reason = 'no estimate yet'
-        else:
-            stamp_ns, x, xdot = self.estimate
-            age = (now_ns - stamp_ns) * 1e-9
-            if age > self.estimate_timeout_s:
-                reason = f'estimate is {age:.3f} s old (timeout {self.estimate_timeout_s} s)'
-            elif not (math.isfinite(x) and math.isfinite(xdot)):
-                reason = 'estimate is not finite'
+        reason = self._failsafe_reason(now_ns)
         command = self._command_msg
         if reason is not None:
             self.failsafe_reason = reason
@@ -144,6 +159,7 @@ class SlidingModeControllerNode(Node):
             self.command_pub.publish(command)
             return
         self.failsafe_reason = None
+        stamp_ns, x, xdot = self.estimate
         out = self.controller.step(x, xdot, dt, x_com=self.setpoint)
         self.last_output = out
         command.header.stamp.sec = stamp_ns // 1_000_000_000
