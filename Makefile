@@ -29,6 +29,7 @@ $(STAMP): requirements.txt constraints.txt $(addsuffix /setup.py,$(PKGS))
 
 demo: setup
 	$(BIN)/auv-servo run --out $(OUT)/demo
+	$(BIN)/auv-servo analyze $(OUT)/demo/bag --out $(OUT)/demo/analysis
 
 reproduce: setup
 	$(BIN)/auv-servo reproduce --out $(OUT)/paper
