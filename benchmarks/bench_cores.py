@@ -4,7 +4,7 @@
     Python, in vehicle-steps per second (one vehicle-step = one plant tick of one scenario).
     Two variants: perfect state (plant + controller) and full (plant + sonar + estimator +
     controller). The scalar run is shorter and scaled by its step count.
-(b) One RangeEstimator predict+update versus filterpy's KalmanFilter predict()+update() on the
+(b) One RangeEstimator step (predict+update) versus filterpy's KalmanFilter predict()+update() on the
     same measurements, with the results compared.
 
 Usage: ``.venv/bin/python benchmarks/bench_cores.py [--quick]``.
@@ -77,8 +77,7 @@ def bench_estimator(quick: bool) -> dict:
                              x0=x0, P0=P0)
         xs = np.empty((n, 3))
         for i, z in enumerate(zs):
-            est.predict(dt)
-            est.update(z)
+            est.step(z, dt)          # predict + update, as the range_estimator node calls it
             xs[i] = est.x
         return est, xs
 

@@ -275,11 +275,12 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             n_cmd = np.where(ok, out.n, 0.0)
             last.update(n=n_cmd, sigma=out.sigma, lambda1_x_err=out.lambda1_x_err,
                         lambda2_z=out.lambda2_z, z=out.z, switching=out.switching)
-        last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
-                    setpoint=np.full(shape, setpoint))
-        row = k if record else 0
-        for name in names:
-            hist[name][row] = last[name]
+        if record or k == steps:   # a sweep (record=False) keeps only the final sample
+            last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
+                        setpoint=np.full(shape, setpoint))
+            row = k if record else 0
+            for name in names:
+                hist[name][row] = last[name]
         if k < steps:
             state = surge_step(state, n_cmd, plant, dt)
     t_axis = np.arange(rows) * dt if record else np.array([t])

@@ -37,6 +37,9 @@ from auv_msgs_util.validation import require_int, require_range
 
 ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
 STATUS_NAMES = ('accepted', 'rejected', 'invalid', 'reacquired', 'initialized', 'uninitialized')
+_STATUS_0D = tuple(np.asarray(code, dtype=np.int64) for code in range(len(STATUS_NAMES)))
+for _a in _STATUS_0D:
+    _a.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -158,75 +161,87 @@ class RangeEstimator:
         self.counts = {name: np.zeros(self.batch_shape, dtype=np.int64)
                        for name in STATUS_NAMES}
         self.last_nis = np.full(self.batch_shape, np.nan)
-        self._cache_key: tuple[float, float] | None = None
-        self._F = self._FT = self._Q = None
 
     # -- model ---------------------------------------------------------------------------
-    def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        key = (dt, self.params.process_noise)
-        if key != self._cache_key:
-            self._F = transition_matrix(dt)
-            self._FT = self._F.T.copy()
-            self._Q = process_covariance(dt, self.params.process_noise)
-            self._cache_key = key
-        return self._F, self._FT, self._Q
+    # The arithmetic is written out component by component for the constant-acceleration
+    # F and H = [1 0 0]. The same functions run on Python floats (one filter: no numpy
+    # per-call overhead) and on batch arrays (elementwise, no (B, 3, 3) matrix products), so
+    # a node and a 10,000-scenario sweep share one code path and agree bit for bit.
+    @staticmethod
+    def _predict_parts(x: Any, P: Any, dt: float, q: float) -> tuple[tuple, tuple]:
+        """``F x`` and ``F P F^T + Q(dt)`` on components (floats or arrays)."""
+        (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
+        h = 0.5 * dt * dt
+        dt2 = dt * dt
+        dt3 = dt2 * dt
+        a00, a01, a02 = p00 + dt * p10 + h * p20, p01 + dt * p11 + h * p21, p02 + dt * p12 + h * p22
+        a10, a11, a12 = p10 + dt * p20, p11 + dt * p21, p12 + dt * p22
+        P_new = ((a00 + dt * a01 + h * a02 + q * (dt3 * dt2 / 20.0),
+                  a01 + dt * a02 + q * (dt2 * dt2 / 8.0), a02 + q * (dt3 / 6.0)),
+                 (a10 + dt * a11 + h * a12 + q * (dt2 * dt2 / 8.0),
+                  a11 + dt * a12 + q * (dt3 / 3.0), a12 + q * (dt2 / 2.0)),
+                 (p20 + dt * p21 + h * p22 + q * (dt3 / 6.0),
+                  p21 + dt * p22 + q * (dt2 / 2.0), p22 + q * dt))
+        return (x0 + dt * x1 + h * x2, x1 + dt * x2, x2), P_new
+
+    @staticmethod
+    def _update_parts(x: Any, P: Any, y: Any, S: Any, R: float) -> tuple[tuple, tuple]:
+        """Kalman update with innovation ``y``, ``S = P00 + R``; Joseph form
+        ``(I-KH) P (I-KH)^T + R K K^T`` (as filterpy), on components."""
+        (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
+        k0, k1, k2 = p00 / S, p10 / S, p20 / S
+        m00, m01, m02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
+        m10, m11, m12 = p10 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
+        m20, m21, m22 = p20 - k2 * p00, p21 - k2 * p01, p22 - k2 * p02
+        rk0, rk1, rk2 = R * k0, R * k1, R * k2
+        P_new = ((m00 - m00 * k0 + rk0 * k0, m01 - m00 * k1 + rk0 * k1, m02 - m00 * k2 + rk0 * k2),
+                 (m10 - m10 * k0 + rk1 * k0, m11 - m10 * k1 + rk1 * k1, m12 - m10 * k2 + rk1 * k2),
+                 (m20 - m20 * k0 + rk2 * k0, m21 - m20 * k1 + rk2 * k1, m22 - m20 * k2 + rk2 * k2))
+        return (x0 + k0 * y, x1 + k1 * y, x2 + k2 * y), P_new
+
+    def _bound_parts(self, P: Any) -> Any:
+        vmax = self.params.max_variance
+        d = (P[0][0], P[1][1], P[2][2])
+        if not self.batch_shape:
+            if d[0] <= vmax[0] and d[1] <= vmax[1] and d[2] <= vmax[2]:
+                return P
+            sc = [math.sqrt(min(1.0, vmax[i] / max(d[i], 1e-300))) for i in range(3)]
+        else:
+            if all(bool(np.all(d[i] <= vmax[i])) for i in range(3)):
+                return P
+            sc = [np.sqrt(np.minimum(1.0, vmax[i] / np.maximum(d[i], 1e-300)))
+                  for i in range(3)]
+        return tuple(tuple(P[i][j] * sc[i] * sc[j] for j in range(3)) for i in range(3))
+
+    def _parts(self) -> tuple[tuple, tuple]:
+        if not self.batch_shape:
+            x, P = self.x.tolist(), self.P.tolist()
+            return tuple(x), tuple(tuple(r) for r in P)
+        return (tuple(self.x[..., i] for i in range(3)),
+                tuple(tuple(self.P[..., i, j] for j in range(3)) for i in range(3)))
+
+    def _store(self, x: Any, P: Any, mask: Any = None) -> None:
+        if not self.batch_shape:
+            self.x = np.array(x)
+            self.P = np.array(P)
+            return
+        every = mask is None or bool(mask.all())
+        x_out, P_out = np.empty_like(self.x), np.empty_like(self.P)  # new arrays: callers
+        for i in range(3):                                            # may hold the old ones
+            x_out[..., i] = x[i] if every else np.where(mask, x[i], self.x[..., i])
+            for j in range(3):
+                P_out[..., i, j] = (P[i][j] if every
+                                    else np.where(mask, P[i][j], self.P[..., i, j]))
+        self.x, self.P = x_out, P_out
 
     def predict(self, dt: float) -> None:
         """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay."""
         if not dt >= 0.0 or not math.isfinite(dt):
             raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
-        if dt == 0.0:
+        if dt == 0.0 or not self.initialized.any():
             return
-        if not self.batch_shape:
-            self._predict_scalar(dt)
-            return
-        F, FT, Q = self._matrices(dt)
-        x_new = self.x @ FT
-        P_new = F @ self.P @ FT + Q
-        if self.initialized.all():
-            self.x, self.P = x_new, P_new
-        else:
-            init = self.initialized[..., None]
-            self.x = np.where(init, x_new, self.x)
-            self.P = np.where(init[..., None], P_new, self.P)
-        self._bound_covariance()
-
-    def _predict_scalar(self, dt: float) -> None:
-        # Fast path for one filter (batch_shape == ()): the same arithmetic as the vectorised
-        # path on Python floats, which avoids numpy's per-call overhead on 3x3 arrays.
-        if not self.initialized:
-            return
-        x0, x1, x2 = self.x.tolist()
-        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = self.P.tolist()
-        h = 0.5 * dt * dt
-        q = self.params.process_noise
-        # A = F P
-        a00, a01, a02 = p00 + dt * p10 + h * p20, p01 + dt * p11 + h * p21, p02 + dt * p12 + h * p22
-        a10, a11, a12 = p10 + dt * p20, p11 + dt * p21, p12 + dt * p22
-        # F P F^T + Q
-        dt2 = dt * dt
-        dt3 = dt2 * dt
-        P = [[a00 + dt * a01 + h * a02 + q * (dt3 * dt2 / 20.0),
-              a01 + dt * a02 + q * (dt2 * dt2 / 8.0), a02 + q * (dt3 / 6.0)],
-             [a10 + dt * a11 + h * a12 + q * (dt2 * dt2 / 8.0),
-              a11 + dt * a12 + q * (dt3 / 3.0), a12 + q * (dt2 / 2.0)],
-             [p20 + dt * p21 + h * p22 + q * (dt3 / 6.0),
-              p21 + dt * p22 + q * (dt2 / 2.0), p22 + q * dt]]
-        self.x = np.array((x0 + dt * x1 + h * x2, x1 + dt * x2, x2))
-        vmax = self.params.max_variance
-        d = (P[0][0], P[1][1], P[2][2])
-        if d[0] > vmax[0] or d[1] > vmax[1] or d[2] > vmax[2]:
-            sc = [math.sqrt(min(1.0, vmax[i] / max(d[i], 1e-300))) for i in range(3)]
-            P = [[P[i][j] * sc[i] * sc[j] for j in range(3)] for i in range(3)]
-        self.P = np.array(P)
-
-    def _bound_covariance(self) -> None:
-        vmax = np.asarray(self.params.max_variance)
-        diag = np.diagonal(self.P, axis1=-2, axis2=-1)
-        if np.all(diag <= vmax):
-            return
-        scale = np.sqrt(np.minimum(1.0, vmax / np.maximum(diag, 1e-300)))
-        self.P = self.P * scale[..., :, None] * scale[..., None, :]
+        x, P = self._predict_parts(*self._parts(), dt, self.params.process_noise)
+        self._store(x, self._bound_parts(P), None if not self.batch_shape else self.initialized)
 
     def update(self, z: ArrayLike) -> UpdateResult:
         """Incorporate one range return per filter, with validity check and innovation gate.
@@ -246,9 +261,8 @@ class RangeEstimator:
         p = self.params
         z = np.broadcast_to(np.asarray(z, dtype=float), self.batch_shape)
         valid = np.isfinite(z) & (z >= p.min_range) & (z <= p.max_range)
-        P = self.P
         R = p.measurement_noise
-        S = P[..., 0, 0] + R
+        S = self.P[..., 0, 0] + R
         y = np.where(valid, z, 0.0) - self.x[..., 0]
         nis = np.where(valid, y * y / S, np.nan)
         accept = valid & self.initialized & (nis <= p.gate_threshold)
@@ -258,29 +272,22 @@ class RangeEstimator:
         initialize = valid & ~self.initialized
 
         status = np.full(self.batch_shape, UNINITIALIZED, dtype=np.int64)
-        status[...] = np.where(valid, status, INVALID)
-        status[...] = np.where(accept, ACCEPTED, status)
-        status[...] = np.where(reject, REJECTED, status)
-        status[...] = np.where(reacquire, REACQUIRED, status)
-        status[...] = np.where(initialize, INITIALIZED, status)
+        status[~valid] = INVALID
+        status[accept] = ACCEPTED
+        status[reject] = REJECTED
+        status[reacquire] = REACQUIRED
+        status[initialize] = INITIALIZED
 
         if accept.any():
-            K = P[..., :, 0] / S[..., None]                       # (..., 3)
-            x_new = self.x + K * y[..., None]
-            # Joseph form (I-KH) P (I-KH)^T + K R K^T, as filterpy does, for symmetry.
-            IKH = np.broadcast_to(np.eye(3), P.shape).copy()
-            IKH[..., :, 0] -= K
-            P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + R * K[..., :, None] * K[..., None, :]
-            a = accept[..., None]
-            self.x = np.where(a, x_new, self.x)
-            self.P = np.where(a[..., None], P_new, self.P)
+            x, P = self._update_parts(*self._parts(), y, S, R)
+            self._store(x, P, accept)
         fresh = initialize | reacquire
         if fresh.any():
             x_fresh = self.x.copy()
             x_fresh[..., 0] = np.where(valid, z, 0.0)
             x_fresh[..., 1] = np.where(initialize, 0.0, self.x[..., 1])
             x_fresh[..., 2] = 0.0
-            P0 = np.broadcast_to(np.diag(p.initial_variance), P.shape)
+            P0 = np.broadcast_to(np.diag(p.initial_variance), self.P.shape)
             f = fresh[..., None]
             self.x = np.where(f, x_fresh, self.x)
             self.P = np.where(f[..., None], P0, self.P)
@@ -294,61 +301,60 @@ class RangeEstimator:
         self.last_nis = nis
         return UpdateResult(status, nis)
 
-    def _update_scalar(self, z: ArrayLike) -> UpdateResult:
-        # Fast path for one filter (batch_shape == ()), the same arithmetic as update() on
-        # Python floats: Joseph form (I-KH) P (I-KH)^T + R K K^T written out for H = [1 0 0].
+    def _update_scalar(self, z: ArrayLike, parts: tuple | None = None) -> UpdateResult:
+        # One filter (batch_shape == ()): the same rules as update() on Python floats.
+        # ``parts`` lets step() hand over the predicted components without a round trip
+        # through numpy arrays.
         p = self.params
         z = float(z)
         valid = math.isfinite(z) and p.min_range <= z <= p.max_range
-        initialized = bool(self.initialized)
         nis = math.nan
+        x, P = parts if parts is not None else (None, None)
         if not valid:
             status = INVALID
         else:
-            x0, x1, x2 = self.x.tolist()
-            P = self.P.tolist()
+            if x is None:
+                x, P = self._parts()
             R = p.measurement_noise
             S = P[0][0] + R
-            y = z - x0
+            y = z - x[0]
             nis = y * y / S          # reported also on initialisation, as update() does
-            if not initialized:
+            if not self.initialized:
                 status = INITIALIZED
             elif nis <= p.gate_threshold:
                 status = ACCEPTED
-                (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
-                k0, k1, k2 = p00 / S, p10 / S, p20 / S
-                self.x = np.array((x0 + k0 * y, x1 + k1 * y, x2 + k2 * y))
-                # M = (I - K H) P: row i is P[i] - K[i] P[0]; then M (I - K H)^T + R K K^T.
-                m00, m01, m02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
-                m10, m11, m12 = p10 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
-                m20, m21, m22 = p20 - k2 * p00, p21 - k2 * p01, p22 - k2 * p02
-                rk0, rk1, rk2 = R * k0, R * k1, R * k2
-                self.P = np.array((
-                    (m00 - m00 * k0 + rk0 * k0, m01 - m00 * k1 + rk0 * k1, m02 - m00 * k2 + rk0 * k2),
-                    (m10 - m10 * k0 + rk1 * k0, m11 - m10 * k1 + rk1 * k1, m12 - m10 * k2 + rk1 * k2),
-                    (m20 - m20 * k0 + rk2 * k0, m21 - m20 * k1 + rk2 * k1, m22 - m20 * k2 + rk2 * k2)))
+                x, P = self._update_parts(x, P, y, S, R)
             elif int(self.consecutive_rejects) + 1 >= p.reacquire_count:
                 status = REACQUIRED
             else:
                 status = REJECTED
         if status == INITIALIZED or status == REACQUIRED:
-            x1 = 0.0 if status == INITIALIZED else float(self.x[1])
+            x1 = 0.0 if status == INITIALIZED else float(x[1])
             self.x = np.array((z, x1, 0.0))
             self.P = np.diag(p.initial_variance)
             self.initialized = np.asarray(True)
+        elif parts is not None or status == ACCEPTED:
+            if x is None:
+                x, P = parts
+            self._store(x, P)
         if status == REJECTED:
             self.consecutive_rejects = self.consecutive_rejects + 1
         elif status != INVALID and self.consecutive_rejects:
             self.consecutive_rejects = np.zeros((), dtype=np.int64)
         count = self.counts[STATUS_NAMES[status]]
         count[()] = count.item() + 1        # in place, cheaper than += on a 0-d array
-        self.last_nis = np.asarray(nis)
-        return UpdateResult(np.asarray(status, dtype=np.int64), self.last_nis)
+        self.last_nis = np.float64(nis)
+        return UpdateResult(_STATUS_0D[status], self.last_nis)
 
     def step(self, z: ArrayLike, dt: float) -> UpdateResult:
-        """``predict(dt)`` then ``update(z)``."""
-        self.predict(dt)
-        return self.update(z)
+        """``predict(dt)`` then ``update(z)`` (fused for one filter, same result)."""
+        if self.batch_shape or not self.initialized or dt == 0.0:
+            self.predict(dt)
+            return self.update(z)
+        if not dt >= 0.0 or not math.isfinite(dt):
+            raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
+        x, P = self._predict_parts(*self._parts(), dt, self.params.process_noise)
+        return self._update_scalar(z, (x, self._bound_parts(P)))
 
     # -- outputs -------------------------------------------------------------------------
     @property
