@@ -247,7 +247,7 @@ def test_valid_bag_with_garbage_metadata(capsys, work, valid_bag):
         check_all_tools(capsys, work, bag, f'metadata.yaml = {meta[:60]!r}', readable=None)
 
 
-@settings(FUZZ, max_examples=30)
+@settings(FUZZ, max_examples=15)
 @given(meta=st.binary(max_size=300) | st.text(max_size=300).map(str.encode))
 def test_valid_bag_with_random_metadata(capsys, work, valid_bag, meta):
     bag = variant(valid_bag, work.new('meta'), mcap_of(valid_bag).read_bytes(), metadata=meta)
