@@ -1,0 +1,169 @@
+"""Kill the estimator process mid-run and restart it: the loop fails safe and resumes.
+
+Separate processes, as `ros2 run` starts them: plant_sim owning /clock at sim_speed 2,
+range_estimator, sliding_mode_controller and the `record` CLI (all with the param files in
+config/), plus a probe node in this process. The estimator is SIGKILLed after the loop has
+settled and restarted ~2 s (wall) later. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+
+from auv_msgs_util.analysis import load_series
+from auv_msgs_util.rosbag2_mcap import iter_messages
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+TARGET, SETPOINT = 5.048, -2.0
+SIM_SPEED = 2.0
+
+
+def _level(value) -> int:
+    """DiagnosticStatus levels are bytes in rclpy (b'\\x02'); compare them as ints."""
+    return value[0] if isinstance(value, (bytes, bytearray)) else int(value)
+
+
+OK, ERROR = _level(DiagnosticStatus.OK), _level(DiagnosticStatus.ERROR)
+
+
+def _start(exe: str, params: str, *extra: str) -> subprocess.Popen:
+    cmd = [str(BIN / exe), '--ros-args', '--params-file', str(ROOT / 'config' / params), *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env=dict(os.environ))
+
+
+def _stop(p: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
+    if p.poll() is None:
+        p.send_signal(sig)
+    try:
+        p.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait(timeout=10)
+
+
+def test_estimator_killed_and_restarted(tmp_path):
+    bag = tmp_path / 'bag'
+    plant = _start('plant_sim', 'plant_sim.yaml', '-p', f'sim_speed:={SIM_SPEED}')
+    ctl = _start('sliding_mode_controller', 'sliding_mode_controller.yaml')
+    est = _start('range_estimator', 'range_estimator.yaml')
+    rec = subprocess.Popen([str(BIN / 'record'), '-o', str(bag), '/sonar/range',
+                            '/range_estimate', '/thruster/command', '/truth/odom',
+                            '/diagnostics', '--ros-args', '-p', 'use_sim_time:=true'],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           env=dict(os.environ))
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('restart_probe', context=ctx)
+    truth: list[tuple[float, float]] = []       # (wall, x target frame)
+    cmds: list[tuple[float, float]] = []        # (wall, propeller rad/s)
+    ctl_diag: list[tuple[float, int, str]] = []
+    node.create_subscription(Odometry, '/truth/odom', lambda m: truth.append(
+        (time.monotonic(), m.pose.pose.position.x - TARGET)), 100)
+    node.create_subscription(JointState, '/thruster/command', lambda m: cmds.append(
+        (time.monotonic(), float(m.velocity[0]))), 100)
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            if s.name == 'sliding_mode_controller':
+                ctl_diag.append((time.monotonic(), _level(s.level), s.message))
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    always = [plant, ctl, rec]
+
+    def spin_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+            for p in always:
+                assert p.poll() is None, p.stderr.read().decode()[-2000:]
+
+    def wait_settled(what: str, timeout_s: float = 90.0) -> float:
+        deadline = time.monotonic() + timeout_s
+        settled, seen = 0, len(truth)
+        while settled < 40:               # 40 truth samples = 2 s sim within 5 cm
+            assert time.monotonic() < deadline, f'{what}: not settled, last {truth[-1:]}'
+            spin_for(0.05)
+            for _, x in truth[seen:]:
+                settled = settled + 1 if abs(x - SETPOINT) < 0.05 else 0
+            seen = len(truth)
+        return time.monotonic()
+
+    est2 = None
+    try:
+        wait_settled('before the kill')
+        spin_for(1.0)
+        # -- kill the estimator ------------------------------------------------------------
+        t_kill = time.monotonic()
+        est.send_signal(signal.SIGKILL)
+        est.wait(timeout=10)
+        assert est.returncode == -signal.SIGKILL
+        spin_for(2.0)
+        t_restart = time.monotonic()
+        est2 = _start('range_estimator', 'range_estimator.yaml')
+        always.append(est2)
+        t_resettled = wait_settled('after the restart')
+        spin_for(1.0)
+        # -- stop the recorder with SIGINT: the bag is finished cleanly -----------------------
+        rec.send_signal(signal.SIGINT)
+        rec.wait(timeout=20)
+        assert rec.returncode == 0, rec.stderr.read().decode()[-2000:]
+        always.remove(rec)
+    finally:
+        for p in (est2, ctl, plant, est, rec):
+            if p is not None:
+                _stop(p)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+    # while the estimator was dead: zero commands once the estimate timed out
+    # (0.5 s sim = 0.25 s wall at sim_speed 2; allow latency), controller ERROR
+    margin = 0.6
+    gap_cmds = [n for t, n in cmds if t_kill + margin < t < t_restart]
+    assert len(gap_cmds) > 0.5 * 20 * SIM_SPEED * (t_restart - t_kill - margin)
+    assert all(n == 0.0 for n in gap_cmds), [(round(t - t_kill, 3), n) for t, n in cmds
+                                            if t_kill < t < t_restart + 0.5 and n != 0.0][:20]
+    gap_diag = [(lvl, msg) for t, lvl, msg in ctl_diag if t_kill + margin < t < t_restart]
+    assert gap_diag, 'no controller diagnostics while the estimator was dead'
+    assert all(lvl == ERROR and 'failsafe' in msg for lvl, msg in gap_diag), \
+        gap_diag
+    # the plant kept running: truth at its rate (20 Hz sim) throughout
+    gap_truth = [t for t, _ in truth if t_kill < t < t_restart]
+    assert len(gap_truth) > 0.7 * 20 * SIM_SPEED * (t_restart - t_kill)
+    # after the restart the loop resumed: non-zero commands, settled again, no ERROR at the end
+    assert any(n != 0.0 for t, n in cmds if t > t_restart)
+    assert t_resettled - t_restart < 60.0
+    assert ctl_diag[-1][1] == OK, ctl_diag[-1]
+
+    # the recorder kept recording; its bag shows the gap in /range_estimate only
+    log_t: dict[str, list[int]] = {'/range_estimate': [], '/truth/odom': []}
+    for m in iter_messages(bag, topics=list(log_t)):
+        log_t[m.topic].append(m.log_time_ns)
+    est_gap = float(np.max(np.diff(np.array(log_t['/range_estimate'])))) * 1e-9
+    truth_gap = float(np.max(np.diff(np.array(log_t['/truth/odom'])))) * 1e-9
+    # the estimator was dead ~2 s wall = ~4 s sim (log times are on /clock)
+    assert est_gap > 1.0, est_gap
+    assert truth_gap < 0.5, truth_gap
+    series = load_series(bag)
+    assert series.truth_t.size > 100 and series.est_t.size > 100
+    assert series.cmd_t.size > 100
+    print(f'estimate gap {est_gap:.2f} s sim, largest truth gap {truth_gap:.3f} s; '
+          f're-settled {t_resettled - t_restart:.1f} s wall after restart; '
+          f'{len(gap_cmds)} zero commands in the gap')
