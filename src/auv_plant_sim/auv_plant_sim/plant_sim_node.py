@@ -56,28 +56,32 @@ PARAMS: tuple[ParamSpec, ...] = (
               'publish /clock', read_only=True),
     ParamSpec('sim_speed', 1.0, 'With publish_clock: simulated seconds per wall second '
               '(0 = as fast as possible)', 0.0, 10000.0, read_only=True),
-    ParamSpec('initial_position', 0.0, 'Initial ground position x0 in odom [m]',
+    ParamSpec('initial_position', 0.0, 'Initial ground position x0 in odom [m]', -1e4, 1e4,
               read_only=True),
     ParamSpec('seed', 1, 'Seed of the sonar noise and fault generator', 0, 2**31 - 1,
               read_only=True),
     ParamSpec('command_timeout_s', 1.0, 'Propeller command older than this is dropped to '
               'zero speed [s]', 0.0, 3600.0),
-    ParamSpec('alpha', float(_P.alpha), 'Quadratic drag coefficient alpha [1/m], > 0'),
-    ParamSpec('beta', float(_P.beta), 'Thrust coefficient beta [m/(s^2 (rad/s)^2)], > 0'),
+    ParamSpec('alpha', float(_P.alpha), 'Quadratic drag coefficient alpha [1/m], > 0',
+              1e-4, 10.0),
+    ParamSpec('beta', float(_P.beta), 'Thrust coefficient beta [m/(s^2 (rad/s)^2)], > 0',
+              1e-9, 1e-2),
     ParamSpec('current', float(_P.current), 'Ocean current along surge u_cx [m/s]',
               -10.0, 10.0),
     ParamSpec('tau', float(_P.tau), 'Thruster lag time constant [s], 0 = no lag', 0.0, 60.0),
     ParamSpec('max_propeller_speed', float(_P.max_propeller_speed),
-              'Propeller speed limit [rad/s], > 0'),
-    ParamSpec('mass', float(_P.mass), 'Vehicle mass incl. added mass, for thrust in N [kg]'),
-    ParamSpec('target_position', _S.target_position, 'Sonar target position in odom [m]'),
+              'Propeller speed limit [rad/s], > 0', 1e-3, 2000.0),
+    ParamSpec('mass', float(_P.mass), 'Vehicle mass incl. added mass, for thrust in N [kg]',
+              1.0, 1e6),
+    ParamSpec('target_position', _S.target_position, 'Sonar target position in odom [m]',
+              -1e4, 1e4),
     ParamSpec('noise_model', _S.noise_model, 'Range noise model', choices=NOISE_MODELS),
     ParamSpec('noise_amplitude', _S.noise_amplitude, 'Uniform half-width or Gaussian std of '
               'range noise [m]', 0.0, 100.0),
     ParamSpec('spike_probability', _S.spike_probability, 'Probability a return is a spike',
               0.0, 1.0),
-    ParamSpec('spike_min', _S.spike_min, 'Smallest spike offset [m]'),
-    ParamSpec('spike_max', _S.spike_max, 'Largest spike offset [m], >= spike_min'),
+    ParamSpec('spike_min', _S.spike_min, 'Smallest spike offset [m]', -1e3, 1e3),
+    ParamSpec('spike_max', _S.spike_max, 'Largest spike offset [m], >= spike_min', -1e3, 1e3),
     ParamSpec('dropout_probability', _S.dropout_probability, 'Probability per return that a '
               'dropout (no return, +inf) starts', 0.0, 1.0),
     ParamSpec('dropout_duration', _S.dropout_duration, 'Length of a random dropout [s]',
@@ -271,8 +275,18 @@ class PlantSimNode(Node):
             self.published['/thruster/thrust'] += 1
 
     def integrate(self) -> None:
-        """Advance the dynamics by one plant period with the active command held."""
-        self.state = surge_step(self.state, self._active_command(), self.plant_params, self.dt)
+        """Advance the dynamics by one plant period with the active command held.
+
+        RK4 sub-steps are added when the drag time scale 1/(alpha |u|) gets short against the
+        plant period (an extreme live retune), so the integration stays stable; at the paper's
+        values one step suffices.
+        """
+        p = self.plant_params
+        speed = max(abs(float(self.state[1])), abs(float(p.current)),
+                    float(p.max_propeller_speed) * math.sqrt(float(p.beta) / float(p.alpha)))
+        substeps = max(1, math.ceil(float(p.alpha) * speed * self.dt / 0.5))
+        self.state = surge_step(self.state, self._active_command(), p, self.dt,
+                                substeps=min(substeps, 1000))
         self.step_count += 1
 
     def advance(self) -> None:

@@ -35,16 +35,17 @@ from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REA
 _E = RangeEstimatorParams()
 PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('process_noise', _E.process_noise, 'White-jerk spectral density q [m^2/s^5], > 0;'
-              ' larger = faster filter'),
+              ' larger = faster filter', 1e-9, 1e9),
     ParamSpec('measurement_noise', _E.measurement_noise, 'Range measurement variance R [m^2],'
-              ' > 0; larger = slower filter'),
+              ' > 0; larger = slower filter', 1e-12, 1e6),
     ParamSpec('gate_threshold', _E.gate_threshold, 'Innovation gate on NIS (chi-square, 1 dof)'
-              '; 10.83 = 99.9 %; inf opens the gate'),
+              '; 10.83 = 99.9 %; inf opens the gate', 1e-3, math.inf),
     ParamSpec('reacquire_count', _E.reacquire_count, 'Consecutive rejections after which the '
               'filter re-acquires on the newest return', 1, 1000000),
     ParamSpec('min_range', _E.min_range, 'Returns below this are invalid [m]', 0.0, 1e6),
     ParamSpec('max_range', 1000.0, 'Returns above this are invalid [m]', 0.0, 1e6),
-    ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2]'),
+    ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2], '
+              '>= the initial range variance', 1.0, 1e12),
     ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
     ParamSpec('coast_timeout_s', 0.5, 'Without an accepted return for this long the estimate is '
               'no longer published (predictions only bridge shorter gaps) [s]', 0.0, 3600.0),

@@ -46,15 +46,16 @@ PARAMS: tuple[ParamSpec, ...] = (
               choices=BOUNDARY_LAYERS),
     ParamSpec('z_limit', float(_C.z_limit), 'Anti-windup clamp of the error integral [m s], > 0',
               1e-6, 1e6),
-    ParamSpec('alpha_hat', float(_C.alpha_hat), 'Estimated drag coefficient [1/m], > 0'),
+    ParamSpec('alpha_hat', float(_C.alpha_hat), 'Estimated drag coefficient [1/m], > 0',
+              1e-4, 10.0),
     ParamSpec('beta_hat', float(_C.beta_hat), 'Estimated thrust coefficient '
-              '[m/(s^2 (rad/s)^2)], > 0'),
+              '[m/(s^2 (rad/s)^2)], > 0', 1e-9, 1e-2),
     ParamSpec('current_hat', float(_C.current_hat), 'Estimated ocean current [m/s]',
               -10.0, 10.0),
     ParamSpec('max_propeller_speed', float(_C.max_propeller_speed), 'Command limit [rad/s]; '
-              'the integrator freezes while saturated', 1e-3, 1e5),
+              'the integrator freezes while saturated', 1e-3, 2000.0),
     ParamSpec('setpoint', float(-2.0), 'Commanded position in the target frame [m] (negative '
-              '= stand-off in front of the target); /setpoint overrides it'),
+              '= stand-off in front of the target); /setpoint overrides it', -1e4, 1e4),
     ParamSpec('control_rate_hz', 20.0, 'Control loop rate [Hz]', 0.1, 2000.0, read_only=True),
     ParamSpec('trigger', 'timer', 'timer: command at control_rate_hz from the newest estimate; '
               'estimate: command as soon as each estimate arrives (lowest latency), the timer '
