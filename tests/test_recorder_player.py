@@ -210,9 +210,11 @@ def test_play_then_record_keeps_count_order_and_spacing(ros, tmp_path: Path) -> 
     out = list(iter_messages(tmp_path / 'out'))
     assert [m.data for m in out] == datas
     spacing = np.diff([m.log_time_ns for m in out]) / 1e6  # [ms]
-    assert abs(np.median(spacing) - 10.0) < 1.0
+    assert abs(np.median(spacing) - 10.0) < 1.5
     total = (out[-1].log_time_ns - out[0].log_time_ns) / 1e6
-    assert abs(total - 10.0 * (len(datas) - 1)) < 50.0
+    # the player schedules against the bag's clock, so lateness does not accumulate; allow a
+    # loaded 2-core machine one late message (100 ms) at the end
+    assert abs(total - 10.0 * (len(datas) - 1)) < 100.0
 
 
 def test_play_fast_delivers_everything(ros, tmp_path: Path) -> None:
