@@ -8,7 +8,6 @@ owns /clock and the runner steps the graph in lockstep.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest

@@ -17,8 +17,6 @@ import math
 import sys
 from typing import Any
 
-import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType

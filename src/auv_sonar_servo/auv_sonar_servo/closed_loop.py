@@ -15,7 +15,6 @@ the newest estimate; the plant advances to ``t_{k+1}`` with the held command.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping

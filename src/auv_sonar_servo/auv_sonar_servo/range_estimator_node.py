@@ -19,7 +19,6 @@ import math
 import sys
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -29,8 +28,8 @@ from sensor_msgs.msg import Range
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
-from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
-                                             REJECTED, RangeEstimator, RangeEstimatorParams)
+from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
+                                             RangeEstimator, RangeEstimatorParams)
 
 _E = RangeEstimatorParams()
 PARAMS: tuple[ParamSpec, ...] = (
