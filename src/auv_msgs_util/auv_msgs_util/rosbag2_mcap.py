@@ -1002,6 +1002,8 @@ def _resolve_bag(path: str | os.PathLike[str]) -> tuple[Path, list[Path], dict |
         try:
             doc = yaml.safe_load(meta_path.read_text(encoding='utf-8'))
             info = doc['rosbag2_bagfile_information']
+            if not isinstance(info['relative_file_paths'], list):
+                raise TypeError('relative_file_paths must be a list of file names')
             files = [p / str(x) for x in info['relative_file_paths']]
         except (yaml.YAMLError, KeyError, TypeError, UnicodeDecodeError) as exc:
             raise BagError(f'{meta_path} is not valid rosbag2 metadata: '
@@ -1190,7 +1192,13 @@ def repair_bag(path: str | os.PathLike[str]) -> RepairReport:
             strict_ok = False
         if strict_ok:
             infos = _topic_infos(scan)
-            if not (bag_dir / 'metadata.yaml').is_file():
+            meta_ok = (bag_dir / 'metadata.yaml').is_file()
+            if meta_ok:
+                try:
+                    _resolve_bag(bag_dir)        # a garbage metadata.yaml is rewritten too
+                except BagError:
+                    meta_ok = False
+            if not meta_ok:
                 _write_metadata_yaml(bag_dir, _metadata_from_scan(scan, infos, mcap_path.name))
             return RepairReport(mcap_path, True, len(scan.messages),
                                 {k: v.message_count for k, v in infos.items()}, 0, '')
