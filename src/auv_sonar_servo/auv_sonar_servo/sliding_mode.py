@@ -222,8 +222,49 @@ class SlidingModeController:
              xdot_com: ArrayLike = 0.0, xddot_com: ArrayLike = 0.0) -> ControlOutput:
         """Evaluate the law with the current integral, then advance the integral by ``dt`` [s]."""
         require_range('dt', dt, ge=0.0, unit='s')
+        p = self.params
+        if not self.batch_shape and _scalar_params(p) and all(
+                isinstance(v, (float, int)) for v in (x, xdot, x_com, xdot_com, xddot_com)):
+            return self._step_scalar(float(x), float(xdot), dt, float(x_com), float(xdot_com),
+                                     float(xddot_com))
         # Re-clamp in case z_limit was lowered live.
-        self.z = np.clip(self.z, -self.params.z_limit, self.params.z_limit)
-        out = control_law(self.params, x, xdot, self.z, x_com, xdot_com, xddot_com)
-        self.z = integrate_error(self.z, out.x_err, dt, self.params.z_limit, out.saturated)
+        self.z = np.clip(self.z, -p.z_limit, p.z_limit)
+        out = control_law(p, x, xdot, self.z, x_com, xdot_com, xddot_com)
+        self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, out.saturated)
         return out
+
+    def _step_scalar(self, x: float, xdot: float, dt: float, x_com: float, xdot_com: float,
+                     xddot_com: float) -> ControlOutput:
+        # One controller on Python floats (a node's step): the arithmetic of control_law() and
+        # integrate_error() without numpy's per-call overhead on 0-d arrays.
+        p = self.params
+        z = min(max(float(self.z), -p.z_limit), p.z_limit)
+        x_err = x - x_com
+        xdot_err = xdot - xdot_com
+        l1x = p.lambda1 * x_err
+        l2z = p.lambda2 * z
+        sigma = xdot_err + l1x + l2z
+        s = sigma / p.phi
+        switching = p.eta * (min(max(s, -1.0), 1.0) if p.boundary_layer == 'sat'
+                             else float(np.tanh(s)))   # np.tanh: bit-equal to the batch path
+        u_hat = xdot - p.current_hat
+        n2 = (xddot_com - p.lambda1 * xdot_err - p.lambda2 * x_err
+              + p.alpha_hat * u_hat * abs(u_hat) - switching)
+        sign = 1.0 if n2 > 0.0 else (-1.0 if n2 < 0.0 else 0.0)
+        n_unlimited = sign * math.sqrt(abs(n2) / p.beta_hat)
+        limit = p.max_propeller_speed
+        n = min(max(n_unlimited, -limit), limit)
+        saturated = abs(n_unlimited) > limit
+        if not saturated:
+            self.z = np.asarray(min(max(z + dt * x_err, -p.z_limit), p.z_limit))
+        else:
+            self.z = np.asarray(z)
+        f = np.float64
+        return ControlOutput(f(n), f(n_unlimited), np.bool_(saturated), f(sigma), f(l1x), f(l2z),
+                             f(z), f(switching), f(x_err), f(xdot_err))
+
+
+def _scalar_params(p: SlidingModeParams) -> bool:
+    return all(isinstance(getattr(p, name), float) for name in (
+        'lambda1', 'lambda2', 'eta', 'phi', 'z_limit', 'alpha_hat', 'beta_hat', 'current_hat',
+        'max_propeller_speed'))
