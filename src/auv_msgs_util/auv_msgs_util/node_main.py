@@ -9,6 +9,7 @@ import threading
 from typing import Any, Callable, Sequence
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -24,13 +25,29 @@ def make_executor() -> Any:
     return EventsExecutor()
 
 
-def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None = None) -> int:
+def _wants_help(args: Sequence[str]) -> bool:
+    own = list(args)
+    if '--ros-args' in own:
+        own = own[:own.index('--ros-args')]
+    return any(a in ('-h', '--help') for a in own)
+
+
+def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None = None, *,
+             description: str = '', params: Sequence[Any] = ()) -> int:
     """Create the node with ``factory`` and spin it until SIGINT or SIGTERM.
 
     The signals only set a flag that the spin loop checks every 0.1 s, so a callback is never
     interrupted half-way and the node is destroyed before the context: exit status 0. Invalid
-    parameters given at start-up print one line ``prog: error: ...`` and exit 2.
+    parameters given at start-up print one line ``prog: error: ...`` and exit 2. ``-h`` /
+    ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table.
     """
+    argv = list(sys.argv[1:] if args is None else args)
+    if _wants_help(argv):
+        from auv_msgs_util.ros_params import format_parameter_help
+        print(f'usage: {prog} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] '
+              f'[-r FROM:=TO ...]]\n\n{description.strip()}\n\nparameters:\n'
+              f'{format_parameter_help(params)}')
+        return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
 
@@ -46,7 +63,7 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    except ValueError as exc:
+    except (ValueError, ParameterException) as exc:
         print(f'{prog}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
         code = 2
     finally:

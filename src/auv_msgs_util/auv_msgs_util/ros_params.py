@@ -80,7 +80,17 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
     A string parameter whose override is not among its ``choices`` raises ``ValueError``.
     """
     values = {}
+    overrides = getattr(node, '_parameter_overrides', {})
     for spec in specs:
+        given = overrides.get(spec.name)
+        if given is not None:
+            # `-p eta:=2` or a YAML `2` arrives as an INTEGER: take it as the double it means
+            if spec.type is float and given.type_ == Parameter.Type.INTEGER:
+                overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE,
+                                                 float(given.value))
+            elif spec.type is list and given.type_ == Parameter.Type.INTEGER_ARRAY:
+                overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY,
+                                                 [float(v) for v in given.value])
         value = node.declare_parameter(spec.name, spec.default, spec.descriptor()).value
         if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
@@ -141,6 +151,26 @@ def install_parameter_handlers(node: Node, specs: Sequence[ParamSpec],
 
     node.add_pre_set_parameters_callback(pre_set)
     node.add_on_set_parameters_callback(on_set)
+
+
+def format_parameter_help(specs: Sequence[ParamSpec]) -> str:
+    """A ``--help`` table of the declared parameters: name, type, default, range, meaning."""
+    lines = []
+    for spec in specs:
+        kind = {float: 'double', int: 'int', bool: 'bool', str: 'string',
+                list: 'double[]'}[spec.type]
+        extra = []
+        if spec.low is not None and spec.high is not None:
+            extra.append(f'[{spec.low:g}, {spec.high:g}]')
+        if spec.choices:
+            extra.append('{' + ', '.join(spec.choices) + '}')
+        if spec.read_only:
+            extra.append('read-only')
+        default = f'{spec.default:g}' if isinstance(spec.default, float) else repr(spec.default)
+        lines.append(f'  {spec.name} ({kind}, default {default}'
+                     + (', ' + ', '.join(extra) if extra else '') + ')')
+        lines.append(f'      {spec.description}')
+    return '\n'.join(lines)
 
 
 def stamp_to_ns(stamp: Any) -> int:

@@ -223,7 +223,7 @@ class RangeEstimatorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run auv_sonar_servo range_estimator``."""
-    return run_node(RangeEstimatorNode, 'range_estimator', args)
+    return run_node(RangeEstimatorNode, 'range_estimator', args, description=__doc__, params=PARAMS)
 
 
 if __name__ == '__main__':
