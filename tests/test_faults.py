@@ -382,3 +382,39 @@ def test_every_return_is_accounted_for_and_control_keeps_its_period(runs, name):
     assert abs(log.commands_published - ticks) <= 1, (log.commands_published, ticks)
     assert np.all(np.isfinite(log.n_cmd))
     assert math.isfinite(log.truth[-1])
+
+
+def test_frozen_is_invalid_makes_the_filter_coast_and_the_controller_fail_safe():
+    """Opt-in: with frozen_is_invalid the repeated returns are invalid, like a dropout."""
+    import rclpy as _rclpy
+    from rclpy.context import Context as _Context
+
+    from auv_sonar_servo.closed_loop import load_scenario as _load
+    from auv_sonar_servo.run_graph import Graph as _Graph
+
+    sc = _load('frozen_sonar').replace(duration_s=40.0)
+    ctx = _Context()
+    _rclpy.init(context=ctx)
+    try:
+        graph = _Graph(sc, context=ctx)
+        graph.set_parameters('range_estimator', {'frozen_is_invalid': True})
+        plant, est, ctl = graph.plant, graph.estimator, graph.controller
+        failsafe_times, invalid_before = [], None
+        try:
+            plant.publish_clock_now()
+            while plant.sim_time_s < sc.duration_s:
+                graph.step_sim()
+                if invalid_before is None and plant.sim_time_s >= 25.0:
+                    invalid_before = int(est.estimator.counts['invalid'])
+                if ctl.failsafe_reason is not None and plant.sim_time_s > 5.0:
+                    failsafe_times.append(plant.sim_time_s)
+            invalid = int(est.estimator.counts['invalid']) - invalid_before
+            final = plant.position - sc.sonar.target_position - sc.setpoint_m
+        finally:
+            graph.close()
+    finally:
+        _rclpy.try_shutdown(context=ctx)
+    # 3 s frozen at 20 Hz: the first frozen_count - 1 repeats are still used, the rest invalid
+    assert 45 <= invalid <= 60
+    assert failsafe_times and 25.0 < failsafe_times[0] < 28.0 and failsafe_times[-1] < 29.0
+    assert abs(final) < 0.1

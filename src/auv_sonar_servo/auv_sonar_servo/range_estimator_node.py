@@ -58,6 +58,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               'last used one are dropped as a flood [Hz]', 0.1, 1e6),
     ParamSpec('frozen_count', 10, 'This many bit-identical returns in a row flag a frozen '
               'sonar', 2, 1000000),
+    ParamSpec('frozen_is_invalid', False, 'Treat returns of a frozen sonar as invalid (the '
+              'filter coasts, then withholds the estimate); off by default because a quantised '
+              'sonar at rest repeats values legitimately'),
     ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
               read_only=True),
 )
@@ -103,7 +106,7 @@ class RangeEstimatorNode(Node):
 
     def _screen_params(self, values: dict[str, Any]) -> None:
         for key in ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
-                    'frozen_count'):
+                    'frozen_count', 'frozen_is_invalid'):
             if key in values:
                 setattr(self, key, values[key])
 
@@ -143,6 +146,8 @@ class RangeEstimatorNode(Node):
         self._last_value = value
         if not (msg.min_range <= value <= msg.max_range):
             value = math.nan       # REP-117: outside the sensor's own interval is invalid
+        elif self.frozen_is_invalid and self.identical_run >= self.frozen_count:
+            value = math.nan       # a frozen sonar carries no new information
         result = self.estimator.step(value, dt)
         self.processed += 1
         if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
