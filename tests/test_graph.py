@@ -8,6 +8,7 @@ owns /clock and the runner steps the graph in lockstep.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -154,3 +155,23 @@ def test_stale_sonar_triggers_failsafe_then_recovers_without_jump(context):
     assert abs(x[-1] - sc.setpoint_m) < 0.05
     # no jump: the largest excursion after recovery stays small
     assert np.max(np.abs(x[after] - sc.setpoint_m)) < 1.0
+
+
+def test_setpoint_event_matches_core_on_sim_time(context):
+    sc = quiet_scenario(duration_s=30.0, events=({'t': 15.0, 'setpoint_m': -2.5},))
+    result = run_scenario(sc, context=context)
+    assert result.setpoint[0] == -2.0 and result.setpoint[-1] == -2.5
+    assert abs(result.x[-1] + 2.5) < 0.05
+    assert np.max(np.abs(result.x - simulate(sc).x)) < 1e-4
+
+
+def test_realtime_mode_runs_on_the_wall_clock_and_applies_events(context):
+    sc = quiet_scenario(events=({'t': 0.5, 'setpoint_m': -2.5},))
+    start = time.monotonic()
+    result = run_scenario(sc, duration_s=2.0, context=context, realtime=True)
+    wall = time.monotonic() - start
+    assert wall >= 1.9                               # really on the wall clock
+    assert result.metrics['mode'] == 'realtime'
+    assert 0.5 < result.metrics['real_time_factor'] < 1.5
+    assert result.setpoint[0] == -2.0 and result.setpoint[-1] == -2.5
+    assert result.x[-1] > result.x[0] + 0.5          # the loop drove the vehicle forward

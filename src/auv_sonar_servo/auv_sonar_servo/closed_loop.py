@@ -37,8 +37,8 @@ class Scenario:
     """Everything one closed-loop run needs (SI units).
 
     ``estimator = None`` feeds the controller perfect state measurements (the paper's Fig. 3).
-    ``events`` is a list of ``{'t': seconds, '<section>': {field: value}}`` applied once at
-    the first plant tick at or after ``t``.
+    ``events`` is a list of ``{'t': seconds, '<section>': {field: value}, 'setpoint_m': m}``
+    applied once at the first plant tick at or after ``t``.
     """
 
     name: str = 'paper_step'
@@ -73,9 +73,11 @@ class Scenario:
                 raise ValueError(f'events[{i}] = {event!r} is not allowed: needs a time t (s)')
             require_range(f'events[{i}].t', event['t'], ge=0.0, unit='s')
             for key in event:
-                if key != 't' and key not in SECTIONS:
-                    raise ValueError(f'events[{i}].{key} is not allowed: sections are '
-                                     + ', '.join(SECTIONS))
+                if key == 'setpoint_m':
+                    require_range(f'events[{i}].setpoint_m', event[key], unit='m')
+                elif key != 't' and key not in SECTIONS:
+                    raise ValueError(f'events[{i}].{key} is not allowed: keys are t, '
+                                     'setpoint_m, ' + ', '.join(SECTIONS))
 
     @property
     def setpoint_odom_m(self) -> float:

@@ -146,6 +146,20 @@ class Graph:
             if not result.successful:
                 raise ValueError(f'{node_name}.{name}: {result.reason}')
 
+    def apply_event(self, event: dict[str, Any]) -> None:
+        """Apply a scenario event ``{'t': s, '<section>': {name: value}}`` through the nodes'
+        validated parameter path (windows flattened to the parameters' form)."""
+        sections = {'plant': 'plant_sim', 'sonar': 'plant_sim', 'estimator': 'range_estimator',
+                    'controller': 'sliding_mode_controller'}
+        for section, values in event.items():
+            if section in sections:
+                self.set_parameters(sections[section], {
+                    name: flatten_windows(v) if name in WINDOW_FIELDS else v
+                    for name, v in values.items()})
+        if 'setpoint_m' in event:
+            self.set_parameters('sliding_mode_controller',
+                                {'setpoint': float(event['setpoint_m'])})
+
     def step_sim(self) -> None:
         """Advance the graph by one plant period in lockstep (sim-time mode)."""
         plant, est, ctl = self.plant, self.estimator, self.controller
@@ -204,41 +218,37 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     steps = int(round(duration * scenario.plant_rate_hz))
     target = plant.sonar.params.target_position
     t, x, n, sp = [], [], [], []
-    events = sorted(scenario.events, key=lambda e: e['t'])
-    sections = {'plant': 'plant_sim', 'sonar': 'plant_sim', 'estimator': 'range_estimator',
-                'controller': 'sliding_mode_controller'}
+    pending = sorted(scenario.events, key=lambda e: e['t'])
+
+    def sample(elapsed: float) -> None:
+        # scenario events fall due on the run's own time axis, in both modes
+        while pending and pending[0]['t'] <= elapsed + 1e-12:
+            graph.apply_event(pending.pop(0))
+        t.append(elapsed)
+        x.append(plant.position - plant.sonar.params.target_position)
+        n.append(plant._active_command())
+        sp.append(graph.controller.setpoint)
+
     wall0 = time.perf_counter()
     try:
         if not realtime:
             plant.publish_clock_now()
             for k in range(steps + 1):
-                sim_t = plant.sim_time_s
-                while events and events[0]['t'] <= sim_t + 1e-12:
-                    event = events.pop(0)
-                    for section, values in event.items():
-                        if section in sections:
-                            values = {k: flatten_windows(v) if k in WINDOW_FIELDS else v
-                                      for k, v in values.items()}
-                            graph.set_parameters(sections[section], values)
-                t.append(sim_t)
-                x.append(plant.position - plant.sonar.params.target_position)
-                n.append(plant._active_command())
-                sp.append(graph.controller.setpoint)
+                sample(plant.sim_time_s)
                 if k == steps:
                     break
                 graph.step_sim()
                 if progress and k % 500 == 0:
-                    progress(sim_t / duration)
+                    progress(plant.sim_time_s / duration)
         else:
-            start = plant.get_clock().now().nanoseconds
+            start = plant.sim_time_ns
+            last_step = -1
             while True:
                 graph.executor.spin_once(timeout_sec=0.005)
                 elapsed = (plant.sim_time_ns - start) * 1e-9
-                if plant.step_count and (not t or plant.sim_time_s != t[-1]):
-                    t.append(elapsed)
-                    x.append(plant.position - target)
-                    n.append(plant._active_command())
-                    sp.append(graph.controller.setpoint)
+                if plant.step_count != last_step:
+                    last_step = plant.step_count
+                    sample(elapsed)
                 if elapsed >= duration:
                     break
     finally:
