@@ -110,10 +110,31 @@ def run(quick: bool = False) -> dict:
         writer = bench_writer(50_000 if quick else 300_000, tmp)
         ros = _ros_path(2_000 if quick else 10_000, tmp, 0.0, 'ros_path')
         at_100hz = _ros_path(200 if quick else 1_000, tmp, 0.01, 'at_100hz')
-    return {'writer': writer, 'ros_path': ros, 'at_100hz': at_100hz,
-            'target_msg_per_s': TARGET_MSG_PER_S,
-            'writer_meets_target': writer['msg_per_s'] >= TARGET_MSG_PER_S,
-            'zero_drops_at_100hz': at_100hz['dropped'] == 0}
+    res = {'writer': writer, 'ros_path': ros, 'at_100hz': at_100hz,
+           'target_msg_per_s': TARGET_MSG_PER_S,
+           'writer_meets_target': writer['msg_per_s'] >= TARGET_MSG_PER_S,
+           'zero_drops_at_100hz': at_100hz['dropped'] == 0}
+    res['table'] = format_table(res, '.venv/bin/python benchmarks/bench_recorder.py'
+                                + (' --quick' if quick else ''))
+    return res
+
+
+def format_table(res: dict, command: str) -> str:
+    """The results of :func:`run` as a small table with the command that produced them."""
+    w = res['writer']
+    lines = [f'command: {command}',
+             f'{"path":<34} {"messages":>9} {"recorded":>9} {"dropped":>8} {"msg/s":>10}',
+             f'{"Rosbag2Writer (zstd, 1 s flush)":<34} {w["messages"]:>9} {w["messages"]:>9} '
+             f'{0:>8} {w["msg_per_s"]:>10.0f}']
+    for key, label in (('ros_path', 'rclpy pub -> raw sub -> writer'),
+                       ('at_100hz', 'same, paced at 100 Hz')):
+        r = res[key]
+        lines.append(f'{label:<34} {r["messages"]:>9} {r["recorded"]:>9} {r["dropped"]:>8} '
+                     f'{r["msg_per_s"]:>10.0f}')
+    lines.append(f'CDR {w["cdr_bytes"]} B/msg, {w["bytes_per_msg_on_disk"]:.1f} B/msg on disk; '
+                 f'writer target {TARGET_MSG_PER_S} msg/s met: {res["writer_meets_target"]}; '
+                 f'zero drops at 100 Hz: {res["zero_drops_at_100hz"]}')
+    return '\n'.join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -122,19 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--quick', action='store_true', help='fewer messages')
     args = ap.parse_args(argv)
     res = run(quick=args.quick)
-    print('command: ' + ' '.join([os.path.relpath(sys.executable), *sys.argv]))
-    print(f'{"path":<34} {"messages":>9} {"recorded":>9} {"dropped":>8} {"msg/s":>10}')
-    w = res['writer']
-    print(f'{"Rosbag2Writer (zstd, 1 s flush)":<34} {w["messages"]:>9} {w["messages"]:>9} '
-          f'{0:>8} {w["msg_per_s"]:>10.0f}')
-    for key, label in (('ros_path', 'rclpy pub -> raw sub -> writer'),
-                       ('at_100hz', 'same, paced at 100 Hz')):
-        r = res[key]
-        print(f'{label:<34} {r["messages"]:>9} {r["recorded"]:>9} {r["dropped"]:>8} '
-              f'{r["msg_per_s"]:>10.0f}')
-    print(f'CDR {w["cdr_bytes"]} B/msg, {w["bytes_per_msg_on_disk"]:.1f} B/msg on disk; '
-          f'writer target {TARGET_MSG_PER_S} msg/s met: {res["writer_meets_target"]}; '
-          f'zero drops at 100 Hz: {res["zero_drops_at_100hz"]}')
+    print(res['table'])
     return 0 if res['writer_meets_target'] and res['zero_drops_at_100hz'] else 1
 
 
