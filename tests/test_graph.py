@@ -175,3 +175,21 @@ def test_realtime_mode_runs_on_the_wall_clock_and_applies_events(context):
     assert 0.5 < result.metrics['real_time_factor'] < 1.5
     assert result.setpoint[0] == -2.0 and result.setpoint[-1] == -2.5
     assert result.x[-1] > result.x[0] + 0.5          # the loop drove the vehicle forward
+
+
+def test_recorded_counts_equal_published_counts(context, tmp_path):
+    from auv_msgs_util.rosbag2_mcap import read_bag_info
+
+    sc = load_scenario('paper_step').replace(duration_s=10.0)
+    result = run_scenario(sc, context=context, record_dir=tmp_path / 'bag')
+    info = read_bag_info(tmp_path / 'bag')
+    counts = {name: topic.message_count for name, topic in info.topics.items()}
+    for topic in ('/sonar/range', '/truth/odom', '/thruster/thrust'):
+        assert counts[topic] == result.published[topic], topic
+    # the plant announces t = 0 on /clock once when it is created, before any recorder exists
+    assert counts['/clock'] == result.published['/clock'] - 1
+    # one command and one controller state per control tick: t = 0.05 s ... duration - 0.05 s
+    ticks = int(round(sc.duration_s * sc.control_rate_hz)) - 1
+    assert counts['/thruster/command'] == ticks
+    assert counts['/controller/state'] == ticks
+    assert counts['/range_estimate'] == result.published['/sonar/range']

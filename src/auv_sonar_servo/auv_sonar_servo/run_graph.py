@@ -125,6 +125,24 @@ class Graph:
         self.executor = make_executor(executor, context)
         for node in self.all_nodes():
             self.executor.add_node(node)
+        if self.recorder is not None:
+            self._wait_for_recorder()
+
+    def _wait_for_recorder(self, timeout_s: float = 10.0) -> None:
+        # Nothing may be published before the recorder's subscriptions are matched, or the
+        # first messages (the /clock at t = 0 among them) would be missing from the bag.
+        publishers = [pub for node in self.nodes.values() for pub in node.publishers
+                      if pub.topic_name in GRAPH_TOPICS]
+        topics = {pub.topic_name for pub in publishers}
+
+        def ready() -> bool:
+            self.recorder.discover_now()
+            if not topics <= set(self.recorder.subscribed_topics()):
+                return False
+            return all(pub.get_subscription_count() >= self.plant.count_subscribers(
+                pub.topic_name) for pub in publishers)
+
+        self.spin_until(ready, 'the recorder to subscribe to every graph topic', timeout_s)
 
     def all_nodes(self) -> list[Any]:
         """Every node of the graph, recorder included."""
