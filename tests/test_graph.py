@@ -193,3 +193,18 @@ def test_recorded_counts_equal_published_counts(context, tmp_path):
     assert counts['/thruster/command'] == ticks
     assert counts['/controller/state'] == ticks
     assert counts['/range_estimate'] == result.published['/sonar/range']
+
+
+@pytest.mark.parametrize('name', ['sonar_dropout', 'bad_ranges', 'sonar_spikes', 'target_moved',
+                                  'thruster_saturation', 'frozen_sonar', 'current_step'])
+def test_fault_scenarios_graph_matches_core(context, name):
+    """The pure-core simulation applies the nodes' validity, coast and failsafe rules, so the
+    node graph and the core agree sample by sample under faults too (the residual is the
+    float32 range field of sensor_msgs/Range)."""
+    sc = load_scenario(name).replace(duration_s=40.0)
+    graph = run_scenario(sc, context=context)
+    core = simulate(sc)
+    assert np.max(np.abs(graph.x - core.x)) < 1e-5
+    counts = graph.metrics['estimator_counts']
+    for key in ('rejected', 'invalid', 'reacquired'):
+        assert counts[key] == int(core.counts[key]), key

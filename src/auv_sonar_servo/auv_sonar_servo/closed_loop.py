@@ -10,6 +10,13 @@ setpoint -2.0 m``.
 At every plant tick ``t_k = k / plant_rate_hz``: timed events apply; the sonar returns (on its
 ticks) feed the estimator; the controller (on its ticks) computes the propeller command from
 the newest estimate; the plant advances to ``t_{k+1}`` with the held command.
+
+The same rules as the nodes decide what the controller sees: a return outside the sonar's
+``[min_range, max_range]`` (REP-117 codes included) is invalid; the estimate is withheld once
+no return was accepted for ``coast_timeout_s``; an estimate older than ``estimate_timeout_s``
+puts the controller in failsafe (zero propeller speed, integrator held). Times are integer
+nanoseconds, as in the nodes, so the graph on sim time and this simulation agree sample for
+sample (message stamp faults, which only exist in the nodes, are the exception).
 """
 
 from __future__ import annotations
@@ -25,7 +32,8 @@ import yaml
 from auv_msgs_util.validation import require_int, require_range
 from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step
 from auv_plant_sim.sonar import SonarModel, SonarParams, window_list
-from auv_sonar_servo.range_estimator import RangeEstimator, RangeEstimatorParams
+from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED, RangeEstimator,
+                                             RangeEstimatorParams)
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
 
 SECTIONS = {'plant': SurgeParams, 'sonar': SonarParams, 'estimator': RangeEstimatorParams,
@@ -55,6 +63,8 @@ class Scenario:
     sonar_rate_hz: float = 20.0
     control_rate_hz: float = 20.0
     truth_rate_hz: float = 20.0
+    coast_timeout_s: float = 0.5
+    estimate_timeout_s: float = 0.5
     events: tuple[dict[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
@@ -62,6 +72,8 @@ class Scenario:
         require_int('seed', self.seed, ge=0)
         require_range('initial_position_m', self.initial_position_m, unit='m')
         require_range('setpoint_m', self.setpoint_m, unit='m')
+        require_range('coast_timeout_s', self.coast_timeout_s, ge=0.0, unit='s')
+        require_range('estimate_timeout_s', self.estimate_timeout_s, gt=0.0, unit='s')
         for name in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz', 'truth_rate_hz'):
             require_range(name, getattr(self, name), gt=0.0, le=10000.0, unit='Hz')
             ratio = self.plant_rate_hz / getattr(self, name)
@@ -247,9 +259,14 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     for k in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
         last[k] = np.zeros(shape)
     setpoint = sc.setpoint_m
+    never = np.iinfo(np.int64).min // 2
+    accepted_ns = np.full(shape, never, dtype=np.int64)    # last accepted return
+    estimate_ns = np.full(shape, never, dtype=np.int64)    # stamp of the last estimate used
+    fresh_codes = (ACCEPTED, INITIALIZED, REACQUIRED)
     t = 0.0
     for k in range(steps + 1):
         t = k * dt
+        t_ns = int(round(k * dt * 1e9))
         while pending and pending[0]['t'] <= t + 1e-12:
             event = pending.pop(0)
             plant = _apply_event(event, plant, sonar, estimator, controller)
@@ -257,22 +274,31 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         target = sonar.params.target_position
         x_t = state[..., 0] - target
         xdot_t = state[..., 1] + plant.current
-        if k % sonar_div == 0:
+        if k % sonar_div == 0 and k < steps:   # the final sample only records the state
             r = sonar.measure(state[..., 0], t)
             last['range_measured'] = r
             if estimator is not None:
-                res = estimator.step(r, dt * sonar_div if k else 0.0)
+                p = sonar.params
+                valid = (r >= p.min_range) & (r <= p.max_range)
+                res = estimator.step(np.where(valid, r, np.nan), dt * sonar_div if k else 0.0)
+                accepted_ns = np.where(np.isin(res.status, fresh_codes), t_ns, accepted_ns)
+                publish = (t_ns - accepted_ns) * 1e-9 <= sc.coast_timeout_s
+                estimate_ns = np.where(publish, t_ns, estimate_ns)
                 last['nis'] = res.nis
-                last['x_est'] = -estimator.range
-                last['xdot_est'] = -estimator.range_rate
-                last['x_est_std'] = estimator.range_std
-        if k % control_div == 0 and k > 0:  # like a ROS timer: first tick one period in
+                last['x_est'] = np.where(publish, -estimator.range, last['x_est'])
+                last['xdot_est'] = np.where(publish, -estimator.range_rate, last['xdot_est'])
+                last['x_est_std'] = np.where(publish, estimator.range_std, last['x_est_std'])
+        if k % control_div == 0 and 0 < k < steps:  # like a ROS timer: first tick one period in
             if estimator is None:
                 x_in, xdot_in, ok = x_t, xdot_t, np.ones(shape, dtype=bool)
             else:
-                x_in, xdot_in, ok = last['x_est'], last['xdot_est'], estimator.initialized
+                x_in, xdot_in = last['x_est'], last['xdot_est']
+                ok = ((t_ns - estimate_ns) * 1e-9 <= sc.estimate_timeout_s) \
+                    & np.isfinite(x_in) & np.isfinite(xdot_in)
+            z_held = controller.z
             out = controller.step(np.where(ok, x_in, setpoint), np.where(ok, xdot_in, 0.0),
                                   dt * control_div, x_com=setpoint)
+            controller.z = np.where(ok, controller.z, z_held)   # failsafe holds the integral
             n_cmd = np.where(ok, out.n, 0.0)
             last.update(n=n_cmd, sigma=out.sigma, lambda1_x_err=out.lambda1_x_err,
                         lambda2_z=out.lambda2_z, z=out.z, switching=out.switching)

@@ -65,8 +65,10 @@ def node_overrides(scenario: Scenario, *, sim_time: bool) -> dict[str, list[Para
               _param('sim_speed', 1.0)]
     est = [_param(k, getattr(scenario.estimator, k)) for k in FILTER_FIELDS]
     est.append(_param('max_range_variance', scenario.estimator.max_variance[0]))
+    est.append(_param('coast_timeout_s', float(scenario.coast_timeout_s)))
     ctl = [_param(k, getattr(scenario.controller, k)) for k in LAW_FIELDS]
     ctl += [_param('setpoint', float(scenario.setpoint_m)),
+            _param('estimate_timeout_s', float(scenario.estimate_timeout_s)),
             _param('control_rate_hz', float(scenario.control_rate_hz))]
     use_sim = [Parameter('use_sim_time', value=sim_time)]
     return {'plant_sim': plant, 'range_estimator': est + use_sim,
