@@ -19,21 +19,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import mmap
 import os
 import struct
 import sys
-import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 import yaml
-import zstandard
 
 from auv_msgs_util.metrics import step_response_metrics
-from auv_msgs_util.rosbag2_mcap import MCAP_MAGIC, BagError
+from auv_msgs_util.rosbag2_mcap import BagError, _resolve_bag, _scan_mcap
 
 __all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'add_arguments', 'run',
            'decode_range', 'decode_odometry', 'decode_joint_state']
@@ -130,38 +127,6 @@ def decode_point_stamped_x(data: bytes) -> tuple[float, float]:
 # --------------------------------------------------------------------------------------
 # Fast validating MCAP scan
 # --------------------------------------------------------------------------------------
-_REC = struct.Struct('<BQ')
-_MSG = struct.Struct('<HIQQ')
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
-_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_DATA_END, _OP_STATISTICS, _OP_METADATA = 7, 8, 15, 11, 12
-
-
-def _read_str(buf: Any, p: int) -> tuple[str, int]:
-    (n,) = _U4.unpack_from(buf, p)
-    end = p + 4 + n
-    if end > len(buf):
-        raise _Bad('string overruns its record')
-    return bytes(buf[p + 4:end]).decode('utf-8'), end
-
-
-def _read_map(buf: Any, p: int) -> tuple[dict[str, str], int]:
-    (n,) = _U4.unpack_from(buf, p)
-    end = p + 4 + n
-    if end > len(buf):
-        raise _Bad('map overruns its record')
-    p += 4
-    out = {}
-    while p < end:
-        k, p = _read_str(buf, p)
-        v, p = _read_str(buf, p)
-        out[k] = v
-    return out, p
-
-
-class _Bad(Exception):
-    pass
-
-
 @dataclass
 class _Channel:
     topic: str
@@ -169,100 +134,15 @@ class _Channel:
     type_name: str = ''
 
 
-@dataclass
-class _ScanState:
-    schemas: dict[int, str] = field(default_factory=dict)
-    channels: dict[int, _Channel] = field(default_factory=dict)
-    handlers: dict[int, Any] = field(default_factory=dict)
-    counts: dict[int, int] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    stats_total: int | None = None
-    stats_counts: dict[int, int] = field(default_factory=dict)
-    total: int = 0
-
-
-def _schema(body: Any, st: _ScanState) -> None:
-    (sid,) = struct.unpack_from('<H', body, 0)
-    name, _ = _read_str(body, 2)
-    st.schemas[sid] = name
-
-
-def _channel(body: Any, st: _ScanState, on_channel: Any) -> None:
-    cid, sid = struct.unpack_from('<HH', body, 0)
-    topic, p = _read_str(body, 4)
-    _enc, p = _read_str(body, p)
-    _md, p = _read_map(body, p)
-    if cid in st.channels:
-        return
-    if sid and sid not in st.schemas:
-        raise _Bad(f'channel {cid} refers to unknown schema {sid}')
-    ch = _Channel(topic, sid, st.schemas.get(sid, ''))
-    st.channels[cid] = ch
-    st.handlers[cid] = on_channel(ch)
-    st.counts[cid] = 0
-
-
-def _records(data: Any, st: _ScanState, on_channel: Any, top: bool) -> None:
-    """Parse the records of a decompressed chunk (``top`` False)."""
-    pos, n = 0, len(data)
-    unpack_rec, unpack_msg = _REC.unpack_from, _MSG.unpack_from
-    handlers, counts = st.handlers, st.counts
-    while pos < n:
-        if pos + 9 > n:
-            raise _Bad('chunk ends inside a record header')
-        op, length = unpack_rec(data, pos)
-        start = pos + 9
-        end = start + length
-        if end > n:
-            raise _Bad('chunk record overruns its chunk')
-        if op == _OP_MESSAGE:
-            if length < 22:
-                raise _Bad('message record too short')
-            cid, _seq, log_t, _pub = unpack_msg(data, start)
-            h = handlers.get(cid, _MISSING)
-            if h is _MISSING:
-                raise _Bad(f'message refers to unknown channel {cid}')
-            counts[cid] += 1
-            if h is not None:
-                h(data[start + 22:end], log_t)
-        elif op == _OP_SCHEMA:
-            _schema(data[start:end], st)
-        elif op == _OP_CHANNEL:
-            _channel(data[start:end], st, on_channel)
-        else:
-            raise _Bad(f'unexpected record opcode {op:#x} inside a chunk')
-        pos = end
-
-
-_MISSING = object()
-
-
 def _bag_files(path: Path) -> tuple[list[Path], int | None]:
-    if not path.exists():
-        raise BagError(f'bag not found: {path}')
-    if path.is_file():
-        return [path], None
-    meta = path / 'metadata.yaml'
-    if meta.is_file():
-        try:
-            info = yaml.safe_load(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
-            files = [path / str(f) for f in info['relative_file_paths']]
-            count = int(info.get('message_count', 0))
-        except (yaml.YAMLError, KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:
-            raise BagError(f'{meta} is not valid rosbag2 metadata: '
-                           f'{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}'
-                           ) from None
-        if info.get('storage_identifier') != 'mcap':
-            raise BagError(f'{path} uses storage {info.get("storage_identifier")!r}, '
-                           'only mcap is supported')
-        for f in files:
-            if not f.is_file():
-                raise BagError(f'bag file listed in {meta} is missing: {f.name}')
-        return files, count
-    files = sorted(path.glob('*.mcap'))
-    if not files:
-        raise BagError(f'{path} contains no metadata.yaml and no .mcap file')
-    return files, None
+    _, files, info = _resolve_bag(path)
+    if info is None:
+        return files, None
+    try:
+        return files, int(info.get('message_count', 0))
+    except (TypeError, ValueError) as exc:
+        raise BagError(f'{path / "metadata.yaml"} is not valid rosbag2 metadata: '
+                       f'message_count {exc}') from None
 
 
 def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = None) -> int:
@@ -270,7 +150,9 @@ def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = N
 
     ``on_channel(ch)`` gets a channel (``topic``, ``type_name``) and returns ``None`` (skip its
     messages) or ``handler(cdr_bytes, log_time_ns)``. ``progress(n_bytes)`` is called per
-    chunk. Messages arrive in file order. Returns the number of messages.
+    chunk. Messages arrive in file order. Returns the number of messages. The parsing and
+    every integrity check (CRCs, statistics, chunk index, closing magic) are those of
+    :mod:`auv_msgs_util.rosbag2_mcap`, in its streaming mode.
 
     Raises
     ------
@@ -285,31 +167,12 @@ def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = N
 
 
 def _scan_file(path: Path, on_channel: Any, progress: Any) -> int:
-    try:
-        fh = open(path, 'rb')
-    except OSError as exc:
-        raise BagError(f'cannot open bag file {path}: {exc.strerror or exc}') from None
-    st = _ScanState()
-    with fh:
-        size = os.fstat(fh.fileno()).st_size
-        if size < 8 or fh.read(8) != MCAP_MAGIC:
-            raise BagError(f'{path} is not an MCAP file (bad magic bytes)')
-        buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
-        try:
-            _scan_top(buf, size, st, on_channel, progress)
-        except _Bad as exc:
-            raise BagError(f'{path} is corrupted or truncated: {exc}') from None
-        except (struct.error, UnicodeDecodeError, ValueError, IndexError,
-                zstandard.ZstdError) as exc:
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise BagError(f'{path} is corrupted: malformed record ({msg})') from None
-        finally:
-            buf.close()
-    n = sum(st.counts.values())
-    if st.stats_total is not None and (st.stats_total != n or any(
-            st.stats_counts.get(k, 0) != v for k, v in st.counts.items() if v)):
-        raise BagError(f'{path} is corrupted: statistics do not match its messages')
-    rec = st.metadata.get('rosbag2')
+    def register(ch: Any, schema: Any) -> Any:
+        return on_channel(_Channel(ch.topic, ch.schema_id, schema.name if schema else ''))
+
+    scan = _scan_mcap(path, strict=True, on_channel=register, progress=progress)
+    n = sum(scan.counts.values())
+    rec = scan.metadata.get('rosbag2')
     if rec is not None:
         try:
             meta = yaml.safe_load(rec.get('serialized_metadata', ''))
@@ -319,100 +182,6 @@ def _scan_file(path: Path, on_channel: Any, progress: Any) -> int:
         if listed != n:
             raise BagError(f'{path} is corrupted: rosbag2 metadata counts do not match messages')
     return n
-
-
-def _scan_top(buf: Any, size: int, st: _ScanState, on_channel: Any, progress: Any) -> None:
-    pos = 8
-    first = True
-    while True:
-        if pos + 9 > size:
-            raise _Bad('file ends inside a record header (truncated)')
-        op, length = _REC.unpack_from(buf, pos)
-        start, end = pos + 9, pos + 9 + length
-        if end > size:
-            raise _Bad(f'record at byte {pos} overruns the end of the file (truncated)')
-        if first:
-            if op != _OP_HEADER:
-                raise _Bad('first record is not an MCAP header')
-            profile, _ = _read_str(buf, start)
-            if profile != 'ros2':
-                raise _Bad(f"MCAP profile is {profile!r}, expected 'ros2'")
-            first = False
-        elif op == _OP_CHUNK:
-            if length < 40:
-                raise _Bad('chunk record too short')
-            _t0, _t1, usize, ucrc, clen = struct.unpack_from('<QQQII', buf, start)
-            comp = bytes(buf[start + 32:start + 32 + clen]).decode('utf-8')
-            (dlen,) = struct.unpack_from('<Q', buf, start + 32 + clen)
-            if 40 + clen + dlen != length:
-                raise _Bad('chunk payload size does not match its record')
-            payload = buf[start + 40 + clen:end]
-            if comp == 'zstd':
-                try:
-                    data = zstandard.ZstdDecompressor().decompress(payload,
-                                                                   max_output_size=usize)
-                except zstandard.ZstdError as exc:
-                    raise _Bad(f'chunk does not decompress ({exc})') from None
-            elif comp == '':
-                data = payload
-            elif comp == 'lz4':
-                try:
-                    import lz4.frame  # type: ignore[import-not-found]
-                except ImportError:
-                    raise _Bad('lz4 chunk but the lz4 module is not installed') from None
-                data = lz4.frame.decompress(payload)
-            else:
-                raise _Bad(f'unsupported chunk compression {comp!r}')
-            if len(data) != usize:
-                raise _Bad('chunk decompresses to the wrong size')
-            if ucrc and zlib.crc32(data) != ucrc:
-                raise _Bad(f'chunk CRC mismatch at byte {pos}')
-            _records(data, st, on_channel, False)
-            if progress is not None:
-                progress(end - pos)
-        elif op == _OP_MESSAGE:
-            if length < 22:
-                raise _Bad('message record too short')
-            cid, _seq, log_t, _pub = _MSG.unpack_from(buf, start)
-            h = st.handlers.get(cid, _MISSING)
-            if h is _MISSING:
-                raise _Bad(f'message refers to unknown channel {cid}')
-            st.counts[cid] += 1
-            if h is not None:
-                h(bytes(buf[start + 22:end]), log_t)
-        elif op == _OP_SCHEMA:
-            _schema(buf[start:end], st)
-        elif op == _OP_CHANNEL:
-            _channel(buf[start:end], st, on_channel)
-        elif op == _OP_METADATA:
-            name, p = _read_str(buf, start)
-            st.metadata[name], _ = _read_map(buf, p)
-        elif op == _OP_DATA_END:
-            (crc,) = _U4.unpack_from(buf, start) if length >= 4 else (0,)
-            if crc and zlib.crc32(buf[0:pos]) != crc:
-                raise _Bad('data section CRC mismatch (file is corrupted)')
-        elif op == _OP_STATISTICS:
-            (total,) = struct.unpack_from('<Q', buf, start)
-            (mlen,) = _U4.unpack_from(buf, start + 42)
-            p, stop = start + 46, start + 46 + mlen
-            counts = {}
-            while p + 10 <= stop:
-                cid, c = struct.unpack_from('<HQ', buf, p)
-                counts[cid] = c
-                p += 10
-            st.stats_total, st.stats_counts = total, counts
-        elif op == _OP_FOOTER:
-            _sstart, _soff, scrc = struct.unpack_from('<QQI', buf, start)
-            if bytes(buf[end:end + 8]) != MCAP_MAGIC or end + 8 != size:
-                raise _Bad('missing or damaged closing magic after the footer')
-            if scrc:
-                s0 = _sstart or pos
-                if zlib.crc32(buf[s0:pos + 25]) != scrc:
-                    raise _Bad('summary CRC mismatch (file is corrupted)')
-            return
-        elif op == _OP_HEADER:
-            raise _Bad(f'second MCAP header at byte {pos}')
-        pos = end
 
 
 # --------------------------------------------------------------------------------------

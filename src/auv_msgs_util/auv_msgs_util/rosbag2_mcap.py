@@ -37,7 +37,6 @@ from mcap.records import (
     Footer,
     Header,
     Metadata,
-    MessageIndex,
     Schema,
     Statistics,
 )
@@ -757,6 +756,20 @@ class _Scan:
     good_offset: int = 0
     problem: str = ''
     chunk_count: int = 0
+    counts: dict[int, int] = field(default_factory=dict)     # messages per channel id
+    # Streaming mode (``on_channel`` given): messages are not collected; each channel's
+    # handler ``on_channel(channel, schema)`` returned, if any, gets ``(cdr, log_time_ns)``.
+    on_channel: Any = None
+    handlers: dict[int, Any] = field(default_factory=dict)
+    progress: Any = None                                      # progress(n_bytes) per chunk
+
+
+def _register_channel(scan: _Scan, ch: Channel) -> None:
+    scan.channels[ch.id] = ch
+    if ch.id not in scan.counts:
+        scan.counts[ch.id] = 0
+        if scan.on_channel is not None:
+            scan.handlers[ch.id] = scan.on_channel(ch, scan.schemas.get(ch.schema_id))
 
 
 class _Corrupt(Exception):
@@ -782,23 +795,40 @@ _KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 _REC_HDR = struct.Struct('<BQ')
 
 
-def _parse_chunk_records(data: bytes, scan: _Scan, *, strict: bool) -> tuple[list[_Msg], int]:
-    msgs: list[_Msg] = []
+def _parse_chunk_records(data: bytes, scan: _Scan, *, strict: bool,
+                         want_data: bool = True) -> tuple[int, int, int]:
+    """Parse a decompressed chunk; return (messages, lowest and highest log time)."""
     pos, n = 0, len(data)
+    count, lo, hi = 0, -1, -1
+    counts, handlers, streaming = scan.counts, scan.handlers, scan.on_channel is not None
+    append = scan.messages.append
+    unpack_rec, unpack_msg = _REC_HDR.unpack_from, _MSG_HDR.unpack_from
     while pos < n:
         if pos + 9 > n:
             raise _Corrupt('chunk ends inside a record header')
-        opcode, length = _REC_HDR.unpack_from(data, pos)
+        opcode, length = unpack_rec(data, pos)
         start, end = pos + 9, pos + 9 + length
         if end > n:
             raise _Corrupt('chunk record overruns its chunk')
         if opcode == Opcode.MESSAGE:
             if length < 22:
                 raise _Corrupt('message record too short')
-            cid, seq, log_t, pub_t = _MSG_HDR.unpack_from(data, start)
-            if cid not in scan.channels:
+            cid, seq, log_t, pub_t = unpack_msg(data, start)
+            if cid not in counts:
                 raise _Corrupt(f'message refers to unknown channel {cid}')
-            msgs.append(_Msg(cid, seq, log_t, pub_t, bytes(data[start + 22:end])))
+            counts[cid] += 1
+            count += 1
+            if lo < 0 or log_t < lo:
+                lo = log_t
+            if log_t > hi:
+                hi = log_t
+            if streaming:
+                handler = handlers.get(cid)
+                if handler is not None:
+                    handler(data[start + 22:end], log_t)
+            else:
+                append(_Msg(cid, seq, log_t, pub_t,
+                            bytes(data[start + 22:end]) if want_data else b''))
         elif opcode == Opcode.SCHEMA:
             sch = Schema.read(_body_stream(data[start:end]))
             scan.schemas[sch.id] = sch
@@ -806,11 +836,11 @@ def _parse_chunk_records(data: bytes, scan: _Scan, *, strict: bool) -> tuple[lis
             ch = Channel.read(_body_stream(data[start:end]))
             if strict and ch.schema_id and ch.schema_id not in scan.schemas:
                 raise _Corrupt(f'channel {ch.id} refers to unknown schema {ch.schema_id}')
-            scan.channels[ch.id] = ch
+            _register_channel(scan, ch)
         elif strict:
             raise _Corrupt(f'unexpected record opcode {opcode:#x} inside a chunk')
         pos = end
-    return msgs, pos
+    return count, lo, hi
 
 
 def _decompress(compression: str, payload: bytes, size: int) -> bytes:
@@ -828,14 +858,17 @@ def _decompress(compression: str, payload: bytes, size: int) -> bytes:
     raise _Corrupt(f'unsupported chunk compression {compression!r}')
 
 
-def _scan_mcap(path: Path, *, strict: bool, want_data: bool = True) -> _Scan:
+def _scan_mcap(path: Path, *, strict: bool, want_data: bool = True,
+               on_channel: Any = None, progress: Any = None) -> _Scan:
     """Scan an MCAP file record by record.
 
     ``strict``: every inconsistency raises :class:`BagError`, the summary must be present
     and all CRCs must match. Otherwise stop at the first bad or incomplete record and
-    report the readable prefix in ``good_offset`` and ``problem``.
+    report the readable prefix in ``good_offset`` and ``problem``. With ``on_channel`` the
+    messages are streamed to per-channel handlers instead of collected (see :class:`_Scan`);
+    this is the one MCAP parser of the project, :mod:`auv_msgs_util.analysis` streams too.
     """
-    scan = _Scan()
+    scan = _Scan(on_channel=on_channel, progress=progress)
     try:
         fh = open(path, 'rb')
     except FileNotFoundError:
@@ -901,26 +934,29 @@ def _scan_buffer(buf: Any, size: int, scan: _Scan, *, strict: bool, want_data: b
                     raise _Corrupt('chunk decompresses to the wrong size')
                 if ucrc and zlib.crc32(data) != ucrc:
                     raise _Corrupt(f'chunk CRC mismatch at byte {pos}')
-                msgs, _ = _parse_chunk_records(data, scan, strict=strict)
-                if strict and msgs:
-                    lo = min(m.log_time for m in msgs)
-                    hi = max(m.log_time for m in msgs)
-                    if lo != t0 or hi != t1:
-                        raise _Corrupt('chunk time range does not match its messages')
-                if not want_data:
-                    for m in msgs:
-                        m.data = b''
-                scan.messages.extend(msgs)
+                count, lo, hi = _parse_chunk_records(data, scan, strict=strict,
+                                                     want_data=want_data)
+                if strict and count and (lo != t0 or hi != t1):
+                    raise _Corrupt('chunk time range does not match its messages')
                 scan.chunk_count += 1
                 chunk_offsets.append(pos)
+                if scan.progress is not None:
+                    scan.progress(end - pos)
             elif opcode == Opcode.MESSAGE:
                 if length < 22:
                     raise _Corrupt('message record too short')
                 cid, seq, log_t, pub_t = _MSG_HDR.unpack_from(buf, start)
-                if cid not in scan.channels:
+                if cid not in scan.counts:
                     raise _Corrupt(f'message refers to unknown channel {cid}')
-                scan.messages.append(_Msg(cid, seq, log_t, pub_t,
-                                          bytes(buf[start + 22:end]) if want_data else b''))
+                scan.counts[cid] += 1
+                if scan.on_channel is not None:
+                    handler = scan.handlers.get(cid)
+                    if handler is not None:
+                        handler(bytes(buf[start + 22:end]), log_t)
+                else:
+                    scan.messages.append(_Msg(cid, seq, log_t, pub_t,
+                                              bytes(buf[start + 22:end]) if want_data
+                                              else b''))
             elif opcode == Opcode.SCHEMA:
                 sch = Schema.read(_body_stream(buf[start:end]))
                 if summary_start_pos is None or sch.id not in scan.schemas:
@@ -929,13 +965,15 @@ def _scan_buffer(buf: Any, size: int, scan: _Scan, *, strict: bool, want_data: b
                     raise _Corrupt(f'summary schema {sch.id} differs from the data section')
             elif opcode == Opcode.CHANNEL:
                 ch = Channel.read(_body_stream(buf[start:end]))
+                if strict and ch.schema_id and ch.schema_id not in scan.schemas:
+                    raise _Corrupt(f'channel {ch.id} refers to unknown schema {ch.schema_id}')
                 if summary_start_pos is None or ch.id not in scan.channels:
-                    scan.channels[ch.id] = ch
+                    _register_channel(scan, ch)
                 elif strict and (scan.channels[ch.id].topic != ch.topic
                                  or scan.channels[ch.id].metadata != ch.metadata):
                     raise _Corrupt(f'summary channel {ch.id} differs from the data section')
             elif opcode == Opcode.MESSAGE_INDEX:
-                MessageIndex.read(_body_stream(buf[start:end]))
+                pass   # one entry per message: covered by the data-section CRC, not parsed
             elif opcode == Opcode.METADATA:
                 md = Metadata.read(_body_stream(buf[start:end]))
                 scan.metadata[md.name] = md.metadata
@@ -979,12 +1017,9 @@ def _scan_buffer(buf: Any, size: int, scan: _Scan, *, strict: bool, want_data: b
     if strict:
         if scan.problem:
             raise BagError(f'{path} is corrupted or truncated: {scan.problem}')
-        counts: dict[int, int] = {}
-        for m in scan.messages:
-            counts[m.channel_id] = counts.get(m.channel_id, 0) + 1
         if scan.statistics is not None:
-            if scan.statistics.message_count != len(scan.messages) or any(
-                    stat_checked_counts.get(k, 0) != v for k, v in counts.items()):
+            if scan.statistics.message_count != sum(scan.counts.values()) or any(
+                    stat_checked_counts.get(k, 0) != v for k, v in scan.counts.items() if v):
                 raise BagError(f'{path} is corrupted: statistics do not match its messages')
         if chunk_index_offsets and sorted(chunk_index_offsets) != chunk_offsets:
             raise BagError(f'{path} is corrupted: chunk index does not match its chunks')
