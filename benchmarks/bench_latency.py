@@ -34,6 +34,8 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
+from auv_msgs_util.node_main import stop_processes  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 COMMAND = '.venv/bin/python benchmarks/bench_latency.py'
@@ -101,13 +103,7 @@ def measure(cycles: int, rate: float, trigger: str) -> dict:
             if any(p.poll() is not None for p in procs):
                 raise RuntimeError('a node process died during the latency run')
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)

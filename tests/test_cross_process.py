@@ -13,6 +13,8 @@ from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
+from auv_msgs_util.node_main import stop_processes
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -55,13 +57,7 @@ def test_three_processes_close_the_loop():
         assert settled >= 20, f'loop did not settle: last position {truth[-1:]}'
         # the plant starts at x = 0, so settling at 3.048 m means the loop moved it there
     finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)

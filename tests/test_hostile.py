@@ -25,6 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Range
 
+from auv_msgs_util.node_main import stop_processes
 from auv_msgs_util.ros_params import ns_to_stamp, stamp_to_ns
 from auv_sonar_servo.closed_loop import load_scenario
 from auv_sonar_servo.run_graph import Graph
@@ -357,13 +358,7 @@ def test_cross_process_realtime_flood_is_survived():
         if flood is not None and flood.poll() is None:
             flood.kill()
             flood.wait(timeout=10)
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)

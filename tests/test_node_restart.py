@@ -24,6 +24,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
 from auv_msgs_util.analysis import load_series
+from auv_msgs_util.node_main import stop_processes
 from auv_msgs_util.rosbag2_mcap import iter_messages
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,13 +48,7 @@ def _start(exe: str, params: str, *extra: str) -> subprocess.Popen:
 
 
 def _stop(p: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
-    if p.poll() is None:
-        p.send_signal(sig)
-    try:
-        p.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait(timeout=10)
+    stop_processes([p], sig, timeout_s=15.0)
 
 
 def test_estimator_killed_and_restarted(tmp_path):
