@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -12,6 +13,7 @@ from typing import Any, Callable, Sequence
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -33,23 +35,112 @@ def _wants_help(args: Sequence[str]) -> bool:
     return any(a in ('-h', '--help') for a in own)
 
 
+def _ros_arguments(args: Sequence[str]) -> list[str]:
+    """The tokens inside ``--ros-args ... [--]`` blocks."""
+    out, inside = [], False
+    for a in args:
+        if a == '--ros-args':
+            inside = True
+        elif a == '--' and inside:
+            inside = False
+        elif inside:
+            out.append(a)
+    return out
+
+
+def params_file_problem(path: str) -> str | None:
+    """Why ``path`` cannot be a ROS 2 parameter file (one line), or None if it looks fine.
+
+    Checks that it can be read, that it is YAML, and that its top level maps node names (or
+    ``/**``) to mappings; anything rcl still refuses is reported by :func:`run_node` from
+    rcl's own message.
+    """
+    import yaml
+    try:
+        with open(path, encoding='utf-8') as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as exc:
+        return f'--params-file {path}: cannot be read ({getattr(exc, "strerror", None) or exc})'
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        return f'--params-file {path}: not valid YAML{where}: {getattr(exc, "problem", exc)}'
+    if data is not None and (not isinstance(data, dict)
+                             or not all(isinstance(v, dict) for v in data.values())):
+        return (f'--params-file {path}: not a ROS 2 parameter file: the top level must map '
+                'node names (or /**) to {ros__parameters: {NAME: VALUE, ...}}')
+    return None
+
+
+def ros_arguments_problem(args: Sequence[str]) -> str | None:
+    """The first ``--params-file`` of ``args`` that cannot be used, as one line, or None."""
+    ros = _ros_arguments(args)
+    for i, a in enumerate(ros):
+        if a == '--params-file':
+            if i + 1 >= len(ros):
+                return '--params-file needs a file path'
+            problem = params_file_problem(ros[i + 1])
+            if problem:
+                return problem
+    return None
+
+
+def rcl_error_line(exc: BaseException) -> str:
+    """rcl's error message as one line, without its source locations."""
+    text = ' '.join(str(exc).split())
+    text = re.sub(r',? at \S+\.c:\d+', '', text)
+    return text.removeprefix('failed to initialize rcl: ')
+
+
+def _init_or_problem(args: Sequence[str] | None) -> str | None:
+    """``rclpy.init``; if rcl refuses the arguments, its reason as one line (rcl's own
+    "Failed to parse global arguments" log line is swallowed, any other init output kept)."""
+    import tempfile
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            problem = None
+        except _rclpy.RCLError as exc:
+            problem = rcl_error_line(exc)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        if problem is None:
+            captured.seek(0)
+            sys.stderr.write(captured.read().decode(errors='replace'))
+            sys.stderr.flush()
+    return problem
+
+
 def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None = None, *,
              description: str = '', params: Sequence[Any] = ()) -> int:
     """Create the node with ``factory`` and spin it until SIGINT or SIGTERM.
 
     The signals only set a flag that the spin loop checks every 0.1 s, so a callback is never
     interrupted half-way and the node is destroyed before the context: exit status 0. Invalid
-    parameters given at start-up print one line ``prog: error: ...`` and exit 2. ``-h`` /
+    parameters given at start-up, a ``--params-file`` that is missing or malformed, ROS
+    arguments rcl refuses, and (with ``strict_parameters:=true``) an override naming no
+    declared parameter print one line ``prog: error: ...`` and exit 2. ``-h`` /
     ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table.
     """
     argv = list(sys.argv[1:] if args is None else args)
     if _wants_help(argv):
-        from auv_msgs_util.ros_params import format_parameter_help
+        from auv_msgs_util.ros_params import COMMON_PARAMS, format_parameter_help
         print(f'usage: {prog} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] '
               f'[-r FROM:=TO ...]]\n\n{description.strip()}\n\nparameters:\n'
-              f'{format_parameter_help(params)}')
+              f'{format_parameter_help(tuple(params) + COMMON_PARAMS)}')
         return 0
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    problem = ros_arguments_problem(argv)
+    if problem is None:
+        problem = _init_or_problem(args)
+    if problem is not None:
+        print(f'{prog}: error: {problem}', file=sys.stderr)
+        return 2
     stop = threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:

@@ -5,16 +5,23 @@ A node lists :class:`ParamSpec` rows, calls :func:`declare_parameters`, and give
 :func:`install_parameter_handlers` a function that applies a batch of changes to its core
 (raising ``ValueError`` to refuse them). A refused set keeps the old value and returns the
 core's one-line reason, which ``ros2 param set`` prints as ``Setting parameter failed: ...``.
+
+A name that no declared parameter has is never silently ignored: an override at start-up
+(``-p``, the node's own or the ``/**`` section of a ``--params-file``) is a WARN naming the
+closest declared names, or a ``ValueError`` with ``strict_parameters:=true``; a set from a
+parameter client (``ros2 param set/load``, Foxglove) is refused with the same sentence.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
+from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -74,14 +81,69 @@ class ParamSpec:
         return d
 
 
+STRICT_PARAMETERS = ParamSpec(
+    'strict_parameters', False, 'An override at start-up naming no declared parameter is an '
+    'error (exit 2) instead of a WARN', read_only=True)
+COMMON_PARAMS: tuple[ParamSpec, ...] = (STRICT_PARAMETERS,)
+"""Declared on every node by :func:`declare_parameters` (and listed by ``--help``)."""
+
+
+class UnknownParameterError(ParameterNotDeclaredException):
+    """A parameter name that the node does not declare; the message names the closest ones.
+
+    A subclass of rclpy's ``ParameterNotDeclaredException``, so rclpy's parameter services
+    return its message as the refusal reason.
+    """
+
+    def __init__(self, message: str) -> None:
+        Exception.__init__(self, message)
+
+
+def unknown_parameter_message(node_name: str, name: str, declared: Iterable[str]) -> str:
+    """``unknown parameter 'lamda2' for /node; did you mean 'lambda2'?`` (one line).
+
+    The suggestions are the closest names by ``difflib.get_close_matches`` (ties within 0.05
+    of the best ratio); without a close name it lists every declared name.
+    """
+    declared = sorted(declared)
+    ratio = {d: difflib.SequenceMatcher(None, name, d).ratio() for d in declared}
+    close = difflib.get_close_matches(name, declared, n=3, cutoff=0.6)
+    close = [c for c in close if ratio[c] >= ratio[close[0]] - 0.05]   # only the closest
+    hint = ('did you mean ' + ' or '.join(map(repr, close)) + '?' if close
+            else 'declared are: ' + ', '.join(declared))
+    return f'unknown parameter {name!r} for {node_name}; {hint}'
+
+
+def check_parameter_overrides(node: Node, strict: bool) -> list[str]:
+    """Report start-up overrides of ``node`` that name no declared parameter; return the lines.
+
+    rcl gives a node only its own overrides (``-p``, its own and the ``/**`` sections of a
+    parameter file), so other nodes' sections are never seen here. Each unknown name is one
+    WARN; with ``strict`` a ``ValueError`` carries them all in one line instead.
+    """
+    declared = set(node._parameters)
+    unknown = sorted(set(getattr(node, '_parameter_overrides', {})) - declared)
+    lines = [unknown_parameter_message(node.get_fully_qualified_name(), name, declared)
+             for name in unknown]
+    if lines and strict:
+        raise ValueError('; '.join(lines) + ' (strict_parameters is true)')
+    for line in lines:
+        node.get_logger().warning(line + ' (not applied)')
+    return lines
+
+
 def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
-    """Declare every spec on ``node`` (overrides from YAML / ``-p`` apply); return the values.
+    """Declare every spec and :data:`COMMON_PARAMS` on ``node`` (overrides from YAML / ``-p``
+    apply), check the overrides for unknown names (:func:`check_parameter_overrides`), and
+    return the values.
 
     A string parameter whose override is not among its ``choices`` raises ``ValueError``.
     """
     values = {}
     overrides = getattr(node, '_parameter_overrides', {})
-    for spec in specs:
+    specs = tuple(specs)
+    names = {s.name for s in specs}
+    for spec in specs + tuple(c for c in COMMON_PARAMS if c.name not in names):
         given = overrides.get(spec.name)
         if given is not None:
             # `-p eta:=2` or a YAML `2` arrives as an INTEGER: take it as the double it means
@@ -100,6 +162,7 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
             raise ValueError(f'{spec.name} = {value!r} is not allowed: must be one of '
                              + ', '.join(repr(c) for c in spec.choices))
         values[spec.name] = value
+    check_parameter_overrides(node, bool(values[STRICT_PARAMETERS.name]))
     return values
 
 
@@ -115,6 +178,11 @@ def install_parameter_handlers(node: Node, specs: Sequence[ParamSpec],
     def pre_set(parameters: list[Parameter]) -> list[Parameter]:
         out = []
         for param in parameters:
+            if not node.has_parameter(param.name) and not node._allow_undeclared_parameters:
+                message = unknown_parameter_message(node.get_fully_qualified_name(),
+                                                    param.name, node._parameters)
+                node.get_logger().warning(message + ' (set refused)')
+                raise UnknownParameterError(message)
             spec = by_name.get(param.name)
             if (spec is not None and spec.type is float
                     and param.type_ == Parameter.Type.INTEGER):
