@@ -10,7 +10,10 @@ counts, STALE when no return arrived for ``stale_timeout_s``).
 Before the filter, each message is screened: a wrong ``frame_id`` or ``radiation_type`` (a
 foreign publisher), a duplicate or backwards stamp, or a return arriving faster than
 ``max_rate_hz`` (a flood) is dropped and counted; ``frozen_count`` bit-identical returns in a
-row flag a frozen sonar. Each of these shows on ``/diagnostics``.
+row flag a frozen sonar. Each of these shows on ``/diagnostics``. A cause that persists (every
+return from a wrong frame or of a wrong type, or a sonar faster than ``max_rate_hz``) is
+explained once at WARN and on ``/diagnostics`` (keys ``screening_<cause>``): the value seen, the
+parameter that drops it and how to change it (:mod:`auv_sonar_servo.screening`).
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
                                              RangeEstimator, RangeEstimatorParams)
+from auv_sonar_servo.screening import (ScreeningExplainer, frame_mismatch, too_fast,
+                                       type_mismatch)
 
 _E = RangeEstimatorParams()
 PARAMS: tuple[ParamSpec, ...] = (
@@ -91,6 +96,9 @@ class RangeEstimatorNode(Node):
         self.published = 0
         self.screened = {'foreign': 0, 'out_of_order': 0, 'flood': 0}
         self._screened_reported: dict[str, int] = {}
+        self.explainer = ScreeningExplainer()
+        self._prev_in_order_ns: int | None = None
+        self._explained: set[str] = set()
         self.identical_run = 0
         self._last_value: float | None = None
         self._screen_params(v)
@@ -127,16 +135,23 @@ class RangeEstimatorNode(Node):
         self.received += 1
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self.last_receive_ns = self.get_clock().now().nanoseconds
-        if ((self.expected_frame_id and msg.header.frame_id != self.expected_frame_id)
-                or (self.expected_radiation_type >= 0
-                    and msg.radiation_type != self.expected_radiation_type)):
+        self._explain(self.explainer.observe_identity(
+            msg.header.frame_id, msg.radiation_type, self.expected_frame_id,
+            self.expected_radiation_type))
+        if (frame_mismatch(msg.header.frame_id, self.expected_frame_id)
+                or type_mismatch(msg.radiation_type, self.expected_radiation_type)):
             self.screened['foreign'] += 1
             return
         if self.last_stamp_ns is not None:
             if stamp_ns <= self.last_stamp_ns:
                 self.screened['out_of_order'] += 1   # cannot predict backwards
                 return
-            if (stamp_ns - self.last_stamp_ns) * 1e-9 < 1.0 / self.max_rate_hz:
+        if self._prev_in_order_ns is not None and stamp_ns > self._prev_in_order_ns:
+            self._explain(self.explainer.observe_interval(
+                (stamp_ns - self._prev_in_order_ns) * 1e-9, self.max_rate_hz))
+        self._prev_in_order_ns = stamp_ns
+        if self.last_stamp_ns is not None:
+            if too_fast((stamp_ns - self.last_stamp_ns) * 1e-9, self.max_rate_hz):
                 self.screened['flood'] += 1
                 return
         dt = 0.0 if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
@@ -157,6 +172,14 @@ class RangeEstimatorNode(Node):
             self.estimate_pub.publish(self._odometry(msg.header.stamp))
             self.published += 1
 
+    def _explain(self, begun: list[str]) -> None:
+        """WARN each screening cause that just began; INFO each explained one that ended."""
+        for sentence in begun:
+            self.get_logger().warning(sentence)
+        for cause in self._explained - set(self.explainer.active):
+            self.get_logger().info(f'sonar returns no longer dropped for {cause}')
+        self._explained = set(self.explainer.active)
+
     def _odometry(self, stamp: Any) -> Odometry:
         est = self.estimator
         odom = self._odom_msg
@@ -174,6 +197,9 @@ class RangeEstimatorNode(Node):
         now = self.get_clock().now().nanoseconds
         age = None if self.last_receive_ns is None else (now - self.last_receive_ns) * 1e-9
         status = DiagnosticStatus(name='range_estimator', hardware_id='sonar')
+        dropped = ', '.join(
+            f'{k} {self.screened[k] - self._screened_reported.get(k, 0)}'
+            for k in self.screened if self.screened[k] > self._screened_reported.get(k, 0))
         if age is None or age > self.stale_timeout_s:
             status.level = DiagnosticStatus.STALE
             status.message = 'no sonar returns' if age is None else f'no sonar return for {age:.2f} s'
@@ -189,11 +215,10 @@ class RangeEstimatorNode(Node):
         elif int(est.consecutive_rejects) > 0:
             status.level = DiagnosticStatus.WARN
             status.message = f'{int(est.consecutive_rejects)} consecutive returns rejected by the gate'
-        elif any(self.screened[k] > self._screened_reported.get(k, 0) for k in self.screened):
+        elif self.explainer.active or dropped:
             status.level = DiagnosticStatus.WARN
-            status.message = 'dropped returns since last report: ' + ', '.join(
-                f'{k} {self.screened[k] - self._screened_reported.get(k, 0)}'
-                for k in self.screened if self.screened[k] > self._screened_reported.get(k, 0))
+            status.message = '; '.join(list(self.explainer.active.values()) + (
+                ['dropped returns since last report: ' + dropped] if dropped else []))
         else:
             status.level = DiagnosticStatus.OK
             status.message = 'tracking'
@@ -214,6 +239,7 @@ class RangeEstimatorNode(Node):
             'range_std_m': f'{float(est.range_std):.4g}',
             'sonar_age_s': 'never' if age is None else f'{age:.3f}',
         }
+        values.update({f'screening_{c}': s for c, s in self.explainer.active.items()})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         return status
 
