@@ -261,6 +261,7 @@ def test_foreign_frame_sonar_is_explained_within_one_second_once(capfd):
         assert FRAME not in capfd.readouterr().err
         s.send(10)                                # the cause goes away ...
         assert 'screening_frame_id' not in s.diagnostics()
+        assert 'no longer dropped by expected_frame_id' in capfd.readouterr().err
         s.send(5, frame='sonar_link')             # ... and comes back: explained again
         assert capfd.readouterr().err.count(FRAME) == 1
         # the advice works

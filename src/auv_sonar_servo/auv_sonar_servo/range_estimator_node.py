@@ -33,8 +33,8 @@ from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
                                              RangeEstimator, RangeEstimatorParams)
-from auv_sonar_servo.screening import (ScreeningExplainer, frame_mismatch, too_fast,
-                                       type_mismatch)
+from auv_sonar_servo.screening import (PARAMETER, ScreeningExplainer, frame_mismatch,
+                                       too_fast, type_mismatch)
 
 _E = RangeEstimatorParams()
 PARAMS: tuple[ParamSpec, ...] = (
@@ -177,7 +177,7 @@ class RangeEstimatorNode(Node):
         for sentence in begun:
             self.get_logger().warning(sentence)
         for cause in self._explained - set(self.explainer.active):
-            self.get_logger().info(f'sonar returns no longer dropped for {cause}')
+            self.get_logger().info(f'sonar returns no longer dropped by {PARAMETER[cause]}')
         self._explained = set(self.explainer.active)
 
     def _odometry(self, stamp: Any) -> Odometry:

@@ -19,6 +19,9 @@ CLEAR_AFTER = 5
 
 RADIATION_TYPES = {0: 'ULTRASOUND', 1: 'INFRARED'}
 CAUSES = ('frame_id', 'radiation_type', 'rate')
+PARAMETER = {'frame_id': 'expected_frame_id', 'radiation_type': 'expected_radiation_type',
+             'rate': 'max_rate_hz'}
+"""The estimator parameter that decides each cause."""
 
 
 def frame_mismatch(seen: str, expected: str) -> bool:
