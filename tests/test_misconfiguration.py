@@ -264,14 +264,26 @@ def test_foreign_frame_sonar_is_explained_within_one_second_once(capfd):
         assert 'no longer dropped by expected_frame_id' in capfd.readouterr().err
         s.send(5, frame='sonar_link')             # ... and comes back: explained again
         assert capfd.readouterr().err.count(FRAME) == 1
+        # a changed parameter is judged afresh: still wrong, explained anew
+        s.node.set_parameters([Parameter('expected_frame_id', value='sonar_lnk')])
+        assert 'screening_frame_id' not in s.diagnostics()
+        s.send(5, frame='sonar_link')
+        assert "expected_frame_id is 'sonar_lnk'" in capfd.readouterr().err
         # the advice works
         s.node.set_parameters([Parameter('expected_frame_id', value='sonar_link')])
+        assert 'screening_frame_id' not in s.diagnostics()
         published = s.node.published
         s.send(10, frame='sonar_link')
         assert s.node.published == published + 10
         assert 'screening_frame_id' not in s.diagnostics()
     finally:
         s.close()
+
+
+def test_help_lists_strict_parameters():
+    proc = subprocess.run([str(BIN / 'range_estimator'), '--help'], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0 and '  strict_parameters (bool, default False' in proc.stdout
 
 
 def test_foreign_returns_mixed_with_the_real_sonar_are_only_counted(capfd):

@@ -117,6 +117,10 @@ class RangeEstimatorNode(Node):
                     'frozen_count', 'frozen_is_invalid'):
             if key in values:
                 setattr(self, key, values[key])
+        for cause, name in PARAMETER.items():
+            if name in values:      # a new value is judged afresh, and explained if wrong
+                self.explainer.forget(cause)
+                self._explained.discard(cause)
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         fields = {k: changes[k] for k in FILTER_FIELDS if k in changes}

@@ -108,6 +108,13 @@ class ScreeningExplainer:
             self.active.pop(cause, None)
         return self.active[cause] if turned_on else None
 
+    def forget(self, cause: str) -> None:
+        """Start ``cause`` afresh (its parameter changed): explained again if it persists."""
+        self._latches[cause] = _Latch()
+        self.active.pop(cause, None)
+        if cause == 'rate':
+            self._intervals = []
+
     def observe_identity(self, frame_id: str, radiation_type: int, expected_frame_id: str,
                          expected_radiation_type: int) -> list[str]:
         """Feed one received return's identity; return the explanations that just began."""
