@@ -29,7 +29,7 @@ from typing import Any, Iterable
 import numpy as np
 import yaml
 
-from auv_msgs_util.metrics import step_response_metrics
+from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_msgs_util.rosbag2_mcap import BagError, _resolve_bag, _scan_mcap
 
 __all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'add_arguments', 'run',
@@ -73,6 +73,14 @@ def decode_range(data: bytes) -> tuple[float, float, float, float]:
     p = _align(p + 1, 4)  # after radiation_type (uint8)
     _fov, rmin, rmax, r, _var = _RANGE_TAIL.unpack_from(data, p + 4)
     return t, r, rmin, rmax
+
+
+def _range_and_variance(data: bytes) -> tuple[float, float, float]:
+    """(stamp [s], range [m], variance [m^2]) of a CDR sensor_msgs/msg/Range."""
+    t, p = _header(data)
+    p = _align(p + 1, 4)
+    _fov, _rmin, _rmax, r, var = _RANGE_TAIL.unpack_from(data, p + 4)
+    return t, r, var
 
 
 def decode_odometry(data: bytes) -> tuple[float, float, float, float, float]:
@@ -194,6 +202,7 @@ class BagSeries:
     name: str
     range_t: np.ndarray
     range_z: np.ndarray
+    range_var: np.ndarray
     truth_t: np.ndarray
     truth_x: np.ndarray
     truth_v: np.ndarray
@@ -210,6 +219,7 @@ class BagSeries:
     nis: np.ndarray
     gate: np.ndarray
     estimator_last: dict[str, str]
+    estimator_counts: dict[str, Any]
     controller_t: np.ndarray
     controller_level: np.ndarray
     controller_last: dict[str, str]
@@ -234,7 +244,7 @@ class _Collector:
         t = ch.type_name
         topic = ch.topic
         if topic == '/sonar/range' and t == 'sensor_msgs/msg/Range':
-            return self._wrap(self.range.append, decode_range, topic)
+            return self._wrap(self.range.append, _range_and_variance, topic)
         if t == 'nav_msgs/msg/Odometry' and topic in ('/truth/odom', '/range_estimate'):
             out = self.truth if topic == '/truth/odom' else self.est
             return self._wrap(out.append, decode_odometry, topic)
@@ -320,6 +330,7 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
     diag_t, nis, gate, ctl_t, ctl_level = [], [], [], [], []
+    est_counts: list[dict[str, str]] = []
     est_last: dict[str, str] = {}
     ctl_last: dict[str, str] = {}
     for data in col.diag:
@@ -332,6 +343,7 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
             values = {kv.key: kv.value for kv in s.values}
             if s.name == 'range_estimator':
                 est_last = values
+                est_counts.append(values)
                 diag_t.append(t)
                 nis.append(_float(values.get('nis')))
                 gate.append(_float(values.get('gate_threshold')))
@@ -339,11 +351,11 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
                 ctl_last = values
                 ctl_t.append(t)
                 ctl_level.append(s.level[0] if isinstance(s.level, bytes) else int(s.level))
-    rt, rz, _rmin, _rmax = _cols(col.range, 4)
+    rt, rz, rvar = _cols(col.range, 3)
     tt, tx, tv, _, _ = _cols(col.truth, 5)
     et, ex, ev, evar, evarv = _cols(col.est, 5)
     ct, cv = _cols(col.cmd, 2)
-    rt, rz = _sorted(rt, rz)
+    rt, rz, rvar = _sorted(rt, rz, rvar)
     tt, tx, tv = _sorted(tt, tx, tv)
     et, ex, ev, evar, evarv = _sorted(et, ex, ev, evar, evarv)
     ct, cv = _sorted(ct, cv)
@@ -353,12 +365,47 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
     order = np.argsort(st_t, kind='stable')
     state = {name: rows[order, i] for i, name in enumerate(col.state_names or [])}
     return BagSeries(
-        name=p.name, range_t=rt, range_z=rz, truth_t=tt, truth_x=tx, truth_v=tv,
+        name=p.name, range_t=rt, range_z=rz, range_var=rvar, truth_t=tt, truth_x=tx, truth_v=tv,
         est_t=et, est_x=ex, est_v=ev, est_var=evar, est_var_v=evarv, cmd_t=ct, cmd=cv,
         state_t=st_t[order], state=state, diag_t=np.asarray(diag_t), nis=np.asarray(nis),
         gate=np.asarray(gate), estimator_last=est_last, controller_t=np.asarray(ctl_t),
         controller_level=np.asarray(ctl_level, dtype=int), controller_last=ctl_last,
+        estimator_counts=_counts_over_bag(est_counts, diag_t, rt),
         setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n)
+
+
+COUNT_KEYS = ('accepted', 'rejected', 'invalid', 'reacquired')
+
+
+def _counts_over_bag(diags: list[dict[str, str]], diag_t: list[float],
+                     range_t: np.ndarray) -> dict[str, Any]:
+    """The estimator's counts for the returns in the bag, from its cumulative /diagnostics.
+
+    The node's counters run from its start, not the bag's. When the first recorded status
+    counts no more returns than the bag holds up to its stamp, the node started inside the bag
+    and the last values are the bag's counts (``source`` ``'diagnostics (node started in the
+    bag)'``). Otherwise the counts are the counters' increases from the first recorded status
+    on (``'diagnostics increase from t = ... s'``; returns before it are not attributed).
+    A counter that goes down (a restarted node) adds its new value.
+    """
+    pairs = [(t, {k: _int(d.get(k)) for k in COUNT_KEYS}) for t, d in zip(diag_t, diags)]
+    pairs = sorted(((t, r) for t, r in pairs if None not in r.values()), key=lambda p: p[0])
+    if not pairs:
+        return {**{k: None for k in COUNT_KEYS}, 'source': 'no estimator /diagnostics'}
+    t_first, first = pairs[0]
+    rows = [r for _, r in pairs]
+    seen = int(np.sum(range_t <= t_first + 1e-9))
+    counted = first['accepted'] + first['rejected'] + first['invalid']
+    started_inside = counted <= seen
+    out: dict[str, Any] = {}
+    for k in COUNT_KEYS:
+        total = first[k] if started_inside else 0
+        for prev, cur in zip(rows, rows[1:]):
+            total += cur[k] - prev[k] if cur[k] >= prev[k] else cur[k]
+        out[k] = int(total)
+    out['source'] = ('diagnostics (node started in the bag)' if started_inside
+                     else f'diagnostics increase from t = {t_first:.2f} s')
+    return out
 
 
 def _float(v: Any) -> float:
@@ -460,8 +507,11 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
         'target_position_m': target_position, 'target_position_source': target_src,
         'position_source': pos_src,
     }
+    var = s.range_var[np.isfinite(s.range_var) & (s.range_var >= 0.0)]
+    noise_std = float(np.sqrt(np.median(var))) if var.size else 0.0
     if t.size and setpoint is not None:
-        m = step_response_metrics(t, x, setpoint, float(x[0]), late_window=LATE_WINDOW_S)
+        m = step_response_metrics(t, x, setpoint, float(x[0]), late_window=LATE_WINDOW_S,
+                                  noise_std=noise_std)
         out.update({
             'initial_position_m': float(x[0]),
             'final_position_m': float(x[-1]),
@@ -470,6 +520,10 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
             'overshoot_m': m['overshoot'],
             'settling_time_s': (None if m['settling_time_s'] is None
                                 else m['settling_time_s'] - float(t[0])),
+            'settling_band_m': m['settling_band'],
+            'settling_band_rule': m['settling_band_rule'] + (
+                ' (the /sonar/range variance)' if m['settling_band_rule'] != '2 % of step'
+                else ''),
             'iae_m_s': m['iae'],
             'late_p2p_m': m['late_p2p'],
             'duration_s': m['duration_s'],
@@ -495,10 +549,9 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
     out['sonar'] = {
         'returns': int(s.range_t.size),
         'invalid_nonfinite': int(np.sum(~np.isfinite(s.range_z))),
-        'accepted': _int(last.get('accepted')),
-        'rejected': _int(last.get('rejected')),
-        'invalid': _int(last.get('invalid')),
-        'reacquired': _int(last.get('reacquired')),
+        **{k: s.estimator_counts[k] for k in COUNT_KEYS},
+        'counts_source': s.estimator_counts['source'],
+        'node_total_accepted': _int(last.get('accepted')),
         'last_nis': _float(last.get('nis')),
         'gate_threshold': _float(last.get('gate_threshold')),
     }
@@ -706,7 +759,7 @@ def run(args: argparse.Namespace) -> int:
             ('final error', _fmt(m.get('final_error_m'), ' m', '+.4f')),
             ('steady-state error (last 10 s)', _fmt(m.get('steady_state_error_m'), ' m', '+.4f')),
             ('overshoot', _fmt(m.get('overshoot_m'), ' m')),
-            ('settling time (2 %)', _fmt(m.get('settling_time_s'), ' s', '.2f')),
+            ('settling time', format_settling(m) if 'settling_band_m' in m else '-'),
             ('IAE', _fmt(m.get('iae_m_s'), ' m s', '.3f')),
             ('late propeller std', _fmt(m.get('late_propeller_std_rad_s'), ' rad/s', '.2f')),
             ('propeller total variation', _fmt(m.get('propeller_total_variation_rad_s'),
@@ -715,7 +768,8 @@ def run(args: argparse.Namespace) -> int:
             ('estimator velocity RMSE', _fmt(est.get('velocity_rmse_m_s'), ' m/s')),
             ('sonar accepted/rejected/invalid',
              f"{sonar['accepted']}/{sonar['rejected']}/{sonar['invalid']}"
-             f" (non-finite returns {sonar['invalid_nonfinite']})"),
+             f" of {sonar['returns']} returns in the bag ({sonar['counts_source']}; "
+             f"non-finite returns {sonar['invalid_nonfinite']})"),
             ('failsafe time', f"{_fmt(m['failsafe_time_s'], ' s', '.2f')} "
                               f"({m['failsafe_source']})"),
         ]

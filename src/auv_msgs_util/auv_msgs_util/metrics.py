@@ -32,17 +32,60 @@ def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> float | None:
     return float(t[last_out + 1])
 
 
+#: Fraction of the step that defines the classical settling band.
+BAND_FRACTION = 0.02
+#: The noise floor of the settling band, in standard deviations of the position sensor noise.
+NOISE_FLOOR_SIGMAS = 2.0
+
+
+def settling_band(step: float, noise_std: float = 0.0, *, fraction: float = BAND_FRACTION,
+                  noise_sigmas: float = NOISE_FLOOR_SIGMAS) -> tuple[float, str]:
+    """Half-width of the settling band and a label saying which rule set it.
+
+    The band is the larger of ``fraction`` of the step and ``noise_sigmas`` standard deviations
+    of the position sensor's noise: a loop that closes on a sonar with noise sigma cannot hold
+    the vehicle tighter than the noise it sees, so a 2 % band inside the noise band would only
+    measure when the noise last made an excursion.
+
+    Parameters
+    ----------
+    step : float
+        Step size (setpoint minus initial position), in the unit of the error.
+    noise_std : float
+        Standard deviation of the position measurement noise, same unit; 0 = noise-free.
+    fraction, noise_sigmas : float
+        Band as a fraction of ``|step|`` and the noise floor in standard deviations.
+
+    Returns
+    -------
+    band : float
+        Half-width of the band, same unit as ``step``.
+    label : str
+        ``'2 % of step'`` or ``'noise floor, 2 sigma of sensor noise'``.
+    """
+    if not math.isfinite(noise_std) or noise_std < 0.0:
+        raise ValueError(f'noise_std = {noise_std} is not allowed: must be a finite number >= 0')
+    by_step = fraction * abs(step)
+    floor = noise_sigmas * noise_std
+    if floor > by_step:
+        return floor, f'noise floor, {noise_sigmas:g} sigma of sensor noise'
+    return by_step, f'{100 * fraction:g} % of step'
+
+
 def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, initial: float,
                           *, command: ArrayLike | None = None, late_window: float = 10.0,
-                          band_fraction: float = 0.02) -> dict[str, Any]:
+                          band_fraction: float = BAND_FRACTION,
+                          noise_std: float = 0.0) -> dict[str, Any]:
     """Metrics of a step response from ``initial`` to ``setpoint``.
 
     Returns
     -------
     dict
         ``final_error`` (position minus setpoint at the end), ``overshoot`` (largest excursion
-        beyond the setpoint in the step direction, >= 0), ``settling_time_s`` (band of
-        ``band_fraction`` of the step, or None), ``late_p2p`` (peak-to-peak position in the last
+        beyond the setpoint in the step direction, >= 0), ``settling_time_s`` (first time after
+        which the error stays within :func:`settling_band` of the step and ``noise_std``, or
+        None), ``settling_band`` and ``settling_band_rule`` (its half-width, same unit as the
+        position, and which rule set it), ``late_p2p`` (peak-to-peak position in the last
         ``late_window`` s), ``iae`` (integral of absolute error), ``duration_s``, and, when a
         ``command`` is given, ``late_command_std`` (its standard deviation over the late
         window) and ``command_total_variation``.
@@ -55,10 +98,11 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     err = x - setpoint
     direction = 1.0 if step >= 0 else -1.0
     late = t >= t[-1] - late_window
+    band, rule = settling_band(step, noise_std, fraction=band_fraction)
     out: dict[str, Any] = {
         'final_error': float(err[-1]),
         'overshoot': float(max(0.0, np.nanmax(err * direction))),
-        'settling_time_s': settling_time(t, err, band_fraction * abs(step)) if step else None,
+        'settling_time_s': settling_time(t, err, band) if step else None,
         'late_p2p': float(np.ptp(x[late])),
         'iae': float(np.trapezoid(np.abs(err), t)) if t.size > 1 else 0.0,
         'duration_s': float(t[-1] - t[0]),
@@ -69,4 +113,21 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
         out['command_total_variation'] = float(np.sum(np.abs(np.diff(c))))
     if not all(v is None or math.isfinite(v) for v in out.values()):
         out['diverged'] = True
+    out['settling_band'] = float(band)
+    out['settling_band_rule'] = rule
     return out
+
+
+def format_settling(metrics: dict[str, Any], unit: str = 'm') -> str:
+    """``'8.05 s (band +-0.176 m: noise floor, 2 sigma of sensor noise)'`` for a metrics table.
+
+    ``metrics`` holds ``settling_time_s`` (None = not settled), ``settling_band`` and
+    ``settling_band_rule`` as :func:`step_response_metrics` returns them (or the same keys with
+    an ``_m`` suffix on the band).
+    """
+    t = metrics.get('settling_time_s')
+    band = metrics.get('settling_band', metrics.get('settling_band_m'))
+    head = 'not settled' if t is None else f'{t:.2f} s'
+    if band is None:
+        return head
+    return f"{head} (band +-{band:.3g} {unit}: {metrics.get('settling_band_rule')})"

@@ -37,7 +37,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from auv_msgs_util.metrics import step_response_metrics
+from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS, step_response_metrics
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
 from auv_plant_sim.sonar import SonarParams
@@ -146,8 +146,8 @@ FIGURES: dict[str, tuple[str, ...]] = {
     'fig10': ('fig10_slow_kf',),
 }
 
-SUMMARY_KEYS = ('final_error_ft', 'overshoot_ft', 'settling_time_s', 'late_p2p_ft',
-                'late_rpm_rms', 'duration_s')
+SUMMARY_KEYS = ('final_error_ft', 'overshoot_ft', 'settling_time_s', 'settling_band_ft',
+                'late_p2p_ft', 'late_rpm_rms', 'duration_s')
 
 
 def validate_cases(cases: Iterable[str] | None) -> list[str]:
@@ -180,7 +180,9 @@ def _finite_or_none(value: float | None, digits: int = 4) -> float | None:
 def summarize(result: SimulationResult) -> dict[str, Any]:
     """The summary.json entry of one run, in the paper's units (ft, s, rpm).
 
-    ``settling_time_s`` is the 2 % band of the 10 ft step (None if never settled);
+    ``settling_time_s`` uses :func:`~auv_msgs_util.metrics.settling_band`: the larger of 2 %
+    of the 10 ft step and 2 sigma of the sonar noise (``settling_band_ft``; None if never
+    settled);
     ``late_p2p_ft`` the position peak-to-peak and ``late_rpm_rms`` the standard deviation of the
     propeller speed over the last 10 s.
     """
@@ -188,11 +190,13 @@ def summarize(result: SimulationResult) -> dict[str, Any]:
     m = step_response_metrics(result.t, np.asarray(result.x) / FT, sc.setpoint_m / FT,
                               _initial_target_frame_m(sc) / FT,
                               command=np.asarray(result.n) / RPM_TO_RAD_S,
-                              late_window=LATE_WINDOW_S, band_fraction=0.02)
+                              late_window=LATE_WINDOW_S,
+                              noise_std=math.sqrt(sc.sonar.noise_variance) / FT)
     return {
         'final_error_ft': _finite_or_none(m['final_error']),
         'overshoot_ft': _finite_or_none(m['overshoot']),
         'settling_time_s': _finite_or_none(m['settling_time_s'], 2),
+        'settling_band_ft': _finite_or_none(m['settling_band']),
         'late_p2p_ft': _finite_or_none(m['late_p2p']),
         'late_rpm_rms': _finite_or_none(m['late_command_std'], 1),
         'duration_s': _finite_or_none(m['duration_s'], 2),
@@ -433,7 +437,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
 
 def format_table(summary: dict[str, Any]) -> str:
     """A plain-text table of a summary (one row per case)."""
-    head = ('case', 'final err ft', 'overshoot ft', 'settling s', 'late p2p ft',
+    head = ('case', 'final err ft', 'overshoot ft', 'settling s', '+-band ft', 'late p2p ft',
             'late rpm std', 'duration s')
     rows = [head]
     for name, m in summary['cases'].items():
@@ -442,6 +446,8 @@ def format_table(summary: dict[str, Any]) -> str:
     lines = ['  '.join(c.ljust(w) if i == 0 else c.rjust(w)
                        for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
     lines.insert(1, '  '.join('-' * w for w in widths))
+    lines.append(f'settling band: the larger of {100 * BAND_FRACTION:g} % of the step and '
+                 f'{NOISE_FLOOR_SIGMAS:g} sigma of the sonar noise')
     return '\n'.join(lines)
 
 

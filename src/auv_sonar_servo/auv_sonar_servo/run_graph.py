@@ -24,7 +24,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from auv_msgs_util.metrics import step_response_metrics
+from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_plant_sim.plant_sim_node import (PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS,
                                           PlantSimNode, flatten_windows)
 from auv_sonar_servo.closed_loop import Scenario, available_scenarios, load_scenario
@@ -279,12 +279,15 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
             rclpy.try_shutdown(context=context)
     t_arr, x_arr, n_arr = np.asarray(t), np.asarray(x), np.asarray(n)
     m = step_response_metrics(t_arr, x_arr, float(sp[-1]),
-                              scenario.initial_position_m - target, command=n_arr)
+                              scenario.initial_position_m - target, command=n_arr,
+                              noise_std=math.sqrt(plant.sonar.params.noise_variance))
     metrics = {
         'scenario': scenario.name,
         'final_error_m': m['final_error'],
         'overshoot_m': m['overshoot'],
         'settling_time_s': m['settling_time_s'],
+        'settling_band_m': m['settling_band'],
+        'settling_band_rule': m['settling_band_rule'],
         'iae_m_s': m['iae'],
         'late_p2p_m': m['late_p2p'],
         'late_propeller_std_rad_s': m['late_command_std'],
@@ -326,8 +329,7 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
             ('real-time factor', f"{metrics['real_time_factor']:.1f}x"),
             ('final error', f"{metrics['final_error_m']:+.4f} m"),
             ('overshoot', f"{metrics['overshoot_m']:.4f} m"),
-            ('settling time (2 %)', 'not settled' if metrics['settling_time_s'] is None
-             else f"{metrics['settling_time_s']:.2f} s"),
+            ('settling time', format_settling(metrics)),
             ('IAE', f"{metrics['iae_m_s']:.3f} m s"),
             ('late propeller std', f"{metrics['late_propeller_std_rad_s']:.2f} rad/s"),
             ('sonar accepted/rejected/invalid',
