@@ -225,3 +225,51 @@ def test_bitflip_in_every_region_is_detected(run_bag, tmp_path):
                 analyze_bag(d / 'x.mcap')
             except analysis.BagError as exc:
                 raise ValueError(str(exc)) from None
+
+
+def _trimmed_copy(bag, out, skip_s):
+    """A bag holding only the messages after the first ``skip_s`` seconds: what a recorder
+    started while the nodes were already running would hold."""
+    from auv_msgs_util.rosbag2_mcap import Rosbag2Writer, read_bag_info
+    info = read_bag_info(bag)
+    messages = list(iter_messages(bag))
+    t0 = min(m.log_time_ns for m in messages) + int(skip_s * 1e9)
+    writer = Rosbag2Writer(out)
+    for topic, ti in info.topics.items():
+        writer.add_topic(topic, ti.type_name, schema_text=ti.schema_text or None,
+                         qos_profiles_yaml=ti.offered_qos_profiles, type_hash=ti.type_hash)
+    for m in messages:
+        if m.log_time_ns >= t0:
+            writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
+    writer.close()
+    return out
+
+
+def test_sonar_counts_are_the_bags_own_when_recording_started_late(run_bag, tmp_path, capsys):
+    _, bag, _ = run_bag
+    late = _trimmed_copy(bag, tmp_path / 'late', 10.0)
+    m = analyze_bag(late)['sonar']
+    returns = m['returns']
+    assert 150 < returns < 250                     # 10 s of the 20 s run at 20 Hz
+    counted = m['accepted'] + m['rejected'] + m['invalid']
+    # the node's own counters cover all 20 s (~400 returns); the bag's counts cannot exceed
+    # its returns and miss at most the returns before the first /diagnostics (2 Hz)
+    assert m['node_total_accepted'] > returns
+    assert returns - 2 * 10 <= counted <= returns
+    assert m['counts_source'].startswith('diagnostics increase from t = ')
+    full = analyze_bag(bag)['sonar']
+    assert full['counts_source'] == 'diagnostics (node started in the bag)'
+    assert full['returns'] - 10 <= full['accepted'] <= full['returns']
+    assert main(['analyze', str(late), '--out', str(tmp_path / 'ana')]) == 0
+    assert f'of {returns} returns in the bag (diagnostics increase' in capsys.readouterr().out
+
+
+def test_settling_band_and_time_agree_between_run_and_analyze(run_bag, analyzed):
+    _, _, result = run_bag
+    m, _ = analyzed
+    noise_floor = 2 * 0.1524 / math.sqrt(3)     # paper_step: uniform +-0.1524 m sonar noise
+    assert result.metrics['settling_band_m'] == pytest.approx(noise_floor)
+    assert m['settling_band_m'] == pytest.approx(noise_floor, rel=1e-6)
+    assert 'noise floor' in m['settling_band_rule']
+    assert result.metrics['settling_time_s'] < 10.0
+    assert m['settling_time_s'] == pytest.approx(result.metrics['settling_time_s'], abs=0.1)

@@ -522,7 +522,7 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
                                 else m['settling_time_s'] - float(t[0])),
             'settling_band_m': m['settling_band'],
             'settling_band_rule': m['settling_band_rule'] + (
-                ' (the /sonar/range variance)' if m['settling_band_rule'] != '2 % of step'
+                ' from the /sonar/range variance' if m['settling_band_rule'] != '2 % of step'
                 else ''),
             'iae_m_s': m['iae'],
             'late_p2p_m': m['late_p2p'],
