@@ -6,7 +6,10 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 PKGS   := src/auv_msgs_util src/auv_plant_sim src/auv_sonar_servo
-export AMENT_PREFIX_PATH := $(abspath $(VENV))
+# the venv's prefix holds the ROS 2 wheels' ament index (sensor_msgs, ...); a shell that sourced
+# install/setup.bash keeps its install/<pkg> prefixes in front of it
+VENV_PREFIX := $(abspath $(VENV))
+export AMENT_PREFIX_PATH := $(if $(AMENT_PREFIX_PATH),$(if $(findstring $(VENV_PREFIX),$(AMENT_PREFIX_PATH)),$(AMENT_PREFIX_PATH),$(AMENT_PREFIX_PATH):$(VENV_PREFIX)),$(VENV_PREFIX))
 export PYTHONDONTWRITEBYTECODE := 1
 
 .PHONY: setup demo test bench reproduce colcon clean help

@@ -22,6 +22,7 @@ sample (message stamp faults, which only exist in the nodes, are the exception).
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -140,17 +141,40 @@ def scenario_from_dict(data: Mapping[str, Any], *, where: str = 'scenario') -> S
     return Scenario(**data)
 
 
+def config_search_path(module_file: str | Path | None = None,
+                       prefixes: str | None = None) -> list[Path]:
+    """Where the shipped parameter and scenario YAML files are looked for, in order.
+
+    1. the package's own share directory next to the imported module (a colcon or pip install:
+       ``<prefix>/lib/pythonX.Y/site-packages/auv_sonar_servo`` -> ``<prefix>/share/
+       auv_sonar_servo/config``), so the code and the YAML of one install go together;
+    2. the source tree of an editable install (``<repo>/config``);
+    3. ``share/auv_sonar_servo/config`` of every prefix on ``AMENT_PREFIX_PATH`` (the ament
+       index), in order.
+
+    Parameters
+    ----------
+    module_file : path, optional
+        This module's file (default ``__file__``).
+    prefixes : str, optional
+        An ``os.pathsep``-separated prefix list (default ``$AMENT_PREFIX_PATH``).
+    """
+    here = Path(module_file or __file__).resolve()
+    share = Path('share') / 'auv_sonar_servo' / 'config'
+    candidates = []
+    if here.parents[1].name in ('site-packages', 'dist-packages') and len(here.parents) > 4:
+        candidates.append(here.parents[4] / share)
+    candidates += [here.parents[3] / 'config', here.parents[1] / 'config']
+    env = os.environ.get('AMENT_PREFIX_PATH', '') if prefixes is None else prefixes
+    candidates += [Path(p) / share for p in env.split(os.pathsep) if p]
+    return list(dict.fromkeys(candidates))
+
+
 def config_dir() -> Path:
-    """The directory holding the shipped parameter and scenario YAML files."""
-    here = Path(__file__).resolve()
-    for candidate in (here.parents[3] / 'config', here.parents[1] / 'config'):
-        if (candidate / 'scenarios').is_dir():
-            return candidate
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('auv_sonar_servo')) / 'config'
-    except Exception:  # pragma: no cover - only without any install
-        return here.parents[3] / 'config'
+    """The directory holding the shipped parameter and scenario YAML files: the first entry of
+    :func:`config_search_path` that has a ``scenarios`` folder (else the first entry)."""
+    path = config_search_path()
+    return next((c for c in path if (c / 'scenarios').is_dir()), path[0])
 
 
 def available_scenarios() -> list[str]:
@@ -164,8 +188,12 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if path.suffix not in ('.yaml', '.yml'):
         path = config_dir() / 'scenarios' / f'{name_or_path}.yaml'
         if not path.is_file():
+            shipped = available_scenarios()
+            if not shipped:
+                raise ValueError(f'scenario {str(name_or_path)!r}: no shipped scenarios found in '
+                                 + ', '.join(map(str, config_search_path())))
             raise ValueError(f'scenario {str(name_or_path)!r} is not known: shipped scenarios are '
-                             + ', '.join(available_scenarios()))
+                             + ', '.join(shipped))
     if not path.is_file():
         raise ValueError(f'scenario file {str(path)!r} does not exist')
     try:
