@@ -57,3 +57,58 @@ def test_installed_auv_servo_runs_from_the_install_space(workspace, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     metrics = json.loads((tmp_path / 'metrics.json').read_text())
     assert metrics['scenario'] == 'paper_step' and metrics['duration_s'] == 3.0
+
+
+def test_config_is_found_next_to_an_installed_copy(tmp_path):
+    from auv_sonar_servo.closed_loop import config_search_path
+    module = tmp_path / 'prefix/lib/python3.11/site-packages/auv_sonar_servo/closed_loop.py'
+    path = config_search_path(module, prefixes=os.pathsep.join(['/a', '/b']))
+    assert path[0] == tmp_path / 'prefix/share/auv_sonar_servo/config'
+    assert path[-2:] == [Path('/a/share/auv_sonar_servo/config'),
+                         Path('/b/share/auv_sonar_servo/config')]
+
+
+def _install_env(install: Path) -> dict:
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(
+        str(next((install / p / 'lib').glob('python3*')) / 'site-packages') for p in PACKAGES)
+    return env
+
+
+def test_installed_copy_runs_with_only_the_venv_on_ament_prefix_path(workspace, tmp_path):
+    # what `. install/setup.bash` followed by the Makefile's AMENT_PREFIX_PATH=.venv gives:
+    # the install/ copy of the code is imported but the ament index has no auv_* package
+    env = _install_env(workspace / 'install')
+    env['AMENT_PREFIX_PATH'] = sys.prefix
+    proc = subprocess.run([str(BIN / 'auv-servo'), 'run', '--duration', '1', '--no-record',
+                           '--out', str(tmp_path)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads((tmp_path / 'metrics.json').read_text())['scenario'] == 'paper_step'
+
+
+def _readme_colcon_lines() -> list[str]:
+    text = (ROOT / 'README.md').read_text()
+    block = text.split('<!-- colcon-env -->')[1].split('<!-- /colcon-env -->')[0]
+    lines = [line.split('  #')[0].strip() for line in block.splitlines()]
+    return [line for line in lines if line and not line.startswith(('```', 'make colcon'))]
+
+
+def test_readme_colcon_shell_serves_ros_tools_and_make_demo(workspace, tmp_path):
+    (workspace / '.venv').symlink_to(Path(sys.prefix))
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('AMENT_PREFIX_PATH', 'PYTHONPATH', 'VIRTUAL_ENV')}
+    probe = ('from ament_index_python.packages import get_package_share_directory as share, '
+             'get_packages_with_prefixes as pk; import os; p = pk(); '
+             "print(len(p), share('auv_sonar_servo'), "
+             "os.path.isfile(os.path.join(share('sensor_msgs'), 'msg', 'Range.msg')))")
+    script = '\n'.join(['set -e', *_readme_colcon_lines(), f'python -c "{probe}"',
+                        f'make --no-print-directory -C {ROOT} demo OUT={tmp_path / "out"}'])
+    proc = subprocess.run(['bash', '-c', script], cwd=workspace, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    count, share, has_range = proc.stdout.splitlines()[0].split()
+    assert int(count) > 30                       # the wheels' packages, not only our three
+    assert share.startswith(str(workspace / 'install'))
+    assert has_range == 'True'                   # what `ros2 interface show` reads
+    assert (tmp_path / 'out/demo/analysis/metrics.json').is_file()
