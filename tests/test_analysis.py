@@ -273,3 +273,71 @@ def test_settling_band_and_time_agree_between_run_and_analyze(run_bag, analyzed)
     assert 'noise floor' in m['settling_band_rule']
     assert result.metrics['settling_time_s'] < 10.0
     assert m['settling_time_s'] == pytest.approx(result.metrics['settling_time_s'], abs=0.1)
+
+
+def _param_dump(tmp_path, extra=None):
+    """What `ros2 param dump /range_estimator` writes for a node started with the shipped YAML:
+    every parameter of the live node, nested on '.' (qos_overrides...), under /range_estimator."""
+    import yaml
+    from rclpy.parameter import Parameter
+    from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
+    cfg = yaml.safe_load((Path(__file__).parents[1] / 'config/range_estimator.yaml')
+                         .read_text())['range_estimator']['ros__parameters']
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = RangeEstimatorNode(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in cfg.items()])
+        params: dict = {}
+        for name, param in sorted(node._parameters.items()):
+            *path, leaf = name.split('.')
+            d = params
+            for part in path:
+                d = d.setdefault(part, {})
+            d[leaf] = param.value
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    params.update(extra or {})
+    dump = tmp_path / 'dump.yaml'
+    dump.write_text(yaml.safe_dump({'/range_estimator': {'ros__parameters': params}}))
+    return dump, params
+
+
+def test_reestimate_takes_a_param_dump_of_the_running_node(run_bag, tmp_path, capsys):
+    _, bag, _ = run_bag
+    dump, params = _param_dump(tmp_path)
+    assert {'expected_frame_id', 'use_sim_time', 'frame_id', 'diagnostics_rate_hz',
+            'start_type_description_service'} <= set(params)
+    assert main(['reestimate', str(bag), '--params', str(dump), '--out',
+                 str(tmp_path / 'dumped')]) == 0
+    out = capsys.readouterr().out
+    assert 'ignored (no effect on re-estimation): ' in out and 'expected_frame_id' in out
+    assert main(['reestimate', str(bag), '--out', str(tmp_path / 'shipped')]) == 0
+    capsys.readouterr()
+    a = analyze_bag(tmp_path / 'dumped')['estimator']
+    b = analyze_bag(tmp_path / 'shipped')['estimator']
+    assert a == b                           # the dump holds the shipped tuning: same estimates
+
+
+def test_reestimate_rejects_an_undeclared_name_in_a_dump(run_bag, tmp_path, capsys):
+    dump, _ = _param_dump(tmp_path, extra={'bogus_gain': 1.0})
+    rc = main(['reestimate', str(run_bag[1]), '--params', str(dump), '--out',
+               str(tmp_path / 'x')])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "'bogus_gain'" in err
+    assert not (tmp_path / 'x').exists()
+
+
+def test_reestimate_set_starts_from_the_shipped_yaml(run_bag, tmp_path, capsys):
+    _, bag, _ = run_bag
+    assert main(['reestimate', str(bag), '--set', 'gate_threshold=10.83', '--out',
+                 str(tmp_path / 'set')]) == 0
+    out = capsys.readouterr().out
+    assert 'base: node defaults + ' in out and 'range_estimator.yaml (shipped)' in out
+    assert 'measurement_noise=0.00774' in out and 'process_noise=10.0' in out
+    cfg = Path(__file__).parents[1] / 'config/range_estimator.yaml'
+    assert main(['reestimate', str(bag), '--params', str(cfg), '--out',
+                 str(tmp_path / 'yaml')]) == 0
+    assert (analyze_bag(tmp_path / 'set')['estimator']
+            == analyze_bag(tmp_path / 'yaml')['estimator'])

@@ -20,7 +20,8 @@ import yaml
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         message_definition, read_bag_info)
 
-__all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate', 'run']
+__all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
+           'resolve_params', 'run', 'shipped_params_file']
 
 COPIED_TOPICS = ('/sonar/range', '/truth/odom')
 EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id')
@@ -30,34 +31,77 @@ class ReestimateError(ValueError):
     """Bad input to ``auv-servo reestimate`` (one-line message, exit 2)."""
 
 
+#: Parameters every rclpy node has (and ``ros2 param dump`` lists); they do not affect estimation.
+ROS_NODE_PARAMETERS = ('use_sim_time', 'start_type_description_service', 'qos_overrides',
+                       'autostart')
+
+
 def _defaults() -> dict[str, Any]:
     from auv_sonar_servo.range_estimator_node import PARAMS
     return {p.name: p.default for p in PARAMS}
 
 
-def load_params(params_file: str | None = None, sets: list[str] = ()) -> dict[str, Any]:
-    """Node defaults, then ``range_estimator: ros__parameters`` of the YAML, then ``--set``."""
+def shipped_params_file() -> Path:
+    """The shipped ``config/range_estimator.yaml`` (what the README starts the node with)."""
+    from auv_sonar_servo.closed_loop import config_dir
+    return config_dir() / 'range_estimator.yaml'
+
+
+def _read_node_params(params_file: str | Path) -> dict[str, Any]:
+    """The ``range_estimator: ros__parameters`` mapping of a ROS parameter file (or a
+    ``ros2 param dump /range_estimator``)."""
+    try:
+        doc = yaml.safe_load(Path(params_file).read_text(encoding='utf-8'))
+    except OSError as exc:
+        raise ReestimateError(f'--params {params_file}: cannot be read ({exc.strerror})') \
+            from None
+    except yaml.YAMLError as exc:
+        raise ReestimateError(f'{params_file} is not valid YAML: '
+                              f'{str(exc).splitlines()[0]}') from None
+    node = None
+    if isinstance(doc, dict):
+        for key in ('range_estimator', '/range_estimator', '/**'):
+            if isinstance(doc.get(key), dict) and 'ros__parameters' in doc[key]:
+                node = doc[key]['ros__parameters']
+                break
+    if not isinstance(node, dict):
+        raise ReestimateError(f'{params_file} has no range_estimator: ros__parameters '
+                              'mapping')
+    return node
+
+
+def resolve_params(params_file: str | None = None,
+                   sets: list[str] = ()) -> tuple[dict[str, Any], str, list[str]]:
+    """The estimator parameters ``reestimate`` uses, the base they start from, the names ignored.
+
+    The base is what the node would run with: ``params_file`` over the node's code defaults
+    (like ``--ros-args --params-file FILE``), or, without one, the shipped
+    ``config/range_estimator.yaml``; ``--set NAME=VALUE`` items apply on top. Every parameter the
+    node declares is accepted (a ``ros2 param dump`` of the running node loads); the ones that do
+    not change estimation (screening, STALE, the ROS node parameters) are returned as ignored.
+    An undeclared name raises :class:`ReestimateError`.
+
+    Returns
+    -------
+    values : dict
+        Parameter values by name.
+    base : str
+        e.g. ``'node defaults + dump.yaml'``.
+    ignored : list of str
+        Names given that do not affect the re-estimation.
+    """
     from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
     values = _defaults()
-    known = set(FILTER_FIELDS) | set(EXTRA_FIELDS)
-    ignored = {'use_sim_time', 'stale_timeout_s'}
+    used = set(FILTER_FIELDS) | set(EXTRA_FIELDS)
+    declared = set(values) | set(ROS_NODE_PARAMETERS)
     updates: list[tuple[str, Any, str]] = []
     if params_file:
-        try:
-            doc = yaml.safe_load(Path(params_file).read_text(encoding='utf-8'))
-        except yaml.YAMLError as exc:
-            raise ReestimateError(f'{params_file} is not valid YAML: '
-                                  f'{str(exc).splitlines()[0]}') from None
-        node = None
-        if isinstance(doc, dict):
-            for key in ('range_estimator', '/range_estimator', '/**'):
-                if isinstance(doc.get(key), dict) and 'ros__parameters' in doc[key]:
-                    node = doc[key]['ros__parameters']
-                    break
-        if not isinstance(node, dict):
-            raise ReestimateError(f'{params_file} has no range_estimator: ros__parameters '
-                                  'mapping')
-        updates += [(str(k), v, params_file) for k, v in node.items()]
+        base = f'node defaults + {params_file}'
+        source = params_file
+    else:
+        source = str(shipped_params_file())
+        base = f'node defaults + {source} (shipped)'
+    updates += [(str(k), v, source) for k, v in _read_node_params(source).items()]
     for item in sets:
         name, sep, text = item.partition('=')
         if not sep or not name:
@@ -69,31 +113,41 @@ def load_params(params_file: str | None = None, sets: list[str] = ()) -> dict[st
         if isinstance(value, str) and value.lower() in ('inf', '+inf', '.inf'):
             value = math.inf
         updates.append((name.strip(), value, '--set'))
+    ignored: list[str] = []
     for name, value, src in updates:
-        if name in ignored:
-            continue
-        if name not in known:
+        if name not in declared:
             raise ReestimateError(f'{src}: unknown range_estimator parameter {name!r} '
-                                  f'(known: {", ".join(sorted(known))})')
+                                  f'(known: {", ".join(sorted(declared))})')
+        if name not in used:
+            if name not in ignored:
+                ignored.append(name)
+            continue
         default = values[name]
         if isinstance(default, bool) or isinstance(value, bool):
             raise ReestimateError(f'{name} = {value!r} is not allowed: must be a number')
-        if isinstance(default, (int, float)) and not isinstance(default, bool):
-            if not isinstance(value, (int, float)):
-                raise ReestimateError(f'{name} = {value!r} is not allowed: must be a number')
-            if isinstance(default, int) and not isinstance(default, bool):
-                if float(value) != int(value):
-                    raise ReestimateError(f'{name} = {value!r} is not allowed: must be an '
-                                          'integer')
-                value = int(value)
-            else:
-                value = float(value)
+        if isinstance(default, str):
+            values[name] = str(value)
+            continue
+        if not isinstance(value, (int, float)):
+            raise ReestimateError(f'{name} = {value!r} is not allowed: must be a number')
+        if isinstance(default, int):
+            if float(value) != int(value):
+                raise ReestimateError(f'{name} = {value!r} is not allowed: must be an '
+                                      'integer')
+            value = int(value)
+        else:
+            value = float(value)
         values[name] = value
     for name in ('coast_timeout_s', 'diagnostics_rate_hz'):
         v = values[name]
         if not (math.isfinite(v) and v > 0 or (name == 'coast_timeout_s' and v == 0)):
             raise ReestimateError(f'{name} = {v!r} is not allowed: must be a finite number > 0')
-    return values
+    return values, base, ignored
+
+
+def load_params(params_file: str | None = None, sets: list[str] = ()) -> dict[str, Any]:
+    """The parameter values of :func:`resolve_params`."""
+    return resolve_params(params_file, sets)[0]
 
 
 def _estimator_params(values: dict[str, Any]) -> Any:
@@ -221,9 +275,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``auv-servo reestimate``."""
     parser.add_argument('bag', metavar='BAG', help='recorded bag folder or .mcap file')
     parser.add_argument('--params', metavar='FILE.yaml', default=None,
-                        help='ROS parameter file (range_estimator: ros__parameters: {...})')
+                        help='ROS parameter file (range_estimator: ros__parameters: {...}), '
+                             'e.g. a `ros2 param dump /range_estimator`; applied over the '
+                             "node's code defaults (default: the shipped "
+                             'config/range_estimator.yaml)')
     parser.add_argument('--set', metavar='NAME=VALUE', action='append', default=[],
-                        help='override one estimator parameter (repeatable), e.g. '
+                        help='override one estimator parameter (repeatable) over the '
+                             '--params file or the shipped YAML, e.g. '
                              '--set process_noise=0.001')
     parser.add_argument('--out', metavar='BAG2', default=None,
                         help='new bag folder (default: <BAG>_reestimated)')
@@ -231,7 +289,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``auv-servo reestimate``."""
-    values = load_params(args.params, args.set)
+    values, base, ignored = resolve_params(args.params, args.set)
     _estimator_params(values)
     out = args.out or str(Path(args.bag).resolve()) + '_reestimated'
     try:
@@ -239,6 +297,9 @@ def run(args: argparse.Namespace) -> int:
     except BagError as exc:
         raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
     from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    print(f'base: {base}' + (f'; --set {", ".join(args.set)}' if args.set else ''))
+    if ignored:
+        print('ignored (no effect on re-estimation): ' + ', '.join(ignored))
     print('parameters: ' + ', '.join(f'{k}={values[k]}' for k in FILTER_FIELDS))
     print(f"sonar accepted/rejected/invalid: {r['accepted']}/{r['rejected']}/{r['invalid']}"
           f"  (re-acquired {r['reacquired']}, out of order {r['out_of_order']})")
