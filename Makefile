@@ -12,7 +12,7 @@ VENV_PREFIX := $(abspath $(VENV))
 export AMENT_PREFIX_PATH := $(if $(AMENT_PREFIX_PATH),$(if $(findstring $(VENV_PREFIX),$(AMENT_PREFIX_PATH)),$(AMENT_PREFIX_PATH),$(AMENT_PREFIX_PATH):$(VENV_PREFIX)),$(VENV_PREFIX))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo test bench reproduce colcon clean help
+.PHONY: setup demo test bench reproduce colcon docs clean help
 
 help:
 	@echo "make setup      create .venv and install pinned dependencies + the three packages (idempotent)"
@@ -21,6 +21,7 @@ help:
 	@echo "make bench      run the benchmarks (ratios measured side by side)"
 	@echo "make reproduce  reproduce the paper's Figures 3-10 into $(OUT)/paper"
 	@echo "make colcon     colcon build the three ament_python packages into install/"
+	@echo "make docs       regenerate the README's parameter tables from the nodes' declarations"
 
 setup: $(STAMP)
 
@@ -45,6 +46,9 @@ bench: setup
 
 colcon: setup
 	. $(BIN)/activate && colcon build --base-paths src --build-base build --install-base install
+
+docs: setup
+	$(BIN)/python -m auv_sonar_servo.param_docs README.md
 
 clean:
 	rm -rf build install log $(OUT) .pytest_cache

@@ -265,7 +265,7 @@ def _parser() -> argparse.ArgumentParser:
                     '(metadata.yaml + <name>_0.mcap, zstd chunks). Stop with Ctrl-C or '
                     'SIGTERM: the bag is finished cleanly. Data reaches the disk at least '
                     'every --flush-period seconds; a killed recorder leaves a prefix that '
-                    'auv_msgs_util.rosbag2_mcap.repair_bag() completes.',
+                    '`auv-servo bag repair BAG` completes.',
         epilog='ROS arguments go after --ros-args, e.g. '
                '--ros-args -r __node:=rec -p use_sim_time:=true')
     p.add_argument('topics', nargs='*', metavar='TOPIC', help='topics to record')
