@@ -7,9 +7,11 @@ the CDR bytes (``sensor_msgs/Range``, ``nav_msgs/Odometry``, ``sensor_msgs/Joint
 ``geometry_msgs/PointStamped``); ``/diagnostics`` (a few Hz) goes through
 ``rclpy.serialization.deserialize_message``.
 
-Metrics (``DIR/metrics.json``, one entry per bag): settling time, overshoot, steady-state
-error, IAE, propeller chatter, estimator error against truth, sonar rejections / invalid
-returns, failsafe time. Plots (``DIR/*.png``): position and setpoint, propeller speed,
+Metrics (``DIR/metrics.json``, one entry per bag): settling time (in the band of
+:func:`~auv_msgs_util.metrics.settling_band`, its noise floor from the ``/sonar/range``
+variance), overshoot, steady-state error, IAE, propeller chatter, estimator error against
+truth, the sonar returns accepted / rejected / invalid within the bag (from the estimator's
+cumulative ``/diagnostics`` counters, see ``_counts_over_bag``), failsafe time. Plots (``DIR/*.png``): position and setpoint, propeller speed,
 sliding-surface terms (the paper's Fig. 4), estimate vs truth with a +-2 sigma band, NIS with
 its gate. ``--compare`` overlays further bags.
 """
