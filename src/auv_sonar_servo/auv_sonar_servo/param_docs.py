@@ -100,7 +100,7 @@ def parameter_tables(config: Path | None = None) -> str:
                     + ', '.join(f'`{k}: {_value(shipped[k]).strip("`")}`' for k in others)
                     + '.']
     from auv_msgs_util.ros_params import COMMON_PARAMS
-    out += ['', 'Every node', '',
+    out += ['', '`every node` (declared by `auv_msgs_util.ros_params.declare_parameters`)', '',
             '| parameter | type | default | range | meaning |', '|---|---|---|---|---|']
     for spec in COMMON_PARAMS:
         out.append('| ' + ' | '.join((

@@ -37,8 +37,9 @@ ROS_NODE_PARAMETERS = ('use_sim_time', 'start_type_description_service', 'qos_ov
 
 
 def _defaults() -> dict[str, Any]:
+    from auv_msgs_util.ros_params import COMMON_PARAMS
     from auv_sonar_servo.range_estimator_node import PARAMS
-    return {p.name: p.default for p in PARAMS}
+    return {p.name: p.default for p in tuple(PARAMS) + COMMON_PARAMS}
 
 
 def shipped_params_file() -> Path:
