@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step
+from auv_plant_sim.sonar import SonarParams
 from auv_sonar_servo.closed_loop import Scenario, simulate
 from auv_sonar_servo.sliding_mode import (
     SlidingModeController, SlidingModeParams, boundary_layer, control_law, integrate_error,
@@ -108,7 +109,8 @@ def test_integrate_error_clamps_and_freezes(z, x_err, dt, z_limit, frozen):
 def test_anti_windup_clamp_holds_along_closed_loop():
     """A 30 m step with a strong current: |z| <= z_limit at every sample."""
     z_limit = 0.4
-    sc = Scenario(estimator=None, duration_s=60.0, setpoint_m=25.0,
+    sc = Scenario(estimator=None, duration_s=60.0, setpoint_m=-10.0,   # 30.048 m in odom
+                  sonar=SonarParams(target_position=40.048),
                   controller=SlidingModeParams(z_limit=z_limit))
     res = simulate(sc)
     assert np.max(np.abs(res.z)) <= z_limit

@@ -35,6 +35,7 @@ from auv_plant_sim.sonar import SonarModel, SonarParams, window_list
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED, RangeEstimator,
                                              RangeEstimatorParams)
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
+from auv_sonar_servo.standoff import check_setpoint
 
 SECTIONS = {'plant': SurgeParams, 'sonar': SonarParams, 'estimator': RangeEstimatorParams,
             'controller': SlidingModeParams}
@@ -46,7 +47,9 @@ class Scenario:
 
     ``estimator = None`` feeds the controller perfect state measurements (the paper's Fig. 3).
     ``events`` is a list of ``{'t': seconds, '<section>': {field: value}, 'setpoint_m': m}``
-    applied once at the first plant tick at or after ``t``.
+    applied once at the first plant tick at or after ``t``. ``setpoint_m`` and every event's
+    setpoint must be a stand-off allowed by the controller in force at that time
+    (:func:`~auv_sonar_servo.standoff.check_setpoint`); events are checked here, before a run.
     """
 
     name: str = 'paper_step'
@@ -71,7 +74,8 @@ class Scenario:
         require_range('duration_s', self.duration_s, gt=0.0, unit='s')
         require_int('seed', self.seed, ge=0)
         require_range('initial_position_m', self.initial_position_m, unit='m')
-        require_range('setpoint_m', self.setpoint_m, unit='m')
+        check_setpoint(self.setpoint_m, self.controller.min_standoff,
+                       self.controller.max_standoff, 'setpoint_m')
         require_range('coast_timeout_s', self.coast_timeout_s, ge=0.0, unit='s')
         require_range('estimate_timeout_s', self.estimate_timeout_s, gt=0.0, unit='s')
         for name in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz', 'truth_rate_hz'):
@@ -85,11 +89,41 @@ class Scenario:
                 raise ValueError(f'events[{i}] = {event!r} is not allowed: needs a time t (s)')
             require_range(f'events[{i}].t', event['t'], ge=0.0, unit='s')
             for key in event:
-                if key == 'setpoint_m':
-                    require_range(f'events[{i}].setpoint_m', event[key], unit='m')
-                elif key != 't' and key not in SECTIONS:
+                if key != 't' and key != 'setpoint_m' and key not in SECTIONS:
                     raise ValueError(f'events[{i}].{key} is not allowed: keys are t, '
                                      'setpoint_m, ' + ', '.join(SECTIONS))
+        self._check_events()
+
+    def _check_events(self) -> None:
+        # Replays the events in the order simulate() applies them, so an event refused by a
+        # core (a setpoint outside the stand-off interval, a bad field) fails before the run.
+        sections = {'plant': self.plant, 'sonar': self.sonar, 'estimator': self.estimator,
+                    'controller': self.controller}
+        setpoint = self.setpoint_m
+        order = sorted(range(len(self.events)), key=lambda j: self.events[j]['t'])
+        for i in order:
+            event = self.events[i]
+            for name, params in sections.items():
+                if name not in event or params is None:
+                    continue
+                changes = event[name]
+                if not isinstance(changes, Mapping):
+                    raise ValueError(f'events[{i}].{name} = {changes!r} is not allowed: must be '
+                                     'a mapping of field: value')
+                known = {f.name for f in dataclasses.fields(params)}
+                unknown = sorted(set(changes) - known)
+                if unknown:
+                    raise ValueError(f'events[{i}].{name}.{unknown[0]} is not a known field: '
+                                     'allowed are ' + ', '.join(sorted(known)))
+                try:
+                    sections[name] = params.replace(**changes)
+                except ValueError as exc:
+                    raise ValueError(f'events[{i}].{name}: {exc}') from None
+            where = f'events[{i}].setpoint_m' if 'setpoint_m' in event else \
+                f'events[{i}]: the setpoint_m in force'
+            setpoint = check_setpoint(event.get('setpoint_m', setpoint),
+                                      sections['controller'].min_standoff,
+                                      sections['controller'].max_standoff, where)
 
     @property
     def setpoint_odom_m(self) -> float:
@@ -295,10 +329,12 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 x_in, xdot_in = last['x_est'], last['xdot_est']
                 ok = ((t_ns - estimate_ns) * 1e-9 <= sc.estimate_timeout_s) \
                     & np.isfinite(x_in) & np.isfinite(xdot_in)
-            z_held = controller.z
+            z_held, ref_held = controller.z, controller.x_ref
             out = controller.step(np.where(ok, x_in, setpoint), np.where(ok, xdot_in, 0.0),
                                   dt * control_div, x_com=setpoint)
             controller.z = np.where(ok, controller.z, z_held)   # failsafe holds the integral
+            if not np.all(ok):                                   # ... and the command ramp
+                controller.x_ref = np.where(ok, controller.x_ref, ref_held)
             n_cmd = np.where(ok, out.n, 0.0)
             last.update(n=n_cmd, sigma=out.sigma, lambda1_x_err=out.lambda1_x_err,
                         lambda2_z=out.lambda2_z, z=out.z, switching=out.switching)

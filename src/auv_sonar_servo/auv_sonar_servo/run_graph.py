@@ -172,13 +172,20 @@ class Graph:
         sections = {'plant': 'plant_sim', 'sonar': 'plant_sim', 'estimator': 'range_estimator',
                     'controller': 'sliding_mode_controller'}
         for section, values in event.items():
-            if section in sections:
+            if section in sections and section != 'controller':
                 self.set_parameters(sections[section], {
                     name: flatten_windows(v) if name in WINDOW_FIELDS else v
                     for name, v in values.items()})
+        # controller fields and the setpoint in one atomic set: a stand-off interval and a
+        # setpoint changed together are checked together (as Scenario checks them)
+        ctl = dict(event.get('controller', {}))
         if 'setpoint_m' in event:
-            self.set_parameters('sliding_mode_controller',
-                                {'setpoint': float(event['setpoint_m'])})
+            ctl['setpoint'] = float(event['setpoint_m'])
+        if ctl:
+            result = self.nodes['sliding_mode_controller'].set_parameters_atomically(
+                [_param(k, v) for k, v in ctl.items()])
+            if not result.successful:
+                raise ValueError(f'sliding_mode_controller: {result.reason}')
 
     def step_sim(self) -> None:
         """Advance the graph by one plant period in lockstep (sim-time mode)."""

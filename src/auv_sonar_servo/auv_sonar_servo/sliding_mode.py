@@ -25,6 +25,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.validation import require_choice, require_range, require_range_array
+from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
+                                      check_standoff_interval, reference_step)
 
 BOUNDARY_LAYERS = ('sat', 'tanh')
 
@@ -56,6 +58,12 @@ class SlidingModeParams:
         Estimate of the ocean current [m/s].
     max_propeller_speed : float
         Output limit [rad/s], > 0 (``inf`` for none).
+    min_standoff, max_standoff : float
+        Allowed stand-off [m], ``0 < min_standoff < max_standoff``: a setpoint must lie in
+        ``[-max_standoff, -min_standoff]`` (:func:`auv_sonar_servo.standoff.check_setpoint`).
+    setpoint_rate_limit : float
+        Largest commanded speed toward a new setpoint [m/s], >= 0; 0 (default) applies
+        setpoints as steps.
     """
 
     lambda1: Any = 1.0
@@ -68,6 +76,9 @@ class SlidingModeParams:
     beta_hat: Any = _BETA_SI
     current_hat: Any = -1.0 * 0.3048
     max_propeller_speed: Any = 400.0
+    min_standoff: Any = DEFAULT_MIN_STANDOFF
+    max_standoff: Any = DEFAULT_MAX_STANDOFF
+    setpoint_rate_limit: Any = 0.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -80,11 +91,15 @@ class SlidingModeParams:
             'beta_hat': dict(gt=0.0, unit='m/(s^2 (rad/s)^2)'),
             'current_hat': dict(unit='m/s'),
             'max_propeller_speed': dict(gt=0.0, unit='rad/s', allow_inf=True),
+            'min_standoff': dict(gt=0.0, unit='m'),
+            'max_standoff': dict(gt=0.0, unit='m'),
+            'setpoint_rate_limit': dict(ge=0.0, unit='m/s'),
         }
         for name, bounds in checks.items():
             object.__setattr__(self, name,
                                require_range_array(name, getattr(self, name), **bounds))
         require_choice('boundary_layer', self.boundary_layer, BOUNDARY_LAYERS)
+        check_standoff_interval(self.min_standoff, self.max_standoff)
 
     def replace(self, **changes: Any) -> 'SlidingModeParams':
         """Return a copy with some fields changed (validated again)."""
@@ -213,16 +228,37 @@ class SlidingModeController:
         self.params = params
         self.batch_shape = tuple(batch_shape)
         self.z = np.zeros(self.batch_shape)
+        #: Rate-limited commanded position [m]; NaN until the first step with the limit on.
+        self.x_ref = np.full(self.batch_shape, np.nan)
 
     def reset(self) -> None:
-        """Zero the error integral."""
+        """Zero the error integral and forget the rate-limited commanded position."""
         self.z = np.zeros(self.batch_shape)
+        self.x_ref = np.full(self.batch_shape, np.nan)
+
+    def _reference(self, x: ArrayLike, dt: float, x_com: ArrayLike,
+                   xdot_com: ArrayLike) -> tuple[Any, Any]:
+        # With setpoint_rate_limit > 0 the command ramps from where the vehicle was at the
+        # first step (or from the previous command) toward x_com; otherwise x_com is a step.
+        limit = self.params.setpoint_rate_limit
+        if not np.any(np.asarray(limit) > 0.0):
+            self.x_ref = np.full(self.batch_shape, np.nan)
+            return x_com, xdot_com
+        start = np.where(np.isnan(self.x_ref), np.asarray(x, dtype=float), self.x_ref)
+        x_ref, xdot_ref = reference_step(start, x_com, limit, dt)
+        self.x_ref = np.where(np.asarray(limit) > 0.0, x_ref, np.nan)
+        on = np.asarray(limit) > 0.0
+        xdot = np.where(on, xdot_ref, xdot_com)
+        if not self.batch_shape:
+            return float(x_ref), float(xdot)
+        return x_ref, xdot
 
     def step(self, x: ArrayLike, xdot: ArrayLike, dt: float, x_com: ArrayLike = 0.0,
              xdot_com: ArrayLike = 0.0, xddot_com: ArrayLike = 0.0) -> ControlOutput:
         """Evaluate the law with the current integral, then advance the integral by ``dt`` [s]."""
         require_range('dt', dt, ge=0.0, unit='s')
         p = self.params
+        x_com, xdot_com = self._reference(x, dt, x_com, xdot_com)
         if not self.batch_shape and _scalar_params(p) and all(
                 isinstance(v, (float, int)) for v in (x, xdot, x_com, xdot_com, xddot_com)):
             return self._step_scalar(float(x), float(xdot), dt, float(x_com), float(xdot_com),
@@ -267,4 +303,4 @@ class SlidingModeController:
 def _scalar_params(p: SlidingModeParams) -> bool:
     return all(isinstance(getattr(p, name), float) for name in (
         'lambda1', 'lambda2', 'eta', 'phi', 'z_limit', 'alpha_hat', 'beta_hat', 'current_hat',
-        'max_propeller_speed'))
+        'max_propeller_speed', 'setpoint_rate_limit'))

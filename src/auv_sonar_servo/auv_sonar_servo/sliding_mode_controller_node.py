@@ -8,6 +8,11 @@ Subscribes ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/setpoint
 values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited), and
 at ``diagnostics_rate_hz`` ``/diagnostics``.
 
+Stand-off: a setpoint outside ``[-max_standoff, -min_standoff]`` (m, target frame) or a
+``/setpoint`` whose ``header.frame_id`` is neither empty nor ``target_frame`` is refused and
+the previous setpoint kept: ``ros2 param set`` gets the reason; on ``/setpoint`` the first
+refusal of a burst is one WARN, and ``/diagnostics`` counts them (``setpoints_refused``).
+
 Failsafe: when the newest estimate is older than ``estimate_timeout_s`` or not finite the
 node commands zero propeller speed, freezes the integrator and reports ERROR; it resumes from
 the held integrator, without a jump, when fresh estimates return.
@@ -31,6 +36,7 @@ from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
                                           SlidingModeParams)
+from auv_sonar_servo.standoff import TARGET_FRAME, check_setpoint, check_setpoint_frame
 
 _C = SlidingModeParams()
 PARAMS: tuple[ParamSpec, ...] = (
@@ -54,7 +60,16 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_propeller_speed', float(_C.max_propeller_speed), 'Command limit [rad/s]; '
               'the integrator freezes while saturated', 1e-3, 2000.0),
     ParamSpec('setpoint', float(-2.0), 'Commanded position in the target frame [m] (negative '
-              '= stand-off in front of the target); /setpoint overrides it', -1e4, 1e4),
+              '= stand-off in front of the target), within [-max_standoff, -min_standoff]; '
+              '/setpoint overrides it', -1e4, 1e4),
+    ParamSpec('min_standoff', float(_C.min_standoff), 'Closest allowed stand-off [m], > 0 '
+              '(default: sonar minimum range 0.1 m + 0.9 m margin)', 1e-3, 1e4),
+    ParamSpec('max_standoff', float(_C.max_standoff), 'Farthest allowed stand-off [m], > '
+              'min_standoff (default: sonar maximum range 50 m - 5 m margin)', 1e-3, 1e4),
+    ParamSpec('setpoint_rate_limit', float(_C.setpoint_rate_limit), 'Largest commanded speed '
+              'toward a new setpoint [m/s]; 0 = step (the paper)', 0.0, 100.0),
+    ParamSpec('target_frame', TARGET_FRAME, 'frame_id a /setpoint may carry besides empty '
+              '(the estimator\'s frame_id)', read_only=True),
     ParamSpec('control_rate_hz', 20.0, 'Control loop rate [Hz]', 0.1, 2000.0, read_only=True),
     ParamSpec('trigger', 'timer', 'timer: command at control_rate_hz from the newest estimate; '
               'estimate: command as soon as each estimate arrives (lowest latency), the timer '
@@ -66,7 +81,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               read_only=True),
 )
 LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', 'alpha_hat',
-              'beta_hat', 'current_hat', 'max_propeller_speed')
+              'beta_hat', 'current_hat', 'max_propeller_speed', 'min_standoff', 'max_standoff',
+              'setpoint_rate_limit')
 STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err', 'xdot_err',
                'n_unlimited')
 
@@ -81,7 +97,12 @@ class SlidingModeControllerNode(Node):
         v = declare_parameters(self, PARAMS)
         self.controller = SlidingModeController(
             SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}))
-        self.setpoint = v['setpoint']
+        p = self.controller.params
+        self.setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
+        self.target_frame = v['target_frame']
+        self.setpoints_refused = 0          # /setpoint messages refused since start
+        self.refusal_burst = 0              # ... since the last accepted setpoint
+        self.last_refusal: str | None = None
         self.trigger = v['trigger']
         self.estimate_timeout_s = v['estimate_timeout_s']
         self.period = 1.0 / v['control_rate_hz']
@@ -106,8 +127,12 @@ class SlidingModeControllerNode(Node):
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         law = {k: changes[k] for k in LAW_FIELDS if k in changes}
         new = self.controller.params.replace(**law) if law else self.controller.params
-        if 'setpoint' in changes:
-            self.setpoint = float(changes['setpoint'])
+        if 'setpoint' in changes or 'min_standoff' in law or 'max_standoff' in law:
+            setpoint = check_setpoint(changes.get('setpoint', self.setpoint), new.min_standoff,
+                                      new.max_standoff, 'setpoint' if 'setpoint' in changes
+                                      else 'setpoint (in use)')
+            if 'setpoint' in changes:
+                self._accept_setpoint(setpoint)
         if 'estimate_timeout_s' in changes:
             self.estimate_timeout_s = float(changes['estimate_timeout_s'])
         self.controller.params = new
@@ -137,10 +162,26 @@ class SlidingModeControllerNode(Node):
         return None
 
     def _on_setpoint(self, msg: PointStamped) -> None:
-        if not math.isfinite(msg.point.x):
-            self.get_logger().warn(f'ignoring non-finite setpoint {msg.point.x}')
+        p = self.controller.params
+        try:
+            check_setpoint_frame(msg.header.frame_id, self.target_frame)
+            x = check_setpoint(msg.point.x, p.min_standoff, p.max_standoff, '/setpoint x')
+        except ValueError as exc:
+            self.setpoints_refused += 1
+            self.refusal_burst += 1
+            self.last_refusal = str(exc)
+            if self.refusal_burst == 1:     # one WARN per burst of refusals
+                self.get_logger().warn(f'refused {exc}; keeping setpoint {self.setpoint:g} m '
+                                       '(further refusals are counted on /diagnostics)')
             return
-        self.setpoint = float(msg.point.x)
+        self._accept_setpoint(x)
+
+    def _accept_setpoint(self, x: float) -> None:
+        if self.refusal_burst:
+            self.get_logger().info(f'setpoint {x:g} m accepted after {self.refusal_burst} '
+                                   'refused /setpoint messages')
+        self.refusal_burst = 0
+        self.setpoint = x
 
     def control_step(self) -> None:
         """One control cycle: command from the newest estimate, or failsafe zero."""
@@ -181,6 +222,10 @@ class SlidingModeControllerNode(Node):
         if self.failsafe_reason is not None:
             status.level = DiagnosticStatus.ERROR
             status.message = f'failsafe: {self.failsafe_reason}; commanding zero speed'
+        elif self.refusal_burst:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f'{self.refusal_burst} /setpoint refused, keeping '
+                              f'{self.setpoint:g} m: {self.last_refusal}')
         elif out is not None and bool(out.saturated):
             status.level = DiagnosticStatus.WARN
             status.message = 'propeller command saturated; integrator frozen'
@@ -189,6 +234,7 @@ class SlidingModeControllerNode(Node):
             status.message = 'tracking'
         values = {'setpoint_m': self.setpoint, 'cycles': self.cycles,
                   'failsafe_cycles': self.failsafe_cycles,
+                  'setpoints_refused': self.setpoints_refused,
                   'z': float(self.controller.z)}
         if out is not None:
             values.update(sigma=float(out.sigma), x_err=float(out.x_err), n=float(out.n))
