@@ -11,5 +11,8 @@ sliding_mode_controller:
     current_hat: -0.9144       # -3 ft/s
     max_propeller_speed: 400.0
     setpoint: -2.0             # 2 m in front of the target
+    min_standoff: 1.0          # setpoints must lie in [-max_standoff, -min_standoff] m
+    max_standoff: 45.0
+    setpoint_rate_limit: 0.0   # m/s; 0 = setpoints as steps (the paper)
     control_rate_hz: 20.0
     estimate_timeout_s: 0.5

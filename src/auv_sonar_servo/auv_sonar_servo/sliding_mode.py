@@ -249,7 +249,7 @@ class SlidingModeController:
         self.x_ref = np.where(np.asarray(limit) > 0.0, x_ref, np.nan)
         on = np.asarray(limit) > 0.0
         xdot = np.where(on, xdot_ref, xdot_com)
-        if not self.batch_shape:
+        if np.ndim(x_ref) == 0:
             return float(x_ref), float(xdot)
         return x_ref, xdot
 
