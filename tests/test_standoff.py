@@ -43,11 +43,15 @@ def test_defaults_lie_inside_the_sonar_interval_with_a_margin():
     for lo_range, hi_range in ((sonar.min_range, sonar.max_range),
                                (shipped['min_range'], shipped['max_range'])):
         assert lo_range < DEFAULT_MIN_STANDOFF < DEFAULT_MAX_STANDOFF < hi_range
-    # the margin at the near end covers the shipped paper step's overshoot plus the noise
+    # the margin at the near end covers the shipped paper step's overshoot plus the noise:
+    # the same step ending at the closest allowed stand-off never leaves the sonar interval
     sc = load_scenario('paper_step')
+    sc = sc.replace(setpoint_m=-DEFAULT_MIN_STANDOFF,
+                    sonar=sc.sonar.replace(target_position=sc.sonar.target_position - 1.0))
     res = simulate(sc)
-    closest_range = -float(np.max(res.x)) - sc.sonar.noise_amplitude
-    assert closest_range > sonar.min_range
+    assert float(np.max(res.x)) > -0.5                   # it did overshoot to within 0.5 m
+    assert np.all(np.isfinite(res.range_measured))      # no +-inf code: always in range
+    assert np.min(res.range_measured) > sonar.min_range and int(res.counts['invalid']) == 0
     assert SlidingModeParams().min_standoff == DEFAULT_MIN_STANDOFF
     assert SlidingModeParams().max_standoff == DEFAULT_MAX_STANDOFF
 

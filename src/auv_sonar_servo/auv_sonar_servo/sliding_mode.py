@@ -241,8 +241,9 @@ class SlidingModeController:
         # With setpoint_rate_limit > 0 the command ramps from where the vehicle was at the
         # first step (or from the previous command) toward x_com; otherwise x_com is a step.
         limit = self.params.setpoint_rate_limit
-        if not np.any(np.asarray(limit) > 0.0):
-            self.x_ref = np.full(self.batch_shape, np.nan)
+        if (limit == 0.0) if isinstance(limit, float) else not np.any(np.asarray(limit) > 0.0):
+            if self.batch_shape or not np.isnan(self.x_ref):   # (limit switched off live)
+                self.x_ref = np.full(self.batch_shape, np.nan)
             return x_com, xdot_com
         start = np.where(np.isnan(self.x_ref), np.asarray(x, dtype=float), self.x_ref)
         x_ref, xdot_ref = reference_step(start, x_com, limit, dt)
