@@ -146,6 +146,23 @@ def test_rate_limit_reduces_the_paper_step_overshoot():
     assert arrival(step) < 9.0 < arrival(ramp)
 
 
+def test_rate_limit_keeps_the_longest_approach_inside_the_sonar_range():
+    """max_standoff -> min_standoff in one step: the stand-off interval bounds the setpoint,
+    not the transient. As a step the vehicle overshoots into the sonar's minimum range
+    (invalid returns); ramped at 0.5 m/s it stays clear."""
+    sc = load_scenario('paper_step')
+    sc = sc.replace(duration_s=180.0, setpoint_m=-DEFAULT_MAX_STANDOFF,
+                    sonar=sc.sonar.replace(target_position=DEFAULT_MAX_STANDOFF),
+                    events=({'t': 30.0, 'setpoint_m': -DEFAULT_MIN_STANDOFF},),
+                    controller=sc.controller.replace(setpoint_rate_limit=np.array([0.0, 0.5])))
+    res = simulate(sc, (2,))
+    invalid = np.asarray(res.counts['invalid'])
+    closest = np.max(res.x, axis=0)
+    assert invalid[0] > 0 and closest[0] > -SonarParams().min_range - 0.1
+    assert invalid[1] == 0 and closest[1] < -0.5
+    np.testing.assert_allclose(res.x[-1], -DEFAULT_MIN_STANDOFF, atol=0.05)
+
+
 def test_rate_limit_batch_matches_single_runs():
     sc = load_scenario('paper_step').replace(duration_s=20.0)
     limits = np.array([0.0, 0.3, 1.0])
