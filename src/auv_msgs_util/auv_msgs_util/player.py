@@ -8,7 +8,6 @@ bag time is published on ``/clock`` (rosgraph_msgs/Clock, best effort, depth 1).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from typing import Any, Callable, Iterable, Sequence
@@ -25,6 +24,7 @@ from rosgraph_msgs.msg import Clock
 from auv_msgs_util.recorder import import_message_type
 from auv_msgs_util.rosbag2_mcap import (BagError, BagMessage, iter_messages, qos_dict_to_ints,
                                         qos_profiles_from_yaml, read_bag_info)
+from auv_msgs_util.stop_signals import StopSignals
 
 __all__ = ['BagPlayer', 'main', 'offered_qos_to_profile', 'play_bag_fast']
 
@@ -246,12 +246,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.rate < 0:
         print('play: error: --rate must be >= 0', file=sys.stderr)
         return 2
-    stop = {'flag': False}
+    with StopSignals() as stop:
+        return _play(args, full, stop)
 
-    def on_signal(signum: int, frame: Any) -> None:
-        stop['flag'] = True
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+def _play(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int:
     context = Context()
     player: BagPlayer | None = None
     try:
@@ -270,17 +269,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f'play: error: {str(exc).splitlines()[0]}', file=sys.stderr)
             return 2
         deadline = time.monotonic() + max(0.0, args.delay)
-        while time.monotonic() < deadline and not stop['flag']:
+        while time.monotonic() < deadline and not stop.requested:
             time.sleep(0.01)
-        player.play(lambda: stop['flag'])
-        return 0
+        player.play(stop)
+        return 0  # a stop signal is play's normal end, as for ros2 bag play
     finally:
         if player is not None:
             player.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 if __name__ == '__main__':

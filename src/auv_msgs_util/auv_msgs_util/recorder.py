@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import signal
 import sys
 import time
 from datetime import datetime
@@ -23,8 +22,9 @@ from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.signals import SignalHandlerOptions
 
-from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, message_definition,
-                                        qos_profile_to_yaml)
+from auv_msgs_util.rosbag2_mcap import (FLUSH_BYTES, FLUSH_LOG_PERIOD_S, BagError,
+                                        Rosbag2Writer, message_definition, qos_profile_to_yaml)
+from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, EXIT_USAGE, StopSignals
 
 __all__ = ['BagRecorder', 'import_message_type', 'main', 'request_qos_for']
 
@@ -75,7 +75,7 @@ class BagRecorder(Node):
     Parameters
     ----------
     bag_dir
-        Bag folder to create (must not exist or be empty).
+        Bag folder to create (must not exist or be empty, unless ``overwrite``).
     topics
         Topics to record (relative names are resolved against the node namespace).
     all_topics
@@ -92,7 +92,12 @@ class BagRecorder(Node):
     queue_depth
         Keep-last depth of each subscription.
     flush_period_s
-        Maximum time before received data reaches the disk [s].
+        Maximum wall time before received data reaches the disk [s].
+    flush_log_period_s, flush_bytes
+        Also flush before the unflushed messages span this much log time [s] or this much
+        message data [B] (see :class:`~auv_msgs_util.rosbag2_mcap.Rosbag2Writer`).
+    overwrite
+        Replace an existing bag in ``bag_dir``.
     compression
         MCAP chunk compression (``'zstd'`` or ``'none'``).
     include_hidden
@@ -112,6 +117,8 @@ class BagRecorder(Node):
                  discovery_period_s: float = 0.5, queue_depth: int = 1000,
                  flush_period_s: float = 1.0, compression: str = 'zstd',
                  include_hidden: bool = False, message_info: bool = True,
+                 flush_log_period_s: float | None = FLUSH_LOG_PERIOD_S,
+                 flush_bytes: int | None = FLUSH_BYTES, overwrite: bool = False,
                  **node_kwargs: Any) -> None:
         # rclpy.experimental.EventsExecutor cannot deliver MessageInfo (two-argument raw
         # callbacks fail with SystemError); without it publish time = receive time.
@@ -120,7 +127,9 @@ class BagRecorder(Node):
         if not topic_list and not all_topics:
             raise BagError('nothing to record: give topics or all_topics=True')
         writer = Rosbag2Writer(bag_dir, compression=compression,
-                               flush_period_s=flush_period_s)
+                               flush_period_s=flush_period_s,
+                               flush_log_period_s=flush_log_period_s,
+                               flush_bytes=flush_bytes, overwrite=overwrite)
         try:
             super().__init__(node_name, context=context, **node_kwargs)
         except Exception:
@@ -156,12 +165,26 @@ class BagRecorder(Node):
         """Messages written so far per topic (compare with what publishers sent)."""
         return self._writer.message_counts()
 
+    def recording_status(self) -> dict[str, Any]:
+        """Whether the bag holds everything received: ``complete``, ``messages_kept``,
+        ``messages_received`` and the one-line ``error`` (``None`` when complete)."""
+        error = self._writer.error or self.error
+        return {'complete': error is None, 'messages_kept': self._writer.messages_kept,
+                'messages_received': self._writer.messages_offered,
+                'error': None if error is None else str(error)}
+
     def discover_now(self) -> None:
         """Scan the ROS graph for recordable topics immediately."""
         self._discover()
 
     def close(self) -> None:
-        """Stop recording, finish the bag (summary + metadata.yaml) and destroy the node."""
+        """Stop recording, finish the bag (summary + metadata.yaml) and destroy the node.
+
+        Raises
+        ------
+        BagError
+            If finishing the bag failed (also kept in :attr:`error`).
+        """
         if self._closed:
             return
         self._closed = True
@@ -170,6 +193,9 @@ class BagRecorder(Node):
         self._subs.clear()
         try:
             self._writer.close()
+        except BagError as exc:
+            self.error = self.error or exc
+            raise
         finally:
             self.destroy_node()
 
@@ -280,7 +306,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('-d', '--max-duration', type=float, default=None, metavar='S',
                    help='stop after S seconds [s]')
     p.add_argument('--flush-period', type=float, default=1.0, metavar='S',
-                   help='maximum time before data reaches the disk [s] (default 1.0)')
+                   help='maximum wall time before data reaches the disk [s] (default 1.0)')
+    p.add_argument('--flush-message-time', type=float, default=FLUSH_LOG_PERIOD_S,
+                   metavar='S', help='flush before unflushed messages span S s of message '
+                   f'(receive) time, e.g. sim time [s] (default {FLUSH_LOG_PERIOD_S})')
+    p.add_argument('--flush-bytes', type=int, default=FLUSH_BYTES, metavar='N',
+                   help='flush before N bytes of message data are unflushed '
+                        f'(default {FLUSH_BYTES})')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace an existing bag in --output (default: refuse)')
     p.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
                    help='MCAP chunk compression (default zstd)')
     p.add_argument('--queue-depth', type=int, default=1000, metavar='N',
@@ -298,21 +332,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error('give at least one TOPIC or --all')
     if args.topics and args.all:
         parser.error('give either TOPICs or --all, not both')
-    if args.flush_period <= 0:
-        parser.error('--flush-period must be > 0')
-    stop = {'flag': False}
+    for name in ('flush_period', 'flush_message_time', 'flush_bytes'):
+        if not getattr(args, name) > 0:
+            parser.error(f"--{name.replace('_', '-')} must be > 0")
+    with StopSignals() as stop:
+        return _record(args, full, stop)
 
-    def on_signal(signum: int, frame: Any) -> None:
-        stop['flag'] = True
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+def _record(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int:
     context = Context()
     try:
         rclpy.init(args=full, context=context, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
         print(f'record: error: cannot initialize ROS: {str(exc).splitlines()[0]}',
               file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     recorder: BagRecorder | None = None
     try:
         try:
@@ -321,14 +355,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                                    exclude=args.exclude, flush_period_s=args.flush_period,
                                    compression=args.compression,
                                    include_hidden=args.include_hidden,
-                                   queue_depth=args.queue_depth)
+                                   queue_depth=args.queue_depth,
+                                   flush_log_period_s=args.flush_message_time,
+                                   flush_bytes=args.flush_bytes, overwrite=args.overwrite)
         except BagError as exc:
             print(f'record: error: {exc}', file=sys.stderr)
-            return 2
+            return EXIT_USAGE
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
         deadline = (time.monotonic() + args.max_duration) if args.max_duration else None
-        while not stop['flag'] and recorder.error is None:
+        while not stop.requested and recorder.error is None:
             if deadline is not None and time.monotonic() >= deadline:
                 break
             executor.spin_once(timeout_sec=0.05)
@@ -342,8 +378,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor.shutdown(timeout_sec=1.0)
         if failed is not None:
             print(f'record: error: {failed}', file=sys.stderr)
-            return 1
-        return 0
+            return EXIT_INCOMPLETE
+        return 0  # a stop signal is record's normal end, as for ros2 bag record
     finally:
         if recorder is not None:
             try:
@@ -352,8 +388,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                 pass
         if context.ok():
             rclpy.shutdown(context=context)
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 if __name__ == '__main__':

@@ -42,15 +42,20 @@ from mcap.records import (
 )
 from mcap.writer import CompressionType, Writer
 
+from auv_msgs_util.mcap_finish import finish_prefix
+
 __all__ = [
     'BagError',
     'BagInfo',
+    'FLUSH_BYTES',
+    'FLUSH_LOG_PERIOD_S',
     'BagMessage',
     'RepairReport',
     'Rosbag2Writer',
     'TopicInfo',
     'iter_messages',
     'message_definition',
+    'prepare_bag_dir',
     'qos_profile_to_yaml',
     'qos_profiles_from_yaml',
     'qos_profiles_to_dicts',
@@ -65,8 +70,66 @@ SEPARATOR = '=' * 80
 _INFINITE_NS = 2**63 - 1
 
 
+#: Default flush bounds of :class:`Rosbag2Writer`: data reaches the disk before the unflushed
+#: messages span 1 s of log (e.g. simulated) time or 1 MiB of message data (or 1 s of wall
+#: time, ``flush_period_s``), whichever comes first.
+FLUSH_LOG_PERIOD_S = 1.0
+FLUSH_BYTES = 1024 * 1024
+#: Free space [B] a writer holds in ``<bag>/.space_reserve`` while recording; a full disk
+#: releases it to complete the kept prefix in place (summary, metadata.yaml).
+RESERVE_BYTES = 64 * 1024
+RESERVE_NAME = '.space_reserve'
+_BAG_FILE_NAMES = ('metadata.yaml', 'metadata.yaml.tmp', RESERVE_NAME)
+
+
 class BagError(Exception):
     """A bag cannot be written, read or repaired; ``str(err)`` is a one-line reason."""
+
+
+def prepare_bag_dir(bag_dir: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+    """Check that a new bag may be written to ``bag_dir`` (the one check of every command).
+
+    The folder must not exist or be empty. With ``overwrite`` an existing *bag* folder
+    (only ``metadata.yaml`` and ``*.mcap`` files) is emptied; anything else is never deleted.
+
+    Parameters
+    ----------
+    bag_dir
+        Bag folder to be created.
+    overwrite
+        Replace an existing recording (``--overwrite`` of the commands).
+
+    Returns
+    -------
+    Path
+        ``bag_dir`` (not created here).
+
+    Raises
+    ------
+    BagError
+        The folder holds a recording and ``overwrite`` is false, holds other files, or is
+        not a directory (one-line reason naming it).
+    """
+    p = Path(bag_dir)
+    if p.exists() and not p.is_dir():
+        raise BagError(f'bag path {p} exists and is not a directory')
+    if not p.is_dir():
+        return p
+    entries = list(p.iterdir())
+    if not entries:
+        return p
+    if not overwrite:
+        raise BagError(f'bag directory {p} already exists and is not empty (refusing to '
+                       'replace a recording; --overwrite replaces it)')
+    foreign = [e.name for e in entries
+               if not (e.is_file() and (e.suffix == '.mcap' or e.name in _BAG_FILE_NAMES
+                                        or e.name.endswith('.repair-tmp')))]
+    if foreign:
+        raise BagError(f'--overwrite: {p} is not a bag folder (it holds {foreign[0]!r}); '
+                       'not deleting it')
+    for e in entries:
+        e.unlink()
+    return p
 
 
 # --------------------------------------------------------------------------------------
@@ -360,7 +423,18 @@ class Rosbag2Writer:
         Uncompressed chunk size in bytes that closes a chunk.
     flush_period_s
         Data reaches the disk (chunk closed, file flushed and fsynced) at least this often
-        while :meth:`write` or :meth:`maybe_flush` is being called [s].
+        while :meth:`write` or :meth:`maybe_flush` is being called [s of wall time].
+    flush_log_period_s
+        ... and before the unflushed messages span this much log time [s of message time]
+        (``None``: no such bound). Bounds the loss of a crash or a full disk in message
+        (e.g. simulated) time, whatever the recording speed.
+    flush_bytes
+        ... and before the unflushed message data exceeds this many bytes [B] (``None``:
+        no such bound).
+    overwrite
+        Replace an existing bag in ``bag_dir`` (see :func:`prepare_bag_dir`).
+    reserve_bytes
+        Disk space held back while recording [B] (see :data:`RESERVE_BYTES`); 0: none.
 
     Raises
     ------
@@ -369,26 +443,45 @@ class Rosbag2Writer:
 
     Notes
     -----
-    A writer killed with SIGKILL leaves every message up to its last flush readable;
-    :func:`repair_bag` turns such a prefix back into a complete bag.
+    A writer killed with SIGKILL, or stopped by a full disk, leaves every message up to its
+    last flush readable; the messages after it span less than ``flush_log_period_s`` of log
+    time, less than ``flush_bytes`` of message data and less than ``flush_period_s`` of wall
+    time. :func:`repair_bag` turns such a prefix back into a complete bag.
     """
 
     def __init__(self, bag_dir: str | os.PathLike[str], *, name: str | None = None,
                  compression: str = 'zstd', chunk_size: int = 1024 * 1024,
-                 flush_period_s: float = 1.0, _file_name: str | None = None,
-                 _exist_ok: bool = False) -> None:
+                 flush_period_s: float = 1.0,
+                 flush_log_period_s: float | None = FLUSH_LOG_PERIOD_S,
+                 flush_bytes: int | None = FLUSH_BYTES, overwrite: bool = False,
+                 reserve_bytes: int = RESERVE_BYTES,
+                 _file_name: str | None = None, _exist_ok: bool = False) -> None:
         self.bag_dir = Path(bag_dir)
         comp = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE, '': CompressionType.NONE}.get(compression)
         if comp is None:
             raise BagError(f"unknown compression {compression!r} (use 'zstd', 'lz4' or 'none')")
-        if flush_period_s <= 0:
+        if not flush_period_s > 0:
             raise BagError(f'flush_period_s must be > 0, got {flush_period_s}')
+        if flush_log_period_s is not None and not flush_log_period_s > 0:
+            raise BagError(f'flush_log_period_s must be > 0 or None, got {flush_log_period_s}')
+        if flush_bytes is not None and not flush_bytes > 0:
+            raise BagError(f'flush_bytes must be > 0 or None, got {flush_bytes}')
         base = name if name else (self.bag_dir.resolve().name or 'rosbag2')
         self.file_name = _file_name or f'{base}_0.mcap'
         self._relative_name = self.file_name
         self.mcap_path = self.bag_dir / self.file_name
         self.flush_period_s = float(flush_period_s)
+        self._flush_log_ns = (None if flush_log_period_s is None
+                              else max(1, int(round(flush_log_period_s * 1e9))))
+        self._flush_bytes = None if flush_bytes is None else int(flush_bytes)
+        self._pending_first_ns: int | None = None   # log time of the first unflushed message
+        self._pending_bytes = 0                      # message bytes since the last flush
+        self._offered = 0                            # write() calls for a known topic
+        self._failed_at_ns: int | None = None
+        self._schema_records: list[Schema] = []
+        self._channel_records: list[Channel] = []
+        self._reserve = self.bag_dir / RESERVE_NAME if reserve_bytes > 0 else None
         self._lock = threading.Lock()
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, int] = {}
@@ -399,14 +492,11 @@ class Rosbag2Writer:
         self._error: BagError | None = None
         self._durable_offset = 0
         try:
-            if self.bag_dir.exists():
-                if not self.bag_dir.is_dir():
-                    raise BagError(f'bag path {self.bag_dir} exists and is not a directory')
-                if not _exist_ok and any(self.bag_dir.iterdir()):
-                    raise BagError(f'bag directory {self.bag_dir} already exists and is '
-                                   'not empty')
+            if _exist_ok:
+                self.bag_dir.mkdir(parents=True, exist_ok=True)
             else:
-                self.bag_dir.mkdir(parents=True)
+                prepare_bag_dir(self.bag_dir, overwrite=overwrite)
+                self.bag_dir.mkdir(parents=True, exist_ok=True)
             self._file = self._open_stream(self.mcap_path)
         except BagError:
             raise
@@ -419,8 +509,14 @@ class Rosbag2Writer:
         try:
             self._writer.start(profile='ros2', library='auv_msgs_util rosbag2_mcap')
             self._sync()
+            if self._reserve is not None:
+                with open(self._reserve, 'wb') as fh:
+                    fh.write(bytes(int(reserve_bytes)))   # real blocks, not a sparse file
+                    fh.flush()
+                    os.fsync(fh.fileno())
         except OSError as exc:
             self._file.close()
+            self._release_reserve()
             raise BagError(f'cannot write bag {self.mcap_path}: {_one_line(exc)}') from None
         self._last_flush = time.monotonic()
 
@@ -451,6 +547,18 @@ class Rosbag2Writer:
         """The I/O error that stopped this writer, if any."""
         return self._error
 
+    @property
+    def messages_offered(self) -> int:
+        """Messages passed to :meth:`write` (the bag holds all of them unless it failed)."""
+        return self._offered
+
+    @property
+    def messages_kept(self) -> int:
+        """Messages the bag holds (after a failure: those up to the last durable flush)."""
+        if self._error is not None:
+            return sum(t.durable_count for t in self._topics.values())
+        return sum(t.count for t in self._topics.values())
+
     def add_topic(self, topic: str, type_name: str, schema_text: str | None = None,
                   qos_profiles_yaml: str = '', type_hash: str = '') -> int:
         """Register a topic (idempotent) and return its MCAP channel id.
@@ -477,12 +585,19 @@ class Rosbag2Writer:
             if type_name not in self._schemas:
                 if schema_text is None:
                     schema_text = message_definition(type_name)
+                data = schema_text.encode('utf-8')
                 self._schemas[type_name] = self._writer.register_schema(
-                    name=type_name, encoding='ros2msg', data=schema_text.encode('utf-8'))
+                    name=type_name, encoding='ros2msg', data=data)
+                self._schema_records.append(Schema(id=self._schemas[type_name], name=type_name,
+                                                   encoding='ros2msg', data=data))
+            metadata = {'offered_qos_profiles': qos_profiles_yaml or '',
+                        'topic_type_hash': type_hash or ''}
             channel_id = self._writer.register_channel(
                 topic=topic, message_encoding='cdr', schema_id=self._schemas[type_name],
-                metadata={'offered_qos_profiles': qos_profiles_yaml or '',
-                          'topic_type_hash': type_hash or ''})
+                metadata=metadata)
+            self._channel_records.append(Channel(
+                id=channel_id, topic=topic, message_encoding='cdr',
+                schema_id=self._schemas[type_name], metadata=metadata))
             self._topics[topic] = _Topic(topic, type_name, qos_profiles_yaml or '',
                                          type_hash or '', channel_id)
             return channel_id
@@ -517,17 +632,27 @@ class Rosbag2Writer:
                 raise BagError(f'topic {topic!r} was not added to the bag before writing')
             if publish_time_ns is None:
                 publish_time_ns = log_time_ns
+            self._offered += 1
             try:
                 self._writer.add_message(info.channel_id, int(log_time_ns), data,
                                          int(publish_time_ns), sequence & 0xFFFFFFFF)
             except OSError as exc:
+                self._failed_at_ns = int(log_time_ns)
                 self._fail(exc)
             info.count += 1
             if self._start_ns is None or log_time_ns < self._start_ns:
                 self._start_ns = int(log_time_ns)
             if self._end_ns is None or log_time_ns > self._end_ns:
                 self._end_ns = int(log_time_ns)
-            if time.monotonic() - self._last_flush >= self.flush_period_s:
+            if self._pending_first_ns is None:
+                self._pending_first_ns = int(log_time_ns)
+            self._pending_bytes += len(data)
+            if (time.monotonic() - self._last_flush >= self.flush_period_s
+                    or (self._flush_log_ns is not None
+                        and log_time_ns - self._pending_first_ns >= self._flush_log_ns)
+                    or (self._flush_bytes is not None
+                        and self._pending_bytes >= self._flush_bytes)):
+                self._failed_at_ns = int(log_time_ns)
                 self._flush_locked()
 
     def maybe_flush(self) -> None:
@@ -565,6 +690,7 @@ class Rosbag2Writer:
                 os.fsync(self._file.fileno())
                 self._file.close()
                 _write_metadata_yaml(self.bag_dir, meta)
+                self._release_reserve()
             except OSError as exc:
                 self._error = BagError(
                     f'I/O error finishing bag {self.mcap_path}: {_one_line(exc)}')
@@ -591,19 +717,42 @@ class Rosbag2Writer:
             self._writer.flush()
             self._sync()
         except OSError as exc:
+            if self._failed_at_ns is None:
+                self._failed_at_ns = self._end_ns
             self._fail(exc)
         self._last_flush = time.monotonic()
+        self._pending_first_ns = None
+        self._pending_bytes = 0
+        self._failed_at_ns = None
 
     def _fail(self, exc: OSError) -> None:
         what = 'disk full (ENOSPC)' if exc.errno == errno.ENOSPC else 'I/O error'
         kept = sum(t.durable_count for t in self._topics.values())
+        start, durable_end = self._durable_start_end
+        start = self._start_ns if start is None else start
+        origin = start if start is not None else self._failed_at_ns
+        stopped = '' if self._failed_at_ns is None or origin is None else \
+            f' at {(self._failed_at_ns - origin) * 1e-9:.3f} s of log time (from the first ' \
+            'message)'
+        span = '' if durable_end is None or start is None else \
+            f', those up to {(durable_end - start) * 1e-9:.3f} s'
         self._error = BagError(
-            f'{what} writing {self.mcap_path}: {_one_line(exc)}; recording stopped, '
-            f'{kept} messages up to the last flush were kept')
+            f'{what} writing {self.mcap_path}: {_one_line(exc)}; recording stopped{stopped}; '
+            f'the bag keeps {kept} of the {self._offered} messages written{span}')
         raise self._error from None
 
+    def _release_reserve(self) -> None:
+        if self._reserve is not None:
+            try:
+                self._reserve.unlink(missing_ok=True)
+            except OSError:
+                pass
+
     def _close_after_failure(self) -> None:
-        """Cut the file back to the last durable flush and try to write metadata.yaml."""
+        """Cut the file back to the last durable flush and complete it in place (summary,
+        metadata.yaml) with the space of the reserve; if that fails, leave the prefix for
+        :func:`repair_bag`."""
+        self._release_reserve()
         try:
             self._file.truncate(self._durable_offset)
         except (OSError, ValueError):
@@ -624,10 +773,21 @@ class Rosbag2Writer:
         for t in self._topics.values():
             t.count = t.durable_count
         self._start_ns, self._end_ns = self._durable_start_end
+        meta = self._bag_metadata()
         try:
-            _write_metadata_yaml(self.bag_dir, self._bag_metadata())
-        except OSError:
-            pass
+            finish_prefix(self.mcap_path, self._durable_offset, schemas=self._schema_records,
+                          channels=self._channel_records,
+                          channel_counts={t.channel_id: t.count
+                                          for t in self._topics.values()},
+                          start_ns=self._start_ns or 0, end_ns=self._end_ns or 0,
+                          metadata={'rosbag2': {'serialized_metadata': _yaml_dump(meta)}})
+            _write_metadata_yaml(self.bag_dir, meta)
+            note = 'the kept prefix was completed in place'
+        except OSError as exc:
+            note = (f'completing the kept prefix failed ({_one_line(exc)}): free space, then '
+                    f'run auv-servo bag repair {self.bag_dir}')
+        if self._error is not None:
+            self._error = BagError(f'{self._error}; {note}')
 
     def _bag_metadata(self) -> dict[str, Any]:
         start = self._start_ns or 0
@@ -1240,7 +1400,8 @@ def repair_bag(path: str | os.PathLike[str]) -> RepairReport:
     tmp_name = mcap_path.name + '.repair-tmp'
     (bag_dir / tmp_name).unlink(missing_ok=True)
     writer = Rosbag2Writer(bag_dir, _file_name=tmp_name, _exist_ok=True,
-                           flush_period_s=1e9)
+                           flush_period_s=1e9, flush_log_period_s=None, flush_bytes=None,
+                           reserve_bytes=0)
     writer._relative_name = mcap_path.name
     try:
         for cid, ch in sorted(scan.channels.items()):

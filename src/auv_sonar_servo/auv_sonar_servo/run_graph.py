@@ -23,8 +23,11 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.metrics import step_response_metrics
+from auv_msgs_util.rosbag2_mcap import BagError, prepare_bag_dir
+from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
 from auv_plant_sim.plant_sim_node import (PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS,
                                           PlantSimNode, flatten_windows)
 from auv_sonar_servo.closed_loop import Scenario, available_scenarios, load_scenario
@@ -216,7 +219,10 @@ class Graph:
             end = time.monotonic() + 0.3
             while time.monotonic() < end:
                 self.executor.spin_once(timeout_sec=0.02)
-            self.recorder.close()
+            try:
+                self.recorder.close()
+            except BagError:
+                pass  # kept in recorder.error, reported by recording_status()
         self.executor.shutdown()
         for node in self.all_nodes():
             node.destroy_node()
@@ -225,12 +231,20 @@ class Graph:
 def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  context: Context | None = None, realtime: bool = False,
                  executor: str = 'events', record_dir: Path | None = None,
-                 progress: Callable[[float], None] | None = None) -> RunResult:
-    """Run ``scenario`` through the node graph and return histories and metrics."""
+                 progress: Callable[[float], None] | None = None,
+                 should_stop: Callable[[], bool] | None = None,
+                 stop_reason: Callable[[], str | None] | None = None) -> RunResult:
+    """Run ``scenario`` through the node graph and return histories and metrics.
+
+    The run ends early, with metrics of the part that ran (``stopped_early``,
+    ``stop_reason``), when ``should_stop()`` returns true (``stop_reason()`` names why) or
+    when the recording fails (disk full: ``metrics['recording']['complete']`` is false).
+    """
     own_context = context is None
     if own_context:
         context = Context()
-        rclpy.init(context=context)
+        # signals are the caller's (auv_msgs_util.stop_signals), not rclpy's
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     duration = scenario.duration_s if duration_s is None else duration_s
     graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
                   record_dir=record_dir)
@@ -249,13 +263,23 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         n.append(plant._active_command())
         sp.append(graph.controller.setpoint)
 
+    recorder = graph.recorder
+    stop_why: list[str] = []
+
+    def stopping() -> bool:
+        if recorder is not None and recorder.error is not None:
+            stop_why.append('recording failed')
+        elif should_stop is not None and should_stop():
+            stop_why.append((stop_reason() if stop_reason else None) or 'stop requested')
+        return bool(stop_why)
+
     wall0 = time.perf_counter()
     try:
         if not realtime:
             plant.publish_clock_now()
             for k in range(steps + 1):
                 sample(plant.sim_time_s)
-                if k == steps:
+                if k == steps or stopping():
                     break
                 graph.step_sim()
                 if progress and k % 500 == 0:
@@ -269,7 +293,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                 if plant.step_count != last_step:
                     last_step = plant.step_count
                     sample(elapsed)
-                if elapsed >= duration:
+                if elapsed >= duration or stopping():
                     break
     finally:
         wall = time.perf_counter() - wall0
@@ -295,7 +319,11 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         'executor': executor,
         'estimator_counts': {k: int(v) for k, v in graph.estimator.estimator.counts.items()},
         'failsafe_cycles': graph.controller.failsafe_cycles,
+        'stopped_early': bool(stop_why),
+        'stop_reason': stop_why[0] if stop_why else None,
     }
+    if recorder is not None:
+        metrics['recording'] = recorder.recording_status()
     return RunResult(t_arr, x_arr, n_arr, np.asarray(sp), metrics, published, record_dir)
 
 
@@ -317,6 +345,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'SingleThreadedExecutor')
     parser.add_argument('--no-record', action='store_true',
                         help='do not record the graph topics to OUT/bag')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace an existing recording in OUT/bag (default: refuse; '
+                             'metrics.json is always replaced)')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -344,22 +375,48 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     bag = None if args.no_record else out / 'bag'
-    if bag is not None and bag.exists():
-        import shutil
-        shutil.rmtree(bag)
+    if bag is not None:
+        try:
+            prepare_bag_dir(bag, overwrite=args.overwrite)
+        except BagError as exc:
+            raise ValueError(str(exc)) from None
+    out.mkdir(parents=True, exist_ok=True)
 
     def progress(fraction: float) -> None:
         print(f'\r  running {scenario.name}: {100 * fraction:5.1f} %', end='', file=sys.stderr,
               flush=True)
 
-    result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
-                          executor=args.executor, record_dir=bag,
-                          progress=progress if sys.stderr.isatty() else None)
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
-    (out / 'metrics.json').write_text(json.dumps(result.metrics, indent=2) + '\n')
-    _print_metrics(result.metrics)
+    with StopSignals() as stop:
+        result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
+                              executor=args.executor, record_dir=bag,
+                              progress=progress if sys.stderr.isatty() else None,
+                              should_stop=stop, stop_reason=lambda: stop.name)
+        if sys.stderr.isatty():
+            print(file=sys.stderr)
+        return _report(result, out, bag, stop)
+
+
+def _report(result: RunResult, out: Path, bag: Path | None, stop: StopSignals) -> int:
+    """Write metrics.json, print the table and return the exit status (see README)."""
+    metrics = result.metrics
+    recording = metrics.get('recording')
+    try:
+        (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+    except OSError as exc:
+        print(f'auv-servo: error: cannot write {out / "metrics.json"}: '
+              f'{exc.strerror or exc}', file=sys.stderr)
+        return EXIT_INCOMPLETE
+    _print_metrics(metrics)
+    if recording is not None and not recording['complete']:
+        print(f"auv-servo: error: recording incomplete, run stopped at "
+              f"t = {metrics['duration_s']:.3f} s: {recording['error']}; "
+              f"metrics: {out / 'metrics.json'}", file=sys.stderr)
+        return EXIT_INCOMPLETE
     print(f'metrics: {out / "metrics.json"}' + (f'   bag: {bag}' if bag else ''))
+    if metrics['stopped_early']:
+        print(f"auv-servo: stopped early by {metrics['stop_reason']} at "
+              f"t = {metrics['duration_s']:.3f} s; bag and metrics.json finalised",
+              file=sys.stderr)
+        return stop.exit_status()
     return 0

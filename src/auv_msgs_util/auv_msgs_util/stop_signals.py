@@ -1,0 +1,80 @@
+"""Graceful stop of long-running commands on SIGINT and SIGTERM (one mechanism for all).
+
+``timeout``, systemd, ``docker stop`` and CI runners send SIGTERM; a terminal sends SIGINT.
+While a :class:`StopSignals` block is active either signal only sets a flag that the
+command's loop polls; the command then stops, finalises its bag and metadata, writes its
+outputs for the part that ran and exits with :meth:`StopSignals.exit_status`. A second
+signal exits at once (status 128 + signal number); a bag left that way is completed by
+``auv-servo bag repair``.
+
+Exit statuses of the project's commands (documented in README.md, "Exit statuses"):
+:data:`EXIT_OK` 0, :data:`EXIT_INCOMPLETE` 1 (recording incomplete: disk full or I/O error),
+:data:`EXIT_USAGE` 2 (bad input), 128 + signal number (130 SIGINT, 143 SIGTERM) for a job
+with a defined end (``auv-servo run``, ``reestimate``) stopped early after clean finalisation.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from types import FrameType, TracebackType
+from typing import Any
+
+__all__ = ['EXIT_INCOMPLETE', 'EXIT_OK', 'EXIT_USAGE', 'STOP_SIGNALS', 'StopSignals']
+
+EXIT_OK = 0
+EXIT_INCOMPLETE = 1
+EXIT_USAGE = 2
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopSignals:
+    """Context manager turning SIGINT / SIGTERM into a polled stop request.
+
+    Outside the main thread (where Python cannot install handlers) it installs nothing and
+    :attr:`requested` stays ``False``.
+
+    Examples
+    --------
+    >>> with StopSignals() as stop:
+    ...     while not stop.requested:
+    ...         break  # one unit of work per iteration
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    @property
+    def requested(self) -> bool:
+        """Whether a stop signal arrived."""
+        return self.signum is not None
+
+    def __call__(self) -> bool:
+        """Same as :attr:`requested` (usable as a ``should_stop`` callback)."""
+        return self.signum is not None
+
+    @property
+    def name(self) -> str | None:
+        """``'SIGINT'`` / ``'SIGTERM'`` once requested, else ``None``."""
+        return None if self.signum is None else signal.Signals(self.signum).name
+
+    def exit_status(self) -> int:
+        """128 + signal number once requested (130 SIGINT, 143 SIGTERM), else 0."""
+        return EXIT_OK if self.signum is None else 128 + int(self.signum)
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is not None:
+            raise SystemExit(128 + signum)  # second signal: give up finalising
+        self.signum = signum
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handle) for s in STOP_SIGNALS}
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        for s, handler in self._old.items():
+            signal.signal(s, handler)
+        self._old = {}
