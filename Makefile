@@ -28,7 +28,7 @@ $(STAMP): requirements.txt constraints.txt $(addsuffix /setup.py,$(PKGS))
 	@touch $@
 
 demo: setup
-	$(BIN)/auv-servo run --out $(OUT)/demo
+	$(BIN)/auv-servo run --out $(OUT)/demo --overwrite
 	$(BIN)/auv-servo analyze $(OUT)/demo/bag --out $(OUT)/demo/analysis
 
 reproduce: setup

@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import yaml
 
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
-                                        message_definition, read_bag_info)
+                                        message_definition, prepare_bag_dir, read_bag_info)
+from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
 
 __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate', 'run']
 
@@ -108,8 +110,14 @@ def _estimator_params(values: dict[str, Any]) -> Any:
         raise ReestimateError(str(exc).splitlines()[0]) from None
 
 
-def reestimate(bag: str, out: str, values: dict[str, Any]) -> dict[str, Any]:
-    """Rerun the estimator over ``bag`` and write ``out``; returns counts and the RMSE."""
+def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = False,
+               should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Rerun the estimator over ``bag`` and write ``out``; returns counts and the RMSE.
+
+    Stops early, with a finalised bag of the part done (``stopped_early``), when
+    ``should_stop()`` returns true; a write failure (disk full) ends it with the kept prefix
+    completed and ``recording['complete']`` false.
+    """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
@@ -126,7 +134,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any]) -> dict[str, Any]:
     coast = float(values['coast_timeout_s'])
     diag_period_ns = int(round(1e9 / float(values['diagnostics_rate_hz'])))
     frame_id = str(values['frame_id'])
-    writer = Rosbag2Writer(out)
+    writer = Rosbag2Writer(out, overwrite=overwrite)
+    stopped = False
     try:
         for topic in COPIED_TOPICS:
             ti = info.topics.get(topic)
@@ -150,6 +159,9 @@ def reestimate(bag: str, out: str, values: dict[str, Any]) -> dict[str, Any]:
         odom.child_frame_id = 'base_link'
         odom.pose.pose.orientation.w = 1.0
         for m in iter_messages(bag, COPIED_TOPICS):
+            if should_stop is not None and should_stop():
+                stopped = True
+                break
             writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
             if m.topic != '/sonar/range':
                 continue
@@ -204,17 +216,29 @@ def reestimate(bag: str, out: str, values: dict[str, Any]) -> dict[str, Any]:
                 arr.header.stamp.sec, arr.header.stamp.nanosec = sec, nsec
                 arr.status = [status]
                 writer.write('/diagnostics', serialize_message(arr), m.log_time_ns)
+    except BagError:
+        if writer.error is None:
+            raise
     finally:
         writer.close()
     counts = {k: int(v) for k, v in est.counts.items()}
-    metrics = compute_metrics(load_series(out, progress=False), setpoint=0.0)
+    try:
+        metrics = compute_metrics(load_series(out, progress=False), setpoint=0.0)
+    except BagError:
+        if writer.error is None:
+            raise
+        metrics = {}
     return {'accepted': counts['accepted'] + counts['initialized'],
             'rejected': counts['rejected'], 'invalid': counts['invalid'],
             'reacquired': counts['reacquired'], 'out_of_order': out_of_order,
             'published': published,
             'position_rmse_m': (metrics.get('estimator') or {}).get('position_rmse_m'),
             'velocity_rmse_m_s': (metrics.get('estimator') or {}).get('velocity_rmse_m_s'),
-            'out': str(out)}
+            'out': str(out), 'stopped_early': stopped,
+            'recording': {'complete': writer.error is None,
+                          'messages_kept': writer.messages_kept,
+                          'messages_received': writer.messages_offered,
+                          'error': None if writer.error is None else str(writer.error)}}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -227,6 +251,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '--set process_noise=0.001')
     parser.add_argument('--out', metavar='BAG2', default=None,
                         help='new bag folder (default: <BAG>_reestimated)')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace an existing bag in BAG2 (default: refuse)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -235,9 +261,16 @@ def run(args: argparse.Namespace) -> int:
     _estimator_params(values)
     out = args.out or str(Path(args.bag).resolve()) + '_reestimated'
     try:
-        r = reestimate(args.bag, out, values)
+        prepare_bag_dir(out, overwrite=args.overwrite)
+        read_bag_info(args.bag)
     except BagError as exc:
         raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
+    with StopSignals() as stop:
+        try:
+            r = reestimate(args.bag, out, values, overwrite=args.overwrite, should_stop=stop)
+        except BagError as exc:
+            raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') \
+                from None
     from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
     print('parameters: ' + ', '.join(f'{k}={values[k]}' for k in FILTER_FIELDS))
     print(f"sonar accepted/rejected/invalid: {r['accepted']}/{r['rejected']}/{r['invalid']}"
@@ -245,5 +278,13 @@ def run(args: argparse.Namespace) -> int:
     rmse = r['position_rmse_m']
     print('position RMSE vs truth: ' + ('n/a (no /truth/odom)' if rmse is None
                                        else f'{rmse:.4f} m'))
+    if not r['recording']['complete']:
+        print(f"auv-servo: error: reestimated bag incomplete: {r['recording']['error']}",
+              file=sys.stderr)
+        return EXIT_INCOMPLETE
     print(f'bag: {out}')
+    if r['stopped_early']:
+        print(f'auv-servo: stopped early by {stop.name}; {out} holds the part done, finalised',
+              file=sys.stderr)
+        return stop.exit_status()
     return 0
