@@ -314,6 +314,12 @@ def test_disk_full_run_exits_nonzero_and_keeps_a_readable_prefix(tmp_path, capfd
             saved = tmp_path / 'R'
             shutil.copytree(out, saved)    # copy out before unmounting
             _check_disk_full_run(saved, proc.returncode, proc.stderr)
+            # the disk is now too full to even start a bag: one line, exit 1, no traceback
+            again = subprocess.run([str(BIN / 'auv-servo'), 'run', '--out', str(mnt / 'R2')],
+                                   env=_env(), capture_output=True, text=True, timeout=300)
+            assert again.returncode == 1 and 'Traceback' not in again.stderr
+            (line,) = _error_lines(again.stderr)
+            assert 'cannot record' in line and 'No space left on device' in line
         else:             # no mount possible: the same with ENOSPC injected in the writer
             real_open = Rosbag2Writer._open_stream
             monkeypatch.setattr(Rosbag2Writer, '_open_stream',

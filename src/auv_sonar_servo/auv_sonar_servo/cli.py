@@ -2,7 +2,10 @@
 
 Each sub-command lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; this file only dispatches. User errors (bad scenario, unreadable bag,
-invalid parameter) print one line ``auv-servo: error: ...`` and exit 2, never a traceback.
+invalid parameter, an existing bag without ``--overwrite``) print one line
+``auv-servo: error: ...`` and exit 2, never a traceback. An incomplete recording (disk full)
+exits 1, a job stopped early by SIGINT / SIGTERM after finalising its outputs 130 / 143
+(:mod:`auv_msgs_util.stop_signals`, README "Exit statuses").
 """
 
 from __future__ import annotations

@@ -246,8 +246,13 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         # signals are the caller's (auv_msgs_util.stop_signals), not rclpy's
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     duration = scenario.duration_s if duration_s is None else duration_s
-    graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
-                  record_dir=record_dir)
+    try:
+        graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
+                      record_dir=record_dir)
+    except BaseException:
+        if own_context:
+            rclpy.try_shutdown(context=context)
+        raise
     plant = graph.plant
     steps = int(round(duration * scenario.plant_rate_hz))
     target = plant.sonar.params.target_position
@@ -388,10 +393,14 @@ def run(args: argparse.Namespace) -> int:
               flush=True)
 
     with StopSignals() as stop:
-        result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
-                              executor=args.executor, record_dir=bag,
-                              progress=progress if sys.stderr.isatty() else None,
-                              should_stop=stop, stop_reason=lambda: stop.name)
+        try:
+            result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
+                                  executor=args.executor, record_dir=bag,
+                                  progress=progress if sys.stderr.isatty() else None,
+                                  should_stop=stop, stop_reason=lambda: stop.name)
+        except BagError as exc:   # the bag cannot even be started (e.g. disk already full)
+            print(f'auv-servo: error: cannot record: {exc}', file=sys.stderr)
+            return EXIT_INCOMPLETE
         if sys.stderr.isatty():
             print(file=sys.stderr)
         return _report(result, out, bag, stop)
