@@ -196,6 +196,10 @@ def test_sigterm_to_play_ends_it_cleanly(tmp_path) -> None:
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0 and 'Traceback' not in err
+    missing = subprocess.run([sys.executable, '-m', 'auv_msgs_util.player',
+                              str(tmp_path / 'nope')], env=_env(), capture_output=True,
+                             text=True, timeout=60)
+    assert missing.returncode == 2 and missing.stderr.startswith('play: error: ')
 
 
 def test_reestimate_stopped_early_leaves_a_complete_prefix(tmp_path) -> None:

@@ -24,7 +24,7 @@ from rosgraph_msgs.msg import Clock
 from auv_msgs_util.recorder import import_message_type
 from auv_msgs_util.rosbag2_mcap import (BagError, BagMessage, iter_messages, qos_dict_to_ints,
                                         qos_profiles_from_yaml, read_bag_info)
-from auv_msgs_util.stop_signals import StopSignals
+from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 
 __all__ = ['BagPlayer', 'main', 'offered_qos_to_profile', 'play_bag_fast']
 
@@ -264,7 +264,7 @@ def _play(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int:
                                clock_rate_hz=args.clock_rate, context=context)
         except BagError as exc:
             print(f'play: error: {exc}', file=sys.stderr)
-            return 1
+            return EXIT_USAGE
         except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
             print(f'play: error: {str(exc).splitlines()[0]}', file=sys.stderr)
             return 2
