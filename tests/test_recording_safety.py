@@ -335,3 +335,24 @@ def test_disk_full_run_exits_nonzero_and_keeps_a_readable_prefix(tmp_path, capfd
         if mounted:
             subprocess.run(['umount', str(mnt)], check=False)
         shutil.rmtree(mnt, ignore_errors=True)
+
+
+def test_space_reserve_lives_only_while_recording(tmp_path) -> None:
+    w = Rosbag2Writer(tmp_path / 'b', flush_log_period_s=0.05)
+    assert (tmp_path / 'b' / RESERVE_NAME).stat().st_size > 0
+    w.add_topic('/x', 'std_msgs/msg/String', schema_text='string data')
+    for i in range(20):
+        w.write('/x', b'\0\1\0\0\1\0\0\0\0\0\0\0', T0 + i * 10_000_000)
+    w.close()
+    assert sorted(p.name for p in (tmp_path / 'b').iterdir()) == ['b_0.mcap', 'metadata.yaml']
+    # a killed writer leaves it; bag repair removes it with the rest of the repair
+    from auv_msgs_util.rosbag2_mcap import repair_bag
+    k = Rosbag2Writer(tmp_path / 'k', flush_log_period_s=0.05)
+    k.add_topic('/x', 'std_msgs/msg/String', schema_text='string data')
+    for i in range(20):
+        k.write('/x', b'\0\1\0\0\1\0\0\0\0\0\0\0', T0 + i * 10_000_000)
+    k._file.close()                  # as if SIGKILLed: no summary, reserve left behind
+    assert (tmp_path / 'k' / RESERVE_NAME).exists()
+    report = repair_bag(tmp_path / 'k')
+    assert not report.was_complete and report.messages_recovered >= 15
+    assert not (tmp_path / 'k' / RESERVE_NAME).exists() and read_bag_info(tmp_path / 'k').complete

@@ -1424,6 +1424,7 @@ def repair_bag(path: str | os.PathLike[str]) -> RepairReport:
         (bag_dir / tmp_name).unlink(missing_ok=True)
         raise
     os.replace(bag_dir / tmp_name, mcap_path)
+    (bag_dir / RESERVE_NAME).unlink(missing_ok=True)   # left by a killed writer
     counts = writer.message_counts()
     return RepairReport(mcap_path, False, len(scan.messages), counts,
                         size - scan.good_offset, scan.problem or 'summary missing')
