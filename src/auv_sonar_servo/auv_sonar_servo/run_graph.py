@@ -5,6 +5,12 @@ a time, in lockstep with the graph: the sonar return at ``t_k`` is filtered and 
 controller, then ``/clock`` moves to ``t_k`` and the controller's timer (on its ticks) sends the
 command the plant then holds over ``[t_k, t_k+1)``. So a run is as fast as the middleware
 allows and repeatable. ``--realtime`` runs every node on the wall clock instead.
+
+Isolation: by default the graph runs on a ROS domain of its own (``auv_msgs_util.ros_domain``:
+no other process on the machine uses it) with localhost-only discovery, so concurrent runs and
+a graph already running never cross-talk. ``--visible`` / ``--domain N`` put it on a shared
+domain instead, where a foreign publisher on one of the graph's topics stops the run with a
+one-line error rather than being mixed in.
 """
 
 from __future__ import annotations
@@ -25,6 +31,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from auv_msgs_util.metrics import step_response_metrics
+from auv_msgs_util.ros_domain import (MAX_DOMAIN_ID, DomainLease, DomainUnavailableError,
+                                      acquire_domain, describe_foreign, foreign_publishers,
+                                      parse_domain_id, user_domain)
 from auv_plant_sim.plant_sim_node import (PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS,
                                           PlantSimNode, flatten_windows)
 from auv_sonar_servo.closed_loop import Scenario, available_scenarios, load_scenario
@@ -34,10 +43,19 @@ from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingMode
 DEFAULT_SCENARIO = 'paper_step'
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
                 '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock')
+#: Topics only the graph may publish (``/setpoint`` is the user's input).
+OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
+STALL_TIMEOUT_S = 5.0
+#: Exit status of ``auv-servo run`` when the graph stalls or meets a foreign publisher.
+GRAPH_FAILURE_EXIT = 3
 
 
 class GraphError(RuntimeError):
     """The graph stopped making progress (a bug or a starved executor), with what was waited for."""
+
+
+class ForeignPublisherError(GraphError):
+    """Another process publishes one of the graph's own topics on the graph's domain."""
 
 
 def _param(name: str, value: Any) -> Parameter:
@@ -124,11 +142,48 @@ class Graph:
                 record_dir, topics=list(GRAPH_TOPICS), context=context,
                 message_info=(executor != 'events'),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
+        self.stall_timeout_s = STALL_TIMEOUT_S
         self.executor = make_executor(executor, context)
         for node in self.all_nodes():
             self.executor.add_node(node)
         if self.recorder is not None:
-            self._wait_for_recorder()
+            try:
+                self._wait_for_recorder()
+            except BaseException:
+                self.close()  # the bag is finalised even when the graph never started
+                raise
+
+    def own_publisher_counts(self) -> dict[str, int]:
+        """Publishers the graph itself has on each of :data:`OWNED_TOPICS`."""
+        counts = dict.fromkeys(OWNED_TOPICS, 0)
+        for node in self.nodes.values():
+            for pub in node.publishers:
+                if pub.topic_name in counts:
+                    counts[pub.topic_name] += 1
+        return counts
+
+    def foreign_publishers(self) -> dict[str, list[str]]:
+        """Graph topics with more publishers on the domain than the graph's own, with names."""
+        observed = {}
+        for topic in OWNED_TOPICS:
+            infos = self.plant.get_publishers_info_by_topic(topic)
+            observed[topic] = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
+        return foreign_publishers(observed, self.own_publisher_counts())
+
+    def check_foreign(self) -> None:
+        """Raise ForeignPublisherError if another process publishes one of the graph's topics."""
+        foreign = self.foreign_publishers()
+        if foreign:
+            raise ForeignPublisherError(describe_foreign(
+                foreign, self.own_publisher_counts(), self.context.get_domain_id()))
+
+    def watch_for_foreign(self, duration_s: float) -> None:
+        """Spin for ``duration_s`` (wall) while discovery runs, checking for foreign publishers."""
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self.check_foreign()
+            self.executor.spin_once(timeout_sec=0.02)
+        self.check_foreign()
 
     def _wait_for_recorder(self, timeout_s: float = 10.0) -> None:
         # Nothing may be published before the recorder's subscriptions are matched, or the
@@ -150,13 +205,30 @@ class Graph:
         """Every node of the graph, recorder included."""
         return list(self.nodes.values()) + ([self.recorder] if self.recorder else [])
 
-    def spin_until(self, condition: Callable[[], bool], what: str, timeout_s: float = 5.0) -> None:
-        """Spin the executor until ``condition()`` holds, or raise GraphError after timeout."""
+    def spin_until(self, condition: Callable[[], bool], what: str,
+                   timeout_s: float | None = None) -> None:
+        """Spin the executor until ``condition()`` holds, or raise GraphError after timeout
+        (``stall_timeout_s`` [s, wall] when None) naming what was waited for and the likely
+        cause."""
+        timeout_s = self.stall_timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout_s
         while not condition():
             if time.monotonic() > deadline:
-                raise GraphError(f'graph stalled: waited {timeout_s} s for {what}')
+                raise self._stall(what, timeout_s)
             self.executor.spin_once(timeout_sec=0.01)
+
+    def _stall(self, what: str, timeout_s: float) -> GraphError:
+        foreign = self.foreign_publishers()
+        if foreign:
+            cause = describe_foreign(foreign, self.own_publisher_counts(),
+                                     self.context.get_domain_id())
+            return ForeignPublisherError(f'graph stalled: waited {timeout_s:g} s for {what}: '
+                                         f'{cause}')
+        return GraphError(
+            f'graph stalled: waited {timeout_s:g} s (wall) for {what} at sim time '
+            f'{self.plant.sim_time_s:.3f} s; likely cause: the process was starved of CPU '
+            '(machine overloaded) or a node stopped responding: rerun, or raise '
+            '--stall-timeout')
 
     def set_parameters(self, node_name: str, values: dict[str, Any]) -> None:
         """Set parameters on a node through its validated path; raise ValueError if refused."""
@@ -225,17 +297,35 @@ class Graph:
 def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  context: Context | None = None, realtime: bool = False,
                  executor: str = 'events', record_dir: Path | None = None,
-                 progress: Callable[[float], None] | None = None) -> RunResult:
-    """Run ``scenario`` through the node graph and return histories and metrics."""
+                 progress: Callable[[float], None] | None = None,
+                 domain_id: int | None = None, discovery_wait_s: float = 0.0,
+                 stall_timeout_s: float = STALL_TIMEOUT_S) -> RunResult:
+    """Run ``scenario`` through the node graph and return histories and metrics.
+
+    ``domain_id`` is the ROS domain of the context created here (``ROS_DOMAIN_ID`` when None;
+    ignored with ``context``). Before the first step the graph spins ``discovery_wait_s`` [s,
+    wall] checking for foreign publishers on its topics (use > 0 on a shared domain); the check
+    is repeated every simulated second. Raises GraphError (ForeignPublisherError) when the graph
+    stalls for ``stall_timeout_s`` [s, wall] or meets a foreign publisher; the bag is closed
+    with everything recorded up to then.
+    """
     own_context = context is None
     if own_context:
         context = Context()
-        rclpy.init(context=context)
+        rclpy.init(context=context, domain_id=domain_id)
     duration = scenario.duration_s if duration_s is None else duration_s
-    graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
-                  record_dir=record_dir)
+    graph = None
+    try:
+        graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
+                      record_dir=record_dir)
+    finally:
+        if graph is None and own_context:
+            rclpy.try_shutdown(context=context)
+    graph.stall_timeout_s = stall_timeout_s
+    domain = context.get_domain_id()
     plant = graph.plant
     steps = int(round(duration * scenario.plant_rate_hz))
+    check_every = max(1, int(round(scenario.plant_rate_hz)))  # plant steps per simulated second
     target = plant.sonar.params.target_position
     t, x, n, sp = [], [], [], []
     pending = sorted(scenario.events, key=lambda e: e['t'])
@@ -251,12 +341,17 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
 
     wall0 = time.perf_counter()
     try:
+        if discovery_wait_s > 0:
+            graph.watch_for_foreign(discovery_wait_s)
+            wall0 = time.perf_counter()
         if not realtime:
             plant.publish_clock_now()
             for k in range(steps + 1):
                 sample(plant.sim_time_s)
                 if k == steps:
                     break
+                if k % check_every == 0:
+                    graph.check_foreign()
                 graph.step_sim()
                 if progress and k % 500 == 0:
                     progress(plant.sim_time_s / duration)
@@ -269,6 +364,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                 if plant.step_count != last_step:
                     last_step = plant.step_count
                     sample(elapsed)
+                    if last_step % check_every == 0:
+                        graph.check_foreign()
                 if elapsed >= duration:
                     break
     finally:
@@ -295,6 +392,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         'executor': executor,
         'estimator_counts': {k: int(v) for k, v in graph.estimator.estimator.counts.items()},
         'failsafe_cycles': graph.controller.failsafe_cycles,
+        'ros_domain_id': domain,
     }
     return RunResult(t_arr, x_arr, n_arr, np.asarray(sp), metrics, published, record_dir)
 
@@ -317,6 +415,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'SingleThreadedExecutor')
     parser.add_argument('--no-record', action='store_true',
                         help='do not record the graph topics to OUT/bag')
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument('--visible', action='store_true',
+                       help="run on this shell's ROS domain (ROS_DOMAIN_ID, default 0) and "
+                            'discovery range, so ros2 topic echo can watch; refuses when '
+                            "another process publishes the graph's topics there (default: a "
+                            'private domain no other process uses, localhost discovery)')
+    where.add_argument('--domain', default=None, metavar='N',
+                       help=f'run on ROS domain N (0..{MAX_DOMAIN_ID}), visible like --visible')
+    parser.add_argument('--stall-timeout', type=float, default=STALL_TIMEOUT_S, metavar='S',
+                        help='wall seconds the graph may wait for a message before the run '
+                             f'fails as stalled (default {STALL_TIMEOUT_S:g})')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -333,9 +442,37 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
             ('sonar accepted/rejected/invalid',
              '{accepted}/{rejected}/{invalid}'.format(**metrics['estimator_counts'])),
             ('failsafe cycles', str(metrics['failsafe_cycles']))]
+    if 'ros_domain_id' in metrics:
+        rows.append(('ROS domain', f"{metrics['ros_domain_id']} "
+                                   f"({metrics.get('isolation', 'given')})"))
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         print(f'{key:<{width}}  {value}')
+
+
+DISCOVERY_WAIT_S = 1.0  # visible mode: wall seconds to discover foreign publishers first
+
+
+def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease | None, str]:
+    """The run's domain, the lease holding it (private mode) and a header line describing it.
+
+    Private (default): a leased domain no other process uses, localhost-only discovery (set in
+    this process's environment before ``rclpy.init``). ``visible``: the shell's domain and
+    discovery settings. ``domain``: that domain, discovery as the shell's.
+    """
+    import os
+    if domain is not None:
+        number = parse_domain_id(domain, '--domain')
+        return number, None, f'ROS domain {number} (visible, --domain)'
+    if visible:
+        number = user_domain()
+        return number, None, f'ROS domain {number} (visible: this shell\'s ROS_DOMAIN_ID)'
+    lease = acquire_domain()
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.pop('ROS_STATIC_PEERS', None)
+    return (lease.domain_id, lease,
+            f'ROS domain {lease.domain_id} (private: no other process uses it; localhost '
+            'discovery; --visible to watch it)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -343,6 +480,16 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
+    if not (args.stall_timeout > 0 and math.isfinite(args.stall_timeout)):
+        raise ValueError(f'--stall-timeout = {args.stall_timeout} is not allowed: must be > 0 '
+                         '(s)')
+    visible = getattr(args, 'visible', False) or getattr(args, 'domain', None) is not None
+    try:
+        domain, lease, header = select_domain(getattr(args, 'visible', False),
+                                              getattr(args, 'domain', None))
+    except DomainUnavailableError as exc:
+        print(f'auv-servo: error: {exc}', file=sys.stderr)
+        return GRAPH_FAILURE_EXIT
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     bag = None if args.no_record else out / 'bag'
@@ -354,11 +501,25 @@ def run(args: argparse.Namespace) -> int:
         print(f'\r  running {scenario.name}: {100 * fraction:5.1f} %', end='', file=sys.stderr,
               flush=True)
 
-    result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
-                          executor=args.executor, record_dir=bag,
-                          progress=progress if sys.stderr.isatty() else None)
+    print(f'auv-servo run: {scenario.name} on {header}', flush=True)
+    try:
+        result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
+                              executor=args.executor, record_dir=bag,
+                              progress=progress if sys.stderr.isatty() else None,
+                              domain_id=domain, stall_timeout_s=args.stall_timeout,
+                              discovery_wait_s=DISCOVERY_WAIT_S if visible else 0.0)
+    except GraphError as exc:
+        if sys.stderr.isatty():
+            print(file=sys.stderr)
+        kept = f' (bag finalised: {bag})' if bag is not None and bag.exists() else ''
+        print(f'auv-servo: error: {exc}{kept}', file=sys.stderr)
+        return GRAPH_FAILURE_EXIT
+    finally:
+        if lease is not None:
+            lease.release()
     if sys.stderr.isatty():
         print(file=sys.stderr)
+    result.metrics['isolation'] = 'visible' if visible else 'private'
     (out / 'metrics.json').write_text(json.dumps(result.metrics, indent=2) + '\n')
     _print_metrics(result.metrics)
     print(f'metrics: {out / "metrics.json"}' + (f'   bag: {bag}' if bag else ''))
