@@ -23,8 +23,9 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(230 + os.getpid() % 2))
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
+
+DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
 import numpy as np  # noqa: E402

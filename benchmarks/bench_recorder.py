@@ -18,8 +18,9 @@ import time
 from pathlib import Path
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-os.environ.setdefault('ROS_DOMAIN_ID', str(190 + os.getpid() % 10))
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
+
+DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'auv_msgs_util'))
 
 import rclpy  # noqa: E402

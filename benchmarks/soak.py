@@ -29,8 +29,9 @@ from __future__ import annotations
 import os
 import sys
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(160 + os.getpid() % 40))
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
+
+DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
 import argparse  # noqa: E402

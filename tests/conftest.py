@@ -1,13 +1,16 @@
 """Test-process environment: an own ROS domain, localhost-only discovery, message definitions.
 
 Every ROS test creates its own rclpy Context; this file makes sure no two test processes (or a
-test process and a developer's graph) ever see each other.
+test process and a developer's graph) ever see each other: an explicit ``ROS_DOMAIN_ID`` is kept,
+otherwise ``auv_msgs_util.ros_domain`` leases one that no other process on the machine uses,
+held for the whole session (the processes a test starts inherit it).
 """
 
 import os
 import sys
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 50))
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+from auv_msgs_util.ros_domain import isolate_process
+
+DOMAIN_LEASE = isolate_process()
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')

@@ -11,9 +11,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-# Isolation: unique domain (150-199 reserved for these files), localhost only.
-os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 50)
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# Isolation (own domain, localhost only): tests/conftest.py.
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
 import numpy as np  # noqa: E402

@@ -128,6 +128,9 @@ class DomainLease:
             os.close(self._fd)  # closing the descriptor drops the flock
             self._fd = None
 
+    def __del__(self) -> None:
+        self.release()
+
     def __enter__(self) -> 'DomainLease':
         return self
 
@@ -230,9 +233,11 @@ def foreign_publishers(observed: Mapping[str, Sequence[str]],
 
 def describe_foreign(foreign: Mapping[str, Sequence[str]], own: Mapping[str, int],
                      domain_id: int) -> str:
-    """One line naming the topics with foreign publishers and what to do."""
-    parts = [f'{topic} has {len(names)} publishers ({", ".join(sorted(set(names)))}), '
-             f'the graph {own.get(topic, 0)}' for topic, names in sorted(foreign.items())]
-    return (f'foreign publisher on ROS domain {domain_id}: {"; ".join(parts)}; another graph '
-            'or node is publishing the graph\'s topics there: stop it, or run without '
-            '--visible/--domain (a private domain)')
+    """One line naming the topics with foreign publishers, an example, and what to do."""
+    topics = sorted(foreign)
+    first = topics[0]
+    nodes = sorted({n for t in topics for n in foreign[t] if '_NODE_NAME_UNKNOWN_' not in n})
+    return (f'foreign publisher on ROS domain {domain_id}: {", ".join(topics)} '
+            f'({first}: {len(foreign[first])} publishers, the graph\'s own {own.get(first, 0)}; '
+            f'nodes {", ".join(nodes) or "unknown"}): another graph or node publishes there; '
+            'stop it, or run without --visible/--domain (a private domain)')
