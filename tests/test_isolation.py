@@ -19,6 +19,7 @@ from auv_msgs_util.node_main import stop_processes
 from auv_msgs_util.ros_domain import (DomainUnavailableError, acquire_domain, bound_udp_ports,
                                       describe_foreign, domain_in_use, domain_ports,
                                       foreign_publishers, parse_domain_id, user_domain)
+from auv_sonar_servo.run_graph import OWNED_TOPICS
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -204,7 +205,7 @@ def test_run_next_to_the_standalone_nodes(tmp_path):
                              tmp_path / 'private')
         assert private['ros_domain_id'] != int(env['ROS_DOMAIN_ID'])
         assert _trajectory_metrics(private) == _trajectory_metrics(reference)
-        visible = _start_run(tmp_path / 'visible', '--visible', '--duration', '10', env=env)
+        visible = _start_run(tmp_path / 'visible', '--visible', env=env)
         stdout, stderr = visible.communicate(timeout=600)
         for p in nodes:
             assert p.poll() is None, p.stderr.read().decode()[-2000:]
@@ -216,7 +217,8 @@ def test_run_next_to_the_standalone_nodes(tmp_path):
     assert 'Traceback' not in stderr and len(errors) == 1, stderr
     assert errors[0].startswith(f"auv-servo: error: foreign publisher on ROS domain "
                                 f"{env['ROS_DOMAIN_ID']}: ")
-    assert '/clock' in errors[0] and '/sonar/range' in errors[0]
+    # which of the nodes' topics are discovered first varies; at least one is named
+    assert any(f' {topic}' in errors[0] for topic in OWNED_TOPICS), errors[0]
     assert f"ROS domain {env['ROS_DOMAIN_ID']} (visible" in stdout.splitlines()[0]
     assert not (tmp_path / 'visible' / 'metrics.json').exists()
 

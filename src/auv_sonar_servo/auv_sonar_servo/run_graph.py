@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -368,6 +369,9 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                         graph.check_foreign()
                 if elapsed >= duration:
                     break
+        # A publisher whose messages reached the graph has been discovered by now: a last
+        # check, so nothing foreign is ever mixed into a run that reports success.
+        graph.check_foreign()
     finally:
         wall = time.perf_counter() - wall0
         published = dict(plant.published)
@@ -450,7 +454,7 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
         print(f'{key:<{width}}  {value}')
 
 
-DISCOVERY_WAIT_S = 1.0  # visible mode: wall seconds to discover foreign publishers first
+DISCOVERY_WAIT_S = 2.0  # visible mode: wall seconds to discover foreign publishers first
 
 
 def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease | None, str]:
@@ -460,7 +464,6 @@ def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease |
     this process's environment before ``rclpy.init``). ``visible``: the shell's domain and
     discovery settings. ``domain``: that domain, discovery as the shell's.
     """
-    import os
     if domain is not None:
         number = parse_domain_id(domain, '--domain')
         return number, None, f'ROS domain {number} (visible, --domain)'
@@ -480,8 +483,9 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
-    if not (args.stall_timeout > 0 and math.isfinite(args.stall_timeout)):
-        raise ValueError(f'--stall-timeout = {args.stall_timeout} is not allowed: must be > 0 '
+    stall_timeout = getattr(args, 'stall_timeout', STALL_TIMEOUT_S)
+    if not (stall_timeout > 0 and math.isfinite(stall_timeout)):
+        raise ValueError(f'--stall-timeout = {stall_timeout} is not allowed: must be > 0 '
                          '(s)')
     visible = getattr(args, 'visible', False) or getattr(args, 'domain', None) is not None
     try:
@@ -506,7 +510,7 @@ def run(args: argparse.Namespace) -> int:
         result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
                               executor=args.executor, record_dir=bag,
                               progress=progress if sys.stderr.isatty() else None,
-                              domain_id=domain, stall_timeout_s=args.stall_timeout,
+                              domain_id=domain, stall_timeout_s=stall_timeout,
                               discovery_wait_s=DISCOVERY_WAIT_S if visible else 0.0)
     except GraphError as exc:
         if sys.stderr.isatty():
