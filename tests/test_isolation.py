@@ -111,6 +111,8 @@ def test_foreign_publishers_are_counted_not_named():
     assert foreign == {'/clock': ['/plant_sim', '/plant_sim']}
     line = describe_foreign(foreign, own, 0)
     assert '\n' not in line and 'ROS domain 0' in line and '/clock: 2 publishers' in line
+    unnamed = describe_foreign({'/clock': ['/plant_sim', '/_NODE_NAME_UNKNOWN_']}, own, 3)
+    assert 'publishing nodes /plant_sim, 1 unnamed)' in unnamed
 
 
 # -- auv-servo run, as a user starts it -------------------------------------------------------
@@ -252,3 +254,33 @@ def test_bad_isolation_arguments_are_one_line_errors(argv, field, tmp_path, capf
     assert cli.main(['run', '--out', str(tmp_path), *argv]) == 2
     err = capfd.readouterr().err.strip()
     assert err.startswith(f'auv-servo: error: {field} = ') and '\n' not in err
+
+
+def test_shared_domain_run_refuses_a_foreign_publisher_but_not_a_setpoint_publisher():
+    import rclpy
+    from geometry_msgs.msg import PointStamped
+    from rclpy.context import Context
+    from sensor_msgs.msg import Range
+
+    from auv_sonar_servo.closed_loop import load_scenario
+    from auv_sonar_servo.run_graph import ForeignPublisherError, run_scenario
+    user, graph_ctx = Context(), Context()
+    rclpy.init(context=user)
+    rclpy.init(context=graph_ctx)
+    node = rclpy.create_node('user_tools', context=user)
+    try:
+        node.create_publisher(PointStamped, '/setpoint', 10)  # the user's input: allowed
+        sc = load_scenario('paper_step')
+        result = run_scenario(sc, duration_s=2.0, context=graph_ctx, shared_domain=True)
+        assert result.metrics['ros_domain_id'] == int(os.environ['ROS_DOMAIN_ID'])
+        node.create_publisher(Range, '/sonar/range', 10)  # a second sonar: refused
+        with pytest.raises(ForeignPublisherError) as info:
+            run_scenario(sc, duration_s=20.0, context=graph_ctx, shared_domain=True)
+        message = str(info.value)
+        assert message.startswith('foreign publisher on ROS domain '), message
+        assert ' /sonar/range ' in message and '/setpoint' not in message
+        assert '\n' not in message
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=user)
+        rclpy.try_shutdown(context=graph_ctx)

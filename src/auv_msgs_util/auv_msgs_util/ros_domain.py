@@ -233,11 +233,18 @@ def foreign_publishers(observed: Mapping[str, Sequence[str]],
 
 def describe_foreign(foreign: Mapping[str, Sequence[str]], own: Mapping[str, int],
                      domain_id: int) -> str:
-    """One line naming the topics with foreign publishers, an example, and what to do."""
+    """One line naming the topics with foreign publishers, an example, and what to do.
+
+    Publishers whose node the middleware has not named yet are counted as "unnamed".
+    """
     topics = sorted(foreign)
     first = topics[0]
-    nodes = sorted({n for t in topics for n in foreign[t] if '_NODE_NAME_UNKNOWN_' not in n})
+    names = [n for t in topics for n in foreign[t]]
+    nodes = sorted({n for n in names if '_NODE_NAME_UNKNOWN_' not in n})
+    unnamed = sum('_NODE_NAME_UNKNOWN_' in n for n in names)
+    if unnamed:
+        nodes.append(f'{unnamed} unnamed')
     return (f'foreign publisher on ROS domain {domain_id}: {", ".join(topics)} '
             f'({first}: {len(foreign[first])} publishers, the graph\'s own {own.get(first, 0)}; '
-            f'nodes {", ".join(nodes) or "unknown"}): another graph or node publishes there; '
+            f'publishing nodes {", ".join(nodes)}): another graph or node publishes there; '
             'stop it, or run without --visible/--domain (a private domain)')

@@ -47,6 +47,7 @@ GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/co
 #: Topics only the graph may publish (``/setpoint`` is the user's input).
 OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
 STALL_TIMEOUT_S = 5.0
+DISCOVERY_WAIT_S = 2.0  # shared domain: wall seconds to discover foreign publishers first
 #: Exit status of ``auv-servo run`` when the graph stalls or meets a foreign publisher.
 GRAPH_FAILURE_EXIT = 3
 
@@ -299,14 +300,14 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  context: Context | None = None, realtime: bool = False,
                  executor: str = 'events', record_dir: Path | None = None,
                  progress: Callable[[float], None] | None = None,
-                 domain_id: int | None = None, discovery_wait_s: float = 0.0,
+                 domain_id: int | None = None, shared_domain: bool = False,
                  stall_timeout_s: float = STALL_TIMEOUT_S) -> RunResult:
     """Run ``scenario`` through the node graph and return histories and metrics.
 
     ``domain_id`` is the ROS domain of the context created here (``ROS_DOMAIN_ID`` when None;
-    ignored with ``context``). Before the first step the graph spins ``discovery_wait_s`` [s,
-    wall] checking for foreign publishers on its topics (use > 0 on a shared domain); the check
-    is repeated every simulated second. Raises GraphError (ForeignPublisherError) when the graph
+    ignored with ``context``). The graph checks for foreign publishers on its topics before it
+    returns; on a ``shared_domain`` also for :data:`DISCOVERY_WAIT_S` [s, wall] before the first
+    step and every simulated second. Raises GraphError (ForeignPublisherError) when the graph
     stalls for ``stall_timeout_s`` [s, wall] or meets a foreign publisher; the bag is closed
     with everything recorded up to then.
     """
@@ -326,7 +327,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     domain = context.get_domain_id()
     plant = graph.plant
     steps = int(round(duration * scenario.plant_rate_hz))
-    check_every = max(1, int(round(scenario.plant_rate_hz)))  # plant steps per simulated second
+    # plant steps between foreign-publisher checks: one simulated second on a shared domain
+    check_every = max(1, int(round(scenario.plant_rate_hz))) if shared_domain else steps + 1
     target = plant.sonar.params.target_position
     t, x, n, sp = [], [], [], []
     pending = sorted(scenario.events, key=lambda e: e['t'])
@@ -342,8 +344,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
 
     wall0 = time.perf_counter()
     try:
-        if discovery_wait_s > 0:
-            graph.watch_for_foreign(discovery_wait_s)
+        if shared_domain:
+            graph.watch_for_foreign(DISCOVERY_WAIT_S)
             wall0 = time.perf_counter()
         if not realtime:
             plant.publish_clock_now()
@@ -351,7 +353,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                 sample(plant.sim_time_s)
                 if k == steps:
                     break
-                if k % check_every == 0:
+                if k % check_every == 0 and k:
                     graph.check_foreign()
                 graph.step_sim()
                 if progress and k % 500 == 0:
@@ -365,7 +367,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                 if plant.step_count != last_step:
                     last_step = plant.step_count
                     sample(elapsed)
-                    if last_step % check_every == 0:
+                    if last_step % check_every == 0 and last_step:
                         graph.check_foreign()
                 if elapsed >= duration:
                     break
@@ -454,9 +456,6 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
         print(f'{key:<{width}}  {value}')
 
 
-DISCOVERY_WAIT_S = 2.0  # visible mode: wall seconds to discover foreign publishers first
-
-
 def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease | None, str]:
     """The run's domain, the lease holding it (private mode) and a header line describing it.
 
@@ -511,7 +510,7 @@ def run(args: argparse.Namespace) -> int:
                               executor=args.executor, record_dir=bag,
                               progress=progress if sys.stderr.isatty() else None,
                               domain_id=domain, stall_timeout_s=stall_timeout,
-                              discovery_wait_s=DISCOVERY_WAIT_S if visible else 0.0)
+                              shared_domain=visible)
     except GraphError as exc:
         if sys.stderr.isatty():
             print(file=sys.stderr)
