@@ -38,7 +38,8 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
     """Create the node with ``factory`` and spin it until SIGINT or SIGTERM.
 
     The signals only set a flag that the spin loop checks every 0.1 s, so a callback is never
-    interrupted half-way and the node is destroyed before the context: exit status 0. Invalid
+    interrupted half-way and the node is destroyed before the context: exit status 0. The
+    shutdown is logged, and a lifecycle node passes through its shutdown transition first. Invalid
     parameters given at start-up print one line ``prog: error: ...`` and exit 2. ``-h`` /
     ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table.
     """
@@ -51,8 +52,10 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
         return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
+    stopped_by: list[str] = []
 
     def on_signal(signum: int, frame: Any) -> None:
+        stopped_by.append(signal.Signals(signum).name)
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -68,6 +71,9 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
         print(f'{prog}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
         code = 2
     finally:
+        if node is not None and code == 0:
+            from auv_msgs_util.node_lifecycle import shutdown
+            shutdown(node, stopped_by[0] if stopped_by else 'context shut down')
         executor.shutdown()
         if node is not None:
             node.destroy_node()

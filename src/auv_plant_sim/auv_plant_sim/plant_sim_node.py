@@ -28,6 +28,8 @@ from sensor_msgs.msg import JointState, Range
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, ns_to_stamp, stamp_to_ns)
+from auv_msgs_util.node_lifecycle import time_source
+from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step, thrust_newtons
 from auv_plant_sim.sonar import NOISE_MODELS, SonarModel, SonarParams
 
@@ -149,7 +151,8 @@ class PlantSimNode(Node):
         self.range_pub = self.create_publisher(Range, '/sonar/range', _RELIABLE)
         self.odom_pub = self.create_publisher(Odometry, '/truth/odom', _RELIABLE)
         self.thrust_pub = self.create_publisher(WrenchStamped, '/thruster/thrust', _RELIABLE)
-        self.create_subscription(JointState, '/thruster/command', self._on_command, _RELIABLE)
+        command_sub = self.create_subscription(JointState, '/thruster/command', self._on_command,
+                                               _RELIABLE)
         self.clock_pub = None
         self.timer = None
         if self.publish_clock:
@@ -165,6 +168,17 @@ class PlantSimNode(Node):
         else:
             self.sim_time_ns = self.get_clock().now().nanoseconds
             self.timer = self.create_timer(self.dt, self._on_timer)
+        self.changes = StateChanges()   # what has been logged: command timeout
+        p, s = self.plant_params, self.sonar.params
+        clock = (f'publishes /clock (sim_speed {v["sim_speed"]:g})' if self.publish_clock
+                 else time_source(self))
+        self.get_logger().info(
+            f'x0 {v["initial_position"]:g} m, target {s.target_position:g} m, current '
+            f'{float(p.current):g} m/s, tau {float(p.tau):g} s, noise {s.noise_model} '
+            f'{s.noise_amplitude:g} m, seed {v["seed"]}; {self.range_pub.topic_name} at '
+            f'{v["sonar_rate_hz"]:g} Hz, /truth/odom + /thruster/thrust at '
+            f'{v["truth_rate_hz"]:g} Hz, plant {self.plant_rate_hz:g} Hz; commands from '
+            f'{command_sub.topic_name} (timeout {self.command_timeout_s:g} s); {clock}')
 
     # -- configuration -------------------------------------------------------------------
     def _divider(self, name: str, rate: float) -> int:
@@ -206,10 +220,19 @@ class PlantSimNode(Node):
         self.command_received_ns = self.sim_time_ns
         self.commands_received += 1
 
+    def _command_timed_out(self) -> bool:
+        return (self.command_received_ns is not None and (
+            self.sim_time_ns - self.command_received_ns) * 1e-9 > self.command_timeout_s)
+
+    def _log_command_timeout(self, change: str) -> None:
+        if change == ENTERED:
+            self.get_logger().warn(f'command timeout: no /thruster/command for more than '
+                                   f'{self.command_timeout_s:g} s; propeller speed 0')
+        else:
+            self.get_logger().info('commands resumed')
+
     def _active_command(self) -> float:
-        if self.command_received_ns is None:
-            return 0.0
-        if (self.sim_time_ns - self.command_received_ns) * 1e-9 > self.command_timeout_s:
+        if self.command_received_ns is None or self._command_timed_out():
             return 0.0
         return self.n_command
 
@@ -279,6 +302,9 @@ class PlantSimNode(Node):
         plant period (an extreme live retune), so the integration stays stable; at the paper's
         values one step suffices.
         """
+        change = self.changes.update('command_timeout', self._command_timed_out())
+        if change is not None:
+            self._log_command_timeout(change)
         p = self.plant_params
         speed = max(abs(float(self.state[1])), abs(float(p.current)),
                     float(p.max_propeller_speed) * math.sqrt(float(p.beta) / float(p.alpha)))

@@ -11,6 +11,12 @@ Before the filter, each message is screened: a wrong ``frame_id`` or ``radiation
 foreign publisher), a duplicate or backwards stamp, or a return arriving faster than
 ``max_rate_hz`` (a flood) is dropped and counted; ``frozen_count`` bit-identical returns in a
 row flag a frozen sonar. Each of these shows on ``/diagnostics``.
+
+Lifecycle (managed node): with ``autostart`` (default) the node is active at once. Inactive it
+ignores returns and publishes nothing, holding its filter; cleanup resets the filter (the next
+return initialises it afresh) and every count. Logged once per change: filter initialised,
+re-acquired, STALE entered / left, estimate withheld / resumed, frozen sonar, flood, each
+transition.
 """
 
 from __future__ import annotations
@@ -21,13 +27,15 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Range
 
+from auv_msgs_util.node_lifecycle import AUTOSTART, autostart, time_source
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
+from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
                                              RangeEstimator, RangeEstimatorParams)
 
@@ -63,6 +71,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               'sonar at rest repeats values legitimately'),
     ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
               read_only=True),
+    AUTOSTART,
 )
 FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacquire_count',
                  'min_range', 'max_range')
@@ -70,7 +79,7 @@ FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacqu
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
-class RangeEstimatorNode(Node):
+class RangeEstimatorNode(LifecycleNode):
     """Gated Kalman range estimator node (see module docstring)."""
 
     def __init__(self, node_name: str = 'range_estimator', **kwargs: Any) -> None:
@@ -94,15 +103,78 @@ class RangeEstimatorNode(Node):
         self.identical_run = 0
         self._last_value: float | None = None
         self._screen_params(v)
+        self.active = False             # lifecycle state active: returns are filtered
+        self.changes = StateChanges()   # what has been logged: stale, withheld, frozen, flood
+        self._quiet_transitions = bool(v['autostart'])
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._odom_msg = Odometry()     # refilled for every estimate
         self._odom_msg.header.frame_id = self.frame_id
         self._odom_msg.child_frame_id = 'base_link'
         self._odom_msg.pose.pose.orientation.w = 1.0
-        self.estimate_pub = self.create_publisher(Odometry, '/range_estimate', _RELIABLE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
-        self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
+        self.estimate_pub = self.create_lifecycle_publisher(Odometry, '/range_estimate',
+                                                            _RELIABLE)
+        self.diag_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics',
+                                                        _RELIABLE)
+        sub = self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
+        p = self.estimator.params
+        self.get_logger().info(
+            f'process_noise {p.process_noise:g} m^2/s^5, measurement_noise '
+            f'{p.measurement_noise:g} m^2, gate {p.gate_threshold:g}, valid '
+            f'[{p.min_range:g}, {p.max_range:g}] m, coast {self.coast_timeout_s:g} s; '
+            f'{sub.topic_name} (frame {self.expected_frame_id or "any"!r}) -> '
+            f'{self.estimate_pub.topic_name} (frame {self.frame_id!r}); {time_source(self)}; '
+            + ('autostart: active' if v['autostart'] else 'unconfigured, waiting for '
+               f'{self.get_fully_qualified_name()}/change_state'))
+        if v['autostart']:
+            autostart(self)
+        self._quiet_transitions = False
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def _transition_log(self, text: str) -> None:
+        if not self._quiet_transitions:
+            self.get_logger().info(text)
+
+    def reset_filter(self) -> None:
+        """Forget the filter state, the screening history and every count (cleanup)."""
+        self.estimator = RangeEstimator(self.estimator.params)
+        self.last_accepted_ns = self.last_stamp_ns = self.last_receive_ns = None
+        self.processed = self.published = 0
+        self.screened = {k: 0 for k in self.screened}
+        self._screened_reported = {}
+        self.identical_run = 0
+        self._last_value = None
+        self.changes.reset()
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """unconfigured -> inactive."""
+        self._transition_log('configured (inactive)')
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> active: returns are filtered and estimates published again."""
+        ret = super().on_activate(state)
+        self.active = True
+        self._transition_log('activated')
+        return ret
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """active -> inactive: returns ignored, nothing published, the filter held."""
+        self.active = False
+        self._transition_log('deactivated: returns ignored, filter held')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> unconfigured: the filter is reset."""
+        self.reset_filter()
+        self._transition_log('cleaned up: filter reset (unconfigured)')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Any state -> finalized."""
+        self.active = False
+        self._transition_log('finalized')
+        return super().on_shutdown(state)
 
     def _screen_params(self, values: dict[str, Any]) -> None:
         for key in ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
@@ -125,6 +197,8 @@ class RangeEstimatorNode(Node):
 
     def _on_range(self, msg: Range) -> None:
         self.received += 1
+        if not self.active:
+            return
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self.last_receive_ns = self.get_clock().now().nanoseconds
         if ((self.expected_frame_id and msg.header.frame_id != self.expected_frame_id)
@@ -150,6 +224,8 @@ class RangeEstimatorNode(Node):
             value = math.nan       # a frozen sonar carries no new information
         result = self.estimator.step(value, dt)
         self.processed += 1
+        if int(result.status) in (INITIALIZED, REACQUIRED):
+            self._log_fresh(int(result.status))
         if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
             self.last_accepted_ns = stamp_ns
         if (self.last_accepted_ns is not None
@@ -222,8 +298,43 @@ class RangeEstimatorNode(Node):
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [self.diagnostic_status()]
+        if self.active:
+            self._log_changes(msg.status[0])
         self._screened_reported = dict(self.screened)
         self.diag_pub.publish(msg)
+
+    def _log_fresh(self, status: int) -> None:
+        r = float(self.estimator.range)
+        if status == INITIALIZED:
+            self.get_logger().info(f'filter initialised on range {r:.3f} m')
+        else:
+            self.get_logger().warn(
+                f're-acquired on range {r:.3f} m after {self.estimator.params.reacquire_count} '
+                'consecutive returns outside the gate')
+
+    def _log_changes(self, status: DiagnosticStatus) -> None:
+        # Conditions evaluated at the diagnostics rate, each logged when it changes.
+        log = self.get_logger()
+        flood = self.screened['flood'] - self._screened_reported.get('flood', 0)
+        conditions = (
+            ('stale', status.level == DiagnosticStatus.STALE,
+             f'STALE: {status.message}', 'sonar returns again'),
+            ('withheld', status.level == DiagnosticStatus.ERROR,
+             status.message, 'estimate published again'),
+            ('frozen', self.identical_run >= self.frozen_count,
+             f'sonar frozen: {self.identical_run} identical returns in a row', 'sonar no longer frozen'),
+            ('flood', flood > 0,
+             f'flood: {flood} returns closer than 1/max_rate_hz = {1.0 / self.max_rate_hz:.4g} s '
+             'dropped', 'flood over'),
+        )
+        for name, active, entered, left in conditions:
+            if name == 'withheld' and self.changes.active('stale'):
+                continue    # STALE outranks it on /diagnostics; decided again after STALE
+            change = self.changes.update(name, active)
+            if change == ENTERED:
+                log.warn(entered)
+            elif change is not None:
+                log.info(left)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -11,6 +11,12 @@ at ``diagnostics_rate_hz`` ``/diagnostics``.
 Failsafe: when the newest estimate is older than ``estimate_timeout_s`` or not finite the
 node commands zero propeller speed, freezes the integrator and reports ERROR; it resumes from
 the held integrator, without a jump, when fresh estimates return.
+
+Lifecycle (managed node): with ``autostart`` (default) the node is active at once. Inactive
+(``ros2 lifecycle set /sliding_mode_controller deactivate``) it sends one zero command, then
+nothing, and holds its integrator; on activation it resumes from the held integrator as after
+a failsafe. Cleanup zeroes the integrator and forgets the estimate. Logged once per change:
+failsafe entered / left, saturation entered / left, setpoint changed, each transition.
 """
 
 from __future__ import annotations
@@ -22,13 +28,15 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from auv_msgs_util.node_lifecycle import AUTOSTART, autostart, time_source
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
+from auv_msgs_util.state_changes import StateChanges
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
                                           SlidingModeParams)
 
@@ -64,6 +72,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               1e-3, 3600.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
+    AUTOSTART,
 )
 LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', 'alpha_hat',
               'beta_hat', 'current_hat', 'max_propeller_speed')
@@ -73,7 +82,7 @@ STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err',
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
-class SlidingModeControllerNode(Node):
+class SlidingModeControllerNode(LifecycleNode):
     """Sliding-mode position controller node (see module docstring)."""
 
     def __init__(self, node_name: str = 'sliding_mode_controller', **kwargs: Any) -> None:
@@ -92,16 +101,91 @@ class SlidingModeControllerNode(Node):
         self.failsafe_cycles = 0
         self.cycles = 0
         self.last_output = None
+        self.active = False             # lifecycle state active: commands are computed
+        self.changes = StateChanges()   # what has been logged: failsafe, saturated, setpoint
+        self.changes.value_changed('setpoint', self.setpoint)
+        self._quiet_transitions = bool(v['autostart'])
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._command_msg = JointState(name=['propeller'])     # refilled every cycle
         self._state_msg = JointState(name=list(STATE_NAMES))
-        self.command_pub = self.create_publisher(JointState, '/thruster/command', _RELIABLE)
-        self.state_pub = self.create_publisher(JointState, '/controller/state', _RELIABLE)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
-        self.create_subscription(Odometry, '/range_estimate', self._on_estimate, _RELIABLE)
-        self.create_subscription(PointStamped, '/setpoint', self._on_setpoint, _RELIABLE)
+        self.command_pub = self.create_lifecycle_publisher(JointState, '/thruster/command',
+                                                           _RELIABLE)
+        self.state_pub = self.create_lifecycle_publisher(JointState, '/controller/state',
+                                                         _RELIABLE)
+        self.diag_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics',
+                                                        _RELIABLE)
+        est_sub = self.create_subscription(Odometry, '/range_estimate', self._on_estimate,
+                                           _RELIABLE)
+        sp_sub = self.create_subscription(PointStamped, '/setpoint', self._on_setpoint,
+                                          _RELIABLE)
         self.create_timer(self.period, self._on_timer)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
+        p = self.controller.params
+        self.get_logger().info(
+            f'lambda1 {float(p.lambda1):g} 1/s, lambda2 {float(p.lambda2):g} 1/s^2, eta '
+            f'{float(p.eta):g} m/s^2, phi {float(p.phi):g} m/s, setpoint {self.setpoint:g} m, '
+            f'limit {float(p.max_propeller_speed):g} rad/s; {est_sub.topic_name} + '
+            f'{sp_sub.topic_name} -> {self.command_pub.topic_name} at '
+            f'{v["control_rate_hz"]:g} Hz (trigger {self.trigger}), estimate timeout '
+            f'{self.estimate_timeout_s:g} s; {time_source(self)}; '
+            + ('autostart: active' if v['autostart'] else 'unconfigured, waiting for '
+               f'{self.get_fully_qualified_name()}/change_state'))
+        if v['autostart']:
+            autostart(self)
+        self._quiet_transitions = False
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def _transition_log(self, text: str) -> None:
+        if not self._quiet_transitions:
+            self.get_logger().info(text)
+
+    def _publish_zero(self) -> None:
+        command = self._command_msg
+        command.header.stamp = self.get_clock().now().to_msg()
+        command.velocity = [0.0]
+        self.command_pub.publish(command)
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """unconfigured -> inactive."""
+        self._transition_log('configured (inactive)')
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> active: commands resume from the held integrator."""
+        ret = super().on_activate(state)     # enables the lifecycle publishers
+        self.active = True
+        self.last_control_ns = None          # first dt is one period, as after a failsafe
+        self._transition_log(f'activated: resuming from integrator z = '
+                             f'{float(self.controller.z):.4g} m s')
+        return ret
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """active -> inactive: one zero command, then nothing; the integrator is held."""
+        self._publish_zero()
+        self.active = False
+        self._transition_log(f'deactivated: sent zero speed, integrator held at z = '
+                             f'{float(self.controller.z):.4g} m s')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """inactive -> unconfigured: integrator zeroed, estimate and logged states forgotten."""
+        self.controller.reset()
+        self.estimate = None
+        self.failsafe_reason = 'no estimate yet'
+        self.last_output = None
+        self.last_control_ns = None
+        self.changes.reset()
+        self.changes.value_changed('setpoint', self.setpoint)
+        self._transition_log('cleaned up: integrator zeroed (unconfigured)')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Any state -> finalized: a last zero command if it was active."""
+        if self.active:
+            self._publish_zero()
+            self.active = False
+        self._transition_log('finalized')
+        return super().on_shutdown(state)
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         law = {k: changes[k] for k in LAW_FIELDS if k in changes}
@@ -116,10 +200,12 @@ class SlidingModeControllerNode(Node):
         self.estimate = (stamp_to_ns(msg.header.stamp), float(msg.pose.pose.position.x),
                          float(msg.twist.twist.linear.x))
         self.estimates_received += 1
-        if self.trigger == 'estimate':
+        if self.trigger == 'estimate' and self.active:
             self.control_step()
 
     def _on_timer(self) -> None:
+        if not self.active:
+            return
         if self.trigger == 'timer':
             self.control_step()
         elif self._failsafe_reason(self.get_clock().now().nanoseconds) is not None:
@@ -151,6 +237,9 @@ class SlidingModeControllerNode(Node):
         self.cycles += 1
         reason = self._failsafe_reason(now_ns)
         command = self._command_msg
+        changes = self.changes
+        if changes.update('failsafe', reason is not None) is not None:
+            self._log_failsafe(reason)
         if reason is not None:
             self.failsafe_reason = reason
             self.failsafe_cycles += 1
@@ -160,8 +249,13 @@ class SlidingModeControllerNode(Node):
             return
         self.failsafe_reason = None
         stamp_ns, x, xdot = self.estimate
+        setpoint_change = changes.value_changed('setpoint', self.setpoint)
+        if setpoint_change is not None:
+            self._log_setpoint(*setpoint_change)
         out = self.controller.step(x, xdot, dt, x_com=self.setpoint)
         self.last_output = out
+        if changes.update('saturated', out.saturated) is not None:
+            self._log_saturation(out)
         command.header.stamp.sec = stamp_ns // 1_000_000_000
         command.header.stamp.nanosec = stamp_ns % 1_000_000_000
         command.velocity = [float(out.n)]
@@ -173,6 +267,25 @@ class SlidingModeControllerNode(Node):
                           float(out.z), float(out.switching), float(out.x_err),
                           float(out.xdot_err), float(out.n_unlimited)]
         self.state_pub.publish(state)
+
+    def _log_failsafe(self, reason: str | None) -> None:
+        z = float(self.controller.z)
+        if reason is not None:
+            self.get_logger().warn(f'failsafe entered: {reason}; commanding zero speed, '
+                                   f'integrator held at z = {z:.4g} m s')
+        else:
+            self.get_logger().info(f'failsafe left: fresh estimate, resuming from z = '
+                                   f'{z:.4g} m s')
+
+    def _log_saturation(self, out: Any) -> None:
+        if self.changes.active('saturated'):
+            self.get_logger().warn(f'saturation entered: command {float(out.n_unlimited):.1f} '
+                                   f'rad/s clipped to {float(out.n):.1f}; integrator frozen')
+        else:
+            self.get_logger().info('saturation left: integrator running')
+
+    def _log_setpoint(self, old: float, new: float) -> None:
+        self.get_logger().info(f'setpoint changed: {old:g} -> {new:g} m')
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The controller's current health as a DiagnosticStatus."""

@@ -1,0 +1,50 @@
+"""What the managed (lifecycle) nodes share: autostart, shutdown, the time-source phrase.
+
+The estimator and the controller are ``rclpy.lifecycle.LifecycleNode`` s (configure, activate,
+deactivate, cleanup, shutdown through ``/<node>/change_state``, as ``ros2 lifecycle set``
+uses). Their ``autostart`` parameter (default true) takes them to active in the constructor,
+so ``ros2 run`` alone closes the loop; with ``autostart:=false`` they wait in unconfigured.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.node import Node
+
+from auv_msgs_util.ros_params import ParamSpec
+
+AUTOSTART = ParamSpec('autostart', True, 'Configure and activate at start-up; false waits in '
+                      'unconfigured for /<node>/change_state (ros2 lifecycle set)',
+                      read_only=True)
+
+
+def autostart(node: LifecycleNode) -> None:
+    """Take ``node`` from unconfigured to active (configure, then activate)."""
+    for name, trigger in (('configure', node.trigger_configure),
+                          ('activate', node.trigger_activate)):
+        result = trigger()
+        if result != TransitionCallbackReturn.SUCCESS:
+            raise RuntimeError(f'{node.get_name()}: autostart {name} returned {result}')
+
+
+def time_source(node: Node) -> str:
+    """``'sim time (/clock)'`` or ``'system time'``, as the node's clock runs."""
+    return 'sim time (/clock)' if node.get_parameter('use_sim_time').value else 'system time'
+
+
+def shutdown(node: Node, reason: str) -> None:
+    """Log the shutdown once and, for a lifecycle node not yet finalized, run its shutdown
+    transition (the controller sends its last zero command there)."""
+    node.get_logger().info(f'shutting down: {reason}')
+    if isinstance(node, LifecycleNode):
+        label = _state_label(node)
+        if label in ('unconfigured', 'inactive', 'active'):
+            node.trigger_shutdown()
+
+
+def _state_label(node: LifecycleNode) -> str:
+    # rclpy exposes the state only through its services; the state machine holds it.
+    state: Any = node._state_machine.current_state
+    return str(state[1])
