@@ -20,6 +20,14 @@ AUTOSTART = ParamSpec('autostart', True, 'Configure and activate at start-up; fa
                       read_only=True)
 
 
+def start(node: LifecycleNode, autostart_on: bool) -> None:
+    """Finish a lifecycle node's construction: guard its change_state service against
+    transitions its state does not have and, with ``autostart_on``, make it active."""
+    _guard_change_state(node)
+    if autostart_on:
+        autostart(node)
+
+
 def autostart(node: LifecycleNode) -> None:
     """Take ``node`` from unconfigured to active (configure, then activate)."""
     for name, trigger in (('configure', node.trigger_configure),
@@ -42,6 +50,26 @@ def shutdown(node: Node, reason: str) -> None:
         label = _state_label(node)
         if label in ('unconfigured', 'inactive', 'active'):
             node.trigger_shutdown()
+
+
+def _guard_change_state(node: LifecycleNode) -> None:
+    # rclpy's change_state service raises RCLError inside the executor (ending the node's
+    # spin) for a transition id the current state does not have; answer success=false.
+    service = node._service_change_state
+    handle = service.callback
+
+    def checked(request: Any, response: Any) -> Any:
+        if not request.transition.label:
+            available = {t[0] for t in node._state_machine.available_transitions}
+            if request.transition.id not in available:
+                node.get_logger().warn(
+                    f'refused transition id {request.transition.id} in state '
+                    f'{_state_label(node)}: available {sorted(available)}')
+                response.success = False
+                return response
+        return handle(request, response)
+
+    service.callback = checked
 
 
 def _state_label(node: LifecycleNode) -> str:

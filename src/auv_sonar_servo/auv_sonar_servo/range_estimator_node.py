@@ -31,7 +31,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Range
 
-from auv_msgs_util.node_lifecycle import AUTOSTART, autostart, time_source
+from auv_msgs_util.node_lifecycle import AUTOSTART, start, time_source
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
@@ -126,8 +126,7 @@ class RangeEstimatorNode(LifecycleNode):
             f'{self.estimate_pub.topic_name} (frame {self.frame_id!r}); {time_source(self)}; '
             + ('autostart: active' if v['autostart'] else 'unconfigured, waiting for '
                f'{self.get_fully_qualified_name()}/change_state'))
-        if v['autostart']:
-            autostart(self)
+        start(self, v['autostart'])
         self._quiet_transitions = False
 
     # -- lifecycle -----------------------------------------------------------------------

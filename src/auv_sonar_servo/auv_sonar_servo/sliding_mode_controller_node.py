@@ -32,7 +32,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from auv_msgs_util.node_lifecycle import AUTOSTART, autostart, time_source
+from auv_msgs_util.node_lifecycle import AUTOSTART, start, time_source
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
@@ -130,8 +130,7 @@ class SlidingModeControllerNode(LifecycleNode):
             f'{self.estimate_timeout_s:g} s; {time_source(self)}; '
             + ('autostart: active' if v['autostart'] else 'unconfigured, waiting for '
                f'{self.get_fully_qualified_name()}/change_state'))
-        if v['autostart']:
-            autostart(self)
+        start(self, v['autostart'])
         self._quiet_transitions = False
 
     # -- lifecycle -----------------------------------------------------------------------

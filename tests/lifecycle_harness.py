@@ -1,0 +1,128 @@
+"""A driver node for the lifecycle and logging tests: /clock, estimates, sonar returns, the
+standard lifecycle services (what ``ros2 lifecycle set/get`` calls) and /rosout, on one
+executor with bounded spin loops."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import rclpy
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import Log
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Range
+
+from auv_msgs_util.ros_params import ns_to_stamp
+
+TRANSITIONS = {'configure': Transition.TRANSITION_CONFIGURE,
+               'activate': Transition.TRANSITION_ACTIVATE,
+               'deactivate': Transition.TRANSITION_DEACTIVATE,
+               'cleanup': Transition.TRANSITION_CLEANUP}
+_RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Driver:
+    """Publishes inputs to the nodes under test and records what they publish and log."""
+
+    def __init__(self, context: Context, nodes: list[Any]) -> None:
+        self.node = rclpy.create_node('lifecycle_driver', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        for n in nodes + [self.node]:
+            self.executor.add_node(n)
+        self.commands: list[float] = []
+        self.estimates: list[float] = []
+        self.logs: list[tuple[str, int, str]] = []    # (logger name, level, message)
+        self.clock_pub = self.node.create_publisher(
+            Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.estimate_pub = self.node.create_publisher(Odometry, '/range_estimate', _RELIABLE)
+        self.range_pub = self.node.create_publisher(Range, '/sonar/range', _RELIABLE)
+        self.command_pub = self.node.create_publisher(JointState, '/thruster/command',
+                                                      _RELIABLE)
+        self.node.create_subscription(JointState, '/thruster/command',
+                                      lambda m: self.commands.append(float(m.velocity[0])),
+                                      _RELIABLE)
+        self.node.create_subscription(Odometry, '/range_estimate',
+                                      lambda m: self.estimates.append(m.pose.pose.position.x),
+                                      _RELIABLE)
+        self.node.create_subscription(Log, '/rosout',
+                                      lambda m: self.logs.append((m.name, m.level, m.msg)),
+                                      QoSProfile(depth=1000,
+                                                 reliability=ReliabilityPolicy.RELIABLE))
+        self._clients: dict[tuple[Any, str], Any] = {}
+
+    def spin_until(self, condition: Callable[[], bool], what: str,
+                   timeout_s: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def _call(self, srv_type: Any, name: str, request: Any) -> Any:
+        key = (srv_type, name)
+        if key not in self._clients:
+            self._clients[key] = self.node.create_client(srv_type, name)
+        client = self._clients[key]
+        self.spin_until(client.service_is_ready, f'service {name}')
+        future = client.call_async(request)
+        self.spin_until(future.done, f'the response of {name}')
+        return future.result()
+
+    def change_state(self, node_name: str, transition: str) -> bool:
+        """Request a transition through ``/<node>/change_state``; True on success."""
+        request = ChangeState.Request()
+        request.transition.id = TRANSITIONS[transition]
+        return bool(self._call(ChangeState, f'/{node_name}/change_state', request).success)
+
+    def get_state(self, node_name: str) -> str:
+        """The label ``/<node>/get_state`` reports."""
+        return self._call(GetState, f'/{node_name}/get_state',
+                          GetState.Request()).current_state.label
+
+    def publish_clock(self, t_ns: int) -> None:
+        self.clock_pub.publish(Clock(clock=ns_to_stamp(t_ns)))
+
+    def publish_estimate(self, t_ns: int, x: float, xdot: float = 0.0) -> None:
+        msg = Odometry()
+        msg.header.stamp = ns_to_stamp(t_ns)
+        msg.header.frame_id = 'sonar_target'
+        msg.pose.pose.position.x = x
+        msg.twist.twist.linear.x = xdot
+        self.estimate_pub.publish(msg)
+
+    def publish_range(self, t_ns: int, r: float) -> None:
+        msg = Range(radiation_type=Range.ULTRASOUND, min_range=0.0, max_range=100.0, range=r)
+        msg.header.stamp = ns_to_stamp(t_ns)
+        msg.header.frame_id = 'sonar'
+        self.range_pub.publish(msg)
+
+    def publish_command(self, t_ns: int, n: float) -> None:
+        msg = JointState(name=['propeller'], velocity=[n])
+        msg.header.stamp = ns_to_stamp(t_ns)
+        self.command_pub.publish(msg)
+
+    def logged(self, logger: str, text: str) -> list[tuple[int, str]]:
+        """(level, message) of every /rosout line of ``logger`` containing ``text``."""
+        return [(level, msg) for name, level, msg in self.logs
+                if name == logger and text in msg]
+
+    def sync_logs(self, node: Any) -> None:
+        """Log a marker through ``node`` and wait for it: every earlier line of that node has
+        then arrived (one reliable /rosout publisher per node keeps its order)."""
+        marker = f'sync {len(self.logs)} {time.monotonic_ns()}'
+        node.get_logger().info(marker)
+        self.spin_until(lambda: self.logged(node.get_name(), marker), f'/rosout {marker}')
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()

@@ -1,0 +1,272 @@
+"""The estimator and the controller as managed (lifecycle) nodes, driven through the standard
+``/<node>/change_state`` and ``/<node>/get_state`` services (what ``ros2 lifecycle set/get``
+calls), with the thrust and the estimate checked around every transition.
+
+The controller runs on sim time: the test publishes each estimate, then moves /clock one
+control period, so every timer tick computes exactly one command (as ``auv-servo run`` does).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+
+from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
+from auv_sonar_servo.sliding_mode import control_law
+from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
+from lifecycle_harness import Driver
+
+PERIOD_NS = 50_000_000          # 20 Hz control
+SETPOINT = -2.0
+X = SETPOINT + 0.1              # 0.1 m too close: the integrator winds, sigma inside the layer
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+class ControllerRig:
+    """The controller node fed a constant estimate, one control period per tick."""
+
+    def __init__(self, context: Context, **params: object) -> None:
+        overrides = [Parameter('use_sim_time', value=True),
+                     Parameter('setpoint', value=SETPOINT)]
+        overrides += [Parameter(k, value=v) for k, v in params.items()]
+        self.ctl = SlidingModeControllerNode(parameter_overrides=overrides, context=context)
+        self.drv = Driver(context, [self.ctl])
+        self.k = 0
+        self.drv.publish_clock(0)
+        self.drv.spin_until(lambda: self.ctl.get_clock().now().nanoseconds == 0
+                            and self.ctl.get_clock().ros_time_is_active, 'sim time')
+
+    def tick(self, estimate: bool = True, x: float = X) -> None:
+        """Send the estimate at t_k (optionally), then move /clock to t_k + one period."""
+        drv, ctl = self.drv, self.ctl
+        t_ns = self.k * PERIOD_NS
+        if estimate:
+            received = ctl.estimates_received + 1
+            drv.publish_estimate(t_ns, x)
+            drv.spin_until(lambda: ctl.estimates_received >= received, 'the estimate')
+        self.k += 1
+        now = self.k * PERIOD_NS
+        if ctl.active:
+            cycles = ctl.cycles + 1
+            drv.publish_clock(now)
+            drv.spin_until(lambda: ctl.cycles >= cycles, 'the control cycle')
+            # every cycle publishes one command, each deactivation one zero command
+            drv.spin_until(lambda: len(drv.commands) >= ctl.cycles + self.zero_commands,
+                           'the command')
+        else:
+            drv.publish_clock(now)
+            drv.spin_until(lambda: ctl.get_clock().now().nanoseconds >= now, 'the clock')
+            drv.spin_for(0.02)
+
+    zero_commands = 0
+
+    def close(self) -> None:
+        self.drv.close()
+        self.ctl.destroy_node()
+
+
+def _law(ctl: SlidingModeControllerNode, z: float) -> float:
+    return float(control_law(ctl.controller.params, X, 0.0, z, x_com=SETPOINT).n)
+
+
+def test_controller_deactivate_sends_one_zero_then_nothing_and_resumes_without_jump(context):
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        assert drv.get_state('sliding_mode_controller') == 'active'   # autostart
+        for _ in range(40):
+            rig.tick()
+        assert ctl.failsafe_cycles == 0 and ctl.last_output is not None
+        assert abs(float(ctl.last_output.sigma)) < float(ctl.controller.params.phi)
+        n_before = drv.commands[-1]
+        z_held = float(ctl.controller.z)
+        assert z_held == pytest.approx(40 * 0.05 * (X - SETPOINT), rel=1e-9)
+        assert n_before != 0.0
+
+        before = len(drv.commands)
+        assert drv.change_state('sliding_mode_controller', 'deactivate')
+        assert drv.get_state('sliding_mode_controller') == 'inactive'
+        drv.spin_until(lambda: len(drv.commands) > before, 'the zero command')
+        cycles = ctl.cycles
+        for _ in range(20):            # 1 s inactive, estimates still arriving
+            rig.tick()
+        assert ctl.cycles == cycles, 'an inactive controller must not run its law'
+        assert float(ctl.controller.z) == z_held, 'the integrator is held while inactive'
+
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        assert drv.get_state('sliding_mode_controller') == 'active'
+        rig.zero_commands = 1
+        rig.tick()
+        # exactly one zero command after deactivation, then nothing until the resumed one
+        assert drv.commands[before:] == [0.0, pytest.approx(_law(ctl, z_held), abs=1e-9)]
+        n_after = drv.commands[-1]
+        # no jump: the held integrator gives the command of the last active cycle (the law
+        # with z reset to 0 would differ by more than 20x as much)
+        assert abs(n_after - n_before) < 0.05 * abs(_law(ctl, 0.0) - n_before)
+        assert abs(n_after - n_before) < 2.0
+    finally:
+        rig.close()
+
+
+def test_controller_inactive_past_the_estimate_timeout_resumes_through_failsafe(context):
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        for _ in range(20):
+            rig.tick()
+        z_held = float(ctl.controller.z)
+        assert drv.change_state('sliding_mode_controller', 'deactivate')
+        rig.zero_commands = 1
+        for _ in range(20):            # 1 s without estimates: the held one is too old
+            rig.tick(estimate=False)
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        rig.tick(estimate=False)
+        assert ctl.failsafe_reason is not None and 'old' in ctl.failsafe_reason
+        assert drv.commands[-1] == 0.0
+        assert float(ctl.controller.z) == z_held
+        rig.tick()                     # a fresh estimate: resumes from the held integrator
+        assert ctl.failsafe_reason is None
+        assert drv.commands[-1] == pytest.approx(_law(ctl, z_held), abs=1e-9)
+    finally:
+        rig.close()
+
+
+def test_controller_cleanup_zeroes_the_integrator(context):
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        for _ in range(20):
+            rig.tick()
+        assert float(ctl.controller.z) > 0.05
+        assert drv.change_state('sliding_mode_controller', 'deactivate')
+        rig.zero_commands = 1
+        assert drv.change_state('sliding_mode_controller', 'cleanup')
+        assert drv.get_state('sliding_mode_controller') == 'unconfigured'
+        assert float(ctl.controller.z) == 0.0
+        # activate is not a transition of unconfigured: refused, and the node keeps serving
+        # (rclpy alone raises inside the executor for such an id)
+        assert not drv.change_state('sliding_mode_controller', 'activate')
+        assert drv.get_state('sliding_mode_controller') == 'unconfigured'
+        assert drv.change_state('sliding_mode_controller', 'configure')
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        rig.tick()
+        assert drv.commands[-1] == pytest.approx(_law(ctl, 0.0), abs=1e-9)
+    finally:
+        rig.close()
+
+
+def test_controller_without_autostart_publishes_nothing_until_activated(context):
+    rig = ControllerRig(context, autostart=False)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        assert drv.get_state('sliding_mode_controller') == 'unconfigured'
+        for _ in range(10):
+            rig.tick()
+        assert drv.change_state('sliding_mode_controller', 'configure')
+        assert drv.get_state('sliding_mode_controller') == 'inactive'
+        for _ in range(5):
+            rig.tick()
+        assert ctl.cycles == 0
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        rig.tick()
+        assert drv.commands == [pytest.approx(_law(ctl, 0.0), abs=1e-9)]
+    finally:
+        rig.close()
+
+
+class EstimatorRig:
+    """The estimator node fed sonar returns 50 ms apart (stamps only: no clock needed)."""
+
+    def __init__(self, context: Context, **params: object) -> None:
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        self.est = RangeEstimatorNode(parameter_overrides=overrides, context=context)
+        self.drv = Driver(context, [self.est])
+        self.k = 0
+
+    def ret(self, r: float) -> None:
+        """One return; wait until the node took it and, if it published, for the estimate."""
+        est, drv = self.est, self.drv
+        self.k += 1
+        received = est.received + 1
+        drv.publish_range(self.k * PERIOD_NS, r)
+        drv.spin_until(lambda: est.received >= received, 'the return')
+        drv.spin_until(lambda: len(drv.estimates) >= self.expected, 'the estimate')
+
+    @property
+    def expected(self) -> int:
+        return self.published_before + self.est.published
+
+    published_before = 0
+
+    def close(self) -> None:
+        self.drv.close()
+        self.est.destroy_node()
+
+
+def _r(k: int) -> float:
+    return 5.0 + 0.01 * math.sin(0.7 * k)     # a slightly moving target, never frozen
+
+
+def test_estimator_lifecycle_gates_output_holds_filter_and_cleanup_resets_it(context):
+    rig = EstimatorRig(context, autostart=False)
+    est, drv = rig.est, rig.drv
+    try:
+        assert drv.get_state('range_estimator') == 'unconfigured'
+        for _ in range(5):
+            rig.ret(_r(rig.k))
+        assert est.processed == 0 and not bool(est.estimator.initialized)
+
+        assert drv.change_state('range_estimator', 'configure')
+        assert drv.get_state('range_estimator') == 'inactive'
+        rig.ret(_r(rig.k))
+        assert est.processed == 0
+        assert drv.change_state('range_estimator', 'activate')
+        assert drv.get_state('range_estimator') == 'active'
+        first = _r(rig.k + 1)
+        for _ in range(20):
+            rig.ret(_r(rig.k + 1))
+        # the first return (float32 in sensor_msgs/Range) initialises the filter
+        assert drv.estimates[0] == -float(np.float32(first))
+        assert len(drv.estimates) == 20
+        held = float(est.estimator.range)
+        accepted = int(est.estimator.counts['accepted'])
+
+        assert drv.change_state('range_estimator', 'deactivate')
+        assert drv.get_state('range_estimator') == 'inactive'
+        for _ in range(10):
+            rig.ret(_r(rig.k + 1))
+        assert float(est.estimator.range) == held, 'an inactive estimator holds its filter'
+        assert drv.change_state('range_estimator', 'activate')
+        rig.ret(_r(rig.k + 1))
+        # nothing was published while inactive: exactly one more estimate, from the held filter
+        assert len(drv.estimates) == 21
+        assert abs(drv.estimates[-1] + _r(rig.k)) < 0.05
+        assert int(est.estimator.counts['accepted']) == accepted + 1
+
+        assert drv.change_state('range_estimator', 'deactivate')
+        assert drv.change_state('range_estimator', 'cleanup')
+        assert drv.get_state('range_estimator') == 'unconfigured'
+        assert not bool(est.estimator.initialized)
+        assert all(int(c) == 0 for c in est.estimator.counts.values())
+        assert drv.change_state('range_estimator', 'configure')
+        assert drv.change_state('range_estimator', 'activate')
+        rig.published_before = len(drv.estimates)
+        rig.ret(8.0)
+        # a fresh filter initialises on the new return; the held one would have gated a 3 m jump
+        assert drv.estimates[-1] == -8.0
+        assert int(est.estimator.counts['initialized']) == 1
+        assert int(est.estimator.counts['rejected']) == 0
+    finally:
+        rig.close()
