@@ -14,17 +14,23 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import Log
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Range
 
 from auv_msgs_util.ros_params import ns_to_stamp
+from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
+from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 
 TRANSITIONS = {'configure': Transition.TRANSITION_CONFIGURE,
                'activate': Transition.TRANSITION_ACTIVATE,
                'deactivate': Transition.TRANSITION_DEACTIVATE,
                'cleanup': Transition.TRANSITION_CLEANUP}
 _RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+PERIOD_NS = 50_000_000          # 20 Hz control
+SETPOINT = -2.0
+X = SETPOINT + 0.1              # 0.1 m too close: the integrator winds, sigma inside the layer
 
 
 class Driver:
@@ -53,7 +59,8 @@ class Driver:
         self.node.create_subscription(Log, '/rosout',
                                       lambda m: self.logs.append((m.name, m.level, m.msg)),
                                       QoSProfile(depth=1000,
-                                                 reliability=ReliabilityPolicy.RELIABLE))
+                                                 reliability=ReliabilityPolicy.RELIABLE,
+                                                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._clients: dict[tuple[Any, str], Any] = {}
 
     def spin_until(self, condition: Callable[[], bool], what: str,
@@ -126,3 +133,95 @@ class Driver:
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
+
+
+class ControllerRig:
+    """The controller node fed a constant estimate, one control period per tick."""
+
+    def __init__(self, context: Context, **params: object) -> None:
+        overrides = [Parameter('use_sim_time', value=True),
+                     Parameter('setpoint', value=SETPOINT)]
+        overrides += [Parameter(k, value=v) for k, v in params.items()]
+        self.ctl = SlidingModeControllerNode(parameter_overrides=overrides, context=context)
+        self.drv = Driver(context, [self.ctl])
+        self.k = 0
+        self.drv.publish_clock(0)
+        self.drv.spin_until(lambda: self.ctl.get_clock().now().nanoseconds == 0
+                            and self.ctl.get_clock().ros_time_is_active, 'sim time')
+
+    def tick(self, estimate: bool = True, x: float = X) -> None:
+        """Send the estimate at t_k (optionally), then move /clock to t_k + one period."""
+        drv, ctl = self.drv, self.ctl
+        t_ns = self.k * PERIOD_NS
+        if estimate:
+            received = ctl.estimates_received + 1
+            drv.publish_estimate(t_ns, x)
+            drv.spin_until(lambda: ctl.estimates_received >= received, 'the estimate')
+        self.k += 1
+        now = self.k * PERIOD_NS
+        if ctl.active:
+            cycles = ctl.cycles + 1
+            drv.publish_clock(now)
+            drv.spin_until(lambda: ctl.cycles >= cycles, 'the control cycle')
+            # every cycle publishes one command, each deactivation one zero command
+            drv.spin_until(lambda: len(drv.commands) >= ctl.cycles + self.zero_commands,
+                           'the command')
+        else:
+            drv.publish_clock(now)
+            drv.spin_until(lambda: ctl.get_clock().now().nanoseconds >= now, 'the clock')
+            drv.spin_for(0.02)
+
+    zero_commands = 0
+
+    def close(self) -> None:
+        self.drv.close()
+        self.ctl.destroy_node()
+
+
+class EstimatorRig:
+    """The estimator node fed sonar returns 50 ms apart; with ``sim_time`` /clock follows the
+    stamps (so its diagnostics timer ticks every 10 returns)."""
+
+    def __init__(self, context: Context, sim_time: bool = False, **params: object) -> None:
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        overrides.append(Parameter('use_sim_time', value=sim_time))
+        self.sim_time = sim_time
+        self.est = RangeEstimatorNode(parameter_overrides=overrides, context=context)
+        self.drv = Driver(context, [self.est])
+        self.k = 0
+        self.published_before = 0
+
+    def _clock(self, t_ns: int) -> None:
+        if self.sim_time:
+            self.drv.publish_clock(t_ns)
+            self.drv.spin_until(lambda: self.est.get_clock().now().nanoseconds >= t_ns,
+                                'the clock')
+
+    def ret(self, r: float | None) -> None:
+        """One period: the return ``r`` (None: none), then wait until the node took it and,
+        if it published, for the estimate."""
+        est, drv = self.est, self.drv
+        self.k += 1
+        self._clock(self.k * PERIOD_NS)
+        if r is None:
+            drv.spin_for(0.01)
+            return
+        received = est.received + 1
+        drv.publish_range(self.k * PERIOD_NS, r)
+        drv.spin_until(lambda: est.received >= received, 'the return')
+        drv.spin_until(lambda: len(drv.estimates) >= self.expected, 'the estimate')
+
+    def flood(self, count: int, r: float) -> None:
+        """``count`` returns 1 ms apart after the last stamp (faster than max_rate_hz)."""
+        received = self.est.received + count
+        for i in range(count):
+            self.drv.publish_range(self.k * PERIOD_NS + (i + 1) * 1_000_000, r)
+        self.drv.spin_until(lambda: self.est.received >= received, 'the flood')
+
+    @property
+    def expected(self) -> int:
+        return self.published_before + self.est.published
+
+    def close(self) -> None:
+        self.drv.close()
+        self.est.destroy_node()

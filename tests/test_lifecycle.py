@@ -14,16 +14,10 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.context import Context
-from rclpy.parameter import Parameter
 
-from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode import control_law
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
-from lifecycle_harness import Driver
-
-PERIOD_NS = 50_000_000          # 20 Hz control
-SETPOINT = -2.0
-X = SETPOINT + 0.1              # 0.1 m too close: the integrator winds, sigma inside the layer
+from lifecycle_harness import SETPOINT, X, ControllerRig, EstimatorRig
 
 
 @pytest.fixture
@@ -32,49 +26,6 @@ def context():
     rclpy.init(context=ctx)
     yield ctx
     rclpy.try_shutdown(context=ctx)
-
-
-class ControllerRig:
-    """The controller node fed a constant estimate, one control period per tick."""
-
-    def __init__(self, context: Context, **params: object) -> None:
-        overrides = [Parameter('use_sim_time', value=True),
-                     Parameter('setpoint', value=SETPOINT)]
-        overrides += [Parameter(k, value=v) for k, v in params.items()]
-        self.ctl = SlidingModeControllerNode(parameter_overrides=overrides, context=context)
-        self.drv = Driver(context, [self.ctl])
-        self.k = 0
-        self.drv.publish_clock(0)
-        self.drv.spin_until(lambda: self.ctl.get_clock().now().nanoseconds == 0
-                            and self.ctl.get_clock().ros_time_is_active, 'sim time')
-
-    def tick(self, estimate: bool = True, x: float = X) -> None:
-        """Send the estimate at t_k (optionally), then move /clock to t_k + one period."""
-        drv, ctl = self.drv, self.ctl
-        t_ns = self.k * PERIOD_NS
-        if estimate:
-            received = ctl.estimates_received + 1
-            drv.publish_estimate(t_ns, x)
-            drv.spin_until(lambda: ctl.estimates_received >= received, 'the estimate')
-        self.k += 1
-        now = self.k * PERIOD_NS
-        if ctl.active:
-            cycles = ctl.cycles + 1
-            drv.publish_clock(now)
-            drv.spin_until(lambda: ctl.cycles >= cycles, 'the control cycle')
-            # every cycle publishes one command, each deactivation one zero command
-            drv.spin_until(lambda: len(drv.commands) >= ctl.cycles + self.zero_commands,
-                           'the command')
-        else:
-            drv.publish_clock(now)
-            drv.spin_until(lambda: ctl.get_clock().now().nanoseconds >= now, 'the clock')
-            drv.spin_for(0.02)
-
-    zero_commands = 0
-
-    def close(self) -> None:
-        self.drv.close()
-        self.ctl.destroy_node()
 
 
 def _law(ctl: SlidingModeControllerNode, z: float) -> float:
@@ -184,35 +135,6 @@ def test_controller_without_autostart_publishes_nothing_until_activated(context)
         assert drv.commands == [pytest.approx(_law(ctl, 0.0), abs=1e-9)]
     finally:
         rig.close()
-
-
-class EstimatorRig:
-    """The estimator node fed sonar returns 50 ms apart (stamps only: no clock needed)."""
-
-    def __init__(self, context: Context, **params: object) -> None:
-        overrides = [Parameter(k, value=v) for k, v in params.items()]
-        self.est = RangeEstimatorNode(parameter_overrides=overrides, context=context)
-        self.drv = Driver(context, [self.est])
-        self.k = 0
-
-    def ret(self, r: float) -> None:
-        """One return; wait until the node took it and, if it published, for the estimate."""
-        est, drv = self.est, self.drv
-        self.k += 1
-        received = est.received + 1
-        drv.publish_range(self.k * PERIOD_NS, r)
-        drv.spin_until(lambda: est.received >= received, 'the return')
-        drv.spin_until(lambda: len(drv.estimates) >= self.expected, 'the estimate')
-
-    @property
-    def expected(self) -> int:
-        return self.published_before + self.est.published
-
-    published_before = 0
-
-    def close(self) -> None:
-        self.drv.close()
-        self.est.destroy_node()
 
 
 def _r(k: int) -> float:
