@@ -215,7 +215,9 @@ class RangeEstimatorNode(LifecycleNode):
         dt = 0.0 if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
         self.last_stamp_ns = stamp_ns
         value = float(msg.range)
-        self.identical_run = self.identical_run + 1 if value == self._last_value else 1
+        # a run of +-inf (no return) is a dropout, not a frozen sonar
+        self.identical_run = (self.identical_run + 1 if value == self._last_value
+                              and math.isfinite(value) else 1)
         self._last_value = value
         if not (msg.min_range <= value <= msg.max_range):
             value = math.nan       # REP-117: outside the sensor's own interval is invalid
