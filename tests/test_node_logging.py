@@ -3,6 +3,7 @@ back from /rosout; ``--ros-args --log-level`` and the log file of a node process
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -121,6 +122,25 @@ def test_estimator_logs_each_state_change_once(context):
             assert [lvl for lvl, _ in drv.logged(name, text)] == [level], (text, drv.logs)
         # 185 periods, 18 diagnostics ticks: the start-up line and the eight changes only
         assert len(_lines(drv, name)) == 9, _lines(drv, name)
+    finally:
+        rig.close()
+
+
+def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context):
+    rig = EstimatorRig(context, sim_time=True)
+    est, drv = rig.est, rig.drv
+    try:
+        for _ in range(20):
+            rig.ret(5.0 + 0.002 * (rig.k % 7))
+        for _ in range(25):                 # 1.25 s of +inf (REP-117 no return)
+            rig.ret(math.inf)
+        assert est.identical_run == 1
+        for _ in range(20):
+            rig.ret(5.0 + 0.002 * (rig.k % 7))
+        drv.sync_logs(est)
+        assert drv.logged('range_estimator', 'frozen') == []
+        assert [lvl for lvl, _ in drv.logged('range_estimator', 'estimate withheld')] == [WARN]
+        assert [lvl for lvl, _ in drv.logged('range_estimator', 'published again')] == [INFO]
     finally:
         rig.close()
 
