@@ -192,3 +192,21 @@ def test_estimator_lifecycle_gates_output_holds_filter_and_cleanup_resets_it(con
         assert int(est.estimator.counts['rejected']) == 0
     finally:
         rig.close()
+
+
+def test_shutdown_of_an_active_controller_sends_a_last_zero_command(context):
+    # what node_main does on SIGINT / SIGTERM
+    from auv_msgs_util.node_lifecycle import shutdown
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        for _ in range(5):
+            rig.tick()
+        assert drv.commands[-1] != 0.0
+        shutdown(ctl, 'test')
+        assert drv.get_state('sliding_mode_controller') == 'finalized'
+        drv.spin_until(lambda: len(drv.commands) == 6, 'the last command')
+        assert drv.commands[-1] == 0.0
+        assert not ctl.active
+    finally:
+        rig.close()

@@ -46,7 +46,7 @@ def shutdown(node: Node, reason: str) -> None:
     """Log the shutdown once and, for a lifecycle node not yet finalized, run its shutdown
     transition (the controller sends its last zero command there)."""
     node.get_logger().info(f'shutting down: {reason}')
-    if isinstance(node, LifecycleNode):
+    if isinstance(node, LifecycleNode) and node.context.ok():
         label = _state_label(node)
         if label in ('unconfigured', 'inactive', 'active'):
             node.trigger_shutdown()
