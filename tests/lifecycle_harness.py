@@ -36,7 +36,10 @@ X = SETPOINT + 0.1              # 0.1 m too close: the integrator winds, sigma i
 class Driver:
     """Publishes inputs to the nodes under test and records what they publish and log."""
 
-    def __init__(self, context: Context, nodes: list[Any]) -> None:
+    def __init__(self, context: Context, nodes: list[Any], since_ns: int = 0) -> None:
+        # /rosout lines stamped before ``since_ns`` (wall clock; an earlier node of the same
+        # name, in this process or another) are ignored
+        self.since_ns = since_ns
         self.node = rclpy.create_node('lifecycle_driver', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         for n in nodes + [self.node]:
@@ -44,6 +47,7 @@ class Driver:
         self.commands: list[float] = []
         self.estimates: list[float] = []
         self.logs: list[tuple[str, int, str]] = []    # (logger name, level, message)
+        self._seen: set[tuple[int, str, str]] = set()
         self.clock_pub = self.node.create_publisher(
             Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.estimate_pub = self.node.create_publisher(Odometry, '/range_estimate', _RELIABLE)
@@ -56,12 +60,18 @@ class Driver:
         self.node.create_subscription(Odometry, '/range_estimate',
                                       lambda m: self.estimates.append(m.pose.pose.position.x),
                                       _RELIABLE)
-        self.node.create_subscription(Log, '/rosout',
-                                      lambda m: self.logs.append((m.name, m.level, m.msg)),
+        self.node.create_subscription(Log, '/rosout', self._on_log,
                                       QoSProfile(depth=1000,
                                                  reliability=ReliabilityPolicy.RELIABLE,
                                                  durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._clients: dict[tuple[Any, str], Any] = {}
+
+    def _on_log(self, m: Log) -> None:
+        stamp = int(m.stamp.sec) * 1_000_000_000 + int(m.stamp.nanosec)
+        key = (stamp, m.name, m.msg)
+        if stamp >= self.since_ns and key not in self._seen:
+            self._seen.add(key)
+            self.logs.append((m.name, m.level, m.msg))
 
     def spin_until(self, condition: Callable[[], bool], what: str,
                    timeout_s: float = 20.0) -> None:
@@ -142,8 +152,9 @@ class ControllerRig:
         overrides = [Parameter('use_sim_time', value=True),
                      Parameter('setpoint', value=SETPOINT)]
         overrides += [Parameter(k, value=v) for k, v in params.items()]
+        since = time.time_ns()
         self.ctl = SlidingModeControllerNode(parameter_overrides=overrides, context=context)
-        self.drv = Driver(context, [self.ctl])
+        self.drv = Driver(context, [self.ctl], since)
         self.k = 0
         self.drv.publish_clock(0)
         self.drv.spin_until(lambda: self.ctl.get_clock().now().nanoseconds == 0
@@ -186,8 +197,9 @@ class EstimatorRig:
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         overrides.append(Parameter('use_sim_time', value=sim_time))
         self.sim_time = sim_time
+        since = time.time_ns()
         self.est = RangeEstimatorNode(parameter_overrides=overrides, context=context)
-        self.drv = Driver(context, [self.est])
+        self.drv = Driver(context, [self.est], since)
         self.k = 0
         self.published_before = 0
 

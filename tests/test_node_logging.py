@@ -146,11 +146,12 @@ def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context):
 
 
 def test_plant_logs_command_timeout_once(context):
+    since = time.time_ns()
     plant = PlantSimNode(parameter_overrides=[Parameter('publish_clock', value=True),
                                               Parameter('command_timeout_s', value=1.0)],
                          context=context)
     plant.timer.cancel()        # stepped by the test
-    drv = Driver(context, [plant])
+    drv = Driver(context, [plant], since)
     try:
         def command(n: float) -> None:
             received = plant.commands_received + 1

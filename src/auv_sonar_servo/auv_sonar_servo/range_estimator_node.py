@@ -323,7 +323,8 @@ class RangeEstimatorNode(LifecycleNode):
             ('withheld', status.level == DiagnosticStatus.ERROR,
              status.message, 'estimate published again'),
             ('frozen', self.identical_run >= self.frozen_count,
-             f'sonar frozen: {self.identical_run} identical returns in a row', 'sonar no longer frozen'),
+             f'sonar frozen: {self.identical_run} identical returns in a row',
+             'sonar no longer frozen'),
             ('flood', flood > 0,
              f'flood: {flood} returns closer than 1/max_rate_hz = {1.0 / self.max_rate_hz:.4g} s '
              'dropped', 'flood over'),
