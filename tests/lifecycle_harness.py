@@ -1,9 +1,10 @@
-"""A driver node for the lifecycle and logging tests: /clock, estimates, sonar returns, the
-standard lifecycle services (what ``ros2 lifecycle set/get`` calls) and /rosout, on one
-executor with bounded spin loops."""
+"""A driver node for the lifecycle and logging tests: /clock, estimates, sonar returns and
+the standard lifecycle services (what ``ros2 lifecycle set/get`` calls), on one executor with
+bounded spin loops; and the parser of the nodes' console log lines."""
 
 from __future__ import annotations
 
+import re
 import time
 from typing import Any, Callable
 
@@ -11,11 +12,10 @@ import rclpy
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import Log
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Range
 
@@ -28,6 +28,20 @@ TRANSITIONS = {'configure': Transition.TRANSITION_CONFIGURE,
                'deactivate': Transition.TRANSITION_DEACTIVATE,
                'cleanup': Transition.TRANSITION_CLEANUP}
 _RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+_LOG_LINE = re.compile(r'^\[(\w+)\] \[[\d.]+\] \[([\w.]+)\]: (.*)$')
+
+
+def log_lines(stderr: str, logger: str) -> list[tuple[str, str]]:
+    """(severity, message) of each console log line of ``logger`` (rcutils' default format
+    ``[SEVERITY] [stamp] [logger]: message``, written synchronously to stderr)."""
+    out = []
+    for line in stderr.splitlines():
+        m = _LOG_LINE.match(line)
+        if m and m.group(2) == logger:
+            out.append((m.group(1), m.group(3)))
+    return out
+
+
 PERIOD_NS = 50_000_000          # 20 Hz control
 SETPOINT = -2.0
 X = SETPOINT + 0.1              # 0.1 m too close: the integrator winds, sigma inside the layer
@@ -36,18 +50,13 @@ X = SETPOINT + 0.1              # 0.1 m too close: the integrator winds, sigma i
 class Driver:
     """Publishes inputs to the nodes under test and records what they publish and log."""
 
-    def __init__(self, context: Context, nodes: list[Any], since_ns: int = 0) -> None:
-        # /rosout lines stamped before ``since_ns`` (wall clock; an earlier node of the same
-        # name, in this process or another) are ignored
-        self.since_ns = since_ns
+    def __init__(self, context: Context, nodes: list[Any]) -> None:
         self.node = rclpy.create_node('lifecycle_driver', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         for n in nodes + [self.node]:
             self.executor.add_node(n)
         self.commands: list[float] = []
         self.estimates: list[float] = []
-        self.logs: list[tuple[str, int, str]] = []    # (logger name, level, message)
-        self._seen: set[tuple[int, str, str]] = set()
         self.clock_pub = self.node.create_publisher(
             Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.estimate_pub = self.node.create_publisher(Odometry, '/range_estimate', _RELIABLE)
@@ -60,18 +69,7 @@ class Driver:
         self.node.create_subscription(Odometry, '/range_estimate',
                                       lambda m: self.estimates.append(m.pose.pose.position.x),
                                       _RELIABLE)
-        self.node.create_subscription(Log, '/rosout', self._on_log,
-                                      QoSProfile(depth=1000,
-                                                 reliability=ReliabilityPolicy.RELIABLE,
-                                                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._clients: dict[tuple[Any, str], Any] = {}
-
-    def _on_log(self, m: Log) -> None:
-        stamp = int(m.stamp.sec) * 1_000_000_000 + int(m.stamp.nanosec)
-        key = (stamp, m.name, m.msg)
-        if stamp >= self.since_ns and key not in self._seen:
-            self._seen.add(key)
-            self.logs.append((m.name, m.level, m.msg))
 
     def spin_until(self, condition: Callable[[], bool], what: str,
                    timeout_s: float = 20.0) -> None:
@@ -128,18 +126,6 @@ class Driver:
         msg.header.stamp = ns_to_stamp(t_ns)
         self.command_pub.publish(msg)
 
-    def logged(self, logger: str, text: str) -> list[tuple[int, str]]:
-        """(level, message) of every /rosout line of ``logger`` containing ``text``."""
-        return [(level, msg) for name, level, msg in self.logs
-                if name == logger and text in msg]
-
-    def sync_logs(self, node: Any) -> None:
-        """Log a marker through ``node`` and wait for it: every earlier line of that node has
-        then arrived (one reliable /rosout publisher per node keeps its order)."""
-        marker = f'sync {len(self.logs)} {time.monotonic_ns()}'
-        node.get_logger().info(marker)
-        self.spin_until(lambda: self.logged(node.get_name(), marker), f'/rosout {marker}')
-
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
@@ -152,9 +138,8 @@ class ControllerRig:
         overrides = [Parameter('use_sim_time', value=True),
                      Parameter('setpoint', value=SETPOINT)]
         overrides += [Parameter(k, value=v) for k, v in params.items()]
-        since = time.time_ns()
         self.ctl = SlidingModeControllerNode(parameter_overrides=overrides, context=context)
-        self.drv = Driver(context, [self.ctl], since)
+        self.drv = Driver(context, [self.ctl])
         self.k = 0
         self.drv.publish_clock(0)
         self.drv.spin_until(lambda: self.ctl.get_clock().now().nanoseconds == 0
@@ -197,9 +182,8 @@ class EstimatorRig:
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         overrides.append(Parameter('use_sim_time', value=sim_time))
         self.sim_time = sim_time
-        since = time.time_ns()
         self.est = RangeEstimatorNode(parameter_overrides=overrides, context=context)
-        self.drv = Driver(context, [self.est], since)
+        self.drv = Driver(context, [self.est])
         self.k = 0
         self.published_before = 0
 

@@ -1,5 +1,6 @@
 """The nodes' logs: one start-up line, each state change once (never once per cycle), read
-back from /rosout; ``--ros-args --log-level`` and the log file of a node process."""
+from the console output (pytest's ``capfd``: rcutils writes each line to stderr as it is
+logged); ``--ros-args --log-level`` and the log file of a node process."""
 
 from __future__ import annotations
 
@@ -13,16 +14,15 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from rcl_interfaces.msg import Log
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
 from auv_msgs_util.node_main import stop_processes
 from auv_msgs_util.state_changes import ENTERED, LEFT, StateChanges
 from auv_plant_sim.plant_sim_node import PlantSimNode
-from lifecycle_harness import ControllerRig, Driver, EstimatorRig
+from lifecycle_harness import ControllerRig, Driver, EstimatorRig, log_lines
 
-WARN, INFO = int(Log.WARN), int(Log.INFO)
+WARN, INFO = 'WARN', 'INFO'
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -47,11 +47,11 @@ def test_state_changes_reports_each_edge_once():
     assert not sc.active('failsafe') and sc.value_changed('setpoint', -3.0) == (None, -3.0)
 
 
-def _lines(drv: Driver, node: str) -> list[str]:
-    return [msg for name, _, msg in drv.logs if name == node and not msg.startswith('sync ')]
+def _levels(lines: list[tuple[str, str]], text: str) -> list[str]:
+    return [level for level, msg in lines if text in msg]
 
 
-def test_controller_logs_each_state_change_once(context):
+def test_controller_logs_each_state_change_once(context, capfd):
     rig = ControllerRig(context)
     ctl, drv = rig.ctl, rig.drv
     name = 'sliding_mode_controller'
@@ -72,22 +72,22 @@ def test_controller_logs_each_state_change_once(context):
         ctl.set_parameters([Parameter('max_propeller_speed', value=400.0)])
         for _ in range(10):
             rig.tick()
-        drv.sync_logs(ctl)
+        lines = log_lines(capfd.readouterr().err, name)
         assert ctl.cycles == 80
         for text, level in (('failsafe entered: estimate is', WARN), ('failsafe left', INFO),
                             ('setpoint changed: -2 -> -2.5 m', INFO),
                             ('saturation entered', WARN), ('saturation left', INFO)):
-            assert [lvl for lvl, _ in drv.logged(name, text)] == [level], (text, drv.logs)
-        startup = drv.logged(name, 'lambda1 1 1/s')
-        assert len(startup) == 1 and 'sim time (/clock)' in startup[0][1]
-        assert '/range_estimate' in startup[0][1] and '/thruster/command' in startup[0][1]
+            assert _levels(lines, text) == [level], (text, lines)
+        startup = [msg for _, msg in lines if 'lambda1 1 1/s' in msg]
+        assert len(startup) == 1 and 'sim time (/clock)' in startup[0]
+        assert '/range_estimate' in startup[0] and '/thruster/command' in startup[0]
         # 80 cycles, and only the start-up line and the five changes were logged
-        assert len(_lines(drv, name)) == 6, _lines(drv, name)
+        assert len(lines) == 6, lines
     finally:
         rig.close()
 
 
-def test_estimator_logs_each_state_change_once(context):
+def test_estimator_logs_each_state_change_once(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
     est, drv = rig.est, rig.drv
     name = 'range_estimator'
@@ -110,7 +110,7 @@ def test_estimator_logs_each_state_change_once(context):
         rig.flood(4, 8.0)       # 1-4 ms after the last return (max_rate_hz 200)
         for _ in range(25):
             rig.ret(8.0 + 0.002 * (rig.k % 7))
-        drv.sync_logs(est)
+        lines = log_lines(capfd.readouterr().err, 'range_estimator')
         assert est.screened['flood'] == 4
         assert int(est.estimator.counts['reacquired']) == 1
         for text, level in (('filter initialised on range 5.000 m', INFO),
@@ -119,14 +119,14 @@ def test_estimator_logs_each_state_change_once(context):
                             ('re-acquired on range 8.0', WARN),
                             ('sonar frozen: ', WARN), ('sonar no longer frozen', INFO),
                             ('flood: 4 returns', WARN), ('flood over', INFO)):
-            assert [lvl for lvl, _ in drv.logged(name, text)] == [level], (text, drv.logs)
+            assert _levels(lines, text) == [level], (text, lines)
         # 185 periods, 18 diagnostics ticks: the start-up line and the eight changes only
-        assert len(_lines(drv, name)) == 9, _lines(drv, name)
+        assert len(lines) == 9, lines
     finally:
         rig.close()
 
 
-def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context):
+def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
     est, drv = rig.est, rig.drv
     try:
@@ -137,21 +137,20 @@ def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context):
         assert est.identical_run == 1
         for _ in range(20):
             rig.ret(5.0 + 0.002 * (rig.k % 7))
-        drv.sync_logs(est)
-        assert drv.logged('range_estimator', 'frozen') == []
-        assert [lvl for lvl, _ in drv.logged('range_estimator', 'estimate withheld')] == [WARN]
-        assert [lvl for lvl, _ in drv.logged('range_estimator', 'published again')] == [INFO]
+        lines = log_lines(capfd.readouterr().err, 'range_estimator')
+        assert _levels(lines, 'frozen') == []
+        assert _levels(lines, 'estimate withheld') == [WARN]
+        assert _levels(lines, 'published again') == [INFO]
     finally:
         rig.close()
 
 
-def test_plant_logs_command_timeout_once(context):
-    since = time.time_ns()
+def test_plant_logs_command_timeout_once(context, capfd):
     plant = PlantSimNode(parameter_overrides=[Parameter('publish_clock', value=True),
                                               Parameter('command_timeout_s', value=1.0)],
                          context=context)
     plant.timer.cancel()        # stepped by the test
-    drv = Driver(context, [plant], since)
+    drv = Driver(context, [plant])
     try:
         def command(n: float) -> None:
             received = plant.commands_received + 1
@@ -164,12 +163,12 @@ def test_plant_logs_command_timeout_once(context):
         command(50.0)
         for _ in range(10):
             plant.advance()
-        drv.sync_logs(plant)
-        assert [lvl for lvl, _ in drv.logged('plant_sim', 'command timeout')] == [WARN]
-        assert [lvl for lvl, _ in drv.logged('plant_sim', 'commands resumed')] == [INFO]
-        startup = _lines(drv, 'plant_sim')[0]
+        lines = log_lines(capfd.readouterr().err, 'plant_sim')
+        assert _levels(lines, 'command timeout') == [WARN]
+        assert _levels(lines, 'commands resumed') == [INFO]
+        startup = lines[0][1]
         assert 'publishes /clock' in startup and '/sonar/range at 20 Hz' in startup
-        assert len(_lines(drv, 'plant_sim')) == 3
+        assert len(lines) == 3, lines
     finally:
         drv.close()
         plant.destroy_node()
