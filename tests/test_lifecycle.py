@@ -1,0 +1,212 @@
+"""The estimator and the controller as managed (lifecycle) nodes, driven through the standard
+``/<node>/change_state`` and ``/<node>/get_state`` services (what ``ros2 lifecycle set/get``
+calls), with the thrust and the estimate checked around every transition.
+
+The controller runs on sim time: the test publishes each estimate, then moves /clock one
+control period, so every timer tick computes exactly one command (as ``auv-servo run`` does).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+
+from auv_sonar_servo.sliding_mode import control_law
+from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
+from lifecycle_harness import SETPOINT, X, ControllerRig, EstimatorRig
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _law(ctl: SlidingModeControllerNode, z: float) -> float:
+    return float(control_law(ctl.controller.params, X, 0.0, z, x_com=SETPOINT).n)
+
+
+def test_controller_deactivate_sends_one_zero_then_nothing_and_resumes_without_jump(context):
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        assert drv.get_state('sliding_mode_controller') == 'active'   # autostart
+        for _ in range(40):
+            rig.tick()
+        assert ctl.failsafe_cycles == 0 and ctl.last_output is not None
+        assert abs(float(ctl.last_output.sigma)) < float(ctl.controller.params.phi)
+        n_before = drv.commands[-1]
+        z_held = float(ctl.controller.z)
+        assert z_held == pytest.approx(40 * 0.05 * (X - SETPOINT), rel=1e-9)
+        assert n_before != 0.0
+
+        before = len(drv.commands)
+        assert drv.change_state('sliding_mode_controller', 'deactivate')
+        assert drv.get_state('sliding_mode_controller') == 'inactive'
+        drv.spin_until(lambda: len(drv.commands) > before, 'the zero command')
+        cycles = ctl.cycles
+        for _ in range(20):            # 1 s inactive, estimates still arriving
+            rig.tick()
+        assert ctl.cycles == cycles, 'an inactive controller must not run its law'
+        assert float(ctl.controller.z) == z_held, 'the integrator is held while inactive'
+
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        assert drv.get_state('sliding_mode_controller') == 'active'
+        rig.zero_commands = 1
+        rig.tick()
+        # exactly one zero command after deactivation, then nothing until the resumed one
+        assert drv.commands[before:] == [0.0, pytest.approx(_law(ctl, z_held), abs=1e-9)]
+        n_after = drv.commands[-1]
+        # no jump: the held integrator gives the command of the last active cycle (the law
+        # with z reset to 0 would differ by more than 20x as much)
+        assert abs(n_after - n_before) < 0.05 * abs(_law(ctl, 0.0) - n_before)
+        assert abs(n_after - n_before) < 2.0
+    finally:
+        rig.close()
+
+
+def test_controller_inactive_past_the_estimate_timeout_resumes_through_failsafe(context):
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        for _ in range(20):
+            rig.tick()
+        z_held = float(ctl.controller.z)
+        assert drv.change_state('sliding_mode_controller', 'deactivate')
+        rig.zero_commands = 1
+        for _ in range(20):            # 1 s without estimates: the held one is too old
+            rig.tick(estimate=False)
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        rig.tick(estimate=False)
+        assert ctl.failsafe_reason is not None and 'old' in ctl.failsafe_reason
+        assert drv.commands[-1] == 0.0
+        assert float(ctl.controller.z) == z_held
+        rig.tick()                     # a fresh estimate: resumes from the held integrator
+        assert ctl.failsafe_reason is None
+        assert drv.commands[-1] == pytest.approx(_law(ctl, z_held), abs=1e-9)
+    finally:
+        rig.close()
+
+
+def test_controller_cleanup_zeroes_the_integrator(context):
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        for _ in range(20):
+            rig.tick()
+        assert float(ctl.controller.z) > 0.05
+        assert drv.change_state('sliding_mode_controller', 'deactivate')
+        rig.zero_commands = 1
+        assert drv.change_state('sliding_mode_controller', 'cleanup')
+        assert drv.get_state('sliding_mode_controller') == 'unconfigured'
+        assert float(ctl.controller.z) == 0.0
+        # activate is not a transition of unconfigured: refused, and the node keeps serving
+        # (rclpy alone raises inside the executor for such an id)
+        assert not drv.change_state('sliding_mode_controller', 'activate')
+        assert drv.get_state('sliding_mode_controller') == 'unconfigured'
+        assert drv.change_state('sliding_mode_controller', 'configure')
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        rig.tick()
+        assert drv.commands[-1] == pytest.approx(_law(ctl, 0.0), abs=1e-9)
+    finally:
+        rig.close()
+
+
+def test_controller_without_autostart_publishes_nothing_until_activated(context):
+    rig = ControllerRig(context, autostart=False)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        assert drv.get_state('sliding_mode_controller') == 'unconfigured'
+        for _ in range(10):
+            rig.tick()
+        assert drv.change_state('sliding_mode_controller', 'configure')
+        assert drv.get_state('sliding_mode_controller') == 'inactive'
+        for _ in range(5):
+            rig.tick()
+        assert ctl.cycles == 0
+        assert drv.change_state('sliding_mode_controller', 'activate')
+        rig.tick()
+        assert drv.commands == [pytest.approx(_law(ctl, 0.0), abs=1e-9)]
+    finally:
+        rig.close()
+
+
+def _r(k: int) -> float:
+    return 5.0 + 0.01 * math.sin(0.7 * k)     # a slightly moving target, never frozen
+
+
+def test_estimator_lifecycle_gates_output_holds_filter_and_cleanup_resets_it(context):
+    rig = EstimatorRig(context, autostart=False)
+    est, drv = rig.est, rig.drv
+    try:
+        assert drv.get_state('range_estimator') == 'unconfigured'
+        for _ in range(5):
+            rig.ret(_r(rig.k))
+        assert est.processed == 0 and not bool(est.estimator.initialized)
+
+        assert drv.change_state('range_estimator', 'configure')
+        assert drv.get_state('range_estimator') == 'inactive'
+        rig.ret(_r(rig.k))
+        assert est.processed == 0
+        assert drv.change_state('range_estimator', 'activate')
+        assert drv.get_state('range_estimator') == 'active'
+        first = _r(rig.k + 1)
+        for _ in range(20):
+            rig.ret(_r(rig.k + 1))
+        # the first return (float32 in sensor_msgs/Range) initialises the filter
+        assert drv.estimates[0] == -float(np.float32(first))
+        assert len(drv.estimates) == 20
+        held = float(est.estimator.range)
+        accepted = int(est.estimator.counts['accepted'])
+
+        assert drv.change_state('range_estimator', 'deactivate')
+        assert drv.get_state('range_estimator') == 'inactive'
+        for _ in range(10):
+            rig.ret(_r(rig.k + 1))
+        assert float(est.estimator.range) == held, 'an inactive estimator holds its filter'
+        assert drv.change_state('range_estimator', 'activate')
+        rig.ret(_r(rig.k + 1))
+        # nothing was published while inactive: exactly one more estimate, from the held filter
+        assert len(drv.estimates) == 21
+        assert abs(drv.estimates[-1] + _r(rig.k)) < 0.05
+        assert int(est.estimator.counts['accepted']) == accepted + 1
+
+        assert drv.change_state('range_estimator', 'deactivate')
+        assert drv.change_state('range_estimator', 'cleanup')
+        assert drv.get_state('range_estimator') == 'unconfigured'
+        assert not bool(est.estimator.initialized)
+        assert all(int(c) == 0 for c in est.estimator.counts.values())
+        assert drv.change_state('range_estimator', 'configure')
+        assert drv.change_state('range_estimator', 'activate')
+        rig.published_before = len(drv.estimates)
+        rig.ret(8.0)
+        # a fresh filter initialises on the new return; the held one would have gated a 3 m jump
+        assert drv.estimates[-1] == -8.0
+        assert int(est.estimator.counts['initialized']) == 1
+        assert int(est.estimator.counts['rejected']) == 0
+    finally:
+        rig.close()
+
+
+def test_shutdown_of_an_active_controller_sends_a_last_zero_command(context):
+    # what node_main does on SIGINT / SIGTERM
+    from auv_msgs_util.node_lifecycle import shutdown
+    rig = ControllerRig(context)
+    ctl, drv = rig.ctl, rig.drv
+    try:
+        for _ in range(5):
+            rig.tick()
+        assert drv.commands[-1] != 0.0
+        shutdown(ctl, 'test')
+        assert drv.get_state('sliding_mode_controller') == 'finalized'
+        drv.spin_until(lambda: len(drv.commands) == 6, 'the last command')
+        assert drv.commands[-1] == 0.0
+        assert not ctl.active
+    finally:
+        rig.close()
