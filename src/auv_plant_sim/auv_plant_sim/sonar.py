@@ -128,18 +128,29 @@ class SonarModel:
     ----------
     params : SonarParams
         Model parameters.
-    seed : int
-        Seed of the random generator (>= 0). The same seed gives the same returns.
+    seed : int or sequence of int
+        Seed of the random generator (>= 0). The same seed gives the same returns. A sequence
+        of ``batch_shape[0]`` seeds gives row ``i`` of the batch its own generator seeded
+        ``seed[i]``, drawn exactly like a single sonar (``batch_shape = ()``) with that seed and
+        shared by the row's other axes (common random numbers): one seed per run in a sweep.
     batch_shape : tuple of int
         Number of independent sonars (one per scenario).
     """
 
-    def __init__(self, params: SonarParams, seed: int = 0,
+    def __init__(self, params: SonarParams, seed: int | Sequence[int] = 0,
                  batch_shape: tuple[int, ...] = ()) -> None:
         self.params = params
-        self.seed = require_int('seed', seed, ge=0)
         self.batch_shape = tuple(batch_shape)
-        self.rng = np.random.default_rng(self.seed)
+        if np.ndim(seed) == 0:
+            self.seed = require_int('seed', seed, ge=0)
+            self.rng = np.random.default_rng(self.seed)
+        else:
+            seeds = [require_int(f'seed[{i}]', s, ge=0) for i, s in enumerate(seed)]
+            if not self.batch_shape or len(seeds) != self.batch_shape[0]:
+                raise ValueError(f'seed has {len(seeds)} values, not allowed: one per row of '
+                                 f'batch_shape {self.batch_shape} is needed')
+            self.seed = tuple(seeds)
+            self.rng = RowStreams(seeds)
         self._dropout_until = np.full(self.batch_shape, -math.inf)
         self._last_return: np.ndarray | None = None
 
@@ -195,6 +206,35 @@ class SonarModel:
             r = self._last_return.copy()
         self._last_return = np.array(r, dtype=float)
         return r if shape else np.asarray(float(r))
+
+
+class RowStreams:
+    """Independent generators, one per batch row, with the ``numpy.random.Generator`` draws
+    :meth:`SonarModel.measure` uses: each row draws one scalar as a single sonar with its seed
+    would (``size=()``) and broadcasts it over the row's other axes."""
+
+    def __init__(self, seeds: Sequence[int]) -> None:
+        self.rows = [np.random.default_rng(int(s)) for s in seeds]
+
+    def _draw(self, method: str, args: tuple[Any, ...], shape: tuple[int, ...]) -> np.ndarray:
+        values = np.array([getattr(g, method)(*args, ()) for g in self.rows])
+        return np.broadcast_to(values.reshape((-1,) + (1,) * (len(shape) - 1)), shape).copy()
+
+    def uniform(self, low: float, high: float, shape: tuple[int, ...]) -> np.ndarray:
+        """Uniform draws in ``[low, high)``, one per row."""
+        return self._draw('uniform', (low, high), shape)
+
+    def normal(self, loc: float, scale: float, shape: tuple[int, ...]) -> np.ndarray:
+        """Gaussian draws, one per row."""
+        return self._draw('normal', (loc, scale), shape)
+
+    def random(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Uniform draws in ``[0, 1)``, one per row."""
+        return self._draw('random', (), shape)
+
+    def integers(self, low: int, high: int, shape: tuple[int, ...]) -> np.ndarray:
+        """Integer draws in ``[low, high)``, one per row."""
+        return self._draw('integers', (low, high), shape)
 
 
 def uniform_noise_amplitude_for_variance(variance: float) -> float:

@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'reestimate': ('auv_sonar_servo.reestimate',
                    'rerun the range estimator over a bag with other tunings, write a new bag'),
     'bag': ('auv_msgs_util.bag_tools', 'bag utilities: info, repair'),
+    'sweep': ('auv_sonar_servo.sweep',
+              'Monte-Carlo stability and performance maps over scenario fields x seeds'),
 }
 
 

@@ -317,6 +317,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'SingleThreadedExecutor')
     parser.add_argument('--no-record', action='store_true',
                         help='do not record the graph topics to OUT/bag')
+    parser.add_argument('--set', action='append', default=[], metavar='SECTION.FIELD=VALUE',
+                        help='override a scenario field (repeatable), e.g. plant.tau=0.5, as '
+                             'auv-servo sweep --grid does')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -341,6 +344,9 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
 def run(args: argparse.Namespace) -> int:
     """``auv-servo run``."""
     scenario = load_scenario(args.scenario)
+    if getattr(args, 'set', None):
+        from auv_sonar_servo.overrides import apply_overrides, parse_sets
+        scenario = apply_overrides(scenario, parse_sets(args.set))
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
     out: Path = args.out

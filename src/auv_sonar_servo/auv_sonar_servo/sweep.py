@@ -1,0 +1,572 @@
+"""``auv-servo sweep``: Monte-Carlo stability and performance maps over scenario parameters.
+
+A sweep runs every *point* (one value of each ``--grid`` field, times ``--samples`` uniform
+draws of the ``--random`` fields) with ``--seeds`` noise seeds: run ``(point p, seed j)`` is
+:func:`auv_sonar_servo.closed_loop.simulate` of the scenario with the point's overrides and
+seed ``scenario.seed + j``. Runs are computed in vectorised *chunks* (batch shape
+``(seeds, points)``): each row has its own sonar generator (:class:`~auv_plant_sim.sonar.
+RowStreams`, the same draws as a single run with that seed, shared by the row's points as
+common random numbers) and each column its own ``plant`` / ``controller`` values, so a run's
+numbers do not depend on the chunk, the engine or the worker count. Points that differ in any
+other section (sonar, estimator, scenario) go to separate chunks.
+
+Per run: final error, overshoot, settling time (2 % band of the step), IAE, late-window
+peak-to-peak, propeller std over the late window and total variation, estimator RMSE against
+truth, failsafe time (control periods with the failsafe's zero command), and two verdicts:
+
+* ``settled``: the error stays inside the 2 % band from some time to the end;
+* ``stable`` (independent of where in a cycle the run stops): the peak-to-peak position
+  ``A_1, A_2, A_3`` over the last three windows of ``--window`` s is finite and either
+  ``A_3 <= 4 %`` of the step (inside the settling band's width) or ``A_3 <= 0.9 A_1``
+  (the envelope shrank by at least 10 % over two windows). A window of at least one
+  oscillation period makes each ``A_i`` independent of the phase; a sustained or growing
+  limit cycle is unstable.
+
+Per point: mean and sd (over seeds, ``ddof=1``) of every metric, settling time averaged over the
+runs that settle, and the fractions of seeds that settle and stay stable.
+
+Output in ``--out DIR``: ``runs.parquet`` and ``points.parquet`` (pyarrow; pandas, polars and
+DuckDB read them), ``summary.json`` (spec, engine, wall time, ``vehicle_steps_per_s``), heat maps
+for 2-D grids (stable/unstable boundary drawn at a stable fraction of 0.5) or line plots with
++-1 sd bands for 1-D grids, and ``chunks/`` holding one Parquet file per finished chunk, written
+atomically, which ``--resume`` keeps and only the missing chunks are computed.
+
+Engines: in-process (default, chunks in this process), or a Dask distributed cluster:
+``--workers N`` starts a ``LocalCluster`` of N single-threaded worker processes on loopback,
+``--scheduler tcp://HOST:PORT`` connects to a running one (its workers need this package).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from auv_msgs_util.metrics import step_response_metrics
+from auv_sonar_servo.closed_loop import Scenario, load_scenario, simulate
+from auv_sonar_servo.overrides import (VECTOR_SECTIONS, apply_overrides, check_name,
+                                       parse_assignment, parse_value)
+
+#: Settling band as a fraction of the step (as ``auv-servo run`` and ``analyze``).
+BAND_FRACTION = 0.02
+#: Stable when the last window's amplitude is at most this fraction of the first's.
+DECAY_RATIO = 0.9
+#: Number of late windows the stability verdict compares.
+VERDICT_WINDOWS = 3
+#: Memory budget of one chunk's time histories [bytes] (sets the default chunk size).
+CHUNK_BYTES = 64 * 2 ** 20
+FLOAT_METRICS = ('final_error_m', 'overshoot_m', 'settling_time_s', 'iae_m_s', 'late_p2p_m',
+                 'propeller_std_rad_s', 'propeller_tv_rad_s', 'estimator_rmse_m',
+                 'failsafe_time_s', 'amplitude_first_m', 'amplitude_last_m', 'decay_ratio')
+BOOL_METRICS = ('settled', 'stable')
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What to sweep (the command line, validated; stored in ``summary.json``)."""
+
+    scenario: str
+    grid: tuple[tuple[str, tuple[Any, ...]], ...] = ()
+    random: tuple[tuple[str, float, float], ...] = ()
+    samples: int = 0
+    seeds: int = 1
+    duration_s: float | None = None
+    window_s: float = 10.0
+    sample_seed: int = 0
+    chunk_runs: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready form (lists for tuples)."""
+        d = asdict(self)
+        d['grid'] = [[name, list(values)] for name, values in self.grid]
+        d['random'] = [list(r) for r in self.random]
+        return d
+
+    @property
+    def fields(self) -> list[str]:
+        """Swept field names, grid fields first."""
+        return [name for name, _ in self.grid] + [name for name, _, _ in self.random]
+
+
+def parse_grid(text: str) -> tuple[str, tuple[Any, ...]]:
+    """``SECTION.FIELD=V1,V2,...`` -> (name, values)."""
+    name, raw = parse_assignment(text, '--grid')
+    values = tuple(parse_value(v.strip(), f'--grid {name}') for v in raw.split(','))
+    kinds = {isinstance(v, str) for v in values}
+    if len(kinds) > 1:
+        raise ValueError(f'--grid {name}: values {raw!r} are not allowed: all numbers or all words')
+    if len(set(values)) != len(values):
+        raise ValueError(f'--grid {name}: values {raw!r} are not allowed: each value once')
+    return name, values
+
+
+def parse_random(text: str) -> tuple[str, float, float]:
+    """``SECTION.FIELD=LOW:HIGH`` -> (name, low, high)."""
+    name, raw = parse_assignment(text, '--random')
+    low, colon, high = raw.partition(':')
+    try:
+        lo, hi = float(low), float(high)
+    except ValueError:
+        lo = hi = math.nan
+    if not colon or not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f'--random {name}={raw!r} is not allowed: must be LOW:HIGH with finite '
+                         'numbers LOW < HIGH')
+    return name, lo, hi
+
+
+def spec_from_args(args: argparse.Namespace) -> SweepSpec:
+    """Validate the command line into a :class:`SweepSpec` (one-line ValueError otherwise)."""
+    grid = [parse_grid(g) for g in args.grid or ()]
+    rand = [parse_random(r) for r in args.random or ()]
+    names = [n for n, _ in grid] + [n for n, _, _ in rand]
+    if not names:
+        raise ValueError('nothing to sweep: give at least one --grid or --random field')
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f'{dup[0]} is swept twice: each field in one --grid or --random only')
+    if rand and not (args.samples and args.samples >= 1):
+        raise ValueError('--samples N (>= 1) is needed with --random')
+    if args.samples and not rand:
+        raise ValueError('--samples is not allowed without --random')
+    if not (isinstance(args.seeds, int) and args.seeds >= 1):
+        raise ValueError(f'--seeds = {args.seeds} is not allowed: must be an integer >= 1')
+    for opt in ('duration', 'window'):
+        v = getattr(args, opt)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f'--{opt} = {v} is not allowed: must be > 0 (s)')
+    if args.chunk_runs is not None and args.chunk_runs < 1:
+        raise ValueError(f'--chunk-runs = {args.chunk_runs} is not allowed: must be >= 1')
+    return SweepSpec(scenario=str(args.scenario), grid=tuple(grid), random=tuple(rand),
+                     samples=int(args.samples or 0), seeds=int(args.seeds),
+                     duration_s=args.duration, window_s=float(args.window),
+                     chunk_runs=args.chunk_runs)
+
+
+def build_points(spec: SweepSpec) -> tuple[Scenario, list[tuple[Any, ...]]]:
+    """The base scenario and every point's values (in ``spec.fields`` order), each checked by
+    building its scenario, so a bad value fails before anything runs."""
+    base = load_scenario(spec.scenario)
+    if spec.duration_s is not None:
+        base = base.replace(duration_s=float(spec.duration_s))
+    if VERDICT_WINDOWS * spec.window_s > base.duration_s + 1e-9:
+        raise ValueError(f'--window = {spec.window_s} is not allowed: the verdict needs '
+                         f'{VERDICT_WINDOWS} windows within the duration {base.duration_s} s')
+    grid_rows = list(itertools.product(*[values for _, values in spec.grid])) or [()]
+    if spec.random:
+        rng = np.random.default_rng(spec.sample_seed)
+        draws = rng.uniform([lo for _, lo, _ in spec.random], [hi for _, _, hi in spec.random],
+                            (spec.samples, len(spec.random)))
+        rows = [g + tuple(float(v) for v in d) for g in grid_rows for d in draws]
+    else:
+        rows = grid_rows
+    names = spec.fields
+    checked: set[tuple[str, Any]] = set()
+    for row in rows:   # each value once is enough: fields are validated independently
+        for name, value in zip(names, row):
+            if (name, value) not in checked:
+                apply_overrides(base, {name: value}, where=_option(spec, name))
+                checked.add((name, value))
+    return base, rows
+
+
+def _option(spec: SweepSpec, name: str) -> str:
+    return '--grid' if name in dict(spec.grid) else '--random'
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """A block of runs computed in one vectorised simulation."""
+
+    index: int
+    points: tuple[int, ...]
+    seed_indices: tuple[int, ...]
+
+    @property
+    def runs(self) -> int:
+        """Number of runs in the chunk."""
+        return len(self.points) * len(self.seed_indices)
+
+
+def default_chunk_runs(scenario: Scenario) -> int:
+    """Runs per chunk whose time histories fit :data:`CHUNK_BYTES`."""
+    rows = int(round(scenario.duration_s * scenario.plant_rate_hz)) + 1
+    return max(1, CHUNK_BYTES // (15 * 8 * rows))
+
+
+def plan_chunks(spec: SweepSpec, rows: Sequence[tuple[Any, ...]], max_runs: int) -> list[Chunk]:
+    """Deterministic chunks of at most ``max_runs`` runs (the same plan on resume)."""
+    names = spec.fields
+    vector = [check_name(n, '')[0] in VECTOR_SECTIONS and not isinstance(rows[0][i], str)
+              for i, n in enumerate(names)]
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for p, row in enumerate(rows):
+        key = tuple(v for v, vec in zip(row, vector) if not vec)
+        groups.setdefault(key, []).append(p)
+    seeds_per = min(spec.seeds, max_runs)
+    points_per = max(1, max_runs // seeds_per)
+    chunks: list[Chunk] = []
+    seed_blocks = [tuple(range(s, min(s + seeds_per, spec.seeds)))
+                   for s in range(0, spec.seeds, seeds_per)]
+    for points in groups.values():
+        for i in range(0, len(points), points_per):
+            for block in seed_blocks:
+                chunks.append(Chunk(len(chunks), tuple(points[i:i + points_per]), block))
+    return chunks
+
+
+def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
+                setpoint: float, initial: float, window_s: float, control_div: int,
+                control_period_s: float, has_estimator: bool) -> dict[str, Any]:
+    """Metrics and verdicts of one run from its histories (positions in the target frame, m;
+    ``n`` in rad/s), as documented in the module docstring."""
+    m = step_response_metrics(t, x, setpoint, initial, command=n, late_window=window_s,
+                              band_fraction=BAND_FRACTION)
+    end = t[-1]
+    amps = []
+    for i in range(VERDICT_WINDOWS, 0, -1):
+        sel = (t >= end - i * window_s - 1e-9) & (t < end - (i - 1) * window_s - 1e-9) \
+            if i > 1 else (t >= end - window_s - 1e-9)
+        amps.append(float(np.ptp(x[sel])))
+    floor = 2.0 * BAND_FRACTION * abs(setpoint - initial)
+    finite = bool(np.all(np.isfinite(x)))
+    stable = finite and (amps[-1] <= floor or amps[-1] <= DECAY_RATIO * amps[0])
+    if has_estimator:
+        ok = np.isfinite(x_est)
+        rmse = float(np.sqrt(np.mean((x_est[ok] - x[ok]) ** 2))) if ok.any() else math.nan
+        ticks = np.arange(t.size)
+        control = (ticks % control_div == 0) & (ticks > 0) & (ticks < t.size - 1)
+        failsafe = float(np.count_nonzero(n[control] == 0.0) * control_period_s)
+    else:
+        rmse, failsafe = math.nan, 0.0
+    settling = m['settling_time_s']
+    return {
+        'final_error_m': m['final_error'], 'overshoot_m': m['overshoot'],
+        'settling_time_s': math.nan if settling is None else settling,
+        'iae_m_s': m['iae'], 'late_p2p_m': m['late_p2p'],
+        'propeller_std_rad_s': m['late_command_std'],
+        'propeller_tv_rad_s': m['command_total_variation'],
+        'estimator_rmse_m': rmse, 'failsafe_time_s': failsafe,
+        'amplitude_first_m': amps[0], 'amplitude_last_m': amps[-1],
+        'decay_ratio': amps[-1] / amps[0] if amps[0] > 0 else (0.0 if amps[-1] == 0 else math.inf),
+        'settled': settling is not None, 'stable': stable,
+    }
+
+
+def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ...]],
+              point_ids: Sequence[int], seeds: Sequence[int], seed_indices: Sequence[int],
+              n_seeds: int, window_s: float) -> dict[str, list[Any]]:
+    """Simulate one chunk (batch ``(len(seeds), len(point_ids))``) and return its run columns.
+
+    Pure function of its arguments (what a Dask worker runs).
+    """
+    overrides: dict[str, Any] = {}
+    for i, name in enumerate(names):
+        values = [row[i] for row in rows]
+        vector = check_name(name, '')[0] in VECTOR_SECTIONS and not isinstance(values[0], str)
+        overrides[name] = np.array(values, dtype=float) if vector else values[0]
+    sc = apply_overrides(base, overrides, where='--grid')
+    shape = (len(seeds), len(point_ids))
+    res = simulate(sc, shape, seed=[int(s) for s in seeds])
+    control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
+    initial = sc.initial_position_m - sc.sonar.target_position
+    cols: dict[str, list[Any]] = {'run_id': [], 'point_id': [], 'seed': []}
+    cols.update({name: [] for name in names})
+    cols.update({m: [] for m in FLOAT_METRICS + BOOL_METRICS})
+    order = sorted((p, j) for j in range(shape[0]) for p in range(shape[1]))
+    for p, j in order:
+        m = run_metrics(res.t, res.x[:, j, p], res.n[:, j, p], res.x_est[:, j, p],
+                        float(res.setpoint[-1, j, p]), initial, window_s, control_div,
+                        1.0 / sc.control_rate_hz, sc.estimator is not None)
+        cols['run_id'].append(point_ids[p] * n_seeds + seed_indices[j])
+        cols['point_id'].append(point_ids[p])
+        cols['seed'].append(int(seeds[j]))
+        for i, name in enumerate(names):
+            cols[name].append(rows[p][i])
+        for key, value in m.items():
+            cols[key].append(value)
+    return cols
+
+
+# -- tables -----------------------------------------------------------------------------------
+def _arrow_table(cols: dict[str, list[Any]], names: Sequence[str]) -> Any:
+    import pyarrow as pa
+    arrays = {}
+    for key, values in cols.items():
+        if key in ('run_id', 'point_id', 'seed', 'n_seeds'):
+            arrays[key] = pa.array(values, type=pa.int64())
+        elif key in BOOL_METRICS:
+            arrays[key] = pa.array(values, type=pa.bool_())
+        elif key in names and values and isinstance(values[0], str):
+            arrays[key] = pa.array(values, type=pa.string())
+        else:
+            arrays[key] = pa.array(np.asarray(values, dtype=float), type=pa.float64())
+    return pa.table(arrays)
+
+
+def _write_atomic(table: Any, path: Path) -> None:
+    import pyarrow.parquet as pq
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
+    pq.write_table(table, tmp)
+    with open(tmp, 'rb') as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def points_table(runs: Any, names: Sequence[str]) -> Any:
+    """Per-point aggregates of the runs table: mean and sd (ddof=1) of each metric over seeds,
+    settling time over the runs that settle, fractions settled and stable."""
+    import pyarrow as pa
+    point_ids = np.asarray(runs.column('point_id').to_numpy())
+    order = np.unique(point_ids)
+    first = {int(p): int(np.flatnonzero(point_ids == p)[0]) for p in order}
+    cols: dict[str, Any] = {'point_id': pa.array(order, type=pa.int64())}
+    for name in names:
+        col = runs.column(name).to_pylist()
+        cols[name] = pa.array([col[first[int(p)]] for p in order], type=runs.schema.field(name).type)
+    groups = [np.flatnonzero(point_ids == p) for p in order]
+    cols['n_seeds'] = pa.array([len(g) for g in groups], type=pa.int64())
+    for metric in FLOAT_METRICS:
+        v = runs.column(metric).to_numpy()
+        means, sds = [], []
+        for g in groups:
+            vals = v[g]
+            vals = vals[np.isfinite(vals)] if metric == 'settling_time_s' else vals
+            means.append(float(np.mean(vals)) if vals.size else math.nan)
+            sds.append(float(np.std(vals, ddof=1)) if vals.size > 1 else math.nan)
+        cols[f'{metric}_mean'] = pa.array(means, type=pa.float64())
+        cols[f'{metric}_sd'] = pa.array(sds, type=pa.float64())
+    for metric in BOOL_METRICS:
+        v = runs.column(metric).to_numpy(zero_copy_only=False).astype(float)
+        cols[f'fraction_{metric}'] = pa.array([float(np.mean(v[g])) for g in groups],
+                                              type=pa.float64())
+    return pa.table(cols)
+
+
+# -- engines ----------------------------------------------------------------------------------
+def _chunk_args(chunk: Chunk, base: Scenario, spec: SweepSpec,
+                rows: Sequence[tuple[Any, ...]]) -> tuple[Any, ...]:
+    return (base, spec.fields, [rows[p] for p in chunk.points], list(chunk.points),
+            [base.seed + j for j in chunk.seed_indices], list(chunk.seed_indices), spec.seeds,
+            spec.window_s)
+
+
+class _Dask:
+    """A Dask distributed client: a LocalCluster of ``workers`` processes or ``scheduler``."""
+
+    def __init__(self, workers: int | None, scheduler: str | None) -> None:
+        import logging
+        from dask.distributed import Client, LocalCluster
+        self.cluster = None
+        if scheduler:
+            try:
+                self.client = Client(scheduler, timeout='10s')
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ValueError(f'--scheduler {scheduler!r}: cannot connect '
+                                 f'({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})'
+                                 ) from None
+        else:
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        host='127.0.0.1', dashboard_address=None,
+                                        silence_logs=logging.ERROR)
+            self.client = Client(self.cluster)
+
+    def map(self, tasks: list[tuple[Chunk, tuple[Any, ...]]]) -> Iterable[tuple[Chunk, Any]]:
+        from dask.distributed import as_completed
+        futures = {self.client.submit(run_chunk, *args, pure=False, key=f'sweep-chunk-{c.index}'):
+                   c for c, args in tasks}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+            fut.release()
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
+          scheduler: str | None = None, resume: bool = False, progress: bool = False,
+          overlay: Callable[..., None] | None = None, plots: bool = True) -> dict[str, Any]:
+    """Run (or continue) a sweep into ``out`` and return its summary.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        What to run.
+    out : Path
+        Output directory (tables, summary.json, plots, chunks/).
+    workers, scheduler : optional
+        Dask engine: a LocalCluster of ``workers`` processes, or the scheduler's address.
+    resume : bool
+        Keep the finished chunks of an earlier, interrupted sweep of the same spec.
+    progress : bool
+        Show a tqdm progress bar with ETA on stderr.
+    overlay : callable, optional
+        ``overlay(ax, scenario, x_field, x_values, y_field, y_values)`` draws on each heat map
+        (the analytic stability boundary).
+    """
+    if workers is not None and workers < 1:
+        raise ValueError(f'--workers = {workers} is not allowed: must be >= 1')
+    if workers is not None and scheduler:
+        raise ValueError('--workers and --scheduler are not allowed together: pick one engine')
+    base, rows = build_points(spec)
+    max_runs = spec.chunk_runs or default_chunk_runs(base)
+    chunks = plan_chunks(spec, rows, max_runs)
+    chunk_dir = out / 'chunks'
+    spec_path = out / 'spec.json'
+    spec_json = spec.to_json()
+    if resume:
+        if not spec_path.is_file():
+            raise ValueError(f'--resume: {out} holds no sweep (no spec.json)')
+        if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec_json)):
+            raise ValueError(f'--resume: the sweep in {out} has another spec; '
+                             'give the same options or another --out')
+    elif spec_path.exists() or (chunk_dir.is_dir() and any(chunk_dir.iterdir())):
+        raise ValueError(f'--out {out} already holds a sweep: add --resume to continue it or '
+                         'choose another directory')
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        tmp = spec_path.with_name('.spec.json.tmp')
+        tmp.write_text(json.dumps(spec_json, indent=2) + '\n')
+        os.replace(tmp, spec_path)
+
+    def chunk_path(c: Chunk) -> Path:
+        return chunk_dir / f'chunk_{c.index:06d}.parquet'
+
+    todo = [c for c in chunks if not chunk_path(c).is_file()]
+    total_runs = sum(c.runs for c in chunks)
+    resumed_runs = total_runs - sum(c.runs for c in todo)
+    steps = int(round(base.duration_s * base.plant_rate_hz))
+    engine: dict[str, Any] = {'kind': 'in-process', 'workers': 1}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=total_runs, initial=resumed_runs, unit='run', desc='sweep',
+                   file=sys.stderr, dynamic_ncols=True)
+    tasks = [(c, _chunk_args(c, base, spec, rows)) for c in todo]
+    wall0 = time.perf_counter()
+    dask = None
+    try:
+        if workers is not None or scheduler:
+            dask = _Dask(workers, scheduler)
+            n = len(dask.client.scheduler_info().get('workers', {}))
+            engine = {'kind': 'dask-local' if scheduler is None else 'dask', 'workers': n,
+                      'scheduler': scheduler or dask.client.scheduler.address}
+            results: Iterable[tuple[Chunk, Any]] = dask.map(tasks)
+        else:
+            results = ((c, run_chunk(*args)) for c, args in tasks)
+        for c, cols in results:
+            _write_atomic(_arrow_table(cols, spec.fields), chunk_path(c))
+            if bar is not None:
+                bar.update(c.runs)
+    finally:
+        wall = time.perf_counter() - wall0
+        if dask is not None:
+            dask.close()
+        if bar is not None:
+            bar.close()
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    runs = pa.concat_tables([pq.read_table(chunk_path(c)) for c in chunks])
+    runs = runs.take(pa.array(np.argsort(runs.column('run_id').to_numpy(), kind='stable')))
+    points = points_table(runs, spec.fields)
+    _write_atomic(runs, out / 'runs.parquet')
+    _write_atomic(points, out / 'points.parquet')
+    computed = total_runs - resumed_runs
+    summary = {
+        'spec': spec_json, 'scenario': base.name, 'duration_s': base.duration_s,
+        'fields': spec.fields, 'points': len(rows), 'seeds': spec.seeds,
+        'seed_values': [base.seed + j for j in range(spec.seeds)], 'runs': total_runs,
+        'chunks': len(chunks), 'chunk_runs': max_runs, 'runs_computed': computed,
+        'runs_resumed': resumed_runs, 'engine': engine, 'wall_time_s': wall,
+        'vehicle_steps': computed * steps,
+        'vehicle_steps_per_s': computed * steps / wall if wall > 0 and computed else None,
+        'fraction_stable': float(np.mean(runs.column('stable').to_numpy(zero_copy_only=False))),
+        'fraction_settled': float(np.mean(runs.column('settled').to_numpy(zero_copy_only=False))),
+        'verdict': f'stable: finite and the peak-to-peak position over the last of '
+                   f'{VERDICT_WINDOWS} windows of {spec.window_s} s is <= '
+                   f'{2 * BAND_FRACTION:.0%} of the step or <= {DECAY_RATIO} x the first; '
+                   f'settled: inside the {BAND_FRACTION:.0%} band until the end',
+        'files': ['runs.parquet', 'points.parquet'],
+    }
+    if plots:
+        from auv_sonar_servo.sweep_plots import plot_sweep
+        summary['files'] += plot_sweep(points, spec, base, out, overlay=overlay)
+    tmp = out / '.summary.json.tmp'
+    tmp.write_text(json.dumps(summary, indent=2) + '\n')
+    os.replace(tmp, out / 'summary.json')
+    return summary
+
+
+# -- command line -----------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``auv-servo sweep``."""
+    parser.add_argument('--scenario', default='paper_step', metavar='NAME|FILE.yaml',
+                        help='shipped scenario name or a scenario YAML file (default paper_step)')
+    parser.add_argument('--grid', action='append', metavar='SECTION.FIELD=V1,V2,...',
+                        help='grid values of one scenario field (repeatable), e.g. plant.tau=0,0.5,1')
+    parser.add_argument('--random', action='append', metavar='SECTION.FIELD=LOW:HIGH',
+                        help='uniform random values of a field, --samples draws (repeatable)')
+    parser.add_argument('--samples', type=int, default=0, metavar='N',
+                        help='random draws of the --random fields (crossed with the grid)')
+    parser.add_argument('--seeds', type=int, default=8, metavar='N',
+                        help='noise seeds per point: scenario seed + 0 .. N-1 (default 8)')
+    parser.add_argument('--duration', type=float, default=None, metavar='S',
+                        help="simulated seconds per run (default: the scenario's duration_s)")
+    parser.add_argument('--window', type=float, default=10.0, metavar='S',
+                        help='late window for p2p, propeller std and the stability verdict '
+                             '(default 10 s; the verdict uses the last 3 windows)')
+    parser.add_argument('--out', type=Path, required=True, metavar='DIR',
+                        help='output directory (runs.parquet, points.parquet, summary.json, PNG)')
+    engine = parser.add_mutually_exclusive_group()
+    engine.add_argument('--workers', type=int, default=None, metavar='N',
+                        help='start a Dask LocalCluster of N worker processes on loopback')
+    engine.add_argument('--scheduler', default=None, metavar='tcp://HOST:PORT',
+                        help='run on an existing Dask distributed scheduler')
+    parser.add_argument('--resume', action='store_true',
+                        help='continue an interrupted sweep in DIR (finished chunks are kept)')
+    parser.add_argument('--chunk-runs', type=int, default=None, metavar='N',
+                        help='runs per vectorised chunk (default: what fits 64 MB of histories)')
+    parser.add_argument('--overlay-analytic', action='store_true',
+                        help='draw the linearised stability boundary on the heat maps '
+                             '(needs auv_sonar_servo.linear_analysis)')
+
+
+def analytic_overlay() -> Callable[..., None]:
+    """The linear-analysis boundary drawer ``linear_analysis.overlay_boundary``, if installed."""
+    try:
+        import importlib
+        module = importlib.import_module('auv_sonar_servo.linear_analysis')
+    except ModuleNotFoundError:
+        raise ValueError('--overlay-analytic is not available: it needs the module '
+                         'auv_sonar_servo.linear_analysis, which is not installed') from None
+    draw = getattr(module, 'overlay_boundary', None)
+    if draw is None:
+        raise ValueError('--overlay-analytic is not available: auv_sonar_servo.linear_analysis '
+                         'has no overlay_boundary(ax, scenario, x_field, x_values, y_field, '
+                         'y_values)')
+    return draw
+
+
+def run(args: argparse.Namespace) -> int:
+    """``auv-servo sweep``."""
+    spec = spec_from_args(args)
+    overlay = analytic_overlay() if args.overlay_analytic else None
+    summary = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                    resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay)
+    rate = summary['vehicle_steps_per_s']
+    print(f"{summary['runs']} runs ({summary['points']} points x {summary['seeds']} seeds, "
+          f"{summary['runs_resumed']} resumed) on {summary['engine']['kind']} in "
+          f"{summary['wall_time_s']:.1f} s" + (f', {rate:.3g} vehicle-steps/s' if rate else ''))
+    print(f"stable {summary['fraction_stable']:.0%}, settled {summary['fraction_settled']:.0%}; "
+          f"tables and plots in {args.out}")
+    return 0

@@ -1,0 +1,95 @@
+"""Plots of an ``auv-servo sweep``: heat maps of a 2-D grid with the stable / unstable boundary
+(where half the seeds stay stable), line plots with +-1 sd bands for a 1-D grid."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from auv_sonar_servo.closed_loop import Scenario
+
+#: (column, colour-bar / axis label) of the plotted point metrics.
+PLOTTED = (('fraction_stable', 'fraction of seeds stable'),
+           ('late_p2p_m_mean', 'late-window p2p position [m]'),
+           ('settling_time_s_mean', 'settling time of settled runs [s]'),
+           ('propeller_std_rad_s_mean', 'late propeller std [rad/s]'),
+           ('final_error_m_mean', 'final error [m]'))
+
+
+def _edges(values: np.ndarray) -> np.ndarray:
+    if values.size == 1:
+        return np.array([values[0] - 0.5, values[0] + 0.5])
+    mid = 0.5 * (values[1:] + values[:-1])
+    return np.concatenate([[2 * values[0] - mid[0]], mid, [2 * values[-1] - mid[-1]]])
+
+
+def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
+               overlay: Callable[..., None] | None = None) -> list[str]:
+    """Write the plots that fit the sweep's shape into ``out``; return their file names.
+
+    Only numeric grids without random fields are plotted (2-D: heat maps, 1-D: line plots).
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    grid = [(name, values) for name, values in spec.grid]
+    if spec.random or not grid or len(grid) > 2 \
+            or any(isinstance(v, str) for _, values in grid for v in values):
+        return []
+    cols = {name: points.column(name).to_numpy(zero_copy_only=False) for name in points.column_names}
+    files: list[str] = []
+    if len(grid) == 1:
+        (name, values), = grid
+        x = cols[name].astype(float)
+        order = np.argsort(x)
+        fig, axes = plt.subplots(len(PLOTTED), 1, figsize=(6, 2.2 * len(PLOTTED)), sharex=True)
+        for ax, (col, label) in zip(axes, PLOTTED):
+            y = cols[col][order]
+            ax.plot(x[order], y, 'o-')
+            sd_col = col[:-5] + '_sd' if col.endswith('_mean') else None
+            if sd_col in cols:
+                sd = cols[sd_col][order]
+                ax.fill_between(x[order], y - sd, y + sd, alpha=0.25, label='+-1 sd')
+                ax.legend(loc='best', fontsize=7)
+            ax.set_ylabel(label, fontsize=8)
+            ax.grid(alpha=0.3)
+        axes[-1].set_xlabel(name)
+        fig.suptitle(f'{scenario.name}: {spec.seeds} seeds, {scenario.duration_s:g} s')
+        fig.tight_layout()
+        fig.savefig(out / 'lines.png', dpi=110)
+        plt.close(fig)
+        return ['lines.png']
+    (xn, xv), (yn, yv) = grid
+    xs, ys = np.array(sorted(xv), dtype=float), np.array(sorted(yv), dtype=float)
+    xi = np.searchsorted(xs, cols[xn].astype(float))
+    yi = np.searchsorted(ys, cols[yn].astype(float))
+    stable = np.full((ys.size, xs.size), np.nan)
+    stable[yi, xi] = cols['fraction_stable']
+    for col, label in PLOTTED:
+        z = np.full((ys.size, xs.size), np.nan)
+        z[yi, xi] = cols[col]
+        fig, ax = plt.subplots(figsize=(6.4, 4.8))
+        mesh = ax.pcolormesh(_edges(xs), _edges(ys), np.ma.masked_invalid(z), shading='flat',
+                             cmap='RdYlGn' if col == 'fraction_stable' else 'viridis')
+        fig.colorbar(mesh, ax=ax, label=label)
+        if xs.size > 1 and ys.size > 1 and np.nanmin(stable) < 0.5 < np.nanmax(stable):
+            cs = ax.contour(xs, ys, stable, levels=[0.5], colors='k', linewidths=2)
+            cs.set_label('nonlinear: half the seeds stable')
+        if overlay is not None:
+            overlay(ax, scenario, xn, xs, yn, ys)
+        ax.set_xlabel(xn)
+        ax.set_ylabel(yn)
+        ax.set_title(f'{scenario.name}: {label}\n{spec.seeds} seeds, {scenario.duration_s:g} s'
+                     ', black line: stable/unstable boundary', fontsize=9)
+        handles, _ = ax.get_legend_handles_labels()
+        if handles:
+            ax.legend(loc='best', fontsize=7)
+        fig.tight_layout()
+        name = f'map_{col}.png'
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        files.append(name)
+    return files
