@@ -17,10 +17,11 @@ truth, failsafe time (control periods with the failsafe's zero command), and two
 * ``settled``: the error stays inside the 2 % band from some time to the end;
 * ``stable`` (independent of where in a cycle the run stops): the peak-to-peak position
   ``A_1, A_2, A_3`` over the last three windows of ``--window`` s is finite and either
-  ``A_3 <= 4 %`` of the step (inside the settling band's width) or ``A_3 <= 0.9 A_1``
+  ``A_3 <= 10 %`` of the step (what sonar noise leaves is about 5 %) or ``A_3 <= 0.9 A_1``
   (the envelope shrank by at least 10 % over two windows). A window of at least one
   oscillation period makes each ``A_i`` independent of the phase; a sustained or growing
-  limit cycle is unstable.
+  limit cycle larger than the floor is unstable. The windows should lie after the step's
+  transient (e.g. 10 s windows in runs of 60 s or more).
 
 Per point: mean and sd (over seeds, ``ddof=1``) of every metric, settling time averaged over the
 runs that settle, and the fractions of seeds that settle and stay stable.
@@ -58,12 +59,14 @@ from auv_sonar_servo.overrides import (VECTOR_SECTIONS, apply_overrides, check_n
 
 #: Settling band as a fraction of the step (as ``auv-servo run`` and ``analyze``).
 BAND_FRACTION = 0.02
-#: Stable when the last window's amplitude is at most this fraction of the first's.
+#: Stable when the last window's amplitude is at most this fraction of the first's ...
 DECAY_RATIO = 0.9
+#: ... or at most this fraction of the step (peak-to-peak).
+AMPLITUDE_FLOOR = 0.1
 #: Number of late windows the stability verdict compares.
 VERDICT_WINDOWS = 3
 #: Memory budget of one chunk's time histories [bytes] (sets the default chunk size).
-CHUNK_BYTES = 64 * 2 ** 20
+CHUNK_BYTES = 128 * 2 ** 20
 FLOAT_METRICS = ('final_error_m', 'overshoot_m', 'settling_time_s', 'iae_m_s', 'late_p2p_m',
                  'propeller_std_rad_s', 'propeller_tv_rad_s', 'estimator_rmse_m',
                  'failsafe_time_s', 'amplitude_first_m', 'amplitude_last_m', 'decay_ratio')
@@ -236,7 +239,7 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
         sel = (t >= end - i * window_s - 1e-9) & (t < end - (i - 1) * window_s - 1e-9) \
             if i > 1 else (t >= end - window_s - 1e-9)
         amps.append(float(np.ptp(x[sel])))
-    floor = 2.0 * BAND_FRACTION * abs(setpoint - initial)
+    floor = AMPLITUDE_FLOOR * abs(setpoint - initial)
     finite = bool(np.all(np.isfinite(x)))
     stable = finite and (amps[-1] <= floor or amps[-1] <= DECAY_RATIO * amps[0])
     if has_estimator:
@@ -494,7 +497,7 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         'fraction_settled': float(np.mean(runs.column('settled').to_numpy(zero_copy_only=False))),
         'verdict': f'stable: finite and the peak-to-peak position over the last of '
                    f'{VERDICT_WINDOWS} windows of {spec.window_s} s is <= '
-                   f'{2 * BAND_FRACTION:.0%} of the step or <= {DECAY_RATIO} x the first; '
+                   f'{AMPLITUDE_FLOOR:.0%} of the step or <= {DECAY_RATIO} x the first; '
                    f'settled: inside the {BAND_FRACTION:.0%} band until the end',
         'files': ['runs.parquet', 'points.parquet'],
     }
@@ -535,7 +538,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--resume', action='store_true',
                         help='continue an interrupted sweep in DIR (finished chunks are kept)')
     parser.add_argument('--chunk-runs', type=int, default=None, metavar='N',
-                        help='runs per vectorised chunk (default: what fits 64 MB of histories)')
+                        help='runs per vectorised chunk (default: what fits 128 MB of histories)')
     parser.add_argument('--overlay-analytic', action='store_true',
                         help='draw the linearised stability boundary on the heat maps '
                              '(needs auv_sonar_servo.linear_analysis)')

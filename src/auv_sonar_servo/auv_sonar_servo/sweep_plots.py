@@ -73,11 +73,12 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
         z[yi, xi] = cols[col]
         fig, ax = plt.subplots(figsize=(6.4, 4.8))
         mesh = ax.pcolormesh(_edges(xs), _edges(ys), np.ma.masked_invalid(z), shading='flat',
-                             cmap='RdYlGn' if col == 'fraction_stable' else 'viridis')
+                             cmap='RdYlGn' if col == 'fraction_stable' else 'viridis',
+                             **(dict(vmin=0.0, vmax=1.0) if col.startswith('fraction') else {}))
         fig.colorbar(mesh, ax=ax, label=label)
         if xs.size > 1 and ys.size > 1 and np.nanmin(stable) < 0.5 < np.nanmax(stable):
-            cs = ax.contour(xs, ys, stable, levels=[0.5], colors='k', linewidths=2)
-            cs.set_label('nonlinear: half the seeds stable')
+            ax.contour(xs, ys, stable, levels=[0.5], colors='k', linewidths=2)
+            ax.plot([], [], 'k-', lw=2, label='nonlinear: half the seeds stable')
         if overlay is not None:
             overlay(ax, scenario, xn, xs, yn, ys)
         ax.set_xlabel(xn)

@@ -1,0 +1,220 @@
+"""``auv-servo sweep``: bad specs, engine equivalence (in-process vs a 2-worker Dask
+LocalCluster), resume after a kill, agreement with ``closed_loop.simulate``, the verdict, and
+``auv-servo run --set`` through the node graph."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from auv_msgs_util.metrics import step_response_metrics
+from auv_sonar_servo import cli
+from auv_sonar_servo.closed_loop import load_scenario, simulate
+from auv_sonar_servo.overrides import apply_overrides, parse_sets
+from auv_sonar_servo.sweep import SweepSpec, run_metrics, sweep
+
+BIN = Path(sys.executable).parent
+TINY = ['--grid', 'plant.tau=0,0.8', '--grid', 'controller.eta=0.3048,0.6096',
+        '--seeds', '3', '--duration', '6', '--window', '2']
+
+
+def tiny_spec(**kw) -> SweepSpec:
+    args = dict(scenario='paper_step', grid=(('plant.tau', (0.0, 0.8)),
+                                             ('sonar.noise_amplitude', (0.1, 0.2))),
+                seeds=3, duration_s=6.0, window_s=2.0)
+    args.update(kw)
+    return SweepSpec(**args)
+
+
+def assert_tables_bitwise_equal(a: Path, b: Path) -> None:
+    ta, tb = pq.read_table(a), pq.read_table(b)
+    assert ta.schema == tb.schema
+    assert ta.num_rows == tb.num_rows > 0
+    for name in ta.column_names:
+        x = ta.column(name).to_numpy(zero_copy_only=False)
+        y = tb.column(name).to_numpy(zero_copy_only=False)
+        if x.dtype == np.float64:
+            assert np.array_equal(x.view(np.uint64), y.view(np.uint64)), name
+        else:
+            assert list(x) == list(y), name
+
+
+@pytest.mark.parametrize('argv, needle', [
+    (['--grid', 'plant.taux=1'], "'taux' is not a field of plant"),
+    (['--grid', 'plnt.tau=1'], "section 'plnt' is not known"),
+    (['--grid', 'plant.tau=0,-1'], 'tau = -1'),
+    (['--grid', 'plant.tau=0,a'], 'all numbers or all words'),
+    (['--grid', 'controller.boundary_layer=sat,cubic'], 'boundary_layer'),
+    (['--grid', 'plant.tau'], 'must be SECTION.FIELD=VALUE'),
+    (['--random', 'plant.tau=1:0.5', '--samples', '3'], 'LOW < HIGH'),
+    (['--random', 'plant.tau=0:1'], '--samples N'),
+    (['--grid', 'plant.tau=0', '--seeds', '0'], '--seeds = 0'),
+    (['--grid', 'plant.tau=0', '--duration', '20', '--window', '10'], '3 windows'),
+    (['--grid', 'plant.tau=0', '--scenario', 'nope'], "scenario 'nope' is not known"),
+    (['--grid', 'plant.tau=0', '--grid', 'plant.tau=1'], 'swept twice'),
+    ([], 'nothing to sweep'),
+])
+def test_bad_spec_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, needle):
+    out = tmp_path / 'sweep'
+    assert cli.main(['sweep', '--out', str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('auv-servo: error: ') and needle in err[0], err
+    assert not out.exists()
+
+
+def test_existing_sweep_without_resume_is_refused_and_kept(tmp_path, capsys):
+    out = tmp_path / 'sweep'
+    assert cli.main(['sweep', '--out', str(out), *TINY]) == 0
+    before = {p.name: p.stat().st_mtime_ns for p in out.rglob('*') if p.is_file()}
+    assert cli.main(['sweep', '--out', str(out), *TINY]) == 2
+    assert '--resume' in capsys.readouterr().err
+    assert {p.name: p.stat().st_mtime_ns for p in out.rglob('*') if p.is_file()} == before
+    # a resume with another spec is refused too
+    assert cli.main(['sweep', '--out', str(out), *TINY[:-1], '1', '--resume']) == 2
+
+
+def test_run_set_bad_override_is_one_line_exit_2(tmp_path, capsys):
+    assert cli.main(['run', '--set', 'plant.tau=-1', '--no-record',
+                     '--out', str(tmp_path / 'r')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'plant.tau' in err[0] and 'tau = -1' in err[0]
+
+
+def test_in_process_equals_two_worker_local_cluster_bitwise(tmp_path):
+    spec = tiny_spec()
+    one = sweep(spec, tmp_path / 'inproc', plots=False)
+    two = sweep(tiny_spec(chunk_runs=2), tmp_path / 'dask', workers=2, plots=False)
+    assert two['engine']['kind'] == 'dask-local' and two['engine']['workers'] == 2
+    assert one['chunks'] == 2 and two['chunks'] == 8   # sonar values split the points
+    for name in ('runs.parquet', 'points.parquet'):
+        assert_tables_bitwise_equal(tmp_path / 'inproc' / name, tmp_path / 'dask' / name)
+    runs = pq.read_table(tmp_path / 'inproc' / 'runs.parquet').to_pydict()
+    assert runs['run_id'] == list(range(12))
+    assert runs['seed'] == [1, 2, 3] * 4
+    summary = json.loads((tmp_path / 'dask' / 'summary.json').read_text())
+    assert summary['vehicle_steps'] == 12 * 600 and summary['vehicle_steps_per_s'] > 0
+    # per-point aggregates are the seeds' mean / sd / fractions
+    points = pq.read_table(tmp_path / 'inproc' / 'points.parquet').to_pydict()
+    e = np.array(runs['final_error_m']).reshape(4, 3)
+    assert np.allclose(points['final_error_m_mean'], e.mean(axis=1), rtol=0, atol=1e-15)
+    assert np.allclose(points['final_error_m_sd'], e.std(axis=1, ddof=1), rtol=0, atol=1e-15)
+    settled = np.array(runs['settled']).reshape(4, 3)
+    assert points['fraction_settled'] == list(settled.mean(axis=1))
+
+
+def test_sweep_run_agrees_with_closed_loop_simulate(tmp_path):
+    spec = SweepSpec(scenario='paper_step', grid=(('plant.tau', (0.0, 0.8)),
+                                                  ('controller.eta', (0.3048, 0.6096))),
+                     seeds=2, duration_s=8.0, window_s=2.0)
+    sweep(spec, tmp_path, plots=False)
+    runs = pq.read_table(tmp_path / 'runs.parquet').to_pylist()
+    base = load_scenario('paper_step').replace(duration_s=8.0)
+    row = next(r for r in runs if r['plant.tau'] == 0.8 and r['controller.eta'] == 0.6096
+               and r['seed'] == base.seed + 1)
+    sc = apply_overrides(base, {'plant.tau': 0.8, 'controller.eta': 0.6096})
+    res = simulate(sc, seed=base.seed + 1)   # one vehicle, scalar fast paths
+    m = step_response_metrics(res.t, res.x, sc.setpoint_m, -sc.sonar.target_position,
+                              command=res.n, late_window=2.0)
+    assert abs(row['final_error_m'] - m['final_error']) <= 1e-9
+    assert abs(row['overshoot_m'] - m['overshoot']) <= 1e-9
+    assert abs(row['late_p2p_m'] - m['late_p2p']) <= 1e-9
+    assert abs(row['iae_m_s'] - m['iae']) <= 1e-9
+    rmse = math.sqrt(np.nanmean((res.x_est - res.x) ** 2))
+    assert abs(row['estimator_rmse_m'] - rmse) <= 1e-9
+    # a different seed is different noise
+    other = next(r for r in runs if r['plant.tau'] == 0.8 and r['controller.eta'] == 0.6096
+                 and r['seed'] == base.seed)
+    assert other['final_error_m'] != row['final_error_m']
+
+
+def _files(out: Path) -> dict[str, tuple[int, int]]:
+    return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns)
+            for p in (out / 'chunks').glob('chunk_*.parquet')}
+
+
+def test_resume_after_kill_computes_no_run_twice_and_gives_the_same_tables(tmp_path):
+    argv = ['sweep', '--grid', 'plant.tau=0,0.4,0.8,1.2', '--grid', 'controller.eta=0.3,0.6',
+            '--seeds', '2', '--duration', '20', '--window', '5', '--chunk-runs', '1']
+    killed = tmp_path / 'killed'
+    proc = subprocess.Popen([str(BIN / 'auv-servo'), *argv, '--out', str(killed)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while len(_files(killed)) < 3 if killed.exists() else True:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, 'no chunk written'
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    done = _files(killed)
+    assert 3 <= len(done) < 16 and not (killed / 'runs.parquet').exists()
+    assert cli.main([*argv, '--out', str(killed), '--resume']) == 0
+    summary = json.loads((killed / 'summary.json').read_text())
+    assert summary['runs'] == 16 and summary['runs_resumed'] == len(done)
+    assert summary['runs_computed'] == 16 - len(done)
+    after = _files(killed)
+    assert len(after) == 16 and all(after[k] == v for k, v in done.items())  # not recomputed
+    full = tmp_path / 'full'
+    assert cli.main([*argv, '--out', str(full)]) == 0
+    for name in ('runs.parquet', 'points.parquet'):
+        assert_tables_bitwise_equal(killed / name, full / name)
+
+
+@pytest.mark.parametrize('stop_s', [39.0, 39.5, 40.3, 41.1])
+def test_verdict_does_not_depend_on_where_the_cycle_stops(stop_s):
+    t = np.arange(0.0, stop_s, 0.01)
+    step = 3.0
+    initial, setpoint = -step - 2.0, -2.0
+    period = 4.0
+    kw = dict(setpoint=setpoint, initial=initial, window_s=10.0, control_div=5,
+              control_period_s=0.05, has_estimator=False)
+    sustained = setpoint + 0.5 * np.sin(2 * np.pi * t / period)
+    growing = setpoint + 0.05 * np.exp(t / 20.0) * np.sin(2 * np.pi * t / period)
+    decaying = setpoint + 2.0 * np.exp(-t / 15.0) * np.sin(2 * np.pi * t / period)
+    quiet = setpoint + 0.01 * np.sin(2 * np.pi * t / period)
+    noisy = setpoint + 0.1 * (1 + t / 40.0) * np.sin(2 * np.pi * t / period)  # grows, < floor
+    n = np.zeros_like(t)
+    assert not run_metrics(t, sustained, n, n, **kw)['stable']
+    assert not run_metrics(t, growing, n, n, **kw)['stable']
+    assert run_metrics(t, decaying, n, n, **kw)['stable']
+    assert run_metrics(t, quiet, n, n, **kw)['stable']
+    assert run_metrics(t, noisy, n, n, **kw)['stable']
+    assert not run_metrics(t, np.where(t > 30, np.nan, sustained), n, n, **kw)['stable']
+
+
+def test_set_parses_like_the_grid():
+    assert parse_sets(['plant.tau=0.5', 'controller.boundary_layer=tanh',
+                       'estimator.reacquire_count=5']) == {
+        'plant.tau': 0.5, 'controller.boundary_layer': 'tanh', 'estimator.reacquire_count': 5}
+    sc = apply_overrides(load_scenario('paper_step'), parse_sets(['plant.tau=0.5',
+                                                                  'scenario.setpoint_m=-3']))
+    assert float(sc.plant.tau) == 0.5 and sc.setpoint_m == -3.0
+
+
+def test_run_set_through_the_node_graph_gives_the_sweep_point(tmp_path):
+    duration = 6.0
+    spec = SweepSpec(scenario='paper_step', grid=(('plant.tau', (0.6,)),
+                                                  ('controller.eta', (0.6096,))),
+                     seeds=1, duration_s=duration, window_s=2.0)
+    sweep(spec, tmp_path / 'sweep', plots=False)
+    row = pq.read_table(tmp_path / 'sweep' / 'runs.parquet').to_pylist()[0]
+    out = tmp_path / 'run'
+    assert cli.main(['run', '--set', 'plant.tau=0.6', '--set', 'controller.eta=0.6096',
+                     '--duration', str(duration), '--no-record', '--out', str(out)]) == 0
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert abs(metrics['final_error_m'] - row['final_error_m']) <= 1e-6
+    assert abs(metrics['overshoot_m'] - row['overshoot_m']) <= 1e-6
