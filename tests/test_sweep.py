@@ -186,7 +186,7 @@ def test_verdict_does_not_depend_on_where_the_cycle_stops(stop_s):
     growing = setpoint + 0.05 * np.exp(t / 20.0) * np.sin(2 * np.pi * t / period)
     decaying = setpoint + 2.0 * np.exp(-t / 15.0) * np.sin(2 * np.pi * t / period)
     quiet = setpoint + 0.01 * np.sin(2 * np.pi * t / period)
-    noisy = setpoint + 0.1 * (1 + t / 40.0) * np.sin(2 * np.pi * t / period)  # grows, < floor
+    noisy = setpoint + 0.05 * (1 + t / 40.0) * np.sin(2 * np.pi * t / period)  # grows, < floor
     n = np.zeros_like(t)
     assert not run_metrics(t, sustained, n, n, **kw)['stable']
     assert not run_metrics(t, growing, n, n, **kw)['stable']
