@@ -63,6 +63,7 @@ def assert_tables_bitwise_equal(a: Path, b: Path) -> None:
     (['--grid', 'plant.tau=0', '--scenario', 'nope'], "scenario 'nope' is not known"),
     (['--grid', 'plant.tau=0', '--grid', 'plant.tau=1'], 'swept twice'),
     ([], 'nothing to sweep'),
+    (['--grid', 'scenario.duration_s=10,20'], 'use --duration'),
 ])
 def test_bad_spec_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, needle):
     out = tmp_path / 'sweep'

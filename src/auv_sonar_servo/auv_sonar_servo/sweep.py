@@ -17,8 +17,8 @@ truth, failsafe time (control periods with the failsafe's zero command), and two
 * ``settled``: the error stays inside the 2 % band from some time to the end;
 * ``stable`` (independent of where in a cycle the run stops): the peak-to-peak position
   ``A_1, A_2, A_3`` over the last three windows of ``--window`` s is finite and either
-  ``A_3 <= 10 %`` of the step (what sonar noise leaves is about 5 %) or ``A_3 <= 0.9 A_1``
-  (the envelope shrank by at least 10 % over two windows). A window of at least one
+  ``A_3 <= 10 %`` of the step (what sonar noise leaves is about 5 %) or the envelope shrinks
+  steadily: ``A_1 > A_2 > A_3`` and ``A_3 <= 0.9 A_1``. A window of at least one
   oscillation period makes each ``A_i`` independent of the phase; a sustained or growing
   limit cycle larger than the floor is unstable. The windows should lie after the step's
   transient (e.g. 10 s windows in runs of 60 s or more).
@@ -133,6 +133,9 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
     names = [n for n, _ in grid] + [n for n, _, _ in rand]
     if not names:
         raise ValueError('nothing to sweep: give at least one --grid or --random field')
+    for fixed, option in (('scenario.duration_s', '--duration'), ('scenario.seed', '--seeds')):
+        if fixed in names:
+            raise ValueError(f'{fixed} cannot be swept: use {option}')
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ValueError(f'{dup[0]} is swept twice: each field in one --grid or --random only')
@@ -241,7 +244,8 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
         amps.append(float(np.ptp(x[sel])))
     floor = AMPLITUDE_FLOOR * abs(setpoint - initial)
     finite = bool(np.all(np.isfinite(x)))
-    stable = finite and (amps[-1] <= floor or amps[-1] <= DECAY_RATIO * amps[0])
+    shrinking = all(a > b for a, b in zip(amps, amps[1:])) and amps[-1] <= DECAY_RATIO * amps[0]
+    stable = finite and (amps[-1] <= floor or shrinking)
     if has_estimator:
         ok = np.isfinite(x_est)
         rmse = float(np.sqrt(np.mean((x_est[ok] - x[ok]) ** 2))) if ok.any() else math.nan
@@ -497,7 +501,8 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         'fraction_settled': float(np.mean(runs.column('settled').to_numpy(zero_copy_only=False))),
         'verdict': f'stable: finite and the peak-to-peak position over the last of '
                    f'{VERDICT_WINDOWS} windows of {spec.window_s} s is <= '
-                   f'{AMPLITUDE_FLOOR:.0%} of the step or <= {DECAY_RATIO} x the first; '
+                   f'{AMPLITUDE_FLOOR:.0%} of the step, or the windows\' p2p decrease '
+                   f'and the last is <= {DECAY_RATIO} x the first; '
                    f'settled: inside the {BAND_FRACTION:.0%} band until the end',
         'files': ['runs.parquet', 'points.parquet'],
     }
