@@ -219,3 +219,26 @@ def test_run_set_through_the_node_graph_gives_the_sweep_point(tmp_path):
     metrics = json.loads((out / 'metrics.json').read_text())
     assert abs(metrics['final_error_m'] - row['final_error_m']) <= 1e-6
     assert abs(metrics['overshoot_m'] - row['overshoot_m']) <= 1e-6
+
+
+@pytest.mark.parametrize('noise_model', ['uniform', 'gaussian'])
+def test_sonar_seed_rows_draw_like_single_sonars(noise_model):
+    from auv_plant_sim.sonar import SonarModel, SonarParams
+    params = SonarParams(noise_model=noise_model, noise_amplitude=0.2, spike_probability=0.2,
+                         dropout_probability=0.05, bad_value_probability=0.1)
+    seeds = [3, 11, 4]
+    batch = SonarModel(params, seed=seeds, batch_shape=(3, 2))
+    singles = [[SonarModel(params, seed=s) for _ in range(2)] for s in seeds]
+    x = np.array([[0.0, 1.0], [0.5, -1.0], [2.0, 0.0]])
+    kinds = set()
+    for k in range(300):
+        r = batch.measure(x, 0.05 * k)
+        for i in range(3):
+            for j in range(2):
+                one = singles[i][j].measure(x[i, j], 0.05 * k)
+                assert np.array_equal(r[i, j], one, equal_nan=True), (k, i, j)
+        kinds |= {'nan' if np.isnan(v) else 'inf' if np.isinf(v) else 'finite' for v in r.ravel()}
+    assert kinds == {'nan', 'inf', 'finite'}   # the fault draws were exercised
+    assert not np.array_equal(r[0], r[1])      # rows are independent streams
+    with pytest.raises(ValueError, match='one per row'):
+        SonarModel(params, seed=[1, 2], batch_shape=(3,))

@@ -338,7 +338,8 @@ def points_table(runs: Any, names: Sequence[str]) -> Any:
     cols: dict[str, Any] = {'point_id': pa.array(order, type=pa.int64())}
     for name in names:
         col = runs.column(name).to_pylist()
-        cols[name] = pa.array([col[first[int(p)]] for p in order], type=runs.schema.field(name).type)
+        cols[name] = pa.array([col[first[int(p)]] for p in order],
+                              type=runs.schema.field(name).type)
     groups = [np.flatnonzero(point_ids == p) for p in order]
     cols['n_seeds'] = pa.array([len(g) for g in groups], type=pa.int64())
     for metric in FLOAT_METRICS:
@@ -521,7 +522,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scenario', default='paper_step', metavar='NAME|FILE.yaml',
                         help='shipped scenario name or a scenario YAML file (default paper_step)')
     parser.add_argument('--grid', action='append', metavar='SECTION.FIELD=V1,V2,...',
-                        help='grid values of one scenario field (repeatable), e.g. plant.tau=0,0.5,1')
+                        help='grid values of one scenario field (repeatable), '
+                             'e.g. plant.tau=0,0.5,1')
     parser.add_argument('--random', action='append', metavar='SECTION.FIELD=LOW:HIGH',
                         help='uniform random values of a field, --samples draws (repeatable)')
     parser.add_argument('--samples', type=int, default=0, metavar='N',

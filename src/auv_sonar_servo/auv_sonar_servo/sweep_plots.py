@@ -39,7 +39,8 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
     if spec.random or not grid or len(grid) > 2 \
             or any(isinstance(v, str) for _, values in grid for v in values):
         return []
-    cols = {name: points.column(name).to_numpy(zero_copy_only=False) for name in points.column_names}
+    cols = {name: points.column(name).to_numpy(zero_copy_only=False)
+            for name in points.column_names}
     files: list[str] = []
     if len(grid) == 1:
         (name, values), = grid
