@@ -8,6 +8,7 @@ Usage: ``.venv/bin/python benchmarks/bench_sweep.py`` (or via ``make bench``).
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -30,7 +31,8 @@ def run(quick: bool = False) -> dict:
         for name, kw in (('in-process', {}), ('dask 1 worker', {'workers': 1}),
                          ('dask 2 workers', {'workers': 2})):
             s = sweep(spec, tmp / name.replace(' ', '_'), plots=False, **kw)
-            rows[name] = dict(wall_s=s['wall_time_s'], vehicle_steps=s['vehicle_steps'],
+            rows[name] = dict(wall_s=s['wall_time_s'], start_s=s['engine'].get('start_s', 0.0),
+                              vehicle_steps=s['vehicle_steps'],
                               vehicle_steps_per_s=s['vehicle_steps_per_s'], chunks=s['chunks'])
         tables = [(tmp / n.replace(' ', '_') / 'runs.parquet').read_bytes() for n in rows]
         identical = all(t == tables[0] for t in tables)
@@ -38,15 +40,25 @@ def run(quick: bool = False) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
     speedup = rows['dask 1 worker']['wall_s'] / rows['dask 2 workers']['wall_s']
     overhead = rows['dask 1 worker']['wall_s'] / rows['in-process']['wall_s'] - 1.0
+    one, two = rows['dask 1 worker'], rows['dask 2 workers']
+    overhead_run = (one['wall_s'] - one['start_s']) / rows['in-process']['wall_s'] - 1.0
+    speedup_run = (one['wall_s'] - one['start_s']) / (two['wall_s'] - two['start_s'])
+    load = os.getloadavg()[0]
     lines = [f'command: {COMMAND}' + (' (quick)' if quick else ''),
-             f'{"engine":<15} {"wall s":>8} {"vehicle-steps/s":>16} {"chunks":>7}']
+             f'{"engine":<15} {"wall s":>8} {"of it start s":>14} {"vehicle-steps/s":>16} '
+             f'{"chunks":>7}']
     for name, r in rows.items():
-        lines.append(f'{name:<15} {r["wall_s"]:>8.2f} {r["vehicle_steps_per_s"]:>16.3g} '
-                     f'{r["chunks"]:>7d}')
+        lines.append(f'{name:<15} {r["wall_s"]:>8.2f} {r["start_s"]:>14.2f} '
+                     f'{r["vehicle_steps_per_s"]:>16.3g} {r["chunks"]:>7d}')
     lines.append(f'2 workers / 1 worker speed-up {speedup:.2f}x (target >= 1.7x); Dask overhead '
                  f'vs in-process {100 * overhead:+.1f} % (target <= 10 %); '
                  f'runs tables bitwise identical: {identical}')
+    lines.append(f'without cluster start-up: speed-up {speedup_run:.2f}x, overhead '
+                 f'{100 * overhead_run:+.1f} %; 1-min load average at the end {load:.1f} '
+                 f'on {os.cpu_count()} cores')
     return dict(rows=rows, speedup_2_vs_1=speedup, dask_overhead=overhead,
+                speedup_2_vs_1_without_start=speedup_run,
+                dask_overhead_without_start=overhead_run, load_average=load,
                 identical_tables=identical, table='\n'.join(lines))
 
 

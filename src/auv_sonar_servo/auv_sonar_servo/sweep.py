@@ -389,7 +389,7 @@ class _Dask:
 
     def map(self, tasks: list[tuple[Chunk, tuple[Any, ...]]]) -> Iterable[tuple[Chunk, Any]]:
         from dask.distributed import as_completed
-        futures = {self.client.submit(run_chunk, *args, pure=False, key=f'sweep-chunk-{c.index}'):
+        futures = {self.client.submit(run_chunk, *args, pure=False):
                    c for c, args in tasks}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
@@ -468,7 +468,8 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
             dask = _Dask(workers, scheduler)
             n = len(dask.client.scheduler_info().get('workers', {}))
             engine = {'kind': 'dask-local' if scheduler is None else 'dask', 'workers': n,
-                      'scheduler': scheduler or dask.client.scheduler.address}
+                      'scheduler': scheduler or dask.client.scheduler.address,
+                      'start_s': time.perf_counter() - wall0}
             results: Iterable[tuple[Chunk, Any]] = dask.map(tasks)
         else:
             results = ((c, run_chunk(*args)) for c, args in tasks)
