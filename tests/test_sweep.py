@@ -63,6 +63,8 @@ def assert_tables_bitwise_equal(a: Path, b: Path) -> None:
     (['--grid', 'plant.tau=0', '--scenario', 'nope'], "scenario 'nope' is not known"),
     (['--grid', 'plant.tau=0', '--grid', 'plant.tau=1'], 'swept twice'),
     ([], 'nothing to sweep'),
+    (['--grid', 'plant.tau=0', '--scheduler', 'tcp://127.0.0.1:1'], 'cannot connect'),
+    (['--grid', 'plant.tau=0', '--workers', '0'], '--workers = 0'),
     (['--grid', 'scenario.duration_s=10,20'], 'use --duration'),
 ])
 def test_bad_spec_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, needle):

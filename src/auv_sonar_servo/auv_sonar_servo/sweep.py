@@ -376,7 +376,7 @@ class _Dask:
         self.cluster = None
         if scheduler:
             try:
-                self.client = Client(scheduler, timeout='10s')
+                self.client = Client(scheduler, timeout='5s')
             except (OSError, TimeoutError, ValueError) as exc:
                 raise ValueError(f'--scheduler {scheduler!r}: cannot connect '
                                  f'({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})'
@@ -441,11 +441,25 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     elif spec_path.exists() or (chunk_dir.is_dir() and any(chunk_dir.iterdir())):
         raise ValueError(f'--out {out} already holds a sweep: add --resume to continue it or '
                          'choose another directory')
-    chunk_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        tmp = spec_path.with_name('.spec.json.tmp')
-        tmp.write_text(json.dumps(spec_json, indent=2) + '\n')
-        os.replace(tmp, spec_path)
+    wall0 = time.perf_counter()
+    dask = None
+    engine: dict[str, Any] = {'kind': 'in-process', 'workers': 1}
+    if workers is not None or scheduler:   # connect before anything is written
+        dask = _Dask(workers, scheduler)
+        n = len(dask.client.scheduler_info().get('workers', {}))
+        engine = {'kind': 'dask-local' if scheduler is None else 'dask', 'workers': n,
+                  'scheduler': scheduler or dask.client.scheduler.address,
+                  'start_s': time.perf_counter() - wall0}
+    try:
+        chunk_dir.mkdir(parents=True, exist_ok=True)
+        if not resume:
+            tmp = spec_path.with_name('.spec.json.tmp')
+            tmp.write_text(json.dumps(spec_json, indent=2) + '\n')
+            os.replace(tmp, spec_path)
+    except BaseException:
+        if dask is not None:
+            dask.close()
+        raise
 
     def chunk_path(c: Chunk) -> Path:
         return chunk_dir / f'chunk_{c.index:06d}.parquet'
@@ -454,22 +468,14 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     total_runs = sum(c.runs for c in chunks)
     resumed_runs = total_runs - sum(c.runs for c in todo)
     steps = int(round(base.duration_s * base.plant_rate_hz))
-    engine: dict[str, Any] = {'kind': 'in-process', 'workers': 1}
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=total_runs, initial=resumed_runs, unit='run', desc='sweep',
                    file=sys.stderr, dynamic_ncols=True)
     tasks = [(c, _chunk_args(c, base, spec, rows)) for c in todo]
-    wall0 = time.perf_counter()
-    dask = None
     try:
-        if workers is not None or scheduler:
-            dask = _Dask(workers, scheduler)
-            n = len(dask.client.scheduler_info().get('workers', {}))
-            engine = {'kind': 'dask-local' if scheduler is None else 'dask', 'workers': n,
-                      'scheduler': scheduler or dask.client.scheduler.address,
-                      'start_s': time.perf_counter() - wall0}
+        if dask is not None:
             results: Iterable[tuple[Chunk, Any]] = dask.map(tasks)
         else:
             results = ((c, run_chunk(*args)) for c, args in tasks)

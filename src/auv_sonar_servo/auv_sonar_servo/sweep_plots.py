@@ -57,6 +57,8 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
                 ax.legend(loc='best', fontsize=7)
             ax.set_ylabel(label, fontsize=8)
             ax.grid(alpha=0.3)
+        if np.all(x > 0) and x.max() >= 100 * x.min():   # e.g. a process-noise decade sweep
+            axes[-1].set_xscale('log')
         axes[-1].set_xlabel(name)
         fig.suptitle(f'{scenario.name}: {spec.seeds} seeds, {scenario.duration_s:g} s')
         fig.tight_layout()
