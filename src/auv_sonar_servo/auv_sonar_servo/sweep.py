@@ -383,7 +383,7 @@ class _Dask:
                                  ) from None
         else:
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        host='127.0.0.1', dashboard_address=None,
+                                        host='127.0.0.1', dashboard_address=':0',
                                         silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
 
