@@ -473,6 +473,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--stall-timeout', type=float, default=STALL_TIMEOUT_S, metavar='S',
                         help='wall seconds the graph may wait for a message before the run '
                              f'fails as stalled (default {STALL_TIMEOUT_S:g})')
+    parser.add_argument('--set', action='append', default=[], metavar='SECTION.FIELD=VALUE',
+                        help='override a scenario field (repeatable), e.g. plant.tau=0.5, as '
+                             'auv-servo sweep --grid does')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -520,6 +523,9 @@ def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease |
 def run(args: argparse.Namespace) -> int:
     """``auv-servo run``."""
     scenario = load_scenario(args.scenario)
+    if getattr(args, 'set', None):
+        from auv_sonar_servo.overrides import apply_overrides, parse_sets
+        scenario = apply_overrides(scenario, parse_sets(args.set))
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
     stall_timeout = getattr(args, 'stall_timeout', STALL_TIMEOUT_S)
