@@ -23,6 +23,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'reestimate': ('auv_sonar_servo.reestimate',
                    'rerun the range estimator over a bag with other tunings, write a new bag'),
     'bag': ('auv_msgs_util.bag_tools', 'bag utilities: info, repair'),
+    'stability': ('auv_sonar_servo.stability',
+                  'critical thruster lag of the linearised loop over a k x q grid (+ sweep overlay)'),
 }
 
 

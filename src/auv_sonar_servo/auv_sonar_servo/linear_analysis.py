@@ -43,6 +43,10 @@ from auv_sonar_servo.closed_loop import Scenario, load_scenario
 from auv_sonar_servo.range_estimator import process_covariance, transition_matrix
 
 
+class NoLinearEquilibrium(ValueError):
+    """The loop has no station-keeping equilibrium inside its linear (unsaturated) region."""
+
+
 @dataclass(frozen=True)
 class Equilibrium:
     """Station-keeping operating point of the loop (SI units).
@@ -103,7 +107,7 @@ def equilibrium(scenario: Scenario) -> Equilibrium:
     u_hat0 = -current_hat
     switching0 = alpha_hat * u_hat0 * abs(u_hat0) - n2_0     # = eta B(sigma0/phi)
     if eta <= 0.0 or abs(switching0) >= eta:
-        raise ValueError(f'controller.eta = {eta} is not allowed for the linear analysis: the '
+        raise NoLinearEquilibrium(f'controller.eta = {eta} is not allowed for the linear analysis: the '
                          f'equilibrium needs a switching term of {switching0:.4g} m/s^2, so '
                          f'eta must exceed {abs(switching0):.4g} m/s^2')
     s0 = switching0 / eta
@@ -115,7 +119,7 @@ def equilibrium(scenario: Scenario) -> Equilibrium:
         z0, x_err0 = sigma0 / lambda2, 0.0
         z_limit = _scalar(c.z_limit, 'controller.z_limit')
         if abs(z0) > z_limit:
-            raise ValueError(f'controller.z_limit = {z_limit} is not allowed for the linear '
+            raise NoLinearEquilibrium(f'controller.z_limit = {z_limit} is not allowed for the linear '
                              f'analysis: the equilibrium integral is {z0:.4g} m s')
     else:
         z0, x_err0 = 0.0, sigma0 / lambda1
@@ -123,7 +127,7 @@ def equilibrium(scenario: Scenario) -> Equilibrium:
     limit = min(_scalar(p.max_propeller_speed, 'plant.max_propeller_speed'),
                 _scalar(c.max_propeller_speed, 'controller.max_propeller_speed'))
     if n0 >= limit:
-        raise ValueError(f'max_propeller_speed = {limit} is not allowed for the linear '
+        raise NoLinearEquilibrium(f'max_propeller_speed = {limit} is not allowed for the linear '
                          f'analysis: the equilibrium needs {n0:.4g} rad/s')
     return Equilibrium(u0=u0, f0=f0, n2_0=n2_0, sigma0=sigma0, z0=z0, x_err0=x_err0,
                        k=eta / phi * slope)
@@ -291,7 +295,9 @@ def critical_tau_grid(scenario: Scenario | str | Path,
                       perfect_state: bool = False, tau_max: float = 20.0) -> np.ndarray:
     """Critical ``tau`` [s] over a ``k x q`` grid, shape ``(len(k_values), len(q_values))``.
 
-    ``None`` for either axis uses the scenario's value (an axis of length 1).
+    ``None`` for either axis uses the scenario's value (an axis of length 1). Points without
+    an unsaturated equilibrium (:class:`NoLinearEquilibrium`, e.g. ``eta`` too small for the
+    current-estimate error) are NaN.
     """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     ks = [None] if k_values is None else [float(v) for v in k_values]
@@ -299,10 +305,13 @@ def critical_tau_grid(scenario: Scenario | str | Path,
     out = np.empty((len(ks), len(qs)))
     for i, k in enumerate(ks):
         for j, q in enumerate(qs):
-            out[i, j] = critical_tau(sc, k=k, q=q, perfect_state=perfect_state,
-                                     tau_max=tau_max)
+            try:
+                out[i, j] = critical_tau(sc, k=k, q=q, perfect_state=perfect_state,
+                                         tau_max=tau_max)
+            except NoLinearEquilibrium:
+                out[i, j] = math.nan
     return out
 
 
-__all__ = ['Equilibrium', 'equilibrium', 'kalman_gain', 'monodromy', 'spectral_radius',
+__all__ = ['NoLinearEquilibrium', 'Equilibrium', 'equilibrium', 'kalman_gain', 'monodromy', 'spectral_radius',
            'growth_rate', 'with_overrides', 'critical_tau', 'critical_tau_grid']

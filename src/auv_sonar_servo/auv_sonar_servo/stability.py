@@ -1,0 +1,243 @@
+"""``auv-servo stability``: critical thruster lag of the linearised loop over a k x q grid.
+
+Writes ``DIR/critical_tau.csv`` (one row per grid point: ``k_per_s``, ``q_m2_s5``,
+``critical_tau_s``), ``DIR/stability.json`` (the spec and the table) and
+``DIR/critical_tau.png`` (a map over k x q, or a line over k or q alone). With
+``--overlay SWEEP_DIR`` it also draws the analytic boundary over the nonlinear sweep's map
+``SWEEP_DIR/points.parquet`` (columns ``plant.tau``, ``controller.eta`` / ``controller.phi``
+or ``estimator.process_noise``, ``stable_fraction``) into ``DIR/overlay.png`` and lists the
+points where the two verdicts differ. The analysis itself is :mod:`linear_analysis`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from auv_sonar_servo.closed_loop import SECTIONS, Scenario, load_scenario
+from auv_sonar_servo.linear_analysis import critical_tau, critical_tau_grid, with_overrides
+
+K_FIELDS = ('controller.eta', 'controller.phi')
+Q_FIELD = 'estimator.process_noise'
+
+
+def parse_values(option: str, text: str) -> list[float]:
+    """``V1,V2,...``, ``LO:HI:N`` (linear) or ``LO:HI:N:log`` (geometric), all > 0."""
+    allowed = f'{option} = {text!r} is not allowed: use V1,V2,... or LO:HI:N or LO:HI:N:log'
+    try:
+        if ':' in text:
+            parts = text.split(':')
+            if len(parts) not in (3, 4) or (len(parts) == 4 and parts[3] != 'log'):
+                raise ValueError
+            lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if n < 1 or not lo <= hi:
+                raise ValueError
+            values = list((np.geomspace if len(parts) == 4 else np.linspace)(lo, hi, n))
+        else:
+            values = [float(v) for v in text.split(',')]
+    except ValueError:
+        raise ValueError(allowed) from None
+    if not values or not all(math.isfinite(v) and v > 0.0 for v in values):
+        raise ValueError(f'{option} = {text!r} is not allowed: values must be > 0 and finite')
+    return [float(v) for v in values]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``auv-servo stability``."""
+    parser.add_argument('--scenario', default='paper_step',
+                        help='shipped scenario name or YAML file (default paper_step)')
+    parser.add_argument('--k', metavar='VALUES',
+                        help='boundary-layer gains eta/phi [1/s]: V1,V2,... or LO:HI:N[:log]')
+    parser.add_argument('--q', metavar='VALUES',
+                        help='estimator process noise [m^2/s^5]: V1,V2,... or LO:HI:N[:log]')
+    parser.add_argument('--perfect-state', action='store_true',
+                        help='analyse the loop on true state instead of the Kalman filter')
+    parser.add_argument('--tau-max', type=float, default=20.0,
+                        help='upper end of the search [s] (default 20)')
+    parser.add_argument('--out', default='out/stability', help='output directory')
+    parser.add_argument('--overlay', metavar='SWEEP_DIR',
+                        help="draw the analytic boundary over SWEEP_DIR/points.parquet")
+
+
+def _write_table(path: Path, rows: list[dict[str, float]]) -> None:
+    with path.open('w', newline='') as fh:
+        writer = csv.DictWriter(fh, fieldnames=['k_per_s', 'q_m2_s5', 'critical_tau_s'])
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _plot_grid(path: Path, ks: list[float], qs: list[float], tc: np.ndarray,
+               title: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 5))
+    shown = np.where(np.isfinite(tc), tc, np.nan)
+    if len(ks) > 1 and len(qs) > 1:
+        mesh = ax.pcolormesh(qs, ks, shown, shading='nearest', cmap='viridis')
+        fig.colorbar(mesh, ax=ax, label=r'critical $\tau$ [s]')
+        ax.contour(qs, ks, shown, levels=[0.25, 0.5, 1.0, 2.0], colors='w', linewidths=0.8)
+        ax.set_xscale('log')
+        ax.set_xlabel(r'estimator process noise q [m$^2$/s$^5$]')
+        ax.set_ylabel(r'boundary-layer gain k = $\eta/\phi$ [1/s]')
+    elif len(qs) > 1:
+        ax.plot(qs, shown[0], 'o-')
+        ax.set_xscale('log')
+        ax.set_xlabel(r'estimator process noise q [m$^2$/s$^5$]')
+        ax.set_ylabel(r'critical $\tau$ [s]')
+        ax.fill_between(qs, 0, shown[0], alpha=0.15, label='linearly stable')
+        ax.legend()
+    else:
+        ax.plot(ks, shown[:, 0], 'o-')
+        ax.set_xlabel(r'boundary-layer gain k = $\eta/\phi$ [1/s]')
+        ax.set_ylabel(r'critical $\tau$ [s]')
+        ax.fill_between(ks, 0, shown[:, 0], alpha=0.15, label='linearly stable')
+        ax.legend()
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def read_points(sweep_dir: Path) -> dict[str, np.ndarray]:
+    """Columns of ``SWEEP_DIR/points.parquet`` as float arrays."""
+    path = sweep_dir / 'points.parquet'
+    if not path.is_file():
+        raise ValueError(f'--overlay {str(sweep_dir)!r} is not allowed: {path} does not exist')
+    import pyarrow.parquet as pq
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input
+        raise ValueError(f'--overlay: {path} is not a readable Parquet file: '
+                         f'{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}'
+                         ) from None
+    out = {}
+    for name in table.column_names:
+        try:
+            out[name] = np.asarray(table.column(name).to_numpy(zero_copy_only=False),
+                                   dtype=float)
+        except (TypeError, ValueError):
+            continue
+    return out
+
+
+def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool,
+            tau_max: float) -> dict[str, Any]:
+    """Analytic boundary over a sweep's ``plant.tau`` x (k or q) map; returns a summary."""
+    cols = read_points(sweep_dir)
+    for need in ('plant.tau', 'stable_fraction'):
+        if need not in cols:
+            raise ValueError(f'--overlay: {sweep_dir}/points.parquet has no column {need!r}')
+    fields = [c for c in cols if c.split('.')[0] in SECTIONS and '.' in c]
+    swept = [c for c in fields if len(np.unique(cols[c])) > 1 and c != 'plant.tau']
+    axis_k = [c for c in swept if c in K_FIELDS]
+    axis_q = [c for c in swept if c == Q_FIELD]
+    other = [c for c in swept if c not in K_FIELDS and c != Q_FIELD]
+    if other or bool(axis_k) == bool(axis_q):
+        raise ValueError('--overlay needs a sweep over plant.tau and either k (controller.eta '
+                         f'and/or controller.phi) or {Q_FIELD}; this one sweeps '
+                         + (', '.join(['plant.tau'] + swept)))
+    for c in fields:       # fixed fields of the sweep apply to the analysed scenario
+        if c not in swept and c != 'plant.tau':
+            section, name = c.split('.', 1)
+            base = getattr(sc, section)
+            if base is not None:
+                sc = sc.replace(**{section: base.replace(**{name: float(cols[c][0])})})
+    tau, frac = cols['plant.tau'], cols['stable_fraction']
+    if axis_k:
+        eta = cols.get('controller.eta', np.full_like(tau, float(sc.controller.eta)))
+        phi = cols.get('controller.phi', np.full_like(tau, float(sc.controller.phi)))
+        x, xlabel, key = eta / phi, r'k = $\eta/\phi$ [1/s]', 'k'
+    else:
+        x, xlabel, key = cols[Q_FIELD], r'q [m$^2$/s$^5$]', 'q'
+    xs = np.unique(x)
+    tc = np.array([critical_tau(sc, perfect_state=perfect_state, tau_max=tau_max,
+                                **{key: float(v)}) for v in xs])
+    tc_at = tc[np.searchsorted(xs, x)]
+    analytic = tau < tc_at
+    nonlinear = frac >= 0.5
+    differ = [dict(tau_s=float(t), **{key: float(v)}, stable_fraction=float(f),
+                   critical_tau_s=float(c))
+              for t, v, f, c, a, n in zip(tau, x, frac, tc_at, analytic, nonlinear) if a != n]
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 5))
+    taus = np.unique(tau)
+    if len(xs) * len(taus) == len(tau):
+        grid = np.full((len(taus), len(xs)), np.nan)
+        grid[np.searchsorted(taus, tau), np.searchsorted(xs, x)] = frac
+        mesh = ax.pcolormesh(xs, taus, grid, shading='nearest', cmap='RdYlGn', vmin=0, vmax=1)
+    else:
+        mesh = ax.scatter(x, tau, c=frac, cmap='RdYlGn', vmin=0, vmax=1, s=40)
+    fig.colorbar(mesh, ax=ax, label='fraction of seeds stable (nonlinear sweep)')
+    ax.plot(xs, np.where(np.isfinite(tc), tc, np.nan), 'k-', lw=2,
+            label=r'linearised critical $\tau$')
+    ax.scatter([d[key] for d in differ], [d['tau_s'] for d in differ], marker='x', c='k',
+               s=30, label='verdicts differ')
+    if key == 'q':
+        ax.set_xscale('log')
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(r'thruster lag $\tau$ [s]')
+    ax.set_ylim(taus.min() - 0.05 * np.ptp(taus), taus.max() + 0.05 * np.ptp(taus))
+    ax.legend(fontsize=8)
+    ax.set_title(f'{sc.name}: nonlinear sweep vs linearised boundary', fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out_dir / 'overlay.png', dpi=110)
+    plt.close(fig)
+    return dict(sweep_dir=str(sweep_dir), axis=key, points=int(len(tau)),
+                boundary={f'{v:g}': float(c) for v, c in zip(xs, tc)},
+                differ_count=len(differ), differ=differ)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``auv-servo stability``; returns the exit status."""
+    ks = parse_values('--k', args.k) if args.k else None
+    qs = parse_values('--q', args.q) if args.q else None
+    if not (math.isfinite(args.tau_max) and args.tau_max > 0.0):
+        raise ValueError(f'--tau-max = {args.tau_max} is not allowed: must be > 0 (s)')
+    sc = load_scenario(args.scenario)
+    if args.perfect_state and qs is not None:
+        raise ValueError('--q is not allowed with --perfect-state (there is no filter)')
+    if sc.estimator is None and qs is not None:
+        raise ValueError(f'--q is not allowed: scenario {sc.name!r} has no estimator')
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tc = critical_tau_grid(sc, ks, qs, perfect_state=args.perfect_state, tau_max=args.tau_max)
+    k_axis = ks or [float(sc.controller.eta) / float(sc.controller.phi)]
+    q_axis = qs or [float(sc.estimator.process_noise) if sc.estimator is not None
+                    and not args.perfect_state else math.nan]
+    rows = [dict(k_per_s=k, q_m2_s5=q, critical_tau_s=float(tc[i, j]))
+            for i, k in enumerate(k_axis) for j, q in enumerate(q_axis)]
+    _write_table(out / 'critical_tau.csv', rows)
+    state = 'perfect state' if args.perfect_state else 'Kalman filter'
+    title = (f'{sc.name}: critical thruster lag of the linearised loop\n({state}; '
+             f'plant {sc.plant_rate_hz:g} Hz, sonar {sc.sonar_rate_hz:g} Hz, '
+             f'control {sc.control_rate_hz:g} Hz)')
+    _plot_grid(out / 'critical_tau.png', k_axis, q_axis, tc, title)
+    summary: dict[str, Any] = dict(
+        scenario=sc.name, perfect_state=args.perfect_state, tau_max_s=args.tau_max,
+        rates_hz=dict(plant=sc.plant_rate_hz, sonar=sc.sonar_rate_hz,
+                      control=sc.control_rate_hz),
+        k_per_s=k_axis, q_m2_s5=q_axis,
+        critical_tau_s=[[r if math.isfinite(r) else str(r) for r in row] for row in tc.tolist()])
+    for row in rows:
+        print(f"k = {row['k_per_s']:8.4g} 1/s   q = {row['q_m2_s5']:8.4g} m^2/s^5   "
+              f"critical tau = {row['critical_tau_s']:.4f} s")
+    if args.overlay:
+        base = with_overrides(sc, perfect_state=args.perfect_state)
+        summary['overlay'] = overlay(base, Path(args.overlay), out,
+                                     perfect_state=args.perfect_state, tau_max=args.tau_max)
+        o = summary['overlay']
+        print(f"overlay: {o['points']} sweep points, {o['differ_count']} where the nonlinear "
+              f"verdict (stable_fraction >= 0.5) differs from the linearised one")
+    (out / 'stability.json').write_text(json.dumps(summary, indent=2) + '\n')
+    print(f'wrote {out}/critical_tau.csv, critical_tau.png, stability.json'
+          + (', overlay.png' if args.overlay else ''))
+    return 0

@@ -1,0 +1,152 @@
+"""Linearised station-keeping loop (linear_analysis) and ``auv-servo stability``.
+
+The linear model is checked against things it does not share code with: the independent
+critical-lag figures, the nonlinear closed-loop simulation (decay rates below the critical lag,
+no decay above it) and the range estimator's own covariance recursion.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from auv_sonar_servo import linear_analysis as la
+from auv_sonar_servo.cli import main
+from auv_sonar_servo.closed_loop import simulate
+from auv_sonar_servo.range_estimator import RangeEstimator
+from auv_sonar_servo.reproduce import _build_cases
+
+
+@pytest.fixture(scope='module')
+def tau_case():
+    """The paper's tau case (Fig. 6): all rates 100 Hz, fast filter, k = 1 1/s."""
+    return _build_cases()['fig6_tau_1.0']
+
+
+def _rates(sc, hz):
+    return sc.replace(plant_rate_hz=hz, sonar_rate_hz=hz, control_rate_hz=hz)
+
+
+def test_critical_tau_reproduces_the_independent_figures(tau_case):
+    # Independent analysis: ~0.99 s with perfect state, ~1.05 s with the fast filter
+    # (q = 10 m^2/s^5, 100 Hz) at k = 1 1/s. The 0.99 s is the continuous-time value: the
+    # sampled loop converges to it as the rates rise (a 100 Hz zero-order hold costs about half
+    # a sample of phase, -0.008 s), so 100 Hz is allowed 0.015 s and 10 kHz 0.005 s.
+    assert la.equilibrium(tau_case).k == pytest.approx(1.0)
+    perfect_100 = la.critical_tau(tau_case, perfect_state=True)
+    perfect_10k = la.critical_tau(_rates(tau_case, 10_000.0), perfect_state=True)
+    fast = la.critical_tau(tau_case)
+    assert abs(perfect_100 - 0.99) < 0.015
+    assert abs(perfect_10k - 0.99) < 0.005
+    assert perfect_100 < perfect_10k            # sampling only removes phase margin
+    assert abs(fast - 1.05) < 0.01
+    # The paper's slow filter (q = 0.001) is unstable even without lag (its Fig. 10).
+    assert la.critical_tau(tau_case, q=0.001) == 0.0
+
+
+def test_steady_state_gain_is_where_the_estimator_converges(tau_case):
+    est_params = tau_case.estimator
+    dt = 1.0 / tau_case.sonar_rate_hz
+    est = RangeEstimator(est_params, x0=[5.0, 0.0, 0.0])
+    for _ in range(4000):
+        est.step(5.0, dt)
+    K = la.kalman_gain(est_params.process_noise, est_params.measurement_noise, dt)
+    # The posterior range variance of the converged filter is R * K0 (P+ = (1 - K0) P-).
+    assert est.P[0, 0] == pytest.approx(est_params.measurement_noise * K[0], rel=1e-9)
+    assert est.P[1, 0] == pytest.approx(est_params.measurement_noise * K[1], rel=1e-9)
+
+
+def test_linear_boundary_agrees_with_closed_loop_simulate(tau_case):
+    # Noise off; two vehicles, one 0.1 s below the critical lag, one 0.1 s above.
+    sc = tau_case.replace(duration_s=200.0, sonar=tau_case.sonar.replace(
+        noise_model='none', noise_amplitude=0.0))
+    tc = la.critical_tau(sc)
+    taus = np.array([tc - 0.1, tc + 0.1])
+    rates = [la.growth_rate(sc.replace(plant=sc.plant.replace(tau=float(t)))) for t in taus]
+    assert rates[0] < 0.0 < rates[1]
+    res = simulate(sc.replace(plant=sc.plant.replace(tau=taus)), batch_shape=(2,))
+    err = res.x - sc.setpoint_m
+
+    def p2p(a, b):
+        m = (res.t >= a) & (res.t < b)
+        return np.ptp(err[m], axis=0)
+
+    early, late = p2p(120.0, 160.0), p2p(160.0, 200.0)
+    # Below: the oscillation decays at the linearised rate (within 10 %: the envelope is
+    # sampled at 100 Hz and the oscillation is small, so the linearisation holds).
+    measured = math.log(late[0] / early[0]) / 40.0
+    assert late[0] < 0.01
+    assert measured == pytest.approx(rates[0], rel=0.10)
+    # Above: no decay; saturation holds it in a limit cycle the linearisation cannot size.
+    assert late[1] > 0.5
+    assert late[1] > 0.95 * early[1]
+
+
+def test_grid_shape_and_no_equilibrium_points(tau_case):
+    # eta = k phi must exceed the switching term the current-estimate error needs (0.1135).
+    need = abs(la.equilibrium(tau_case).n2_0 - tau_case.controller.alpha_hat
+               * float(tau_case.controller.current_hat) ** 2)
+    k_small = 0.5 * need / float(tau_case.controller.phi)
+    grid = la.critical_tau_grid(tau_case, [k_small, 1.0], [10.0, 100.0])
+    assert grid.shape == (2, 2)
+    assert np.isnan(grid[0]).all()
+    assert grid[1, 0] == pytest.approx(la.critical_tau(tau_case, k=1.0, q=10.0))
+    with pytest.raises(la.NoLinearEquilibrium, match='controller.eta'):
+        la.critical_tau(tau_case, k=k_small)
+
+
+def test_stability_command_writes_table_and_plot(tmp_path, capsys):
+    out = tmp_path / 'stab'
+    assert main(['stability', '--k', '0.5,1', '--q', '1:100:3:log', '--out', str(out)]) == 0
+    rows = (out / 'critical_tau.csv').read_text().splitlines()
+    assert rows[0] == 'k_per_s,q_m2_s5,critical_tau_s' and len(rows) == 1 + 6
+    k, q, tc = (float(v) for v in rows[1 + 3 + 1].split(','))    # k = 1, q = 10
+    assert (k, q) == (1.0, pytest.approx(10.0))
+    assert tc == pytest.approx(la.critical_tau('paper_step', k=1.0, q=10.0), abs=1e-6)
+    assert (out / 'critical_tau.png').stat().st_size > 1000
+    assert json.loads((out / 'stability.json').read_text())['scenario'] == 'paper_step'
+
+
+@pytest.mark.parametrize('argv, field', [
+    (['--k', '0,1'], '--k'), (['--q', '1:2'], '--q'), (['--k', 'a'], '--k'),
+    (['--perfect-state', '--q', '1'], '--q'), (['--scenario', 'nope'], 'nope'),
+    (['--tau-max', '-1'], '--tau-max'), (['--overlay', '/nonexistent'], 'points.parquet'),
+])
+def test_stability_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, field):
+    assert main(['stability', '--out', str(tmp_path / 'o')] + argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and field in err[0] and 'Traceback' not in err[0]
+
+
+def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    phi = 0.3048
+    ks, taus = [0.75, 1.0, 1.5], [0.6, 0.9, 1.2, 1.5]
+    tc = {k: la.critical_tau('paper_step', k=k) for k in ks}
+    kk, tt = np.meshgrid(ks, taus)
+    kk, tt = kk.ravel(), tt.ravel()
+    frac = np.array([1.0 if t < tc[k] else 0.0 for k, t in zip(kk, tt)])
+    flip = int(np.argmax(tt == 1.5))          # one point whose sweep verdict disagrees
+    frac[flip] = 1.0 - frac[flip]
+    sweep = tmp_path / 'sweep'
+    sweep.mkdir()
+    pq.write_table(pa.table({'plant.tau': tt, 'controller.eta': kk * phi,
+                             'controller.phi': np.full_like(kk, phi),
+                             'stable_fraction': frac, 'final_error_mean': np.zeros_like(kk)}),
+                   sweep / 'points.parquet')
+    out = tmp_path / 'stab'
+    assert main(['stability', '--out', str(out), '--overlay', str(sweep)]) == 0
+    summary = json.loads((out / 'stability.json').read_text())['overlay']
+    assert summary['axis'] == 'k' and summary['points'] == 12
+    assert summary['differ_count'] == 1
+    assert summary['differ'][0]['tau_s'] == 1.5 and summary['differ'][0]['k'] == kk[flip]
+    assert (out / 'overlay.png').stat().st_size > 1000
+    # A sweep over another field cannot be drawn against a k or q boundary.
+    pq.write_table(pa.table({'plant.tau': tt, 'sonar.noise_amplitude': kk,
+                             'stable_fraction': frac}), sweep / 'points.parquet')
+    assert main(['stability', '--out', str(out), '--overlay', str(sweep)]) == 2
+    assert 'sonar.noise_amplitude' in capsys.readouterr().err
