@@ -15,7 +15,7 @@ import pytest
 
 from auv_sonar_servo import linear_analysis as la
 from auv_sonar_servo.cli import main
-from auv_sonar_servo.closed_loop import simulate
+from auv_sonar_servo.closed_loop import load_scenario, simulate
 from auv_sonar_servo.range_estimator import RangeEstimator
 from auv_sonar_servo.reproduce import _build_cases
 
@@ -23,7 +23,13 @@ from auv_sonar_servo.reproduce import _build_cases
 @pytest.fixture(scope='module')
 def tau_case():
     """The paper's tau case (Fig. 6): all rates 100 Hz, fast filter, k = 1 1/s."""
-    return _build_cases()['fig6_tau_1.0']
+    return load_scenario('paper_tau')
+
+
+def test_shipped_tau_scenario_is_the_reproduced_case(tau_case):
+    case = _build_cases()['fig6_tau_1.0']
+    assert la.critical_tau(tau_case) == pytest.approx(la.critical_tau(case), abs=1e-9)
+    assert float(tau_case.plant.tau) == float(case.plant.tau) == 1.0
 
 
 def _rates(sc, hz):
@@ -59,8 +65,11 @@ def test_steady_state_gain_is_where_the_estimator_converges(tau_case):
     assert est.P[1, 0] == pytest.approx(est_params.measurement_noise * K[1], rel=1e-9)
 
 
-def test_linear_boundary_agrees_with_closed_loop_simulate(tau_case):
+@pytest.mark.parametrize('perfect_state', [False, True])
+def test_linear_boundary_agrees_with_closed_loop_simulate(tau_case, perfect_state):
     # Noise off; two vehicles, one 0.1 s below the critical lag, one 0.1 s above.
+    if perfect_state:
+        tau_case = tau_case.replace(estimator=None)
     sc = tau_case.replace(duration_s=200.0, sonar=tau_case.sonar.replace(
         noise_model='none', noise_amplitude=0.0))
     tc = la.critical_tau(sc)
