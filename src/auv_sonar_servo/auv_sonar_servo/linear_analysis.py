@@ -280,7 +280,7 @@ def critical_tau(scenario: Scenario | str | Path, *, k: float | None = None,
 
     if margin(0.0) >= 0.0:
         return 0.0
-    grid = np.concatenate(([0.0], np.geomspace(1e-3, tau_max, 64)))
+    grid = np.concatenate(([0.0], np.geomspace(1e-3, tau_max, 40)))
     prev = 0.0
     for tau in grid[1:]:
         if margin(float(tau)) >= 0.0:

@@ -82,7 +82,8 @@ def _plot_grid(path: Path, ks: list[float], qs: list[float], tc: np.ndarray,
     if len(ks) > 1 and len(qs) > 1:
         mesh = ax.pcolormesh(qs, ks, shown, shading='nearest', cmap='viridis')
         fig.colorbar(mesh, ax=ax, label=r'critical $\tau$ [s]')
-        ax.contour(qs, ks, shown, levels=[0.25, 0.5, 1.0, 2.0], colors='w', linewidths=0.8)
+        cs = ax.contour(qs, ks, shown, levels=[0.5, 1.0, 1.1], colors='w', linewidths=0.8)
+        ax.clabel(cs, fmt='%.1f s', fontsize=7)
         ax.set_xscale('log')
         ax.set_xlabel(r'estimator process noise q [m$^2$/s$^5$]')
         ax.set_ylabel(r'boundary-layer gain k = $\eta/\phi$ [1/s]')
@@ -228,7 +229,9 @@ def run(args: argparse.Namespace) -> int:
         k_per_s=k_axis, q_m2_s5=q_axis,
         critical_tau_s=[[r if math.isfinite(r) else str(r) for r in row] for row in tc.tolist()])
     for row in rows:
-        print(f"k = {row['k_per_s']:8.4g} 1/s   q = {row['q_m2_s5']:8.4g} m^2/s^5   "
+        q_text = (f"q = {row['q_m2_s5']:8.4g} m^2/s^5" if math.isfinite(row['q_m2_s5'])
+                  else 'perfect state')
+        print(f"k = {row['k_per_s']:8.4g} 1/s   {q_text}   "
               f"critical tau = {row['critical_tau_s']:.4f} s")
     if args.overlay:
         base = with_overrides(sc, perfect_state=args.perfect_state)
