@@ -135,7 +135,7 @@ def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
     import pyarrow.parquet as pq
     phi = 0.3048
     ks, taus = [0.75, 1.0, 1.5], [0.6, 0.9, 1.2, 1.5]
-    tc = {k: la.critical_tau('paper_step', k=k) for k in ks}
+    tc = {k: la.critical_tau('paper_tau', k=k) for k in ks}
     kk, tt = np.meshgrid(ks, taus)
     kk, tt = kk.ravel(), tt.ravel()
     frac = np.array([1.0 if t < tc[k] else 0.0 for k, t in zip(kk, tt)])
@@ -147,9 +147,12 @@ def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
                              'controller.phi': np.full_like(kk, phi),
                              'stable_fraction': frac, 'final_error_mean': np.zeros_like(kk)}),
                    sweep / 'points.parquet')
+    (sweep / 'summary.json').write_text(json.dumps({'spec': {'scenario': 'paper_tau'}}))
     out = tmp_path / 'stab'
     assert main(['stability', '--out', str(out), '--overlay', str(sweep)]) == 0
-    summary = json.loads((out / 'stability.json').read_text())['overlay']
+    doc = json.loads((out / 'stability.json').read_text())
+    assert doc['scenario'] == 'paper_tau'        # taken from the sweep's summary.json
+    summary = doc['overlay']
     assert summary['axis'] == 'k' and summary['points'] == 12
     assert summary['differ_count'] == 1
     assert summary['differ'][0]['tau_s'] == 1.5 and summary['differ'][0]['k'] == kk[flip]

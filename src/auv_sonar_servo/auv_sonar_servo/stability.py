@@ -50,8 +50,9 @@ def parse_values(option: str, text: str) -> list[float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``auv-servo stability``."""
-    parser.add_argument('--scenario', default='paper_step',
-                        help='shipped scenario name or YAML file (default paper_step)')
+    parser.add_argument('--scenario', default=None,
+                        help="shipped scenario name or YAML file (default: the overlaid sweep's "
+                             "scenario from SWEEP_DIR/summary.json, else paper_step)")
     parser.add_argument('--k', metavar='VALUES',
                         help='boundary-layer gains eta/phi [1/s]: V1,V2,... or LO:HI:N[:log]')
     parser.add_argument('--q', metavar='VALUES',
@@ -197,13 +198,28 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
                 differ_count=len(differ), differ=differ)
 
 
+def _sweep_scenario(sweep_dir: str | None) -> str | None:
+    """The scenario a sweep ran (``summary.json``: ``spec.scenario`` or ``scenario``), if any."""
+    if not sweep_dir:
+        return None
+    try:
+        doc = json.loads((Path(sweep_dir) / 'summary.json').read_text())
+    except (OSError, ValueError):
+        return None
+    spec = doc.get('spec') if isinstance(doc, dict) else None
+    for where in (spec, doc):
+        if isinstance(where, dict) and isinstance(where.get('scenario'), str):
+            return where['scenario']
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``auv-servo stability``; returns the exit status."""
     ks = parse_values('--k', args.k) if args.k else None
     qs = parse_values('--q', args.q) if args.q else None
     if not (math.isfinite(args.tau_max) and args.tau_max > 0.0):
         raise ValueError(f'--tau-max = {args.tau_max} is not allowed: must be > 0 (s)')
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario or _sweep_scenario(args.overlay) or 'paper_step')
     if args.perfect_state and qs is not None:
         raise ValueError('--q is not allowed with --perfect-state (there is no filter)')
     if sc.estimator is None and qs is not None:
