@@ -17,7 +17,7 @@ from auv_sonar_servo import linear_analysis as la
 from auv_sonar_servo.cli import main
 from auv_sonar_servo.closed_loop import load_scenario, simulate
 from auv_sonar_servo.range_estimator import RangeEstimator
-from auv_sonar_servo.reproduce import _build_cases
+from auv_sonar_servo.reproduce import PAPER_CASES
 
 
 @pytest.fixture(scope='module')
@@ -27,7 +27,7 @@ def tau_case():
 
 
 def test_shipped_tau_scenario_is_the_reproduced_case(tau_case):
-    case = _build_cases()['fig6_tau_1.0']
+    case = PAPER_CASES['fig6_tau_1.0']
     assert la.critical_tau(tau_case) == pytest.approx(la.critical_tau(case), abs=1e-9)
     assert float(tau_case.plant.tau) == float(case.plant.tau) == 1.0
 
