@@ -30,6 +30,9 @@ def test_shipped_tau_scenario_is_the_reproduced_case(tau_case):
     case = PAPER_CASES['fig6_tau_1.0']
     assert la.critical_tau(tau_case) == pytest.approx(la.critical_tau(case), abs=1e-9)
     assert float(tau_case.plant.tau) == float(case.plant.tau) == 1.0
+    # Its finite propeller limit (for the nodes) never binds: the same run as reproduce's.
+    a, b = (simulate(s.replace(duration_s=20.0)) for s in (case, tau_case))
+    assert np.max(np.abs(a.x - b.x)) < 1e-9
 
 
 def _rates(sc, hz):

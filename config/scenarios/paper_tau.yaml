@@ -1,5 +1,6 @@
 # The paper's thruster-lag case (Healey et al., Fig. 6, tau = 1.0 s) as `auv-servo reproduce`
-# builds it: every rate 100 Hz, fast Kalman filter, no propeller limit, k = eta/phi = 1 1/s.
+# builds it: every rate 100 Hz, fast Kalman filter, k = eta/phi = 1 1/s. reproduce has no
+# propeller limit; here it is the nodes' largest (2000 rad/s) so that `auv-servo run` takes it.
 # `auv-servo stability --scenario paper_tau` analyses its linearised loop.
 scenario:
   name: paper_tau
@@ -16,7 +17,7 @@ scenario:
   plant:
     current: -1.2192             # -4 ft/s
     tau: 1.0
-    max_propeller_speed: .inf
+    max_propeller_speed: 2000.0
   sonar:
     target_position: 5.048
     noise_model: uniform
@@ -31,4 +32,4 @@ scenario:
     eta: 0.3048                  # 1 ft/s^2
     phi: 0.3048                  # 1 ft/s
     current_hat: -0.9144         # -3 ft/s
-    max_propeller_speed: .inf
+    max_propeller_speed: 2000.0
