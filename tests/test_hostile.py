@@ -304,8 +304,18 @@ def test_cross_process_realtime_flood_is_survived():
     node = rclpy.create_node('flood_probe', context=ctx)
     est_times: list[float] = []
     diags: list[tuple[float, dict[str, str]]] = []
+    truth_times: list[float] = []
     node.create_subscription(Odometry, '/range_estimate',
                              lambda m: est_times.append(time.monotonic()), 100)
+    # the plant publishes /truth/odom with each sonar return (both 20 Hz): the reference the
+    # estimate rate is compared with, so a loaded machine slowing every process changes neither
+    node.create_subscription(Odometry, '/truth/odom',
+                             lambda m: truth_times.append(time.monotonic()), 100)
+
+    def ratio(t_start: float, t_end: float) -> float:
+        est = sum(t_start <= t < t_end for t in est_times)
+        truth = sum(t_start <= t < t_end for t in truth_times)
+        return est / max(truth, 1)
 
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:
@@ -331,25 +341,25 @@ def test_cross_process_realtime_flood_is_survived():
             assert time.monotonic() < deadline, 'no estimates from the estimator process'
             spin_for(0.1)
         spin_for(1.0)
-        n0, t0 = len(est_times), time.monotonic()
+        t0 = time.monotonic()
         spin_for(2.0)
-        rate_before = (len(est_times) - n0) / (time.monotonic() - t0)
+        rate_before = ratio(t0, time.monotonic())
         for name, rate in (('paced', 2000.0), ('unlimited', 0.0)):
             flood = subprocess.Popen([sys.executable, '-c', FLOOD_SCRIPT, '4.0', str(rate)],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      env=dict(os.environ), text=True)
             assert flood.stdout.readline().strip() == 'FLOODING', flood.stderr.read()[-2000:]
             spin_for(0.5)
-            n1, t1 = len(est_times), time.monotonic()
+            t1 = time.monotonic()
             spin_for(3.0)
-            rate_during = (len(est_times) - n1) / (time.monotonic() - t1)
+            rate_during = ratio(t1, time.monotonic())
             out, errs = flood.communicate(timeout=30)
             assert flood.returncode == 0, errs[-2000:]
             sent = int(out.split('SENT')[1].split()[0])
             spin_for(1.0)
-            n2, t2 = len(est_times), time.monotonic()
+            t2 = time.monotonic()
             spin_for(2.0)
-            rate_after = (len(est_times) - n2) / (time.monotonic() - t2)
+            rate_after = ratio(t2, time.monotonic())
             phases[name] = dict(sent=sent, during=rate_during, after=rate_after,
                                 flood=int(diags[-1][1]['flood']),
                                 out_of_order=int(diags[-1][1]['out_of_order']))
@@ -362,9 +372,10 @@ def test_cross_process_realtime_flood_is_survived():
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    print(f'rate before {rate_before:.1f} Hz; {phases}')
+    print(f'estimates per plant sonar return before {rate_before:.2f}; {phases}')
     paced, unlimited = phases['paced'], phases['unlimited']
-    assert 15.0 <= rate_before <= 25.0, rate_before
+    # rates are estimates per plant sonar return in the same wall window (1.0 = every return)
+    assert 0.75 <= rate_before <= 1.25, rate_before
     # a 2 kHz flood (100x the sonar rate): screened, the real sonar is processed at its rate
     assert paced['sent'] > 4000, paced
     # (not every message reaches the estimator: keep-last 10 queues shed the excess)
@@ -372,8 +383,8 @@ def test_cross_process_realtime_flood_is_survived():
     # that in its queue, so most stamps are already stale at the estimator and are counted as
     # out_of_order, the rest (within 1/max_rate_hz of the newest real one) as flood
     assert paced['flood'] + paced['out_of_order'] > 0.1 * paced['sent'], paced
-    assert 15.0 <= paced['during'] <= 25.0, paced
-    assert 15.0 <= paced['after'] <= 25.0, paced
+    assert 0.75 <= paced['during'] <= 1.25, paced
+    assert 0.75 <= paced['after'] <= 1.25, paced
     # flooding as fast as Python can (~30 kHz on a 2-core machine): the estimator survives
     # and counts it, but the depth-10 queue evicts real returns, so the processed rate drops
     # during the flood (measured, not asserted); it recovers as soon as the flood stops
@@ -381,6 +392,6 @@ def test_cross_process_realtime_flood_is_survived():
     assert unlimited['flood'] > 0, unlimited
     assert (unlimited['flood'] + unlimited['out_of_order']
             > paced['flood'] + paced['out_of_order']), unlimited
-    assert 15.0 <= unlimited['after'] <= 25.0, unlimited
+    assert 0.75 <= unlimited['after'] <= 1.25, unlimited
     assert all(p.returncode == 0 for p in procs), [p.stderr.read().decode()[-1500:]
                                                    for p in procs]

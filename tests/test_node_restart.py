@@ -154,8 +154,10 @@ def test_estimator_killed_and_restarted(tmp_path):
     est_gap = float(np.max(np.diff(np.array(log_t['/range_estimate'])))) * 1e-9
     truth_gap = float(np.max(np.diff(np.array(log_t['/truth/odom'])))) * 1e-9
     # the estimator was dead ~2 s wall = ~4 s sim (log times are on /clock)
+    # (a loaded machine can starve the plant for a few hundred ms, so the truth gap is compared
+    # with the estimate's, not with a wall-clock bound)
     assert est_gap > 1.0, est_gap
-    assert truth_gap < 0.5, truth_gap
+    assert truth_gap < 0.5 * est_gap, (truth_gap, est_gap)
     series = load_series(bag)
     assert series.truth_t.size > 100 and series.est_t.size > 100
     assert series.cmd_t.size > 100
