@@ -165,3 +165,26 @@ def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
                              'stable_fraction': frac}), sweep / 'points.parquet')
     assert main(['stability', '--out', str(out), '--overlay', str(sweep)]) == 2
     assert 'sonar.noise_amplitude' in capsys.readouterr().err
+
+
+def test_overlay_boundary_draws_the_critical_tau_of_each_column():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from auv_sonar_servo.linear_analysis import (critical_tau, critical_tau_along,
+                                                 overlay_boundary)
+    sc = load_scenario('paper_step')
+    etas = [0.3048, 0.6096]
+    fig, ax = plt.subplots()
+    overlay_boundary(ax, sc, 'controller.eta', etas, 'plant.tau', [0.0, 0.5, 1.0])
+    (line,) = ax.lines
+    phi = float(sc.controller.phi)
+    expected = [critical_tau(sc, k=e / phi) for e in etas]
+    np.testing.assert_allclose(line.get_xdata(), etas)
+    np.testing.assert_allclose(line.get_ydata(), expected)
+    assert all(0.5 < t < 2.0 for t in expected), expected
+    np.testing.assert_allclose(critical_tau_along(sc, 'controller.phi', [phi]), expected[:1])
+    with pytest.raises(ValueError, match='plant.tau on one axis'):
+        overlay_boundary(ax, sc, 'controller.eta', etas, 'controller.phi', [phi])
+    plt.close(fig)

@@ -313,5 +313,48 @@ def critical_tau_grid(scenario: Scenario | str | Path,
     return out
 
 
-__all__ = ['NoLinearEquilibrium', 'Equilibrium', 'equilibrium', 'kalman_gain', 'monodromy', 'spectral_radius',
-           'growth_rate', 'with_overrides', 'critical_tau', 'critical_tau_grid']
+#: Scenario fields a critical-tau boundary can be drawn over (``k = eta/phi`` or ``q``).
+BOUNDARY_FIELDS = ('controller.eta', 'controller.phi', 'estimator.process_noise')
+
+
+def critical_tau_along(scenario: Scenario | str | Path, field: str, values: Iterable[float], *,
+                       perfect_state: bool = False, tau_max: float = 20.0) -> np.ndarray:
+    """Critical ``tau`` [s] for each value of one scenario ``field`` of :data:`BOUNDARY_FIELDS`.
+
+    ``controller.eta`` / ``controller.phi`` set ``k = eta/phi`` with the other one kept,
+    ``estimator.process_noise`` sets ``q``. Points without an unsaturated equilibrium are NaN.
+    """
+    if field not in BOUNDARY_FIELDS:
+        raise ValueError(f'{field} is not allowed: the linearised boundary is drawn over one '
+                         'of ' + ', '.join(BOUNDARY_FIELDS))
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    eta, phi = float(sc.controller.eta), float(sc.controller.phi)
+    out = []
+    for v in values:
+        kw = {'q': float(v)} if field == 'estimator.process_noise' else {
+            'k': float(v) / phi if field == 'controller.eta' else eta / float(v)}
+        try:
+            out.append(critical_tau(sc, perfect_state=perfect_state, tau_max=tau_max, **kw))
+        except NoLinearEquilibrium:
+            out.append(math.nan)
+    return np.array(out)
+
+
+def overlay_boundary(ax: object, scenario: Scenario, x_field: str, x_values: Iterable[float],
+                     y_field: str, y_values: Iterable[float]) -> None:
+    """Draw the linearised critical-tau line on a sweep heat map (``auv-servo sweep
+    --overlay-analytic``): one axis must be ``plant.tau``, the other a field of
+    :data:`BOUNDARY_FIELDS`."""
+    if 'plant.tau' not in (x_field, y_field):
+        raise ValueError(f'--overlay-analytic needs plant.tau on one axis, not {x_field} x '
+                         f'{y_field}')
+    other, values = (y_field, y_values) if x_field == 'plant.tau' else (x_field, x_values)
+    values = np.asarray(list(values), dtype=float)
+    tc = critical_tau_along(scenario, other, values)
+    line = (tc, values) if x_field == 'plant.tau' else (values, tc)
+    ax.plot(*line, 'w--', lw=2, label=r'linearised critical $\tau$')  # type: ignore[attr-defined]
+
+
+__all__ = ['NoLinearEquilibrium', 'Equilibrium', 'equilibrium', 'kalman_gain', 'monodromy',
+           'spectral_radius', 'growth_rate', 'with_overrides', 'critical_tau',
+           'critical_tau_grid', 'critical_tau_along', 'overlay_boundary', 'BOUNDARY_FIELDS']
