@@ -84,6 +84,11 @@ class ParamSpec:
 STRICT_PARAMETERS = ParamSpec(
     'strict_parameters', False, 'An override at start-up naming no declared parameter is an '
     'error (exit 2) instead of a WARN', read_only=True)
+FRAME_PREFIX = ParamSpec(
+    'frame_prefix', '', "Prefix of every frame_id (auv1/ gives auv1/sonar, auv1/odom, "
+    "auv1/base_link, auv1/sonar_target); empty = from the node's namespace (/auv1 gives auv1/), "
+    "/ = none", read_only=True)
+"""In the PARAMS of the three vehicle nodes; resolved by ``namespaces.resolve_frame_prefix``."""
 COMMON_PARAMS: tuple[ParamSpec, ...] = (STRICT_PARAMETERS,)
 """Declared on every node by :func:`declare_parameters` (and listed by ``--help``)."""
 

@@ -25,8 +25,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, Range
 
+from auv_msgs_util.namespaces import prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.node_main import run_node
-from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
+from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
                                       install_parameter_handlers, ns_to_stamp, stamp_to_ns)
 from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step, thrust_newtons
 from auv_plant_sim.sonar import NOISE_MODELS, SonarModel, SonarParams
@@ -98,6 +99,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('stamp_disorder_probability', _S.stamp_disorder_probability, 'Probability a sonar stamp is a duplicate of '
               'the previous one or one period behind it', 0.0, 1.0),
     ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
+    FRAME_PREFIX,
 )
 
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -134,7 +136,8 @@ class PlantSimNode(Node):
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
         self.truth_div = self._divider('truth_rate_hz', v['truth_rate_hz'])
         self.command_timeout_s = v['command_timeout_s']
-        self.frame_id = v['frame_id']
+        self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
+        self.frame_id = prefixed_frame(self.frame_prefix, v['frame_id'])
         self.publish_clock = v['publish_clock']
         self.state = initial_state(x0=v['initial_position'])
         self.step_count = 0
@@ -146,10 +149,10 @@ class PlantSimNode(Node):
                           '/clock': 0}
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._make_messages()
-        self.range_pub = self.create_publisher(Range, '/sonar/range', _RELIABLE)
-        self.odom_pub = self.create_publisher(Odometry, '/truth/odom', _RELIABLE)
-        self.thrust_pub = self.create_publisher(WrenchStamped, '/thruster/thrust', _RELIABLE)
-        self.create_subscription(JointState, '/thruster/command', self._on_command, _RELIABLE)
+        self.range_pub = self.create_publisher(Range, 'sonar/range', _RELIABLE)
+        self.odom_pub = self.create_publisher(Odometry, 'truth/odom', _RELIABLE)
+        self.thrust_pub = self.create_publisher(WrenchStamped, 'thruster/thrust', _RELIABLE)
+        self.create_subscription(JointState, 'thruster/command', self._on_command, _RELIABLE)
         self.clock_pub = None
         self.timer = None
         if self.publish_clock:
@@ -225,11 +228,11 @@ class PlantSimNode(Node):
         self._range_msg = Range(radiation_type=Range.ULTRASOUND)
         self._range_msg.header.frame_id = self.frame_id
         self._odom_msg = Odometry()
-        self._odom_msg.header.frame_id = 'odom'
-        self._odom_msg.child_frame_id = 'base_link'
+        self._odom_msg.header.frame_id = prefixed_frame(self.frame_prefix, 'odom')
+        self._odom_msg.child_frame_id = prefixed_frame(self.frame_prefix, 'base_link')
         self._odom_msg.pose.pose.orientation.w = 1.0
         self._wrench_msg = WrenchStamped()
-        self._wrench_msg.header.frame_id = 'base_link'
+        self._wrench_msg.header.frame_id = prefixed_frame(self.frame_prefix, 'base_link')
 
     def _sonar_stamp_ns(self) -> int:
         # A faulty driver (stamp_disorder fault) repeats or steps back its stamps.

@@ -70,8 +70,11 @@ class Scenario:
     coast_timeout_s: float = 0.5
     estimate_timeout_s: float = 0.5
     events: tuple[dict[str, Any], ...] = ()
+    vehicles: int = 1
+    vehicle_overrides: tuple[dict[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
+        require_int('vehicles', self.vehicles, ge=1, le=64)
         require_range('duration_s', self.duration_s, gt=0.0, unit='s')
         require_int('seed', self.seed, ge=0)
         require_range('initial_position_m', self.initial_position_m, unit='m')
@@ -172,6 +175,12 @@ def scenario_from_dict(data: Mapping[str, Any], *, where: str = 'scenario') -> S
             continue
         data[name] = _section(cls, data.get(name), f'{where}.{name}')
     data['events'] = tuple(dict(e) for e in data.get('events', ()) or ())
+    overrides = data.get('vehicle_overrides', ()) or ()
+    if not isinstance(overrides, (list, tuple)) or not all(isinstance(o, Mapping)
+                                                          for o in overrides):
+        raise ValueError(f'{where}.vehicle_overrides is not allowed: must be a list of '
+                         'mappings, one per vehicle')
+    data['vehicle_overrides'] = tuple(dict(o) for o in overrides)
     return Scenario(**data)
 
 

@@ -28,8 +28,9 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Range
 
+from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.node_main import run_node
-from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
+from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
                                              RangeEstimator, RangeEstimatorParams)
@@ -68,6 +69,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               'sonar at rest repeats values legitimately'),
     ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
               read_only=True),
+    FRAME_PREFIX,
 )
 FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacquire_count',
                  'min_range', 'max_range')
@@ -88,7 +90,8 @@ class RangeEstimatorNode(Node):
         self.stale_timeout_s = v['stale_timeout_s']
         self.coast_timeout_s = v['coast_timeout_s']
         self.last_accepted_ns: int | None = None
-        self.frame_id = v['frame_id']
+        self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
+        self.frame_id = prefixed_frame(self.frame_prefix, v['frame_id'])
         self.last_stamp_ns: int | None = None
         self.last_receive_ns: int | None = None
         self.received = 0
@@ -105,11 +108,11 @@ class RangeEstimatorNode(Node):
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._odom_msg = Odometry()     # refilled for every estimate
         self._odom_msg.header.frame_id = self.frame_id
-        self._odom_msg.child_frame_id = 'base_link'
+        self._odom_msg.child_frame_id = prefixed_frame(self.frame_prefix, 'base_link')
         self._odom_msg.pose.pose.orientation.w = 1.0
-        self.estimate_pub = self.create_publisher(Odometry, '/range_estimate', _RELIABLE)
+        self.estimate_pub = self.create_publisher(Odometry, 'range_estimate', _RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
-        self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
+        self.create_subscription(Range, 'sonar/range', self._on_range, _RELIABLE)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
 
     def _screen_params(self, values: dict[str, Any]) -> None:
@@ -141,8 +144,8 @@ class RangeEstimatorNode(Node):
         self.last_receive_ns = self.get_clock().now().nanoseconds
         self._explain(self.explainer.observe_identity(
             msg.header.frame_id, msg.radiation_type, self.expected_frame_id,
-            self.expected_radiation_type))
-        if (frame_mismatch(msg.header.frame_id, self.expected_frame_id)
+            self.expected_radiation_type, self.frame_prefix))
+        if (frame_mismatch(msg.header.frame_id, self.expected_frame_id, self.frame_prefix)
                 or type_mismatch(msg.radiation_type, self.expected_radiation_type)):
             self.screened['foreign'] += 1
             return
@@ -200,7 +203,8 @@ class RangeEstimatorNode(Node):
         counts = {k: int(v) for k, v in est.counts.items()}
         now = self.get_clock().now().nanoseconds
         age = None if self.last_receive_ns is None else (now - self.last_receive_ns) * 1e-9
-        status = DiagnosticStatus(name='range_estimator', hardware_id='sonar')
+        status = DiagnosticStatus(name=diagnostic_name(self.get_namespace(), 'range_estimator'),
+                                  hardware_id='sonar')
         dropped = ', '.join(
             f'{k} {self.screened[k] - self._screened_reported.get(k, 0)}'
             for k in self.screened if self.screened[k] > self._screened_reported.get(k, 0))

@@ -33,6 +33,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.metrics import format_settling, step_response_metrics
+from auv_msgs_util.namespaces import GLOBAL_TOPICS, VEHICLE_TOPICS, topic_in
 from auv_msgs_util.ros_domain import (MAX_DOMAIN_ID, DomainLease, DomainUnavailableError,
                                       acquire_domain, describe_foreign, foreign_publishers,
                                       parse_domain_id, user_domain)
@@ -41,6 +42,7 @@ from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
 from auv_plant_sim.plant_sim_node import (PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS,
                                           PlantSimNode, flatten_windows)
 from auv_sonar_servo.closed_loop import Scenario, available_scenarios, load_scenario
+from auv_sonar_servo.fleet import fleet_size, vehicle_namespaces, vehicle_scenarios
 from auv_sonar_servo.range_estimator_node import FILTER_FIELDS, RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingModeControllerNode
 
@@ -49,6 +51,19 @@ GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/co
                 '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock')
 #: Topics only the graph may publish (``/setpoint`` is the user's input).
 OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
+
+
+def graph_topics(namespaces: list[str]) -> tuple[str, ...]:
+    """Every topic of a graph of vehicles in ``namespaces`` (``['/']``: :data:`GRAPH_TOPICS`):
+    each vehicle's relative topics in its namespace, then the global ``/diagnostics``, ``/clock``."""
+    if list(namespaces) == ['/']:
+        return GRAPH_TOPICS
+    return tuple(topic_in(ns, t) for ns in namespaces for t in VEHICLE_TOPICS) + GLOBAL_TOPICS
+
+
+def owned_topics(namespaces: list[str]) -> tuple[str, ...]:
+    """The topics of :func:`graph_topics` only the graph may publish (not the setpoints)."""
+    return tuple(t for t in graph_topics(namespaces) if not t.endswith('/setpoint'))
 STALL_TIMEOUT_S = 5.0
 DISCOVERY_WAIT_S = 2.0  # shared domain: wall seconds to discover foreign publishers first
 #: Exit status of ``auv-servo run`` when the graph stalls or meets a foreign publisher.
@@ -71,8 +86,13 @@ def _param(name: str, value: Any) -> Parameter:
     return Parameter(name, value=value)
 
 
-def node_overrides(scenario: Scenario, *, sim_time: bool) -> dict[str, list[Parameter]]:
-    """Parameter overrides of each node that make the graph run ``scenario``."""
+def node_overrides(scenario: Scenario, *, sim_time: bool,
+                   clock_owner: bool = True) -> dict[str, list[Parameter]]:
+    """Parameter overrides of each node that make the graph run ``scenario``.
+
+    On sim time exactly one plant of a graph (``clock_owner``) publishes ``/clock``; the others
+    follow it (``use_sim_time``) and are stepped by the runner in the same lockstep.
+    """
     if scenario.estimator is None:
         raise ValueError(f'scenario {scenario.name!r} feeds perfect state (estimator: perfect); '
                          'the node graph needs an estimator section')
@@ -84,8 +104,10 @@ def node_overrides(scenario: Scenario, *, sim_time: bool) -> dict[str, list[Para
               _param('truth_rate_hz', float(scenario.truth_rate_hz)),
               _param('seed', int(scenario.seed)),
               _param('initial_position', float(scenario.initial_position_m)),
-              _param('publish_clock', sim_time),
+              _param('publish_clock', sim_time and clock_owner),
               _param('sim_speed', 1.0)]
+    if sim_time and not clock_owner:
+        plant.append(Parameter('use_sim_time', value=True))
     est = [_param(k, getattr(scenario.estimator, k)) for k in FILTER_FIELDS]
     est.append(_param('max_range_variance', scenario.estimator.max_variance[0]))
     est.append(_param('coast_timeout_s', float(scenario.coast_timeout_s)))
@@ -119,32 +141,72 @@ class RunResult:
     metrics: dict[str, Any]
     published: dict[str, int] = field(default_factory=dict)
     bag: Path | None = None
+    #: per vehicle (vehicle 1 first): target-frame position, command, setpoint histories
+    vehicle_x: list[np.ndarray] = field(default_factory=list)
+    vehicle_n: list[np.ndarray] = field(default_factory=list)
+    vehicle_setpoint: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass
+class Vehicle:
+    """One vehicle's three nodes in its namespace (``/`` for a single vehicle)."""
+
+    namespace: str
+    scenario: Scenario
+    plant: PlantSimNode
+    estimator: RangeEstimatorNode
+    controller: SlidingModeControllerNode
+
+    def nodes(self) -> dict[str, Any]:
+        """The three nodes by name."""
+        return {'plant_sim': self.plant, 'range_estimator': self.estimator,
+                'sliding_mode_controller': self.controller}
 
 
 class Graph:
-    """The three nodes of the servo loop (plus an optional recorder) on one executor."""
+    """The three nodes of the servo loop per vehicle (plus an optional recorder) on one
+    executor.
+
+    ``vehicles`` > 1 (or a scenario ``vehicles`` key) puts vehicle ``i`` in ``/auv{i+1}`` with
+    seed ``seed + i`` (:mod:`auv_sonar_servo.fleet`); on sim time only vehicle 1's plant
+    publishes ``/clock`` and the runner steps every plant in the one lockstep. ``plant``,
+    ``estimator``, ``controller`` are vehicle 1's nodes; ``nodes`` holds every node by name
+    (``auv2/plant_sim`` ... when namespaced).
+    """
 
     def __init__(self, scenario: Scenario, *, context: Context, sim_time: bool = True,
-                 executor: str = 'events', record_dir: Path | None = None) -> None:
+                 executor: str = 'events', record_dir: Path | None = None,
+                 vehicles: int | None = None) -> None:
         self.scenario = scenario
         self.context = context
         self.sim_time = sim_time
-        overrides = node_overrides(scenario, sim_time=sim_time)
-        kw = dict(context=context)
-        self.plant = PlantSimNode(parameter_overrides=overrides['plant_sim'], **kw)
-        self.estimator = RangeEstimatorNode(parameter_overrides=overrides['range_estimator'],
-                                            **kw)
-        self.controller = SlidingModeControllerNode(
-            parameter_overrides=overrides['sliding_mode_controller'], **kw)
-        if sim_time:
-            self.plant.timer.cancel()  # the runner steps the plant in lockstep instead
-        self.nodes = {'plant_sim': self.plant, 'range_estimator': self.estimator,
-                      'sliding_mode_controller': self.controller}
+        scenarios = vehicle_scenarios(scenario, vehicles)
+        namespaces = vehicle_namespaces(len(scenarios))
+        self.topics = graph_topics(namespaces)
+        self.owned_topics = owned_topics(namespaces)
+        self.vehicles: list[Vehicle] = []
+        self.nodes: dict[str, Any] = {}
+        for i, (ns, sc) in enumerate(zip(namespaces, scenarios)):
+            overrides = node_overrides(sc, sim_time=sim_time, clock_owner=(i == 0))
+            kw = dict(context=context, namespace=ns)
+            vehicle = Vehicle(
+                ns, sc, PlantSimNode(parameter_overrides=overrides['plant_sim'], **kw),
+                RangeEstimatorNode(parameter_overrides=overrides['range_estimator'], **kw),
+                SlidingModeControllerNode(
+                    parameter_overrides=overrides['sliding_mode_controller'], **kw))
+            if sim_time:
+                vehicle.plant.timer.cancel()  # the runner steps the plant in lockstep instead
+                vehicle.plant.sim_time_ns = 0
+            self.vehicles.append(vehicle)
+            prefix = '' if ns == '/' else ns.strip('/') + '/'
+            self.nodes.update({prefix + k: node for k, node in vehicle.nodes().items()})
+        first = self.vehicles[0]
+        self.plant, self.estimator, self.controller = first.plant, first.estimator, first.controller
         self.recorder = None
         if record_dir is not None:
             from auv_msgs_util.recorder import BagRecorder
             self.recorder = BagRecorder(
-                record_dir, topics=list(GRAPH_TOPICS), context=context,
+                record_dir, topics=list(self.topics), context=context,
                 message_info=(executor != 'events'),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.stall_timeout_s = STALL_TIMEOUT_S
@@ -159,8 +221,8 @@ class Graph:
                 raise
 
     def own_publisher_counts(self) -> dict[str, int]:
-        """Publishers the graph itself has on each of :data:`OWNED_TOPICS`."""
-        counts = dict.fromkeys(OWNED_TOPICS, 0)
+        """Publishers the graph itself has on each of its owned topics (:func:`owned_topics`)."""
+        counts = dict.fromkeys(self.owned_topics, 0)
         for node in self.nodes.values():
             for pub in node.publishers:
                 if pub.topic_name in counts:
@@ -170,7 +232,7 @@ class Graph:
     def foreign_publishers(self) -> dict[str, list[str]]:
         """Graph topics with more publishers on the domain than the graph's own, with names."""
         observed = {}
-        for topic in OWNED_TOPICS:
+        for topic in self.owned_topics:
             infos = self.plant.get_publishers_info_by_topic(topic)
             observed[topic] = [f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos]
         return foreign_publishers(observed, self.own_publisher_counts())
@@ -194,7 +256,7 @@ class Graph:
         # Nothing may be published before the recorder's subscriptions are matched, or the
         # first messages (the /clock at t = 0 among them) would be missing from the bag.
         publishers = [pub for node in self.nodes.values() for pub in node.publishers
-                      if pub.topic_name in GRAPH_TOPICS]
+                      if pub.topic_name in self.topics]
         topics = {pub.topic_name for pub in publishers}
 
         def ready() -> bool:
@@ -244,49 +306,63 @@ class Graph:
                 raise ValueError(f'{node_name}.{name}: {result.reason}')
 
     def apply_event(self, event: dict[str, Any]) -> None:
-        """Apply a scenario event ``{'t': s, '<section>': {name: value}}`` through the nodes'
-        validated parameter path (windows flattened to the parameters' form)."""
+        """Apply a scenario event ``{'t': s, '<section>': {name: value}}`` to every vehicle
+        through the nodes' validated parameter path (windows flattened to the parameters'
+        form)."""
         sections = {'plant': 'plant_sim', 'sonar': 'plant_sim', 'estimator': 'range_estimator',
                     'controller': 'sliding_mode_controller'}
-        for section, values in event.items():
-            if section in sections and section != 'controller':
-                self.set_parameters(sections[section], {
-                    name: flatten_windows(v) if name in WINDOW_FIELDS else v
-                    for name, v in values.items()})
-        # controller fields and the setpoint in one atomic set: a stand-off interval and a
-        # setpoint changed together are checked together (as Scenario checks them)
-        ctl = dict(event.get('controller', {}))
-        if 'setpoint_m' in event:
-            ctl['setpoint'] = float(event['setpoint_m'])
-        if ctl:
-            result = self.nodes['sliding_mode_controller'].set_parameters_atomically(
-                [_param(k, v) for k, v in ctl.items()])
-            if not result.successful:
-                raise ValueError(f'sliding_mode_controller: {result.reason}')
+        prefixes = [k[:-len('plant_sim')] for k in self.nodes if k.endswith('plant_sim')]
+        for prefix in prefixes:
+            for section, values in event.items():
+                if section in sections and section != 'controller':
+                    self.set_parameters(prefix + sections[section], {
+                        name: flatten_windows(v) if name in WINDOW_FIELDS else v
+                        for name, v in values.items()})
+            # controller fields and the setpoint in one atomic set: a stand-off interval and a
+            # setpoint changed together are checked together (as Scenario checks them)
+            ctl = dict(event.get('controller', {}))
+            if 'setpoint_m' in event:
+                ctl['setpoint'] = float(event['setpoint_m'])
+            if ctl:
+                result = self.nodes[prefix + 'sliding_mode_controller'].set_parameters_atomically(
+                    [_param(k, v) for k, v in ctl.items()])
+                if not result.successful:
+                    raise ValueError(f'{prefix}sliding_mode_controller: {result.reason}')
 
     def step_sim(self) -> None:
-        """Advance the graph by one plant period in lockstep (sim-time mode)."""
-        plant, est, ctl = self.plant, self.estimator, self.controller
-        if plant.step_count % plant.sonar_div == 0:
-            handled = est.received + 1
-            plant.publish_sensors()
-            self.spin_until(lambda: est.received >= handled, 'the sonar return at the estimator')
+        """Advance the graph by one plant period in lockstep (sim-time mode): every vehicle's
+        sonar return reaches its estimator and the estimate its controller, then vehicle 1's
+        plant moves the one ``/clock`` and every plant gets its command."""
+        clock = self.plant
+        due = [v for v in self.vehicles if v.plant.step_count % v.plant.sonar_div == 0]
+        handled = [v.estimator.received + 1 for v in due]
+        for v in self.vehicles:
+            v.plant.publish_sensors()
+        for v, count in zip(due, handled):
+            est, ctl = v.estimator, v.controller
+            self.spin_until(lambda: est.received >= count, 'the sonar return at the estimator'
+                            + self._where(v))
             self.spin_until(lambda: ctl.estimates_received >= est.published,
-                            'the estimate at the controller')
-        else:
-            plant.publish_sensors()
-        control_tick = plant.step_count > 0 and plant.step_count % self.control_div == 0
+                            'the estimate at the controller' + self._where(v))
+        control_tick = clock.step_count > 0 and clock.step_count % self.control_div == 0
         if control_tick:
             # /clock moves one control period (the fastest timer in the graph) at a time, so
-            # no timer is ever skipped; the controller's timer then sends its command.
-            commands = plant.commands_received + 1
-            plant.publish_clock_now()
-            self.spin_until(lambda: plant.commands_received >= commands,
-                            'the propeller command at the plant')
+            # no timer is ever skipped; the controllers' timers then send their commands.
+            commands = [v.plant.commands_received + 1 for v in self.vehicles]
+            clock.publish_clock_now()
+            for v, count in zip(self.vehicles, commands):
+                plant = v.plant
+                self.spin_until(lambda: plant.commands_received >= count,
+                                'the propeller command at the plant' + self._where(v))
         # Between control ticks nothing the plant needs is in flight; queued messages (for
         # the recorder, diagnostics) are served by the next spin.
-        plant.integrate()
-        plant.sim_time_ns = int(round(plant.step_count * plant.dt * 1e9))
+        for v in self.vehicles:
+            plant = v.plant
+            plant.integrate()
+            plant.sim_time_ns = int(round(plant.step_count * plant.dt * 1e9))
+
+    def _where(self, vehicle: Vehicle) -> str:
+        return '' if vehicle.namespace == '/' else f' of {vehicle.namespace}'
 
     @property
     def control_div(self) -> int:
@@ -316,8 +392,13 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  should_stop: Callable[[], bool] | None = None,
                  stop_reason: Callable[[], str | None] | None = None,
                  domain_id: int | None = None, shared_domain: bool = False,
-                 stall_timeout_s: float = STALL_TIMEOUT_S) -> RunResult:
+                 stall_timeout_s: float = STALL_TIMEOUT_S,
+                 vehicles: int | None = None) -> RunResult:
     """Run ``scenario`` through the node graph and return histories and metrics.
+
+    ``vehicles`` (default: the scenario's ``vehicles`` key) > 1 runs that many vehicles in
+    ``/auv1`` ... in one graph (:class:`Graph`); ``metrics['vehicles']`` lists each vehicle's
+    metrics (the top-level keys are vehicle 1's) and the bag holds all of them.
 
     The run ends early, with metrics of the part that ran (``stopped_early``,
     ``stop_reason``), when ``should_stop()`` returns true (``stop_reason()`` names why) or
@@ -340,7 +421,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     graph = None
     try:
         graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
-                      record_dir=record_dir)
+                      record_dir=record_dir, vehicles=vehicles)
     finally:
         if graph is None and own_context:
             rclpy.try_shutdown(context=context)
@@ -350,8 +431,10 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     steps = int(round(duration * scenario.plant_rate_hz))
     # plant steps between foreign-publisher checks: one simulated second on a shared domain
     check_every = max(1, int(round(scenario.plant_rate_hz))) if shared_domain else steps + 1
-    target = plant.sonar.params.target_position
-    t, x, n, sp = [], [], [], []
+    t: list[float] = []
+    x: list[list[float]] = [[] for _ in graph.vehicles]
+    n: list[list[float]] = [[] for _ in graph.vehicles]
+    sp: list[list[float]] = [[] for _ in graph.vehicles]
     pending = sorted(scenario.events, key=lambda e: e['t'])
 
     def sample(elapsed: float) -> None:
@@ -359,9 +442,10 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         while pending and pending[0]['t'] <= elapsed + 1e-12:
             graph.apply_event(pending.pop(0))
         t.append(elapsed)
-        x.append(plant.position - plant.sonar.params.target_position)
-        n.append(plant._active_command())
-        sp.append(graph.controller.setpoint)
+        for i, v in enumerate(graph.vehicles):
+            x[i].append(v.plant.position - v.plant.sonar.params.target_position)
+            n[i].append(v.plant._active_command())
+            sp[i].append(v.controller.setpoint)
 
     recorder = graph.recorder
     stop_why: list[str] = []
@@ -411,12 +495,39 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         graph.close()
         if own_context:
             rclpy.try_shutdown(context=context)
-    t_arr, x_arr, n_arr = np.asarray(t), np.asarray(x), np.asarray(n)
-    m = step_response_metrics(t_arr, x_arr, float(sp[-1]),
-                              scenario.initial_position_m - target, command=n_arr,
-                              noise_std=math.sqrt(plant.sonar.params.noise_variance))
-    metrics = {
-        'scenario': scenario.name,
+    t_arr = np.asarray(t)
+    per_vehicle = [vehicle_metrics(v, t_arr, np.asarray(xi), np.asarray(ni), np.asarray(si))
+                   for v, xi, ni, si in zip(graph.vehicles, x, n, sp)]
+    metrics = dict(per_vehicle[0])
+    metrics.update({
+        'wall_time_s': wall,
+        'real_time_factor': metrics['duration_s'] / wall if wall > 0 else math.inf,
+        'mode': 'realtime' if realtime else 'sim_time',
+        'executor': executor,
+        'stopped_early': bool(stop_why),
+        'stop_reason': stop_why[0] if stop_why else None,
+        'ros_domain_id': domain,
+        'vehicles': per_vehicle,
+    })
+    if recorder is not None:
+        metrics['recording'] = recorder.recording_status()
+    return RunResult(t_arr, np.asarray(x[0]), np.asarray(n[0]), np.asarray(sp[0]), metrics,
+                     published, record_dir, vehicle_x=[np.asarray(xi) for xi in x],
+                     vehicle_n=[np.asarray(ni) for ni in n],
+                     vehicle_setpoint=[np.asarray(si) for si in sp])
+
+
+def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarray,
+                    setpoint: np.ndarray) -> dict[str, Any]:
+    """One vehicle's metrics of a run (the per-vehicle keys of ``metrics.json``)."""
+    sc, plant = vehicle.scenario, vehicle.plant
+    target = plant.sonar.params.target_position
+    m = step_response_metrics(t, x, float(setpoint[-1]), sc.initial_position_m - target,
+                              command=n, noise_std=math.sqrt(plant.sonar.params.noise_variance))
+    return {
+        'scenario': sc.name,
+        'namespace': vehicle.namespace,
+        'seed': int(sc.seed),
         'final_error_m': m['final_error'],
         'overshoot_m': m['overshoot'],
         'settling_time_s': m['settling_time_s'],
@@ -426,19 +537,9 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         'late_p2p_m': m['late_p2p'],
         'late_propeller_std_rad_s': m['late_command_std'],
         'duration_s': m['duration_s'],
-        'wall_time_s': wall,
-        'real_time_factor': m['duration_s'] / wall if wall > 0 else math.inf,
-        'mode': 'realtime' if realtime else 'sim_time',
-        'executor': executor,
-        'estimator_counts': {k: int(v) for k, v in graph.estimator.estimator.counts.items()},
-        'failsafe_cycles': graph.controller.failsafe_cycles,
-        'stopped_early': bool(stop_why),
-        'stop_reason': stop_why[0] if stop_why else None,
-        'ros_domain_id': domain,
+        'estimator_counts': {k: int(v) for k, v in vehicle.estimator.estimator.counts.items()},
+        'failsafe_cycles': vehicle.controller.failsafe_cycles,
     }
-    if recorder is not None:
-        metrics['recording'] = recorder.recording_status()
-    return RunResult(t_arr, x_arr, n_arr, np.asarray(sp), metrics, published, record_dir)
 
 
 # -- command line -----------------------------------------------------------------------------
@@ -470,6 +571,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             'private domain no other process uses, localhost discovery)')
     where.add_argument('--domain', default=None, metavar='N',
                        help=f'run on ROS domain N (0..{MAX_DOMAIN_ID}), visible like --visible')
+    parser.add_argument('--vehicles', type=int, default=None, metavar='N',
+                        help="N vehicles in namespaces /auv1 ... /auvN in one graph on one "
+                             "/clock, vehicle i with seed + i - 1 (default: the scenario's "
+                             'vehicles key, 1 = no namespace)')
     parser.add_argument('--stall-timeout', type=float, default=STALL_TIMEOUT_S, metavar='S',
                         help='wall seconds the graph may wait for a message before the run '
                              f'fails as stalled (default {STALL_TIMEOUT_S:g})')
@@ -494,6 +599,15 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         print(f'{key:<{width}}  {value}')
+    if len(metrics.get('vehicles', ())) > 1:
+        print(f"{'vehicle':<8} {'seed':>6} {'final error':>12} {'overshoot':>10} "
+              f"{'settling':>9} {'IAE':>8}  sonar a/r/i")
+        for v in metrics['vehicles']:
+            settle = v['settling_time_s']
+            settle = f'{settle:.2f} s' if settle is not None and math.isfinite(settle) else 'never'
+            print(f"{v['namespace']:<8} {v['seed']:>6} {v['final_error_m']:>+10.4f} m "
+                  f"{v['overshoot_m']:>8.4f} m {settle:>9} {v['iae_m_s']:>8.3f}  "
+                  '{accepted}/{rejected}/{invalid}'.format(**v['estimator_counts']))
 
 
 def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease | None, str]:
@@ -520,6 +634,8 @@ def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease |
 def run(args: argparse.Namespace) -> int:
     """``auv-servo run``."""
     scenario = load_scenario(args.scenario)
+    n_vehicles = fleet_size(scenario, getattr(args, 'vehicles', None))
+    vehicle_scenarios(scenario, n_vehicles)    # a bad vehicle override is refused before a run
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
     stall_timeout = getattr(args, 'stall_timeout', STALL_TIMEOUT_S)
@@ -546,7 +662,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'\r  running {scenario.name}: {100 * fraction:5.1f} %', end='', file=sys.stderr,
               flush=True)
 
-    print(f'auv-servo run: {scenario.name} on {header}', flush=True)
+    fleet = f' x {n_vehicles} vehicles (/auv1 ... /auv{n_vehicles})' if n_vehicles > 1 else ''
+    print(f'auv-servo run: {scenario.name}{fleet} on {header}', flush=True)
     with StopSignals() as stop:
         try:
             result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
@@ -554,7 +671,7 @@ def run(args: argparse.Namespace) -> int:
                                   progress=progress if sys.stderr.isatty() else None,
                                   should_stop=stop, stop_reason=lambda: stop.name,
                                   domain_id=domain, stall_timeout_s=stall_timeout,
-                                  shared_domain=visible)
+                                  shared_domain=visible, vehicles=n_vehicles)
         except BagError as exc:   # the bag cannot even be started (e.g. disk already full)
             print(f'auv-servo: error: cannot record: {exc}', file=sys.stderr)
             return EXIT_INCOMPLETE

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from auv_msgs_util.namespaces import prefixed_frame
+
 EXPLAIN_AFTER = 5
 """Returns in a row showing a cause before it is explained (0.25 s of a 20 Hz sonar)."""
 CLEAR_AFTER = 5
@@ -24,9 +26,10 @@ PARAMETER = {'frame_id': 'expected_frame_id', 'radiation_type': 'expected_radiat
 """The estimator parameter that decides each cause."""
 
 
-def frame_mismatch(seen: str, expected: str) -> bool:
-    """A return from frame ``seen`` is foreign (``expected`` empty = any frame)."""
-    return bool(expected) and seen != expected
+def frame_mismatch(seen: str, expected: str, prefix: str = '') -> bool:
+    """A return from frame ``seen`` is foreign: not ``prefix + expected`` (the vehicle's frame
+    prefix, :mod:`auv_msgs_util.namespaces`; ``expected`` empty = any frame)."""
+    return bool(expected) and seen != prefixed_frame(prefix, expected)
 
 
 def type_mismatch(seen: int, expected: int) -> bool:
@@ -39,8 +42,18 @@ def too_fast(interval_s: float, max_rate_hz: float) -> bool:
     return interval_s < 1.0 / max_rate_hz
 
 
-def frame_explanation(seen: str, expected: str) -> str:
-    """Returns from ``seen`` dropped because ``expected_frame_id`` is ``expected``."""
+def frame_explanation(seen: str, expected: str, prefix: str = '') -> str:
+    """Returns from ``seen`` dropped because ``expected_frame_id`` is ``expected`` (after the
+    frame ``prefix``)."""
+    if prefix:
+        if seen.startswith(prefix) and seen != prefix:
+            return (f'returns from frame {seen!r} dropped: expected {prefix + expected!r} '
+                    f'(frame_prefix {prefix!r} + expected_frame_id {expected!r}); set '
+                    f"expected_frame_id:={seen[len(prefix):]}, or '' for any frame")
+        return (f'returns from frame {seen!r} dropped: expected {prefix + expected!r} '
+                f'(frame_prefix {prefix!r} + expected_frame_id {expected!r}); another '
+                "vehicle's sonar? check the namespaces and frame_prefix, or set "
+                "expected_frame_id:='' for any frame")
     value = seen if seen else "''"
     return (f'returns from frame {seen!r} dropped: expected_frame_id is {expected!r}; '
             f"set expected_frame_id:={value}, or '' for any frame")
@@ -116,13 +129,13 @@ class ScreeningExplainer:
             self._intervals = []
 
     def observe_identity(self, frame_id: str, radiation_type: int, expected_frame_id: str,
-                         expected_radiation_type: int) -> list[str]:
+                         expected_radiation_type: int, frame_prefix: str = '') -> list[str]:
         """Feed one received return's identity; return the explanations that just began."""
-        bad_frame = frame_mismatch(frame_id, expected_frame_id)
+        bad_frame = frame_mismatch(frame_id, expected_frame_id, frame_prefix)
         bad_type = type_mismatch(radiation_type, expected_radiation_type)
         new = [self._update('frame_id', bad_frame,
-                            frame_explanation(frame_id, expected_frame_id) if bad_frame
-                            else None),
+                            frame_explanation(frame_id, expected_frame_id, frame_prefix)
+                            if bad_frame else None),
                self._update('radiation_type', bad_type,
                             radiation_explanation(radiation_type, expected_radiation_type)
                             if bad_type else None)]

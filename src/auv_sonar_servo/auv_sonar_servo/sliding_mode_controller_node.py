@@ -32,7 +32,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from auv_msgs_util.node_main import run_node
-from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
+from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_frame_prefix
+from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
                                           SlidingModeParams)
@@ -79,6 +80,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               1e-3, 3600.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
+    FRAME_PREFIX,
 )
 LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', 'alpha_hat',
               'beta_hat', 'current_hat', 'max_propeller_speed', 'min_standoff', 'max_standoff',
@@ -99,7 +101,8 @@ class SlidingModeControllerNode(Node):
             SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}))
         p = self.controller.params
         self.setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
-        self.target_frame = v['target_frame']
+        self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
+        self.target_frame = prefixed_frame(self.frame_prefix, v['target_frame'])
         self.setpoints_refused = 0          # /setpoint messages refused since start
         self.refusal_burst = 0              # ... since the last accepted setpoint
         self.last_refusal: str | None = None
@@ -116,11 +119,11 @@ class SlidingModeControllerNode(Node):
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._command_msg = JointState(name=['propeller'])     # refilled every cycle
         self._state_msg = JointState(name=list(STATE_NAMES))
-        self.command_pub = self.create_publisher(JointState, '/thruster/command', _RELIABLE)
-        self.state_pub = self.create_publisher(JointState, '/controller/state', _RELIABLE)
+        self.command_pub = self.create_publisher(JointState, 'thruster/command', _RELIABLE)
+        self.state_pub = self.create_publisher(JointState, 'controller/state', _RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
-        self.create_subscription(Odometry, '/range_estimate', self._on_estimate, _RELIABLE)
-        self.create_subscription(PointStamped, '/setpoint', self._on_setpoint, _RELIABLE)
+        self.create_subscription(Odometry, 'range_estimate', self._on_estimate, _RELIABLE)
+        self.create_subscription(PointStamped, 'setpoint', self._on_setpoint, _RELIABLE)
         self.create_timer(self.period, self._on_timer)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
 
@@ -217,7 +220,9 @@ class SlidingModeControllerNode(Node):
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The controller's current health as a DiagnosticStatus."""
-        status = DiagnosticStatus(name='sliding_mode_controller', hardware_id='thruster')
+        status = DiagnosticStatus(name=diagnostic_name(self.get_namespace(),
+                                                  'sliding_mode_controller'),
+                                  hardware_id='thruster')
         out = self.last_output
         if self.failsafe_reason is not None:
             status.level = DiagnosticStatus.ERROR

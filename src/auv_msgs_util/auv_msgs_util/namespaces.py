@@ -1,0 +1,96 @@
+"""Namespaces, topic names and frame prefixes of one or several vehicles (pure, no rclpy).
+
+One rule, used by the three nodes, the estimator's frame screening, ``auv-servo run
+--vehicles N`` and the bag tools:
+
+* Every vehicle topic is relative (:data:`VEHICLE_TOPICS`), so ``-r __ns:=/auv1`` moves a
+  vehicle's whole graph to ``/auv1/sonar/range`` ...; :data:`GLOBAL_TOPICS` (``/clock``,
+  ``/diagnostics`` as ROS tools expect them) stay global.
+* Frame ids are ``frame_prefix + frame`` (``'auv1/' + 'sonar'``). The ``frame_prefix``
+  parameter of every node is resolved by :func:`resolve_frame_prefix`: empty (the default)
+  derives it from the node's namespace (``/`` -> none, ``/auv1`` -> ``auv1/``), ``/`` forces no
+  prefix, anything else is used with one trailing ``/``.
+* Vehicle ``i`` (0-based) of a fleet lives in ``/auv{i+1}`` and draws noise from ``seed + i``.
+"""
+
+from __future__ import annotations
+
+__all__ = ['VEHICLE_TOPICS', 'GLOBAL_TOPICS', 'normalize_namespace', 'namespace_prefix',
+           'resolve_frame_prefix', 'prefixed_frame', 'topic_in', 'vehicle_namespace',
+           'vehicle_seed', 'diagnostic_name', 'split_topic', 'namespaces_in']
+
+VEHICLE_TOPICS = ('sonar/range', 'truth/odom', 'thruster/thrust', 'thruster/command',
+                  'range_estimate', 'controller/state', 'setpoint')
+"""The relative topic names of one vehicle's graph."""
+GLOBAL_TOPICS = ('/clock', '/diagnostics')
+"""Topics that stay global under a namespace (one /clock, the ROS-wide /diagnostics)."""
+
+
+def normalize_namespace(namespace: str | None) -> str:
+    """``None``, ``''`` or ``'/'`` -> ``'/'``; ``'auv1'`` or ``'/auv1/'`` -> ``'/auv1'``."""
+    parts = [p for p in (namespace or '').split('/') if p]
+    return '/' + '/'.join(parts)
+
+
+def namespace_prefix(namespace: str | None) -> str:
+    """The frame prefix of a namespace: ``'/'`` -> ``''``, ``'/fleet/auv1'`` -> ``'fleet/auv1/'``."""
+    ns = normalize_namespace(namespace).strip('/')
+    return f'{ns}/' if ns else ''
+
+
+def resolve_frame_prefix(frame_prefix: str, namespace: str | None) -> str:
+    """The prefix a node puts before its frame ids (see module docstring)."""
+    if frame_prefix == '':
+        return namespace_prefix(namespace)
+    stripped = frame_prefix.strip('/')
+    return f'{stripped}/' if stripped else ''
+
+
+def prefixed_frame(prefix: str, frame: str) -> str:
+    """``prefix + frame``; an empty ``frame`` (= any frame, in screening) stays empty."""
+    return f'{prefix}{frame}' if frame else ''
+
+
+def topic_in(namespace: str | None, topic: str) -> str:
+    """Fully qualified name of a relative vehicle ``topic`` in ``namespace`` (global topics and
+    absolute names are returned unchanged)."""
+    if topic.startswith('/'):
+        return topic
+    ns = normalize_namespace(namespace)
+    return f'/{topic}' if ns == '/' else f'{ns}/{topic}'
+
+
+def vehicle_namespace(index: int) -> str:
+    """Namespace of vehicle ``index`` (0-based) of a fleet: ``/auv1``, ``/auv2``, ..."""
+    return f'/auv{index + 1}'
+
+
+def vehicle_seed(seed: int, index: int) -> int:
+    """Noise seed of vehicle ``index`` (0-based): ``seed + index``."""
+    return int(seed) + int(index)
+
+
+def diagnostic_name(namespace: str | None, node_name: str) -> str:
+    """``DiagnosticStatus.name`` of a node: ``range_estimator``, ``auv1/range_estimator``."""
+    return f'{namespace_prefix(namespace)}{node_name}'
+
+
+def split_topic(topic: str) -> tuple[str, str] | None:
+    """``'/auv1/sonar/range'`` -> ``('/auv1', 'sonar/range')``; None for a non-vehicle topic."""
+    for rel in VEHICLE_TOPICS:
+        if topic == f'/{rel}':
+            return '/', rel
+        if topic.endswith(f'/{rel}') and topic.startswith('/'):
+            return normalize_namespace(topic[:-len(rel) - 1]), rel
+    return None
+
+
+def namespaces_in(topics: list[str] | tuple[str, ...] | set[str]) -> list[str]:
+    """The vehicle namespaces with a ``sonar/range`` topic among ``topics``, sorted (``/auv2``
+    before ``/auv10``)."""
+    found = {s[0] for s in map(split_topic, topics) if s is not None and s[1] == 'sonar/range'}
+
+    def key(ns: str) -> tuple:
+        digits = ''.join(c for c in ns if c.isdigit())
+        return (ns.rstrip('0123456789'), int(digits) if digits else -1, ns)
+    return sorted(found, key=key)
