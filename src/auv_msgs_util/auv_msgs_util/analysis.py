@@ -32,9 +32,12 @@ import numpy as np
 import yaml
 
 from auv_msgs_util.metrics import format_settling, step_response_metrics
+from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_namespace,
+                                      split_topic)
 from auv_msgs_util.rosbag2_mcap import BagError, _resolve_bag, _scan_mcap
 
-__all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'add_arguments', 'run',
+__all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'load_fleet',
+           'add_arguments', 'run',
            'decode_range', 'decode_odometry', 'decode_joint_state']
 
 PROGRESS_THRESHOLD = 100_000
@@ -227,6 +230,7 @@ class BagSeries:
     controller_last: dict[str, str]
     setpoint_topic: float | None
     message_count: int
+    namespace: str = '/'
 
 
 class _Collector:
@@ -242,23 +246,27 @@ class _Collector:
         self.setpoint: list[tuple] = []
         self.problems: list[str] = []
 
-    def on_channel(self, ch: _Channel) -> Any:
+    def on_channel(self, ch: _Channel, rel: str) -> Any:
+        """Handler of a channel whose topic is the vehicle topic ``rel`` (relative name)."""
         t = ch.type_name
         topic = ch.topic
-        if topic == '/sonar/range' and t == 'sensor_msgs/msg/Range':
+        if rel == 'sonar/range' and t == 'sensor_msgs/msg/Range':
             return self._wrap(self.range.append, _range_and_variance, topic)
-        if t == 'nav_msgs/msg/Odometry' and topic in ('/truth/odom', '/range_estimate'):
-            out = self.truth if topic == '/truth/odom' else self.est
+        if t == 'nav_msgs/msg/Odometry' and rel in ('truth/odom', 'range_estimate'):
+            out = self.truth if rel == 'truth/odom' else self.est
             return self._wrap(out.append, decode_odometry, topic)
-        if topic == '/thruster/command' and t == 'sensor_msgs/msg/JointState':
+        if rel == 'thruster/command' and t == 'sensor_msgs/msg/JointState':
             return self._wrap(self.cmd.append, _command, topic)
-        if topic == '/controller/state' and t == 'sensor_msgs/msg/JointState':
+        if rel == 'controller/state' and t == 'sensor_msgs/msg/JointState':
             return self._state
-        if topic == '/setpoint' and t == 'geometry_msgs/msg/PointStamped':
+        if rel == 'setpoint' and t == 'geometry_msgs/msg/PointStamped':
             return self._wrap(self.setpoint.append, decode_point_stamped_x, topic)
-        if topic == '/diagnostics' and t == 'diagnostic_msgs/msg/DiagnosticArray':
-            return lambda data, _t: self.diag.append(bytes(data))
         return None
+
+    def has_data(self) -> bool:
+        """A vehicle's sonar, truth or estimate was recorded."""
+        return bool(self.range or self.truth or self.est)
+
 
     def _wrap(self, append: Any, decode: Any, topic: str) -> Any:
         def handler(data: Any, _log_t: int) -> None:
@@ -283,6 +291,28 @@ class _Collector:
         self.state_rows.append(pos)
 
 
+class _FleetCollector:
+    """Dispatches each vehicle topic to the collector of its namespace
+    (:mod:`auv_msgs_util.namespaces`); ``/diagnostics`` is shared."""
+
+    def __init__(self) -> None:
+        self.by_ns: dict[str, _Collector] = {}
+        self.diag: list[bytes] = []
+
+    def on_channel(self, ch: _Channel) -> Any:
+        if ch.topic == '/diagnostics' and ch.type_name == 'diagnostic_msgs/msg/DiagnosticArray':
+            return lambda data, _t: self.diag.append(bytes(data))
+        split = split_topic(ch.topic)
+        if split is None:
+            return None
+        ns, rel = split
+        return self.by_ns.setdefault(ns, _Collector()).on_channel(ch, rel)
+
+    def namespaces(self) -> list[str]:
+        """The namespaces with vehicle data, sorted (``/`` first, ``/auv2`` before ``/auv10``)."""
+        have = [ns for ns, c in self.by_ns.items() if c.has_data()]
+        return namespaces_in([f'{ns.rstrip("/")}/sonar/range' for ns in have])
+
 def _command(data: Any) -> tuple[float, float]:
     t, _names, _pos, vel = decode_joint_state(data)
     return t, (vel[0] if vel else math.nan)
@@ -302,19 +332,37 @@ def _sorted(t: np.ndarray, *cols: np.ndarray) -> list[np.ndarray]:
     return [t, *cols]
 
 
-def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -> BagSeries:
-    """Decode the analysis topics of a bag (see module docstring).
+def load_series(path: str | os.PathLike[str], *, progress: bool | None = None,
+                namespace: str | None = None) -> BagSeries:
+    """Decode the analysis topics of one vehicle of a bag (see module docstring).
+
+    ``namespace`` (``/auv1``; default: ``/`` if the bag has un-namespaced vehicle topics, else
+    the first vehicle namespace) selects the vehicle.
 
     Raises
     ------
     BagError
         Unreadable, truncated or corrupted bag.
     AnalysisError
-        A message does not decode as its declared type.
+        A message does not decode as its declared type, or no such namespace.
     """
+    fleet = load_fleet(path, progress=progress)
+    if namespace is None:
+        return next(iter(fleet.values()))
+    ns = normalize_namespace(namespace)
+    if ns not in fleet:
+        raise AnalysisError(f'--namespace {namespace}: {Path(path).name} has no vehicle topics '
+                            f'in {ns} (it holds: {", ".join(fleet)})')
+    return fleet[ns]
+
+
+def load_fleet(path: str | os.PathLike[str], *,
+               progress: bool | None = None) -> dict[str, BagSeries]:
+    """Decode every vehicle of a bag in one pass: namespace (``/``, ``/auv1``, ...) to its
+    series, in namespace order (a bag without vehicle data gives one empty ``/`` entry)."""
     p = Path(path)
     files, meta_count = _bag_files(p)
-    col = _Collector()
+    fleet = _FleetCollector()
     bar = None
     if progress is None:
         size = sum(f.stat().st_size for f in files)
@@ -325,31 +373,43 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
         bar = tqdm(total=sum(f.stat().st_size for f in files), unit='B', unit_scale=True,
                    desc=f'reading {p.name}', file=sys.stderr, leave=False)
     try:
-        n = scan_bag(p, col.on_channel, progress=bar.update if bar else None)
+        n = scan_bag(p, fleet.on_channel, progress=bar.update if bar else None)
     finally:
         if bar is not None:
             bar.close()
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message
+    diags = []
+    for data in fleet.diag:
+        try:
+            diags.append(deserialize_message(data, DiagnosticArray))
+        except Exception:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
+            raise AnalysisError('/diagnostics: message does not decode') from None
+    namespaces = fleet.namespaces() or ['/']
+    multi = len(namespaces) > 1
+    return {ns: _series(p, fleet.by_ns.get(ns) or _Collector(), diags, ns, n, multi)
+            for ns in namespaces}
+
+
+def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
+            multi: bool) -> BagSeries:
+    est_name = diagnostic_name(ns, 'range_estimator')
+    ctl_name = diagnostic_name(ns, 'sliding_mode_controller')
     diag_t, nis, gate, ctl_t, ctl_level = [], [], [], [], []
     est_counts: list[dict[str, str]] = []
     est_last: dict[str, str] = {}
     ctl_last: dict[str, str] = {}
-    for data in col.diag:
-        try:
-            msg = deserialize_message(data, DiagnosticArray)
-        except Exception:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
-            raise AnalysisError('/diagnostics: message does not decode') from None
+    for msg in diags:
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         for s in msg.status:
             values = {kv.key: kv.value for kv in s.values}
-            if s.name == 'range_estimator':
+            if s.name == est_name:
                 est_last = values
                 est_counts.append(values)
                 diag_t.append(t)
                 nis.append(_float(values.get('nis')))
                 gate.append(_float(values.get('gate_threshold')))
-            elif s.name == 'sliding_mode_controller':
+            elif s.name == ctl_name:
                 ctl_last = values
                 ctl_t.append(t)
                 ctl_level.append(s.level[0] if isinstance(s.level, bytes) else int(s.level))
@@ -367,13 +427,14 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
     order = np.argsort(st_t, kind='stable')
     state = {name: rows[order, i] for i, name in enumerate(col.state_names or [])}
     return BagSeries(
-        name=p.name, range_t=rt, range_z=rz, range_var=rvar, truth_t=tt, truth_x=tx, truth_v=tv,
+        name=f'{p.name} {ns}' if multi else p.name, namespace=ns, range_t=rt, range_z=rz, range_var=rvar, truth_t=tt, truth_x=tx, truth_v=tv,
         est_t=et, est_x=ex, est_v=ev, est_var=evar, est_var_v=evarv, cmd_t=ct, cmd=cv,
         state_t=st_t[order], state=state, diag_t=np.asarray(diag_t), nis=np.asarray(nis),
         gate=np.asarray(gate), estimator_last=est_last, controller_t=np.asarray(ctl_t),
         controller_level=np.asarray(ctl_level, dtype=int), controller_last=ctl_last,
         estimator_counts=_counts_over_bag(est_counts, diag_t, rt),
-        setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n)
+        setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n,
+        )
 
 
 COUNT_KEYS = ('accepted', 'rejected', 'invalid', 'reacquired')
@@ -504,7 +565,7 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
         sp_src = '--setpoint'
     t, x, pos_src = _position(s, target_position)
     out: dict[str, Any] = {
-        'bag': s.name, 'message_count': s.message_count,
+        'bag': s.name, 'namespace': s.namespace, 'message_count': s.message_count,
         'setpoint_m': setpoint, 'setpoint_source': sp_src,
         'target_position_m': target_position, 'target_position_source': target_src,
         'position_source': pos_src,
@@ -686,14 +747,18 @@ def _t0(s: BagSeries) -> float:
 def analyze_bag(path: str | os.PathLike[str], *, setpoint: float | None = None,
                 target_position: float | None = None, out_dir: str | os.PathLike[str] | None
                 = None, compare: Iterable[str | os.PathLike[str]] = (),
-                progress: bool | None = None) -> dict[str, Any]:
+                progress: bool | None = None, namespace: str | None = None) -> dict[str, Any]:
     """Metrics of ``path`` (and of the ``compare`` bags); plots and metrics.json in ``out_dir``.
+
+    ``namespace`` (``/auv1``) analyses that vehicle of each bag; without it a bag holding
+    several vehicles (``auv-servo run --vehicles N``) gives one section per vehicle, overlaid
+    in the plots like ``compare`` bags.
 
     Returns
     -------
     dict
-        The metrics of ``path``; with ``compare``, ``{'bags': [metrics, ...]}`` as written
-        to ``metrics.json`` (the first entry is ``path``).
+        The metrics of ``path``; with ``compare`` or several vehicles, ``{'bags': [metrics,
+        ...]}`` as written to ``metrics.json`` (the first entry is ``path``, vehicle 1).
 
     Raises
     ------
@@ -704,11 +769,17 @@ def analyze_bag(path: str | os.PathLike[str], *, setpoint: float | None = None,
     """
     runs = []
     for i, p in enumerate([path, *compare]):
-        s = load_series(p, progress=progress)
-        sp = setpoint
-        if sp is None and i > 0 and derive_setpoint(s)[0] is None:
-            sp = runs[0][1].get('setpoint_m')  # e.g. a reestimated bag: same run, same setpoint
-        runs.append((s, compute_metrics(s, setpoint=sp, target_position=target_position)))
+        if namespace is None:
+            series = list(load_fleet(p, progress=progress).values())
+        else:
+            series = [load_series(p, progress=progress, namespace=namespace)]
+        for s in series:
+            sp = setpoint
+            if sp is None and i > 0 and derive_setpoint(s)[0] is None:
+                # e.g. a reestimated bag: same run, same setpoint
+                sp = next((m.get('setpoint_m') for r, m in runs if r.namespace == s.namespace),
+                          runs[0][1].get('setpoint_m'))
+            runs.append((s, compute_metrics(s, setpoint=sp, target_position=target_position)))
     result: dict[str, Any] = runs[0][1] if len(runs) == 1 else {'bags': [m for _, m in runs]}
     if out_dir is not None:
         out = Path(out_dir)
@@ -731,6 +802,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='setpoint in the target frame [m] (default: from the bag)')
     parser.add_argument('--target-position', metavar='M', type=float, default=None,
                         help='sonar target position in odom [m] (default: derived)')
+    parser.add_argument('--namespace', metavar='NS', default=None,
+                        help='analyse the vehicle in namespace NS (e.g. /auv1); default: '
+                             'every vehicle of the bag, one section each')
 
 
 def _fmt(v: Any, unit: str = '', spec: str = '.4f') -> str:
@@ -748,7 +822,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path('out') / 'analysis' / Path(args.bag).name
     try:
         analyze_bag(args.bag, setpoint=args.setpoint, target_position=args.target_position,
-                    out_dir=out, compare=args.compare)
+                    out_dir=out, compare=args.compare,
+                    namespace=getattr(args, 'namespace', None))
     except BagError as exc:
         raise AnalysisError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
     doc = json.loads((out / 'metrics.json').read_text())
@@ -756,7 +831,8 @@ def run(args: argparse.Namespace) -> int:
         est = m.get('estimator') or {}
         sonar = m['sonar']
         rows = [
-            ('bag', m['bag']), ('messages', str(m['message_count'])),
+            ('bag', m['bag']), ('namespace', m.get('namespace', '/')),
+            ('messages', str(m['message_count'])),
             ('setpoint', f"{_fmt(m['setpoint_m'], ' m', '+.3f')} ({m['setpoint_source']})"),
             ('final error', _fmt(m.get('final_error_m'), ' m', '+.4f')),
             ('steady-state error (last 10 s)', _fmt(m.get('steady_state_error_m'), ' m', '+.4f')),
