@@ -6,6 +6,8 @@ backwards stamps are skipped, estimates are withheld ``coast_timeout_s`` after t
 return), and writes a new bag with the original ``/sonar/range`` and ``/truth/odom`` plus the new
 ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/diagnostics`` (at
 ``diagnostics_rate_hz`` of stamp time), so ``auv-servo analyze A --compare B`` compares tunings.
+``--namespace /auv1`` takes one vehicle of a multi-vehicle bag (its ``/auv1/...`` topics, kept
+under those names in the new bag).
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from typing import Any, Callable
 
 import yaml
 
+from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_namespace,
+                                      prefixed_frame, resolve_frame_prefix, topic_in)
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         message_definition, prepare_bag_dir, read_bag_info)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
@@ -26,7 +30,8 @@ __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
            'resolve_params', 'run', 'shipped_params_file']
 
 COPIED_TOPICS = ('/sonar/range', '/truth/odom')
-EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id')
+EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id',
+                'frame_prefix')
 
 
 class ReestimateError(ValueError):
@@ -166,8 +171,11 @@ def _estimator_params(values: dict[str, Any]) -> Any:
 
 
 def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = False,
-               should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+               should_stop: Callable[[], bool] | None = None,
+               namespace: str | None = None) -> dict[str, Any]:
     """Rerun the estimator over ``bag`` and write ``out``; returns counts and the RMSE.
+
+    ``namespace`` selects the vehicle of a multi-vehicle bag (default: the bag's only one).
 
     Stops early, with a finalised bag of the part done (``stopped_early``), when
     ``should_stop()`` returns true; a write failure (disk full) ends it with the kept prefix
@@ -183,22 +191,24 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
 
     params = _estimator_params(values)
     info = read_bag_info(bag)
-    if '/sonar/range' not in info.topics:
-        raise ReestimateError(f'{bag} has no /sonar/range topic')
+    ns = bag_namespace(bag, list(info.topics), namespace)
+    sonar_topic, estimate_topic = topic_in(ns, 'sonar/range'), topic_in(ns, 'range_estimate')
+    copied = tuple(topic_in(ns, t.lstrip('/')) for t in COPIED_TOPICS)
     est = RangeEstimator(params)
     coast = float(values['coast_timeout_s'])
     diag_period_ns = int(round(1e9 / float(values['diagnostics_rate_hz'])))
-    frame_id = str(values['frame_id'])
+    frame_id = prefixed_frame(resolve_frame_prefix(str(values.get('frame_prefix', '')), ns),
+                              str(values['frame_id']))
     writer = Rosbag2Writer(out, overwrite=overwrite)
     stopped = False
     try:
-        for topic in COPIED_TOPICS:
+        for topic in copied:
             ti = info.topics.get(topic)
             if ti is not None:
                 writer.add_topic(topic, ti.type_name, schema_text=ti.schema_text or None,
                                  qos_profiles_yaml=ti.offered_qos_profiles,
                                  type_hash=ti.type_hash)
-        for topic, type_name in (('/range_estimate', 'nav_msgs/msg/Odometry'),
+        for topic, type_name in ((estimate_topic, 'nav_msgs/msg/Odometry'),
                                  ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')):
             ti = info.topics.get(topic)
             if ti is not None and ti.type_name == type_name:
@@ -211,19 +221,20 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
         out_of_order = published = 0
         odom = Odometry()
         odom.header.frame_id = frame_id
-        odom.child_frame_id = 'base_link'
+        odom.child_frame_id = prefixed_frame(
+            resolve_frame_prefix(str(values.get('frame_prefix', '')), ns), 'base_link')
         odom.pose.pose.orientation.w = 1.0
-        for m in iter_messages(bag, COPIED_TOPICS):
+        for m in iter_messages(bag, copied):
             if should_stop is not None and should_stop():
                 stopped = True
                 break
             writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
-            if m.topic != '/sonar/range':
+            if m.topic != sonar_topic:
                 continue
             try:
                 _t, z, _rmin, _rmax = decode_range(m.data)
             except Exception:  # noqa: BLE001 - any decode failure is bad input
-                raise ReestimateError(f'{bag}: a /sonar/range message does not decode') \
+                raise ReestimateError(f'{bag}: a {sonar_topic} message does not decode') \
                     from None
             stamp_ns = int.from_bytes(m.data[4:8], 'little', signed=True) * 10**9 \
                 + int.from_bytes(m.data[8:12], 'little')
@@ -246,7 +257,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 tc[0] = float(est.P[1, 1])
                 odom.pose.covariance = pc
                 odom.twist.covariance = tc
-                writer.write('/range_estimate', serialize_message(odom), m.log_time_ns)
+                writer.write(estimate_topic, serialize_message(odom), m.log_time_ns)
                 published += 1
             if next_diag is None:
                 next_diag = stamp_ns + diag_period_ns
@@ -254,7 +265,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 next_diag += diag_period_ns * max(1, (stamp_ns - next_diag) // diag_period_ns
                                                   + 1)
                 counts = {k: int(v) for k, v in est.counts.items()}
-                status = DiagnosticStatus(name='range_estimator', hardware_id='sonar',
+                status = DiagnosticStatus(name=diagnostic_name(ns, 'range_estimator'),
+                                          hardware_id='sonar',
                                           message='reestimated')
                 status.level = (DiagnosticStatus.WARN if int(est.consecutive_rejects)
                                 else DiagnosticStatus.OK)
@@ -278,7 +290,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
         writer.close()
     counts = {k: int(v) for k, v in est.counts.items()}
     try:
-        metrics = compute_metrics(load_series(out, progress=False), setpoint=0.0)
+        metrics = compute_metrics(load_series(out, progress=False, namespace=ns),
+                                  setpoint=0.0)
     except BagError:
         if writer.error is None:
             raise
@@ -294,6 +307,25 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                           'messages_kept': writer.messages_kept,
                           'messages_received': writer.messages_offered,
                           'error': None if writer.error is None else str(writer.error)}}
+
+
+def bag_namespace(bag: str, topics: list[str], namespace: str | None) -> str:
+    """The vehicle namespace to re-estimate: ``namespace`` if the bag has its sonar, else
+    the bag's only vehicle; ReestimateError naming ``--namespace`` otherwise."""
+    found = namespaces_in(topics)
+    if namespace is not None:
+        ns = normalize_namespace(namespace)
+        if ns not in found:
+            raise ReestimateError(f'--namespace {namespace}: {bag} has no '
+                                  f'{topic_in(ns, "sonar/range")} topic (vehicles in the bag: '
+                                  f'{", ".join(found) or "none"})')
+        return ns
+    if not found:
+        raise ReestimateError(f'{bag} has no /sonar/range topic')
+    if len(found) > 1:
+        raise ReestimateError(f'{bag} holds {len(found)} vehicles ({", ".join(found)}): '
+                              'choose one with --namespace')
+    return found[0]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -312,6 +344,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='new bag folder (default: <BAG>_reestimated)')
     parser.add_argument('--overwrite', action='store_true',
                         help='replace an existing bag in BAG2 (default: refuse)')
+    parser.add_argument('--namespace', metavar='NS', default=None,
+                        help='the vehicle of a multi-vehicle bag to re-estimate (e.g. /auv1; '
+                             "default: the bag's only vehicle)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -326,7 +361,8 @@ def run(args: argparse.Namespace) -> int:
         raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
     with StopSignals() as stop:
         try:
-            r = reestimate(args.bag, out, values, overwrite=args.overwrite, should_stop=stop)
+            r = reestimate(args.bag, out, values, overwrite=args.overwrite, should_stop=stop,
+                           namespace=getattr(args, 'namespace', None))
         except BagError as exc:
             raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') \
                 from None
