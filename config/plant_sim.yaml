@@ -1,6 +1,6 @@
 # ros2 run auv_plant_sim plant_sim --ros-args --params-file config/plant_sim.yaml
 # The paper's vehicle (SI units) under a -4 ft/s current with +-0.5 ft uniform sonar noise.
-plant_sim:
+/**/plant_sim:                  # any namespace: -r __ns:=/auv1 keeps these values
   ros__parameters:
     plant_rate_hz: 100.0
     sonar_rate_hz: 20.0

@@ -1,5 +1,5 @@
 # ros2 run auv_sonar_servo range_estimator --ros-args --params-file config/range_estimator.yaml
-range_estimator:
+/**/range_estimator:                  # any namespace: -r __ns:=/auv1 keeps these values
   ros__parameters:
     use_sim_time: true
     process_noise: 10.0        # fast filter, m^2/s^5

@@ -1,5 +1,5 @@
 # ros2 run auv_sonar_servo sliding_mode_controller --ros-args --params-file config/sliding_mode_controller.yaml
-sliding_mode_controller:
+/**/sliding_mode_controller:                  # any namespace: -r __ns:=/auv1 keeps these values
   ros__parameters:
     use_sim_time: true
     lambda1: 1.0

@@ -282,7 +282,7 @@ def _param_dump(tmp_path, extra=None):
     from rclpy.parameter import Parameter
     from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
     cfg = yaml.safe_load((Path(__file__).parents[1] / 'config/range_estimator.yaml')
-                         .read_text())['range_estimator']['ros__parameters']
+                         .read_text())['/**/range_estimator']['ros__parameters']
     ctx = Context()
     rclpy.init(context=ctx)
     try:

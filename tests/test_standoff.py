@@ -39,7 +39,7 @@ UNSAFE = [0.0, 1.0, 1e9, -0.5 * DEFAULT_MIN_STANDOFF, -DEFAULT_MAX_STANDOFF - 1.
 def test_defaults_lie_inside_the_sonar_interval_with_a_margin():
     sonar = SonarParams()
     shipped = yaml.safe_load((config_dir() / 'plant_sim.yaml').read_text())
-    shipped = shipped['plant_sim']['ros__parameters']
+    shipped = shipped['/**/plant_sim']['ros__parameters']
     for lo_range, hi_range in ((sonar.min_range, sonar.max_range),
                                (shipped['min_range'], shipped['max_range'])):
         assert lo_range < DEFAULT_MIN_STANDOFF < DEFAULT_MAX_STANDOFF < hi_range

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 __all__ = ['VEHICLE_TOPICS', 'GLOBAL_TOPICS', 'normalize_namespace', 'namespace_prefix',
            'resolve_frame_prefix', 'prefixed_frame', 'topic_in', 'vehicle_namespace',
-           'vehicle_seed', 'diagnostic_name', 'split_topic', 'namespaces_in']
+           'vehicle_seed', 'diagnostic_name', 'split_topic', 'namespaces_in', 'node_section']
 
 VEHICLE_TOPICS = ('sonar/range', 'truth/odom', 'thruster/thrust', 'thruster/command',
                   'range_estimate', 'controller/state', 'setpoint')
@@ -94,3 +94,16 @@ def namespaces_in(topics: list[str] | tuple[str, ...] | set[str]) -> list[str]:
         digits = ''.join(c for c in ns if c.isdigit())
         return (ns.rstrip('0123456789'), int(digits) if digits else -1, ns)
     return sorted(found, key=key)
+
+
+def node_section(doc: object, node_name: str) -> dict | None:
+    """The ``ros__parameters`` of ``node_name`` in a ROS parameter file's mapping: its
+    ``/**/NAME`` section (any namespace, as the shipped ``config/*.yaml``), ``NAME`` or
+    ``/NAME`` (the root namespace only), else None."""
+    if not isinstance(doc, dict):
+        return None
+    for key in (f'/**/{node_name}', node_name, f'/{node_name}'):
+        section = doc.get(key)
+        if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
+            return section['ros__parameters']
+    return None

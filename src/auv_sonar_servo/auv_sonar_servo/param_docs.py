@@ -68,7 +68,8 @@ def _shipped(node: str, config: Path) -> dict[str, Any]:
     if not path.is_file():
         return {}
     doc = yaml.safe_load(path.read_text(encoding='utf-8')) or {}
-    return dict((doc.get(node) or {}).get('ros__parameters') or {})
+    from auv_msgs_util.namespaces import node_section
+    return dict(node_section(doc, node) or {})
 
 
 def parameter_tables(config: Path | None = None) -> str:

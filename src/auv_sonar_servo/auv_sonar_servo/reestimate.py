@@ -21,7 +21,8 @@ from typing import Any, Callable
 import yaml
 
 from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_namespace,
-                                      prefixed_frame, resolve_frame_prefix, topic_in)
+                                      node_section, prefixed_frame, resolve_frame_prefix,
+                                      topic_in)
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         message_definition, prepare_bag_dir, read_bag_info)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
@@ -66,12 +67,10 @@ def _read_node_params(params_file: str | Path) -> dict[str, Any]:
     except yaml.YAMLError as exc:
         raise ReestimateError(f'{params_file} is not valid YAML: '
                               f'{str(exc).splitlines()[0]}') from None
-    node = None
-    if isinstance(doc, dict):
-        for key in ('range_estimator', '/range_estimator', '/**'):
-            if isinstance(doc.get(key), dict) and 'ros__parameters' in doc[key]:
-                node = doc[key]['ros__parameters']
-                break
+    node = node_section(doc, 'range_estimator')
+    if node is None and isinstance(doc, dict):
+        node = (doc.get('/**') or {}).get('ros__parameters') if isinstance(doc.get('/**'),
+                                                                           dict) else None
     if not isinstance(node, dict):
         raise ReestimateError(f'{params_file} has no range_estimator: ros__parameters '
                               'mapping')
