@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -23,7 +24,9 @@ from auv_msgs_util.analysis import analyze_bag
 from auv_msgs_util.namespaces import (namespaces_in, resolve_frame_prefix, split_topic,
                                       topic_in)
 from auv_msgs_util.node_main import stop_processes
-from auv_msgs_util.rosbag2_mcap import read_bag_info
+from auv_msgs_util.player import play_bag_fast
+from auv_msgs_util.recorder import BagRecorder
+from auv_msgs_util.rosbag2_mcap import iter_messages, read_bag_info
 from auv_sonar_servo import cli
 from auv_sonar_servo.closed_loop import load_scenario
 from auv_sonar_servo.fleet import vehicle_scenarios
@@ -158,6 +161,28 @@ def test_three_vehicles_equal_three_solo_runs_and_bag_tools(context, tmp_path):
     assert set(read_bag_info(tmp_path / 're').topics) == {
         '/auv2/sonar/range', '/auv2/truth/odom', '/auv2/range_estimate', '/diagnostics'}
     assert r['published'] > 0 and r['position_rmse_m'] is not None
+
+    # play one vehicle's topics of it back, record them again: every message, same bytes
+    topic = '/auv2/sonar/range'
+    rec = BagRecorder(tmp_path / 'replayed', [topic], context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(rec)
+    played: dict[str, int] = {}
+    th = threading.Thread(target=lambda: played.setdefault('n', play_bag_fast(
+        str(bag), context=context, topics=[topic], wait_for_subscribers=1)))
+    th.start()
+    want = read_bag_info(bag).topics[topic].message_count
+    deadline = time.monotonic() + 15.0
+    while rec.recorded_counts().get(topic, 0) < want and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    th.join(10.0)
+    executor.remove_node(rec)
+    rec.close()
+    rec.destroy_node()
+    executor.shutdown()
+    assert played['n'] == want
+    assert [m.data for m in iter_messages(tmp_path / 'replayed')] == \
+        [m.data for m in iter_messages(bag, [topic])]
 
 
 # -- the three executables, two vehicles, one domain ------------------------------------------
