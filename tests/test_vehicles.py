@@ -28,8 +28,8 @@ from auv_msgs_util.player import play_bag_fast
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import iter_messages, read_bag_info
 from auv_sonar_servo import cli
-from auv_sonar_servo.closed_loop import load_scenario
-from auv_sonar_servo.fleet import vehicle_scenarios
+from auv_sonar_servo.closed_loop import load_scenario, scenario_from_dict
+from auv_sonar_servo.fleet import fleet_size, vehicle_scenarios
 from auv_sonar_servo.reestimate import ReestimateError, reestimate, resolve_params
 from auv_sonar_servo.run_graph import Graph, run_scenario
 from auv_sonar_servo.screening import ScreeningExplainer, frame_mismatch
@@ -88,6 +88,23 @@ def test_vehicle_scenarios_seed_plus_index_and_overrides():
         vehicle_scenarios(sc.replace(vehicle_overrides=({'setpoint_m': 1.0},)), 2)
     with pytest.raises(ValueError, match='more than the 1 vehicles'):
         vehicle_scenarios(sc, 1)
+
+
+def test_scenario_vehicles_key_and_its_errors(tmp_path, capsys):
+    doc = {'name': 'fleet', 'vehicles': 2, 'vehicle_overrides': [{}, {'setpoint_m': -3.0}]}
+    sc = scenario_from_dict(doc)
+    assert fleet_size(sc) == 2 and fleet_size(sc, 4) == 4      # --vehicles wins
+    assert [v.setpoint_m for v in vehicle_scenarios(sc)] == [-2.0, -3.0]
+    with pytest.raises(ValueError, match='vehicles = 0 is not allowed'):
+        scenario_from_dict({'vehicles': 0})
+    with pytest.raises(ValueError, match='vehicle_overrides is not allowed: must be a list'):
+        scenario_from_dict({'vehicle_overrides': {'seed': 3}})
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('scenario:\n  vehicles: 2\n  vehicle_overrides: [{}, {plant: {tau: -1}}]\n')
+    assert cli.main(['run', '--scenario', str(bad), '--out', str(tmp_path / 'o')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('auv-servo: error: vehicle_overrides[1].plant:')
+    assert not (tmp_path / 'o').exists()
 
 
 def test_bad_vehicles_argument_is_one_line_exit_2(tmp_path, capsys):
