@@ -1,5 +1,5 @@
-"""Namespaces and several vehicles: relative topics, frame prefixes, ``auv-servo run --vehicles N``,
-and the bag tools on multi-vehicle bags."""
+"""Namespaces and several vehicles: relative topics, frame prefixes, ``auv-servo run
+--vehicles N``, and the bag tools on multi-vehicle bags."""
 
 from __future__ import annotations
 

@@ -427,14 +427,14 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
     order = np.argsort(st_t, kind='stable')
     state = {name: rows[order, i] for i, name in enumerate(col.state_names or [])}
     return BagSeries(
-        name=f'{p.name} {ns}' if multi else p.name, namespace=ns, range_t=rt, range_z=rz, range_var=rvar, truth_t=tt, truth_x=tx, truth_v=tv,
+        name=f'{p.name} {ns}' if multi else p.name, namespace=ns,
+        range_t=rt, range_z=rz, range_var=rvar, truth_t=tt, truth_x=tx, truth_v=tv,
         est_t=et, est_x=ex, est_v=ev, est_var=evar, est_var_v=evarv, cmd_t=ct, cmd=cv,
         state_t=st_t[order], state=state, diag_t=np.asarray(diag_t), nis=np.asarray(nis),
         gate=np.asarray(gate), estimator_last=est_last, controller_t=np.asarray(ctl_t),
         controller_level=np.asarray(ctl_level, dtype=int), controller_last=ctl_last,
         estimator_counts=_counts_over_bag(est_counts, diag_t, rt),
-        setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n,
-        )
+        setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n)
 
 
 COUNT_KEYS = ('accepted', 'rejected', 'invalid', 'reacquired')

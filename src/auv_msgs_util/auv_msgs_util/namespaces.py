@@ -33,7 +33,7 @@ def normalize_namespace(namespace: str | None) -> str:
 
 
 def namespace_prefix(namespace: str | None) -> str:
-    """The frame prefix of a namespace: ``'/'`` -> ``''``, ``'/fleet/auv1'`` -> ``'fleet/auv1/'``."""
+    """The frame prefix of a namespace: ``'/'`` -> ``''``, ``'/a/auv1'`` -> ``'a/auv1/'``."""
     ns = normalize_namespace(namespace).strip('/')
     return f'{ns}/' if ns else ''
 

@@ -11,6 +11,10 @@ no other process on the machine uses it) with localhost-only discovery, so concu
 a graph already running never cross-talk. ``--visible`` / ``--domain N`` put it on a shared
 domain instead, where a foreign publisher on one of the graph's topics stops the run with a
 one-line error rather than being mixed in.
+
+Several vehicles (``--vehicles N``, :mod:`auv_sonar_servo.fleet`): vehicle ``i`` runs in
+``/auv{i+1}`` with seed ``seed + i``; vehicle 1's plant publishes the one ``/clock``, the others
+follow it, and every plant is stepped in the same lockstep.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.metrics import format_settling, step_response_metrics
-from auv_msgs_util.namespaces import GLOBAL_TOPICS, VEHICLE_TOPICS, topic_in
+from auv_msgs_util.namespaces import GLOBAL_TOPICS, VEHICLE_TOPICS, namespace_prefix, topic_in
 from auv_msgs_util.ros_domain import (MAX_DOMAIN_ID, DomainLease, DomainUnavailableError,
                                       acquire_domain, describe_foreign, foreign_publishers,
                                       parse_domain_id, user_domain)
@@ -55,7 +59,7 @@ OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
 
 def graph_topics(namespaces: list[str]) -> tuple[str, ...]:
     """Every topic of a graph of vehicles in ``namespaces`` (``['/']``: :data:`GRAPH_TOPICS`):
-    each vehicle's relative topics in its namespace, then the global ``/diagnostics``, ``/clock``."""
+    each vehicle's relative topics in its namespace, then ``/clock`` and ``/diagnostics``."""
     if list(namespaces) == ['/']:
         return GRAPH_TOPICS
     return tuple(topic_in(ns, t) for ns in namespaces for t in VEHICLE_TOPICS) + GLOBAL_TOPICS
@@ -64,6 +68,8 @@ def graph_topics(namespaces: list[str]) -> tuple[str, ...]:
 def owned_topics(namespaces: list[str]) -> tuple[str, ...]:
     """The topics of :func:`graph_topics` only the graph may publish (not the setpoints)."""
     return tuple(t for t in graph_topics(namespaces) if not t.endswith('/setpoint'))
+
+
 STALL_TIMEOUT_S = 5.0
 DISCOVERY_WAIT_S = 2.0  # shared domain: wall seconds to discover foreign publishers first
 #: Exit status of ``auv-servo run`` when the graph stalls or meets a foreign publisher.
@@ -198,10 +204,11 @@ class Graph:
                 vehicle.plant.timer.cancel()  # the runner steps the plant in lockstep instead
                 vehicle.plant.sim_time_ns = 0
             self.vehicles.append(vehicle)
-            prefix = '' if ns == '/' else ns.strip('/') + '/'
-            self.nodes.update({prefix + k: node for k, node in vehicle.nodes().items()})
+            self.nodes.update({namespace_prefix(ns) + k: node
+                               for k, node in vehicle.nodes().items()})
         first = self.vehicles[0]
-        self.plant, self.estimator, self.controller = first.plant, first.estimator, first.controller
+        self.plant, self.estimator, self.controller = (first.plant, first.estimator,
+                                                       first.controller)
         self.recorder = None
         if record_dir is not None:
             from auv_msgs_util.recorder import BagRecorder
