@@ -138,6 +138,7 @@ def test_fleet_graph_names_frames_one_clock_and_parameter_services(context):
         assert future.result().results[0].successful
         assert float(auv2.controller.controller.params.eta) == 2.0
         assert float(graph.controller.controller.params.eta) != 2.0       # only /auv2's
+        assert graph.foreign_publishers() == {}      # 4 own /diagnostics publishers, none foreign
     finally:
         graph.close()
 

@@ -14,6 +14,11 @@ truth, the sonar returns accepted / rejected / invalid within the bag (from the 
 cumulative ``/diagnostics`` counters, see ``_counts_over_bag``), failsafe time. Plots (``DIR/*.png``): position and setpoint, propeller speed,
 sliding-surface terms (the paper's Fig. 4), estimate vs truth with a +-2 sigma band, NIS with
 its gate. ``--compare`` overlays further bags.
+
+Vehicles: each vehicle topic is matched by its relative name in any namespace
+(:mod:`auv_msgs_util.namespaces`), so a bag of ``auv-servo run --vehicles N`` gives one section
+per vehicle (``/auv1``, ...; its ``/diagnostics`` statuses by their ``auv1/...`` names), and
+``--namespace`` selects one.
 """
 
 from __future__ import annotations
