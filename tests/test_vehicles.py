@@ -21,8 +21,8 @@ from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Range
 
 from auv_msgs_util.analysis import analyze_bag
-from auv_msgs_util.namespaces import (namespaces_in, resolve_frame_prefix, split_topic,
-                                      topic_in)
+from auv_msgs_util.namespaces import (namespaces_in, node_section, resolve_frame_prefix,
+                                      split_topic, topic_in)
 from auv_msgs_util.node_main import stop_processes
 from auv_msgs_util.player import play_bag_fast
 from auv_msgs_util.recorder import BagRecorder
@@ -62,6 +62,12 @@ def test_namespace_frame_prefix_and_topic_rules():
     assert split_topic('/diagnostics') is None
     assert namespaces_in(['/auv10/sonar/range', '/auv2/sonar/range', '/auv2/truth/odom',
                           '/clock']) == ['/auv2', '/auv10']
+    section = {'ros__parameters': {'process_noise': 3.0}}
+    assert node_section({'/auv1/range_estimator': section}, 'range_estimator') == {
+        'process_noise': 3.0}                          # a ros2 param dump under a namespace
+    assert node_section({'/**/range_estimator': section, 'plant_sim': {}},
+                        'range_estimator') == {'process_noise': 3.0}
+    assert node_section({'/auv1/plant_sim': section}, 'range_estimator') is None
 
 
 def test_frame_screening_uses_the_vehicle_prefix():

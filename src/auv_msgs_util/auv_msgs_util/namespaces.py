@@ -99,10 +99,13 @@ def namespaces_in(topics: list[str] | tuple[str, ...] | set[str]) -> list[str]:
 def node_section(doc: object, node_name: str) -> dict | None:
     """The ``ros__parameters`` of ``node_name`` in a ROS parameter file's mapping: its
     ``/**/NAME`` section (any namespace, as the shipped ``config/*.yaml``), ``NAME`` or
-    ``/NAME`` (the root namespace only), else None."""
+    ``/NAME`` (the root namespace), else the first ``/NS/NAME`` (a ``ros2 param dump
+    /auv1/NAME``), else None."""
     if not isinstance(doc, dict):
         return None
-    for key in (f'/**/{node_name}', node_name, f'/{node_name}'):
+    namespaced = [k for k in doc if isinstance(k, str) and k.startswith('/')
+                  and k.endswith(f'/{node_name}')]
+    for key in (f'/**/{node_name}', node_name, f'/{node_name}', *namespaced):
         section = doc.get(key)
         if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
             return section['ros__parameters']
