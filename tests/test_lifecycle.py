@@ -210,3 +210,31 @@ def test_shutdown_of_an_active_controller_sends_a_last_zero_command(context):
         assert not ctl.active
     finally:
         rig.close()
+
+
+def test_lifecycle_services_and_topics_follow_the_namespace(context):
+    """Under ``-r __ns:=/auv1`` the lifecycle services are /auv1/<node>/change_state and
+    get_state, and the zero command of a deactivation goes out on /auv1/thruster/command."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from lifecycle_harness import Driver
+    ctl = SlidingModeControllerNode(context=context, namespace='/auv1')
+    drv = Driver(context, [ctl])
+    ns_commands: list[float] = []
+    drv.node.create_subscription(
+        JointState, '/auv1/thruster/command', lambda m: ns_commands.append(m.velocity[0]),
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    try:
+        assert ctl.command_pub.topic_name == '/auv1/thruster/command'
+        assert drv.get_state('auv1/sliding_mode_controller') == 'active'
+        assert drv.change_state('auv1/sliding_mode_controller', 'deactivate')
+        assert drv.get_state('auv1/sliding_mode_controller') == 'inactive'
+        drv.spin_until(lambda: len(ns_commands) >= 1, 'the zero command under /auv1')
+        assert ns_commands[-1] == 0.0
+        assert drv.commands == []      # nothing on the global /thruster/command
+        assert drv.change_state('auv1/sliding_mode_controller', 'activate')
+        assert drv.get_state('auv1/sliding_mode_controller') == 'active'
+    finally:
+        drv.close()
+        ctl.destroy_node()
