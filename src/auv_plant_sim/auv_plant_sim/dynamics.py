@@ -218,6 +218,47 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
     return out
 
 
+MAX_SUBSTEPS = 1000
+"""Cap of the RK4 sub-steps :func:`plant_step` uses per step."""
+
+
+def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
+    """RK4 sub-steps that keep one step of ``dt`` [s] stable: enough that the drag time scale
+    ``1 / (alpha |u|)`` is at least two sub-steps, for the fastest of the speed, the current
+    and the top speed (``u_max = n_max sqrt(beta / alpha)``) of every vehicle of the batch;
+    1 at the paper's values, at most :data:`MAX_SUBSTEPS`."""
+    u = np.asarray(state, dtype=float)[..., U]
+    speed = np.maximum(np.maximum(np.abs(u), np.abs(params.current)),
+                       params.max_propeller_speed * np.sqrt(params.beta / params.alpha))
+    need = math.ceil(float(np.max(params.alpha * speed * dt / 0.5)))
+    return min(max(1, need), MAX_SUBSTEPS)
+
+
+def held_command(n_cmd: ArrayLike, received_ns: Any, now_ns: int, timeout_s: float) -> Any:
+    """The propeller speed [rad/s] the plant applies at ``now_ns`` [ns]: the last command,
+    received at ``received_ns`` [ns] (None, or :data:`NO_COMMAND_NS` in a batch: none yet),
+    while it is at most ``timeout_s`` [s] old; zero before any command and after a timeout."""
+    if received_ns is None:
+        return 0.0
+    if np.ndim(received_ns) == 0 and np.ndim(n_cmd) == 0:
+        stale = received_ns == NO_COMMAND_NS or (now_ns - received_ns) * 1e-9 > timeout_s
+        return 0.0 if stale else float(n_cmd)
+    have = np.asarray(received_ns) != NO_COMMAND_NS
+    age = (now_ns - np.where(have, received_ns, now_ns)) * 1e-9
+    return np.where(have & ~(age > timeout_s), n_cmd, 0.0)
+
+
+NO_COMMAND_NS = np.iinfo(np.int64).min // 2
+"""Receive time meaning "no propeller command yet" (batch form of None)."""
+
+
+def plant_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float) -> np.ndarray:
+    """One plant period ``dt`` [s] with the command ``n`` [rad/s] held (the value of
+    :func:`held_command`), on :func:`substeps_for` RK4 sub-steps: the step of the plant node
+    and of the closed-loop simulation alike."""
+    return surge_step(state, n, params, dt, substeps=substeps_for(state, params, dt))
+
+
 def ground_speed(state: ArrayLike, params: SurgeParams) -> np.ndarray:
     """Ground speed ``dx/dt = u + current`` [m/s]."""
     return np.asarray(state)[..., U] + params.current
@@ -231,4 +272,5 @@ def thrust_newtons(state: ArrayLike, params: SurgeParams) -> np.ndarray:
 __all__ = [
     'ALPHA_SI', 'BETA_SI', 'SurgeParams', 'initial_state', 'bollard_thrust',
     'clip_propeller_speed', 'surge_derivatives', 'surge_step', 'ground_speed', 'thrust_newtons',
+    'substeps_for', 'held_command', 'plant_step', 'NO_COMMAND_NS', 'MAX_SUBSTEPS',
 ]

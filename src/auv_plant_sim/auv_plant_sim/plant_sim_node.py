@@ -28,7 +28,8 @@ from sensor_msgs.msg import JointState, Range
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, ns_to_stamp, stamp_to_ns)
-from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step, thrust_newtons
+from auv_plant_sim.dynamics import (SurgeParams, held_command, initial_state, plant_step,
+                                    thrust_newtons)
 from auv_plant_sim.sonar import NOISE_MODELS, SonarModel, SonarParams
 
 __all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
@@ -128,7 +129,6 @@ class PlantSimNode(Node):
         self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS},
                                             **{k: _windows(k, v[k]) for k in WINDOW_FIELDS}),
                                 seed=v['seed'])
-        self._last_sonar_stamp_ns: int | None = None
         self.plant_rate_hz = v['plant_rate_hz']
         self.dt = 1.0 / self.plant_rate_hz
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
@@ -207,11 +207,8 @@ class PlantSimNode(Node):
         self.commands_received += 1
 
     def _active_command(self) -> float:
-        if self.command_received_ns is None:
-            return 0.0
-        if (self.sim_time_ns - self.command_received_ns) * 1e-9 > self.command_timeout_s:
-            return 0.0
-        return self.n_command
+        return held_command(self.n_command, self.command_received_ns, self.sim_time_ns,
+                            self.command_timeout_s)
 
     def publish_clock_now(self) -> None:
         """Publish the current simulated time on /clock (publish_clock mode)."""
@@ -233,15 +230,7 @@ class PlantSimNode(Node):
 
     def _sonar_stamp_ns(self) -> int:
         # A faulty driver (stamp_disorder fault) repeats or steps back its stamps.
-        stamp = self.sim_time_ns
-        last = self._last_sonar_stamp_ns
-        p = self.sonar.params.stamp_disorder_probability
-        if last is not None and p > 0.0 and self.sonar.rng.random() < p:
-            period_ns = int(round(self.dt * self.sonar_div * 1e9))
-            stamp = last if self.sonar.rng.random() < 0.5 else last - period_ns
-        else:
-            self._last_sonar_stamp_ns = stamp
-        return stamp
+        return self.sonar.stamp_ns(self.sim_time_ns, int(round(self.dt * self.sonar_div * 1e9)))
 
     def publish_sensors(self) -> None:
         """Publish the sonar return and ground truth due at the current step."""
@@ -277,14 +266,9 @@ class PlantSimNode(Node):
 
         RK4 sub-steps are added when the drag time scale 1/(alpha |u|) gets short against the
         plant period (an extreme live retune), so the integration stays stable; at the paper's
-        values one step suffices.
+        values one step suffices (:func:`auv_plant_sim.dynamics.plant_step`).
         """
-        p = self.plant_params
-        speed = max(abs(float(self.state[1])), abs(float(p.current)),
-                    float(p.max_propeller_speed) * math.sqrt(float(p.beta) / float(p.alpha)))
-        substeps = max(1, math.ceil(float(p.alpha) * speed * self.dt / 0.5))
-        self.state = surge_step(self.state, self._active_command(), p, self.dt,
-                                substeps=min(substeps, 1000))
+        self.state = plant_step(self.state, self._active_command(), self.plant_params, self.dt)
         self.step_count += 1
 
     def advance(self) -> None:

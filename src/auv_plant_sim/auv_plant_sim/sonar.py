@@ -142,6 +142,31 @@ class SonarModel:
         self.rng = np.random.default_rng(self.seed)
         self._dropout_until = np.full(self.batch_shape, -math.inf)
         self._last_return: np.ndarray | None = None
+        self._last_stamp_ns: np.ndarray | None = None
+
+    def stamp_ns(self, t_ns: int, period_ns: int) -> Any:
+        """Header stamp [ns] of the return taken at ``t_ns`` [ns], drawn before :meth:`measure`.
+
+        A faulty driver (``stamp_disorder_probability``) repeats the previous good stamp or
+        steps one ping period ``period_ns`` [ns] behind it; otherwise the stamp is ``t_ns``.
+        The plant node and the closed-loop simulation both stamp their returns here (an int
+        for batch shape ``()``, else an int64 array).
+        """
+        shape = self.batch_shape
+        p = self.params.stamp_disorder_probability
+        stamp = np.full(shape, t_ns, dtype=np.int64)
+        last = self._last_stamp_ns
+        if last is not None and p > 0.0:
+            hit = self.rng.random(shape) < p
+            if np.any(hit):
+                behind = self.rng.random(shape) >= 0.5
+                stamp = np.where(hit, np.where(behind, last - period_ns, last), stamp)
+                self._last_stamp_ns = np.where(hit, last, stamp)
+            else:
+                self._last_stamp_ns = stamp
+        else:
+            self._last_stamp_ns = stamp
+        return stamp if shape else int(stamp)
 
     def true_range(self, x: ArrayLike) -> np.ndarray:
         """Geometric range [m] from vehicle position ``x`` [m] to the target."""

@@ -11,12 +11,16 @@ At every plant tick ``t_k = k / plant_rate_hz``: timed events apply; the sonar r
 ticks) feed the estimator; the controller (on its ticks) computes the propeller command from
 the newest estimate; the plant advances to ``t_{k+1}`` with the held command.
 
-The same rules as the nodes decide what the controller sees: a return outside the sonar's
-``[min_range, max_range]`` (REP-117 codes included) is invalid; the estimate is withheld once
-no return was accepted for ``coast_timeout_s``; an estimate older than ``estimate_timeout_s``
-puts the controller in failsafe (zero propeller speed, integrator held). Times are integer
-nanoseconds, as in the nodes, so the graph on sim time and this simulation agree sample for
-sample (message stamp faults, which only exist in the nodes, are the exception).
+The nodes' own code decides every step, composed over the batch axis: the sonar stamps and
+measures (:class:`~auv_plant_sim.sonar.SonarModel`, stamp disorder included), the return goes
+through the estimator pipeline (:mod:`auv_sonar_servo.estimator_pipeline`: screening, validity
+against the sonar's ``[min_range, max_range]``, gate, filter, coast) with the range, min_range
+and max_range rounded to float32 as sensor_msgs/Range carries them, the controller pipeline
+(:mod:`auv_sonar_servo.controller_pipeline`: failsafe, law, integrator hold) commands, and the
+plant holds the command (zero after ``command_timeout_s``) over its RK4 sub-steps
+(:func:`~auv_plant_sim.dynamics.plant_step`). Times are integer nanoseconds, as in the nodes,
+so the graph on sim time and this simulation agree sample for sample. Foreign publishers and
+floods (returns from another frame, type or sender) do not exist in a simulated sonar.
 """
 
 from __future__ import annotations
@@ -31,11 +35,14 @@ import numpy as np
 import yaml
 
 from auv_msgs_util.validation import require_int, require_range
-from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step
+from auv_plant_sim.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
+                                    plant_step)
 from auv_plant_sim.sonar import SonarModel, SonarParams, window_list
-from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED, RangeEstimator,
-                                             RangeEstimatorParams)
-from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
+from auv_sonar_servo.controller_pipeline import NO_ESTIMATE_NS, ControllerPipeline
+from auv_sonar_servo.estimator_pipeline import (EstimatorPipeline, ScreeningParams,
+                                                SonarReturn)
+from auv_sonar_servo.range_estimator import RangeEstimatorParams
+from auv_sonar_servo.sliding_mode import SlidingModeParams
 from auv_sonar_servo.standoff import check_setpoint
 
 SECTIONS = {'plant': SurgeParams, 'sonar': SonarParams, 'estimator': RangeEstimatorParams,
@@ -69,6 +76,7 @@ class Scenario:
     truth_rate_hz: float = 20.0
     coast_timeout_s: float = 0.5
     estimate_timeout_s: float = 0.5
+    command_timeout_s: float = 1.0
     events: tuple[dict[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
@@ -79,6 +87,7 @@ class Scenario:
                        self.controller.max_standoff, 'setpoint_m')
         require_range('coast_timeout_s', self.coast_timeout_s, ge=0.0, unit='s')
         require_range('estimate_timeout_s', self.estimate_timeout_s, gt=0.0, unit='s')
+        require_range('command_timeout_s', self.command_timeout_s, ge=0.0, unit='s')
         for name in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz', 'truth_rate_hz'):
             require_range(name, getattr(self, name), gt=0.0, le=10000.0, unit='Hz')
             ratio = self.plant_rate_hz / getattr(self, name)
@@ -269,17 +278,24 @@ class SimulationResult:
 
 
 def _apply_event(event: Mapping[str, Any], plant: SurgeParams, sonar: SonarModel,
-                 estimator: RangeEstimator | None,
-                 controller: SlidingModeController) -> SurgeParams:
+                 estimator: EstimatorPipeline | None,
+                 controller: ControllerPipeline) -> SurgeParams:
     if 'plant' in event:
         plant = plant.replace(**event['plant'])
     if 'sonar' in event:
         sonar.params = sonar.params.replace(**event['sonar'])
     if 'estimator' in event and estimator is not None:
-        estimator.params = estimator.params.replace(**event['estimator'])
+        est = estimator.estimator
+        est.params = est.params.replace(**event['estimator'])
     if 'controller' in event:
-        controller.params = controller.params.replace(**event['controller'])
+        controller.controller.params = controller.controller.params.replace(
+            **event['controller'])
     return plant
+
+
+def _f32(value: Any) -> np.ndarray:
+    # sensor_msgs/Range carries range, min_range and max_range as float32
+    return np.asarray(value, dtype=np.float32).astype(float)
 
 
 def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
@@ -303,12 +319,17 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     steps = int(round(sc.duration_s * sc.plant_rate_hz))
     sonar_div = int(round(sc.plant_rate_hz / sc.sonar_rate_hz))
     control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
+    sonar_period_ns = int(round(dt * sonar_div * 1e9))
     shape = tuple(batch_shape)
     sonar = SonarModel(sc.sonar, seed=sc.seed if seed is None else seed, batch_shape=shape)
-    estimator = RangeEstimator(sc.estimator, shape) if sc.estimator is not None else None
-    controller = SlidingModeController(sc.controller, shape)
+    screening = ScreeningParams(coast_timeout_s=sc.coast_timeout_s)
+    estimator = (EstimatorPipeline(sc.estimator, screening, shape)
+                 if sc.estimator is not None else None)
+    controller = ControllerPipeline(sc.controller, 1.0 / sc.control_rate_hz,
+                                    sc.estimate_timeout_s, shape)
     state = initial_state(shape, x0=sc.initial_position_m)
     n_cmd = np.zeros(shape)
+    cmd_ns = np.full(shape, NO_COMMAND_NS, dtype=np.int64)   # when the command was sent
     pending = sorted(sc.events, key=lambda e: e['t'])
 
     names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
@@ -321,10 +342,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     for k in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
         last[k] = np.zeros(shape)
     setpoint = sc.setpoint_m
-    never = np.iinfo(np.int64).min // 2
-    accepted_ns = np.full(shape, never, dtype=np.int64)    # last accepted return
-    estimate_ns = np.full(shape, never, dtype=np.int64)    # stamp of the last estimate used
-    fresh_codes = (ACCEPTED, INITIALIZED, REACQUIRED)
+    estimate_ns = np.full(shape, NO_ESTIMATE_NS, dtype=np.int64)   # stamp of the estimate
     t = 0.0
     for k in range(steps + 1):
         t = k * dt
@@ -337,35 +355,34 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         x_t = state[..., 0] - target
         xdot_t = state[..., 1] + plant.current
         if k % sonar_div == 0 and k < steps:   # the final sample only records the state
+            stamp = sonar.stamp_ns(t_ns, sonar_period_ns)
             r = sonar.measure(state[..., 0], t)
             last['range_measured'] = r
             if estimator is not None:
                 p = sonar.params
-                valid = (r >= p.min_range) & (r <= p.max_range)
-                res = estimator.step(np.where(valid, r, np.nan), dt * sonar_div if k else 0.0)
-                accepted_ns = np.where(np.isin(res.status, fresh_codes), t_ns, accepted_ns)
-                publish = (t_ns - accepted_ns) * 1e-9 <= sc.coast_timeout_s
-                estimate_ns = np.where(publish, t_ns, estimate_ns)
+                res = estimator.step(SonarReturn(stamp, _f32(r), _f32(p.min_range),
+                                                 _f32(p.max_range), screening.expected_frame_id,
+                                                 screening.expected_radiation_type))
+                est = estimator.estimator
+                publish = res.publish
+                estimate_ns = np.where(publish, stamp, estimate_ns)
                 last['nis'] = res.nis
-                last['x_est'] = np.where(publish, -estimator.range, last['x_est'])
-                last['xdot_est'] = np.where(publish, -estimator.range_rate, last['xdot_est'])
-                last['x_est_std'] = np.where(publish, estimator.range_std, last['x_est_std'])
+                last['x_est'] = np.where(publish, -est.range, last['x_est'])
+                last['xdot_est'] = np.where(publish, -est.range_rate, last['xdot_est'])
+                last['x_est_std'] = np.where(publish, est.range_std, last['x_est_std'])
         if k % control_div == 0 and 0 < k < steps:  # like a ROS timer: first tick one period in
             if estimator is None:
-                x_in, xdot_in, ok = x_t, xdot_t, np.ones(shape, dtype=bool)
+                x_in, xdot_in, stamp_in = x_t, xdot_t, np.full(shape, t_ns, dtype=np.int64)
             else:
-                x_in, xdot_in = last['x_est'], last['xdot_est']
-                ok = ((t_ns - estimate_ns) * 1e-9 <= sc.estimate_timeout_s) \
-                    & np.isfinite(x_in) & np.isfinite(xdot_in)
-            z_held, ref_held = controller.z, controller.x_ref
-            out = controller.step(np.where(ok, x_in, setpoint), np.where(ok, xdot_in, 0.0),
-                                  dt * control_div, x_com=setpoint)
-            controller.z = np.where(ok, controller.z, z_held)   # failsafe holds the integral
-            if not np.all(ok):                                   # ... and the command ramp
-                controller.x_ref = np.where(ok, controller.x_ref, ref_held)
-            n_cmd = np.where(ok, out.n, 0.0)
-            last.update(n=n_cmd, sigma=out.sigma, lambda1_x_err=out.lambda1_x_err,
-                        lambda2_z=out.lambda2_z, z=out.z, switching=out.switching)
+                x_in, xdot_in, stamp_in = last['x_est'], last['xdot_est'], estimate_ns
+            step = controller.step(t_ns, stamp_in, x_in, xdot_in, setpoint)
+            n_cmd = step.n
+            cmd_ns = np.full(shape, t_ns, dtype=np.int64)
+            last['n'] = n_cmd
+            out = step.output
+            if out is not None:
+                for name in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
+                    last[name] = np.where(step.ok, getattr(out, name), last[name])
         if record or k == steps:   # a sweep (record=False) keeps only the final sample
             last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
                         setpoint=np.full(shape, setpoint))
@@ -373,7 +390,12 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             for name in names:
                 hist[name][row] = last[name]
         if k < steps:
-            state = surge_step(state, n_cmd, plant, dt)
+            applied = held_command(n_cmd if shape else float(n_cmd),
+                                   cmd_ns if shape else int(cmd_ns), t_ns, sc.command_timeout_s)
+            state = plant_step(state, applied, plant, dt)
     t_axis = np.arange(rows) * dt if record else np.array([t])
-    counts = estimator.counts if estimator is not None else {}
+    counts: dict[str, np.ndarray] = {}
+    if estimator is not None:
+        counts = {**estimator.estimator.counts,
+                  **{k: v for k, v in estimator.counts.items()}}
     return SimulationResult(t=t_axis, counts=counts, scenario=sc, **hist)

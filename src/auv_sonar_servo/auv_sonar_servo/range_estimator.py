@@ -168,7 +168,7 @@ class RangeEstimator:
     # per-call overhead) and on batch arrays (elementwise, no (B, 3, 3) matrix products), so
     # a node and a 10,000-scenario sweep share one code path and agree bit for bit.
     @staticmethod
-    def _predict_parts(x: Any, P: Any, dt: float, q: float) -> tuple[tuple, tuple]:
+    def _predict_parts(x: Any, P: Any, dt: Any, q: float) -> tuple[tuple, tuple]:
         """``F x`` and ``F P F^T + Q(dt)`` on components (floats or arrays)."""
         (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
         h = 0.5 * dt * dt
@@ -234,11 +234,21 @@ class RangeEstimator:
                                     else np.where(mask, P[i][j], self.P[..., i, j]))
         self.x, self.P = x_out, P_out
 
-    def predict(self, dt: float) -> None:
-        """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay."""
-        if not dt >= 0.0 or not math.isfinite(dt):
+    def predict(self, dt: Any) -> None:
+        """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay.
+
+        ``dt`` may be batch-shaped (one interval per filter; 0 leaves a filter as it is)."""
+        if np.ndim(dt):
+            dt = np.broadcast_to(np.asarray(dt, dtype=float), self.batch_shape)
+            if not np.all((dt >= 0.0) & np.isfinite(dt)):
+                raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
+            if not np.any(dt > 0.0):
+                return
+        elif not dt >= 0.0 or not math.isfinite(dt):
             raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
-        if dt == 0.0 or not self.initialized.any():
+        elif dt == 0.0:
+            return
+        if not self.initialized.any():
             return
         x, P = self._predict_parts(*self._parts(), dt, self.params.process_noise)
         self._store(x, self._bound_parts(P), None if not self.batch_shape else self.initialized)
@@ -346,7 +356,7 @@ class RangeEstimator:
         self.last_nis = np.float64(nis)
         return UpdateResult(_STATUS_0D[status], self.last_nis)
 
-    def step(self, z: ArrayLike, dt: float) -> UpdateResult:
+    def step(self, z: ArrayLike, dt: Any) -> UpdateResult:
         """``predict(dt)`` then ``update(z)`` (fused for one filter, same result)."""
         if self.batch_shape or not self.initialized or dt == 0.0:
             self.predict(dt)

@@ -31,10 +31,12 @@ from sensor_msgs.msg import Range
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
-from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
-                                             RangeEstimator, RangeEstimatorParams)
-from auv_sonar_servo.screening import (PARAMETER, ScreeningExplainer, frame_mismatch,
-                                       too_fast, type_mismatch)
+from auv_sonar_servo.estimator_pipeline import (FILTER_FIELDS, SCREENED_NAMES,
+                                                SCREENING_FIELDS, EstimatorPipeline,
+                                                SonarReturn, diagnostic_report,
+                                                estimator_params, screening_params)
+from auv_sonar_servo.range_estimator import RangeEstimatorParams
+from auv_sonar_servo.screening import PARAMETER, ScreeningExplainer
 
 _E = RangeEstimatorParams()
 PARAMS: tuple[ParamSpec, ...] = (
@@ -69,10 +71,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
               read_only=True),
 )
-FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacquire_count',
-                 'min_range', 'max_range')
-
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+_LEVELS = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+           DiagnosticStatus.STALE)
 
 
 class RangeEstimatorNode(Node):
@@ -81,27 +82,14 @@ class RangeEstimatorNode(Node):
     def __init__(self, node_name: str = 'range_estimator', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         v = declare_parameters(self, PARAMS)
-        params = RangeEstimatorParams(
-            **{k: v[k] for k in FILTER_FIELDS},
-            max_variance=(v['max_range_variance'],) + _E.max_variance[1:])
-        self.estimator = RangeEstimator(params)
+        self.pipeline = EstimatorPipeline(estimator_params(v), screening_params(v))
+        self.estimator = self.pipeline.estimator
         self.stale_timeout_s = v['stale_timeout_s']
-        self.coast_timeout_s = v['coast_timeout_s']
-        self.last_accepted_ns: int | None = None
         self.frame_id = v['frame_id']
-        self.last_stamp_ns: int | None = None
         self.last_receive_ns: int | None = None
-        self.received = 0
-        self.processed = 0
-        self.published = 0
-        self.screened = {'foreign': 0, 'out_of_order': 0, 'flood': 0}
         self._screened_reported: dict[str, int] = {}
         self.explainer = ScreeningExplainer()
-        self._prev_in_order_ns: int | None = None
         self._explained: set[str] = set()
-        self.identical_run = 0
-        self._last_value: float | None = None
-        self._screen_params(v)
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._odom_msg = Odometry()     # refilled for every estimate
         self._odom_msg.header.frame_id = self.frame_id
@@ -112,69 +100,41 @@ class RangeEstimatorNode(Node):
         self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
 
-    def _screen_params(self, values: dict[str, Any]) -> None:
-        for key in ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
-                    'frozen_count', 'frozen_is_invalid'):
-            if key in values:
-                setattr(self, key, values[key])
-        for cause, name in PARAMETER.items():
-            if name in values:      # a new value is judged afresh, and explained if wrong
-                self.explainer.forget(cause)
-                self._explained.discard(cause)
+    # counters of the pipeline, as plain ints
+    received = property(lambda self: int(self.pipeline.counts['received']))
+    processed = property(lambda self: int(self.pipeline.counts['processed']))
+    published = property(lambda self: int(self.pipeline.counts['published']))
+    identical_run = property(lambda self: int(self.pipeline.identical_run))
+    screened = property(lambda self: {k: int(self.pipeline.counts[k]) for k in SCREENED_NAMES})
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
-        fields = {k: changes[k] for k in FILTER_FIELDS if k in changes}
-        if 'max_range_variance' in changes:
-            fields['max_variance'] = ((changes['max_range_variance'],)
-                                      + self.estimator.params.max_variance[1:])
-        new = self.estimator.params.replace(**fields) if fields else self.estimator.params
+        new = estimator_params(changes, self.estimator.params)
+        screen = {k: changes[k] for k in SCREENING_FIELDS if k in changes}
+        screening = (self.pipeline.screening.replace(**screen) if screen
+                     else self.pipeline.screening)
         if 'stale_timeout_s' in changes:
             self.stale_timeout_s = float(changes['stale_timeout_s'])
-        if 'coast_timeout_s' in changes:
-            self.coast_timeout_s = float(changes['coast_timeout_s'])
-        self._screen_params(changes)
+        for cause, name in PARAMETER.items():
+            if name in changes:      # a new value is judged afresh, and explained if wrong
+                self.explainer.forget(cause)
+                self._explained.discard(cause)
         self.estimator.params = new
+        self.pipeline.screening = screening
 
     def _on_range(self, msg: Range) -> None:
-        self.received += 1
-        stamp_ns = stamp_to_ns(msg.header.stamp)
         self.last_receive_ns = self.get_clock().now().nanoseconds
+        screening = self.pipeline.screening
         self._explain(self.explainer.observe_identity(
-            msg.header.frame_id, msg.radiation_type, self.expected_frame_id,
-            self.expected_radiation_type))
-        if (frame_mismatch(msg.header.frame_id, self.expected_frame_id)
-                or type_mismatch(msg.radiation_type, self.expected_radiation_type)):
-            self.screened['foreign'] += 1
-            return
-        if self.last_stamp_ns is not None:
-            if stamp_ns <= self.last_stamp_ns:
-                self.screened['out_of_order'] += 1   # cannot predict backwards
-                return
-        if self._prev_in_order_ns is not None and stamp_ns > self._prev_in_order_ns:
-            self._explain(self.explainer.observe_interval(
-                (stamp_ns - self._prev_in_order_ns) * 1e-9, self.max_rate_hz))
-        self._prev_in_order_ns = stamp_ns
-        if self.last_stamp_ns is not None:
-            if too_fast((stamp_ns - self.last_stamp_ns) * 1e-9, self.max_rate_hz):
-                self.screened['flood'] += 1
-                return
-        dt = 0.0 if self.last_stamp_ns is None else (stamp_ns - self.last_stamp_ns) * 1e-9
-        self.last_stamp_ns = stamp_ns
-        value = float(msg.range)
-        self.identical_run = self.identical_run + 1 if value == self._last_value else 1
-        self._last_value = value
-        if not (msg.min_range <= value <= msg.max_range):
-            value = math.nan       # REP-117: outside the sensor's own interval is invalid
-        elif self.frozen_is_invalid and self.identical_run >= self.frozen_count:
-            value = math.nan       # a frozen sonar carries no new information
-        result = self.estimator.step(value, dt)
-        self.processed += 1
-        if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
-            self.last_accepted_ns = stamp_ns
-        if (self.last_accepted_ns is not None
-                and (stamp_ns - self.last_accepted_ns) * 1e-9 <= self.coast_timeout_s):
+            msg.header.frame_id, msg.radiation_type, screening.expected_frame_id,
+            screening.expected_radiation_type))
+        step = self.pipeline.step(SonarReturn(
+            stamp_to_ns(msg.header.stamp), msg.range, msg.min_range, msg.max_range,
+            msg.header.frame_id, msg.radiation_type))
+        if not math.isnan(step.interval_s):
+            self._explain(self.explainer.observe_interval(float(step.interval_s),
+                                                          screening.max_rate_hz))
+        if step.publish:
             self.estimate_pub.publish(self._odometry(msg.header.stamp))
-            self.published += 1
 
     def _explain(self, begun: list[str]) -> None:
         """WARN each screening cause that just began; INFO each explained one that ended."""
@@ -196,55 +156,17 @@ class RangeEstimatorNode(Node):
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The estimator's current health as a DiagnosticStatus."""
-        est = self.estimator
-        counts = {k: int(v) for k, v in est.counts.items()}
         now = self.get_clock().now().nanoseconds
         age = None if self.last_receive_ns is None else (now - self.last_receive_ns) * 1e-9
-        status = DiagnosticStatus(name='range_estimator', hardware_id='sonar')
-        dropped = ', '.join(
-            f'{k} {self.screened[k] - self._screened_reported.get(k, 0)}'
-            for k in self.screened if self.screened[k] > self._screened_reported.get(k, 0))
-        if age is None or age > self.stale_timeout_s:
-            status.level = DiagnosticStatus.STALE
-            status.message = 'no sonar returns' if age is None else f'no sonar return for {age:.2f} s'
-        elif (self.last_accepted_ns is not None and self.last_stamp_ns is not None
-              and (self.last_stamp_ns - self.last_accepted_ns) * 1e-9 > self.coast_timeout_s):
-            status.level = DiagnosticStatus.ERROR
-            status.message = ('no accepted return for '
-                              f'{(self.last_stamp_ns - self.last_accepted_ns) * 1e-9:.2f} s; '
-                              'estimate withheld')
-        elif self.identical_run >= self.frozen_count:
-            status.level = DiagnosticStatus.WARN
-            status.message = f'sonar frozen: {self.identical_run} identical returns in a row'
-        elif int(est.consecutive_rejects) > 0:
-            status.level = DiagnosticStatus.WARN
-            status.message = f'{int(est.consecutive_rejects)} consecutive returns rejected by the gate'
-        elif self.explainer.active or dropped:
-            status.level = DiagnosticStatus.WARN
-            status.message = '; '.join(list(self.explainer.active.values()) + (
-                ['dropped returns since last report: ' + dropped] if dropped else []))
-        else:
-            status.level = DiagnosticStatus.OK
-            status.message = 'tracking'
-        values = {
-            'nis': f'{float(est.last_nis):.4g}',
-            'gate_threshold': f'{est.params.gate_threshold:.4g}',
-            'accepted': counts['accepted'] + counts['initialized'],
-            'rejected': counts['rejected'],
-            'invalid': counts['invalid'],
-            'reacquired': counts['reacquired'],
-            'out_of_order': self.screened['out_of_order'],
-            'foreign': self.screened['foreign'],
-            'flood': self.screened['flood'],
-            'identical_run': self.identical_run,
-            'frozen': self.identical_run >= self.frozen_count,
-            'consecutive_rejects': int(est.consecutive_rejects),
-            'range_m': f'{float(est.range):.4f}',
-            'range_std_m': f'{float(est.range_std):.4g}',
-            'sonar_age_s': 'never' if age is None else f'{age:.3f}',
-        }
-        values.update({f'screening_{c}': s for c, s in self.explainer.active.items()})
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        screened = self.screened
+        level, message, values = diagnostic_report(
+            self.pipeline, age_s=age, stale_timeout_s=self.stale_timeout_s,
+            explanations=dict(self.explainer.active),
+            dropped_since={k: n - self._screened_reported.get(k, 0)
+                           for k, n in screened.items()})
+        status = DiagnosticStatus(name='range_estimator', hardware_id='sonar',
+                                  level=_LEVELS[level], message=message)
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         return status
 
     def publish_diagnostics(self) -> None:
@@ -252,7 +174,7 @@ class RangeEstimatorNode(Node):
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [self.diagnostic_status()]
-        self._screened_reported = dict(self.screened)
+        self._screened_reported = self.screened
         self.diag_pub.publish(msg)
 
 

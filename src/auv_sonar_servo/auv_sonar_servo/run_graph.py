@@ -65,6 +65,7 @@ def node_overrides(scenario: Scenario, *, sim_time: bool) -> dict[str, list[Para
               _param('seed', int(scenario.seed)),
               _param('initial_position', float(scenario.initial_position_m)),
               _param('publish_clock', sim_time),
+              _param('command_timeout_s', float(scenario.command_timeout_s)),
               _param('sim_speed', 1.0)]
     est = [_param(k, getattr(scenario.estimator, k)) for k in FILTER_FIELDS]
     est.append(_param('max_range_variance', scenario.estimator.max_variance[0]))

@@ -11,6 +11,9 @@ foreign publisher interleaved with the real sonar therefore stays a count on /di
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 EXPLAIN_AFTER = 5
 """Returns in a row showing a cause before it is explained (0.25 s of a 20 Hz sonar)."""
@@ -29,13 +32,17 @@ def frame_mismatch(seen: str, expected: str) -> bool:
     return bool(expected) and seen != expected
 
 
-def type_mismatch(seen: int, expected: int) -> bool:
-    """A return of radiation type ``seen`` is foreign (``expected`` -1 = any type)."""
-    return expected >= 0 and seen != expected
+def type_mismatch(seen: Any, expected: int) -> Any:
+    """A return of radiation type ``seen`` is foreign (``expected`` -1 = any type); ``seen``
+    may be an array (the estimator pipeline's batch), the result then is one."""
+    if isinstance(seen, (int, np.integer)):
+        return expected >= 0 and seen != expected
+    return (expected >= 0) & (np.asarray(seen) != expected)
 
 
-def too_fast(interval_s: float, max_rate_hz: float) -> bool:
-    """Two returns ``interval_s`` [s] apart (by stamp) exceed ``max_rate_hz`` [Hz]."""
+def too_fast(interval_s: Any, max_rate_hz: float) -> Any:
+    """Two returns ``interval_s`` [s] apart (by stamp) exceed ``max_rate_hz`` [Hz]
+    (elementwise for an array of intervals)."""
     return interval_s < 1.0 / max_rate_hz
 
 

@@ -34,8 +34,9 @@ from sensor_msgs.msg import JointState
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
-from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
-                                          SlidingModeParams)
+from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS, ControllerPipeline,
+                                                 failsafe_reason)
+from auv_sonar_servo.sliding_mode import BOUNDARY_LAYERS, SlidingModeParams
 from auv_sonar_servo.standoff import TARGET_FRAME, check_setpoint, check_setpoint_frame
 
 _C = SlidingModeParams()
@@ -95,8 +96,9 @@ class SlidingModeControllerNode(Node):
     def __init__(self, node_name: str = 'sliding_mode_controller', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         v = declare_parameters(self, PARAMS)
-        self.controller = SlidingModeController(
-            SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}))
+        self.pipeline = ControllerPipeline(SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}),
+                                           1.0 / v['control_rate_hz'], v['estimate_timeout_s'])
+        self.controller = self.pipeline.controller
         p = self.controller.params
         self.setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
         self.target_frame = v['target_frame']
@@ -104,11 +106,9 @@ class SlidingModeControllerNode(Node):
         self.refusal_burst = 0              # ... since the last accepted setpoint
         self.last_refusal: str | None = None
         self.trigger = v['trigger']
-        self.estimate_timeout_s = v['estimate_timeout_s']
-        self.period = 1.0 / v['control_rate_hz']
+        self.period = self.pipeline.period_s
         self.estimate: tuple[int, float, float] | None = None   # stamp ns, x, xdot
         self.estimates_received = 0
-        self.last_control_ns: int | None = None
         self.failsafe_reason: str | None = 'no estimate yet'
         self.failsafe_cycles = 0
         self.cycles = 0
@@ -134,7 +134,7 @@ class SlidingModeControllerNode(Node):
             if 'setpoint' in changes:
                 self._accept_setpoint(setpoint)
         if 'estimate_timeout_s' in changes:
-            self.estimate_timeout_s = float(changes['estimate_timeout_s'])
+            self.pipeline.estimate_timeout_s = float(changes['estimate_timeout_s'])
         self.controller.params = new
 
     def _on_estimate(self, msg: Odometry) -> None:
@@ -150,16 +150,11 @@ class SlidingModeControllerNode(Node):
         elif self._failsafe_reason(self.get_clock().now().nanoseconds) is not None:
             self.control_step()     # publishes the failsafe zero command
 
+    estimate_timeout_s = property(lambda self: self.pipeline.estimate_timeout_s)
+
     def _failsafe_reason(self, now_ns: int) -> str | None:
-        if self.estimate is None:
-            return 'no estimate yet'
-        stamp_ns, x, xdot = self.estimate
-        age = (now_ns - stamp_ns) * 1e-9
-        if age > self.estimate_timeout_s:
-            return f'estimate is {age:.3f} s old (timeout {self.estimate_timeout_s} s)'
-        if not (math.isfinite(x) and math.isfinite(xdot)):
-            return 'estimate is not finite'
-        return None
+        stamp_ns, x, xdot = self.estimate or (None, math.nan, math.nan)
+        return failsafe_reason(now_ns, stamp_ns, x, xdot, self.pipeline.estimate_timeout_s)
 
     def _on_setpoint(self, msg: PointStamped) -> None:
         p = self.controller.params
@@ -186,22 +181,19 @@ class SlidingModeControllerNode(Node):
     def control_step(self) -> None:
         """One control cycle: command from the newest estimate, or failsafe zero."""
         now_ns = self.get_clock().now().nanoseconds
-        dt = self.period if self.last_control_ns is None else min(
-            max((now_ns - self.last_control_ns) * 1e-9, 0.0), 5.0 * self.period)
-        self.last_control_ns = now_ns
         self.cycles += 1
-        reason = self._failsafe_reason(now_ns)
+        stamp_ns, x, xdot = self.estimate or (NO_ESTIMATE_NS, math.nan, math.nan)
+        step = self.pipeline.step(now_ns, stamp_ns, x, xdot, self.setpoint)
         command = self._command_msg
-        if reason is not None:
-            self.failsafe_reason = reason
+        out = step.output
+        if out is None:
+            self.failsafe_reason = self._failsafe_reason(now_ns)
             self.failsafe_cycles += 1
             command.header.stamp = self.get_clock().now().to_msg()
             command.velocity = [0.0]
             self.command_pub.publish(command)
             return
         self.failsafe_reason = None
-        stamp_ns, x, xdot = self.estimate
-        out = self.controller.step(x, xdot, dt, x_com=self.setpoint)
         self.last_output = out
         command.header.stamp.sec = stamp_ns // 1_000_000_000
         command.header.stamp.nanosec = stamp_ns % 1_000_000_000

@@ -1,0 +1,139 @@
+"""The controller's whole cycle, once (pure numpy, no rclpy): control period, failsafe on a
+stale or missing estimate, the sliding-mode law with its limits, and the integrator hold.
+
+Each cycle at ``now_ns``:
+
+1. the step length is the time since the previous cycle, clamped to ``[0, 5 periods]``
+   (the first cycle uses one period);
+2. **failsafe**: without an estimate, with one older than ``estimate_timeout_s`` (by its
+   stamp) or with a non-finite one, the command is zero propeller speed and the error
+   integral and the rate-limited command are held (not stepped), so the loop resumes from
+   them without a jump;
+3. otherwise the law (:class:`~auv_sonar_servo.sliding_mode.SlidingModeController`: surface,
+   boundary layer, command limit, anti-windup) runs on the estimate.
+
+Batch-shaped: the ``sliding_mode_controller`` node steps shape ``()``, the closed-loop
+simulation a batch of vehicles, with the same code.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from auv_msgs_util.validation import require_range
+from auv_sonar_servo.sliding_mode import ControlOutput, SlidingModeController, SlidingModeParams
+
+NO_ESTIMATE_NS = np.iinfo(np.int64).min // 2
+"""Estimate stamp meaning "no estimate received yet"."""
+
+
+class ControlStep(NamedTuple):
+    """Outcome of one :meth:`ControllerPipeline.step`.
+
+    Attributes
+    ----------
+    n : ndarray
+        Propeller command [rad/s] (0 in failsafe).
+    ok : ndarray of bool
+        The estimate was usable (not in failsafe).
+    output : ControlOutput or None
+        The law's terms; None when every element is in failsafe (the law was not run).
+    dt : float
+        Step length used [s].
+    """
+
+    n: np.ndarray
+    ok: np.ndarray
+    output: ControlOutput | None
+    dt: float
+
+
+def estimate_ok(now_ns: int, estimate_ns: ArrayLike, x: ArrayLike, xdot: ArrayLike,
+                timeout_s: float) -> np.ndarray:
+    """The estimate (stamp ``estimate_ns`` [ns], ``x`` [m], ``xdot`` [m/s]) is usable at
+    ``now_ns``: it exists, is at most ``timeout_s`` [s] old and finite (elementwise)."""
+    stamp = np.asarray(estimate_ns, dtype=np.int64)
+    have = stamp != NO_ESTIMATE_NS
+    age = (now_ns - np.where(have, stamp, now_ns)) * 1e-9
+    return have & (age <= timeout_s) & np.isfinite(x) & np.isfinite(xdot)
+
+
+def failsafe_reason(now_ns: int, estimate_ns: int | None, x: float, xdot: float,
+                    timeout_s: float) -> str | None:
+    """Why one controller is in failsafe (None when it is not), in words for logs and
+    ``/diagnostics``; decided by :func:`estimate_ok`."""
+    stamp = NO_ESTIMATE_NS if estimate_ns is None else estimate_ns
+    if bool(estimate_ok(now_ns, stamp, x, xdot, timeout_s)):
+        return None
+    if estimate_ns is None:
+        return 'no estimate yet'
+    age = (now_ns - estimate_ns) * 1e-9
+    if not age <= timeout_s:
+        return f'estimate is {age:.3f} s old (timeout {timeout_s} s)'
+    return 'estimate is not finite'
+
+
+class ControllerPipeline:
+    """Control period, failsafe and the sliding-mode law of a batch of controllers.
+
+    Parameters
+    ----------
+    params : SlidingModeParams
+        Gains and limits (``pipeline.controller.params`` may be replaced between steps).
+    period_s : float
+        Nominal control period [s], > 0.
+    estimate_timeout_s : float
+        Estimate age that triggers the failsafe [s], > 0.
+    batch_shape : tuple of int
+        Number of independent controllers.
+    """
+
+    def __init__(self, params: SlidingModeParams, period_s: float,
+                 estimate_timeout_s: float = 0.5, batch_shape: tuple[int, ...] = ()) -> None:
+        self.controller = SlidingModeController(params, batch_shape)
+        self.period_s = require_range('period_s', period_s, gt=0.0, unit='s')
+        self.estimate_timeout_s = require_range('estimate_timeout_s', estimate_timeout_s,
+                                                gt=0.0, unit='s')
+        self.batch_shape = tuple(batch_shape)
+        self.last_control_ns: int | None = None
+
+    def control_dt(self, now_ns: int) -> float:
+        """Step length of a cycle at ``now_ns`` [s], and remember the cycle."""
+        p = self.period_s
+        dt = p if self.last_control_ns is None else min(
+            max((now_ns - self.last_control_ns) * 1e-9, 0.0), 5.0 * p)
+        self.last_control_ns = now_ns
+        return dt
+
+    def step(self, now_ns: int, estimate_ns: ArrayLike, x: ArrayLike, xdot: ArrayLike,
+             setpoint: ArrayLike) -> ControlStep:
+        """One control cycle at ``now_ns`` [ns] from the newest estimate.
+
+        Parameters
+        ----------
+        estimate_ns : int or array of int64
+            Stamp of the newest estimate [ns] (:data:`NO_ESTIMATE_NS` = none yet).
+        x, xdot : float or array
+            The estimate: position [m] and velocity [m/s] in the target frame.
+        setpoint : float or array
+            Commanded position [m].
+        """
+        dt = self.control_dt(now_ns)
+        ok = estimate_ok(now_ns, estimate_ns, x, xdot, self.estimate_timeout_s)
+        shape = self.batch_shape
+        if not np.any(ok):
+            return ControlStep(np.zeros(shape), ok, None, dt)
+        ctl = self.controller
+        if np.all(ok):
+            out = ctl.step(x, xdot, dt, x_com=setpoint)
+            return ControlStep(np.asarray(out.n), ok, out, dt)
+        held = ctl.z, ctl.x_ref                        # some elements in failsafe: their
+        out = ctl.step(np.where(ok, x, setpoint), np.where(ok, xdot, 0.0), dt,   # law runs
+                       x_com=setpoint)                 # on placeholders, its state is held
+        ctl.z = np.where(ok, ctl.z, held[0])
+        ctl.x_ref = np.where(ok, ctl.x_ref, held[1])
+        return ControlStep(np.where(ok, out.n, 0.0), ok, out, dt)
+

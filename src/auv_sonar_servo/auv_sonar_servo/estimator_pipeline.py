@@ -1,0 +1,343 @@
+"""The range estimator's whole per-return pipeline, once (pure numpy, no rclpy).
+
+One sonar return (a :class:`SonarReturn`: stamp, range, the sensor's own valid interval,
+frame and radiation type) goes through, in order:
+
+1. **screening** (:mod:`auv_sonar_servo.screening`): a foreign ``frame_id`` or
+   ``radiation_type`` is dropped (``foreign``); a stamp at or before the last used one
+   (``out_of_order``: the filter cannot predict backwards); a stamp closer than
+   ``1 / max_rate_hz`` to the last used one (``flood``);
+2. **frozen detection**: ``frozen_count`` bit-identical ranges in a row flag a frozen sonar
+   (invalid with ``frozen_is_invalid``);
+3. **validity** (REP-117): NaN, +-inf and values outside the message's own
+   ``[min_range, max_range]`` never reach the filter;
+4. the gated **Kalman filter** with re-acquisition
+   (:class:`~auv_sonar_servo.range_estimator.RangeEstimator`), predicted by the stamp
+   difference;
+5. **coast**: the estimate is published only while the last accepted return is at most
+   ``coast_timeout_s`` old (by stamp).
+
+Every array has a leading batch shape: the ``range_estimator`` node steps batch shape ``()``
+on each message, ``auv-servo reestimate`` on each recorded message, and the closed-loop
+simulation a batch of vehicles at once, so the three agree return for return.
+:func:`diagnostic_report` builds the ``/diagnostics`` level, message and key/values of one
+pipeline, for the node and ``reestimate`` alike.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from auv_msgs_util.validation import require_int, require_range
+from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
+                                             RangeEstimator, RangeEstimatorParams)
+
+FOREIGN, OUT_OF_ORDER, FLOOD = 6, 7, 8
+"""Statuses of a return dropped by screening (after the filter's statuses 0-5)."""
+SCREENED_NAMES = ('foreign', 'out_of_order', 'flood')
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+"""Diagnostic levels (the values of diagnostic_msgs/DiagnosticStatus)."""
+_NEVER = np.iinfo(np.int64).min // 2
+
+
+class SonarReturn(NamedTuple):
+    """One sonar return per batch element, as sensor_msgs/Range carries it.
+
+    Attributes
+    ----------
+    stamp_ns : int or ndarray of int64
+        Header stamp [ns].
+    range : float or ndarray
+        Measured range [m]; NaN, +-inf are REP-117 no-return codes.
+    min_range, max_range : float or ndarray
+        The sensor's own valid interval [m].
+    frame_id : str
+        Header frame_id (one for the batch).
+    radiation_type : int or ndarray of int
+        0 ULTRASOUND, 1 INFRARED.
+    """
+
+    stamp_ns: Any
+    range: Any
+    min_range: Any = 0.0
+    max_range: Any = math.inf
+    frame_id: str = 'sonar'
+    radiation_type: Any = 0
+
+
+@dataclass(frozen=True)
+class ScreeningParams:
+    """Screening, frozen and coast rules of the pipeline (SI units), validated on construction.
+
+    Attributes
+    ----------
+    expected_frame_id : str
+        Only returns with this frame_id are used ('' = any).
+    expected_radiation_type : int
+        Only returns of this type are used (-1 = any).
+    max_rate_hz : float
+        Returns closer than ``1 / max_rate_hz`` [s] (by stamp) to the last used one are a
+        flood [Hz], > 0.
+    frozen_count : int
+        Bit-identical returns in a row that flag a frozen sonar, >= 2.
+    frozen_is_invalid : bool
+        Returns of a frozen sonar are invalid.
+    coast_timeout_s : float
+        The estimate is withheld once no return was accepted for this long [s], >= 0.
+    """
+
+    expected_frame_id: str = 'sonar'
+    expected_radiation_type: int = 0
+    max_rate_hz: float = 200.0
+    frozen_count: int = 10
+    frozen_is_invalid: bool = False
+    coast_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        require_int('expected_radiation_type', self.expected_radiation_type, ge=-1, le=1)
+        require_range('max_rate_hz', self.max_rate_hz, gt=0.0, unit='Hz', allow_inf=True)
+        require_int('frozen_count', self.frozen_count, ge=2)
+        require_range('coast_timeout_s', self.coast_timeout_s, ge=0.0, unit='s',
+                      allow_inf=True)
+
+    def replace(self, **changes: Any) -> 'ScreeningParams':
+        """Return a copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+
+class PipelineStep(NamedTuple):
+    """Outcome of one :meth:`EstimatorPipeline.step`, batch-shaped.
+
+    Attributes
+    ----------
+    status : ndarray of int
+        A filter status (ACCEPTED ... UNINITIALIZED) or FOREIGN, OUT_OF_ORDER, FLOOD.
+    nis : ndarray
+        Normalised innovation squared of a return that reached the filter (else NaN).
+    publish : ndarray of bool
+        The estimate is to be published for this return (not coasting too long).
+    interval_s : ndarray
+        Stamp interval to the previous in-order return [s] (NaN if none): what the rate
+        explanation of :mod:`auv_sonar_servo.screening` judges.
+    """
+
+    status: np.ndarray
+    nis: np.ndarray
+    publish: np.ndarray
+    interval_s: np.ndarray
+
+
+def _ns(a: Any) -> Any:
+    return a * 1e-9
+
+
+class EstimatorPipeline:
+    """Screening, frozen detection, validity, gated Kalman filter and coast, batch-shaped.
+
+    Parameters
+    ----------
+    params : RangeEstimatorParams
+        Filter tuning (``pipeline.estimator.params`` may be replaced between steps).
+    screening : ScreeningParams
+        Screening, frozen and coast rules (``pipeline.screening`` may be replaced).
+    batch_shape : tuple of int
+        Number of independent pipelines.
+    """
+
+    def __init__(self, params: RangeEstimatorParams,
+                 screening: ScreeningParams | None = None,
+                 batch_shape: tuple[int, ...] = ()) -> None:
+        shape = tuple(batch_shape)
+        self.batch_shape = shape
+        self.estimator = RangeEstimator(params, shape)
+        self.screening = screening if screening is not None else ScreeningParams()
+        self.last_stamp_ns = np.full(shape, _NEVER, dtype=np.int64)       # last used return
+        self.prev_in_order_ns = np.full(shape, _NEVER, dtype=np.int64)
+        self.last_accepted_ns = np.full(shape, _NEVER, dtype=np.int64)
+        self.identical_run = np.zeros(shape, dtype=np.int64)
+        self.last_value = np.full(shape, np.nan)
+        self.counts = {k: np.zeros(shape, dtype=np.int64)
+                       for k in ('received', 'processed', 'published') + SCREENED_NAMES}
+
+    # -- state queries -------------------------------------------------------------------
+    @property
+    def has_stamp(self) -> np.ndarray:
+        """A return has been used (passed screening)."""
+        return self.last_stamp_ns != _NEVER
+
+    @property
+    def has_accepted(self) -> np.ndarray:
+        """A return has been accepted (or initialised / re-acquired) by the filter."""
+        return self.last_accepted_ns != _NEVER
+
+    @property
+    def frozen(self) -> np.ndarray:
+        """The sonar repeats bit-identical returns (``identical_run >= frozen_count``)."""
+        return self.identical_run >= self.screening.frozen_count
+
+    def coasting_s(self) -> np.ndarray:
+        """Stamp time from the last accepted to the last used return [s] (0 before any)."""
+        ok = self.has_accepted & self.has_stamp
+        return np.where(ok, _ns(self.last_stamp_ns - np.where(ok, self.last_accepted_ns, 0)),
+                        0.0)
+
+    def filter_counts(self) -> dict[str, np.ndarray]:
+        """accepted (incl. initialised) / rejected / invalid / reacquired, as on /diagnostics."""
+        c = self.estimator.counts
+        return {'accepted': c['accepted'] + c['initialized'], 'rejected': c['rejected'],
+                'invalid': c['invalid'], 'reacquired': c['reacquired']}
+
+    # -- the rules -----------------------------------------------------------------------
+    def step(self, ret: SonarReturn) -> PipelineStep:
+        """Screen one return per element, then filter it and decide whether to publish."""
+        from auv_sonar_servo.screening import frame_mismatch, too_fast, type_mismatch
+
+        s, shape = self.screening, self.batch_shape
+        stamp = np.broadcast_to(np.asarray(ret.stamp_ns, dtype=np.int64), shape)
+        value = np.broadcast_to(np.asarray(ret.range, dtype=float), shape)
+        kind = np.broadcast_to(np.asarray(ret.radiation_type), shape)
+        self.counts['received'] += 1
+        foreign = np.broadcast_to(frame_mismatch(ret.frame_id, s.expected_frame_id)
+                                  | type_mismatch(kind, s.expected_radiation_type), shape)
+        has_last = self.has_stamp
+        out_of_order = ~foreign & has_last & (stamp <= self.last_stamp_ns)
+        in_order = ~foreign & ~out_of_order
+        has_prev = in_order & (self.prev_in_order_ns != _NEVER) \
+            & (stamp > self.prev_in_order_ns)
+        interval = np.where(has_prev, _ns(stamp - np.where(has_prev, self.prev_in_order_ns, 0)),
+                            np.nan)
+        self.prev_in_order_ns = np.where(in_order, stamp, self.prev_in_order_ns)
+        dt = np.where(has_last, _ns(stamp - np.where(has_last, self.last_stamp_ns, 0)), 0.0)
+        flood = in_order & has_last & too_fast(dt, s.max_rate_hz)
+        used = in_order & ~flood
+        for name, mask in zip(SCREENED_NAMES, (foreign, out_of_order, flood)):
+            self.counts[name] += mask
+        self.last_stamp_ns = np.where(used, stamp, self.last_stamp_ns)
+        self.identical_run = np.where(used, np.where(value == self.last_value,
+                                                     self.identical_run + 1, 1),
+                                      self.identical_run)
+        self.last_value = np.where(used, value, self.last_value)
+        valid = (np.asarray(ret.min_range) <= value) & (value <= np.asarray(ret.max_range))
+        if s.frozen_is_invalid:
+            valid = valid & ~self.frozen
+        z = np.where(valid, value, np.nan)
+
+        status = np.where(foreign, FOREIGN, np.where(out_of_order, OUT_OF_ORDER, FLOOD))
+        nis = np.full(shape, np.nan)
+        if np.all(used):
+            res = self.estimator.step(z if shape else float(z), dt if shape else float(dt))
+            status, nis = np.asarray(res.status), np.asarray(res.nis)
+        elif np.any(used):                   # a batch where only some elements are used
+            res = self._masked_step(z, dt, used)
+            status, nis = np.where(used, res.status, status), np.where(used, res.nis, np.nan)
+        self.counts['processed'] += used
+        fresh = used & ((status == ACCEPTED) | (status == INITIALIZED) | (status == REACQUIRED))
+        self.last_accepted_ns = np.where(fresh, stamp, self.last_accepted_ns)
+        acc = self.has_accepted
+        publish = used & acc & (
+            _ns(stamp - np.where(acc, self.last_accepted_ns, 0)) <= s.coast_timeout_s)
+        self.counts['published'] += publish
+        return PipelineStep(status, nis, publish, interval)
+
+    def _masked_step(self, z: np.ndarray, dt: np.ndarray, used: np.ndarray) -> Any:
+        # Step every element, then restore the filter state of those not used.
+        est = self.estimator
+        keep = (est.x, est.P, est.initialized, est.consecutive_rejects, est.last_nis,
+                {k: v.copy() for k, v in est.counts.items()})
+        res = est.step(z, np.where(used, dt, 0.0))
+        m = used
+        est.x = np.where(m[..., None], est.x, keep[0])
+        est.P = np.where(m[..., None, None], est.P, keep[1])
+        est.initialized = np.where(m, est.initialized, keep[2])
+        est.consecutive_rejects = np.where(m, est.consecutive_rejects, keep[3])
+        est.last_nis = np.where(m, est.last_nis, keep[4])
+        for k, v in keep[5].items():
+            est.counts[k] = np.where(m, est.counts[k], v)
+        return res
+
+
+def diagnostic_report(pipe: EstimatorPipeline, *, age_s: float | None,
+                      stale_timeout_s: float, explanations: dict[str, str] | None = None,
+                      dropped_since: dict[str, int] | None = None
+                      ) -> tuple[int, str, dict[str, str]]:
+    """Level, message and key/values of the estimator's ``/diagnostics`` (one pipeline).
+
+    Parameters
+    ----------
+    pipe : EstimatorPipeline
+        Batch shape ``()``.
+    age_s : float or None
+        Time since the last return was received [s] (None: never).
+    stale_timeout_s : float
+        Older than this is STALE [s].
+    explanations : dict, optional
+        Active screening explanations by cause (``screening_<cause>`` keys).
+    dropped_since : dict, optional
+        Screened returns by cause since the last report.
+    """
+    est = pipe.estimator
+    explanations = explanations or {}
+    dropped = ', '.join(f'{k} {n}' for k, n in (dropped_since or {}).items() if n > 0)
+    coast = float(pipe.coasting_s())
+    run = int(pipe.identical_run)
+    rejects = int(est.consecutive_rejects)
+    if age_s is None or age_s > stale_timeout_s:
+        level = STALE
+        message = 'no sonar returns' if age_s is None else f'no sonar return for {age_s:.2f} s'
+    elif coast > pipe.screening.coast_timeout_s:
+        level, message = ERROR, f'no accepted return for {coast:.2f} s; estimate withheld'
+    elif bool(pipe.frozen):
+        level, message = WARN, f'sonar frozen: {run} identical returns in a row'
+    elif rejects > 0:
+        level, message = WARN, f'{rejects} consecutive returns rejected by the gate'
+    elif explanations or dropped:
+        level = WARN
+        message = '; '.join(list(explanations.values()) + (
+            ['dropped returns since last report: ' + dropped] if dropped else []))
+    else:
+        level, message = OK, 'tracking'
+    counts = {k: int(v) for k, v in pipe.filter_counts().items()}
+    values: dict[str, Any] = {
+        'nis': f'{float(est.last_nis):.4g}',
+        'gate_threshold': f'{est.params.gate_threshold:.4g}',
+        **counts,
+        'out_of_order': int(pipe.counts['out_of_order']),
+        'foreign': int(pipe.counts['foreign']),
+        'flood': int(pipe.counts['flood']),
+        'identical_run': run,
+        'frozen': bool(pipe.frozen),
+        'consecutive_rejects': rejects,
+        'range_m': f'{float(est.range):.4f}',
+        'range_std_m': f'{float(est.range_std):.4g}',
+        'sonar_age_s': 'never' if age_s is None else f'{age_s:.3f}',
+    }
+    values.update({f'screening_{c}': text for c, text in explanations.items()})
+    return level, message, {k: str(v) for k, v in values.items()}
+
+
+def screening_params(values: dict[str, Any]) -> ScreeningParams:
+    """:class:`ScreeningParams` from node parameter values (by parameter name)."""
+    return ScreeningParams(**{k: values[k] for k in SCREENING_FIELDS})
+
+
+def estimator_params(values: dict[str, Any],
+                     base: RangeEstimatorParams | None = None) -> RangeEstimatorParams:
+    """:class:`RangeEstimatorParams` from node parameter values (by parameter name)."""
+    base = base or RangeEstimatorParams()
+    fields: dict[str, Any] = {k: values[k] for k in FILTER_FIELDS if k in values}
+    if 'max_range_variance' in values:
+        fields['max_variance'] = (values['max_range_variance'],) + base.max_variance[1:]
+    return base.replace(**fields) if fields else base
+
+
+FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacquire_count',
+                 'min_range', 'max_range')
+"""Node parameters that are :class:`RangeEstimatorParams` fields."""
+SCREENING_FIELDS = ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
+                    'frozen_count', 'frozen_is_invalid', 'coast_timeout_s')
+"""Node parameters that are :class:`ScreeningParams` fields."""
+
