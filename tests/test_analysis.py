@@ -312,7 +312,9 @@ def test_reestimate_takes_a_param_dump_of_the_running_node(run_bag, tmp_path, ca
     assert main(['reestimate', str(bag), '--params', str(dump), '--out',
                  str(tmp_path / 'dumped')]) == 0
     out = capsys.readouterr().out
-    assert 'ignored (no effect on re-estimation): ' in out and 'expected_frame_id' in out
+    ignored = next(line for line in out.splitlines() if line.startswith('ignored'))
+    assert 'use_sim_time' in ignored and 'stale_timeout_s' in ignored
+    assert 'expected_frame_id' not in ignored       # screening is part of the re-estimation
     assert main(['reestimate', str(bag), '--out', str(tmp_path / 'shipped')]) == 0
     capsys.readouterr()
     a = analyze_bag(tmp_path / 'dumped')['estimator']

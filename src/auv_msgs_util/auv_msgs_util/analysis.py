@@ -35,7 +35,7 @@ from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_msgs_util.rosbag2_mcap import BagError, _resolve_bag, _scan_mcap
 
 __all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'add_arguments', 'run',
-           'decode_range', 'decode_odometry', 'decode_joint_state']
+           'decode_range', 'decode_range_return', 'decode_odometry', 'decode_joint_state']
 
 PROGRESS_THRESHOLD = 100_000
 LATE_WINDOW_S = 10.0
@@ -75,6 +75,19 @@ def decode_range(data: bytes) -> tuple[float, float, float, float]:
     p = _align(p + 1, 4)  # after radiation_type (uint8)
     _fov, rmin, rmax, r, _var = _RANGE_TAIL.unpack_from(data, p + 4)
     return t, r, rmin, rmax
+
+
+def decode_range_return(data: bytes) -> tuple[int, float, float, float, str, int]:
+    """(stamp [ns], range, min_range, max_range [m], frame_id, radiation_type) of a CDR
+    sensor_msgs/msg/Range: every field the range estimator's screening and validity use."""
+    _t, p = _header(data)
+    sec, nsec = _II.unpack_from(data, 4)
+    (n,) = _U4.unpack_from(data, 12)
+    frame_id = bytes(data[16:16 + max(n - 1, 0)]).decode('utf-8', errors='replace')
+    kind = data[4 + p]
+    p = _align(p + 1, 4)
+    _fov, rmin, rmax, r, _var = _RANGE_TAIL.unpack_from(data, p + 4)
+    return sec * 1_000_000_000 + nsec, r, rmin, rmax, frame_id, kind
 
 
 def _range_and_variance(data: bytes) -> tuple[float, float, float]:

@@ -1,9 +1,10 @@
 """``auv-servo reestimate``: rerun the range estimator over a recorded bag with other tunings.
 
-Runs the pure :class:`~auv_sonar_servo.range_estimator.RangeEstimator` over the recorded
-``/sonar/range`` exactly like the ``range_estimator`` node (message stamps give dt, duplicate or
-backwards stamps are skipped, estimates are withheld ``coast_timeout_s`` after the last accepted
-return), and writes a new bag with the original ``/sonar/range`` and ``/truth/odom`` plus the new
+Runs the node's own :class:`~auv_sonar_servo.estimator_pipeline.EstimatorPipeline` over the
+recorded ``/sonar/range`` (screening by frame, radiation type, stamp order and rate; frozen
+detection; validity against each message's own min_range / max_range; gate, filter,
+re-acquisition; coast), so a bag of the node re-estimated with the node's parameters gives the
+node's counts and estimates, and writes a new bag with the original ``/sonar/range`` and ``/truth/odom`` plus the new
 ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/diagnostics`` (at
 ``diagnostics_rate_hz`` of stamp time), so ``auv-servo analyze A --compare B`` compares tunings.
 """
@@ -26,7 +27,9 @@ __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
            'resolve_params', 'run', 'shipped_params_file']
 
 COPIED_TOPICS = ('/sonar/range', '/truth/odom')
-EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id')
+EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id',
+                'expected_frame_id', 'expected_radiation_type', 'max_rate_hz', 'frozen_count',
+                'frozen_is_invalid')
 
 
 class ReestimateError(ValueError):
@@ -93,7 +96,7 @@ def resolve_params(params_file: str | None = None,
     ignored : list of str
         Names given that do not affect the re-estimation.
     """
-    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
     values = _defaults()
     used = set(FILTER_FIELDS) | set(EXTRA_FIELDS)
     declared = set(values) | set(ROS_NODE_PARAMETERS)
@@ -126,7 +129,13 @@ def resolve_params(params_file: str | None = None,
                 ignored.append(name)
             continue
         default = values[name]
-        if isinstance(default, bool) or isinstance(value, bool):
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ReestimateError(f'{name} = {value!r} is not allowed: must be true or '
+                                      'false')
+            values[name] = value
+            continue
+        if isinstance(value, bool):
             raise ReestimateError(f'{name} = {value!r} is not allowed: must be a number')
         if isinstance(default, str):
             values[name] = str(value)
@@ -154,13 +163,17 @@ def load_params(params_file: str | None = None, sets: list[str] = ()) -> dict[st
 
 
 def _estimator_params(values: dict[str, Any]) -> Any:
-    from auv_sonar_servo.range_estimator import RangeEstimatorParams
-    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
-    base = RangeEstimatorParams()
+    from auv_sonar_servo.estimator_pipeline import estimator_params
     try:
-        return RangeEstimatorParams(
-            **{k: values[k] for k in FILTER_FIELDS},
-            max_variance=(values['max_range_variance'],) + base.max_variance[1:])
+        return estimator_params(values)
+    except (TypeError, ValueError) as exc:
+        raise ReestimateError(str(exc).splitlines()[0]) from None
+
+
+def _screening_params(values: dict[str, Any]) -> Any:
+    from auv_sonar_servo.estimator_pipeline import screening_params
+    try:
+        return screening_params(values)
     except (TypeError, ValueError) as exc:
         raise ReestimateError(str(exc).splitlines()[0]) from None
 
@@ -177,16 +190,16 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
 
-    from auv_msgs_util.analysis import compute_metrics, decode_range, load_series
-    from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
-                                                 RangeEstimator)
+    from auv_msgs_util.analysis import compute_metrics, decode_range_return, load_series
+    from auv_sonar_servo.estimator_pipeline import (SCREENED_NAMES, EstimatorPipeline,
+                                                    SonarReturn, diagnostic_report)
 
     params = _estimator_params(values)
+    pipe = EstimatorPipeline(params, _screening_params(values))
     info = read_bag_info(bag)
     if '/sonar/range' not in info.topics:
         raise ReestimateError(f'{bag} has no /sonar/range topic')
-    est = RangeEstimator(params)
-    coast = float(values['coast_timeout_s'])
+    est = pipe.estimator
     diag_period_ns = int(round(1e9 / float(values['diagnostics_rate_hz'])))
     frame_id = str(values['frame_id'])
     writer = Rosbag2Writer(out, overwrite=overwrite)
@@ -207,8 +220,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                                  type_hash=ti.type_hash)
             else:
                 writer.add_topic(topic, type_name, schema_text=message_definition(type_name))
-        last_stamp = last_accepted = next_diag = None
-        out_of_order = published = 0
+        next_diag = None
+        reported: dict[str, int] = {}
         odom = Odometry()
         odom.header.frame_id = frame_id
         odom.child_frame_id = 'base_link'
@@ -221,22 +234,13 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
             if m.topic != '/sonar/range':
                 continue
             try:
-                _t, z, _rmin, _rmax = decode_range(m.data)
+                stamp_ns, z, rmin, rmax, sonar_frame, kind = decode_range_return(m.data)
             except Exception:  # noqa: BLE001 - any decode failure is bad input
                 raise ReestimateError(f'{bag}: a /sonar/range message does not decode') \
                     from None
-            stamp_ns = int.from_bytes(m.data[4:8], 'little', signed=True) * 10**9 \
-                + int.from_bytes(m.data[8:12], 'little')
             sec, nsec = divmod(stamp_ns, 10**9)
-            if last_stamp is not None and stamp_ns <= last_stamp:
-                out_of_order += 1
-                continue
-            dt = 0.0 if last_stamp is None else (stamp_ns - last_stamp) * 1e-9
-            last_stamp = stamp_ns
-            result = est.step(float(z), dt)
-            if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
-                last_accepted = stamp_ns
-            if last_accepted is not None and (stamp_ns - last_accepted) * 1e-9 <= coast:
+            step = pipe.step(SonarReturn(stamp_ns, z, rmin, rmax, sonar_frame, kind))
+            if step.publish:
                 odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nsec
                 odom.pose.pose.position.x = -float(est.range)
                 odom.twist.twist.linear.x = -float(est.range_rate)
@@ -247,26 +251,19 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 odom.pose.covariance = pc
                 odom.twist.covariance = tc
                 writer.write('/range_estimate', serialize_message(odom), m.log_time_ns)
-                published += 1
             if next_diag is None:
                 next_diag = stamp_ns + diag_period_ns
             elif stamp_ns >= next_diag:
                 next_diag += diag_period_ns * max(1, (stamp_ns - next_diag) // diag_period_ns
                                                   + 1)
-                counts = {k: int(v) for k, v in est.counts.items()}
+                screened = {k: int(pipe.counts[k]) for k in SCREENED_NAMES}
+                level, message, kv = diagnostic_report(
+                    pipe, age_s=0.0, stale_timeout_s=math.inf,
+                    dropped_since={k: n - reported.get(k, 0) for k, n in screened.items()})
+                reported = screened
                 status = DiagnosticStatus(name='range_estimator', hardware_id='sonar',
-                                          message='reestimated')
-                status.level = (DiagnosticStatus.WARN if int(est.consecutive_rejects)
-                                else DiagnosticStatus.OK)
-                kv = {'nis': f'{float(est.last_nis):.4g}',
-                      'gate_threshold': f'{params.gate_threshold:.4g}',
-                      'accepted': counts['accepted'] + counts['initialized'],
-                      'rejected': counts['rejected'], 'invalid': counts['invalid'],
-                      'reacquired': counts['reacquired'], 'out_of_order': out_of_order,
-                      'consecutive_rejects': int(est.consecutive_rejects),
-                      'range_m': f'{float(est.range):.4f}',
-                      'range_std_m': f'{float(est.range_std):.4g}'}
-                status.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+                                          level=bytes([level]), message=message)
+                status.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
                 arr = DiagnosticArray()
                 arr.header.stamp.sec, arr.header.stamp.nanosec = sec, nsec
                 arr.status = [status]
@@ -276,17 +273,15 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
             raise
     finally:
         writer.close()
-    counts = {k: int(v) for k, v in est.counts.items()}
+    counts = {k: int(v) for k, v in pipe.filter_counts().items()}
     try:
         metrics = compute_metrics(load_series(out, progress=False), setpoint=0.0)
     except BagError:
         if writer.error is None:
             raise
         metrics = {}
-    return {'accepted': counts['accepted'] + counts['initialized'],
-            'rejected': counts['rejected'], 'invalid': counts['invalid'],
-            'reacquired': counts['reacquired'], 'out_of_order': out_of_order,
-            'published': published,
+    return {**counts, **{k: int(pipe.counts[k]) for k in SCREENED_NAMES},
+            'published': int(pipe.counts['published']),
             'position_rmse_m': (metrics.get('estimator') or {}).get('position_rmse_m'),
             'velocity_rmse_m_s': (metrics.get('estimator') or {}).get('velocity_rmse_m_s'),
             'out': str(out), 'stopped_early': stopped,
@@ -318,6 +313,7 @@ def run(args: argparse.Namespace) -> int:
     """``auv-servo reestimate``."""
     values, base, ignored = resolve_params(args.params, args.set)
     _estimator_params(values)
+    _screening_params(values)
     out = args.out or str(Path(args.bag).resolve()) + '_reestimated'
     try:
         prepare_bag_dir(out, overwrite=args.overwrite)
@@ -330,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
         except BagError as exc:
             raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') \
                 from None
-    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
     print(f'base: {base}' + (f'; --set {", ".join(args.set)}' if args.set else ''))
     if ignored:
         print('ignored (no effect on re-estimation): ' + ', '.join(ignored))

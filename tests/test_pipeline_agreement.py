@@ -1,0 +1,91 @@
+"""One implementation of each rule: the node graph on sim time, the batch simulation and
+``auv-servo reestimate`` of the graph's own bag agree on every shipped scenario.
+
+All three run the same pure pipelines (``estimator_pipeline``, ``controller_pipeline``,
+``auv_plant_sim.dynamics.plant_step``), so the counts are identical and the estimates equal to
+1e-9 m. Stamp disorder is included: the simulated sonar stamps its returns with the plant
+node's own rule (``SonarModel.stamp_ns``). Foreign frames / radiation types and floods come
+from other publishers, not from a sonar model, so no scenario (and no simulation) has them;
+``tests/test_misconfiguration.py`` and ``tests/test_hostile.py`` cover them on the node.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+
+from auv_msgs_util.analysis import decode_odometry
+from auv_msgs_util.rosbag2_mcap import iter_messages
+from auv_sonar_servo.closed_loop import available_scenarios, load_scenario, simulate
+from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
+from auv_sonar_servo.range_estimator_node import PARAMS
+from auv_sonar_servo.reestimate import reestimate
+from auv_sonar_servo.run_graph import run_scenario
+
+KEYS = ('accepted', 'rejected', 'invalid', 'reacquired', 'out_of_order', 'published')
+
+
+@pytest.fixture
+def context():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _estimates(bag) -> dict[int, tuple[float, float]]:
+    """/range_estimate of a bag by stamp [ns]: (x [m], vx [m/s])."""
+    out = {}
+    for m in iter_messages(bag, ('/range_estimate',)):
+        t, x, vx, _pc, _tc = decode_odometry(m.data)
+        out[int(round(t * 1e9))] = (x, vx)
+    return out
+
+
+def _node_values(sc) -> dict:
+    """The range_estimator parameters run_graph starts the node with for ``sc``."""
+    values = {p.name: p.default for p in PARAMS}
+    values.update({k: getattr(sc.estimator, k) for k in FILTER_FIELDS})
+    values['max_range_variance'] = sc.estimator.max_variance[0]
+    values['coast_timeout_s'] = sc.coast_timeout_s
+    return values
+
+
+def test_every_shipped_scenario_is_covered():
+    assert len(available_scenarios()) >= 10 and 'stamp_disorder' in available_scenarios()
+
+
+@pytest.mark.parametrize('name', available_scenarios())
+def test_graph_simulation_and_reestimate_agree(context, tmp_path, name):
+    sc = load_scenario(name)
+    graph = run_scenario(sc, context=context, record_dir=tmp_path / 'bag')
+    core = simulate(sc)
+    re = reestimate(str(tmp_path / 'bag'), str(tmp_path / 're'), _node_values(sc))
+
+    recorded, again = _estimates(tmp_path / 'bag'), _estimates(tmp_path / 're')
+    g = {**graph.metrics['estimator_counts'], **graph.metrics['estimator_screened']}
+    graph_counts = {k: g[k] for k in KEYS if k in g}
+    graph_counts['accepted'] = g['accepted'] + g['initialized']
+    graph_counts['published'] = len(recorded)          # every estimate the node published
+    core_counts = {k: int(core.counts[k]) for k in KEYS}
+    core_counts['accepted'] += int(core.counts['initialized'])
+    re_counts = {k: re[k] for k in KEYS}
+    assert graph_counts == core_counts == re_counts
+    if name == 'stamp_disorder':
+        assert core_counts['out_of_order'] > 50          # the fault really is exercised
+    if name == 'bad_ranges':
+        assert core_counts['invalid'] > 50
+
+    # estimates: the graph's recording, its re-estimation and the simulation, by stamp
+    assert len(again) == re_counts['published']
+    assert recorded.keys() == again.keys()
+    rec = np.array([recorded[s] for s in sorted(recorded)])
+    assert np.max(np.abs(rec - np.array([again[s] for s in sorted(recorded)]))) <= 1e-9
+    rows = np.array([int(round(s * sc.plant_rate_hz * 1e-9)) for s in sorted(recorded)])
+    sim = np.stack([core.x_est[rows], core.xdot_est[rows]], axis=-1)
+    assert np.max(np.abs(rec - sim)) <= 1e-9
+    # and so the closed loops themselves
+    assert graph.x.shape == core.x.shape
+    assert np.max(np.abs(graph.x - core.x)) <= 1e-9
