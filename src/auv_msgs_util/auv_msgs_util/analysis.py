@@ -31,6 +31,7 @@ from typing import Any, Iterable
 import numpy as np
 import yaml
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_msgs_util.rosbag2_mcap import BagError, _resolve_bag, _scan_mcap
 
@@ -41,7 +42,7 @@ PROGRESS_THRESHOLD = 100_000
 LATE_WINDOW_S = 10.0
 
 
-class AnalysisError(ValueError):
+class AnalysisError(UserError):
     """Bad input to the analysis (one-line message; ``auv-servo`` prints it, exit 2)."""
 
 

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.rosbag2_mcap import BagError, read_bag_info, repair_bag
 
 __all__ = ['BagToolError', 'add_arguments', 'run']
 
 
-class BagToolError(ValueError):
+class BagToolError(UserError):
     """Bad bag input (one-line message, exit 2)."""
 
 

@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from auv_msgs_util.errors import UserError
+
 
 def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> float | None:
     """First time after which ``|error| <= band`` holds until the end, or None if never.
@@ -64,7 +66,7 @@ def settling_band(step: float, noise_std: float = 0.0, *, fraction: float = BAND
         ``'2 % of step'`` or ``'noise floor, 2 sigma of sensor noise'``.
     """
     if not math.isfinite(noise_std) or noise_std < 0.0:
-        raise ValueError(f'noise_std = {noise_std} is not allowed: must be a finite number >= 0')
+        raise UserError(f'noise_std = {noise_std} is not allowed: must be a finite number >= 0')
     by_step = fraction * abs(step)
     floor = noise_sigmas * noise_std
     if floor > by_step:
@@ -93,7 +95,7 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     t = np.asarray(t, dtype=float)
     x = np.asarray(position, dtype=float)
     if t.size == 0:
-        raise ValueError('t is empty: a step response needs at least one sample')
+        raise UserError('t is empty: a step response needs at least one sample')
     step = setpoint - initial
     err = x - setpoint
     direction = 1.0 if step >= 0 else -1.0

@@ -17,6 +17,8 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from auv_msgs_util.errors import UserError
+
 
 def make_executor() -> Any:
     """The executor a node process spins: rclpy's EventsExecutor (about 12x the callback
@@ -155,7 +157,7 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    except (ValueError, ParameterException) as exc:
+    except (UserError, ParameterException) as exc:
         print(f'{prog}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
         code = 2
     finally:

@@ -25,6 +25,8 @@ from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from auv_msgs_util.errors import UserError
+
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
           list: ParameterType.PARAMETER_DOUBLE_ARRAY}
@@ -126,7 +128,7 @@ def check_parameter_overrides(node: Node, strict: bool) -> list[str]:
     lines = [unknown_parameter_message(node.get_fully_qualified_name(), name, declared)
              for name in unknown]
     if lines and strict:
-        raise ValueError('; '.join(lines) + ' (strict_parameters is true)')
+        raise UserError('; '.join(lines) + ' (strict_parameters is true)')
     for line in lines:
         node.get_logger().warning(line + ' (not applied)')
     return lines
@@ -159,7 +161,7 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
         if spec.type is list:
             value = [float(v) for v in value]
         if spec.choices and value not in spec.choices:
-            raise ValueError(f'{spec.name} = {value!r} is not allowed: must be one of '
+            raise UserError(f'{spec.name} = {value!r} is not allowed: must be one of '
                              + ', '.join(repr(c) for c in spec.choices))
         values[spec.name] = value
     check_parameter_overrides(node, bool(values[STRICT_PARAMETERS.name]))

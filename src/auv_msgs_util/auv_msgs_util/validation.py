@@ -1,6 +1,6 @@
 """Parameter validation shared by the pure cores and the ROS nodes.
 
-Every check raises :class:`ValueError` with one line naming the field, the value given and the
+Every check raises :class:`~auv_msgs_util.errors.UserError` (a ValueError) with one line naming the field, the value given and the
 allowed range, e.g. ``phi = -1.0 is not allowed: must be > 0 (m/s)``.
 """
 
@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 from typing import Any, Iterable
+
+from auv_msgs_util.errors import UserError
 
 
 def _fmt(value: Any) -> str:
@@ -20,12 +22,12 @@ def require_finite(name: str, value: Any, unit: str = '') -> float:
         try:
             value = float(value)  # numpy scalars
         except (TypeError, ValueError):
-            raise ValueError(
+            raise UserError(
                 f'{name} = {_fmt(value)} is not allowed: must be a finite number'
                 + (f' ({unit})' if unit else '')) from None
     value = float(value)
     if not math.isfinite(value):
-        raise ValueError(f'{name} = {value} is not allowed: must be a finite number'
+        raise UserError(f'{name} = {value} is not allowed: must be a finite number'
                          + (f' ({unit})' if unit else ''))
     return value
 
@@ -63,7 +65,7 @@ def require_range(name: str, value: Any, *, gt: float | None = None, ge: float |
     ok = ((gt is None or v > gt) and (ge is None or v >= ge)
           and (lt is None or v < lt) and (le is None or v <= le))
     if not ok:
-        raise ValueError(f'{name} = {v} is not allowed: must be {" and ".join(parts)}'
+        raise UserError(f'{name} = {v} is not allowed: must be {" and ".join(parts)}'
                          + (f' ({unit})' if unit else ''))
     return v
 
@@ -74,14 +76,14 @@ def require_int(name: str, value: Any, *, ge: int | None = None, le: int | None 
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
-            raise ValueError(f'{name} = {_fmt(value)} is not allowed: must be an integer')
+            raise UserError(f'{name} = {_fmt(value)} is not allowed: must be an integer')
     bounds = []
     if ge is not None:
         bounds.append(f'>= {ge}')
     if le is not None:
         bounds.append(f'<= {le}')
     if (ge is not None and value < ge) or (le is not None and value > le):
-        raise ValueError(f'{name} = {value} is not allowed: must be an integer {" and ".join(bounds)}')
+        raise UserError(f'{name} = {value} is not allowed: must be an integer {" and ".join(bounds)}')
     return int(value)
 
 
@@ -89,7 +91,7 @@ def require_choice(name: str, value: Any, choices: Iterable[str]) -> str:
     """Check that ``value`` is one of ``choices`` and return it."""
     choices = tuple(choices)
     if value not in choices:
-        raise ValueError(f'{name} = {_fmt(value)} is not allowed: must be one of '
+        raise UserError(f'{name} = {_fmt(value)} is not allowed: must be one of '
                          + ', '.join(repr(c) for c in choices))
     return value
 

@@ -228,10 +228,13 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
     and the top speed (``u_max = n_max sqrt(beta / alpha)``) of every vehicle of the batch;
     1 at the paper's values, at most :data:`MAX_SUBSTEPS`."""
     u = np.asarray(state, dtype=float)[..., U]
-    speed = np.maximum(np.maximum(np.abs(u), np.abs(params.current)),
-                       params.max_propeller_speed * np.sqrt(params.beta / params.alpha))
-    need = math.ceil(float(np.max(params.alpha * speed * dt / 0.5)))
-    return min(max(1, need), MAX_SUBSTEPS)
+    top = params.max_propeller_speed * np.sqrt(params.beta / params.alpha)
+    top = np.where(np.isfinite(top), top, 0.0)         # no propeller limit: no top speed
+    speed = np.maximum(np.maximum(np.abs(u), np.abs(params.current)), top)
+    need = float(np.max(params.alpha * speed * dt / 0.5))
+    if not need <= MAX_SUBSTEPS:                       # a diverged (inf / NaN) state
+        return MAX_SUBSTEPS if need > MAX_SUBSTEPS else 1
+    return max(1, math.ceil(need))
 
 
 def held_command(n_cmd: ArrayLike, received_ns: Any, now_ns: int, timeout_s: float) -> Any:

@@ -25,6 +25,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, Range
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, ns_to_stamp, stamp_to_ns)
@@ -113,7 +114,7 @@ def flatten_windows(pairs: Any) -> list[float]:
 def _windows(name: str, flat: Any) -> tuple[tuple[float, float], ...]:
     values = [float(v) for v in flat]
     if len(values) % 2:
-        raise ValueError(f'{name} = {values} is not allowed: must hold pairs '
+        raise UserError(f'{name} = {values} is not allowed: must hold pairs '
                          '[t_start, t_end, ...] (s)')
     pairs = tuple((values[i], values[i + 1]) for i in range(0, len(values), 2))
     return tuple(p for p in pairs if p != (0.0, 0.0))
@@ -170,7 +171,7 @@ class PlantSimNode(Node):
     def _divider(self, name: str, rate: float) -> int:
         ratio = self.plant_rate_hz / rate
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f'{name} = {rate} is not allowed: must divide plant_rate_hz = '
+            raise UserError(f'{name} = {rate} is not allowed: must divide plant_rate_hz = '
                              f'{self.plant_rate_hz} (Hz)')
         return int(round(ratio))
 

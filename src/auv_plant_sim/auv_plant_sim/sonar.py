@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_int, require_range
 
 NOISE_MODELS = ('none', 'uniform', 'gaussian')
@@ -100,7 +101,7 @@ class SonarParams:
             windows = []
             for i, window in enumerate(getattr(self, name)):
                 if len(window) != 2:
-                    raise ValueError(f'{name}[{i}] = {window!r} is not allowed: '
+                    raise UserError(f'{name}[{i}] = {window!r} is not allowed: '
                                      'must be a pair (t_start, t_end) in s')
                 t0 = require_range(f'{name}[{i}][0]', window[0], ge=0.0, unit='s')
                 t1 = require_range(f'{name}[{i}][1]', window[1], ge=t0, unit='s')

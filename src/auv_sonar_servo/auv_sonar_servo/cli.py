@@ -2,8 +2,10 @@
 
 Each sub-command lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; this file only dispatches. User errors (bad scenario, unreadable bag,
-invalid parameter, an existing bag without ``--overwrite``) print one line
-``auv-servo: error: ...`` and exit 2, never a traceback. An incomplete recording (disk full)
+invalid parameter, an existing bag without ``--overwrite``: a
+:class:`~auv_msgs_util.errors.UserError`, or an OSError on a named file) print one line
+``auv-servo: error: ...`` and exit 2, never a traceback; any other exception is a bug and
+shows its traceback. An incomplete recording (disk full)
 exits 1, a job stopped early by SIGINT / SIGTERM after finalising its outputs 130 / 143
 (:mod:`auv_msgs_util.stop_signals`, README "Exit statuses").
 """
@@ -14,6 +16,8 @@ import argparse
 import importlib
 import sys
 from typing import Sequence
+
+from auv_msgs_util.errors import UserError, one_line
 
 # sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -29,8 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UserError(Exception):
-    """An error caused by the user's input: reported in one line, exit status 2."""
+__all__ = ['UserError', 'build_parser', 'main']
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,9 +62,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args._module.run(args) or 0)
-    except (UserError, ValueError, OSError) as exc:
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f'auv-servo: error: {message}', file=sys.stderr)
+    except UserError as exc:
+        print(f'auv-servo: error: {one_line(exc)}', file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if exc.filename is None:        # not about a file the user named: a bug
+            raise
+        print(f'auv-servo: error: {exc.filename}: {exc.strerror or one_line(exc)}',
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print('auv-servo: interrupted', file=sys.stderr)

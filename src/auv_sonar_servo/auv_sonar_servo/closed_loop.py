@@ -34,6 +34,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_int, require_range
 from auv_plant_sim.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
                                     plant_step)
@@ -92,15 +93,15 @@ class Scenario:
             require_range(name, getattr(self, name), gt=0.0, le=10000.0, unit='Hz')
             ratio = self.plant_rate_hz / getattr(self, name)
             if name != 'plant_rate_hz' and abs(ratio - round(ratio)) > 1e-9:
-                raise ValueError(f'{name} = {getattr(self, name)} is not allowed: must divide '
+                raise UserError(f'{name} = {getattr(self, name)} is not allowed: must divide '
                                  f'plant_rate_hz = {self.plant_rate_hz} (Hz)')
         for i, event in enumerate(self.events):
             if 't' not in event:
-                raise ValueError(f'events[{i}] = {event!r} is not allowed: needs a time t (s)')
+                raise UserError(f'events[{i}] = {event!r} is not allowed: needs a time t (s)')
             require_range(f'events[{i}].t', event['t'], ge=0.0, unit='s')
             for key in event:
                 if key != 't' and key != 'setpoint_m' and key not in SECTIONS:
-                    raise ValueError(f'events[{i}].{key} is not allowed: keys are t, '
+                    raise UserError(f'events[{i}].{key} is not allowed: keys are t, '
                                      'setpoint_m, ' + ', '.join(SECTIONS))
         self._check_events()
 
@@ -118,17 +119,17 @@ class Scenario:
                     continue
                 changes = event[name]
                 if not isinstance(changes, Mapping):
-                    raise ValueError(f'events[{i}].{name} = {changes!r} is not allowed: must be '
+                    raise UserError(f'events[{i}].{name} = {changes!r} is not allowed: must be '
                                      'a mapping of field: value')
                 known = {f.name for f in dataclasses.fields(params)}
                 unknown = sorted(set(changes) - known)
                 if unknown:
-                    raise ValueError(f'events[{i}].{name}.{unknown[0]} is not a known field: '
+                    raise UserError(f'events[{i}].{name}.{unknown[0]} is not a known field: '
                                      'allowed are ' + ', '.join(sorted(known)))
                 try:
                     sections[name] = params.replace(**changes)
                 except ValueError as exc:
-                    raise ValueError(f'events[{i}].{name}: {exc}') from None
+                    raise UserError(f'events[{i}].{name}: {exc}') from None
             where = f'events[{i}].setpoint_m' if 'setpoint_m' in event else \
                 f'events[{i}]: the setpoint_m in force'
             setpoint = check_setpoint(event.get('setpoint_m', setpoint),
@@ -150,7 +151,7 @@ def _section(cls: type, data: Mapping[str, Any] | None, where: str) -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ValueError(f'{where}.{unknown[0]} is not a known field: allowed are '
+        raise UserError(f'{where}.{unknown[0]} is not a known field: allowed are '
                          + ', '.join(sorted(names)))
     for key in ('dropout_windows', 'frozen_windows'):
         if cls is SonarParams and key in data:
@@ -167,12 +168,12 @@ def scenario_from_dict(data: Mapping[str, Any], *, where: str = 'scenario') -> S
     fields = {f.name for f in dataclasses.fields(Scenario)}
     unknown = sorted(set(data) - fields - {'rates'})
     if unknown:
-        raise ValueError(f'{where}.{unknown[0]} is not a known field: allowed are '
+        raise UserError(f'{where}.{unknown[0]} is not a known field: allowed are '
                          + ', '.join(sorted(fields)))
     rates = data.pop('rates', {}) or {}
     for key, value in rates.items():
         if key not in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz', 'truth_rate_hz'):
-            raise ValueError(f'{where}.rates.{key} is not a known rate: allowed are '
+            raise UserError(f'{where}.rates.{key} is not a known rate: allowed are '
                              'plant_rate_hz, sonar_rate_hz, control_rate_hz, truth_rate_hz')
         data[key] = value
     for name, cls in SECTIONS.items():
@@ -233,19 +234,19 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         if not path.is_file():
             shipped = available_scenarios()
             if not shipped:
-                raise ValueError(f'scenario {str(name_or_path)!r}: no shipped scenarios found in '
+                raise UserError(f'scenario {str(name_or_path)!r}: no shipped scenarios found in '
                                  + ', '.join(map(str, config_search_path())))
-            raise ValueError(f'scenario {str(name_or_path)!r} is not known: shipped scenarios are '
+            raise UserError(f'scenario {str(name_or_path)!r} is not known: shipped scenarios are '
                              + ', '.join(shipped))
     if not path.is_file():
-        raise ValueError(f'scenario file {str(path)!r} does not exist')
+        raise UserError(f'scenario file {str(path)!r} does not exist')
     try:
         doc = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise ValueError(f'scenario file {str(path)!r} is not valid YAML: '
+        raise UserError(f'scenario file {str(path)!r} is not valid YAML: '
                          f'{str(exc).splitlines()[0]}') from None
     if not isinstance(doc, dict) or not isinstance(doc.get('scenario'), dict):
-        raise ValueError(f'scenario file {str(path)!r} must hold a mapping under "scenario:"')
+        raise UserError(f'scenario file {str(path)!r} must hold a mapping under "scenario:"')
     return scenario_from_dict(doc['scenario'], where=f'{path.name}: scenario')
 
 

@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_int, require_range
 
 ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
@@ -82,14 +83,14 @@ class RangeEstimatorParams:
         for name in ('initial_variance', 'max_variance'):
             value = tuple(getattr(self, name))
             if len(value) != 3:
-                raise ValueError(f'{name} = {value!r} is not allowed: must be 3 variances '
+                raise UserError(f'{name} = {value!r} is not allowed: must be 3 variances '
                                  '(range m^2, rate m^2/s^2, acceleration m^2/s^4)')
             for i, v in enumerate(value):
                 require_range(f'{name}[{i}]', v, gt=0.0, allow_inf=(name == 'max_variance'))
             object.__setattr__(self, name, tuple(float(v) for v in value))
         for i, (v0, vmax) in enumerate(zip(self.initial_variance, self.max_variance)):
             if vmax < v0:
-                raise ValueError(f'max_variance[{i}] = {vmax} is not allowed: must be >= '
+                raise UserError(f'max_variance[{i}] = {vmax} is not allowed: must be >= '
                                  f'initial_variance[{i}] = {v0}')
         require_range('min_range', self.min_range, ge=0.0, unit='m')
         require_range('max_range', self.max_range, gt=float(self.min_range), unit='m',

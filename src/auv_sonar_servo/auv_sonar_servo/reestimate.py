@@ -19,6 +19,7 @@ from typing import Any, Callable
 
 import yaml
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         message_definition, prepare_bag_dir, read_bag_info)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
@@ -32,7 +33,7 @@ EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 
                 'frozen_is_invalid')
 
 
-class ReestimateError(ValueError):
+class ReestimateError(UserError):
     """Bad input to ``auv-servo reestimate`` (one-line message, exit 2)."""
 
 

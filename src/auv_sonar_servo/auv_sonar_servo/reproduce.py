@@ -37,6 +37,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS, step_response_metrics
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
@@ -157,7 +158,7 @@ def validate_cases(cases: Iterable[str] | None) -> list[str]:
     cases = list(cases)
     unknown = [c for c in cases if c not in PAPER_CASES]
     if unknown:
-        raise ValueError(f'unknown case {unknown[0]!r}: allowed are ' + ', '.join(PAPER_CASES))
+        raise UserError(f'unknown case {unknown[0]!r}: allowed are ' + ', '.join(PAPER_CASES))
     return [c for c in PAPER_CASES if c in cases]
 
 

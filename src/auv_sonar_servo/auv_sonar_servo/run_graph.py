@@ -25,6 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_msgs_util.rosbag2_mcap import BagError, prepare_bag_dir
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
@@ -54,7 +55,7 @@ def _param(name: str, value: Any) -> Parameter:
 def node_overrides(scenario: Scenario, *, sim_time: bool) -> dict[str, list[Parameter]]:
     """Parameter overrides of each node that make the graph run ``scenario``."""
     if scenario.estimator is None:
-        raise ValueError(f'scenario {scenario.name!r} feeds perfect state (estimator: perfect); '
+        raise UserError(f'scenario {scenario.name!r} feeds perfect state (estimator: perfect); '
                          'the node graph needs an estimator section')
     plant = [_param(k, getattr(scenario.plant, k)) for k in PLANT_FIELDS]
     plant += [_param(k, getattr(scenario.sonar, k)) for k in SONAR_FIELDS]
@@ -86,7 +87,7 @@ def make_executor(kind: str, context: Context) -> Any:
         return EventsExecutor(context=context)
     if kind == 'single':
         return SingleThreadedExecutor(context=context)
-    raise ValueError(f"executor = {kind!r} is not allowed: must be 'events' or 'single'")
+    raise UserError(f"executor = {kind!r} is not allowed: must be 'events' or 'single'")
 
 
 @dataclass
@@ -168,7 +169,7 @@ class Graph:
         results = node.set_parameters([_param(k, v) for k, v in values.items()])
         for (name, _), result in zip(values.items(), results):
             if not result.successful:
-                raise ValueError(f'{node_name}.{name}: {result.reason}')
+                raise UserError(f'{node_name}.{name}: {result.reason}')
 
     def apply_event(self, event: dict[str, Any]) -> None:
         """Apply a scenario event ``{'t': s, '<section>': {name: value}}`` through the nodes'
@@ -189,7 +190,7 @@ class Graph:
             result = self.nodes['sliding_mode_controller'].set_parameters_atomically(
                 [_param(k, v) for k, v in ctl.items()])
             if not result.successful:
-                raise ValueError(f'sliding_mode_controller: {result.reason}')
+                raise UserError(f'sliding_mode_controller: {result.reason}')
 
     def step_sim(self) -> None:
         """Advance the graph by one plant period in lockstep (sim-time mode)."""
@@ -389,14 +390,14 @@ def run(args: argparse.Namespace) -> int:
     """``auv-servo run``."""
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
+        raise UserError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
     out: Path = args.out
     bag = None if args.no_record else out / 'bag'
     if bag is not None:
         try:
             prepare_bag_dir(bag, overwrite=args.overwrite)
         except BagError as exc:
-            raise ValueError(str(exc)) from None
+            raise UserError(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
 
     def progress(fraction: float) -> None:

@@ -24,6 +24,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_range, require_range_array
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_standoff_interval, reference_step)
@@ -154,7 +155,7 @@ def boundary_layer(s: ArrayLike, kind: str = 'sat') -> np.ndarray:
         return sat(s)
     if kind == 'tanh':
         return np.tanh(s)
-    raise ValueError(f"boundary_layer = {kind!r} is not allowed: must be one of 'sat', 'tanh'")
+    raise UserError(f"boundary_layer = {kind!r} is not allowed: must be one of 'sat', 'tanh'")
 
 
 def sliding_surface(x_err: ArrayLike, xdot_err: ArrayLike, z: ArrayLike,

@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from auv_msgs_util.errors import UserError
+
 #: Measurable interval of the simulated sonar [m] (``SonarParams`` defaults).
 SONAR_MIN_RANGE_M = 0.1
 SONAR_MAX_RANGE_M = 50.0
@@ -74,14 +76,14 @@ def check_setpoint(x_com: Any, min_standoff: ArrayLike, max_standoff: ArrayLike,
         why = 'farther than max_standoff (sonar maximum range minus a margin)'
     else:
         return x
-    raise ValueError(f'{name} = {shown} is not allowed: {allowed}; {why}')
+    raise UserError(f'{name} = {shown} is not allowed: {allowed}; {why}')
 
 
 def check_standoff_interval(min_standoff: float, max_standoff: float) -> None:
     """Raise a one-line ValueError unless ``0 < min_standoff < max_standoff`` [m] (elementwise)."""
     lo, hi = np.asarray(min_standoff, dtype=float), np.asarray(max_standoff, dtype=float)
     if np.any(~(hi > lo)):
-        raise ValueError(f'max_standoff = {np.max(hi) if hi.ndim else float(hi):g} is not '
+        raise UserError(f'max_standoff = {np.max(hi) if hi.ndim else float(hi):g} is not '
                          f'allowed: must be > min_standoff = '
                          f'{np.min(lo) if lo.ndim else float(lo):g} (m)')
 
@@ -93,7 +95,7 @@ def check_setpoint_frame(frame_id: str, target_frame: str = TARGET_FRAME) -> str
     so e.g. an ``odom`` position would silently be misread as a stand-off.
     """
     if frame_id not in ('', target_frame):
-        raise ValueError(f'frame_id = {frame_id!r} is not allowed: must be empty or '
+        raise UserError(f'frame_id = {frame_id!r} is not allowed: must be empty or '
                          f'{target_frame!r} (setpoints are positions in the target frame; '
                          'there is no TF to convert others)')
     return frame_id
