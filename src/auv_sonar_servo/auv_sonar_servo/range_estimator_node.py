@@ -35,7 +35,7 @@ from auv_sonar_servo.estimator_pipeline import (FILTER_FIELDS, SCREENED_NAMES,
                                                 SCREENING_FIELDS, EstimatorPipeline,
                                                 SonarReturn, diagnostic_report,
                                                 estimator_params, screening_params)
-from auv_sonar_servo.range_estimator import RangeEstimatorParams
+from auv_sonar_servo.range_estimator import RangeEstimator, RangeEstimatorParams
 from auv_sonar_servo.screening import PARAMETER, ScreeningExplainer
 
 _E = RangeEstimatorParams()
@@ -83,7 +83,6 @@ class RangeEstimatorNode(Node):
         super().__init__(node_name, **kwargs)
         v = declare_parameters(self, PARAMS)
         self.pipeline = EstimatorPipeline(estimator_params(v), screening_params(v))
-        self.estimator = self.pipeline.estimator
         self.stale_timeout_s = v['stale_timeout_s']
         self.frame_id = v['frame_id']
         self.last_receive_ns: int | None = None
@@ -99,6 +98,15 @@ class RangeEstimatorNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
         self.create_subscription(Range, '/sonar/range', self._on_range, _RELIABLE)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
+
+    @property
+    def estimator(self) -> RangeEstimator:
+        """The pipeline's Kalman filter (assignable: replaces the pipeline's filter)."""
+        return self.pipeline.estimator
+
+    @estimator.setter
+    def estimator(self, value: RangeEstimator) -> None:
+        self.pipeline.estimator = value
 
     # counters of the pipeline, as plain ints
     received = property(lambda self: int(self.pipeline.counts['received']))

@@ -36,7 +36,8 @@ from auv_msgs_util.ros_params import (ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS, ControllerPipeline,
                                                  failsafe_reason)
-from auv_sonar_servo.sliding_mode import BOUNDARY_LAYERS, SlidingModeParams
+from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
+                                          SlidingModeParams)
 from auv_sonar_servo.standoff import TARGET_FRAME, check_setpoint, check_setpoint_frame
 
 _C = SlidingModeParams()
@@ -98,7 +99,6 @@ class SlidingModeControllerNode(Node):
         v = declare_parameters(self, PARAMS)
         self.pipeline = ControllerPipeline(SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}),
                                            1.0 / v['control_rate_hz'], v['estimate_timeout_s'])
-        self.controller = self.pipeline.controller
         p = self.controller.params
         self.setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
         self.target_frame = v['target_frame']
@@ -151,6 +151,15 @@ class SlidingModeControllerNode(Node):
             self.control_step()     # publishes the failsafe zero command
 
     estimate_timeout_s = property(lambda self: self.pipeline.estimate_timeout_s)
+
+    @property
+    def controller(self) -> SlidingModeController:
+        """The pipeline's sliding-mode law (assignable: replaces the pipeline's law)."""
+        return self.pipeline.controller
+
+    @controller.setter
+    def controller(self, value: SlidingModeController) -> None:
+        self.pipeline.controller = value
 
     def _failsafe_reason(self, now_ns: int) -> str | None:
         stamp_ns, x, xdot = self.estimate or (None, math.nan, math.nan)
