@@ -33,8 +33,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from auv_msgs_util.validation import require_int, require_range
-from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
-                                             RangeEstimator, RangeEstimatorParams)
+from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
+                                             REJECTED, UNINITIALIZED, RangeEstimator,
+                                             RangeEstimatorParams)
+
+__all__ = ['ACCEPTED', 'REJECTED', 'INVALID', 'REACQUIRED', 'INITIALIZED', 'UNINITIALIZED',
+           'FOREIGN', 'OUT_OF_ORDER', 'FLOOD', 'SCREENED_NAMES', 'OK', 'WARN', 'ERROR', 'STALE',
+           'FILTER_FIELDS', 'SCREENING_FIELDS', 'SonarReturn', 'ScreeningParams',
+           'PipelineStep', 'EstimatorPipeline', 'diagnostic_report', 'estimator_params',
+           'screening_params']
 
 FOREIGN, OUT_OF_ORDER, FLOOD = 6, 7, 8
 """Statuses of a return dropped by screening (after the filter's statuses 0-5)."""
