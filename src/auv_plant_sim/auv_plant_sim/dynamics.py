@@ -230,8 +230,12 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
     u = np.asarray(state, dtype=float)[..., U]
     top = params.max_propeller_speed * np.sqrt(params.beta / params.alpha)
     top = np.where(np.isfinite(top), top, 0.0)         # no propeller limit: no top speed
-    speed = np.maximum(np.maximum(np.abs(u), np.abs(params.current)), top)
-    need = float(np.max(params.alpha * speed * dt / 0.5))
+    if params.is_scalar:                               # one reduction over the batch
+        speed = max(float(np.max(np.abs(u))), abs(float(params.current)), float(top))
+        need = float(params.alpha) * speed * dt / 0.5
+    else:
+        speed = np.maximum(np.maximum(np.abs(u), np.abs(params.current)), top)
+        need = float(np.max(params.alpha * speed * dt / 0.5))
     if not need <= MAX_SUBSTEPS:                       # a diverged (inf / NaN) state
         return MAX_SUBSTEPS if need > MAX_SUBSTEPS else 1
     return max(1, math.ceil(need))
@@ -243,9 +247,11 @@ def held_command(n_cmd: ArrayLike, received_ns: Any, now_ns: int, timeout_s: flo
     while it is at most ``timeout_s`` [s] old; zero before any command and after a timeout."""
     if received_ns is None:
         return 0.0
-    if np.ndim(received_ns) == 0 and np.ndim(n_cmd) == 0:
+    if np.ndim(received_ns) == 0 and np.ndim(timeout_s) == 0:   # one command time
         stale = received_ns == NO_COMMAND_NS or (now_ns - received_ns) * 1e-9 > timeout_s
-        return 0.0 if stale else float(n_cmd)
+        if np.ndim(n_cmd) == 0:
+            return 0.0 if stale else float(n_cmd)
+        return np.zeros(np.shape(n_cmd)) if stale else n_cmd
     have = np.asarray(received_ns) != NO_COMMAND_NS
     age = (now_ns - np.where(have, received_ns, now_ns)) * 1e-9
     return np.where(have & ~(age > timeout_s), n_cmd, 0.0)

@@ -330,7 +330,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                                     sc.estimate_timeout_s, shape)
     state = initial_state(shape, x0=sc.initial_position_m)
     n_cmd = np.zeros(shape)
-    cmd_ns = np.full(shape, NO_COMMAND_NS, dtype=np.int64)   # when the command was sent
+    cmd_ns = NO_COMMAND_NS          # when the command was sent (at once to every vehicle)
     pending = sorted(sc.events, key=lambda e: e['t'])
 
     names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
@@ -378,7 +378,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 x_in, xdot_in, stamp_in = last['x_est'], last['xdot_est'], estimate_ns
             step = controller.step(t_ns, stamp_in, x_in, xdot_in, setpoint)
             n_cmd = step.n
-            cmd_ns = np.full(shape, t_ns, dtype=np.int64)
+            cmd_ns = t_ns
             last['n'] = n_cmd
             out = step.output
             if out is not None:
@@ -391,8 +391,8 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             for name in names:
                 hist[name][row] = last[name]
         if k < steps:
-            applied = held_command(n_cmd if shape else float(n_cmd),
-                                   cmd_ns if shape else int(cmd_ns), t_ns, sc.command_timeout_s)
+            applied = held_command(n_cmd if shape else float(n_cmd), cmd_ns, t_ns,
+                                   sc.command_timeout_s)
             state = plant_step(state, applied, plant, dt)
     t_axis = np.arange(rows) * dt if record else np.array([t])
     counts: dict[str, np.ndarray] = {}

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.validation import require_range
+from auv_sonar_servo.batch_ops import all_, any_, isfinite
 from auv_sonar_servo.sliding_mode import ControlOutput, SlidingModeController, SlidingModeParams
 
 NO_ESTIMATE_NS = np.iinfo(np.int64).min // 2
@@ -55,10 +56,8 @@ def estimate_ok(now_ns: int, estimate_ns: ArrayLike, x: ArrayLike, xdot: ArrayLi
                 timeout_s: float) -> np.ndarray:
     """The estimate (stamp ``estimate_ns`` [ns], ``x`` [m], ``xdot`` [m/s]) is usable at
     ``now_ns``: it exists, is at most ``timeout_s`` [s] old and finite (elementwise)."""
-    stamp = np.asarray(estimate_ns, dtype=np.int64)
-    have = stamp != NO_ESTIMATE_NS
-    age = (now_ns - np.where(have, stamp, now_ns)) * 1e-9
-    return have & (age <= timeout_s) & np.isfinite(x) & np.isfinite(xdot)
+    age = (now_ns - estimate_ns) * 1e-9
+    return (estimate_ns != NO_ESTIMATE_NS) & (age <= timeout_s) & isfinite(x) & isfinite(xdot)
 
 
 def failsafe_reason(now_ns: int, estimate_ns: int | None, x: float, xdot: float,
@@ -124,12 +123,12 @@ class ControllerPipeline:
         dt = self.control_dt(now_ns)
         ok = estimate_ok(now_ns, estimate_ns, x, xdot, self.estimate_timeout_s)
         shape = self.batch_shape
-        if not np.any(ok):
+        if not any_(ok):
             return ControlStep(np.zeros(shape), ok, None, dt)
         ctl = self.controller
-        if np.all(ok):
+        if all_(ok):
             out = ctl.step(x, xdot, dt, x_com=setpoint)
-            return ControlStep(np.asarray(out.n), ok, out, dt)
+            return ControlStep(out.n, ok, out, dt)
         held = ctl.z, ctl.x_ref                        # some elements in failsafe: their
         out = ctl.step(np.where(ok, x, setpoint), np.where(ok, xdot, 0.0), dt,   # law runs
                        x_com=setpoint)                 # on placeholders, its state is held

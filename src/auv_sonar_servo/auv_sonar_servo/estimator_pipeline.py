@@ -33,6 +33,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from auv_msgs_util.validation import require_int, require_range
+from auv_sonar_servo.batch_ops import all_, any_, logical_not, where
+from auv_sonar_servo.screening import frame_mismatch, too_fast, type_mismatch
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
                                              REJECTED, UNINITIALIZED, RangeEstimator,
                                              RangeEstimatorParams)
@@ -138,6 +140,11 @@ class PipelineStep(NamedTuple):
     interval_s: np.ndarray
 
 
+def _batch(value: Any, dtype: Any, shape: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(value, dtype=dtype)
+    return a if a.shape == shape else np.broadcast_to(a, shape)
+
+
 def _ns(a: Any) -> Any:
     return a * 1e-9
 
@@ -162,37 +169,38 @@ class EstimatorPipeline:
         self.batch_shape = shape
         self.estimator = RangeEstimator(params, shape)
         self.screening = screening if screening is not None else ScreeningParams()
-        self.last_stamp_ns = np.full(shape, _NEVER, dtype=np.int64)       # last used return
-        self.prev_in_order_ns = np.full(shape, _NEVER, dtype=np.int64)
-        self.last_accepted_ns = np.full(shape, _NEVER, dtype=np.int64)
-        self.identical_run = np.zeros(shape, dtype=np.int64)
-        self.last_value = np.full(shape, np.nan)
-        self.counts = {k: np.zeros(shape, dtype=np.int64)
-                       for k in ('received', 'processed', 'published') + SCREENED_NAMES}
+        # batch shape (): Python scalars (the node's per-message path), else arrays
+        ints = (lambda v: v) if not shape else (lambda v: np.full(shape, v, dtype=np.int64))
+        self.last_stamp_ns: Any = ints(_NEVER)            # last used return
+        self.prev_in_order_ns: Any = ints(_NEVER)
+        self.last_accepted_ns: Any = ints(_NEVER)
+        self.identical_run: Any = ints(0)
+        self.last_value: Any = math.nan if not shape else np.full(shape, np.nan)
+        self.counts: dict[str, Any] = {
+            k: ints(0) for k in ('received', 'processed', 'published') + SCREENED_NAMES}
 
     # -- state queries -------------------------------------------------------------------
     @property
-    def has_stamp(self) -> np.ndarray:
+    def has_stamp(self) -> Any:
         """A return has been used (passed screening)."""
         return self.last_stamp_ns != _NEVER
 
     @property
-    def has_accepted(self) -> np.ndarray:
+    def has_accepted(self) -> Any:
         """A return has been accepted (or initialised / re-acquired) by the filter."""
         return self.last_accepted_ns != _NEVER
 
     @property
-    def frozen(self) -> np.ndarray:
+    def frozen(self) -> Any:
         """The sonar repeats bit-identical returns (``identical_run >= frozen_count``)."""
         return self.identical_run >= self.screening.frozen_count
 
-    def coasting_s(self) -> np.ndarray:
+    def coasting_s(self) -> Any:
         """Stamp time from the last accepted to the last used return [s] (0 before any)."""
-        ok = self.has_accepted & self.has_stamp
-        return np.where(ok, _ns(self.last_stamp_ns - np.where(ok, self.last_accepted_ns, 0)),
-                        0.0)
+        return where(self.has_accepted & self.has_stamp,
+                     _ns(self.last_stamp_ns - self.last_accepted_ns), 0.0)
 
-    def filter_counts(self) -> dict[str, np.ndarray]:
+    def filter_counts(self) -> dict[str, Any]:
         """accepted (incl. initialised) / rejected / invalid / reacquired, as on /diagnostics."""
         c = self.estimator.counts
         return {'accepted': c['accepted'] + c['initialized'], 'rejected': c['rejected'],
@@ -201,52 +209,53 @@ class EstimatorPipeline:
     # -- the rules -----------------------------------------------------------------------
     def step(self, ret: SonarReturn) -> PipelineStep:
         """Screen one return per element, then filter it and decide whether to publish."""
-        from auv_sonar_servo.screening import frame_mismatch, too_fast, type_mismatch
-
         s, shape = self.screening, self.batch_shape
-        stamp = np.broadcast_to(np.asarray(ret.stamp_ns, dtype=np.int64), shape)
-        value = np.broadcast_to(np.asarray(ret.range, dtype=float), shape)
-        kind = np.broadcast_to(np.asarray(ret.radiation_type), shape)
+        if shape:
+            stamp = _batch(ret.stamp_ns, np.int64, shape)
+            value = _batch(ret.range, float, shape)
+            kind = _batch(ret.radiation_type, np.int64, shape)
+        else:
+            stamp, value, kind = int(ret.stamp_ns), float(ret.range), int(ret.radiation_type)
         self.counts['received'] += 1
-        foreign = np.broadcast_to(frame_mismatch(ret.frame_id, s.expected_frame_id)
-                                  | type_mismatch(kind, s.expected_radiation_type), shape)
+        foreign = frame_mismatch(ret.frame_id, s.expected_frame_id) \
+            | type_mismatch(kind, s.expected_radiation_type)
+        if shape:
+            foreign = _batch(foreign, bool, shape)
         has_last = self.has_stamp
-        out_of_order = ~foreign & has_last & (stamp <= self.last_stamp_ns)
-        in_order = ~foreign & ~out_of_order
+        out_of_order = logical_not(foreign) & has_last & (stamp <= self.last_stamp_ns)
+        in_order = logical_not(foreign | out_of_order)
         has_prev = in_order & (self.prev_in_order_ns != _NEVER) \
             & (stamp > self.prev_in_order_ns)
-        interval = np.where(has_prev, _ns(stamp - np.where(has_prev, self.prev_in_order_ns, 0)),
-                            np.nan)
-        self.prev_in_order_ns = np.where(in_order, stamp, self.prev_in_order_ns)
-        dt = np.where(has_last, _ns(stamp - np.where(has_last, self.last_stamp_ns, 0)), 0.0)
+        interval = where(has_prev, _ns(stamp - self.prev_in_order_ns), math.nan)
+        self.prev_in_order_ns = where(in_order, stamp, self.prev_in_order_ns)
+        dt = where(has_last, _ns(stamp - self.last_stamp_ns), 0.0)
         flood = in_order & has_last & too_fast(dt, s.max_rate_hz)
-        used = in_order & ~flood
+        used = in_order & logical_not(flood)
         for name, mask in zip(SCREENED_NAMES, (foreign, out_of_order, flood)):
             self.counts[name] += mask
-        self.last_stamp_ns = np.where(used, stamp, self.last_stamp_ns)
-        self.identical_run = np.where(used, np.where(value == self.last_value,
-                                                     self.identical_run + 1, 1),
-                                      self.identical_run)
-        self.last_value = np.where(used, value, self.last_value)
-        valid = (np.asarray(ret.min_range) <= value) & (value <= np.asarray(ret.max_range))
+        self.last_stamp_ns = where(used, stamp, self.last_stamp_ns)
+        self.identical_run = where(used, where(value == self.last_value,
+                                               self.identical_run + 1, 1), self.identical_run)
+        self.last_value = where(used, value, self.last_value)
+        valid = (ret.min_range <= value) & (value <= ret.max_range)   # REP-117
         if s.frozen_is_invalid:
-            valid = valid & ~self.frozen
-        z = np.where(valid, value, np.nan)
+            valid = valid & logical_not(self.frozen)
+        z = where(valid, value, math.nan)
 
-        status = np.where(foreign, FOREIGN, np.where(out_of_order, OUT_OF_ORDER, FLOOD))
-        nis = np.full(shape, np.nan)
-        if np.all(used):
-            res = self.estimator.step(z if shape else float(z), dt if shape else float(dt))
-            status, nis = np.asarray(res.status), np.asarray(res.nis)
-        elif np.any(used):                   # a batch where only some elements are used
+        status: Any = where(foreign, FOREIGN, where(out_of_order, OUT_OF_ORDER, FLOOD))
+        nis: Any = math.nan if not shape else np.full(shape, np.nan)
+        if all_(used):
+            res = self.estimator.step(z, dt)
+            status, nis = ((res.status, res.nis) if shape
+                           else (int(res.status), float(res.nis)))
+        elif any_(used):                     # a batch where only some elements are used
             res = self._masked_step(z, dt, used)
             status, nis = np.where(used, res.status, status), np.where(used, res.nis, np.nan)
         self.counts['processed'] += used
         fresh = used & ((status == ACCEPTED) | (status == INITIALIZED) | (status == REACQUIRED))
-        self.last_accepted_ns = np.where(fresh, stamp, self.last_accepted_ns)
-        acc = self.has_accepted
-        publish = used & acc & (
-            _ns(stamp - np.where(acc, self.last_accepted_ns, 0)) <= s.coast_timeout_s)
+        self.last_accepted_ns = where(fresh, stamp, self.last_accepted_ns)
+        publish = used & self.has_accepted \
+            & (_ns(stamp - self.last_accepted_ns) <= s.coast_timeout_s)
         self.counts['published'] += publish
         return PipelineStep(status, nis, publish, interval)
 
