@@ -228,12 +228,17 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
     and the top speed (``u_max = n_max sqrt(beta / alpha)``) of every vehicle of the batch;
     1 at the paper's values, at most :data:`MAX_SUBSTEPS`."""
     u = np.asarray(state, dtype=float)[..., U]
-    top = params.max_propeller_speed * np.sqrt(params.beta / params.alpha)
-    top = np.where(np.isfinite(top), top, 0.0)         # no propeller limit: no top speed
-    if params.is_scalar:                               # one reduction over the batch
-        speed = max(float(np.max(np.abs(u))), abs(float(params.current)), float(top))
-        need = float(params.alpha) * speed * dt / 0.5
+    alpha, beta, current, n_max = (params.alpha, params.beta, params.current,
+                                   params.max_propeller_speed)
+    if all(isinstance(v, (int, float)) for v in (alpha, beta, current, n_max)):
+        # scalar parameters (a node, or a batch of one model): Python floats, one reduction
+        top = n_max * math.sqrt(beta / alpha)
+        u_max = abs(float(u)) if u.ndim == 0 else float(np.max(np.abs(u)))
+        speed = max(u_max, abs(current), top if math.isfinite(top) else 0.0)
+        need = alpha * speed * dt / 0.5
     else:
+        top = n_max * np.sqrt(beta / alpha)
+        top = np.where(np.isfinite(top), top, 0.0)     # no propeller limit: no top speed
         speed = np.maximum(np.maximum(np.abs(u), np.abs(params.current)), top)
         need = float(np.max(params.alpha * speed * dt / 0.5))
     if not need <= MAX_SUBSTEPS:                       # a diverged (inf / NaN) state
@@ -247,9 +252,9 @@ def held_command(n_cmd: ArrayLike, received_ns: Any, now_ns: int, timeout_s: flo
     while it is at most ``timeout_s`` [s] old; zero before any command and after a timeout."""
     if received_ns is None:
         return 0.0
-    if np.ndim(received_ns) == 0 and np.ndim(timeout_s) == 0:   # one command time
+    if isinstance(received_ns, (int, np.integer)) and isinstance(timeout_s, (int, float)):
         stale = received_ns == NO_COMMAND_NS or (now_ns - received_ns) * 1e-9 > timeout_s
-        if np.ndim(n_cmd) == 0:
+        if isinstance(n_cmd, (int, float)):         # one command time for every vehicle
             return 0.0 if stale else float(n_cmd)
         return np.zeros(np.shape(n_cmd)) if stale else n_cmd
     have = np.asarray(received_ns) != NO_COMMAND_NS

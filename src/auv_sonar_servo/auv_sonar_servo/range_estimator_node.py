@@ -71,6 +71,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('frame_id', 'sonar_target', 'frame_id of /range_estimate (target-fixed)',
               read_only=True),
 )
+__all__ = ['PARAMS', 'FILTER_FIELDS', 'RangeEstimatorNode', 'main']   # FILTER_FIELDS: for run_graph
+
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 _LEVELS = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
            DiagnosticStatus.STALE)
