@@ -24,6 +24,7 @@ import socket
 import tempfile
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
+from auv_msgs_util.errors import UserError
 
 #: Highest domain id RTPS ports allow (7400 + 250 * 232 + 249 < 65536).
 MAX_DOMAIN_ID = 232
@@ -94,7 +95,7 @@ def parse_domain_id(value: str | int, what: str = 'ROS_DOMAIN_ID') -> int:
     except ValueError:
         domain = -1
     if not 0 <= domain <= MAX_DOMAIN_ID:
-        raise ValueError(f'{what} = {value!r} is not allowed: must be an integer '
+        raise UserError(f'{what} = {value!r} is not allowed: must be an integer '
                          f'0..{MAX_DOMAIN_ID}')
     return domain
 

@@ -26,12 +26,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, Range
 
 from auv_msgs_util.namespaces import prefixed_frame, resolve_frame_prefix
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
                                       install_parameter_handlers, ns_to_stamp, stamp_to_ns)
 from auv_msgs_util.node_lifecycle import time_source
 from auv_msgs_util.state_changes import ENTERED, StateChanges
-from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step, thrust_newtons
+from auv_plant_sim.dynamics import (SurgeParams, held_command, initial_state, plant_step,
+                                    thrust_newtons)
 from auv_plant_sim.sonar import NOISE_MODELS, SonarModel, SonarParams
 
 __all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
@@ -116,7 +118,7 @@ def flatten_windows(pairs: Any) -> list[float]:
 def _windows(name: str, flat: Any) -> tuple[tuple[float, float], ...]:
     values = [float(v) for v in flat]
     if len(values) % 2:
-        raise ValueError(f'{name} = {values} is not allowed: must hold pairs '
+        raise UserError(f'{name} = {values} is not allowed: must hold pairs '
                          '[t_start, t_end, ...] (s)')
     pairs = tuple((values[i], values[i + 1]) for i in range(0, len(values), 2))
     return tuple(p for p in pairs if p != (0.0, 0.0))
@@ -132,7 +134,6 @@ class PlantSimNode(Node):
         self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS},
                                             **{k: _windows(k, v[k]) for k in WINDOW_FIELDS}),
                                 seed=v['seed'])
-        self._last_sonar_stamp_ns: int | None = None
         self.plant_rate_hz = v['plant_rate_hz']
         self.dt = 1.0 / self.plant_rate_hz
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
@@ -187,7 +188,7 @@ class PlantSimNode(Node):
     def _divider(self, name: str, rate: float) -> int:
         ratio = self.plant_rate_hz / rate
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f'{name} = {rate} is not allowed: must divide plant_rate_hz = '
+            raise UserError(f'{name} = {rate} is not allowed: must divide plant_rate_hz = '
                              f'{self.plant_rate_hz} (Hz)')
         return int(round(ratio))
 
@@ -224,8 +225,9 @@ class PlantSimNode(Node):
         self.commands_received += 1
 
     def _command_timed_out(self) -> bool:
-        return (self.command_received_ns is not None and (
-            self.sim_time_ns - self.command_received_ns) * 1e-9 > self.command_timeout_s)
+        # the plant's own rule (dynamics.held_command) decides; this only reads it for the log
+        return self.command_received_ns is not None and held_command(
+            1.0, self.command_received_ns, self.sim_time_ns, self.command_timeout_s) == 0.0
 
     def _log_command_timeout(self, change: str) -> None:
         if change == ENTERED:
@@ -235,9 +237,8 @@ class PlantSimNode(Node):
             self.get_logger().info('commands resumed')
 
     def _active_command(self) -> float:
-        if self.command_received_ns is None or self._command_timed_out():
-            return 0.0
-        return self.n_command
+        return held_command(self.n_command, self.command_received_ns, self.sim_time_ns,
+                            self.command_timeout_s)
 
     def publish_clock_now(self) -> None:
         """Publish the current simulated time on /clock (publish_clock mode)."""
@@ -259,15 +260,7 @@ class PlantSimNode(Node):
 
     def _sonar_stamp_ns(self) -> int:
         # A faulty driver (stamp_disorder fault) repeats or steps back its stamps.
-        stamp = self.sim_time_ns
-        last = self._last_sonar_stamp_ns
-        p = self.sonar.params.stamp_disorder_probability
-        if last is not None and p > 0.0 and self.sonar.rng.random() < p:
-            period_ns = int(round(self.dt * self.sonar_div * 1e9))
-            stamp = last if self.sonar.rng.random() < 0.5 else last - period_ns
-        else:
-            self._last_sonar_stamp_ns = stamp
-        return stamp
+        return self.sonar.stamp_ns(self.sim_time_ns, int(round(self.dt * self.sonar_div * 1e9)))
 
     def publish_sensors(self) -> None:
         """Publish the sonar return and ground truth due at the current step."""
@@ -303,17 +296,12 @@ class PlantSimNode(Node):
 
         RK4 sub-steps are added when the drag time scale 1/(alpha |u|) gets short against the
         plant period (an extreme live retune), so the integration stays stable; at the paper's
-        values one step suffices.
+        values one step suffices (:func:`auv_plant_sim.dynamics.plant_step`).
         """
         change = self.changes.update('command_timeout', self._command_timed_out())
         if change is not None:
             self._log_command_timeout(change)
-        p = self.plant_params
-        speed = max(abs(float(self.state[1])), abs(float(p.current)),
-                    float(p.max_propeller_speed) * math.sqrt(float(p.beta) / float(p.alpha)))
-        substeps = max(1, math.ceil(float(p.alpha) * speed * self.dt / 0.5))
-        self.state = surge_step(self.state, self._active_command(), p, self.dt,
-                                substeps=min(substeps, 1000))
+        self.state = plant_step(self.state, self._active_command(), self.plant_params, self.dt)
         self.step_count += 1
 
     def advance(self) -> None:

@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_int, require_range
 
 NOISE_MODELS = ('none', 'uniform', 'gaussian')
@@ -100,7 +101,7 @@ class SonarParams:
             windows = []
             for i, window in enumerate(getattr(self, name)):
                 if len(window) != 2:
-                    raise ValueError(f'{name}[{i}] = {window!r} is not allowed: '
+                    raise UserError(f'{name}[{i}] = {window!r} is not allowed: '
                                      'must be a pair (t_start, t_end) in s')
                 t0 = require_range(f'{name}[{i}][0]', window[0], ge=0.0, unit='s')
                 t1 = require_range(f'{name}[{i}][1]', window[1], ge=t0, unit='s')
@@ -153,6 +154,31 @@ class SonarModel:
             self.rng = RowStreams(seeds)
         self._dropout_until = np.full(self.batch_shape, -math.inf)
         self._last_return: np.ndarray | None = None
+        self._last_stamp_ns: np.ndarray | None = None
+
+    def stamp_ns(self, t_ns: int, period_ns: int) -> Any:
+        """Header stamp [ns] of the return taken at ``t_ns`` [ns], drawn before :meth:`measure`.
+
+        A faulty driver (``stamp_disorder_probability``) repeats the previous good stamp or
+        steps one ping period ``period_ns`` [ns] behind it; otherwise the stamp is ``t_ns``.
+        The plant node and the closed-loop simulation both stamp their returns here (an int
+        for batch shape ``()``, else an int64 array).
+        """
+        shape = self.batch_shape
+        p = self.params.stamp_disorder_probability
+        stamp = np.full(shape, t_ns, dtype=np.int64)
+        last = self._last_stamp_ns
+        if last is not None and p > 0.0:
+            hit = self.rng.random(shape) < p
+            if np.any(hit):
+                behind = self.rng.random(shape) >= 0.5
+                stamp = np.where(hit, np.where(behind, last - period_ns, last), stamp)
+                self._last_stamp_ns = np.where(hit, last, stamp)
+            else:
+                self._last_stamp_ns = stamp
+        else:
+            self._last_stamp_ns = stamp
+        return stamp if shape else int(stamp)
 
     def true_range(self, x: ArrayLike) -> np.ndarray:
         """Geometric range [m] from vehicle position ``x`` [m] to the target."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.namespaces import vehicle_namespace, vehicle_seed
 from auv_sonar_servo.closed_loop import Scenario
 
@@ -39,11 +40,11 @@ def fleet_size(scenario: Scenario, vehicles: int | None = None) -> int:
         n = scenario.vehicles
     else:
         if isinstance(vehicles, bool) or not isinstance(vehicles, int) or not 1 <= vehicles <= 64:
-            raise ValueError(f'--vehicles = {vehicles} is not allowed: must be an integer in '
+            raise UserError(f'--vehicles = {vehicles} is not allowed: must be an integer in '
                              '[1, 64]')
         n = vehicles
     if len(scenario.vehicle_overrides) > n:
-        raise ValueError(f'vehicle_overrides has {len(scenario.vehicle_overrides)} entries, '
+        raise UserError(f'vehicle_overrides has {len(scenario.vehicle_overrides)} entries, '
                          f'more than the {n} vehicles: must have at most one per vehicle')
     return n
 
@@ -58,7 +59,7 @@ def vehicle_scenario(scenario: Scenario, index: int) -> Scenario:
                                    if index < len(scenario.vehicle_overrides) else {})
     unknown = sorted(set(override) - set(OVERRIDE_KEYS))
     if unknown:
-        raise ValueError(f'{where}.{unknown[0]} is not allowed: keys are '
+        raise UserError(f'{where}.{unknown[0]} is not allowed: keys are '
                          + ', '.join(OVERRIDE_KEYS))
     changes: dict[str, Any] = {'seed': vehicle_seed(scenario.seed, index), 'vehicles': 1,
                                'vehicle_overrides': (),
@@ -72,16 +73,16 @@ def vehicle_scenario(scenario: Scenario, index: int) -> Scenario:
         values = override[section]
         params = getattr(scenario, section)
         if not isinstance(values, Mapping) or params is None:
-            raise ValueError(f'{where}.{section} = {values!r} is not allowed: must be a mapping '
+            raise UserError(f'{where}.{section} = {values!r} is not allowed: must be a mapping '
                              'of field: value (and the scenario must have that section)')
         try:
             changes[section] = params.replace(**values)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f'{where}.{section}: {exc}') from None
+            raise UserError(f'{where}.{section}: {exc}') from None
     try:
         return scenario.replace(**changes)
     except ValueError as exc:
-        raise ValueError(f'{where}: {exc}') from None
+        raise UserError(f'{where}: {exc}') from None
 
 
 def vehicle_scenarios(scenario: Scenario, vehicles: int | None = None) -> list[Scenario]:

@@ -39,6 +39,7 @@ from scipy.linalg import solve_discrete_are
 from scipy.optimize import brentq
 from scipy.signal import cont2discrete
 
+from auv_msgs_util.errors import UserError
 from auv_sonar_servo.closed_loop import Scenario, load_scenario
 from auv_sonar_servo.range_estimator import process_covariance, transition_matrix
 
@@ -81,7 +82,7 @@ class Equilibrium:
 def _scalar(value: object, name: str) -> float:
     arr = np.asarray(value, dtype=float)
     if arr.size != 1:
-        raise ValueError(f'{name} must be a single value for the linear analysis, got shape '
+        raise UserError(f'{name} must be a single value for the linear analysis, got shape '
                          f'{arr.shape}')
     return float(arr.reshape(()))
 
@@ -236,13 +237,13 @@ def with_overrides(scenario: Scenario | str | Path, *, k: float | None = None,
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if k is not None:
         if not (math.isfinite(k) and k > 0.0):
-            raise ValueError(f'k = {k} is not allowed: must be > 0 and finite (1/s)')
+            raise UserError(f'k = {k} is not allowed: must be > 0 and finite (1/s)')
         sc = sc.replace(controller=sc.controller.replace(eta=k * float(sc.controller.phi)))
     if perfect_state:
         sc = sc.replace(estimator=None)
     elif q is not None:
         if sc.estimator is None:
-            raise ValueError('q is not allowed with a perfect-state scenario (estimator: perfect)')
+            raise UserError('q is not allowed with a perfect-state scenario (estimator: perfect)')
         sc = sc.replace(estimator=sc.estimator.replace(process_noise=q))
     return sc
 
@@ -325,7 +326,7 @@ def critical_tau_along(scenario: Scenario | str | Path, field: str, values: Iter
     ``estimator.process_noise`` sets ``q``. Points without an unsaturated equilibrium are NaN.
     """
     if field not in BOUNDARY_FIELDS:
-        raise ValueError(f'{field} is not allowed: the linearised boundary is drawn over one '
+        raise UserError(f'{field} is not allowed: the linearised boundary is drawn over one '
                          'of ' + ', '.join(BOUNDARY_FIELDS))
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     eta, phi = float(sc.controller.eta), float(sc.controller.phi)
@@ -346,7 +347,7 @@ def overlay_boundary(ax: object, scenario: Scenario, x_field: str, x_values: Ite
     --overlay-analytic``): one axis must be ``plant.tau``, the other a field of
     :data:`BOUNDARY_FIELDS`."""
     if 'plant.tau' not in (x_field, y_field):
-        raise ValueError(f'--overlay-analytic needs plant.tau on one axis, not {x_field} x '
+        raise UserError(f'--overlay-analytic needs plant.tau on one axis, not {x_field} x '
                          f'{y_field}')
     other, values = (y_field, y_values) if x_field == 'plant.tau' else (x_field, x_values)
     values = np.asarray(list(values), dtype=float)

@@ -16,6 +16,7 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
+from auv_msgs_util.errors import UserError
 from auv_sonar_servo.closed_loop import SECTIONS, Scenario
 
 #: Top-level scenario fields that can be overridden (``scenario.NAME``).
@@ -31,7 +32,7 @@ def section_fields(section: str) -> list[str]:
     if section == 'scenario':
         return list(SCENARIO_FIELDS)
     if section not in SECTIONS:
-        raise ValueError(f'section {section!r} is not known: allowed are '
+        raise UserError(f'section {section!r} is not known: allowed are '
                          + ', '.join(['scenario', *SECTIONS]))
     return [f.name for f in dataclasses.fields(SECTIONS[section])]
 
@@ -40,14 +41,14 @@ def check_name(name: str, where: str) -> tuple[str, str]:
     """Split ``SECTION.FIELD`` and check that it names an overridable field."""
     section, dot, fld = name.partition('.')
     if not dot or not fld:
-        raise ValueError(f'{where} {name!r} is not allowed: must be SECTION.FIELD with SECTION '
+        raise UserError(f'{where} {name!r} is not allowed: must be SECTION.FIELD with SECTION '
                          'one of ' + ', '.join(['scenario', *SECTIONS]))
     if section not in ('scenario', *SECTIONS):
-        raise ValueError(f'{where} {name!r}: section {section!r} is not known: allowed are '
+        raise UserError(f'{where} {name!r}: section {section!r} is not known: allowed are '
                          + ', '.join(['scenario', *SECTIONS]))
     allowed = section_fields(section)
     if fld not in allowed:
-        raise ValueError(f'{where} {name!r}: {fld!r} is not a field of {section}: allowed are '
+        raise UserError(f'{where} {name!r}: {fld!r} is not a field of {section}: allowed are '
                          + ', '.join(allowed))
     return section, fld
 
@@ -57,9 +58,9 @@ def parse_value(text: str, where: str) -> Any:
     try:
         value = yaml.safe_load(text)
     except yaml.YAMLError:
-        raise ValueError(f'{where} value {text!r} is not a valid YAML scalar') from None
+        raise UserError(f'{where} value {text!r} is not a valid YAML scalar') from None
     if value is None or isinstance(value, (list, dict)):
-        raise ValueError(f'{where} value {text!r} is not allowed: must be a number or a word')
+        raise UserError(f'{where} value {text!r} is not allowed: must be a number or a word')
     return value
 
 
@@ -67,7 +68,7 @@ def parse_assignment(text: str, where: str = '--set') -> tuple[str, str]:
     """Split ``SECTION.FIELD=VALUE`` into the checked name and the raw value text."""
     name, eq, value = text.partition('=')
     if not eq or not value.strip():
-        raise ValueError(f'{where} {text!r} is not allowed: must be SECTION.FIELD=VALUE')
+        raise UserError(f'{where} {text!r} is not allowed: must be SECTION.FIELD=VALUE')
     name = name.strip()
     check_name(name, where)
     return name, value.strip()
@@ -100,12 +101,12 @@ def apply_overrides(scenario: Scenario, values: Mapping[str, Any],
                 continue
             base = getattr(scenario, section)
             if base is None:
-                raise ValueError('the scenario feeds perfect state (estimator: perfect)')
+                raise UserError('the scenario feeds perfect state (estimator: perfect)')
             changes[section] = base.replace(**fields)
         except (ValueError, TypeError) as exc:
-            raise ValueError(f'{where} {section}.{", ".join(fields)}: '
+            raise UserError(f'{where} {section}.{", ".join(fields)}: '
                              f'{str(exc).splitlines()[0]}') from None
     try:
         return scenario.replace(**changes)
     except (ValueError, TypeError) as exc:
-        raise ValueError(f'{where} {", ".join(values)}: {str(exc).splitlines()[0]}') from None
+        raise UserError(f'{where} {", ".join(values)}: {str(exc).splitlines()[0]}') from None

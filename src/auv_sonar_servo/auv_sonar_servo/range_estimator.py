@@ -33,6 +33,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_int, require_range
 
 ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
@@ -82,14 +83,14 @@ class RangeEstimatorParams:
         for name in ('initial_variance', 'max_variance'):
             value = tuple(getattr(self, name))
             if len(value) != 3:
-                raise ValueError(f'{name} = {value!r} is not allowed: must be 3 variances '
+                raise UserError(f'{name} = {value!r} is not allowed: must be 3 variances '
                                  '(range m^2, rate m^2/s^2, acceleration m^2/s^4)')
             for i, v in enumerate(value):
                 require_range(f'{name}[{i}]', v, gt=0.0, allow_inf=(name == 'max_variance'))
             object.__setattr__(self, name, tuple(float(v) for v in value))
         for i, (v0, vmax) in enumerate(zip(self.initial_variance, self.max_variance)):
             if vmax < v0:
-                raise ValueError(f'max_variance[{i}] = {vmax} is not allowed: must be >= '
+                raise UserError(f'max_variance[{i}] = {vmax} is not allowed: must be >= '
                                  f'initial_variance[{i}] = {v0}')
         require_range('min_range', self.min_range, ge=0.0, unit='m')
         require_range('max_range', self.max_range, gt=float(self.min_range), unit='m',
@@ -168,7 +169,7 @@ class RangeEstimator:
     # per-call overhead) and on batch arrays (elementwise, no (B, 3, 3) matrix products), so
     # a node and a 10,000-scenario sweep share one code path and agree bit for bit.
     @staticmethod
-    def _predict_parts(x: Any, P: Any, dt: float, q: float) -> tuple[tuple, tuple]:
+    def _predict_parts(x: Any, P: Any, dt: Any, q: float) -> tuple[tuple, tuple]:
         """``F x`` and ``F P F^T + Q(dt)`` on components (floats or arrays)."""
         (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
         h = 0.5 * dt * dt
@@ -234,11 +235,21 @@ class RangeEstimator:
                                     else np.where(mask, P[i][j], self.P[..., i, j]))
         self.x, self.P = x_out, P_out
 
-    def predict(self, dt: float) -> None:
-        """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay."""
-        if not dt >= 0.0 or not math.isfinite(dt):
+    def predict(self, dt: Any) -> None:
+        """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay.
+
+        ``dt`` may be batch-shaped (one interval per filter; 0 leaves a filter as it is)."""
+        if np.ndim(dt):
+            dt = np.broadcast_to(np.asarray(dt, dtype=float), self.batch_shape)
+            if not np.all((dt >= 0.0) & np.isfinite(dt)):
+                raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
+            if not np.any(dt > 0.0):
+                return
+        elif not dt >= 0.0 or not math.isfinite(dt):
             raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
-        if dt == 0.0 or not self.initialized.any():
+        elif dt == 0.0:
+            return
+        if not self.initialized.any():
             return
         x, P = self._predict_parts(*self._parts(), dt, self.params.process_noise)
         self._store(x, self._bound_parts(P), None if not self.batch_shape else self.initialized)
@@ -346,7 +357,7 @@ class RangeEstimator:
         self.last_nis = np.float64(nis)
         return UpdateResult(_STATUS_0D[status], self.last_nis)
 
-    def step(self, z: ArrayLike, dt: float) -> UpdateResult:
+    def step(self, z: ArrayLike, dt: Any) -> UpdateResult:
         """``predict(dt)`` then ``update(z)`` (fused for one filter, same result)."""
         if self.batch_shape or not self.initialized or dt == 0.0:
             self.predict(dt)

@@ -1,9 +1,10 @@
 """``auv-servo reestimate``: rerun the range estimator over a recorded bag with other tunings.
 
-Runs the pure :class:`~auv_sonar_servo.range_estimator.RangeEstimator` over the recorded
-``/sonar/range`` exactly like the ``range_estimator`` node (message stamps give dt, duplicate or
-backwards stamps are skipped, estimates are withheld ``coast_timeout_s`` after the last accepted
-return), and writes a new bag with the original ``/sonar/range`` and ``/truth/odom`` plus the new
+Runs the node's own :class:`~auv_sonar_servo.estimator_pipeline.EstimatorPipeline` over the
+recorded ``/sonar/range`` (screening by frame, radiation type, stamp order and rate; frozen
+detection; validity against each message's own min_range / max_range; gate, filter,
+re-acquisition; coast), so a bag of the node re-estimated with the node's parameters gives the
+node's counts and estimates, and writes a new bag with the original ``/sonar/range`` and ``/truth/odom`` plus the new
 ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/diagnostics`` (at
 ``diagnostics_rate_hz`` of stamp time), so ``auv-servo analyze A --compare B`` compares tunings.
 ``--namespace /auv1`` takes one vehicle of a multi-vehicle bag (its ``/auv1/...`` topics, kept
@@ -23,6 +24,7 @@ import yaml
 from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_namespace,
                                       node_section, prefixed_frame, resolve_frame_prefix,
                                       topic_in)
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         message_definition, prepare_bag_dir, read_bag_info)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
@@ -32,10 +34,11 @@ __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
 
 COPIED_TOPICS = ('/sonar/range', '/truth/odom')
 EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id',
-                'frame_prefix')
+                'frame_prefix', 'expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
+                'frozen_count', 'frozen_is_invalid')
 
 
-class ReestimateError(ValueError):
+class ReestimateError(UserError):
     """Bad input to ``auv-servo reestimate`` (one-line message, exit 2)."""
 
 
@@ -97,7 +100,7 @@ def resolve_params(params_file: str | None = None,
     ignored : list of str
         Names given that do not affect the re-estimation.
     """
-    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
     values = _defaults()
     used = set(FILTER_FIELDS) | set(EXTRA_FIELDS)
     declared = set(values) | set(ROS_NODE_PARAMETERS)
@@ -130,7 +133,13 @@ def resolve_params(params_file: str | None = None,
                 ignored.append(name)
             continue
         default = values[name]
-        if isinstance(default, bool) or isinstance(value, bool):
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ReestimateError(f'{name} = {value!r} is not allowed: must be true or '
+                                      'false')
+            values[name] = value
+            continue
+        if isinstance(value, bool):
             raise ReestimateError(f'{name} = {value!r} is not allowed: must be a number')
         if isinstance(default, str):
             values[name] = str(value)
@@ -158,13 +167,17 @@ def load_params(params_file: str | None = None, sets: list[str] = ()) -> dict[st
 
 
 def _estimator_params(values: dict[str, Any]) -> Any:
-    from auv_sonar_servo.range_estimator import RangeEstimatorParams
-    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
-    base = RangeEstimatorParams()
+    from auv_sonar_servo.estimator_pipeline import estimator_params
     try:
-        return RangeEstimatorParams(
-            **{k: values[k] for k in FILTER_FIELDS},
-            max_variance=(values['max_range_variance'],) + base.max_variance[1:])
+        return estimator_params(values)
+    except (TypeError, ValueError) as exc:
+        raise ReestimateError(str(exc).splitlines()[0]) from None
+
+
+def _screening_params(values: dict[str, Any], frame_prefix: str = '') -> Any:
+    from auv_sonar_servo.estimator_pipeline import screening_params
+    try:
+        return screening_params(values, frame_prefix)
     except (TypeError, ValueError) as exc:
         raise ReestimateError(str(exc).splitlines()[0]) from None
 
@@ -184,20 +197,20 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
 
-    from auv_msgs_util.analysis import compute_metrics, decode_range, load_series
-    from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, REACQUIRED,
-                                                 RangeEstimator)
+    from auv_msgs_util.analysis import compute_metrics, decode_range_return, load_series
+    from auv_sonar_servo.estimator_pipeline import (SCREENED_NAMES, EstimatorPipeline,
+                                                    SonarReturn, diagnostic_report)
 
     params = _estimator_params(values)
     info = read_bag_info(bag)
     ns = bag_namespace(bag, list(info.topics), namespace)
     sonar_topic, estimate_topic = topic_in(ns, 'sonar/range'), topic_in(ns, 'range_estimate')
     copied = tuple(topic_in(ns, t.lstrip('/')) for t in COPIED_TOPICS)
-    est = RangeEstimator(params)
-    coast = float(values['coast_timeout_s'])
+    prefix = resolve_frame_prefix(str(values.get('frame_prefix', '')), ns)
+    pipe = EstimatorPipeline(params, _screening_params(values, prefix))
+    est = pipe.estimator
     diag_period_ns = int(round(1e9 / float(values['diagnostics_rate_hz'])))
-    frame_id = prefixed_frame(resolve_frame_prefix(str(values.get('frame_prefix', '')), ns),
-                              str(values['frame_id']))
+    frame_id = prefixed_frame(prefix, str(values['frame_id']))
     writer = Rosbag2Writer(out, overwrite=overwrite)
     stopped = False
     try:
@@ -216,12 +229,11 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                                  type_hash=ti.type_hash)
             else:
                 writer.add_topic(topic, type_name, schema_text=message_definition(type_name))
-        last_stamp = last_accepted = next_diag = None
-        out_of_order = published = 0
+        next_diag = None
+        reported: dict[str, int] = {}
         odom = Odometry()
         odom.header.frame_id = frame_id
-        odom.child_frame_id = prefixed_frame(
-            resolve_frame_prefix(str(values.get('frame_prefix', '')), ns), 'base_link')
+        odom.child_frame_id = prefixed_frame(prefix, 'base_link')
         odom.pose.pose.orientation.w = 1.0
         for m in iter_messages(bag, copied):
             if should_stop is not None and should_stop():
@@ -231,22 +243,13 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
             if m.topic != sonar_topic:
                 continue
             try:
-                _t, z, _rmin, _rmax = decode_range(m.data)
+                stamp_ns, z, rmin, rmax, sonar_frame, kind = decode_range_return(m.data)
             except Exception:  # noqa: BLE001 - any decode failure is bad input
                 raise ReestimateError(f'{bag}: a {sonar_topic} message does not decode') \
                     from None
-            stamp_ns = int.from_bytes(m.data[4:8], 'little', signed=True) * 10**9 \
-                + int.from_bytes(m.data[8:12], 'little')
             sec, nsec = divmod(stamp_ns, 10**9)
-            if last_stamp is not None and stamp_ns <= last_stamp:
-                out_of_order += 1
-                continue
-            dt = 0.0 if last_stamp is None else (stamp_ns - last_stamp) * 1e-9
-            last_stamp = stamp_ns
-            result = est.step(float(z), dt)
-            if int(result.status) in (ACCEPTED, INITIALIZED, REACQUIRED):
-                last_accepted = stamp_ns
-            if last_accepted is not None and (stamp_ns - last_accepted) * 1e-9 <= coast:
+            step = pipe.step(SonarReturn(stamp_ns, z, rmin, rmax, sonar_frame, kind))
+            if step.publish:
                 odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nsec
                 odom.pose.pose.position.x = -float(est.range)
                 odom.twist.twist.linear.x = -float(est.range_rate)
@@ -257,27 +260,19 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 odom.pose.covariance = pc
                 odom.twist.covariance = tc
                 writer.write(estimate_topic, serialize_message(odom), m.log_time_ns)
-                published += 1
             if next_diag is None:
                 next_diag = stamp_ns + diag_period_ns
             elif stamp_ns >= next_diag:
                 next_diag += diag_period_ns * max(1, (stamp_ns - next_diag) // diag_period_ns
                                                   + 1)
-                counts = {k: int(v) for k, v in est.counts.items()}
-                status = DiagnosticStatus(name=diagnostic_name(ns, 'range_estimator'),
-                                          hardware_id='sonar',
-                                          message='reestimated')
-                status.level = (DiagnosticStatus.WARN if int(est.consecutive_rejects)
-                                else DiagnosticStatus.OK)
-                kv = {'nis': f'{float(est.last_nis):.4g}',
-                      'gate_threshold': f'{params.gate_threshold:.4g}',
-                      'accepted': counts['accepted'] + counts['initialized'],
-                      'rejected': counts['rejected'], 'invalid': counts['invalid'],
-                      'reacquired': counts['reacquired'], 'out_of_order': out_of_order,
-                      'consecutive_rejects': int(est.consecutive_rejects),
-                      'range_m': f'{float(est.range):.4f}',
-                      'range_std_m': f'{float(est.range_std):.4g}'}
-                status.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+                screened = {k: int(pipe.counts[k]) for k in SCREENED_NAMES}
+                level, message, kv = diagnostic_report(
+                    pipe, age_s=0.0, stale_timeout_s=math.inf,
+                    dropped_since={k: n - reported.get(k, 0) for k, n in screened.items()})
+                reported = screened
+                status = DiagnosticStatus(name=diagnostic_name(ns, 'range_estimator'), hardware_id='sonar',
+                                          level=bytes([level]), message=message)
+                status.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
                 arr = DiagnosticArray()
                 arr.header.stamp.sec, arr.header.stamp.nanosec = sec, nsec
                 arr.status = [status]
@@ -287,7 +282,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
             raise
     finally:
         writer.close()
-    counts = {k: int(v) for k, v in est.counts.items()}
+    counts = {k: int(v) for k, v in pipe.filter_counts().items()}
     try:
         metrics = compute_metrics(load_series(out, progress=False, namespace=ns),
                                   setpoint=0.0)
@@ -295,10 +290,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
         if writer.error is None:
             raise
         metrics = {}
-    return {'accepted': counts['accepted'] + counts['initialized'],
-            'rejected': counts['rejected'], 'invalid': counts['invalid'],
-            'reacquired': counts['reacquired'], 'out_of_order': out_of_order,
-            'published': published,
+    return {**counts, **{k: int(pipe.counts[k]) for k in SCREENED_NAMES},
+            'published': int(pipe.counts['published']),
             'position_rmse_m': (metrics.get('estimator') or {}).get('position_rmse_m'),
             'velocity_rmse_m_s': (metrics.get('estimator') or {}).get('velocity_rmse_m_s'),
             'out': str(out), 'stopped_early': stopped,
@@ -352,6 +345,7 @@ def run(args: argparse.Namespace) -> int:
     """``auv-servo reestimate``."""
     values, base, ignored = resolve_params(args.params, args.set)
     _estimator_params(values)
+    _screening_params(values)
     out = args.out or str(Path(args.bag).resolve()) + '_reestimated'
     try:
         prepare_bag_dir(out, overwrite=args.overwrite)
@@ -365,7 +359,7 @@ def run(args: argparse.Namespace) -> int:
         except BagError as exc:
             raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') \
                 from None
-    from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
+    from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
     print(f'base: {base}' + (f'; --set {", ".join(args.set)}' if args.set else ''))
     if ignored:
         print('ignored (no effect on re-estimation): ' + ', '.join(ignored))

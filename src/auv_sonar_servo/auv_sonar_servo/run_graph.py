@@ -36,6 +36,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_msgs_util.namespaces import GLOBAL_TOPICS, VEHICLE_TOPICS, namespace_prefix, topic_in
 from auv_msgs_util.ros_domain import (MAX_DOMAIN_ID, DomainLease, DomainUnavailableError,
@@ -100,7 +101,7 @@ def node_overrides(scenario: Scenario, *, sim_time: bool,
     follow it (``use_sim_time``) and are stepped by the runner in the same lockstep.
     """
     if scenario.estimator is None:
-        raise ValueError(f'scenario {scenario.name!r} feeds perfect state (estimator: perfect); '
+        raise UserError(f'scenario {scenario.name!r} feeds perfect state (estimator: perfect); '
                          'the node graph needs an estimator section')
     plant = [_param(k, getattr(scenario.plant, k)) for k in PLANT_FIELDS]
     plant += [_param(k, getattr(scenario.sonar, k)) for k in SONAR_FIELDS]
@@ -111,6 +112,7 @@ def node_overrides(scenario: Scenario, *, sim_time: bool,
               _param('seed', int(scenario.seed)),
               _param('initial_position', float(scenario.initial_position_m)),
               _param('publish_clock', sim_time and clock_owner),
+              _param('command_timeout_s', float(scenario.command_timeout_s)),
               _param('sim_speed', 1.0)]
     if sim_time and not clock_owner:
         plant.append(Parameter('use_sim_time', value=True))
@@ -133,7 +135,7 @@ def make_executor(kind: str, context: Context) -> Any:
         return EventsExecutor(context=context)
     if kind == 'single':
         return SingleThreadedExecutor(context=context)
-    raise ValueError(f"executor = {kind!r} is not allowed: must be 'events' or 'single'")
+    raise UserError(f"executor = {kind!r} is not allowed: must be 'events' or 'single'")
 
 
 @dataclass
@@ -310,7 +312,7 @@ class Graph:
         results = node.set_parameters([_param(k, v) for k, v in values.items()])
         for (name, _), result in zip(values.items(), results):
             if not result.successful:
-                raise ValueError(f'{node_name}.{name}: {result.reason}')
+                raise UserError(f'{node_name}.{name}: {result.reason}')
 
     def apply_event(self, event: dict[str, Any]) -> None:
         """Apply a scenario event ``{'t': s, '<section>': {name: value}}`` to every vehicle
@@ -334,7 +336,7 @@ class Graph:
                 result = self.nodes[prefix + 'sliding_mode_controller'].set_parameters_atomically(
                     [_param(k, v) for k, v in ctl.items()])
                 if not result.successful:
-                    raise ValueError(f'{prefix}sliding_mode_controller: {result.reason}')
+                    raise UserError(f'{prefix}sliding_mode_controller: {result.reason}')
 
     def step_sim(self) -> None:
         """Advance the graph by one plant period in lockstep (sim-time mode): every vehicle's
@@ -546,6 +548,7 @@ def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarra
         'duration_s': m['duration_s'],
         'estimator_counts': {k: int(v) for k, v in vehicle.estimator.estimator.counts.items()},
         'failsafe_cycles': vehicle.controller.failsafe_cycles,
+        'estimator_screened': vehicle.estimator.screened,
     }
 
 
@@ -650,10 +653,10 @@ def run(args: argparse.Namespace) -> int:
     n_vehicles = fleet_size(scenario, getattr(args, 'vehicles', None))
     vehicle_scenarios(scenario, n_vehicles)    # a bad vehicle override is refused before a run
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
+        raise UserError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
     stall_timeout = getattr(args, 'stall_timeout', STALL_TIMEOUT_S)
     if not (stall_timeout > 0 and math.isfinite(stall_timeout)):
-        raise ValueError(f'--stall-timeout = {stall_timeout} is not allowed: must be > 0 '
+        raise UserError(f'--stall-timeout = {stall_timeout} is not allowed: must be > 0 '
                          '(s)')
     visible = getattr(args, 'visible', False) or getattr(args, 'domain', None) is not None
     try:
@@ -668,7 +671,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             prepare_bag_dir(bag, overwrite=args.overwrite)
         except BagError as exc:
-            raise ValueError(str(exc)) from None
+            raise UserError(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
 
     def progress(fraction: float) -> None:

@@ -43,6 +43,8 @@ from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_fr
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
 from auv_msgs_util.state_changes import StateChanges
+from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS, ControllerPipeline,
+                                                 failsafe_reason)
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
                                           SlidingModeParams)
 from auv_sonar_servo.standoff import TARGET_FRAME, check_setpoint, check_setpoint_frame
@@ -106,8 +108,8 @@ class SlidingModeControllerNode(LifecycleNode):
     def __init__(self, node_name: str = 'sliding_mode_controller', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         v = declare_parameters(self, PARAMS)
-        self.controller = SlidingModeController(
-            SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}))
+        self.pipeline = ControllerPipeline(SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}),
+                                           1.0 / v['control_rate_hz'], v['estimate_timeout_s'])
         p = self.controller.params
         self.setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
         self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
@@ -116,11 +118,9 @@ class SlidingModeControllerNode(LifecycleNode):
         self.refusal_burst = 0              # ... since the last accepted setpoint
         self.last_refusal: str | None = None
         self.trigger = v['trigger']
-        self.estimate_timeout_s = v['estimate_timeout_s']
-        self.period = 1.0 / v['control_rate_hz']
+        self.period = self.pipeline.period_s
         self.estimate: tuple[int, float, float] | None = None   # stamp ns, x, xdot
         self.estimates_received = 0
-        self.last_control_ns: int | None = None
         self.failsafe_reason: str | None = 'no estimate yet'
         self.failsafe_cycles = 0
         self.cycles = 0
@@ -177,7 +177,7 @@ class SlidingModeControllerNode(LifecycleNode):
         """inactive -> active: commands resume from the held integrator."""
         ret = super().on_activate(state)     # enables the lifecycle publishers
         self.active = True
-        self.last_control_ns = None          # first dt is one period, as after a failsafe
+        self.pipeline.last_control_ns = None  # first dt is one period, as after a failsafe
         self._transition_log(f'activated: resuming from integrator z = '
                              f'{float(self.controller.z):.4g} m s')
         return ret
@@ -196,7 +196,7 @@ class SlidingModeControllerNode(LifecycleNode):
         self.estimate = None
         self.failsafe_reason = 'no estimate yet'
         self.last_output = None
-        self.last_control_ns = None
+        self.pipeline.last_control_ns = None
         self.changes.reset()
         self.changes.value_changed('setpoint', self.setpoint)
         self._transition_log('cleaned up: integrator zeroed (unconfigured)')
@@ -220,7 +220,7 @@ class SlidingModeControllerNode(LifecycleNode):
             if 'setpoint' in changes:
                 self._accept_setpoint(setpoint)
         if 'estimate_timeout_s' in changes:
-            self.estimate_timeout_s = float(changes['estimate_timeout_s'])
+            self.pipeline.estimate_timeout_s = float(changes['estimate_timeout_s'])
         self.controller.params = new
 
     def _on_estimate(self, msg: Odometry) -> None:
@@ -238,16 +238,20 @@ class SlidingModeControllerNode(LifecycleNode):
         elif self._failsafe_reason(self.get_clock().now().nanoseconds) is not None:
             self.control_step()     # publishes the failsafe zero command
 
+    estimate_timeout_s = property(lambda self: self.pipeline.estimate_timeout_s)
+
+    @property
+    def controller(self) -> SlidingModeController:
+        """The pipeline's sliding-mode law (assignable: replaces the pipeline's law)."""
+        return self.pipeline.controller
+
+    @controller.setter
+    def controller(self, value: SlidingModeController) -> None:
+        self.pipeline.controller = value
+
     def _failsafe_reason(self, now_ns: int) -> str | None:
-        if self.estimate is None:
-            return 'no estimate yet'
-        stamp_ns, x, xdot = self.estimate
-        age = (now_ns - stamp_ns) * 1e-9
-        if age > self.estimate_timeout_s:
-            return f'estimate is {age:.3f} s old (timeout {self.estimate_timeout_s} s)'
-        if not (math.isfinite(x) and math.isfinite(xdot)):
-            return 'estimate is not finite'
-        return None
+        stamp_ns, x, xdot = self.estimate or (None, math.nan, math.nan)
+        return failsafe_reason(now_ns, stamp_ns, x, xdot, self.pipeline.estimate_timeout_s)
 
     def _on_setpoint(self, msg: PointStamped) -> None:
         p = self.controller.params
@@ -274,16 +278,16 @@ class SlidingModeControllerNode(LifecycleNode):
     def control_step(self) -> None:
         """One control cycle: command from the newest estimate, or failsafe zero."""
         now_ns = self.get_clock().now().nanoseconds
-        dt = self.period if self.last_control_ns is None else min(
-            max((now_ns - self.last_control_ns) * 1e-9, 0.0), 5.0 * self.period)
-        self.last_control_ns = now_ns
         self.cycles += 1
-        reason = self._failsafe_reason(now_ns)
+        stamp_ns, x, xdot = self.estimate or (NO_ESTIMATE_NS, math.nan, math.nan)
+        step = self.pipeline.step(now_ns, stamp_ns, x, xdot, self.setpoint)
         command = self._command_msg
         changes = self.changes
+        out = step.output
+        reason = None if out is not None else self._failsafe_reason(now_ns)
         if changes.update('failsafe', reason is not None) is not None:
             self._log_failsafe(reason)
-        if reason is not None:
+        if out is None:
             self.failsafe_reason = reason
             self.failsafe_cycles += 1
             command.header.stamp = self.get_clock().now().to_msg()
@@ -291,11 +295,9 @@ class SlidingModeControllerNode(LifecycleNode):
             self.command_pub.publish(command)
             return
         self.failsafe_reason = None
-        stamp_ns, x, xdot = self.estimate
         setpoint_change = changes.value_changed('setpoint', self.setpoint)
         if setpoint_change is not None:
             self._log_setpoint(*setpoint_change)
-        out = self.controller.step(x, xdot, dt, x_com=self.setpoint)
         self.last_output = out
         if changes.update('saturated', out.saturated) is not None:
             self._log_saturation(out)

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from auv_msgs_util.errors import UserError
 from auv_sonar_servo.closed_loop import SECTIONS, Scenario, load_scenario
 from auv_sonar_servo.linear_analysis import critical_tau, critical_tau_grid, with_overrides
 
@@ -42,9 +43,9 @@ def parse_values(option: str, text: str) -> list[float]:
         else:
             values = [float(v) for v in text.split(',')]
     except ValueError:
-        raise ValueError(allowed) from None
+        raise UserError(allowed) from None
     if not values or not all(math.isfinite(v) and v > 0.0 for v in values):
-        raise ValueError(f'{option} = {text!r} is not allowed: values must be > 0 and finite')
+        raise UserError(f'{option} = {text!r} is not allowed: values must be > 0 and finite')
     return [float(v) for v in values]
 
 
@@ -111,12 +112,12 @@ def read_points(sweep_dir: Path) -> dict[str, np.ndarray]:
     """Columns of ``SWEEP_DIR/points.parquet`` as float arrays."""
     path = sweep_dir / 'points.parquet'
     if not path.is_file():
-        raise ValueError(f'--overlay {str(sweep_dir)!r} is not allowed: {path} does not exist')
+        raise UserError(f'--overlay {str(sweep_dir)!r} is not allowed: {path} does not exist')
     import pyarrow.parquet as pq
     try:
         table = pq.read_table(path)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input
-        raise ValueError(f'--overlay: {path} is not a readable Parquet file: '
+        raise UserError(f'--overlay: {path} is not a readable Parquet file: '
                          f'{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}'
                          ) from None
     out = {}
@@ -135,14 +136,14 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     cols = read_points(sweep_dir)
     for need in ('plant.tau', 'stable_fraction'):
         if need not in cols:
-            raise ValueError(f'--overlay: {sweep_dir}/points.parquet has no column {need!r}')
+            raise UserError(f'--overlay: {sweep_dir}/points.parquet has no column {need!r}')
     fields = [c for c in cols if c.split('.')[0] in SECTIONS and '.' in c]
     swept = [c for c in fields if len(np.unique(cols[c])) > 1 and c != 'plant.tau']
     axis_k = [c for c in swept if c in K_FIELDS]
     axis_q = [c for c in swept if c == Q_FIELD]
     other = [c for c in swept if c not in K_FIELDS and c != Q_FIELD]
     if other or bool(axis_k) == bool(axis_q):
-        raise ValueError('--overlay needs a sweep over plant.tau and either k (controller.eta '
+        raise UserError('--overlay needs a sweep over plant.tau and either k (controller.eta '
                          f'and/or controller.phi) or {Q_FIELD}; this one sweeps '
                          + (', '.join(['plant.tau'] + swept)))
     for c in fields:       # fixed fields of the sweep apply to the analysed scenario
@@ -218,12 +219,12 @@ def run(args: argparse.Namespace) -> int:
     ks = parse_values('--k', args.k) if args.k else None
     qs = parse_values('--q', args.q) if args.q else None
     if not (math.isfinite(args.tau_max) and args.tau_max > 0.0):
-        raise ValueError(f'--tau-max = {args.tau_max} is not allowed: must be > 0 (s)')
+        raise UserError(f'--tau-max = {args.tau_max} is not allowed: must be > 0 (s)')
     sc = load_scenario(args.scenario or _sweep_scenario(args.overlay) or 'paper_step')
     if args.perfect_state and qs is not None:
-        raise ValueError('--q is not allowed with --perfect-state (there is no filter)')
+        raise UserError('--q is not allowed with --perfect-state (there is no filter)')
     if sc.estimator is None and qs is not None:
-        raise ValueError(f'--q is not allowed: scenario {sc.name!r} has no estimator')
+        raise UserError(f'--q is not allowed: scenario {sc.name!r} has no estimator')
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tc = critical_tau_grid(sc, ks, qs, perfect_state=args.perfect_state, tau_max=args.tau_max)

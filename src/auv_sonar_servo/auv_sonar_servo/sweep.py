@@ -52,6 +52,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import step_response_metrics
 from auv_sonar_servo.closed_loop import Scenario, load_scenario, simulate
 from auv_sonar_servo.overrides import (VECTOR_SECTIONS, apply_overrides, check_name,
@@ -106,9 +107,9 @@ def parse_grid(text: str) -> tuple[str, tuple[Any, ...]]:
     values = tuple(parse_value(v.strip(), f'--grid {name}') for v in raw.split(','))
     kinds = {isinstance(v, str) for v in values}
     if len(kinds) > 1:
-        raise ValueError(f'--grid {name}: values {raw!r} are not allowed: all numbers or all words')
+        raise UserError(f'--grid {name}: values {raw!r} are not allowed: all numbers or all words')
     if len(set(values)) != len(values):
-        raise ValueError(f'--grid {name}: values {raw!r} are not allowed: each value once')
+        raise UserError(f'--grid {name}: values {raw!r} are not allowed: each value once')
     return name, values
 
 
@@ -121,7 +122,7 @@ def parse_random(text: str) -> tuple[str, float, float]:
     except ValueError:
         lo = hi = math.nan
     if not colon or not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValueError(f'--random {name}={raw!r} is not allowed: must be LOW:HIGH with finite '
+        raise UserError(f'--random {name}={raw!r} is not allowed: must be LOW:HIGH with finite '
                          'numbers LOW < HIGH')
     return name, lo, hi
 
@@ -132,25 +133,25 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
     rand = [parse_random(r) for r in args.random or ()]
     names = [n for n, _ in grid] + [n for n, _, _ in rand]
     if not names:
-        raise ValueError('nothing to sweep: give at least one --grid or --random field')
+        raise UserError('nothing to sweep: give at least one --grid or --random field')
     for fixed, option in (('scenario.duration_s', '--duration'), ('scenario.seed', '--seeds')):
         if fixed in names:
-            raise ValueError(f'{fixed} cannot be swept: use {option}')
+            raise UserError(f'{fixed} cannot be swept: use {option}')
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise ValueError(f'{dup[0]} is swept twice: each field in one --grid or --random only')
+        raise UserError(f'{dup[0]} is swept twice: each field in one --grid or --random only')
     if rand and not (args.samples and args.samples >= 1):
-        raise ValueError('--samples N (>= 1) is needed with --random')
+        raise UserError('--samples N (>= 1) is needed with --random')
     if args.samples and not rand:
-        raise ValueError('--samples is not allowed without --random')
+        raise UserError('--samples is not allowed without --random')
     if not (isinstance(args.seeds, int) and args.seeds >= 1):
-        raise ValueError(f'--seeds = {args.seeds} is not allowed: must be an integer >= 1')
+        raise UserError(f'--seeds = {args.seeds} is not allowed: must be an integer >= 1')
     for opt in ('duration', 'window'):
         v = getattr(args, opt)
         if v is not None and not (math.isfinite(v) and v > 0):
-            raise ValueError(f'--{opt} = {v} is not allowed: must be > 0 (s)')
+            raise UserError(f'--{opt} = {v} is not allowed: must be > 0 (s)')
     if args.chunk_runs is not None and args.chunk_runs < 1:
-        raise ValueError(f'--chunk-runs = {args.chunk_runs} is not allowed: must be >= 1')
+        raise UserError(f'--chunk-runs = {args.chunk_runs} is not allowed: must be >= 1')
     return SweepSpec(scenario=str(args.scenario), grid=tuple(grid), random=tuple(rand),
                      samples=int(args.samples or 0), seeds=int(args.seeds),
                      duration_s=args.duration, window_s=float(args.window),
@@ -164,7 +165,7 @@ def build_points(spec: SweepSpec) -> tuple[Scenario, list[tuple[Any, ...]]]:
     if spec.duration_s is not None:
         base = base.replace(duration_s=float(spec.duration_s))
     if VERDICT_WINDOWS * spec.window_s > base.duration_s + 1e-9:
-        raise ValueError(f'--window = {spec.window_s} is not allowed: the verdict needs '
+        raise UserError(f'--window = {spec.window_s} is not allowed: the verdict needs '
                          f'{VERDICT_WINDOWS} windows within the duration {base.duration_s} s')
     grid_rows = list(itertools.product(*[values for _, values in spec.grid])) or [()]
     if spec.random:
@@ -378,7 +379,7 @@ class _Dask:
             try:
                 self.client = Client(scheduler, timeout='5s')
             except (OSError, TimeoutError, ValueError) as exc:
-                raise ValueError(f'--scheduler {scheduler!r}: cannot connect '
+                raise UserError(f'--scheduler {scheduler!r}: cannot connect '
                                  f'({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})'
                                  ) from None
         else:
@@ -423,9 +424,9 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         (the analytic stability boundary).
     """
     if workers is not None and workers < 1:
-        raise ValueError(f'--workers = {workers} is not allowed: must be >= 1')
+        raise UserError(f'--workers = {workers} is not allowed: must be >= 1')
     if workers is not None and scheduler:
-        raise ValueError('--workers and --scheduler are not allowed together: pick one engine')
+        raise UserError('--workers and --scheduler are not allowed together: pick one engine')
     base, rows = build_points(spec)
     max_runs = spec.chunk_runs or default_chunk_runs(base)
     chunks = plan_chunks(spec, rows, max_runs)
@@ -434,12 +435,12 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     spec_json = spec.to_json()
     if resume:
         if not spec_path.is_file():
-            raise ValueError(f'--resume: {out} holds no sweep (no spec.json)')
+            raise UserError(f'--resume: {out} holds no sweep (no spec.json)')
         if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec_json)):
-            raise ValueError(f'--resume: the sweep in {out} has another spec; '
+            raise UserError(f'--resume: the sweep in {out} has another spec; '
                              'give the same options or another --out')
     elif spec_path.exists() or (chunk_dir.is_dir() and any(chunk_dir.iterdir())):
-        raise ValueError(f'--out {out} already holds a sweep: add --resume to continue it or '
+        raise UserError(f'--out {out} already holds a sweep: add --resume to continue it or '
                          'choose another directory')
     wall0 = time.perf_counter()
     dask = None
@@ -564,11 +565,11 @@ def analytic_overlay() -> Callable[..., None]:
         import importlib
         module = importlib.import_module('auv_sonar_servo.linear_analysis')
     except ModuleNotFoundError:
-        raise ValueError('--overlay-analytic is not available: it needs the module '
+        raise UserError('--overlay-analytic is not available: it needs the module '
                          'auv_sonar_servo.linear_analysis, which is not installed') from None
     draw = getattr(module, 'overlay_boundary', None)
     if draw is None:
-        raise ValueError('--overlay-analytic is not available: auv_sonar_servo.linear_analysis '
+        raise UserError('--overlay-analytic is not available: auv_sonar_servo.linear_analysis '
                          'has no overlay_boundary(ax, scenario, x_field, x_values, y_field, '
                          'y_values)')
     return draw
