@@ -245,7 +245,8 @@ class SimulationResult:
     """Time histories of a closed-loop run, arrays of shape ``(T, *batch_shape)``.
 
     Positions are in the target frame [m] (``-range``); ``n`` in rad/s; ``thrust`` the lagged
-    thrust per unit mass [m/s^2]. Estimator arrays are NaN for perfect-state runs.
+    thrust per unit mass [m/s^2]. Estimator arrays are NaN for perfect-state runs; ``d_hat``
+    is the controller's disturbance estimate [m/s^2], NaN while its observer is off.
     """
 
     t: np.ndarray
@@ -266,6 +267,7 @@ class SimulationResult:
     setpoint: np.ndarray
     counts: dict[str, np.ndarray]
     scenario: Scenario
+    d_hat: np.ndarray | None = None
 
 
 def _apply_event(event: Mapping[str, Any], plant: SurgeParams, sonar: SonarModel,
@@ -313,7 +315,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
 
     names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
              'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'range_measured', 'nis',
-             'setpoint')
+             'setpoint', 'd_hat')
     rows = steps + 1 if record else 1
     hist = {k: np.full((rows,) + shape, np.nan) for k in names}
     last = {k: np.full(shape, np.nan) for k in names}
@@ -358,12 +360,17 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 ok = ((t_ns - estimate_ns) * 1e-9 <= sc.estimate_timeout_s) \
                     & np.isfinite(x_in) & np.isfinite(xdot_in)
             z_held, ref_held = controller.z, controller.x_ref
-            out = controller.step(np.where(ok, x_in, setpoint), np.where(ok, xdot_in, 0.0),
+            beyond = controller.params.beyond_paper   # its observer must not see a fake x
+            hold = np.nan if beyond else setpoint
+            out = controller.step(np.where(ok, x_in, hold), np.where(ok, xdot_in, 0.0),
                                   dt * control_div, x_com=setpoint)
             controller.z = np.where(ok, controller.z, z_held)   # failsafe holds the integral
             if not np.all(ok):                                   # ... and the command ramp
                 controller.x_ref = np.where(ok, controller.x_ref, ref_held)
             n_cmd = np.where(ok, out.n, 0.0)
+            if beyond and not np.all(ok):
+                controller.command_sent(n_cmd, dt * control_div)
+            last['d_hat'] = controller.d_hat
             last.update(n=n_cmd, sigma=out.sigma, lambda1_x_err=out.lambda1_x_err,
                         lambda2_z=out.lambda2_z, z=out.z, switching=out.switching)
         if record or k == steps:   # a sweep (record=False) keeps only the final sample

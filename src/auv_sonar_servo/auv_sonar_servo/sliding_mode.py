@@ -25,6 +25,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.validation import require_choice, require_range, require_range_array
+from auv_sonar_servo import disturbance_observer as dob
+from auv_sonar_servo.lag_compensation import compensate, propeller_speed, thrust_model_step
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_standoff_interval, reference_step)
 
@@ -64,6 +66,21 @@ class SlidingModeParams:
     setpoint_rate_limit : float
         Largest commanded speed toward a new setpoint [m/s], >= 0; 0 (default) applies
         setpoints as steps.
+    thruster_tau_hat : float
+        Estimated thruster lag [s], >= 0; > ``thrust_rolloff`` compensates it
+        (:mod:`auv_sonar_servo.lag_compensation`); 0 (default) is the paper's law.
+    thrust_rolloff : float
+        Time constant [s], > 0, with which the compensated thrust follows the law's demand.
+    disturbance_observer : bool
+        Cancel the observer's lumped disturbance estimate ``d_hat`` [m/s^2] in the law
+        (:mod:`auv_sonar_servo.disturbance_observer`); False (default) is the paper's law.
+    observer_state : bool
+        Low-chatter control: the law uses the observer's position and speed instead of its
+        inputs (the input-aware estimate is smooth without lag); False (default) = the paper.
+    observer_process_noise : float
+        Spectral density of the disturbance random walk q_d [m^2/s^5], > 0.
+    observer_measurement_noise : float
+        Variance of the position input seen by the observer [m^2], > 0.
     """
 
     lambda1: Any = 1.0
@@ -79,6 +96,12 @@ class SlidingModeParams:
     min_standoff: Any = DEFAULT_MIN_STANDOFF
     max_standoff: Any = DEFAULT_MAX_STANDOFF
     setpoint_rate_limit: Any = 0.0
+    thruster_tau_hat: Any = 0.0
+    thrust_rolloff: Any = 0.2
+    disturbance_observer: bool = False
+    observer_state: bool = False
+    observer_process_noise: Any = 0.01
+    observer_measurement_noise: Any = 0.00774
 
     def __post_init__(self) -> None:
         checks = {
@@ -94,16 +117,35 @@ class SlidingModeParams:
             'min_standoff': dict(gt=0.0, unit='m'),
             'max_standoff': dict(gt=0.0, unit='m'),
             'setpoint_rate_limit': dict(ge=0.0, unit='m/s'),
+            'thruster_tau_hat': dict(ge=0.0, le=60.0, unit='s'),
+            'thrust_rolloff': dict(gt=0.0, le=60.0, unit='s'),
+            'observer_process_noise': dict(gt=0.0, unit='m^2/s^5'),
+            'observer_measurement_noise': dict(gt=0.0, unit='m^2'),
         }
         for name, bounds in checks.items():
             object.__setattr__(self, name,
                                require_range_array(name, getattr(self, name), **bounds))
         require_choice('boundary_layer', self.boundary_layer, BOUNDARY_LAYERS)
+        for name in ('disturbance_observer', 'observer_state'):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f'{name} = {getattr(self, name)!r} is not allowed: must be '
+                                 'true or false')
         check_standoff_interval(self.min_standoff, self.max_standoff)
 
     def replace(self, **changes: Any) -> 'SlidingModeParams':
         """Return a copy with some fields changed (validated again)."""
         return replace(self, **changes)
+
+    @property
+    def beyond_paper(self) -> bool:
+        """True when lag compensation, the observer or observer-state control is on."""
+        return bool(np.any(np.asarray(self.thruster_tau_hat) > 0.0)
+                    or self.disturbance_observer or self.observer_state)
+
+    @property
+    def observer_on(self) -> bool:
+        """True when the disturbance observer runs (for cancellation or for its state)."""
+        return bool(self.disturbance_observer or self.observer_state)
 
 
 class ControlOutput(NamedTuple):
@@ -230,11 +272,76 @@ class SlidingModeController:
         self.z = np.zeros(self.batch_shape)
         #: Rate-limited commanded position [m]; NaN until the first step with the limit on.
         self.x_ref = np.full(self.batch_shape, np.nan)
+        self._reset_beyond()
 
     def reset(self) -> None:
         """Zero the error integral and forget the rate-limited commanded position."""
         self.z = np.zeros(self.batch_shape)
         self.x_ref = np.full(self.batch_shape, np.nan)
+        self._reset_beyond()
+
+    def _reset_beyond(self) -> None:
+        #: Model thrust per unit mass of the commands sent [m/s^2] (lag compensation, observer).
+        self.f_hat = np.zeros(self.batch_shape)
+        self._f_interval = np.zeros(self.batch_shape)   # mean model thrust over the last dt
+        self._f_start = np.zeros(self.batch_shape)
+        self._dt_prev = 0.0
+        self.observer = dob.initial(self.batch_shape)
+
+    @property
+    def d_hat(self) -> np.ndarray:
+        """Observer estimate of the lumped disturbance acceleration [m/s^2] (NaN when off)."""
+        return self.observer.x[..., 2]
+
+    @property
+    def d_hat_variance(self) -> np.ndarray:
+        """Variance of :attr:`d_hat` [m^2/s^4]."""
+        return self.observer.P[..., 2, 2]
+
+    def command_sent(self, n: ArrayLike, dt: float) -> None:
+        """Tell the controller that ``n`` [rad/s], not its own command, was sent (failsafe).
+
+        Only the model thrust of the beyond-the-paper features depends on it.
+        """
+        p = self.params
+        if p.beyond_paper:
+            self._advance_thrust(np.asarray(n, dtype=float), dt, self._f_start)
+
+    def _advance_thrust(self, n: np.ndarray, dt: float, f_start: np.ndarray) -> None:
+        p = self.params
+        self.f_hat = thrust_model_step(f_start, n, p.beta_hat, p.thruster_tau_hat, dt)
+        self._f_interval = 0.5 * (f_start + self.f_hat)
+        self._f_interval = np.where(np.asarray(p.thruster_tau_hat) > 0.0, self._f_interval,
+                                    self.f_hat)
+        self._dt_prev = dt
+
+    def _step_beyond(self, x: ArrayLike, xdot: ArrayLike, dt: float, x_com: ArrayLike,
+                     xdot_com: ArrayLike, xddot_com: ArrayLike) -> ControlOutput:
+        # The paper's law with the observer, observer-state and lag-compensation extensions.
+        p = self.params
+        if p.observer_on:
+            self.observer = dob.step(self.observer, x, xdot, self._f_interval, p.alpha_hat,
+                                     p.current_hat, self._dt_prev, p.observer_process_noise,
+                                     p.observer_measurement_noise)
+        if p.observer_state:
+            x_law = np.where(np.isfinite(self.observer.x[..., 0]), self.observer.x[..., 0], x)
+            xdot_law = np.where(np.isfinite(self.observer.x[..., 1]), self.observer.x[..., 1],
+                                xdot)
+        else:
+            x_law, xdot_law = x, xdot
+        self.z = np.clip(self.z, -p.z_limit, p.z_limit)
+        out = control_law(p, x_law, xdot_law, self.z, x_com, xdot_com, xddot_com)
+        a_des = p.beta_hat * out.n_unlimited * np.abs(out.n_unlimited)
+        if p.disturbance_observer:
+            a_des = a_des - np.nan_to_num(self.d_hat)
+        a_cmd = compensate(a_des, self.f_hat, p.thruster_tau_hat, p.thrust_rolloff)
+        n_unlimited = propeller_speed(a_cmd, p.beta_hat)
+        n = np.clip(n_unlimited, -p.max_propeller_speed, p.max_propeller_speed)
+        saturated = np.abs(n_unlimited) > p.max_propeller_speed
+        self._f_start = self.f_hat
+        self._advance_thrust(n, dt, self.f_hat)
+        self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, saturated)
+        return out._replace(n=n, n_unlimited=n_unlimited, saturated=saturated)
 
     def _reference(self, x: ArrayLike, dt: float, x_com: ArrayLike,
                    xdot_com: ArrayLike) -> tuple[Any, Any]:
@@ -260,6 +367,8 @@ class SlidingModeController:
         require_range('dt', dt, ge=0.0, unit='s')
         p = self.params
         x_com, xdot_com = self._reference(x, dt, x_com, xdot_com)
+        if p.beyond_paper:
+            return self._step_beyond(x, xdot, dt, x_com, xdot_com, xddot_com)
         if not self.batch_shape and _scalar_params(p) and all(
                 isinstance(v, (float, int)) for v in (x, xdot, x_com, xdot_com, xddot_com)):
             return self._step_scalar(float(x), float(xdot), dt, float(x_com), float(xdot_com),

@@ -1,0 +1,140 @@
+"""Beyond the paper: the ensemble evidence for lag compensation, the disturbance observer and
+low-chatter control (Healey et al.'s open problems), from :func:`closed_loop.simulate`.
+
+Every case is a paper case (:func:`auv_sonar_servo.reproduce.paper_scenario`: 10 ft step,
+current -4 ft/s, 100 Hz sonar and control, unlimited propeller) run ``WINDOW_S`` = 120 s on
+a batch of independent sonar noise draws (the batch axis of ``simulate``). Statistics are in
+the paper's units (ft, s, rpm). The controller settings are the named ``*_CONTROLLER`` dicts
+below (the shipped ``config/scenarios/beyond_*.yaml`` carry the same values).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from auv_msgs_util.metrics import settling_time
+from auv_msgs_util.units import RPM_TO_RAD_S
+from auv_sonar_servo.closed_loop import Scenario, SimulationResult, simulate
+from auv_sonar_servo.reproduce import FT, KF_FAST_Q, _filter, paper_scenario
+
+#: Length of every beyond-the-paper run [s].
+WINDOW_S = 120.0
+#: Late window for peak-to-peak, propeller std and total variation [s].
+LATE_S = 10.0
+#: Settling band of the noisy cases [ft]: 2 sigma of the +-0.5 ft uniform noise.
+NOISE_BAND_FT = 2.0 * 0.5 / math.sqrt(3.0)
+
+#: Thruster-lag compensation (tau_hat = 1 s) with the observer's state in the law.
+LAG_CONTROLLER: dict[str, Any] = dict(thruster_tau_hat=1.0, thrust_rolloff=0.2,
+                                      observer_state=True)
+#: Disturbance observer on perfect state (tiny measurement variance), integral action off.
+OBSERVER_CONTROLLER: dict[str, Any] = dict(disturbance_observer=True, lambda2=0.0,
+                                           observer_measurement_noise=1e-6)
+#: Low-chatter control: the observer's input-aware state in the law.
+LOW_CHATTER_CONTROLLER: dict[str, Any] = dict(observer_state=True,
+                                              observer_measurement_noise=0.0005)
+
+
+def noisy_case(tau_s: float = 0.2, process_noise: float = KF_FAST_Q,
+               **controller: Any) -> Scenario:
+    """The paper's Fig. 6 setting (noise +-0.5 ft, current estimate -3 ft/s) for ``WINDOW_S``."""
+    sc = paper_scenario('beyond_noisy', f'tau = {tau_s} s, noise +-0.5 ft',
+                        current_hat_ft_s=-3.0, noise_ft=0.5, tau_s=tau_s,
+                        estimator=_filter(process_noise), duration_s=WINDOW_S)
+    return sc.replace(controller=sc.controller.replace(**controller)) if controller else sc
+
+
+def fig3_case(**controller: Any) -> Scenario:
+    """The paper's Fig. 3 setting: perfect state, current -4 ft/s estimated as -1 ft/s."""
+    sc = paper_scenario('beyond_fig3', 'perfect state, u_cx_hat = -1 ft/s',
+                        current_hat_ft_s=-1.0, estimator=None, duration_s=WINDOW_S)
+    return sc.replace(controller=sc.controller.replace(**controller)) if controller else sc
+
+
+def current_step_case(t_step: float = 60.0, step_m_s: float = 0.5,
+                      **controller: Any) -> Scenario:
+    """Perfect state, current estimate -3 ft/s, a current step of ``step_m_s`` at ``t_step``."""
+    sc = paper_scenario('beyond_current_step', 'current step', current_hat_ft_s=-3.0,
+                        estimator=None, duration_s=WINDOW_S)
+    sc = sc.replace(events=({'t': t_step, 'plant': {'current': sc.plant.current + step_m_s}},))
+    return sc.replace(controller=sc.controller.replace(**controller)) if controller else sc
+
+
+def true_mismatch(result: SimulationResult) -> np.ndarray:
+    """The lumped acceleration the law's model misses [m/s^2]: ``alpha_hat u_hat|u_hat| -
+    alpha u|u|`` at the simulated speed (the thrust model is exact in these cases)."""
+    sc = result.scenario
+    u = result.xdot - sc.plant.current
+    u_hat = result.xdot - sc.controller.current_hat
+    return sc.controller.alpha_hat * u_hat * np.abs(u_hat) - sc.plant.alpha * u * np.abs(u)
+
+
+def ensemble_stats(result: SimulationResult, band_ft: float = NOISE_BAND_FT) -> dict[str, Any]:
+    """Per-run figures over the batch: settling time [s] (inf = never), late p2p [ft], late
+    propeller std [rpm] and late total variation per second [rpm/s] (the wear figure)."""
+    t = result.t
+    x = np.asarray(result.x) / FT
+    err = x - result.scenario.setpoint_m / FT
+    late = t >= t[-1] - LATE_S
+    n_rpm = np.asarray(result.n) / RPM_TO_RAD_S
+    err2 = err.reshape(len(t), -1)
+    settle = np.array([s if s is not None else np.inf for s in
+                       (settling_time(t, err2[:, i], band_ft) for i in range(err2.shape[1]))])
+    return {
+        'settling_s': settle.reshape(err.shape[1:]),
+        'late_p2p_ft': np.ptp(x[late], axis=0),
+        'late_rpm_std': np.std(n_rpm[late], axis=0),
+        'late_rpm_tv_per_s': np.sum(np.abs(np.diff(n_rpm[late], axis=0)), axis=0) / LATE_S,
+    }
+
+
+def summary(stats: dict[str, Any]) -> dict[str, float]:
+    """Ensemble summary of :func:`ensemble_stats`: worst settling, worst and mean p2p, mean
+    std and total variation (rounded for ``summary.json``)."""
+    return {
+        'runs': int(np.size(stats['settling_s'])),
+        'settled_all': bool(np.all(np.isfinite(stats['settling_s']))),
+        'settling_max_s': round(float(np.max(stats['settling_s'])), 2),
+        'late_p2p_max_ft': round(float(np.max(stats['late_p2p_ft'])), 4),
+        'late_p2p_mean_ft': round(float(np.mean(stats['late_p2p_ft'])), 4),
+        'late_rpm_std_mean': round(float(np.mean(stats['late_rpm_std'])), 1),
+        'late_rpm_tv_per_s_mean': round(float(np.mean(stats['late_rpm_tv_per_s'])), 0),
+    }
+
+
+def run_ensemble(scenario: Scenario, seeds: int, seed: int = 1) -> dict[str, Any]:
+    """Simulate ``scenario`` on ``seeds`` noise draws and return its :func:`ensemble_stats`."""
+    return ensemble_stats(simulate(scenario, (seeds,), seed=seed))
+
+
+def stable_map(taus: np.ndarray, values: np.ndarray, vary: str, seeds: int = 4,
+               p2p_limit_ft: float = 1.0, **controller: Any) -> np.ndarray:
+    """Stability map over plant ``taus`` [s] x ``values`` of ``vary`` ('lambda1' or
+    'process_noise'): True where every seed settles in the noise band and keeps its late p2p
+    below ``p2p_limit_ft``. The tau axis and the seeds are one batch of ``simulate``."""
+    taus = np.asarray(taus, dtype=float)
+    out = np.zeros((len(taus), len(values)), dtype=bool)
+    for j, v in enumerate(values):
+        kw = dict(controller)
+        if vary == 'lambda1':
+            kw['lambda1'] = float(v)
+            sc = noisy_case(0.2, **kw)
+        elif vary == 'process_noise':
+            sc = noisy_case(0.2, process_noise=float(v), **kw)
+        else:
+            raise ValueError(f"vary = {vary!r} is not allowed: must be 'lambda1' or "
+                             "'process_noise'")
+        sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, seeds).reshape(-1, seeds)))
+        st = ensemble_stats(simulate(sc, (len(taus), seeds)))
+        out[:, j] = np.all(np.isfinite(st['settling_s']) & (st['late_p2p_ft'] < p2p_limit_ft),
+                           axis=1)
+    return out
+
+
+def critical_tau(taus: np.ndarray, stable_column: np.ndarray) -> float:
+    """Largest tau of the grid below which every tau is stable (0 if the first is not)."""
+    bad = np.nonzero(~np.asarray(stable_column))[0]
+    return float(taus[-1]) if len(bad) == 0 else (float(taus[bad[0] - 1]) if bad[0] else 0.0)

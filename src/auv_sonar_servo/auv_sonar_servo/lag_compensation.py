@@ -1,0 +1,57 @@
+"""Thruster-lag compensation by model following on the thrust state (pure numpy core).
+
+The paper's thruster (eq. 12-13) lags the commanded thrust per unit mass ``beta n|n|`` by a
+first-order time constant ``tau``; the paper leaves its compensation open ("the thruster lag
+... must be estimateable to some degree and compensated if it is large"). With an estimate
+``tau_hat`` [s] the controller propagates a model of the lagged thrust ``f_hat`` from the
+commands it actually sent, and commands
+
+    a_cmd = f_hat + (tau_hat / tau_r) (a_des - f_hat)
+
+so that, when ``tau_hat`` is right, ``df/dt = (a_des - f) / tau_r``: the thrust follows the law's
+demand ``a_des`` with the shorter roll-off ``tau_r`` instead of ``tau``. This is backstepping on
+the thrust state with a model-based thrust estimate (Slotine & Li, *Applied Nonlinear Control*,
+1991, ch. 7.3; the same algebra is the lead inversion ``(tau_hat s + 1)/(tau_r s + 1)`` of
+eq. 12, here with the model state integrated from the limited command, so it does not wind
+up when the propeller saturates). ``tau_hat = 0`` is the paper's law exactly (no state).
+
+All functions broadcast over a leading batch axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+
+def thrust_model_step(f_hat: ArrayLike, n: ArrayLike, beta_hat: ArrayLike, tau_hat: ArrayLike,
+                      dt: float) -> np.ndarray:
+    """Advance the model thrust ``f_hat`` [m/s^2] by ``dt`` [s] under a held command ``n``.
+
+    Exact discretisation of ``df/dt = (beta_hat n|n| - f) / tau_hat``; where ``tau_hat <= 0``
+    the thrust follows the command at once.
+    """
+    n = np.asarray(n, dtype=float)
+    f_cmd = beta_hat * n * np.abs(n)
+    tau = np.asarray(tau_hat, dtype=float)
+    lagged = tau > 0.0
+    decay = np.exp(-dt / np.where(lagged, tau, 1.0))
+    return np.where(lagged, f_cmd + (np.asarray(f_hat, dtype=float) - f_cmd) * decay, f_cmd)
+
+
+def compensate(a_des: ArrayLike, f_hat: ArrayLike, tau_hat: ArrayLike,
+               tau_r: ArrayLike) -> np.ndarray:
+    """Thrust command [m/s^2] that makes a thrust lagging by ``tau_hat`` follow ``a_des``.
+
+    ``a_cmd = f_hat + (tau_hat / tau_r)(a_des - f_hat)``; where ``tau_hat <= tau_r`` the
+    demand is passed through unchanged (no compensation is needed or meaningful).
+    """
+    a_des = np.asarray(a_des, dtype=float)
+    gain = np.asarray(tau_hat, dtype=float) / np.asarray(tau_r, dtype=float)
+    return np.where(gain > 1.0, f_hat + gain * (a_des - f_hat), a_des)
+
+
+def propeller_speed(a: ArrayLike, beta_hat: ArrayLike) -> np.ndarray:
+    """Propeller speed [rad/s] whose bollard thrust ``beta_hat n|n|`` is ``a`` [m/s^2]."""
+    a = np.asarray(a, dtype=float)
+    return np.sign(a) * np.sqrt(np.abs(a) / beta_hat)
