@@ -110,11 +110,19 @@ def run_ensemble(scenario: Scenario, seeds: int, seed: int = 1) -> dict[str, Any
     return ensemble_stats(simulate(scenario, (seeds,), seed=seed))
 
 
+#: Plant lags [s], surface gains lambda1 [1/s] and filter process noises [m^2/s^5] of the maps.
+MAP_TAUS = (0.2, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0)
+MAP_LAMBDA1 = (0.5, 1.0, 2.0)
+MAP_PROCESS_NOISE = (1.0, 10.0, 100.0)
+
+
 def stable_map(taus: np.ndarray, values: np.ndarray, vary: str, seeds: int = 4,
-               p2p_limit_ft: float = 1.0, **controller: Any) -> np.ndarray:
+               p2p_limit_ft: float = 1.0, settle_limit_s: float = 60.0,
+               **controller: Any) -> np.ndarray:
     """Stability map over plant ``taus`` [s] x ``values`` of ``vary`` ('lambda1' or
-    'process_noise'): True where every seed settles in the noise band and keeps its late p2p
-    below ``p2p_limit_ft``. The tau axis and the seeds are one batch of ``simulate``."""
+    'process_noise'): True where every seed settles in the noise band within
+    ``settle_limit_s`` and keeps its late p2p below ``p2p_limit_ft``. The tau axis and the
+    seeds are one batch of ``simulate``."""
     taus = np.asarray(taus, dtype=float)
     out = np.zeros((len(taus), len(values)), dtype=bool)
     for j, v in enumerate(values):
@@ -129,8 +137,9 @@ def stable_map(taus: np.ndarray, values: np.ndarray, vary: str, seeds: int = 4,
                              "'process_noise'")
         sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, seeds).reshape(-1, seeds)))
         st = ensemble_stats(simulate(sc, (len(taus), seeds)))
-        out[:, j] = np.all(np.isfinite(st['settling_s']) & (st['late_p2p_ft'] < p2p_limit_ft),
-                           axis=1)
+        with np.errstate(invalid='ignore'):
+            ok = (st['settling_s'] <= settle_limit_s) & (st['late_p2p_ft'] < p2p_limit_ft)
+        out[:, j] = np.all(ok, axis=1)
     return out
 
 
@@ -138,3 +147,90 @@ def critical_tau(taus: np.ndarray, stable_column: np.ndarray) -> float:
     """Largest tau of the grid below which every tau is stable (0 if the first is not)."""
     bad = np.nonzero(~np.asarray(stable_column))[0]
     return float(taus[-1]) if len(bad) == 0 else (float(taus[bad[0] - 1]) if bad[0] else 0.0)
+
+
+def retrim_time(result: SimulationResult, t_step: float, band_ft: float = 0.05) -> float:
+    """Time after ``t_step`` [s] until the position error stays within ``band_ft``."""
+    after = result.t >= t_step
+    err = (np.asarray(result.x)[after] - result.scenario.setpoint_m) / FT
+    s = settling_time(result.t[after] - t_step, err, band_ft)
+    return math.inf if s is None else float(s)
+
+
+def _round(v: float, digits: int = 4) -> float | None:
+    return round(float(v), digits) if math.isfinite(v) else None
+
+
+def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
+             progress: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Run every beyond-the-paper case; return (summary dict, results for the figures)."""
+    def say(msg: str) -> None:
+        if progress:
+            import sys
+            print(msg, file=sys.stderr, flush=True)
+
+    out: dict[str, Any] = {'seeds': seeds, 'window_s': WINDOW_S}
+    res: dict[str, Any] = {}
+    # 1. Thruster lag (Fig. 6 setting).
+    lag: dict[str, Any] = {}
+    for key, sc in [('paper_tau_0.2', noisy_case(0.2)), ('paper_tau_1.0', noisy_case(1.0)),
+                    *[(f'compensated_tau_{tau}', noisy_case(tau, **LAG_CONTROLLER))
+                      for tau in (0.5, 1.0, 2.0)]]:
+        r = simulate(sc, (seeds,))
+        lag[key] = summary(ensemble_stats(r))
+        res[key] = r
+        say(f'beyond: {key}')
+    out['thruster_lag'] = lag
+    # 2. Disturbance observer (Fig. 3 setting, perfect state, deterministic).
+    obs: dict[str, Any] = {}
+    for key, ctl in [('paper_no_integral', dict(lambda2=0.0)),
+                     ('observer_no_integral', OBSERVER_CONTROLLER),
+                     ('paper_no_integral_eta_half', dict(lambda2=0.0, eta=0.5 * FT)),
+                     ('observer_no_integral_eta_half', dict(OBSERVER_CONTROLLER, eta=0.5 * FT))]:
+        r = fig3_case(**ctl)
+        r = simulate(r)
+        res[key] = r
+        entry = {'final_error_ft': _round((r.x[-1] - r.scenario.setpoint_m) / FT)}
+        if r.scenario.controller.observer_on:
+            d_true = true_mismatch(r)
+            rel = np.abs(r.d_hat - d_true) / np.abs(d_true)
+            outside = np.nonzero(~(rel <= 0.1))[0]
+            entry['d_hat_final_ft_s2'] = _round(r.d_hat[-1] / FT)
+            entry['true_mismatch_final_ft_s2'] = _round(d_true[-1] / FT)
+            entry['d_hat_within_10pct_after_s'] = _round(
+                r.t[outside[-1]] if len(outside) else 0.0, 2)
+        obs[key] = entry
+        say(f'beyond: {key}')
+    for key, ctl in [('paper_integral', {}), ('observer_integral', OBSERVER_CONTROLLER | {
+            'lambda2': 1.0}), ('observer_no_integral', OBSERVER_CONTROLLER)]:
+        r = simulate(current_step_case(**ctl))
+        obs[f'current_step_{key}_retrim_s'] = _round(retrim_time(r, 60.0), 2)
+        res[f'current_step_{key}'] = r
+    out['observer'] = obs
+    # 3. Chatter (Fig. 5 setting, no lag).
+    chat: dict[str, Any] = {}
+    for key, ctl in [('paper', {}), ('low_chatter', LOW_CHATTER_CONTROLLER)]:
+        r = simulate(noisy_case(0.0, **ctl), (seeds,))
+        chat[key] = summary(ensemble_stats(r))
+        res[f'chatter_{key}'] = r
+        say(f'beyond: chatter {key}')
+    out['chatter'] = chat
+    # 4. Stability maps.
+    if maps:
+        taus = np.asarray(MAP_TAUS)
+        configs = {'paper': {}, 'lag_compensation': LAG_CONTROLLER,
+                   'low_chatter': LOW_CHATTER_CONTROLLER,
+                   'all_three': dict(LAG_CONTROLLER, disturbance_observer=True)}
+        maps_out: dict[str, Any] = {'tau_s': list(MAP_TAUS), 'lambda1': list(MAP_LAMBDA1),
+                                    'process_noise': list(MAP_PROCESS_NOISE),
+                                    'seeds': map_seeds}
+        for name, ctl in configs.items():
+            for vary, values in (('lambda1', MAP_LAMBDA1), ('process_noise', MAP_PROCESS_NOISE)):
+                m = stable_map(taus, np.asarray(values), vary, seeds=map_seeds, **ctl)
+                maps_out[f'{name}_tau_x_{vary}'] = m.astype(int).tolist()
+                say(f'beyond: map {name} tau x {vary}')
+        maps_out['critical_tau_s'] = {
+            name: critical_tau(taus, np.asarray(maps_out[f'{name}_tau_x_lambda1'])[:, 1] > 0)
+            for name in configs}
+        out['maps'] = maps_out
+    return out, res

@@ -369,7 +369,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 controller.x_ref = np.where(ok, controller.x_ref, ref_held)
             n_cmd = np.where(ok, out.n, 0.0)
             if beyond and not np.all(ok):
-                controller.command_sent(n_cmd, dt * control_div)
+                controller.command_sent(n_cmd, dt * control_div, replaces_step=True)
             last['d_hat'] = controller.d_hat
             last.update(n=n_cmd, sigma=out.sigma, lambda1_x_err=out.lambda1_x_err,
                         lambda2_z=out.lambda2_z, z=out.z, switching=out.switching)

@@ -36,7 +36,8 @@ from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingMode
 
 DEFAULT_SCENARIO = 'paper_step'
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
-                '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock')
+                '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock',
+                '/disturbance_estimate')
 
 
 class GraphError(RuntimeError):

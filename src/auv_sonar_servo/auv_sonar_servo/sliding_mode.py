@@ -298,14 +298,26 @@ class SlidingModeController:
         """Variance of :attr:`d_hat` [m^2/s^4]."""
         return self.observer.P[..., 2, 2]
 
-    def command_sent(self, n: ArrayLike, dt: float) -> None:
-        """Tell the controller that ``n`` [rad/s], not its own command, was sent (failsafe).
+    def command_sent(self, n: ArrayLike, dt: float, replaces_step: bool = False) -> None:
+        """Tell the controller that ``n`` [rad/s] was sent for the next ``dt`` [s] (failsafe).
 
-        Only the model thrust of the beyond-the-paper features depends on it.
+        With ``replaces_step`` it replaces the command of this cycle's :meth:`step`; without
+        (a node in failsafe, no step) the observer predicts over the cycle unmeasured. Only the
+        model thrust and the observer of the beyond-the-paper features depend on it.
         """
         p = self.params
-        if p.beyond_paper:
+        if not p.beyond_paper:
+            return
+        if replaces_step:
             self._advance_thrust(np.asarray(n, dtype=float), dt, self._f_start)
+        else:
+            if p.observer_on:
+                nan = np.full(self.batch_shape, np.nan)
+                self.observer = dob.step(self.observer, nan, nan, self._f_interval,
+                                         p.alpha_hat, p.current_hat, self._dt_prev,
+                                         p.observer_process_noise,
+                                         p.observer_measurement_noise)
+            self._advance_thrust(np.asarray(n, dtype=float), dt, self.f_hat)
 
     def _advance_thrust(self, n: np.ndarray, dt: float, f_start: np.ndarray) -> None:
         p = self.params

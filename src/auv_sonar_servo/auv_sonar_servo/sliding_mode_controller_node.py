@@ -5,8 +5,10 @@ Subscribes ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/setpoint
 ``control_rate_hz`` publishes ``/thruster/command`` (sensor_msgs/JointState, joint
 ``propeller``, velocity in rad/s, stamped with the estimate it used), ``/controller/state``
 (sensor_msgs/JointState whose names are the surface terms and whose positions are their
-values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited), and
-at ``diagnostics_rate_hz`` ``/diagnostics``.
+values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited), while
+the disturbance observer runs ``/disturbance_estimate`` (geometry_msgs/AccelWithCovarianceStamped,
+linear.x = lumped disturbance acceleration [m/s^2], covariance[0] its variance), and at
+``diagnostics_rate_hz`` ``/diagnostics``.
 
 Stand-off: a setpoint outside ``[-max_standoff, -min_standoff]`` (m, target frame) or a
 ``/setpoint`` whose ``header.frame_id`` is neither empty nor ``target_frame`` is refused and
@@ -25,7 +27,7 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import AccelWithCovarianceStamped, PointStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -68,6 +70,19 @@ PARAMS: tuple[ParamSpec, ...] = (
               'min_standoff (default: sonar maximum range 50 m - 5 m margin)', 1e-3, 1e4),
     ParamSpec('setpoint_rate_limit', float(_C.setpoint_rate_limit), 'Largest commanded speed '
               'toward a new setpoint [m/s]; 0 = step (the paper)', 0.0, 100.0),
+    ParamSpec('thruster_tau_hat', float(_C.thruster_tau_hat), 'Estimated thruster lag [s]; '
+              'above thrust_rolloff it is compensated; 0 = off (the paper)', 0.0, 60.0),
+    ParamSpec('thrust_rolloff', float(_C.thrust_rolloff), 'Time constant with which the '
+              'compensated thrust follows the law [s], > 0', 1e-3, 60.0),
+    ParamSpec('disturbance_observer', _C.disturbance_observer, 'Cancel the observed lumped '
+              'disturbance acceleration in the law (published on /disturbance_estimate); '
+              'false = the paper'),
+    ParamSpec('observer_state', _C.observer_state, 'Low-chatter control: the law uses the '
+              "observer's position and speed; false = the paper"),
+    ParamSpec('observer_process_noise', float(_C.observer_process_noise), 'Disturbance random '
+              'walk spectral density of the observer [m^2/s^5], > 0', 1e-12, 1e6),
+    ParamSpec('observer_measurement_noise', float(_C.observer_measurement_noise), 'Variance '
+              'of the position estimate seen by the observer [m^2], > 0', 1e-12, 1e6),
     ParamSpec('target_frame', TARGET_FRAME, 'frame_id a /setpoint may carry besides empty '
               '(the estimator\'s frame_id)', read_only=True),
     ParamSpec('control_rate_hz', 20.0, 'Control loop rate [Hz]', 0.1, 2000.0, read_only=True),
@@ -82,7 +97,8 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', 'alpha_hat',
               'beta_hat', 'current_hat', 'max_propeller_speed', 'min_standoff', 'max_standoff',
-              'setpoint_rate_limit')
+              'setpoint_rate_limit', 'thruster_tau_hat', 'thrust_rolloff', 'disturbance_observer',
+              'observer_state', 'observer_process_noise', 'observer_measurement_noise')
 STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err', 'xdot_err',
                'n_unlimited')
 
@@ -119,6 +135,8 @@ class SlidingModeControllerNode(Node):
         self.command_pub = self.create_publisher(JointState, '/thruster/command', _RELIABLE)
         self.state_pub = self.create_publisher(JointState, '/controller/state', _RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
+        self.disturbance_pub = self.create_publisher(AccelWithCovarianceStamped,
+                                                     '/disturbance_estimate', _RELIABLE)
         self.create_subscription(Odometry, '/range_estimate', self._on_estimate, _RELIABLE)
         self.create_subscription(PointStamped, '/setpoint', self._on_setpoint, _RELIABLE)
         self.create_timer(self.period, self._on_timer)
@@ -198,6 +216,7 @@ class SlidingModeControllerNode(Node):
             command.header.stamp = self.get_clock().now().to_msg()
             command.velocity = [0.0]
             self.command_pub.publish(command)
+            self.controller.command_sent(0.0, dt)
             return
         self.failsafe_reason = None
         stamp_ns, x, xdot = self.estimate
@@ -214,6 +233,13 @@ class SlidingModeControllerNode(Node):
                           float(out.z), float(out.switching), float(out.x_err),
                           float(out.xdot_err), float(out.n_unlimited)]
         self.state_pub.publish(state)
+        if self.controller.params.observer_on and math.isfinite(self.controller.d_hat):
+            accel = AccelWithCovarianceStamped()
+            accel.header.stamp = state.header.stamp
+            accel.header.frame_id = self.target_frame
+            accel.accel.accel.linear.x = float(self.controller.d_hat)
+            accel.accel.covariance[0] = float(self.controller.d_hat_variance)
+            self.disturbance_pub.publish(accel)
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The controller's current health as a DiagnosticStatus."""
