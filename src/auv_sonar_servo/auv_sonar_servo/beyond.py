@@ -143,10 +143,10 @@ def stable_map(taus: np.ndarray, values: np.ndarray, vary: str, seeds: int = 4,
     return out
 
 
-def critical_tau(taus: np.ndarray, stable_column: np.ndarray) -> float:
-    """Largest tau of the grid below which every tau is stable (0 if the first is not)."""
-    bad = np.nonzero(~np.asarray(stable_column))[0]
-    return float(taus[-1]) if len(bad) == 0 else (float(taus[bad[0] - 1]) if bad[0] else 0.0)
+def largest_stable_tau(taus: np.ndarray, stable_column: np.ndarray) -> float:
+    """Largest plant tau [s] of the grid that is stable (0 if none is)."""
+    stable = np.asarray(stable_column, dtype=bool)
+    return float(np.max(np.asarray(taus)[stable])) if np.any(stable) else 0.0
 
 
 def retrim_time(result: SimulationResult, t_step: float, band_ft: float = 0.05) -> float:
@@ -229,8 +229,70 @@ def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
                 m = stable_map(taus, np.asarray(values), vary, seeds=map_seeds, **ctl)
                 maps_out[f'{name}_tau_x_{vary}'] = m.astype(int).tolist()
                 say(f'beyond: map {name} tau x {vary}')
-        maps_out['critical_tau_s'] = {
-            name: critical_tau(taus, np.asarray(maps_out[f'{name}_tau_x_lambda1'])[:, 1] > 0)
+        maps_out['largest_stable_tau_s_at_lambda1_1'] = {
+            name: largest_stable_tau(taus, np.asarray(maps_out[f'{name}_tau_x_lambda1'])[:, 1] > 0)
             for name in configs}
         out['maps'] = maps_out
     return out, res
+
+
+def _pos_ft(r: SimulationResult, i: int | None = 0) -> np.ndarray:
+    x = np.asarray(r.x) if i is None or np.ndim(r.x) == 1 else np.asarray(r.x)[:, i]
+    return (x - x[0]) / FT
+
+
+def _rpm(r: SimulationResult, i: int | None = 0) -> np.ndarray:
+    n = np.asarray(r.n) if i is None or np.ndim(r.n) == 1 else np.asarray(r.n)[:, i]
+    return n / RPM_TO_RAD_S
+
+
+def draw_figures(res: dict[str, Any], out_dir: Any) -> list[Any]:
+    """Write ``beyond_fig6.png`` (lag), ``beyond_fig3.png`` (observer) and ``beyond_fig5.png``
+    (chatter) from :func:`evidence`'s results (first seed of each ensemble)."""
+    from pathlib import Path
+    from auv_sonar_servo.reproduce import _new_figure
+    out_dir = Path(out_dir)
+    written = []
+    panels = {
+        'beyond_fig6': ('Beyond Fig. 6: thruster lag tau = 1.0 s, noise +-0.5 ft (seed 1)',
+                        [('paper_tau_1.0', "paper's law"),
+                         ('compensated_tau_1.0', r'compensated, $\hat\tau$ = 1.0 s'),
+                         ('paper_tau_0.2', "paper's law, tau = 0.2 s")]),
+        'beyond_fig5': ('Beyond Fig. 5: chatter at noise +-0.5 ft (seed 1)',
+                        [('chatter_paper', "paper's law"),
+                         ('chatter_low_chatter', 'low-chatter (observer state)')]),
+    }
+    for name, (title, runs) in panels.items():
+        fig, ax = _new_figure(2)
+        for key, label in runs:
+            ax[0, 0].plot(res[key].t, _pos_ft(res[key]), lw=1.1, label=label)
+            ax[1, 0].plot(res[key].t, _rpm(res[key]), lw=0.7, label=label)
+        ax[0, 0].set_ylabel('position x [ft]')
+        ax[0, 0].set_title(title)
+        ax[0, 0].legend(loc='lower right', fontsize=8)
+        ax[1, 0].set_ylabel('propeller speed n [rpm]')
+        ax[1, 0].set_xlabel('time [s]')
+        path = out_dir / f'{name}.png'
+        fig.savefig(path, dpi=110, metadata={'Software': None})
+        written.append(path)
+    fig, ax = _new_figure(2)
+    for key, label in [('paper_no_integral', r"paper's law, $\lambda_2$ = 0"),
+                       ('observer_no_integral', r'observer, $\lambda_2$ = 0'),
+                       ('paper_no_integral_eta_half', r"paper's law, $\lambda_2$ = 0, $\eta/2$"),
+                       ('observer_no_integral_eta_half', r'observer, $\lambda_2$ = 0, $\eta/2$')]:
+        ax[0, 0].plot(res[key].t, _pos_ft(res[key], None), lw=1.1, label=label)
+    r = res['observer_no_integral']
+    ax[0, 0].set_ylim(-2.0, 14.0)
+    ax[0, 0].set_ylabel('position x [ft]')
+    ax[0, 0].set_title(r'Beyond Fig. 3: $u_{cx}$ = -4 ft/s, $\hat u_{cx}$ = -1 ft/s, '
+                       'perfect state, disturbance observer')
+    ax[0, 0].legend(loc='lower right', fontsize=8)
+    ax[1, 0].plot(r.t, r.d_hat / FT, label=r'$\hat d$')
+    ax[1, 0].plot(r.t, true_mismatch(r) / FT, ls='--', label='true mismatch')
+    ax[1, 0].set_ylabel(r'disturbance [ft/s$^2$]')
+    ax[1, 0].set_xlabel('time [s]')
+    ax[1, 0].legend(fontsize=8)
+    path = out_dir / 'beyond_fig3.png'
+    fig.savefig(path, dpi=110, metadata={'Software': None})
+    written.append(path)
+    return written

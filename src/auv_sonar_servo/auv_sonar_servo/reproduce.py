@@ -411,10 +411,12 @@ def draw_figures(results: dict[str, SimulationResult], out_dir: Path) -> list[Pa
 
 
 def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool = True,
-              plots: bool = True) -> dict[str, Any]:
+              plots: bool = True, beyond_seeds: int = 0) -> dict[str, Any]:
     """Run the paper cases, write the figures and ``summary.json`` into ``out_dir``.
 
-    Returns the summary ``{"cases": {name: {...}}}`` also written to ``summary.json``.
+    Returns the summary ``{"cases": {name: {...}}}`` also written to ``summary.json``; with
+    ``beyond_seeds > 0`` also the "beyond the paper" ensembles of that many seeds
+    (:func:`auv_sonar_servo.beyond.evidence`) under ``"beyond_the_paper"``, with their figures.
     """
     names = validate_cases(cases)
     out_dir = Path(out_dir)
@@ -429,6 +431,13 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
     summary = {'cases': {name: summarize(r) for name, r in results.items()}}
     if plots:
         for path in draw_figures(results, out_dir):
+            if progress:
+                print(f'wrote {path}', file=sys.stderr, flush=True)
+    if beyond_seeds > 0:
+        from auv_sonar_servo import beyond   # (imports this module)
+        summary['beyond_the_paper'], beyond_results = beyond.evidence(beyond_seeds,
+                                                                       progress=progress)
+        for path in beyond.draw_figures(beyond_results, out_dir) if plots else ():
             if progress:
                 print(f'wrote {path}', file=sys.stderr, flush=True)
     (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
@@ -460,11 +469,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run only these cases (default: all): ' + ', '.join(PAPER_CASES))
     parser.add_argument('--no-plots', action='store_true',
                         help='write summary.json only, no PNG figures')
+    parser.add_argument('--beyond-seeds', metavar='N', type=int, default=32,
+                        help='seeds of the "beyond the paper" ensembles run without --cases '
+                             '(default 32; 0 skips them)')
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``auv-servo reproduce``: print the summary table, return 0."""
-    summary = reproduce(args.out, cases=args.cases, progress=True, plots=not args.no_plots)
+    if args.beyond_seeds < 0:
+        raise ValueError(f'--beyond-seeds = {args.beyond_seeds} is not allowed: must be >= 0')
+    summary = reproduce(args.out, cases=args.cases, progress=True, plots=not args.no_plots,
+                        beyond_seeds=0 if args.cases else args.beyond_seeds)
     print(format_table(summary))
     print(f'\nsummary: {Path(args.out) / "summary.json"}')
     return 0
