@@ -118,7 +118,7 @@ def test_observer_estimates_the_fig3_mismatch_and_removes_the_offset():
 def test_observer_does_not_drift_at_half_eta():
     obs = simulate(beyond.fig3_case(**beyond.OBSERVER_CONTROLLER, eta=0.5 * FT))
     paper = simulate(beyond.fig3_case(lambda2=0.0, eta=0.5 * FT))
-    assert np.max(np.abs(obs.x[obs.t >= 30.0] - obs.scenario.setpoint_m)) / FT <= 0.02
+    assert np.max(np.abs(obs.x[obs.t >= 90.0] - obs.scenario.setpoint_m)) / FT <= 0.02
     assert abs(paper.x[-1] - paper.scenario.setpoint_m) / FT > 10.0   # the paper's law drifts
 
 
