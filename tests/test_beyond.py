@@ -173,3 +173,27 @@ def test_graph_publishes_and_records_the_disturbance_estimate(tmp_path):
     assert msgs[-1].accel.accel.linear.x == pytest.approx(core.d_hat[-1], abs=1e-3)
     assert msgs[-1].accel.covariance[0] > 0.0
     assert abs(result.x[-1] - sc.setpoint_m) < 0.01        # lambda2 = 0, no offset
+
+
+def test_features_switch_on_live_through_the_parameter_services():
+    """An event sets the node parameters atomically (as ``ros2 param set`` does): the graph
+    with lag compensation switched on at 20 s follows the core's run of the same event, and
+    the tau = 1 s oscillation of the paper's law dies out."""
+    from auv_sonar_servo.run_graph import run_scenario
+
+    base = load_scenario('beyond_lag_tau1')
+    off = dict(thruster_tau_hat=0.0, observer_state=False)
+    sc = base.replace(duration_s=60.0, controller=base.controller.replace(**off),
+                      events=({'t': 20.0, 'controller': dict(thruster_tau_hat=1.0,
+                                                             observer_state=True)},))
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        graph = run_scenario(sc, context=ctx)
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    core = simulate(sc)
+    assert np.max(np.abs(graph.x - core.x)) < 1e-4
+    paper = simulate(sc.replace(events=()))
+    late = core.t >= 50.0
+    assert np.ptp(core.x[late]) < 0.5 * np.ptp(paper.x[late])

@@ -12,6 +12,12 @@ lambda1/lambda2, flips the drag sign and puts beta^-1 outside the root)::
 ``B`` is the boundary layer, ``sat`` (eq. 9) or ``tanh``. With exact model estimates this gives
 ``dsigma/dt = -eta B(sigma/phi)``. While the output saturates the integrator is frozen.
 
+Beyond the paper (all off by default, then the code path above is unchanged):
+``thruster_tau_hat`` compensates thruster lag (:mod:`auv_sonar_servo.lag_compensation`),
+``disturbance_observer`` cancels an observed lumped disturbance and ``observer_state`` feeds
+the law the observer's smooth state (:mod:`auv_sonar_servo.disturbance_observer`), both in
+:meth:`SlidingModeController.step`. Enabled live, the model thrust starts from zero.
+
 All functions broadcast over a leading batch axis.
 """
 
@@ -139,8 +145,10 @@ class SlidingModeParams:
     @property
     def beyond_paper(self) -> bool:
         """True when lag compensation, the observer or observer-state control is on."""
-        return bool(np.any(np.asarray(self.thruster_tau_hat) > 0.0)
-                    or self.disturbance_observer or self.observer_state)
+        if self.disturbance_observer or self.observer_state:
+            return True
+        tau = self.thruster_tau_hat     # (a plain float on a node's per-step path)
+        return tau > 0.0 if isinstance(tau, float) else bool(np.any(np.asarray(tau) > 0.0))
 
     @property
     def observer_on(self) -> bool:
