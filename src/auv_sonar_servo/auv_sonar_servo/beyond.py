@@ -136,7 +136,8 @@ def stable_map(taus: np.ndarray, values: np.ndarray, vary: str, seeds: int = 4,
             raise ValueError(f"vary = {vary!r} is not allowed: must be 'lambda1' or "
                              "'process_noise'")
         sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, seeds).reshape(-1, seeds)))
-        st = ensemble_stats(simulate(sc, (len(taus), seeds)))
+        with np.errstate(over='ignore', invalid='ignore'):   # unstable cells diverge
+            st = ensemble_stats(simulate(sc, (len(taus), seeds)))
         with np.errstate(invalid='ignore'):
             ok = (st['settling_s'] <= settle_limit_s) & (st['late_p2p_ft'] < p2p_limit_ft)
         out[:, j] = np.all(ok, axis=1)
