@@ -148,7 +148,7 @@ def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
     sweep.mkdir()
     pq.write_table(pa.table({'plant.tau': tt, 'controller.eta': kk * phi,
                              'controller.phi': np.full_like(kk, phi),
-                             'stable_fraction': frac, 'final_error_mean': np.zeros_like(kk)}),
+                             'fraction_stable': frac, 'final_error_mean': np.zeros_like(kk)}),
                    sweep / 'points.parquet')
     (sweep / 'summary.json').write_text(json.dumps({'spec': {'scenario': 'paper_tau'}}))
     out = tmp_path / 'stab'
@@ -162,7 +162,7 @@ def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
     assert (out / 'overlay.png').stat().st_size > 1000
     # A sweep over another field cannot be drawn against a k or q boundary.
     pq.write_table(pa.table({'plant.tau': tt, 'sonar.noise_amplitude': kk,
-                             'stable_fraction': frac}), sweep / 'points.parquet')
+                             'fraction_stable': frac}), sweep / 'points.parquet')
     assert main(['stability', '--out', str(out), '--overlay', str(sweep)]) == 2
     assert 'sonar.noise_amplitude' in capsys.readouterr().err
 

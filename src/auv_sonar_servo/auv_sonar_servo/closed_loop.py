@@ -264,7 +264,8 @@ class SimulationResult:
     """Time histories of a closed-loop run, arrays of shape ``(T, *batch_shape)``.
 
     Positions are in the target frame [m] (``-range``); ``n`` in rad/s; ``thrust`` the lagged
-    thrust per unit mass [m/s^2]. Estimator arrays are NaN for perfect-state runs.
+    thrust per unit mass [m/s^2]. Estimator arrays are NaN for perfect-state runs; ``d_hat``
+    is the controller's disturbance estimate [m/s^2], NaN while its observer is off.
     """
 
     t: np.ndarray
@@ -285,6 +286,7 @@ class SimulationResult:
     setpoint: np.ndarray
     counts: dict[str, np.ndarray]
     scenario: Scenario
+    d_hat: np.ndarray | None = None
 
 
 def _apply_event(event: Mapping[str, Any], plant: SurgeParams, sonar: SonarModel,
@@ -344,7 +346,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
 
     names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
              'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'range_measured', 'nis',
-             'setpoint')
+             'setpoint', 'd_hat')
     rows = steps + 1 if record else 1
     hist = {k: np.full((rows,) + shape, np.nan) for k in names}
     last = {k: np.full(shape, np.nan) for k in names}
@@ -393,6 +395,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             if out is not None:
                 for name in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
                     last[name] = np.where(step.ok, getattr(out, name), last[name])
+            last['d_hat'] = controller.controller.d_hat
         if record or k == steps:   # a sweep (record=False) keeps only the final sample
             last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
                         setpoint=np.full(shape, setpoint))

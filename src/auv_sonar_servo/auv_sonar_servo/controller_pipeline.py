@@ -123,16 +123,24 @@ class ControllerPipeline:
         dt = self.control_dt(now_ns)
         ok = estimate_ok(now_ns, estimate_ns, x, xdot, self.estimate_timeout_s)
         shape = self.batch_shape
-        if not any_(ok):
-            return ControlStep(np.zeros(shape), ok, None, dt)
         ctl = self.controller
+        if not any_(ok):
+            n0 = np.zeros(shape)
+            # the beyond-the-paper model thrust and observer learn that zero was sent
+            ctl.command_sent(0.0 if not shape else n0, dt)
+            return ControlStep(n0, ok, None, dt)
         if all_(ok):
             out = ctl.step(x, xdot, dt, x_com=setpoint)
             return ControlStep(out.n, ok, out, dt)
         held = ctl.z, ctl.x_ref                        # some elements in failsafe: their
-        out = ctl.step(np.where(ok, x, setpoint), np.where(ok, xdot, 0.0), dt,   # law runs
-                       x_com=setpoint)                 # on placeholders, its state is held
+        beyond = ctl.params.beyond_paper               # law runs on placeholders (NaN for
+        hold = np.nan if beyond else setpoint          # an observer, which must not see a
+        out = ctl.step(np.where(ok, x, hold), np.where(ok, xdot, 0.0), dt,   # fake x), its
+                       x_com=setpoint)                 # state is held
         ctl.z = np.where(ok, ctl.z, held[0])
         ctl.x_ref = np.where(ok, ctl.x_ref, held[1])
-        return ControlStep(np.where(ok, out.n, 0.0), ok, out, dt)
+        n = np.where(ok, out.n, 0.0)
+        if beyond:
+            ctl.command_sent(n, dt, replaces_step=True)
+        return ControlStep(n, ok, out, dt)
 

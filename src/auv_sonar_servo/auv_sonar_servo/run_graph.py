@@ -53,7 +53,8 @@ from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingMode
 
 DEFAULT_SCENARIO = 'paper_step'
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
-                '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock')
+                '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock',
+                '/disturbance_estimate')
 #: Topics only the graph may publish (``/setpoint`` is the user's input).
 OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
 

@@ -5,7 +5,7 @@ Writes ``DIR/critical_tau.csv`` (one row per grid point: ``k_per_s``, ``q_m2_s5`
 ``DIR/critical_tau.png`` (a map over k x q, or a line over k or q alone). With
 ``--overlay SWEEP_DIR`` it also draws the analytic boundary over the nonlinear sweep's map
 ``SWEEP_DIR/points.parquet`` (columns ``plant.tau``, ``controller.eta`` / ``controller.phi``
-or ``estimator.process_noise``, ``stable_fraction``) into ``DIR/overlay.png`` and lists the
+or ``estimator.process_noise``, ``fraction_stable``) into ``DIR/overlay.png`` and lists the
 points where the two verdicts differ. The analysis itself is :mod:`linear_analysis`.
 """
 
@@ -134,7 +134,7 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
             tau_max: float) -> dict[str, Any]:
     """Analytic boundary over a sweep's ``plant.tau`` x (k or q) map; returns a summary."""
     cols = read_points(sweep_dir)
-    for need in ('plant.tau', 'stable_fraction'):
+    for need in ('plant.tau', 'fraction_stable'):
         if need not in cols:
             raise UserError(f'--overlay: {sweep_dir}/points.parquet has no column {need!r}')
     fields = [c for c in cols if c.split('.')[0] in SECTIONS and '.' in c]
@@ -152,7 +152,7 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
             base = getattr(sc, section)
             if base is not None:
                 sc = sc.replace(**{section: base.replace(**{name: float(cols[c][0])})})
-    tau, frac = cols['plant.tau'], cols['stable_fraction']
+    tau, frac = cols['plant.tau'], cols['fraction_stable']
     if axis_k:
         eta = cols.get('controller.eta', np.full_like(tau, float(sc.controller.eta)))
         phi = cols.get('controller.phi', np.full_like(tau, float(sc.controller.phi)))
@@ -165,7 +165,7 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     tc_at = tc[np.searchsorted(xs, x)]
     analytic = tau < tc_at
     nonlinear = frac >= 0.5
-    differ = [dict(tau_s=float(t), **{key: float(v)}, stable_fraction=float(f),
+    differ = [dict(tau_s=float(t), **{key: float(v)}, fraction_stable=float(f),
                    critical_tau_s=float(c))
               for t, v, f, c, a, n in zip(tau, x, frac, tc_at, analytic, nonlinear) if a != n]
     import matplotlib
@@ -256,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
                                      perfect_state=args.perfect_state, tau_max=args.tau_max)
         o = summary['overlay']
         print(f"overlay: {o['points']} sweep points, {o['differ_count']} where the nonlinear "
-              f"verdict (stable_fraction >= 0.5) differs from the linearised one")
+              f"verdict (fraction_stable >= 0.5) differs from the linearised one")
     (out / 'stability.json').write_text(json.dumps(summary, indent=2) + '\n')
     print(f'wrote {out}/critical_tau.csv, critical_tau.png, stability.json'
           + (', overlay.png' if args.overlay else ''))
