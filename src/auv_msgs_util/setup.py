@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'record = auv_msgs_util.recorder:main',
             'play = auv_msgs_util.player:main',
+            'foxglove_bridge = auv_msgs_util.foxglove_bridge:main',
         ],
     },
 )
