@@ -27,7 +27,9 @@ import threading
 import time
 from typing import Any, Iterable, Sequence
 
+import foxglove
 import rclpy
+from foxglove.websocket import Capability, ServerListener
 from rcl_interfaces.msg import ParameterEvent
 from rcl_interfaces.msg import ParameterType as RosParameterType
 from rclpy.clock import Clock, ClockType
@@ -43,8 +45,8 @@ from auv_msgs_util.recorder import import_message_type, request_qos_for
 from auv_msgs_util.rosbag2_mcap import BagError, message_definition
 from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 
-__all__ = ['DEFAULT_HOST', 'DEFAULT_PORT', 'FoxgloveBridge', 'is_loopback', 'main',
-           'split_parameter_name']
+__all__ = ['BridgeError', 'DEFAULT_HOST', 'DEFAULT_PORT', 'FoxgloveBridge', 'check_port',
+           'is_loopback', 'main', 'split_parameter_name']
 
 DEFAULT_HOST = '127.0.0.1'
 DEFAULT_PORT = 8765
@@ -52,6 +54,10 @@ SCHEMA_ENCODING = 'ros2msg'
 MESSAGE_ENCODING = 'cdr'
 _CLOCK_TOPIC = '/clock'
 _CLOCK_CDR = struct.Struct('<iI')   # builtin_interfaces/Time after the 4-byte CDR header
+
+
+class BridgeError(ValueError):
+    """The server cannot start (address in use, not an address of this machine): bad input."""
 
 
 def is_loopback(host: str) -> bool:
@@ -85,7 +91,6 @@ def _is_hidden(name: str) -> bool:
 
 def _to_foxglove(name: str, value: Any) -> Any:
     """A foxglove ``Parameter`` for a ROS parameter value (floats keep their type)."""
-    import foxglove
     if value is None:
         return foxglove.Parameter(name)
     if isinstance(value, float):
@@ -158,7 +163,7 @@ class FoxgloveBridge(Node):
 
     Raises
     ------
-    RuntimeError
+    BridgeError
         If the server cannot bind ``host:port`` (before any ROS entity is made).
     """
 
@@ -167,14 +172,16 @@ class FoxgloveBridge(Node):
                  exclude: Iterable[str] = (), include_hidden: bool = False,
                  discovery_period_s: float = 0.5, queue_depth: int = 100,
                  parameter_timeout_s: float = 2.0, **node_kwargs: Any) -> None:
-        import foxglove
-        from foxglove.websocket import Capability
         self._fx = foxglove
         self._fx_context = foxglove.Context()
-        self._server = foxglove.start_server(
-            name=node_name, host=host, port=port, context=self._fx_context,
-            capabilities=[Capability.Parameters, Capability.Time],
-            supported_encodings=[MESSAGE_ENCODING], server_listener=_Listener(self))
+        try:
+            self._server = foxglove.start_server(
+                name=node_name, host=host, port=port, context=self._fx_context,
+                capabilities=[Capability.Parameters, Capability.Time],
+                supported_encodings=[MESSAGE_ENCODING], server_listener=_Listener(self))
+        except (RuntimeError, OSError, ValueError) as exc:
+            raise BridgeError(f'--host {host} --port {port}: cannot serve there '
+                              f'({str(exc).splitlines()[0]})') from None
         try:
             super().__init__(node_name, context=context, **node_kwargs)
         except Exception:
@@ -191,6 +198,7 @@ class FoxgloveBridge(Node):
         self._depth = int(queue_depth)
         self._timeout = float(parameter_timeout_s)
         self._lock = threading.Lock()
+        self._discover_lock = threading.Lock()
         self._topics: dict[str, tuple[str, Any, Any]] = {}   # topic -> (type, channel, sub)
         self._param_clients: dict[str, AsyncParameterClient] = {}  # '/ns/node' -> client
         self._types: dict[str, int] = {}                     # '/node.param' -> ROS type
@@ -223,8 +231,11 @@ class FoxgloveBridge(Node):
 
     def discover_now(self) -> None:
         """Scan the graph: advertise new topics, close vanished ones, find parameter nodes."""
-        if self._closed:
-            return
+        with self._discover_lock:
+            if not self._closed:
+                self._discover()
+
+    def _discover(self) -> None:
         try:
             graph = dict(self.get_topic_names_and_types())
             nodes = self.get_node_names_and_namespaces()
@@ -262,7 +273,8 @@ class FoxgloveBridge(Node):
         """Stop the server, close every channel and destroy the node."""
         if self._closed:
             return
-        self._closed = True
+        with self._discover_lock:
+            self._closed = True
         self._server.stop()
         for topic in list(self._topics):
             self._unadvertise(topic)
@@ -416,8 +428,9 @@ class FoxgloveBridge(Node):
         return self.get_parameters(names), errors
 
 
-class _Listener:
-    """foxglove-sdk ServerListener: parameter requests to the bridge node."""
+class _Listener(ServerListener):
+    """foxglove-sdk ServerListener: parameter requests to the bridge node (the other
+    callbacks keep the protocol's defaults)."""
 
     def __init__(self, bridge: FoxgloveBridge) -> None:
         self._bridge = bridge
@@ -494,9 +507,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                         exclude=args.exclude,
                                         include_hidden=args.include_hidden,
                                         discovery_period_s=args.discovery_period)
-            except RuntimeError as exc:
-                print(f'foxglove_bridge: error: --host {args.host} --port {args.port}: '
-                      f'cannot serve there ({str(exc).splitlines()[0]})', file=sys.stderr)
+            except BridgeError as exc:
+                print(f'foxglove_bridge: error: {exc}', file=sys.stderr)
                 return EXIT_USAGE
             executor = EventsExecutor(context=context)
             executor.add_node(bridge)

@@ -105,7 +105,8 @@ class Graph:
     """The three nodes of the servo loop (plus an optional recorder) on one executor."""
 
     def __init__(self, scenario: Scenario, *, context: Context, sim_time: bool = True,
-                 executor: str = 'events', record_dir: Path | None = None) -> None:
+                 executor: str = 'events', record_dir: Path | None = None,
+                 foxglove: tuple[str, int] | None = None) -> None:
         self.scenario = scenario
         self.context = context
         self.sim_time = sim_time
@@ -126,6 +127,12 @@ class Graph:
             self.recorder = BagRecorder(
                 record_dir, topics=list(GRAPH_TOPICS), context=context,
                 message_info=(executor != 'events'),
+                parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
+        self.bridge = None
+        if foxglove is not None:   # live view (auv_msgs_util.foxglove_bridge), same context
+            from auv_msgs_util.foxglove_bridge import FoxgloveBridge
+            self.bridge = FoxgloveBridge(
+                host=foxglove[0], port=foxglove[1], context=context,
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.executor = make_executor(executor, context)
         for node in self.all_nodes():
@@ -151,7 +158,8 @@ class Graph:
 
     def all_nodes(self) -> list[Any]:
         """Every node of the graph, recorder included."""
-        return list(self.nodes.values()) + ([self.recorder] if self.recorder else [])
+        return (list(self.nodes.values()) + ([self.recorder] if self.recorder else [])
+                + ([self.bridge] if self.bridge else []))
 
     def spin_until(self, condition: Callable[[], bool], what: str, timeout_s: float = 5.0) -> None:
         """Spin the executor until ``condition()`` holds, or raise GraphError after timeout."""
@@ -230,6 +238,8 @@ class Graph:
                 self.recorder.close()
             except BagError:
                 pass  # kept in recorder.error, reported by recording_status()
+        if self.bridge is not None:
+            self.bridge.close()
         self.executor.shutdown()
         for node in self.all_nodes():
             node.destroy_node()
@@ -240,12 +250,14 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  executor: str = 'events', record_dir: Path | None = None,
                  progress: Callable[[float], None] | None = None,
                  should_stop: Callable[[], bool] | None = None,
-                 stop_reason: Callable[[], str | None] | None = None) -> RunResult:
+                 stop_reason: Callable[[], str | None] | None = None,
+                 foxglove: tuple[str, int] | None = None) -> RunResult:
     """Run ``scenario`` through the node graph and return histories and metrics.
 
     The run ends early, with metrics of the part that ran (``stopped_early``,
     ``stop_reason``), when ``should_stop()`` returns true (``stop_reason()`` names why) or
     when the recording fails (disk full: ``metrics['recording']['complete']`` is false).
+    ``foxglove=(host, port)`` serves the graph live over the Foxglove WebSocket protocol.
     """
     own_context = context is None
     if own_context:
@@ -255,7 +267,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     duration = scenario.duration_s if duration_s is None else duration_s
     try:
         graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
-                      record_dir=record_dir)
+                      record_dir=record_dir, foxglove=foxglove)
     except BaseException:
         if own_context:
             rclpy.try_shutdown(context=context)
@@ -363,6 +375,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--overwrite', action='store_true',
                         help='replace an existing recording in OUT/bag (default: refuse; '
                              'metrics.json is always replaced)')
+    parser.add_argument('--foxglove', action='store_true',
+                        help='serve the graph live over the Foxglove WebSocket protocol '
+                             '(auv_msgs_util foxglove_bridge, in this process); with '
+                             '--realtime to watch at the speed of the vehicle')
+    parser.add_argument('--port', type=int, default=8765, metavar='P',
+                        help='with --foxglove: TCP port (default 8765, 0 = any free port)')
+    parser.add_argument('--host', default='127.0.0.1', metavar='ADDR',
+                        help='with --foxglove: address to bind (default 127.0.0.1, this '
+                             'machine only; another address is warned about)')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -388,6 +409,12 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f'--duration = {args.duration} is not allowed: must be > 0 (s)')
+    foxglove = None
+    if getattr(args, 'foxglove', False):
+        from auv_msgs_util.foxglove_bridge import check_port
+        if check_port(args.port):
+            raise ValueError(check_port(args.port))
+        foxglove = (args.host, args.port)
     out: Path = args.out
     bag = None if args.no_record else out / 'bag'
     if bag is not None:
@@ -406,7 +433,8 @@ def run(args: argparse.Namespace) -> int:
             result = run_scenario(scenario, duration_s=args.duration, realtime=args.realtime,
                                   executor=args.executor, record_dir=bag,
                                   progress=progress if sys.stderr.isatty() else None,
-                                  should_stop=stop, stop_reason=lambda: stop.name)
+                                  should_stop=stop, stop_reason=lambda: stop.name,
+                                  foxglove=foxglove)
         except BagError as exc:   # the bag cannot even be started (e.g. disk already full)
             print(f'auv-servo: error: cannot record: {exc}', file=sys.stderr)
             return EXIT_INCOMPLETE
