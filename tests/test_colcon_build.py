@@ -13,7 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-PACKAGES = {'auv_msgs_util': ['record', 'play'], 'auv_plant_sim': ['plant_sim'],
+PACKAGES = {'auv_msgs_util': ['record', 'play', 'foxglove_bridge'], 'auv_plant_sim': ['plant_sim'],
             'auv_sonar_servo': ['range_estimator', 'sliding_mode_controller', 'auv-servo']}
 
 

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import struct
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -284,3 +286,44 @@ def test_cli_help_and_bad_port():
     assert bad.stderr.strip().splitlines()[-1] == (
         'foxglove_bridge: error: --port = 70000 is not allowed: must be in [0, 65535] '
         '(0 = any free port)')
+
+
+def _layout() -> dict[str, Any]:
+    path = Path(__file__).resolve().parents[1] / 'docs' / 'foxglove_layout.json'
+    return json.loads(path.read_text())
+
+
+def _leaves(tree: Any) -> list[str]:
+    if isinstance(tree, str):
+        return [tree]
+    return _leaves(tree['first']) + _leaves(tree['second'])
+
+
+def test_shipped_layout_plots_fields_the_graph_publishes():
+    from auv_msgs_util.recorder import import_message_type
+    from auv_sonar_servo.sliding_mode_controller_node import STATE_NAMES
+    layout = _layout()
+    assert sorted(_leaves(layout['layout'])) == sorted(layout['configById'])
+    script = layout['userNodes']['servo_view']['sourceCode']
+    inputs = json.loads(re.search(r'export const inputs = (\[.*?\]);', script).group(1))
+    assert set(inputs) <= set(GRAPH_TOPICS)
+    script_fields = set(re.findall(r'^  (\w+): number;', script, re.M))
+    assert script_fields == {'position', 'setpoint', 'truth', 'band_lo', 'band_hi', 'nis'}
+    types = {'/thruster/command': 'sensor_msgs/msg/JointState',
+             '/controller/state': 'sensor_msgs/msg/JointState'}
+    plotted = set()
+    for key, cfg in layout['configById'].items():
+        for p in cfg.get('paths', []):
+            topic, _, fields = p['value'].partition('.')
+            plotted.add(topic)
+            if topic == '/studio_script/servo_view':
+                assert fields in script_fields
+                continue
+            assert topic in GRAPH_TOPICS
+            msg = import_message_type(types[topic])()
+            name, index = re.fullmatch(r'(\w+)\[(\d+)\]', fields).groups()
+            assert hasattr(msg, name)
+            if topic == '/controller/state':   # the label names the state value plotted
+                assert p['label'].split(' [')[0].replace(' ', '_') == STATE_NAMES[int(index)]
+    assert plotted == {'/studio_script/servo_view', '/thruster/command', '/controller/state'}
+    assert any(k.startswith('Parameters!') for k in layout['configById'])
