@@ -142,6 +142,7 @@ class BagRecorder(Node):
         self._include_hidden = include_hidden
         self._depth = int(queue_depth)
         self._subs: dict[str, Any] = {}
+        self._tapped: dict[str, list[tuple[Any, Any]]] = {}   # topic -> [(publisher, publish)]
         self._warned: set[str] = set()
         self._closed = False
         self.error: BagError | None = None
@@ -173,6 +174,46 @@ class BagRecorder(Node):
                 'messages_received': self._writer.messages_offered,
                 'error': None if error is None else str(error)}
 
+    def record_publisher(self, publisher: Any) -> None:
+        """Record what ``publisher`` (of a node in this process) sends, without a DDS
+        subscription: its ``publish`` serializes once, publishes the bytes and writes the same
+        bytes to the bag (log time = publish time on this node's clock). The topic is then
+        not subscribed to; publishers in other processes on it are not recorded.
+
+        The fast path for a whole graph in one process (``auv-servo run``): per message it
+        saves the delivery to a subscription and its executor callback.
+        """
+        topic = publisher.topic_name
+        if any(p is publisher for p, _ in self._tapped.get(topic, ())):
+            raise BagError(f'this publisher of {topic} is already being recorded')
+        if topic in self._subs:   # found by discovery before anything was published
+            self.destroy_subscription(self._subs.pop(topic))
+        msg_type = publisher.msg_type
+        type_name = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
+        infos = self.get_publishers_info_by_topic(topic)
+        type_hash = str(infos[0].topic_type_hash) if infos else ''
+        self._writer.add_topic(topic, type_name, schema_text=message_definition(type_name),
+                               qos_profiles_yaml=qos_profile_to_yaml([publisher.qos_profile]),
+                               type_hash='' if type_hash == 'INVALID' else type_hash)
+        publish = publisher.publish
+        writer_write = self._writer.write
+        clock = self.get_clock()
+        from rclpy.serialization import serialize_message
+
+        def publish_and_record(msg: Any) -> None:
+            data = msg if isinstance(msg, bytes) else serialize_message(msg)
+            publish(data)
+            if self.error is None and not self._closed:
+                log_ns = clock.now().nanoseconds
+                try:
+                    writer_write(topic, data, log_ns, log_ns)
+                except BagError as exc:
+                    self._on_write_error(exc)
+
+        publisher.publish = publish_and_record
+        self._tapped.setdefault(topic, []).append((publisher, publish))
+        self.get_logger().info(f'recording {topic} [{type_name}] from its publisher')
+
     def discover_now(self) -> None:
         """Scan the ROS graph for recordable topics immediately."""
         self._discover()
@@ -188,6 +229,7 @@ class BagRecorder(Node):
         if self._closed:
             return
         self._closed = True
+        self._untap()
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs.clear()
@@ -200,6 +242,12 @@ class BagRecorder(Node):
             self.destroy_node()
 
     # -- internals -----------------------------------------------------------------------
+    def _untap(self) -> None:
+        for taps in self._tapped.values():
+            for publisher, _ in taps:
+                publisher.__dict__.pop('publish', None)   # the class's publish again
+        self._tapped.clear()
+
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
             self._warned.add(key)
@@ -218,7 +266,7 @@ class BagRecorder(Node):
         else:
             candidates = [t for t in self._wanted if t in graph]
         for topic in candidates:
-            if topic in self._subs or topic in self._exclude:
+            if topic in self._subs or topic in self._exclude or topic in self._tapped:
                 continue
             types = graph[topic]
             if len(types) != 1:
@@ -273,6 +321,7 @@ class BagRecorder(Node):
             return
         self.error = exc
         self.get_logger().error(str(exc))
+        self._untap()
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs.clear()
