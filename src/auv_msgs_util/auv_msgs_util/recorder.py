@@ -21,6 +21,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from auv_msgs_util.rosbag2_mcap import (FLUSH_BYTES, FLUSH_LOG_PERIOD_S, BagError,
                                         Rosbag2Writer, message_definition, qos_profile_to_yaml)
@@ -63,6 +64,17 @@ def request_qos_for(endpoint_profiles: Sequence[QoSProfile], depth: int = 1000) 
         history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def clock_ns_function(clock: Any) -> Callable[[], int]:
+    """A function returning ``clock``'s now in ns without building an rclpy ``Time`` (about
+    2 us instead of 4.6 us a call here: the recorder calls it once per message)."""
+    handle = clock.handle
+
+    def now_ns() -> int:
+        with handle:
+            return handle.get_now().nanoseconds
+    return now_ns
 
 
 def _is_hidden(topic: str) -> bool:
@@ -142,7 +154,6 @@ class BagRecorder(Node):
         self._include_hidden = include_hidden
         self._depth = int(queue_depth)
         self._subs: dict[str, Any] = {}
-        self._tapped: dict[str, list[tuple[Any, Any]]] = {}   # topic -> [(publisher, publish)]
         self._warned: set[str] = set()
         self._closed = False
         self.error: BagError | None = None
@@ -174,46 +185,6 @@ class BagRecorder(Node):
                 'messages_received': self._writer.messages_offered,
                 'error': None if error is None else str(error)}
 
-    def record_publisher(self, publisher: Any) -> None:
-        """Record what ``publisher`` (of a node in this process) sends, without a DDS
-        subscription: its ``publish`` serializes once, publishes the bytes and writes the same
-        bytes to the bag (log time = publish time on this node's clock). The topic is then
-        not subscribed to; publishers in other processes on it are not recorded.
-
-        The fast path for a whole graph in one process (``auv-servo run``): per message it
-        saves the delivery to a subscription and its executor callback.
-        """
-        topic = publisher.topic_name
-        if any(p is publisher for p, _ in self._tapped.get(topic, ())):
-            raise BagError(f'this publisher of {topic} is already being recorded')
-        if topic in self._subs:   # found by discovery before anything was published
-            self.destroy_subscription(self._subs.pop(topic))
-        msg_type = publisher.msg_type
-        type_name = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
-        infos = self.get_publishers_info_by_topic(topic)
-        type_hash = str(infos[0].topic_type_hash) if infos else ''
-        self._writer.add_topic(topic, type_name, schema_text=message_definition(type_name),
-                               qos_profiles_yaml=qos_profile_to_yaml([publisher.qos_profile]),
-                               type_hash='' if type_hash == 'INVALID' else type_hash)
-        publish = publisher.publish
-        writer_write = self._writer.write
-        clock = self.get_clock()
-        from rclpy.serialization import serialize_message
-
-        def publish_and_record(msg: Any) -> None:
-            data = msg if isinstance(msg, bytes) else serialize_message(msg)
-            publish(data)
-            if self.error is None and not self._closed:
-                log_ns = clock.now().nanoseconds
-                try:
-                    writer_write(topic, data, log_ns, log_ns)
-                except BagError as exc:
-                    self._on_write_error(exc)
-
-        publisher.publish = publish_and_record
-        self._tapped.setdefault(topic, []).append((publisher, publish))
-        self.get_logger().info(f'recording {topic} [{type_name}] from its publisher')
-
     def discover_now(self) -> None:
         """Scan the ROS graph for recordable topics immediately."""
         self._discover()
@@ -229,7 +200,6 @@ class BagRecorder(Node):
         if self._closed:
             return
         self._closed = True
-        self._untap()
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs.clear()
@@ -242,12 +212,6 @@ class BagRecorder(Node):
             self.destroy_node()
 
     # -- internals -----------------------------------------------------------------------
-    def _untap(self) -> None:
-        for taps in self._tapped.values():
-            for publisher, _ in taps:
-                publisher.__dict__.pop('publish', None)   # the class's publish again
-        self._tapped.clear()
-
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
             self._warned.add(key)
@@ -266,7 +230,7 @@ class BagRecorder(Node):
         else:
             candidates = [t for t in self._wanted if t in graph]
         for topic in candidates:
-            if topic in self._subs or topic in self._exclude or topic in self._tapped:
+            if topic in self._subs or topic in self._exclude:
                 continue
             types = graph[topic]
             if len(types) != 1:
@@ -294,17 +258,17 @@ class BagRecorder(Node):
             self._warn_once(topic, f'not recording {topic}: {exc}')
             return
         writer_write = self._writer.write
-        clock_now = self.get_clock().now
+        now_ns = clock_ns_function(self.get_clock())
 
         def callback_with_info(data: bytes, info: dict[str, Any]) -> None:
-            log_ns = clock_now().nanoseconds
+            log_ns = now_ns()
             try:
                 writer_write(topic, data, log_ns, info.get('source_timestamp') or log_ns)
             except BagError as exc:
                 self._on_write_error(exc)
 
         def callback_without_info(data: bytes) -> None:
-            log_ns = clock_now().nanoseconds
+            log_ns = now_ns()
             try:
                 writer_write(topic, data, log_ns, log_ns)
             except BagError as exc:
@@ -321,7 +285,6 @@ class BagRecorder(Node):
             return
         self.error = exc
         self.get_logger().error(str(exc))
-        self._untap()
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs.clear()
@@ -368,6 +331,10 @@ def _parser() -> argparse.ArgumentParser:
                    help='MCAP chunk compression (default zstd)')
     p.add_argument('--queue-depth', type=int, default=1000, metavar='N',
                    help='subscription keep-last depth (default 1000)')
+    p.add_argument('--executor', choices=('events', 'single'), default='events',
+                   help='events (default): rclpy EventsExecutor, about 10x the message rate, '
+                        'publish time recorded = receive time (it delivers no MessageInfo); '
+                        'single: SingleThreadedExecutor, records the sender\'s publish time')
     return p
 
 
@@ -406,17 +373,23 @@ def _record(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int
                                    include_hidden=args.include_hidden,
                                    queue_depth=args.queue_depth,
                                    flush_log_period_s=args.flush_message_time,
-                                   flush_bytes=args.flush_bytes, overwrite=args.overwrite)
+                                   flush_bytes=args.flush_bytes, overwrite=args.overwrite,
+                                   message_info=(args.executor == 'single'))
         except BagError as exc:
             print(f'record: error: {exc}', file=sys.stderr)
             return EXIT_USAGE
-        executor = SingleThreadedExecutor(context=context)
+        if args.executor == 'events':
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor(context=context)
+        else:
+            executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
         deadline = (time.monotonic() + args.max_duration) if args.max_duration else None
+        never = Future()   # serve callbacks without a return to Python per message
         while not stop.requested and recorder.error is None:
             if deadline is not None and time.monotonic() >= deadline:
                 break
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_until_future_complete(never, timeout_sec=0.05)
         executor.remove_node(recorder)
         failed = recorder.error
         try:

@@ -106,7 +106,7 @@ class Graph:
 
     def __init__(self, scenario: Scenario, *, context: Context, sim_time: bool = True,
                  executor: str = 'events', record_dir: Path | None = None,
-                 foxglove: tuple[str, int] | None = None, record_tap: bool = True) -> None:
+                 foxglove: tuple[str, int] | None = None) -> None:
         self.scenario = scenario
         self.context = context
         self.sim_time = sim_time
@@ -128,11 +128,6 @@ class Graph:
                 record_dir, topics=list(GRAPH_TOPICS), context=context,
                 message_info=(executor != 'events'),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
-            if record_tap:   # the graph's own publishers write their bytes to the bag
-                for node in self.nodes.values():
-                    for pub in node.publishers:
-                        if pub.topic_name in GRAPH_TOPICS:
-                            self.recorder.record_publisher(pub)
         self.bridge = None
         if foxglove is not None:   # live view (auv_msgs_util.foxglove_bridge), same context
             from auv_msgs_util.foxglove_bridge import FoxgloveBridge
@@ -256,15 +251,13 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  progress: Callable[[float], None] | None = None,
                  should_stop: Callable[[], bool] | None = None,
                  stop_reason: Callable[[], str | None] | None = None,
-                 foxglove: tuple[str, int] | None = None,
-                 record_tap: bool = True) -> RunResult:
+                 foxglove: tuple[str, int] | None = None) -> RunResult:
     """Run ``scenario`` through the node graph and return histories and metrics.
 
     The run ends early, with metrics of the part that ran (``stopped_early``,
     ``stop_reason``), when ``should_stop()`` returns true (``stop_reason()`` names why) or
     when the recording fails (disk full: ``metrics['recording']['complete']`` is false).
     ``foxglove=(host, port)`` serves the graph live over the Foxglove WebSocket protocol.
-    ``record_tap=False`` records through DDS subscriptions instead of the publishers' bytes.
     """
     own_context = context is None
     if own_context:
@@ -274,7 +267,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     duration = scenario.duration_s if duration_s is None else duration_s
     try:
         graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
-                      record_dir=record_dir, foxglove=foxglove, record_tap=record_tap)
+                      record_dir=record_dir, foxglove=foxglove)
     except BaseException:
         if own_context:
             rclpy.try_shutdown(context=context)

@@ -1,0 +1,160 @@
+"""Recorder end to end: an rclpy publisher in another process -> BagRecorder -> zstd MCAP.
+
+Side by side in one run: the writer alone, then the recorder as ``record`` spun it before
+(SingleThreadedExecutor, MessageInfo for the publish time) and with rclpy's EventsExecutor
+(``record --executor events``, the default now), each fed Range-sized messages by a publisher
+process paced at ``RATE`` msg/s. Counts drops and checks that the bag holds every message
+in the published order. Usage: ``.venv/bin/python benchmarks/bench_recorder_e2e.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+os.environ.setdefault('ROS_DOMAIN_ID', str(160 + os.getpid() % 10))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.task import Future  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from sensor_msgs.msg import Range  # noqa: E402
+
+from auv_msgs_util.recorder import BagRecorder  # noqa: E402
+from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,  # noqa: E402
+                                        qos_profile_to_yaml)
+
+COMMAND = '.venv/bin/python benchmarks/bench_recorder_e2e.py'
+TARGET_MSG_PER_S = 30_000
+TOPIC = '/bench/e2e_range'
+DEPTH = 1000   # record's default --queue-depth
+
+PUBLISHER = textwrap.dedent('''
+    import sys, time
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+    from sensor_msgs.msg import Range
+    n, rate = int(sys.argv[1]), float(sys.argv[2])
+    rclpy.init()
+    node = rclpy.create_node('bench_e2e_publisher')
+    qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(Range, sys.argv[3], qos)
+    while pub.get_subscription_count() < 1:
+        time.sleep(0.01)
+    time.sleep(0.5)
+    msg = Range()
+    msg.header.frame_id = 'sonar'
+    burst = 50
+    t0 = time.perf_counter()
+    for i in range(n):
+        msg.range = float(i)
+        pub.publish(msg)
+        if i % burst == burst - 1:
+            target = t0 + (i + 1) / rate
+            while time.perf_counter() < target:
+                pass
+    print(f'{n / (time.perf_counter() - t0):.0f}', flush=True)
+    time.sleep(3.0)
+    node.destroy_node()
+    rclpy.shutdown()
+''')
+
+
+def bench_writer(n: int, tmp: Path) -> dict:
+    """The writer alone: ``n`` Range-sized messages into zstd MCAP."""
+    m = Range()
+    m.header.frame_id = 'sonar'
+    data = bytes(serialize_message(m))
+    t0 = time.perf_counter()
+    with Rosbag2Writer(tmp / 'writer') as w:
+        w.add_topic(TOPIC, 'sensor_msgs/msg/Range',
+                    qos_profiles_yaml=qos_profile_to_yaml([QoSProfile(depth=10)]))
+        for i in range(n):
+            w.write(TOPIC, data, 1_000 * i, 1_000 * i)
+    return {'messages': n, 'msg_per_s': n / (time.perf_counter() - t0)}
+
+
+def bench_e2e(n: int, rate: float, executor: str, tmp: Path) -> dict:
+    """Publisher process at ``rate`` msg/s -> recorder spun by ``executor`` -> bag."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    if executor == 'events':
+        from rclpy.experimental import EventsExecutor
+        ex = EventsExecutor(context=ctx)
+    else:
+        ex = SingleThreadedExecutor(context=ctx)
+    bag = tmp / f'e2e_{executor}'
+    proc = None
+    try:
+        rec = BagRecorder(bag, [TOPIC], context=ctx, discovery_period_s=0.05, queue_depth=DEPTH,
+                          message_info=(executor != 'events'))
+        ex.add_node(rec)
+        proc = subprocess.Popen([sys.executable, '-c', PUBLISHER, str(n), str(rate), TOPIC],
+                                stdout=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        # the executor serves callbacks without returning to Python between messages (as
+        # `record` spins it); every 5 ms the loop looks at the count
+        never = Future()
+        t_first = t_last = None
+        count = 0
+        while time.monotonic() < deadline:
+            ex.spin_until_future_complete(never, timeout_sec=0.005)
+            now = rec.recorded_counts().get(TOPIC, 0)
+            if now and t_first is None:
+                t_first, first_count = time.perf_counter(), now
+            if now != count:
+                t_last, count = time.perf_counter(), now
+            if count >= n or (t_first is not None and proc.poll() is not None):
+                break
+        ex.remove_node(rec)
+        rec.close()
+        sent_rate = float(proc.communicate(timeout=30)[0].strip() or 0)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+        ex.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=ctx)
+    values = [deserialize_message(m.data, Range).range for m in iter_messages(bag, [TOPIC])]
+    in_order = values == sorted(values) and len(set(values)) == len(values)
+    return {'executor': executor, 'messages': n, 'recorded': count, 'dropped': n - count,
+            'publisher_msg_per_s': sent_rate, 'in_order': in_order,
+            'msg_per_s': ((count - first_count) / (t_last - t_first)
+                          if t_first and t_last > t_first else 0.0)}
+
+
+def run(quick: bool = False) -> dict:
+    """Writer alone and both executors end to end, side by side."""
+    n = 20_000 if quick else 100_000
+    rate = 32_000.0
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        writer = bench_writer(n, tmp)
+        rows = [bench_e2e(n, rate, executor, tmp) for executor in ('single', 'events')]
+    lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
+             f'{"path":<44} {"sent":>7} {"recorded":>9} {"dropped":>8} {"in order":>9} '
+             f'{"msg/s":>8}',
+             f'{"Rosbag2Writer alone (zstd)":<44} {n:>7} {n:>9} {0:>8} {"yes":>9} '
+             f'{writer["msg_per_s"]:>8.0f}']
+    for r in rows:
+        label = (f'publisher process -> record ({r["executor"]}), '
+                 f'sent at {r["publisher_msg_per_s"]:.0f}/s')
+        lines.append(f'{label:<44} {r["messages"]:>7} {r["recorded"]:>9} {r["dropped"]:>8} '
+                     f'{"yes" if r["in_order"] else "NO":>9} {r["msg_per_s"]:>8.0f}')
+    best = rows[-1]
+    ok = best['dropped'] == 0 and best['in_order'] and best['msg_per_s'] >= TARGET_MSG_PER_S
+    lines.append(f'target >= {TARGET_MSG_PER_S} msg/s with zero drops (events): {ok}')
+    return {'writer': writer, 'e2e': rows, 'meets_target': ok, 'table': '\n'.join(lines)}
+
+
+if __name__ == '__main__':
+    print(run(quick='--quick' in sys.argv)['table'])
