@@ -25,7 +25,8 @@ import struct
 import sys
 import threading
 import time
-from typing import Any, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Sequence
 
 import foxglove
 import rclpy
@@ -41,7 +42,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_parameter_events
 from rclpy.signals import SignalHandlerOptions
 
-from auv_msgs_util.recorder import import_message_type, request_qos_for
+from auv_msgs_util.recorder import clock_ns_function, import_message_type, request_qos_for
 from auv_msgs_util.rosbag2_mcap import BagError, message_definition
 from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 
@@ -123,17 +124,30 @@ def _to_ros(param: str, value: Any, ros_type: int | None) -> RosParameter:
 class _Forward:
     """Callable of one raw subscription: CDR bytes -> the topic's Foxglove channel."""
 
-    __slots__ = ('channel', 'clock_now', 'on_clock')
+    __slots__ = ('channel', 'now_ns', 'on_clock')
 
-    def __init__(self, channel: Any, clock_now: Any, on_clock: Any = None) -> None:
+    def __init__(self, channel: Any, now_ns: Callable[[], int], on_clock: Any = None) -> None:
         self.channel = channel.base   # the SDK's native channel: one call per message
-        self.clock_now = clock_now
+        self.now_ns = now_ns
         self.on_clock = on_clock
 
     def __call__(self, data: bytes) -> None:
-        self.channel.log(data, self.clock_now().nanoseconds, None)
+        self.channel.log(data, self.now_ns(), None)
         if self.on_clock is not None:
             self.on_clock(data)
+
+
+@dataclass
+class _Served:
+    """One advertised topic; its ROS subscription exists only while a client wants it (and
+    always for /clock, the time source)."""
+
+    type_name: str
+    msg_type: type
+    qos: Any
+    channel: Any
+    sub: Any = None
+    clients: int = 0
 
 
 class FoxgloveBridge(Node):
@@ -199,11 +213,19 @@ class FoxgloveBridge(Node):
         self._timeout = float(parameter_timeout_s)
         self._lock = threading.Lock()
         self._discover_lock = threading.Lock()
-        self._topics: dict[str, tuple[str, Any, Any]] = {}   # topic -> (type, channel, sub)
+        self._topics: dict[str, _Served] = {}
         self._param_clients: dict[str, AsyncParameterClient] = {}  # '/ns/node' -> client
         self._types: dict[str, int] = {}                     # '/node.param' -> ROS type
         self._warned: set[str] = set()
         self._last_time_ns = -1
+        self._last_time_wall_ns = 0
+        self._now_ns = clock_ns_function(self.get_clock())
+        # client (un)subscriptions arrive on the server's threads; ROS subscriptions are made
+        # and destroyed on the executor's thread within 20 ms (EventsExecutor has no guard
+        # conditions to wake it)
+        self._resync = False
+        self._sync_timer = self.create_timer(
+            0.02, self._maybe_sync, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._closed = False
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(discovery_period_s, self.discover_now, clock=steady)
@@ -222,7 +244,12 @@ class FoxgloveBridge(Node):
     def served_topics(self) -> dict[str, str]:
         """Topic -> type of the channels currently advertised."""
         with self._lock:
-            return {t: v[0] for t, v in self._topics.items()}
+            return {t: v.type_name for t, v in self._topics.items()}
+
+    def subscribed_topics(self) -> list[str]:
+        """Topics with a ROS subscription now (a client wants them, and /clock)."""
+        with self._lock:
+            return sorted(t for t, v in self._topics.items() if v.sub is not None)
 
     def parameter_nodes(self) -> list[str]:
         """Fully qualified names of the nodes whose parameters are exposed."""
@@ -320,25 +347,56 @@ class FoxgloveBridge(Node):
             topic, message_encoding=MESSAGE_ENCODING, context=self._fx_context,
             schema=self._fx.Schema(name=type_name, encoding=SCHEMA_ENCODING,
                                    data=schema.encode()))
-        forward = _Forward(channel, self.get_clock().now,
-                           self._on_clock if topic == _CLOCK_TOPIC else None)
         qos = request_qos_for([i.qos_profile for i in infos], self._depth)
-        sub = self.create_subscription(msg_type, topic, forward, qos, raw=True)
         with self._lock:
-            self._topics[topic] = (type_name, channel, sub)
+            self._topics[topic] = _Served(type_name, msg_type, qos, channel)
+        self._sync_subscriptions()
         self.get_logger().debug(f'serving {topic} [{type_name}]')
 
     def _unadvertise(self, topic: str) -> None:
         with self._lock:
-            type_name, channel, sub = self._topics.pop(topic)
-        self.destroy_subscription(sub)
-        channel.close()
+            served = self._topics.pop(topic)
+        if served.sub is not None:
+            self.destroy_subscription(served.sub)
+        served.channel.close()
+
+    def _client_subscribed(self, topic: str, change: int) -> None:
+        with self._lock:
+            served = self._topics.get(topic)
+            if served is not None:
+                served.clients = max(0, served.clients + change)
+            self._resync = True
+
+    def _maybe_sync(self) -> None:
+        if self._resync:
+            self._resync = False
+            self._sync_subscriptions()
+
+    def _sync_subscriptions(self) -> None:
+        """Subscribe to the topics clients want (and /clock); drop the others."""
+        with self._lock:
+            todo = [(t, v) for t, v in self._topics.items()
+                    if (v.clients > 0 or t == _CLOCK_TOPIC) != (v.sub is not None)]
+        for topic, served in todo:
+            if served.sub is None:
+                forward = _Forward(served.channel, self._now_ns,
+                                   self._on_clock if topic == _CLOCK_TOPIC else None)
+                served.sub = self.create_subscription(served.msg_type, topic, forward,
+                                                      served.qos, raw=True)
+            else:
+                sub, served.sub = served.sub, None
+                self.destroy_subscription(sub)
 
     def _on_clock(self, data: bytes) -> None:
+        # at most every 10 ms of wall time: a lockstep run publishes /clock 10,000 times a s
+        wall = time.monotonic_ns()
+        if wall - self._last_time_wall_ns < 10_000_000:
+            return
         sec, nsec = _CLOCK_CDR.unpack_from(data, 4)
         ns = sec * 1_000_000_000 + nsec
         if ns != self._last_time_ns:
             self._last_time_ns = ns
+            self._last_time_wall_ns = wall
             self._server.broadcast_time(ns)
 
     # -- parameters (called on the server's threads) -------------------------------------
@@ -434,6 +492,12 @@ class _Listener(ServerListener):
 
     def __init__(self, bridge: FoxgloveBridge) -> None:
         self._bridge = bridge
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self._bridge._client_subscribed(channel.topic, +1)
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        self._bridge._client_subscribed(channel.topic, -1)
 
     def on_get_parameters(self, client: Any, param_names: list[str],
                           request_id: str | None = None) -> list[Any]:

@@ -1,0 +1,148 @@
+"""The Foxglove bridge's cost to the control loop, side by side in one run.
+
+The default scenario runs through the node graph on sim time in lockstep (as ``auv-servo run
+--no-record``), stepped here so that the wall time of every control period (5 plant steps) is
+measured: without the bridge, with the bridge and no client, with one client subscribed to
+every channel, ten such clients, one slow client (reads one frame every 20 ms) and one that
+disconnects after 300 frames. The clients run in another process (as the Foxglove app would).
+Configurations are interleaved over ``ROUNDS`` rounds; each figure is the round with the
+smallest wall time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+os.environ.setdefault('ROS_DOMAIN_ID', str(170 + os.getpid() % 10))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+
+from auv_sonar_servo.closed_loop import load_scenario  # noqa: E402
+from auv_sonar_servo.run_graph import Graph  # noqa: E402
+
+COMMAND = '.venv/bin/python benchmarks/bench_foxglove.py'
+TARGET_OVERHEAD = 0.10
+
+CLIENTS = textwrap.dedent('''
+    import json, sys, threading, time
+    from websockets.sync.client import connect
+    port, count, mode = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+    ready = threading.Barrier(count + 1)
+    frames = [0] * count
+
+    def client(k):
+        with connect(f'ws://127.0.0.1:{port}', subprotocols=['foxglove.sdk.v1'],
+                     max_size=None) as ws:
+            channels = []
+            while not channels:
+                op = json.loads(ws.recv(timeout=10))
+                if op['op'] == 'advertise':
+                    channels = [c['id'] for c in op['channels']]
+            ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+                {'id': c, 'channelId': c} for c in channels]}))
+            ready.wait()
+            while True:
+                try:
+                    frame = ws.recv(timeout=5)
+                except Exception:
+                    return
+                frames[k] += isinstance(frame, bytes)
+                if mode == 'slow':
+                    time.sleep(0.02)
+                if mode == 'disconnect' and frames[k] >= 300:
+                    return   # leaves mid-stream
+
+    for k in range(count):
+        threading.Thread(target=client, args=(k,), daemon=True).start()
+    ready.wait()
+    print('ready', flush=True)
+    sys.stdin.readline()
+    print(sum(frames), flush=True)
+''')
+
+CONFIGS = [('no bridge', None, 0, ''), ('bridge, no client', 'bridge', 0, ''),
+           ('1 client', 'bridge', 1, 'fast'), ('10 clients', 'bridge', 10, 'fast'),
+           ('1 slow client', 'bridge', 1, 'slow'),
+           ('1 client leaving mid-stream', 'bridge', 1, 'disconnect')]
+
+
+def _one(duration_s: float, bridge: str | None, clients: int, mode: str) -> dict:
+    ctx = Context()
+    rclpy.init(context=ctx)
+    proc = None
+    try:
+        graph = Graph(load_scenario('paper_step'), context=ctx,
+                      foxglove=('127.0.0.1', 0) if bridge else None)
+        if clients:
+            graph.spin_until(lambda: len(graph.bridge.served_topics()) >= 8
+                             or graph.bridge.discover_now(), 'the bridge')
+            proc = subprocess.Popen([sys.executable, '-c', CLIENTS, str(graph.bridge.port),
+                                     str(clients), mode], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, text=True)
+            assert proc.stdout.readline().strip() == 'ready'
+        plant = graph.plant
+        div = graph.control_div
+        steps = int(round(duration_s * graph.scenario.plant_rate_hz))
+        periods = []
+        plant.publish_clock_now()
+        t0 = time.perf_counter()
+        start = t0
+        for k in range(steps):
+            graph.step_sim()
+            if (k + 1) % div == 0:
+                now = time.perf_counter()
+                periods.append(now - start)
+                start = now
+        wall = time.perf_counter() - t0
+        x_end = plant.position
+        frames = 0
+        if proc is not None:
+            frames = int(proc.communicate('\n', timeout=60)[0].split()[-1])
+        graph.close()
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+        rclpy.try_shutdown(context=ctx)
+    p = np.asarray(periods) * 1e3
+    return {'wall_s': wall, 'period_p50_ms': float(np.median(p)),
+            'period_p99_ms': float(np.percentile(p, 99)), 'period_max_ms': float(p.max()),
+            'frames_received': frames, 'x_end': x_end}
+
+
+def run(quick: bool = False) -> dict:
+    """Every configuration, interleaved, ``ROUNDS`` times; keep each one's fastest round."""
+    duration = 20.0 if quick else 60.0
+    rounds = 2 if quick else 3
+    best: dict[str, dict] = {}
+    for _ in range(rounds):
+        for name, bridge, clients, mode in CONFIGS:
+            r = _one(duration, bridge, clients, mode)
+            if name not in best or r['wall_s'] < best[name]['wall_s']:
+                best[name] = r
+    base = best['no bridge']['wall_s']
+    lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
+             f'{"configuration":<30} {"wall s":>7} {"vs none":>8} {"period p50":>11} '
+             f'{"p99":>7} {"max":>7} {"frames":>8}']
+    for name, *_ in CONFIGS:
+        r = best[name]
+        lines.append(f'{name:<30} {r["wall_s"]:7.3f} {r["wall_s"] / base - 1:+7.1%} '
+                     f'{r["period_p50_ms"]:9.3f}ms {r["period_p99_ms"]:5.2f}ms '
+                     f'{r["period_max_ms"]:5.1f}ms {r["frames_received"]:>8}')
+    same = len({round(r['x_end'], 12) for r in best.values()}) == 1
+    one = best['1 client']['wall_s'] / base - 1
+    lines.append(f'same trajectory in every configuration: {same}; one client adds '
+                 f'{one:+.1%} (target <= {TARGET_OVERHEAD:.0%}): {one <= TARGET_OVERHEAD}')
+    return {'configs': best, 'one_client_overhead': one, 'identical': same,
+            'meets_target': one <= TARGET_OVERHEAD, 'table': '\n'.join(lines)}
+
+
+if __name__ == '__main__':
+    print(run(quick='--quick' in sys.argv)['table'])
