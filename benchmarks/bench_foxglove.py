@@ -2,11 +2,12 @@
 
 The default scenario runs through the node graph on sim time in lockstep (as ``auv-servo run
 --no-record``), stepped here so that the wall time of every control period (5 plant steps) is
-measured: without the bridge, with the bridge and no client, with one client subscribed to
-every channel, ten such clients, one slow client (reads one frame every 20 ms) and one that
-disconnects after 300 frames. The clients run in another process (as the Foxglove app would).
-Configurations are interleaved over ``ROUNDS`` rounds; each figure is the round with the
-smallest wall time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
+measured: without the bridge, with the bridge and no client, one client subscribed to the
+topics the shipped layout plots (as the Foxglove app subscribes to what its panels use), one
+subscribed to every channel, ten layout clients, one slow client (reads one frame every
+20 ms) and one that disconnects after 300 frames. The clients run in another process (as the
+Foxglove app would), on the same 2 cores. Configurations are interleaved over 3 rounds (2
+with --quick); each figure is the round with the smallest wall time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ CLIENTS = textwrap.dedent('''
     import json, sys, threading, time
     from websockets.sync.client import connect
     port, count, mode = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+    wanted = None if sys.argv[4] == 'all' else set(sys.argv[4].split(','))
     ready = threading.Barrier(count + 1)
     frames = [0] * count
 
@@ -45,7 +47,8 @@ CLIENTS = textwrap.dedent('''
             while not channels:
                 op = json.loads(ws.recv(timeout=10))
                 if op['op'] == 'advertise':
-                    channels = [c['id'] for c in op['channels']]
+                    channels = [c['id'] for c in op['channels']
+                                if wanted is None or c['topic'] in wanted]
             ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
                 {'id': c, 'channelId': c} for c in channels]}))
             ready.wait()
@@ -68,13 +71,17 @@ CLIENTS = textwrap.dedent('''
     print(sum(frames), flush=True)
 ''')
 
-CONFIGS = [('no bridge', None, 0, ''), ('bridge, no client', 'bridge', 0, ''),
-           ('1 client', 'bridge', 1, 'fast'), ('10 clients', 'bridge', 10, 'fast'),
-           ('1 slow client', 'bridge', 1, 'slow'),
-           ('1 client leaving mid-stream', 'bridge', 1, 'disconnect')]
+# what docs/foxglove_layout.json plots (the Foxglove app subscribes to what its panels use)
+LAYOUT = '/range_estimate,/controller/state,/truth/odom,/diagnostics,/thruster/command'
+CONFIGS = [('no bridge', None, 0, '', ''), ('bridge, no client', 'bridge', 0, '', ''),
+           ('1 client, layout topics', 'bridge', 1, 'fast', LAYOUT),
+           ('1 client, every topic', 'bridge', 1, 'fast', 'all'),
+           ('10 clients, layout topics', 'bridge', 10, 'fast', LAYOUT),
+           ('1 slow client, layout topics', 'bridge', 1, 'slow', LAYOUT),
+           ('1 client leaving mid-stream', 'bridge', 1, 'disconnect', LAYOUT)]
 
 
-def _one(duration_s: float, bridge: str | None, clients: int, mode: str) -> dict:
+def _one(duration_s: float, bridge: str | None, clients: int, mode: str, topics: str) -> dict:
     ctx = Context()
     rclpy.init(context=ctx)
     proc = None
@@ -85,7 +92,7 @@ def _one(duration_s: float, bridge: str | None, clients: int, mode: str) -> dict
             graph.spin_until(lambda: len(graph.bridge.served_topics()) >= 8
                              or graph.bridge.discover_now(), 'the bridge')
             proc = subprocess.Popen([sys.executable, '-c', CLIENTS, str(graph.bridge.port),
-                                     str(clients), mode], stdin=subprocess.PIPE,
+                                     str(clients), mode, topics], stdin=subprocess.PIPE,
                                     stdout=subprocess.PIPE, text=True)
             assert proc.stdout.readline().strip() == 'ready'
         plant = graph.plant
@@ -123,23 +130,26 @@ def run(quick: bool = False) -> dict:
     rounds = 2 if quick else 3
     best: dict[str, dict] = {}
     for _ in range(rounds):
-        for name, bridge, clients, mode in CONFIGS:
-            r = _one(duration, bridge, clients, mode)
+        for name, bridge, clients, mode, topics in CONFIGS:
+            r = _one(duration, bridge, clients, mode, topics)
             if name not in best or r['wall_s'] < best[name]['wall_s']:
                 best[name] = r
     base = best['no bridge']['wall_s']
+    base_p50 = best['no bridge']['period_p50_ms']
     lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
              f'{"configuration":<30} {"wall s":>7} {"vs none":>8} {"period p50":>11} '
-             f'{"p99":>7} {"max":>7} {"frames":>8}']
-    for name, *_ in CONFIGS:
+             f'{"vs none":>8} {"p99":>7} {"max":>7} {"frames":>8}']
+    for name, *_ in CONFIGS:  # noqa: B007
         r = best[name]
         lines.append(f'{name:<30} {r["wall_s"]:7.3f} {r["wall_s"] / base - 1:+7.1%} '
-                     f'{r["period_p50_ms"]:9.3f}ms {r["period_p99_ms"]:5.2f}ms '
+                     f'{r["period_p50_ms"]:9.3f}ms {r["period_p50_ms"] / base_p50 - 1:+7.1%} '
+                 f'{r["period_p99_ms"]:5.2f}ms '
                      f'{r["period_max_ms"]:5.1f}ms {r["frames_received"]:>8}')
     same = len({round(r['x_end'], 12) for r in best.values()}) == 1
-    one = best['1 client']['wall_s'] / base - 1
-    lines.append(f'same trajectory in every configuration: {same}; one client adds '
-                 f'{one:+.1%} (target <= {TARGET_OVERHEAD:.0%}): {one <= TARGET_OVERHEAD}')
+    one = best['1 client, layout topics']['wall_s'] / base - 1
+    lines.append(f'same trajectory in every configuration: {same}; one client (layout topics) '
+                 f'adds {one:+.1%} wall time (target <= {TARGET_OVERHEAD:.0%}): '
+                 f'{one <= TARGET_OVERHEAD}')
     return {'configs': best, 'one_client_overhead': one, 'identical': same,
             'meets_target': one <= TARGET_OVERHEAD, 'table': '\n'.join(lines)}
 
