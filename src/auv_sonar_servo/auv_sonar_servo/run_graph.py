@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_msgs_util.rosbag2_mcap import BagError, prepare_bag_dir
@@ -35,6 +37,11 @@ from auv_sonar_servo.range_estimator_node import FILTER_FIELDS, RangeEstimatorNo
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingModeControllerNode
 
 DEFAULT_SCENARIO = 'paper_step'
+# The recorder and the Foxglove bridge spin their own executor in a thread: their callbacks
+# run while the lockstep loop waits in the middleware (GIL released), about 2x the recording
+# run's speed on 2 cores. False = on the graph's executor (the former path;
+# benchmarks/bench_graph.py compares both).
+SIDE_NODES_THREAD = True
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
                 '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock')
 
@@ -135,10 +142,38 @@ class Graph:
                 host=foxglove[0], port=foxglove[1], context=context,
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.executor = make_executor(executor, context)
+        side = [n for n in (self.recorder, self.bridge) if n is not None]
         for node in self.all_nodes():
-            self.executor.add_node(node)
+            if node not in side or not SIDE_NODES_THREAD:
+                self.executor.add_node(node)
+        self._side_thread: threading.Thread | None = None
+        self._side_error: BaseException | None = None
+        if side and SIDE_NODES_THREAD:
+            self._side_executor = make_executor(executor, context)
+            for node in side:
+                self._side_executor.add_node(node)
+            self._side_stop = threading.Event()
+            self._side_thread = threading.Thread(target=self._spin_side, daemon=True)
+            self._side_thread.start()
         if self.recorder is not None:
             self._wait_for_recorder()
+
+    def _spin_side(self) -> None:
+        never = Future()
+        try:
+            while not self._side_stop.is_set():
+                self._side_executor.spin_until_future_complete(never, timeout_sec=0.02)
+        except BaseException as exc:  # noqa: BLE001 - a bug: raised again by close()
+            self._side_error = exc
+
+    def _stop_side(self) -> None:
+        if self._side_thread is not None:
+            self._side_stop.set()
+            self._side_thread.join()
+            self._side_thread = None
+            self._side_executor.shutdown()
+            if self._side_error is not None:
+                raise self._side_error
 
     def _wait_for_recorder(self, timeout_s: float = 10.0) -> None:
         # Nothing may be published before the recorder's subscriptions are matched, or the
@@ -234,6 +269,8 @@ class Graph:
             end = time.monotonic() + 0.3
             while time.monotonic() < end:
                 self.executor.spin_once(timeout_sec=0.02)
+        self._stop_side()
+        if self.recorder is not None:
             try:
                 self.recorder.close()
             except BagError:

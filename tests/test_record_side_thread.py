@@ -1,0 +1,47 @@
+"""``auv-servo run`` spins the recorder (and the Foxglove bridge) on an executor of their own in
+a thread: the bag must hold exactly what the graph published, in order, as the recorder on
+the graph's executor records it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+
+from auv_msgs_util.rosbag2_mcap import iter_messages
+from auv_sonar_servo import run_graph
+from auv_sonar_servo.closed_loop import load_scenario
+
+
+def _run(tmp_path: Path, monkeypatch, thread: bool):
+    monkeypatch.setattr(run_graph, 'SIDE_NODES_THREAD', thread)
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        bag = tmp_path / ('thread' if thread else 'same')
+        sc = load_scenario('sonar_spikes').replace(duration_s=6.0)
+        result = run_graph.run_scenario(sc, context=ctx, record_dir=bag)
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    by_topic: dict[str, list] = {}
+    for m in iter_messages(bag):
+        by_topic.setdefault(m.topic, []).append(m)
+    return result, by_topic
+
+
+def test_threaded_recorder_keeps_every_message_in_order(tmp_path, monkeypatch):
+    threaded, a = _run(tmp_path, monkeypatch, True)
+    same, b = _run(tmp_path, monkeypatch, False)
+    assert np.array_equal(threaded.x, same.x) and np.array_equal(threaded.n, same.n)
+    assert threaded.metrics['recording']['complete']
+    assert set(a) == set(b)
+    for topic in ('/sonar/range', '/truth/odom', '/thruster/thrust'):   # the plant's counts
+        assert len(a[topic]) == threaded.published[topic] == 120, topic
+    for topic in a:
+        # the same bytes in the same order as the recorder on the graph's executor records
+        assert [m.data for m in a[topic]] == [m.data for m in b[topic]], topic
+        logs = [m.log_time_ns for m in a[topic]]
+        assert logs == sorted(logs), topic
+    assert len(a['/range_estimate']) == 120 and len(a['/controller/state']) == 119
