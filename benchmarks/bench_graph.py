@@ -1,5 +1,6 @@
 """The default scenario through the whole node graph on sim time: wall time and real-time
-factor with rclpy's SingleThreadedExecutor and the experimental EventsExecutor, side by side.
+factor with rclpy's SingleThreadedExecutor and the experimental EventsExecutor, side by side,
+without a bag, recording on the graph's executor (same) and from a recorder thread (thread).
 
 Usage: ``.venv/bin/python benchmarks/bench_graph.py`` (or via ``make bench``).
 """
@@ -18,6 +19,7 @@ import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from auv_sonar_servo.closed_loop import load_scenario  # noqa: E402
+from auv_sonar_servo import run_graph  # noqa: E402
 from auv_sonar_servo.run_graph import run_scenario  # noqa: E402
 
 COMMAND = '.venv/bin/python benchmarks/bench_graph.py'
@@ -30,11 +32,17 @@ def run(quick: bool = False) -> dict:
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix='bench_graph_'))
     try:
+        # recording 'thread': the recorder on its own executor in a thread (the default);
+        # 'same': on the graph's executor (the former path), side by side
         for executor in ('single', 'events'):
-            for record in (False, True):
+            for record in (False, 'same', 'thread'):
                 bag = tmp / f'{executor}_{record}' if record else None
-                result = run_scenario(scenario, duration_s=duration, executor=executor,
-                                      record_dir=bag)
+                run_graph.SIDE_NODES_THREAD = record != 'same'
+                try:
+                    result = run_scenario(scenario, duration_s=duration, executor=executor,
+                                          record_dir=bag)
+                finally:
+                    run_graph.SIDE_NODES_THREAD = True
                 m = result.metrics
                 rows.append(dict(executor=executor, recording=record,
                                  sim_s=m['duration_s'], wall_s=m['wall_time_s'],
@@ -44,11 +52,11 @@ def run(quick: bool = False) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
     base = {(r['executor'], r['recording']): r for r in rows}
     lines = [f'command: {COMMAND}' + (' (quick)' if quick else ''),
-             f'{"executor":<8} {"bag":<4} {"sim s":>6} {"wall s":>7} {"RTF":>7} '
+             f'{"executor":<8} {"bag":<7} {"sim s":>6} {"wall s":>7} {"RTF":>7} '
              f'{"vs single":>9} {"final err m":>12}']
     for r in rows:
         ratio = base[('single', r['recording'])]['wall_s'] / r['wall_s']
-        lines.append(f'{r["executor"]:<8} {"yes" if r["recording"] else "no":<4} '
+        lines.append(f'{r["executor"]:<8} {r["recording"] or "no":<7} '
                      f'{r["sim_s"]:6.1f} {r["wall_s"]:7.2f} {r["real_time_factor"]:6.1f}x '
                      f'{ratio:8.2f}x {r["final_error_m"]:+12.6f}')
     same = len({round(r['final_error_m'], 9) for r in rows}) == 1
