@@ -1,6 +1,6 @@
-"""``auv-servo run`` spins the recorder (and the Foxglove bridge) on an executor of their own in
-a thread: the bag must hold exactly what the graph published, in order, as the recorder on
-the graph's executor records it."""
+"""``run_graph.SIDE_NODES_THREAD`` (off by default) spins the recorder and the Foxglove bridge
+on an executor of their own in a thread: the bag of a run without a fault must hold exactly
+what the graph published, in order, as the recorder on the graph's executor records it."""
 
 from __future__ import annotations
 

@@ -213,6 +213,7 @@ class FoxgloveBridge(Node):
         self._timeout = float(parameter_timeout_s)
         self._lock = threading.Lock()
         self._discover_lock = threading.Lock()
+        self._sync_lock = threading.Lock()
         self._topics: dict[str, _Served] = {}
         self._param_clients: dict[str, AsyncParameterClient] = {}  # '/ns/node' -> client
         self._types: dict[str, int] = {}                     # '/node.param' -> ROS type
@@ -374,6 +375,10 @@ class FoxgloveBridge(Node):
 
     def _sync_subscriptions(self) -> None:
         """Subscribe to the topics clients want (and /clock); drop the others."""
+        with self._sync_lock:   # discover_now() may run on another thread than the timer
+            self._sync_subscriptions_locked()
+
+    def _sync_subscriptions_locked(self) -> None:
         with self._lock:
             todo = [(t, v) for t, v in self._topics.items()
                     if (v.clients > 0 or t == _CLOCK_TOPIC) != (v.sub is not None)]

@@ -37,11 +37,12 @@ from auv_sonar_servo.range_estimator_node import FILTER_FIELDS, RangeEstimatorNo
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingModeControllerNode
 
 DEFAULT_SCENARIO = 'paper_step'
-# The recorder and the Foxglove bridge spin their own executor in a thread: their callbacks
-# run while the lockstep loop waits in the middleware (GIL released), about 2x the recording
-# run's speed on 2 cores. False = on the graph's executor (the former path;
-# benchmarks/bench_graph.py compares both).
-SIDE_NODES_THREAD = True
+# True: the recorder and the Foxglove bridge spin their own executor in a thread, so their
+# callbacks run while the lockstep loop waits in the middleware (up to 2x the recording run's
+# speed with a free core, benchmarks/bench_graph.py). Off: the thread may fall behind the
+# loop (seconds of sim time under load), so a full disk would stop the run later than the
+# flush bound promises and a lag beyond the queue depth would drop messages.
+SIDE_NODES_THREAD = False
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
                 '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock')
 
