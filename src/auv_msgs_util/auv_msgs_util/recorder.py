@@ -21,6 +21,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from auv_msgs_util.rosbag2_mcap import (FLUSH_BYTES, FLUSH_LOG_PERIOD_S, BagError,
                                         Rosbag2Writer, message_definition, qos_profile_to_yaml)
@@ -63,6 +64,17 @@ def request_qos_for(endpoint_profiles: Sequence[QoSProfile], depth: int = 1000) 
         history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def clock_ns_function(clock: Any) -> Callable[[], int]:
+    """A function returning ``clock``'s now in ns without building an rclpy ``Time`` (about
+    2 us instead of 4.6 us a call here: the recorder calls it once per message)."""
+    handle = clock.handle
+
+    def now_ns() -> int:
+        with handle:
+            return handle.get_now().nanoseconds
+    return now_ns
 
 
 def _is_hidden(topic: str) -> bool:
@@ -246,17 +258,17 @@ class BagRecorder(Node):
             self._warn_once(topic, f'not recording {topic}: {exc}')
             return
         writer_write = self._writer.write
-        clock_now = self.get_clock().now
+        now_ns = clock_ns_function(self.get_clock())
 
         def callback_with_info(data: bytes, info: dict[str, Any]) -> None:
-            log_ns = clock_now().nanoseconds
+            log_ns = now_ns()
             try:
                 writer_write(topic, data, log_ns, info.get('source_timestamp') or log_ns)
             except BagError as exc:
                 self._on_write_error(exc)
 
         def callback_without_info(data: bytes) -> None:
-            log_ns = clock_now().nanoseconds
+            log_ns = now_ns()
             try:
                 writer_write(topic, data, log_ns, log_ns)
             except BagError as exc:
@@ -319,6 +331,10 @@ def _parser() -> argparse.ArgumentParser:
                    help='MCAP chunk compression (default zstd)')
     p.add_argument('--queue-depth', type=int, default=1000, metavar='N',
                    help='subscription keep-last depth (default 1000)')
+    p.add_argument('--executor', choices=('events', 'single'), default='events',
+                   help='events (default): rclpy EventsExecutor, about 10x the message rate, '
+                        'publish time recorded = receive time (it delivers no MessageInfo); '
+                        'single: SingleThreadedExecutor, records the sender\'s publish time')
     return p
 
 
@@ -357,17 +373,23 @@ def _record(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int
                                    include_hidden=args.include_hidden,
                                    queue_depth=args.queue_depth,
                                    flush_log_period_s=args.flush_message_time,
-                                   flush_bytes=args.flush_bytes, overwrite=args.overwrite)
+                                   flush_bytes=args.flush_bytes, overwrite=args.overwrite,
+                                   message_info=(args.executor == 'single'))
         except BagError as exc:
             print(f'record: error: {exc}', file=sys.stderr)
             return EXIT_USAGE
-        executor = SingleThreadedExecutor(context=context)
+        if args.executor == 'events':
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor(context=context)
+        else:
+            executor = SingleThreadedExecutor(context=context)
         executor.add_node(recorder)
         deadline = (time.monotonic() + args.max_duration) if args.max_duration else None
+        never = Future()   # serve callbacks without a return to Python per message
         while not stop.requested and recorder.error is None:
             if deadline is not None and time.monotonic() >= deadline:
                 break
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_until_future_complete(never, timeout_sec=0.05)
         executor.remove_node(recorder)
         failed = recorder.error
         try:

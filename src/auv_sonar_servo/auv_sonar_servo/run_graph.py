@@ -24,6 +24,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import format_settling, step_response_metrics
@@ -52,6 +54,12 @@ from auv_sonar_servo.range_estimator_node import FILTER_FIELDS, RangeEstimatorNo
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingModeControllerNode
 
 DEFAULT_SCENARIO = 'paper_step'
+# True: the recorder and the Foxglove bridge spin their own executor in a thread, so their
+# callbacks run while the lockstep loop waits in the middleware (up to 2x the recording run's
+# speed with a free core, benchmarks/bench_graph.py). Off: the thread may fall behind the
+# loop (seconds of sim time under load), so a full disk would stop the run later than the
+# flush bound promises and a lag beyond the queue depth would drop messages.
+SIDE_NODES_THREAD = False
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
                 '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock',
                 '/disturbance_estimate')
@@ -185,7 +193,8 @@ class Graph:
 
     def __init__(self, scenario: Scenario, *, context: Context, sim_time: bool = True,
                  executor: str = 'events', record_dir: Path | None = None,
-                 vehicles: int | None = None) -> None:
+                 vehicles: int | None = None,
+                 foxglove: tuple[str, int] | None = None) -> None:
         self.scenario = scenario
         self.context = context
         self.sim_time = sim_time
@@ -220,9 +229,26 @@ class Graph:
                 message_info=(executor != 'events'),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.stall_timeout_s = STALL_TIMEOUT_S
+        self.bridge = None
+        if foxglove is not None:   # live view (auv_msgs_util.foxglove_bridge), same context
+            from auv_msgs_util.foxglove_bridge import FoxgloveBridge
+            self.bridge = FoxgloveBridge(
+                host=foxglove[0], port=foxglove[1], context=context,
+                parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.executor = make_executor(executor, context)
+        side = [n for n in (self.recorder, self.bridge) if n is not None]
         for node in self.all_nodes():
-            self.executor.add_node(node)
+            if node not in side or not SIDE_NODES_THREAD:
+                self.executor.add_node(node)
+        self._side_thread: threading.Thread | None = None
+        self._side_error: BaseException | None = None
+        if side and SIDE_NODES_THREAD:
+            self._side_executor = make_executor(executor, context)
+            for node in side:
+                self._side_executor.add_node(node)
+            self._side_stop = threading.Event()
+            self._side_thread = threading.Thread(target=self._spin_side, daemon=True)
+            self._side_thread.start()
         if self.recorder is not None:
             try:
                 self._wait_for_recorder()
@@ -262,6 +288,23 @@ class Graph:
             self.executor.spin_once(timeout_sec=0.02)
         self.check_foreign()
 
+    def _spin_side(self) -> None:
+        never = Future()
+        try:
+            while not self._side_stop.is_set():
+                self._side_executor.spin_until_future_complete(never, timeout_sec=0.02)
+        except BaseException as exc:  # noqa: BLE001 - a bug: raised again by close()
+            self._side_error = exc
+
+    def _stop_side(self) -> None:
+        if self._side_thread is not None:
+            self._side_stop.set()
+            self._side_thread.join()
+            self._side_thread = None
+            self._side_executor.shutdown()
+            if self._side_error is not None:
+                raise self._side_error
+
     def _wait_for_recorder(self, timeout_s: float = 10.0) -> None:
         # Nothing may be published before the recorder's subscriptions are matched, or the
         # first messages (the /clock at t = 0 among them) would be missing from the bag.
@@ -280,7 +323,8 @@ class Graph:
 
     def all_nodes(self) -> list[Any]:
         """Every node of the graph, recorder included."""
-        return list(self.nodes.values()) + ([self.recorder] if self.recorder else [])
+        return (list(self.nodes.values()) + ([self.recorder] if self.recorder else [])
+                + ([self.bridge] if self.bridge else []))
 
     def spin_until(self, condition: Callable[[], bool], what: str,
                    timeout_s: float | None = None) -> None:
@@ -386,10 +430,14 @@ class Graph:
             end = time.monotonic() + 0.3
             while time.monotonic() < end:
                 self.executor.spin_once(timeout_sec=0.02)
+        self._stop_side()
+        if self.recorder is not None:
             try:
                 self.recorder.close()
             except BagError:
                 pass  # kept in recorder.error, reported by recording_status()
+        if self.bridge is not None:
+            self.bridge.close()
         self.executor.shutdown()
         for node in self.all_nodes():
             node.destroy_node()
@@ -403,7 +451,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  stop_reason: Callable[[], str | None] | None = None,
                  domain_id: int | None = None, shared_domain: bool = False,
                  stall_timeout_s: float = STALL_TIMEOUT_S,
-                 vehicles: int | None = None) -> RunResult:
+                 vehicles: int | None = None,
+                 foxglove: tuple[str, int] | None = None) -> RunResult:
     """Run ``scenario`` through the node graph and return histories and metrics.
 
     ``vehicles`` (default: the scenario's ``vehicles`` key) > 1 runs that many vehicles in
@@ -420,6 +469,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     step and every simulated second. Raises GraphError (ForeignPublisherError) when the graph
     stalls for ``stall_timeout_s`` [s, wall] or meets a foreign publisher; the bag is closed
     with everything recorded up to then.
+
+    ``foxglove=(host, port)`` serves the graph live over the Foxglove WebSocket protocol.
     """
     own_context = context is None
     if own_context:
@@ -431,7 +482,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     graph = None
     try:
         graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
-                      record_dir=record_dir, vehicles=vehicles)
+                      record_dir=record_dir, vehicles=vehicles,
+                      foxglove=foxglove)
     finally:
         if graph is None and own_context:
             rclpy.try_shutdown(context=context)
@@ -592,6 +644,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--set', action='append', default=[], metavar='SECTION.FIELD=VALUE',
                         help='override a scenario field (repeatable), e.g. plant.tau=0.5, as '
                              'auv-servo sweep --grid does')
+    parser.add_argument('--foxglove', action='store_true',
+                        help='serve the graph live over the Foxglove WebSocket protocol '
+                             '(auv_msgs_util foxglove_bridge, in this process); with '
+                             '--realtime to watch at the speed of the vehicle')
+    parser.add_argument('--port', type=int, default=8765, metavar='P',
+                        help='with --foxglove: TCP port (default 8765, 0 = any free port)')
+    parser.add_argument('--host', default='127.0.0.1', metavar='ADDR',
+                        help='with --foxglove: address to bind (default 127.0.0.1, this '
+                             'machine only; another address is warned about)')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -666,6 +727,12 @@ def run(args: argparse.Namespace) -> int:
     except DomainUnavailableError as exc:
         print(f'auv-servo: error: {exc}', file=sys.stderr)
         return GRAPH_FAILURE_EXIT
+    foxglove = None
+    if getattr(args, 'foxglove', False):
+        from auv_msgs_util.foxglove_bridge import check_port
+        if check_port(args.port):
+            raise UserError(check_port(args.port))
+        foxglove = (args.host, args.port)
     out: Path = args.out
     bag = None if args.no_record else out / 'bag'
     if bag is not None:
@@ -688,7 +755,8 @@ def run(args: argparse.Namespace) -> int:
                                   progress=progress if sys.stderr.isatty() else None,
                                   should_stop=stop, stop_reason=lambda: stop.name,
                                   domain_id=domain, stall_timeout_s=stall_timeout,
-                                  shared_domain=visible, vehicles=n_vehicles)
+                                  shared_domain=visible, vehicles=n_vehicles,
+                                  foxglove=foxglove)
         except BagError as exc:   # the bag cannot even be started (e.g. disk already full)
             print(f'auv-servo: error: cannot record: {exc}', file=sys.stderr)
             return EXIT_INCOMPLETE
