@@ -29,8 +29,6 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 import foxglove
-
-from auv_msgs_util.errors import UserError
 import rclpy
 from foxglove.websocket import Capability, ServerListener
 from rcl_interfaces.msg import ParameterEvent
@@ -43,6 +41,8 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_parameter_events
 from rclpy.signals import SignalHandlerOptions
+
+from auv_msgs_util.errors import UserError
 
 from auv_msgs_util.recorder import clock_ns_function, import_message_type, request_qos_for
 from auv_msgs_util.rosbag2_mcap import BagError, message_definition
