@@ -24,7 +24,7 @@ FT = FT_TO_M
 STEP_FT = 10.0
 BAND_FT = 0.02 * STEP_FT          # the 2 % settling band of the 10 ft step
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
-EXPECTED_CASES = ['fig3_integral', 'fig3_no_integral', 'fig5_noise_0.2', 'fig5_noise_0.5',
+EXPECTED_CASES = ['fig3_integral', 'fig3_no_integral', 'fig3_windup', 'fig5_noise_0.2', 'fig5_noise_0.5',
                   'fig6_tau_0.2', 'fig6_tau_0.5', 'fig6_tau_1.0', 'fig8_slow_controller',
                   'fig9_fast_kf', 'fig10_slow_kf']
 
@@ -66,7 +66,9 @@ def velocity_lag_s(r, window_s: float = 30.0) -> float:
 
 def test_case_list_and_figures():
     assert list(PAPER_CASES) == EXPECTED_CASES
-    assert sorted(FIGURES, key=lambda f: int(f[3:])) == [f'fig{i}' for i in range(3, 11)]
+    papers = [f for f in FIGURES if f != 'fig3_windup']
+    assert sorted(papers, key=lambda f: int(f[3:])) == [f'fig{i}' for i in range(3, 11)]
+    assert FIGURES['fig3_windup'] == ('fig3_integral', 'fig3_windup')
     assert all(c in PAPER_CASES for cases in FIGURES.values() for c in cases)
 
 

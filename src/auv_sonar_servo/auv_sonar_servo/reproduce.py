@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,7 +42,9 @@ from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS, step_respon
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
 from auv_plant_sim.sonar import SonarParams
+from auv_sonar_servo import paper_claims
 from auv_sonar_servo.closed_loop import Scenario, SimulationResult, simulate
+from auv_sonar_servo.paper_claims import NO_CLAMP_M_S
 from auv_sonar_servo.range_estimator import RangeEstimatorParams
 from auv_sonar_servo.sliding_mode import SlidingModeParams
 
@@ -76,7 +79,7 @@ def _filter(process_noise: float) -> RangeEstimatorParams:
 def paper_scenario(name: str, description: str, *, current_hat_ft_s: float,
                    lambda2: float = LAMBDA2, phi_ft_s: float = 1.0, noise_ft: float = 0.0,
                    tau_s: float = 0.0, estimator: RangeEstimatorParams | None,
-                   duration_s: float = 60.0) -> Scenario:
+                   duration_s: float = 60.0, z_limit_m_s: float = 1.5) -> Scenario:
     """A paper case from paper units: currents in ft/s, phi in ft/s, noise in ft, tau in s."""
     target = STANDOFF_M + STEP_FT * FT          # initial range: the vehicle starts at x = 0
     return Scenario(
@@ -89,7 +92,7 @@ def paper_scenario(name: str, description: str, *, current_hat_ft_s: float,
         estimator=estimator,
         controller=SlidingModeParams(lambda1=LAMBDA1, lambda2=lambda2, eta=ETA_FT_S2 * FT,
                                      phi=phi_ft_s * FT, current_hat=current_hat_ft_s * FT,
-                                     max_propeller_speed=math.inf),
+                                     z_limit=z_limit_m_s, max_propeller_speed=math.inf),
         plant_rate_hz=100.0, sonar_rate_hz=100.0, control_rate_hz=100.0)
 
 
@@ -107,6 +110,11 @@ def _build_cases() -> dict[str, Scenario]:
         paper_scenario('fig3_no_integral', 'Fig. 3/4: perfect state, u_cx_hat = -1 ft/s, '
                        'lambda2 = 0', current_hat_ft_s=-1.0, lambda2=0.0, estimator=None,
                        duration_s=120.0),
+        # Wind-up: "the effect of the anti-windup limit" the paper promises to demonstrate:
+        # the Fig. 3 integral case with the clamp open (z_limit 1e6 m s: never reached).
+        paper_scenario('fig3_windup', 'Fig. 3 wind-up: perfect state, lambda2 = 1, no '
+                       'anti-windup clamp', current_hat_ft_s=-1.0, estimator=None,
+                       duration_s=120.0, z_limit_m_s=NO_CLAMP_M_S),
         # Fig. 5: "setting u_cx = -4.0 and u_cx_hat = -3.0"; uniform noise "of 0.2 and then
         # 0.5 feet" on the position measurement before the (fast) Kalman filter.
         paper_scenario('fig5_noise_0.2', 'Fig. 5: noise +-0.2 ft, fast KF', current_hat_ft_s=-3.0,
@@ -138,6 +146,7 @@ PAPER_CASES: dict[str, Scenario] = _build_cases()
 FIGURES: dict[str, tuple[str, ...]] = {
     'fig3': ('fig3_integral', 'fig3_no_integral'),
     'fig4': ('fig3_integral', 'fig3_no_integral'),
+    'fig3_windup': ('fig3_integral', 'fig3_windup'),
     'fig5': ('fig5_noise_0.2', 'fig5_noise_0.5'),
     'fig6': ('fig6_tau_0.2', 'fig6_tau_0.5', 'fig6_tau_1.0'),
     'fig7': ('fig6_tau_0.2',),
@@ -261,6 +270,22 @@ def _fig3(res: dict[str, SimulationResult]):
     ax[1, 0].legend(loc='upper right', fontsize=8)
     ax[1, 0].set_title('propeller speed command')
     ax[1, 0].set_xlabel('time t [s]')
+    return fig
+
+
+def _fig3_windup(res: dict[str, SimulationResult]):
+    on, off = res['fig3_integral'], res['fig3_windup']
+    fig, ax = _new_figure(2)
+    s_on, s_off = (summarize(r)['settling_time_s'] for r in (on, off))
+    _position_axes(ax[0, 0], [(on, f'anti-windup clamp z_limit = 1.5 m s (settles {s_on} s)'),
+                              (off, f'no clamp (settles {s_off} s)')],
+                   'Wind-up: Fig. 3 with integral control, with and without the anti-windup '
+                   'limit')
+    for r, lab in ((on, 'with clamp'), (off, 'without clamp')):
+        ax[1, 0].plot(r.t, r.z / FT, label=lab, lw=1.2)
+    ax[1, 0].set_ylabel('error integral z [ft s]')
+    ax[1, 0].set_xlabel('time t [s]')
+    ax[1, 0].legend(loc='lower right', fontsize=8)
     return fig
 
 
@@ -393,7 +418,7 @@ def _fig10(res: dict[str, SimulationResult]):
                    r'($q$ = 0.001 m$^2$/s$^5$, noise 0.5 ft)')
 
 
-_DRAW = {'fig3': _fig3, 'fig4': _fig4, 'fig5': _fig5, 'fig6': _fig6, 'fig7': _fig7,
+_DRAW = {'fig3': _fig3, 'fig3_windup': _fig3_windup, 'fig4': _fig4, 'fig5': _fig5, 'fig6': _fig6, 'fig7': _fig7,
          'fig8': _fig8, 'fig9': _fig9, 'fig10': _fig10}
 
 
@@ -410,15 +435,42 @@ def draw_figures(results: dict[str, SimulationResult], out_dir: Path) -> list[Pa
     return written
 
 
+def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
+                           robust_window_s: float = paper_claims.ROBUST_WINDOW_S) -> None:
+    """Refuse bad ensemble sizes with one line naming the option (ValueError)."""
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ValueError(f'--seeds {seeds} is not allowed: must be an integer >= 1')
+    if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s >= 30.0):
+        raise ValueError(f'--window {window_s} is not allowed: must be a number >= 30 (s)')
+    if not (isinstance(robust_window_s, (int, float)) and math.isfinite(robust_window_s)
+            and robust_window_s >= 30.0):
+        raise ValueError(f'--robust-window {robust_window_s} is not allowed: must be a number '
+                         '>= 30 (s)')
+    if isinstance(robust_seeds, bool) or not isinstance(robust_seeds, int) \
+            or not 0 <= robust_seeds <= seeds:
+        raise ValueError(f'--robust-seeds {robust_seeds} is not allowed: must be an integer in '
+                         f'[0, --seeds = {seeds}] (0 skips the robustness table)')
+
+
 def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool = True,
-              plots: bool = True) -> dict[str, Any]:
+              plots: bool = True, *, claims: bool = True,
+              seeds: int = paper_claims.ENSEMBLE_SEEDS,
+              window_s: float = paper_claims.ENSEMBLE_WINDOW_S,
+              robust_seeds: int = paper_claims.ROBUST_SEEDS,
+              robust_window_s: float = paper_claims.ROBUST_WINDOW_S) -> dict[str, Any]:
     """Run the paper cases, write the figures and ``summary.json`` into ``out_dir``.
 
-    Returns the summary ``{"cases": {name: {...}}}`` also written to ``summary.json``.
+    Returns the summary ``{"cases": {name: {...}}, ...}`` also written to ``summary.json``:
+    the single-seed cases (the pictures) and, when every case runs and ``claims`` is true, the
+    ensemble sections of :func:`auv_sonar_servo.paper_claims.judge` (``claims``, ``analytic``,
+    ``robustness``, ``fragile``, ``stability``; ``seeds`` per noisy case, ``window_s`` [s],
+    ``robust_seeds`` per robustness variant, 0 = none, for ``robust_window_s`` [s]).
     """
     names = validate_cases(cases)
+    check_ensemble_options(seeds, window_s, robust_seeds, robust_window_s)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    wall = time.perf_counter()
     results: dict[str, SimulationResult] = {}
     for i, name in enumerate(names, start=1):
         start = time.perf_counter()
@@ -426,11 +478,23 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
         if progress:
             print(f'[{i}/{len(names)}] {name}: {time.perf_counter() - start:.1f} s',
                   file=sys.stderr, flush=True)
-    summary = {'cases': {name: summarize(r) for name, r in results.items()}}
+    summary: dict[str, Any] = {'cases': {name: summarize(r) for name, r in results.items()}}
     if plots:
         for path in draw_figures(results, out_dir):
             if progress:
                 print(f'wrote {path}', file=sys.stderr, flush=True)
+    if claims and names == list(PAPER_CASES):
+        def say(text: str) -> None:
+            if progress:
+                print(f'{text} ({time.perf_counter() - wall:.0f} s so far)', file=sys.stderr,
+                      flush=True)
+        judged = paper_claims.judge(PAPER_CASES, seeds=seeds, window_s=float(window_s),
+                                    robust_seeds=robust_seeds,
+                                    robust_window_s=float(robust_window_s), first_seed=SEED,
+                                    progress=say)
+        judged['ensemble']['wall_time_s'] = round(time.perf_counter() - wall, 1)
+        judged['ensemble']['load_average_1min'] = round(os.getloadavg()[0], 2)
+        summary.update(judged)
     (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
 
@@ -451,6 +515,18 @@ def format_table(summary: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def format_claims(summary: dict[str, Any]) -> str:
+    """A plain-text table of the ensemble claims (one row per claim)."""
+    rows = [('figure', 'claim', 'seeds', 'window s', 'holds', 'verdict')]
+    for c in summary['claims']:
+        rows.append((c['figure'], c['claim'], str(c['seeds']), f"{c['window_s']:g}",
+                     f"{c['holds_fraction']:.2f}", c['verdict']))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ['  '.join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    lines.insert(1, '  '.join('-' * w for w in widths))
+    return '\n'.join(lines)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``auv-servo reproduce``."""
     parser.add_argument('--out', metavar='DIR', type=Path, default=Path('out/paper'),
@@ -460,15 +536,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run only these cases (default: all): ' + ', '.join(PAPER_CASES))
     parser.add_argument('--no-plots', action='store_true',
                         help='write summary.json only, no PNG figures')
+    parser.add_argument('--seeds', metavar='N', type=int, default=paper_claims.ENSEMBLE_SEEDS,
+                        help='seeds per noisy case in the claim ensembles (default: '
+                             f'{paper_claims.ENSEMBLE_SEEDS})')
+    parser.add_argument('--window', metavar='S', type=float,
+                        default=paper_claims.ENSEMBLE_WINDOW_S,
+                        help='length of each ensemble run [s], >= 30 (default: '
+                             f'{paper_claims.ENSEMBLE_WINDOW_S:g})')
+    parser.add_argument('--robust-seeds', metavar='N', type=int,
+                        default=paper_claims.ROBUST_SEEDS,
+                        help='seeds per robustness variant, 0 = no robustness table (default: '
+                             f'{paper_claims.ROBUST_SEEDS})')
+    parser.add_argument('--robust-window', metavar='S', type=float,
+                        default=paper_claims.ROBUST_WINDOW_S,
+                        help='length of each robustness run [s], >= 30 (default: '
+                             f'{paper_claims.ROBUST_WINDOW_S:g})')
+    parser.add_argument('--no-claims', action='store_true',
+                        help='only the single-seed cases and figures, no ensembles')
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``auv-servo reproduce``: print the summary table, return 0."""
-    summary = reproduce(args.out, cases=args.cases, progress=True, plots=not args.no_plots)
+    summary = reproduce(args.out, cases=args.cases, progress=True, plots=not args.no_plots,
+                        claims=not args.no_claims, seeds=args.seeds, window_s=args.window,
+                        robust_seeds=args.robust_seeds, robust_window_s=args.robust_window)
     print(format_table(summary))
+    if 'claims' in summary:
+        print()
+        print(format_claims(summary))
     print(f'\nsummary: {Path(args.out) / "summary.json"}')
     return 0
 
 
 __all__ = ['PAPER_CASES', 'FIGURES', 'paper_scenario', 'run_case', 'summarize', 'reproduce',
-           'draw_figures', 'format_table', 'validate_cases', 'add_arguments', 'run']
+           'draw_figures', 'format_table', 'format_claims', 'check_ensemble_options', 'validate_cases', 'add_arguments', 'run']
