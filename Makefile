@@ -12,7 +12,7 @@ VENV_PREFIX := $(abspath $(VENV))
 export AMENT_PREFIX_PATH := $(if $(AMENT_PREFIX_PATH),$(if $(findstring $(VENV_PREFIX),$(AMENT_PREFIX_PATH)),$(AMENT_PREFIX_PATH),$(AMENT_PREFIX_PATH):$(VENV_PREFIX)),$(VENV_PREFIX))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo test bench reproduce colcon docs clean help
+.PHONY: setup demo test bench reproduce paper-docs colcon docs clean help
 
 help:
 	@echo "make setup      create .venv and install pinned dependencies + the three packages (idempotent)"
@@ -20,6 +20,7 @@ help:
 	@echo "make test       run the whole test suite"
 	@echo "make bench      run the benchmarks (ratios measured side by side)"
 	@echo "make reproduce  reproduce the paper's Figures 3-10 into $(OUT)/paper"
+	@echo "make paper-docs copy $(OUT)/paper/summary.json to docs/ and regenerate the paper tables from it"
 	@echo "make colcon     colcon build the three ament_python packages into install/"
 	@echo "make docs       regenerate the README's parameter tables from the nodes' declarations"
 
@@ -37,6 +38,9 @@ demo: setup
 
 reproduce: setup
 	$(BIN)/auv-servo reproduce --out $(OUT)/paper
+
+paper-docs: setup
+	$(BIN)/python -m auv_sonar_servo.paper_docs $(OUT)/paper/summary.json
 
 test: setup
 	$(BIN)/python -m pytest -q tests

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from auv_msgs_util.units import FT_TO_M
 from auv_sonar_servo import cli
 from auv_sonar_servo.linear_analysis import critical_tau
 from auv_sonar_servo.paper_claims import (CLAIMS, NO_FRACTION, YES_FRACTION, clamp_offset,
-                                          clamp_threshold, drag_mismatch, judge, run_ensemble,
+                                          clamp_threshold, drag_mismatch, fragility, judge,
+                                          run_ensemble,
                                           stability_story, variant_cases, verdict)
 from auv_sonar_servo.reproduce import PAPER_CASES
 
@@ -154,19 +154,24 @@ def test_cli_bad_ensemble_option_exits_2_with_one_line(tmp_path, capsys, option,
     assert not out.exists()
 
 
-def test_robustness_table_marks_the_fragile_claims():
-    """eta x 0.5 breaks Fig. 3 (eta < |delta f|), eta x 1.5 Fig. 8 (the clamp stops binding);
-    a reduced run (2 seeds x 120 s, controller parameters only: one batch per configuration)."""
-    j = judge(PAPER_CASES, seeds=2, window_s=WINDOW_S, robust_seeds=2, robust_params=['eta'],
-              stability=False)
-    rows = {(v['param'], v['factor']): v for v in j['robustness']['variants']}
-    assert set(rows) == {('eta', 0.5), ('eta', 1.5)}
-    weak, strong = rows[('eta', 0.5)], rows[('eta', 1.5)]
-    assert not weak['analytic']['fig3_eta_exceeds_delta_f']
-    assert weak['claims']['fig3_offset']['verdict'] == 'no'
-    assert weak['claims']['fig3_removes']['verdict'] == 'no'
-    assert abs(strong['analytic']['fig8_clamp_offset_ft']) < 0.01
-    assert strong['claims']['fig8_offset']['verdict'] == 'no'
-    assert 'eta x 0.5: no' in j['fragile']['fig3_offset']
-    assert 'eta x 1.5: no' in j['fragile']['fig8_offset']
-    assert np.isclose(j['robustness']['seeds'], 2)
+def test_fragility_lists_the_variants_that_change_a_verdict():
+    claims = [{'key': 'a', 'verdict': 'yes'}, {'key': 'b', 'verdict': 'no'}]
+    robust = {'variants': [
+        {'param': 'eta', 'factor': 0.5, 'claims': {'a': {'verdict': 'no'}, 'b': {'verdict': 'no'}}},
+        {'param': 'R', 'factor': 1.5, 'claims': {'a': {'verdict': 'yes'},
+                                                 'b': {'verdict': 'partly'}}}]}
+    assert fragility(claims, robust) == {'a': ['eta x 0.5: no'], 'b': ['R x 1.5: partly']}
+
+
+def test_rate_variants_keep_the_rates_on_plant_ticks():
+    sc = PAPER_CASES['fig9_fast_kf']
+    for param in ('control_rate', 'plant_rate'):
+        for f in (0.5, 1.5):
+            v = variant_cases({'fig9_fast_kf': sc}, param, f)['fig9_fast_kf']
+            for rate in (v.sonar_rate_hz, v.control_rate_hz, v.truth_rate_hz):
+                ratio = v.plant_rate_hz / rate
+                assert abs(ratio - round(ratio)) < 1e-9
+            if param == 'control_rate':
+                assert v.control_rate_hz == f * sc.control_rate_hz
+            else:
+                assert v.plant_rate_hz == f * sc.plant_rate_hz

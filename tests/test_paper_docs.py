@@ -1,0 +1,69 @@
+"""README.md and docs/paper_vs_ours.md agree with the committed docs/paper_summary.json.
+
+The summary is the output of a full ``auv-servo reproduce`` (32 seeds x 300 s per noisy case,
+robustness 8 seeds x 120 s); ``make paper-docs`` copies it and renders the marked blocks.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from auv_sonar_servo import paper_docs
+from auv_sonar_servo.paper_claims import CLAIMS, ROBUST_FACTORS, ROBUST_PARAMS
+from auv_sonar_servo.reproduce import PAPER_CASES
+
+REPO = paper_docs.REPO
+
+
+@pytest.fixture(scope='module')
+def summary():
+    return json.loads((REPO / paper_docs.SUMMARY).read_text())
+
+
+@pytest.mark.parametrize('path', list(paper_docs.TARGETS))
+def test_docs_equal_the_rendering_of_the_committed_summary(summary, path):
+    text = (REPO / path).read_text()
+    assert text == paper_docs.rewrite(text, summary, paper_docs.TARGETS[path]), \
+        f'{path} is stale: run `make paper-docs`'
+
+
+def test_committed_summary_is_a_full_ensemble(summary):
+    assert [c['key'] for c in summary['claims']] == [cl.key for cl in CLAIMS]
+    assert set(summary['cases']) == set(PAPER_CASES)
+    for c, cl in zip(summary['claims'], CLAIMS):
+        noisy = any(PAPER_CASES[n].sonar.noise_model != 'none' for n in cl.cases)
+        assert c['seeds'] >= (32 if noisy else 1)
+        if cl.stability:
+            assert c['window_s'] >= 300.0
+        assert c['verdict'] in ('yes', 'partly', 'no')
+    variants = {(v['param'], v['factor']) for v in summary['robustness']['variants']}
+    assert variants == {(p, f) for p in ROBUST_PARAMS for f in ROBUST_FACTORS}
+
+
+def test_robustness_verdicts_follow_the_analytic_conditions(summary):
+    """Where eta <= |delta f| the Fig. 3 offset claim fails; where the clamp formula leaves
+    (almost) no Fig. 8 offset the "small offset" claim fails, and conversely."""
+    for v in summary['robustness']['variants']:
+        if not v['analytic']['fig3_eta_exceeds_delta_f']:
+            assert v['claims']['fig3_offset']['verdict'] == 'no', v['param']
+        offset = abs(v['analytic']['fig8_clamp_offset_ft'])
+        if offset < 0.05:
+            assert v['claims']['fig8_offset']['verdict'] == 'no', (v['param'], v['factor'])
+        elif 0.06 < offset < 0.9:
+            assert v['claims']['fig8_offset']['verdict'] == 'yes', (v['param'], v['factor'])
+
+
+def test_missing_markers_are_one_clear_error():
+    with pytest.raises(ValueError, match='markers of section'):
+        paper_docs.rewrite('no markers here', {}, ('claims',))
+
+
+def test_main_refuses_a_summary_without_claims(tmp_path, capsys):
+    bad = tmp_path / 'summary.json'
+    bad.write_text(json.dumps({'cases': {}}))
+    assert paper_docs.main([str(bad)]) == 2
+    assert 'has no claims' in capsys.readouterr().err
+    bad.write_text('{not json')
+    assert paper_docs.main([str(bad)]) == 2
