@@ -437,8 +437,10 @@ ROBUST_PARAMS: dict[str, tuple[str, Callable[[Scenario, float], Scenario]]] = {
     'z_limit': ('controller.z_limit (not the wind-up case)', _scale_controller('z_limit')),
     'alpha_hat': ('controller.alpha_hat (alpha_hat = alpha assumed)',
                   _scale_controller('alpha_hat')),
-    'q_fast': ('estimator.process_noise of the fast filter', _scale_filter('process_noise', 'fast')),
-    'q_slow': ('estimator.process_noise of the slow filter', _scale_filter('process_noise', 'slow')),
+    'q_fast': ('estimator.process_noise of the fast filter',
+               _scale_filter('process_noise', 'fast')),
+    'q_slow': ('estimator.process_noise of the slow filter',
+               _scale_filter('process_noise', 'slow')),
     'R': ('estimator.measurement_noise', _scale_filter('measurement_noise')),
     'control_rate': ('control_rate_hz (plant raised to a multiple)', _scale_control_rate),
     'plant_rate': ('plant_rate_hz (sonar and control with it)', _scale_plant_rate),
@@ -620,7 +622,8 @@ def judge(cases: Mapping[str, Scenario], *, seeds: int = ENSEMBLE_SEEDS,
     return out
 
 
-__all__ = ['CLAIMS', 'Claim', 'ENSEMBLE_SEEDS', 'ENSEMBLE_WINDOW_S', 'ROBUST_SEEDS', 'ROBUST_WINDOW_S',
+__all__ = ['CLAIMS', 'Claim', 'ENSEMBLE_SEEDS', 'ENSEMBLE_WINDOW_S', 'ROBUST_SEEDS',
+           'ROBUST_WINDOW_S',
            'ROBUST_PARAMS', 'ROBUST_FACTORS', 'NO_CLAMP_M_S', 'drag_mismatch', 'clamp_offset',
            'clamp_threshold', 'is_noisy', 'run_ensemble', 'run_seed_metrics', 'judge_claims',
            'verdict', 'variant_cases', 'robustness', 'fragility', 'stability_story', 'judge']

@@ -418,7 +418,8 @@ def _fig10(res: dict[str, SimulationResult]):
                    r'($q$ = 0.001 m$^2$/s$^5$, noise 0.5 ft)')
 
 
-_DRAW = {'fig3': _fig3, 'fig3_windup': _fig3_windup, 'fig4': _fig4, 'fig5': _fig5, 'fig6': _fig6, 'fig7': _fig7,
+_DRAW = {'fig3': _fig3, 'fig3_windup': _fig3_windup, 'fig4': _fig4, 'fig5': _fig5,
+         'fig6': _fig6, 'fig7': _fig7,
          'fig8': _fig8, 'fig9': _fig9, 'fig10': _fig10}
 
 
@@ -569,4 +570,5 @@ def run(args: argparse.Namespace) -> int:
 
 
 __all__ = ['PAPER_CASES', 'FIGURES', 'paper_scenario', 'run_case', 'summarize', 'reproduce',
-           'draw_figures', 'format_table', 'format_claims', 'check_ensemble_options', 'validate_cases', 'add_arguments', 'run']
+           'draw_figures', 'format_table', 'format_claims', 'check_ensemble_options',
+           'validate_cases', 'add_arguments', 'run']
