@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from auv_msgs_util.units import FT_TO_M
@@ -19,7 +20,7 @@ from auv_sonar_servo.paper_claims import (CLAIMS, NO_FRACTION, YES_FRACTION, cla
                                           clamp_threshold, drag_mismatch, fragility, judge,
                                           run_ensemble,
                                           stability_story, variant_cases, verdict)
-from auv_sonar_servo.reproduce import PAPER_CASES
+from auv_sonar_servo.reproduce import PAPER_CASES, reproduce, run_case
 
 FT = FT_TO_M
 SEEDS, WINDOW_S = 8, 120.0
@@ -175,3 +176,16 @@ def test_rate_variants_keep_the_rates_on_plant_ticks():
                 assert v.control_rate_hz == f * sc.control_rate_hz
             else:
                 assert v.plant_rate_hz == f * sc.plant_rate_hz
+
+
+def test_windup_case_winds_up_settles_later_and_has_its_figure(tmp_path):
+    doc = reproduce(tmp_path, cases=['fig3_integral', 'fig3_windup'], progress=False)
+    data = (tmp_path / 'fig3_windup.png').read_bytes()
+    assert data.startswith(b'\x89PNG') and len(data) > 10_000
+    assert 'claims' not in doc                      # a subset of cases: pictures only
+    on, off = doc['cases']['fig3_integral'], doc['cases']['fig3_windup']
+    assert on['settling_time_s'] is not None
+    assert off['settling_time_s'] is None or off['settling_time_s'] > on['settling_time_s']
+    clamp = float(PAPER_CASES['fig3_integral'].controller.z_limit)
+    z = run_case('fig3_windup').z
+    assert np.min(z) < -2 * clamp                   # the open integrator winds far past it

@@ -24,6 +24,12 @@ TARGETS = {Path('README.md'): ('summary',),
 COMMAND = ('.venv/bin/auv-servo reproduce --out out/paper && make paper-docs')
 
 
+def _timing(e: Mapping[str, Any]) -> str:
+    cpu = f", {e['cpu_time_s']:g} s CPU" if 'cpu_time_s' in e else ''
+    return (f"{e['wall_time_s']:g} s wall{cpu} at load average {e['load_average_1min']:g} on "
+            '2 cores')
+
+
 def _begin(section: str) -> str:
     return (f'<!-- BEGIN paper {section}: generated from docs/paper_summary.json by '
             '`make paper-docs`; do not edit -->')
@@ -62,7 +68,8 @@ def _stats_text(claim: Mapping[str, Any]) -> str:
     for key, stat in claim['stats'].items():
         case, metric = key.rsplit('.', 1)       # case names may hold dots, metrics do not
         label, unit, digits = _UNITS.get(metric, (metric, '', 3))
-        parts.append(f'`{case}` {label} {_ms(stat, digits)}{(" " + unit) if unit else ""}')
+        value = _ms(stat, digits)
+        parts.append(f'`{case}` {label} {value}{(" " + unit) if unit and value != "never" else ""}')
     return '; '.join(parts)
 
 
@@ -72,9 +79,8 @@ def render_claims(summary: Mapping[str, Any]) -> str:
     lines = [f"Ensembles: {e['seeds']} seeds (from {e['first_seed']}) per noisy case, "
              f"{e['window_s']:g} s per run; noise-free cases are deterministic and run once. "
              f"Verdict `yes` when the claim holds in >= {e['yes_fraction']:.0%} of the seeds, "
-             f"`no` at <= {e['no_fraction']:.0%}, else `partly`. Wall time "
-             f"{e['wall_time_s']:g} s for the whole `auv-servo reproduce` (load average "
-             f"{e['load_average_1min']:g} on 2 cores).", '',
+             f"`no` at <= {e['no_fraction']:.0%}, else `partly`. The whole `auv-servo reproduce` "
+             f"(pictures, ensembles, robustness, stability): {_timing(e)}.", '',
              '| figure | paper\'s claim | criterion (per seed) | seeds × window | holds | '
              'ensemble statistics (mean ± sd) | verdict |', '|---|---|---|---|---|---|---|']
     for c in summary['claims']:
@@ -167,8 +173,7 @@ def render_summary(summary: Mapping[str, Any]) -> str:
     """The short README table: claim, ensemble result, verdict."""
     e = summary['ensemble']
     lines = [f"Over {e['seeds']} seeds × {e['window_s']:g} s per noisy case "
-             f"(`auv-servo reproduce`, {e['wall_time_s']:g} s wall at load "
-             f"{e['load_average_1min']:g}):", '',
+             f"(`auv-servo reproduce`: {_timing(e)}):", '',
              "| figure | paper's claim | holds (seeds) | ours | verdict |", '|---|---|---|---|---|']
     for c in summary['claims']:
         lines.append(f"| {c['figure']} | {c['claim']} | {c['holds_fraction']:.2f} "

@@ -471,7 +471,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
     check_ensemble_options(seeds, window_s, robust_seeds, robust_window_s)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    wall = time.perf_counter()
+    wall, cpu = time.perf_counter(), time.process_time()
     results: dict[str, SimulationResult] = {}
     for i, name in enumerate(names, start=1):
         start = time.perf_counter()
@@ -494,6 +494,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
                                     robust_window_s=float(robust_window_s), first_seed=SEED,
                                     progress=say)
         judged['ensemble']['wall_time_s'] = round(time.perf_counter() - wall, 1)
+        judged['ensemble']['cpu_time_s'] = round(time.process_time() - cpu, 1)
         judged['ensemble']['load_average_1min'] = round(os.getloadavg()[0], 2)
         summary.update(judged)
     (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
