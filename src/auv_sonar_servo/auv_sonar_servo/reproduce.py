@@ -23,6 +23,9 @@ Common to every case (paper, "Simulation Results" unless noted):
 Kalman filter tunings (eq. 14-15, constant-acceleration model, innovation gate open because
 the paper's filter has none): "fast" ``process_noise = 10 m^2/s^5``, "slow" ``0.001``, both with
 ``measurement_noise = (0.5 ft)^2 / 3``, the variance of the paper's largest uniform noise.
+
+The figures are single runs (seed 1); the claims are judged over seed ensembles, with the
+robustness table and the stability story, by :mod:`auv_sonar_servo.paper_claims`.
 """
 
 from __future__ import annotations
