@@ -39,6 +39,11 @@ def _end(section: str) -> str:
     return f'<!-- END paper {section} -->'
 
 
+def _cell(text: str) -> str:
+    """Text safe inside a markdown table cell (``|`` escaped)."""
+    return text.replace('|', '\\|')
+
+
 def _num(v: Any, digits: int = 2) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return 'never'
@@ -84,7 +89,8 @@ def render_claims(summary: Mapping[str, Any]) -> str:
              '| figure | paper\'s claim | criterion (per seed) | seeds × window | holds | '
              'ensemble statistics (mean ± sd) | verdict |', '|---|---|---|---|---|---|---|']
     for c in summary['claims']:
-        lines.append(f"| {c['figure']} | {c['claim']} | {c['criterion']} | {c['seeds']} × "
+        lines.append(f"| {c['figure']} | {_cell(c['claim'])} | {_cell(c['criterion'])} | "
+                     f"{c['seeds']} × "
                      f"{c['window_s']:g} s | {c['holds_fraction']:.2f} | {_stats_text(c)} | "
                      f"**{c['verdict']}** |")
     a = summary['analytic']
@@ -176,7 +182,7 @@ def render_summary(summary: Mapping[str, Any]) -> str:
              f"(`auv-servo reproduce`: {_timing(e)}):", '',
              "| figure | paper's claim | holds (seeds) | ours | verdict |", '|---|---|---|---|---|']
     for c in summary['claims']:
-        lines.append(f"| {c['figure']} | {c['claim']} | {c['holds_fraction']:.2f} "
+        lines.append(f"| {c['figure']} | {_cell(c['claim'])} | {c['holds_fraction']:.2f} "
                      f"({c['seeds']}) | {_stats_text(c)} | {c['verdict']} |")
     return '\n'.join(lines)
 
