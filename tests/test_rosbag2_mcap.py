@@ -261,7 +261,7 @@ def test_flushed_prefix_is_repairable(tmp_path: Path) -> None:
 
 
 def test_periodic_flush_reaches_disk(tmp_path: Path, monkeypatch) -> None:
-    import auv_msgs_util.rosbag2_mcap as mod
+    import auv_msgs_util.bag_writer as mod
     now = [0.0]
     monkeypatch.setattr(mod.time, 'monotonic', lambda: now[0])
     w = Rosbag2Writer(tmp_path / 'b', flush_period_s=1.0)

@@ -32,7 +32,11 @@ import numpy as np
 import yaml
 
 from auv_msgs_util.metrics import format_settling, step_response_metrics
-from auv_msgs_util.rosbag2_mcap import BagError, _resolve_bag, _scan_mcap
+from auv_msgs_util.bag_common import BagError
+from auv_msgs_util.bag_reader import resolve_bag
+from auv_msgs_util.cdr import (CdrError, decode_joint_state, decode_odometry,
+                               decode_point_stamped_x, decode_range, decode_range_variance)
+from auv_msgs_util.mcap_scan import scan_mcap
 
 __all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'add_arguments', 'run',
            'decode_range', 'decode_odometry', 'decode_joint_state']
@@ -46,95 +50,6 @@ class AnalysisError(ValueError):
 
 
 # --------------------------------------------------------------------------------------
-# CDR field decoders (little-endian CDR; offsets relative to the 4-byte encapsulation)
-# --------------------------------------------------------------------------------------
-_I4 = struct.Struct('<i')
-_U4 = struct.Struct('<I')
-_II = struct.Struct('<iI')
-_RANGE_TAIL = struct.Struct('<fffff')
-_D3 = struct.Struct('<ddd')
-_D1 = struct.Struct('<d')
-
-
-def _header(data: bytes) -> tuple[float, int]:
-    """(stamp [s], offset after frame_id, relative to the CDR body) of a std_msgs/Header."""
-    if len(data) < 16 or data[1] != 1:
-        raise AnalysisError('message is not little-endian CDR')
-    sec, nsec = _II.unpack_from(data, 4)
-    (n,) = _U4.unpack_from(data, 12)
-    return sec + nsec * 1e-9, 12 + n
-
-
-def _align(pos: int, a: int) -> int:
-    return (pos + a - 1) & ~(a - 1)
-
-
-def decode_range(data: bytes) -> tuple[float, float, float, float]:
-    """(stamp [s], range, min_range, max_range) of a CDR sensor_msgs/msg/Range."""
-    t, p = _header(data)
-    p = _align(p + 1, 4)  # after radiation_type (uint8)
-    _fov, rmin, rmax, r, _var = _RANGE_TAIL.unpack_from(data, p + 4)
-    return t, r, rmin, rmax
-
-
-def _range_and_variance(data: bytes) -> tuple[float, float, float]:
-    """(stamp [s], range [m], variance [m^2]) of a CDR sensor_msgs/msg/Range."""
-    t, p = _header(data)
-    p = _align(p + 1, 4)
-    _fov, _rmin, _rmax, r, var = _RANGE_TAIL.unpack_from(data, p + 4)
-    return t, r, var
-
-
-def decode_odometry(data: bytes) -> tuple[float, float, float, float, float]:
-    """(stamp [s], position x, twist linear x, pose cov[0], twist cov[0]) of nav_msgs/Odometry."""
-    t, p = _header(data)
-    p = _align(p, 4)
-    (n,) = _U4.unpack_from(data, p + 4)
-    p = _align(p + 4 + n, 8)
-    (x,) = _D1.unpack_from(data, p + 4)
-    pc = p + 7 * 8
-    (pc0,) = _D1.unpack_from(data, pc + 4)
-    tw = pc + 36 * 8
-    (vx,) = _D1.unpack_from(data, tw + 4)
-    (tc0,) = _D1.unpack_from(data, tw + 6 * 8 + 4)
-    return t, x, vx, pc0, tc0
-
-
-def decode_joint_state(data: bytes) -> tuple[float, list[str], list[float], list[float]]:
-    """(stamp [s], names, positions, velocities) of a CDR sensor_msgs/msg/JointState."""
-    t, p = _header(data)
-    p = _align(p, 4)
-    (count,) = _U4.unpack_from(data, p + 4)
-    p += 4
-    names = []
-    for _ in range(count):
-        p = _align(p, 4)
-        (n,) = _U4.unpack_from(data, p + 4)
-        names.append(data[p + 8:p + 8 + n - 1].decode('utf-8', 'replace'))
-        p += 4 + n
-    arrays = []
-    for _ in range(2):
-        p = _align(p, 4)
-        (m,) = _U4.unpack_from(data, p + 4)
-        p += 4
-        if m:
-            p = _align(p, 8)
-            arrays.append(list(struct.unpack_from(f'<{m}d', data, p + 4)))
-            p += 8 * m
-        else:
-            arrays.append([])
-    return t, names, arrays[0], arrays[1]
-
-
-def decode_point_stamped_x(data: bytes) -> tuple[float, float]:
-    """(stamp [s], point.x) of a CDR geometry_msgs/msg/PointStamped."""
-    t, p = _header(data)
-    p = _align(p, 8)
-    (x,) = _D1.unpack_from(data, p + 4)
-    return t, x
-
-
-# --------------------------------------------------------------------------------------
 # Fast validating MCAP scan
 # --------------------------------------------------------------------------------------
 @dataclass
@@ -145,7 +60,7 @@ class _Channel:
 
 
 def _bag_files(path: Path) -> tuple[list[Path], int | None]:
-    _, files, info = _resolve_bag(path)
+    _, files, info = resolve_bag(path)
     if info is None:
         return files, None
     try:
@@ -162,7 +77,7 @@ def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = N
     messages) or ``handler(cdr_bytes, log_time_ns)``. ``progress(n_bytes)`` is called per
     chunk. Messages arrive in file order. Returns the number of messages. The parsing and
     every integrity check (CRCs, statistics, chunk index, closing magic) are those of
-    :mod:`auv_msgs_util.rosbag2_mcap`, in its streaming mode.
+    :mod:`auv_msgs_util.mcap_scan`, in its streaming mode.
 
     Raises
     ------
@@ -180,7 +95,7 @@ def _scan_file(path: Path, on_channel: Any, progress: Any) -> int:
     def register(ch: Any, schema: Any) -> Any:
         return on_channel(_Channel(ch.topic, ch.schema_id, schema.name if schema else ''))
 
-    scan = _scan_mcap(path, strict=True, on_channel=register, progress=progress)
+    scan = scan_mcap(path, strict=True, on_channel=register, progress=progress)
     n = sum(scan.counts.values())
     rec = scan.metadata.get('rosbag2')
     if rec is not None:
@@ -246,7 +161,7 @@ class _Collector:
         t = ch.type_name
         topic = ch.topic
         if topic == '/sonar/range' and t == 'sensor_msgs/msg/Range':
-            return self._wrap(self.range.append, _range_and_variance, topic)
+            return self._wrap(self.range.append, decode_range_variance, topic)
         if t == 'nav_msgs/msg/Odometry' and topic in ('/truth/odom', '/range_estimate'):
             out = self.truth if topic == '/truth/odom' else self.est
             return self._wrap(out.append, decode_odometry, topic)
@@ -264,14 +179,14 @@ class _Collector:
         def handler(data: Any, _log_t: int) -> None:
             try:
                 append(decode(data))
-            except (struct.error, AnalysisError, IndexError):
+            except (struct.error, CdrError, IndexError):
                 raise AnalysisError(f'{topic}: message does not decode as its type') from None
         return handler
 
     def _state(self, data: Any, _log_t: int) -> None:
         try:
             t, names, pos, _vel = decode_joint_state(data)
-        except (struct.error, AnalysisError, IndexError, UnicodeDecodeError):
+        except (struct.error, CdrError, IndexError, UnicodeDecodeError):
             raise AnalysisError('/controller/state: message does not decode') from None
         if self.state_names is None:
             self.state_names = names
