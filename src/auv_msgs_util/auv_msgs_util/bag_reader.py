@@ -246,15 +246,16 @@ class BagReader:
 
         Corrupt data raise :class:`BagError` during the iteration: a chunk's messages are
         returned only after its CRC and bounds were checked, and the file-wide checks
-        (data-section CRC, statistics, chunk index, rosbag2 counts) raise after the last
-        chunk, before the last messages held back for ordering.
+        (data-section CRC, statistics, chunk index, rosbag2 counts) raise before the last
+        chunk's messages are returned.
         """
         return MessageStream(self.files, self._release_times,
                              set(topics) if topics is not None else None)
 
 
 def _release_times(s: McapSummary) -> list[int] | None:
-    """Lowest log time [ns] of the chunks after the k-th (file order), k = 0..n."""
+    """Lowest log time [ns] of the chunks after the k-th (file order), k = 0..n-1; -1 after
+    the last chunk (its messages wait for the file-wide checks)."""
     if not s.chunk_indexes:
         return None
     starts = [ci.message_start_time for ci in
@@ -262,6 +263,7 @@ def _release_times(s: McapSummary) -> list[int] | None:
     out = [_NEVER] * (len(starts) + 1)
     for k in range(len(starts) - 1, -1, -1):
         out[k] = min(starts[k], out[k + 1])
+    out[-1] = -1
     return out
 
 

@@ -417,6 +417,8 @@ def read_summary(path: Path) -> McapSummary | None:
             opcode, length = _REC_HDR.unpack_from(head, len(MCAP_MAGIC))
             if opcode != Opcode.HEADER:
                 raise _Corrupt('first record is not an MCAP header')
+            if len(head) + length > size - tail:
+                raise _Corrupt('header record overruns the summary')
             hdr = Header.read(_body_stream(os.pread(fh.fileno(), length, len(head))))
             ft = Footer.read(_body_stream(end[9:29]))
             footer_pos = size - tail

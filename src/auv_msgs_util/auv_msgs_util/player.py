@@ -22,8 +22,8 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from auv_msgs_util.recorder import import_message_type
-from auv_msgs_util.rosbag2_mcap import (BagError, BagMessage, iter_messages, qos_dict_to_ints,
-                                        qos_profiles_from_yaml, read_bag_info)
+from auv_msgs_util.rosbag2_mcap import (BagError, BagMessage, BagReader, open_bag,
+                                        qos_dict_to_ints, qos_profiles_from_yaml)
 from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 
 __all__ = ['BagPlayer', 'main', 'offered_qos_to_profile', 'play_bag_fast']
@@ -97,18 +97,19 @@ class BagPlayer(Node):
                  topics: Iterable[str] | None = None, clock: bool = False,
                  clock_rate_hz: float = 100.0, node_name: str = 'bag_player',
                  context: Context | None = None, queue_depth: int = 1000,
-                 **node_kwargs: Any) -> None:
+                 reader: BagReader | None = None, **node_kwargs: Any) -> None:
         if rate is not None and not rate > 0:
             raise BagError(f'playback rate must be > 0, got {rate}')
         if clock_rate_hz <= 0:
             raise BagError(f'clock rate must be > 0 Hz, got {clock_rate_hz}')
-        info = read_bag_info(bag)
+        reader = open_bag(bag) if reader is None else reader
+        info = reader.info
         wanted = set(topics) if topics is not None else None
         if wanted is not None:
             missing = sorted(wanted - set(info.topics))
             if missing:
                 raise BagError(f'topics not in the bag: {", ".join(missing)}')
-        self.messages: list[BagMessage] = list(iter_messages(bag, wanted))
+        self.messages: list[BagMessage] = list(reader.messages(wanted))  # the one data read
         types = {name: import_message_type(t.type_name) for name, t in info.topics.items()
                  if wanted is None or name in wanted}
         super().__init__(node_name, context=context, **node_kwargs)
@@ -255,13 +256,14 @@ def _play(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int:
     player: BagPlayer | None = None
     try:
         try:
-            # Validate the bag before touching ROS, so bad input fails fast and cleanly.
-            read_bag_info(args.bag)
+            # Open the bag (summary) before touching ROS, so bad input fails fast and cleanly.
+            reader = open_bag(args.bag)
             rclpy.init(args=full, context=context,
                        signal_handler_options=SignalHandlerOptions.NO)
             player = BagPlayer(args.bag, rate=args.rate or None, loop=args.loop,
                                topics=args.topics, clock=args.clock,
-                               clock_rate_hz=args.clock_rate, context=context)
+                               clock_rate_hz=args.clock_rate, context=context,
+                               reader=reader)
         except BagError as exc:
             print(f'play: error: {exc}', file=sys.stderr)
             return EXIT_USAGE

@@ -18,8 +18,8 @@ from typing import Any, Callable
 
 import yaml
 
-from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
-                                        message_definition, prepare_bag_dir, read_bag_info)
+from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, message_definition, open_bag,
+                                        prepare_bag_dir)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
 
 __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
@@ -182,7 +182,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                                                  RangeEstimator)
 
     params = _estimator_params(values)
-    info = read_bag_info(bag)
+    reader = open_bag(bag)        # summary only: the data are read once, below
+    info = reader.info
     if '/sonar/range' not in info.topics:
         raise ReestimateError(f'{bag} has no /sonar/range topic')
     est = RangeEstimator(params)
@@ -213,7 +214,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
         odom.header.frame_id = frame_id
         odom.child_frame_id = 'base_link'
         odom.pose.pose.orientation.w = 1.0
-        for m in iter_messages(bag, COPIED_TOPICS):
+        for m in reader.messages(COPIED_TOPICS):
             if should_stop is not None and should_stop():
                 stopped = True
                 break
@@ -321,7 +322,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or str(Path(args.bag).resolve()) + '_reestimated'
     try:
         prepare_bag_dir(out, overwrite=args.overwrite)
-        read_bag_info(args.bag)
+        open_bag(args.bag)        # summary only: bad input fails before an output exists
     except BagError as exc:
         raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
     with StopSignals() as stop:
