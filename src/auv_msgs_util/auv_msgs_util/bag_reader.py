@@ -10,6 +10,7 @@ the topics and then the messages reads the bag once.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import os
 from dataclasses import dataclass
@@ -295,35 +296,48 @@ class MessageStream(Iterator[BagMessage]):
 
     def _file_messages(self, fi: int, path: Path, release: list[int] | None) \
             -> Iterator[tuple[int, int, int, BagMessage]]:
-        heap: list[tuple[int, int, int, BagMessage]] = []
+        held: list[tuple[int, int, int, BagMessage]] = []      # sorted
         names: dict[int, tuple[str, str]] = {}
         wanted = self._wanted
         seq = 0
         scan = McapScan()
         for scan in iter_scan(path, strict=True):
-            for m in scan.messages:
-                name = names.get(m.channel_id)
-                if name is None:
-                    ch = scan.channels[m.channel_id]
-                    sch = scan.schemas.get(ch.schema_id)
-                    name = names[m.channel_id] = (ch.topic, sch.name if sch else '')
-                seq += 1
-                if wanted is None or name[0] in wanted:
-                    heapq.heappush(heap, (m.log_time, fi, seq, BagMessage(
-                        name[0], name[1], m.data, m.log_time, m.publish_time)))
-                    self.held += 1
-            scan.messages.clear()
-            self.max_held = max(self.max_held, self.held)
+            if scan.messages:
+                rows = []
+                for m in scan.messages:
+                    name = names.get(m.channel_id)
+                    if name is None:
+                        ch = scan.channels[m.channel_id]
+                        sch = scan.schemas.get(ch.schema_id)
+                        name = names[m.channel_id] = (ch.topic, sch.name if sch else '')
+                    seq += 1
+                    if wanted is None or name[0] in wanted:
+                        rows.append((m.log_time, fi, seq, BagMessage(
+                            name[0], name[1], m.data, m.log_time, m.publish_time)))
+                scan.messages.clear()
+                held += rows
+                held.sort(key=_order)        # runs already sorted: linear for in-order bags
+                self.held += len(rows)
+                self.max_held = max(self.max_held, self.held)
             k = scan.chunk_count
             bound = -1 if release is None or scan.unchunked or k >= len(release) \
                 else release[k]
-            while heap and heap[0][0] <= bound:
-                self.held -= 1
-                yield heapq.heappop(heap)
+            if held and held[0][0] <= bound:
+                cut = bisect.bisect_right(held, bound, key=_time)
+                self.held -= cut
+                yield from held[:cut]
+                del held[:cut]
         check_rosbag2_metadata(path, scan, topic_infos(scan))
-        while heap:
-            self.held -= 1
-            yield heapq.heappop(heap)
+        self.held -= len(held)
+        yield from held
+
+
+def _order(row: tuple[int, int, int, BagMessage]) -> tuple[int, int]:
+    return row[0], row[2]
+
+
+def _time(row: tuple[int, int, int, BagMessage]) -> int:
+    return row[0]
 
 
 def open_bag(path: str | os.PathLike[str]) -> BagReader:
