@@ -29,14 +29,12 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
-import yaml
 
 from auv_msgs_util.metrics import format_settling, step_response_metrics
 from auv_msgs_util.bag_common import BagError
-from auv_msgs_util.bag_reader import resolve_bag
+from auv_msgs_util.bag_reader import ChannelRef, resolve_bag, scan_bag
 from auv_msgs_util.cdr import (CdrError, decode_joint_state, decode_odometry,
                                decode_point_stamped_x, decode_range, decode_range_variance)
-from auv_msgs_util.mcap_scan import scan_mcap
 
 __all__ = ['AnalysisError', 'BagSeries', 'analyze_bag', 'load_series', 'add_arguments', 'run',
            'decode_range', 'decode_odometry', 'decode_joint_state']
@@ -50,15 +48,8 @@ class AnalysisError(ValueError):
 
 
 # --------------------------------------------------------------------------------------
-# Fast validating MCAP scan
+# Bag files (the validating scan is auv_msgs_util.bag_reader.scan_bag)
 # --------------------------------------------------------------------------------------
-@dataclass
-class _Channel:
-    topic: str
-    schema_id: int
-    type_name: str = ''
-
-
 def _bag_files(path: Path) -> tuple[list[Path], int | None]:
     _, files, info = resolve_bag(path)
     if info is None:
@@ -68,45 +59,6 @@ def _bag_files(path: Path) -> tuple[list[Path], int | None]:
     except (TypeError, ValueError) as exc:
         raise BagError(f'{path / "metadata.yaml"} is not valid rosbag2 metadata: '
                        f'message_count {exc}') from None
-
-
-def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = None) -> int:
-    """Validate a bag and call the handler ``on_channel(channel)`` returns for each message.
-
-    ``on_channel(ch)`` gets a channel (``topic``, ``type_name``) and returns ``None`` (skip its
-    messages) or ``handler(cdr_bytes, log_time_ns)``. ``progress(n_bytes)`` is called per
-    chunk. Messages arrive in file order. Returns the number of messages. The parsing and
-    every integrity check (CRCs, statistics, chunk index, closing magic) are those of
-    :mod:`auv_msgs_util.mcap_scan`, in its streaming mode.
-
-    Raises
-    ------
-    BagError
-        Missing, not MCAP, truncated or corrupted input (one-line reason).
-    """
-    files, _ = _bag_files(Path(path))
-    total = 0
-    for f in files:
-        total += _scan_file(f, on_channel, progress)
-    return total
-
-
-def _scan_file(path: Path, on_channel: Any, progress: Any) -> int:
-    def register(ch: Any, schema: Any) -> Any:
-        return on_channel(_Channel(ch.topic, ch.schema_id, schema.name if schema else ''))
-
-    scan = scan_mcap(path, strict=True, on_channel=register, progress=progress)
-    n = sum(scan.counts.values())
-    rec = scan.metadata.get('rosbag2')
-    if rec is not None:
-        try:
-            meta = yaml.safe_load(rec.get('serialized_metadata', ''))
-            listed = int(meta['message_count'])
-        except (yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-            raise BagError(f'{path} has a corrupted rosbag2 metadata record') from exc
-        if listed != n:
-            raise BagError(f'{path} is corrupted: rosbag2 metadata counts do not match messages')
-    return n
 
 
 # --------------------------------------------------------------------------------------
@@ -157,7 +109,7 @@ class _Collector:
         self.setpoint: list[tuple] = []
         self.problems: list[str] = []
 
-    def on_channel(self, ch: _Channel) -> Any:
+    def on_channel(self, ch: ChannelRef) -> Any:
         t = ch.type_name
         topic = ch.topic
         if topic == '/sonar/range' and t == 'sensor_msgs/msg/Range':

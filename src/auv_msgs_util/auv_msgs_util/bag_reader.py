@@ -22,9 +22,9 @@ import yaml
 from auv_msgs_util.bag_common import BagError, one_line
 from auv_msgs_util.mcap_scan import McapScan, McapSummary, iter_scan, read_summary, scan_mcap
 
-__all__ = ['BagInfo', 'BagMessage', 'BagReader', 'MessageStream', 'TopicInfo',
+__all__ = ['BagInfo', 'BagMessage', 'BagReader', 'ChannelRef', 'MessageStream', 'TopicInfo',
            'check_rosbag2_metadata', 'iter_messages', 'open_bag', 'read_bag_info',
-           'resolve_bag', 'topic_infos']
+           'resolve_bag', 'scan_bag', 'topic_infos']
 
 
 class BagMessage(NamedTuple):
@@ -338,6 +338,40 @@ def _order(row: tuple[int, int, int, BagMessage]) -> tuple[int, int]:
 
 def _time(row: tuple[int, int, int, BagMessage]) -> int:
     return row[0]
+
+
+@dataclass
+class ChannelRef:
+    """What :func:`scan_bag` tells a channel handler factory about a channel."""
+
+    topic: str
+    schema_id: int
+    type_name: str = ''
+
+
+def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = None) -> int:
+    """Validate a bag and call the handler ``on_channel(channel)`` returns for each message.
+
+    ``on_channel(ch)`` gets a :class:`ChannelRef` and returns ``None`` (skip its messages)
+    or ``handler(cdr_bytes, log_time_ns)``. ``progress(n_bytes)`` is called per chunk.
+    Messages arrive in file order, nothing is held. Returns the number of messages. Every
+    check of :func:`read_bag_info` is made.
+
+    Raises
+    ------
+    BagError
+        Missing, not MCAP, truncated or corrupted input (one-line reason).
+    """
+    def register(ch: Any, schema: Any) -> Any:
+        return on_channel(ChannelRef(ch.topic, ch.schema_id, schema.name if schema else ''))
+
+    _, files, _ = resolve_bag(path)
+    total = 0
+    for f in files:
+        scan = scan_mcap(f, strict=True, on_channel=register, progress=progress)
+        check_rosbag2_metadata(f, scan, topic_infos(scan))
+        total += sum(scan.counts.values())
+    return total
 
 
 def open_bag(path: str | os.PathLike[str]) -> BagReader:
