@@ -6,7 +6,7 @@ normal close would have written after them: the ``rosbag2`` metadata record, the
 a summary (schemas, channels, statistics, chunk and metadata indexes, summary offsets), the
 footer and the closing magic. That takes a few kB (about 100 B per chunk plus the schemas),
 which the writer keeps free with a small reserve file; :func:`repair_bag
-<auv_msgs_util.rosbag2_mcap.repair_bag>` instead rewrites the whole file and needs its size
+<auv_msgs_util.bag_repair.repair_bag>` instead rewrites the whole file and needs its size
 in free space.
 """
 
