@@ -23,9 +23,10 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Metadata, MetadataIndex,
                           Schema, Statistics, SummaryOffset)
 
+from auv_msgs_util.bag_common import MCAP_MAGIC
+
 __all__ = ['MCAP_MAGIC', 'finish_prefix', 'index_chunks']
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
 _REC_HDR = struct.Struct('<BQ')
 
 
