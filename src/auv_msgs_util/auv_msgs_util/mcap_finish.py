@@ -6,7 +6,7 @@ normal close would have written after them: the ``rosbag2`` metadata record, the
 a summary (schemas, channels, statistics, chunk and metadata indexes, summary offsets), the
 footer and the closing magic. That takes a few kB (about 100 B per chunk plus the schemas),
 which the writer keeps free with a small reserve file; :func:`repair_bag
-<auv_msgs_util.rosbag2_mcap.repair_bag>` instead rewrites the whole file and needs its size
+<auv_msgs_util.bag_repair.repair_bag>` instead rewrites the whole file and needs its size
 in free space.
 """
 
@@ -23,9 +23,10 @@ from mcap.opcode import Opcode
 from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Metadata, MetadataIndex,
                           Schema, Statistics, SummaryOffset)
 
+from auv_msgs_util.bag_common import MCAP_MAGIC
+
 __all__ = ['MCAP_MAGIC', 'finish_prefix', 'index_chunks']
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
 _REC_HDR = struct.Struct('<BQ')
 
 

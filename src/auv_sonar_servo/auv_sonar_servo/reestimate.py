@@ -25,8 +25,8 @@ from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_
                                       node_section, prefixed_frame, resolve_frame_prefix,
                                       topic_in)
 from auv_msgs_util.errors import UserError
-from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
-                                        message_definition, prepare_bag_dir, read_bag_info)
+from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, message_definition, open_bag,
+                                        prepare_bag_dir)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
 
 __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
@@ -202,7 +202,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                                                     SonarReturn, diagnostic_report)
 
     params = _estimator_params(values)
-    info = read_bag_info(bag)
+    reader = open_bag(bag)        # summary only: the data are read once, below
+    info = reader.info
     ns = bag_namespace(bag, list(info.topics), namespace)
     sonar_topic, estimate_topic = topic_in(ns, 'sonar/range'), topic_in(ns, 'range_estimate')
     copied = tuple(topic_in(ns, t.lstrip('/')) for t in COPIED_TOPICS)
@@ -235,7 +236,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
         odom.header.frame_id = frame_id
         odom.child_frame_id = prefixed_frame(prefix, 'base_link')
         odom.pose.pose.orientation.w = 1.0
-        for m in iter_messages(bag, copied):
+        for m in reader.messages(copied):
             if should_stop is not None and should_stop():
                 stopped = True
                 break
@@ -349,7 +350,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or str(Path(args.bag).resolve()) + '_reestimated'
     try:
         prepare_bag_dir(out, overwrite=args.overwrite)
-        read_bag_info(args.bag)
+        open_bag(args.bag)        # summary only: bad input fails before an output exists
     except BagError as exc:
         raise ReestimateError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None
     with StopSignals() as stop:
