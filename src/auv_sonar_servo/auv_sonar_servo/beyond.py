@@ -18,7 +18,7 @@ import numpy as np
 from auv_msgs_util.metrics import settling_time
 from auv_msgs_util.units import RPM_TO_RAD_S
 from auv_sonar_servo.closed_loop import Scenario, SimulationResult, simulate
-from auv_sonar_servo.reproduce import FT, KF_FAST_Q, _filter, paper_scenario
+from auv_sonar_servo.reproduce import FT, KF_FAST_Q, paper_filter, paper_scenario
 
 #: Length of every beyond-the-paper run [s].
 WINDOW_S = 120.0
@@ -43,7 +43,7 @@ def noisy_case(tau_s: float = 0.2, process_noise: float = KF_FAST_Q,
     """The paper's Fig. 6 setting (noise +-0.5 ft, current estimate -3 ft/s) for ``WINDOW_S``."""
     sc = paper_scenario('beyond_noisy', f'tau = {tau_s} s, noise +-0.5 ft',
                         current_hat_ft_s=-3.0, noise_ft=0.5, tau_s=tau_s,
-                        estimator=_filter(process_noise), duration_s=WINDOW_S)
+                        estimator=paper_filter(process_noise), duration_s=WINDOW_S)
     return sc.replace(controller=sc.controller.replace(**controller)) if controller else sc
 
 
@@ -251,7 +251,7 @@ def draw_figures(res: dict[str, Any], out_dir: Any) -> list[Any]:
     """Write ``beyond_fig6.png`` (lag), ``beyond_fig3.png`` (observer) and ``beyond_fig5.png``
     (chatter) from :func:`evidence`'s results (first seed of each ensemble)."""
     from pathlib import Path
-    from auv_sonar_servo.reproduce import _new_figure
+    from auv_sonar_servo.reproduce import new_figure
     out_dir = Path(out_dir)
     written = []
     panels = {
@@ -264,7 +264,7 @@ def draw_figures(res: dict[str, Any], out_dir: Any) -> list[Any]:
                          ('chatter_low_chatter', 'low-chatter (observer state)')]),
     }
     for name, (title, runs) in panels.items():
-        fig, ax = _new_figure(2)
+        fig, ax = new_figure(2)
         for key, label in runs:
             ax[0, 0].plot(res[key].t, _pos_ft(res[key]), lw=1.1, label=label)
             ax[1, 0].plot(res[key].t, _rpm(res[key]), lw=0.7, label=label)
@@ -276,7 +276,7 @@ def draw_figures(res: dict[str, Any], out_dir: Any) -> list[Any]:
         path = out_dir / f'{name}.png'
         fig.savefig(path, dpi=110, metadata={'Software': None})
         written.append(path)
-    fig, ax = _new_figure(2)
+    fig, ax = new_figure(2)
     for key, label in [('paper_no_integral', r"paper's law, $\lambda_2$ = 0"),
                        ('observer_no_integral', r'observer, $\lambda_2$ = 0'),
                        ('paper_no_integral_eta_half', r"paper's law, $\lambda_2$ = 0, $\eta/2$"),

@@ -74,7 +74,7 @@ KF_FAST_Q = 10.0      # m^2/s^5: "fast Kalman filter" (Fig. 5, 6, 7, 8, 9)
 KF_SLOW_Q = 0.001     # m^2/s^5: "much slower filter" (Fig. 10)
 
 
-def _filter(process_noise: float) -> RangeEstimatorParams:
+def paper_filter(process_noise: float) -> RangeEstimatorParams:
     return RangeEstimatorParams(process_noise=process_noise,
                                 measurement_noise=KF_MEASUREMENT_NOISE_M2,
                                 gate_threshold=math.inf)
@@ -101,7 +101,7 @@ def paper_scenario(name: str, description: str, *, current_hat_ft_s: float,
 
 
 def _build_cases() -> dict[str, Scenario]:
-    fast, slow = _filter(KF_FAST_Q), _filter(KF_SLOW_Q)
+    fast, slow = paper_filter(KF_FAST_Q), paper_filter(KF_SLOW_Q)
     cases = [
         # Fig. 3 / 4: "Perfect state measurements ... without any sensor noise or thruster
         # lags. The actual current simulated was -4.0 ft/sec, while the estimated current used
@@ -233,7 +233,7 @@ def _rpm(result: SimulationResult) -> np.ndarray:
     return np.asarray(result.n) / RPM_TO_RAD_S
 
 
-def _new_figure(rows: int, cols: int = 1, height: float = 3.0, width: float = 9.0,
+def new_figure(rows: int, cols: int = 1, height: float = 3.0, width: float = 9.0,
                 sharex: bool = True):
     # An explicit Agg canvas: no pyplot, no global backend switch, works headless.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -263,7 +263,7 @@ def _rpm_axes(ax, result: SimulationResult, label: str, **kw) -> None:
 
 def _fig3(res: dict[str, SimulationResult]):
     a, b = res['fig3_integral'], res['fig3_no_integral']
-    fig, ax = _new_figure(2)
+    fig, ax = new_figure(2)
     _position_axes(ax[0, 0], [(a, r'with integral control ($\lambda_2$ = 1)'),
                               (b, r'without integral control ($\lambda_2$ = 0)')],
                    'Fig. 3  Response with and without integral control\n'
@@ -279,7 +279,7 @@ def _fig3(res: dict[str, SimulationResult]):
 
 def _fig3_windup(res: dict[str, SimulationResult]):
     on, off = res['fig3_integral'], res['fig3_windup']
-    fig, ax = _new_figure(2)
+    fig, ax = new_figure(2)
     s_on, s_off = (summarize(r)['settling_time_s'] for r in (on, off))
     _position_axes(ax[0, 0], [(on, f'anti-windup clamp z_limit = 1.5 m s (settles {s_on} s)'),
                               (off, f'no clamp (settles {s_off} s)')],
@@ -294,7 +294,7 @@ def _fig3_windup(res: dict[str, SimulationResult]):
 
 
 def _fig4(res: dict[str, SimulationResult]):
-    fig, ax = _new_figure(2, height=3.2)
+    fig, ax = new_figure(2, height=3.2)
     panels = [('fig3_integral', r'with integral control, $\lambda_2$ = 1'),
               ('fig3_no_integral', r'without integral control, $\lambda_2$ = 0')]
     for row, (name, label) in enumerate(panels):
@@ -313,7 +313,7 @@ def _fig4(res: dict[str, SimulationResult]):
 
 def _fig5(res: dict[str, SimulationResult]):
     a, b = res['fig5_noise_0.2'], res['fig5_noise_0.5']
-    fig, ax = _new_figure(3, height=2.7)
+    fig, ax = new_figure(3, height=2.7)
     _position_axes(ax[0, 0], [(a, r'noise $-0.2 < v(t) < 0.2$ ft'),
                               (b, r'noise $-0.5 < v(t) < 0.5$ ft')],
                    'Fig. 5  Response for noise levels of 0.2 and 0.5 ft (fast Kalman filter)\n'
@@ -330,7 +330,7 @@ def _fig5(res: dict[str, SimulationResult]):
 
 
 def _fig6(res: dict[str, SimulationResult]):
-    fig, ax = _new_figure(2, height=3.2)
+    fig, ax = new_figure(2, height=3.2)
     runs = [(res[f'fig6_tau_{tau}'], rf'$\tau$ = {tau} s') for tau in (0.2, 0.5, 1.0)]
     _position_axes(ax[0, 0], runs, 'Fig. 6  Response to thruster lags of '
                    r'$\tau$ = 0.2, 0.5 and 1.0 s (noise 0.5 ft, fast Kalman filter)')
@@ -344,7 +344,7 @@ def _fig6(res: dict[str, SimulationResult]):
 
 def _fig7(res: dict[str, SimulationResult]):
     r = res['fig6_tau_0.2']
-    fig, ax = _new_figure(2)
+    fig, ax = new_figure(2)
     _position_axes(ax[0, 0], [(r, r'$\tau$ = 0.2 s')],
                    'Fig. 7  Position and thruster force for noise level of '
                    r'$-0.5 < v(t) < 0.5$ ft ($\tau$ = 0.2 s)')
@@ -364,13 +364,13 @@ def fig8_reference() -> Scenario:
     """Fig. 8 with the fast controller (phi = 1 ft/s), drawn dashed for contrast only."""
     return paper_scenario('fig8_reference_phi_1', 'Fig. 8 reference: phi = 1 ft/s, no noise, '
                           'fast KF', current_hat_ft_s=-3.0, phi_ft_s=1.0,
-                          estimator=_filter(KF_FAST_Q))
+                          estimator=paper_filter(KF_FAST_Q))
 
 
 def _fig8(res: dict[str, SimulationResult]):
     r = res['fig8_slow_controller']
     ref = simulate(fig8_reference())
-    fig, ax = _new_figure(3, height=2.7)
+    fig, ax = new_figure(3, height=2.7)
     _position_axes(ax[0, 0], [(r, r'slow controller $\phi$ = 20 ft/s')],
                    r'Fig. 8  Response using a slow controller ($\phi$ = 20 ft/s, no noise, '
                    'fast Kalman filter)')
@@ -395,7 +395,7 @@ def _fig8(res: dict[str, SimulationResult]):
 
 
 def _fig_kf(r: SimulationResult, title: str):
-    fig, ax = _new_figure(2, height=3.2)
+    fig, ax = new_figure(2, height=3.2)
     ax[0, 0].plot(r.t, _position_ft(r), label=r'actual $x(t)$', lw=1.4, color='k')
     ax[0, 0].plot(r.t, _position_ft(r, r.x_est), label=r'estimated $\hat x(t)$', lw=0.8,
                   color='C1', alpha=0.85)
