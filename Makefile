@@ -12,11 +12,12 @@ VENV_PREFIX := $(abspath $(VENV))
 export AMENT_PREFIX_PATH := $(if $(AMENT_PREFIX_PATH),$(if $(findstring $(VENV_PREFIX),$(AMENT_PREFIX_PATH)),$(AMENT_PREFIX_PATH),$(AMENT_PREFIX_PATH):$(VENV_PREFIX)),$(VENV_PREFIX))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo test bench reproduce colcon docs clean help
+.PHONY: setup demo lint test bench reproduce colcon docs clean help
 
 help:
 	@echo "make setup      create .venv and install pinned dependencies + the three packages (idempotent)"
 	@echo "make demo       run the main job (writes into $(OUT)/)"
+	@echo "make lint       ruff (src tests benchmarks docs) and mypy (the files mypy.ini lists)"
 	@echo "make test       run the whole test suite"
 	@echo "make bench      run the benchmarks (ratios measured side by side)"
 	@echo "make reproduce  reproduce the paper's Figures 3-10 into $(OUT)/paper"
@@ -37,6 +38,10 @@ demo: setup
 
 reproduce: setup
 	$(BIN)/auv-servo reproduce --out $(OUT)/paper
+
+lint: setup
+	$(BIN)/ruff check src tests benchmarks docs
+	$(BIN)/mypy
 
 test: setup
 	$(BIN)/python -m pytest -q tests
