@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, SupportsFloat, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -64,7 +64,7 @@ class SurgeParams:
     mass: Any = 215.0
 
     def __post_init__(self) -> None:
-        checks = {
+        checks: dict[str, dict[str, Any]] = {
             'alpha': dict(gt=0.0, unit='1/m'),
             'beta': dict(gt=0.0, unit='m/(s^2 (rad/s)^2)'),
             'current': dict(unit='m/s'),
@@ -165,11 +165,19 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
     state = np.asarray(state, dtype=float)
     h = dt / substeps
     alpha, current = params.alpha, params.current
+    # Python floats for one vehicle, batch-shaped arrays otherwise
+    f_inf: Any
+    x: Any
+    u: Any
+    f_c: Any
+    d_half: Any
+    d_full: Any
     if state.shape == (STATE_SIZE,) and np.ndim(n) == 0 and params.is_scalar:
         # One vehicle (a node's step): the same arithmetic on Python floats, which avoids
         # numpy's per-call overhead on 0-d arrays (about 10x faster, equal to 1e-15).
         limit = params.max_propeller_speed
-        n = min(max(float(n), -limit), limit)
+        # np.ndim(n) == 0: a number; the limit is a float here (params.is_scalar)
+        n = cast(float, min(max(float(cast(SupportsFloat, n)), -limit), limit))
         f_inf = params.beta * n * abs(n)
         x, u, f_c = float(state[X]), float(state[U]), float(state[F_C])
         if params.tau > 0.0:

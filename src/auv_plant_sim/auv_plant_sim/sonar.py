@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any, Sequence, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -142,11 +142,14 @@ class SonarModel:
                  batch_shape: tuple[int, ...] = ()) -> None:
         self.params = params
         self.batch_shape = tuple(batch_shape)
+        self.seed: int | tuple[int, ...]
+        self.rng: np.random.Generator | RowStreams
         if np.ndim(seed) == 0:
             self.seed = require_int('seed', seed, ge=0)
             self.rng = np.random.default_rng(self.seed)
         else:
-            seeds = [require_int(f'seed[{i}]', s, ge=0) for i, s in enumerate(seed)]
+            seeds = [require_int(f'seed[{i}]', s, ge=0)
+                     for i, s in enumerate(cast(Sequence[int], seed))]
             if not self.batch_shape or len(seeds) != self.batch_shape[0]:
                 raise ValueError(f'seed has {len(seeds)} values, not allowed: one per row of '
                                  f'batch_shape {self.batch_shape} is needed')

@@ -36,7 +36,7 @@ class ControlStep(NamedTuple):
 
     Attributes
     ----------
-    n : ndarray
+    n : ndarray (numpy.float64 from one controller's scalar path)
         Propeller command [rad/s] (0 in failsafe).
     ok : ndarray of bool
         The estimate was usable (not in failsafe).
@@ -46,13 +46,13 @@ class ControlStep(NamedTuple):
         Step length used [s].
     """
 
-    n: np.ndarray
+    n: np.ndarray | np.float64
     ok: np.ndarray
     output: ControlOutput | None
     dt: float
 
 
-def estimate_ok(now_ns: int, estimate_ns: ArrayLike, x: ArrayLike, xdot: ArrayLike,
+def estimate_ok(now_ns: int, estimate_ns: np.ndarray | int, x: ArrayLike, xdot: ArrayLike,
                 timeout_s: float) -> np.ndarray:
     """The estimate (stamp ``estimate_ns`` [ns], ``x`` [m], ``xdot`` [m/s]) is usable at
     ``now_ns``: it exists, is at most ``timeout_s`` [s] old and finite (elementwise)."""
@@ -107,7 +107,7 @@ class ControllerPipeline:
         self.last_control_ns = now_ns
         return dt
 
-    def step(self, now_ns: int, estimate_ns: ArrayLike, x: ArrayLike, xdot: ArrayLike,
+    def step(self, now_ns: int, estimate_ns: np.ndarray | int, x: ArrayLike, xdot: ArrayLike,
              setpoint: ArrayLike) -> ControlStep:
         """One control cycle at ``now_ns`` [ns] from the newest estimate.
 

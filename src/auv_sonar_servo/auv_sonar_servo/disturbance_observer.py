@@ -47,9 +47,9 @@ def initial(batch_shape: tuple[int, ...] = ()) -> ObserverState:
     return ObserverState(x, P)
 
 
-def step(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike, f_hat: ArrayLike,
-         alpha_hat: ArrayLike, current_hat: ArrayLike, dt: float, q_d: ArrayLike,
-         r: ArrayLike, q_v: ArrayLike = 1e-4) -> ObserverState:
+def step(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike, f_hat: np.ndarray | float,
+         alpha_hat: np.ndarray | float, current_hat: np.ndarray | float, dt: float,
+         q_d: ArrayLike, r: np.ndarray | float, q_v: ArrayLike = 1e-4) -> ObserverState:
     """Predict by ``dt`` [s] under the model thrust ``f_hat`` [m/s^2], then update on ``z_x``.
 
     Parameters

@@ -214,6 +214,10 @@ class EstimatorPipeline:
     def step(self, ret: SonarReturn) -> PipelineStep:
         """Screen one return per element, then filter it and decide whether to publish."""
         s, shape = self.screening, self.batch_shape
+        # batch-shaped arrays, or Python scalars for one element
+        stamp: Any
+        value: Any
+        kind: Any
         if shape:
             stamp = _batch(ret.stamp_ns, np.int64, shape)
             value = _batch(ret.range, float, shape)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -108,12 +108,12 @@ class UpdateResult(NamedTuple):
     ----------
     status : ndarray of int
         One of ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED.
-    nis : ndarray
+    nis : ndarray (numpy.float64 for one filter)
         Normalised innovation squared (NaN where the return was invalid).
     """
 
     status: np.ndarray
-    nis: np.ndarray
+    nis: np.ndarray | np.float64
 
 
 def transition_matrix(dt: float) -> np.ndarray:
@@ -161,7 +161,7 @@ class RangeEstimator:
         self.consecutive_rejects = np.zeros(self.batch_shape, dtype=np.int64)
         self.counts = {name: np.zeros(self.batch_shape, dtype=np.int64)
                        for name in STATUS_NAMES}
-        self.last_nis = np.full(self.batch_shape, np.nan)
+        self.last_nis: np.ndarray | np.float64 = np.full(self.batch_shape, np.nan)
 
     # -- model ---------------------------------------------------------------------------
     # The arithmetic is written out component by component for the constant-acceleration
@@ -312,7 +312,7 @@ class RangeEstimator:
         self.last_nis = nis
         return UpdateResult(status, nis)
 
-    def _update_scalar(self, z: ArrayLike, parts: tuple | None = None) -> UpdateResult:
+    def _update_scalar(self, z: Any, parts: tuple | None = None) -> UpdateResult:
         # One filter (batch_shape == ()): the same rules as update() on Python floats.
         # ``parts`` lets step() hand over the predicted components without a round trip
         # through numpy arrays.
@@ -346,7 +346,7 @@ class RangeEstimator:
             self.initialized = np.asarray(True)
         elif parts is not None or status == ACCEPTED:
             if x is None:
-                x, P = parts
+                x, P = cast(tuple, parts)
             self._store(x, P)
         if status == REJECTED:
             self.consecutive_rejects = self.consecutive_rejects + 1

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -111,7 +111,7 @@ class SlidingModeParams:
     observer_measurement_noise: Any = 0.00774
 
     def __post_init__(self) -> None:
-        checks = {
+        checks: dict[str, dict[str, Any]] = {
             'lambda1': dict(gt=0.0, unit='1/s'),
             'lambda2': dict(ge=0.0, unit='1/s^2'),
             'eta': dict(ge=0.0, unit='m/s^2'),
@@ -158,7 +158,8 @@ class SlidingModeParams:
 
 
 class ControlOutput(NamedTuple):
-    """One controller evaluation; every field has the batch shape.
+    """One controller evaluation; every field has the batch shape (numpy scalars, float64 and
+    bool_, from one controller's scalar path).
 
     Attributes
     ----------
@@ -182,16 +183,16 @@ class ControlOutput(NamedTuple):
         Position [m] and velocity [m/s] errors.
     """
 
-    n: np.ndarray
-    n_unlimited: np.ndarray
-    saturated: np.ndarray
-    sigma: np.ndarray
-    lambda1_x_err: np.ndarray
-    lambda2_z: np.ndarray
-    z: np.ndarray
-    switching: np.ndarray
-    x_err: np.ndarray
-    xdot_err: np.ndarray
+    n: np.ndarray | np.float64
+    n_unlimited: np.ndarray | np.float64
+    saturated: np.ndarray | np.bool_
+    sigma: np.ndarray | np.float64
+    lambda1_x_err: np.ndarray | np.float64
+    lambda2_z: np.ndarray | np.float64
+    z: np.ndarray | np.float64
+    switching: np.ndarray | np.float64
+    x_err: np.ndarray | np.float64
+    xdot_err: np.ndarray | np.float64
 
 
 def sat(s: ArrayLike) -> np.ndarray:
@@ -209,7 +210,7 @@ def boundary_layer(s: ArrayLike, kind: str = 'sat') -> np.ndarray:
 
 
 def sliding_surface(x_err: ArrayLike, xdot_err: ArrayLike, z: ArrayLike,
-                    lambda1: ArrayLike, lambda2: ArrayLike) -> np.ndarray:
+                    lambda1: np.ndarray | float, lambda2: np.ndarray | float) -> np.ndarray:
     """Sliding surface ``sigma = x~dot + lambda1 x~ + lambda2 z`` [m/s] (eq. 6)."""
     return np.asarray(xdot_err) + lambda1 * np.asarray(x_err) + lambda2 * np.asarray(z)
 
@@ -253,7 +254,7 @@ def control_law(params: SlidingModeParams, x: ArrayLike, xdot: ArrayLike, z: Arr
                          x_err, xdot_err)
 
 
-def integrate_error(z: ArrayLike, x_err: ArrayLike, dt: float, z_limit: ArrayLike,
+def integrate_error(z: ArrayLike, x_err: ArrayLike, dt: float, z_limit: np.ndarray | float,
                     frozen: ArrayLike = False) -> np.ndarray:
     """One anti-windup integrator step: ``clip(z + dt x~, -z_limit, z_limit)`` (eq. 4, 11).
 
@@ -344,6 +345,8 @@ class SlidingModeController:
             self.observer = dob.step(self.observer, x, xdot, self._f_interval, p.alpha_hat,
                                      p.current_hat, self._dt_prev, p.observer_process_noise,
                                      p.observer_measurement_noise)
+        x_law: ArrayLike
+        xdot_law: ArrayLike
         if p.observer_state:
             x_law = np.where(np.isfinite(self.observer.x[..., 0]), self.observer.x[..., 0], x)
             xdot_law = np.where(np.isfinite(self.observer.x[..., 1]), self.observer.x[..., 1],
@@ -392,8 +395,11 @@ class SlidingModeController:
             return self._step_beyond(x, xdot, dt, x_com, xdot_com, xddot_com)
         if not self.batch_shape and _scalar_params(p) and all(
                 isinstance(v, (float, int)) for v in (x, xdot, x_com, xdot_com, xddot_com)):
-            return self._step_scalar(float(x), float(xdot), dt, float(x_com), float(xdot_com),
-                                     float(xddot_com))
+            # all Python numbers here (the isinstance check above, which mypy cannot narrow)
+            sx, sxdot, sx_com, sxdot_com, sxddot_com = cast(
+                tuple[float, float, float, float, float], (x, xdot, x_com, xdot_com, xddot_com))
+            return self._step_scalar(float(sx), float(sxdot), dt, float(sx_com),
+                                     float(sxdot_com), float(sxddot_com))
         # Re-clamp in case z_limit was lowered live.
         self.z = np.clip(self.z, -p.z_limit, p.z_limit)
         out = control_law(p, x, xdot, self.z, x_com, xdot_com, xddot_com)
