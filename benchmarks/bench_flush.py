@@ -14,15 +14,15 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(230 + os.getpid() % 20))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
-import shutil  # noqa: E402
-import statistics  # noqa: E402
-import tempfile  # noqa: E402
-from pathlib import Path  # noqa: E402
+import shutil
+import statistics
+import tempfile
+from pathlib import Path
 
-import auv_msgs_util.recorder as recorder_mod  # noqa: E402
-from auv_msgs_util.rosbag2_mcap import read_bag_info  # noqa: E402
-from auv_sonar_servo.closed_loop import load_scenario  # noqa: E402
-from auv_sonar_servo.run_graph import run_scenario  # noqa: E402
+import auv_msgs_util.recorder as recorder_mod
+from auv_msgs_util.rosbag2_mcap import read_bag_info
+from auv_sonar_servo.closed_loop import load_scenario
+from auv_sonar_servo.run_graph import run_scenario
 
 COMMAND = '.venv/bin/python benchmarks/bench_flush.py'
 POLICIES = {'wall 1 s only': dict(flush_log_period_s=None, flush_bytes=None),

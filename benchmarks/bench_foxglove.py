@@ -22,12 +22,12 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(170 + os.getpid() % 10))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
-import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
+import numpy as np
+import rclpy
+from rclpy.context import Context
 
-from auv_sonar_servo.closed_loop import load_scenario  # noqa: E402
-from auv_sonar_servo.run_graph import Graph  # noqa: E402
+from auv_sonar_servo.closed_loop import load_scenario
+from auv_sonar_servo.run_graph import Graph
 
 COMMAND = '.venv/bin/python benchmarks/bench_foxglove.py'
 TARGET_OVERHEAD = 0.10
@@ -139,7 +139,7 @@ def run(quick: bool = False) -> dict:
     lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
              f'{"configuration":<30} {"wall s":>7} {"vs none":>8} {"period p50":>11} '
              f'{"vs none":>8} {"p99":>7} {"max":>7} {"frames":>8}']
-    for name, *_ in CONFIGS:  # noqa: B007
+    for name, *_ in CONFIGS:
         r = best[name]
         lines.append(f'{name:<30} {r["wall_s"]:7.3f} {r["wall_s"] / base - 1:+7.1%} '
                      f'{r["period_p50_ms"]:9.3f}ms {r["period_p50_ms"] / base_p50 - 1:+7.1%} '

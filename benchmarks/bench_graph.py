@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import sys
 
-from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
+from auv_msgs_util.ros_domain import isolate_process
 
 DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)

@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
+from auv_msgs_util.ros_domain import isolate_process
 
 DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)

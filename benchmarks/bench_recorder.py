@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
+from auv_msgs_util.ros_domain import isolate_process
 
 DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'auv_msgs_util'))

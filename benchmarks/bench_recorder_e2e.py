@@ -21,16 +21,16 @@ os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('ROS_DOMAIN_ID', str(160 + os.getpid() % 10))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.task import Future  # noqa: E402
-from rclpy.qos import QoSProfile  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from sensor_msgs.msg import Range  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.task import Future
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Range
 
-from auv_msgs_util.recorder import BagRecorder  # noqa: E402
-from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,  # noqa: E402
+from auv_msgs_util.recorder import BagRecorder
+from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml)
 
 COMMAND = '.venv/bin/python benchmarks/bench_recorder_e2e.py'

@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         try:
             result = _load(path).run(quick=args.quick)
-        except Exception:  # noqa: BLE001 - report and go on with the others
+        except Exception:  # report and go on with the others
             status = 1
             err = traceback.format_exc()
             print(err, file=sys.stderr)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import os
 import sys
 
-from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
+from auv_msgs_util.ros_domain import isolate_process
 
 DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
@@ -269,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     periods = _period_stats(probe.source_ns['/thruster/command'], warm_ns)
     try:
         counts = _compare_counts(bag, probe)
-    except Exception as exc:  # noqa: BLE001 - report, do not hide the RSS figures
+    except Exception as exc:  # report, do not hide the RSS figures
         counts = {'error': f'{type(exc).__name__}: {exc}'}
     results = {
         'command': command,

@@ -63,7 +63,7 @@ class LiveGraph:
             while not self._stop.is_set():
                 self.graph.step_sim()
                 time.sleep(0.001)   # about 10x real time: a client keeps up
-        except BaseException as exc:  # noqa: BLE001 - reported by close()
+        except BaseException as exc:  # reported by close()
             self.error = exc
 
     def close(self) -> None:

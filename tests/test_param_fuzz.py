@@ -306,7 +306,7 @@ EDGE_CASES = [
 def _event(text: str) -> None:
     try:
         event(text)            # statistics with --hypothesis-show-statistics
-    except Exception:  # noqa: BLE001 - outside a hypothesis test (the edge-case table)
+    except Exception:  # outside a hypothesis test (the edge-case table)
         pass
 
 

@@ -14,23 +14,23 @@ from typing import Callable
 # Isolation (own domain, localhost only): tests/conftest.py.
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-import rclpy  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
-from rosbags.rosbag2 import Reader  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import Range  # noqa: E402
+import numpy as np
+import pytest
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Range
 
-from auv_msgs_util.player import BagPlayer, play_bag_fast  # noqa: E402
-from auv_msgs_util.recorder import BagRecorder  # noqa: E402
-from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,  # noqa: E402
+from auv_msgs_util.player import BagPlayer, play_bag_fast
+from auv_msgs_util.recorder import BagRecorder
+from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml, read_bag_info, repair_bag)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

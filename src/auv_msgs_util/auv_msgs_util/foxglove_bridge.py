@@ -269,7 +269,7 @@ class FoxgloveBridge(Node):
         try:
             graph = dict(self.get_topic_names_and_types())
             nodes = self.get_node_names_and_namespaces()
-        except Exception:  # noqa: BLE001 - graph queries fail only during shutdown
+        except Exception:  # graph queries fail only during shutdown
             return
         for topic, types in graph.items():
             if topic in self._topics or topic in self._exclude:
@@ -568,7 +568,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             rclpy.init(args=full, context=context,
                        signal_handler_options=SignalHandlerOptions.NO)
-        except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+        except Exception as exc:  # e.g. malformed --ros-args
             print(f'foxglove_bridge: error: cannot initialize ROS: {str(exc).splitlines()[0]}',
                   file=sys.stderr)
             return EXIT_USAGE

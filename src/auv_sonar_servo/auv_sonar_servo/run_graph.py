@@ -293,7 +293,7 @@ class Graph:
         try:
             while not self._side_stop.is_set():
                 self._side_executor.spin_until_future_complete(never, timeout_sec=0.02)
-        except BaseException as exc:  # noqa: BLE001 - a bug: raised again by close()
+        except BaseException as exc:  # a bug: raised again by close()
             self._side_error = exc
 
     def _stop_side(self) -> None:

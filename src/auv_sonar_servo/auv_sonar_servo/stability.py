@@ -116,7 +116,7 @@ def read_points(sweep_dir: Path) -> dict[str, np.ndarray]:
     import pyarrow.parquet as pq
     try:
         table = pq.read_table(path)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input
+    except Exception as exc:  # any unreadable file is the user's input
         raise UserError(f'--overlay: {path} is not a readable Parquet file: '
                          f'{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}'
                          ) from None
