@@ -4,8 +4,8 @@
     Python, in vehicle-steps per second (one vehicle-step = one plant tick of one scenario).
     Two variants: perfect state (plant + controller) and full (plant + sonar + estimator +
     controller). The scalar run is shorter and scaled by its step count.
-(b) One RangeEstimator step (predict+update) versus filterpy's KalmanFilter predict()+update() on the
-    same measurements, with the results compared.
+(b) One RangeEstimator step (predict+update) versus filterpy's KalmanFilter predict()+update() on
+    the same measurements, with the results compared.
 
 Usage: ``.venv/bin/python benchmarks/bench_cores.py [--quick]``.
 Targets: (a) >= 1e7 vehicle-steps/s and >= 100x the scalar loop; (b) <= 1/3 of filterpy.

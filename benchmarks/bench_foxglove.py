@@ -7,7 +7,8 @@ topics the shipped layout plots (as the Foxglove app subscribes to what its pane
 subscribed to every channel, ten layout clients, one slow client (reads one frame every
 20 ms) and one that disconnects after 300 frames. The clients run in another process (as the
 Foxglove app would), on the same 2 cores. Configurations are interleaved over 3 rounds (2
-with --quick); each figure is the round with the smallest wall time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
+with --quick); each figure is the round with the smallest wall time. Usage:
+``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
 """
 
 from __future__ import annotations

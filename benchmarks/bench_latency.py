@@ -11,7 +11,8 @@ estimate it used, which carries the stamp of its sonar return):
 * age of the newest sonar data in each command when it reaches the plant side (probe);
 * control-period jitter: deviation of command send intervals from the nominal period.
 
-Usage: ``.venv/bin/python benchmarks/bench_latency.py [--cycles N] [--rate HZ] [--trigger estimate|timer]``
+Usage:
+``.venv/bin/python benchmarks/bench_latency.py [--cycles N] [--rate HZ] [--trigger estimate|timer]``
 """
 
 from __future__ import annotations
@@ -133,7 +134,8 @@ def _table(rows: list[dict], command: str) -> str:
 
 
 def run(quick: bool = False) -> dict:
-    """10,000 cycles at 100 Hz with trigger=estimate, and 2,000 with trigger=timer (quick: 10x fewer)."""
+    """10,000 cycles at 100 Hz with trigger=estimate, and 2,000 with trigger=timer (quick: 10x
+    fewer)."""
     scale = 10 if quick else 1
     rows = [measure(10000 // scale, 100.0, 'estimate'), measure(2000 // scale, 100.0, 'timer')]
     return dict(rows=rows, table=_table(rows, COMMAND + (' --quick' if quick else '')))

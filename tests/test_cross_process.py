@@ -61,4 +61,5 @@ def test_three_processes_close_the_loop():
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    assert all(p.returncode == 0 for p in procs), [(p.returncode, p.stderr.read().decode()[-1500:]) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [
+        (p.returncode, p.stderr.read().decode()[-1500:]) for p in procs]

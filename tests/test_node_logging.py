@@ -53,7 +53,7 @@ def _levels(lines: list[tuple[str, str]], text: str) -> list[str]:
 
 def test_controller_logs_each_state_change_once(context, capfd):
     rig = ControllerRig(context)
-    ctl, drv = rig.ctl, rig.drv
+    ctl = rig.ctl
     name = 'sliding_mode_controller'
     try:
         for _ in range(10):
@@ -89,8 +89,7 @@ def test_controller_logs_each_state_change_once(context, capfd):
 
 def test_estimator_logs_each_state_change_once(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
-    est, drv = rig.est, rig.drv
-    name = 'range_estimator'
+    est = rig.est
     try:
         # a slowly moving target: accepted, never frozen
         def moving(k: int) -> float:
@@ -128,7 +127,7 @@ def test_estimator_logs_each_state_change_once(context, capfd):
 
 def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
-    est, drv = rig.est, rig.drv
+    est = rig.est
     try:
         for _ in range(20):
             rig.ret(5.0 + 0.002 * (rig.k % 7))

@@ -246,7 +246,8 @@ def test_batch_equals_scalar():
     (dict(reacquire_count=2.5), 'reacquire_count = 2.5 is not allowed: must be an integer'),
     (dict(initial_variance=(1.0, 1.0)), 'initial_variance = (1.0, 1.0) is not allowed'),
     (dict(initial_variance=(1.0, 0.0, 1.0)), 'initial_variance[1] = 0.0 is not allowed'),
-    (dict(max_variance=(100.0, 0.5, 100.0)), 'max_variance[1] = 0.5 is not allowed: must be >= initial_variance[1]'),
+    (dict(max_variance=(100.0, 0.5, 100.0)),
+     'max_variance[1] = 0.5 is not allowed: must be >= initial_variance[1]'),
     (dict(min_range=-0.1), 'min_range = -0.1 is not allowed'),
     (dict(min_range=2.0, max_range=1.0), 'max_range = 1.0 is not allowed: must be > 2.0'),
 ])

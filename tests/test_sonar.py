@@ -132,7 +132,8 @@ def test_out_of_range_codes():
     (dict(noise_model='laplace'), "noise_model = 'laplace' is not allowed: must be one of"),
     (dict(noise_amplitude=-0.1), 'noise_amplitude = -0.1 is not allowed: must be >= 0.0'),
     (dict(noise_amplitude=float('nan')), 'noise_amplitude = nan is not allowed'),
-    (dict(spike_probability=1.5), 'spike_probability = 1.5 is not allowed: must be >= 0.0 and <= 1.0'),
+    (dict(spike_probability=1.5),
+     'spike_probability = 1.5 is not allowed: must be >= 0.0 and <= 1.0'),
     (dict(dropout_probability=-0.1), 'dropout_probability = -0.1 is not allowed'),
     (dict(spike_min=3.0, spike_max=1.0), 'spike_max = 1.0 is not allowed: must be >= 3.0'),
     (dict(dropout_duration=-1.0), 'dropout_duration = -1.0 is not allowed: must be >= 0.0'),
@@ -140,7 +141,8 @@ def test_out_of_range_codes():
     (dict(min_range=5.0, max_range=5.0), 'max_range = 5.0 is not allowed: must be > 5.0'),
     (dict(field_of_view=0.0), 'field_of_view = 0.0 is not allowed: must be > 0.0'),
     (dict(target_position=float('inf')), 'target_position = inf is not allowed'),
-    (dict(dropout_windows=((2.0, 1.0),)), 'dropout_windows[0][1] = 1.0 is not allowed: must be >= 2.0'),
+    (dict(dropout_windows=((2.0, 1.0),)),
+     'dropout_windows[0][1] = 1.0 is not allowed: must be >= 2.0'),
     (dict(dropout_windows=((1.0,),)), 'dropout_windows[0] = (1.0,) is not allowed'),
 ])
 def test_validation_names_field_value_and_range(changes, prefix):

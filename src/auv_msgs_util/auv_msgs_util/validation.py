@@ -1,7 +1,8 @@
 """Parameter validation shared by the pure cores and the ROS nodes.
 
-Every check raises :class:`~auv_msgs_util.errors.UserError` (a ValueError) with one line naming the field, the value given and the
-allowed range, e.g. ``phi = -1.0 is not allowed: must be > 0 (m/s)``.
+Every check raises :class:`~auv_msgs_util.errors.UserError` (a ValueError) with one line naming
+the field, the value given and the allowed range, e.g.
+``phi = -1.0 is not allowed: must be > 0 (m/s)``.
 """
 
 from __future__ import annotations
@@ -83,7 +84,8 @@ def require_int(name: str, value: Any, *, ge: int | None = None, le: int | None 
     if le is not None:
         bounds.append(f'<= {le}')
     if (ge is not None and value < ge) or (le is not None and value > le):
-        raise UserError(f'{name} = {value} is not allowed: must be an integer {" and ".join(bounds)}')
+        raise UserError(f'{name} = {value} is not allowed: must be an integer '
+                        f'{" and ".join(bounds)}')
     return int(value)
 
 

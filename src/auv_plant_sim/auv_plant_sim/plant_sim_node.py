@@ -100,7 +100,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               'return, flattened [t_start, t_end, ...] pairs [s]; [0, 0] = none'),
     ParamSpec('bad_value_probability', _S.bad_value_probability, 'Probability a return is '
               'replaced by NaN, +-inf, a negative or an out-of-range value', 0.0, 1.0),
-    ParamSpec('stamp_disorder_probability', _S.stamp_disorder_probability, 'Probability a sonar stamp is a duplicate of '
+    ParamSpec('stamp_disorder_probability', _S.stamp_disorder_probability,
+              'Probability a sonar stamp is a duplicate of '
               'the previous one or one period behind it', 0.0, 1.0),
     ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
     FRAME_PREFIX,

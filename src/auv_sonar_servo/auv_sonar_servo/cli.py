@@ -33,7 +33,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'sweep': ('auv_sonar_servo.sweep',
               'Monte-Carlo stability and performance maps over scenario fields x seeds'),
     'stability': ('auv_sonar_servo.stability',
-                  'critical thruster lag of the linearised loop over a k x q grid (+ sweep overlay)'),
+                  'critical thruster lag of the linearised loop over a k x q grid '
+                  '(+ sweep overlay)'),
 }
 
 

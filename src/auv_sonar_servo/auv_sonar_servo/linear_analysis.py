@@ -108,9 +108,10 @@ def equilibrium(scenario: Scenario) -> Equilibrium:
     u_hat0 = -current_hat
     switching0 = alpha_hat * u_hat0 * abs(u_hat0) - n2_0     # = eta B(sigma0/phi)
     if eta <= 0.0 or abs(switching0) >= eta:
-        raise NoLinearEquilibrium(f'controller.eta = {eta} is not allowed for the linear analysis: the '
-                         f'equilibrium needs a switching term of {switching0:.4g} m/s^2, so '
-                         f'eta must exceed {abs(switching0):.4g} m/s^2')
+        raise NoLinearEquilibrium(
+            f'controller.eta = {eta} is not allowed for the linear analysis: the '
+            f'equilibrium needs a switching term of {switching0:.4g} m/s^2, so '
+            f'eta must exceed {abs(switching0):.4g} m/s^2')
     s0 = switching0 / eta
     if c.boundary_layer == 'sat':
         sigma0, slope = phi * s0, 1.0
@@ -120,8 +121,9 @@ def equilibrium(scenario: Scenario) -> Equilibrium:
         z0, x_err0 = sigma0 / lambda2, 0.0
         z_limit = _scalar(c.z_limit, 'controller.z_limit')
         if abs(z0) > z_limit:
-            raise NoLinearEquilibrium(f'controller.z_limit = {z_limit} is not allowed for the linear '
-                             f'analysis: the equilibrium integral is {z0:.4g} m s')
+            raise NoLinearEquilibrium(
+                f'controller.z_limit = {z_limit} is not allowed for the linear '
+                f'analysis: the equilibrium integral is {z0:.4g} m s')
     else:
         z0, x_err0 = 0.0, sigma0 / lambda1
     n0 = math.sqrt(abs(n2_0) / beta_hat)

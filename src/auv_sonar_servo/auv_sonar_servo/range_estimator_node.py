@@ -2,10 +2,11 @@
 
 Subscribes ``/sonar/range`` (sensor_msgs/Range). For every return it predicts to the return's
 stamp and updates (invalid returns, REP-117 +-inf and NaN or values outside the message's own
-``[min_range, max_range]``, never reach the filter; outliers are gated), then publishes ``/range_estimate`` (nav_msgs/Odometry in the target-fixed frame
-``sonar_target``: position x = -range, velocity x = -range rate, with variances) and, at
-``diagnostics_rate_hz``, ``/diagnostics`` (NIS, accepted / rejected / invalid / re-acquired
-counts, STALE when no return arrived for ``stale_timeout_s``).
+``[min_range, max_range]``, never reach the filter; outliers are gated), then publishes
+``/range_estimate`` (nav_msgs/Odometry in the target-fixed frame ``sonar_target``: position
+x = -range, velocity x = -range rate, with variances) and, at ``diagnostics_rate_hz``,
+``/diagnostics`` (NIS, accepted / rejected / invalid / re-acquired counts, STALE when no return
+arrived for ``stale_timeout_s``).
 
 Before the filter, each message is screened: a wrong ``frame_id`` or ``radiation_type`` (a
 foreign publisher), a duplicate or backwards stamp, or a return arriving faster than
@@ -293,7 +294,8 @@ class RangeEstimatorNode(LifecycleNode):
              f'sonar frozen: {self.identical_run} identical returns in a row',
              'sonar no longer frozen'),
             ('flood', flood > 0,
-             f'flood: {flood} returns closer than 1/max_rate_hz = {1.0 / self.pipeline.screening.max_rate_hz:.4g} s '
+             f'flood: {flood} returns closer than 1/max_rate_hz = '
+             f'{1.0 / self.pipeline.screening.max_rate_hz:.4g} s '
              'dropped', 'flood over'),
         )
         for name, active, entered, left in conditions:
