@@ -40,7 +40,12 @@ demo: setup
 reproduce: setup
 	$(BIN)/auv-servo reproduce --out $(OUT)/paper
 
-.PHONY: setup demo lint test bench reproduce paper-docs colcon docs clean help
+paper-docs: setup
+	$(BIN)/python -m auv_sonar_servo.paper_docs $(OUT)/paper/summary.json
+
+lint: setup
+	$(BIN)/ruff check src tests benchmarks docs
+	$(BIN)/mypy
 
 test: setup
 	$(BIN)/python -m pytest -q tests

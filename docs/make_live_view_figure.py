@@ -33,7 +33,7 @@ from auv_sonar_servo.closed_loop import load_scenario
 from auv_sonar_servo.run_graph import Graph
 
 matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 TOPICS = {'/range_estimate': Odometry, '/truth/odom': Odometry,
           '/controller/state': JointState, '/thruster/command': JointState,

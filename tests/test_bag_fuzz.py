@@ -91,7 +91,7 @@ def run_cli(capsys, args: list) -> tuple[int, str, str]:
         rc = cli.main(argv)
     except SystemExit as exc:            # argparse
         rc = exc.code if isinstance(exc.code, int) else 2
-    except BaseException as exc:  # noqa: BLE001 - the point of the test
+    except BaseException as exc:
         pytest.fail(f'auv-servo {" ".join(argv)}: uncaught {type(exc).__name__}: {exc}')
     out, err = capsys.readouterr()
     return rc, out, err

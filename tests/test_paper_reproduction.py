@@ -24,7 +24,8 @@ FT = FT_TO_M
 STEP_FT = 10.0
 BAND_FT = 0.02 * STEP_FT          # the 2 % settling band of the 10 ft step
 PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
-EXPECTED_CASES = ['fig3_integral', 'fig3_no_integral', 'fig3_windup', 'fig5_noise_0.2', 'fig5_noise_0.5',
+EXPECTED_CASES = ['fig3_integral', 'fig3_no_integral', 'fig3_windup', 'fig5_noise_0.2',
+                  'fig5_noise_0.5',
                   'fig6_tau_0.2', 'fig6_tau_0.5', 'fig6_tau_1.0', 'fig8_slow_controller',
                   'fig9_fast_kf', 'fig10_slow_kf']
 

@@ -11,21 +11,21 @@ from pathlib import Path
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
-import pytest  # noqa: E402
-import yaml  # noqa: E402
-from hypothesis import given, settings, strategies as st  # noqa: E402
-from mcap.reader import make_reader  # noqa: E402
-from mcap_ros2.reader import read_ros2_messages  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,  # noqa: E402
+import pytest
+import yaml
+from hypothesis import given, settings, strategies as st
+from mcap.reader import make_reader
+from mcap_ros2.reader import read_ros2_messages
+from nav_msgs.msg import Odometry
+from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
-from rclpy.serialization import serialize_message  # noqa: E402
-from rosbags.rosbag2 import Reader  # noqa: E402
-from rosbags.rosbag2.metadata import parse_qos  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
-from sensor_msgs.msg import Range  # noqa: E402
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import Range
 
-from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,  # noqa: E402
+from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         message_definition, msg_dependencies,
                                         qos_profile_to_yaml, qos_profiles_from_yaml,
                                         read_bag_info, repair_bag)

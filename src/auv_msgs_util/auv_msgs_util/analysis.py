@@ -11,7 +11,8 @@ Metrics (``DIR/metrics.json``, one entry per bag): settling time (in the band of
 :func:`~auv_msgs_util.metrics.settling_band`, its noise floor from the ``/sonar/range``
 variance), overshoot, steady-state error, IAE, propeller chatter, estimator error against
 truth, the sonar returns accepted / rejected / invalid within the bag (from the estimator's
-cumulative ``/diagnostics`` counters, see ``_counts_over_bag``), failsafe time. Plots (``DIR/*.png``): position and setpoint, propeller speed,
+cumulative ``/diagnostics`` counters, see ``_counts_over_bag``), failsafe time.
+Plots (``DIR/*.png``): position and setpoint, propeller speed,
 sliding-surface terms (the paper's Fig. 4), estimate vs truth with a +-2 sigma band, NIS with
 its gate. ``--compare`` overlays further bags.
 
@@ -257,7 +258,7 @@ def load_fleet(path: str | os.PathLike[str], *,
     for data in fleet.diag:
         try:
             diags.append(deserialize_message(data, DiagnosticArray))
-        except Exception:  # noqa: BLE001 - rclpy raises assorted errors on bad CDR
+        except Exception:
             raise AnalysisError('/diagnostics: message does not decode') from None
     namespaces = fleet.namespaces() or ['/']
     multi = len(namespaces) > 1
@@ -524,7 +525,8 @@ def _plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list[Path
     for i, ((s, m), t0) in enumerate(zip(runs, t0s)):
         c = colors[i % len(colors)]
         t, x, src = _position(s, m.get('target_position_m'))
-        ax.plot(t - t0, x, color=c, lw=1.3, label=f'{s.name} ({src})' if multi else f'position ({src})')
+        ax.plot(t - t0, x, color=c, lw=1.3,
+                label=f'{s.name} ({src})' if multi else f'position ({src})')
         if m.get('setpoint_m') is not None:
             ax.axhline(m['setpoint_m'], color=c, ls='--', lw=1,
                        label=f'{s.name} setpoint' if multi else 'setpoint')

@@ -169,7 +169,7 @@ def _decompress(compression: str, payload: bytes, size: int) -> bytes:
         return payload
     if compression == 'lz4':
         try:
-            import lz4.frame  # type: ignore[import-not-found]
+            import lz4.frame
         except ImportError:
             raise _Corrupt('lz4-compressed chunk but the lz4 module is not installed') \
                 from None

@@ -267,7 +267,7 @@ def _play(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int:
         except BagError as exc:
             print(f'play: error: {exc}', file=sys.stderr)
             return EXIT_USAGE
-        except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+        except Exception as exc:
             print(f'play: error: {str(exc).splitlines()[0]}', file=sys.stderr)
             return 2
         deadline = time.monotonic() + max(0.0, args.delay)

@@ -222,7 +222,7 @@ class BagRecorder(Node):
             return
         try:
             graph = dict(self.get_topic_names_and_types())
-        except Exception:  # noqa: BLE001 - graph query fails only during shutdown
+        except Exception:
             return
         if self._all:
             candidates = [t for t in graph
@@ -359,7 +359,7 @@ def _record(args: argparse.Namespace, full: list[str], stop: StopSignals) -> int
     context = Context()
     try:
         rclpy.init(args=full, context=context, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+    except Exception as exc:
         print(f'record: error: cannot initialize ROS: {str(exc).splitlines()[0]}',
               file=sys.stderr)
         return EXIT_USAGE

@@ -4,7 +4,8 @@ Runs the node's own :class:`~auv_sonar_servo.estimator_pipeline.EstimatorPipelin
 recorded ``/sonar/range`` (screening by frame, radiation type, stamp order and rate; frozen
 detection; validity against each message's own min_range / max_range; gate, filter,
 re-acquisition; coast), so a bag of the node re-estimated with the node's parameters gives the
-node's counts and estimates, and writes a new bag with the original ``/sonar/range`` and ``/truth/odom`` plus the new
+node's counts and estimates, and writes a new bag with the original ``/sonar/range`` and
+``/truth/odom`` plus the new
 ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/diagnostics`` (at
 ``diagnostics_rate_hz`` of stamp time), so ``auv-servo analyze A --compare B`` compares tunings.
 ``--namespace /auv1`` takes one vehicle of a multi-vehicle bag (its ``/auv1/...`` topics, kept
@@ -245,7 +246,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 continue
             try:
                 stamp_ns, z, rmin, rmax, sonar_frame, kind = decode_range_return(m.data)
-            except Exception:  # noqa: BLE001 - any decode failure is bad input
+            except Exception:
                 raise ReestimateError(f'{bag}: a {sonar_topic} message does not decode') \
                     from None
             sec, nsec = divmod(stamp_ns, 10**9)
@@ -271,7 +272,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                     pipe, age_s=0.0, stale_timeout_s=math.inf,
                     dropped_since={k: n - reported.get(k, 0) for k, n in screened.items()})
                 reported = screened
-                status = DiagnosticStatus(name=diagnostic_name(ns, 'range_estimator'), hardware_id='sonar',
+                status = DiagnosticStatus(name=diagnostic_name(ns, 'range_estimator'),
+                                          hardware_id='sonar',
                                           level=bytes([level]), message=message)
                 status.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
                 arr = DiagnosticArray()
