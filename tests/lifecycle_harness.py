@@ -88,7 +88,7 @@ class Driver:
         if key not in self._clients:
             self._clients[key] = self.node.create_client(srv_type, name)
         client = self._clients[key]
-        self.spin_until(client.service_is_ready, f'service {name}')
+        self.spin_until(client.service_is_ready, f'service {name}', timeout_s=60.0)
         future = client.call_async(request)
         self.spin_until(future.done, f'the response of {name}')
         return future.result()
