@@ -1,7 +1,7 @@
 """Sliding-mode position controller with integral action and anti-windup (pure numpy core).
 
-Paper eq. (3)-(11), with the control law corrected as in NOTES.md (the printed eq. 10 swaps
-lambda1/lambda2, flips the drag sign and puts beta^-1 outside the root)::
+Paper eq. (3)-(11), with the control law corrected as derived in docs/control_law.md (the
+printed eq. 10 swaps lambda1/lambda2, flips the drag sign and puts beta^-1 outside the root)::
 
     x~ = x - x_com,   x~dot = xdot - xdot_com,   dz/dt = x~,  |z| <= z_limit
     sigma  = x~dot + lambda1 x~ + lambda2 z
