@@ -11,7 +11,8 @@ Common to every case (paper, "Simulation Results" unless noted):
 * initial water-relative speed zero ("released into the current");
 * actual current u_cx = -4.0 ft/s;
 * lambda1 = lambda2 = 1.0 (rad/s, rad/s^2), lambda2 = 0 for "without integral control";
-* alpha = 1/18.8 1/ft and beta = 1/910024 ft/(s^2 rpm^2) (Fig. 2b normalisations, docs/control_law.md);
+* alpha = 1/18.8 1/ft and beta = 1/910024 ft/(s^2 rpm^2) (Fig. 2b normalisations,
+  docs/control_law.md);
   the controller's alpha_hat and beta_hat equal them (only the current is mis-estimated);
 * no propeller-speed limit (the paper names none): ``max_propeller_speed = inf``;
 * eta = 1.0 ft/s^2 (*assumption*: the paper gives no value; it must exceed
