@@ -304,17 +304,28 @@ def test_cross_process_realtime_flood_is_survived():
     node = rclpy.create_node('flood_probe', context=ctx)
     est_times: list[float] = []
     diags: list[tuple[float, dict[str, str]]] = []
-    truth_times: list[float] = []
-    node.create_subscription(Odometry, '/range_estimate',
-                             lambda m: est_times.append(time.monotonic()), 100)
-    # the plant publishes /truth/odom with each sonar return (both 20 Hz): the reference the
-    # estimate rate is compared with, so a loaded machine slowing every process changes neither
-    node.create_subscription(Odometry, '/truth/odom',
-                             lambda m: truth_times.append(time.monotonic()), 100)
+    est_stamps: list[float] = []      # header stamps: the plant's wall clock
+    truth_stamps: list[float] = []
 
-    def ratio(t_start: float, t_end: float) -> float:
-        est = sum(t_start <= t < t_end for t in est_times)
-        truth = sum(t_start <= t < t_end for t in truth_times)
+    def stamp_s(m: Odometry) -> float:
+        return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+    def on_estimate(m: Odometry) -> None:
+        est_times.append(time.monotonic())
+        est_stamps.append(stamp_s(m))
+
+    node.create_subscription(Odometry, '/range_estimate', on_estimate, 100)
+    # the plant publishes /truth/odom with each sonar return (both 20 Hz, the same stamp): the
+    # reference the estimate rate is compared with, counted by the messages' own stamps, so
+    # neither a loaded machine slowing every process nor delivery jitter moves the ratio
+    node.create_subscription(Odometry, '/truth/odom',
+                             lambda m: truth_stamps.append(stamp_s(m)), 100)
+    windows: dict[str, tuple[float, float]] = {}     # wall-clock (time.time) windows
+
+    def ratio(window: str) -> float:
+        t_start, t_end = windows[window]
+        est = sum(t_start <= t < t_end for t in est_stamps)
+        truth = sum(t_start <= t < t_end for t in truth_stamps)
         return est / max(truth, 1)
 
     def on_diag(msg: DiagnosticArray) -> None:
@@ -341,28 +352,29 @@ def test_cross_process_realtime_flood_is_survived():
             assert time.monotonic() < deadline, 'no estimates from the estimator process'
             spin_for(0.1)
         spin_for(1.0)
-        t0 = time.monotonic()
+        t0 = time.time()
         spin_for(2.0)
-        rate_before = ratio(t0, time.monotonic())
+        windows['before'] = (t0, time.time())
         for name, rate in (('paced', 2000.0), ('unlimited', 0.0)):
             flood = subprocess.Popen([sys.executable, '-c', FLOOD_SCRIPT, '4.0', str(rate)],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      env=dict(os.environ), text=True)
             assert flood.stdout.readline().strip() == 'FLOODING', flood.stderr.read()[-2000:]
             spin_for(0.5)
-            t1 = time.monotonic()
+            t1 = time.time()
             spin_for(3.0)
-            rate_during = ratio(t1, time.monotonic())
+            windows[name + ' during'] = (t1, time.time())
             out, errs = flood.communicate(timeout=30)
             assert flood.returncode == 0, errs[-2000:]
             sent = int(out.split('SENT')[1].split()[0])
             spin_for(1.0)
-            t2 = time.monotonic()
+            t2 = time.time()
             spin_for(2.0)
-            rate_after = ratio(t2, time.monotonic())
-            phases[name] = dict(sent=sent, during=rate_during, after=rate_after,
+            windows[name + ' after'] = (t2, time.time())
+            phases[name] = dict(sent=sent,
                                 flood=int(diags[-1][1]['flood']),
                                 out_of_order=int(diags[-1][1]['out_of_order']))
+        spin_for(0.5)    # the last window's messages arrive
         assert all(p.poll() is None for p in procs), 'the estimator or plant died'
     finally:
         if flood is not None and flood.poll() is None:
@@ -372,6 +384,9 @@ def test_cross_process_realtime_flood_is_survived():
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+    rate_before = ratio('before')
+    for name in phases:
+        phases[name].update(during=ratio(name + ' during'), after=ratio(name + ' after'))
     print(f'estimates per plant sonar return before {rate_before:.2f}; {phases}')
     paced, unlimited = phases['paced'], phases['unlimited']
     # rates are estimates per plant sonar return in the same wall window (1.0 = every return)

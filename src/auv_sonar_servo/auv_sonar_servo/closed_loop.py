@@ -188,7 +188,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, where: str = 'scenario') -> S
     overrides = data.get('vehicle_overrides', ()) or ()
     if not isinstance(overrides, (list, tuple)) or not all(isinstance(o, Mapping)
                                                           for o in overrides):
-        raise ValueError(f'{where}.vehicle_overrides is not allowed: must be a list of '
+        raise UserError(f'{where}.vehicle_overrides is not allowed: must be a list of '
                          'mappings, one per vehicle')
     data['vehicle_overrides'] = tuple(dict(o) for o in overrides)
     return Scenario(**data)
