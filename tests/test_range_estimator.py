@@ -18,7 +18,7 @@ from filterpy.kalman import KalmanFilter
 
 from auv_sonar_servo.range_estimator import (
     ACCEPTED, INITIALIZED, INVALID, REACQUIRED, REJECTED, UNINITIALIZED, RangeEstimator,
-    RangeEstimatorParams, process_covariance, transition_matrix)
+    RangeEstimatorParams, STATUS_NAMES, process_covariance, transition_matrix)
 
 DT = 0.05
 
@@ -261,3 +261,55 @@ def test_validation_names_field_value_and_range(changes, prefix):
 def test_bad_predict_interval_raises(dt):
     with pytest.raises(ValueError, match=r'^dt = '):
         RangeEstimator(RangeEstimatorParams()).predict(dt)
+
+
+def test_batch_of_per_element_q_r_gate_equals_single_filters():
+    # issue 9c: q, R and the gate batch-shaped (one per column, broadcast over rows) give each
+    # filter what a single filter with its scalar values gives
+    rng = np.random.default_rng(7)
+    qs = np.array([0.01, 1.0, 10.0, 1000.0])
+    Rs = np.array([0.001, 0.00774, 0.05, 0.2])
+    gates = np.array([9.0, 10.83, np.inf, 4.0])
+    batch = RangeEstimator(RangeEstimatorParams(process_noise=qs, measurement_noise=Rs,
+                                                gate_threshold=gates), (2, 4))
+    singles = [[RangeEstimator(RangeEstimatorParams(process_noise=float(qs[p]),
+                                                    measurement_noise=float(Rs[p]),
+                                                    gate_threshold=float(gates[p])))
+                for p in range(4)] for _ in range(2)]
+    truth = 5.0 + 0.3 * np.arange(400) * 0.05
+    for k in range(400):
+        z = truth[k] + rng.normal(0.0, 0.1, (2, 4))
+        if k % 37 == 5:
+            z[0, :] += 3.0            # outliers: gated differently per column
+        if k % 53 == 7:
+            z[1, 1] = np.nan
+        dt = 0.05 if k % 11 else 0.1
+        res = batch.step(z, dt)
+        for j in range(2):
+            for p in range(4):
+                r = singles[j][p].step(z[j, p], dt)
+                assert int(res.status[j, p]) == int(r.status)
+                s = singles[j][p]
+                assert np.allclose(batch.x[j, p], s.x, rtol=0, atol=1e-12)
+                assert np.allclose(batch.P[j, p], s.P, rtol=0, atol=1e-12)
+    for name in STATUS_NAMES:
+        assert [[int(s.counts[name]) for s in row] for row in singles] \
+            == batch.counts[name].tolist()
+    assert batch.counts['rejected'].sum() > 0
+
+
+def test_batch_params_validated_element_wise_and_shape_checked():
+    with pytest.raises(ValueError, match=r'process_noise\[2\]'):
+        RangeEstimatorParams(process_noise=[1.0, 2.0, -1.0])
+    with pytest.raises(ValueError, match=r'measurement_noise\[0\]'):
+        RangeEstimatorParams(measurement_noise=[0.0])
+    p = RangeEstimatorParams(process_noise=[1.0, 2.0, 3.0], gate_threshold=[9.0, np.inf, 4.0])
+    assert p.process_noise.shape == (3,) and not p.process_noise.flags.writeable
+    with pytest.raises(ValueError, match='batch shape'):
+        RangeEstimator(p, (2, 4))
+    with pytest.raises(ValueError, match='batch shape'):
+        RangeEstimator(p)
+    assert RangeEstimatorParams(process_noise=2).process_noise == 2   # scalars as given
+    Q = process_covariance(0.05, np.array([1.0, 10.0]))
+    assert Q.shape == (2, 3, 3)
+    assert np.array_equal(Q[1], process_covariance(0.05, 10.0))

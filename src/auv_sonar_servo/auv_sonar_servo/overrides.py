@@ -25,6 +25,16 @@ SCENARIO_FIELDS = ('setpoint_m', 'initial_position_m', 'coast_timeout_s', 'estim
                    'duration_s', 'seed')
 #: Fields that take a batch of values in one simulation (one per sweep point).
 VECTOR_SECTIONS = ('plant', 'controller')
+#: Fields of other sections that take a batch of values too.
+VECTOR_FIELDS = ('estimator.process_noise', 'estimator.measurement_noise',
+                 'estimator.gate_threshold')
+
+
+def is_vector(name: str, value: Any) -> bool:
+    """Whether ``SECTION.FIELD`` with numbers like ``value`` can take one value per batch
+    column (so sweep points differing in it share a chunk)."""
+    return ((check_name(name, '')[0] in VECTOR_SECTIONS or name in VECTOR_FIELDS)
+            and not isinstance(value, str))
 
 
 def section_fields(section: str) -> list[str]:
@@ -87,7 +97,8 @@ def apply_overrides(scenario: Scenario, values: Mapping[str, Any],
                     where: str = '--set') -> Scenario:
     """Return ``scenario`` with ``{'SECTION.FIELD': value}`` applied and validated.
 
-    Values of the ``plant`` and ``controller`` sections may be arrays (one per batch column).
+    Values of the ``plant`` and ``controller`` sections and of :data:`VECTOR_FIELDS` may be
+    arrays (one per batch column).
     """
     by_section: dict[str, dict[str, Any]] = {}
     for name, value in values.items():

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.errors import UserError
-from auv_msgs_util.validation import require_int, require_range
+from auv_msgs_util.validation import require_int, require_range, require_range_array
 
 ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
 STATUS_NAMES = ('accepted', 'rejected', 'invalid', 'reacquired', 'initialized', 'uninitialized')
@@ -49,13 +49,15 @@ class RangeEstimatorParams:
 
     Attributes
     ----------
-    process_noise : float
+    process_noise : float or array
         White-jerk spectral density q [m^2/s^5], > 0.
-    measurement_noise : float
+    measurement_noise : float or array
         Range measurement variance R [m^2], > 0.
-    gate_threshold : float
+    gate_threshold : float or array
         NIS above which a return is rejected, > 0; ``inf`` opens the gate.
         9.0 is a 3-sigma gate, 10.83 the chi-square 99.9 % point.
+        These three may be arrays broadcasting to a filter batch's shape (one value per
+        filter, e.g. per sweep column); each element is validated.
     reacquire_count : int
         Consecutive rejections after which the filter re-acquires on the newest return, >= 1.
     initial_variance : tuple of 3 float
@@ -66,9 +68,9 @@ class RangeEstimatorParams:
         Valid return interval [m], 0 <= min_range < max_range.
     """
 
-    process_noise: float = 1.0
-    measurement_noise: float = 0.01
-    gate_threshold: float = 10.83
+    process_noise: Any = 1.0
+    measurement_noise: Any = 0.01
+    gate_threshold: Any = 10.83
     reacquire_count: int = 10
     initial_variance: tuple[float, float, float] = (1.0, 1.0, 1.0)
     max_variance: tuple[float, float, float] = (100.0, 100.0, 100.0)
@@ -76,9 +78,14 @@ class RangeEstimatorParams:
     max_range: float = math.inf
 
     def __post_init__(self) -> None:
-        require_range('process_noise', self.process_noise, gt=0.0, unit='m^2/s^5')
-        require_range('measurement_noise', self.measurement_noise, gt=0.0, unit='m^2')
-        require_range('gate_threshold', self.gate_threshold, gt=0.0, allow_inf=True)
+        # q, R and the gate may be batch-shaped (one value per sweep column), validated
+        # element-wise; a scalar is left as given (the one-filter code path is unchanged)
+        for name, bounds in (('process_noise', dict(gt=0.0, unit='m^2/s^5')),
+                             ('measurement_noise', dict(gt=0.0, unit='m^2')),
+                             ('gate_threshold', dict(gt=0.0, allow_inf=True))):
+            value = require_range_array(name, getattr(self, name), **bounds)
+            if np.ndim(value):
+                object.__setattr__(self, name, value)
         require_int('reacquire_count', self.reacquire_count, ge=1)
         for name in ('initial_variance', 'max_variance'):
             value = tuple(getattr(self, name))
@@ -121,8 +128,11 @@ def transition_matrix(dt: float) -> np.ndarray:
     return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
 
 
-def process_covariance(dt: float, q: float) -> np.ndarray:
-    """Discretised continuous white-jerk process covariance ``Q(dt)`` (3 x 3)."""
+def process_covariance(dt: float, q: Any) -> np.ndarray:
+    """Discretised continuous white-jerk process covariance ``Q(dt)`` (3 x 3; ``q.shape +
+    (3, 3)`` for an array ``q``, each entry scaled component-wise)."""
+    if np.ndim(q):
+        return np.asarray(q, dtype=float)[..., None, None] * process_covariance(dt, 1.0)
     return q * np.array([
         [dt ** 5 / 20.0, dt ** 4 / 8.0, dt ** 3 / 6.0],
         [dt ** 4 / 8.0, dt ** 3 / 3.0, dt ** 2 / 2.0],
@@ -149,6 +159,15 @@ class RangeEstimator:
                  x0: ArrayLike | None = None, P0: ArrayLike | None = None) -> None:
         self.params = params
         self.batch_shape = tuple(batch_shape)
+        for name in ('process_noise', 'measurement_noise', 'gate_threshold'):
+            shape = np.shape(getattr(params, name))
+            try:
+                fits = np.broadcast_shapes(shape, self.batch_shape) == self.batch_shape
+            except ValueError:
+                fits = False
+            if shape and (not self.batch_shape or not fits):
+                raise ValueError(f'{name} has shape {shape}, which does not broadcast to the '
+                                 f'batch shape {self.batch_shape}')
         self.x = np.zeros(self.batch_shape + (3,))
         self.P = np.broadcast_to(np.diag(params.initial_variance),
                                  self.batch_shape + (3, 3)).copy()
@@ -169,7 +188,7 @@ class RangeEstimator:
     # per-call overhead) and on batch arrays (elementwise, no (B, 3, 3) matrix products), so
     # a node and a 10,000-scenario sweep share one code path and agree bit for bit.
     @staticmethod
-    def _predict_parts(x: Any, P: Any, dt: Any, q: float) -> tuple[tuple, tuple]:
+    def _predict_parts(x: Any, P: Any, dt: Any, q: Any) -> tuple[tuple, tuple]:
         """``F x`` and ``F P F^T + Q(dt)`` on components (floats or arrays)."""
         (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
         h = 0.5 * dt * dt
@@ -186,7 +205,7 @@ class RangeEstimator:
         return (x0 + dt * x1 + h * x2, x1 + dt * x2, x2), P_new
 
     @staticmethod
-    def _update_parts(x: Any, P: Any, y: Any, S: Any, R: float) -> tuple[tuple, tuple]:
+    def _update_parts(x: Any, P: Any, y: Any, S: Any, R: Any) -> tuple[tuple, tuple]:
         """Kalman update with innovation ``y``, ``S = P00 + R``; Joseph form
         ``(I-KH) P (I-KH)^T + R K K^T`` (as filterpy), on components."""
         (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P

@@ -6,9 +6,10 @@ draws of the ``--random`` fields) with ``--seeds`` noise seeds: run ``(point p, 
 seed ``scenario.seed + j``. Runs are computed in vectorised *chunks* (batch shape
 ``(seeds, points)``): each row has its own sonar generator (:class:`~auv_plant_sim.sonar.
 RowStreams`, the same draws as a single run with that seed, shared by the row's points as
-common random numbers) and each column its own ``plant`` / ``controller`` values, so a run's
-numbers do not depend on the chunk, the engine or the worker count. Points that differ in any
-other section (sonar, estimator, scenario) go to separate chunks.
+common random numbers) and each column its own ``plant`` / ``controller`` values and estimator
+``process_noise`` / ``measurement_noise`` / ``gate_threshold``, so a run's numbers do not depend
+on the chunk, the engine or the worker count. Points that differ in any other field (sonar, the
+other estimator fields, scenario) go to separate chunks.
 
 Per run: final error, overshoot, settling time (2 % band of the step), IAE, late-window
 peak-to-peak, propeller std over the late window and total variation, estimator RMSE against
@@ -55,8 +56,8 @@ import numpy as np
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import step_response_metrics
 from auv_sonar_servo.closed_loop import Scenario, load_scenario, simulate
-from auv_sonar_servo.overrides import (VECTOR_SECTIONS, apply_overrides, check_name,
-                                       parse_assignment, parse_value)
+from auv_sonar_servo.overrides import (apply_overrides, is_vector, parse_assignment,
+                                       parse_value)
 
 #: Settling band as a fraction of the step (as ``auv-servo run`` and ``analyze``).
 BAND_FRACTION = 0.02
@@ -212,8 +213,7 @@ def default_chunk_runs(scenario: Scenario) -> int:
 def plan_chunks(spec: SweepSpec, rows: Sequence[tuple[Any, ...]], max_runs: int) -> list[Chunk]:
     """Deterministic chunks of at most ``max_runs`` runs (the same plan on resume)."""
     names = spec.fields
-    vector = [check_name(n, '')[0] in VECTOR_SECTIONS and not isinstance(rows[0][i], str)
-              for i, n in enumerate(names)]
+    vector = [is_vector(n, rows[0][i]) for i, n in enumerate(names)]
     groups: dict[tuple[Any, ...], list[int]] = {}
     for p, row in enumerate(rows):
         key = tuple(v for v, vec in zip(row, vector) if not vec)
@@ -279,8 +279,8 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
     overrides: dict[str, Any] = {}
     for i, name in enumerate(names):
         values = [row[i] for row in rows]
-        vector = check_name(name, '')[0] in VECTOR_SECTIONS and not isinstance(values[0], str)
-        overrides[name] = np.array(values, dtype=float) if vector else values[0]
+        overrides[name] = (np.array(values, dtype=float) if is_vector(name, values[0])
+                           else values[0])
     sc = apply_overrides(base, overrides, where='--grid')
     shape = (len(seeds), len(point_ids))
     res = simulate(sc, shape, seed=[int(s) for s in seeds])
