@@ -243,3 +243,33 @@ def test_sonar_seed_rows_draw_like_single_sonars(noise_model):
     assert not np.array_equal(r[0], r[1])      # rows are independent streams
     with pytest.raises(ValueError, match='one per row'):
         SonarModel(params, seed=[1, 2], batch_shape=(3,))
+
+
+def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
+    # issue 9c: q and R are batched over the points axis like plant/controller fields; each
+    # run's metrics equal closed_loop.simulate of its point alone (one vehicle, scalar paths)
+    qs, Rs = (0.1, 10.0, 1000.0), (0.00774, 0.05)
+    spec = SweepSpec(scenario='paper_step', grid=(('estimator.process_noise', qs),
+                                                  ('estimator.measurement_noise', Rs)),
+                     seeds=2, duration_s=8.0, window_s=2.0)
+    summary = sweep(spec, tmp_path, plots=False)
+    assert summary['chunks'] == 1 and summary['runs'] == 12
+    base = load_scenario('paper_step').replace(duration_s=8.0)
+    control_div = int(round(base.plant_rate_hz / base.control_rate_hz))
+    for row in pq.read_table(tmp_path / 'runs.parquet').to_pylist():
+        sc = apply_overrides(base, {'estimator.process_noise': row['estimator.process_noise'],
+                                    'estimator.measurement_noise':
+                                        row['estimator.measurement_noise']})
+        res = simulate(sc, seed=row['seed'])
+        m = run_metrics(res.t, res.x, res.n, res.x_est, float(res.setpoint[-1]),
+                        sc.initial_position_m - sc.sonar.target_position, 2.0, control_div,
+                        1.0 / sc.control_rate_hz, True)
+        for key, value in m.items():
+            got = row[key]
+            if isinstance(value, bool) or math.isnan(value):
+                assert got == value or (math.isnan(value) and math.isnan(got)), key
+            else:
+                assert abs(got - value) <= 1e-12 * max(1.0, abs(value)), (key, got, value)
+    runs = pq.read_table(tmp_path / 'runs.parquet').to_pydict()
+    assert set(runs['estimator.process_noise']) == set(qs)
+    assert len(set(runs['estimator_rmse_m'])) == 12     # every point filters differently
