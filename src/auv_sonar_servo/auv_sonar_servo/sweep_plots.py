@@ -71,11 +71,14 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
     yi = np.searchsorted(ys, cols[yn].astype(float))
     stable = np.full((ys.size, xs.size), np.nan)
     stable[yi, xi] = cols['fraction_stable']
+    # a positive axis spanning >= 2 decades (e.g. process noise) is drawn on a log scale
+    logs = [bool(v.size > 1 and np.all(v > 0) and v.max() >= 100 * v.min()) for v in (xs, ys)]
+    edges = [10 ** _edges(np.log10(v)) if lg else _edges(v) for v, lg in zip((xs, ys), logs)]
     for col, label in PLOTTED:
         z = np.full((ys.size, xs.size), np.nan)
         z[yi, xi] = cols[col]
         fig, ax = plt.subplots(figsize=(6.4, 4.8))
-        mesh = ax.pcolormesh(_edges(xs), _edges(ys), np.ma.masked_invalid(z), shading='flat',
+        mesh = ax.pcolormesh(*edges, np.ma.masked_invalid(z), shading='flat',
                              cmap='RdYlGn' if col == 'fraction_stable' else 'viridis',
                              **(dict(vmin=0.0, vmax=1.0) if col.startswith('fraction') else {}))
         fig.colorbar(mesh, ax=ax, label=label)
@@ -86,6 +89,10 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
             overlay(ax, scenario, xn, xs, yn, ys)
         ax.set_xlabel(xn)
         ax.set_ylabel(yn)
+        if logs[0]:
+            ax.set_xscale('log')
+        if logs[1]:
+            ax.set_yscale('log')
         ax.set_title(f'{scenario.name}: {label}\n{spec.seeds} seeds, {scenario.duration_s:g} s'
                      ', black line: stable/unstable boundary', fontsize=9)
         handles, _ = ax.get_legend_handles_labels()
