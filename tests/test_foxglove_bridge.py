@@ -327,3 +327,43 @@ def test_shipped_layout_plots_fields_the_graph_publishes():
                 assert p['label'].split(' [')[0].replace(' ', '_') == STATE_NAMES[int(index)]
     assert plotted == {'/studio_script/servo_view', '/thruster/command', '/controller/state'}
     assert any(k.startswith('Parameters!') for k in layout['configById'])
+
+
+def test_live_view_serves_namespaced_vehicles_and_their_parameters():
+    """Two vehicles (/auv1, /auv2): each one's topics are channels and each one's parameters
+    are named and set under its namespace (issue 17: the live view under a namespace)."""
+    ctx = Context()
+    rclpy.init(context=ctx)
+    graph = Graph(load_scenario('paper_step'), context=ctx, foxglove=('127.0.0.1', 0),
+                  vehicles=2)
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: [graph.executor.spin_once(timeout_sec=0.01)
+                                              for _ in iter(lambda: stop.is_set(), True)],
+                              daemon=True)
+    try:
+        bridge = graph.bridge
+        wanted = {'/auv1/range_estimate', '/auv2/range_estimate', '/auv2/thruster/command'}
+        graph.spin_until(lambda: wanted <= set(bridge.served_topics()) or bridge.discover_now(),
+                         'the bridge to see both vehicles', timeout_s=20.0)
+        thread.start()
+        with connect(f'ws://127.0.0.1:{bridge.port}', subprotocols=SUBPROTOCOLS,
+                     max_size=None) as ws:
+            client = Client(ws)
+            client.pump(lambda: wanted <= set(client.channels), timeout_s=20.0)
+            assert client.channels['/auv2/range_estimate']['schemaName'] == \
+                'nav_msgs/msg/Odometry'
+            name = '/auv2/sliding_mode_controller.lambda2'
+            reply = client.set_parameter(name, 0.5, 'ns')
+            assert reply['parameters'] == [{'name': name, 'type': 'float64', 'value': 0.5}]
+        ctl2 = next(n for key, n in graph.nodes.items()
+                    if key.endswith('sliding_mode_controller') and 'auv2' in key)
+        ctl1 = next(n for key, n in graph.nodes.items()
+                    if key.endswith('sliding_mode_controller') and 'auv1' in key)
+        assert ctl2.get_parameter('lambda2').value == 0.5
+        assert ctl1.get_parameter('lambda2').value == 1.0     # the other vehicle untouched
+    finally:
+        stop.set()
+        if thread.is_alive():
+            thread.join(timeout=10)
+        graph.close()
+        rclpy.try_shutdown(context=ctx)
