@@ -337,9 +337,12 @@ def test_live_view_serves_namespaced_vehicles_and_their_parameters():
     graph = Graph(load_scenario('paper_step'), context=ctx, foxglove=('127.0.0.1', 0),
                   vehicles=2)
     stop = threading.Event()
-    thread = threading.Thread(target=lambda: [graph.executor.spin_once(timeout_sec=0.01)
-                                              for _ in iter(lambda: stop.is_set(), True)],
-                              daemon=True)
+
+    def spin() -> None:      # serves the parameter services the bridge calls
+        while not stop.is_set():
+            graph.executor.spin_once(timeout_sec=0.01)
+
+    thread = threading.Thread(target=spin, daemon=True)
     try:
         bridge = graph.bridge
         wanted = {'/auv1/range_estimate', '/auv2/range_estimate', '/auv2/thruster/command'}
