@@ -41,7 +41,7 @@ reproduce: setup
 	$(BIN)/auv-servo reproduce --out $(OUT)/paper
 
 paper-docs: setup
-	$(BIN)/python -m auv_sonar_servo.paper_docs $(OUT)/paper/summary.json
+	$(BIN)/python -m auv_plant_sim.paper_docs $(OUT)/paper/summary.json
 
 lint: setup
 	$(BIN)/ruff check src tests benchmarks docs
@@ -57,7 +57,7 @@ colcon: setup
 	. $(BIN)/activate && colcon build --base-paths src --build-base build --install-base install
 
 docs: setup
-	$(BIN)/python -m auv_sonar_servo.param_docs README.md
+	$(BIN)/python -m auv_plant_sim.param_docs README.md
 
 clean:
 	rm -rf build install log $(OUT) .pytest_cache

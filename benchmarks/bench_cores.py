@@ -31,7 +31,7 @@ def _best_of(fn, repeat):
 
 
 def bench_closed_loop(quick: bool) -> list[dict]:
-    from auv_sonar_servo.closed_loop import Scenario, simulate
+    from auv_plant_sim.closed_loop import Scenario, simulate
 
     batch = 1000 if quick else 10_000
     duration = 6.0 if quick else 60.0

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import auv_msgs_util.recorder as recorder_mod
 from auv_msgs_util.rosbag2_mcap import read_bag_info
-from auv_sonar_servo.closed_loop import load_scenario
-from auv_sonar_servo.run_graph import run_scenario
+from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.run_graph import run_scenario
 
 COMMAND = '.venv/bin/python benchmarks/bench_flush.py'
 POLICIES = {'wall 1 s only': dict(flush_log_period_s=None, flush_bytes=None),

@@ -27,8 +27,8 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 
-from auv_sonar_servo.closed_loop import load_scenario
-from auv_sonar_servo.run_graph import Graph
+from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.run_graph import Graph
 
 COMMAND = '.venv/bin/python benchmarks/bench_foxglove.py'
 TARGET_OVERHEAD = 0.10

@@ -19,9 +19,9 @@ import shutil  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from auv_sonar_servo.closed_loop import load_scenario  # noqa: E402
-from auv_sonar_servo import run_graph  # noqa: E402
-from auv_sonar_servo.run_graph import run_scenario  # noqa: E402
+from auv_plant_sim.closed_loop import load_scenario  # noqa: E402
+from auv_plant_sim import run_graph  # noqa: E402
+from auv_plant_sim.run_graph import run_scenario  # noqa: E402
 
 COMMAND = '.venv/bin/python benchmarks/bench_graph.py'
 

@@ -36,9 +36,10 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from auv_msgs_util.node_main import stop_processes  # noqa: E402
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'tests'))   # the test helpers (one copy, in tests/)
+from process_helpers import stop_processes  # noqa: E402
+
 BIN = Path(sys.executable).parent
 COMMAND = '.venv/bin/python benchmarks/bench_latency.py'
 

@@ -13,7 +13,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from auv_sonar_servo.sweep import SweepSpec, sweep
+from auv_plant_sim.sweep import SweepSpec, sweep
 
 COMMAND = '.venv/bin/python benchmarks/bench_sweep.py'
 

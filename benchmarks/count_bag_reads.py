@@ -45,7 +45,7 @@ def main() -> int:
 
     from auv_msgs_util import player
     from auv_msgs_util.rosbag2_mcap import Rosbag2Writer
-    from auv_sonar_servo import cli
+    from auv_plant_sim import cli
 
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'b'

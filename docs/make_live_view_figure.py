@@ -29,8 +29,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from websockets.sync.client import connect
 
-from auv_sonar_servo.closed_loop import load_scenario
-from auv_sonar_servo.run_graph import Graph
+from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.run_graph import Graph
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt

@@ -13,15 +13,15 @@ import rclpy
 from rclpy.context import Context
 
 from auv_msgs_util import analysis
-from auv_msgs_util.analysis import analyze_bag, decode_joint_state, decode_odometry, decode_range
+from auv_plant_sim.analysis import analyze_bag, decode_joint_state, decode_odometry, decode_range
 from auv_msgs_util.rosbag2_mcap import iter_messages
-from auv_sonar_servo.cli import main
+from auv_plant_sim.cli import main
 
 
 @pytest.fixture(scope='module')
 def run_bag(tmp_path_factory):
-    from auv_sonar_servo.closed_loop import load_scenario
-    from auv_sonar_servo.run_graph import run_scenario
+    from auv_plant_sim.closed_loop import load_scenario
+    from auv_plant_sim.run_graph import run_scenario
     tmp = tmp_path_factory.mktemp('analysis')
     ctx = Context()
     rclpy.init(context=ctx)

@@ -4,7 +4,7 @@ A small valid bag (5 s of the paper step through the node graph) is made once; f
 truncated copies (many offsets), bit-flipped copies (many positions), random bytes, a
 zero-length file, a folder without an .mcap and a valid bag with garbage ``metadata.yaml``.
 Each goes to ``auv-servo bag info``, ``analyze``, ``reestimate`` and ``bag repair`` (in process
-through ``auv_sonar_servo.cli.main``; a few through the real ``.venv/bin/auv-servo``) and to
+through ``auv_plant_sim.cli.main``; a few through the real ``.venv/bin/auv-servo``) and to
 ``play`` (``python -m auv_msgs_util.player BAG --rate 0``, a subprocess). Every call must either
 succeed (``bag repair`` may recover the intact part of a truncated or bit-flipped file, and the
 repaired bag must then read cleanly) or fail with one clear line on stderr and a non-zero exit:
@@ -25,9 +25,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.context import Context
 
-from auv_sonar_servo import cli
-from auv_sonar_servo.closed_loop import load_scenario
-from auv_sonar_servo.run_graph import run_scenario
+from auv_plant_sim import cli
+from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.run_graph import run_scenario
 
 BIN = Path(sys.executable).parent
 MAGIC = b'\x89MCAP0\r\n'

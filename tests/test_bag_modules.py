@@ -27,7 +27,7 @@ from auv_msgs_util.bag_common import BagError
 from auv_msgs_util.bag_reader import iter_messages, open_bag, read_bag_info
 from auv_msgs_util.bag_repair import repair_bag
 from auv_msgs_util.bag_writer import Rosbag2Writer
-from auv_sonar_servo import cli
+from auv_plant_sim import cli
 
 T0 = 1_700_000_000_000_000_000  # a fixed epoch time [ns]
 PKG = Path(auv_msgs_util.__file__).parent

@@ -14,9 +14,9 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
-from auv_sonar_servo import beyond
-from auv_sonar_servo.beyond import FT
-from auv_sonar_servo.closed_loop import load_scenario, simulate
+from auv_plant_sim import beyond
+from auv_plant_sim.beyond import FT
+from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_sonar_servo.lag_compensation import compensate, thrust_model_step
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
 
@@ -156,7 +156,7 @@ def test_graph_publishes_and_records_the_disturbance_estimate(tmp_path):
     from rclpy.serialization import deserialize_message
 
     from auv_msgs_util.rosbag2_mcap import iter_messages
-    from auv_sonar_servo.run_graph import run_scenario
+    from auv_plant_sim.run_graph import run_scenario
 
     sc = load_scenario('beyond_observer_no_integral').replace(duration_s=30.0)
     ctx = Context()
@@ -179,7 +179,7 @@ def test_features_switch_on_live_through_the_parameter_services():
     """An event sets the node parameters atomically (as ``ros2 param set`` does): the graph
     with lag compensation switched on at 20 s follows the core's run of the same event, and
     the tau = 1 s oscillation of the paper's law dies out."""
-    from auv_sonar_servo.run_graph import run_scenario
+    from auv_plant_sim.run_graph import run_scenario
 
     base = load_scenario('beyond_lag_tau1')
     off = dict(thruster_tau_hat=0.0, observer_state=False)

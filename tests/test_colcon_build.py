@@ -13,8 +13,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-PACKAGES = {'auv_msgs_util': ['record', 'play', 'foxglove_bridge'], 'auv_plant_sim': ['plant_sim'],
-            'auv_sonar_servo': ['range_estimator', 'sliding_mode_controller', 'auv-servo']}
+PACKAGES = {'auv_msgs_util': ['record', 'play', 'foxglove_bridge'],
+            'auv_plant_sim': ['plant_sim', 'auv-servo'],
+            'auv_sonar_servo': ['range_estimator', 'sliding_mode_controller']}
 
 
 @pytest.fixture(scope='module')
@@ -39,8 +40,12 @@ def test_packages_install_where_ros2_run_finds_them(workspace):
         for exe in executables:
             path = prefix / 'lib' / pkg / exe
             assert path.is_file() and os.access(path, os.X_OK), path
-    scenarios = install / 'auv_sonar_servo/share/auv_sonar_servo/config/scenarios'
+    scenarios = install / 'auv_plant_sim/share/auv_plant_sim/config/scenarios'
     assert (scenarios / 'paper_step.yaml').is_file()
+    # the onboard package ships only its nodes' parameter files, no simulation scenarios
+    onboard = install / 'auv_sonar_servo/share/auv_sonar_servo/config'
+    assert sorted(p.name for p in onboard.iterdir()) == ['range_estimator.yaml',
+                                                         'sliding_mode_controller.yaml']
     assert (install / 'auv_plant_sim/share/auv_plant_sim/config/plant_sim.yaml').is_file()
 
 
@@ -50,7 +55,7 @@ def test_installed_auv_servo_runs_from_the_install_space(workspace, tmp_path):
     env['AMENT_PREFIX_PATH'] = os.pathsep.join(str(install / p) for p in PACKAGES)
     env['PYTHONPATH'] = os.pathsep.join(
         str(next((install / p / 'lib').glob('python3*')) / 'site-packages') for p in PACKAGES)
-    exe = install / 'auv_sonar_servo/lib/auv_sonar_servo/auv-servo'
+    exe = install / 'auv_plant_sim/lib/auv_plant_sim/auv-servo'
     proc = subprocess.run([str(exe), 'run', '--duration', '3', '--no-record',
                            '--out', str(tmp_path)], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=120)
@@ -60,12 +65,12 @@ def test_installed_auv_servo_runs_from_the_install_space(workspace, tmp_path):
 
 
 def test_config_is_found_next_to_an_installed_copy(tmp_path):
-    from auv_sonar_servo.closed_loop import config_search_path
-    module = tmp_path / 'prefix/lib/python3.11/site-packages/auv_sonar_servo/closed_loop.py'
+    from auv_plant_sim.closed_loop import config_search_path
+    module = tmp_path / 'prefix/lib/python3.11/site-packages/auv_plant_sim/closed_loop.py'
     path = config_search_path(module, prefixes=os.pathsep.join(['/a', '/b']))
-    assert path[0] == tmp_path / 'prefix/share/auv_sonar_servo/config'
-    assert path[-2:] == [Path('/a/share/auv_sonar_servo/config'),
-                         Path('/b/share/auv_sonar_servo/config')]
+    assert path[0] == tmp_path / 'prefix/share/auv_plant_sim/config'
+    assert path[-2:] == [Path('/a/share/auv_plant_sim/config'),
+                         Path('/b/share/auv_plant_sim/config')]
 
 
 def _install_env(install: Path) -> dict:

@@ -18,8 +18,8 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
-from auv_sonar_servo.closed_loop import load_scenario, simulate
-from auv_sonar_servo.run_graph import Graph, run_scenario
+from auv_plant_sim.closed_loop import load_scenario, simulate
+from auv_plant_sim.run_graph import Graph, run_scenario
 
 
 @pytest.fixture

@@ -25,10 +25,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Range
 
-from auv_msgs_util.node_main import stop_processes
+from process_helpers import stop_processes
 from auv_msgs_util.ros_params import ns_to_stamp, stamp_to_ns
-from auv_sonar_servo.closed_loop import load_scenario
-from auv_sonar_servo.run_graph import Graph
+from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.run_graph import Graph
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 
 from auv_msgs_util import ros_domain
-from auv_msgs_util.node_main import stop_processes
+from process_helpers import stop_processes
 from auv_msgs_util.ros_domain import (DomainUnavailableError, acquire_domain, bound_udp_ports,
                                       describe_foreign, domain_in_use, domain_ports,
                                       foreign_publishers, parse_domain_id, user_domain)
-from auv_sonar_servo.run_graph import OWNED_TOPICS
+from auv_plant_sim.run_graph import OWNED_TOPICS
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -227,7 +227,7 @@ def test_run_next_to_the_standalone_nodes(tmp_path):
 
 def test_stalled_graph_is_one_line_error_with_the_bag_finalised(tmp_path, monkeypatch, capfd):
     from auv_msgs_util.rosbag2_mcap import read_bag_info
-    from auv_sonar_servo import cli
+    from auv_plant_sim import cli
     from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
     monkeypatch.setattr(SlidingModeControllerNode, '_on_timer', lambda self: None)
     code = cli.main(['run', '--duration', '5', '--out', str(tmp_path), '--stall-timeout', '0.5'])
@@ -250,7 +250,7 @@ def test_stalled_graph_is_one_line_error_with_the_bag_finalised(tmp_path, monkey
     (['--domain', '233'], '--domain'), (['--domain', 'zero'], '--domain'),
     (['--stall-timeout', '0'], '--stall-timeout')])
 def test_bad_isolation_arguments_are_one_line_errors(argv, field, tmp_path, capfd):
-    from auv_sonar_servo import cli
+    from auv_plant_sim import cli
     assert cli.main(['run', '--out', str(tmp_path), *argv]) == 2
     err = capfd.readouterr().err.strip()
     assert err.startswith(f'auv-servo: error: {field} = ') and '\n' not in err
@@ -262,8 +262,8 @@ def test_shared_domain_run_refuses_a_foreign_publisher_but_not_a_setpoint_publis
     from rclpy.context import Context
     from sensor_msgs.msg import Range
 
-    from auv_sonar_servo.closed_loop import load_scenario
-    from auv_sonar_servo.run_graph import ForeignPublisherError, run_scenario
+    from auv_plant_sim.closed_loop import load_scenario
+    from auv_plant_sim.run_graph import ForeignPublisherError, run_scenario
     user, graph_ctx = Context(), Context()
     rclpy.init(context=user)
     rclpy.init(context=graph_ctx)

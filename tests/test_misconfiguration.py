@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Range
 
-from auv_msgs_util.node_main import stop_processes
+from process_helpers import stop_processes
 from auv_msgs_util.ros_params import UnknownParameterError
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode

@@ -17,7 +17,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
-from auv_msgs_util.node_main import stop_processes
+from process_helpers import stop_processes
 from auv_msgs_util.state_changes import ENTERED, LEFT, StateChanges
 from auv_plant_sim.plant_sim_node import PlantSimNode
 from lifecycle_harness import ControllerRig, Driver, EstimatorRig, log_lines

@@ -23,8 +23,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
-from auv_msgs_util.analysis import load_series
-from auv_msgs_util.node_main import stop_processes
+from auv_plant_sim.analysis import load_series
+from process_helpers import stop_processes
 from auv_msgs_util.rosbag2_mcap import iter_messages
 
 ROOT = Path(__file__).resolve().parents[1]

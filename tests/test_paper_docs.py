@@ -10,9 +10,9 @@ import json
 
 import pytest
 
-from auv_sonar_servo import paper_docs
-from auv_sonar_servo.paper_claims import CLAIMS, ROBUST_FACTORS, ROBUST_PARAMS
-from auv_sonar_servo.reproduce import PAPER_CASES
+from auv_plant_sim import paper_docs
+from auv_plant_sim.paper_claims import CLAIMS, ROBUST_FACTORS, ROBUST_PARAMS
+from auv_plant_sim.reproduce import PAPER_CASES
 
 REPO = paper_docs.REPO
 

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from auv_msgs_util.units import FT_TO_M
-from auv_sonar_servo import cli
-from auv_sonar_servo.closed_loop import simulate
-from auv_sonar_servo.reproduce import (
+from auv_plant_sim import cli
+from auv_plant_sim.closed_loop import simulate
+from auv_plant_sim.reproduce import (
     FIGURES, PAPER_CASES, SUMMARY_KEYS, fig8_reference, reproduce, run_case, summarize,
     validate_cases)
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from auv_sonar_servo import param_docs
+from auv_plant_sim import param_docs
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

@@ -16,13 +16,13 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
-from auv_msgs_util.analysis import decode_odometry
+from auv_plant_sim.analysis import decode_odometry
 from auv_msgs_util.rosbag2_mcap import iter_messages
-from auv_sonar_servo.closed_loop import available_scenarios, load_scenario, simulate
+from auv_plant_sim.closed_loop import available_scenarios, load_scenario, simulate
 from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
 from auv_sonar_servo.range_estimator_node import PARAMS
-from auv_sonar_servo.reestimate import reestimate
-from auv_sonar_servo.run_graph import run_scenario
+from auv_plant_sim.reestimate import reestimate
+from auv_plant_sim.run_graph import run_scenario
 
 KEYS = ('accepted', 'rejected', 'invalid', 'reacquired', 'out_of_order', 'published')
 

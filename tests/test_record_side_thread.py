@@ -11,8 +11,8 @@ import rclpy
 from rclpy.context import Context
 
 from auv_msgs_util.rosbag2_mcap import iter_messages
-from auv_sonar_servo import run_graph
-from auv_sonar_servo.closed_loop import load_scenario
+from auv_plant_sim import run_graph
+from auv_plant_sim.closed_loop import load_scenario
 
 
 def _run(tmp_path: Path, monkeypatch, thread: bool):

@@ -28,7 +28,8 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Range
 
-from auv_msgs_util.player import BagPlayer, play_bag_fast
+from auv_msgs_util.player import BagPlayer
+from process_helpers import play_bag_fast
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml, read_bag_info, repair_bag)

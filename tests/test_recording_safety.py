@@ -22,7 +22,7 @@ from rosbags.typesys import Stores, get_typestore
 from auv_msgs_util.rosbag2_mcap import (RESERVE_NAME, BagError, Rosbag2Writer, iter_messages,
                                         prepare_bag_dir, read_bag_info)
 from auv_msgs_util.stop_signals import StopSignals
-from auv_sonar_servo import cli
+from auv_plant_sim import cli
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 BIN = Path(sys.executable).parent
@@ -203,7 +203,7 @@ def test_sigterm_to_play_ends_it_cleanly(tmp_path) -> None:
 
 
 def test_reestimate_stopped_early_leaves_a_complete_prefix(tmp_path) -> None:
-    from auv_sonar_servo.reestimate import load_params, reestimate
+    from auv_plant_sim.reestimate import load_params, reestimate
     src = tmp_path / 'R'
     assert cli.main(['run', '--duration', '3', '--out', str(src)]) == 0
     calls = {'n': 0}

@@ -16,7 +16,7 @@ from hypothesis import given, settings, strategies as st
 
 from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step
 from auv_plant_sim.sonar import SonarParams
-from auv_sonar_servo.closed_loop import Scenario, simulate
+from auv_plant_sim.closed_loop import Scenario, simulate
 from auv_sonar_servo.sliding_mode import (
     SlidingModeController, SlidingModeParams, boundary_layer, control_law, integrate_error,
     sat, sliding_surface)

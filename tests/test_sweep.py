@@ -17,10 +17,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from auv_msgs_util.metrics import step_response_metrics
-from auv_sonar_servo import cli
-from auv_sonar_servo.closed_loop import load_scenario, simulate
-from auv_sonar_servo.overrides import apply_overrides, parse_sets
-from auv_sonar_servo.sweep import SweepSpec, run_metrics, sweep
+from auv_plant_sim import cli
+from auv_plant_sim.closed_loop import load_scenario, simulate
+from auv_plant_sim.overrides import apply_overrides, parse_sets
+from auv_plant_sim.sweep import SweepSpec, run_metrics, sweep
 
 BIN = Path(sys.executable).parent
 TINY = ['--grid', 'plant.tau=0,0.8', '--grid', 'controller.eta=0.3048,0.6096',

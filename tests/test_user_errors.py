@@ -6,7 +6,7 @@ import pytest
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.node_main import run_node
-from auv_sonar_servo import cli, reproduce
+from auv_plant_sim import cli, reproduce
 
 
 def _raiser(exc: BaseException):

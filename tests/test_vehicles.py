@@ -20,18 +20,17 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Range
 
-from auv_msgs_util.analysis import analyze_bag
+from auv_plant_sim.analysis import analyze_bag
 from auv_msgs_util.namespaces import (namespaces_in, node_section, resolve_frame_prefix,
                                       split_topic, topic_in)
-from auv_msgs_util.node_main import stop_processes
-from auv_msgs_util.player import play_bag_fast
+from process_helpers import play_bag_fast, stop_processes
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import iter_messages, read_bag_info
-from auv_sonar_servo import cli
-from auv_sonar_servo.closed_loop import load_scenario, scenario_from_dict
-from auv_sonar_servo.fleet import fleet_size, vehicle_scenarios
-from auv_sonar_servo.reestimate import ReestimateError, reestimate, resolve_params
-from auv_sonar_servo.run_graph import Graph, run_scenario
+from auv_plant_sim import cli
+from auv_plant_sim.closed_loop import load_scenario, scenario_from_dict
+from auv_plant_sim.fleet import fleet_size, vehicle_scenarios
+from auv_plant_sim.reestimate import ReestimateError, reestimate, resolve_params
+from auv_plant_sim.run_graph import Graph, run_scenario
 from auv_sonar_servo.screening import ScreeningExplainer, frame_mismatch
 
 ROOT = Path(__file__).resolve().parents[1]

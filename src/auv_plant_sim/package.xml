@@ -3,17 +3,23 @@
 <package format="3">
   <name>auv_plant_sim</name>
   <version>0.1.0</version>
-  <description>Surge dynamics of the NPS AUV II with ocean current and thruster lag, and a noisy, faulty sonar model, as a pure numpy core and a ROS 2 node.</description>
+  <description>Surge dynamics of the NPS AUV II with ocean current and thruster lag, and a noisy, faulty sonar model, as a pure numpy core and a ROS 2 node; and the simulation side and tools built on auv_sonar_servo: the closed-loop simulation, the auv-servo command (run, reproduce, analyze, reestimate, sweep, stability), paper reproduction and bag analysis.</description>
   <maintainer email="maintainers@auv-sonar-servo.invalid">AUV sonar servo maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>auv_msgs_util</exec_depend>
+  <exec_depend>auv_sonar_servo</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <test_depend>python3-scipy</test_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

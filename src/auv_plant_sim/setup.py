@@ -18,11 +18,13 @@ setup(
     zip_safe=True,
     maintainer='AUV sonar servo maintainers',
     maintainer_email='maintainers@auv-sonar-servo.invalid',
-    description='AUV surge dynamics and sonar model, pure core and ROS 2 node.',
+    description='Simulation and tools: AUV surge dynamics, sonar model, plant node, closed-loop '
+                'simulation, the auv-servo command, sweeps, paper reproduction, bag analysis.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'plant_sim = auv_plant_sim.plant_sim_node:main',
+            'auv-servo = auv_plant_sim.cli:main',
         ],
     },
 )

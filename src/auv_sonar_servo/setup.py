@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'auv_sonar_servo'
@@ -11,20 +9,21 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
-        ('share/' + package_name + '/config/scenarios', glob('config/scenarios/*.yaml')),
+        # the two nodes' parameter files (ros2 run ... --params-file); the scenarios are the
+        # simulation's and install with the simulation package
+        ('share/' + package_name + '/config',
+         ['config/range_estimator.yaml', 'config/sliding_mode_controller.yaml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='AUV sonar servo maintainers',
     maintainer_email='maintainers@auv-sonar-servo.invalid',
-    description='Gated Kalman range estimator and sliding-mode controller, cores and nodes.',
+    description='Onboard: gated Kalman range estimator and sliding-mode controller, cores and nodes.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'range_estimator = auv_sonar_servo.range_estimator_node:main',
             'sliding_mode_controller = auv_sonar_servo.sliding_mode_controller_node:main',
-            'auv-servo = auv_sonar_servo.cli:main',
         ],
     },
 )

@@ -2,7 +2,7 @@
 
 Bad input -- a file, a parameter, a command-line argument, a scenario field -- raises
 :class:`UserError` with one line naming what is wrong and what is allowed. ``auv-servo``
-(``auv_sonar_servo.cli``) and every node executable (``auv_msgs_util.node_main``) print that
+(``auv_plant_sim.cli``) and every node executable (``auv_msgs_util.node_main``) print that
 line and exit with status 2; any other exception is a bug and keeps its traceback.
 """
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import subprocess
 import sys
 import threading
 from typing import Any, Callable, Sequence
@@ -175,20 +174,3 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
             signal.signal(s, handler)
     return code
 
-
-def stop_processes(procs: Sequence[subprocess.Popen], sig: int = signal.SIGTERM,
-                   timeout_s: float = 10.0) -> list[int]:
-    """Signal every node process still running, wait for each, kill any that hangs.
-
-    Returns the exit statuses (a negative status is the signal that ended a killed process).
-    """
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(sig)
-    for p in procs:
-        try:
-            p.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=timeout_s)
-    return [p.returncode for p in procs]

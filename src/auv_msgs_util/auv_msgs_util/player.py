@@ -26,7 +26,7 @@ from auv_msgs_util.rosbag2_mcap import (BagError, BagMessage, BagReader, open_ba
                                         qos_dict_to_ints, qos_profiles_from_yaml)
 from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 
-__all__ = ['BagPlayer', 'main', 'offered_qos_to_profile', 'play_bag_fast']
+__all__ = ['BagPlayer', 'main', 'offered_qos_to_profile']
 
 _INFINITE_NS = 2**63 - 1
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -186,37 +186,6 @@ class BagPlayer(Node):
                 self.published += 1
             if not self.loop:
                 return count
-
-
-def play_bag_fast(bag: str, *, context: Context | None = None,
-                  topics: Iterable[str] | None = None, wait_for_subscribers: int = 0,
-                  timeout_s: float = 10.0, node_name: str = 'bag_player') -> int:
-    """Publish every message of ``bag`` as fast as possible (for tests); return the count.
-
-    Parameters
-    ----------
-    wait_for_subscribers
-        Before publishing, wait (up to ``timeout_s`` [s]) until every topic publisher is
-        matched by at least this many subscriptions.
-
-    Raises
-    ------
-    BagError
-        Bad bag, or the subscribers did not appear in time.
-    """
-    player = BagPlayer(bag, rate=None, topics=topics, context=context, node_name=node_name)
-    try:
-        deadline = time.monotonic() + timeout_s
-        while wait_for_subscribers and any(
-                p.get_subscription_count() < wait_for_subscribers
-                for p in player.topic_publishers().values()):
-            if time.monotonic() > deadline:
-                raise BagError(f'no {wait_for_subscribers} subscriber(s) on every played '
-                               f'topic within {timeout_s} s')
-            time.sleep(0.01)
-        return player.play()
-    finally:
-        player.destroy_node()
 
 
 def _parser() -> argparse.ArgumentParser:

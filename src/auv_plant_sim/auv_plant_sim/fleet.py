@@ -20,7 +20,7 @@ from typing import Any, Mapping
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.namespaces import vehicle_namespace, vehicle_seed
-from auv_sonar_servo.closed_loop import Scenario
+from auv_plant_sim.closed_loop import Scenario
 
 __all__ = ['OVERRIDE_KEYS', 'fleet_size', 'vehicle_scenario', 'vehicle_scenarios',
            'vehicle_namespaces']

@@ -1,6 +1,6 @@
 """Linearised station-keeping loop and its critical thruster lag (pure core, no rclpy).
 
-The closed loop of :mod:`auv_sonar_servo.closed_loop` is linearised about its station-keeping
+The closed loop of :mod:`auv_plant_sim.closed_loop` is linearised about its station-keeping
 equilibrium (vehicle at the setpoint, ground speed 0 against the current) and analysed as the
 sampled-data system the simulation runs:
 
@@ -40,7 +40,7 @@ from scipy.optimize import brentq
 from scipy.signal import cont2discrete
 
 from auv_msgs_util.errors import UserError
-from auv_sonar_servo.closed_loop import Scenario, load_scenario
+from auv_plant_sim.closed_loop import Scenario, load_scenario
 from auv_sonar_servo.range_estimator import process_covariance, transition_matrix
 
 

@@ -2,7 +2,7 @@
 
 A sweep runs every *point* (one value of each ``--grid`` field, times ``--samples`` uniform
 draws of the ``--random`` fields) with ``--seeds`` noise seeds: run ``(point p, seed j)`` is
-:func:`auv_sonar_servo.closed_loop.simulate` of the scenario with the point's overrides and
+:func:`auv_plant_sim.closed_loop.simulate` of the scenario with the point's overrides and
 seed ``scenario.seed + j``. Runs are computed in vectorised *chunks* (batch shape
 ``(seeds, points)``): each row has its own sonar generator (:class:`~auv_plant_sim.sonar.
 RowStreams`, the same draws as a single run with that seed, shared by the row's points as
@@ -54,8 +54,8 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import step_response_metrics
-from auv_sonar_servo.closed_loop import Scenario, load_scenario, simulate
-from auv_sonar_servo.overrides import (VECTOR_SECTIONS, apply_overrides, check_name,
+from auv_plant_sim.closed_loop import Scenario, load_scenario, simulate
+from auv_plant_sim.overrides import (VECTOR_SECTIONS, apply_overrides, check_name,
                                        parse_assignment, parse_value)
 
 #: Settling band as a fraction of the step (as ``auv-servo run`` and ``analyze``).
@@ -516,7 +516,7 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         'files': ['runs.parquet', 'points.parquet'],
     }
     if plots:
-        from auv_sonar_servo.sweep_plots import plot_sweep
+        from auv_plant_sim.sweep_plots import plot_sweep
         summary['files'] += plot_sweep(points, spec, base, out, overlay=overlay)
     tmp = out / '.summary.json.tmp'
     tmp.write_text(json.dumps(summary, indent=2) + '\n')
@@ -556,20 +556,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='runs per vectorised chunk (default: what fits 128 MB of histories)')
     parser.add_argument('--overlay-analytic', action='store_true',
                         help='draw the linearised stability boundary on the heat maps '
-                             '(needs auv_sonar_servo.linear_analysis)')
+                             '(needs auv_plant_sim.linear_analysis)')
 
 
 def analytic_overlay() -> Callable[..., None]:
     """The linear-analysis boundary drawer ``linear_analysis.overlay_boundary``, if installed."""
     try:
         import importlib
-        module = importlib.import_module('auv_sonar_servo.linear_analysis')
+        module = importlib.import_module('auv_plant_sim.linear_analysis')
     except ModuleNotFoundError:
         raise UserError('--overlay-analytic is not available: it needs the module '
-                         'auv_sonar_servo.linear_analysis, which is not installed') from None
+                         'auv_plant_sim.linear_analysis, which is not installed') from None
     draw = getattr(module, 'overlay_boundary', None)
     if draw is None:
-        raise UserError('--overlay-analytic is not available: auv_sonar_servo.linear_analysis '
+        raise UserError('--overlay-analytic is not available: auv_plant_sim.linear_analysis '
                          'has no overlay_boundary(ax, scenario, x_field, x_values, y_field, '
                          'y_values)')
     return draw

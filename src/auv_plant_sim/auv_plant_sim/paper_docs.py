@@ -1,6 +1,6 @@
 """The paper-comparison sections of README.md and docs/paper_vs_ours.md, from summary.json.
 
-``make paper-docs`` (= ``python -m auv_sonar_servo.paper_docs out/paper/summary.json``) copies
+``make paper-docs`` (= ``python -m auv_plant_sim.paper_docs out/paper/summary.json``) copies
 the summary of ``auv-servo reproduce`` to ``docs/paper_summary.json`` and rewrites the text
 between the ``<!-- BEGIN paper ... -->`` / ``<!-- END paper ... -->`` markers;
 ``tests/test_paper_docs.py`` fails when the committed text differs from the rendering of the
@@ -94,7 +94,7 @@ def render_claims(summary: Mapping[str, Any]) -> str:
                      f"{c['window_s']:g} s | {c['holds_fraction']:.2f} | {_stats_text(c)} | "
                      f"**{c['verdict']}** |")
     a = summary['analytic']
-    lines += ['', 'Analytic conditions (computed by `auv_sonar_servo.paper_claims` from the '
+    lines += ['', 'Analytic conditions (computed by `auv_plant_sim.paper_claims` from the '
               'cases):', '',
               f"* Fig. 3: eta = {a['fig3_eta_ft_s2']:g} ft/s² against the drag mismatch "
               f"|δf| = {a['fig3_delta_f_ft_s2']:g} ft/s² (`drag_mismatch`): the no-integral "

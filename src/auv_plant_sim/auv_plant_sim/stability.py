@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from auv_msgs_util.errors import UserError
-from auv_sonar_servo.closed_loop import SECTIONS, Scenario, load_scenario
-from auv_sonar_servo.linear_analysis import critical_tau, critical_tau_grid, with_overrides
+from auv_plant_sim.closed_loop import SECTIONS, Scenario, load_scenario
+from auv_plant_sim.linear_analysis import critical_tau, critical_tau_grid, with_overrides
 
 K_FIELDS = ('controller.eta', 'controller.phi')
 Q_FIELD = 'estimator.process_noise'

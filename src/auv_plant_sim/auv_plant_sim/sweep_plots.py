@@ -8,7 +8,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from auv_sonar_servo.closed_loop import Scenario
+from auv_plant_sim.closed_loop import Scenario
 
 #: (column, colour-bar / axis label) of the plotted point metrics.
 PLOTTED = (('fraction_stable', 'fraction of seeds stable'),

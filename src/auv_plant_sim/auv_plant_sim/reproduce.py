@@ -25,7 +25,7 @@ the paper's filter has none): "fast" ``process_noise = 10 m^2/s^5``, "slow" ``0.
 ``measurement_noise = (0.5 ft)^2 / 3``, the variance of the paper's largest uniform noise.
 
 The figures are single runs (seed 1); the claims are judged over seed ensembles, with the
-robustness table and the stability story, by :mod:`auv_sonar_servo.paper_claims`.
+robustness table and the stability story, by :mod:`auv_plant_sim.paper_claims`.
 """
 
 from __future__ import annotations
@@ -46,9 +46,9 @@ from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS, step_respon
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
 from auv_plant_sim.sonar import SonarParams
-from auv_sonar_servo import paper_claims
-from auv_sonar_servo.closed_loop import Scenario, SimulationResult, simulate
-from auv_sonar_servo.paper_claims import NO_CLAMP_M_S
+from auv_plant_sim import paper_claims
+from auv_plant_sim.closed_loop import Scenario, SimulationResult, simulate
+from auv_plant_sim.paper_claims import NO_CLAMP_M_S
 from auv_sonar_servo.range_estimator import RangeEstimatorParams
 from auv_sonar_servo.sliding_mode import SlidingModeParams
 
@@ -468,11 +468,11 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
 
     Returns the summary ``{"cases": {name: {...}}, ...}`` also written to ``summary.json``:
     the single-seed cases (the pictures) and, when every case runs and ``claims`` is true, the
-    ensemble sections of :func:`auv_sonar_servo.paper_claims.judge` (``claims``, ``analytic``,
+    ensemble sections of :func:`auv_plant_sim.paper_claims.judge` (``claims``, ``analytic``,
     ``robustness``, ``fragile``, ``stability``; ``seeds`` per noisy case, ``window_s`` [s],
     ``robust_seeds`` per robustness variant, 0 = none, for ``robust_window_s`` [s]); with
     ``beyond_seeds > 0`` also the "beyond the paper" ensembles of that many seeds
-    (:func:`auv_sonar_servo.beyond.evidence`) under ``"beyond_the_paper"``, with their figures.
+    (:func:`auv_plant_sim.beyond.evidence`) under ``"beyond_the_paper"``, with their figures.
     """
     names = validate_cases(cases)
     check_ensemble_options(seeds, window_s, robust_seeds, robust_window_s)
@@ -505,7 +505,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
         judged['ensemble']['load_average_1min'] = round(os.getloadavg()[0], 2)
         summary.update(judged)
     if beyond_seeds > 0:
-        from auv_sonar_servo import beyond   # (imports this module)
+        from auv_plant_sim import beyond   # (imports this module)
         summary['beyond_the_paper'], beyond_results = beyond.evidence(beyond_seeds,
                                                                        progress=progress)
         for path in beyond.draw_figures(beyond_results, out_dir) if plots else ():

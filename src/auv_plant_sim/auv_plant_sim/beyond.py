@@ -1,7 +1,7 @@
 """Beyond the paper: the ensemble evidence for lag compensation, the disturbance observer and
 low-chatter control (Healey et al.'s open problems), from :func:`closed_loop.simulate`.
 
-Every case is a paper case (:func:`auv_sonar_servo.reproduce.paper_scenario`: 10 ft step,
+Every case is a paper case (:func:`auv_plant_sim.reproduce.paper_scenario`: 10 ft step,
 current -4 ft/s, 100 Hz sonar and control, unlimited propeller) run ``WINDOW_S`` = 120 s on
 a batch of independent sonar noise draws (the batch axis of ``simulate``). Statistics are in
 the paper's units (ft, s, rpm). The controller settings are the named ``*_CONTROLLER`` dicts
@@ -17,8 +17,8 @@ import numpy as np
 
 from auv_msgs_util.metrics import settling_time
 from auv_msgs_util.units import RPM_TO_RAD_S
-from auv_sonar_servo.closed_loop import Scenario, SimulationResult, simulate
-from auv_sonar_servo.reproduce import FT, KF_FAST_Q, paper_filter, paper_scenario
+from auv_plant_sim.closed_loop import Scenario, SimulationResult, simulate
+from auv_plant_sim.reproduce import FT, KF_FAST_Q, paper_filter, paper_scenario
 
 #: Length of every beyond-the-paper run [s].
 WINDOW_S = 120.0
@@ -251,7 +251,7 @@ def draw_figures(res: dict[str, Any], out_dir: Any) -> list[Any]:
     """Write ``beyond_fig6.png`` (lag), ``beyond_fig3.png`` (observer) and ``beyond_fig5.png``
     (chatter) from :func:`evidence`'s results (first seed of each ensemble)."""
     from pathlib import Path
-    from auv_sonar_servo.reproduce import new_figure
+    from auv_plant_sim.reproduce import new_figure
     out_dir = Path(out_dir)
     written = []
     panels = {

@@ -1,6 +1,6 @@
 """The README's parameter tables, generated from the nodes' :class:`ParamSpec` declarations.
 
-``python -m auv_sonar_servo.param_docs README.md`` (``make docs``) rewrites the block between
+``python -m auv_plant_sim.param_docs README.md`` (``make docs``) rewrites the block between
 :data:`BEGIN` and :data:`END`; ``--check`` only compares and exits 1 when the README has drifted.
 Each row is one declared parameter: type, code default, the value in the shipped
 ``config/<node>.yaml``, range / choices / read-only, and the declared description (with units).
@@ -81,7 +81,7 @@ def parameter_tables(config: Path | None = None) -> str:
         Directory of the shipped ``<node>.yaml`` files (default: the package's ``config/``).
     """
     if config is None:
-        from auv_sonar_servo.closed_loop import config_dir
+        from auv_plant_sim.closed_loop import config_dir
         config = config_dir()
     out = [BEGIN]
     for node, module in NODES:
@@ -121,8 +121,8 @@ def replace_block(text: str, block: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m auv_sonar_servo.param_docs [--check] [README.md]``."""
-    p = argparse.ArgumentParser(prog='python -m auv_sonar_servo.param_docs',
+    """``python -m auv_plant_sim.param_docs [--check] [README.md]``."""
+    p = argparse.ArgumentParser(prog='python -m auv_plant_sim.param_docs',
                                 description=__doc__.splitlines()[0])
     p.add_argument('readme', nargs='?', default='README.md', type=Path)
     p.add_argument('--check', action='store_true',

@@ -21,18 +21,18 @@ from auv_msgs_util.errors import UserError, one_line
 
 # sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    'run': ('auv_sonar_servo.run_graph',
+    'run': ('auv_plant_sim.run_graph',
             'run the node graph on a scenario (sim time by default), record a bag, print metrics'),
-    'reproduce': ('auv_sonar_servo.reproduce',
+    'reproduce': ('auv_plant_sim.reproduce',
                   "reproduce the paper's Figures 3-10 from the pure cores (PNG + summary.json)"),
-    'analyze': ('auv_msgs_util.analysis',
+    'analyze': ('auv_plant_sim.analysis',
                 'metrics and plots from a recorded bag, optionally compared with others'),
-    'reestimate': ('auv_sonar_servo.reestimate',
+    'reestimate': ('auv_plant_sim.reestimate',
                    'rerun the range estimator over a bag with other tunings, write a new bag'),
     'bag': ('auv_msgs_util.bag_tools', 'bag utilities: info, repair'),
-    'sweep': ('auv_sonar_servo.sweep',
+    'sweep': ('auv_plant_sim.sweep',
               'Monte-Carlo stability and performance maps over scenario fields x seeds'),
-    'stability': ('auv_sonar_servo.stability',
+    'stability': ('auv_plant_sim.stability',
                   'critical thruster lag of the linearised loop over a k x q grid '
                   '(+ sweep overlay)'),
 }

@@ -12,7 +12,7 @@ a graph already running never cross-talk. ``--visible`` / ``--domain N`` put it 
 domain instead, where a foreign publisher on one of the graph's topics stops the run with a
 one-line error rather than being mixed in.
 
-Several vehicles (``--vehicles N``, :mod:`auv_sonar_servo.fleet`): vehicle ``i`` runs in
+Several vehicles (``--vehicles N``, :mod:`auv_plant_sim.fleet`): vehicle ``i`` runs in
 ``/auv{i+1}`` with seed ``seed + i``; vehicle 1's plant publishes the one ``/clock``, the others
 follow it, and every plant is stepped in the same lockstep.
 """
@@ -48,8 +48,8 @@ from auv_msgs_util.rosbag2_mcap import BagError, prepare_bag_dir
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
 from auv_plant_sim.plant_sim_node import (PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS,
                                           PlantSimNode, flatten_windows)
-from auv_sonar_servo.closed_loop import Scenario, available_scenarios, load_scenario
-from auv_sonar_servo.fleet import fleet_size, vehicle_namespaces, vehicle_scenarios
+from auv_plant_sim.closed_loop import Scenario, available_scenarios, load_scenario
+from auv_plant_sim.fleet import fleet_size, vehicle_namespaces, vehicle_scenarios
 from auv_sonar_servo.range_estimator_node import FILTER_FIELDS, RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS, SlidingModeControllerNode
 
@@ -185,7 +185,7 @@ class Graph:
     executor.
 
     ``vehicles`` > 1 (or a scenario ``vehicles`` key) puts vehicle ``i`` in ``/auv{i+1}`` with
-    seed ``seed + i`` (:mod:`auv_sonar_servo.fleet`); on sim time only vehicle 1's plant
+    seed ``seed + i`` (:mod:`auv_plant_sim.fleet`); on sim time only vehicle 1's plant
     publishes ``/clock`` and the runner steps every plant in the one lockstep. ``plant``,
     ``estimator``, ``controller`` are vehicle 1's nodes; ``nodes`` holds every node by name
     (``auv2/plant_sim`` ... when namespaced).
@@ -710,7 +710,7 @@ def run(args: argparse.Namespace) -> int:
     """``auv-servo run``."""
     scenario = load_scenario(args.scenario)
     if getattr(args, 'set', None):
-        from auv_sonar_servo.overrides import apply_overrides, parse_sets
+        from auv_plant_sim.overrides import apply_overrides, parse_sets
         scenario = apply_overrides(scenario, parse_sets(args.set))
     n_vehicles = fleet_size(scenario, getattr(args, 'vehicles', None))
     vehicle_scenarios(scenario, n_vehicles)    # a bad vehicle override is refused before a run

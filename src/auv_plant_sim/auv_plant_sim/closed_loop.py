@@ -199,10 +199,10 @@ def config_search_path(module_file: str | Path | None = None,
     """Where the shipped parameter and scenario YAML files are looked for, in order.
 
     1. the package's own share directory next to the imported module (a colcon or pip install:
-       ``<prefix>/lib/pythonX.Y/site-packages/auv_sonar_servo`` -> ``<prefix>/share/
-       auv_sonar_servo/config``), so the code and the YAML of one install go together;
+       ``<prefix>/lib/pythonX.Y/site-packages/auv_plant_sim`` -> ``<prefix>/share/
+       auv_plant_sim/config``), so the code and the YAML of one install go together;
     2. the source tree of an editable install (``<repo>/config``);
-    3. ``share/auv_sonar_servo/config`` of every prefix on ``AMENT_PREFIX_PATH`` (the ament
+    3. ``share/auv_plant_sim/config`` of every prefix on ``AMENT_PREFIX_PATH`` (the ament
        index), in order.
 
     Parameters
@@ -213,7 +213,7 @@ def config_search_path(module_file: str | Path | None = None,
         An ``os.pathsep``-separated prefix list (default ``$AMENT_PREFIX_PATH``).
     """
     here = Path(module_file or __file__).resolve()
-    share = Path('share') / 'auv_sonar_servo' / 'config'
+    share = Path('share') / 'auv_plant_sim' / 'config'
     candidates = []
     if here.parents[1].name in ('site-packages', 'dist-packages') and len(here.parents) > 4:
         candidates.append(here.parents[4] / share)

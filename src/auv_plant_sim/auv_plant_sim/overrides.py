@@ -17,7 +17,7 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 from auv_msgs_util.errors import UserError
-from auv_sonar_servo.closed_loop import SECTIONS, Scenario
+from auv_plant_sim.closed_loop import SECTIONS, Scenario
 
 #: Top-level scenario fields that can be overridden (``scenario.NAME``).
 SCENARIO_FIELDS = ('setpoint_m', 'initial_position_m', 'coast_timeout_s', 'estimate_timeout_s',

@@ -56,7 +56,7 @@ def _defaults() -> dict[str, Any]:
 
 def shipped_params_file() -> Path:
     """The shipped ``config/range_estimator.yaml`` (what the README starts the node with)."""
-    from auv_sonar_servo.closed_loop import config_dir
+    from auv_plant_sim.closed_loop import config_dir
     return config_dir() / 'range_estimator.yaml'
 
 
@@ -198,7 +198,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
 
-    from auv_msgs_util.analysis import compute_metrics, decode_range_return, load_series
+    from auv_plant_sim.analysis import compute_metrics, decode_range_return, load_series
     from auv_sonar_servo.estimator_pipeline import (SCREENED_NAMES, EstimatorPipeline,
                                                     SonarReturn, diagnostic_report)
 

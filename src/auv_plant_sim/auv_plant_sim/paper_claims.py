@@ -3,12 +3,12 @@
 Pure (no rclpy). ``auv-servo reproduce`` calls :func:`judge` for the ``claims``,
 ``robustness``, ``stability`` and ``analytic`` sections of ``summary.json``.
 
-* **Ensembles.** Every case of :data:`~auv_sonar_servo.reproduce.PAPER_CASES` (and the wind-up
+* **Ensembles.** Every case of :data:`~auv_plant_sim.reproduce.PAPER_CASES` (and the wind-up
   case) runs for ``window_s`` seconds with seeds ``SEED .. SEED + seeds - 1`` (noise-free cases
   are deterministic and run once). The runs of one sonar/estimator/rate configuration go in one
   vectorised batch ``(seeds, points)`` of ``closed_loop.simulate`` (the sweep engine's layout:
   each seed row its own sonar generator, each point column its own plant / controller values),
-  and each run is judged by the sweep's :func:`~auv_sonar_servo.sweep.run_metrics` (stability
+  and each run is judged by the sweep's :func:`~auv_plant_sim.sweep.run_metrics` (stability
   verdict over three late windows) plus the reproduce metrics in ft.
 * **Claims.** :data:`CLAIMS`: one predicate per claim, evaluated per seed; ``holds_fraction`` is
   the fraction of seeds in which it holds, the verdict ``yes`` (>= 0.9), ``no`` (<= 0.1) or
@@ -17,7 +17,7 @@ Pure (no rclpy). ``auv-servo reproduce`` calls :func:`judge` for the ``claims``,
   claim re-judged on a smaller ensemble, next to the analytic conditions: ``eta > |delta f|``
   for Fig. 3 (:func:`drag_mismatch`) and the anti-windup offset of Fig. 8
   (:func:`clamp_offset`).
-* **Stability.** :func:`~auv_sonar_servo.linear_analysis.critical_tau` of the Fig. 6 loop with
+* **Stability.** :func:`~auv_plant_sim.linear_analysis.critical_tau` of the Fig. 6 loop with
   the fast filter and on perfect state, and the noise-free tau = 1.0 s and 1.5 s runs.
 """
 
@@ -31,9 +31,9 @@ import numpy as np
 
 from auv_msgs_util.metrics import step_response_metrics
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
-from auv_sonar_servo.closed_loop import Scenario, simulate
-from auv_sonar_servo.overrides import apply_overrides
-from auv_sonar_servo.sweep import run_metrics
+from auv_plant_sim.closed_loop import Scenario, simulate
+from auv_plant_sim.overrides import apply_overrides
+from auv_plant_sim.sweep import run_metrics
 
 FT = FT_TO_M
 #: Seeds per noisy case and window [s] of ``auv-servo reproduce`` (stability claims need >= 300 s).
@@ -134,7 +134,7 @@ def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndar
                      sigma_end: float, sc: Scenario, window_s: float) -> dict[str, float]:
     """Per-run metrics: the sweep's (m, verdict) and the reproduce ones (ft, rpm).
 
-    ``window_s`` is the verdict window of :func:`~auv_sonar_servo.sweep.run_metrics` [s].
+    ``window_s`` is the verdict window of :func:`~auv_plant_sim.sweep.run_metrics` [s].
     """
     initial = sc.initial_position_m - sc.sonar.target_position
     control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
@@ -426,7 +426,7 @@ def _scale_plant_rate(sc: Scenario, f: float) -> Scenario:
 
 
 def _kf_q(which: str) -> float:
-    from auv_sonar_servo.reproduce import KF_FAST_Q, KF_SLOW_Q
+    from auv_plant_sim.reproduce import KF_FAST_Q, KF_SLOW_Q
     return KF_FAST_Q if which == 'fast' else KF_SLOW_Q
 
 
@@ -549,7 +549,7 @@ def stability_story(tau_case: Scenario,
     ``duration_s`` with the windowed p2p every :data:`STABILITY_WINDOW_S`; "late" is the
     second half.
     """
-    from auv_sonar_servo.linear_analysis import critical_tau
+    from auv_plant_sim.linear_analysis import critical_tau
     quiet = tau_case.replace(sonar=tau_case.sonar.replace(noise_model='none',
                                                           noise_amplitude=0.0),
                              duration_s=duration_s)
