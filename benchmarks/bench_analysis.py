@@ -21,7 +21,7 @@ from pathlib import Path
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
-for sub in ('auv_msgs_util', 'auv_sonar_servo'):
+for sub in ('auv_msgs_util', 'auv_sonar_servo', 'auv_plant_sim'):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / sub))
 
 COMMAND = 'AMENT_PREFIX_PATH=.venv .venv/bin/python benchmarks/bench_analysis.py'

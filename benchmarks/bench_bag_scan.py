@@ -28,7 +28,7 @@ from pathlib import Path
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 HERE = Path(__file__).resolve().parent
-for sub in ('auv_msgs_util', 'auv_sonar_servo'):
+for sub in ('auv_msgs_util', 'auv_sonar_servo', 'auv_plant_sim'):
     sys.path.insert(0, str(HERE.parent / 'src' / sub))
 
 COMMAND = 'AMENT_PREFIX_PATH=.venv .venv/bin/python benchmarks/bench_bag_scan.py'

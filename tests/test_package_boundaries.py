@@ -19,7 +19,8 @@ import auv_sonar_servo
 ROOT = Path(__file__).resolve().parents[1]
 ONBOARD = ROOT / 'src/auv_sonar_servo'
 NODES = {'auv_sonar_servo.range_estimator_node', 'auv_sonar_servo.sliding_mode_controller_node'}
-MODULES = sorted(f'auv_sonar_servo.{m.name}' for m in pkgutil.iter_modules(auv_sonar_servo.__path__))
+MODULES = sorted(f'auv_sonar_servo.{m.name}'
+                 for m in pkgutil.iter_modules(auv_sonar_servo.__path__))
 PURE_CORES = [m for m in MODULES if m not in NODES]
 
 # a finder that refuses the simulation package, installed before anything is imported

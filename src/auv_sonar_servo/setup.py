@@ -18,7 +18,7 @@ setup(
     zip_safe=True,
     maintainer='AUV sonar servo maintainers',
     maintainer_email='maintainers@auv-sonar-servo.invalid',
-    description='Onboard: gated Kalman range estimator and sliding-mode controller, cores and nodes.',
+    description='Onboard: gated Kalman range estimator and sliding-mode controller, cores, nodes.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
