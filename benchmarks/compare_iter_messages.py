@@ -26,7 +26,8 @@ HERE = Path(__file__).resolve().parent
 
 
 def _read(src: str, bag: str, what: str) -> None:
-    sys.path.insert(0, str(Path(src) / 'auv_msgs_util'))
+    for sub in ('auv_msgs_util', 'auv_plant_sim'):   # analysis.py is in auv_plant_sim
+        sys.path.insert(0, str(Path(src) / sub))
     t0 = time.perf_counter()
     if what == 'analyze':
         from auv_plant_sim.analysis import analyze_bag

@@ -12,7 +12,7 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
-from auv_msgs_util import analysis
+from auv_plant_sim import analysis
 from auv_plant_sim.analysis import analyze_bag, decode_joint_state, decode_odometry, decode_range
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim.cli import main
