@@ -442,19 +442,20 @@ def draw_figures(results: dict[str, SimulationResult], out_dir: Path) -> list[Pa
 
 def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
                            robust_window_s: float = paper_claims.ROBUST_WINDOW_S) -> None:
-    """Refuse bad ensemble sizes with one line naming the option (ValueError)."""
+    """Refuse bad ensemble sizes with one line naming the option (UserError, a ValueError:
+    ``auv-servo`` exits 2)."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise ValueError(f'--seeds {seeds} is not allowed: must be an integer >= 1')
+        raise UserError(f'--seeds {seeds} is not allowed: must be an integer >= 1')
     if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s >= 30.0):
-        raise ValueError(f'--window {window_s} is not allowed: must be a number >= 30 (s)')
+        raise UserError(f'--window {window_s} is not allowed: must be a number >= 30 (s)')
     if not (isinstance(robust_window_s, (int, float)) and math.isfinite(robust_window_s)
             and robust_window_s >= 30.0):
-        raise ValueError(f'--robust-window {robust_window_s} is not allowed: must be a number '
-                         '>= 30 (s)')
+        raise UserError(f'--robust-window {robust_window_s} is not allowed: must be a number '
+                        '>= 30 (s)')
     if isinstance(robust_seeds, bool) or not isinstance(robust_seeds, int) \
             or not 0 <= robust_seeds <= seeds:
-        raise ValueError(f'--robust-seeds {robust_seeds} is not allowed: must be an integer in '
-                         f'[0, --seeds = {seeds}] (0 skips the robustness table)')
+        raise UserError(f'--robust-seeds {robust_seeds} is not allowed: must be an integer in '
+                        f'[0, --seeds = {seeds}] (0 skips the robustness table)')
 
 
 def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool = True,
