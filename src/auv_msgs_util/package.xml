@@ -3,7 +3,7 @@
 <package format="3">
   <name>auv_msgs_util</name>
   <version>0.1.0</version>
-  <description>Shared ROS 2 plumbing for the AUV sonar servo: unit conversions, parameter descriptors, rosbag2-compatible MCAP recording, playback and bag analysis.</description>
+  <description>Generic ROS 2 plumbing: unit conversions, validation, parameter descriptors, node main and lifecycle helpers, rosbag2-compatible MCAP recording, playback, repair and a Foxglove live-view bridge.</description>
   <maintainer email="maintainers@auv-sonar-servo.invalid">AUV sonar servo maintainers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
@@ -19,8 +19,6 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-zstandard</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

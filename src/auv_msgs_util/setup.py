@@ -14,7 +14,7 @@ setup(
     zip_safe=True,
     maintainer='AUV sonar servo maintainers',
     maintainer_email='maintainers@auv-sonar-servo.invalid',
-    description='ROS 2 plumbing, rosbag2-compatible MCAP recording, playback and analysis.',
+    description='Generic ROS 2 plumbing, rosbag2-compatible MCAP recording, playback and repair.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
