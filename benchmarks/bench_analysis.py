@@ -21,7 +21,7 @@ from pathlib import Path
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
-for sub in ('auv_msgs_util', 'auv_sonar_servo'):
+for sub in ('auv_msgs_util', 'auv_sonar_servo', 'auv_plant_sim'):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / sub))
 
 COMMAND = 'AMENT_PREFIX_PATH=.venv .venv/bin/python benchmarks/bench_analysis.py'
@@ -121,7 +121,7 @@ def _odom_x_offset(data: bytes) -> int:
 
 def run(quick: bool = False) -> dict:
     """Synthesise the bag and time ``analyze_bag`` (metrics only, then with plots)."""
-    from auv_msgs_util.analysis import analyze_bag
+    from auv_plant_sim.analysis import analyze_bag
     n = 100_000 if quick else 1_000_000
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'bench_bag'

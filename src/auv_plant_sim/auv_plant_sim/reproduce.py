@@ -26,7 +26,7 @@ the paper's filter has none): "fast" ``process_noise = 10 m^2/s^5``, "slow" ``0.
 ``measurement_noise = (0.5 ft)^2 / 3``, the variance of the paper's largest uniform noise.
 
 The figures are single runs (seed 1); the claims are judged over seed ensembles, with the
-robustness table and the stability story, by :mod:`auv_sonar_servo.paper_claims`.
+robustness table and the stability story, by :mod:`auv_plant_sim.paper_claims`.
 """
 
 from __future__ import annotations
@@ -47,9 +47,9 @@ from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS, step_respon
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
 from auv_plant_sim.sonar import SonarParams
-from auv_sonar_servo import paper_claims
-from auv_sonar_servo.closed_loop import Scenario, SimulationResult, simulate
-from auv_sonar_servo.paper_claims import NO_CLAMP_M_S
+from auv_plant_sim import paper_claims
+from auv_plant_sim.closed_loop import Scenario, SimulationResult, simulate
+from auv_plant_sim.paper_claims import NO_CLAMP_M_S
 from auv_sonar_servo.range_estimator import RangeEstimatorParams
 from auv_sonar_servo.sliding_mode import SlidingModeParams
 
@@ -443,7 +443,8 @@ def draw_figures(results: dict[str, SimulationResult], out_dir: Path) -> list[Pa
 
 def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
                            robust_window_s: float = paper_claims.ROBUST_WINDOW_S) -> None:
-    """Refuse bad ensemble sizes with one line naming the option (ValueError)."""
+    """Refuse bad ensemble sizes with one line naming the option (UserError, a ValueError:
+    ``auv-servo`` exits 2)."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise UserError(f'--seeds {seeds} is not allowed: must be an integer >= 1')
     if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s >= 30.0):
@@ -451,11 +452,11 @@ def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
     if not (isinstance(robust_window_s, (int, float)) and math.isfinite(robust_window_s)
             and robust_window_s >= 30.0):
         raise UserError(f'--robust-window {robust_window_s} is not allowed: must be a number '
-                         '>= 30 (s)')
+                        '>= 30 (s)')
     if isinstance(robust_seeds, bool) or not isinstance(robust_seeds, int) \
             or not 0 <= robust_seeds <= seeds:
         raise UserError(f'--robust-seeds {robust_seeds} is not allowed: must be an integer in '
-                         f'[0, --seeds = {seeds}] (0 skips the robustness table)')
+                        f'[0, --seeds = {seeds}] (0 skips the robustness table)')
 
 
 def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool = True,
@@ -469,11 +470,11 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
 
     Returns the summary ``{"cases": {name: {...}}, ...}`` also written to ``summary.json``:
     the single-seed cases (the pictures) and, when every case runs and ``claims`` is true, the
-    ensemble sections of :func:`auv_sonar_servo.paper_claims.judge` (``claims``, ``analytic``,
+    ensemble sections of :func:`auv_plant_sim.paper_claims.judge` (``claims``, ``analytic``,
     ``robustness``, ``fragile``, ``stability``; ``seeds`` per noisy case, ``window_s`` [s],
     ``robust_seeds`` per robustness variant, 0 = none, for ``robust_window_s`` [s]); with
     ``beyond_seeds > 0`` also the "beyond the paper" ensembles of that many seeds
-    (:func:`auv_sonar_servo.beyond.evidence`) under ``"beyond_the_paper"``, with their figures.
+    (:func:`auv_plant_sim.beyond.evidence`) under ``"beyond_the_paper"``, with their figures.
     """
     names = validate_cases(cases)
     check_ensemble_options(seeds, window_s, robust_seeds, robust_window_s)
@@ -506,7 +507,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
         judged['ensemble']['load_average_1min'] = round(os.getloadavg()[0], 2)
         summary.update(judged)
     if beyond_seeds > 0:
-        from auv_sonar_servo import beyond   # (imports this module)
+        from auv_plant_sim import beyond   # (imports this module)
         summary['beyond_the_paper'], beyond_results = beyond.evidence(beyond_seeds,
                                                                        progress=progress)
         for path in beyond.draw_figures(beyond_results, out_dir) if plots else ():
