@@ -9,8 +9,21 @@ held for the whole session (the processes a test starts inherit it).
 import os
 import sys
 
+import pytest
+
 from auv_msgs_util.ros_domain import isolate_process
 
 DOMAIN_LEASE = isolate_process()
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+@pytest.fixture
+def context():
+    """An rclpy Context of its own for one test, shut down after it."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

@@ -12,20 +12,10 @@ import math
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 
 from auv_sonar_servo.sliding_mode import control_law
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 from lifecycle_harness import SETPOINT, X, ControllerRig, EstimatorRig
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _law(ctl: SlidingModeControllerNode, z: float) -> float:

@@ -13,8 +13,6 @@ import time
 from pathlib import Path
 
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.parameter import Parameter
 
 from process_helpers import stop_processes
@@ -25,14 +23,6 @@ from lifecycle_harness import ControllerRig, Driver, EstimatorRig, log_lines
 WARN, INFO = 'WARN', 'INFO'
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def test_state_changes_reports_each_edge_once():

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 
 from auv_plant_sim.analysis import decode_odometry
 from auv_msgs_util.rosbag2_mcap import iter_messages
@@ -25,14 +23,6 @@ from auv_plant_sim.reestimate import reestimate
 from auv_plant_sim.run_graph import run_scenario
 
 KEYS = ('accepted', 'rejected', 'invalid', 'reacquired', 'out_of_order', 'published')
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def _estimates(bag) -> dict[int, tuple[float, float]]:

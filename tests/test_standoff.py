@@ -19,7 +19,6 @@ import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PointStamped
-from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -215,14 +214,6 @@ def test_cli_run_with_a_refused_event_is_one_line_exit_2_before_starting(tmp_pat
 
 
 # -- the controller node ----------------------------------------------------------------------
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 def quiet_scenario(**changes):
     sc = load_scenario('paper_step')
     return sc.replace(sonar=sc.sonar.replace(noise_model='none', noise_amplitude=0.0), **changes)

@@ -39,14 +39,6 @@ BIN = Path(sys.executable).parent
 RUN_DEPENDENT = ('wall_time_s', 'real_time_factor', 'namespace', 'vehicles')
 
 
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
 # -- the pure rules -----------------------------------------------------------------------------
 def test_namespace_frame_prefix_and_topic_rules():
     assert resolve_frame_prefix('', '/') == ''
