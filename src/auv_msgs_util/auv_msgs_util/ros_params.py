@@ -30,6 +30,7 @@ from auv_msgs_util.errors import UserError
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
           list: ParameterType.PARAMETER_DOUBLE_ARRAY}
+_TYPE_NAMES = {bool: 'bool', int: 'int', float: 'double', str: 'string', list: 'double[]'}
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,22 @@ class ParamSpec:
     def type(self) -> type:
         """Python type of the parameter."""
         return type(self.default)
+
+    @property
+    def type_name(self) -> str:
+        """ROS name of the parameter type (``double``, ``int``, ``bool``, ``string``, ...)."""
+        return _TYPE_NAMES[self.type]
+
+    def constraints(self, bound: Callable[[Any], str] = '{:g}'.format) -> list[str]:
+        """The range (``bound`` formats its ends), the choices and ``read-only``, as text."""
+        parts = []
+        if self.low is not None and self.high is not None:
+            parts.append(f'[{bound(self.low)}, {bound(self.high)}]')
+        if self.choices:
+            parts.append('{' + ', '.join(self.choices) + '}')
+        if self.read_only:
+            parts.append('read-only')
+        return parts
 
     def descriptor(self) -> ParameterDescriptor:
         """The ParameterDescriptor advertised for this parameter."""
@@ -232,15 +249,8 @@ def format_parameter_help(specs: Sequence[ParamSpec]) -> str:
     """A ``--help`` table of the declared parameters: name, type, default, range, meaning."""
     lines = []
     for spec in specs:
-        kind = {float: 'double', int: 'int', bool: 'bool', str: 'string',
-                list: 'double[]'}[spec.type]
-        extra = []
-        if spec.low is not None and spec.high is not None:
-            extra.append(f'[{spec.low:g}, {spec.high:g}]')
-        if spec.choices:
-            extra.append('{' + ', '.join(spec.choices) + '}')
-        if spec.read_only:
-            extra.append('read-only')
+        kind = spec.type_name
+        extra = spec.constraints()
         default = f'{spec.default:g}' if isinstance(spec.default, float) else repr(spec.default)
         lines.append(f'  {spec.name} ({kind}, default {default}'
                      + (', ' + ', '.join(extra) if extra else '') + ')')

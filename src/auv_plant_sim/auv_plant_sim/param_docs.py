@@ -29,9 +29,6 @@ BEGIN = ('<!-- BEGIN parameter tables: generated from the nodes\' PARAMS by '
          '`make docs`; do not edit -->')
 END = '<!-- END parameter tables -->'
 
-_KIND = {float: 'double', int: 'int', bool: 'bool', str: 'string', list: 'double[]'}
-
-
 def _value(v: Any) -> str:
     if v is None:
         return ''
@@ -53,14 +50,7 @@ def _bound(v: float) -> str:
 
 
 def _constraints(spec: Any) -> str:
-    parts = []
-    if spec.low is not None and spec.high is not None:
-        parts.append(f'[{_bound(spec.low)}, {_bound(spec.high)}]')
-    if spec.choices:
-        parts.append('{' + ', '.join(spec.choices) + '}')
-    if spec.read_only:
-        parts.append('read-only')
-    return ', '.join(parts)
+    return ', '.join(spec.constraints(_bound))
 
 
 def _shipped(node: str, config: Path) -> dict[str, Any]:
@@ -92,7 +82,7 @@ def parameter_tables(config: Path | None = None) -> str:
                 '|---|---|---|---|---|---|']
         for spec in specs:
             out.append('| ' + ' | '.join((
-                f'`{spec.name}`', _KIND[spec.type], _value(spec.default),
+                f'`{spec.name}`', spec.type_name, _value(spec.default),
                 _value(shipped.get(spec.name)), _constraints(spec),
                 spec.description.replace('|', '\\|'))) + ' |')
         others = sorted(k for k in shipped if k not in {s.name for s in specs})
@@ -105,7 +95,7 @@ def parameter_tables(config: Path | None = None) -> str:
             '| parameter | type | default | range | meaning |', '|---|---|---|---|---|']
     for spec in COMMON_PARAMS:
         out.append('| ' + ' | '.join((
-            f'`{spec.name}`', _KIND[spec.type], _value(spec.default), _constraints(spec),
+            f'`{spec.name}`', spec.type_name, _value(spec.default), _constraints(spec),
             spec.description.replace('|', '\\|'))) + ' |')
     out += ['', END]
     return '\n'.join(out)
