@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import sys
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(230 + os.getpid() % 20))
+
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
@@ -23,6 +23,10 @@ import auv_msgs_util.recorder as recorder_mod
 from auv_msgs_util.rosbag2_mcap import read_bag_info
 from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.run_graph import run_scenario
+
+from auv_msgs_util.ros_domain import isolate_process
+
+DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 
 COMMAND = '.venv/bin/python benchmarks/bench_flush.py'
 POLICIES = {'wall 1 s only': dict(flush_log_period_s=None, flush_bytes=None),

@@ -19,7 +19,7 @@ import sys
 import textwrap
 import time
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(170 + os.getpid() % 10))
+
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
@@ -29,6 +29,10 @@ from rclpy.context import Context
 
 from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.run_graph import Graph
+
+from auv_msgs_util.ros_domain import isolate_process
+
+DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 
 COMMAND = '.venv/bin/python benchmarks/bench_foxglove.py'
 TARGET_OVERHEAD = 0.10

@@ -16,8 +16,6 @@ import sys
 import time
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-os.environ.setdefault('ROS_DOMAIN_ID', str(180 + os.getpid() % 10))
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import rclpy
 from rclpy.context import Context
@@ -26,6 +24,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from auv_msgs_util.state_changes import StateChanges
+
+from auv_msgs_util.ros_domain import isolate_process
+
+DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 
 
 def run(quick: bool = False) -> dict:

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-os.environ.setdefault('ROS_DOMAIN_ID', str(160 + os.getpid() % 10))
+
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 import rclpy
@@ -32,6 +32,10 @@ from sensor_msgs.msg import Range
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml)
+
+from auv_msgs_util.ros_domain import isolate_process
+
+DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 
 COMMAND = '.venv/bin/python benchmarks/bench_recorder_e2e.py'
 TARGET_MSG_PER_S = 30_000
