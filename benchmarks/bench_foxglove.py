@@ -28,7 +28,7 @@ import rclpy
 from rclpy.context import Context
 
 from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.run_graph import Graph
+from auv_plant_sim.graph import Graph
 
 from auv_msgs_util.ros_domain import isolate_process
 

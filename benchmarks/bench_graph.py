@@ -20,7 +20,7 @@ import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from auv_plant_sim.closed_loop import load_scenario  # noqa: E402
-from auv_plant_sim import run_graph  # noqa: E402
+from auv_plant_sim import graph  # noqa: E402
 from auv_plant_sim.run_graph import run_scenario  # noqa: E402
 
 COMMAND = '.venv/bin/python benchmarks/bench_graph.py'
@@ -34,19 +34,19 @@ def run(quick: bool = False) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix='bench_graph_'))
     try:
         # recording 'same': on the graph's executor (the default); 'thread': on its own
-        # executor in a thread (run_graph.SIDE_NODES_THREAD). 3 interleaved rounds (1 when
+        # executor in a thread (graph.SIDE_NODES_THREAD). 3 interleaved rounds (1 when
         # quick), the fastest of each configuration kept: the machine's load changes quickly
         best: dict = {}
         for k in range(1 if quick else 3):
             for executor in ('single', 'events'):
                 for record in (False, 'same', 'thread'):
                     bag = tmp / f'{executor}_{record}_{k}' if record else None
-                    run_graph.SIDE_NODES_THREAD = record == 'thread'
+                    graph.SIDE_NODES_THREAD = record == 'thread'
                     try:
                         result = run_scenario(scenario, duration_s=duration,
                                               executor=executor, record_dir=bag)
                     finally:
-                        run_graph.SIDE_NODES_THREAD = False
+                        graph.SIDE_NODES_THREAD = False
                     m = result.metrics
                     row = dict(executor=executor, recording=record, sim_s=m['duration_s'],
                                wall_s=m['wall_time_s'], real_time_factor=m['real_time_factor'],

@@ -30,7 +30,7 @@ from sensor_msgs.msg import JointState
 from websockets.sync.client import connect
 
 from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.run_graph import Graph
+from auv_plant_sim.graph import Graph
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt

@@ -18,7 +18,8 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
 from auv_plant_sim.closed_loop import load_scenario, simulate
-from auv_plant_sim.run_graph import Graph, run_scenario
+from auv_plant_sim.graph import Graph
+from auv_plant_sim.run_graph import run_scenario
 
 
 def quiet_scenario(**changes):

@@ -28,7 +28,7 @@ from sensor_msgs.msg import Range
 from process_helpers import stop_processes
 from auv_msgs_util.ros_params import ns_to_stamp, stamp_to_ns
 from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.run_graph import Graph
+from auv_plant_sim.graph import Graph
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

@@ -43,7 +43,7 @@ from auv_plant_sim.plant_sim_node import PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIEL
 from auv_sonar_servo import range_estimator_node, sliding_mode_controller_node
 from auv_plant_sim.closed_loop import load_scenario
 from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
-from auv_plant_sim.run_graph import Graph
+from auv_plant_sim.graph import Graph
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS
 
 T = Parameter.Type

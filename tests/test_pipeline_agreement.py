@@ -35,7 +35,7 @@ def _estimates(bag) -> dict[int, tuple[float, float]]:
 
 
 def _node_values(sc) -> dict:
-    """The range_estimator parameters run_graph starts the node with for ``sc``."""
+    """The range_estimator parameters the graph starts the node with for ``sc``."""
     values = {p.name: p.default for p in PARAMS}
     values.update({k: getattr(sc.estimator, k) for k in FILTER_FIELDS})
     values['max_range_variance'] = sc.estimator.max_variance[0]

@@ -1,4 +1,4 @@
-"""``run_graph.SIDE_NODES_THREAD`` (off by default) spins the recorder and the Foxglove bridge
+"""``graph.SIDE_NODES_THREAD`` (off by default) spins the recorder and the Foxglove bridge
 on an executor of their own in a thread: the bag of a run without a fault must hold exactly
 what the graph published, in order, as the recorder on the graph's executor records it."""
 
@@ -11,18 +11,19 @@ import rclpy
 from rclpy.context import Context
 
 from auv_msgs_util.rosbag2_mcap import iter_messages
-from auv_plant_sim import run_graph
+from auv_plant_sim import graph
 from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.run_graph import run_scenario
 
 
 def _run(tmp_path: Path, monkeypatch, thread: bool):
-    monkeypatch.setattr(run_graph, 'SIDE_NODES_THREAD', thread)
+    monkeypatch.setattr(graph, 'SIDE_NODES_THREAD', thread)
     ctx = Context()
     rclpy.init(context=ctx)
     try:
         bag = tmp_path / ('thread' if thread else 'same')
         sc = load_scenario('sonar_spikes').replace(duration_s=6.0)
-        result = run_graph.run_scenario(sc, context=ctx, record_dir=bag)
+        result = run_scenario(sc, context=ctx, record_dir=bag)
     finally:
         rclpy.try_shutdown(context=ctx)
     by_topic: dict[str, list] = {}

@@ -24,7 +24,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from auv_plant_sim.sonar import SonarParams
 from auv_plant_sim.closed_loop import Scenario, config_dir, load_scenario, simulate
-from auv_plant_sim.run_graph import Graph, run_scenario
+from auv_plant_sim.graph import Graph
+from auv_plant_sim.run_graph import run_scenario
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams, control_law
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_setpoint, check_setpoint_frame, reference_step)

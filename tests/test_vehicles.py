@@ -30,7 +30,8 @@ from auv_plant_sim import cli
 from auv_plant_sim.closed_loop import load_scenario, scenario_from_dict
 from auv_plant_sim.fleet import fleet_size, vehicle_scenarios
 from auv_plant_sim.reestimate import ReestimateError, reestimate, resolve_params
-from auv_plant_sim.run_graph import Graph, run_scenario
+from auv_plant_sim.graph import Graph
+from auv_plant_sim.run_graph import run_scenario
 from auv_sonar_servo.screening import ScreeningExplainer, frame_mismatch
 
 ROOT = Path(__file__).resolve().parents[1]

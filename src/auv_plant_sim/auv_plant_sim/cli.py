@@ -21,7 +21,7 @@ from auv_msgs_util.errors import UserError, one_line
 
 # sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    'run': ('auv_plant_sim.run_graph',
+    'run': ('auv_plant_sim.run_cli',
             'run the node graph on a scenario (sim time by default), record a bag, print metrics'),
     'reproduce': ('auv_plant_sim.reproduce',
                   "reproduce the paper's Figures 3-10 from the pure cores (PNG + summary.json)"),
