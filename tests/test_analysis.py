@@ -12,8 +12,9 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
-from auv_plant_sim import analysis
-from auv_plant_sim.analysis import analyze_bag, decode_joint_state, decode_odometry, decode_range
+from auv_msgs_util.bag_common import BagError
+from auv_msgs_util.cdr import decode_joint_state, decode_odometry, decode_range
+from auv_plant_sim.analysis import analyze_bag
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim.cli import main
 
@@ -223,7 +224,7 @@ def test_bitflip_in_every_region_is_detected(run_bag, tmp_path):
         with pytest.raises(ValueError):
             try:
                 analyze_bag(d / 'x.mcap')
-            except analysis.BagError as exc:
+            except BagError as exc:
                 raise ValueError(str(exc)) from None
 
 

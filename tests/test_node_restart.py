@@ -23,7 +23,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
-from auv_plant_sim.analysis import load_series
+from auv_plant_sim.analysis_series import load_series
 from process_helpers import stop_processes
 from auv_msgs_util.rosbag2_mcap import iter_messages
 

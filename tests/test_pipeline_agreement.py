@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from auv_plant_sim.analysis import decode_odometry
+from auv_msgs_util.cdr import decode_odometry
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim.closed_loop import available_scenarios, load_scenario, simulate
 from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS

@@ -198,7 +198,9 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
 
-    from auv_plant_sim.analysis import compute_metrics, decode_range_return, load_series
+    from auv_msgs_util.cdr import decode_range_return
+    from auv_plant_sim.analysis_metrics import compute_metrics
+    from auv_plant_sim.analysis_series import load_series
     from auv_sonar_servo.estimator_pipeline import (SCREENED_NAMES, EstimatorPipeline,
                                                     SonarReturn, diagnostic_report)
 
