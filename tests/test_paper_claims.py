@@ -1,4 +1,4 @@
-"""The paper's claims judged over seed ensembles (auv_plant_sim.paper_claims).
+"""The paper's claims judged over seed ensembles (auv_plant_sim.paper_claims, paper_judge).
 
 A reduced ensemble (8 seeds x 120 s per noisy case, the size ``auv-servo reproduce --seeds 8
 --window 120`` runs) keeps the suite fast; the claims asserted here hold at that size. The
@@ -17,9 +17,10 @@ from auv_msgs_util.units import FT_TO_M
 from auv_plant_sim import cli
 from auv_plant_sim.linear_analysis import critical_tau
 from auv_plant_sim.paper_claims import (CLAIMS, NO_FRACTION, YES_FRACTION, clamp_offset,
-                                          clamp_threshold, drag_mismatch, fragility, judge,
-                                          run_ensemble,
-                                          stability_story, variant_cases, verdict)
+                                        clamp_threshold, drag_mismatch, verdict)
+from auv_plant_sim.paper_ensemble import run_ensemble
+from auv_plant_sim.paper_judge import judge, stability_story
+from auv_plant_sim.paper_robustness import fragility, variant_cases
 from auv_plant_sim.reproduce import PAPER_CASES, reproduce, run_case
 
 FT = FT_TO_M

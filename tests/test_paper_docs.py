@@ -11,7 +11,8 @@ import json
 import pytest
 
 from auv_plant_sim import paper_docs
-from auv_plant_sim.paper_claims import CLAIMS, ROBUST_FACTORS, ROBUST_PARAMS
+from auv_plant_sim.paper_claims import CLAIMS
+from auv_plant_sim.paper_robustness import ROBUST_FACTORS, ROBUST_PARAMS
 from auv_plant_sim.reproduce import PAPER_CASES
 
 REPO = paper_docs.REPO

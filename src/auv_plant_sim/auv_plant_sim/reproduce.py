@@ -26,7 +26,7 @@ the paper's filter has none): "fast" ``process_noise = 10 m^2/s^5``, "slow" ``0.
 ``measurement_noise = (0.5 ft)^2 / 3``, the variance of the paper's largest uniform noise.
 
 The figures are single runs (seed 1); the claims are judged over seed ensembles, with the
-robustness table and the stability story, by :mod:`auv_plant_sim.paper_claims`.
+robustness table and the stability story, by :mod:`auv_plant_sim.paper_judge`.
 """
 
 from __future__ import annotations
@@ -47,9 +47,10 @@ from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS, step_respon
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
 from auv_plant_sim.sonar import SonarParams
-from auv_plant_sim import paper_claims
 from auv_plant_sim.closed_loop import Scenario, SimulationResult, simulate
-from auv_plant_sim.paper_claims import NO_CLAMP_M_S
+from auv_plant_sim.paper_ensemble import ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, NO_CLAMP_M_S
+from auv_plant_sim.paper_judge import judge
+from auv_plant_sim.paper_robustness import ROBUST_SEEDS, ROBUST_WINDOW_S
 from auv_sonar_servo.range_estimator import RangeEstimatorParams
 from auv_sonar_servo.sliding_mode import SlidingModeParams
 
@@ -442,7 +443,7 @@ def draw_figures(results: dict[str, SimulationResult], out_dir: Path) -> list[Pa
 
 
 def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
-                           robust_window_s: float = paper_claims.ROBUST_WINDOW_S) -> None:
+                           robust_window_s: float = ROBUST_WINDOW_S) -> None:
     """Refuse bad ensemble sizes with one line naming the option (UserError, a ValueError:
     ``auv-servo`` exits 2)."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
@@ -461,16 +462,16 @@ def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
 
 def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool = True,
               plots: bool = True, *, claims: bool = True,
-              seeds: int = paper_claims.ENSEMBLE_SEEDS,
-              window_s: float = paper_claims.ENSEMBLE_WINDOW_S,
-              robust_seeds: int = paper_claims.ROBUST_SEEDS,
-              robust_window_s: float = paper_claims.ROBUST_WINDOW_S,
+              seeds: int = ENSEMBLE_SEEDS,
+              window_s: float = ENSEMBLE_WINDOW_S,
+              robust_seeds: int = ROBUST_SEEDS,
+              robust_window_s: float = ROBUST_WINDOW_S,
               beyond_seeds: int = 0) -> dict[str, Any]:
     """Run the paper cases, write the figures and ``summary.json`` into ``out_dir``.
 
     Returns the summary ``{"cases": {name: {...}}, ...}`` also written to ``summary.json``:
     the single-seed cases (the pictures) and, when every case runs and ``claims`` is true, the
-    ensemble sections of :func:`auv_plant_sim.paper_claims.judge` (``claims``, ``analytic``,
+    ensemble sections of :func:`auv_plant_sim.paper_judge.judge` (``claims``, ``analytic``,
     ``robustness``, ``fragile``, ``stability``; ``seeds`` per noisy case, ``window_s`` [s],
     ``robust_seeds`` per robustness variant, 0 = none, for ``robust_window_s`` [s]); with
     ``beyond_seeds > 0`` also the "beyond the paper" ensembles of that many seeds
@@ -498,7 +499,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
             if progress:
                 print(f'{text} ({time.perf_counter() - wall:.0f} s so far)', file=sys.stderr,
                       flush=True)
-        judged = paper_claims.judge(PAPER_CASES, seeds=seeds, window_s=float(window_s),
+        judged = judge(PAPER_CASES, seeds=seeds, window_s=float(window_s),
                                     robust_seeds=robust_seeds,
                                     robust_window_s=float(robust_window_s), first_seed=SEED,
                                     progress=say)
@@ -554,21 +555,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='run only these cases (default: all): ' + ', '.join(PAPER_CASES))
     parser.add_argument('--no-plots', action='store_true',
                         help='write summary.json only, no PNG figures')
-    parser.add_argument('--seeds', metavar='N', type=int, default=paper_claims.ENSEMBLE_SEEDS,
+    parser.add_argument('--seeds', metavar='N', type=int, default=ENSEMBLE_SEEDS,
                         help='seeds per noisy case in the claim ensembles (default: '
-                             f'{paper_claims.ENSEMBLE_SEEDS})')
+                             f'{ENSEMBLE_SEEDS})')
     parser.add_argument('--window', metavar='S', type=float,
-                        default=paper_claims.ENSEMBLE_WINDOW_S,
+                        default=ENSEMBLE_WINDOW_S,
                         help='length of each ensemble run [s], >= 30 (default: '
-                             f'{paper_claims.ENSEMBLE_WINDOW_S:g})')
+                             f'{ENSEMBLE_WINDOW_S:g})')
     parser.add_argument('--robust-seeds', metavar='N', type=int,
-                        default=paper_claims.ROBUST_SEEDS,
+                        default=ROBUST_SEEDS,
                         help='seeds per robustness variant, 0 = no robustness table (default: '
-                             f'{paper_claims.ROBUST_SEEDS})')
+                             f'{ROBUST_SEEDS})')
     parser.add_argument('--robust-window', metavar='S', type=float,
-                        default=paper_claims.ROBUST_WINDOW_S,
+                        default=ROBUST_WINDOW_S,
                         help='length of each robustness run [s], >= 30 (default: '
-                             f'{paper_claims.ROBUST_WINDOW_S:g})')
+                             f'{ROBUST_WINDOW_S:g})')
     parser.add_argument('--no-claims', action='store_true',
                         help='only the single-seed cases and figures, no ensembles')
     parser.add_argument('--beyond-seeds', metavar='N', type=int, default=32,
