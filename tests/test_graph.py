@@ -20,12 +20,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.graph import Graph
 from auv_plant_sim.run_graph import run_scenario
-
-
-def quiet_scenario(**changes):
-    """The paper step without sonar noise (deterministic analytic steady states)."""
-    sc = load_scenario('paper_step')
-    return sc.replace(sonar=sc.sonar.replace(noise_model='none', noise_amplitude=0.0), **changes)
+from scenario_helpers import quiet_scenario
 
 
 def test_closed_loop_reaches_setpoint_and_matches_core(context):

@@ -41,10 +41,10 @@ from rclpy.parameter_client import AsyncParameterClient
 from auv_plant_sim import plant_sim_node
 from auv_plant_sim.plant_sim_node import PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS
 from auv_sonar_servo import range_estimator_node, sliding_mode_controller_node
-from auv_plant_sim.closed_loop import load_scenario
 from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
 from auv_plant_sim.graph import Graph
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS
+from scenario_helpers import quiet_scenario
 
 T = Parameter.Type
 TABLES = {'plant_sim': plant_sim_node.PARAMS,
@@ -107,11 +107,6 @@ def spec_of(node: str, name: str):
 
 def one(node: str, name: str, ptype, value):
     return [((node, spec_of(node, name)), (ptype, value))]
-
-
-def quiet_scenario():
-    sc = load_scenario('paper_step')
-    return sc.replace(sonar=sc.sonar.replace(noise_model='none', noise_amplitude=0.0))
 
 
 class Env:

@@ -29,6 +29,7 @@ from auv_plant_sim.run_graph import run_scenario
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams, control_law
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_setpoint, check_setpoint_frame, reference_step)
+from scenario_helpers import quiet_scenario
 
 LO, HI = -DEFAULT_MAX_STANDOFF, -DEFAULT_MIN_STANDOFF
 UNSAFE = [0.0, 1.0, 1e9, -0.5 * DEFAULT_MIN_STANDOFF, -DEFAULT_MAX_STANDOFF - 1.0, -1e9,
@@ -215,11 +216,6 @@ def test_cli_run_with_a_refused_event_is_one_line_exit_2_before_starting(tmp_pat
 
 
 # -- the controller node ----------------------------------------------------------------------
-def quiet_scenario(**changes):
-    sc = load_scenario('paper_step')
-    return sc.replace(sonar=sc.sonar.replace(noise_model='none', noise_amplitude=0.0), **changes)
-
-
 class Logger:
     """Stands in for the controller's logger and keeps the WARN and INFO lines."""
 
