@@ -223,12 +223,40 @@ def _imports(path: Path) -> list[tuple[str, str]]:
             if isinstance(node, ast.ImportFrom) for alias in node.names]
 
 
+def _private_module_attributes(path: Path, src: Path) -> list[str]:
+    """``module._name`` uses in ``path`` of a project module bound by ``from auv_x import
+    module`` or ``import auv_x.module as module``."""
+    tree = ast.parse(path.read_text(encoding='utf-8'))
+    modules = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or '').startswith('auv_'):
+            pkg = (node.module or '').split('.')[0]
+            modules |= {a.asname or a.name for a in node.names
+                        if (src / pkg / pkg / f'{a.name}.py').exists()}
+        elif isinstance(node, ast.Import):
+            modules |= {a.asname for a in node.names if a.name.startswith('auv_') and a.asname}
+    return [f'{node.value.id}.{node.attr}' for node in ast.walk(tree)
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+            and node.value.id in modules and node.attr.startswith('_')
+            and not node.attr.startswith('__')]
+
+
 def test_no_module_imports_another_modules_private_names() -> None:
     src = PKG.parents[1]
     offenders = [(str(p.relative_to(src)), mod, name)
                  for p in src.glob('*/*/*.py') for mod, name in _imports(p)
                  if mod.startswith('auv_') and name.startswith('_')]
+    offenders += [(str(p.relative_to(src)), use, '')
+                  for p in src.glob('*/*/*.py') for use in _private_module_attributes(p, src)]
     assert offenders == []
+
+
+def test_no_module_under_src_is_over_600_lines() -> None:
+    """Issue 8: a module over ~600 lines is split by concern (public names between parts)."""
+    src = PKG.parents[1]
+    sizes = {str(p.relative_to(src)): len(p.read_text(encoding='utf-8').splitlines())
+             for p in src.glob('*/*/*.py')}
+    assert {k: n for k, n in sizes.items() if n > 600} == {}
 
 
 def test_bag_modules_are_small_and_import_no_rclpy() -> None:
