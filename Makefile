@@ -12,13 +12,16 @@ VENV_PREFIX := $(abspath $(VENV))
 export AMENT_PREFIX_PATH := $(if $(AMENT_PREFIX_PATH),$(if $(findstring $(VENV_PREFIX),$(AMENT_PREFIX_PATH)),$(AMENT_PREFIX_PATH),$(AMENT_PREFIX_PATH):$(VENV_PREFIX)),$(VENV_PREFIX))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo lint test bench reproduce paper-docs colcon docs clean help
+.PHONY: setup demo lint test test-pure test-graph test-process bench reproduce paper-docs colcon docs clean help
 
 help:
 	@echo "make setup      create .venv and install pinned dependencies + the three packages (idempotent)"
 	@echo "make demo       run the main job (writes into $(OUT)/)"
 	@echo "make lint       ruff (src tests benchmarks docs) and mypy (the files mypy.ini lists)"
-	@echo "make test       run the whole test suite"
+	@echo "make test       run the whole test suite (all three tiers, one pytest run)"
+	@echo "make test-pure  the pure tier: no rclpy Context, no other process (cores, bags, sweeps)"
+	@echo "make test-graph the graph tier: rclpy nodes in the test process"
+	@echo "make test-process the process tier: tests that start processes (executables, colcon)"
 	@echo "make bench      run the benchmarks (ratios measured side by side)"
 	@echo "make reproduce  reproduce the paper's Figures 3-10 into $(OUT)/paper"
 	@echo "make paper-docs copy $(OUT)/paper/summary.json to docs/ and regenerate the paper tables from it"
@@ -49,6 +52,9 @@ lint: setup
 
 test: setup
 	$(BIN)/python -m pytest -q tests
+
+test-pure test-graph test-process: test-%: setup
+	$(BIN)/python -m pytest -q -m $* tests
 
 bench: setup
 	$(BIN)/python benchmarks/run_all.py

@@ -1,13 +1,16 @@
 """Test helpers (not shipped in any package): stop node subprocesses, play a bag fast.
 
-Benchmarks import this module too (``benchmarks/`` puts ``tests/`` on ``sys.path``).
+Benchmarks import this module too (``benchmarks/`` puts ``tests/`` on ``sys.path``); tests start
+their processes with the ``spawn`` fixture of ``tests/conftest.py``, which uses these.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
+from pathlib import Path
 from typing import Iterable, Sequence
 
 from rclpy.context import Context
@@ -16,22 +19,64 @@ from auv_msgs_util.player import BagPlayer
 from auv_msgs_util.rosbag2_mcap import BagError
 
 
+class Spawned(subprocess.Popen):
+    """A process started in a session of its own; stderr in ``stderr_path`` unless piped."""
+
+    stderr_path: Path | None = None
+
+    def stderr_text(self, tail: int | None = 4000) -> str:
+        """What the process wrote to stderr so far (its last ``tail`` characters)."""
+        if self.stderr_path is None:
+            return ''
+        text = self.stderr_path.read_text(errors='replace')
+        return text if tail is None else text[-tail:]
+
+
+def _exited(p: subprocess.Popen, timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` [s] for ``p`` to exit without reaping it (its pid, and so its
+    session id, stays ours until :meth:`Popen.wait`)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if p.returncode is not None:
+            return True
+        try:
+            if os.waitid(os.P_PID, p.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None:
+                return True
+        except ChildProcessError:
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+
+
 def stop_processes(procs: Sequence[subprocess.Popen], sig: int = signal.SIGTERM,
                    timeout_s: float = 10.0) -> list[int]:
-    """Signal every node process still running, wait for each, kill any that hangs.
+    """Stop every process still running: ``sig``, then SIGTERM, then SIGKILL.
 
-    Returns the exit statuses (a negative status is the signal that ended a killed process).
+    Each step waits up to ``timeout_s`` [s] for all of them. A :class:`Spawned` process (own
+    session) gets the SIGKILL to its whole session, also when it exited and left children
+    running. Every process is reaped. Returns the exit statuses (a negative status is the
+    signal that ended a killed process).
     """
+    for step in dict.fromkeys([sig, signal.SIGTERM]):
+        running = [p for p in procs if not _exited(p, 0)]
+        if not running:
+            break
+        for p in running:
+            p.send_signal(step)
+        deadline = time.monotonic() + timeout_s
+        for p in running:
+            _exited(p, max(0.0, deadline - time.monotonic()))
     for p in procs:
-        if p.poll() is None:
-            p.send_signal(sig)
-    for p in procs:
-        try:
-            p.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
+        if p.returncode is None and isinstance(p, Spawned):
+            try:            # not reaped yet: the session id cannot have been reused
+                os.killpg(p.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        elif p.returncode is None and not _exited(p, 0):
             p.kill()
-            p.wait(timeout=timeout_s)
-    return [p.returncode for p in procs]
+        p.wait(timeout=timeout_s)
+    return [int(p.returncode) for p in procs]
 
 
 def play_bag_fast(bag: str, *, context: Context | None = None,

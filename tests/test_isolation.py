@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from auv_msgs_util import ros_domain
-from process_helpers import stop_processes
 from auv_msgs_util.ros_domain import (DomainUnavailableError, acquire_domain, bound_udp_ports,
                                       describe_foreign, domain_in_use, domain_ports,
                                       foreign_publishers, parse_domain_id, user_domain)
@@ -55,23 +54,21 @@ def test_leases_exclude_each_other_until_released(tmp_path):
     second.release()
 
 
-def test_lease_held_by_another_process_is_skipped_and_freed_by_its_death(tmp_path):
+@pytest.mark.process
+def test_lease_held_by_another_process_is_skipped_and_freed_by_its_death(tmp_path, spawn):
     a, b = _free_domains(2)
     code = ('import sys, time; from pathlib import Path; '
             'from auv_msgs_util.ros_domain import acquire_domain; '
             f'lease = acquire_domain(candidates=[{a}], lock_dir=Path({str(tmp_path)!r})); '
             'print(lease.domain_id, flush=True); time.sleep(60)')
-    holder = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
-    try:
-        assert holder.stdout.readline().strip() == str(a)
-        with acquire_domain(candidates=[a, b], lock_dir=tmp_path) as lease:
-            assert lease.domain_id == b
-        holder.send_signal(signal.SIGKILL)  # no clean-up: the kernel drops the flock
-        holder.wait(timeout=10)
-        with acquire_domain(candidates=[a, b], lock_dir=tmp_path) as lease:
-            assert lease.domain_id == a
-    finally:
-        stop_processes([holder])
+    holder = spawn([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == str(a), holder.stderr_text()
+    with acquire_domain(candidates=[a, b], lock_dir=tmp_path) as lease:
+        assert lease.domain_id == b
+    holder.send_signal(signal.SIGKILL)  # no clean-up: the kernel drops the flock
+    holder.wait(timeout=10)
+    with acquire_domain(candidates=[a, b], lock_dir=tmp_path) as lease:
+        assert lease.domain_id == a
 
 
 def test_domain_with_a_bound_rtps_port_is_skipped(tmp_path):
@@ -124,10 +121,11 @@ def _shell_env() -> dict[str, str]:
     return env
 
 
-def _start_run(out: Path, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
-    cmd = [str(BIN / 'auv-servo'), 'run', '--out', str(out), '--stall-timeout', '120', *args]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env or _shell_env())
+def _start_run(spawn, out: Path, *args: str,
+               env: dict[str, str] | None = None) -> subprocess.Popen:
+    cmd = [BIN / 'auv-servo', 'run', '--out', out, '--stall-timeout', '120', *args]
+    return spawn(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                 env=env or _shell_env())
 
 
 def _finish(proc: subprocess.Popen, out: Path) -> tuple[dict, str]:
@@ -151,13 +149,14 @@ def _bag_counts(out: Path) -> dict[str, int]:
 SCENARIOS = ('paper_step', 'sonar_spikes', 'current_step', 'sonar_dropout')
 
 
-def test_four_concurrent_runs_match_each_run_alone(tmp_path):
+@pytest.mark.process
+def test_four_concurrent_runs_match_each_run_alone(tmp_path, spawn):
     duration = ('--duration', '35')  # past current_step's step at 30 s
     alone = {}
     for name in SCENARIOS:
         out = tmp_path / f'alone_{name}'
-        alone[name] = _finish(_start_run(out, '--scenario', name, *duration), out)[0]
-    procs = {name: _start_run(tmp_path / f'together_{name}', '--scenario', name, *duration)
+        alone[name] = _finish(_start_run(spawn, out, '--scenario', name, *duration), out)[0]
+    procs = {name: _start_run(spawn, tmp_path / f'together_{name}', '--scenario', name, *duration)
              for name in SCENARIOS}
     together = {name: _finish(p, tmp_path / f'together_{name}')[0] for name, p in procs.items()}
     domains = [m['ros_domain_id'] for m in together.values()]
@@ -169,10 +168,8 @@ def test_four_concurrent_runs_match_each_run_alone(tmp_path):
                 == _bag_counts(tmp_path / f'alone_{name}')), name
 
 
-def _start_node(exe: str, params: str) -> subprocess.Popen:
-    cmd = [str(BIN / exe), '--ros-args', '--params-file', str(ROOT / 'config' / params)]
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env=dict(os.environ))
+def _start_node(spawn, exe: str, params: str) -> subprocess.Popen:
+    return spawn([BIN / exe, '--ros-args', '--params-file', ROOT / 'config' / params])
 
 
 def _wait_for_publishers(topics: tuple[str, ...], timeout_s: float = 60.0) -> None:
@@ -191,28 +188,29 @@ def _wait_for_publishers(topics: tuple[str, ...], timeout_s: float = 60.0) -> No
         rclpy.try_shutdown(context=ctx)
 
 
-def test_run_next_to_the_standalone_nodes(tmp_path):
+@pytest.mark.process
+def test_run_next_to_the_standalone_nodes(tmp_path, spawn):
     # The "user's domain" is this test process's own (tests/conftest.py), so the three
     # standalone executables never meet another engineer's graph; the run sees it as the
     # shell's ROS_DOMAIN_ID, exactly as on the default domain.
     env = dict(os.environ)
-    reference, _ = _finish(_start_run(tmp_path / 'alone', '--duration', '10', env=env),
+    reference, _ = _finish(_start_run(spawn, tmp_path / 'alone', '--duration', '10', env=env),
                            tmp_path / 'alone')
-    nodes = [_start_node('plant_sim', 'plant_sim.yaml'),
-             _start_node('range_estimator', 'range_estimator.yaml'),
-             _start_node('sliding_mode_controller', 'sliding_mode_controller.yaml')]
+    nodes = [_start_node(spawn, 'plant_sim', 'plant_sim.yaml'),
+             _start_node(spawn, 'range_estimator', 'range_estimator.yaml'),
+             _start_node(spawn, 'sliding_mode_controller', 'sliding_mode_controller.yaml')]
     try:
         _wait_for_publishers(('/clock', '/sonar/range', '/range_estimate', '/thruster/command'))
-        private, _ = _finish(_start_run(tmp_path / 'private', '--duration', '10', env=env),
+        private, _ = _finish(_start_run(spawn, tmp_path / 'private', '--duration', '10', env=env),
                              tmp_path / 'private')
         assert private['ros_domain_id'] != int(env['ROS_DOMAIN_ID'])
         assert _trajectory_metrics(private) == _trajectory_metrics(reference)
-        visible = _start_run(tmp_path / 'visible', '--visible', env=env)
+        visible = _start_run(spawn, tmp_path / 'visible', '--visible', env=env)
         stdout, stderr = visible.communicate(timeout=600)
         for p in nodes:
-            assert p.poll() is None, p.stderr.read().decode()[-2000:]
+            assert p.poll() is None, p.stderr_text(2000)
     finally:
-        codes = stop_processes(nodes)
+        codes = spawn.stop(*nodes, sig=signal.SIGTERM)
     assert codes == [0, 0, 0]
     errors = [line for line in stderr.splitlines() if 'error' in line.lower()]
     assert visible.returncode == 3, stderr[-2000:]

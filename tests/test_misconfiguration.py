@@ -3,6 +3,7 @@ another frame, of another type or faster than max_rate_hz (issue 18, issue 12 bu
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import threading
@@ -16,7 +17,6 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Range
 
-from process_helpers import stop_processes
 from auv_msgs_util.ros_params import UnknownParameterError
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
@@ -41,9 +41,10 @@ def _yaml(tmp_path: Path, text: str) -> str:
 # ---------------------------------------------------------------- unknown names at start-up
 
 
-def test_command_line_typo_warns_once_naming_the_closest_parameter():
-    proc = subprocess.Popen([str(BIN / 'sliding_mode_controller'), '--ros-args',
-                             '-p', 'lamda2:=0.0'], stderr=subprocess.PIPE, text=True)
+@pytest.mark.process
+def test_command_line_typo_warns_once_naming_the_closest_parameter(spawn):
+    proc = spawn([BIN / 'sliding_mode_controller', '--ros-args', '-p', 'lamda2:=0.0'],
+                 stdout=None, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     seen = threading.Event()
 
@@ -58,7 +59,7 @@ def test_command_line_typo_warns_once_naming_the_closest_parameter():
     try:
         assert seen.wait(timeout=60), ''.join(lines)
     finally:
-        codes = stop_processes([proc])
+        codes = spawn.stop(proc, sig=signal.SIGTERM)
         reader.join(timeout=10)
     assert codes == [0]
     warned = [line for line in lines if 'unknown parameter' in line]

@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -15,7 +14,6 @@ from pathlib import Path
 import pytest
 from rclpy.parameter import Parameter
 
-from process_helpers import stop_processes
 from auv_msgs_util.state_changes import ENTERED, LEFT, StateChanges
 from auv_plant_sim.plant_sim_node import PlantSimNode
 from lifecycle_harness import ControllerRig, Driver, EstimatorRig, log_lines
@@ -177,18 +175,19 @@ def _wait_for_text(path_glob: Path, text: str, timeout_s: float = 60.0) -> str:
 
 @pytest.mark.parametrize('level_args, startup_shown', [((), True),
                                                        (('--log-level', 'warn'), False)])
-def test_log_level_argument_and_log_file(tmp_path, level_args, startup_shown):
+@pytest.mark.process
+def test_log_level_argument_and_log_file(tmp_path, level_args, startup_shown, spawn):
     # wall clock so the failsafe WARN ("no estimate yet") comes without a plant
     env = dict(os.environ, ROS_LOG_DIR=str(tmp_path))
     cmd = [str(BIN / 'sliding_mode_controller'), '--ros-args', '--params-file',
            str(ROOT / 'config' / 'sliding_mode_controller.yaml'), '-p', 'use_sim_time:=false',
            *level_args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    proc = spawn(cmd, env=env)
     try:
         content = _wait_for_text(tmp_path / '*.log', 'failsafe entered: no estimate yet')
     finally:
-        codes = stop_processes([proc], signal.SIGTERM)
-    stderr = proc.stderr.read().decode()
+        codes = spawn.stop(proc, sig=signal.SIGTERM)
+    stderr = proc.stderr_text(None)
     assert codes == [0], stderr
     content = ''.join(f.read_text() for f in tmp_path.glob('*.log'))
     assert ('lambda1 1 1/s' in content) == startup_shown

@@ -260,10 +260,9 @@ def test_player_publishes_bag_clock(ros, tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- CLI, signals, crashes
-def _start_recorder(out: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, '-m', 'auv_msgs_util.recorder', '-o', str(out),
-                             *args], env=_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+def _start_recorder(spawn, out: Path, *args: str) -> subprocess.Popen:
+    return spawn([sys.executable, '-m', 'auv_msgs_util.recorder', '-o', out, *args],
+                 env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _publish_to_subprocess(ros, proc: subprocess.Popen, seconds: float,
@@ -286,18 +285,15 @@ def _publish_to_subprocess(ros, proc: subprocess.Popen, seconds: float,
     return i, time.monotonic()
 
 
-def test_cli_sigterm_and_sigint_finish_bag_cleanly(ros, tmp_path: Path) -> None:
+@pytest.mark.process
+def test_cli_sigterm_and_sigint_finish_bag_cleanly(ros, tmp_path: Path, spawn) -> None:
     for sig in (signal.SIGTERM, signal.SIGINT):
         out = tmp_path / f'cli_{sig.name}'
-        proc = _start_recorder(out, '/sonar/range', '--ros-args', '-r', '__node:=cli_rec')
-        try:
-            n, _ = _publish_to_subprocess(ros, proc, 1.0)
-            time.sleep(0.5)
-            proc.send_signal(sig)
-            _, err = proc.communicate(timeout=20)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
+        proc = _start_recorder(spawn, out, '/sonar/range', '--ros-args', '-r', '__node:=cli_rec')
+        n, _ = _publish_to_subprocess(ros, proc, 1.0)
+        time.sleep(0.5)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=20)
         assert proc.returncode == 0, err
         assert 'Traceback' not in err
         info = read_bag_info(out)
@@ -306,17 +302,14 @@ def test_cli_sigterm_and_sigint_finish_bag_cleanly(ros, tmp_path: Path) -> None:
             assert reader.message_count == n
 
 
-def test_sigkilled_recorder_leaves_repairable_prefix(ros, tmp_path: Path) -> None:
+@pytest.mark.process
+def test_sigkilled_recorder_leaves_repairable_prefix(ros, tmp_path: Path, spawn) -> None:
     out = tmp_path / 'killed'
-    proc = _start_recorder(out, '/sonar/range', '--flush-period', '0.2')
-    try:
-        n, t_end = _publish_to_subprocess(ros, proc, 2.0)
-        time.sleep(0.3)
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = _start_recorder(spawn, out, '/sonar/range', '--flush-period', '0.2')
+    n, t_end = _publish_to_subprocess(ros, proc, 2.0)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=20)
     assert not (out / 'metadata.yaml').exists()
     report = repair_bag(out)
     assert not report.was_complete

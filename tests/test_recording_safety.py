@@ -146,25 +146,20 @@ def test_stop_signals_turn_sigterm_into_a_flag_and_restore_handlers() -> None:
     assert signal.getsignal(signal.SIGTERM) is before
 
 
-def test_sigterm_to_run_finalises_bag_and_metrics(tmp_path) -> None:
+@pytest.mark.process
+def test_sigterm_to_run_finalises_bag_and_metrics(tmp_path, spawn) -> None:
     out = tmp_path / 'R'
     mcap = out / 'bag' / 'bag_0.mcap'
-    proc = subprocess.Popen([str(BIN / 'auv-servo'), 'run', '--realtime', '--duration', '30',
-                             '--out', str(out)], env=_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        # wait for the run to be well under way: some flushed chunks on disk
-        while not (mcap.exists() and mcap.stat().st_size > 20_000):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, 'run did not start recording'
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    proc = spawn([BIN / 'auv-servo', 'run', '--realtime', '--duration', '30', '--out', out],
+                 env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    # wait for the run to be well under way: some flushed chunks on disk
+    while not (mcap.exists() and mcap.stat().st_size > 20_000):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, 'run did not start recording'
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
     assert 'Traceback' not in err and 'stopped early by SIGTERM' in err
     metrics = json.loads((out / 'metrics.json').read_text())
@@ -177,24 +172,19 @@ def test_sigterm_to_run_finalises_bag_and_metrics(tmp_path) -> None:
     assert abs(len(stamps) - sum(metrics['estimator_counts'].values())) <= 1
 
 
-def test_sigterm_to_play_ends_it_cleanly(tmp_path) -> None:
+@pytest.mark.process
+def test_sigterm_to_play_ends_it_cleanly(tmp_path, spawn) -> None:
     bag = tmp_path / 'in'
     with Rosbag2Writer(bag) as w:
         w.add_topic('/x', 'std_msgs/msg/String', schema_text='string data')
         for i in range(50):
             w.write('/x', b'\0\1\0\0\1\0\0\0\0\0\0\0', T0 + i * 10_000_000)
-    proc = subprocess.Popen([sys.executable, '-m', 'auv_msgs_util.player', str(bag), '--loop',
-                             '--delay', '0'], env=_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        time.sleep(2.0)
-        assert proc.poll() is None, 'a looping player must still run'
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    proc = spawn([sys.executable, '-m', 'auv_msgs_util.player', bag, '--loop', '--delay', '0'],
+                 env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    assert proc.poll() is None, 'a looping player must still run'
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0 and 'Traceback' not in err
     missing = subprocess.run([sys.executable, '-m', 'auv_msgs_util.player',
                               str(tmp_path / 'nope')], env=_env(), capture_output=True,

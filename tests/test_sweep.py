@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import math
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -144,24 +143,19 @@ def _files(out: Path) -> dict[str, tuple[int, int]]:
             for p in (out / 'chunks').glob('chunk_*.parquet')}
 
 
-def test_resume_after_kill_computes_no_run_twice_and_gives_the_same_tables(tmp_path):
+@pytest.mark.process
+def test_resume_after_kill_computes_no_run_twice_and_gives_the_same_tables(tmp_path, spawn):
     argv = ['sweep', '--grid', 'plant.tau=0,0.4,0.8,1.2', '--grid', 'controller.eta=0.3,0.6',
             '--seeds', '2', '--duration', '20', '--window', '5', '--chunk-runs', '1']
     killed = tmp_path / 'killed'
-    proc = subprocess.Popen([str(BIN / 'auv-servo'), *argv, '--out', str(killed)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 120
-        while len(_files(killed)) < 3 if killed.exists() else True:
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.monotonic() < deadline, 'no chunk written'
-            time.sleep(0.02)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    proc = spawn([BIN / 'auv-servo', *argv, '--out', killed])
+    deadline = time.monotonic() + 120
+    while len(_files(killed)) < 3 if killed.exists() else True:
+        assert proc.poll() is None, proc.stderr_text()
+        assert time.monotonic() < deadline, 'no chunk written'
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
     done = _files(killed)
     assert 3 <= len(done) < 16 and not (killed / 'runs.parquet').exists()
     assert cli.main([*argv, '--out', str(killed), '--resume']) == 0

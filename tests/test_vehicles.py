@@ -3,8 +3,7 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
+import signal
 import sys
 import threading
 import time
@@ -23,7 +22,7 @@ from sensor_msgs.msg import Range
 from auv_plant_sim.analysis import analyze_bag
 from auv_msgs_util.namespaces import (namespaces_in, node_section, resolve_frame_prefix,
                                       split_topic, topic_in)
-from process_helpers import play_bag_fast, stop_processes
+from process_helpers import play_bag_fast
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import iter_messages, read_bag_info
 from auv_plant_sim import cli
@@ -201,28 +200,27 @@ def test_three_vehicles_equal_three_solo_runs_and_bag_tools(context, tmp_path):
 
 
 # -- the three executables, two vehicles, one domain ------------------------------------------
-def _start(exe: str, params: str, ns: str, *extra: str) -> subprocess.Popen:
-    cmd = [str(BIN / exe), '--ros-args', '-r', f'__ns:={ns}', '--params-file',
-           str(ROOT / 'config' / params), *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env=dict(os.environ))
+def _start(spawn, exe: str, params: str, ns: str, *extra: str):
+    return spawn([BIN / exe, '--ros-args', '-r', f'__ns:={ns}', '--params-file',
+                  ROOT / 'config' / params, *extra])
 
 
-def test_two_namespaced_process_graphs_converge_independently():
+@pytest.mark.process
+def test_two_namespaced_process_graphs_converge_independently(spawn):
     """Six processes on one domain: /auv1 (its plant owns /clock, sim_speed 4) and /auv2 (its
     plant follows that /clock), set to different stand-offs. Wall-time processes: each vehicle
     must settle at its own setpoint within 0.05 m, the tolerance the single-vehicle
     tests/test_cross_process.py uses, i.e. the same numbers as each alone."""
     quiet = ('-p', 'noise_model:=none')
     procs = [
-        _start('plant_sim', 'plant_sim.yaml', '/auv1', '-p', 'sim_speed:=4.0', *quiet),
-        _start('plant_sim', 'plant_sim.yaml', '/auv2', '-p', 'publish_clock:=false',
+        _start(spawn, 'plant_sim', 'plant_sim.yaml', '/auv1', '-p', 'sim_speed:=4.0', *quiet),
+        _start(spawn, 'plant_sim', 'plant_sim.yaml', '/auv2', '-p', 'publish_clock:=false',
                '-p', 'use_sim_time:=true', '-p', 'initial_position:=0.5', *quiet),
     ]
     for ns, setpoint in (('/auv1', -2.0), ('/auv2', -3.0)):
-        procs.append(_start('range_estimator', 'range_estimator.yaml', ns))
-        procs.append(_start('sliding_mode_controller', 'sliding_mode_controller.yaml', ns,
-                            '-p', f'setpoint:={setpoint}'))
+        procs.append(_start(spawn, 'range_estimator', 'range_estimator.yaml', ns))
+        procs.append(_start(spawn, 'sliding_mode_controller', 'sliding_mode_controller.yaml',
+                            ns, '-p', f'setpoint:={setpoint}'))
     ctx = Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node('fleet_probe', context=ctx)
@@ -243,7 +241,7 @@ def test_two_namespaced_process_graphs_converge_independently():
         while time.monotonic() < deadline and min(settled.values()) < 20:
             executor.spin_once(timeout_sec=0.1)
             for p in procs:
-                assert p.poll() is None, p.stderr.read().decode()[-2000:]
+                assert p.poll() is None, p.stderr_text(2000)
             for ns, xs in truth.items():
                 if xs and abs(xs[-1] - want[ns]) < 0.05:
                     settled[ns] += 1
@@ -253,7 +251,7 @@ def test_two_namespaced_process_graphs_converge_independently():
             assert node.count_publishers(f'{ns}/sonar/range') == 1
         assert node.count_publishers('/clock') == 1
     finally:
-        stop_processes(procs)
+        spawn.stop(*procs, sig=signal.SIGTERM)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
