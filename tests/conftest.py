@@ -76,6 +76,8 @@ class _Guard:
         self.tier: str | None = None
         self.audit = False
         self.used: dict[str, set[str]] = defaultdict(set)
+        self.fixtures: list[str] = []       # the fixtures being set up now (innermost last)
+        self.fixture_used: dict[str, set[str]] = defaultdict(set)   # fixture name: kinds
         self.violations: dict[str, list[str]] = defaultdict(list)
 
     def check(self, kind: str, what: str) -> None:
@@ -84,6 +86,8 @@ class _Guard:
         if nodeid is None or tier is None:
             return
         self.used[nodeid].add(kind)
+        for name in self.fixtures:
+            self.fixture_used[name].add(kind)
         if kind in ALLOWED.get(tier, ALLOWED['process']) or self.audit:
             return
         need = 'process' if kind == 'process' else 'graph'
@@ -169,6 +173,27 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
         GUARD.nodeid = GUARD.tier = None
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_fixture_setup(fixturedef: Any, request: pytest.FixtureRequest) -> Iterator[Any]:
+    # what a (module-scoped, cached) fixture uses counts for every test that requests it
+    GUARD.fixtures.append(f'{fixturedef.baseid}::{fixturedef.argname}')
+    try:
+        return (yield)
+    finally:
+        GUARD.fixtures.pop()
+
+
+def _needed(item: pytest.Item) -> str:
+    """The tier ``item`` needed: its own use, and that of every fixture it requests."""
+    used = set(GUARD.used.get(item.nodeid, ()))
+    names = set(getattr(item, 'fixturenames', ()))
+    for key, kinds in GUARD.fixture_used.items():
+        base, _, name = key.rpartition('::')
+        if name in names and item.nodeid.startswith(base):
+            used |= kinds
+    return 'process' if 'process' in used else 'graph' if 'graph' in used else 'pure'
+
+
 _TIMES: dict[str, list[float]] = {t: [0, 0.0] for t in TIERS}     # tier: [tests, seconds]
 _RAN: set[str] = set()
 
@@ -207,8 +232,7 @@ def pytest_terminal_summary(terminalreporter: Any, exitstatus: int,
     for item in getattr(terminalreporter.config, '_tier_items', []):
         if item.nodeid not in _RAN:
             continue
-        used = GUARD.used.get(item.nodeid, set())
-        needed = 'process' if 'process' in used else 'graph' if 'graph' in used else 'pure'
+        needed = _needed(item)
         marked = tier_of(item)
         if marked != needed:
             lines.append(f'  {item.nodeid}: marked {marked}, used {needed}')
