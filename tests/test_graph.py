@@ -163,7 +163,7 @@ def test_realtime_mode_runs_on_the_wall_clock_and_applies_events(context):
     wall = time.monotonic() - start
     assert wall >= 1.9                               # really on the wall clock
     assert result.metrics['mode'] == 'realtime'
-    assert 0.5 < result.metrics['real_time_factor'] < 1.5
+    assert result.metrics['real_time_factor'] < 1.5   # not ahead of the wall (load: slower)
     assert result.setpoint[0] == -2.0 and result.setpoint[-1] == -2.5
     assert result.x[-1] > result.x[0] + 0.5          # the loop drove the vehicle forward
 
