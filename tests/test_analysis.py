@@ -17,6 +17,8 @@ from auv_plant_sim.analysis import analyze_bag, decode_joint_state, decode_odome
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim.cli import main
 
+pytestmark = pytest.mark.graph
+
 
 @pytest.fixture(scope='module')
 def run_bag(tmp_path_factory):

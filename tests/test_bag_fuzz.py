@@ -133,6 +133,7 @@ def check_all_tools(capsys, work: Workdir, bag: Path, label: str, *,
 
 
 # -- the valid bag itself ---------------------------------------------------------------------
+@pytest.mark.graph
 def test_valid_bag_passes_every_tool(capsys, work, valid_bag):
     bag = work.new('valid') / 'bag'
     shutil.copytree(valid_bag, bag)
@@ -146,6 +147,7 @@ def _truncation_offsets(size: int) -> list[int]:
                    size - 20, size - 9, size - 8, size - 1})
 
 
+@pytest.mark.graph
 def test_truncated_at_chosen_offsets(capsys, work, valid_bag):
     data = mcap_of(valid_bag).read_bytes()
     for cut in _truncation_offsets(len(data)):
@@ -153,6 +155,7 @@ def test_truncated_at_chosen_offsets(capsys, work, valid_bag):
         check_all_tools(capsys, work, bag, f'truncated at {cut} of {len(data)}')
 
 
+@pytest.mark.graph
 @settings(FUZZ, max_examples=40)
 @given(fraction=st.floats(0.0, 1.0, exclude_max=True))
 def test_truncated_anywhere(capsys, work, valid_bag, fraction):
@@ -163,6 +166,7 @@ def test_truncated_anywhere(capsys, work, valid_bag, fraction):
 
 
 # -- bit flips --------------------------------------------------------------------------------
+@pytest.mark.graph
 @settings(FUZZ, max_examples=60)
 @given(fraction=st.floats(0.0, 1.0, exclude_max=True), bit=st.integers(0, 7))
 def test_bit_flipped_anywhere(capsys, work, valid_bag, fraction, bit):
@@ -175,6 +179,7 @@ def test_bit_flipped_anywhere(capsys, work, valid_bag, fraction, bit):
                     readable=None)
 
 
+@pytest.mark.graph
 def test_bit_flips_in_header_footer_and_summary(capsys, work, valid_bag):
     data = mcap_of(valid_bag).read_bytes()
     n = len(data)
@@ -187,6 +192,7 @@ def test_bit_flips_in_header_footer_and_summary(capsys, work, valid_bag):
 
 
 # -- random bytes, empty file, no mcap, garbage metadata ------------------------------------
+@pytest.mark.graph
 @settings(FUZZ, max_examples=40)
 @given(payload=st.binary(max_size=2048), with_magic=st.booleans())
 def test_random_bytes(capsys, work, valid_bag, payload, with_magic):
@@ -198,6 +204,7 @@ def test_random_bytes(capsys, work, valid_bag, payload, with_magic):
     check_all_tools(capsys, work, single, f'{len(data)} random bytes as a .mcap file')
 
 
+@pytest.mark.graph
 def test_zero_length_file_and_folder(capsys, work, valid_bag):
     bag = variant(valid_bag, work.new('empty'), b'')
     check_all_tools(capsys, work, bag, 'zero-length .mcap in a bag folder')
@@ -206,6 +213,7 @@ def test_zero_length_file_and_folder(capsys, work, valid_bag):
     check_all_tools(capsys, work, single, 'zero-length .mcap file')
 
 
+@pytest.mark.graph
 def test_folder_without_mcap(capsys, work, valid_bag):
     empty = work.new('nomcap')
     check_all_tools(capsys, work, empty, 'empty folder')
@@ -238,6 +246,7 @@ GARBAGE_METADATA = [
 ]
 
 
+@pytest.mark.graph
 def test_valid_bag_with_garbage_metadata(capsys, work, valid_bag):
     data = mcap_of(valid_bag).read_bytes()
     for i, meta in enumerate(GARBAGE_METADATA):
@@ -247,6 +256,7 @@ def test_valid_bag_with_garbage_metadata(capsys, work, valid_bag):
         check_all_tools(capsys, work, bag, f'metadata.yaml = {meta[:60]!r}', readable=None)
 
 
+@pytest.mark.graph
 @settings(FUZZ, max_examples=15)
 @given(meta=st.binary(max_size=300) | st.text(max_size=300).map(str.encode))
 def test_valid_bag_with_random_metadata(capsys, work, valid_bag, meta):
@@ -281,6 +291,7 @@ def _damaged(valid_bag: Path, work: Workdir) -> dict[str, Path]:
     }
 
 
+@pytest.mark.process
 def test_auv_servo_executable_on_damaged_bags(work, valid_bag):
     exe = BIN / 'auv-servo'
     bags = _damaged(valid_bag, work)
@@ -296,6 +307,7 @@ def test_auv_servo_executable_on_damaged_bags(work, valid_bag):
     assert rc == 0 and 'complete:  yes' in out, err
 
 
+@pytest.mark.process
 def test_play_on_damaged_and_valid_bags(work, valid_bag):
     def play(bag: Path) -> tuple[int, str, str]:
         return _proc([sys.executable, '-m', 'auv_msgs_util.player', bag, '--rate', '0',

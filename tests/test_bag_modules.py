@@ -57,6 +57,7 @@ def _largest_chunk(bag: Path) -> int:
     return most
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('disorder', [0, 50])
 def test_iter_messages_holds_about_one_chunk_whatever_the_bag_size(tmp_path, disorder) -> None:
     """20,000 messages in ~100 chunks: the stream holds at most ~one chunk's messages, in
@@ -75,6 +76,7 @@ def test_iter_messages_holds_about_one_chunk_whatever_the_bag_size(tmp_path, dis
     assert stream.held == 0
 
 
+@pytest.mark.pure
 def test_a_stream_without_order_information_still_sorts(tmp_path) -> None:
     """Reversed log times (every chunk overlaps every later one): still correct order."""
     bag = tmp_path / 'rev'
@@ -84,6 +86,7 @@ def test_a_stream_without_order_information_still_sorts(tmp_path) -> None:
     assert stream.max_held == 3000          # nothing can be returned before the last chunk
 
 
+@pytest.mark.pure
 def test_a_bit_flip_mid_bag_raises_during_the_stream_after_a_clean_prefix(tmp_path) -> None:
     bag = tmp_path / 'b'
     _write_raw(bag, [i * 1000 for i in range(5000)])
@@ -103,6 +106,7 @@ def test_a_bit_flip_mid_bag_raises_during_the_stream_after_a_clean_prefix(tmp_pa
     assert 0 < len(seen) < 5000 and seen == list(range(len(seen)))
 
 
+@pytest.mark.pure
 def test_damage_outside_the_chunks_stops_the_stream_before_its_last_chunk(tmp_path) -> None:
     """A flip in a message index (covered only by the data-section CRC, checked after the
     last chunk): the last chunk's messages are never returned."""
@@ -122,6 +126,7 @@ def test_damage_outside_the_chunks_stops_the_stream_before_its_last_chunk(tmp_pa
     assert 0 < seen < 2000
 
 
+@pytest.mark.pure
 def test_open_bag_refuses_a_bag_without_summary_in_one_line(tmp_path) -> None:
     bag = tmp_path / 'b'
     _write_raw(bag, [i * 1000 for i in range(500)])
@@ -132,6 +137,7 @@ def test_open_bag_refuses_a_bag_without_summary_in_one_line(tmp_path) -> None:
     assert '\n' not in str(err.value)
 
 
+@pytest.mark.pure
 def test_open_bag_info_equals_the_full_validation(tmp_path) -> None:
     bag = tmp_path / 'b'
     with Rosbag2Writer(bag, chunk_size=512) as w:
@@ -169,6 +175,7 @@ def _sonar_bag(bag: Path, n: int = 400) -> Path:
     return bag
 
 
+@pytest.mark.pure
 def test_each_command_reads_the_bag_once(tmp_path, monkeypatch, capsys) -> None:
     bag = _sonar_bag(tmp_path / 'b')
     reads = _count_reads(monkeypatch)
@@ -188,6 +195,7 @@ def test_each_command_reads_the_bag_once(tmp_path, monkeypatch, capsys) -> None:
     assert reads['b_0.mcap'] == 1, reads
 
 
+@pytest.mark.graph
 def test_play_reads_the_bag_once(tmp_path, monkeypatch) -> None:
     from auv_msgs_util import player
     bag = _sonar_bag(tmp_path / 'p', n=50)
@@ -196,6 +204,7 @@ def test_play_reads_the_bag_once(tmp_path, monkeypatch) -> None:
     assert reads['p_0.mcap'] == 1, reads
 
 
+@pytest.mark.pure
 def test_repair_of_a_complete_bag_the_strict_reader_refuses_rewrites_it(tmp_path) -> None:
     """One tolerant scan must see what only the strict reader rejects (here: profile)."""
     bag = tmp_path / 'b'
@@ -223,6 +232,7 @@ def _imports(path: Path) -> list[tuple[str, str]]:
             if isinstance(node, ast.ImportFrom) for alias in node.names]
 
 
+@pytest.mark.pure
 def test_no_module_imports_another_modules_private_names() -> None:
     src = PKG.parents[1]
     offenders = [(str(p.relative_to(src)), mod, name)
@@ -231,6 +241,7 @@ def test_no_module_imports_another_modules_private_names() -> None:
     assert offenders == []
 
 
+@pytest.mark.process
 def test_bag_modules_are_small_and_import_no_rclpy() -> None:
     sizes = {m: len((PKG / f'{m}.py').read_text().splitlines()) for m in BAG_MODULES}
     assert max(sizes.values()) <= 600, sizes

@@ -43,6 +43,7 @@ def compensated():
     return _stats(sc, (3, SEEDS))
 
 
+@pytest.mark.pure
 def test_defaults_are_the_papers_law():
     p = SlidingModeParams()
     assert not p.beyond_paper and not p.observer_on
@@ -57,6 +58,7 @@ def test_defaults_are_the_papers_law():
     np.testing.assert_array_equal(c1.z, c2.z)
 
 
+@pytest.mark.pure
 def test_bad_feature_values_are_refused_naming_the_field():
     with pytest.raises(ValueError, match='thruster_tau_hat'):
         SlidingModeParams(thruster_tau_hat=-1.0)
@@ -66,6 +68,7 @@ def test_bad_feature_values_are_refused_naming_the_field():
         SlidingModeParams(disturbance_observer='yes')
 
 
+@pytest.mark.pure
 def test_model_following_makes_a_lagged_thrust_follow_with_the_rolloff():
     # Open loop: a step demand a_des = 1 through compensate() into a thrust lagging by
     # tau = 1 s reaches 63 % at tau_r = 0.2 s, not at 1 s.
@@ -82,6 +85,7 @@ def test_model_following_makes_a_lagged_thrust_follow_with_the_rolloff():
     assert t63 == pytest.approx(tau_r, abs=2 * dt)
 
 
+@pytest.mark.pure
 def test_lag_compensation_settles_tau_1_in_every_seed(reference, compensated):
     # The paper's law at tau = 1 s: late oscillation of several tenths of a foot.
     assert np.mean(reference['tau_1.0']['late_p2p_ft']) > 2.0 * np.mean(
@@ -99,11 +103,13 @@ def test_lag_compensation_settles_tau_1_in_every_seed(reference, compensated):
         'late_p2p_ft'].mean()
 
 
+@pytest.mark.pure
 def test_lag_compensation_propeller_std_within_1_2x_of_tau_0_2(reference, compensated):
     ref = reference['tau_0.2']['late_rpm_std'].mean()
     assert compensated['late_rpm_std'][1].mean() <= 1.2 * ref      # plant tau = tau_hat
 
 
+@pytest.mark.pure
 def test_observer_estimates_the_fig3_mismatch_and_removes_the_offset():
     r = simulate(beyond.fig3_case(**beyond.OBSERVER_CONTROLLER))
     d_true = beyond.true_mismatch(r)
@@ -115,6 +121,7 @@ def test_observer_estimates_the_fig3_mismatch_and_removes_the_offset():
     assert (paper.x[-1] - paper.scenario.setpoint_m) / FT == pytest.approx(-0.80, abs=0.02)
 
 
+@pytest.mark.pure
 def test_observer_does_not_drift_at_half_eta():
     obs = simulate(beyond.fig3_case(**beyond.OBSERVER_CONTROLLER, eta=0.5 * FT))
     paper = simulate(beyond.fig3_case(lambda2=0.0, eta=0.5 * FT))
@@ -122,6 +129,7 @@ def test_observer_does_not_drift_at_half_eta():
     assert abs(paper.x[-1] - paper.scenario.setpoint_m) / FT > 10.0   # the paper's law drifts
 
 
+@pytest.mark.pure
 def test_observer_retrims_a_current_step_in_half_the_integral_time():
     paper = beyond.retrim_time(simulate(beyond.current_step_case()), 60.0)
     obs = beyond.retrim_time(simulate(beyond.current_step_case(**beyond.OBSERVER_CONTROLLER)),
@@ -129,6 +137,7 @@ def test_observer_retrims_a_current_step_in_half_the_integral_time():
     assert np.isfinite(paper) and obs <= 0.5 * paper
 
 
+@pytest.mark.pure
 def test_low_chatter_halves_the_propeller_std(reference):
     low = _stats(beyond.noisy_case(0.0, **beyond.LOW_CHATTER_CONTROLLER))
     paper = reference['tau_0']
@@ -139,6 +148,7 @@ def test_low_chatter_halves_the_propeller_std(reference):
     assert np.all(np.isfinite(low['settling_s']))
 
 
+@pytest.mark.pure
 def test_all_three_stable_region_strictly_contains_the_papers_from_half_to_1_5_s():
     """On tau in [0.5, 1.5] s (lambda1 = 1) the paper's law is stable only at 0.5 s, all three
     features (tau_hat = 1 s) at every tau. Below 0.5 s tau_hat = 1 s over-compensates and the
@@ -151,6 +161,7 @@ def test_all_three_stable_region_strictly_contains_the_papers_from_half_to_1_5_s
     assert both.all()
 
 
+@pytest.mark.graph
 def test_graph_publishes_and_records_the_disturbance_estimate(tmp_path):
     from geometry_msgs.msg import AccelWithCovarianceStamped
     from rclpy.serialization import deserialize_message
@@ -175,6 +186,7 @@ def test_graph_publishes_and_records_the_disturbance_estimate(tmp_path):
     assert abs(result.x[-1] - sc.setpoint_m) < 0.01        # lambda2 = 0, no offset
 
 
+@pytest.mark.graph
 def test_features_switch_on_live_through_the_parameter_services():
     """An event sets the node parameters atomically (as ``ros2 param set`` does): the graph
     with lag compensation switched on at 20 s follows the core's run of the same event, and

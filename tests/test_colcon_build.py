@@ -31,6 +31,7 @@ def workspace(tmp_path_factory):
     return ws
 
 
+@pytest.mark.process
 def test_packages_install_where_ros2_run_finds_them(workspace):
     install = workspace / 'install'
     for pkg, executables in PACKAGES.items():
@@ -49,6 +50,7 @@ def test_packages_install_where_ros2_run_finds_them(workspace):
     assert (install / 'auv_plant_sim/share/auv_plant_sim/config/plant_sim.yaml').is_file()
 
 
+@pytest.mark.process
 def test_installed_auv_servo_runs_from_the_install_space(workspace, tmp_path):
     install = workspace / 'install'
     env = dict(os.environ)
@@ -64,6 +66,7 @@ def test_installed_auv_servo_runs_from_the_install_space(workspace, tmp_path):
     assert metrics['scenario'] == 'paper_step' and metrics['duration_s'] == 3.0
 
 
+@pytest.mark.pure
 def test_config_is_found_next_to_an_installed_copy(tmp_path):
     from auv_plant_sim.closed_loop import config_search_path
     module = tmp_path / 'prefix/lib/python3.11/site-packages/auv_plant_sim/closed_loop.py'
@@ -80,6 +83,7 @@ def _install_env(install: Path) -> dict:
     return env
 
 
+@pytest.mark.process
 def test_installed_copy_runs_with_only_the_venv_on_ament_prefix_path(workspace, tmp_path):
     # what `. install/setup.bash` followed by the Makefile's AMENT_PREFIX_PATH=.venv gives:
     # the install/ copy of the code is imported but the ament index has no auv_* package
@@ -99,6 +103,7 @@ def _readme_colcon_lines() -> list[str]:
     return [line for line in lines if line and not line.startswith(('```', 'make colcon'))]
 
 
+@pytest.mark.process
 def test_readme_colcon_shell_serves_ros_tools_and_make_demo(workspace, tmp_path):
     (workspace / '.venv').symlink_to(Path(sys.prefix))
     env = {k: v for k, v in os.environ.items()

@@ -17,6 +17,8 @@ from auv_plant_sim.dynamics import (
     ALPHA_SI, BETA_SI, SurgeParams, bollard_thrust, clip_propeller_speed, ground_speed,
     initial_state, surge_derivatives, surge_step, thrust_newtons)
 
+pytestmark = pytest.mark.pure
+
 FT = 0.3048
 RPM = 2.0 * math.pi / 60.0
 N_330 = 330.0 * RPM          # the paper's identification run, rad/s

@@ -25,6 +25,8 @@ from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.run_graph import Graph
 from auv_msgs_util.ros_params import stamp_to_ns
 
+pytestmark = pytest.mark.graph
+
 SECTIONS = {'plant': 'plant_sim', 'sonar': 'plant_sim', 'estimator': 'range_estimator',
             'controller': 'sliding_mode_controller'}
 

@@ -141,6 +141,7 @@ def client(live):
         yield Client(ws)
 
 
+@pytest.mark.graph
 def test_serves_every_graph_topic_with_the_bags_schemas(live, client):
     client.pump(lambda: set(GRAPH_TOPICS) - {'/setpoint'} <= set(client.channels))
     info = client.op('serverInfo')
@@ -154,6 +155,7 @@ def test_serves_every_graph_topic_with_the_bags_schemas(live, client):
     assert client.channels['/range_estimate']['schemaName'] == 'nav_msgs/msg/Odometry'
 
 
+@pytest.mark.graph
 def test_range_estimate_stream_equals_what_the_graph_published(live, client):
     client.pump(lambda: '/range_estimate' in client.channels)
     channel = client.channels['/range_estimate']['id']
@@ -186,6 +188,7 @@ def test_range_estimate_stream_equals_what_the_graph_published(live, client):
     assert times[-1] <= live.graph.plant.sim_time_ns
 
 
+@pytest.mark.graph
 def test_lambda2_set_through_the_protocol_changes_the_node(live, client):
     name = '/sliding_mode_controller.lambda2'
     client.send(op='getParameters', parameterNames=[name], id='g')
@@ -201,6 +204,7 @@ def test_lambda2_set_through_the_protocol_changes_the_node(live, client):
     assert client.op('status') is None
 
 
+@pytest.mark.graph
 def test_phi_minus_one_is_refused_with_the_nodes_reason(live, client):
     reply = client.set_parameter('/sliding_mode_controller.phi', -1, 'p')
     assert reply['parameters'][0]['value'] == pytest.approx(0.3048)  # old value stays
@@ -212,6 +216,7 @@ def test_phi_minus_one_is_refused_with_the_nodes_reason(live, client):
     assert 'out of range' in status['message'] and '-1' in status['message']
 
 
+@pytest.mark.graph
 def test_unknown_parameter_refused_with_did_you_mean(live, client):
     client.set_parameter('/sliding_mode_controller.lamda2', 0.5, 'u')
     client.pump(lambda: client.op('status') is not None)
@@ -221,6 +226,7 @@ def test_unknown_parameter_refused_with_did_you_mean(live, client):
     assert 'no node /no_such_node' in [o for o in client.ops if o['op'] == 'status'][1]['message']
 
 
+@pytest.mark.graph
 def test_get_all_lists_every_nodes_parameters(live, client):
     client.send(op='getParameters', parameterNames=[], id='all')
     client.pump(lambda: client.op('parameterValues', id='all') is not None)
@@ -230,6 +236,7 @@ def test_get_all_lists_every_nodes_parameters(live, client):
     assert not any(n.startswith('/foxglove_bridge.') for n in names)
 
 
+@pytest.mark.graph
 def test_topics_appear_and_disappear_with_their_publishers(live, client):
     client.pump(lambda: '/range_estimate' in client.channels)
     assert '/extra' not in client.channels
@@ -249,6 +256,7 @@ def test_topics_appear_and_disappear_with_their_publishers(live, client):
         node.destroy_node()
 
 
+@pytest.mark.graph
 def test_run_with_the_bridge_follows_the_same_trajectory():
     sc = load_scenario('paper_step').replace(duration_s=5.0)
     runs = []
@@ -263,6 +271,7 @@ def test_run_with_the_bridge_follows_the_same_trajectory():
     assert np.array_equal(runs[0].x, runs[1].x) and np.array_equal(runs[0].n, runs[1].n)
 
 
+@pytest.mark.pure
 def test_parameter_names_and_addresses():
     assert split_parameter_name('/ns/node.a.b') == ('/ns/node', 'a.b')
     for bad in ('node.x', '/node', '/.x', '/node.'):
@@ -277,6 +286,7 @@ def _bridge_cli(*args: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=60, env=dict(os.environ))
 
 
+@pytest.mark.process
 def test_cli_help_and_bad_port():
     helped = _bridge_cli('--help')
     assert helped.returncode == 0
@@ -299,6 +309,7 @@ def _leaves(tree: Any) -> list[str]:
     return _leaves(tree['first']) + _leaves(tree['second'])
 
 
+@pytest.mark.pure
 def test_shipped_layout_plots_fields_the_graph_publishes():
     from auv_msgs_util.recorder import import_message_type
     from auv_sonar_servo.sliding_mode_controller_node import STATE_NAMES
@@ -329,6 +340,7 @@ def test_shipped_layout_plots_fields_the_graph_publishes():
     assert any(k.startswith('Parameters!') for k in layout['configById'])
 
 
+@pytest.mark.graph
 def test_live_view_serves_namespaced_vehicles_and_their_parameters():
     """Two vehicles (/auv1, /auv2): each one's topics are channels and each one's parameters
     are named and set under its namespace (issue 17: the live view under a namespace)."""

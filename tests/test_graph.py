@@ -20,6 +20,8 @@ from rclpy.parameter_client import AsyncParameterClient
 from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.run_graph import Graph, run_scenario
 
+pytestmark = pytest.mark.graph
+
 
 def quiet_scenario(**changes):
     """The paper step without sonar noise (deterministic analytic steady states)."""

@@ -133,6 +133,7 @@ def _context() -> Context:
     return ctx
 
 
+@pytest.mark.graph
 def test_garbage_interleaved_with_the_real_sonar_is_screened_and_control_converges():
     sc = load_scenario('paper_step').replace(duration_s=30.0)
     rng = np.random.default_rng(7)
@@ -194,6 +195,7 @@ def test_garbage_interleaved_with_the_real_sonar_is_screened_and_control_converg
     assert res['failsafe_cycles'] <= 1                        # only 'no estimate yet' at t = 0
 
 
+@pytest.mark.graph
 def test_flood_keeps_estimator_rate_memory_and_control_period():
     sc = load_scenario('paper_step').replace(duration_s=12.0)
     burst = 100                                  # per 10 ms plant step: 10 kHz equivalent

@@ -40,6 +40,7 @@ def _free_domains(count: int) -> list[int]:
 
 
 # -- the allocator ----------------------------------------------------------------------------
+@pytest.mark.pure
 def test_leases_exclude_each_other_until_released(tmp_path):
     a, b = _free_domains(2)
     first = acquire_domain(candidates=[a, b], lock_dir=tmp_path)
@@ -71,6 +72,7 @@ def test_lease_held_by_another_process_is_skipped_and_freed_by_its_death(tmp_pat
         assert lease.domain_id == a
 
 
+@pytest.mark.pure
 def test_domain_with_a_bound_rtps_port_is_skipped(tmp_path):
     a, b = _free_domains(2)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
@@ -81,6 +83,7 @@ def test_domain_with_a_bound_rtps_port_is_skipped(tmp_path):
     assert not domain_in_use(a)
 
 
+@pytest.mark.pure
 def test_bound_udp_ports_reads_proc_net(tmp_path):
     header = '  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt\n'
     (tmp_path / 'udp').write_text(header + '   1: 0100007F:1CF3 00000000:0000 07 0:0 00:0 0\n')
@@ -91,6 +94,7 @@ def test_bound_udp_ports_reads_proc_net(tmp_path):
     assert bound_udp_ports(tmp_path / 'missing') is None
 
 
+@pytest.mark.pure
 def test_domain_ids_are_validated():
     assert parse_domain_id(' 42 ') == 42
     for bad in ('233', '-1', 'x', '1.5'):
@@ -99,6 +103,7 @@ def test_domain_ids_are_validated():
     assert user_domain({}) == 0 and user_domain({'ROS_DOMAIN_ID': '7'}) == 7
 
 
+@pytest.mark.pure
 def test_foreign_publishers_are_counted_not_named():
     # the standalone plant has the same node name as the graph's own
     observed = {'/clock': ['/plant_sim', '/plant_sim'], '/sonar/range': ['/plant_sim'],
@@ -223,6 +228,7 @@ def test_run_next_to_the_standalone_nodes(tmp_path, spawn):
     assert not (tmp_path / 'visible' / 'metrics.json').exists()
 
 
+@pytest.mark.graph
 def test_stalled_graph_is_one_line_error_with_the_bag_finalised(tmp_path, monkeypatch, capfd):
     from auv_msgs_util.rosbag2_mcap import read_bag_info
     from auv_plant_sim import cli
@@ -244,6 +250,7 @@ def test_stalled_graph_is_one_line_error_with_the_bag_finalised(tmp_path, monkey
     assert info.topics['/clock'].message_count == 2
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('argv, field', [
     (['--domain', '233'], '--domain'), (['--domain', 'zero'], '--domain'),
     (['--stall-timeout', '0'], '--stall-timeout')])
@@ -254,6 +261,7 @@ def test_bad_isolation_arguments_are_one_line_errors(argv, field, tmp_path, capf
     assert err.startswith(f'auv-servo: error: {field} = ') and '\n' not in err
 
 
+@pytest.mark.graph
 def test_shared_domain_run_refuses_a_foreign_publisher_but_not_a_setpoint_publisher():
     import rclpy
     from geometry_msgs.msg import PointStamped

@@ -17,6 +17,8 @@ from auv_sonar_servo.sliding_mode import control_law
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 from lifecycle_harness import SETPOINT, X, ControllerRig, EstimatorRig
 
+pytestmark = pytest.mark.graph
+
 
 def _law(ctl: SlidingModeControllerNode, z: float) -> float:
     return float(control_law(ctl.controller.params, X, 0.0, z, x_com=SETPOINT).n)

@@ -26,6 +26,7 @@ def tau_case():
     return load_scenario('paper_tau')
 
 
+@pytest.mark.pure
 def test_shipped_tau_scenario_is_the_reproduced_case(tau_case):
     case = PAPER_CASES['fig6_tau_1.0']
     assert la.critical_tau(tau_case) == pytest.approx(la.critical_tau(case), abs=1e-9)
@@ -39,6 +40,7 @@ def _rates(sc, hz):
     return sc.replace(plant_rate_hz=hz, sonar_rate_hz=hz, control_rate_hz=hz)
 
 
+@pytest.mark.pure
 def test_critical_tau_reproduces_the_independent_figures(tau_case):
     # Independent analysis: ~0.99 s with perfect state, ~1.05 s with the fast filter
     # (q = 10 m^2/s^5, 100 Hz) at k = 1 1/s. The 0.99 s is the continuous-time value: the
@@ -56,6 +58,7 @@ def test_critical_tau_reproduces_the_independent_figures(tau_case):
     assert la.critical_tau(tau_case, q=0.001) == 0.0
 
 
+@pytest.mark.pure
 def test_steady_state_gain_is_where_the_estimator_converges(tau_case):
     est_params = tau_case.estimator
     dt = 1.0 / tau_case.sonar_rate_hz
@@ -68,6 +71,7 @@ def test_steady_state_gain_is_where_the_estimator_converges(tau_case):
     assert est.P[1, 0] == pytest.approx(est_params.measurement_noise * K[1], rel=1e-9)
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('perfect_state', [False, True])
 def test_linear_boundary_agrees_with_closed_loop_simulate(tau_case, perfect_state):
     # Noise off; two vehicles, one 0.1 s below the critical lag, one 0.1 s above.
@@ -97,6 +101,7 @@ def test_linear_boundary_agrees_with_closed_loop_simulate(tau_case, perfect_stat
     assert late[1] > 0.95 * early[1]
 
 
+@pytest.mark.pure
 def test_grid_shape_and_no_equilibrium_points(tau_case):
     # eta = k phi must exceed the switching term the current-estimate error needs (0.1135).
     need = abs(la.equilibrium(tau_case).n2_0 - tau_case.controller.alpha_hat
@@ -110,6 +115,7 @@ def test_grid_shape_and_no_equilibrium_points(tau_case):
         la.critical_tau(tau_case, k=k_small)
 
 
+@pytest.mark.pure
 def test_stability_command_writes_table_and_plot(tmp_path, capsys):
     out = tmp_path / 'stab'
     assert main(['stability', '--k', '0.5,1', '--q', '1:100:3:log', '--out', str(out)]) == 0
@@ -122,6 +128,7 @@ def test_stability_command_writes_table_and_plot(tmp_path, capsys):
     assert json.loads((out / 'stability.json').read_text())['scenario'] == 'paper_step'
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('argv, field', [
     (['--k', '0,1'], '--k'), (['--q', '1:2'], '--q'), (['--k', 'a'], '--k'),
     (['--perfect-state', '--q', '1'], '--q'), (['--scenario', 'nope'], 'nope'),
@@ -133,6 +140,7 @@ def test_stability_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, field):
     assert len(err) == 1 and field in err[0] and 'Traceback' not in err[0]
 
 
+@pytest.mark.pure
 def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -167,6 +175,7 @@ def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
     assert 'sonar.noise_amplitude' in capsys.readouterr().err
 
 
+@pytest.mark.pure
 def test_overlay_boundary_draws_the_critical_tau_of_each_column():
     import matplotlib
     matplotlib.use('Agg')

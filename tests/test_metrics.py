@@ -7,6 +7,8 @@ import pytest
 
 from auv_msgs_util.metrics import format_settling, settling_band, step_response_metrics
 
+pytestmark = pytest.mark.pure
+
 
 def test_band_is_the_larger_of_two_percent_and_the_noise_floor():
     assert settling_band(3.048, 0.0) == (pytest.approx(0.06096), '2 % of step')

@@ -66,6 +66,7 @@ def test_command_line_typo_warns_once_naming_the_closest_parameter(spawn):
     assert len(warned) == 1 and '[WARN]' in warned[0] and TYPO in warned[0]
 
 
+@pytest.mark.graph
 def test_params_file_typo_in_the_nodes_section_warns_and_default_stays(tmp_path, capfd):
     f = _yaml(tmp_path, 'sliding_mode_controller:\n  ros__parameters:\n    lamda2: 0.0\n'
                         '    lambda1: 2.0\n')
@@ -81,6 +82,7 @@ def test_params_file_typo_in_the_nodes_section_warns_and_default_stays(tmp_path,
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.graph
 def test_wildcard_section_typo_warns_on_every_node(tmp_path, capfd):
     f = _yaml(tmp_path, '/**:\n  ros__parameters:\n    lamda2: 0.0\n')
     ctx = _context('--params-file', f)
@@ -96,6 +98,7 @@ def test_wildcard_section_typo_warns_on_every_node(tmp_path, capfd):
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.graph
 def test_other_nodes_sections_of_a_shared_file_stay_silent(tmp_path, capfd):
     f = _yaml(tmp_path, 'range_estimator:\n  ros__parameters:\n    lamda2: 0.0\n'
                         'plant_sim:\n  ros__parameters:\n    tau: 0.2\n'
@@ -113,6 +116,7 @@ def test_other_nodes_sections_of_a_shared_file_stay_silent(tmp_path, capfd):
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.graph
 def test_strict_mode_in_process_raises_with_the_sentence():
     ctx = _context()
     try:
@@ -135,6 +139,7 @@ def _one_line_exit_2(cmd: list[str]) -> str:
     return lines[0]
 
 
+@pytest.mark.process
 @pytest.mark.parametrize('exe', EXECUTABLES)
 def test_strict_mode_is_one_line_and_exit_2(exe):
     line = _one_line_exit_2([str(BIN / exe), '--ros-args', '-p', 'strict_parameters:=true',
@@ -143,6 +148,7 @@ def test_strict_mode_is_one_line_and_exit_2(exe):
     assert 'strict_parameters is true' in line
 
 
+@pytest.mark.process
 @pytest.mark.parametrize('exe', EXECUTABLES)
 def test_missing_params_file_is_one_line_naming_it(exe, tmp_path):
     missing = tmp_path / 'nope.yaml'
@@ -151,6 +157,7 @@ def test_missing_params_file_is_one_line_naming_it(exe, tmp_path):
                     '(No such file or directory)')
 
 
+@pytest.mark.process
 @pytest.mark.parametrize('text, why', [
     ('a: [b\n', 'not valid YAML at line 2'),
     ('- 1\n', 'not a ROS 2 parameter file'),
@@ -176,6 +183,7 @@ def _spin_until(executor, done, what: str, limit: int = 2000) -> None:
     raise AssertionError(f'timed out waiting for {what}')
 
 
+@pytest.mark.graph
 def test_param_load_reports_unknown_names_with_the_closest_and_applies_the_rest(tmp_path,
                                                                                  capfd):
     f = _yaml(tmp_path, 'sliding_mode_controller:\n  ros__parameters:\n    lambda1: 2.5\n'
@@ -249,6 +257,7 @@ FRAME = ("returns from frame 'sonar_link' dropped: expected_frame_id is 'sonar';
          "set expected_frame_id:=sonar_link, or '' for any frame")
 
 
+@pytest.mark.graph
 def test_foreign_frame_sonar_is_explained_within_one_second_once(capfd):
     s = _Sonar()
     try:
@@ -281,12 +290,14 @@ def test_foreign_frame_sonar_is_explained_within_one_second_once(capfd):
         s.close()
 
 
+@pytest.mark.process
 def test_help_lists_strict_parameters():
     proc = subprocess.run([str(BIN / 'range_estimator'), '--help'], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0 and '  strict_parameters (bool, default False' in proc.stdout
 
 
+@pytest.mark.graph
 def test_foreign_returns_mixed_with_the_real_sonar_are_only_counted(capfd):
     s = _Sonar()
     try:
@@ -300,6 +311,7 @@ def test_foreign_returns_mixed_with_the_real_sonar_are_only_counted(capfd):
         s.close()
 
 
+@pytest.mark.graph
 def test_wrong_radiation_type_is_explained():
     s = _Sonar()
     try:
@@ -312,6 +324,7 @@ def test_wrong_radiation_type_is_explained():
         s.close()
 
 
+@pytest.mark.graph
 def test_sonar_faster_than_max_rate_hz_is_explained(capfd):
     s = _Sonar(max_rate_hz=200.0)
     try:

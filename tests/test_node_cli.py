@@ -17,6 +17,7 @@ BIN = Path(sys.executable).parent
 EXECUTABLES = ['plant_sim', 'range_estimator', 'sliding_mode_controller']
 
 
+@pytest.mark.process
 @pytest.mark.parametrize('exe', EXECUTABLES)
 def test_help_lists_every_parameter_with_units(exe):
     proc = subprocess.run([str(BIN / exe), '--help'], capture_output=True, text=True,
@@ -32,6 +33,7 @@ def test_help_lists_every_parameter_with_units(exe):
     assert '[' in proc.stdout and 'read-only' in proc.stdout
 
 
+@pytest.mark.process
 @pytest.mark.parametrize('exe, override, field', [
     ('plant_sim', 'tau:=-1.0', 'tau'),
     ('plant_sim', 'tau:=abc', 'tau'),
@@ -48,6 +50,7 @@ def test_bad_startup_parameter_is_one_line_and_exit_2(exe, override, field):
     assert lines[0].startswith(f'{exe}: error:') and field in lines[0]
 
 
+@pytest.mark.graph
 def test_integer_override_for_a_double_is_taken_as_double():
     ctx = Context()
     rclpy.init(context=ctx)

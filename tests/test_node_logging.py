@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
+@pytest.mark.pure
 def test_state_changes_reports_each_edge_once():
     sc = StateChanges()
     assert [sc.update('failsafe', a) for a in (False, True, True, True, False, False, True)] \
@@ -39,6 +40,7 @@ def _levels(lines: list[tuple[str, str]], text: str) -> list[str]:
     return [level for level, msg in lines if text in msg]
 
 
+@pytest.mark.graph
 def test_controller_logs_each_state_change_once(context, capfd):
     rig = ControllerRig(context)
     ctl = rig.ctl
@@ -75,6 +77,7 @@ def test_controller_logs_each_state_change_once(context, capfd):
         rig.close()
 
 
+@pytest.mark.graph
 def test_estimator_logs_each_state_change_once(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
     est = rig.est
@@ -113,6 +116,7 @@ def test_estimator_logs_each_state_change_once(context, capfd):
         rig.close()
 
 
+@pytest.mark.graph
 def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
     est = rig.est
@@ -132,6 +136,7 @@ def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context, cap
         rig.close()
 
 
+@pytest.mark.graph
 def test_plant_logs_command_timeout_once(context, capfd):
     plant = PlantSimNode(parameter_overrides=[Parameter('publish_clock', value=True),
                                               Parameter('command_timeout_s', value=1.0)],

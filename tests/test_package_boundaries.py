@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import auv_sonar_servo
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +42,7 @@ def _run(code: str) -> subprocess.CompletedProcess:
                           timeout=120, cwd=ROOT)
 
 
+@pytest.mark.process
 def test_every_onboard_module_imports_without_the_simulation_package():
     assert NODES < set(MODULES) and 'auv_sonar_servo.sliding_mode' in MODULES
     proc = _run(f'''
@@ -59,11 +62,13 @@ print(json.dumps(sorted(m for m in sys.modules if m.startswith('auv_'))))
     assert not [m for m in loaded if m.startswith('auv_plant_sim')]
 
 
+@pytest.mark.pure
 def test_onboard_package_metadata_does_not_name_the_simulation_package():
     for name in ('package.xml', 'setup.py', 'setup.cfg'):
         assert 'auv_plant_sim' not in (ONBOARD / name).read_text(), name
 
 
+@pytest.mark.pure
 def test_onboard_sources_do_not_import_the_simulation_package():
     for path in sorted((ONBOARD / 'auv_sonar_servo').glob('*.py')):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -72,6 +77,7 @@ def test_onboard_sources_do_not_import_the_simulation_package():
             assert not [n for n in names if n.split('.')[0] == 'auv_plant_sim'], path.name
 
 
+@pytest.mark.process
 def test_pure_cores_do_not_import_rclpy():
     assert PURE_CORES
     for name in PURE_CORES:   # one fresh process each: a module's own imports only

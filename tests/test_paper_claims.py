@@ -22,6 +22,8 @@ from auv_plant_sim.paper_claims import (CLAIMS, NO_FRACTION, YES_FRACTION, clamp
                                           stability_story, variant_cases, verdict)
 from auv_plant_sim.reproduce import PAPER_CASES, reproduce, run_case
 
+pytestmark = pytest.mark.pure
+
 FT = FT_TO_M
 SEEDS, WINDOW_S = 8, 120.0
 #: The claims that hold over the reduced ensemble (the paper and the model agree).

@@ -22,6 +22,7 @@ def summary():
     return json.loads((REPO / paper_docs.SUMMARY).read_text())
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('path', list(paper_docs.TARGETS))
 def test_docs_equal_the_rendering_of_the_committed_summary(summary, path):
     text = (REPO / path).read_text()
@@ -29,6 +30,7 @@ def test_docs_equal_the_rendering_of_the_committed_summary(summary, path):
         f'{path} is stale: run `make paper-docs`'
 
 
+@pytest.mark.pure
 def test_committed_summary_is_a_full_ensemble(summary):
     assert [c['key'] for c in summary['claims']] == [cl.key for cl in CLAIMS]
     assert set(summary['cases']) == set(PAPER_CASES)
@@ -42,6 +44,7 @@ def test_committed_summary_is_a_full_ensemble(summary):
     assert variants == {(p, f) for p in ROBUST_PARAMS for f in ROBUST_FACTORS}
 
 
+@pytest.mark.pure
 def test_robustness_verdicts_follow_the_analytic_conditions(summary):
     """Where eta <= |delta f| the Fig. 3 offset claim fails; where the clamp formula leaves
     (almost) no Fig. 8 offset the "small offset" claim fails, and conversely."""
@@ -55,11 +58,13 @@ def test_robustness_verdicts_follow_the_analytic_conditions(summary):
             assert v['claims']['fig8_offset']['verdict'] == 'yes', (v['param'], v['factor'])
 
 
+@pytest.mark.pure
 def test_missing_markers_are_one_clear_error():
     with pytest.raises(ValueError, match='markers of section'):
         paper_docs.rewrite('no markers here', {}, ('claims',))
 
 
+@pytest.mark.graph
 def test_main_refuses_a_summary_without_claims(tmp_path, capsys):
     bad = tmp_path / 'summary.json'
     bad.write_text(json.dumps({'cases': {}}))

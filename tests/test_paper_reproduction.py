@@ -20,6 +20,8 @@ from auv_plant_sim.reproduce import (
     FIGURES, PAPER_CASES, SUMMARY_KEYS, fig8_reference, reproduce, run_case, summarize,
     validate_cases)
 
+pytestmark = pytest.mark.pure
+
 FT = FT_TO_M
 STEP_FT = 10.0
 BAND_FT = 0.02 * STEP_FT          # the 2 % settling band of the 10 ft step

@@ -12,12 +12,14 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
+@pytest.mark.pure
 def test_readme_parameter_tables_equal_the_generated_ones():
     text = (ROOT / 'README.md').read_text(encoding='utf-8')
     assert param_docs.replace_block(text, param_docs.parameter_tables()) == text, \
         'README parameter tables drifted from the ParamSpec declarations: run `make docs`'
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('node, names', [
     ('range_estimator', ['diagnostics_rate_hz', 'frame_id', 'max_rate_hz']),
     ('sliding_mode_controller', ['diagnostics_rate_hz', 'trigger']),
@@ -34,6 +36,7 @@ def test_every_declared_parameter_has_a_row(node, names):
     assert set(names) <= set(rows)
 
 
+@pytest.mark.graph
 def test_check_mode_reports_drift(tmp_path):
     readme = tmp_path / 'README.md'
     readme.write_text(f'# x\n{param_docs.BEGIN}\n| stale |\n{param_docs.END}\ntail\n')
@@ -46,6 +49,7 @@ def test_check_mode_reports_drift(tmp_path):
     assert param_docs.main([str(readme)]) == 2
 
 
+@pytest.mark.process
 def test_record_help_names_the_repair_command_not_a_function():
     proc = subprocess.run([str(BIN / 'record'), '--help'], capture_output=True, text=True,
                           timeout=60)

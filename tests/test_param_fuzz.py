@@ -46,6 +46,8 @@ from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
 from auv_plant_sim.run_graph import Graph
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS
 
+pytestmark = pytest.mark.graph
+
 T = Parameter.Type
 TABLES = {'plant_sim': plant_sim_node.PARAMS,
           'range_estimator': range_estimator_node.PARAMS,

@@ -43,10 +43,12 @@ def _node_values(sc) -> dict:
     return values
 
 
+@pytest.mark.pure
 def test_every_shipped_scenario_is_covered():
     assert len(available_scenarios()) >= 10 and 'stamp_disorder' in available_scenarios()
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('name', available_scenarios())
 def test_graph_simulation_and_reestimate_agree(context, tmp_path, name):
     sc = load_scenario(name)

@@ -49,6 +49,7 @@ def _streams(n: int, seed: int = 4):
     return stamps, ranges, kinds
 
 
+@pytest.mark.pure
 def test_batch_pipeline_equals_one_pipeline_per_element():
     params = RangeEstimatorParams(process_noise=10.0, measurement_noise=0.00774)
     screen = ScreeningParams(frozen_is_invalid=True, coast_timeout_s=0.3)
@@ -73,6 +74,7 @@ def test_batch_pipeline_equals_one_pipeline_per_element():
     assert not bool(np.all(batch.counts['published'] == batch.counts['processed']))
 
 
+@pytest.mark.pure
 def test_validity_uses_the_messages_own_interval_and_coast_withholds():
     pipe = EstimatorPipeline(RangeEstimatorParams(), ScreeningParams(coast_timeout_s=0.1))
     ok = pipe.step(SonarReturn(PERIOD_NS, 5.0, 0.1, 50.0))
@@ -84,6 +86,7 @@ def test_validity_uses_the_messages_own_interval_and_coast_withholds():
     assert pipe.filter_counts()['invalid'] == 3
 
 
+@pytest.mark.pure
 def test_foreign_frame_is_screened_before_the_filter():
     pipe = EstimatorPipeline(RangeEstimatorParams(), ScreeningParams(expected_frame_id='sonar'))
     res = pipe.step(SonarReturn(PERIOD_NS, 5.0, 0.1, 50.0, 'sonar_link', 0))
@@ -91,6 +94,7 @@ def test_foreign_frame_is_screened_before_the_filter():
     assert int(pipe.counts['foreign']) == 1 and int(pipe.counts['processed']) == 0
 
 
+@pytest.mark.pure
 def test_controller_failsafe_holds_the_integrator_and_batch_equals_single():
     params = SlidingModeParams(setpoint_rate_limit=0.3)
     batch = ControllerPipeline(params, 0.05, 0.5, (2,))
@@ -116,6 +120,7 @@ def test_controller_failsafe_holds_the_integrator_and_batch_equals_single():
                                                           -2.0).ok)
 
 
+@pytest.mark.pure
 def test_plant_command_timeout_and_substeps():
     assert held_command(100.0, None, 10**9, 1.0) == 0.0
     assert held_command(100.0, 0, 10**9, 1.0) == 100.0
@@ -133,6 +138,7 @@ def test_plant_command_timeout_and_substeps():
                                          substeps=substeps_for(state, fast, 0.5))))
 
 
+@pytest.mark.pure
 def test_core_validation_errors_are_user_errors():
     with pytest.raises(UserError, match='phi'):
         SlidingModeParams(phi=-1.0)
@@ -141,6 +147,7 @@ def test_core_validation_errors_are_user_errors():
     assert issubclass(UserError, ValueError)
 
 
+@pytest.mark.process
 def test_importing_the_pipelines_does_not_import_rclpy():
     code = ('import sys, auv_sonar_servo.estimator_pipeline, auv_sonar_servo.controller_pipeline,'
             ' auv_plant_sim.dynamics; sys.exit("rclpy" in sys.modules)')

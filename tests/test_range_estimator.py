@@ -20,6 +20,8 @@ from auv_sonar_servo.range_estimator import (
     ACCEPTED, INITIALIZED, INVALID, REACQUIRED, REJECTED, UNINITIALIZED, RangeEstimator,
     RangeEstimatorParams, STATUS_NAMES, process_covariance, transition_matrix)
 
+pytestmark = pytest.mark.pure
+
 DT = 0.05
 
 

@@ -7,12 +7,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import rclpy
 from rclpy.context import Context
 
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim import run_graph
 from auv_plant_sim.closed_loop import load_scenario
+
+pytestmark = pytest.mark.graph
 
 
 def _run(tmp_path: Path, monkeypatch, thread: bool):

@@ -95,6 +95,7 @@ def _assert_one_line_error(proc: subprocess.CompletedProcess) -> None:
 
 
 # ---------------------------------------------------------------- in-process recording
+@pytest.mark.graph
 def test_records_every_published_message(ros, tmp_path: Path) -> None:
     ctx, ex = ros
     node = rclpy.create_node('publisher_node', context=ctx)
@@ -133,6 +134,7 @@ def test_records_every_published_message(ros, tmp_path: Path) -> None:
         assert 0 <= m.log_time_ns - m.publish_time_ns < 1_000_000_000  # source timestamp
 
 
+@pytest.mark.graph
 def test_all_topics_discovers_late_publishers(ros, tmp_path: Path) -> None:
     ctx, ex = ros
     rec = BagRecorder(tmp_path / 'all', all_topics=True, context=ctx, discovery_period_s=0.1)
@@ -152,6 +154,7 @@ def test_all_topics_discovers_late_publishers(ros, tmp_path: Path) -> None:
     assert read_bag_info(tmp_path / 'all').topics['/late/range'].message_count == 20
 
 
+@pytest.mark.graph
 def test_log_time_follows_sim_time(ros, tmp_path: Path) -> None:
     ctx, ex = ros
     node = rclpy.create_node('sim_node', context=ctx)
@@ -189,6 +192,7 @@ def _synthetic_bag(path: Path, n: int = 120, period_ns: int = 10_000_000) -> lis
     return datas
 
 
+@pytest.mark.graph
 def test_play_then_record_keeps_count_order_and_spacing(ros, tmp_path: Path) -> None:
     ctx, ex = ros
     datas = _synthetic_bag(tmp_path / 'in')
@@ -216,6 +220,7 @@ def test_play_then_record_keeps_count_order_and_spacing(ros, tmp_path: Path) -> 
     assert abs(total - 10.0 * (len(datas) - 1)) < 100.0
 
 
+@pytest.mark.graph
 def test_play_fast_delivers_everything(ros, tmp_path: Path) -> None:
     ctx, ex = ros
     datas = _synthetic_bag(tmp_path / 'in', n=300)
@@ -233,6 +238,7 @@ def test_play_fast_delivers_everything(ros, tmp_path: Path) -> None:
     assert [m.data for m in iter_messages(tmp_path / 'out')] == datas
 
 
+@pytest.mark.graph
 def test_player_publishes_bag_clock(ros, tmp_path: Path) -> None:
     ctx, ex = ros
     _synthetic_bag(tmp_path / 'in', n=30)
@@ -321,6 +327,7 @@ def test_sigkilled_recorder_leaves_repairable_prefix(ros, tmp_path: Path, spawn)
     assert vals == [0.5 * i for i in range(len(vals))]
 
 
+@pytest.mark.process
 def test_cli_user_errors_are_one_line(tmp_path: Path) -> None:
     blocker = tmp_path / 'file'
     blocker.write_text('x')
@@ -344,6 +351,7 @@ def test_cli_user_errors_are_one_line(tmp_path: Path) -> None:
         assert proc.returncode == 0 and 'usage' in proc.stdout
 
 
+@pytest.mark.process
 def test_cli_play_runs_to_completion(ros, tmp_path: Path) -> None:
     _synthetic_bag(tmp_path / 'in', n=20)
     proc = _run('auv_msgs_util.player', str(tmp_path / 'in'), '--rate', '4', '--clock',

@@ -75,6 +75,7 @@ def _assert_complete_prefix(bag: Path, kept: int, sim_time: bool = True) -> list
 
 
 # ---------------------------------------------------------------- overwrite refusal
+@pytest.mark.graph
 def test_run_refuses_to_replace_a_recording_unless_overwrite(tmp_path, capfd) -> None:
     out = tmp_path / 'R'
     assert cli.main(['run', '--duration', '2', '--out', str(out)]) == 0
@@ -101,6 +102,7 @@ def test_run_refuses_to_replace_a_recording_unless_overwrite(tmp_path, capfd) ->
     assert (target / 'B2_0.mcap').read_bytes() != before
 
 
+@pytest.mark.pure
 def test_overwrite_never_deletes_what_is_not_a_bag(tmp_path) -> None:
     d = tmp_path / 'notabag'
     d.mkdir()
@@ -115,6 +117,7 @@ def test_overwrite_never_deletes_what_is_not_a_bag(tmp_path) -> None:
         prepare_bag_dir(tmp_path / 'file', overwrite=True)
 
 
+@pytest.mark.process
 def test_record_cli_refuses_existing_bag_and_overwrites_on_request(tmp_path) -> None:
     bag = tmp_path / 'rec'
     with Rosbag2Writer(bag) as w:
@@ -133,6 +136,7 @@ def test_record_cli_refuses_existing_bag_and_overwrites_on_request(tmp_path) -> 
 
 
 # ---------------------------------------------------------------- signals
+@pytest.mark.pure
 def test_stop_signals_turn_sigterm_into_a_flag_and_restore_handlers() -> None:
     before = signal.getsignal(signal.SIGTERM)
     with StopSignals() as stop:
@@ -192,6 +196,7 @@ def test_sigterm_to_play_ends_it_cleanly(tmp_path, spawn) -> None:
     assert missing.returncode == 2 and missing.stderr.startswith('play: error: ')
 
 
+@pytest.mark.graph
 def test_reestimate_stopped_early_leaves_a_complete_prefix(tmp_path) -> None:
     from auv_plant_sim.reestimate import load_params, reestimate
     src = tmp_path / 'R'
@@ -245,6 +250,7 @@ def _fill_until_full(path: Path, limit: int, **kw) -> tuple[Rosbag2Writer, list[
     return w, times, str(ei.value)
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('log_period_s', [0.25, 1.0])
 def test_loss_on_a_full_disk_is_bounded_in_message_time(tmp_path, log_period_s) -> None:
     w, times, msg = _fill_until_full(tmp_path / 'b', 60_000, flush_log_period_s=log_period_s,
@@ -257,6 +263,7 @@ def test_loss_on_a_full_disk_is_bounded_in_message_time(tmp_path, log_period_s) 
     assert f'keeps {len(kept)} of the {len(times) + 1} messages' in msg
 
 
+@pytest.mark.pure
 def test_loss_on_a_full_disk_is_bounded_in_bytes(tmp_path) -> None:
     w, times, msg = _fill_until_full(tmp_path / 'b', 60_000, flush_log_period_s=None,
                                      flush_bytes=4096)
@@ -296,6 +303,7 @@ def _check_disk_full_run(out: Path, rc: int, stderr: str) -> None:
     assert stopped_s - stamps[-1] * 1e-9 <= 1.0 + SONAR_PERIOD_NS * 1e-9 + 1e-6
 
 
+@pytest.mark.process
 def test_disk_full_run_exits_nonzero_and_keeps_a_readable_prefix(tmp_path, capfd,
                                                                  monkeypatch) -> None:
     mnt = Path(tempfile.mkdtemp(prefix='auv_full_'))
@@ -327,6 +335,7 @@ def test_disk_full_run_exits_nonzero_and_keeps_a_readable_prefix(tmp_path, capfd
         shutil.rmtree(mnt, ignore_errors=True)
 
 
+@pytest.mark.pure
 def test_space_reserve_lives_only_while_recording(tmp_path) -> None:
     w = Rosbag2Writer(tmp_path / 'b', flush_log_period_s=0.05)
     assert (tmp_path / 'b' / RESERVE_NAME).stat().st_size > 0

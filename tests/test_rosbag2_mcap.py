@@ -30,6 +30,8 @@ from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml, qos_profiles_from_yaml,
                                         read_bag_info, repair_bag)
 
+pytestmark = pytest.mark.pure
+
 T0 = 1_700_000_000_000_000_000  # a fixed epoch time [ns]
 RANGE_HASH = 'RIHS01_b42b62562e93cbfe9d42b82fe5994dfa3d63d7d5c90a317981703f7388adff3a'
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)

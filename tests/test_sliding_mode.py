@@ -21,6 +21,8 @@ from auv_sonar_servo.sliding_mode import (
     SlidingModeController, SlidingModeParams, boundary_layer, control_law, integrate_error,
     sat, sliding_surface)
 
+pytestmark = pytest.mark.pure
+
 FT = 0.3048
 CURRENT = -4.0 * FT
 

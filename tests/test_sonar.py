@@ -11,6 +11,8 @@ import pytest
 from auv_plant_sim.sonar import (
     SonarModel, SonarParams, uniform_noise_amplitude_for_variance, window_list)
 
+pytestmark = pytest.mark.pure
+
 TARGET = 20.0
 BIG = 200_000
 

@@ -35,6 +35,7 @@ UNSAFE = [0.0, 1.0, 1e9, -0.5 * DEFAULT_MIN_STANDOFF, -DEFAULT_MAX_STANDOFF - 1.
 
 
 # -- the pure rule ------------------------------------------------------------------------------
+@pytest.mark.pure
 def test_defaults_lie_inside_the_sonar_interval_with_a_margin():
     sonar = SonarParams()
     shipped = yaml.safe_load((config_dir() / 'plant_sim.yaml').read_text())
@@ -55,6 +56,7 @@ def test_defaults_lie_inside_the_sonar_interval_with_a_margin():
     assert SlidingModeParams().max_standoff == DEFAULT_MAX_STANDOFF
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('x', UNSAFE)
 def test_check_setpoint_refuses_unsafe_values_in_one_line(x):
     with pytest.raises(ValueError) as info:
@@ -64,11 +66,13 @@ def test_check_setpoint_refuses_unsafe_values_in_one_line(x):
     assert f'[{LO:g}, {HI:g}] m' in message
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('x', [LO, HI, -2.0, 0.5 * (LO + HI)])
 def test_check_setpoint_accepts_the_closed_interval(x):
     assert check_setpoint(x, DEFAULT_MIN_STANDOFF, DEFAULT_MAX_STANDOFF) == x
 
 
+@pytest.mark.pure
 def test_check_setpoint_batch_needs_every_element_allowed():
     # a sweep over min_standoff: -2.5 is fine for 1 and 2 m, not for 3 m
     check_setpoint(-2.5, np.array([1.0, 2.0]), 45.0)
@@ -76,6 +80,7 @@ def test_check_setpoint_batch_needs_every_element_allowed():
         check_setpoint(-2.5, np.array([1.0, 3.0]), 45.0)
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('changes, field', [
     (dict(min_standoff=0.0), 'min_standoff'),
     (dict(min_standoff=-1.0), 'min_standoff'),
@@ -89,6 +94,7 @@ def test_standoff_fields_are_validated_against_each_other(changes, field):
         SlidingModeParams(**changes)
 
 
+@pytest.mark.pure
 def test_frame_must_be_empty_or_the_target_frame():
     assert check_setpoint_frame('') == ''
     assert check_setpoint_frame('sonar_target') == 'sonar_target'
@@ -99,6 +105,7 @@ def test_frame_must_be_empty_or_the_target_frame():
 
 
 # -- the rate limit -----------------------------------------------------------------------------
+@pytest.mark.pure
 def test_reference_step_ramps_at_the_limit_and_lands_exactly():
     x, sp, v, dt = -5.048, -2.0, 0.3, 0.05
     seen = []
@@ -116,6 +123,7 @@ def test_reference_step_ramps_at_the_limit_and_lands_exactly():
     assert float(x_new) == sp and float(xdot) == 0.0
 
 
+@pytest.mark.pure
 def test_rate_limit_off_is_the_plain_step_law():
     """setpoint_rate_limit = 0 (the default) leaves the law exactly as before: bit for bit."""
     params = SlidingModeParams()
@@ -130,6 +138,7 @@ def test_rate_limit_off_is_the_plain_step_law():
     assert np.isnan(ctl.x_ref)
 
 
+@pytest.mark.pure
 def test_rate_limit_reduces_the_paper_step_overshoot():
     sc = load_scenario('paper_step')
     step = simulate(sc)
@@ -145,6 +154,7 @@ def test_rate_limit_reduces_the_paper_step_overshoot():
     assert arrival(step) < 9.0 < arrival(ramp)
 
 
+@pytest.mark.pure
 def test_rate_limit_keeps_the_longest_approach_inside_the_sonar_range():
     """max_standoff -> min_standoff in one step: the stand-off interval bounds the setpoint,
     not the transient. As a step the vehicle overshoots into the sonar's minimum range
@@ -162,6 +172,7 @@ def test_rate_limit_keeps_the_longest_approach_inside_the_sonar_range():
     np.testing.assert_allclose(res.x[-1], -DEFAULT_MIN_STANDOFF, atol=0.05)
 
 
+@pytest.mark.pure
 def test_rate_limit_batch_matches_single_runs():
     sc = load_scenario('paper_step').replace(duration_s=20.0)
     limits = np.array([0.0, 0.3, 1.0])
@@ -173,18 +184,21 @@ def test_rate_limit_batch_matches_single_runs():
 
 
 # -- scenarios: refused before the run --------------------------------------------------------
+@pytest.mark.pure
 @pytest.mark.parametrize('x', [0.0, 2.0, -0.5, -100.0])
 def test_scenario_setpoint_is_refused(x):
     with pytest.raises(ValueError, match=r'^setpoint_m = .* is not allowed: must be in'):
         Scenario(setpoint_m=x)
 
 
+@pytest.mark.pure
 def test_scenario_event_setpoint_is_refused_before_the_run():
     events = ({'t': 10.0, 'setpoint_m': -3.0}, {'t': 20.0, 'setpoint_m': 0.0})
     with pytest.raises(ValueError, match=r'^events\[1\]\.setpoint_m = 0 is not allowed'):
         Scenario(events=events)
 
 
+@pytest.mark.pure
 def test_scenario_event_narrowing_the_interval_checks_the_setpoint_in_force():
     with pytest.raises(ValueError, match=r'^events\[0\]: the setpoint_m in force = -2 '):
         Scenario(events=({'t': 5.0, 'controller': {'min_standoff': 3.0}},))
@@ -197,6 +211,7 @@ def test_scenario_event_narrowing_the_interval_checks_the_setpoint_in_force():
         Scenario(events=({'t': 5.0, 'controller': {'gain': 0.5}},))
 
 
+@pytest.mark.process
 def test_cli_run_with_a_refused_event_is_one_line_exit_2_before_starting(tmp_path):
     doc = yaml.safe_load((config_dir() / 'scenarios' / 'paper_step.yaml').read_text())
     doc['scenario']['events'] = [{'t': 30.0, 'setpoint_m': 1e9}]
@@ -240,6 +255,7 @@ class Logger:
     error = debug
 
 
+@pytest.mark.graph
 def test_node_parameter_refusals_keep_the_old_setpoint(context):
     graph = Graph(quiet_scenario(), context=context)
     ctl = graph.controller
@@ -269,6 +285,7 @@ def test_node_parameter_refusals_keep_the_old_setpoint(context):
         graph.close()
 
 
+@pytest.mark.process
 def test_bad_startup_standoff_is_one_line_exit_2():
     exe = Path(sys.executable).parent / 'sliding_mode_controller'
     for override, field in (('setpoint:=0.5', 'setpoint'), ('max_standoff:=0.5', 'max_standoff')):
@@ -280,6 +297,7 @@ def test_bad_startup_standoff_is_one_line_exit_2():
         assert lines[0].startswith(f'sliding_mode_controller: error: {field} = ')
 
 
+@pytest.mark.graph
 def test_topic_refusals_warn_once_per_burst_count_and_the_loop_still_converges(context):
     sc = quiet_scenario()
     graph = Graph(sc, context=context)
@@ -332,6 +350,7 @@ def test_topic_refusals_warn_once_per_burst_count_and_the_loop_still_converges(c
         graph.close()
 
 
+@pytest.mark.graph
 def test_rate_limit_graph_matches_core(context):
     sc = quiet_scenario(duration_s=20.0, events=({'t': 12.0, 'setpoint_m': -4.0},))
     sc = sc.replace(controller=sc.controller.replace(setpoint_rate_limit=0.3))

@@ -47,6 +47,7 @@ def assert_tables_bitwise_equal(a: Path, b: Path) -> None:
             assert list(x) == list(y), name
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('argv, needle', [
     (['--grid', 'plant.taux=1'], "'taux' is not a field of plant"),
     (['--grid', 'plnt.tau=1'], "section 'plnt' is not known"),
@@ -73,6 +74,7 @@ def test_bad_spec_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, 
     assert not out.exists()
 
 
+@pytest.mark.pure
 def test_existing_sweep_without_resume_is_refused_and_kept(tmp_path, capsys):
     out = tmp_path / 'sweep'
     assert cli.main(['sweep', '--out', str(out), *TINY]) == 0
@@ -84,6 +86,7 @@ def test_existing_sweep_without_resume_is_refused_and_kept(tmp_path, capsys):
     assert cli.main(['sweep', '--out', str(out), *TINY[:-1], '1', '--resume']) == 2
 
 
+@pytest.mark.graph
 def test_run_set_bad_override_is_one_line_exit_2(tmp_path, capsys):
     assert cli.main(['run', '--set', 'plant.tau=-1', '--no-record',
                      '--out', str(tmp_path / 'r')]) == 2
@@ -91,6 +94,7 @@ def test_run_set_bad_override_is_one_line_exit_2(tmp_path, capsys):
     assert len(err) == 1 and 'plant.tau' in err[0] and 'tau = -1' in err[0]
 
 
+@pytest.mark.process
 def test_in_process_equals_two_worker_local_cluster_bitwise(tmp_path):
     spec = tiny_spec()
     one = sweep(spec, tmp_path / 'inproc', plots=False)
@@ -113,6 +117,7 @@ def test_in_process_equals_two_worker_local_cluster_bitwise(tmp_path):
     assert points['fraction_settled'] == list(settled.mean(axis=1))
 
 
+@pytest.mark.graph
 def test_sweep_run_agrees_with_closed_loop_simulate(tmp_path):
     spec = SweepSpec(scenario='paper_step', grid=(('plant.tau', (0.0, 0.8)),
                                                   ('controller.eta', (0.3048, 0.6096))),
@@ -170,6 +175,7 @@ def test_resume_after_kill_computes_no_run_twice_and_gives_the_same_tables(tmp_p
         assert_tables_bitwise_equal(killed / name, full / name)
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('stop_s', [39.0, 39.5, 40.3, 41.1])
 def test_verdict_does_not_depend_on_where_the_cycle_stops(stop_s):
     t = np.arange(0.0, stop_s, 0.01)
@@ -192,6 +198,7 @@ def test_verdict_does_not_depend_on_where_the_cycle_stops(stop_s):
     assert not run_metrics(t, np.where(t > 30, np.nan, sustained), n, n, **kw)['stable']
 
 
+@pytest.mark.pure
 def test_set_parses_like_the_grid():
     assert parse_sets(['plant.tau=0.5', 'controller.boundary_layer=tanh',
                        'estimator.reacquire_count=5']) == {
@@ -201,6 +208,7 @@ def test_set_parses_like_the_grid():
     assert float(sc.plant.tau) == 0.5 and sc.setpoint_m == -3.0
 
 
+@pytest.mark.graph
 def test_run_set_through_the_node_graph_gives_the_sweep_point(tmp_path):
     duration = 6.0
     spec = SweepSpec(scenario='paper_step', grid=(('plant.tau', (0.6,)),
@@ -216,6 +224,7 @@ def test_run_set_through_the_node_graph_gives_the_sweep_point(tmp_path):
     assert abs(metrics['overshoot_m'] - row['overshoot_m']) <= 1e-6
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('noise_model', ['uniform', 'gaussian'])
 def test_sonar_seed_rows_draw_like_single_sonars(noise_model):
     from auv_plant_sim.sonar import SonarModel, SonarParams
@@ -239,6 +248,7 @@ def test_sonar_seed_rows_draw_like_single_sonars(noise_model):
         SonarModel(params, seed=[1, 2], batch_shape=(3,))
 
 
+@pytest.mark.graph
 def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
     # issue 9c: q and R are batched over the points axis like plant/controller fields; each
     # run's metrics equal closed_loop.simulate of its point alone (one vehicle, scalar paths)

@@ -8,6 +8,8 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.node_main import run_node
 from auv_plant_sim import cli, reproduce
 
+pytestmark = pytest.mark.pure
+
 
 def _raiser(exc: BaseException):
     def run(args):

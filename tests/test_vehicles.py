@@ -39,6 +39,7 @@ RUN_DEPENDENT = ('wall_time_s', 'real_time_factor', 'namespace', 'vehicles')
 
 
 # -- the pure rules -----------------------------------------------------------------------------
+@pytest.mark.pure
 def test_namespace_frame_prefix_and_topic_rules():
     assert resolve_frame_prefix('', '/') == ''
     assert resolve_frame_prefix('', '/auv1') == 'auv1/'
@@ -60,6 +61,7 @@ def test_namespace_frame_prefix_and_topic_rules():
     assert node_section({'/auv1/plant_sim': section}, 'range_estimator') is None
 
 
+@pytest.mark.pure
 def test_frame_screening_uses_the_vehicle_prefix():
     assert not frame_mismatch('auv1/sonar', 'sonar', 'auv1/')
     assert frame_mismatch('auv2/sonar', 'sonar', 'auv1/')      # another vehicle's sonar
@@ -71,6 +73,7 @@ def test_frame_screening_uses_the_vehicle_prefix():
     assert len(said) == 1 and "'auv1/sonar'" in said[0] and "another vehicle" in said[0]
 
 
+@pytest.mark.pure
 def test_vehicle_scenarios_seed_plus_index_and_overrides():
     sc = load_scenario('paper_step').replace(
         vehicle_overrides=({}, {'setpoint_m': -3.0, 'sonar': {'noise_amplitude': 0.3}}))
@@ -86,6 +89,7 @@ def test_vehicle_scenarios_seed_plus_index_and_overrides():
         vehicle_scenarios(sc, 1)
 
 
+@pytest.mark.graph
 def test_scenario_vehicles_key_and_its_errors(tmp_path, capsys):
     doc = {'name': 'fleet', 'vehicles': 2, 'vehicle_overrides': [{}, {'setpoint_m': -3.0}]}
     sc = scenario_from_dict(doc)
@@ -103,6 +107,7 @@ def test_scenario_vehicles_key_and_its_errors(tmp_path, capsys):
     assert not (tmp_path / 'o').exists()
 
 
+@pytest.mark.graph
 def test_bad_vehicles_argument_is_one_line_exit_2(tmp_path, capsys):
     assert cli.main(['run', '--vehicles', '0', '--no-record', '--out', str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -112,6 +117,7 @@ def test_bad_vehicles_argument_is_one_line_exit_2(tmp_path, capsys):
 
 
 # -- one graph, several vehicles --------------------------------------------------------------
+@pytest.mark.graph
 def test_fleet_graph_names_frames_one_clock_and_parameter_services(context):
     graph = Graph(load_scenario('paper_step'), context=context, vehicles=2)
     try:
@@ -139,6 +145,7 @@ def test_fleet_graph_names_frames_one_clock_and_parameter_services(context):
         graph.close()
 
 
+@pytest.mark.graph
 def test_three_vehicles_equal_three_solo_runs_and_bag_tools(context, tmp_path):
     sc = load_scenario('sonar_spikes').replace(
         duration_s=4.0, vehicle_overrides=({}, {'setpoint_m': -3.0}))
