@@ -8,8 +8,6 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.node_main import run_node
 from auv_plant_sim import cli, reproduce
 
-pytestmark = pytest.mark.pure
-
 
 def _raiser(exc: BaseException):
     def run(args):
@@ -17,6 +15,7 @@ def _raiser(exc: BaseException):
     return run
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('exc,line', [
     (UserError('phi = -1 is not allowed: must be > 0 (m/s)\ndetail'),
      'auv-servo: error: phi = -1 is not allowed: must be > 0 (m/s)'),
@@ -29,6 +28,7 @@ def test_cli_reports_bad_input_in_one_line(monkeypatch, capsys, exc, line):
     assert capsys.readouterr().err.strip().splitlines() == [line]
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('bug', [ValueError('a core bug'), KeyError('k'),
                                  OSError('socket closed'), ZeroDivisionError()])
 def test_cli_lets_a_bug_show_its_traceback(monkeypatch, bug):
@@ -37,10 +37,12 @@ def test_cli_lets_a_bug_show_its_traceback(monkeypatch, bug):
         cli.main(['reproduce'])
 
 
+@pytest.mark.pure
 def test_cli_user_error_is_the_shared_type():
     assert cli.UserError is UserError and issubclass(UserError, ValueError)
 
 
+@pytest.mark.graph
 def test_node_main_bad_parameter_is_exit_2_and_a_bug_propagates(capfd):
     def bad():
         raise UserError('phi = -1 is not allowed: must be > 0 (m/s)')
