@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -15,7 +14,6 @@ from pathlib import Path
 import pytest
 from rclpy.parameter import Parameter
 
-from process_helpers import stop_processes
 from auv_msgs_util.state_changes import ENTERED, LEFT, StateChanges
 from auv_plant_sim.plant_sim_node import PlantSimNode
 from lifecycle_harness import ControllerRig, Driver, EstimatorRig, log_lines
@@ -25,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
+@pytest.mark.pure
 def test_state_changes_reports_each_edge_once():
     sc = StateChanges()
     assert [sc.update('failsafe', a) for a in (False, True, True, True, False, False, True)] \
@@ -41,6 +40,7 @@ def _levels(lines: list[tuple[str, str]], text: str) -> list[str]:
     return [level for level, msg in lines if text in msg]
 
 
+@pytest.mark.graph
 def test_controller_logs_each_state_change_once(context, capfd):
     rig = ControllerRig(context)
     ctl = rig.ctl
@@ -77,6 +77,7 @@ def test_controller_logs_each_state_change_once(context, capfd):
         rig.close()
 
 
+@pytest.mark.graph
 def test_estimator_logs_each_state_change_once(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
     est = rig.est
@@ -115,6 +116,7 @@ def test_estimator_logs_each_state_change_once(context, capfd):
         rig.close()
 
 
+@pytest.mark.graph
 def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context, capfd):
     rig = EstimatorRig(context, sim_time=True)
     est = rig.est
@@ -134,6 +136,7 @@ def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context, cap
         rig.close()
 
 
+@pytest.mark.graph
 def test_plant_logs_command_timeout_once(context, capfd):
     plant = PlantSimNode(parameter_overrides=[Parameter('publish_clock', value=True),
                                               Parameter('command_timeout_s', value=1.0)],
@@ -177,18 +180,19 @@ def _wait_for_text(path_glob: Path, text: str, timeout_s: float = 60.0) -> str:
 
 @pytest.mark.parametrize('level_args, startup_shown', [((), True),
                                                        (('--log-level', 'warn'), False)])
-def test_log_level_argument_and_log_file(tmp_path, level_args, startup_shown):
+@pytest.mark.process
+def test_log_level_argument_and_log_file(tmp_path, level_args, startup_shown, spawn):
     # wall clock so the failsafe WARN ("no estimate yet") comes without a plant
     env = dict(os.environ, ROS_LOG_DIR=str(tmp_path))
     cmd = [str(BIN / 'sliding_mode_controller'), '--ros-args', '--params-file',
            str(ROOT / 'config' / 'sliding_mode_controller.yaml'), '-p', 'use_sim_time:=false',
            *level_args]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    proc = spawn(cmd, env=env)
     try:
         content = _wait_for_text(tmp_path / '*.log', 'failsafe entered: no estimate yet')
     finally:
-        codes = stop_processes([proc], signal.SIGTERM)
-    stderr = proc.stderr.read().decode()
+        codes = spawn.stop(proc, sig=signal.SIGTERM)
+    stderr = proc.stderr_text(None)
     assert codes == [0], stderr
     content = ''.join(f.read_text() for f in tmp_path.glob('*.log'))
     assert ('lambda1 1 1/s' in content) == startup_shown

@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import rclpy
 from rclpy.context import Context
 
@@ -14,6 +15,8 @@ from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim import graph
 from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.run_graph import run_scenario
+
+pytestmark = pytest.mark.graph
 
 
 def _run(tmp_path: Path, monkeypatch, thread: bool):

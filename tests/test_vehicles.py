@@ -3,8 +3,7 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
+import signal
 import sys
 import threading
 import time
@@ -23,7 +22,7 @@ from sensor_msgs.msg import Range
 from auv_plant_sim.analysis import analyze_bag
 from auv_msgs_util.namespaces import (namespaces_in, node_section, resolve_frame_prefix,
                                       split_topic, topic_in)
-from process_helpers import play_bag_fast, stop_processes
+from process_helpers import play_bag_fast
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import iter_messages, read_bag_info
 from auv_plant_sim import cli
@@ -41,6 +40,7 @@ RUN_DEPENDENT = ('wall_time_s', 'real_time_factor', 'namespace', 'vehicles')
 
 
 # -- the pure rules -----------------------------------------------------------------------------
+@pytest.mark.pure
 def test_namespace_frame_prefix_and_topic_rules():
     assert resolve_frame_prefix('', '/') == ''
     assert resolve_frame_prefix('', '/auv1') == 'auv1/'
@@ -62,6 +62,7 @@ def test_namespace_frame_prefix_and_topic_rules():
     assert node_section({'/auv1/plant_sim': section}, 'range_estimator') is None
 
 
+@pytest.mark.pure
 def test_frame_screening_uses_the_vehicle_prefix():
     assert not frame_mismatch('auv1/sonar', 'sonar', 'auv1/')
     assert frame_mismatch('auv2/sonar', 'sonar', 'auv1/')      # another vehicle's sonar
@@ -73,6 +74,7 @@ def test_frame_screening_uses_the_vehicle_prefix():
     assert len(said) == 1 and "'auv1/sonar'" in said[0] and "another vehicle" in said[0]
 
 
+@pytest.mark.pure
 def test_vehicle_scenarios_seed_plus_index_and_overrides():
     sc = load_scenario('paper_step').replace(
         vehicle_overrides=({}, {'setpoint_m': -3.0, 'sonar': {'noise_amplitude': 0.3}}))
@@ -88,6 +90,7 @@ def test_vehicle_scenarios_seed_plus_index_and_overrides():
         vehicle_scenarios(sc, 1)
 
 
+@pytest.mark.graph
 def test_scenario_vehicles_key_and_its_errors(tmp_path, capsys):
     doc = {'name': 'fleet', 'vehicles': 2, 'vehicle_overrides': [{}, {'setpoint_m': -3.0}]}
     sc = scenario_from_dict(doc)
@@ -105,6 +108,7 @@ def test_scenario_vehicles_key_and_its_errors(tmp_path, capsys):
     assert not (tmp_path / 'o').exists()
 
 
+@pytest.mark.graph
 def test_bad_vehicles_argument_is_one_line_exit_2(tmp_path, capsys):
     assert cli.main(['run', '--vehicles', '0', '--no-record', '--out', str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -114,6 +118,7 @@ def test_bad_vehicles_argument_is_one_line_exit_2(tmp_path, capsys):
 
 
 # -- one graph, several vehicles --------------------------------------------------------------
+@pytest.mark.graph
 def test_fleet_graph_names_frames_one_clock_and_parameter_services(context):
     graph = Graph(load_scenario('paper_step'), context=context, vehicles=2)
     try:
@@ -141,6 +146,7 @@ def test_fleet_graph_names_frames_one_clock_and_parameter_services(context):
         graph.close()
 
 
+@pytest.mark.graph
 def test_three_vehicles_equal_three_solo_runs_and_bag_tools(context, tmp_path):
     sc = load_scenario('sonar_spikes').replace(
         duration_s=4.0, vehicle_overrides=({}, {'setpoint_m': -3.0}))
@@ -202,28 +208,27 @@ def test_three_vehicles_equal_three_solo_runs_and_bag_tools(context, tmp_path):
 
 
 # -- the three executables, two vehicles, one domain ------------------------------------------
-def _start(exe: str, params: str, ns: str, *extra: str) -> subprocess.Popen:
-    cmd = [str(BIN / exe), '--ros-args', '-r', f'__ns:={ns}', '--params-file',
-           str(ROOT / 'config' / params), *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env=dict(os.environ))
+def _start(spawn, exe: str, params: str, ns: str, *extra: str):
+    return spawn([BIN / exe, '--ros-args', '-r', f'__ns:={ns}', '--params-file',
+                  ROOT / 'config' / params, *extra])
 
 
-def test_two_namespaced_process_graphs_converge_independently():
+@pytest.mark.process
+def test_two_namespaced_process_graphs_converge_independently(spawn):
     """Six processes on one domain: /auv1 (its plant owns /clock, sim_speed 4) and /auv2 (its
     plant follows that /clock), set to different stand-offs. Wall-time processes: each vehicle
     must settle at its own setpoint within 0.05 m, the tolerance the single-vehicle
     tests/test_cross_process.py uses, i.e. the same numbers as each alone."""
     quiet = ('-p', 'noise_model:=none')
     procs = [
-        _start('plant_sim', 'plant_sim.yaml', '/auv1', '-p', 'sim_speed:=4.0', *quiet),
-        _start('plant_sim', 'plant_sim.yaml', '/auv2', '-p', 'publish_clock:=false',
+        _start(spawn, 'plant_sim', 'plant_sim.yaml', '/auv1', '-p', 'sim_speed:=4.0', *quiet),
+        _start(spawn, 'plant_sim', 'plant_sim.yaml', '/auv2', '-p', 'publish_clock:=false',
                '-p', 'use_sim_time:=true', '-p', 'initial_position:=0.5', *quiet),
     ]
     for ns, setpoint in (('/auv1', -2.0), ('/auv2', -3.0)):
-        procs.append(_start('range_estimator', 'range_estimator.yaml', ns))
-        procs.append(_start('sliding_mode_controller', 'sliding_mode_controller.yaml', ns,
-                            '-p', f'setpoint:={setpoint}'))
+        procs.append(_start(spawn, 'range_estimator', 'range_estimator.yaml', ns))
+        procs.append(_start(spawn, 'sliding_mode_controller', 'sliding_mode_controller.yaml',
+                            ns, '-p', f'setpoint:={setpoint}'))
     ctx = Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node('fleet_probe', context=ctx)
@@ -244,7 +249,7 @@ def test_two_namespaced_process_graphs_converge_independently():
         while time.monotonic() < deadline and min(settled.values()) < 20:
             executor.spin_once(timeout_sec=0.1)
             for p in procs:
-                assert p.poll() is None, p.stderr.read().decode()[-2000:]
+                assert p.poll() is None, p.stderr_text(2000)
             for ns, xs in truth.items():
                 if xs and abs(xs[-1] - want[ns]) < 0.05:
                     settled[ns] += 1
@@ -254,7 +259,7 @@ def test_two_namespaced_process_graphs_converge_independently():
             assert node.count_publishers(f'{ns}/sonar/range') == 1
         assert node.count_publishers('/clock') == 1
     finally:
-        stop_processes(procs)
+        spawn.stop(*procs, sig=signal.SIGTERM)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
