@@ -14,6 +14,7 @@ Usage::
 
     .venv/bin/python benchmarks/compare_revisions.py [--base REV] [--base-dir DIR]
         [--quick] [--repeats N] [--only bench_graph,demo] [--out out/bench/compare.json]
+    .venv/bin/python benchmarks/compare_revisions.py --retable out/bench/compare.json
 
 Prints one table (figure, unit, base, current, current/base, verdict with the direction of
 "better") and writes it with every raw value to ``out/bench/compare.json``. Wall-clock figures
@@ -150,6 +151,14 @@ def _generic(r: dict) -> list[Figure]:
             if isinstance(v, (int, float)) and not isinstance(v, bool)]
 
 
+#: method differences between the revisions' own modules, printed under the table
+NOTES = {
+    'bench_graph': 'bench_graph: the current module keeps the fastest of 3 interleaved rounds '
+                   'per configuration, e562f81\'s ran each once: its real-time-factor ratios '
+                   'favour current (bisect_graph.py compares the graph like for like)',
+    'demo': 'demo: settling times of different band rules are listed apart (n/a), not compared',
+}
+
 EXTRACTORS: dict[str, Callable[[dict], list[Figure]]] = {
     'bench_cores': _cores, 'bench_graph': _graph, 'bench_analysis': _analysis,
     'bench_recorder': _recorder, 'bench_latency': _latency,
@@ -165,8 +174,23 @@ _DEMO_ANALYSIS = (('final_error_m', 'demo: analyze final error', 'm', 'lower_abs
                   ('iae_m_s', 'demo: analyze IAE', 'm s', 'lower'))
 
 
+def _band(rule: str) -> str:
+    """Short name of a settling-band rule (the settling figures of two rules differ in
+    definition, so they get different figure names and are not compared)."""
+    rule = rule.strip()
+    if rule.startswith('2 %'):
+        return '2 % band'
+    if rule.startswith('noise floor'):
+        return 'noise-floor band'
+    return rule[:24]
+
+
 def demo_figures(stdout: str, metrics: dict | None) -> list[Figure]:
-    """``make demo``'s figures: the run's printed table and the analysis' metrics.json."""
+    """``make demo``'s figures: the run's printed table and the analysis' metrics.json.
+
+    Settling times carry their band rule in the name (``[2 % band]``: e562f81's only rule;
+    ``[noise-floor band]``: the band widened to the sensor noise), so a changed definition
+    shows as two n/a rows instead of a false better/worse."""
     out: list[Figure] = []
     run_part = stdout.split('auv-servo analyze')[0]     # make echoes the analyze command
     for line in run_part.splitlines():
@@ -176,11 +200,17 @@ def demo_figures(stdout: str, metrics: dict | None) -> list[Figure]:
                 out.append((name, unit, better, kind, float(m.group()) if m else None))
         if line.startswith('settling time'):
             m = re.match(r'settling time( \(2 %\))?\s+(\d+(\.\d+)?) s\b', line)
-            out.append(('demo: run settling time', 's', 'lower', 'exact',
+            rule = re.search(r'band \+-[^:]*: ([^)]*)\)', line)
+            band = _band('2 %' if '(2 %)' in line else rule.group(1) if rule else '?')
+            out.append((f'demo: run settling time [{band}]', 's', 'lower', 'exact',
                         float(m.group(2)) if m else math.inf))
     bag = (metrics or {}).get('bags', [{}])[0]
+    band = _band(bag.get('settling_band_rule', '2 % of step'))
     for key, name, unit, better in _DEMO_ANALYSIS:
         v = bag.get(key, None)
+        if key == 'settling_time_s':
+            name = f'{name} [{band}]'
+
         out.append((name, unit, better, 'exact',
                      math.inf if key == 'settling_time_s' and v is None else _num(v)))
     return out
@@ -364,6 +394,31 @@ def common_modules(base_tree: Path) -> list[str]:
     return sorted(names(base_tree) & names(ROOT))
 
 
+def figures_of(job: str, result: dict) -> list[Figure]:
+    """The figures of one stored run (``raw`` of compare.json) of ``job``."""
+    if job == 'demo':
+        return demo_figures(result.get('stdout', ''), result.get('metrics'))
+    return EXTRACTORS.get(job, _generic)(result)
+
+
+def retable(path: Path) -> int:
+    """Print the table again from a compare.json's raw results (after changing the figure
+    logic, without re-running anything) and rewrite its rows."""
+    doc = json.loads(path.read_text())
+    figures = {side: {key: figures_of(key.rsplit('#', 1)[0], res) for key, res in runs.items()}
+               for side, runs in doc['raw'].items()}
+    doc['rows'] = compare_rows(figures['base'], figures['current'])
+    print(f"$ {doc['command']}\nbase {doc['base']}, current {doc['current']}, "
+          f"{doc['repeats']} interleaved repeat(s), quick={doc['quick']}, load average "
+          f"{doc['load_average'][0]:.1f} (re-tabled from {path})\n")
+    print(format_table(doc['rows']))
+    for job in doc['jobs']:
+        if job in NOTES:
+            print('note: ' + NOTES[job])
+    path.write_text(json.dumps(jsonable(doc), indent=2, default=str) + '\n')
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--base', default=DEFAULT_BASE, help=f'base revision (default {DEFAULT_BASE})')
@@ -375,7 +430,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--only', default=None,
                     help='comma-separated subset of the modules and "demo" (default: all)')
     ap.add_argument('--out', type=Path, default=Path('out/bench/compare.json'))
+    ap.add_argument('--retable', type=Path, default=None, metavar='JSON',
+                    help='only print the table again from this compare.json (no runs)')
     args = ap.parse_args(argv)
+    if args.retable:
+        return retable(args.retable)
     repeats = args.repeats or (1 if args.quick else 2)
     subprocess.run(['make', 'setup'], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
     base_tree, temp = prepare_base(args.base, args.base_dir.resolve() if args.base_dir else None)
@@ -398,13 +457,12 @@ def main(argv: list[str] | None = None) -> int:
                     try:
                         if job == 'demo':
                             stdout, metrics = run_demo(tree, scratch / f'{side}_{k}')
-                            figs = demo_figures(stdout, metrics)
-                            raw[side][f'demo#{k}'] = dict(stdout=stdout, metrics=metrics)
+                            res = dict(stdout=stdout, metrics=metrics)
                         else:
                             res = run_module(tree, job, args.quick)
-                            figs = EXTRACTORS.get(job, _generic)(res)
                             res.pop('table', None)
-                            raw[side][f'{job}#{k}'] = res
+                        figs = figures_of(job, res)
+                        raw[side][f'{job}#{k}'] = res
                     except (RuntimeError, subprocess.TimeoutExpired) as exc:
                         errors.append(str(exc).splitlines()[0])
                         print(f'  {job} {side} #{k}: FAILED {str(exc).splitlines()[0]}',
@@ -425,10 +483,14 @@ def main(argv: list[str] | None = None) -> int:
     dirty = bool(subprocess.check_output(['git', '-C', str(ROOT), 'status', '--porcelain',
                                           '--untracked-files=no'], text=True).strip())
     command = 'python benchmarks/compare_revisions.py ' + ' '.join(argv or sys.argv[1:])
-    print(f'\n$ {command.strip()}\nbase {args.base}, current {head}{" (+ changes)" if dirty else ""}'
+    changes = ' (+ uncommitted changes)' if dirty else ''
+    print(f'\n$ {command.strip()}\nbase {args.base}, current {head}{changes}'
           f', {repeats} interleaved repeat(s), quick={args.quick}, load average '
           f'{os.getloadavg()[0]:.1f}, {time.perf_counter() - t_start:.0f} s\n')
     print(format_table(rows))
+    for job in jobs:
+        if job in NOTES:
+            print('note: ' + NOTES[job])
     doc = dict(command=command.strip(), base=args.base, current=head, current_dirty=dirty,
                quick=args.quick, repeats=repeats, jobs=jobs, errors=errors,
                timing_tolerance=TIMING_TOL, started=time.strftime('%Y-%m-%dT%H:%M:%S%z'),

@@ -82,7 +82,9 @@ def test_demo_figures_parse_the_printed_run_table_and_metrics():
     assert [f[0] for f in cr.demo_figures(stdout, metrics)].count('demo: run final error') == 1
     assert figs['demo: run final error'] == pytest.approx(0.0123)
     assert figs['demo: run real-time factor (with bag)'] == pytest.approx(41.5)
-    assert figs['demo: run settling time'] == math.inf
-    assert figs['demo: analyze settling time'] == math.inf
+    assert figs['demo: run settling time [noise-floor band]'] == math.inf
+    assert figs['demo: analyze settling time [2 % band]'] == math.inf   # no rule: e562f81's
+    old = cr.demo_figures('settling time (2 %)   47.05 s\n', None)
+    assert ('demo: run settling time [2 % band]', 's', 'lower', 'exact', 47.05) in old
     assert figs['demo: analyze late p2p'] == pytest.approx(0.05)
     assert json.loads(json.dumps(cr.jsonable({'x': [math.inf]}))) == {'x': ['inf']}
