@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.pure
+
 PATH = Path(__file__).resolve().parents[1] / 'benchmarks' / 'compare_revisions.py'
 _spec = importlib.util.spec_from_file_location('compare_revisions', PATH)
 assert _spec is not None and _spec.loader is not None
