@@ -4,7 +4,7 @@
 # Run: auv-servo run --scenario beyond_lag_tau1
 scenario:
   name: beyond_lag_tau1
-  description: tau = 1.0 s thruster lag with lag compensation (tau_hat = 1.0 s) and observer state
+  description: tau = 1.0 s thruster lag with adaptive lag compensation (prior tau_hat = 1.0 s) and observer state
   duration_s: 120.0
   seed: 1
   initial_position_m: 0.0        # odom
@@ -40,4 +40,5 @@ scenario:
     max_propeller_speed: 400.0
     thruster_tau_hat: 1.0          # s: lag compensation on
     thrust_rolloff: 0.2            # s
+    thruster_tau_adaptive: true    # estimate the lag online (prior tau_hat = 1.0 s)
     observer_state: true           # the law uses the observer's smooth state

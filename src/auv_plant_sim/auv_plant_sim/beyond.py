@@ -27,9 +27,9 @@ LATE_S = 10.0
 #: Settling band of the noisy cases [ft]: 2 sigma of the +-0.5 ft uniform noise.
 NOISE_BAND_FT = 2.0 * 0.5 / math.sqrt(3.0)
 
-#: Thruster-lag compensation (tau_hat = 1 s) with the observer's state in the law.
+#: Thruster-lag compensation (tau_hat = 1 s, estimated online) with the observer's state.
 LAG_CONTROLLER: dict[str, Any] = dict(thruster_tau_hat=1.0, thrust_rolloff=0.2,
-                                      observer_state=True)
+                                      thruster_tau_adaptive=True, observer_state=True)
 #: Disturbance observer on perfect state (tiny measurement variance), integral action off.
 OBSERVER_CONTROLLER: dict[str, Any] = dict(disturbance_observer=True, lambda2=0.0,
                                            observer_measurement_noise=1e-6)

@@ -71,6 +71,19 @@ def step(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike, f_hat: np.ndar
     q_v : array_like
         Spectral density of unmodelled acceleration [m^2/s^3].
     """
+    return step_with_likelihood(state, z_x, z_xdot, f_hat, alpha_hat, current_hat, dt, q_d, r,
+                                q_v)[0]
+
+
+def step_with_likelihood(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike,
+                         f_hat: np.ndarray | float, alpha_hat: np.ndarray | float,
+                         current_hat: np.ndarray | float, dt: float, q_d: ArrayLike,
+                         r: np.ndarray | float, q_v: ArrayLike = 1e-4
+                         ) -> tuple[ObserverState, np.ndarray]:
+    """:func:`step`, also returning the Gaussian log-likelihood of the measurement
+    ``-(innov^2 / S + log S) / 2`` (0 where nothing was measured or the filter was just
+    initialised), which a bank of observers weighs its models by
+    (:mod:`auv_sonar_servo.lag_estimator`)."""
     z_x = np.asarray(z_x, dtype=float)
     x, P = state.x.copy(), state.P.copy()
     fresh = np.isnan(x[..., 0]) & np.isfinite(z_x)
@@ -112,4 +125,5 @@ def step(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike, f_hat: np.ndar
     x = x + np.where(ok[..., None], K * innov[..., None], 0.0)
     P_new = P - K[..., :, None] * P[..., 0, :][..., None, :]
     P = np.where(ok[..., None, None], 0.5 * (P_new + np.swapaxes(P_new, -1, -2)), P)
-    return ObserverState(x, P)
+    loglik = np.where(ok, -0.5 * (innov * innov / S + np.log(S)), 0.0)
+    return ObserverState(x, P), loglik

@@ -51,6 +51,23 @@ def compensate(a_des: ArrayLike, f_hat: ArrayLike, tau_hat: ArrayLike,
     return np.where(gain > 1.0, f_hat + gain * (a_des - f_hat), a_des)
 
 
+#: Largest compensation gain tau_hat / tau_r up to MAX_ROLLOFF_S: above it the roll-off is
+#: scheduled on tau_hat (chosen by measurement, README "Beyond the paper": a gain of 7
+#: throughout raises the propeller std at tau = 2 s to 1.36x, 3-5 throughout leave too much
+#: lag at tau = 3 s, 10 loses tau = 4 s).
+MAX_GAIN = 5.0
+#: Longest scheduled roll-off [s]: beyond tau_hat = MAX_GAIN * MAX_ROLLOFF_S the gain grows.
+MAX_ROLLOFF_S = 0.4
+
+
+def scheduled_rolloff(tau_hat: ArrayLike, tau_r: ArrayLike) -> np.ndarray:
+    """Roll-off [s] used with a lag estimate ``tau_hat`` [s]:
+    ``max(tau_r, min(tau_hat / MAX_GAIN, MAX_ROLLOFF_S))``, so the lead's high-frequency gain
+    (and the propeller's chatter) stays bounded while the residual lag stays short."""
+    sched = np.minimum(np.asarray(tau_hat, dtype=float) / MAX_GAIN, MAX_ROLLOFF_S)
+    return np.maximum(np.asarray(tau_r, dtype=float), sched)
+
+
 def propeller_speed(a: ArrayLike, beta_hat: ArrayLike) -> np.ndarray:
     """Propeller speed [rad/s] whose bollard thrust ``beta_hat n|n|`` is ``a`` [m/s^2]."""
     a = np.asarray(a, dtype=float)

@@ -33,7 +33,9 @@ from numpy.typing import ArrayLike
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_range, require_range_array
 from auv_sonar_servo import disturbance_observer as dob
-from auv_sonar_servo.lag_compensation import compensate, propeller_speed, thrust_model_step
+from auv_sonar_servo import lag_estimator
+from auv_sonar_servo.lag_compensation import (compensate, propeller_speed, scheduled_rolloff,
+                                              thrust_model_step)
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_standoff_interval, reference_step)
 
@@ -78,6 +80,10 @@ class SlidingModeParams:
         (:mod:`auv_sonar_servo.lag_compensation`); 0 (default) is the paper's law.
     thrust_rolloff : float
         Time constant [s], > 0, with which the compensated thrust follows the law's demand.
+    thruster_tau_adaptive : bool
+        Estimate the lag online (:mod:`auv_sonar_servo.lag_estimator`: a bank of observers
+        with lags 1/8 .. 5.7x ``thruster_tau_hat``); the compensation and the observer follow
+        the estimate. Needs ``thruster_tau_hat > 0``; False (default) keeps ``tau_hat`` fixed.
     disturbance_observer : bool
         Cancel the observer's lumped disturbance estimate ``d_hat`` [m/s^2] in the law
         (:mod:`auv_sonar_servo.disturbance_observer`); False (default) is the paper's law.
@@ -105,6 +111,7 @@ class SlidingModeParams:
     setpoint_rate_limit: Any = 0.0
     thruster_tau_hat: Any = 0.0
     thrust_rolloff: Any = 0.2
+    thruster_tau_adaptive: bool = False
     disturbance_observer: bool = False
     observer_state: bool = False
     observer_process_noise: Any = 0.01
@@ -133,7 +140,7 @@ class SlidingModeParams:
             object.__setattr__(self, name,
                                require_range_array(name, getattr(self, name), **bounds))
         require_choice('boundary_layer', self.boundary_layer, BOUNDARY_LAYERS)
-        for name in ('disturbance_observer', 'observer_state'):
+        for name in ('disturbance_observer', 'observer_state', 'thruster_tau_adaptive'):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f'{name} = {getattr(self, name)!r} is not allowed: must be '
                                  'true or false')
@@ -149,6 +156,14 @@ class SlidingModeParams:
         if self.disturbance_observer or self.observer_state:
             return True
         tau = self.thruster_tau_hat     # (a plain float on a node's per-step path)
+        return tau > 0.0 if isinstance(tau, float) else bool(np.any(np.asarray(tau) > 0.0))
+
+    @property
+    def lag_adaptive(self) -> bool:
+        """True when the online lag estimate runs (adaptive and some ``tau_hat > 0``)."""
+        if not self.thruster_tau_adaptive:
+            return False
+        tau = self.thruster_tau_hat
         return tau > 0.0 if isinstance(tau, float) else bool(np.any(np.asarray(tau) > 0.0))
 
     @property
@@ -297,6 +312,18 @@ class SlidingModeController:
         self._f_start = np.zeros(self.batch_shape)
         self._dt_prev = 0.0
         self.observer = dob.initial(self.batch_shape)
+        #: Online lag estimate: the observer bank (None until adaptive control first runs).
+        self.lag_bank: lag_estimator.LagBank | None = None
+
+    @property
+    def tau_estimate(self) -> np.ndarray:
+        """The lag the compensation uses [s]: the online estimate when adaptive, else
+        ``thruster_tau_hat``."""
+        p = self.params
+        if p.lag_adaptive and self.lag_bank is not None:
+            return lag_estimator.tau_estimate(self.lag_bank, p.thruster_tau_hat)
+        return np.broadcast_to(np.asarray(p.thruster_tau_hat, dtype=float),
+                               self.batch_shape).copy()
 
     @property
     def d_hat(self) -> np.ndarray:
@@ -317,6 +344,18 @@ class SlidingModeController:
         """
         p = self.params
         if not p.beyond_paper:
+            return
+        if p.lag_adaptive and self.lag_bank is not None:
+            if not replaces_step:
+                nan = np.full(self.batch_shape, np.nan)
+                self.lag_bank = lag_estimator.observe(
+                    self.lag_bank, nan, nan, p.alpha_hat, p.current_hat, self._dt_prev,
+                    p.observer_process_noise, p.observer_measurement_noise)
+            self.lag_bank = lag_estimator.advance_thrust(self.lag_bank, n, p.beta_hat,
+                                                         p.thruster_tau_hat, dt,
+                                                         from_start=replaces_step)
+            self.f_hat, self.observer = lag_estimator.mixed(self.lag_bank)
+            self._dt_prev = dt
             return
         if replaces_step:
             self._advance_thrust(np.asarray(n, dtype=float), dt, self._f_start)
@@ -341,7 +380,20 @@ class SlidingModeController:
                      xdot_com: ArrayLike, xddot_com: ArrayLike) -> ControlOutput:
         # The paper's law with the observer, observer-state and lag-compensation extensions.
         p = self.params
-        if p.observer_on:
+        adaptive = p.lag_adaptive
+        tau_law: ArrayLike = p.thruster_tau_hat
+        if adaptive:
+            if self.lag_bank is None:
+                self.lag_bank = lag_estimator.initial(self.batch_shape)
+            excited = np.abs(np.asarray(x, dtype=float) - x_com) > lag_estimator.EXCITATION_M
+            self.lag_bank = lag_estimator.observe(
+                self.lag_bank, x, xdot, p.alpha_hat, p.current_hat, self._dt_prev,
+                p.observer_process_noise, p.observer_measurement_noise, excited)
+            self.f_hat, self.observer = lag_estimator.mixed(self.lag_bank)
+            tau_law = np.where(np.asarray(p.thruster_tau_hat) > 0.0,
+                               lag_estimator.tau_estimate(self.lag_bank, p.thruster_tau_hat),
+                               0.0)
+        elif p.observer_on:
             self.observer = dob.step(self.observer, x, xdot, self._f_interval, p.alpha_hat,
                                      p.current_hat, self._dt_prev, p.observer_process_noise,
                                      p.observer_measurement_noise)
@@ -358,12 +410,18 @@ class SlidingModeController:
         a_des = p.beta_hat * out.n_unlimited * np.abs(out.n_unlimited)
         if p.disturbance_observer:
             a_des = a_des - np.nan_to_num(self.d_hat)
-        a_cmd = compensate(a_des, self.f_hat, p.thruster_tau_hat, p.thrust_rolloff)
+        a_cmd = compensate(a_des, self.f_hat, tau_law, scheduled_rolloff(tau_law, p.thrust_rolloff))
         n_unlimited = propeller_speed(a_cmd, p.beta_hat)
         n = np.clip(n_unlimited, -p.max_propeller_speed, p.max_propeller_speed)
         saturated = np.abs(n_unlimited) > p.max_propeller_speed
         self._f_start = self.f_hat
-        self._advance_thrust(n, dt, self.f_hat)
+        if adaptive and self.lag_bank is not None:
+            self.lag_bank = lag_estimator.advance_thrust(self.lag_bank, n, p.beta_hat,
+                                                         p.thruster_tau_hat, dt)
+            self.f_hat = lag_estimator.mixed(self.lag_bank)[0]
+            self._dt_prev = dt
+        else:
+            self._advance_thrust(n, dt, self.f_hat)
         self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, saturated)
         return out._replace(n=n, n_unlimited=n_unlimited, saturated=saturated)
 

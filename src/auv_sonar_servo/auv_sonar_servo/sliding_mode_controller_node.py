@@ -85,6 +85,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               'above thrust_rolloff it is compensated; 0 = off (the paper)', 0.0, 60.0),
     ParamSpec('thrust_rolloff', float(_C.thrust_rolloff), 'Time constant with which the '
               'compensated thrust follows the law [s], > 0', 1e-3, 60.0),
+    ParamSpec('thruster_tau_adaptive', _C.thruster_tau_adaptive, 'Estimate the thruster lag '
+              'online (a bank of observers with lags 1/8 .. 5.7x thruster_tau_hat); the '
+              'compensation follows the estimate; false = tau_hat fixed'),
     ParamSpec('disturbance_observer', _C.disturbance_observer, 'Cancel the observed lumped '
               'disturbance acceleration in the law (published on /disturbance_estimate); '
               'false = the paper'),
@@ -110,7 +113,8 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', 'alpha_hat',
               'beta_hat', 'current_hat', 'max_propeller_speed', 'min_standoff', 'max_standoff',
-              'setpoint_rate_limit', 'thruster_tau_hat', 'thrust_rolloff', 'disturbance_observer',
+              'setpoint_rate_limit', 'thruster_tau_hat', 'thrust_rolloff', 'thruster_tau_adaptive',
+              'disturbance_observer',
               'observer_state', 'observer_process_noise', 'observer_measurement_noise')
 STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err', 'xdot_err',
                'n_unlimited')

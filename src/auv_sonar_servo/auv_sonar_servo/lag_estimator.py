@@ -1,0 +1,116 @@
+"""Online thruster-lag estimate: a bank of input-aware observers, one per candidate lag
+(pure numpy core).
+
+The lag compensation (:mod:`auv_sonar_servo.lag_compensation`) and the observer's smooth state
+(:mod:`auv_sonar_servo.disturbance_observer`) both run a model of the lagged thrust. With the
+model's lag wrong by 2x the loop oscillates. Here the lag is estimated online by multiple-model
+adaptive estimation (Magill, "Optimal adaptive estimation of sampled stochastic processes",
+IEEE TAC 1965; Maybeck, *Stochastic Models, Estimation and Control* vol. 2, 1982, ch. 10.8;
+Bar-Shalom, Li & Kirubarajan, 2001, ch. 11.6): ``M`` observers, member ``m`` with its own model
+thrust of the commands sent lagging by ``tau_m = tau_hat * TAU_RATIOS[m]`` (the configured
+``thruster_tau_hat`` is the centre of a geometric grid from 1/8 to 5.7 times it), each weighed by
+its measurement likelihood with exponential forgetting over ``FORGETTING_S``:
+
+    L_m <- exp(-dt / T_f) L_m + log p(z | model m),    w = softmax(L)
+
+while the position error exceeds ``EXCITATION_M`` (a step, a disturbance, or the oscillation
+a wrong lag itself causes); closer to the setpoint ``L`` is held. In station keeping the
+commands follow the sensor noise, which the position input also carries: that closed-loop
+correlation biases every identification toward a fast thruster (Ljung, *System
+Identification*, 1999, ch. 13.4), measured here as the estimate of a 1 s lag drifting to
+0.4 s within a minute of station keeping without the gate.
+
+The lag estimate is the weighted geometric mean ``exp(sum w_m log tau_m)``, the model thrust
+and the observer state the weighted means of the members'. Forgetting keeps every member
+alive, so the estimate follows a plant whose lag changes. The position input is the range
+filter's estimate, whose errors are correlated in time, so the likelihoods are over-confident;
+the forgetting time bounds that (and was chosen by measurement, README "Beyond the paper").
+
+All arrays have a leading batch shape and a trailing member axis of length ``M``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from auv_sonar_servo import disturbance_observer as dob
+
+#: Candidate lags as multiples of the configured tau_hat: 2^(k/2), k = -6..5 (1/8 .. 5.7x).
+TAU_RATIOS = 2.0 ** (np.arange(-6, 6) / 2.0)
+#: Forgetting time constant of the accumulated log-likelihoods [s].
+FORGETTING_S = 10.0
+#: Position error [m] above which the data weigh the models (persistent excitation gate).
+EXCITATION_M = 0.15
+
+
+class LagBank(NamedTuple):
+    """The bank: member observers, their model thrusts [m/s^2] (now and at the start of the
+    last command interval) and accumulated log-likelihoods."""
+
+    observers: dob.ObserverState
+    f_hat: np.ndarray
+    f_start: np.ndarray
+    log_l: np.ndarray
+
+
+def candidates(tau_hat: ArrayLike) -> np.ndarray:
+    """Candidate lags [s] of the bank, shape ``tau_hat.shape + (M,)``."""
+    return np.asarray(tau_hat, dtype=float)[..., None] * TAU_RATIOS
+
+
+def initial(batch_shape: tuple[int, ...] = ()) -> LagBank:
+    """A bank with uninitialised observers, zero model thrust and equal weights."""
+    shape = tuple(batch_shape) + (len(TAU_RATIOS),)
+    return LagBank(dob.initial(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape))
+
+
+def weights(bank: LagBank) -> np.ndarray:
+    """Member weights (softmax of the log-likelihoods), shape ``batch + (M,)``."""
+    e = np.exp(bank.log_l - np.max(bank.log_l, axis=-1, keepdims=True))
+    return e / np.sum(e, axis=-1, keepdims=True)
+
+
+def tau_estimate(bank: LagBank, tau_hat: ArrayLike) -> np.ndarray:
+    """Weighted geometric mean of the candidate lags [s]."""
+    return np.exp(np.sum(weights(bank) * np.log(candidates(tau_hat)), axis=-1))
+
+
+def mixed(bank: LagBank) -> tuple[np.ndarray, dob.ObserverState]:
+    """Weighted model thrust [m/s^2] and observer state (the covariance is the members'
+    weighted mean, without the spread-of-means term)."""
+    w = weights(bank)
+    obs = bank.observers
+    x = np.sum(w[..., None] * np.nan_to_num(obs.x), axis=-2)
+    x = np.where(np.isnan(obs.x[..., 0, :]), np.nan, x)
+    P = np.sum(w[..., None, None] * obs.P, axis=-3)
+    return np.sum(w * bank.f_hat, axis=-1), dob.ObserverState(x, P)
+
+
+def advance_thrust(bank: LagBank, n: ArrayLike, beta_hat: ArrayLike, tau_hat: ArrayLike,
+                   dt: float, from_start: bool = False) -> LagBank:
+    """Every member's model thrust under the command ``n`` [rad/s] held for ``dt`` [s]; with
+    ``from_start`` the last interval's command is replaced (failsafe after a step)."""
+    from auv_sonar_servo.lag_compensation import thrust_model_step
+    f0 = bank.f_start if from_start else bank.f_hat
+    f1 = thrust_model_step(f0, np.asarray(n, dtype=float)[..., None],
+                           np.asarray(beta_hat, dtype=float)[..., None], candidates(tau_hat), dt)
+    return bank._replace(f_hat=f1, f_start=f0)
+
+
+def observe(bank: LagBank, z_x: ArrayLike, z_xdot: ArrayLike, alpha_hat: ArrayLike,
+            current_hat: ArrayLike, dt: float, q_d: ArrayLike, r: ArrayLike,
+            excited: ArrayLike = True) -> LagBank:
+    """Step every member observer over the last interval ``dt`` [s] (its mean model thrust
+    as input) and update on the position ``z_x`` [m] (NaN = not measured); accumulate the
+    log-likelihoods with forgetting where ``excited`` (else they are held)."""
+    def ax(v: ArrayLike) -> np.ndarray:
+        return np.asarray(v, dtype=float)[..., None]
+    f_interval = 0.5 * (bank.f_start + bank.f_hat)
+    obs, ll = dob.step_with_likelihood(bank.observers, ax(z_x), ax(z_xdot), f_interval,
+                                       ax(alpha_hat), ax(current_hat), dt, ax(q_d), ax(r))
+    log_l = np.where(np.asarray(excited)[..., None],
+                     bank.log_l * np.exp(-dt / FORGETTING_S) + ll, bank.log_l)
+    return bank._replace(observers=obs, log_l=log_l - np.max(log_l, axis=-1, keepdims=True))
