@@ -110,46 +110,6 @@ def run_ensemble(scenario: Scenario, seeds: int, seed: int = 1) -> dict[str, Any
     return ensemble_stats(simulate(scenario, (seeds,), seed=seed))
 
 
-#: Plant lags [s], surface gains lambda1 [1/s] and filter process noises [m^2/s^5] of the maps.
-MAP_TAUS = (0.2, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0)
-MAP_LAMBDA1 = (0.5, 1.0, 2.0)
-MAP_PROCESS_NOISE = (1.0, 10.0, 100.0)
-
-
-def stable_map(taus: np.ndarray, values: np.ndarray, vary: str, seeds: int = 4,
-               p2p_limit_ft: float = 1.0, settle_limit_s: float = 60.0,
-               **controller: Any) -> np.ndarray:
-    """Stability map over plant ``taus`` [s] x ``values`` of ``vary`` ('lambda1' or
-    'process_noise'): True where every seed settles in the noise band within
-    ``settle_limit_s`` and keeps its late p2p below ``p2p_limit_ft``. The tau axis and the
-    seeds are one batch of ``simulate``."""
-    taus = np.asarray(taus, dtype=float)
-    out = np.zeros((len(taus), len(values)), dtype=bool)
-    for j, v in enumerate(values):
-        kw = dict(controller)
-        if vary == 'lambda1':
-            kw['lambda1'] = float(v)
-            sc = noisy_case(0.2, **kw)
-        elif vary == 'process_noise':
-            sc = noisy_case(0.2, process_noise=float(v), **kw)
-        else:
-            raise ValueError(f"vary = {vary!r} is not allowed: must be 'lambda1' or "
-                             "'process_noise'")
-        sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, seeds).reshape(-1, seeds)))
-        with np.errstate(over='ignore', invalid='ignore'):   # unstable cells diverge
-            st = ensemble_stats(simulate(sc, (len(taus), seeds)))
-        with np.errstate(invalid='ignore'):
-            ok = (st['settling_s'] <= settle_limit_s) & (st['late_p2p_ft'] < p2p_limit_ft)
-        out[:, j] = np.all(ok, axis=1)
-    return out
-
-
-def largest_stable_tau(taus: np.ndarray, stable_column: np.ndarray) -> float:
-    """Largest plant tau [s] of the grid that is stable (0 if none is)."""
-    stable = np.asarray(stable_column, dtype=bool)
-    return float(np.max(np.asarray(taus)[stable])) if np.any(stable) else 0.0
-
-
 def retrim_time(result: SimulationResult, t_step: float, band_ft: float = 0.05) -> float:
     """Time after ``t_step`` [s] until the position error stays within ``band_ft``."""
     after = result.t >= t_step
@@ -162,8 +122,7 @@ def _round(v: float, digits: int = 4) -> float | None:
     return round(float(v), digits) if math.isfinite(v) else None
 
 
-def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
-             progress: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
+def evidence(seeds: int = 32, progress: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
     """Run every beyond-the-paper case; return (summary dict, results for the figures)."""
     def say(msg: str) -> None:
         if progress:
@@ -174,9 +133,12 @@ def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
     res: dict[str, Any] = {}
     # 1. Thruster lag (Fig. 6 setting).
     lag: dict[str, Any] = {}
+    fixed = dict(LAG_CONTROLLER, thruster_tau_adaptive=False)
     for key, sc in [('paper_tau_0.2', noisy_case(0.2)), ('paper_tau_1.0', noisy_case(1.0)),
                     *[(f'compensated_tau_{tau}', noisy_case(tau, **LAG_CONTROLLER))
-                      for tau in (0.5, 1.0, 2.0)]]:
+                      for tau in (0.5, 1.0, 2.0, 3.0)],
+                    *[(f'fixed_tau_hat_tau_{tau}', noisy_case(tau, **fixed))
+                      for tau in (0.5, 2.0)]]:
         r = simulate(sc, (seeds,))
         lag[key] = summary(ensemble_stats(r))
         res[key] = r
@@ -216,24 +178,7 @@ def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
         res[f'chatter_{key}'] = r
         say(f'beyond: chatter {key}')
     out['chatter'] = chat
-    # 4. Stability maps.
-    if maps:
-        taus = np.asarray(MAP_TAUS)
-        configs = {'paper': {}, 'lag_compensation': LAG_CONTROLLER,
-                   'low_chatter': LOW_CHATTER_CONTROLLER,
-                   'all_three': dict(LAG_CONTROLLER, disturbance_observer=True)}
-        maps_out: dict[str, Any] = {'tau_s': list(MAP_TAUS), 'lambda1': list(MAP_LAMBDA1),
-                                    'process_noise': list(MAP_PROCESS_NOISE),
-                                    'seeds': map_seeds}
-        for name, ctl in configs.items():
-            for vary, values in (('lambda1', MAP_LAMBDA1), ('process_noise', MAP_PROCESS_NOISE)):
-                m = stable_map(taus, np.asarray(values), vary, seeds=map_seeds, **ctl)
-                maps_out[f'{name}_tau_x_{vary}'] = m.astype(int).tolist()
-                say(f'beyond: map {name} tau x {vary}')
-        maps_out['largest_stable_tau_s_at_lambda1_1'] = {
-            name: largest_stable_tau(taus, np.asarray(maps_out[f'{name}_tau_x_lambda1'])[:, 1] > 0)
-            for name in configs}
-        out['maps'] = maps_out
+    # 4. The stability maps are `auv-servo sweep` runs (README, Beyond the paper).
     return out, res
 
 

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_sonar_servo import disturbance_observer as dob
+from auv_sonar_servo.lag_compensation import thrust_model_step
 
 #: Candidate lags as multiples of the configured tau_hat: 2^(k/2), k = -6..5 (1/8 .. 5.7x).
 TAU_RATIOS = 2.0 ** (np.arange(-6, 6) / 2.0)
@@ -93,7 +94,6 @@ def advance_thrust(bank: LagBank, n: ArrayLike, beta_hat: ArrayLike, tau_hat: Ar
                    dt: float, from_start: bool = False) -> LagBank:
     """Every member's model thrust under the command ``n`` [rad/s] held for ``dt`` [s]; with
     ``from_start`` the last interval's command is replaced (failsafe after a step)."""
-    from auv_sonar_servo.lag_compensation import thrust_model_step
     f0 = bank.f_start if from_start else bank.f_hat
     f1 = thrust_model_step(f0, np.asarray(n, dtype=float)[..., None],
                            np.asarray(beta_hat, dtype=float)[..., None], candidates(tau_hat), dt)
