@@ -42,3 +42,4 @@ scenario:
     thrust_rolloff: 0.2            # s
     thruster_tau_adaptive: true    # estimate the lag online (prior tau_hat = 1.0 s)
     observer_state: true           # the law uses the observer's smooth state
+    observer_process_noise: 0.001  # m^2/s^5: slow disturbance random walk (less chatter)

@@ -27,9 +27,12 @@ LATE_S = 10.0
 #: Settling band of the noisy cases [ft]: 2 sigma of the +-0.5 ft uniform noise.
 NOISE_BAND_FT = 2.0 * 0.5 / math.sqrt(3.0)
 
-#: Thruster-lag compensation (tau_hat = 1 s, estimated online) with the observer's state.
+#: Thruster-lag compensation (prior tau_hat = 1 s, estimated online) with the observer's
+#: state; the observer's slower disturbance random walk (q_d 0.001 instead of 0.01 m^2/s^5)
+#: lowers the propeller std at plant tau = 2 s from 1.17x to 0.82x the tau = 0.2 s case.
 LAG_CONTROLLER: dict[str, Any] = dict(thruster_tau_hat=1.0, thrust_rolloff=0.2,
-                                      thruster_tau_adaptive=True, observer_state=True)
+                                      thruster_tau_adaptive=True, observer_state=True,
+                                      observer_process_noise=0.001)
 #: Disturbance observer on perfect state (tiny measurement variance), integral action off.
 OBSERVER_CONTROLLER: dict[str, Any] = dict(disturbance_observer=True, lambda2=0.0,
                                            observer_measurement_noise=1e-6)
@@ -202,7 +205,8 @@ def draw_figures(res: dict[str, Any], out_dir: Any) -> list[Any]:
     panels = {
         'beyond_fig6': ('Beyond Fig. 6: thruster lag tau = 1.0 s, noise +-0.5 ft (seed 1)',
                         [('paper_tau_1.0', "paper's law"),
-                         ('compensated_tau_1.0', r'compensated, $\hat\tau$ = 1.0 s'),
+                         ('compensated_tau_1.0', r'adaptive compensation, prior $\hat\tau$ = 1 s'),
+                         ('compensated_tau_2.0', 'the same on a plant with tau = 2.0 s'),
                          ('paper_tau_0.2', "paper's law, tau = 0.2 s")]),
         'beyond_fig5': ('Beyond Fig. 5: chatter at noise +-0.5 ft (seed 1)',
                         [('chatter_paper', "paper's law"),

@@ -39,8 +39,9 @@ from numpy.typing import ArrayLike
 from auv_sonar_servo import disturbance_observer as dob
 from auv_sonar_servo.lag_compensation import thrust_model_step
 
-#: Candidate lags as multiples of the configured tau_hat: 2^(k/2), k = -6..5 (1/8 .. 5.7x).
-TAU_RATIOS = 2.0 ** (np.arange(-6, 6) / 2.0)
+#: Candidate lags as multiples of the configured tau_hat: 2^(k/4), k = -12..10 (1/8 .. 5.7x;
+#: a grid of 2^(1/2) lost half the seeds at plant tau = 2.5 s, between two members).
+TAU_RATIOS = 2.0 ** (np.arange(-12, 11) / 4.0)
 #: Forgetting time constant of the accumulated log-likelihoods [s].
 FORGETTING_S = 10.0
 #: Position error [m] above which the data weigh the models (persistent excitation gate).
