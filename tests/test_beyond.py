@@ -1,15 +1,19 @@
-"""Beyond the paper (issue 11): thruster-lag compensation, the disturbance observer and
-low-chatter control, on ensembles of seeded noise draws (the batch axis of ``simulate``).
+"""Beyond the paper (issue 11): thruster-lag compensation with an online lag estimate, the
+disturbance observer and low-chatter control, on ensembles of seeded noise draws (the batch
+axis of ``simulate``) and on small ``auv-servo sweep`` maps.
 
-Every run is 120 s of the paper's setting (100 Hz sonar and control). The ensembles are the
-smallest that carry each claim (8 seeds); ``auv-servo reproduce`` runs the 32-seed versions
-whose figures the README quotes. Bounds are the issue's targets where they were reached;
-where a target was missed the test asserts the measured level (named so) and the README says so.
+Runs are the paper's setting (100 Hz sonar and control). The lag targets use 32 seeds (the
+issue's ensemble) over 60 s windows (the claims are settling within 15 s and the last 10 s);
+the others the smallest ensembles that carry each claim (8 seeds, 120 s). ``auv-servo
+reproduce`` runs the 32-seed, 120 s versions whose figures the README quotes. Bounds are the
+issue's targets where they were reached; where a target was missed the test asserts the
+measured level (named so) and the README says so.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -17,10 +21,18 @@ from rclpy.context import Context
 from auv_plant_sim import beyond
 from auv_plant_sim.beyond import FT
 from auv_plant_sim.closed_loop import load_scenario, simulate
+from auv_plant_sim.sweep import SweepSpec, sweep
 from auv_sonar_servo.lag_compensation import compensate, thrust_model_step
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
 
 SEEDS = 8
+#: Ensemble of the lag targets (the issue: >= 32 seeds).
+LAG_SEEDS = 32
+#: Window of the lag tests [s]: the claims are settling within 15 s and the late (last 10 s)
+#: peak-to-peak after it; reproduce's 120 s runs give the README's figures.
+LAG_WINDOW_S = 60.0
+#: Plant lags of the robustness target: 0.5 tau_hat .. 2 tau_hat (tau_hat = 1 s).
+LAG_TAUS = (0.5, 1.0, 2.0)
 
 
 def _stats(sc, shape=(SEEDS,)):
@@ -30,17 +42,20 @@ def _stats(sc, shape=(SEEDS,)):
 @pytest.fixture(scope='module')
 def reference():
     """The paper's law at tau = 0.2 s (the lag target's reference) and without lag."""
-    return {'tau_0.2': _stats(beyond.noisy_case(0.2)), 'tau_0': _stats(beyond.noisy_case(0.0)),
+    return {'tau_0.2': _stats(beyond.noisy_case(0.2).replace(duration_s=LAG_WINDOW_S),
+                              (LAG_SEEDS,)),
+            'tau_0': _stats(beyond.noisy_case(0.0)),
             'tau_1.0': _stats(beyond.noisy_case(1.0))}
 
 
 @pytest.fixture(scope='module')
 def compensated():
-    """Compensation with tau_hat = 1 s on plants with tau = 0.5, 1.0, 2.0 s (one batch)."""
-    taus = np.array([0.5, 1.0, 2.0])
-    sc = beyond.noisy_case(1.0, **beyond.LAG_CONTROLLER)
-    sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, SEEDS).reshape(3, SEEDS)))
-    return _stats(sc, (3, SEEDS))
+    """Adaptive compensation (prior tau_hat = 1 s) on plants with tau = 0.5, 1.0, 2.0 s, 32
+    seeds each (one batch)."""
+    taus = np.array(LAG_TAUS)
+    sc = beyond.noisy_case(1.0, **beyond.LAG_CONTROLLER).replace(duration_s=LAG_WINDOW_S)
+    sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, LAG_SEEDS).reshape(3, LAG_SEEDS)))
+    return _stats(sc, (3, LAG_SEEDS))
 
 
 @pytest.mark.pure
@@ -86,27 +101,51 @@ def test_model_following_makes_a_lagged_thrust_follow_with_the_rolloff():
 
 
 @pytest.mark.pure
-def test_lag_compensation_settles_tau_1_in_every_seed(reference, compensated):
+def test_lag_compensation_settles_from_half_to_twice_tau_hat_in_every_seed(reference,
+                                                                           compensated):
     # The paper's law at tau = 1 s: late oscillation of several tenths of a foot.
     assert np.mean(reference['tau_1.0']['late_p2p_ft']) > 2.0 * np.mean(
         reference['tau_0.2']['late_p2p_ft'])
-    # With tau_hat = 1 s: settles in every seed within 15 s for plant tau 0.5 and 1.0 s (the
-    # target's 2 tau_hat = 2.0 s is missed: it oscillates; README, Beyond the paper).
-    ok = compensated['settling_s'][:2]
-    assert np.all(ok <= 15.0)
-    # late p2p: target 0.25 ft in every seed; asserted at the measured worst-seed level
-    # (0.3 ft at tau = tau_hat, 0.5 ft at tau_hat / 2), the tau = tau_hat mean within 10 % of
-    # the uncompensated tau = 0.2 s case's.
-    assert np.all(compensated['late_p2p_ft'][1] <= 0.30)
-    assert np.all(compensated['late_p2p_ft'][0] <= 0.50)
-    assert compensated['late_p2p_ft'][1].mean() <= 1.1 * reference['tau_0.2'][
-        'late_p2p_ft'].mean()
+    # Prior tau_hat = 1 s, estimated online: every seed of every plant tau settles in 15 s.
+    assert np.all(compensated['settling_s'] <= 15.0)
+    # Late p2p at the uncompensated tau = 0.2 s level (0.25 ft) on the ensemble mean, at each
+    # plant tau. The worst seed misses 0.25 ft, as the tau = 0.2 s reference's own worst seed
+    # does (README, Beyond the paper): asserted at the measured level, 1.3x the reference's.
+    ref = reference['tau_0.2']['late_p2p_ft']
+    assert ref.max() > 0.25
+    assert np.all(compensated['late_p2p_ft'].mean(axis=1) <= 0.25)
+    assert np.all(compensated['late_p2p_ft'].max(axis=1) <= 1.3 * ref.max())
 
 
 @pytest.mark.pure
 def test_lag_compensation_propeller_std_within_1_2x_of_tau_0_2(reference, compensated):
     ref = reference['tau_0.2']['late_rpm_std'].mean()
-    assert compensated['late_rpm_std'][1].mean() <= 1.2 * ref      # plant tau = tau_hat
+    assert np.all(compensated['late_rpm_std'].mean(axis=1) <= 1.2 * ref)   # 0.5 .. 2 tau_hat
+
+
+@pytest.mark.pure
+def test_lag_bank_identifies_the_plant_lag_from_a_quarter_to_four_times_the_prior():
+    """Perfect state, the 10 ft step: the online estimate (prior 1 s) is within 10 % of the
+    plant's lag (1 .. 4 s) by 10 s and stays there in station keeping (the excitation gate
+    holds it)."""
+    from auv_plant_sim.dynamics import initial_state, plant_step
+    taus = np.array([0.25, 0.5, 1.0, 2.0, 4.0])
+    sc = beyond.noisy_case(1.0, **beyond.LAG_CONTROLLER)
+    plant = sc.plant.replace(tau=taus)
+    ctl = SlidingModeController(sc.controller, taus.shape)
+    state = initial_state(taus.shape, x0=sc.initial_position_m)
+    target, dt = sc.sonar.target_position, 0.01
+    est = []
+    for _ in range(4000):
+        out = ctl.step(state[..., 0] - target, state[..., 1] + plant.current, dt,
+                       x_com=sc.setpoint_m)
+        state = plant_step(state, out.n, plant, dt)
+        est.append(ctl.tau_estimate)
+    est = np.array(est)[1000:]
+    assert np.all(np.abs(est[:, 2:] / taus[2:] - 1.0) <= 0.10)
+    # near the 0.2 s roll-off (compensation gain <= 2.5) the data tell the lags apart less
+    # well (0.5 s is estimated as 0.42 s): within 0.1 s
+    assert np.all(np.abs(est[:, :2] - taus[:2]) <= 0.1)
 
 
 @pytest.mark.pure
@@ -148,17 +187,31 @@ def test_low_chatter_halves_the_propeller_std(reference):
     assert np.all(np.isfinite(low['settling_s']))
 
 
+def _stable_points(out, scenario, grid):
+    """Points of a small ``auv-servo sweep`` (4 seeds x 120 s) where half the seeds or more
+    are stable by the sweep's verdict (the README maps' boundary)."""
+    spec = SweepSpec(scenario=scenario, grid=grid, seeds=4, duration_s=120.0)
+    sweep(spec, out / scenario, plots=False)
+    rows = pq.read_table(out / scenario / 'points.parquet').to_pylist()
+    return {tuple(r[n] for n, _ in grid) for r in rows if r['fraction_stable'] >= 0.5}
+
+
 @pytest.mark.pure
-def test_all_three_stable_region_strictly_contains_the_papers_from_half_to_1_5_s():
-    """On tau in [0.5, 1.5] s (lambda1 = 1) the paper's law is stable only at 0.5 s, all three
-    features (tau_hat = 1 s) at every tau. Below 0.5 s tau_hat = 1 s over-compensates and the
-    loop is unstable (tau = 0.2 s): the stable region is moved, not only enlarged (README)."""
-    taus = np.array([0.5, 1.0, 1.5])
-    paper = beyond.stable_map(taus, [1.0], 'lambda1', seeds=2)[:, 0]
-    both = beyond.stable_map(taus, [1.0], 'lambda1', seeds=2,
-                             **dict(beyond.LAG_CONTROLLER, disturbance_observer=True))[:, 0]
-    assert paper[0] and not paper[1:].any()
-    assert both.all()
+@pytest.mark.parametrize('axis, values, nominal', [
+    ('controller.eta', (0.1524, 0.3048, 0.9144), 0.3048),            # k = 0.5, 1, 3 1/s
+    ('estimator.process_noise', (0.316, 10.0, 100.0), 10.0)])
+def test_all_three_stable_region_strictly_contains_the_papers_and_reaches_3_s(
+        tmp_path, axis, values, nominal):
+    """The tau x k and tau x q maps on a coarse grid: every point where the paper's law is
+    stable is stable with all three features (prior tau_hat = 1 s, estimated online), and more
+    are; at the paper's k and q the features are stable at tau = 3 s, the paper's law already
+    lost at 1.5 s (critical tau ~1.05 s)."""
+    grid = (('plant.tau', (0.0, 1.5, 3.0)), (axis, values))
+    paper = _stable_points(tmp_path, 'paper_step', grid)
+    features = _stable_points(tmp_path, 'beyond_all_three', grid)
+    assert paper < features                      # strictly contains
+    assert (0.0, nominal) in paper and (1.5, nominal) not in paper
+    assert (3.0, nominal) in features
 
 
 @pytest.mark.graph

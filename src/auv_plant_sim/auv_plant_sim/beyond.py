@@ -27,9 +27,12 @@ LATE_S = 10.0
 #: Settling band of the noisy cases [ft]: 2 sigma of the +-0.5 ft uniform noise.
 NOISE_BAND_FT = 2.0 * 0.5 / math.sqrt(3.0)
 
-#: Thruster-lag compensation (tau_hat = 1 s) with the observer's state in the law.
+#: Thruster-lag compensation (prior tau_hat = 1 s, estimated online) with the observer's
+#: state; the observer's slower disturbance random walk (q_d 0.001 instead of 0.01 m^2/s^5)
+#: lowers the propeller std at plant tau = 2 s from 1.17x to 0.82x the tau = 0.2 s case.
 LAG_CONTROLLER: dict[str, Any] = dict(thruster_tau_hat=1.0, thrust_rolloff=0.2,
-                                      observer_state=True)
+                                      thruster_tau_adaptive=True, observer_state=True,
+                                      observer_process_noise=0.001)
 #: Disturbance observer on perfect state (tiny measurement variance), integral action off.
 OBSERVER_CONTROLLER: dict[str, Any] = dict(disturbance_observer=True, lambda2=0.0,
                                            observer_measurement_noise=1e-6)
@@ -110,46 +113,6 @@ def run_ensemble(scenario: Scenario, seeds: int, seed: int = 1) -> dict[str, Any
     return ensemble_stats(simulate(scenario, (seeds,), seed=seed))
 
 
-#: Plant lags [s], surface gains lambda1 [1/s] and filter process noises [m^2/s^5] of the maps.
-MAP_TAUS = (0.2, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0)
-MAP_LAMBDA1 = (0.5, 1.0, 2.0)
-MAP_PROCESS_NOISE = (1.0, 10.0, 100.0)
-
-
-def stable_map(taus: np.ndarray, values: np.ndarray, vary: str, seeds: int = 4,
-               p2p_limit_ft: float = 1.0, settle_limit_s: float = 60.0,
-               **controller: Any) -> np.ndarray:
-    """Stability map over plant ``taus`` [s] x ``values`` of ``vary`` ('lambda1' or
-    'process_noise'): True where every seed settles in the noise band within
-    ``settle_limit_s`` and keeps its late p2p below ``p2p_limit_ft``. The tau axis and the
-    seeds are one batch of ``simulate``."""
-    taus = np.asarray(taus, dtype=float)
-    out = np.zeros((len(taus), len(values)), dtype=bool)
-    for j, v in enumerate(values):
-        kw = dict(controller)
-        if vary == 'lambda1':
-            kw['lambda1'] = float(v)
-            sc = noisy_case(0.2, **kw)
-        elif vary == 'process_noise':
-            sc = noisy_case(0.2, process_noise=float(v), **kw)
-        else:
-            raise ValueError(f"vary = {vary!r} is not allowed: must be 'lambda1' or "
-                             "'process_noise'")
-        sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, seeds).reshape(-1, seeds)))
-        with np.errstate(over='ignore', invalid='ignore'):   # unstable cells diverge
-            st = ensemble_stats(simulate(sc, (len(taus), seeds)))
-        with np.errstate(invalid='ignore'):
-            ok = (st['settling_s'] <= settle_limit_s) & (st['late_p2p_ft'] < p2p_limit_ft)
-        out[:, j] = np.all(ok, axis=1)
-    return out
-
-
-def largest_stable_tau(taus: np.ndarray, stable_column: np.ndarray) -> float:
-    """Largest plant tau [s] of the grid that is stable (0 if none is)."""
-    stable = np.asarray(stable_column, dtype=bool)
-    return float(np.max(np.asarray(taus)[stable])) if np.any(stable) else 0.0
-
-
 def retrim_time(result: SimulationResult, t_step: float, band_ft: float = 0.05) -> float:
     """Time after ``t_step`` [s] until the position error stays within ``band_ft``."""
     after = result.t >= t_step
@@ -162,8 +125,7 @@ def _round(v: float, digits: int = 4) -> float | None:
     return round(float(v), digits) if math.isfinite(v) else None
 
 
-def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
-             progress: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
+def evidence(seeds: int = 32, progress: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
     """Run every beyond-the-paper case; return (summary dict, results for the figures)."""
     def say(msg: str) -> None:
         if progress:
@@ -174,9 +136,12 @@ def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
     res: dict[str, Any] = {}
     # 1. Thruster lag (Fig. 6 setting).
     lag: dict[str, Any] = {}
+    fixed = dict(LAG_CONTROLLER, thruster_tau_adaptive=False)
     for key, sc in [('paper_tau_0.2', noisy_case(0.2)), ('paper_tau_1.0', noisy_case(1.0)),
                     *[(f'compensated_tau_{tau}', noisy_case(tau, **LAG_CONTROLLER))
-                      for tau in (0.5, 1.0, 2.0)]]:
+                      for tau in (0.5, 1.0, 2.0, 3.0)],
+                    *[(f'fixed_tau_hat_tau_{tau}', noisy_case(tau, **fixed))
+                      for tau in (0.5, 2.0)]]:
         r = simulate(sc, (seeds,))
         lag[key] = summary(ensemble_stats(r))
         res[key] = r
@@ -216,24 +181,7 @@ def evidence(seeds: int = 32, map_seeds: int = 4, maps: bool = True,
         res[f'chatter_{key}'] = r
         say(f'beyond: chatter {key}')
     out['chatter'] = chat
-    # 4. Stability maps.
-    if maps:
-        taus = np.asarray(MAP_TAUS)
-        configs = {'paper': {}, 'lag_compensation': LAG_CONTROLLER,
-                   'low_chatter': LOW_CHATTER_CONTROLLER,
-                   'all_three': dict(LAG_CONTROLLER, disturbance_observer=True)}
-        maps_out: dict[str, Any] = {'tau_s': list(MAP_TAUS), 'lambda1': list(MAP_LAMBDA1),
-                                    'process_noise': list(MAP_PROCESS_NOISE),
-                                    'seeds': map_seeds}
-        for name, ctl in configs.items():
-            for vary, values in (('lambda1', MAP_LAMBDA1), ('process_noise', MAP_PROCESS_NOISE)):
-                m = stable_map(taus, np.asarray(values), vary, seeds=map_seeds, **ctl)
-                maps_out[f'{name}_tau_x_{vary}'] = m.astype(int).tolist()
-                say(f'beyond: map {name} tau x {vary}')
-        maps_out['largest_stable_tau_s_at_lambda1_1'] = {
-            name: largest_stable_tau(taus, np.asarray(maps_out[f'{name}_tau_x_lambda1'])[:, 1] > 0)
-            for name in configs}
-        out['maps'] = maps_out
+    # 4. The stability maps are `auv-servo sweep` runs (README, Beyond the paper).
     return out, res
 
 
@@ -257,7 +205,8 @@ def draw_figures(res: dict[str, Any], out_dir: Any) -> list[Any]:
     panels = {
         'beyond_fig6': ('Beyond Fig. 6: thruster lag tau = 1.0 s, noise +-0.5 ft (seed 1)',
                         [('paper_tau_1.0', "paper's law"),
-                         ('compensated_tau_1.0', r'compensated, $\hat\tau$ = 1.0 s'),
+                         ('compensated_tau_1.0', r'adaptive compensation, prior $\hat\tau$ = 1 s'),
+                         ('compensated_tau_2.0', 'the same on a plant with tau = 2.0 s'),
                          ('paper_tau_0.2', "paper's law, tau = 0.2 s")]),
         'beyond_fig5': ('Beyond Fig. 5: chatter at noise +-0.5 ft (seed 1)',
                         [('chatter_paper', "paper's law"),
