@@ -168,22 +168,36 @@ def test_realtime_mode_runs_on_the_wall_clock_and_applies_events(context):
     assert result.x[-1] > result.x[0] + 0.5          # the loop drove the vehicle forward
 
 
-def test_recorded_counts_equal_published_counts(context, tmp_path):
+def test_recorded_counts_equal_published_counts(context, tmp_path, monkeypatch):
+    """Every message any node of the graph publishes is in the bag: the counts per topic are
+    equal, /clock included (the plant sends no /clock before the recorder subscribes)."""
+    from rclpy.publisher import Publisher
+
     from auv_msgs_util.rosbag2_mcap import read_bag_info
 
+    sent: dict[str, int] = {}
+    publish = Publisher.publish
+
+    def counting(self, msg):
+        sent[self.topic_name] = sent.get(self.topic_name, 0) + 1
+        publish(self, msg)
+
+    monkeypatch.setattr(Publisher, 'publish', counting)
     sc = load_scenario('paper_step').replace(duration_s=10.0)
     result = run_scenario(sc, context=context, record_dir=tmp_path / 'bag')
     info = read_bag_info(tmp_path / 'bag')
     counts = {name: topic.message_count for name, topic in info.topics.items()}
-    for topic in ('/sonar/range', '/truth/odom', '/thruster/thrust'):
+    assert counts == {topic: sent.get(topic, 0) for topic in counts}
+    assert set(sent) - set(counts) == {'/parameter_events'}   # not a graph topic
+    for topic in ('/sonar/range', '/truth/odom', '/thruster/thrust', '/clock'):
         assert counts[topic] == result.published[topic], topic
-    # the plant announces t = 0 on /clock once when it is created, before any recorder exists
-    assert counts['/clock'] == result.published['/clock'] - 1
-    # one command and one controller state per control tick: t = 0.05 s ... duration - 0.05 s
+    # /clock: t = 0, then one per control tick t = 0.05 s ... duration - 0.05 s
     ticks = int(round(sc.duration_s * sc.control_rate_hz)) - 1
+    assert counts['/clock'] == 1 + ticks
     assert counts['/thruster/command'] == ticks
     assert counts['/controller/state'] == ticks
     assert counts['/range_estimate'] == result.published['/sonar/range']
+    assert counts['/diagnostics'] > 0
 
 
 @pytest.mark.parametrize('name', ['sonar_dropout', 'bad_ranges', 'sonar_spikes', 'target_moved',

@@ -168,8 +168,10 @@ class PlantSimNode(Node):
             speed = v['sim_speed']
             period = self.dt / speed if speed > 0 else 0.0
             self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+            # the first step (advance, or the runner's first publish_clock_now) announces
+            # t = 0: a /clock sent here would reach no recorder created after this node, so
+            # a bag would hold one /clock fewer than published
             self.timer = self.create_timer(period, self.advance, clock=self._wall)
-            self.publish_clock_now()
         else:
             self.sim_time_ns = self.get_clock().now().nanoseconds
             self.timer = self.create_timer(self.dt, self._on_timer)
