@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from auv_plant_sim.analysis import decode_odometry
+from auv_msgs_util.cdr import decode_odometry
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim.closed_loop import available_scenarios, load_scenario, simulate
 from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
@@ -35,7 +35,7 @@ def _estimates(bag) -> dict[int, tuple[float, float]]:
 
 
 def _node_values(sc) -> dict:
-    """The range_estimator parameters run_graph starts the node with for ``sc``."""
+    """The range_estimator parameters the graph starts the node with for ``sc``."""
     values = {p.name: p.default for p in PARAMS}
     values.update({k: getattr(sc.estimator, k) for k in FILTER_FIELDS})
     values['max_range_variance'] = sc.estimator.max_variance[0]
