@@ -32,7 +32,7 @@ from auv_plant_sim import cli
 T0 = 1_700_000_000_000_000_000  # a fixed epoch time [ns]
 PKG = Path(auv_msgs_util.__file__).parent
 BAG_MODULES = ('bag_common', 'bag_qos', 'bag_msgdefs', 'bag_writer', 'mcap_scan', 'bag_reader',
-               'bag_repair', 'mcap_finish', 'cdr', 'rosbag2_mcap')
+               'bag_repair', 'mcap_finish', 'mcap_chunks', 'cdr', 'rosbag2_mcap')
 
 
 def _payload(i: int) -> bytes:

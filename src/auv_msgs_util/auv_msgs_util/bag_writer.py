@@ -24,6 +24,7 @@ from mcap.writer import CompressionType, Writer
 from auv_msgs_util.bag_common import BagError, one_line
 from auv_msgs_util.bag_msgdefs import message_definition, split_type_name
 from auv_msgs_util.bag_qos import qos_profiles_from_yaml
+from auv_msgs_util.mcap_chunks import FastWriter
 from auv_msgs_util.mcap_finish import finish_prefix
 
 __all__ = ['BAG_FILE_NAMES', 'FLUSH_BYTES', 'FLUSH_LOG_PERIOD_S', 'METADATA_VERSION',
@@ -142,6 +143,10 @@ class Rosbag2Writer:
     listed_name
         File name recorded in the metadata (default ``file_name``), e.g. the name a repaired
         file will have once it replaces the original.
+    stock_mcap
+        Append messages through ``mcap.writer.Writer.add_message`` (the path before
+        :class:`~auv_msgs_util.mcap_chunks.FastWriter`, same bytes, about 3x the Python
+        work per message): for benchmarks and tests.
 
     Raises
     ------
@@ -163,7 +168,7 @@ class Rosbag2Writer:
                  flush_bytes: int | None = FLUSH_BYTES, overwrite: bool = False,
                  reserve_bytes: int = RESERVE_BYTES,
                  file_name: str | None = None, exist_ok: bool = False,
-                 listed_name: str | None = None) -> None:
+                 listed_name: str | None = None, stock_mcap: bool = False) -> None:
         self.bag_dir = Path(bag_dir)
         comp = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE, '': CompressionType.NONE}.get(compression)
@@ -210,8 +215,8 @@ class Rosbag2Writer:
             raise
         except OSError as exc:
             raise BagError(f'cannot create bag {self.mcap_path}: {one_line(exc)}') from None
-        self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=comp,
-                              enable_data_crcs=True)
+        self._writer = (Writer if stock_mcap else FastWriter)(
+            self._file, chunk_size=int(chunk_size), compression=comp, enable_data_crcs=True)
         self._compression = {CompressionType.ZSTD: 'zstd', CompressionType.LZ4: 'lz4'}.get(
             comp, '')
         try:
@@ -332,35 +337,39 @@ class Rosbag2Writer:
         BagError
             Unknown topic, writer closed, or an I/O error (e.g. disk full) that stopped it.
         """
+        log_ns = int(log_time_ns)
         with self._lock:
             if self._closed or self._error is not None:
                 self._check_open()
             info = self._topics.get(topic)
             if info is None:
                 raise BagError(f'topic {topic!r} was not added to the bag before writing')
-            if publish_time_ns is None:
-                publish_time_ns = log_time_ns
             self._offered += 1
             try:
-                self._writer.add_message(info.channel_id, int(log_time_ns), data,
-                                         int(publish_time_ns), sequence & 0xFFFFFFFF)
+                self._writer.add_message(
+                    info.channel_id, log_ns, data,
+                    log_ns if publish_time_ns is None else int(publish_time_ns),
+                    sequence & 0xFFFFFFFF)
             except OSError as exc:
-                self._failed_at_ns = int(log_time_ns)
+                self._failed_at_ns = log_ns
                 self._fail(exc)
             info.count += 1
-            if self._start_ns is None or log_time_ns < self._start_ns:
-                self._start_ns = int(log_time_ns)
-            if self._end_ns is None or log_time_ns > self._end_ns:
-                self._end_ns = int(log_time_ns)
-            if self._pending_first_ns is None:
-                self._pending_first_ns = int(log_time_ns)
+            if self._start_ns is None or self._end_ns is None:
+                self._start_ns = self._end_ns = log_ns
+            elif log_ns > self._end_ns:
+                self._end_ns = log_ns
+            elif log_ns < self._start_ns:
+                self._start_ns = log_ns
+            first = self._pending_first_ns
+            if first is None:
+                first = self._pending_first_ns = log_ns
             self._pending_bytes += len(data)
             if (time.monotonic() - self._last_flush >= self.flush_period_s
                     or (self._flush_log_ns is not None
-                        and log_time_ns - self._pending_first_ns >= self._flush_log_ns)
+                        and log_ns - first >= self._flush_log_ns)
                     or (self._flush_bytes is not None
                         and self._pending_bytes >= self._flush_bytes)):
-                self._failed_at_ns = int(log_time_ns)
+                self._failed_at_ns = log_ns
                 self._flush_locked()
 
     def maybe_flush(self) -> None:

@@ -1,0 +1,74 @@
+"""An ``mcap.writer.Writer`` whose ``add_message`` costs a few Python operations.
+
+The stock ``Writer.add_message`` (mcap 1.6) builds a ``Message`` record object and writes its
+six fields through six calls, with a seek back to patch the record length: about 30 Python
+calls per message, the largest part of a recorder's per-message cost. :class:`FastWriter`
+writes the same bytes with one ``struct.pack`` and keeps the same chunk, message-index and
+statistics bookkeeping, so the files are byte-for-byte those of the stock writer
+(``tests/test_bag_writer_fast.py``); everything else (chunks, compression, summary) is the
+stock writer's. No rclpy.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import Writer
+
+__all__ = ['FastWriter', 'MESSAGE_PREFIX']
+
+#: opcode, record length, channel id, sequence, log time, publish time (the Message record
+#: of the MCAP spec up to its data)
+MESSAGE_PREFIX = struct.Struct('<BQHIQQ')
+_FIELDS = MESSAGE_PREFIX.size - 9     # record length without the data
+_MESSAGE = int(Opcode.MESSAGE)
+
+
+class FastWriter(Writer):
+    """``mcap.writer.Writer`` (chunked) with a short ``add_message`` (see module docstring).
+
+    The stock writer's private state is reached through its name-mangled attributes
+    (``_Writer__...``, mcap 1.6 as pinned in ``constraints.txt``); the byte-identity test
+    fails if a new mcap version changes them.
+    """
+
+    def __init__(self, output: Any, **kwargs: Any) -> None:
+        super().__init__(output, **kwargs)
+        self._stats: Any = self._Writer__statistics   # type: ignore[attr-defined]
+        self._chunk: Any = self._Writer__chunk_builder   # type: ignore[attr-defined]
+        self._chunk_limit = int(self._Writer__chunk_size)   # type: ignore[attr-defined]
+        if self._chunk is None:
+            raise ValueError('FastWriter needs chunking (use_chunking=True)')
+        self._pack = MESSAGE_PREFIX.pack
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """Append one message to the current chunk (as ``Writer.add_message``)."""
+        stats = self._stats
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        chunk = self._chunk
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+            chunk.message_start_time = log_time
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
+        buffer = chunk.record_writer._buffer
+        offset = buffer.tell()
+        index = chunk.message_indices.get(channel_id)
+        if index is None:
+            index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                     records=[])
+        index.records.append((log_time, offset))
+        chunk.num_messages += 1
+        buffer.write(self._pack(_MESSAGE, _FIELDS + len(data), channel_id, sequence,
+                                log_time, publish_time))
+        buffer.write(data)
+        if offset + MESSAGE_PREFIX.size + len(data) > self._chunk_limit:
+            self._Writer__finalize_chunk()   # type: ignore[attr-defined]
