@@ -170,7 +170,12 @@ def test_range_estimate_stream_equals_what_the_graph_published(live, client):
     # raw CDR forwarded unchanged: a run of consecutive published messages, none lost
     published = list(live.published)
     first = published.index(payloads[0][1])
-    assert [p for _, p in payloads] == published[first:first + len(payloads)]
+    # the bridge forwards a graph message as it is published (FoxgloveBridge.tap), the test's
+    # subscriber gets it a spin later: the newest payload may not have reached it yet
+    n = min(len(payloads), len(published) - first)
+    assert n >= len(payloads) - 1
+    assert [p for _, p in payloads[:n]] == published[first:first + n]
+    assert live.bridge.subscribed_topics() == []   # graph topics: forwarded by tap(), /clock too
     stamps = []
     for log_ns, data in payloads:
         msg = deserialize_message(data, Odometry)

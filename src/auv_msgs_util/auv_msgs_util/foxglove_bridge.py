@@ -40,6 +40,7 @@ from rclpy.parameter import Parameter as RosParameter
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_parameter_events
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.errors import UserError
@@ -141,8 +142,9 @@ class _Forward:
 
 @dataclass
 class _Served:
-    """One advertised topic; its ROS subscription exists only while a client wants it (and
-    always for /clock, the time source)."""
+    """One advertised topic; its ROS subscription exists only while a client wants it (for
+    /clock, the time source: while any client subscribes to a channel), and never for a
+    topic :meth:`FoxgloveBridge.tap` forwards."""
 
     type_name: str
     msg_type: type
@@ -217,6 +219,7 @@ class FoxgloveBridge(Node):
         self._discover_lock = threading.Lock()
         self._sync_lock = threading.Lock()
         self._topics: dict[str, _Served] = {}
+        self._tapped: set[str] = set()   # topics forwarded by tap(), never subscribed to
         self._param_clients: dict[str, AsyncParameterClient] = {}  # '/ns/node' -> client
         self._types: dict[str, int] = {}                     # '/node.param' -> ROS type
         self._warned: set[str] = set()
@@ -227,6 +230,7 @@ class FoxgloveBridge(Node):
         # and destroyed on the executor's thread within 20 ms (EventsExecutor has no guard
         # conditions to wake it)
         self._resync = False
+        self._any_client = False   # some client subscribes to some channel
         self._sync_timer = self.create_timer(
             0.02, self._maybe_sync, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._closed = False
@@ -258,6 +262,41 @@ class FoxgloveBridge(Node):
         """Fully qualified names of the nodes whose parameters are exposed."""
         with self._lock:
             return sorted(self._param_clients)
+
+    def tap(self, publisher: Any) -> None:
+        """Forward what an in-process ``publisher`` publishes without a ROS subscription.
+
+        The publisher's ``publish`` is wrapped: while a client subscribes to the topic's
+        channel (for ``/clock``: to any channel) the message is serialized once, published as
+        those CDR bytes and logged to the channel; otherwise it is published as before. This
+        saves the middleware delivery and executor callback per message of a subscription
+        in the same process (``auv-servo run --foxglove`` taps every graph publisher). The
+        channel itself is still advertised by discovery, as for any topic.
+        """
+        topic = publisher.topic_name
+        publish = publisher.publish
+        topics = self._topics
+        now_ns = self._now_ns
+        on_clock = self._on_clock if topic == _CLOCK_TOPIC else None
+
+        def tapped_publish(msg: Any) -> None:
+            served = topics.get(topic)
+            wanted = served is not None and (served.clients > 0 or (
+                on_clock is not None and self._any_client))
+            if not wanted or not getattr(publisher, 'is_activated', True):
+                publish(msg)       # (an inactive lifecycle publisher drops it)
+                return
+            data = msg if isinstance(msg, bytes) else serialize_message(msg)
+            publish(data)
+            if served.clients > 0:
+                served.channel.base.log(data, now_ns(), None)
+            if on_clock is not None:
+                on_clock(data)
+
+        publisher.publish = tapped_publish
+        with self._lock:
+            self._tapped.add(topic)
+        self._sync_subscriptions()
 
     def discover_now(self) -> None:
         """Scan the graph: advertise new topics, close vanished ones, find parameter nodes."""
@@ -368,6 +407,7 @@ class FoxgloveBridge(Node):
             served = self._topics.get(topic)
             if served is not None:
                 served.clients = max(0, served.clients + change)
+            self._any_client = any(v.clients > 0 for v in self._topics.values())
             self._resync = True
 
     def _maybe_sync(self) -> None:
@@ -376,14 +416,17 @@ class FoxgloveBridge(Node):
             self._sync_subscriptions()
 
     def _sync_subscriptions(self) -> None:
-        """Subscribe to the topics clients want (and /clock); drop the others."""
+        """Subscribe to the topics clients want (and /clock while any client subscribes to a
+        channel), never to a tapped one; drop the others."""
         with self._sync_lock:   # discover_now() may run on another thread than the timer
             self._sync_subscriptions_locked()
 
     def _sync_subscriptions_locked(self) -> None:
         with self._lock:
+            any_client = any(v.clients > 0 for v in self._topics.values())
             todo = [(t, v) for t, v in self._topics.items()
-                    if (v.clients > 0 or t == _CLOCK_TOPIC) != (v.sub is not None)]
+                    if (t not in self._tapped and (v.clients > 0 or (
+                        t == _CLOCK_TOPIC and any_client))) != (v.sub is not None)]
         for topic, served in todo:
             if served.sub is None:
                 forward = _Forward(served.channel, self._now_ns,

@@ -32,8 +32,8 @@ from auv_msgs_util.ros_domain import describe_foreign, foreign_publishers
 from auv_msgs_util.rosbag2_mcap import BagError
 from auv_plant_sim.closed_loop import Scenario
 from auv_plant_sim.fleet import vehicle_namespaces, vehicle_scenarios
-from auv_plant_sim.graph_setup import (graph_topics, make_executor, node_overrides,
-                                       owned_topics, to_parameter)
+from auv_plant_sim.graph_setup import (direct_time_source, graph_topics, make_executor,
+                                       node_overrides, owned_topics, to_parameter)
 from auv_plant_sim.plant_sim_node import WINDOW_FIELDS, PlantSimNode, flatten_windows
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
@@ -129,6 +129,14 @@ class Graph:
             self.bridge = FoxgloveBridge(
                 host=foxglove[0], port=foxglove[1], context=context,
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
+            for pub in [p for n in self.nodes.values() for p in n.publishers]:
+                if pub.topic_name in self.owned_topics:
+                    self.bridge.tap(pub)   # no subscription in this process: forwarded as sent
+        if sim_time:   # the runner sets every in-process node's time (graph_setup)
+            for node in self.all_nodes():
+                listener = direct_time_source(node) if node is not self.plant else None
+                if listener is not None:
+                    self.plant.clock_listeners.append(listener)
         self.executor = make_executor(executor, context)
         side = [n for n in (self.recorder, self.bridge) if n is not None]
         for node in self.all_nodes():

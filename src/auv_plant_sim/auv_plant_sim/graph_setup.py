@@ -4,7 +4,7 @@ that make each node run a scenario, and the executor kinds (:mod:`auv_plant_sim.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from rclpy.context import Context
@@ -20,7 +20,7 @@ from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS
 
 __all__ = ['GRAPH_TOPICS', 'OWNED_TOPICS', 'graph_topics', 'owned_topics', 'to_parameter',
-           'node_overrides', 'make_executor']
+           'node_overrides', 'make_executor', 'direct_time_source']
 
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
                 '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock',
@@ -96,3 +96,25 @@ def make_executor(kind: str, context: Context) -> Any:
         return SingleThreadedExecutor(context=context)
     raise UserError(f"executor = {kind!r} is not allowed: must be 'events' or 'single'")
 
+
+
+def direct_time_source(node: Any) -> Callable[[Any], None] | None:
+    """Let an in-process runner set ``node``'s simulated time instead of ``/clock``.
+
+    Drops the ``/clock`` subscription of the node's rclpy ``TimeSource`` and returns that
+    source's own ``clock_callback`` (rosgraph_msgs/Clock -> every clock of the node, its timers
+    woken as on a ``/clock`` delivery); ``None`` when the node is not on sim time. The lockstep
+    runner hands it each ``/clock`` it publishes (``PlantSimNode.clock_listeners``), so a
+    tick costs no middleware delivery and executor callback per node; ``/clock`` is still
+    published for every other subscriber (recorder, bridge, other processes). rclpy 7.1
+    (``Node._time_source``, ``TimeSource._clock_sub``): a node whose time source has no
+    subscription is left alone.
+    """
+    source = getattr(node, '_time_source', None)
+    sub = getattr(source, '_clock_sub', None)
+    if source is None or sub is None:
+        return None
+    node.destroy_subscription(sub)
+    source._clock_sub = None
+    callback: Callable[[Any], None] = source.clock_callback
+    return callback

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import sys
-from typing import Any
+from typing import Any, Callable
 
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
@@ -159,6 +159,7 @@ class PlantSimNode(Node):
         command_sub = self.create_subscription(JointState, 'thruster/command', self._on_command,
                                                _RELIABLE)
         self.clock_pub = None
+        self.clock_listeners: list[Callable[[ClockMsg], None]] = []
         self.timer = None
         if self.publish_clock:
             self.sim_time_ns = 0
@@ -244,10 +245,15 @@ class PlantSimNode(Node):
                             self.command_timeout_s)
 
     def publish_clock_now(self) -> None:
-        """Publish the current simulated time on /clock (publish_clock mode)."""
+        """Publish the current simulated time on /clock (publish_clock mode) and hand the
+        message to each of :attr:`clock_listeners` (in-process nodes whose time an in-process
+        runner sets directly, :func:`auv_plant_sim.graph_setup.direct_time_source`)."""
         if self.clock_pub is not None:
-            self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(self.sim_time_ns)))
+            msg = ClockMsg(clock=ns_to_stamp(self.sim_time_ns))
+            self.clock_pub.publish(msg)
             self.published['/clock'] += 1
+            for listener in self.clock_listeners:
+                listener(msg)
 
     def _make_messages(self) -> None:
         # Messages are built once and refilled each step (message construction dominates
