@@ -4,7 +4,9 @@ The default scenario runs through the node graph on sim time in lockstep (as ``a
 --no-record``), stepped here so that the wall time of every control period (5 plant steps) is
 measured: without the bridge, with the bridge and no client, one client subscribed to the
 topics the shipped layout plots (as the Foxglove app subscribes to what its panels use), one
-subscribed to every channel, ten layout clients, one slow client (reads one frame every
+subscribed to every channel, the no-client and layout cases also on the path before issue 13's
+changes (``old path``: the bridge subscribes to what it forwards, every node to /clock), ten
+layout clients, one slow client (reads one frame every
 20 ms) and one that disconnects after 300 frames. The clients run in another process (as the
 Foxglove app would), on the same 2 cores. Configurations are interleaved over 3 rounds (2
 with --quick); each figure is the round with the smallest wall time. Usage:
@@ -28,6 +30,7 @@ import rclpy
 from rclpy.context import Context
 
 from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim import graph as graph_module
 from auv_plant_sim.graph import Graph
 
 from auv_msgs_util.ros_domain import isolate_process
@@ -79,7 +82,10 @@ CLIENTS = textwrap.dedent('''
 # what docs/foxglove_layout.json plots (the Foxglove app subscribes to what its panels use)
 LAYOUT = '/range_estimate,/controller/state,/truth/odom,/diagnostics,/thruster/command'
 CONFIGS = [('no bridge', None, 0, '', ''), ('bridge, no client', 'bridge', 0, '', ''),
+           ('old path: no bridge', 'old-none', 0, '', ''),
+           ('old path: bridge, no client', 'old', 0, '', ''),
            ('1 client, layout topics', 'bridge', 1, 'fast', LAYOUT),
+           ('old path: 1 client, layout topics', 'old', 1, 'fast', LAYOUT),
            ('1 client, every topic', 'bridge', 1, 'fast', 'all'),
            ('10 clients, layout topics', 'bridge', 10, 'fast', LAYOUT),
            ('1 slow client, layout topics', 'bridge', 1, 'slow', LAYOUT),
@@ -91,8 +97,13 @@ def _one(duration_s: float, bridge: str | None, clients: int, mode: str, topics:
     rclpy.init(context=ctx)
     proc = None
     try:
-        graph = Graph(load_scenario('paper_step'), context=ctx,
-                      foxglove=('127.0.0.1', 0) if bridge else None)
+        # 'old': the path before (a subscription per watched topic and per node's /clock)
+        graph_module.BRIDGE_TAP = graph_module.DIRECT_TIME = bridge not in ('old', 'old-none')
+        try:
+            graph = Graph(load_scenario('paper_step'), context=ctx,
+                          foxglove=('127.0.0.1', 0) if bridge in ('bridge', 'old') else None)
+        finally:
+            graph_module.BRIDGE_TAP = graph_module.DIRECT_TIME = True
         if clients:
             graph.spin_until(lambda: len(graph.bridge.served_topics()) >= 8
                              or graph.bridge.discover_now(), 'the bridge')
@@ -142,19 +153,21 @@ def run(quick: bool = False) -> dict:
     base = best['no bridge']['wall_s']
     base_p50 = best['no bridge']['period_p50_ms']
     lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
-             f'{"configuration":<30} {"wall s":>7} {"vs none":>8} {"period p50":>11} '
+             f'{"configuration":<34} {"wall s":>7} {"vs none":>8} {"period p50":>11} '
              f'{"vs none":>8} {"p99":>7} {"max":>7} {"frames":>8}']
     for name, *_ in CONFIGS:
         r = best[name]
-        lines.append(f'{name:<30} {r["wall_s"]:7.3f} {r["wall_s"] / base - 1:+7.1%} '
+        lines.append(f'{name:<34} {r["wall_s"]:7.3f} {r["wall_s"] / base - 1:+7.1%} '
                      f'{r["period_p50_ms"]:9.3f}ms {r["period_p50_ms"] / base_p50 - 1:+7.1%} '
                  f'{r["period_p99_ms"]:5.2f}ms '
                      f'{r["period_max_ms"]:5.1f}ms {r["frames_received"]:>8}')
     same = len({round(r['x_end'], 12) for r in best.values()}) == 1
     one = best['1 client, layout topics']['wall_s'] / base - 1
+    old_one = (best['old path: 1 client, layout topics']['wall_s']
+               / best['old path: no bridge']['wall_s'] - 1)
     lines.append(f'same trajectory in every configuration: {same}; one client (layout topics) '
-                 f'adds {one:+.1%} wall time (target <= {TARGET_OVERHEAD:.0%}): '
-                 f'{one <= TARGET_OVERHEAD}')
+                 f'adds {one:+.1%} wall time (old path {old_one:+.1%} over its own '
+                 f'no-bridge run; target <= {TARGET_OVERHEAD:.0%}): {one <= TARGET_OVERHEAD}')
     return {'configs': best, 'one_client_overhead': one, 'identical': same,
             'meets_target': one <= TARGET_OVERHEAD, 'table': '\n'.join(lines)}
 

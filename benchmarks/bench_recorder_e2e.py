@@ -9,6 +9,7 @@ in the published order. Usage: ``.venv/bin/python benchmarks/bench_recorder_e2e.
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import sys
@@ -29,6 +30,7 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Range
 
+from auv_msgs_util import recorder
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml)
@@ -74,13 +76,14 @@ PUBLISHER = textwrap.dedent('''
 ''')
 
 
-def bench_writer(n: int, tmp: Path) -> dict:
-    """The writer alone: ``n`` Range-sized messages into zstd MCAP."""
+def bench_writer(n: int, tmp: Path, stock: bool = False) -> dict:
+    """The writer alone: ``n`` Range-sized messages into zstd MCAP (``stock``: through mcap's
+    own ``add_message``, the path before ``mcap_chunks.FastWriter``)."""
     m = Range()
     m.header.frame_id = 'sonar'
     data = bytes(serialize_message(m))
     t0 = time.perf_counter()
-    with Rosbag2Writer(tmp / 'writer') as w:
+    with Rosbag2Writer(tmp / f'writer_{stock}', stock_mcap=stock) as w:
         w.add_topic(TOPIC, 'sensor_msgs/msg/Range',
                     qos_profiles_yaml=qos_profile_to_yaml([QoSProfile(depth=10)]))
         for i in range(n):
@@ -88,8 +91,9 @@ def bench_writer(n: int, tmp: Path) -> dict:
     return {'messages': n, 'msg_per_s': n / (time.perf_counter() - t0)}
 
 
-def bench_e2e(n: int, rate: float, executor: str, tmp: Path) -> dict:
-    """Publisher process at ``rate`` msg/s -> recorder spun by ``executor`` -> bag."""
+def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False) -> dict:
+    """Publisher process at ``rate`` msg/s -> recorder spun by ``executor`` -> bag
+    (``stock``: the recorder's writer through mcap's own ``add_message``)."""
     ctx = Context()
     rclpy.init(context=ctx)
     if executor == 'events':
@@ -97,11 +101,17 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path) -> dict:
         ex = EventsExecutor(context=ctx)
     else:
         ex = SingleThreadedExecutor(context=ctx)
-    bag = tmp / f'e2e_{executor}'
+    bag = tmp / f'e2e_{executor}_{rate:.0f}_{stock}'
     proc = None
     try:
-        rec = BagRecorder(bag, [TOPIC], context=ctx, discovery_period_s=0.05, queue_depth=DEPTH,
-                          message_info=(executor != 'events'))
+        if stock:
+            recorder.Rosbag2Writer = functools.partial(Rosbag2Writer,  # type: ignore[misc]
+                                                       stock_mcap=True)
+        try:
+            rec = BagRecorder(bag, [TOPIC], context=ctx, discovery_period_s=0.05,
+                              queue_depth=DEPTH, message_info=(executor != 'events'))
+        finally:
+            recorder.Rosbag2Writer = Rosbag2Writer   # type: ignore[misc]
         ex.add_node(rec)
         proc = subprocess.Popen([sys.executable, '-c', PUBLISHER, str(n), str(rate), TOPIC],
                                 stdout=subprocess.PIPE, text=True)
@@ -130,34 +140,45 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path) -> dict:
         rclpy.try_shutdown(context=ctx)
     values = [deserialize_message(m.data, Range).range for m in iter_messages(bag, [TOPIC])]
     in_order = values == sorted(values) and len(set(values)) == len(values)
-    return {'executor': executor, 'messages': n, 'recorded': count, 'dropped': n - count,
+    return {'executor': executor, 'stock': stock, 'rate': rate, 'messages': n,
+            'recorded': count, 'dropped': n - count,
             'publisher_msg_per_s': sent_rate, 'in_order': in_order,
             'msg_per_s': ((count - first_count) / (t_last - t_first)
                           if t_first and t_last > t_first else 0.0)}
 
 
 def run(quick: bool = False) -> dict:
-    """Writer alone and both executors end to end, side by side."""
+    """Writer alone (old and new message path) and the recorder end to end, side by side:
+    SingleThreadedExecutor, EventsExecutor with the old and the new writer path at 32,000
+    msg/s, and the new path at 48,000 msg/s (the margin over the target)."""
     n = 20_000 if quick else 100_000
     rate = 32_000.0
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        writer = bench_writer(n, tmp)
-        rows = [bench_e2e(n, rate, executor, tmp) for executor in ('single', 'events')]
+        writers = [bench_writer(n, tmp, stock=True), bench_writer(n, tmp)]
+        rows = [bench_e2e(n, rate, 'single', tmp), bench_e2e(n, rate, 'events', tmp, stock=True),
+                bench_e2e(n, rate, 'events', tmp), bench_e2e(n, 1.5 * rate, 'events', tmp)]
+    writer = writers[1]
     lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
-             f'{"path":<44} {"sent":>7} {"recorded":>9} {"dropped":>8} {"in order":>9} '
-             f'{"msg/s":>8}',
-             f'{"Rosbag2Writer alone (zstd)":<44} {n:>7} {n:>9} {0:>8} {"yes":>9} '
-             f'{writer["msg_per_s"]:>8.0f}']
+             f'{"path":<52} {"sent":>7} {"recorded":>9} {"dropped":>8} {"in order":>9} '
+             f'{"msg/s":>8}']
+    for w, label in zip(writers, ('mcap add_message, old', 'FastWriter, new')):
+        lines.append(f'{"Rosbag2Writer alone (zstd), " + label:<52} {n:>7} {n:>9} {0:>8} '
+                     f'{"yes":>9} {w["msg_per_s"]:>8.0f}')
+    lines.append(f'  writer new/old: {writers[1]["msg_per_s"] / writers[0]["msg_per_s"]:.2f}x')
     for r in rows:
-        label = (f'publisher process -> record ({r["executor"]}), '
-                 f'sent at {r["publisher_msg_per_s"]:.0f}/s')
-        lines.append(f'{label:<44} {r["messages"]:>7} {r["recorded"]:>9} {r["dropped"]:>8} '
+        label = (f'publisher {r["publisher_msg_per_s"]:.0f}/s -> record ({r["executor"]}, '
+                 f'{"old" if r["stock"] else "new"} writer)')
+        lines.append(f'{label:<52} {r["messages"]:>7} {r["recorded"]:>9} {r["dropped"]:>8} '
                      f'{"yes" if r["in_order"] else "NO":>9} {r["msg_per_s"]:>8.0f}')
-    best = rows[-1]
+    best = rows[2]
     ok = best['dropped'] == 0 and best['in_order'] and best['msg_per_s'] >= TARGET_MSG_PER_S
-    lines.append(f'target >= {TARGET_MSG_PER_S} msg/s with zero drops (events): {ok}')
-    return {'writer': writer, 'e2e': rows, 'meets_target': ok, 'table': '\n'.join(lines)}
+    fast = rows[3]
+    lines.append(f'target >= {TARGET_MSG_PER_S} msg/s with zero drops (events, new writer): '
+                 f'{ok}; at {fast["rate"]:.0f}/s: {fast["msg_per_s"]:.0f} msg/s, '
+                 f'{fast["dropped"]} dropped')
+    return {'writer': writer, 'writers': writers, 'e2e': rows, 'meets_target': ok,
+            'table': '\n'.join(lines)}
 
 
 if __name__ == '__main__':

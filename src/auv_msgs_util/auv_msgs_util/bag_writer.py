@@ -24,7 +24,7 @@ from mcap.writer import CompressionType, Writer
 from auv_msgs_util.bag_common import BagError, one_line
 from auv_msgs_util.bag_msgdefs import message_definition, split_type_name
 from auv_msgs_util.bag_qos import qos_profiles_from_yaml
-from auv_msgs_util.mcap_chunks import FastWriter
+from auv_msgs_util.mcap_chunks import BackgroundSync, FastWriter
 from auv_msgs_util.mcap_finish import finish_prefix
 
 __all__ = ['BAG_FILE_NAMES', 'FLUSH_BYTES', 'FLUSH_LOG_PERIOD_S', 'METADATA_VERSION',
@@ -122,8 +122,10 @@ class Rosbag2Writer:
     chunk_size
         Uncompressed chunk size in bytes that closes a chunk.
     flush_period_s
-        Data reaches the disk (chunk closed, file flushed and fsynced) at least this often
-        while :meth:`write` or :meth:`maybe_flush` is being called [s of wall time].
+        Data reaches the disk (chunk closed, file flushed to the OS, then fsynced on a
+        thread of its own, :class:`~auv_msgs_util.mcap_chunks.BackgroundSync`) at least
+        this often while :meth:`write` or :meth:`maybe_flush` is being called [s of wall
+        time].
     flush_log_period_s
         ... and before the unflushed messages span this much log time [s of message time]
         (``None``: no such bound). Bounds the loss of a crash or a full disk in message
@@ -204,6 +206,7 @@ class Rosbag2Writer:
         self._closed = False
         self._error: BagError | None = None
         self._durable_offset = 0
+        self._fsync: BackgroundSync | None = None
         try:
             if exist_ok:
                 self.bag_dir.mkdir(parents=True, exist_ok=True)
@@ -231,6 +234,7 @@ class Rosbag2Writer:
             self._file.close()
             self._release_reserve()
             raise BagError(f'cannot write bag {self.mcap_path}: {one_line(exc)}') from None
+        self._fsync = BackgroundSync(self._file.fileno())   # flushes fsync off this thread
         self._last_flush = time.monotonic()
 
     # -- hooks ---------------------------------------------------------------------------
@@ -403,6 +407,7 @@ class Rosbag2Writer:
                 self._writer.add_metadata(
                     'rosbag2', {'serialized_metadata': yaml_dump(meta)})
                 self._writer.finish()
+                self._stop_fsync()
                 self._file.flush()
                 os.fsync(self._file.fileno())
                 self._file.close()
@@ -419,6 +424,7 @@ class Rosbag2Writer:
         with self._lock:
             self._closed = True
             self._release_reserve()
+            self._stop_fsync()
             try:
                 self._file.close()
             except OSError:
@@ -431,9 +437,19 @@ class Rosbag2Writer:
         if self._closed:
             raise BagError(f'bag {self.mcap_path} is already closed')
 
+    def _stop_fsync(self) -> None:
+        if self._fsync is not None:
+            self._fsync.stop()
+            self._fsync = None
+
     def _sync(self) -> None:
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        self._file.flush()    # in the OS from here on: a killed process loses none of it
+        if self._fsync is None:
+            os.fsync(self._file.fileno())
+        else:
+            if self._fsync.error is not None:
+                raise self._fsync.error
+            self._fsync.request()
         self._durable_offset = self._file.tell()
         for t in self._topics.values():
             t.durable_count = t.count
@@ -479,6 +495,7 @@ class Rosbag2Writer:
         """Cut the file back to the last durable flush and complete it in place (summary,
         metadata.yaml) with the space of the reserve; if that fails, leave the prefix for
         :func:`repair_bag`."""
+        self._stop_fsync()
         self._release_reserve()
         try:
             self._file.truncate(self._durable_offset)

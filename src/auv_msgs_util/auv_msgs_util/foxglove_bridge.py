@@ -20,7 +20,6 @@ and a WARN.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import struct
 import sys
 import threading
@@ -36,7 +35,6 @@ from rcl_interfaces.msg import ParameterType as RosParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.node import Node
-from rclpy.parameter import Parameter as RosParameter
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_parameter_events
@@ -44,6 +42,8 @@ from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.foxglove_params import (check_port, is_loopback, split_parameter_name,
+                                           to_foxglove_parameter, to_ros_parameter)
 
 from auv_msgs_util.recorder import clock_ns_function, import_message_type, request_qos_for
 from auv_msgs_util.rosbag2_mcap import BagError, message_definition
@@ -64,64 +64,8 @@ class BridgeError(UserError):
     """The server cannot start (address in use, not an address of this machine): bad input."""
 
 
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` names only this machine (``127.0.0.0/8``, ``::1``, ``localhost``)."""
-    if host == 'localhost':
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def split_parameter_name(name: str) -> tuple[str, str]:
-    """``'/ns/node.param.sub'`` -> ``('/ns/node', 'param.sub')`` (Foxglove parameter names).
-
-    Raises
-    ------
-    ValueError
-        If ``name`` is not ``/NODE.PARAM``.
-    """
-    node, dot, param = name.partition('.')
-    if not name.startswith('/') or not dot or not param or node == '/':
-        raise ValueError(f"parameter name {name!r} is not allowed: must be '/NODE.PARAM' "
-                         "(e.g. '/sliding_mode_controller.lambda2')")
-    return node, param
-
-
 def _is_hidden(name: str) -> bool:
     return any(part.startswith('_') for part in name.split('/') if part)
-
-
-def _to_foxglove(name: str, value: Any) -> Any:
-    """A foxglove ``Parameter`` for a ROS parameter value (floats keep their type)."""
-    if value is None:
-        return foxglove.Parameter(name)
-    if isinstance(value, float):
-        return foxglove.Parameter(name, value=value, type=foxglove.ParameterType.Float64)
-    if isinstance(value, (list, tuple)) or hasattr(value, 'tolist'):
-        value = list(value.tolist() if hasattr(value, 'tolist') else value)
-        if value and all(isinstance(v, float) for v in value):
-            return foxglove.Parameter(name, value=value,
-                                      type=foxglove.ParameterType.Float64Array)
-        return foxglove.Parameter(name, value=value)
-    return foxglove.Parameter(name, value=value)
-
-
-def _to_ros(param: str, value: Any, ros_type: int | None) -> RosParameter:
-    """A ROS parameter for a value from the client, in the parameter's declared type where
-    the value converts losslessly (the app sends 2 for 2.0); otherwise as sent, so the node's
-    own validation gives the reason."""
-    if ros_type == RosParameterType.PARAMETER_DOUBLE and isinstance(value, int) \
-            and not isinstance(value, bool):
-        value = float(value)
-    elif ros_type == RosParameterType.PARAMETER_INTEGER and isinstance(value, float) \
-            and value.is_integer():
-        value = int(value)
-    elif ros_type == RosParameterType.PARAMETER_DOUBLE_ARRAY and isinstance(value, list) \
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-        value = [float(v) for v in value]
-    return RosParameter(param, value=value)
 
 
 class _Forward:
@@ -364,7 +308,7 @@ class FoxgloveBridge(Node):
         node = event.node
         if node not in self._param_clients:
             return
-        changed = [_to_foxglove(f'{node}.{p.name}', parameter_value_to_python(p.value))
+        changed = [to_foxglove_parameter(f'{node}.{p.name}', parameter_value_to_python(p.value))
                    for p in list(event.new_parameters) + list(event.changed_parameters)]
         if changed:
             self._server.publish_parameter_values(changed)
@@ -495,7 +439,7 @@ class FoxgloveBridge(Node):
                 if value.type == RosParameterType.PARAMETER_NOT_SET:
                     continue
                 self._types[full] = value.type
-                out.append(_to_foxglove(full, parameter_value_to_python(value)))
+                out.append(to_foxglove_parameter(full, parameter_value_to_python(value)))
         return out
 
     def set_parameters(self, params: Sequence[Any]) -> tuple[list[Any], list[str]]:
@@ -521,7 +465,7 @@ class FoxgloveBridge(Node):
         for node, items in by_node.items():
             try:
                 client = self._client(node)
-                ros = [_to_ros(k, v, self._types.get(f'{node}.{k}')) for k, v in items]
+                ros = [to_ros_parameter(k, v, self._types.get(f'{node}.{k}')) for k, v in items]
                 results = self._wait(client.set_parameters(ros)).results
             except (LookupError, TimeoutError, TypeError) as exc:
                 errors.extend(f'{node}.{k}: {exc}' for k, _ in items)
@@ -586,13 +530,6 @@ def _parser() -> argparse.ArgumentParser:
                    help='how often the graph is scanned for new topics and nodes [s] '
                         '(default 0.5)')
     return p
-
-
-def check_port(port: int) -> str | None:
-    """Why ``port`` is not a usable TCP port (one line), or None."""
-    if not 0 <= port <= 65535:
-        return f'--port = {port} is not allowed: must be in [0, 65535] (0 = any free port)'
-    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -6,19 +6,21 @@ calls per message, the largest part of a recorder's per-message cost. :class:`Fa
 writes the same bytes with one ``struct.pack`` and keeps the same chunk, message-index and
 statistics bookkeeping, so the files are byte-for-byte those of the stock writer
 (``tests/test_bag_writer_fast.py``); everything else (chunks, compression, summary) is the
-stock writer's. No rclpy.
+stock writer's. :class:`BackgroundSync` fsyncs the bag on a thread of its own. No rclpy.
 """
 
 from __future__ import annotations
 
+import os
 import struct
+import threading
 from typing import Any
 
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import Writer
 
-__all__ = ['FastWriter', 'MESSAGE_PREFIX']
+__all__ = ['BackgroundSync', 'FastWriter', 'MESSAGE_PREFIX']
 
 #: opcode, record length, channel id, sequence, log time, publish time (the Message record
 #: of the MCAP spec up to its data)
@@ -72,3 +74,50 @@ class FastWriter(Writer):
         buffer.write(data)
         if offset + MESSAGE_PREFIX.size + len(data) > self._chunk_limit:
             self._Writer__finalize_chunk()   # type: ignore[attr-defined]
+
+
+class BackgroundSync:
+    """``os.fsync`` of one file descriptor on a thread of its own.
+
+    ``os.fsync`` releases the GIL, so a recorder's flush no longer waits for the disk (1-10 ms
+    a flush, 60 flushes in the 60 s default run at 1 s of sim time each): the writer hands
+    the data to the OS (which a SIGKILL of the process cannot lose) and :meth:`request` s the
+    fsync. Requests made while one is running coalesce into one more fsync. An fsync error is
+    kept in :attr:`error` for the writer to raise on its next flush or close.
+    """
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._cond = threading.Condition()
+        self._wanted = False
+        self._stopping = False
+        self.error: OSError | None = None
+        self._thread = threading.Thread(target=self._run, name='bag-fsync', daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        """Ask for an fsync of everything written to the descriptor so far."""
+        with self._cond:
+            self._wanted = True
+            self._cond.notify()
+
+    def stop(self) -> None:
+        """Finish a requested fsync and end the thread (idempotent); then the descriptor may
+        be closed."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._wanted and not self._stopping:
+                    self._cond.wait()
+                if not self._wanted:
+                    return
+                self._wanted = False
+            try:
+                os.fsync(self._fd)
+            except OSError as exc:
+                self.error = self.error or exc

@@ -38,7 +38,8 @@ from auv_plant_sim.plant_sim_node import WINDOW_FIELDS, PlantSimNode, flatten_wi
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 
-__all__ = ['SIDE_NODES_THREAD', 'STALL_TIMEOUT_S', 'GraphError', 'ForeignPublisherError',
+__all__ = ['SIDE_NODES_THREAD', 'DIRECT_TIME', 'BRIDGE_TAP', 'STALL_TIMEOUT_S', 'GraphError',
+           'ForeignPublisherError',
            'Vehicle', 'Graph']
 
 # True: the recorder and the Foxglove bridge spin their own executor in a thread, so their
@@ -47,6 +48,13 @@ __all__ = ['SIDE_NODES_THREAD', 'STALL_TIMEOUT_S', 'GraphError', 'ForeignPublish
 # loop (seconds of sim time under load), so a full disk would stop the run later than the
 # flush bound promises and a lag beyond the queue depth would drop messages.
 SIDE_NODES_THREAD = False
+# True: on sim time the runner sets every in-process node's time as it publishes /clock
+# (graph_setup.direct_time_source) and the bridge forwards the graph's publishers without
+# subscribing (FoxgloveBridge.tap). False: the path before (a /clock subscription per node, a
+# bridge subscription per watched topic), kept for benchmarks/bench_graph.py and
+# bench_foxglove.py, which run both side by side.
+DIRECT_TIME = True
+BRIDGE_TAP = True
 STALL_TIMEOUT_S = 5.0
 
 
@@ -130,9 +138,9 @@ class Graph:
                 host=foxglove[0], port=foxglove[1], context=context,
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
             for pub in [p for n in self.nodes.values() for p in n.publishers]:
-                if pub.topic_name in self.owned_topics:
+                if BRIDGE_TAP and pub.topic_name in self.owned_topics:
                     self.bridge.tap(pub)   # no subscription in this process: forwarded as sent
-        if sim_time:   # the runner sets every in-process node's time (graph_setup)
+        if sim_time and DIRECT_TIME:   # the runner sets every in-process node's time
             for node in self.all_nodes():
                 listener = direct_time_source(node) if node is not self.plant else None
                 if listener is not None:
