@@ -35,8 +35,9 @@ COMMAND = '.venv/bin/python benchmarks/bench_graph.py'
 @contextlib.contextmanager
 def path(name: str) -> Iterator[None]:
     """``old``: the graph and recorder as before this change (every node follows /clock
-    through its own subscription, graph.DIRECT_TIME off; mcap's own add_message in the
-    recorder's writer); ``new``: as shipped."""
+    through its own subscription, graph.DIRECT_TIME off; mcap's own add_message and the
+    fsync in the executor's thread in the recorder's writer, stock_mcap); ``new``: as
+    shipped."""
     if name == 'new':
         yield
         return

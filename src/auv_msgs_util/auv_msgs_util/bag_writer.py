@@ -148,7 +148,7 @@ class Rosbag2Writer:
     stock_mcap
         Append messages through ``mcap.writer.Writer.add_message`` (the path before
         :class:`~auv_msgs_util.mcap_chunks.FastWriter`, same bytes, about 3x the Python
-        work per message): for benchmarks and tests.
+        work per message) and fsync in the calling thread: the path before, for benchmarks.
 
     Raises
     ------
@@ -234,7 +234,8 @@ class Rosbag2Writer:
             self._file.close()
             self._release_reserve()
             raise BagError(f'cannot write bag {self.mcap_path}: {one_line(exc)}') from None
-        self._fsync = BackgroundSync(self._file.fileno())   # flushes fsync off this thread
+        if not stock_mcap:   # flushes fsync off this thread
+            self._fsync = BackgroundSync(self._file.fileno())
         self._last_flush = time.monotonic()
 
     # -- hooks ---------------------------------------------------------------------------
