@@ -10,6 +10,8 @@ import pytest
 
 from auv_msgs_util.rosbag2_mcap import Rosbag2Writer, iter_messages
 
+pytestmark = pytest.mark.pure
+
 
 def _write(folder: Path, stock: bool, compression: str) -> bytes:
     rng = random.Random(7)
