@@ -12,20 +12,33 @@ from numpy.typing import ArrayLike
 from auv_msgs_util.errors import UserError
 
 
-def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> float | None:
+def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> Any:
     """First time after which ``|error| <= band`` holds until the end, or None if never.
 
     Parameters
     ----------
     t : array_like, shape (T,)
         Sample times [s], increasing.
-    error : array_like, shape (T,)
-        Tracking error.
+    error : array_like, shape (T,) or (..., T)
+        Tracking error (a batch of runs along the leading axes).
     band : float
         Half-width of the settling band (same unit as ``error``), > 0.
+
+    Returns
+    -------
+    float or None, or numpy.ndarray
+        For a batch, an array of shape ``(...)`` with NaN for never.
     """
     t = np.asarray(t, dtype=float)
-    outside = ~(np.abs(np.asarray(error, dtype=float)) <= band)
+    err = np.asarray(error, dtype=float)
+    outside = ~(np.abs(err) <= band)
+    if err.ndim > 1:
+        if t.size == 0:
+            return np.full(err.shape[:-1], math.nan)
+        last_out = t.size - 1 - np.argmax(outside[..., ::-1], axis=-1)
+        after = t[np.minimum(last_out + 1, t.size - 1)]
+        return np.where(outside[..., -1], math.nan,
+                        np.where(outside.any(axis=-1), after, t[0]))
     if t.size == 0 or outside[-1]:
         return None
     if not outside.any():
@@ -90,30 +103,60 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
         position, and which rule set it), ``late_p2p`` (peak-to-peak position in the last
         ``late_window`` s), ``iae`` (integral of absolute error), ``duration_s``, and, when a
         ``command`` is given, ``late_command_std`` (its standard deviation over the late
-        window) and ``command_total_variation``.
+        window) and ``command_total_variation``. With ``position`` (and ``command``) of shape
+        ``(..., T)`` (a batch of runs) the per-run values are arrays of shape ``(...)``
+        (``settling_time_s`` NaN for not settled, ``diverged`` a bool array), equal bit for bit
+        to the runs one at a time.
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(position, dtype=float)
     if t.size == 0:
         raise UserError('t is empty: a step response needs at least one sample')
+    batch = x.ndim > 1
+    if batch:   # runs along the leading axes, time along the last, C-contiguous: numpy then
+        x = np.ascontiguousarray(x)   # sums each run pairwise, bit for bit as one run alone
     step = setpoint - initial
     err = x - setpoint
     direction = 1.0 if step >= 0 else -1.0
     late = t >= t[-1] - late_window
     band, rule = settling_band(step, noise_std, fraction=band_fraction)
-    out: dict[str, Any] = {
-        'final_error': float(err[-1]),
-        'overshoot': float(max(0.0, np.nanmax(err * direction))),
-        'settling_time_s': settling_time(t, err, band) if step else None,
-        'late_p2p': float(np.ptp(x[late])),
-        'iae': float(np.trapezoid(np.abs(err), t)) if t.size > 1 else 0.0,
-        'duration_s': float(t[-1] - t[0]),
-    }
+    out: dict[str, Any]
+    if batch:
+        worst = np.fmax.reduce(err * direction, axis=-1)
+        out = {
+            'final_error': err[..., -1].copy(),
+            'overshoot': np.where(worst > 0.0, worst, 0.0),
+            'settling_time_s': (settling_time(t, err, band) if step
+                                else np.full(x.shape[:-1], math.nan)),
+            'late_p2p': np.ptp(x[..., late], axis=-1),
+            'iae': (np.trapezoid(np.abs(err), t, axis=-1) if t.size > 1
+                    else np.zeros(x.shape[:-1])),
+            'duration_s': float(t[-1] - t[0]),
+        }
+    else:
+        out = {
+            'final_error': float(err[-1]),
+            'overshoot': float(max(0.0, np.nanmax(err * direction))),
+            'settling_time_s': settling_time(t, err, band) if step else None,
+            'late_p2p': float(np.ptp(x[late])),
+            'iae': float(np.trapezoid(np.abs(err), t)) if t.size > 1 else 0.0,
+            'duration_s': float(t[-1] - t[0]),
+        }
     if command is not None:
-        c = np.asarray(command, dtype=float)
-        out['late_command_std'] = float(np.std(c[late]))
-        out['command_total_variation'] = float(np.sum(np.abs(np.diff(c))))
-    if not all(v is None or math.isfinite(v) for v in out.values()):
+        c = np.ascontiguousarray(command, dtype=float)
+        out['late_command_std'] = np.std(np.ascontiguousarray(c[..., late]), axis=-1)
+        out['command_total_variation'] = np.sum(np.abs(np.diff(c, axis=-1)), axis=-1)
+        if not batch:
+            out['late_command_std'] = float(out['late_command_std'])
+            out['command_total_variation'] = float(out['command_total_variation'])
+    if batch:
+        bad = np.zeros(x.shape[:-1], dtype=bool)
+        for key, v in out.items():
+            if key != 'settling_time_s':
+                bad |= ~np.isfinite(v)
+        if bad.any():
+            out['diverged'] = bad
+    elif not all(v is None or math.isfinite(v) for v in out.values()):
         out['diverged'] = True
     out['settling_band'] = float(band)
     out['settling_band_rule'] = rule

@@ -29,7 +29,7 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Collection, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -287,6 +287,15 @@ class SimulationResult:
     counts: dict[str, np.ndarray]
     scenario: Scenario
     d_hat: np.ndarray | None = None
+    every: dict[str, int] = field(default_factory=dict)
+
+    def history(self, name: str) -> np.ndarray:
+        """The full plant-rate history ``(T, *batch_shape)`` of ``name``: the array itself, or,
+        for a variable recorded only at its own update ticks (``every[name] = d``, see
+        :func:`simulate`'s ``record``), each held sample repeated ``d`` times (exact)."""
+        values = getattr(self, name)
+        d = self.every.get(name, 1)
+        return values if d == 1 else np.repeat(values, d, axis=0)[:self.t.size]
 
 
 def _apply_event(event: Mapping[str, Any], plant: SurgeParams, sonar: SonarModel,
@@ -310,8 +319,14 @@ def _f32(value: Any) -> np.ndarray:
     return np.asarray(value, dtype=np.float32).astype(float)
 
 
+#: Variables that change only on a sonar tick / on a control tick (and are held in between).
+SONAR_RATE = ('x_est', 'xdot_est', 'x_est_std', 'range_measured', 'nis')
+CONTROL_RATE = ('n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'd_hat')
+
+
 def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
-             record: bool = True, seed: int | None = None) -> SimulationResult:
+             record: bool | Collection[str] = True,
+             seed: int | Sequence[int] | None = None) -> SimulationResult:
     """Run ``scenario`` for ``duration_s`` on a batch of identical vehicles.
 
     Parameters
@@ -320,10 +335,14 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         What to run.
     batch_shape : tuple of int
         Independent copies (different noise draws from one seeded generator).
-    record : bool
-        Keep full time histories; False keeps only the final sample (for sweeps).
-    seed : int, optional
-        Overrides ``scenario.seed``.
+    record : bool or collection of str
+        Keep full time histories; False keeps only the final sample. A collection of names
+        keeps only those histories (the others hold the final sample, one row), each at its
+        update rate: sonar-rate variables (:data:`SONAR_RATE`) one row per sonar period,
+        control-rate ones (:data:`CONTROL_RATE`) one per control period, held in between;
+        :meth:`SimulationResult.history` expands them exactly (a sweep's compact memory).
+    seed : int or sequence of int, optional
+        Overrides ``scenario.seed`` (one per batch row: :class:`~auv_plant_sim.sonar.SonarModel`).
     """
     sc = scenario
     plant = sc.plant
@@ -347,8 +366,19 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
              'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'range_measured', 'nis',
              'setpoint', 'd_hat')
-    rows = steps + 1 if record else 1
-    hist = {k: np.full((rows,) + shape, np.nan) for k in names}
+    full = record is True
+    rows = steps + 1 if full else 1
+    every = {k: 1 for k in names}
+    if not isinstance(record, bool):
+        unknown = sorted(set(record) - set(names))
+        if unknown:
+            raise ValueError(f'record: {unknown[0]!r} is not a history: allowed are '
+                             + ', '.join(names))
+        every = {k: (sonar_div if k in SONAR_RATE else control_div if k in CONTROL_RATE
+                     else 1) if k in record else 0 for k in names}
+    hist = {k: np.full((rows if isinstance(record, bool) else
+                        steps // every[k] + 1 if every[k] else 1,) + shape, np.nan)
+            for k in names}
     last = {k: np.full(shape, np.nan) for k in names}
     last['n'] = np.zeros(shape)
     for k in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
@@ -396,19 +426,31 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 for name in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
                     last[name] = np.where(step.ok, getattr(out, name), last[name])
             last['d_hat'] = controller.controller.d_hat
-        if record or k == steps:   # a sweep (record=False) keeps only the final sample
-            last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
-                        setpoint=np.full(shape, setpoint))
-            row = k if record else 0
+        if isinstance(record, bool):
+            if record or k == steps:   # record=False keeps only the final sample
+                last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
+                            setpoint=np.full(shape, setpoint))
+                row = k if record else 0
+                for name in names:
+                    hist[name][row] = last[name]
+        else:                          # some histories, each at its update rate
+            last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2])
+            if every['setpoint'] or k == steps:
+                last['setpoint'] = np.full(shape, setpoint)
             for name in names:
-                hist[name][row] = last[name]
+                d = every[name]
+                if d and k % d == 0:
+                    hist[name][k // d] = last[name]
+                elif not d and k == steps:
+                    hist[name][0] = last[name]
         if k < steps:
             applied = held_command(n_cmd if shape else float(n_cmd), cmd_ns, t_ns,
                                    sc.command_timeout_s)
             state = plant_step(state, applied, plant, dt)
-    t_axis = np.arange(rows) * dt if record else np.array([t])
+    t_axis = np.arange(steps + 1) * dt if record is not False else np.array([t])
     counts: dict[str, np.ndarray] = {}
     if estimator is not None:
         counts = {**estimator.estimator.counts,
                   **{k: v for k, v in estimator.counts.items()}}
-    return SimulationResult(t=t_axis, counts=counts, scenario=sc, **hist)
+    return SimulationResult(t=t_axis, counts=counts, scenario=sc,
+                            every={k: d for k, d in every.items() if d > 1}, **hist)

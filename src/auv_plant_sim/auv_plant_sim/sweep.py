@@ -204,10 +204,33 @@ class Chunk:
         return len(self.points) * len(self.seed_indices)
 
 
-def default_chunk_runs(scenario: Scenario) -> int:
-    """Runs per chunk whose time histories fit :data:`CHUNK_BYTES`."""
-    rows = int(round(scenario.duration_s * scenario.plant_rate_hz)) + 1
-    return max(1, CHUNK_BYTES // (15 * 8 * rows))
+#: The histories a chunk keeps for the metrics (at their update rates, see ``simulate``).
+METRIC_HISTORIES = ('x', 'n', 'x_est')
+#: Default chunks hold at least this many runs (numpy's per-call overhead is amortised over
+#: the batch) ...
+MIN_CHUNK_RUNS = 256
+#: ... and a sweep is cut in at least this many chunks when they stay that large (balances
+#: the load over worker processes).
+TARGET_CHUNKS = 8
+
+
+def history_bytes_per_run(scenario: Scenario) -> int:
+    """Bytes of the histories one run of a chunk keeps: the position at every plant tick, the
+    propeller command per control period and the estimate per sonar period (float64)."""
+    steps = int(round(scenario.duration_s * scenario.plant_rate_hz))
+    sonar_div = int(round(scenario.plant_rate_hz / scenario.sonar_rate_hz))
+    control_div = int(round(scenario.plant_rate_hz / scenario.control_rate_hz))
+    return 8 * (steps + 1 + steps // sonar_div + 1 + steps // control_div + 1)
+
+
+def default_chunk_runs(scenario: Scenario, total_runs: int | None = None) -> int:
+    """Runs per chunk: what fits :data:`CHUNK_BYTES` of histories, and, for ``total_runs``,
+    no more than ``total_runs / TARGET_CHUNKS`` unless that is below :data:`MIN_CHUNK_RUNS`
+    (a function of the sweep alone, so the plan is the same for every engine and on resume)."""
+    cap = max(1, CHUNK_BYTES // history_bytes_per_run(scenario))
+    if total_runs is None:
+        return cap
+    return min(cap, max(MIN_CHUNK_RUNS, -(-total_runs // TARGET_CHUNKS)))
 
 
 def plan_chunks(spec: SweepSpec, rows: Sequence[tuple[Any, ...]], max_runs: int) -> list[Chunk]:
@@ -234,7 +257,15 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
                 setpoint: float, initial: float, window_s: float, control_div: int,
                 control_period_s: float, has_estimator: bool) -> dict[str, Any]:
     """Metrics and verdicts of one run from its histories (positions in the target frame, m;
-    ``n`` in rad/s), as documented in the module docstring."""
+    ``n`` in rad/s), as documented in the module docstring.
+
+    ``x``, ``n`` and ``x_est`` of shape ``(..., T)`` are a batch of runs: every value is then
+    an array of shape ``(...)``, equal bit for bit to the runs one at a time (each reduction
+    is over the contiguous time axis, as for one run).
+    """
+    batch = np.ndim(x) > 1
+    if batch:
+        x, n, x_est = (np.ascontiguousarray(a, dtype=float) for a in (x, n, x_est))
     m = step_response_metrics(t, x, setpoint, initial, command=n, late_window=window_s,
                               band_fraction=BAND_FRACTION)
     end = t[-1]
@@ -242,31 +273,60 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     for i in range(VERDICT_WINDOWS, 0, -1):
         sel = (t >= end - i * window_s - 1e-9) & (t < end - (i - 1) * window_s - 1e-9) \
             if i > 1 else (t >= end - window_s - 1e-9)
-        amps.append(float(np.ptp(x[sel])))
+        amps.append(np.ptp(x[..., sel], axis=-1) if batch else float(np.ptp(x[sel])))
     floor = AMPLITUDE_FLOOR * abs(setpoint - initial)
-    finite = bool(np.all(np.isfinite(x)))
-    shrinking = all(a > b for a, b in zip(amps, amps[1:])) and amps[-1] <= DECAY_RATIO * amps[0]
-    stable = finite and (amps[-1] <= floor or shrinking)
-    if has_estimator:
-        ok = np.isfinite(x_est)
-        rmse = float(np.sqrt(np.mean((x_est[ok] - x[ok]) ** 2))) if ok.any() else math.nan
-        ticks = np.arange(t.size)
-        control = (ticks % control_div == 0) & (ticks > 0) & (ticks < t.size - 1)
-        failsafe = float(np.count_nonzero(n[control] == 0.0) * control_period_s)
-    else:
-        rmse, failsafe = math.nan, 0.0
+    shape = np.shape(x)[:-1]
+    ticks = np.arange(t.size)
+    control = (ticks % control_div == 0) & (ticks > 0) & (ticks < t.size - 1)
     settling = m['settling_time_s']
+    if batch:
+        finite = np.all(np.isfinite(x), axis=-1)
+        shrinking = (amps[0] > amps[1]) & (amps[1] > amps[2]) & (amps[-1] <= DECAY_RATIO
+                                                                  * amps[0])
+        stable = finite & ((amps[-1] <= floor) | shrinking)
+        rmse = np.full(shape, math.nan)
+        failsafe = np.zeros(shape)
+        if has_estimator:
+            ok = np.isfinite(x_est)
+            every = ok.all(axis=-1)
+            if every.any():   # rows estimated throughout: one row-wise mean
+                d = np.ascontiguousarray(x_est[every] - x[every])
+                rmse[every] = np.sqrt(np.mean(d ** 2, axis=-1))
+            for i in zip(*np.nonzero(~every & ok.any(axis=-1))):
+                rmse[i] = float(np.sqrt(np.mean((x_est[i][ok[i]] - x[i][ok[i]]) ** 2)))
+            failsafe = np.count_nonzero(n[..., control] == 0.0, axis=-1) * control_period_s
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ratio = np.where(amps[0] > 0, amps[-1] / np.where(amps[0] > 0, amps[0], 1.0),
+                             np.where(amps[-1] == 0, 0.0, math.inf))
+        settled = ~np.isnan(settling)
+    else:
+        finite = bool(np.all(np.isfinite(x)))
+        shrinking = all(a > b for a, b in zip(amps, amps[1:])) and \
+            amps[-1] <= DECAY_RATIO * amps[0]
+        stable = finite and (amps[-1] <= floor or shrinking)
+        if has_estimator:
+            ok = np.isfinite(x_est)
+            rmse = float(np.sqrt(np.mean((x_est[ok] - x[ok]) ** 2))) if ok.any() else math.nan
+            failsafe = float(np.count_nonzero(n[control] == 0.0) * control_period_s)
+        else:
+            rmse, failsafe = math.nan, 0.0
+        ratio = amps[-1] / amps[0] if amps[0] > 0 else (0.0 if amps[-1] == 0 else math.inf)
+        settled = settling is not None
+        settling = math.nan if settling is None else settling
     return {
         'final_error_m': m['final_error'], 'overshoot_m': m['overshoot'],
-        'settling_time_s': math.nan if settling is None else settling,
+        'settling_time_s': settling,
         'iae_m_s': m['iae'], 'late_p2p_m': m['late_p2p'],
         'propeller_std_rad_s': m['late_command_std'],
         'propeller_tv_rad_s': m['command_total_variation'],
         'estimator_rmse_m': rmse, 'failsafe_time_s': failsafe,
         'amplitude_first_m': amps[0], 'amplitude_last_m': amps[-1],
-        'decay_ratio': amps[-1] / amps[0] if amps[0] > 0 else (0.0 if amps[-1] == 0 else math.inf),
-        'settled': settling is not None, 'stable': stable,
+        'decay_ratio': ratio, 'settled': settled, 'stable': stable,
     }
+
+
+#: Runs whose metrics are computed together (bounds the metrics' temporary memory).
+METRICS_BLOCK_RUNS = 64
 
 
 def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ...]],
@@ -274,7 +334,9 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
               n_seeds: int, window_s: float) -> dict[str, list[Any]]:
     """Simulate one chunk (batch ``(len(seeds), len(point_ids))``) and return its run columns.
 
-    Pure function of its arguments (what a Dask worker runs).
+    Pure function of its arguments (what a Dask worker runs). The simulation keeps only the
+    histories the metrics need, each at its update rate (:func:`history_bytes_per_run`), and
+    the metrics are computed on blocks of runs at a time.
     """
     overrides: dict[str, Any] = {}
     for i, name in enumerate(names):
@@ -283,24 +345,38 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
                            else values[0])
     sc = apply_overrides(base, overrides, where='--grid')
     shape = (len(seeds), len(point_ids))
-    res = simulate(sc, shape, seed=[int(s) for s in seeds])
+    res = simulate(sc, shape, seed=[int(s) for s in seeds], record=METRIC_HISTORIES)
     control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
     initial = sc.initial_position_m - sc.sonar.target_position
+    setpoint = float(res.setpoint[-1].flat[0])   # scenario-wide: np.full over the batch
     cols: dict[str, list[Any]] = {'run_id': [], 'point_id': [], 'seed': []}
     cols.update({name: [] for name in names})
     cols.update({m: [] for m in FLOAT_METRICS + BOOL_METRICS})
-    order = sorted((p, j) for j in range(shape[0]) for p in range(shape[1]))
-    for p, j in order:
-        m = run_metrics(res.t, res.x[:, j, p], res.n[:, j, p], res.x_est[:, j, p],
-                        float(res.setpoint[-1, j, p]), initial, window_s, control_div,
-                        1.0 / sc.control_rate_hz, sc.estimator is not None)
-        cols['run_id'].append(point_ids[p] * n_seeds + seed_indices[j])
-        cols['point_id'].append(point_ids[p])
-        cols['seed'].append(int(seeds[j]))
-        for i, name in enumerate(names):
-            cols[name].append(rows[p][i])
+    per_block = max(1, METRICS_BLOCK_RUNS // shape[0])
+    for p0 in range(0, shape[1], per_block):
+        ps = slice(p0, min(p0 + per_block, shape[1]))
+
+        def runs(name: str) -> np.ndarray:
+            # (T, seeds, points) -> (points, seeds, T): runs in (point, seed) order
+            d = res.every.get(name, 1)
+            h = getattr(res, name)[:, :, ps]
+            h = h if d == 1 else np.repeat(h, d, axis=0)[:res.t.size]
+            return np.ascontiguousarray(h.transpose(2, 1, 0))
+
+        m = run_metrics(res.t, runs('x'), runs('n'), runs('x_est'), setpoint, initial,
+                        window_s, control_div, 1.0 / sc.control_rate_hz,
+                        sc.estimator is not None)
+        for p in range(ps.start, ps.stop):
+            for j in range(shape[0]):
+                cols['run_id'].append(point_ids[p] * n_seeds + seed_indices[j])
+                cols['point_id'].append(point_ids[p])
+                cols['seed'].append(int(seeds[j]))
+                for i, name in enumerate(names):
+                    cols[name].append(rows[p][i])
         for key, value in m.items():
-            cols[key].append(value)
+            flat = np.asarray(value).reshape(-1)
+            cols[key].extend(flat.tolist() if key not in BOOL_METRICS
+                             else [bool(v) for v in flat])
     return cols
 
 
@@ -428,7 +504,7 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     if workers is not None and scheduler:
         raise UserError('--workers and --scheduler are not allowed together: pick one engine')
     base, rows = build_points(spec)
-    max_runs = spec.chunk_runs or default_chunk_runs(base)
+    max_runs = spec.chunk_runs or default_chunk_runs(base, len(rows) * spec.seeds)
     chunks = plan_chunks(spec, rows, max_runs)
     chunk_dir = out / 'chunks'
     spec_path = out / 'spec.json'
