@@ -240,13 +240,53 @@ class SonarModel:
 class RowStreams:
     """Independent generators, one per batch row, with the ``numpy.random.Generator`` draws
     :meth:`SonarModel.measure` uses: each row draws one scalar as a single sonar with its seed
-    would (``size=()``) and broadcasts it over the row's other axes."""
+    would (``size=()``) and broadcasts it over the row's other axes.
+
+    A draw that repeats (the same ``uniform`` or ``random`` call every ping, as the paper's
+    noise) is served from blocks drawn ahead per row, doubling up to :attr:`MAX_BLOCK`; any
+    other draw first rewinds every generator past the unused values (these draws take one
+    64-bit word each, and ``PCG64.advance`` steps back), so each row's stream is exactly the
+    scalar one whatever the draw pattern.
+    """
+
+    MAX_BLOCK = 1024
+    _BLOCKABLE = ('uniform', 'random')
 
     def __init__(self, seeds: Sequence[int]) -> None:
         self.rows = [np.random.default_rng(int(s)) for s in seeds]
+        self._key: tuple[Any, ...] | None = None   # the draw the block holds
+        self._block = np.empty((len(self.rows), 0))
+        self._pos = 0
+        self._size = 1
+
+    def _rewind(self) -> None:
+        unused = self._block.shape[1] - self._pos
+        if unused:
+            for g in self.rows:
+                bits = g.bit_generator
+                state = bits.state
+                bits.advance(-unused)           # also clears the buffered 32-bit half ...
+                rewound = bits.state
+                rewound['has_uint32'] = state['has_uint32']   # ... which word draws keep
+                rewound['uinteger'] = state['uinteger']
+                bits.state = rewound
+        self._key, self._block, self._pos = None, self._block[:, :0], 0
 
     def _draw(self, method: str, args: tuple[Any, ...], shape: tuple[int, ...]) -> np.ndarray:
-        values = np.array([getattr(g, method)(*args, ()) for g in self.rows])
+        key = (method, *args)
+        if method in self._BLOCKABLE:
+            if key != self._key:
+                self._rewind()
+                self._key, self._size = key, 1
+            if self._pos >= self._block.shape[1]:
+                self._block = np.array([getattr(g, method)(*args, self._size)
+                                        for g in self.rows])
+                self._pos, self._size = 0, min(2 * self._size, self.MAX_BLOCK)
+            values = self._block[:, self._pos]
+            self._pos += 1
+        else:
+            self._rewind()
+            values = np.array([getattr(g, method)(*args, ()) for g in self.rows])
         return np.broadcast_to(values.reshape((-1,) + (1,) * (len(shape) - 1)), shape).copy()
 
     def uniform(self, low: float, high: float, shape: tuple[int, ...]) -> np.ndarray:

@@ -33,7 +33,8 @@ for 2-D grids (stable/unstable boundary drawn at a stable fraction of 0.5) or li
 +-1 sd bands for 1-D grids, and ``chunks/`` holding one Parquet file per finished chunk, written
 atomically, which ``--resume`` keeps and only the missing chunks are computed.
 
-Engines: in-process (default, chunks in this process), or a Dask distributed cluster:
+Engines: in-process (default, chunks in this process; ``--jobs N`` runs them on N local
+processes), or a Dask distributed cluster:
 ``--workers N`` starts a ``LocalCluster`` of N single-threaded worker processes on loopback,
 ``--scheduler tcp://HOST:PORT`` connects to a running one (its workers need this package).
 """
@@ -478,9 +479,30 @@ class _Dask:
             self.cluster.close()
 
 
+class _Pool:
+    """The in-process engine on ``jobs`` local processes (``spawn``: no state is inherited, a
+    chunk's result is a function of its arguments alone, whatever process runs it)."""
+
+    def __init__(self, jobs: int) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        self.executor = ProcessPoolExecutor(max_workers=jobs,
+                                            mp_context=multiprocessing.get_context('spawn'))
+
+    def map(self, tasks: list[tuple[Chunk, tuple[Any, ...]]]) -> Iterable[tuple[Chunk, Any]]:
+        from concurrent.futures import as_completed
+        futures = {self.executor.submit(run_chunk, *args): c for c, args in tasks}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+
+    def close(self) -> None:
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+
 def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
           scheduler: str | None = None, resume: bool = False, progress: bool = False,
-          overlay: Callable[..., None] | None = None, plots: bool = True) -> dict[str, Any]:
+          overlay: Callable[..., None] | None = None, plots: bool = True,
+          jobs: int = 1) -> dict[str, Any]:
     """Run (or continue) a sweep into ``out`` and return its summary.
 
     Parameters
@@ -498,7 +520,17 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     overlay : callable, optional
         ``overlay(ax, scenario, x_field, x_values, y_field, y_values)`` draws on each heat map
         (the analytic stability boundary).
+    jobs : int
+        In-process engine: chunks on this many local processes (1: in this process; 0: one
+        per core). The tables are the same bit for bit whatever the engine and ``jobs``.
     """
+    if not isinstance(jobs, int) or jobs < 0:
+        raise UserError(f'--jobs = {jobs} is not allowed: must be an integer >= 0 '
+                         '(0: one per core)')
+    jobs = jobs or (os.cpu_count() or 1)
+    if jobs > 1 and (workers is not None or scheduler):
+        raise UserError('--jobs is not allowed with --workers or --scheduler: it sets the '
+                         'processes of the in-process engine')
     if workers is not None and workers < 1:
         raise UserError(f'--workers = {workers} is not allowed: must be >= 1')
     if workers is not None and scheduler:
@@ -520,7 +552,7 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
                          'choose another directory')
     wall0 = time.perf_counter()
     dask = None
-    engine: dict[str, Any] = {'kind': 'in-process', 'workers': 1}
+    engine: dict[str, Any] = {'kind': 'in-process', 'workers': jobs}
     if workers is not None or scheduler:   # connect before anything is written
         dask = _Dask(workers, scheduler)
         n = len(dask.client.scheduler_info().get('workers', {}))
@@ -551,9 +583,13 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         bar = tqdm(total=total_runs, initial=resumed_runs, unit='run', desc='sweep',
                    file=sys.stderr, dynamic_ncols=True)
     tasks = [(c, _chunk_args(c, base, spec, rows)) for c in todo]
+    pool: _Pool | None = None
     try:
         if dask is not None:
             results: Iterable[tuple[Chunk, Any]] = dask.map(tasks)
+        elif jobs > 1 and len(tasks) > 1:
+            pool = _Pool(min(jobs, len(tasks)))
+            results = pool.map(tasks)
         else:
             results = ((c, run_chunk(*args)) for c, args in tasks)
         for c, cols in results:
@@ -564,6 +600,8 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         wall = time.perf_counter() - wall0
         if dask is not None:
             dask.close()
+        if pool is not None:
+            pool.close()
         if bar is not None:
             bar.close()
     import pyarrow as pa
@@ -626,6 +664,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='start a Dask LocalCluster of N worker processes on loopback')
     engine.add_argument('--scheduler', default=None, metavar='tcp://HOST:PORT',
                         help='run on an existing Dask distributed scheduler')
+    parser.add_argument('--jobs', type=int, default=1, metavar='N',
+                        help='in-process engine: run chunks on N local processes '
+                             '(default 1; 0 = one per core)')
     parser.add_argument('--resume', action='store_true',
                         help='continue an interrupted sweep in DIR (finished chunks are kept)')
     parser.add_argument('--chunk-runs', type=int, default=None, metavar='N',
@@ -656,7 +697,8 @@ def run(args: argparse.Namespace) -> int:
     spec = spec_from_args(args)
     overlay = analytic_overlay() if args.overlay_analytic else None
     summary = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                    resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay)
+                    resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay,
+                    jobs=args.jobs)
     rate = summary['vehicle_steps_per_s']
     print(f"{summary['runs']} runs ({summary['points']} points x {summary['seeds']} seeds, "
           f"{summary['runs_resumed']} resumed) on {summary['engine']['kind']} in "
