@@ -111,12 +111,6 @@ def clip_propeller_speed(n: ArrayLike, params: SurgeParams) -> np.ndarray:
     return np.clip(np.asarray(n, dtype=float), -limit, limit)
 
 
-def _thrust_at(f0: np.ndarray, f_inf: np.ndarray, decay: np.ndarray | None) -> np.ndarray:
-    if decay is None:
-        return f_inf
-    return f_inf + (f0 - f_inf) * decay
-
-
 def surge_derivatives(state: ArrayLike, n: ArrayLike, params: SurgeParams) -> np.ndarray:
     """Right-hand side ``d[x, u, f_c]/dt`` of the surge model (for ODE solvers and checks)."""
     state = np.asarray(state, dtype=float)
@@ -164,66 +158,96 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
         raise ValueError(f'dt = {dt} is not allowed: must be > 0 and finite (s)')
     state = np.asarray(state, dtype=float)
     h = dt / substeps
-    alpha, current = params.alpha, params.current
-    # Python floats for one vehicle, batch-shaped arrays otherwise
-    f_inf: Any
-    x: Any
-    u: Any
-    f_c: Any
-    d_half: Any
-    d_full: Any
+    lag: Any
     if state.shape == (STATE_SIZE,) and np.ndim(n) == 0 and params.is_scalar:
         # One vehicle (a node's step): the same arithmetic on Python floats, which avoids
         # numpy's per-call overhead on 0-d arrays (about 10x faster, equal to 1e-15).
         limit = params.max_propeller_speed
         # np.ndim(n) == 0: a number; the limit is a float here (params.is_scalar)
         n = cast(float, min(max(float(cast(SupportsFloat, n)), -limit), limit))
-        f_inf = params.beta * n * abs(n)
-        x, u, f_c = float(state[X]), float(state[U]), float(state[F_C])
-        if params.tau > 0.0:
-            d_half, d_full = math.exp(-0.5 * h / params.tau), math.exp(-h / params.tau)
-        else:
-            d_half = d_full = None
-        select = (lambda f, g: f) if d_half is not None else None
-    else:
-        n = clip_propeller_speed(n, params)
-        f_inf = np.broadcast_to(bollard_thrust(n, params.beta), state.shape[:-1])
-        tau = np.asarray(params.tau, dtype=float)
-        x = state[..., X].copy()
-        u = state[..., U].copy()
-        f_c = state[..., F_C].copy()
-        d_half = d_full = None
-        select = None
-        if bool(np.any(tau > 0.0)):
-            safe_tau = np.where(tau > 0.0, tau, 1.0)
-            lag_on = tau > 0.0
-            d_half = np.where(lag_on, np.exp(-0.5 * h / safe_tau), 0.0)
-            d_full = np.where(lag_on, np.exp(-h / safe_tau), 0.0)
-            select = lambda f, g: np.where(lag_on, f, g)  # noqa: E731
-    for _ in range(substeps):
-        if select is not None:
-            f0 = select(f_c, f_inf)
-            f_half = _thrust_at(f0, f_inf, d_half)
-            f_end = _thrust_at(f0, f_inf, d_full)
-        else:
-            f0 = f_half = f_end = f_inf
-        k1u = -alpha * u * abs(u) + f0
-        u2 = u + 0.5 * h * k1u
-        k2u = -alpha * u2 * abs(u2) + f_half
-        u3 = u + 0.5 * h * k2u
-        k3u = -alpha * u3 * abs(u3) + f_half
-        u4 = u + h * k3u
-        k4u = -alpha * u4 * abs(u4) + f_end
-        x = x + h / 6.0 * (u + 2.0 * u2 + 2.0 * u3 + u4) + h * current
-        u = u + h / 6.0 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u)
-        f_c = f_end
-    if not isinstance(x, np.ndarray):
+        tau = params.tau
+        lag = (True, math.exp(-0.5 * h / tau), math.exp(-h / tau)) if tau > 0.0 else None
+        x, u, f_c = _rk4(float(state[X]), float(state[U]), float(state[F_C]),
+                         params.beta * n * abs(n), lag, -params.alpha, h * params.current, h,
+                         substeps, None)
         return np.array([x, u, f_c])
-    out = np.empty(np.broadcast_shapes(state.shape, x.shape + (STATE_SIZE,)))
+    n = clip_propeller_speed(n, params)
+    neg_alpha, h_current, lag = _batch_constants(params, h)
+    f_inf = bollard_thrust(n, params.beta)
+    shape = np.broadcast_shapes(state.shape[:-1], np.shape(f_inf), np.shape(neg_alpha),
+                                np.shape(h_current), np.shape(lag[0]) if lag else ())
+    x, u, f_c = (np.broadcast_to(state[..., i], shape).copy() for i in (X, U, F_C))
+    x, u, f_c = _rk4(x, u, f_c, np.broadcast_to(f_inf, shape), lag, neg_alpha, h_current, h,
+                     substeps, shape)
+    out = np.empty(shape + (STATE_SIZE,))
     out[..., X] = x
     out[..., U] = u
     out[..., F_C] = f_c
     return out
+
+
+def _batch_constants(params: SurgeParams, h: float) -> tuple[Any, ...]:
+    """``-alpha``, ``h current`` and the thrust lag's ``(on, decay over h/2, decay over h)``
+    (None without lag) for sub-step ``h`` [s], computed once per ``(params, h)`` (params are
+    replaced, never changed in place)."""
+    cache = params.__dict__.setdefault('_batch_cache', {})
+    if h not in cache:
+        tau = np.asarray(params.tau, dtype=float)
+        lag = None
+        if bool(np.any(tau > 0.0)):
+            safe_tau = np.where(tau > 0.0, tau, 1.0)
+            lag_on = tau > 0.0
+            lag = (lag_on, np.where(lag_on, np.exp(-0.5 * h / safe_tau), 0.0),
+                   np.where(lag_on, np.exp(-h / safe_tau), 0.0))
+        cache[h] = (-params.alpha, h * params.current, lag)
+    return cast(tuple, cache[h])
+
+
+def _mul(a: Any, b: Any, out: Any) -> Any:
+    return a * b if out is None else np.multiply(a, b, out=out)
+
+
+def _add(a: Any, b: Any) -> Any:
+    # a + b, in place into the array ``a`` (a scratch buffer) in the batch form
+    if isinstance(a, np.ndarray):
+        a += b
+        return a
+    return a + b
+
+
+def _rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_current: Any,
+         h: float, substeps: int, shape: tuple[int, ...] | None) -> tuple[Any, Any, Any]:
+    """``substeps`` RK4 sub-steps of ``h`` [s] for ``x`` and ``u`` with the exact lagged
+    thrust at each stage: THE surge integrator, on Python floats (``shape`` None) or on
+    batch arrays of ``shape`` (in-place ufuncs into scratch buffers; the same operations in
+    the same order either way, so one vehicle and a batch agree bit for bit)."""
+    buf: list[Any] = [None] * 7 if shape is None else [np.empty(shape) for _ in range(7)]
+    half, sixth = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        if lag is not None:      # f(t) = f_inf + (f0 - f_inf) * exp(-t / tau)
+            f0 = np.where(lag[0], f_c, f_inf) if shape is not None else f_c
+            step = f0 - f_inf
+            f_half = _add(_mul(step, lag[1], buf[6]), f_inf)
+            f_end = _add(_mul(step, lag[2], None if shape is None else step), f_inf)
+        else:
+            f0 = f_half = f_end = f_inf
+        k, stage = [], []
+        ui = u
+        for i, (f, dt_i) in enumerate(((f0, half), (f_half, half), (f_half, h), (f_end, None))):
+            ki = _mul(neg_alpha, ui, buf[i])            # k_i = -alpha u_i |u_i| + f_i
+            ki = _add(_mul(ki, abs(ui) if shape is None else np.abs(ui, out=buf[4]), buf[i]), f)
+            k.append(ki)
+            if dt_i is not None:                        # u_{i+1} = u + dt_i k_i
+                ui = _add(_mul(ki, dt_i, buf[5] if shape is None else np.empty(shape)), u)
+                stage.append(ui)
+        u2, u3, u4 = stage
+        s = _add(_add(_add(_mul(u2, 2.0, buf[4]), u), _mul(u3, 2.0, None if shape is None else u3)),
+                 u4)
+        x = _add(_add(x, _mul(s, sixth, buf[4])), h_current)
+        s = _add(_add(_add(_mul(k[1], 2.0, buf[4]), k[0]), _mul(k[2], 2.0, buf[2])), k[3])
+        u = u + _mul(s, sixth, buf[4])
+        f_c = f_end
+    return x, u, f_c
 
 
 MAX_SUBSTEPS = 1000
