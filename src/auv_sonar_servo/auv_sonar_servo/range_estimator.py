@@ -246,13 +246,17 @@ class RangeEstimator:
             self.P = np.array(P)
             return
         every = mask is None or bool(mask.all())
-        x_out, P_out = np.empty_like(self.x), np.empty_like(self.P)  # new arrays: callers
-        for i in range(3):                                            # may hold the old ones
-            x_out[..., i] = x[i] if every else np.where(mask, x[i], self.x[..., i])
+        # New arrays (callers may hold the old ones), components outermost in memory: x and
+        # P keep their (..., 3) and (..., 3, 3) shapes as views, and each component the
+        # arithmetic reads (x[..., i], P[..., i, j]) is one contiguous block.
+        x_out = np.empty((3,) + self.batch_shape)
+        P_out = np.empty((3, 3) + self.batch_shape)
+        for i in range(3):
+            x_out[i] = x[i] if every else np.where(mask, x[i], self.x[..., i])
             for j in range(3):
-                P_out[..., i, j] = (P[i][j] if every
-                                    else np.where(mask, P[i][j], self.P[..., i, j]))
-        self.x, self.P = x_out, P_out
+                P_out[i, j] = P[i][j] if every else np.where(mask, P[i][j], self.P[..., i, j])
+        self.x = np.moveaxis(x_out, 0, -1)
+        self.P = np.moveaxis(P_out, (0, 1), (-2, -1))
 
     def predict(self, dt: Any) -> None:
         """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay.
