@@ -4,17 +4,21 @@
     Python, in vehicle-steps per second (one vehicle-step = one plant tick of one scenario).
     Two variants: perfect state (plant + controller) and full (plant + sonar + estimator +
     controller). The scalar run is shorter and scaled by its step count.
+(c) The full closed loop as ``auv-servo sweep`` runs it, on 1 and 2 processes, against
+    ``simulate`` on one batch in one process, with the largest difference in final position.
 (b) One RangeEstimator step (predict+update) versus filterpy's KalmanFilter predict()+update() on
     the same measurements, with the results compared.
 
 Usage: ``.venv/bin/python benchmarks/bench_cores.py [--quick]``.
-Targets: (a) >= 1e7 vehicle-steps/s and >= 100x the scalar loop; (b) <= 1/3 of filterpy.
+Targets: (a) >= 1e7 vehicle-steps/s and >= 100x the scalar loop; (b) <= 1/3 of filterpy;
+(c) >= 5e7 vehicle-steps/s (issue 9), the same results to 1e-9 m.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 
@@ -53,6 +57,56 @@ def bench_closed_loop(quick: bool) -> list[dict]:
                          scalar_vehicle_steps_per_s=vs, ratio=vb / vs,
                          meets_1e7=vb >= 1e7, meets_100x=vb / vs >= 100.0))
     return rows
+
+
+def bench_engine(quick: bool) -> dict:
+    """The full closed loop as ``auv-servo sweep`` runs it (one run per (point, seed), the
+    metrics computed in the chunk) on 1 and 2 processes, against ``simulate`` on one batch in
+    this process (the single-process numpy path), and the largest difference of the final
+    position [m] between the two over the same (point, seed) runs."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    import pyarrow.parquet as pq
+
+    from auv_plant_sim.closed_loop import load_scenario, simulate
+    from auv_plant_sim.overrides import apply_overrides
+    from auv_plant_sim.sweep import SweepSpec, sweep
+
+    duration = 6.0 if quick else 60.0
+    etas = (0.1524, 0.3048, 0.6096, 0.9144)
+    seeds = 250 if quick else 2500                  # 4 points x seeds = 1000 / 10000 runs
+    spec = SweepSpec(scenario='paper_step', grid=(('controller.eta', etas),),
+                     seeds=seeds, duration_s=duration, window_s=duration / 6)
+    base = load_scenario('paper_step').replace(duration_s=duration)
+    steps = int(round(duration * base.plant_rate_hz))
+    seed_list = [base.seed + j for j in range(seeds)]
+    sc = apply_overrides(base, {'controller.eta': np.array(etas)})
+    t0 = time.perf_counter()
+    res = simulate(sc, (seeds, len(etas)), record=False, seed=seed_list)
+    t_sim = time.perf_counter() - t0
+    final = res.x[-1] - res.setpoint[-1]            # (seeds, points)
+    tmp = Path(tempfile.mkdtemp(prefix='bench_cores_'))
+    rows = {'simulate, one batch, 1 process': dict(wall_s=t_sim, chunks=1)}
+    diffs = {}
+    try:
+        for jobs in (1, 2):
+            s = sweep(spec, tmp / f'j{jobs}', plots=False, jobs=jobs)
+            runs = pq.read_table(tmp / f'j{jobs}' / 'runs.parquet').to_pydict()
+            got = np.array(runs['final_error_m']).reshape(len(etas), seeds).T
+            diffs[jobs] = float(np.max(np.abs(got - final)))
+            rows[f'sweep engine, {jobs} process{"es" if jobs > 1 else ""}'] = dict(
+                wall_s=s['wall_time_s'], chunks=s['chunks'], max_abs_diff_m=diffs[jobs])
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    ref = rows['simulate, one batch, 1 process']['wall_s']
+    for r in rows.values():
+        r['vehicle_steps_per_s'] = len(etas) * seeds * steps / r['wall_s']
+        r['ratio'] = ref / r['wall_s']
+    return dict(case='full closed loop, paper_step x 4 eta', runs=len(etas) * seeds,
+                duration_s=duration, rows=rows, max_abs_diff_m=max(diffs.values()),
+                meets_5e7=max(r['vehicle_steps_per_s'] for r in rows.values()) >= 5e7)
 
 
 def bench_estimator(quick: bool) -> dict:
@@ -124,6 +178,19 @@ def format_table(result: dict) -> str:
                      f"{row['scalar_vehicle_steps_per_s']:.3g} | {row['ratio']:.0f}x | "
                      f"{'yes' if row['meets_1e7'] else 'NO'} | "
                      f"{'yes' if row['meets_100x'] else 'NO'} |")
+    g = result['engine']
+    lines += ['', f"{g['case']}: {g['runs']} runs x {g['duration_s']:g} s (metrics included "
+              'in the sweep engine)', '',
+              '| engine | chunks | wall s | vehicle-steps/s | vs simulate | max abs diff m |',
+              '|---|---|---|---|---|---|']
+    for name, r in g['rows'].items():
+        diff = r.get('max_abs_diff_m')
+        lines.append(f"| {name} | {r['chunks']} | {r['wall_s']:.2f} | "
+                     f"{r['vehicle_steps_per_s']:.3g} | {r['ratio']:.2f}x | "
+                     f"{'-' if diff is None else f'{diff:.1e}'} |")
+    lines.append(f"target >= 5e7 vehicle-steps/s: {'yes' if g['meets_5e7'] else 'NO'}; "
+                 f'1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores '
+                 '(compare ratios on a loaded machine)')
     e = result['estimator']
     lines += ['', '| case | updates | ours us/update | filterpy us/update | ours/filterpy | '
               '<=1/3 | max abs diff x, P |', '|---|---|---|---|---|---|---|',
@@ -138,7 +205,8 @@ def run(quick: bool = False) -> dict:
     """Run the core benchmarks; return a JSON-serialisable dict with a ``table`` string."""
     cmd = 'python benchmarks/bench_cores.py' + (' --quick' if quick else '')
     result = dict(name='cores', quick=quick, command=cmd,
-                  closed_loop=bench_closed_loop(quick), estimator=bench_estimator(quick))
+                  closed_loop=bench_closed_loop(quick), engine=bench_engine(quick),
+                  estimator=bench_estimator(quick))
     result['table'] = format_table(result)
     return result
 

@@ -1,66 +1,139 @@
-"""``auv-servo sweep`` engines side by side on one sweep: in-process, a Dask LocalCluster of one
-worker and of two workers (loopback). Reports the 2-worker / 1-worker speed-up and the Dask
-overhead (1 worker against in-process, the same single core of work), and checks the three
-runs tables are bitwise equal.
+"""``auv-servo sweep`` engines side by side on one sweep: the in-process engine on one and on
+two local processes (``--jobs``), a Dask LocalCluster of one and of two workers (loopback),
+and, on a small sweep, the chunking of the issue-9 baseline (``--chunk-runs 32``) against the
+default chunks. Reports the 2 / 1 speed-ups, the Dask overhead (1 worker against 1 in-process
+job, the same single core of work), the chunk memory, and checks that every runs and points
+table is bitwise equal.
 
-Usage: ``.venv/bin/python benchmarks/bench_sweep.py`` (or via ``make bench``).
+Usage: ``.venv/bin/python benchmarks/bench_sweep.py [--quick]`` (or via ``make bench``).
+The full run is a tau x eta sweep of 16 x 16 points x 652 seeds x 60 s = 1.0e9 vehicle-steps
+(about 15 min on a quiet 2-core machine); ``--quick`` is 8 x 4 points x 16 seeds x 20 s.
+Targets (issue 9): 2 Dask workers >= 1.7x one; Dask overhead <= 10 % on >= 1e9 steps.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import os
 import shutil
+import sys
 import tempfile
+import time
 from pathlib import Path
 
-from auv_plant_sim.sweep import SweepSpec, sweep
+import numpy as np
+
+from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.sweep import SweepSpec, history_bytes_per_run, sweep
 
 COMMAND = '.venv/bin/python benchmarks/bench_sweep.py'
 
 
+def _specs(quick: bool) -> tuple[SweepSpec, SweepSpec]:
+    small = SweepSpec(scenario='paper_step',
+                      grid=(('plant.tau', (0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 1.4)),
+                            ('controller.eta', (0.1524, 0.3048, 0.6096, 0.9144))),
+                      seeds=16, duration_s=20.0, window_s=20.0 / 6)
+    if quick:
+        return small, small
+    big = SweepSpec(scenario='paper_step',
+                    grid=(('plant.tau', tuple(float(v) for v in np.linspace(0.0, 1.5, 16))),
+                          ('controller.eta',
+                           tuple(float(v) for v in np.linspace(0.1524, 0.9144, 16)))),
+                    seeds=652, duration_s=60.0, window_s=10.0)
+    return small, big
+
+
+def _tables(path: Path) -> list[bytes]:
+    return [(path / name).read_bytes() for name in ('runs.parquet', 'points.parquet')]
+
+
 def run(quick: bool = False) -> dict:
-    """A tau x eta sweep (8 x 4 points x 16 seeds x 60 s, 3.1e7 vehicle-steps; quick: 20 s)."""
-    duration = 20.0 if quick else 60.0
-    spec = SweepSpec(scenario='paper_step',
-                     grid=(('plant.tau', (0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 1.4)),
-                           ('controller.eta', (0.1524, 0.3048, 0.6096, 0.9144))),
-                     seeds=16, duration_s=duration, window_s=duration / 6, chunk_runs=32)
+    """Run the engines on the sweep (see the module docstring); a dict with a ``table``."""
+    small, big = _specs(quick)
+    load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix='bench_sweep_'))
-    rows = {}
+    rows: dict[str, dict] = {}
+    tables: dict[str, list[bytes]] = {}
+    cases = [('baseline chunks (32 runs), 1 job', small, {}, 32),
+             ('default chunks, 1 job', small, {}, None)]
+    if not quick:
+        cases = cases[:1]
+    cases += [('in-process, 1 job', big, {}, None), ('in-process, 2 jobs', big, {'jobs': 2}, None),
+              ('dask, 1 worker', big, {'workers': 1}, None),
+              ('dask, 2 workers', big, {'workers': 2}, None)]
     try:
-        for name, kw in (('in-process', {}), ('dask 1 worker', {'workers': 1}),
-                         ('dask 2 workers', {'workers': 2})):
-            s = sweep(spec, tmp / name.replace(' ', '_'), plots=False, **kw)
-            rows[name] = dict(wall_s=s['wall_time_s'], start_s=s['engine'].get('start_s', 0.0),
+        for name, spec, kw, chunk_runs in cases:
+            if chunk_runs is not None:
+                spec = dataclasses.replace(spec, chunk_runs=chunk_runs)
+            out = tmp / name.replace(' ', '_').replace(',', '')
+            t0 = time.perf_counter()
+            s = sweep(spec, out, plots=False, **kw)
+            rows[name] = dict(wall_s=s['wall_time_s'], total_s=time.perf_counter() - t0,
+                              start_s=s['engine'].get('start_s', 0.0),
                               vehicle_steps=s['vehicle_steps'],
-                              vehicle_steps_per_s=s['vehicle_steps_per_s'], chunks=s['chunks'])
-        tables = [(tmp / n.replace(' ', '_') / 'runs.parquet').read_bytes() for n in rows]
-        identical = all(t == tables[0] for t in tables)
+                              vehicle_steps_per_s=s['vehicle_steps_per_s'], chunks=s['chunks'],
+                              chunk_runs=s['chunk_runs'],
+                              sweep='small' if spec.duration_s == small.duration_s and
+                              spec.seeds == small.seeds else 'big')
+            tables[name] = _tables(out)
+            shutil.rmtree(out, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    speedup = rows['dask 1 worker']['wall_s'] / rows['dask 2 workers']['wall_s']
-    overhead = rows['dask 1 worker']['wall_s'] / rows['in-process']['wall_s'] - 1.0
-    one, two = rows['dask 1 worker'], rows['dask 2 workers']
-    overhead_run = (one['wall_s'] - one['start_s']) / rows['in-process']['wall_s'] - 1.0
-    speedup_run = (one['wall_s'] - one['start_s']) / (two['wall_s'] - two['start_s'])
-    load = os.getloadavg()[0]
-    lines = [f'command: {COMMAND}' + (' (quick)' if quick else ''),
-             f'{"engine":<15} {"wall s":>8} {"of it start s":>14} {"vehicle-steps/s":>16} '
-             f'{"chunks":>7}']
+    by_sweep: dict[str, list[str]] = {}
     for name, r in rows.items():
-        lines.append(f'{name:<15} {r["wall_s"]:>8.2f} {r["start_s"]:>14.2f} '
-                     f'{r["vehicle_steps_per_s"]:>16.3g} {r["chunks"]:>7d}')
-    lines.append(f'2 workers / 1 worker speed-up {speedup:.2f}x (target >= 1.7x); Dask overhead '
-                 f'vs in-process {100 * overhead:+.1f} % (target <= 10 %); '
-                 f'runs tables bitwise identical: {identical}')
-    lines.append(f'without cluster start-up: speed-up {speedup_run:.2f}x, overhead '
-                 f'{100 * overhead_run:+.1f} %; 1-min load average at the end {load:.1f} '
-                 f'on {os.cpu_count()} cores')
+        by_sweep.setdefault(r['sweep'], []).append(name)
+    identical = all(tables[n] == tables[names[0]] for names in by_sweep.values() for n in names)
+    one, two = rows['dask, 1 worker'], rows['dask, 2 workers']
+    ip1, ip2 = rows['in-process, 1 job'], rows['in-process, 2 jobs']
+    speedup = one['wall_s'] / two['wall_s']
+    overhead = one['wall_s'] / ip1['wall_s'] - 1.0
+    speedup_run = (one['wall_s'] - one['start_s']) / (two['wall_s'] - two['start_s'])
+    overhead_run = (one['wall_s'] - one['start_s']) / ip1['wall_s'] - 1.0
+    jobs_speedup = ip1['wall_s'] / ip2['wall_s']
+    base = rows['baseline chunks (32 runs), 1 job']
+    new = rows.get('default chunks, 1 job', ip1)
+    chunk_gain = new['vehicle_steps_per_s'] / base['vehicle_steps_per_s']
+    sc = load_scenario('paper_step').replace(duration_s=big.duration_s)
+    rows_t = int(round(sc.duration_s * sc.plant_rate_hz)) + 1
+    mem_new = history_bytes_per_run(sc) * ip1['chunk_runs']
+    mem_old = 15 * 8 * rows_t * ip1['chunk_runs']
+    load1 = os.getloadavg()[0]
+    lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
+             f'1-min load average: {load0:.1f} at the start, {load1:.1f} at the end, on '
+             f'{os.cpu_count()} cores (other processes share them: compare ratios)', '',
+             '| engine | sweep | vehicle-steps | chunks x runs | wall s | of it start s | '
+             'vehicle-steps/s |', '|---|---|---|---|---|---|---|']
+    for name, r in rows.items():
+        lines.append(f"| {name} | {r['sweep']} | {r['vehicle_steps']:.3g} | {r['chunks']} x "
+                     f"{r['chunk_runs']} | {r['wall_s']:.2f} | {r['start_s']:.2f} | "
+                     f"{r['vehicle_steps_per_s']:.3g} |")
+    lines += ['',
+              f'default chunks / baseline 32-run chunks (1 job): {chunk_gain:.1f}x vehicle-steps/s',
+              f'in-process 2 jobs / 1 job: {jobs_speedup:.2f}x',
+              f'Dask 2 workers / 1 worker: {speedup:.2f}x (target >= 1.7x), {speedup_run:.2f}x '
+              'without cluster start-up',
+              f'Dask 1 worker vs in-process 1 job: {100 * overhead:+.1f} % (target <= 10 %), '
+              f'{100 * overhead_run:+.1f} % without cluster start-up',
+              f'chunk histories: {mem_new / 2 ** 20:.0f} MB for {ip1["chunk_runs"]} runs '
+              f'({history_bytes_per_run(sc)} B/run; all 15 histories: '
+              f'{mem_old / 2 ** 20:.0f} MB)',
+              f'runs and points tables bitwise identical across engines: {identical}']
     return dict(rows=rows, speedup_2_vs_1=speedup, dask_overhead=overhead,
                 speedup_2_vs_1_without_start=speedup_run,
-                dask_overhead_without_start=overhead_run, load_average=load,
+                dask_overhead_without_start=overhead_run, jobs_speedup=jobs_speedup,
+                chunk_gain=chunk_gain, load_average=[load0, load1],
                 identical_tables=identical, table='\n'.join(lines))
 
 
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='the small sweep only (~1e6 steps)')
+    args = ap.parse_args(argv)
+    print(run(quick=args.quick)['table'])
+    return 0
+
+
 if __name__ == '__main__':
-    print(run()['table'])
+    sys.exit(main())

@@ -20,6 +20,7 @@ from auv_msgs_util.metrics import step_response_metrics
 from auv_plant_sim import cli
 from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, parse_sets
+from auv_plant_sim.sonar import RowStreams
 from auv_plant_sim.sweep import SweepSpec, run_metrics, sweep
 
 BIN = Path(sys.executable).parent
@@ -64,6 +65,8 @@ def assert_tables_bitwise_equal(a: Path, b: Path) -> None:
     ([], 'nothing to sweep'),
     (['--grid', 'plant.tau=0', '--scheduler', 'tcp://127.0.0.1:1'], 'cannot connect'),
     (['--grid', 'plant.tau=0', '--workers', '0'], '--workers = 0'),
+    (['--grid', 'plant.tau=0', '--jobs', '-1'], '--jobs = -1'),
+    (['--grid', 'plant.tau=0', '--jobs', '2', '--workers', '2'], '--jobs is not allowed'),
     (['--grid', 'scenario.duration_s=10,20'], 'use --duration'),
 ])
 def test_bad_spec_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, needle):
@@ -112,6 +115,59 @@ def test_in_process_equals_two_worker_local_cluster_bitwise(tmp_path):
     assert np.allclose(points['final_error_m_sd'], e.std(axis=1, ddof=1), rtol=0, atol=1e-15)
     settled = np.array(runs['settled']).reshape(4, 3)
     assert points['fraction_settled'] == list(settled.mean(axis=1))
+
+
+def test_two_process_in_process_engine_equals_one_process_bitwise(tmp_path):
+    # issue 9: chunks on 2 local processes (and other chunk sizes) give the same tables
+    one = sweep(tiny_spec(), tmp_path / 'one', plots=False)
+    two = sweep(tiny_spec(chunk_runs=4), tmp_path / 'two', plots=False, jobs=2)
+    assert two['engine'] == {'kind': 'in-process', 'workers': 2}
+    assert one['chunks'] == 2 and two['chunks'] == 4
+    for name in ('runs.parquet', 'points.parquet'):
+        assert_tables_bitwise_equal(tmp_path / 'one' / name, tmp_path / 'two' / name)
+
+
+def test_batch_metrics_equal_the_runs_one_at_a_time_bitwise():
+    # run_metrics on (runs, T) histories is what a chunk computes; each value must be the
+    # one-run value bit for bit (NaN and inf runs, estimates missing at the start or inside)
+    rng = np.random.default_rng(7)
+    t = np.arange(1501) * 0.01
+    x = -2.0 + 0.05 * rng.normal(size=(9, t.size)).cumsum(axis=1) / 10
+    x[1, 700] = np.nan
+    x[2, -300:] = np.inf
+    x[3] = -2.0
+    n = np.repeat(rng.normal(0.0, 50.0, (9, t.size // 5 + 1)), 5, axis=1)[:, :t.size]
+    n[4, 100:400] = 0.0
+    x_est = x + rng.normal(0.0, 0.01, x.shape)
+    x_est[5, :37] = np.nan
+    x_est[6, 500:510] = np.nan
+    x_est[7] = np.nan
+    kw = dict(setpoint=-2.0, initial=-5.048, window_s=3.0, control_div=5,
+              control_period_s=0.05, has_estimator=True)
+    batch = run_metrics(t, x, n, x_est, **kw)
+    for i in range(x.shape[0]):
+        one = run_metrics(t, x[i].copy(), n[i].copy(), x_est[i].copy(), **kw)
+        for key, value in one.items():
+            got = batch[key][i]
+            assert np.array_equal(np.float64(got), np.float64(value), equal_nan=True) and \
+                np.float64(got).tobytes() == np.float64(value).tobytes() or \
+                (math.isnan(value) and math.isnan(got)), (i, key, got, value)
+
+
+def test_row_streams_blocks_give_the_scalar_streams_for_any_draw_pattern():
+    # repeated uniform/random draws come from per-row blocks; a different draw rewinds them
+    rng = np.random.default_rng(3)
+    kinds = [('uniform', (-0.2, 0.2)), ('random', ()), ('integers', (0, 6)),
+             ('normal', (0.0, 0.3)), ('uniform', (1.0, 3.0))]
+    for trial in range(40):
+        seeds = [3, 17, 99]
+        rows, ref = RowStreams(seeds), [np.random.default_rng(s) for s in seeds]
+        for _ in range(int(rng.integers(1, 300))):
+            method, args = kinds[int(rng.integers(0, len(kinds)))] if rng.random() < 0.1 \
+                else kinds[0]
+            got = getattr(rows, method)(*args, (3, 2))
+            want = np.array([getattr(g, method)(*args, ()) for g in ref])
+            assert np.array_equal(got, np.repeat(want[:, None], 2, axis=1)), (trial, method)
 
 
 def test_sweep_run_agrees_with_closed_loop_simulate(tmp_path):
