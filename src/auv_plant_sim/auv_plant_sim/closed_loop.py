@@ -385,6 +385,10 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         last[k] = np.zeros(shape)
     setpoint = sc.setpoint_m
     estimate_ns = np.full(shape, NO_ESTIMATE_NS, dtype=np.int64)   # stamp of the estimate
+    # the true state in the target frame, where something reads it (always on the last tick)
+    subset = not isinstance(record, bool)
+    want_x = record is True or estimator is None or (subset and bool(every['x']))
+    want_xdot = record is True or estimator is None or (subset and bool(every['xdot']))
     t = 0.0
     for k in range(steps + 1):
         t = k * dt
@@ -394,8 +398,8 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             plant = _apply_event(event, plant, sonar, estimator, controller)
             setpoint = float(event.get('setpoint_m', setpoint))
         target = sonar.params.target_position
-        x_t = state[..., 0] - target
-        xdot_t = state[..., 1] + plant.current
+        x_t = state[..., 0] - target if want_x or k == steps else None
+        xdot_t = state[..., 1] + plant.current if want_xdot or k == steps else None
         if k % sonar_div == 0 and k < steps:   # the final sample only records the state
             stamp = sonar.stamp_ns(t_ns, sonar_period_ns)
             r = sonar.measure(state[..., 0], t)

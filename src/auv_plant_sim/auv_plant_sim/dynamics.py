@@ -176,7 +176,8 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
     f_inf = bollard_thrust(n, params.beta)
     shape = np.broadcast_shapes(state.shape[:-1], np.shape(f_inf), np.shape(neg_alpha),
                                 np.shape(h_current), np.shape(lag[0]) if lag else ())
-    x, u, f_c = (np.broadcast_to(state[..., i], shape).copy() for i in (X, U, F_C))
+    x, u, f_c = (state[..., i].copy() if state.shape[:-1] == shape else
+                 np.broadcast_to(state[..., i], shape).copy() for i in (X, U, F_C))
     x, u, f_c = _rk4(x, u, f_c, np.broadcast_to(f_inf, shape), lag, neg_alpha, h_current, h,
                      substeps, shape)
     out = np.empty(shape + (STATE_SIZE,))
@@ -269,10 +270,18 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
         speed = max(u_max, abs(current), top if math.isfinite(top) else 0.0)
         need = alpha * speed * dt / 0.5
     else:
-        top = n_max * np.sqrt(beta / alpha)
-        top = np.where(np.isfinite(top), top, 0.0)     # no propeller limit: no top speed
-        speed = np.maximum(np.maximum(np.abs(u), np.abs(params.current)), top)
-        need = float(np.max(params.alpha * speed * dt / 0.5))
+        cache = params.__dict__.setdefault('_batch_cache', {})
+        if 'floor' not in cache:   # the speeds that do not depend on the state
+            top = n_max * np.sqrt(beta / alpha)
+            top = np.where(np.isfinite(top), top, 0.0)     # no propeller limit: no top speed
+            cache['floor'] = np.maximum(np.abs(params.current), top)
+        if np.ndim(alpha) == 0 and u.size:
+            # max(alpha s dt / 0.5) = alpha max(s) dt / 0.5 exactly (rounding is monotonic)
+            speed_max = np.maximum(np.max(np.abs(u)), np.max(cache['floor']))
+            need = float(alpha * speed_max * dt / 0.5)
+        else:
+            speed = np.maximum(np.abs(u), cache['floor'])
+            need = float(np.max(params.alpha * speed * dt / 0.5))
     if not need <= MAX_SUBSTEPS:                       # a diverged (inf / NaN) state
         return MAX_SUBSTEPS if need > MAX_SUBSTEPS else 1
     return max(1, math.ceil(need))
