@@ -353,14 +353,19 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
     cols: dict[str, list[Any]] = {'run_id': [], 'point_id': [], 'seed': []}
     cols.update({name: [] for name in names})
     cols.update({m: [] for m in FLOAT_METRICS + BOOL_METRICS})
+    # blocks of at most METRICS_BLOCK_RUNS runs, in (point, seed) order: several points with
+    # all their seeds, or one point's seeds in slices
     per_block = max(1, METRICS_BLOCK_RUNS // shape[0])
-    for p0 in range(0, shape[1], per_block):
-        ps = slice(p0, min(p0 + per_block, shape[1]))
+    seed_block = min(shape[0], METRICS_BLOCK_RUNS)
+    blocks = [(slice(p0, min(p0 + per_block, shape[1])), slice(j0, min(j0 + seed_block,
+                                                                      shape[0])))
+              for p0 in range(0, shape[1], per_block) for j0 in range(0, shape[0], seed_block)]
+    for ps, js in blocks:
 
         def runs(name: str) -> np.ndarray:
             # (T, seeds, points) -> (points, seeds, T): runs in (point, seed) order
             d = res.every.get(name, 1)
-            h = getattr(res, name)[:, :, ps]
+            h = getattr(res, name)[:, js, ps]
             h = h if d == 1 else np.repeat(h, d, axis=0)[:res.t.size]
             return np.ascontiguousarray(h.transpose(2, 1, 0))
 
@@ -368,7 +373,7 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
                         window_s, control_div, 1.0 / sc.control_rate_hz,
                         sc.estimator is not None)
         for p in range(ps.start, ps.stop):
-            for j in range(shape[0]):
+            for j in range(js.start, js.stop):
                 cols['run_id'].append(point_ids[p] * n_seeds + seed_indices[j])
                 cols['point_id'].append(point_ids[p])
                 cols['seed'].append(int(seeds[j]))
