@@ -30,7 +30,7 @@ from auv_plant_sim.sweep import SweepSpec, history_bytes_per_run, sweep
 COMMAND = '.venv/bin/python benchmarks/bench_sweep.py'
 
 
-def _specs(quick: bool) -> tuple[SweepSpec, SweepSpec]:
+def _specs(quick: bool, seeds: int = 652) -> tuple[SweepSpec, SweepSpec]:
     small = SweepSpec(scenario='paper_step',
                       grid=(('plant.tau', (0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 1.4)),
                             ('controller.eta', (0.1524, 0.3048, 0.6096, 0.9144))),
@@ -41,7 +41,7 @@ def _specs(quick: bool) -> tuple[SweepSpec, SweepSpec]:
                     grid=(('plant.tau', tuple(float(v) for v in np.linspace(0.0, 1.5, 16))),
                           ('controller.eta',
                            tuple(float(v) for v in np.linspace(0.1524, 0.9144, 16)))),
-                    seeds=652, duration_s=60.0, window_s=10.0)
+                    seeds=seeds, duration_s=60.0, window_s=10.0)
     return small, big
 
 
@@ -49,9 +49,10 @@ def _tables(path: Path) -> list[bytes]:
     return [(path / name).read_bytes() for name in ('runs.parquet', 'points.parquet')]
 
 
-def run(quick: bool = False) -> dict:
-    """Run the engines on the sweep (see the module docstring); a dict with a ``table``."""
-    small, big = _specs(quick)
+def run(quick: bool = False, seeds: int = 652) -> dict:
+    """Run the engines on the sweep (see the module docstring; ``seeds`` per point of the big
+    sweep, 652: 1.0e9 vehicle-steps); a dict with a ``table``."""
+    small, big = _specs(quick, seeds)
     load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix='bench_sweep_'))
     rows: dict[str, dict] = {}
@@ -100,7 +101,8 @@ def run(quick: bool = False) -> dict:
     mem_new = history_bytes_per_run(sc) * ip1['chunk_runs']
     mem_old = 15 * 8 * rows_t * ip1['chunk_runs']
     load1 = os.getloadavg()[0]
-    lines = [f'command: {COMMAND}' + (' --quick' if quick else ''),
+    lines = [f'command: {COMMAND}' + (' --quick' if quick else '')
+             + (f' --seeds {seeds}' if seeds != 652 and not quick else ''),
              f'1-min load average: {load0:.1f} at the start, {load1:.1f} at the end, on '
              f'{os.cpu_count()} cores (other processes share them: compare ratios)', '',
              '| engine | sweep | vehicle-steps | chunks x runs | wall s | of it start s | '
@@ -130,8 +132,10 @@ def run(quick: bool = False) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='the small sweep only (~1e6 steps)')
+    ap.add_argument('--seeds', type=int, default=652,
+                    help='seeds per point of the 16 x 16-point sweep (default 652: 1.0e9 steps)')
     args = ap.parse_args(argv)
-    print(run(quick=args.quick)['table'])
+    print(run(quick=args.quick, seeds=args.seeds)['table'])
     return 0
 
 
