@@ -263,13 +263,13 @@ class RowStreams:
         unused = self._block.shape[1] - self._pos
         if unused:
             for g in self.rows:
-                bits = g.bit_generator
+                bits = cast(np.random.PCG64, g.bit_generator)   # default_rng's generator
                 state = bits.state
                 bits.advance(-unused)           # also clears the buffered 32-bit half ...
-                rewound = bits.state
+                rewound: dict[str, Any] = dict(bits.state)
                 rewound['has_uint32'] = state['has_uint32']   # ... which word draws keep
                 rewound['uinteger'] = state['uinteger']
-                bits.state = rewound
+                bits.state = cast(Any, rewound)
         self._key, self._block, self._pos = None, self._block[:, :0], 0
 
     def _draw(self, method: str, args: tuple[Any, ...], shape: tuple[int, ...]) -> np.ndarray:
