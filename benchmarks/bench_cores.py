@@ -77,8 +77,9 @@ def bench_engine(quick: bool) -> dict:
     duration = 6.0 if quick else 60.0
     etas = (0.1524, 0.3048, 0.6096, 0.9144)
     seeds = 250 if quick else 2500                  # 4 points x seeds = 1000 / 10000 runs
-    spec = SweepSpec(scenario='paper_step', grid=(('controller.eta', etas),),
-                     seeds=seeds, duration_s=duration, window_s=duration / 6)
+    spec = SweepSpec(scenario='paper_step', grid=(('controller.eta', etas),),   # 2 chunks,
+                     seeds=seeds, duration_s=duration, window_s=duration / 6,  # one per core
+                     chunk_runs=len(etas) * seeds // 2)
     base = load_scenario('paper_step').replace(duration_s=duration)
     steps = int(round(duration * base.plant_rate_hz))
     seed_list = [base.seed + j for j in range(seeds)]
