@@ -7,7 +7,7 @@ table is bitwise equal.
 
 Usage: ``.venv/bin/python benchmarks/bench_sweep.py [--quick]`` (or via ``make bench``).
 The full run is a tau x eta sweep of 16 x 16 points x 652 seeds x 60 s = 1.0e9 vehicle-steps
-(about 15 min on a quiet 2-core machine); ``--quick`` is 8 x 4 points x 16 seeds x 20 s.
+(about 10 min on a quiet 2-core machine); ``--quick`` is 8 x 4 points x 16 seeds x 20 s.
 Targets (issue 9): 2 Dask workers >= 1.7x one; Dask overhead <= 10 % on >= 1e9 steps.
 """
 
