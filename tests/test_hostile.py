@@ -322,10 +322,13 @@ def test_cross_process_realtime_flood_is_survived(spawn):
     windows: dict[str, tuple[float, float]] = {}     # wall-clock (time.time) windows
 
     def ratio(window: str) -> float:
+        # the fraction of the plant's returns in the window (by the truth stamps this probe
+        # received) that got an estimate with the same stamp: a truth message the probe lost
+        # under load, or an estimate of a flood message, does not move it
         t_start, t_end = windows[window]
-        est = sum(t_start <= t < t_end for t in est_stamps)
-        truth = sum(t_start <= t < t_end for t in truth_stamps)
-        return est / max(truth, 1)
+        estimated = set(est_stamps)
+        truth = [t for t in truth_stamps if t_start <= t < t_end]
+        return sum(t in estimated for t in truth) / max(len(truth), 1)
 
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:
@@ -384,9 +387,9 @@ def test_cross_process_realtime_flood_is_survived(spawn):
     rate_before = ratio('before')
     for name in phases:
         phases[name].update(during=ratio(name + ' during'), after=ratio(name + ' after'))
-    print(f'estimates per plant sonar return before {rate_before:.2f}; {phases}')
+    print(f'plant returns with an estimate before {rate_before:.2f}; {phases}')
     paced, unlimited = phases['paced'], phases['unlimited']
-    # rates are estimates per plant sonar return in the same wall window (1.0 = every return)
+    # the fraction of the plant's returns in each wall window with an estimate (1.0 = every one)
     assert 0.75 <= rate_before <= 1.25, rate_before
     # a 2 kHz flood (100x the sonar rate): screened, the real sonar is processed at its rate
     # (the flooder's throughput, and how many real returns the estimator keeps up with during

@@ -30,7 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'reestimate': ('auv_plant_sim.reestimate',
                    'rerun the range estimator over a bag with other tunings, write a new bag'),
     'bag': ('auv_msgs_util.bag_tools', 'bag utilities: info, repair'),
-    'sweep': ('auv_plant_sim.sweep',
+    'sweep': ('auv_plant_sim.sweep_cli',
               'Monte-Carlo stability and performance maps over scenario fields x seeds'),
     'stability': ('auv_plant_sim.stability',
                   'critical thruster lag of the linearised loop over a k x q grid '

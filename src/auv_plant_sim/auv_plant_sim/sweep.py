@@ -41,7 +41,6 @@ processes), or a Dask distributed cluster:
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import math
@@ -57,8 +56,7 @@ import numpy as np
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import step_response_metrics
 from auv_plant_sim.closed_loop import Scenario, load_scenario, simulate
-from auv_plant_sim.overrides import (apply_overrides, is_vector, parse_assignment,
-                                     parse_value)
+from auv_plant_sim.overrides import apply_overrides, is_vector
 
 #: Settling band as a fraction of the step (as ``auv-servo run`` and ``analyze``).
 BAND_FRACTION = 0.02
@@ -103,63 +101,6 @@ class SweepSpec:
     def fields(self) -> list[str]:
         """Swept field names, grid fields first."""
         return [name for name, _ in self.grid] + [name for name, _, _ in self.random]
-
-
-def parse_grid(text: str) -> tuple[str, tuple[Any, ...]]:
-    """``SECTION.FIELD=V1,V2,...`` -> (name, values)."""
-    name, raw = parse_assignment(text, '--grid')
-    values = tuple(parse_value(v.strip(), f'--grid {name}') for v in raw.split(','))
-    kinds = {isinstance(v, str) for v in values}
-    if len(kinds) > 1:
-        raise UserError(f'--grid {name}: values {raw!r} are not allowed: all numbers or all words')
-    if len(set(values)) != len(values):
-        raise UserError(f'--grid {name}: values {raw!r} are not allowed: each value once')
-    return name, values
-
-
-def parse_random(text: str) -> tuple[str, float, float]:
-    """``SECTION.FIELD=LOW:HIGH`` -> (name, low, high)."""
-    name, raw = parse_assignment(text, '--random')
-    low, colon, high = raw.partition(':')
-    try:
-        lo, hi = float(low), float(high)
-    except ValueError:
-        lo = hi = math.nan
-    if not colon or not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise UserError(f'--random {name}={raw!r} is not allowed: must be LOW:HIGH with finite '
-                         'numbers LOW < HIGH')
-    return name, lo, hi
-
-
-def spec_from_args(args: argparse.Namespace) -> SweepSpec:
-    """Validate the command line into a :class:`SweepSpec` (one-line ValueError otherwise)."""
-    grid = [parse_grid(g) for g in args.grid or ()]
-    rand = [parse_random(r) for r in args.random or ()]
-    names = [n for n, _ in grid] + [n for n, _, _ in rand]
-    if not names:
-        raise UserError('nothing to sweep: give at least one --grid or --random field')
-    for fixed, option in (('scenario.duration_s', '--duration'), ('scenario.seed', '--seeds')):
-        if fixed in names:
-            raise UserError(f'{fixed} cannot be swept: use {option}')
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        raise UserError(f'{dup[0]} is swept twice: each field in one --grid or --random only')
-    if rand and not (args.samples and args.samples >= 1):
-        raise UserError('--samples N (>= 1) is needed with --random')
-    if args.samples and not rand:
-        raise UserError('--samples is not allowed without --random')
-    if not (isinstance(args.seeds, int) and args.seeds >= 1):
-        raise UserError(f'--seeds = {args.seeds} is not allowed: must be an integer >= 1')
-    for opt in ('duration', 'window'):
-        v = getattr(args, opt)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise UserError(f'--{opt} = {v} is not allowed: must be > 0 (s)')
-    if args.chunk_runs is not None and args.chunk_runs < 1:
-        raise UserError(f'--chunk-runs = {args.chunk_runs} is not allowed: must be >= 1')
-    return SweepSpec(scenario=str(args.scenario), grid=tuple(grid), random=tuple(rand),
-                     samples=int(args.samples or 0), seeds=int(args.seeds),
-                     duration_s=args.duration, window_s=float(args.window),
-                     chunk_runs=args.chunk_runs)
 
 
 def build_points(spec: SweepSpec) -> tuple[Scenario, list[tuple[Any, ...]]]:
@@ -643,74 +584,3 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     tmp.write_text(json.dumps(summary, indent=2) + '\n')
     os.replace(tmp, out / 'summary.json')
     return summary
-
-
-# -- command line -----------------------------------------------------------------------------
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``auv-servo sweep``."""
-    parser.add_argument('--scenario', default='paper_step', metavar='NAME|FILE.yaml',
-                        help='shipped scenario name or a scenario YAML file (default paper_step)')
-    parser.add_argument('--grid', action='append', metavar='SECTION.FIELD=V1,V2,...',
-                        help='grid values of one scenario field (repeatable), '
-                             'e.g. plant.tau=0,0.5,1')
-    parser.add_argument('--random', action='append', metavar='SECTION.FIELD=LOW:HIGH',
-                        help='uniform random values of a field, --samples draws (repeatable)')
-    parser.add_argument('--samples', type=int, default=0, metavar='N',
-                        help='random draws of the --random fields (crossed with the grid)')
-    parser.add_argument('--seeds', type=int, default=8, metavar='N',
-                        help='noise seeds per point: scenario seed + 0 .. N-1 (default 8)')
-    parser.add_argument('--duration', type=float, default=None, metavar='S',
-                        help="simulated seconds per run (default: the scenario's duration_s)")
-    parser.add_argument('--window', type=float, default=10.0, metavar='S',
-                        help='late window for p2p, propeller std and the stability verdict '
-                             '(default 10 s; the verdict uses the last 3 windows)')
-    parser.add_argument('--out', type=Path, required=True, metavar='DIR',
-                        help='output directory (runs.parquet, points.parquet, summary.json, PNG)')
-    engine = parser.add_mutually_exclusive_group()
-    engine.add_argument('--workers', type=int, default=None, metavar='N',
-                        help='start a Dask LocalCluster of N worker processes on loopback')
-    engine.add_argument('--scheduler', default=None, metavar='tcp://HOST:PORT',
-                        help='run on an existing Dask distributed scheduler')
-    parser.add_argument('--jobs', type=int, default=1, metavar='N',
-                        help='in-process engine: run chunks on N local processes '
-                             '(default 1; 0 = one per core)')
-    parser.add_argument('--resume', action='store_true',
-                        help='continue an interrupted sweep in DIR (finished chunks are kept)')
-    parser.add_argument('--chunk-runs', type=int, default=None, metavar='N',
-                        help='runs per vectorised chunk (default: what fits 512 MB of '
-                             'histories, see README)')
-    parser.add_argument('--overlay-analytic', action='store_true',
-                        help='draw the linearised stability boundary on the heat maps '
-                             '(needs auv_plant_sim.linear_analysis)')
-
-
-def analytic_overlay() -> Callable[..., None]:
-    """The linear-analysis boundary drawer ``linear_analysis.overlay_boundary``, if installed."""
-    try:
-        import importlib
-        module = importlib.import_module('auv_plant_sim.linear_analysis')
-    except ModuleNotFoundError:
-        raise UserError('--overlay-analytic is not available: it needs the module '
-                         'auv_plant_sim.linear_analysis, which is not installed') from None
-    draw = getattr(module, 'overlay_boundary', None)
-    if draw is None:
-        raise UserError('--overlay-analytic is not available: auv_plant_sim.linear_analysis '
-                         'has no overlay_boundary(ax, scenario, x_field, x_values, y_field, '
-                         'y_values)')
-    return draw
-
-
-def run(args: argparse.Namespace) -> int:
-    """``auv-servo sweep``."""
-    spec = spec_from_args(args)
-    overlay = analytic_overlay() if args.overlay_analytic else None
-    summary = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                    resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay,
-                    jobs=args.jobs)
-    rate = summary['vehicle_steps_per_s']
-    print(f"{summary['runs']} runs ({summary['points']} points x {summary['seeds']} seeds, "
-          f"{summary['runs_resumed']} resumed) on {summary['engine']['kind']} in "
-          f"{summary['wall_time_s']:.1f} s" + (f', {rate:.3g} vehicle-steps/s' if rate else ''))
-    print(f"stable {summary['fraction_stable']:.0%}, settled {summary['fraction_settled']:.0%}; "
-          f"tables and plots in {args.out}")
-    return 0
