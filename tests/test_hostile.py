@@ -404,6 +404,9 @@ def test_cross_process_realtime_flood_is_survived(spawn):
     # flooding as fast as Python can (~30 kHz on a 2-core machine): the estimator survives
     # and counts it, but the depth-10 queue evicts real returns, so the processed rate drops
     # during the flood (measured, not asserted); it recovers as soon as the flood stops
-    assert unlimited['sent'] > 0 and unlimited['flood'] > 0, unlimited
+    # screened as flood or, when its stamps are already stale on arrival (a loaded machine),
+    # as out of order: which of the two depends on the queueing delay, not on the rule
+    assert unlimited['sent'] > 0, unlimited
+    assert unlimited['flood'] + unlimited['out_of_order'] > 0.1 * unlimited['sent'], unlimited
     assert 0.75 <= unlimited['after'] <= 1.25, unlimited
     assert all(p.returncode == 0 for p in procs), [p.stderr_text(1500) for p in procs]
