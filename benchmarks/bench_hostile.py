@@ -27,21 +27,11 @@ from rclpy.context import Context  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tests'))   # the test's lockstep harness (one copy, in tests/)
-from test_hostile import Hostile, run_hostile  # noqa: E402
+from test_hostile import Hostile, flood_attack, run_hostile  # noqa: E402
 
-from auv_msgs_util.ros_params import stamp_to_ns  # noqa: E402
 from auv_plant_sim.closed_loop import load_scenario  # noqa: E402
 
 COMMAND = '.venv/bin/python benchmarks/bench_hostile.py'
-BURST = 100                       # hostile messages per 10 ms plant step (10 kHz equivalent)
-MAX_RATE_NS = int(1e9 / 200.0)    # the estimator's default max_rate_hz
-
-
-def _flood(h: Hostile, k: int) -> None:
-    last = stamp_to_ns(h.graph.plant._range_msg.header.stamp)
-    for j in range(BURST):
-        h.send(3.0, last + 1 + (j * (MAX_RATE_NS - 2)) // BURST)
-    h.drain()
 
 
 def _quiet(h: Hostile, k: int) -> None:
@@ -68,7 +58,7 @@ def run(quick: bool = False) -> dict:
     rows: dict[str, list[dict]] = {'no flood': [], 'flood': []}
     for _ in range(1 if quick else 2):
         rows['no flood'].append(_once(duration, _quiet))
-        rows['flood'].append(_once(duration, _flood))
+        rows['flood'].append(_once(duration, flood_attack))
     best = {k: min(v, key=lambda r: r['wall_s']) for k, v in rows.items()}
     growth = {k: max(r['rss_growth_mb'] for r in v) for k, v in rows.items()}
     lines = [f'hostile flood, {duration:.0f} s sim in lockstep ({COMMAND})',

@@ -195,27 +195,30 @@ def test_garbage_interleaved_with_the_real_sonar_is_screened_and_control_converg
     assert res['failsafe_cycles'] <= 1                        # only 'no estimate yet' at t = 0
 
 
+FLOOD_BURST = 100                  # hostile messages per 10 ms plant step: 10 kHz equivalent
+FLOOD_MAX_RATE_NS = int(1e9 / 200.0)    # the estimator's default max_rate_hz
+
+
+def flood_attack(h: Hostile, k: int) -> None:
+    """Each plant step, FLOOD_BURST returns of the right frame and type stamped within
+    1/max_rate_hz of the last real return (also benchmarks/bench_hostile.py's flood)."""
+    last = stamp_to_ns(h.graph.plant._range_msg.header.stamp)
+    for j in range(FLOOD_BURST):
+        h.send(3.0, last + 1 + (j * (FLOOD_MAX_RATE_NS - 2)) // FLOOD_BURST)
+    h.drain()
+
+
 @pytest.mark.graph
 def test_flood_keeps_estimator_rate_memory_and_control_period():
     sc = load_scenario('paper_step').replace(duration_s=12.0)
-    burst = 100                                  # per 10 ms plant step: 10 kHz equivalent
-    max_rate_ns = int(1e9 / 200.0)               # the estimator's default max_rate_hz
-
-    def attack(h: Hostile, k: int) -> None:
-        last = stamp_to_ns(h.graph.plant._range_msg.header.stamp)
-        for j in range(burst):
-            # right frame and type, stamps within 1/max_rate_hz of the last real return
-            h.send(3.0, last + 1 + (j * (max_rate_ns - 2)) // burst)
-        h.drain()
-
     ctx = _context()
     try:
-        res = run_hostile(sc, attack, context=ctx)
+        res = run_hostile(sc, flood_attack, context=ctx)
     finally:
         rclpy.try_shutdown(context=ctx)
     s, c = res['screened'], res['counts']
     sonar = res['sonar_published']
-    assert res['hostile_sent'] == burst * int(sc.duration_s * sc.plant_rate_hz)
+    assert res['hostile_sent'] == FLOOD_BURST * int(sc.duration_s * sc.plant_rate_hz)
     # the estimator keeps its rate: exactly the real returns were processed
     assert res['processed'] == sonar == int(sc.duration_s * sc.sonar_rate_hz)
     assert sum(c.values()) == sonar and c['rejected'] == 0
