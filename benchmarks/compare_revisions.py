@@ -38,6 +38,10 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+RUN_ALL = Path(__file__).resolve().parent / 'run_all.py'
+sys.path.insert(0, str(RUN_ALL.parent))
+from run_all import jsonable  # noqa: E402  (one copy, also used by the child below)
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BASE = 'e562f81'
 TIMING_TOL = 0.10     # |ratio - 1| within this is "same" for wall-clock figures
@@ -48,19 +52,8 @@ EXACT_TOL = 1e-9      # relative, for deterministic figures (errors, counts)
 Figure = tuple[str, str, str, str, float | None]
 
 CHILD = r'''
-import json, math, runpy, sys
-def jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [jsonable(v) for v in o]
-    if hasattr(o, 'tolist'):
-        return jsonable(o.tolist())
-    if isinstance(o, float) and not math.isfinite(o):
-        return str(o)
-    if isinstance(o, (str, int, float, bool)) or o is None:
-        return o
-    return repr(o)
+import json, runpy, sys
+jsonable = runpy.run_path(sys.argv[3])['jsonable']     # the current tree's run_all.jsonable
 mod = runpy.run_path(sys.argv[1], run_name='_compare_' + sys.argv[1].rsplit('/', 1)[-1][:-3])
 res = mod['run'](quick=sys.argv[2] == '1')
 print('\nCOMPARE_RESULT ' + json.dumps(jsonable(res)), flush=True)
@@ -285,17 +278,6 @@ def compare_rows(base: dict[str, list[Figure]], current: dict[str, list[Figure]]
     return rows
 
 
-def jsonable(o: Any) -> Any:
-    """``o`` with non-finite floats as strings ('inf', 'nan'), so the JSON is strict."""
-    if isinstance(o, dict):
-        return {str(k): jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [jsonable(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return str(o)
-    return o
-
-
 def _fmt(v: float | None) -> str:
     if v is None:
         return '-'
@@ -368,7 +350,8 @@ def prepare_base(rev: str, base_dir: Path | None) -> tuple[Path, bool]:
 def run_module(tree: Path, name: str, quick: bool) -> dict:
     """``benchmarks/NAME.py``'s ``run(quick)`` in a fresh subprocess of ``tree``'s venv."""
     proc = _run([str(tree / '.venv/bin/python'), '-c', CHILD,
-                 str(tree / 'benchmarks' / f'{name}.py'), '1' if quick else '0'],
+                 str(tree / 'benchmarks' / f'{name}.py'), '1' if quick else '0',
+                 str(RUN_ALL)],
                 tree, _env(tree), timeout=3600)
     marker = [x for x in proc.stdout.splitlines() if x.startswith('COMPARE_RESULT ')]
     if proc.returncode != 0 or not marker:

@@ -21,13 +21,15 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-def _jsonable(obj):
+def jsonable(obj):
+    """``obj`` as JSON-ready values: numpy to lists/numbers, non-finite floats as strings
+    ('inf', 'nan', so the JSON is strict), anything else unknown as its repr."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if hasattr(obj, 'tolist'):                     # numpy scalars and arrays
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, float) and not math.isfinite(obj):
         return str(obj)
     if isinstance(obj, (str, int, float, bool)) or obj is None:
@@ -69,9 +71,9 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(result, dict) and isinstance(result.get('table'), str):
             print(result['table'])
         else:
-            print(json.dumps(_jsonable(result), indent=2))
+            print(json.dumps(jsonable(result), indent=2))
         print(f'({elapsed:.1f} s)\n', flush=True)
-        doc['benchmarks'][path.stem] = dict(elapsed_s=elapsed, result=_jsonable(result))
+        doc['benchmarks'][path.stem] = dict(elapsed_s=elapsed, result=jsonable(result))
     target = out_dir / 'results.json'
     target.write_text(json.dumps(doc, indent=2) + '\n')
     print(f'wrote {target} ({command})')
