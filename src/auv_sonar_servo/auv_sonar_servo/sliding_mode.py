@@ -151,20 +151,20 @@ class SlidingModeParams:
         return replace(self, **changes)
 
     @property
-    def beyond_paper(self) -> bool:
-        """True when lag compensation, the observer or observer-state control is on."""
-        if self.disturbance_observer or self.observer_state:
-            return True
+    def lag_compensated(self) -> bool:
+        """True when some ``thruster_tau_hat > 0`` (lag compensation runs)."""
         tau = self.thruster_tau_hat     # (a plain float on a node's per-step path)
         return tau > 0.0 if isinstance(tau, float) else bool(np.any(np.asarray(tau) > 0.0))
 
     @property
+    def beyond_paper(self) -> bool:
+        """True when lag compensation, the observer or observer-state control is on."""
+        return self.disturbance_observer or self.observer_state or self.lag_compensated
+
+    @property
     def lag_adaptive(self) -> bool:
         """True when the online lag estimate runs (adaptive and some ``tau_hat > 0``)."""
-        if not self.thruster_tau_adaptive:
-            return False
-        tau = self.thruster_tau_hat
-        return tau > 0.0 if isinstance(tau, float) else bool(np.any(np.asarray(tau) > 0.0))
+        return self.thruster_tau_adaptive and self.lag_compensated
 
     @property
     def observer_on(self) -> bool:
