@@ -45,7 +45,9 @@ def test_three_processes_close_the_loop(spawn):
     try:
         deadline = time.monotonic() + 60.0
         settled = 0
-        while time.monotonic() < deadline and settled < 20:
+        # until the loop has settled AND the probe has heard the estimator (its discovery of
+        # the estimator's publisher can lag the plant's on a loaded machine)
+        while time.monotonic() < deadline and (settled < 20 or len(estimates) < 5):
             executor.spin_once(timeout_sec=0.1)
             for p in procs:
                 assert p.poll() is None, p.stderr_text(2000)
