@@ -75,6 +75,10 @@ class SurgeParams:
         for name, bounds in checks.items():
             object.__setattr__(self, name,
                                require_range_array(name, getattr(self, name), **bounds))
+        # computed once (the fields never change in place): a node's step asks every period
+        object.__setattr__(self, '_scalar', all(
+            isinstance(getattr(self, f), float) for f in
+            ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass')))
 
     def replace(self, **changes: Any) -> 'SurgeParams':
         """Return a copy with some fields changed (validated again)."""
@@ -83,8 +87,7 @@ class SurgeParams:
     @property
     def is_scalar(self) -> bool:
         """True when every field is a plain float (one vehicle, not a sweep)."""
-        return all(isinstance(getattr(self, f), float) for f in
-                   ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass'))
+        return cast(bool, self.__dict__['_scalar'])
 
 
 def initial_state(batch_shape: tuple[int, ...] = (), x0: ArrayLike = 0.0,
@@ -159,17 +162,18 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
     state = np.asarray(state, dtype=float)
     h = dt / substeps
     lag: Any
-    if state.shape == (STATE_SIZE,) and np.ndim(n) == 0 and params.is_scalar:
+    if (state.shape == (STATE_SIZE,) and params.is_scalar
+            and (isinstance(n, float) or np.ndim(n) == 0)):
         # One vehicle (a node's step): the same arithmetic on Python floats, which avoids
-        # numpy's per-call overhead on 0-d arrays (about 10x faster, equal to 1e-15).
+        # numpy's per-call overhead on 0-d arrays (about 10x faster, bit for bit the same).
         limit = params.max_propeller_speed
-        # np.ndim(n) == 0: a number; the limit is a float here (params.is_scalar)
+        # a number here; the limit is a float (params.is_scalar)
         n = cast(float, min(max(float(cast(SupportsFloat, n)), -limit), limit))
         tau = params.tau
         lag = (True, math.exp(-0.5 * h / tau), math.exp(-h / tau)) if tau > 0.0 else None
-        x, u, f_c = _rk4(float(state[X]), float(state[U]), float(state[F_C]),
-                         params.beta * n * abs(n), lag, -params.alpha, h * params.current, h,
-                         substeps, None)
+        x0, u0, f0 = state.tolist()
+        x, u, f_c = _rk4(x0, u0, f0, params.beta * n * abs(n), lag, -params.alpha,
+                         h * params.current, h, substeps, None)
         return np.array([x, u, f_c])
     n = clip_propeller_speed(n, params)
     neg_alpha, h_current, lag = _batch_constants(params, h)
@@ -204,49 +208,59 @@ def _batch_constants(params: SurgeParams, h: float) -> tuple[Any, ...]:
     return cast(tuple, cache[h])
 
 
-def _mul(a: Any, b: Any, out: Any) -> Any:
-    return a * b if out is None else np.multiply(a, b, out=out)
-
-
-def _add(a: Any, b: Any) -> Any:
-    # a + b, in place into the array ``a`` (a scratch buffer) in the batch form
-    if isinstance(a, np.ndarray):
-        a += b
-        return a
-    return a + b
-
-
 def _rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_current: Any,
          h: float, substeps: int, shape: tuple[int, ...] | None) -> tuple[Any, Any, Any]:
     """``substeps`` RK4 sub-steps of ``h`` [s] for ``x`` and ``u`` with the exact lagged
     thrust at each stage: THE surge integrator, on Python floats (``shape`` None) or on
-    batch arrays of ``shape`` (in-place ufuncs into scratch buffers; the same operations in
-    the same order either way, so one vehicle and a batch agree bit for bit)."""
-    buf: list[Any] = [None] * 7 if shape is None else [np.empty(shape) for _ in range(7)]
+    batch arrays of ``shape``. Written in augmented assignments, which rebind a float and
+    update a fresh array in place, so one text serves both at full speed (a float step about
+    0.8 us) and one vehicle and a batch agree bit for bit. ``x`` is updated in place: the
+    caller passes a copy."""
     half, sixth = 0.5 * h, h / 6.0
     for _ in range(substeps):
         if lag is not None:      # f(t) = f_inf + (f0 - f_inf) * exp(-t / tau)
             f0 = np.where(lag[0], f_c, f_inf) if shape is not None else f_c
-            step = f0 - f_inf
-            f_half = _add(_mul(step, lag[1], buf[6]), f_inf)
-            f_end = _add(_mul(step, lag[2], None if shape is None else step), f_inf)
+            f_end = f0 - f_inf
+            f_half = f_end * lag[1]
+            f_half += f_inf
+            f_end *= lag[2]
+            f_end += f_inf
         else:
             f0 = f_half = f_end = f_inf
-        k, stage = [], []
-        ui = u
-        for i, (f, dt_i) in enumerate(((f0, half), (f_half, half), (f_half, h), (f_end, None))):
-            ki = _mul(neg_alpha, ui, buf[i])            # k_i = -alpha u_i |u_i| + f_i
-            ki = _add(_mul(ki, abs(ui) if shape is None else np.abs(ui, out=buf[4]), buf[i]), f)
-            k.append(ki)
-            if dt_i is not None:                        # u_{i+1} = u + dt_i k_i
-                ui = _add(_mul(ki, dt_i, buf[5] if shape is None else np.empty(shape)), u)
-                stage.append(ui)
-        u2, u3, u4 = stage
-        s = _add(_add(_add(_mul(u2, 2.0, buf[4]), u), _mul(u3, 2.0, None if shape is None else u3)),
-                 u4)
-        x = _add(_add(x, _mul(s, sixth, buf[4])), h_current)
-        s = _add(_add(_add(_mul(k[1], 2.0, buf[4]), k[0]), _mul(k[2], 2.0, buf[2])), k[3])
-        u = u + _mul(s, sixth, buf[4])
+        # k_i = -alpha u_i |u_i| + f_i;  u_{i+1} = u + dt_i k_i
+        k1 = u * neg_alpha
+        k1 *= abs(u)
+        k1 += f0
+        u2 = k1 * half
+        u2 += u
+        k2 = u2 * neg_alpha
+        k2 *= abs(u2)
+        k2 += f_half
+        u3 = k2 * half
+        u3 += u
+        k3 = u3 * neg_alpha
+        k3 *= abs(u3)
+        k3 += f_half
+        u4 = k3 * h
+        u4 += u
+        k4 = u4 * neg_alpha
+        k4 *= abs(u4)
+        k4 += f_end
+        s = u2 * 2.0             # x += h/6 (u + 2 u2 + 2 u3 + u4) + h current
+        s += u
+        u3 *= 2.0
+        s += u3
+        s += u4
+        s *= sixth
+        x += s
+        x += h_current
+        s = k2 * 2.0             # u += h/6 (k1 + 2 k2 + 2 k3 + k4)
+        s += k1
+        k3 *= 2.0
+        s += k3
+        s += k4
+        s *= sixth
+        u = u + s
         f_c = f_end
     return x, u, f_c
 
@@ -261,18 +275,21 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
     and the top speed (``u_max = n_max sqrt(beta / alpha)``) of every vehicle of the batch;
     1 at the paper's values, at most :data:`MAX_SUBSTEPS`."""
     u = np.asarray(state, dtype=float)[..., U]
-    alpha, beta, current, n_max = (params.alpha, params.beta, params.current,
-                                   params.max_propeller_speed)
-    if all(isinstance(v, (int, float)) for v in (alpha, beta, current, n_max)):
+    alpha = params.alpha
+    if params.is_scalar:
         # scalar parameters (a node, or a batch of one model): Python floats, one reduction
-        top = n_max * math.sqrt(beta / alpha)
+        cache = params.__dict__.setdefault('_batch_cache', {})
+        floor = cache.get('scalar_floor')
+        if floor is None:        # the speeds that do not depend on the state
+            top = params.max_propeller_speed * math.sqrt(params.beta / alpha)
+            floor = cache['scalar_floor'] = max(abs(params.current),
+                                                top if math.isfinite(top) else 0.0)
         u_max = abs(float(u)) if u.ndim == 0 else float(np.max(np.abs(u)))
-        speed = max(u_max, abs(current), top if math.isfinite(top) else 0.0)
-        need = alpha * speed * dt / 0.5
+        need = alpha * max(u_max, floor) * dt / 0.5
     else:
         cache = params.__dict__.setdefault('_batch_cache', {})
         if 'floor' not in cache:   # the speeds that do not depend on the state
-            top = n_max * np.sqrt(beta / alpha)
+            top = params.max_propeller_speed * np.sqrt(params.beta / alpha)
             top = np.where(np.isfinite(top), top, 0.0)     # no propeller limit: no top speed
             cache['floor'] = np.maximum(np.abs(params.current), top)
         if np.ndim(alpha) == 0 and u.size:
