@@ -262,3 +262,146 @@ def test_features_switch_on_live_through_the_parameter_services():
     paper = simulate(sc.replace(events=()))
     late = core.t >= 50.0
     assert np.ptp(core.x[late]) < 0.5 * np.ptp(paper.x[late])
+
+
+# -- the published lag estimate (issue 11) ----------------------------------------------------
+
+#: Plant lag of the published-estimate tests: twice the prior tau_hat = 1 s of the lag
+#: controller, so the estimate has to move.
+PUBLISHED_TAU = 2.0
+
+
+@pytest.mark.pure
+def test_lag_estimate_spread_and_its_absence_while_not_estimated_online():
+    from auv_sonar_servo import lag_estimator
+
+    bank = lag_estimator.initial((2,))
+    spread0 = lag_estimator.tau_log_spread(bank)
+    np.testing.assert_allclose(spread0, np.std(np.log(lag_estimator.TAU_RATIOS)))
+    sure = bank._replace(log_l=np.where(np.arange(len(lag_estimator.TAU_RATIOS)) == 14,
+                                        0.0, -1e3) + np.zeros((2, 1)))
+    np.testing.assert_allclose(lag_estimator.tau_log_spread(sure), 0.0, atol=1e-12)
+    np.testing.assert_allclose(lag_estimator.tau_estimate(sure, [1.0, 2.0]),
+                               np.array([1.0, 2.0]) * lag_estimator.TAU_RATIOS[14])
+    adaptive = SlidingModeParams(**beyond.LAG_CONTROLLER)
+    tau, spread = SlidingModeController(adaptive).tau_online   # before the first step
+    assert float(spread) == pytest.approx(float(spread0[0]))
+    assert 0.5 < float(tau) < 1.0                               # the bank's centre
+    for params in (SlidingModeParams(), adaptive.replace(thruster_tau_adaptive=False),
+                   adaptive.replace(thruster_tau_hat=0.0)):
+        assert np.all(np.isnan(SlidingModeController(params, (3,)).tau_online))
+
+
+@pytest.mark.pure
+def test_simulate_keeps_the_lag_estimate_which_converges_to_the_plant_lag():
+    """Seeded noisy runs (8 seeds each, prior 1 s, plants 2 s, a member of the bank's grid, and
+    3 s, between two): the ``tau_estimate`` history starts at the bank's centre and is within
+    half a grid step (2^(1/8), 9 %) of the plant's lag from 10 s on; a compact record keeps
+    the same history; NaN while the lag is not estimated online."""
+    from auv_sonar_servo.lag_estimator import TAU_RATIOS
+
+    taus = np.array([PUBLISHED_TAU, 3.0])
+    sc = beyond.noisy_case(1.0, **beyond.LAG_CONTROLLER).replace(duration_s=30.0)
+    sc = sc.replace(plant=sc.plant.replace(tau=np.repeat(taus, SEEDS).reshape(2, SEEDS)))
+    r = simulate(sc, (2, SEEDS))
+    tau = r.tau_estimate
+    assert tau.shape == r.x.shape
+    first = np.flatnonzero(np.isfinite(tau[:, 0, 0]))[0]     # the first control tick
+    assert first > 0 and np.all(np.isnan(tau[:first]))
+    np.testing.assert_allclose(tau[first], np.exp(np.mean(np.log(TAU_RATIOS))), rtol=0.01)
+    late = tau[r.t >= 10.0]
+    assert np.all(np.abs(np.log(late / taus[:, None])) <= np.log(2.0) / 8)
+    compact = simulate(sc, (2, SEEDS), record=('tau_estimate',))
+    np.testing.assert_array_equal(compact.history('tau_estimate'), tau)
+    fixed = dict(beyond.LAG_CONTROLLER, thruster_tau_adaptive=False)
+    assert np.all(np.isnan(simulate(sc.replace(
+        controller=sc.controller.replace(**fixed)), (2, SEEDS), record=False).tau_estimate))
+
+
+def _run_recorded(sc, bag):
+    from auv_plant_sim.run_graph import run_scenario
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        return run_scenario(sc, context=ctx, record_dir=bag)
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def _controller_diagnostics(bag):
+    """The controller's /diagnostics key/values of a bag, in order."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    from auv_msgs_util.rosbag2_mcap import iter_messages
+    out = []
+    for m in iter_messages(bag, topics=['/diagnostics']):
+        for s in deserialize_message(m.data, DiagnosticArray).status:
+            if s.name == 'sliding_mode_controller':
+                out.append({kv.key: kv.value for kv in s.values})
+    return out
+
+
+@pytest.mark.graph
+def test_graph_publishes_and_records_the_lag_estimate(tmp_path):
+    """beyond_lag_tau1 on a plant lagging 2 s (prior 1 s): /controller/lag_estimate and the
+    controller's /diagnostics carry the estimate, the node's equals the core's, it converges
+    toward the plant's lag, and ``auv-servo analyze`` reports and plots it."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from auv_msgs_util.rosbag2_mcap import iter_messages
+    from auv_plant_sim.analysis import analyze_bag
+    from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
+
+    base = load_scenario('beyond_lag_tau1')
+    sc = base.replace(duration_s=40.0, plant=base.plant.replace(tau=PUBLISHED_TAU))
+    result = _run_recorded(sc, tmp_path / 'bag')
+    core = simulate(sc)
+    assert np.max(np.abs(result.x - core.x)) < 1e-4        # the nodes run the same core
+    msgs = [deserialize_message(m.data, JointState)
+            for m in iter_messages(tmp_path / 'bag', topics=['/controller/lag_estimate'])]
+    ticks = int(round(sc.duration_s * sc.control_rate_hz)) - 1
+    assert len(msgs) == ticks                              # one per control cycle
+    assert all(list(m.name) == list(ESTIMATE_NAMES) for m in msgs)
+    tau = np.array([m.position[0] for m in msgs])
+    spread = np.array([m.position[1] for m in msgs])
+    div = int(round(sc.plant_rate_hz / sc.control_rate_hz))   # control tick i + 1: core row
+    np.testing.assert_allclose(tau, core.tau_estimate[div::div][:ticks], rtol=1e-6)
+    assert tau[0] < 1.0 and spread[0] > 1.0                # the bank's centre, equal weights
+    late = tau[int(10.0 * sc.control_rate_hz):]            # from 10 s on
+    assert np.all(np.abs(late / PUBLISHED_TAU - 1.0) <= 0.01)
+    assert spread[-1] < 0.05
+    diags = _controller_diagnostics(tmp_path / 'bag')
+    assert len(diags) >= 2 * sc.duration_s - 2             # 2 Hz
+    assert all('thruster_tau_estimate_s' in d and 'thruster_tau_log_spread' in d for d in diags)
+    last = diags[-1]
+    assert abs(float(last['thruster_tau_estimate_s']) / PUBLISHED_TAU - 1.0) <= 0.01
+    assert 0.0 <= float(last['thruster_tau_log_spread']) < 0.05
+    metrics = analyze_bag(tmp_path / 'bag', out_dir=tmp_path / 'analysis')
+    assert metrics['thruster_tau_estimate_s'] == pytest.approx(tau[-1])
+    assert metrics['thruster_tau_log_spread'] == pytest.approx(spread[-1])
+    assert (tmp_path / 'analysis' / 'thruster_lag.png').stat().st_size > 1000
+
+
+@pytest.mark.graph
+def test_default_graph_publishes_no_lag_estimate(tmp_path):
+    """The paper's law (adaptive off): no message on /controller/lag_estimate, the
+    controller's /diagnostics keys as before, no lag entry or plot in the analysis."""
+    from auv_msgs_util.rosbag2_mcap import read_bag_info
+    from auv_plant_sim.analysis import analyze_bag
+
+    sc = load_scenario('paper_step').replace(duration_s=5.0)
+    _run_recorded(sc, tmp_path / 'bag')
+    counts = {name: t.message_count for name, t in read_bag_info(tmp_path / 'bag').topics.items()}
+    assert counts.get('/controller/lag_estimate', 0) == 0
+    assert counts['/controller/state'] > 0
+    keys = {'setpoint_m', 'cycles', 'failsafe_cycles', 'setpoints_refused', 'z'}
+    law = {'sigma', 'x_err', 'n'}                          # once the law has run
+    diags = _controller_diagnostics(tmp_path / 'bag')
+    assert diags and all(set(d) in (keys, keys | law) for d in diags)
+    assert set(diags[-1]) == keys | law
+    metrics = analyze_bag(tmp_path / 'bag', out_dir=tmp_path / 'analysis')
+    assert not any(k.startswith('thruster_tau') for k in metrics)
+    assert not (tmp_path / 'analysis' / 'thruster_lag.png').exists()

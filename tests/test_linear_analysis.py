@@ -181,8 +181,8 @@ def test_overlay_boundary_draws_the_critical_tau_of_each_column():
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from auv_plant_sim.linear_analysis import (critical_tau, critical_tau_along,
-                                                 overlay_boundary)
+    from auv_plant_sim.linear_analysis import (boundary_label, critical_tau,
+                                                 critical_tau_along, overlay_boundary)
     sc = load_scenario('paper_step')
     etas = [0.3048, 0.6096]
     fig, ax = plt.subplots()
@@ -192,6 +192,13 @@ def test_overlay_boundary_draws_the_critical_tau_of_each_column():
     expected = [critical_tau(sc, k=e / phi) for e in etas]
     np.testing.assert_allclose(line.get_xdata(), etas)
     np.testing.assert_allclose(line.get_ydata(), expected)
+    # always the paper's law's boundary; a map of the features says they are not modelled
+    assert line.get_label() == boundary_label(sc) and "paper's law" in line.get_label()
+    assert 'not modelled' not in line.get_label()
+    features = load_scenario('beyond_all_three')
+    overlay_boundary(ax, features, 'controller.eta', etas, 'plant.tau', [0.0, 0.5, 1.0])
+    assert "paper's law" in ax.lines[-1].get_label()
+    assert 'features on the map not modelled' in ax.lines[-1].get_label()
     assert all(0.5 < t < 2.0 for t in expected), expected
     np.testing.assert_allclose(critical_tau_along(sc, 'controller.phi', [phi]), expected[:1])
     with pytest.raises(ValueError, match='plant.tau on one axis'):

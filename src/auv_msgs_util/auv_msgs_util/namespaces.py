@@ -20,7 +20,8 @@ __all__ = ['VEHICLE_TOPICS', 'GLOBAL_TOPICS', 'normalize_namespace', 'namespace_
            'vehicle_seed', 'diagnostic_name', 'split_topic', 'namespaces_in', 'node_section']
 
 VEHICLE_TOPICS = ('sonar/range', 'truth/odom', 'thruster/thrust', 'thruster/command',
-                  'range_estimate', 'controller/state', 'disturbance_estimate', 'setpoint')
+                  'range_estimate', 'controller/state', 'disturbance_estimate',
+                  'controller/lag_estimate', 'setpoint')
 """The relative topic names of one vehicle's graph."""
 GLOBAL_TOPICS = ('/clock', '/diagnostics')
 """Topics that stay global under a namespace (one /clock, the ROS-wide /diagnostics)."""

@@ -134,6 +134,10 @@ def run(args: argparse.Namespace) -> int:
             ('failsafe time', f"{_fmt(m['failsafe_time_s'], ' s', '.2f')} "
                               f"({m['failsafe_source']})"),
         ]
+        if 'thruster_tau_estimate_s' in m:
+            rows.append(('thruster lag estimate (final)',
+                         f"{_fmt(m['thruster_tau_estimate_s'], ' s', '.3f')} (log spread "
+                         f"{_fmt(m['thruster_tau_log_spread'], '', '.3f')})"))
         width = max(len(k) for k, _ in rows)
         for k, v in rows:
             print(f'{k:<{width}}  {v}')

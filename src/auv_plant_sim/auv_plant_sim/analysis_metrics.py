@@ -4,7 +4,8 @@
 Settling time (in the band of :func:`~auv_msgs_util.metrics.settling_band`, its noise floor
 from the ``/sonar/range`` variance), overshoot, steady-state error, IAE, propeller chatter,
 estimator error against truth, the sonar returns accepted / rejected / invalid within the bag,
-failsafe time. The setpoint and the target position are derived from the bag unless given.
+failsafe time, and the final online thruster-lag estimate when the bag has one. The setpoint
+and the target position are derived from the bag unless given.
 """
 
 from __future__ import annotations
@@ -163,4 +164,7 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
     out['failsafe_time_s'] = ft
     out['failsafe_source'] = src
     out['failsafe_cycles'] = as_int(s.controller_last.get('failsafe_cycles'))
+    if s.lag_t.size:       # /controller/lag_estimate: only while the lag is estimated online
+        out['thruster_tau_estimate_s'] = float(s.lag_tau[-1])
+        out['thruster_tau_log_spread'] = float(s.lag_spread[-1])
     return clean_json(out)

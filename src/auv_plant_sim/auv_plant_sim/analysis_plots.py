@@ -1,6 +1,7 @@
 """Plots of ``auv-servo analyze`` (``DIR/*.png``): position and setpoint, propeller speed,
 sliding-surface terms (the paper's Fig. 4), estimate vs truth with a +-2 sigma band, NIS with
-its gate; several bags (or vehicles) overlaid."""
+its gate, and the online thruster-lag estimate when a bag has one; several bags (or vehicles)
+overlaid."""
 
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ __all__ = ['write_plots', 'start_time']
 
 
 def write_plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list[Path]:
-    """The five PNG plots of ``runs`` ((series, metrics) pairs, overlaid) in ``out``; their
-    paths."""
+    """The five PNG plots of ``runs`` ((series, metrics) pairs, overlaid) in ``out``, a sixth
+    (``thruster_lag.png``) when some bag has an online lag estimate; their paths."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -123,6 +124,24 @@ def write_plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     save(fig, 'nis.png')
+
+    # online thruster-lag estimate with its spread (x/÷ exp(log spread))
+    if any(s.lag_t.size for s, _m in runs):
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        for i, ((s, _m), t0) in enumerate(zip(runs, t0s)):
+            if not s.lag_t.size:
+                continue
+            c = colors[i % len(colors)]
+            name = f'{s.name} ' if multi else ''
+            band = np.exp(s.lag_spread)
+            ax.fill_between(s.lag_t - t0, s.lag_tau / band, s.lag_tau * band, color=c,
+                            alpha=0.25, lw=0, label=f'{name}estimate ×/÷ exp(log spread)')
+            ax.plot(s.lag_t - t0, s.lag_tau, color=c, lw=1.2, label=f'{name}estimate')
+        ax.set(xlabel='time [s]', ylabel=r'thruster lag $\hat\tau$ [s]',
+               title='Online thruster-lag estimate (/controller/lag_estimate)')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        save(fig, 'thruster_lag.png')
     return written
 
 

@@ -3,7 +3,8 @@
 Reads a bag with a fast, validating MCAP scanner (chunk and data-section CRCs, record bounds,
 statistics and ``rosbag2`` metadata counts: a truncated, bit-flipped or non-MCAP input raises
 :class:`~auv_msgs_util.rosbag2_mcap.BagError`) and decodes only the fields it needs straight from
-the CDR bytes (``sensor_msgs/Range``, ``nav_msgs/Odometry``, ``sensor_msgs/JointState``,
+the CDR bytes (``sensor_msgs/Range``, ``nav_msgs/Odometry``, ``sensor_msgs/JointState``:
+command, controller state and the online thruster-lag estimate,
 ``geometry_msgs/PointStamped``); ``/diagnostics`` (a few Hz) goes through
 ``rclpy.serialization.deserialize_message``. The sonar returns accepted / rejected / invalid
 within the bag come from the estimator's cumulative ``/diagnostics`` counters
@@ -20,7 +21,7 @@ import math
 import os
 import struct
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ from auv_msgs_util.bag_common import BagError
 from auv_msgs_util.bag_reader import ChannelRef, resolve_bag, scan_bag
 from auv_msgs_util.cdr import (CdrError, decode_joint_state, decode_odometry,
                                decode_point_stamped_x, decode_range_variance)
+from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
 
 __all__ = ['AnalysisError', 'BagSeries', 'COUNT_KEYS', 'PROGRESS_THRESHOLD', 'load_series',
            'load_fleet', 'counts_over_bag', 'as_float', 'as_int']
@@ -86,6 +88,11 @@ class BagSeries:
     setpoint_topic: float | None
     message_count: int
     namespace: str = '/'
+    #: ``/controller/lag_estimate``: stamps [s], the online thruster-lag estimate [s] and its
+    #: log spread (empty when the lag was not estimated online)
+    lag_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lag_tau: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lag_spread: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class _Collector:
@@ -99,6 +106,7 @@ class _Collector:
         self.state_rows: list[list[float]] = []
         self.diag: list[bytes] = []
         self.setpoint: list[tuple] = []
+        self.lag: list[tuple] = []
         self.problems: list[str] = []
 
     def on_channel(self, ch: ChannelRef, rel: str) -> Any:
@@ -116,6 +124,8 @@ class _Collector:
             return self._state
         if rel == 'setpoint' and t == 'geometry_msgs/msg/PointStamped':
             return self._wrap(self.setpoint.append, decode_point_stamped_x, topic)
+        if rel == 'controller/lag_estimate' and t == 'sensor_msgs/msg/JointState':
+            return self._wrap(self.lag.append, _lag_estimate, topic)
         return None
 
     def has_data(self) -> bool:
@@ -171,6 +181,13 @@ class _FleetCollector:
 def _command(data: Any) -> tuple[float, float]:
     t, _names, _pos, vel = decode_joint_state(data)
     return t, (vel[0] if vel else math.nan)
+
+
+def _lag_estimate(data: Any) -> tuple[float, float, float]:
+    t, names, pos, _vel = decode_joint_state(data)
+    values = dict(zip(names, pos))
+    tau, spread = ESTIMATE_NAMES
+    return t, values.get(tau, math.nan), values.get(spread, math.nan)
 
 
 def _cols(rows: list[tuple], k: int) -> list[np.ndarray]:
@@ -276,6 +293,7 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
     tt, tx, tv = _sorted(tt, tx, tv)
     et, ex, ev, evar, evarv = _sorted(et, ex, ev, evar, evarv)
     ct, cv = _sorted(ct, cv)
+    lt, ltau, lspread = _sorted(*_cols(col.lag, 3))
     st_t = np.asarray(col.state_t, dtype=float)
     rows = (np.asarray(col.state_rows, dtype=float) if col.state_rows
             else np.zeros((0, len(col.state_names or []))))
@@ -289,7 +307,8 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
         gate=np.asarray(gate), estimator_last=est_last, controller_t=np.asarray(ctl_t),
         controller_level=np.asarray(ctl_level, dtype=int), controller_last=ctl_last,
         estimator_counts=counts_over_bag(est_counts, diag_t, rt),
-        setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n)
+        setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n,
+        lag_t=lt, lag_tau=ltau, lag_spread=lspread)
 
 
 COUNT_KEYS = ('accepted', 'rejected', 'invalid', 'reacquired')

@@ -265,7 +265,9 @@ class SimulationResult:
 
     Positions are in the target frame [m] (``-range``); ``n`` in rad/s; ``thrust`` the lagged
     thrust per unit mass [m/s^2]. Estimator arrays are NaN for perfect-state runs; ``d_hat``
-    is the controller's disturbance estimate [m/s^2], NaN while its observer is off.
+    is the controller's disturbance estimate [m/s^2], NaN while its observer is off;
+    ``tau_estimate`` its online thruster-lag estimate [s], NaN while the lag is not estimated
+    online (``SlidingModeController.tau_online``).
     """
 
     t: np.ndarray
@@ -287,6 +289,7 @@ class SimulationResult:
     counts: dict[str, np.ndarray]
     scenario: Scenario
     d_hat: np.ndarray | None = None
+    tau_estimate: np.ndarray | None = None
     every: dict[str, int] = field(default_factory=dict)
 
     def history(self, name: str) -> np.ndarray:
@@ -321,7 +324,8 @@ def _f32(value: Any) -> np.ndarray:
 
 #: Variables that change only on a sonar tick / on a control tick (and are held in between).
 SONAR_RATE = ('x_est', 'xdot_est', 'x_est_std', 'range_measured', 'nis')
-CONTROL_RATE = ('n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'd_hat')
+CONTROL_RATE = ('n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'd_hat',
+                'tau_estimate')
 
 
 def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
@@ -365,7 +369,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
 
     names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
              'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'range_measured', 'nis',
-             'setpoint', 'd_hat')
+             'setpoint', 'd_hat', 'tau_estimate')
     full = record is True
     rows = steps + 1 if full else 1
     every = {k: 1 for k in names}
@@ -430,6 +434,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 for name in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
                     last[name] = np.where(step.ok, getattr(out, name), last[name])
             last['d_hat'] = controller.controller.d_hat
+            last['tau_estimate'] = controller.controller.tau_online[0]
         if isinstance(record, bool):
             if record or k == steps:   # record=False keeps only the final sample
                 last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],

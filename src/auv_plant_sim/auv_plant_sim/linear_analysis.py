@@ -343,6 +343,15 @@ def critical_tau_along(scenario: Scenario | str | Path, field: str, values: Iter
     return np.array(out)
 
 
+def boundary_label(scenario: Scenario) -> str:
+    """Legend label of the linearised boundary on a map of ``scenario``: always the paper's
+    law's (this module linearises the law without lag compensation, observer or observer
+    state), said so when the scenario runs any of them."""
+    label = r"paper's law: linearised critical $\tau$"
+    return label + '\n(features on the map not modelled)' if scenario.controller.beyond_paper \
+        else label
+
+
 def overlay_boundary(ax: object, scenario: Scenario, x_field: str, x_values: Iterable[float],
                      y_field: str, y_values: Iterable[float]) -> None:
     """Draw the linearised critical-tau line on a sweep heat map (``auv-servo sweep
@@ -355,9 +364,10 @@ def overlay_boundary(ax: object, scenario: Scenario, x_field: str, x_values: Ite
     values = np.asarray(list(values), dtype=float)
     tc = critical_tau_along(scenario, other, values)
     line = (tc, values) if x_field == 'plant.tau' else (values, tc)
-    ax.plot(*line, 'w--', lw=2, label=r'linearised critical $\tau$')  # type: ignore[attr-defined]
+    ax.plot(*line, 'w--', lw=2, label=boundary_label(scenario))  # type: ignore[attr-defined]
 
 
 __all__ = ['NoLinearEquilibrium', 'Equilibrium', 'equilibrium', 'kalman_gain', 'monodromy',
            'spectral_radius', 'growth_rate', 'with_overrides', 'critical_tau',
-           'critical_tau_grid', 'critical_tau_along', 'overlay_boundary', 'BOUNDARY_FIELDS']
+           'critical_tau_grid', 'critical_tau_along', 'boundary_label', 'overlay_boundary',
+           'BOUNDARY_FIELDS']

@@ -22,7 +22,8 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.closed_loop import SECTIONS, Scenario, load_scenario
-from auv_plant_sim.linear_analysis import critical_tau, critical_tau_grid, with_overrides
+from auv_plant_sim.linear_analysis import (boundary_label, critical_tau, critical_tau_grid,
+                                            with_overrides)
 
 K_FIELDS = ('controller.eta', 'controller.phi')
 Q_FIELD = 'estimator.process_noise'
@@ -180,8 +181,7 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     else:
         mesh = ax.scatter(x, tau, c=frac, cmap='RdYlGn', vmin=0, vmax=1, s=40)
     fig.colorbar(mesh, ax=ax, label='fraction of seeds stable (nonlinear sweep)')
-    ax.plot(xs, np.where(np.isfinite(tc), tc, np.nan), 'k-', lw=2,
-            label=r'linearised critical $\tau$')
+    ax.plot(xs, np.where(np.isfinite(tc), tc, np.nan), 'k-', lw=2, label=boundary_label(sc))
     ax.scatter([d[key] for d in differ], [d['tau_s'] for d in differ], marker='x', c='k',
                s=30, label='verdicts differ')
     if key == 'q':

@@ -46,6 +46,9 @@ TAU_RATIOS = 2.0 ** (np.arange(-12, 11) / 4.0)
 FORGETTING_S = 10.0
 #: Position error [m] above which the data weigh the models (persistent excitation gate).
 EXCITATION_M = 0.15
+#: Names of the estimate [s] and its spread (:func:`tau_log_spread`) where they are published
+#: (``/controller/lag_estimate``, a sensor_msgs/JointState with the values in ``position``).
+ESTIMATE_NAMES = ('tau_estimate', 'tau_log_spread')
 
 
 class LagBank(NamedTuple):
@@ -78,6 +81,15 @@ def weights(bank: LagBank) -> np.ndarray:
 def tau_estimate(bank: LagBank, tau_hat: ArrayLike) -> np.ndarray:
     """Weighted geometric mean of the candidate lags [s]."""
     return np.exp(np.sum(weights(bank) * np.log(candidates(tau_hat)), axis=-1))
+
+
+def tau_log_spread(bank: LagBank) -> np.ndarray:
+    """Spread of :func:`tau_estimate`: the weighted standard deviation of ``ln tau_m`` about
+    the estimate's log (dimensionless; about the relative standard deviation, 0.1 ~ 10 %)."""
+    w = weights(bank)
+    log_r = np.log(TAU_RATIOS)         # ln tau_m - ln tau_hat: the spread is tau_hat-free
+    mean = np.sum(w * log_r, axis=-1, keepdims=True)
+    return np.sqrt(np.sum(w * (log_r - mean) ** 2, axis=-1))
 
 
 def mixed(bank: LagBank) -> tuple[np.ndarray, dob.ObserverState]:

@@ -326,6 +326,22 @@ class SlidingModeController:
                                self.batch_shape).copy()
 
     @property
+    def tau_online(self) -> tuple[np.ndarray, np.ndarray]:
+        """The online lag estimate [s] and its spread (:func:`lag_estimator.tau_log_spread`,
+        dimensionless), NaN where the lag is not estimated online (``lag_adaptive`` off or
+        ``thruster_tau_hat = 0``); before the first step the bank's equal-weight values."""
+        p = self.params
+        if not p.lag_adaptive:
+            nan = np.full(self.batch_shape, np.nan)
+            return nan, nan.copy()
+        bank = self.lag_bank if self.lag_bank is not None else lag_estimator.initial(
+            self.batch_shape)
+        on = np.asarray(p.thruster_tau_hat) > 0.0
+        tau = lag_estimator.tau_estimate(bank, np.where(on, p.thruster_tau_hat, 1.0))
+        return np.where(on, tau, np.nan), np.where(on, lag_estimator.tau_log_spread(bank),
+                                                   np.nan)
+
+    @property
     def d_hat(self) -> np.ndarray:
         """Observer estimate of the lumped disturbance acceleration [m/s^2] (NaN when off)."""
         return self.observer.x[..., 2]

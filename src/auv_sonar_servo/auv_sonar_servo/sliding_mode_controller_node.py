@@ -7,8 +7,11 @@ Subscribes ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/setpoint
 (sensor_msgs/JointState whose names are the surface terms and whose positions are their
 values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited), while
 the disturbance observer runs ``/disturbance_estimate`` (geometry_msgs/AccelWithCovarianceStamped,
-linear.x = lumped disturbance acceleration [m/s^2], covariance[0] its variance), and at
-``diagnostics_rate_hz`` ``/diagnostics``.
+linear.x = lumped disturbance acceleration [m/s^2], covariance[0] its variance), while
+the thruster lag is estimated online ``/controller/lag_estimate`` (sensor_msgs/JointState,
+positions named ``tau_estimate`` [s] and ``tau_log_spread``, the weighted standard deviation
+of ln tau over the observer bank), and at ``diagnostics_rate_hz`` ``/diagnostics`` (with
+``thruster_tau_estimate_s`` and ``thruster_tau_log_spread`` while the lag is estimated).
 
 Stand-off: a setpoint outside ``[-max_standoff, -min_standoff]`` (m, target frame) or a
 ``/setpoint`` whose ``header.frame_id`` is neither empty nor ``target_frame`` is refused and
@@ -47,6 +50,7 @@ from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameter
 from auv_msgs_util.state_changes import StateChanges
 from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS, ControllerPipeline,
                                                  failsafe_reason)
+from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
                                           SlidingModeParams)
 from auv_sonar_servo.standoff import TARGET_FRAME, check_setpoint, check_setpoint_frame
@@ -87,7 +91,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               'compensated thrust follows the law [s], > 0', 1e-3, 60.0),
     ParamSpec('thruster_tau_adaptive', _C.thruster_tau_adaptive, 'Estimate the thruster lag '
               'online (a bank of observers with lags 1/8 .. 5.7x thruster_tau_hat); the '
-              'compensation follows the estimate; false = tau_hat fixed'),
+              'compensation follows the estimate (published on /controller/lag_estimate and '
+              '/diagnostics); false = tau_hat fixed'),
     ParamSpec('disturbance_observer', _C.disturbance_observer, 'Cancel the observed lumped '
               'disturbance acceleration in the law (published on /disturbance_estimate); '
               'false = the paper'),
@@ -152,6 +157,7 @@ class SlidingModeControllerNode(LifecycleNode):
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._command_msg = JointState(name=['propeller'])     # refilled every cycle
         self._state_msg = JointState(name=list(STATE_NAMES))
+        self._lag_msg = JointState(name=list(ESTIMATE_NAMES))
         self.command_pub = self.create_lifecycle_publisher(JointState, 'thruster/command',
                                                            _RELIABLE)
         self.state_pub = self.create_lifecycle_publisher(JointState, 'controller/state',
@@ -164,6 +170,8 @@ class SlidingModeControllerNode(LifecycleNode):
                                           _RELIABLE)
         self.disturbance_pub = self.create_lifecycle_publisher(
             AccelWithCovarianceStamped, 'disturbance_estimate', _RELIABLE)
+        self.lag_pub = self.create_lifecycle_publisher(JointState, 'controller/lag_estimate',
+                                                       _RELIABLE)
         self.create_timer(self.period, self._on_timer)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
         p = self.controller.params
@@ -341,6 +349,11 @@ class SlidingModeControllerNode(LifecycleNode):
             accel.accel.accel.linear.x = float(self.controller.d_hat)
             accel.accel.covariance[0] = float(self.controller.d_hat_variance)
             self.disturbance_pub.publish(accel)
+        if self.controller.params.lag_adaptive:
+            lag = self._lag_msg
+            lag.header.stamp = state.header.stamp
+            lag.position = [float(v) for v in self.controller.tau_online]
+            self.lag_pub.publish(lag)
 
     def _log_failsafe(self, reason: str | None) -> None:
         z = float(self.controller.z)
@@ -386,6 +399,10 @@ class SlidingModeControllerNode(LifecycleNode):
                   'z': float(self.controller.z)}
         if out is not None:
             values.update(sigma=float(out.sigma), x_err=float(out.x_err), n=float(out.n))
+        if self.controller.params.lag_adaptive:     # absent while the lag is not estimated
+            tau, spread = self.controller.tau_online
+            values.update(thruster_tau_estimate_s=float(tau),
+                          thruster_tau_log_spread=float(spread))
         status.values = [KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
                          for k, v in values.items()]
         return status
