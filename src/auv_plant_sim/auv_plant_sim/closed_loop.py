@@ -384,6 +384,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                         steps // every[k] + 1 if every[k] else 1,) + shape, np.nan)
             for k in names}
     last = {k: np.full(shape, np.nan) for k in names}
+    no_tau = np.full(shape, np.nan)     # tau_estimate while the lag is not estimated online
     last['n'] = np.zeros(shape)
     for k in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
         last[k] = np.zeros(shape)
@@ -434,7 +435,8 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 for name in ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching'):
                     last[name] = np.where(step.ok, getattr(out, name), last[name])
             last['d_hat'] = controller.controller.d_hat
-            last['tau_estimate'] = controller.controller.tau_online[0]
+            ctl = controller.controller
+            last['tau_estimate'] = ctl.tau_online[0] if ctl.params.lag_adaptive else no_tau
         if isinstance(record, bool):
             if record or k == steps:   # record=False keeps only the final sample
                 last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
