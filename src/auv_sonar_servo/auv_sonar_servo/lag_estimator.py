@@ -85,7 +85,12 @@ def tau_estimate(bank: LagBank, tau_hat: ArrayLike) -> np.ndarray:
 
 def tau_log_spread(bank: LagBank) -> np.ndarray:
     """Spread of :func:`tau_estimate`: the weighted standard deviation of ``ln tau_m`` about
-    the estimate's log (dimensionless; about the relative standard deviation, 0.1 ~ 10 %)."""
+    the estimate's log (dimensionless; about the relative standard deviation, 0.1 ~ 10 %).
+
+    It says how far the members still disagree, not how far the estimate is from the plant:
+    the over-confident likelihoods (module docstring) drive the weights onto one member, so
+    it falls toward 0 while the plant's lag may lie up to half a grid step (2^(1/8), 9 %)
+    from that member (plant 2.5 s: estimate 2.38 s, spread 0 within 10 s)."""
     w = weights(bank)
     log_r = np.log(TAU_RATIOS)         # ln tau_m - ln tau_hat: the spread is tau_hat-free
     mean = np.sum(w * log_r, axis=-1, keepdims=True)
