@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.sweep import SweepSpec, history_bytes_per_run, sweep
+from auv_plant_sim.sweep import SweepSpec, sweep
+from auv_plant_sim.sweep_plan import history_bytes_per_run
 
 COMMAND = '.venv/bin/python benchmarks/bench_sweep.py'
 
@@ -76,6 +77,7 @@ def run(quick: bool = False, seeds: int = 652) -> dict:
                               vehicle_steps=s['vehicle_steps'],
                               vehicle_steps_per_s=s['vehicle_steps_per_s'], chunks=s['chunks'],
                               chunk_runs=s['chunk_runs'],
+                              largest_chunk_runs=s['largest_chunk_runs'],
                               sweep='small' if spec.duration_s == small.duration_s and
                               spec.seeds == small.seeds else 'big')
             tables[name] = _tables(out)
@@ -105,11 +107,11 @@ def run(quick: bool = False, seeds: int = 652) -> dict:
              + (f' --seeds {seeds}' if seeds != 652 and not quick else ''),
              f'1-min load average: {load0:.1f} at the start, {load1:.1f} at the end, on '
              f'{os.cpu_count()} cores (other processes share them: compare ratios)', '',
-             '| engine | sweep | vehicle-steps | chunks x runs | wall s | of it start s | '
+             '| engine | sweep | vehicle-steps | chunks x largest | wall s | of it start s | '
              'vehicle-steps/s |', '|---|---|---|---|---|---|---|']
     for name, r in rows.items():
         lines.append(f"| {name} | {r['sweep']} | {r['vehicle_steps']:.3g} | {r['chunks']} x "
-                     f"{r['chunk_runs']} | {r['wall_s']:.2f} | {r['start_s']:.2f} | "
+                     f"{r['largest_chunk_runs']} | {r['wall_s']:.2f} | {r['start_s']:.2f} | "
                      f"{r['vehicle_steps_per_s']:.3g} |")
     lines += ['',
               f'default chunks / baseline 32-run chunks (1 job): {chunk_gain:.1f}x vehicle-steps/s',

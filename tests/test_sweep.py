@@ -20,7 +20,9 @@ from auv_plant_sim import cli
 from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, parse_sets
 from auv_plant_sim.sonar import RowStreams
-from auv_plant_sim.sweep import SweepSpec, run_metrics, sweep
+from auv_plant_sim.sweep import SweepSpec, build_points, run_chunk, run_metrics, sweep
+from auv_plant_sim.sweep_engines import ChunkProgress
+from auv_plant_sim.sweep_plan import makespan, plan_chunks
 
 BIN = Path(sys.executable).parent
 TINY = ['--grid', 'plant.tau=0,0.8', '--grid', 'controller.eta=0.3048,0.6096',
@@ -103,7 +105,8 @@ def test_in_process_equals_two_worker_local_cluster_bitwise(tmp_path):
     one = sweep(spec, tmp_path / 'inproc', plots=False)
     two = sweep(tiny_spec(chunk_runs=2), tmp_path / 'dask', workers=2, plots=False)
     assert two['engine']['kind'] == 'dask-local' and two['engine']['workers'] == 2
-    assert one['chunks'] == 2 and two['chunks'] == 8   # sonar values split the points
+    # sonar values split the points; 12 runs in chunks of <= 2: 6, a multiple of 2 workers
+    assert one['chunks'] == 2 and (two['chunks'], two['plan_parallel']) == (6, 2)
     for name in ('runs.parquet', 'points.parquet'):
         assert_tables_bitwise_equal(tmp_path / 'inproc' / name, tmp_path / 'dask' / name)
     runs = pq.read_table(tmp_path / 'inproc' / 'runs.parquet').to_pydict()
@@ -121,6 +124,17 @@ def test_in_process_equals_two_worker_local_cluster_bitwise(tmp_path):
 
 
 @pytest.mark.process
+def test_local_cluster_sweep_shuts_down_without_a_traceback(tmp_path, spawn):
+    # issue 9: the LocalCluster's shutdown printed a CommClosedError heartbeat traceback
+    out = tmp_path / 'sweep'
+    proc = spawn([BIN / 'auv-servo', 'sweep', *TINY, '--workers', '2', '--out', out])
+    assert proc.wait(timeout=180) == 0, proc.stderr_text()
+    err = proc.stderr_text(None)
+    assert 'Traceback' not in err and 'CommClosedError' not in err, err
+    assert json.loads((out / 'summary.json').read_text())['engine']['workers'] == 2
+
+
+@pytest.mark.process
 def test_two_process_in_process_engine_equals_one_process_bitwise(tmp_path):
     # issue 9: chunks on 2 local processes (and other chunk sizes) give the same tables
     one = sweep(tiny_spec(), tmp_path / 'one', plots=False)
@@ -129,6 +143,107 @@ def test_two_process_in_process_engine_equals_one_process_bitwise(tmp_path):
     assert one['chunks'] == 2 and two['chunks'] == 4
     for name in ('runs.parquet', 'points.parquet'):
         assert_tables_bitwise_equal(tmp_path / 'one' / name, tmp_path / 'two' / name)
+
+
+def single_group_spec(**kw) -> SweepSpec:
+    # 6 points in one group (tau and eta are batched) x 3 seeds = 18 runs
+    args = dict(scenario='paper_step', grid=(('plant.tau', (0.0, 0.4, 0.8)),
+                                             ('controller.eta', (0.3048, 0.6096))),
+                seeds=3, duration_s=6.0, window_s=2.0, chunk_runs=8)
+    args.update(kw)
+    return SweepSpec(**args)
+
+
+@pytest.mark.process
+def test_balanced_plan_gives_the_fixed_plans_tables_and_a_resume_keeps_it(tmp_path):
+    # issue 9: 3 chunks of 6 runs in one process; on 2 processes a multiple of 2 (4 chunks of
+    # 6, 6, 3, 3 runs), the same tables bit for bit; a resume on 1 process keeps that plan
+    one = sweep(single_group_spec(), tmp_path / 'one', plots=False)
+    two = sweep(single_group_spec(), tmp_path / 'two', plots=False, jobs=2)
+    assert (one['chunks'], one['plan_parallel']) == (3, 1)
+    assert (two['chunks'], two['plan_parallel'], two['largest_chunk_runs']) == (4, 2, 6)
+    for name in ('runs.parquet', 'points.parquet'):
+        assert_tables_bitwise_equal(tmp_path / 'one' / name, tmp_path / 'two' / name)
+    kept = sorted((tmp_path / 'two' / 'chunks').glob('chunk_*.parquet'))
+    kept[1].unlink()
+    (tmp_path / 'two' / 'runs.parquet').unlink()
+    again = sweep(single_group_spec(), tmp_path / 'two', plots=False, resume=True)
+    assert (again['chunks'], again['plan_parallel']) == (4, 2)
+    assert again['runs_computed'] == 18 - again['runs_resumed'] < 18
+    for name in ('runs.parquet', 'points.parquet'):
+        assert_tables_bitwise_equal(tmp_path / 'one' / name, tmp_path / 'two' / name)
+
+
+def _plan_shapes():
+    # (grid, seeds, max_runs): one group; groups of unequal sizes (sonar values are not
+    # batched); seeds over several blocks; the issue's 5 chunks of 4,096 runs
+    tau = ('plant.tau', tuple(0.1 * i for i in range(16)))
+    eta = ('controller.eta', tuple(0.1 + 0.05 * i for i in range(16)))
+    yield (tau, eta), 80, 4096                                       # 20,480 runs: 5 chunks
+    yield (tau,), 7, 10                                             # 112 runs, seeds split
+    yield (('plant.tau', (0.0, 0.4, 0.8)), ('sonar.noise_amplitude', (0.1, 0.2))), 5, 4
+    yield (('plant.tau', (0.0, 0.4, 0.8, 1.2, 1.6)),), 1, 2                # 5 runs, 3 chunks
+    yield (tau, ('sonar.noise_amplitude', (0.1, 0.2, 0.3))), 9, 50
+
+
+@pytest.mark.pure
+@pytest.mark.parametrize('parallel', [1, 2, 3, 4])
+@pytest.mark.parametrize('shape', list(_plan_shapes()), ids=lambda s: f'{s[1]}seeds-{s[2]}')
+def test_chunk_plan_covers_every_run_once_in_a_multiple_of_the_processes(shape, parallel):
+    grid, seeds, max_runs = shape
+    spec = SweepSpec(scenario='paper_step', grid=grid, seeds=seeds, duration_s=6.0,
+                     window_s=2.0)
+    _, rows = build_points(spec)
+    fixed = plan_chunks(spec, rows, max_runs)
+    chunks = plan_chunks(spec, rows, max_runs, parallel)
+    runs = [(p, j) for c in chunks for p in c.points for j in c.seed_indices]
+    assert sorted(runs) == [(p, j) for p in range(len(rows)) for j in range(seeds)]
+    assert [c.index for c in chunks] == list(range(len(chunks)))
+    assert max(c.runs for c in chunks) <= max_runs
+    sonar = {i: rows[p][-1] for i, c in enumerate(chunks) for p in c.points}
+    if len(grid) > 1 and grid[-1][0].startswith('sonar.'):   # one sonar value per chunk
+        assert all(len({rows[p][-1] for p in c.points}) == 1 for c in chunks), sonar
+    if parallel == 1:
+        assert chunks == fixed
+        return
+    assert len(fixed) > 1 and len(chunks) % parallel == 0
+    # the busiest process does no more than its share plus one of the larger chunks
+    total = len(rows) * seeds
+    assert makespan([c.runs for c in chunks], parallel) <= \
+        min(makespan([c.runs for c in fixed], parallel),
+            -(-total // parallel) + max(c.runs for c in chunks))
+    assert plan_chunks(spec, rows, max_runs, parallel) == chunks     # deterministic
+
+
+@pytest.mark.pure
+def test_issue_example_five_chunks_on_two_processes_become_an_even_split():
+    grid = (('plant.tau', tuple(0.1 * i for i in range(16))),
+            ('controller.eta', tuple(0.1 + 0.05 * i for i in range(16))))
+    spec = SweepSpec(scenario='paper_step', grid=grid, seeds=80, duration_s=6.0, window_s=2.0)
+    _, rows = build_points(spec)
+    fixed = plan_chunks(spec, rows, 4096)
+    two = plan_chunks(spec, rows, 4096, 2)
+    assert len(fixed) == 6 and makespan([c.runs for c in fixed], 2) == 3 * 4080
+    assert len(two) % 2 == 0 and makespan([c.runs for c in two], 2) == 20480 // 2
+
+
+@pytest.mark.pure
+def test_chunk_reports_progress_while_it_simulates_and_the_bar_counts_every_run_once():
+    base, rows = build_points(tiny_spec())
+    fractions: list[float] = []
+    run_chunk(base, tiny_spec().fields, rows[:2], [0, 1], [1, 2, 3], [0, 1, 2], 3, 2.0,
+              report=fractions.append)
+    assert len(fractions) >= 10 and fractions == sorted(fractions)
+    assert 0 < fractions[0] < 0.1 and fractions[-1] == 1.0
+    got: list[int] = []
+    progress = ChunkProgress({0: 6, 1: 10}, got.append)
+    for f in (0.1, 0.5, 0.4, 1.0):        # late or repeated reports never count twice
+        progress.report(1, f)
+    assert 0 < sum(got) < 10
+    progress.finish(1)
+    progress.report(1, 0.7)
+    progress.finish(0)
+    assert sum(got) == 16 and all(d > 0 for d in got)
 
 
 @pytest.mark.pure

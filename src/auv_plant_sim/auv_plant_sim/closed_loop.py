@@ -29,7 +29,7 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Collection, Mapping, Sequence
+from typing import Any, Callable, Collection, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -322,11 +322,14 @@ def _f32(value: Any) -> np.ndarray:
 #: Variables that change only on a sonar tick / on a control tick (and are held in between).
 SONAR_RATE = ('x_est', 'xdot_est', 'x_est_std', 'range_measured', 'nis')
 CONTROL_RATE = ('n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'd_hat')
+#: Calls of ``simulate``'s ``progress`` per run (a sweep's progress bar within a chunk).
+PROGRESS_CALLS = 50
 
 
 def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
              record: bool | Collection[str] = True,
-             seed: int | Sequence[int] | None = None) -> SimulationResult:
+             seed: int | Sequence[int] | None = None,
+             progress: Callable[[float], None] | None = None) -> SimulationResult:
     """Run ``scenario`` for ``duration_s`` on a batch of identical vehicles.
 
     Parameters
@@ -343,6 +346,9 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         :meth:`SimulationResult.history` expands them exactly (a sweep's compact memory).
     seed : int or sequence of int, optional
         Overrides ``scenario.seed`` (one per batch row: :class:`~auv_plant_sim.sonar.SonarModel`).
+    progress : callable, optional
+        Called with the fraction of the steps done (0 to 1, :data:`PROGRESS_CALLS` times per
+        run); it does not change the results.
     """
     sc = scenario
     plant = sc.plant
@@ -390,8 +396,11 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     want_x = record is True or estimator is None or (subset and bool(every['x']))
     want_xdot = record is True or estimator is None or (subset and bool(every['xdot']))
     t = 0.0
+    report_every = max(1, steps // PROGRESS_CALLS)
     for k in range(steps + 1):
         t = k * dt
+        if progress is not None and k % report_every == 0 and k:
+            progress(k / steps)
         t_ns = int(round(k * dt * 1e9))
         while pending and pending[0]['t'] <= t + 1e-12:
             event = pending.pop(0)

@@ -31,12 +31,15 @@ Output in ``--out DIR``: ``runs.parquet`` and ``points.parquet`` (pyarrow; panda
 DuckDB read them), ``summary.json`` (spec, engine, wall time, ``vehicle_steps_per_s``), heat maps
 for 2-D grids (stable/unstable boundary drawn at a stable fraction of 0.5) or line plots with
 +-1 sd bands for 1-D grids, and ``chunks/`` holding one Parquet file per finished chunk, written
-atomically, which ``--resume`` keeps and only the missing chunks are computed.
+atomically, which ``--resume`` keeps and only the missing chunks are computed, and
+``plan.json``: the chunk plan (:mod:`auv_plant_sim.sweep_plan`: with more runs than one chunk,
+a multiple of the engine's processes, so none idles at the end; a resume keeps it).
 
 Engines: in-process (default, chunks in this process; ``--jobs N`` runs them on N local
 processes), or a Dask distributed cluster:
 ``--workers N`` starts a ``LocalCluster`` of N single-threaded worker processes on loopback,
-``--scheduler tcp://HOST:PORT`` connects to a running one (its workers need this package).
+``--scheduler tcp://HOST:PORT`` connects to a running one (its workers need this package)
+(:mod:`auv_plant_sim.sweep_engines`). The progress bar counts runs as chunks simulate.
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import step_response_metrics
 from auv_plant_sim.closed_loop import Scenario, load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, is_vector
+from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, PoolEngine, task_report
+from auv_plant_sim.sweep_plan import Chunk, default_chunk_runs, plan_chunks
 
 #: Settling band as a fraction of the step (as ``auv-servo run`` and ``analyze``).
 BAND_FRACTION = 0.02
@@ -66,10 +71,6 @@ DECAY_RATIO = 0.9
 AMPLITUDE_FLOOR = 0.1
 #: Number of late windows the stability verdict compares.
 VERDICT_WINDOWS = 3
-#: Memory budget of one chunk's time histories [bytes] (sets the default chunk size): about
-#: 8,000 runs of 60 s at 67 kB each (numpy's per-call overhead makes a batch of 1,250 about
-#: 3.7x slower per vehicle-step than one of 10,000).
-CHUNK_BYTES = 512 * 2 ** 20
 FLOAT_METRICS = ('final_error_m', 'overshoot_m', 'settling_time_s', 'iae_m_s', 'late_p2p_m',
                  'propeller_std_rad_s', 'propeller_tv_rad_s', 'estimator_rmse_m',
                  'failsafe_time_s', 'amplitude_first_m', 'amplitude_last_m', 'decay_ratio')
@@ -134,67 +135,8 @@ def _option(spec: SweepSpec, name: str) -> str:
     return '--grid' if name in dict(spec.grid) else '--random'
 
 
-@dataclass(frozen=True)
-class Chunk:
-    """A block of runs computed in one vectorised simulation."""
-
-    index: int
-    points: tuple[int, ...]
-    seed_indices: tuple[int, ...]
-
-    @property
-    def runs(self) -> int:
-        """Number of runs in the chunk."""
-        return len(self.points) * len(self.seed_indices)
-
-
 #: The histories a chunk keeps for the metrics (at their update rates, see ``simulate``).
 METRIC_HISTORIES = ('x', 'n', 'x_est')
-#: Default chunks hold at least this many runs (numpy's per-call overhead is amortised over
-#: the batch) ...
-MIN_CHUNK_RUNS = 4096
-#: ... and a sweep is cut in at least this many chunks when they stay that large (balances
-#: the load over worker processes).
-TARGET_CHUNKS = 8
-
-
-def history_bytes_per_run(scenario: Scenario) -> int:
-    """Bytes of the histories one run of a chunk keeps: the position at every plant tick, the
-    propeller command per control period and the estimate per sonar period (float64)."""
-    steps = int(round(scenario.duration_s * scenario.plant_rate_hz))
-    sonar_div = int(round(scenario.plant_rate_hz / scenario.sonar_rate_hz))
-    control_div = int(round(scenario.plant_rate_hz / scenario.control_rate_hz))
-    return 8 * (steps + 1 + steps // sonar_div + 1 + steps // control_div + 1)
-
-
-def default_chunk_runs(scenario: Scenario, total_runs: int | None = None) -> int:
-    """Runs per chunk: what fits :data:`CHUNK_BYTES` of histories, and, for ``total_runs``,
-    no more than ``total_runs / TARGET_CHUNKS`` unless that is below :data:`MIN_CHUNK_RUNS`
-    (a function of the sweep alone, so the plan is the same for every engine and on resume)."""
-    cap = max(1, CHUNK_BYTES // history_bytes_per_run(scenario))
-    if total_runs is None:
-        return cap
-    return min(cap, max(MIN_CHUNK_RUNS, -(-total_runs // TARGET_CHUNKS)))
-
-
-def plan_chunks(spec: SweepSpec, rows: Sequence[tuple[Any, ...]], max_runs: int) -> list[Chunk]:
-    """Deterministic chunks of at most ``max_runs`` runs (the same plan on resume)."""
-    names = spec.fields
-    vector = [is_vector(n, rows[0][i]) for i, n in enumerate(names)]
-    groups: dict[tuple[Any, ...], list[int]] = {}
-    for p, row in enumerate(rows):
-        key = tuple(v for v, vec in zip(row, vector) if not vec)
-        groups.setdefault(key, []).append(p)
-    seeds_per = min(spec.seeds, max_runs)
-    points_per = max(1, max_runs // seeds_per)
-    chunks: list[Chunk] = []
-    seed_blocks = [tuple(range(s, min(s + seeds_per, spec.seeds)))
-                   for s in range(0, spec.seeds, seeds_per)]
-    for points in groups.values():
-        for i in range(0, len(points), points_per):
-            for block in seed_blocks:
-                chunks.append(Chunk(len(chunks), tuple(points[i:i + points_per]), block))
-    return chunks
 
 
 def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
@@ -275,12 +217,15 @@ METRICS_BLOCK_RUNS = 64
 
 def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ...]],
               point_ids: Sequence[int], seeds: Sequence[int], seed_indices: Sequence[int],
-              n_seeds: int, window_s: float) -> dict[str, list[Any]]:
+              n_seeds: int, window_s: float, report: Callable[[float], None] | None = None
+              ) -> dict[str, list[Any]]:
     """Simulate one chunk (batch ``(len(seeds), len(point_ids))``) and return its run columns.
 
-    Pure function of its arguments (what a Dask worker runs). The simulation keeps only the
-    histories the metrics need, each at its update rate (:func:`history_bytes_per_run`), and
-    the metrics are computed on blocks of runs at a time.
+    Pure function of its arguments (what a Dask worker runs); ``report(fraction)``, if given,
+    is called as the simulation advances (``simulate``'s ``progress``). The simulation keeps
+    only the histories the metrics need, each at its update rate
+    (:func:`~auv_plant_sim.sweep_plan.history_bytes_per_run`), and the metrics are computed
+    on blocks of runs at a time.
     """
     overrides: dict[str, Any] = {}
     for i, name in enumerate(names):
@@ -289,7 +234,8 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
                            else values[0])
     sc = apply_overrides(base, overrides, where='--grid')
     shape = (len(seeds), len(point_ids))
-    res = simulate(sc, shape, seed=[int(s) for s in seeds], record=METRIC_HISTORIES)
+    res = simulate(sc, shape, seed=[int(s) for s in seeds], record=METRIC_HISTORIES,
+                   progress=report)
     control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
     initial = sc.initial_position_m - sc.sonar.target_position
     setpoint = float(res.setpoint[-1].flat[0])   # scenario-wide: np.full over the batch
@@ -393,60 +339,6 @@ def _chunk_args(chunk: Chunk, base: Scenario, spec: SweepSpec,
             spec.window_s)
 
 
-class _Dask:
-    """A Dask distributed client: a LocalCluster of ``workers`` processes or ``scheduler``."""
-
-    def __init__(self, workers: int | None, scheduler: str | None) -> None:
-        import logging
-        from dask.distributed import Client, LocalCluster
-        self.cluster = None
-        if scheduler:
-            try:
-                self.client = Client(scheduler, timeout='5s')
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise UserError(f'--scheduler {scheduler!r}: cannot connect '
-                                 f'({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})'
-                                 ) from None
-        else:
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        host='127.0.0.1', dashboard_address=':0',
-                                        silence_logs=logging.ERROR)
-            self.client = Client(self.cluster)
-
-    def map(self, tasks: list[tuple[Chunk, tuple[Any, ...]]]) -> Iterable[tuple[Chunk, Any]]:
-        from dask.distributed import as_completed
-        futures = {self.client.submit(run_chunk, *args, pure=False):
-                   c for c, args in tasks}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
-            fut.release()
-
-    def close(self) -> None:
-        self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
-
-
-class _Pool:
-    """The in-process engine on ``jobs`` local processes (``spawn``: no state is inherited, a
-    chunk's result is a function of its arguments alone, whatever process runs it)."""
-
-    def __init__(self, jobs: int) -> None:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        self.executor = ProcessPoolExecutor(max_workers=jobs,
-                                            mp_context=multiprocessing.get_context('spawn'))
-
-    def map(self, tasks: list[tuple[Chunk, tuple[Any, ...]]]) -> Iterable[tuple[Chunk, Any]]:
-        from concurrent.futures import as_completed
-        futures = {self.executor.submit(run_chunk, *args): c for c, args in tasks}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
-
-    def close(self) -> None:
-        self.executor.shutdown(wait=True, cancel_futures=True)
-
-
 def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
           scheduler: str | None = None, resume: bool = False, progress: bool = False,
           overlay: Callable[..., None] | None = None, plots: bool = True,
@@ -485,9 +377,9 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         raise UserError('--workers and --scheduler are not allowed together: pick one engine')
     base, rows = build_points(spec)
     max_runs = spec.chunk_runs or default_chunk_runs(base, len(rows) * spec.seeds)
-    chunks = plan_chunks(spec, rows, max_runs)
     chunk_dir = out / 'chunks'
     spec_path = out / 'spec.json'
+    plan_path = out / 'plan.json'
     spec_json = spec.to_json()
     if resume:
         if not spec_path.is_file():
@@ -502,17 +394,27 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     dask = None
     engine: dict[str, Any] = {'kind': 'in-process', 'workers': jobs}
     if workers is not None or scheduler:   # connect before anything is written
-        dask = _Dask(workers, scheduler)
-        n = len(dask.client.scheduler_info().get('workers', {}))
-        engine = {'kind': 'dask-local' if scheduler is None else 'dask', 'workers': n,
-                  'scheduler': scheduler or dask.client.scheduler.address,
+        dask = DaskEngine(workers, scheduler)
+        engine = {'kind': 'dask-local' if scheduler is None else 'dask',
+                  'workers': dask.workers, 'scheduler': scheduler or dask.address,
                   'start_s': time.perf_counter() - wall0}
     try:
+        # the chunk count is a multiple of the engine's processes; a resume keeps the count
+        # the sweep was planned for (1 for a sweep from before plan.json: the fixed plan)
+        if resume:
+            parallel = (int(json.loads(plan_path.read_text())['parallel'])
+                        if plan_path.is_file() else 1)
+        else:
+            parallel = max(1, int(engine['workers']))
+        chunks = plan_chunks(spec, rows, max_runs, parallel)
         chunk_dir.mkdir(parents=True, exist_ok=True)
         if not resume:
-            tmp = spec_path.with_name('.spec.json.tmp')
-            tmp.write_text(json.dumps(spec_json, indent=2) + '\n')
-            os.replace(tmp, spec_path)
+            for path, doc in ((plan_path, {'parallel': parallel, 'chunks': len(chunks),
+                                           'max_chunk_runs': max_runs}),
+                              (spec_path, spec_json)):
+                tmp = path.with_name(f'.{path.name}.tmp')
+                tmp.write_text(json.dumps(doc, indent=2) + '\n')
+                os.replace(tmp, path)
     except BaseException:
         if dask is not None:
             dask.close()
@@ -525,25 +427,31 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     total_runs = sum(c.runs for c in chunks)
     resumed_runs = total_runs - sum(c.runs for c in todo)
     steps = int(round(base.duration_s * base.plant_rate_hz))
-    bar = None
+    bar = tracker = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=total_runs, initial=resumed_runs, unit='run', desc='sweep',
                    file=sys.stderr, dynamic_ncols=True)
-    tasks = [(c, _chunk_args(c, base, spec, rows)) for c in todo]
-    pool: _Pool | None = None
+        # runs advance while chunks simulate (not only when one finishes): an ETA from the
+        # first seconds, also when every worker has a single chunk
+        tracker = ChunkProgress({c.index: c.runs for c in todo}, bar.update)
+    # largest first: workers that take the next chunk when free end nearly together
+    tasks = [(c, _chunk_args(c, base, spec, rows))
+             for c in sorted(todo, key=lambda c: -c.runs)]
+    pool: PoolEngine | None = None
     try:
         if dask is not None:
-            results: Iterable[tuple[Chunk, Any]] = dask.map(tasks)
+            results: Iterable[tuple[Chunk, Any]] = dask.map(run_chunk, tasks, tracker)
         elif jobs > 1 and len(tasks) > 1:
-            pool = _Pool(min(jobs, len(tasks)))
-            results = pool.map(tasks)
+            pool = PoolEngine(min(jobs, len(tasks)))
+            results = pool.map(run_chunk, tasks, tracker)
         else:
-            results = ((c, run_chunk(*args)) for c, args in tasks)
+            results = ((c, run_chunk(*args, report=task_report(tracker, c.index)))
+                       for c, args in tasks)
         for c, cols in results:
             _write_atomic(_arrow_table(cols, spec.fields), chunk_path(c))
-            if bar is not None:
-                bar.update(c.runs)
+            if tracker is not None:
+                tracker.finish(c.index)
     finally:
         wall = time.perf_counter() - wall0
         if dask is not None:
@@ -564,7 +472,9 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         'spec': spec_json, 'scenario': base.name, 'duration_s': base.duration_s,
         'fields': spec.fields, 'points': len(rows), 'seeds': spec.seeds,
         'seed_values': [base.seed + j for j in range(spec.seeds)], 'runs': total_runs,
-        'chunks': len(chunks), 'chunk_runs': max_runs, 'runs_computed': computed,
+        'chunks': len(chunks), 'chunk_runs': max_runs,
+        'largest_chunk_runs': max(c.runs for c in chunks), 'plan_parallel': parallel,
+        'runs_computed': computed,
         'runs_resumed': resumed_runs, 'engine': engine, 'wall_time_s': wall,
         'vehicle_steps': computed * steps,
         'vehicle_steps_per_s': computed * steps / wall if wall > 0 and computed else None,
