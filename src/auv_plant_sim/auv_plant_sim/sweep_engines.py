@@ -168,18 +168,17 @@ class DaskEngine:
                     self.client.unsubscribe_topic(topic)
 
     def close(self) -> None:
-        """Close the client and, for a LocalCluster, the cluster: workers first (retired by
-        the scheduler, so none heartbeats to a closed scheduler), then the scheduler, each
-        step bounded by :data:`CLOSE_TIMEOUT_S`; distributed's loggers (here and on the
-        workers) are silenced for the shutdown only."""
+        """Close the client and, for a LocalCluster, the cluster (which retires its workers
+        before it closes the scheduler), each step bounded by :data:`CLOSE_TIMEOUT_S`.
+        distributed's loggers, here (scheduler, nannies, client) and on the workers, are
+        silenced for the shutdown only: a worker slow to stop on a loaded machine logs a
+        ``CommClosedError`` heartbeat traceback against the closed scheduler."""
         if self.cluster is None:
             self.client.close(timeout=CLOSE_TIMEOUT_S)
             return
         with quiet_shutdown():
             with contextlib.suppress(Exception):   # a dead worker must not stop the shutdown
                 self.client.run(_silence_worker_logs)
-            with contextlib.suppress(Exception):
-                self.client.retire_workers(close_workers=True, remove=True)
             self.client.close(timeout=CLOSE_TIMEOUT_S)
             self.cluster.close(timeout=CLOSE_TIMEOUT_S)
 
