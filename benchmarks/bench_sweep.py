@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.sweep import SweepSpec, sweep
-from auv_plant_sim.sweep_plan import history_bytes_per_run
+from auv_plant_sim.sweep import SweepSpec, build_points, sweep
+from auv_plant_sim.sweep_plan import history_bytes_per_run, makespan, plan_chunks
 
 COMMAND = '.venv/bin/python benchmarks/bench_sweep.py'
 
@@ -48,6 +48,14 @@ def _specs(quick: bool, seeds: int = 652) -> tuple[SweepSpec, SweepSpec]:
 
 def _tables(path: Path) -> list[bytes]:
     return [(path / name).read_bytes() for name in ('runs.parquet', 'points.parquet')]
+
+
+def _busiest_share(spec: SweepSpec, summary: dict) -> float:
+    # the fraction of the runs the busiest of 2 processes computes with the sweep's plan
+    # (chunks handed out largest first; 0.5 is an even split, 1.0 one process idle)
+    _, rows = build_points(spec)
+    chunks = plan_chunks(spec, rows, summary['chunk_runs'], summary['plan_parallel'])
+    return makespan([c.runs for c in chunks], 2) / summary['runs']
 
 
 def run(quick: bool = False, seeds: int = 652) -> dict:
@@ -78,6 +86,7 @@ def run(quick: bool = False, seeds: int = 652) -> dict:
                               vehicle_steps_per_s=s['vehicle_steps_per_s'], chunks=s['chunks'],
                               chunk_runs=s['chunk_runs'],
                               largest_chunk_runs=s['largest_chunk_runs'],
+                              busiest_share=_busiest_share(spec, s),
                               sweep='small' if spec.duration_s == small.duration_s and
                               spec.seeds == small.seeds else 'big')
             tables[name] = _tables(out)
@@ -116,6 +125,9 @@ def run(quick: bool = False, seeds: int = 652) -> dict:
     lines += ['',
               f'default chunks / baseline 32-run chunks (1 job): {chunk_gain:.1f}x vehicle-steps/s',
               f'in-process 2 jobs / 1 job: {jobs_speedup:.2f}x',
+              f"busiest of 2 processes' share of the runs: {ip2['busiest_share']:.0%} with the "
+              f"2-process plan, {ip1['busiest_share']:.0%} with the 1-process plan "
+              '(50 %: even; the 2 / 1 speed-up is at most 1 / share)',
               f'Dask 2 workers / 1 worker: {speedup:.2f}x (target >= 1.7x), {speedup_run:.2f}x '
               'without cluster start-up',
               f'Dask 1 worker vs in-process 1 job: {100 * overhead:+.1f} % (target <= 10 %), '
@@ -127,7 +139,8 @@ def run(quick: bool = False, seeds: int = 652) -> dict:
     return dict(rows=rows, speedup_2_vs_1=speedup, dask_overhead=overhead,
                 speedup_2_vs_1_without_start=speedup_run,
                 dask_overhead_without_start=overhead_run, jobs_speedup=jobs_speedup,
-                chunk_gain=chunk_gain, load_average=[load0, load1],
+                chunk_gain=chunk_gain, busiest_share=ip2['busiest_share'],
+                load_average=[load0, load1],
                 identical_tables=identical, table='\n'.join(lines))
 
 
