@@ -21,7 +21,7 @@ from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, parse_sets
 from auv_plant_sim.sonar import RowStreams
 from auv_plant_sim.sweep import SweepSpec, build_points, run_chunk, run_metrics, sweep
-from auv_plant_sim.sweep_engines import ChunkProgress
+from auv_plant_sim.sweep_engines import ChunkProgress, quiet_shutdown
 from auv_plant_sim.sweep_plan import makespan, plan_chunks
 
 BIN = Path(sys.executable).parent
@@ -132,6 +132,35 @@ def test_local_cluster_sweep_shuts_down_without_a_traceback(tmp_path, spawn):
     err = proc.stderr_text(None)
     assert 'Traceback' not in err and 'CommClosedError' not in err, err
     assert json.loads((out / 'summary.json').read_text())['engine']['workers'] == 2
+
+
+@pytest.mark.pure
+def test_quiet_shutdown_silences_distributed_only_while_closing():
+    import logging
+
+    class Keep(logging.Handler):
+        def __init__(self):
+            super().__init__()
+            self.messages = []
+
+        def emit(self, record):
+            self.messages.append(record.getMessage())
+
+    worker, other = logging.getLogger('distributed.worker'), logging.getLogger('auv.other')
+    keep = Keep()
+    level = worker.level
+    for lg in (worker, other):
+        lg.addHandler(keep)
+    try:
+        with quiet_shutdown():
+            worker.error('heartbeat failed')           # the shutdown noise: dropped
+            other.error('not distributed')            # other loggers: kept
+        worker.error('during the run')                 # after the close: kept
+    finally:
+        for lg in (worker, other):
+            lg.removeHandler(keep)
+    assert keep.messages == ['not distributed', 'during the run']
+    assert worker.level == level
 
 
 @pytest.mark.process
