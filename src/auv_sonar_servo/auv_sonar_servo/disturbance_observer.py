@@ -47,6 +47,14 @@ def initial(batch_shape: tuple[int, ...] = ()) -> ObserverState:
     return ObserverState(x, P)
 
 
+def model_acceleration(x: np.ndarray, f_hat: ArrayLike, alpha_hat: ArrayLike,
+                       current_hat: ArrayLike) -> np.ndarray:
+    """The observer's acceleration [m/s^2] at its state ``x = [..., (x, xdot, d)]``:
+    ``f_hat - alpha_hat u_hat|u_hat| + d`` with ``u_hat = xdot - current_hat``."""
+    u_hat = x[..., 1] - current_hat
+    return f_hat - alpha_hat * u_hat * np.abs(u_hat) + x[..., 2]
+
+
 def step(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike, f_hat: np.ndarray | float,
          alpha_hat: np.ndarray | float, current_hat: np.ndarray | float, dt: float,
          q_d: ArrayLike, r: np.ndarray | float, q_v: ArrayLike = 1e-4) -> ObserverState:
@@ -98,7 +106,7 @@ def step_with_likelihood(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike
         P = np.where(fresh[..., None, None], P0, P)
     if dt > 0.0:
         u_hat = x[..., 1] - current_hat
-        a = f_hat - alpha_hat * u_hat * np.abs(u_hat) + x[..., 2]
+        a = model_acceleration(x, f_hat, alpha_hat, current_hat)
         # Jacobian of the speed update in xdot: -2 alpha_hat |u_hat| dt.
         dv = -2.0 * alpha_hat * np.abs(u_hat) * dt
         F = np.zeros(x.shape[:-1] + (3, 3))

@@ -15,6 +15,12 @@ the thrust state with a model-based thrust estimate (Slotine & Li, *Applied Nonl
 eq. 12, here with the model state integrated from the limited command, so it does not wind
 up when the propeller saturates). ``tau_hat = 0`` is the paper's law exactly (no state).
 
+The compensated thrust still lags the demand by ``tau_r``; on the adaptive path the law is
+fed its state predicted ``tau_r`` ahead (:func:`predict_state`, a predictor for the residual
+lag: Smith, "A controller to overcome dead time", ISA J. 1959; Artstein, "Linear systems with
+delayed controls: a reduction", IEEE TAC 1982), which restores the phase the roll-off takes
+without raising the lead's noise gain.
+
 All functions broadcast over a leading batch axis.
 """
 
@@ -72,3 +78,11 @@ def propeller_speed(a: ArrayLike, beta_hat: ArrayLike) -> np.ndarray:
     """Propeller speed [rad/s] whose bollard thrust ``beta_hat n|n|`` is ``a`` [m/s^2]."""
     a = np.asarray(a, dtype=float)
     return np.sign(a) * np.sqrt(np.abs(a) / beta_hat)
+
+
+def predict_state(x: ArrayLike, xdot: ArrayLike, accel: ArrayLike,
+                  horizon: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Position [m] and speed [m/s] ``horizon`` [s] ahead under the constant acceleration
+    ``accel`` [m/s^2]: ``x + xdot T + accel T^2 / 2``, ``xdot + accel T``."""
+    x, xdot, a, T = (np.asarray(v, dtype=float) for v in (x, xdot, accel, horizon))
+    return x + xdot * T + 0.5 * a * T * T, xdot + a * T

@@ -15,7 +15,8 @@ printed eq. 10 swaps lambda1/lambda2, flips the drag sign and puts beta^-1 outsi
 Beyond the paper (all off by default, then the code path above is unchanged):
 ``thruster_tau_hat`` compensates thruster lag (:mod:`auv_sonar_servo.lag_compensation`),
 ``disturbance_observer`` cancels an observed lumped disturbance and ``observer_state`` feeds
-the law the observer's smooth state (:mod:`auv_sonar_servo.disturbance_observer`), both in
+the law the observer's smooth state (with the adaptive lag estimate: predicted by the
+compensation's residual lag ``tau_r``, :func:`~auv_sonar_servo.lag_compensation.predict_state`) (:mod:`auv_sonar_servo.disturbance_observer`), both in
 :meth:`SlidingModeController.step`. Enabled live, the model thrust starts from zero.
 
 All functions broadcast over a leading batch axis.
@@ -34,8 +35,8 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_range, require_range_array
 from auv_sonar_servo import disturbance_observer as dob
 from auv_sonar_servo import lag_estimator
-from auv_sonar_servo.lag_compensation import (compensate, propeller_speed, scheduled_rolloff,
-                                              thrust_model_step)
+from auv_sonar_servo.lag_compensation import (compensate, predict_state, propeller_speed,
+                                              scheduled_rolloff, thrust_model_step)
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_standoff_interval, reference_step)
 
@@ -405,12 +406,19 @@ class SlidingModeController:
                                 xdot)
         else:
             x_law, xdot_law = x, xdot
+        tau_r = scheduled_rolloff(tau_law, p.thrust_rolloff)
+        if adaptive and p.observer_state:
+            # the compensated thrust lags the demand by tau_r: the law sees the observer's
+            # state tau_r ahead under its own model acceleration (lag_compensation.predict_state)
+            obs = np.where(np.isfinite(self.observer.x), self.observer.x, 0.0)
+            accel = dob.model_acceleration(obs, self.f_hat, p.alpha_hat, p.current_hat)
+            x_law, xdot_law = predict_state(x_law, xdot_law, accel, tau_r)
         self.z = np.clip(self.z, -p.z_limit, p.z_limit)
         out = control_law(p, x_law, xdot_law, self.z, x_com, xdot_com, xddot_com)
         a_des = p.beta_hat * out.n_unlimited * np.abs(out.n_unlimited)
         if p.disturbance_observer:
             a_des = a_des - np.nan_to_num(self.d_hat)
-        a_cmd = compensate(a_des, self.f_hat, tau_law, scheduled_rolloff(tau_law, p.thrust_rolloff))
+        a_cmd = compensate(a_des, self.f_hat, tau_law, tau_r)
         n_unlimited = propeller_speed(a_cmd, p.beta_hat)
         n = np.clip(n_unlimited, -p.max_propeller_speed, p.max_propeller_speed)
         saturated = np.abs(n_unlimited) > p.max_propeller_speed
