@@ -47,8 +47,9 @@ def initial(batch_shape: tuple[int, ...] = ()) -> ObserverState:
     return ObserverState(x, P)
 
 
-def model_acceleration(x: np.ndarray, f_hat: ArrayLike, alpha_hat: ArrayLike,
-                       current_hat: ArrayLike) -> np.ndarray:
+def model_acceleration(x: np.ndarray, f_hat: np.ndarray | float,
+                       alpha_hat: np.ndarray | float,
+                       current_hat: np.ndarray | float) -> np.ndarray:
     """The observer's acceleration [m/s^2] at its state ``x = [..., (x, xdot, d)]``:
     ``f_hat - alpha_hat u_hat|u_hat| + d`` with ``u_hat = xdot - current_hat``."""
     u_hat = x[..., 1] - current_hat

@@ -15,8 +15,9 @@ printed eq. 10 swaps lambda1/lambda2, flips the drag sign and puts beta^-1 outsi
 Beyond the paper (all off by default, then the code path above is unchanged):
 ``thruster_tau_hat`` compensates thruster lag (:mod:`auv_sonar_servo.lag_compensation`),
 ``disturbance_observer`` cancels an observed lumped disturbance and ``observer_state`` feeds
-the law the observer's smooth state (with the adaptive lag estimate: predicted by the
-compensation's residual lag ``tau_r``, :func:`~auv_sonar_servo.lag_compensation.predict_state`) (:mod:`auv_sonar_servo.disturbance_observer`), both in
+the law the observer's smooth state (:mod:`auv_sonar_servo.disturbance_observer`; with the
+adaptive lag estimate predicted by the compensation's residual lag ``tau_r``,
+:func:`~auv_sonar_servo.lag_compensation.predict_state`), both in
 :meth:`SlidingModeController.step`. Enabled live, the model thrust starts from zero.
 
 All functions broadcast over a leading batch axis.
