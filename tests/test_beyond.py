@@ -214,6 +214,20 @@ def test_all_three_stable_region_strictly_contains_the_papers_and_reaches_3_s(
     assert (3.0, nominal) in features
 
 
+@pytest.mark.pure
+def test_all_three_at_tau_2_and_3_s_keeps_no_limit_cycle_in_nine_of_ten_seeds(tmp_path):
+    """The map setting (20 Hz, 400 rad/s limit, prior tau_hat = 1 s) at the paper's k and q,
+    16 seeds x 120 s: at least 90 % of the seeds are stable by the sweep's verdict at plant
+    tau = 2 and 3 s (before the residual-lag predictor 94 % and 75 %: the noise-driven, weakly
+    damped cycle of the tau_r roll-off's phase lag exceeded the verdict's 0.3 m)."""
+    spec = SweepSpec(scenario='beyond_all_three', grid=(('plant.tau', (2.0, 3.0)),),
+                     seeds=16, duration_s=120.0)
+    sweep(spec, tmp_path / 'map', plots=False)
+    rows = pq.read_table(tmp_path / 'map' / 'points.parquet').to_pylist()
+    assert {r['plant.tau'] for r in rows} == {2.0, 3.0}
+    assert all(r['fraction_stable'] >= 0.9 for r in rows), rows
+
+
 @pytest.mark.graph
 def test_graph_publishes_and_records_the_disturbance_estimate(tmp_path):
     from geometry_msgs.msg import AccelWithCovarianceStamped
