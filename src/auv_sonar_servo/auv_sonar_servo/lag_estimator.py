@@ -14,7 +14,11 @@ its measurement likelihood with exponential forgetting over ``FORGETTING_S``:
     L_m <- exp(-dt / T_f) L_m + log p(z | model m),    w = softmax(L)
 
 while the position error exceeds ``EXCITATION_M`` (a step, a disturbance, or the oscillation
-a wrong lag itself causes); closer to the setpoint ``L`` is held. In station keeping the
+a wrong lag itself causes); closer to the setpoint ``L`` is held, and after a command at the
+propeller limit too (the controller's gate: every member's thrust tends to the same limit
+thrust, so saturated data carry no lag information; through a saturated transient the estimate
+otherwise drifted to the grid's ends, 1/8 or 5.7x, and the loop locked into a relay cycle at
+the limit). In station keeping the
 commands follow the sensor noise, which the position input also carries: that closed-loop
 correlation biases every identification toward a fast thruster (Ljung, *System
 Identification*, 1999, ch. 13.4), measured here as the estimate of a 1 s lag drifting to

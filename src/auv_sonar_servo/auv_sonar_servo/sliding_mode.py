@@ -313,6 +313,7 @@ class SlidingModeController:
         self._f_interval = np.zeros(self.batch_shape)   # mean model thrust over the last dt
         self._f_start = np.zeros(self.batch_shape)
         self._dt_prev = 0.0
+        self._saturated = np.zeros(self.batch_shape, dtype=bool)   # last command at its limit
         self.observer = dob.initial(self.batch_shape)
         #: Online lag estimate: the observer bank (None until adaptive control first runs).
         self.lag_bank: lag_estimator.LagBank | None = None
@@ -348,6 +349,7 @@ class SlidingModeController:
         if not p.beyond_paper:
             return
         if p.lag_adaptive and self.lag_bank is not None:
+            self._saturated = np.abs(np.asarray(n, dtype=float)) >= p.max_propeller_speed
             if not replaces_step:
                 nan = np.full(self.batch_shape, np.nan)
                 self.lag_bank = lag_estimator.observe(
@@ -388,6 +390,9 @@ class SlidingModeController:
             if self.lag_bank is None:
                 self.lag_bank = lag_estimator.initial(self.batch_shape)
             excited = np.abs(np.asarray(x, dtype=float) - x_com) > lag_estimator.EXCITATION_M
+            # a command at the propeller limit says nothing about the lag (every member's
+            # thrust tends to the same limit thrust): the likelihoods are held after one
+            excited = excited & ~self._saturated
             self.lag_bank = lag_estimator.observe(
                 self.lag_bank, x, xdot, p.alpha_hat, p.current_hat, self._dt_prev,
                 p.observer_process_noise, p.observer_measurement_noise, excited)
@@ -432,6 +437,7 @@ class SlidingModeController:
         else:
             self._advance_thrust(n, dt, self.f_hat)
         self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, saturated)
+        self._saturated = saturated
         return out._replace(n=n, n_unlimited=n_unlimited, saturated=saturated)
 
     def _reference(self, x: ArrayLike, dt: float, x_com: ArrayLike,
