@@ -110,11 +110,12 @@ def test_lag_compensation_settles_from_half_to_twice_tau_hat_in_every_seed(refer
     assert np.all(compensated['settling_s'] <= 15.0)
     # Late p2p at the uncompensated tau = 0.2 s level (0.25 ft) on the ensemble mean, at each
     # plant tau. The worst seed misses 0.25 ft, as the tau = 0.2 s reference's own worst seed
-    # does (README, Beyond the paper): asserted at the measured level, 1.3x the reference's.
+    # does (README, Beyond the paper): asserted at the measured level, 1.15x the reference's
+    # (measured 0.83-1.08x; 1.08-1.26x before the residual-lag predictor).
     ref = reference['tau_0.2']['late_p2p_ft']
     assert ref.max() > 0.25
     assert np.all(compensated['late_p2p_ft'].mean(axis=1) <= 0.25)
-    assert np.all(compensated['late_p2p_ft'].max(axis=1) <= 1.3 * ref.max())
+    assert np.all(compensated['late_p2p_ft'].max(axis=1) <= 1.15 * ref.max())
 
 
 @pytest.mark.pure
