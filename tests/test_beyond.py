@@ -110,11 +110,12 @@ def test_lag_compensation_settles_from_half_to_twice_tau_hat_in_every_seed(refer
     assert np.all(compensated['settling_s'] <= 15.0)
     # Late p2p at the uncompensated tau = 0.2 s level (0.25 ft) on the ensemble mean, at each
     # plant tau. The worst seed misses 0.25 ft, as the tau = 0.2 s reference's own worst seed
-    # does (README, Beyond the paper): asserted at the measured level, 1.3x the reference's.
+    # does (README, Beyond the paper): asserted at the measured level, 1.15x the reference's
+    # (measured 0.83-1.08x; 1.08-1.26x before the residual-lag predictor).
     ref = reference['tau_0.2']['late_p2p_ft']
     assert ref.max() > 0.25
     assert np.all(compensated['late_p2p_ft'].mean(axis=1) <= 0.25)
-    assert np.all(compensated['late_p2p_ft'].max(axis=1) <= 1.3 * ref.max())
+    assert np.all(compensated['late_p2p_ft'].max(axis=1) <= 1.15 * ref.max())
 
 
 @pytest.mark.pure
@@ -212,6 +213,20 @@ def test_all_three_stable_region_strictly_contains_the_papers_and_reaches_3_s(
     assert paper < features                      # strictly contains
     assert (0.0, nominal) in paper and (1.5, nominal) not in paper
     assert (3.0, nominal) in features
+
+
+@pytest.mark.pure
+def test_all_three_at_tau_2_and_3_s_keeps_no_limit_cycle_in_nine_of_ten_seeds(tmp_path):
+    """The map setting (20 Hz, 400 rad/s limit, prior tau_hat = 1 s) at the paper's k and q,
+    16 seeds x 120 s: at least 90 % of the seeds are stable by the sweep's verdict at plant
+    tau = 2 and 3 s (before the residual-lag predictor 94 % and 75 %: the noise-driven, weakly
+    damped cycle of the tau_r roll-off's phase lag exceeded the verdict's 0.3 m)."""
+    spec = SweepSpec(scenario='beyond_all_three', grid=(('plant.tau', (2.0, 3.0)),),
+                     seeds=16, duration_s=120.0)
+    sweep(spec, tmp_path / 'map', plots=False)
+    rows = pq.read_table(tmp_path / 'map' / 'points.parquet').to_pylist()
+    assert {r['plant.tau'] for r in rows} == {2.0, 3.0}
+    assert all(r['fraction_stable'] >= 0.9 for r in rows), rows
 
 
 @pytest.mark.graph

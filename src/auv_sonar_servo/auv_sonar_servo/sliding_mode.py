@@ -15,7 +15,9 @@ printed eq. 10 swaps lambda1/lambda2, flips the drag sign and puts beta^-1 outsi
 Beyond the paper (all off by default, then the code path above is unchanged):
 ``thruster_tau_hat`` compensates thruster lag (:mod:`auv_sonar_servo.lag_compensation`),
 ``disturbance_observer`` cancels an observed lumped disturbance and ``observer_state`` feeds
-the law the observer's smooth state (:mod:`auv_sonar_servo.disturbance_observer`), both in
+the law the observer's smooth state (:mod:`auv_sonar_servo.disturbance_observer`; with the
+adaptive lag estimate predicted by the compensation's residual lag ``tau_r``,
+:func:`~auv_sonar_servo.lag_compensation.predict_state`), both in
 :meth:`SlidingModeController.step`. Enabled live, the model thrust starts from zero.
 
 All functions broadcast over a leading batch axis.
@@ -34,8 +36,8 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_range, require_range_array
 from auv_sonar_servo import disturbance_observer as dob
 from auv_sonar_servo import lag_estimator
-from auv_sonar_servo.lag_compensation import (compensate, propeller_speed, scheduled_rolloff,
-                                              thrust_model_step)
+from auv_sonar_servo.lag_compensation import (compensate, predict_state, propeller_speed,
+                                              scheduled_rolloff, thrust_model_step)
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_standoff_interval, reference_step)
 
@@ -311,6 +313,7 @@ class SlidingModeController:
         self._f_interval = np.zeros(self.batch_shape)   # mean model thrust over the last dt
         self._f_start = np.zeros(self.batch_shape)
         self._dt_prev = 0.0
+        self._saturated = np.zeros(self.batch_shape, dtype=bool)   # last command at its limit
         self.observer = dob.initial(self.batch_shape)
         #: Online lag estimate: the observer bank (None until adaptive control first runs).
         self.lag_bank: lag_estimator.LagBank | None = None
@@ -362,6 +365,7 @@ class SlidingModeController:
         if not p.beyond_paper:
             return
         if p.lag_adaptive and self.lag_bank is not None:
+            self._saturated = np.abs(np.asarray(n, dtype=float)) >= p.max_propeller_speed
             if not replaces_step:
                 nan = np.full(self.batch_shape, np.nan)
                 self.lag_bank = lag_estimator.observe(
@@ -402,6 +406,9 @@ class SlidingModeController:
             if self.lag_bank is None:
                 self.lag_bank = lag_estimator.initial(self.batch_shape)
             excited = np.abs(np.asarray(x, dtype=float) - x_com) > lag_estimator.EXCITATION_M
+            # a command at the propeller limit says nothing about the lag (every member's
+            # thrust tends to the same limit thrust): the likelihoods are held after one
+            excited = excited & ~self._saturated
             self.lag_bank = lag_estimator.observe(
                 self.lag_bank, x, xdot, p.alpha_hat, p.current_hat, self._dt_prev,
                 p.observer_process_noise, p.observer_measurement_noise, excited)
@@ -421,12 +428,19 @@ class SlidingModeController:
                                 xdot)
         else:
             x_law, xdot_law = x, xdot
+        tau_r = scheduled_rolloff(tau_law, p.thrust_rolloff)
+        if adaptive and p.observer_state:
+            # the compensated thrust lags the demand by tau_r: the law sees the observer's
+            # state tau_r ahead under its own model acceleration (lag_compensation.predict_state)
+            obs = np.where(np.isfinite(self.observer.x), self.observer.x, 0.0)
+            accel = dob.model_acceleration(obs, self.f_hat, p.alpha_hat, p.current_hat)
+            x_law, xdot_law = predict_state(x_law, xdot_law, accel, tau_r)
         self.z = np.clip(self.z, -p.z_limit, p.z_limit)
         out = control_law(p, x_law, xdot_law, self.z, x_com, xdot_com, xddot_com)
         a_des = p.beta_hat * out.n_unlimited * np.abs(out.n_unlimited)
         if p.disturbance_observer:
             a_des = a_des - np.nan_to_num(self.d_hat)
-        a_cmd = compensate(a_des, self.f_hat, tau_law, scheduled_rolloff(tau_law, p.thrust_rolloff))
+        a_cmd = compensate(a_des, self.f_hat, tau_law, tau_r)
         n_unlimited = propeller_speed(a_cmd, p.beta_hat)
         n = np.clip(n_unlimited, -p.max_propeller_speed, p.max_propeller_speed)
         saturated = np.abs(n_unlimited) > p.max_propeller_speed
@@ -439,6 +453,7 @@ class SlidingModeController:
         else:
             self._advance_thrust(n, dt, self.f_hat)
         self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, saturated)
+        self._saturated = saturated
         return out._replace(n=n, n_unlimited=n_unlimited, saturated=saturated)
 
     def _reference(self, x: ArrayLike, dt: float, x_com: ArrayLike,
