@@ -1,5 +1,6 @@
 """Which commits slowed the node graph: the default scenario through the graph (EventsExecutor,
-no bag, sim time) at several commits, side by side, in interleaved rounds.
+no bag or, with ``--record``, recording every graph topic; sim time) at several commits, side
+by side, in interleaved rounds, wall and CPU time (``time.process_time`` of each run).
 
 Each commit is checked out once as a detached git worktree under ``--work-dir`` and run in a
 fresh subprocess of one Python (default: this venv's) with that checkout's three ``src/``
@@ -9,7 +10,7 @@ commit under another venv (e.g. the base revision's own ``.venv``).
 
 Usage::
 
-    .venv/bin/python benchmarks/bisect_graph.py [--rounds 3] [--profile REV] REV [REV ...]
+    .venv/bin/python benchmarks/bisect_graph.py [--rounds 3] [--record] [--profile REV] REV ...
 
 The first REV is the base of the ratios (wall time of base / wall time of REV: > 1 is faster).
 ``--profile REV`` also prints that commit's cProfile of one run, sorted by tottime.
@@ -40,7 +41,9 @@ run_graph = importlib.import_module(pkg + '.run_graph')
 closed_loop = importlib.import_module(pkg + '.closed_loop')
 name = getattr(run_graph, 'DEFAULT_SCENARIO', 'paper_step')
 sc = closed_loop.load_scenario(name)
-repeats, profile = int(sys.argv[2]), int(sys.argv[3])
+repeats, profile, record = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4] == '1'
+import shutil, tempfile
+from pathlib import Path
 if profile:
     import cProfile, pstats
     pr = cProfile.Profile()
@@ -48,9 +51,12 @@ if profile:
 import time
 runs = []
 for _ in range(repeats):
+    tmp = Path(tempfile.mkdtemp(prefix='bisect_graph_'))
     c0 = time.process_time()       # CPU of all threads: far less load-sensitive than wall
-    m = dict(run_graph.run_scenario(sc, executor='events', record_dir=None).metrics)
+    m = dict(run_graph.run_scenario(sc, executor='events',
+                                    record_dir=tmp / 'bag' if record else None).metrics)
     m['cpu_s'] = time.process_time() - c0
+    shutil.rmtree(tmp, ignore_errors=True)
     runs.append(m)
 if profile:
     pr.disable()
@@ -74,8 +80,10 @@ def checkout(rev: str, work_dir: Path) -> tuple[str, Path]:
     return sha, path
 
 
-def run_once(python: str, tree: Path, repeats: int, profile_lines: int = 0) -> dict:
-    """``repeats`` graph runs of ``tree``'s code in one ``python`` process; the fastest."""
+def run_once(python: str, tree: Path, repeats: int, profile_lines: int = 0,
+             record: bool = False) -> dict:
+    """``repeats`` graph runs of ``tree``'s code in one ``python`` process; the fastest
+    (``record``: each recording every graph topic into a bag)."""
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join(str(tree / 'src' / p) for p in PKGS)
     env['AMENT_PREFIX_PATH'] = str(Path(python).resolve().parents[1])
@@ -83,7 +91,7 @@ def run_once(python: str, tree: Path, repeats: int, profile_lines: int = 0) -> d
     # run_graph lives in auv_plant_sim after the split (173456e), in auv_sonar_servo before
     pkg = ('auv_plant_sim' if (tree / 'src/auv_plant_sim/auv_plant_sim/run_graph.py').is_file()
            else 'auv_sonar_servo')
-    args = [python, '-c', CHILD, pkg, str(repeats), str(profile_lines)]
+    args = [python, '-c', CHILD, pkg, str(repeats), str(profile_lines), str(int(record))]
     proc = subprocess.run(args, env=env, cwd=tree, capture_output=True, text=True,
                           timeout=600)
     if proc.returncode != 0:
@@ -109,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
                     help='also run the base commit under this Python (a venv control)')
     ap.add_argument('--profile', action='append', default=[],
                     help='print cProfile (tottime) of one run of this REV')
+    ap.add_argument('--record', action='store_true',
+                    help='each run records every graph topic into a bag (as auv-servo run)')
     ap.add_argument('--out', default='out/bench/bisect_graph.json')
     args = ap.parse_args(argv)
     work = Path(args.work_dir)
@@ -126,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         col['runs'] = []
     for k in range(args.rounds):
         for col in (cols if k % 2 == 0 else cols[::-1]):  # alternate the order per round
-            r = run_once(col['python'], col['tree'], args.in_process)
+            r = run_once(col['python'], col['tree'], args.in_process, record=args.record)
             col['runs'].append(r)
             print(f'round {k + 1} {col["rev"]:<8} RTF {r["rtf"]:6.1f}x wall {r["wall_s"]:.2f} s'
                   f' CPU {r["cpu_s"]:.2f} s', flush=True)
@@ -153,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     for rev in args.profile:
         sha, tree = checkout(rev, work)
         print(f'\n== cProfile of {sha[:7]} (tottime) ==')
-        run_once(sys.executable, tree, 1, profile_lines=35)
+        run_once(sys.executable, tree, 1, profile_lines=35, record=args.record)
     return 0
 
 

@@ -45,7 +45,8 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.foxglove_params import (check_port, is_loopback, split_parameter_name,
                                            to_foxglove_parameter, to_ros_parameter)
 
-from auv_msgs_util.recorder import clock_ns_function, import_message_type, request_qos_for
+from auv_msgs_util.recorder import import_message_type, request_qos_for
+from auv_msgs_util.ros_params import clock_ns_function
 from auv_msgs_util.rosbag2_mcap import BagError, message_definition
 from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 

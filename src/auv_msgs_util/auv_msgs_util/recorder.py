@@ -23,6 +23,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
+from auv_msgs_util.ros_params import clock_ns_function
 from auv_msgs_util.rosbag2_mcap import (FLUSH_BYTES, FLUSH_LOG_PERIOD_S, BagError,
                                         Rosbag2Writer, message_definition, qos_profile_to_yaml)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, EXIT_USAGE, StopSignals
@@ -64,17 +65,6 @@ def request_qos_for(endpoint_profiles: Sequence[QoSProfile], depth: int = 1000) 
         history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-
-
-def clock_ns_function(clock: Any) -> Callable[[], int]:
-    """A function returning ``clock``'s now in ns without building an rclpy ``Time`` (about
-    2 us instead of 4.6 us a call here: the recorder calls it once per message)."""
-    handle = clock.handle
-
-    def now_ns() -> int:
-        with handle:
-            return handle.get_now().nanoseconds
-    return now_ns
 
 
 def _is_hidden(topic: str) -> bool:

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
+from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.exceptions import ParameterNotDeclaredException
@@ -265,5 +266,17 @@ def stamp_to_ns(stamp: Any) -> int:
 
 def ns_to_stamp(ns: int) -> Any:
     """Integer nanoseconds to builtin_interfaces/Time."""
-    from builtin_interfaces.msg import Time
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def clock_ns_function(clock: Any) -> Callable[[], int]:
+    """A function returning ``clock``'s now in ns without building an rclpy ``Time`` (about
+    2 us instead of 4.6 us a call: the recorder calls it once per message, the estimator and
+    the controller once per return and cycle); the same reading as
+    ``clock.now().nanoseconds``."""
+    handle = clock.handle
+
+    def now_ns() -> int:
+        with handle:
+            return handle.get_now().nanoseconds
+    return now_ns

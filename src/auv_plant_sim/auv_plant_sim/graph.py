@@ -131,6 +131,7 @@ class Graph:
                 message_info=(executor != 'events'),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.stall_timeout_s = STALL_TIMEOUT_S
+        self._control_div = self.control_div
         self.bridge = None
         if foxglove is not None:   # live view (auv_msgs_util.foxglove_bridge), same context
             from auv_msgs_util.foxglove_bridge import FoxgloveBridge
@@ -302,13 +303,17 @@ class Graph:
         handled = [v.estimator.received + 1 for v in due]
         for v in self.vehicles:
             v.plant.publish_sensors()
+        # Each wait is entered only when its message has not arrived yet (the condition and
+        # the message naming the wait cost a call and a string per step otherwise).
         for v, count in zip(due, handled):
             est, ctl = v.estimator, v.controller
-            self.spin_until(lambda: est.received >= count, 'the sonar return at the estimator'
-                            + self._where(v))
-            self.spin_until(lambda: ctl.estimates_received >= est.published,
-                            'the estimate at the controller' + self._where(v))
-        control_tick = clock.step_count > 0 and clock.step_count % self.control_div == 0
+            if est.received < count:
+                self.spin_until(lambda: est.received >= count,
+                                'the sonar return at the estimator' + self._where(v))
+            if ctl.estimates_received < est.published:
+                self.spin_until(lambda: ctl.estimates_received >= est.published,
+                                'the estimate at the controller' + self._where(v))
+        control_tick = clock.step_count > 0 and clock.step_count % self._control_div == 0
         if control_tick:
             # /clock moves one control period (the fastest timer in the graph) at a time, so
             # no timer is ever skipped; the controllers' timers then send their commands.
@@ -316,8 +321,9 @@ class Graph:
             clock.publish_clock_now()
             for v, count in zip(self.vehicles, commands):
                 plant = v.plant
-                self.spin_until(lambda: plant.commands_received >= count,
-                                'the propeller command at the plant' + self._where(v))
+                if plant.commands_received < count:
+                    self.spin_until(lambda: plant.commands_received >= count,
+                                    'the propeller command at the plant' + self._where(v))
         # Between control ticks nothing the plant needs is in flight; queued messages (for
         # the recorder, diagnostics) are served by the next spin.
         for v in self.vehicles:

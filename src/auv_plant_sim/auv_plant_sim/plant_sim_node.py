@@ -29,7 +29,7 @@ from auv_msgs_util.namespaces import prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
-                                      install_parameter_handlers, ns_to_stamp, stamp_to_ns)
+                                      install_parameter_handlers, stamp_to_ns)
 from auv_msgs_util.node_lifecycle import time_source
 from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_plant_sim.dynamics import (SurgeParams, held_command, initial_state, plant_step,
@@ -249,7 +249,8 @@ class PlantSimNode(Node):
         message to each of :attr:`clock_listeners` (in-process nodes whose time an in-process
         runner sets directly, :func:`auv_plant_sim.graph_setup.direct_time_source`)."""
         if self.clock_pub is not None:
-            msg = ClockMsg(clock=ns_to_stamp(self.sim_time_ns))
+            msg = self._clock_msg      # refilled: publish and the listeners only read it
+            msg.clock.sec, msg.clock.nanosec = divmod(self.sim_time_ns, 1_000_000_000)
             self.clock_pub.publish(msg)
             self.published['/clock'] += 1
             for listener in self.clock_listeners:
@@ -264,6 +265,7 @@ class PlantSimNode(Node):
         self._odom_msg.header.frame_id = prefixed_frame(self.frame_prefix, 'odom')
         self._odom_msg.child_frame_id = prefixed_frame(self.frame_prefix, 'base_link')
         self._odom_msg.pose.pose.orientation.w = 1.0
+        self._clock_msg = ClockMsg()
         self._wrench_msg = WrenchStamped()
         self._wrench_msg.header.frame_id = prefixed_frame(self.frame_prefix, 'base_link')
 

@@ -39,7 +39,8 @@ from auv_msgs_util.node_lifecycle import AUTOSTART, start, time_source
 from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
-                                      install_parameter_handlers, stamp_to_ns)
+                                      clock_ns_function, install_parameter_handlers,
+                                      stamp_to_ns)
 from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_sonar_servo.estimator_pipeline import (FILTER_FIELDS, SCREENED_NAMES,
                                                 SCREENING_FIELDS, EstimatorPipeline,
@@ -111,6 +112,7 @@ class RangeEstimatorNode(LifecycleNode):
         self.changes = StateChanges()   # what has been logged: stale, withheld, frozen, flood
         self._quiet_transitions = bool(v['autostart'])
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
+        self._now_ns = clock_ns_function(self.get_clock())   # once per return
         self._odom_msg = Odometry()     # refilled for every estimate
         self._odom_msg.header.frame_id = self.frame_id
         self._odom_msg.child_frame_id = prefixed_frame(self.frame_prefix, 'base_link')
@@ -213,7 +215,7 @@ class RangeEstimatorNode(LifecycleNode):
         if not self.active:
             self.ignored += 1
             return
-        self.last_receive_ns = self.get_clock().now().nanoseconds
+        self.last_receive_ns = self._now_ns()
         screening = self.pipeline.screening
         self._explain(self.explainer.observe_identity(
             msg.header.frame_id, msg.radiation_type, screening.expected_frame_id,

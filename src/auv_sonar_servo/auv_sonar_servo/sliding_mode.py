@@ -527,6 +527,10 @@ class SlidingModeController:
 
 
 def _scalar_params(p: SlidingModeParams) -> bool:
-    return all(isinstance(getattr(p, name), float) for name in (
-        'lambda1', 'lambda2', 'eta', 'phi', 'z_limit', 'alpha_hat', 'beta_hat', 'current_hat',
-        'max_propeller_speed', 'setpoint_rate_limit'))
+    # decided once per params object (params are replaced, never changed in place)
+    scalar = p.__dict__.get('_scalar')
+    if scalar is None:
+        scalar = p.__dict__['_scalar'] = all(isinstance(getattr(p, name), float) for name in (
+            'lambda1', 'lambda2', 'eta', 'phi', 'z_limit', 'alpha_hat', 'beta_hat',
+            'current_hat', 'max_propeller_speed', 'setpoint_rate_limit'))
+    return bool(scalar)

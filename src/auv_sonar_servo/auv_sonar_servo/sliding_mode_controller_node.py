@@ -46,7 +46,8 @@ from auv_msgs_util.node_lifecycle import AUTOSTART, start, time_source
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
-                                      install_parameter_handlers, stamp_to_ns)
+                                      clock_ns_function, install_parameter_handlers,
+                                      stamp_to_ns)
 from auv_msgs_util.state_changes import StateChanges
 from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS, ControllerPipeline,
                                                  failsafe_reason)
@@ -155,6 +156,7 @@ class SlidingModeControllerNode(LifecycleNode):
         self.changes.value_changed('setpoint', self.setpoint)
         self._quiet_transitions = bool(v['autostart'])
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
+        self._now_ns = clock_ns_function(self.get_clock())     # once per cycle
         self._command_msg = JointState(name=['propeller'])     # refilled every cycle
         self._state_msg = JointState(name=list(STATE_NAMES))
         self._lag_msg = JointState(name=list(ESTIMATE_NAMES))
@@ -265,7 +267,7 @@ class SlidingModeControllerNode(LifecycleNode):
             return
         if self.trigger == 'timer':
             self.control_step()
-        elif self._failsafe_reason(self.get_clock().now().nanoseconds) is not None:
+        elif self._failsafe_reason(self._now_ns()) is not None:
             self.control_step()     # publishes the failsafe zero command
 
     estimate_timeout_s = property(lambda self: self.pipeline.estimate_timeout_s)
@@ -307,7 +309,7 @@ class SlidingModeControllerNode(LifecycleNode):
 
     def control_step(self) -> None:
         """One control cycle: command from the newest estimate, or failsafe zero."""
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns()
         self.cycles += 1
         stamp_ns, x, xdot = self.estimate or (NO_ESTIMATE_NS, math.nan, math.nan)
         step = self.pipeline.step(now_ns, stamp_ns, x, xdot, self.setpoint)
