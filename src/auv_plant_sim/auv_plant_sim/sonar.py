@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_int, require_range
+from auv_sonar_servo.batch_ops import where
 
 NOISE_MODELS = ('none', 'uniform', 'gaussian')
 
@@ -203,34 +204,39 @@ class SonarModel:
             Measured ranges [m]; ``+inf`` for no return, ``-inf`` below ``min_range``.
         """
         p = self.params
-        r_true = np.broadcast_to(self.true_range(x), self.batch_shape).astype(float)
         shape = self.batch_shape
+        # batch shape (): the same draws (size ()) and the same IEEE operations on Python
+        # scalars, decided by batch_ops.where without numpy's per-call cost on 0-d arrays
+        one: Any = float if not shape else (lambda a: a)
+        r_true = (float(self.true_range(x)) if not shape else
+                  np.broadcast_to(self.true_range(x), shape).astype(float))
         if p.noise_model == 'uniform':
-            noise = self.rng.uniform(-p.noise_amplitude, p.noise_amplitude, shape)
+            noise = one(self.rng.uniform(-p.noise_amplitude, p.noise_amplitude, shape))
         elif p.noise_model == 'gaussian':
-            noise = self.rng.normal(0.0, p.noise_amplitude, shape)
+            noise = one(self.rng.normal(0.0, p.noise_amplitude, shape))
         else:
-            noise = np.zeros(shape)
+            noise = one(np.zeros(shape))
         r = r_true + noise
         if p.spike_probability > 0.0:
-            spike = self.rng.random(shape) < p.spike_probability
-            offset = self.rng.uniform(p.spike_min, p.spike_max, shape)
-            r = np.where(spike, r + offset, r)
+            spike = one(self.rng.random(shape)) < p.spike_probability
+            offset = one(self.rng.uniform(p.spike_min, p.spike_max, shape))
+            r = where(spike, r + offset, r)
         if p.dropout_probability > 0.0:
-            start = (self.rng.random(shape) < p.dropout_probability) & (self._dropout_until < t)
-            self._dropout_until = np.where(start, t + p.dropout_duration, self._dropout_until)
-        dropped = self._dropout_until > t
+            start = (one(self.rng.random(shape)) < p.dropout_probability) \
+                & (self._dropout_until < t)
+            self._dropout_until = where(start, t + p.dropout_duration, self._dropout_until)
+        dropped: Any = self._dropout_until > t
         if any(t0 <= t < t1 for t0, t1 in p.dropout_windows):
-            dropped = np.ones(shape, dtype=bool)
-        r = np.where(r > p.max_range, math.inf, r)
-        r = np.where(r < p.min_range, -math.inf, r)
-        r = np.where(dropped, math.inf, r)
+            dropped = np.ones(shape, dtype=bool) if shape else True
+        r = where(r > p.max_range, math.inf, r)
+        r = where(r < p.min_range, -math.inf, r)
+        r = where(dropped, math.inf, r)
         if p.bad_value_probability > 0.0:
-            bad = self.rng.random(shape) < p.bad_value_probability
+            bad = one(self.rng.random(shape)) < p.bad_value_probability
             kind = self.rng.integers(0, 6, shape)
             values = np.array([math.nan, math.inf, -math.inf, -1.0, 0.5 * p.min_range,
                                2.0 * p.max_range])
-            r = np.where(bad, values[kind], r)
+            r = where(bad, one(values[kind]), r)
         if self._last_return is not None and any(t0 <= t < t1 for t0, t1 in p.frozen_windows):
             r = self._last_return.copy()
         self._last_return = np.array(r, dtype=float)
