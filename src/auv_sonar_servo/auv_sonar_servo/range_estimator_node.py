@@ -233,6 +233,8 @@ class RangeEstimatorNode(LifecycleNode):
 
     def _explain(self, begun: list[str]) -> None:
         """WARN each screening cause that just began; INFO each explained one that ended."""
+        if not begun and not self._explained and not self.explainer.active:
+            return      # nothing began, was explained or is active (every return, normally)
         for sentence in begun:
             self.get_logger().warning(sentence)
         for cause in self._explained - set(self.explainer.active):
