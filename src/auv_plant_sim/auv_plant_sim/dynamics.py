@@ -208,6 +208,16 @@ def _batch_constants(params: SurgeParams, h: float) -> tuple[Any, ...]:
     return cast(tuple, cache[h])
 
 
+def _accel(u: Any, neg_alpha: Any, f: Any) -> Any:
+    """Surge acceleration ``-alpha u|u| + f`` [m/s^2] (``neg_alpha`` = ``-alpha``): THE drag
+    rule of :func:`_rk4`'s four stages (:func:`surge_derivatives` keeps its own, an oracle
+    for the ODE solvers); a new array (or float), updated in place after the first product."""
+    k = u * neg_alpha
+    k *= abs(u)
+    k += f
+    return k
+
+
 def _rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_current: Any,
          h: float, substeps: int, shape: tuple[int, ...] | None) -> tuple[Any, Any, Any]:
     """``substeps`` RK4 sub-steps of ``h`` [s] for ``x`` and ``u`` with the exact lagged
@@ -228,24 +238,16 @@ def _rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_curre
         else:
             f0 = f_half = f_end = f_inf
         # k_i = -alpha u_i |u_i| + f_i;  u_{i+1} = u + dt_i k_i
-        k1 = u * neg_alpha
-        k1 *= abs(u)
-        k1 += f0
+        k1 = _accel(u, neg_alpha, f0)
         u2 = k1 * half
         u2 += u
-        k2 = u2 * neg_alpha
-        k2 *= abs(u2)
-        k2 += f_half
+        k2 = _accel(u2, neg_alpha, f_half)
         u3 = k2 * half
         u3 += u
-        k3 = u3 * neg_alpha
-        k3 *= abs(u3)
-        k3 += f_half
+        k3 = _accel(u3, neg_alpha, f_half)
         u4 = k3 * h
         u4 += u
-        k4 = u4 * neg_alpha
-        k4 *= abs(u4)
-        k4 += f_end
+        k4 = _accel(u4, neg_alpha, f_end)
         s = u2 * 2.0             # x += h/6 (u + 2 u2 + 2 u3 + u4) + h current
         s += u
         u3 *= 2.0
