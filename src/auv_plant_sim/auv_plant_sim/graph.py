@@ -16,6 +16,7 @@ scenario through a graph.
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from dataclasses import dataclass
@@ -131,7 +132,6 @@ class Graph:
                 message_info=(executor != 'events'),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.stall_timeout_s = STALL_TIMEOUT_S
-        self._control_div = self.control_div
         self.bridge = None
         if foxglove is not None:   # live view (auv_msgs_util.foxglove_bridge), same context
             from auv_msgs_util.foxglove_bridge import FoxgloveBridge
@@ -313,7 +313,7 @@ class Graph:
             if ctl.estimates_received < est.published:
                 self.spin_until(lambda: ctl.estimates_received >= est.published,
                                 'the estimate at the controller' + self._where(v))
-        control_tick = clock.step_count > 0 and clock.step_count % self._control_div == 0
+        control_tick = clock.step_count > 0 and clock.step_count % self.control_div == 0
         if control_tick:
             # /clock moves one control period (the fastest timer in the graph) at a time, so
             # no timer is ever skipped; the controllers' timers then send their commands.
@@ -334,9 +334,10 @@ class Graph:
     def _where(self, vehicle: Vehicle) -> str:
         return '' if vehicle.namespace == '/' else f' of {vehicle.namespace}'
 
-    @property
+    @functools.cached_property
     def control_div(self) -> int:
-        """Plant steps per control period."""
+        """Plant steps per control period (computed once: the scenario is fixed at start-up
+        and the lockstep loop asks every step)."""
         return int(round(self.scenario.plant_rate_hz / self.scenario.control_rate_hz))
 
     def close(self) -> None:

@@ -147,6 +147,12 @@ class SlidingModeParams:
                 raise ValueError(f'{name} = {getattr(self, name)!r} is not allowed: must be '
                                  'true or false')
         check_standoff_interval(self.min_standoff, self.max_standoff)
+        # decided once (params are replaced, never changed in place): a node asks every cycle
+        object.__setattr__(self, '_scalar', all(isinstance(getattr(self, name), float) for name
+                                                in ('lambda1', 'lambda2', 'eta', 'phi', 'z_limit',
+                                                    'alpha_hat', 'beta_hat', 'current_hat',
+                                                    'max_propeller_speed',
+                                                    'setpoint_rate_limit')))
 
     def replace(self, **changes: Any) -> 'SlidingModeParams':
         """Return a copy with some fields changed (validated again)."""
@@ -527,10 +533,5 @@ class SlidingModeController:
 
 
 def _scalar_params(p: SlidingModeParams) -> bool:
-    # decided once per params object (params are replaced, never changed in place)
-    scalar = p.__dict__.get('_scalar')
-    if scalar is None:
-        scalar = p.__dict__['_scalar'] = all(isinstance(getattr(p, name), float) for name in (
-            'lambda1', 'lambda2', 'eta', 'phi', 'z_limit', 'alpha_hat', 'beta_hat',
-            'current_hat', 'max_propeller_speed', 'setpoint_rate_limit'))
-    return bool(scalar)
+    # every law parameter a plain float (computed in SlidingModeParams.__post_init__)
+    return cast(bool, p.__dict__['_scalar'])
