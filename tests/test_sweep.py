@@ -21,7 +21,7 @@ from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, parse_sets
 from auv_plant_sim.sonar import RowStreams
 from auv_plant_sim.sweep import SweepSpec, build_points, run_chunk, run_metrics, sweep
-from auv_plant_sim.sweep_engines import ChunkProgress, quiet_shutdown
+from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, batch_malloc, quiet_shutdown
 from auv_plant_sim.sweep_plan import makespan, plan_chunks
 
 BIN = Path(sys.executable).parent
@@ -121,6 +121,32 @@ def test_in_process_equals_two_worker_local_cluster_bitwise(tmp_path):
     assert np.allclose(points['final_error_m_sd'], e.std(axis=1, ddof=1), rtol=0, atol=1e-15)
     settled = np.array(runs['settled']).reshape(4, 3)
     assert points['fraction_settled'] == list(settled.mean(axis=1))
+
+
+def _alloc_faults(rounds: int = 300, size: int = 40_000) -> int:
+    # minor page faults of this thread while numpy allocates and frees 320 kB arrays
+    import resource
+    f0 = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    for _ in range(rounds):
+        a = np.ones(size)
+        b = a * 2.0
+        del a, b
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - f0
+
+
+@pytest.mark.process
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='glibc malloc, RUSAGE_THREAD')
+def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again():
+    # issue 9: the nanny's MALLOC_TRIM_THRESHOLD_=65536 made every freed batch temporary go
+    # back to the system (about 50 page faults per 320 kB array: 47,000 in this loop); the
+    # engine's worker plugin gives every worker the settings the in-process engine runs with
+    engine = DaskEngine(workers=1, scheduler=None)
+    try:
+        assert list(engine.batch_malloc().values()) == [True]
+        on_worker = engine.client.submit(_alloc_faults, pure=False).result()
+    finally:
+        engine.close()
+    assert on_worker < 3_000, on_worker
 
 
 @pytest.mark.process

@@ -7,6 +7,8 @@ scheduler). Each engine maps a pure chunk function over ``(chunk, args)`` tasks 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import functools
 import logging
 import threading
@@ -119,6 +121,31 @@ class PoolReport:
             _POOL_QUEUE.put((self.index, fraction))
 
 
+#: glibc ``mallopt`` parameters (malloc.h) and the values a batch worker runs with [bytes]:
+#: freed memory is returned to the system only above 256 MiB, and blocks up to 32 MiB come
+#: from the heap, not from a fresh ``mmap`` each time.
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+BATCH_TRIM_THRESHOLD = 256 << 20
+BATCH_MMAP_THRESHOLD = 32 << 20
+
+
+def batch_malloc() -> bool:
+    """Give this process glibc's malloc settings for batch simulation (see
+    :data:`BATCH_TRIM_THRESHOLD`); False where there is no glibc ``mallopt`` (musl, macOS).
+
+    Why: a Dask nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, so each step's
+    freed numpy temporaries go back to the system and the next step's page-fault in again:
+    1.5 million minor page faults per 7,824-run chunk against ~5,000 in-process, the bulk of
+    the Dask engine's overhead at 1e9 vehicle-steps (``benchmarks/bench_sweep.py``)."""
+    name = ctypes.util.find_library('c')
+    try:
+        mallopt = ctypes.CDLL(name).mallopt
+    except (OSError, AttributeError, TypeError):
+        return False
+    return bool(mallopt(M_TRIM_THRESHOLD, BATCH_TRIM_THRESHOLD)) and bool(
+        mallopt(M_MMAP_THRESHOLD, BATCH_MMAP_THRESHOLD))
+
+
 class DaskEngine:
     """A Dask distributed client: a LocalCluster of ``workers`` processes or ``scheduler``."""
 
@@ -137,6 +164,13 @@ class DaskEngine:
                                         host='127.0.0.1', dashboard_address=':0',
                                         silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
+        from auv_plant_sim.dask_worker import BatchMallocPlugin
+        self.client.register_plugin(BatchMallocPlugin())
+
+    def batch_malloc(self) -> dict[str, bool]:
+        """Per worker address: whether it runs with :func:`batch_malloc`'s settings."""
+        from auv_plant_sim.dask_worker import worker_batch_malloc
+        return {k: bool(v) for k, v in self.client.run(worker_batch_malloc).items()}
 
     @property
     def workers(self) -> int:

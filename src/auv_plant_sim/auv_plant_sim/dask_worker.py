@@ -1,0 +1,27 @@
+"""Set-up of the Dask workers ``auv-servo sweep`` runs its chunks on (imported only when the
+Dask engine is used: it imports distributed)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from distributed import WorkerPlugin
+
+from auv_plant_sim.sweep_engines import batch_malloc
+
+
+class BatchMallocPlugin(WorkerPlugin):
+    """:func:`~auv_plant_sim.sweep_engines.batch_malloc` on every worker of the cluster, those
+    that join later included (registered with ``Client.register_plugin``)."""
+
+    name = 'auv-sweep-batch-malloc'
+    idempotent = True
+
+    def setup(self, worker: Any) -> None:
+        """Called by distributed on each worker as it starts (or when registered)."""
+        worker.auv_batch_malloc = batch_malloc()
+
+
+def worker_batch_malloc(dask_worker: Any) -> bool:
+    """Whether ``dask_worker`` runs with the batch malloc settings (for ``Client.run``)."""
+    return bool(getattr(dask_worker, 'auv_batch_malloc', False))
