@@ -21,7 +21,7 @@ from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, parse_sets
 from auv_plant_sim.sonar import RowStreams
 from auv_plant_sim.sweep import SweepSpec, build_points, run_chunk, run_metrics, sweep
-from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, batch_malloc, quiet_shutdown
+from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, quiet_shutdown
 from auv_plant_sim.sweep_plan import makespan, plan_chunks
 
 BIN = Path(sys.executable).parent
