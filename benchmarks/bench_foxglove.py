@@ -3,14 +3,16 @@
 The default scenario runs through the node graph on sim time in lockstep (as ``auv-servo run
 --no-record``), stepped here so that the wall time of every control period (5 plant steps) is
 measured: without the bridge, with the bridge and no client, one client subscribed to the
-topics the shipped layout plots (as the Foxglove app subscribes to what its panels use), one
-subscribed to every channel, the no-client and layout cases also on the path before issue 13's
-changes (``old path``: the bridge subscribes to what it forwards, every node to /clock), ten
-layout clients, one slow client (reads one frame every
-20 ms) and one that disconnects after 300 frames. The clients run in another process (as the
-Foxglove app would), on the same 2 cores. Configurations are interleaved over 3 rounds (2
-with --quick); each figure is the round with the smallest wall time. Usage:
-``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
+topics the shipped layout plots (as the Foxglove app subscribes to what its panels use), the
+same forwarding every message, one subscribed to every channel, the no-client and layout
+cases also on the path before issue 13's changes (``old path``: the bridge subscribes to what
+it forwards, every node to /clock), ten layout clients, one slow client (reads one frame every
+20 ms) and one that disconnects after 300 frames. The bridge forwards at most its default
+``max_rate_hz`` (100 messages a channel per wall second on average); ``every message`` and the
+old path forward all of them (``max_rate_hz`` 0), as before the limit. The clients run in
+another process (as the Foxglove app would), on the same 2 cores. Configurations are
+interleaved over 3 rounds (2 with --quick); each figure is the round with the smallest wall
+time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim import graph as graph_module
 from auv_plant_sim.graph import Graph
 
+from auv_msgs_util.foxglove_bridge import DEFAULT_MAX_RATE_HZ
 from auv_msgs_util.ros_domain import isolate_process
 
 DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
@@ -85,6 +88,7 @@ CONFIGS = [('no bridge', None, 0, '', ''), ('bridge, no client', 'bridge', 0, ''
            ('old path: no bridge', 'old-none', 0, '', ''),
            ('old path: bridge, no client', 'old', 0, '', ''),
            ('1 client, layout topics', 'bridge', 1, 'fast', LAYOUT),
+           ('1 client, layout, every message', 'bridge-all', 1, 'fast', LAYOUT),
            ('old path: 1 client, layout topics', 'old', 1, 'fast', LAYOUT),
            ('1 client, every topic', 'bridge', 1, 'fast', 'all'),
            ('10 clients, layout topics', 'bridge', 10, 'fast', LAYOUT),
@@ -100,8 +104,11 @@ def _one(duration_s: float, bridge: str | None, clients: int, mode: str, topics:
         # 'old': the path before (a subscription per watched topic and per node's /clock)
         graph_module.BRIDGE_TAP = graph_module.DIRECT_TIME = bridge not in ('old', 'old-none')
         try:
+            # 'bridge-all': max_rate 0, every message forwarded (before the rate limit)
+            rate = 0.0 if bridge in ('old', 'bridge-all') else DEFAULT_MAX_RATE_HZ
             graph = Graph(load_scenario('paper_step'), context=ctx,
-                          foxglove=('127.0.0.1', 0) if bridge in ('bridge', 'old') else None)
+                          foxglove=('127.0.0.1', 0, rate)
+                          if bridge in ('bridge', 'old', 'bridge-all') else None)
         finally:
             graph_module.BRIDGE_TAP = graph_module.DIRECT_TIME = True
         if clients:

@@ -44,8 +44,9 @@ class LiveGraph:
     """The servo graph plus the bridge, stepped in a thread; a tap records /range_estimate."""
 
     def __init__(self, context: Context) -> None:
+        # every message forwarded (max_rate 0): the stream test below compares them all
         self.graph = Graph(load_scenario('paper_step'), context=context,
-                           foxglove=('127.0.0.1', 0))
+                           foxglove=('127.0.0.1', 0, 0.0))
         self.bridge = self.graph.bridge
         self.tap = rclpy.create_node('tap', context=context)
         self.published: list[bytes] = []
@@ -191,7 +192,7 @@ def test_range_estimate_stream_equals_what_the_graph_published(live, client):
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
     # /clock drives the server time: non-decreasing simulated nanoseconds
     times = [_TIME.unpack_from(f)[1] for f in client.binary if f[0] == 2]
-    assert times and times == sorted(times)
+    assert times and times == sorted(times) and times[-1] > times[0]
     assert times[-1] <= live.graph.plant.sim_time_ns
 
 
@@ -278,6 +279,70 @@ def test_run_with_the_bridge_follows_the_same_trajectory():
     assert np.array_equal(runs[0].x, runs[1].x) and np.array_equal(runs[0].n, runs[1].n)
 
 
+@pytest.mark.graph
+@pytest.mark.parametrize('max_rate_hz', [50.0, 0.0])
+def test_max_rate_thins_the_live_view_only(max_rate_hz):
+    # a burst far over the rate: the client gets at most the rate over the burst's wall time
+    # (after a burst allowance), a ROS subscriber every one; 0 forwards every message
+    from auv_msgs_util.foxglove_bridge import BURST_S, FoxgloveBridge
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node('burst', context=ctx)
+        pub = node.create_publisher(String, '/burst', 1000)
+        heard: list[bytes] = []
+        node.create_subscription(String, '/burst', heard.append, 1000, raw=True)
+        bridge = FoxgloveBridge(port=0, context=ctx, max_rate_hz=max_rate_hz)
+        assert bridge.max_rate_hz == max_rate_hz
+        bridge.tap(pub)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        executor.add_node(bridge)
+        deadline = time.monotonic() + 20.0
+        while '/burst' not in bridge.served_topics() and time.monotonic() < deadline:
+            bridge.discover_now()
+            executor.spin_once(timeout_sec=0.05)
+        with connect(f'ws://127.0.0.1:{bridge.port}', subprotocols=SUBPROTOCOLS,
+                     max_size=None) as ws:
+            client = Client(ws)
+            client.pump(lambda: '/burst' in client.channels)
+            client.send(op='subscribe', subscriptions=[
+                {'id': 3, 'channelId': client.channels['/burst']['id']}])
+            while bridge.subscribed_topics() != [] or not bridge._any_client:
+                executor.spin_once(timeout_sec=0.02)
+                assert time.monotonic() < deadline
+            t0 = time.monotonic()
+            for k in range(400):
+                pub.publish(String(data=f'm{k}'))
+            elapsed = time.monotonic() - t0
+            while len(heard) < 400 and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            frames = lambda: [f for f in client.binary if f[0] == 1]  # noqa: E731
+            expected = 400 if max_rate_hz == 0 else None
+            client.pump(lambda: len(frames()) >= (expected or 1))
+            try:                         # and whatever else was forwarded
+                while True:
+                    frame = ws.recv(timeout=0.2)
+                    if isinstance(frame, bytes):
+                        client.binary.append(frame)
+            except TimeoutError:
+                pass
+        assert len(heard) == 400
+        got = [deserialize_message(f[_MSG.size:], String).data for f in frames()]
+        assert got[0] == 'm0'
+        if max_rate_hz == 0:
+            assert got == [f'm{k}' for k in range(400)]
+        else:
+            # a token bucket: a burst of BURST_S of the rate at once, then the rate
+            assert len(got) <= max(1, BURST_S * max_rate_hz) + elapsed * max_rate_hz + 1, (
+                len(got), elapsed)
+            assert got == sorted(got, key=lambda m: int(m[1:]))
+        bridge.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 @pytest.mark.pure
 def test_parameter_names_and_addresses():
     assert split_parameter_name('/ns/node.a.b') == ('/ns/node', 'a.b')
@@ -303,6 +368,11 @@ def test_cli_help_and_bad_port():
     assert bad.stderr.strip().splitlines()[-1] == (
         'foxglove_bridge: error: --port = 70000 is not allowed: must be in [0, 65535] '
         '(0 = any free port)')
+    bad = _bridge_cli('--max-rate', 'nan')
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines()[-1] == (
+        'foxglove_bridge: error: --max-rate = nan is not allowed: must be >= 0 Hz '
+        '(0: every message)')
 
 
 def _layout() -> dict[str, Any]:

@@ -50,11 +50,23 @@ from auv_msgs_util.ros_params import clock_ns_function
 from auv_msgs_util.rosbag2_mcap import BagError, message_definition
 from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 
-__all__ = ['BridgeError', 'DEFAULT_HOST', 'DEFAULT_PORT', 'FoxgloveBridge', 'check_port',
+__all__ = ['BridgeError', 'BURST_S', 'DEFAULT_HOST', 'DEFAULT_PORT', 'DEFAULT_MAX_RATE_HZ',
+           'FoxgloveBridge', 'check_port',
            'is_loopback', 'main', 'split_parameter_name']
 
 DEFAULT_HOST = '127.0.0.1'
 DEFAULT_PORT = 8765
+#: Messages a channel forwards per second of wall time on average at most (0: every
+#: message), with bursts of :data:`BURST_S` of that rate. A run faster than real time
+#: publishes its 20 Hz topics at 2 kHz (100x); no display shows more than ~100 frames a
+#: second, and serializing and sending every message cost the lockstep graph 48-71 % of its
+#: wall time with one client (benchmarks/bench_foxglove.py). At real time every message of a
+#: topic up to 100 Hz is forwarded, its jitter absorbed by the burst.
+DEFAULT_MAX_RATE_HZ = 100.0
+#: Shortest wall time between two time broadcasts from /clock [ns].
+TIME_BROADCAST_NS = 10_000_000
+#: Burst a channel may forward at once, in seconds of ``max_rate_hz`` (at least 1 message).
+BURST_S = 0.1
 SCHEMA_ENCODING = 'ros2msg'
 MESSAGE_ENCODING = 'cdr'
 _CLOCK_TOPIC = '/clock'
@@ -70,17 +82,21 @@ def _is_hidden(name: str) -> bool:
 
 
 class _Forward:
-    """Callable of one raw subscription: CDR bytes -> the topic's Foxglove channel."""
+    """Callable of one raw subscription: CDR bytes -> the topic's Foxglove channel (at most
+    the bridge's ``max_rate_hz``)."""
 
-    __slots__ = ('channel', 'now_ns', 'on_clock')
+    __slots__ = ('served', 'bridge', 'channel', 'now_ns', 'on_clock')
 
-    def __init__(self, channel: Any, now_ns: Callable[[], int], on_clock: Any = None) -> None:
-        self.channel = channel.base   # the SDK's native channel: one call per message
+    def __init__(self, served: '_Served', bridge: 'FoxgloveBridge', now_ns: Callable[[], int],
+                 on_clock: Any = None) -> None:
+        self.served, self.bridge = served, bridge
+        self.channel = served.channel.base   # the SDK's native channel: one call per message
         self.now_ns = now_ns
         self.on_clock = on_clock
 
     def __call__(self, data: bytes) -> None:
-        self.channel.log(data, self.now_ns(), None)
+        if self.served.clients > 0 and self.bridge._due(self.served):
+            self.channel.log(data, self.now_ns(), None)
         if self.on_clock is not None:
             self.on_clock(data)
 
@@ -97,6 +113,8 @@ class _Served:
     channel: Any
     sub: Any = None
     clients: int = 0
+    tokens: float = 0.0          # the rate limit's token bucket (refilled from last_ns)
+    last_ns: int = 0             # monotonic time of the bucket's last refill [ns]
 
 
 class FoxgloveBridge(Node):
@@ -120,6 +138,11 @@ class FoxgloveBridge(Node):
         Keep-last depth of each subscription.
     parameter_timeout_s
         Longest wait for a node's parameter service [s].
+    max_rate_hz
+        Messages each channel forwards per second of wall time at most [Hz] (0: all; see
+        :data:`DEFAULT_MAX_RATE_HZ`); the others are dropped for the live view only (the
+        graph, bags and other subscribers get every one). Settable later as
+        :attr:`max_rate_hz`.
     node_kwargs
         Passed to :class:`rclpy.node.Node` (e.g. ``parameter_overrides`` with
         ``use_sim_time``: messages are then stamped with simulated time).
@@ -134,7 +157,10 @@ class FoxgloveBridge(Node):
                  node_name: str = 'foxglove_bridge', context: Context | None = None,
                  exclude: Iterable[str] = (), include_hidden: bool = False,
                  discovery_period_s: float = 0.5, queue_depth: int = 100,
-                 parameter_timeout_s: float = 2.0, **node_kwargs: Any) -> None:
+                 parameter_timeout_s: float = 2.0,
+                 max_rate_hz: float = DEFAULT_MAX_RATE_HZ, **node_kwargs: Any) -> None:
+        self._max_rate_hz = float(max_rate_hz)
+        self._rate_per_ns, self._burst = _rate_limit(max_rate_hz)   # checked before serving
         self._fx = foxglove
         self._fx_context = foxglove.Context()
         try:
@@ -189,6 +215,31 @@ class FoxgloveBridge(Node):
 
     # -- public API ----------------------------------------------------------------------
     @property
+    def max_rate_hz(self) -> float:
+        """Messages each channel forwards per wall second on average at most [Hz] (0: every
+        one), in bursts of up to :data:`BURST_S` of it."""
+        return self._max_rate_hz
+
+    @max_rate_hz.setter
+    def max_rate_hz(self, value: float) -> None:
+        self._rate_per_ns, self._burst = _rate_limit(value)
+        self._max_rate_hz = float(value)
+
+    def _due(self, served: _Served) -> bool:
+        # one channel's token bucket: True (and a token taken) if it may forward now
+        rate = self._rate_per_ns
+        if rate == 0.0:
+            return True
+        now = time.monotonic_ns()
+        tokens = min(self._burst, served.tokens + (now - served.last_ns) * rate)
+        served.last_ns = now
+        if tokens < 1.0:
+            served.tokens = tokens
+            return False
+        served.tokens = tokens - 1.0
+        return True
+
+    @property
     def port(self) -> int:
         """The TCP port the server listens on."""
         return int(self._server.port)
@@ -212,8 +263,9 @@ class FoxgloveBridge(Node):
         """Forward what an in-process ``publisher`` publishes without a ROS subscription.
 
         The publisher's ``publish`` is wrapped: while a client subscribes to the topic's
-        channel (for ``/clock``: to any channel) the message is serialized once, published as
-        those CDR bytes and logged to the channel; otherwise it is published as before. This
+        channel and :attr:`max_rate_hz` allows, the message is serialized once, published as
+        those CDR bytes and logged to the channel; otherwise it is published as before (and a
+        ``/clock`` read for the time broadcast while any client subscribes to a channel). This
         saves the middleware delivery and executor callback per message of a subscription
         in the same process (``auv-servo run --foxglove`` taps every graph publisher). The
         channel itself is still advertised by discovery, as for any topic.
@@ -224,6 +276,9 @@ class FoxgloveBridge(Node):
         now_ns = self._now_ns
         on_clock = self._on_clock if topic == _CLOCK_TOPIC else None
 
+        on_clock_ns = self._on_clock_ns
+        due = self._due
+
         def tapped_publish(msg: Any) -> None:
             served = topics.get(topic)
             wanted = served is not None and (served.clients > 0 or (
@@ -231,9 +286,20 @@ class FoxgloveBridge(Node):
             if not wanted or not getattr(publisher, 'is_activated', True):
                 publish(msg)       # (an inactive lifecycle publisher drops it)
                 return
+            forward = served.clients > 0 and due(served)
+            if not forward and not isinstance(msg, bytes):
+                # over max_rate_hz, or /clock for the time broadcast only: published as it
+                # is, not serialized here (a lockstep run publishes /clock every plant step
+                # and its topics at up to 100x their rate)
+                publish(msg)
+                if on_clock is not None and (time.monotonic_ns() - self._last_time_wall_ns
+                                             >= TIME_BROADCAST_NS):
+                    stamp = msg.clock
+                    on_clock_ns(stamp.sec * 1_000_000_000 + stamp.nanosec)
+                return
             data = msg if isinstance(msg, bytes) else serialize_message(msg)
             publish(data)
-            if served.clients > 0:
+            if forward:
                 served.channel.base.log(data, now_ns(), None)
             if on_clock is not None:
                 on_clock(data)
@@ -374,7 +440,7 @@ class FoxgloveBridge(Node):
                         t == _CLOCK_TOPIC and any_client))) != (v.sub is not None)]
         for topic, served in todo:
             if served.sub is None:
-                forward = _Forward(served.channel, self._now_ns,
+                forward = _Forward(served, self, self._now_ns,
                                    self._on_clock if topic == _CLOCK_TOPIC else None)
                 served.sub = self.create_subscription(served.msg_type, topic, forward,
                                                       served.qos, raw=True)
@@ -383,12 +449,15 @@ class FoxgloveBridge(Node):
                 self.destroy_subscription(sub)
 
     def _on_clock(self, data: bytes) -> None:
-        # at most every 10 ms of wall time: a lockstep run publishes /clock 10,000 times a s
-        wall = time.monotonic_ns()
-        if wall - self._last_time_wall_ns < 10_000_000:
-            return
         sec, nsec = _CLOCK_CDR.unpack_from(data, 4)
-        ns = sec * 1_000_000_000 + nsec
+        self._on_clock_ns(sec * 1_000_000_000 + nsec)
+
+    def _on_clock_ns(self, ns: int) -> None:
+        # at most every TIME_BROADCAST_NS of wall time: a lockstep run publishes /clock
+        # 10,000 times a second
+        wall = time.monotonic_ns()
+        if wall - self._last_time_wall_ns < TIME_BROADCAST_NS:
+            return
         if ns != self._last_time_ns:
             self._last_time_ns = ns
             self._last_time_wall_ns = wall
@@ -504,6 +573,16 @@ class _Listener(ServerListener):
 
 
 # -- command line -----------------------------------------------------------------------------
+def _rate_limit(max_rate_hz: float) -> tuple[float, float]:
+    # (tokens per ns, bucket size) of a channel's rate limit; (0, 0): none
+    if not (isinstance(max_rate_hz, (int, float)) and max_rate_hz >= 0.0):
+        raise BridgeError(f'--max-rate = {max_rate_hz} is not allowed: must be >= 0 Hz '
+                          '(0: every message)')
+    if max_rate_hz == 0 or max_rate_hz == float('inf'):
+        return 0.0, 0.0
+    return max_rate_hz * 1e-9, max(1.0, max_rate_hz * BURST_S)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='foxglove_bridge',
@@ -527,6 +606,12 @@ def _parser() -> argparse.ArgumentParser:
                    help='topic not to serve (repeatable)')
     p.add_argument('--include-hidden', action='store_true',
                    help='also serve hidden topics and hidden nodes\' parameters')
+    p.add_argument('--max-rate', type=float, default=DEFAULT_MAX_RATE_HZ, metavar='HZ',
+                   help='messages each channel forwards per second of wall time on average '
+                        f'at most, in bursts of {BURST_S:g} s of it; the rest are dropped for '
+                        'the live view only (bags and other subscribers get all; default '
+                        f'{DEFAULT_MAX_RATE_HZ:g}: every message of a topic up to 100 Hz at '
+                        'real time; 0 = every message)')
     p.add_argument('--discovery-period', type=float, default=0.5, metavar='S',
                    help='how often the graph is scanned for new topics and nodes [s] '
                         '(default 0.5)')
@@ -541,6 +626,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     problem = check_port(args.port)
     if problem is None and not args.discovery_period > 0:
         problem = f'--discovery-period = {args.discovery_period} is not allowed: must be > 0 s'
+    if problem is None and not args.max_rate >= 0:
+        problem = (f'--max-rate = {args.max_rate} is not allowed: must be >= 0 Hz '
+                   '(0: every message)')
     if problem:
         parser.error(problem)
     from rclpy.experimental import EventsExecutor
@@ -558,7 +646,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 bridge = FoxgloveBridge(host=args.host, port=args.port, context=context,
                                         exclude=args.exclude,
                                         include_hidden=args.include_hidden,
-                                        discovery_period_s=args.discovery_period)
+                                        discovery_period_s=args.discovery_period,
+                                        max_rate_hz=args.max_rate)
             except BridgeError as exc:
                 print(f'foxglove_bridge: error: {exc}', file=sys.stderr)
                 return EXIT_USAGE

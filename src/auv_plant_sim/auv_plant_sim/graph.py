@@ -97,7 +97,7 @@ class Graph:
     def __init__(self, scenario: Scenario, *, context: Context, sim_time: bool = True,
                  executor: str = 'events', record_dir: Path | None = None,
                  vehicles: int | None = None,
-                 foxglove: tuple[str, int] | None = None) -> None:
+                 foxglove: tuple[str, int] | tuple[str, int, float] | None = None) -> None:
         self.scenario = scenario
         self.context = context
         self.sim_time = sim_time
@@ -134,9 +134,10 @@ class Graph:
         self.stall_timeout_s = STALL_TIMEOUT_S
         self.bridge = None
         if foxglove is not None:   # live view (auv_msgs_util.foxglove_bridge), same context
-            from auv_msgs_util.foxglove_bridge import FoxgloveBridge
+            from auv_msgs_util.foxglove_bridge import DEFAULT_MAX_RATE_HZ, FoxgloveBridge
             self.bridge = FoxgloveBridge(
                 host=foxglove[0], port=foxglove[1], context=context,
+                max_rate_hz=foxglove[2] if len(foxglove) > 2 else DEFAULT_MAX_RATE_HZ,
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
             for pub in [p for n in self.nodes.values() for p in n.publishers]:
                 if BRIDGE_TAP and pub.topic_name in self.owned_topics:

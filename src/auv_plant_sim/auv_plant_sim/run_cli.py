@@ -83,6 +83,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--host', default='127.0.0.1', metavar='ADDR',
                         help='with --foxglove: address to bind (default 127.0.0.1, this '
                              'machine only; another address is warned about)')
+    parser.add_argument('--foxglove-max-rate', type=float, default=100.0, metavar='HZ',
+                        help='with --foxglove: messages each channel forwards per second of '
+                             'wall time on average at most (default 100: every message at '
+                             'real time; a faster-than-real-time run is thinned for the live '
+                             'view only, the bag keeps all; 0 = every message)')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
@@ -162,7 +167,10 @@ def run(args: argparse.Namespace) -> int:
         from auv_msgs_util.foxglove_bridge import check_port
         if check_port(args.port):
             raise UserError(check_port(args.port))
-        foxglove = (args.host, args.port)
+        if not args.foxglove_max_rate >= 0.0:
+            raise UserError(f'--foxglove-max-rate = {args.foxglove_max_rate} is not allowed: '
+                            'must be >= 0 Hz (0: every message)')
+        foxglove = (args.host, args.port, args.foxglove_max_rate)
     out: Path = args.out
     bag = None if args.no_record else out / 'bag'
     if bag is not None:

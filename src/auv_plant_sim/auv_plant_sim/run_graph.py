@@ -57,7 +57,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  domain_id: int | None = None, shared_domain: bool = False,
                  stall_timeout_s: float = STALL_TIMEOUT_S,
                  vehicles: int | None = None,
-                 foxglove: tuple[str, int] | None = None) -> RunResult:
+                 foxglove: tuple[str, int] | tuple[str, int, float] | None = None
+                 ) -> RunResult:
     """Run ``scenario`` through the node graph and return histories and metrics.
 
     ``vehicles`` (default: the scenario's ``vehicles`` key) > 1 runs that many vehicles in
@@ -75,7 +76,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     stalls for ``stall_timeout_s`` [s, wall] or meets a foreign publisher; the bag is closed
     with everything recorded up to then.
 
-    ``foxglove=(host, port)`` serves the graph live over the Foxglove WebSocket protocol.
+    ``foxglove=(host, port[, max_rate_hz])`` serves the graph live over the Foxglove WebSocket
+    protocol.
     """
     own_context = context is None
     if own_context:
