@@ -459,3 +459,13 @@ def test_live_view_serves_namespaced_vehicles_and_their_parameters():
             thread.join(timeout=10)
         graph.close()
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.pure
+def test_run_bad_foxglove_max_rate_is_one_line_exit_2(tmp_path, capsys):
+    from auv_plant_sim import cli
+    assert cli.main(['run', '--foxglove', '--foxglove-max-rate', '-1', '--no-record',
+                     '--out', str(tmp_path / 'r')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and '--foxglove-max-rate = -1.0 is not allowed' in err[0], err
+    assert not (tmp_path / 'r').exists()
