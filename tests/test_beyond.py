@@ -382,7 +382,7 @@ def test_graph_publishes_and_records_the_lag_estimate(tmp_path):
     assert all(list(m.name) == list(ESTIMATE_NAMES) for m in msgs)
     tau = np.array([m.position[0] for m in msgs])
     spread = np.array([m.position[1] for m in msgs])
-    div = int(round(sc.plant_rate_hz / sc.control_rate_hz))   # control tick i + 1: core row
+    div = sc.control_div   # control tick i + 1: core row
     np.testing.assert_allclose(tau, core.tau_estimate[div::div][:ticks], rtol=1e-6)
     assert tau[0] < 1.0 and spread[0] > 1.0                # the bank's centre, equal weights
     late = tau[int(10.0 * sc.control_rate_hz):]            # from 10 s on

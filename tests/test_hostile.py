@@ -137,7 +137,7 @@ def _context() -> Context:
 def test_garbage_interleaved_with_the_real_sonar_is_screened_and_control_converges():
     sc = load_scenario('paper_step').replace(duration_s=30.0)
     rng = np.random.default_rng(7)
-    sonar_div = int(round(sc.plant_rate_hz / sc.sonar_rate_hz))
+    sonar_div = sc.sonar_div
     ms = 1_000_000
     ticks = []
 

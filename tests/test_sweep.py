@@ -488,7 +488,7 @@ def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
     summary = sweep(spec, tmp_path, plots=False)
     assert summary['chunks'] == 1 and summary['runs'] == 12
     base = load_scenario('paper_step').replace(duration_s=8.0)
-    control_div = int(round(base.plant_rate_hz / base.control_rate_hz))
+    control_div = base.control_div
     for row in pq.read_table(tmp_path / 'runs.parquet').to_pylist():
         sc = apply_overrides(base, {'estimator.process_noise': row['estimator.process_noise'],
                                     'estimator.measurement_noise':

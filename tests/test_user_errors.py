@@ -56,3 +56,20 @@ def test_node_main_bad_parameter_is_exit_2_and_a_bug_propagates(capfd):
 
     with pytest.raises(ValueError, match='internal bug'):
         run_node(bug, 'demo_node', [])
+
+
+@pytest.mark.pure
+@pytest.mark.parametrize('rate', [30.0, 200.0, 300.0])
+def test_a_rate_that_does_not_divide_the_plant_rate_is_refused_by_one_rule(rate):
+    # the scenario and the plant node share require_divider: the same words for both
+    from auv_msgs_util.validation import require_divider
+    from auv_plant_sim.closed_loop import Scenario
+    line = f'sonar_rate_hz = {rate} is not allowed: must divide plant_rate_hz = 100.0 (Hz)'
+    with pytest.raises(UserError) as scenario_error:
+        Scenario(sonar_rate_hz=rate)
+    assert str(scenario_error.value) == line
+    with pytest.raises(UserError) as node_error:
+        require_divider('sonar_rate_hz', rate, 'plant_rate_hz', 100.0)
+    assert str(node_error.value) == line
+    sc = Scenario(sonar_rate_hz=25.0, control_rate_hz=10.0)
+    assert (sc.sonar_div, sc.control_div) == (4, 10)

@@ -89,6 +89,16 @@ def require_int(name: str, value: Any, *, ge: int | None = None, le: int | None 
     return int(value)
 
 
+def require_divider(name: str, rate_hz: float, base_name: str, base_hz: float) -> int:
+    """Base periods per period of ``rate_hz`` [Hz] (a sonar or control rate against the plant
+    rate ``base_hz``): ``base_hz / rate_hz``, which must be a whole number >= 1."""
+    ratio = base_hz / rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise UserError(f'{name} = {rate_hz} is not allowed: must divide {base_name} = '
+                        f'{base_hz} (Hz)')
+    return int(round(ratio))
+
+
 def require_choice(name: str, value: Any, choices: Iterable[str]) -> str:
     """Check that ``value`` is one of ``choices`` and return it."""
     choices = tuple(choices)

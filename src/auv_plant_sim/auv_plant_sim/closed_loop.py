@@ -35,7 +35,7 @@ import numpy as np
 import yaml
 
 from auv_msgs_util.errors import UserError
-from auv_msgs_util.validation import require_int, require_range
+from auv_msgs_util.validation import require_divider, require_int, require_range
 from auv_plant_sim.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
                                     plant_step)
 from auv_plant_sim.sonar import SonarModel, SonarParams, window_list
@@ -94,10 +94,8 @@ class Scenario:
         require_range('command_timeout_s', self.command_timeout_s, ge=0.0, unit='s')
         for name in ('plant_rate_hz', 'sonar_rate_hz', 'control_rate_hz', 'truth_rate_hz'):
             require_range(name, getattr(self, name), gt=0.0, le=10000.0, unit='Hz')
-            ratio = self.plant_rate_hz / getattr(self, name)
-            if name != 'plant_rate_hz' and abs(ratio - round(ratio)) > 1e-9:
-                raise UserError(f'{name} = {getattr(self, name)} is not allowed: must divide '
-                                 f'plant_rate_hz = {self.plant_rate_hz} (Hz)')
+            if name != 'plant_rate_hz':
+                require_divider(name, getattr(self, name), 'plant_rate_hz', self.plant_rate_hz)
         for i, event in enumerate(self.events):
             if 't' not in event:
                 raise UserError(f'events[{i}] = {event!r} is not allowed: needs a time t (s)')
@@ -138,6 +136,18 @@ class Scenario:
             setpoint = check_setpoint(event.get('setpoint_m', setpoint),
                                       sections['controller'].min_standoff,
                                       sections['controller'].max_standoff, where)
+
+    @property
+    def sonar_div(self) -> int:
+        """Plant steps per sonar ping."""
+        return require_divider('sonar_rate_hz', self.sonar_rate_hz, 'plant_rate_hz',
+                               self.plant_rate_hz)
+
+    @property
+    def control_div(self) -> int:
+        """Plant steps per control cycle."""
+        return require_divider('control_rate_hz', self.control_rate_hz, 'plant_rate_hz',
+                               self.plant_rate_hz)
 
     @property
     def setpoint_odom_m(self) -> float:
@@ -358,8 +368,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     plant = sc.plant
     dt = 1.0 / sc.plant_rate_hz
     steps = int(round(sc.duration_s * sc.plant_rate_hz))
-    sonar_div = int(round(sc.plant_rate_hz / sc.sonar_rate_hz))
-    control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
+    sonar_div, control_div = sc.sonar_div, sc.control_div
     sonar_period_ns = int(round(dt * sonar_div * 1e9))
     shape = tuple(batch_shape)
     sonar = SonarModel(sc.sonar, seed=sc.seed if seed is None else seed, batch_shape=shape)

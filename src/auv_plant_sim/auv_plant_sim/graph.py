@@ -339,7 +339,7 @@ class Graph:
     def control_div(self) -> int:
         """Plant steps per control period (computed once: the scenario is fixed at start-up
         and the lockstep loop asks every step)."""
-        return int(round(self.scenario.plant_rate_hz / self.scenario.control_rate_hz))
+        return self.scenario.control_div
 
     def close(self) -> None:
         """Finish the recording and destroy the nodes."""

@@ -176,8 +176,7 @@ def monodromy(scenario: Scenario) -> tuple[np.ndarray, float]:
     eq = equilibrium(sc)
     c = sc.controller
     dt = 1.0 / sc.plant_rate_hz
-    sonar_div = int(round(sc.plant_rate_hz / sc.sonar_rate_hz))
-    control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
+    sonar_div, control_div = sc.sonar_div, sc.control_div
     period = math.lcm(sonar_div, control_div)
     tau = _scalar(sc.plant.tau, 'plant.tau')
     gain = _scalar(sc.plant.beta, 'plant.beta') / _scalar(c.beta_hat, 'controller.beta_hat')

@@ -73,7 +73,7 @@ def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndar
     ``window_s`` is the verdict window of :func:`~auv_plant_sim.sweep.run_metrics` [s].
     """
     initial = sc.initial_position_m - sc.sonar.target_position
-    control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
+    control_div = sc.control_div
     v = run_metrics(t, x, n, x_est, sc.setpoint_m, initial, window_s, control_div,
                     1.0 / sc.control_rate_hz, sc.estimator is not None)
     m = step_response_metrics(t, x / FT, sc.setpoint_m / FT, initial / FT,

@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState, Range
 
 from auv_msgs_util.namespaces import prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.validation import require_divider
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
                                       install_parameter_handlers, stamp_to_ns)
@@ -190,11 +191,7 @@ class PlantSimNode(Node):
 
     # -- configuration -------------------------------------------------------------------
     def _divider(self, name: str, rate: float) -> int:
-        ratio = self.plant_rate_hz / rate
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise UserError(f'{name} = {rate} is not allowed: must divide plant_rate_hz = '
-                             f'{self.plant_rate_hz} (Hz)')
-        return int(round(ratio))
+        return require_divider(name, rate, 'plant_rate_hz', self.plant_rate_hz)
 
     def _apply_parameters(self, changes: dict[str, Any]) -> None:
         plant = {k: changes[k] for k in PLANT_FIELDS if k in changes}

@@ -236,7 +236,7 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
     shape = (len(seeds), len(point_ids))
     res = simulate(sc, shape, seed=[int(s) for s in seeds], record=METRIC_HISTORIES,
                    progress=report)
-    control_div = int(round(sc.plant_rate_hz / sc.control_rate_hz))
+    control_div = sc.control_div
     initial = sc.initial_position_m - sc.sonar.target_position
     setpoint = float(res.setpoint[-1].flat[0])   # scenario-wide: np.full over the batch
     cols: dict[str, list[Any]] = {'run_id': [], 'point_id': [], 'seed': []}

@@ -51,8 +51,7 @@ def history_bytes_per_run(scenario: Scenario) -> int:
     """Bytes of the histories one run of a chunk keeps: the position at every plant tick, the
     propeller command per control period and the estimate per sonar period (float64)."""
     steps = int(round(scenario.duration_s * scenario.plant_rate_hz))
-    sonar_div = int(round(scenario.plant_rate_hz / scenario.sonar_rate_hz))
-    control_div = int(round(scenario.plant_rate_hz / scenario.control_rate_hz))
+    sonar_div, control_div = scenario.sonar_div, scenario.control_div
     return 8 * (steps + 1 + steps // sonar_div + 1 + steps // control_div + 1)
 
 
