@@ -35,7 +35,7 @@ from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim import graph as graph_module
 from auv_plant_sim.graph import Graph
 
-from auv_msgs_util.foxglove_bridge import DEFAULT_MAX_RATE_HZ
+from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ
 from auv_msgs_util.ros_domain import isolate_process
 
 DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only

@@ -284,7 +284,8 @@ def test_run_with_the_bridge_follows_the_same_trajectory():
 def test_max_rate_thins_the_live_view_only(max_rate_hz):
     # a burst far over the rate: the client gets at most the rate over the burst's wall time
     # (after a burst allowance), a ROS subscriber every one; 0 forwards every message
-    from auv_msgs_util.foxglove_bridge import BURST_S, FoxgloveBridge
+    from auv_msgs_util.foxglove_bridge import FoxgloveBridge
+    from auv_msgs_util.foxglove_channels import BURST_S
     from rclpy.executors import SingleThreadedExecutor
     ctx = Context()
     rclpy.init(context=ctx)

@@ -24,8 +24,7 @@ import struct
 import sys
 import threading
 import time
-from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import foxglove
 import rclpy
@@ -42,6 +41,8 @@ from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.foxglove_channels import (BURST_S, DEFAULT_MAX_RATE_HZ, TIME_BROADCAST_NS,
+                                             Forward, RateLimit, ServedTopic)
 from auv_msgs_util.foxglove_params import (check_port, is_loopback, split_parameter_name,
                                            to_foxglove_parameter, to_ros_parameter)
 
@@ -50,23 +51,11 @@ from auv_msgs_util.ros_params import clock_ns_function
 from auv_msgs_util.rosbag2_mcap import BagError, message_definition
 from auv_msgs_util.stop_signals import EXIT_USAGE, StopSignals
 
-__all__ = ['BridgeError', 'BURST_S', 'DEFAULT_HOST', 'DEFAULT_PORT', 'DEFAULT_MAX_RATE_HZ',
-           'FoxgloveBridge', 'check_port',
+__all__ = ['BridgeError', 'DEFAULT_HOST', 'DEFAULT_PORT', 'FoxgloveBridge', 'check_port',
            'is_loopback', 'main', 'split_parameter_name']
 
 DEFAULT_HOST = '127.0.0.1'
 DEFAULT_PORT = 8765
-#: Messages a channel forwards per second of wall time on average at most (0: every
-#: message), with bursts of :data:`BURST_S` of that rate. A run faster than real time
-#: publishes its 20 Hz topics at 2 kHz (100x); no display shows more than ~100 frames a
-#: second, and serializing and sending every message cost the lockstep graph 48-71 % of its
-#: wall time with one client (benchmarks/bench_foxglove.py). At real time every message of a
-#: topic up to 100 Hz is forwarded, its jitter absorbed by the burst.
-DEFAULT_MAX_RATE_HZ = 100.0
-#: Shortest wall time between two time broadcasts from /clock [ns].
-TIME_BROADCAST_NS = 10_000_000
-#: Burst a channel may forward at once, in seconds of ``max_rate_hz`` (at least 1 message).
-BURST_S = 0.1
 SCHEMA_ENCODING = 'ros2msg'
 MESSAGE_ENCODING = 'cdr'
 _CLOCK_TOPIC = '/clock'
@@ -79,42 +68,6 @@ class BridgeError(UserError):
 
 def _is_hidden(name: str) -> bool:
     return any(part.startswith('_') for part in name.split('/') if part)
-
-
-class _Forward:
-    """Callable of one raw subscription: CDR bytes -> the topic's Foxglove channel (at most
-    the bridge's ``max_rate_hz``)."""
-
-    __slots__ = ('served', 'bridge', 'channel', 'now_ns', 'on_clock')
-
-    def __init__(self, served: '_Served', bridge: 'FoxgloveBridge', now_ns: Callable[[], int],
-                 on_clock: Any = None) -> None:
-        self.served, self.bridge = served, bridge
-        self.channel = served.channel.base   # the SDK's native channel: one call per message
-        self.now_ns = now_ns
-        self.on_clock = on_clock
-
-    def __call__(self, data: bytes) -> None:
-        if self.served.clients > 0 and self.bridge._due(self.served):
-            self.channel.log(data, self.now_ns(), None)
-        if self.on_clock is not None:
-            self.on_clock(data)
-
-
-@dataclass
-class _Served:
-    """One advertised topic; its ROS subscription exists only while a client wants it (for
-    /clock, the time source: while any client subscribes to a channel), and never for a
-    topic :meth:`FoxgloveBridge.tap` forwards."""
-
-    type_name: str
-    msg_type: type
-    qos: Any
-    channel: Any
-    sub: Any = None
-    clients: int = 0
-    tokens: float = 0.0          # the rate limit's token bucket (refilled from last_ns)
-    last_ns: int = 0             # monotonic time of the bucket's last refill [ns]
 
 
 class FoxgloveBridge(Node):
@@ -159,8 +112,7 @@ class FoxgloveBridge(Node):
                  discovery_period_s: float = 0.5, queue_depth: int = 100,
                  parameter_timeout_s: float = 2.0,
                  max_rate_hz: float = DEFAULT_MAX_RATE_HZ, **node_kwargs: Any) -> None:
-        self._max_rate_hz = float(max_rate_hz)
-        self._rate_per_ns, self._burst = _rate_limit(max_rate_hz)   # checked before serving
+        self._rate = RateLimit(max_rate_hz)   # checked before the server starts
         self._fx = foxglove
         self._fx_context = foxglove.Context()
         try:
@@ -189,7 +141,7 @@ class FoxgloveBridge(Node):
         self._lock = threading.Lock()
         self._discover_lock = threading.Lock()
         self._sync_lock = threading.Lock()
-        self._topics: dict[str, _Served] = {}
+        self._topics: dict[str, ServedTopic] = {}
         self._tapped: set[str] = set()   # topics forwarded by tap(), never subscribed to
         self._param_clients: dict[str, AsyncParameterClient] = {}  # '/ns/node' -> client
         self._types: dict[str, int] = {}                     # '/node.param' -> ROS type
@@ -217,27 +169,15 @@ class FoxgloveBridge(Node):
     @property
     def max_rate_hz(self) -> float:
         """Messages each channel forwards per wall second on average at most [Hz] (0: every
-        one), in bursts of up to :data:`BURST_S` of it."""
-        return self._max_rate_hz
+        one), in bursts of up to :data:`~auv_msgs_util.foxglove_channels.BURST_S` of it."""
+        return self._rate.max_rate_hz
 
     @max_rate_hz.setter
     def max_rate_hz(self, value: float) -> None:
-        self._rate_per_ns, self._burst = _rate_limit(value)
-        self._max_rate_hz = float(value)
+        self._rate = RateLimit(value)
 
-    def _due(self, served: _Served) -> bool:
-        # one channel's token bucket: True (and a token taken) if it may forward now
-        rate = self._rate_per_ns
-        if rate == 0.0:
-            return True
-        now = time.monotonic_ns()
-        tokens = min(self._burst, served.tokens + (now - served.last_ns) * rate)
-        served.last_ns = now
-        if tokens < 1.0:
-            served.tokens = tokens
-            return False
-        served.tokens = tokens - 1.0
-        return True
+    def _due(self, served: ServedTopic) -> bool:
+        return self._rate.due(served)
 
     @property
     def port(self) -> int:
@@ -402,7 +342,7 @@ class FoxgloveBridge(Node):
                                    data=schema.encode()))
         qos = request_qos_for([i.qos_profile for i in infos], self._depth)
         with self._lock:
-            self._topics[topic] = _Served(type_name, msg_type, qos, channel)
+            self._topics[topic] = ServedTopic(type_name, msg_type, qos, channel)
         self._sync_subscriptions()
         self.get_logger().debug(f'serving {topic} [{type_name}]')
 
@@ -440,7 +380,7 @@ class FoxgloveBridge(Node):
                         t == _CLOCK_TOPIC and any_client))) != (v.sub is not None)]
         for topic, served in todo:
             if served.sub is None:
-                forward = _Forward(served, self, self._now_ns,
+                forward = Forward(served, lambda: self._rate, self._now_ns,
                                    self._on_clock if topic == _CLOCK_TOPIC else None)
                 served.sub = self.create_subscription(served.msg_type, topic, forward,
                                                       served.qos, raw=True)
@@ -573,16 +513,6 @@ class _Listener(ServerListener):
 
 
 # -- command line -----------------------------------------------------------------------------
-def _rate_limit(max_rate_hz: float) -> tuple[float, float]:
-    # (tokens per ns, bucket size) of a channel's rate limit; (0, 0): none
-    if not (isinstance(max_rate_hz, (int, float)) and max_rate_hz >= 0.0):
-        raise BridgeError(f'--max-rate = {max_rate_hz} is not allowed: must be >= 0 Hz '
-                          '(0: every message)')
-    if max_rate_hz == 0 or max_rate_hz == float('inf'):
-        return 0.0, 0.0
-    return max_rate_hz * 1e-9, max(1.0, max_rate_hz * BURST_S)
-
-
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='foxglove_bridge',

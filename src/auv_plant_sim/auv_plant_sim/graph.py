@@ -134,7 +134,8 @@ class Graph:
         self.stall_timeout_s = STALL_TIMEOUT_S
         self.bridge = None
         if foxglove is not None:   # live view (auv_msgs_util.foxglove_bridge), same context
-            from auv_msgs_util.foxglove_bridge import DEFAULT_MAX_RATE_HZ, FoxgloveBridge
+            from auv_msgs_util.foxglove_bridge import FoxgloveBridge
+            from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ
             self.bridge = FoxgloveBridge(
                 host=foxglove[0], port=foxglove[1], context=context,
                 max_rate_hz=foxglove[2] if len(foxglove) > 2 else DEFAULT_MAX_RATE_HZ,
