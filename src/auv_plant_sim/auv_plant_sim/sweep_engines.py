@@ -135,7 +135,7 @@ def batch_malloc() -> bool:
 
     Why: a Dask nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, so each step's
     freed numpy temporaries go back to the system and the next step's page-fault in again:
-    1.5 million minor page faults per 7,824-run chunk against ~5,000 in-process, the bulk of
+    1.5 million minor page faults per 7,824-run chunk against 3,000-12,000 in-process, the bulk of
     the Dask engine's overhead at 1e9 vehicle-steps (``benchmarks/bench_sweep.py``)."""
     name = ctypes.util.find_library('c')
     try:
