@@ -149,6 +149,25 @@ def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again()
     assert on_worker < 3_000, on_worker
 
 
+def _worker_plugins(dask_scheduler) -> list[str]:
+    return sorted(dask_scheduler.worker_plugins)
+
+
+@pytest.mark.process
+def test_a_visited_scheduler_keeps_no_plugin_of_ours_after_the_sweep():
+    # --scheduler: the workers run the sweep with the batch malloc settings, and workers
+    # that join the (shared) cluster after it do not get them
+    from dask.distributed import Client, LocalCluster
+    from auv_plant_sim.dask_worker import BatchMallocPlugin
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host='127.0.0.1',
+                      dashboard_address=':0') as cluster, Client(cluster) as owner:
+        engine = DaskEngine(workers=None, scheduler=cluster.scheduler_address)
+        assert list(engine.batch_malloc().values()) == [True]
+        assert BatchMallocPlugin.name in owner.run_on_scheduler(_worker_plugins)
+        engine.close()
+        assert BatchMallocPlugin.name not in owner.run_on_scheduler(_worker_plugins)
+
+
 @pytest.mark.process
 def test_local_cluster_sweep_shuts_down_without_a_traceback(tmp_path, spawn):
     # issue 9: the LocalCluster's shutdown printed a CommClosedError heartbeat traceback

@@ -208,6 +208,10 @@ class DaskEngine:
         silenced for the shutdown only: a worker slow to stop on a loaded machine logs a
         ``CommClosedError`` heartbeat traceback against the closed scheduler."""
         if self.cluster is None:
+            # a cluster we only visit: workers that join later do not get our malloc settings
+            from auv_plant_sim.dask_worker import BatchMallocPlugin
+            with contextlib.suppress(Exception):   # the scheduler may be gone already
+                self.client.unregister_worker_plugin(BatchMallocPlugin.name)
             self.client.close(timeout=CLOSE_TIMEOUT_S)
             return
         with quiet_shutdown():
