@@ -145,11 +145,14 @@ class SlidingModeControllerNode(LifecycleNode):
         self.last_refusal: str | None = None
         self.trigger = v['trigger']
         self.period = self.pipeline.period_s
+        self._period_ns = int(round(self.period * 1e9))
         self.estimate: tuple[int, float, float] | None = None   # stamp ns, x, xdot
         self.estimates_received = 0
         self.failsafe_reason: str | None = 'no estimate yet'
         self.failsafe_cycles = 0
         self.cycles = 0
+        self._last_cycle_ns: int | None = None   # time of the newest control cycle
+        self._diagnostics_due = False            # held for the cycle of this tick
         self.last_output = None
         self.active = False             # lifecycle state active: commands are computed
         self.changes = StateChanges()   # what has been logged: failsafe, saturated, setpoint
@@ -175,7 +178,7 @@ class SlidingModeControllerNode(LifecycleNode):
         self.lag_pub = self.create_lifecycle_publisher(JointState, 'controller/lag_estimate',
                                                        _RELIABLE)
         self.create_timer(self.period, self._on_timer)
-        self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
+        self.create_timer(1.0 / v['diagnostics_rate_hz'], self._on_diagnostics_timer)
         p = self.controller.params
         self.get_logger().info(
             f'lambda1 {float(p.lambda1):g} 1/s, lambda2 {float(p.lambda2):g} 1/s^2, eta '
@@ -263,12 +266,26 @@ class SlidingModeControllerNode(LifecycleNode):
             self.control_step()
 
     def _on_timer(self) -> None:
-        if not self.active:
+        if self.active:
+            if self.trigger == 'timer':
+                self.control_step()
+            elif self._failsafe_reason(self._now_ns()) is not None:
+                self.control_step()     # publishes the failsafe zero command
+        if self._diagnostics_due:
+            self._diagnostics_due = False
+            self.publish_diagnostics()
+
+    def _on_diagnostics_timer(self) -> None:
+        # The diagnostics of a tick report the state after that tick's control cycle: when
+        # both timers fall due together (on sim time, every diagnostics tick) the executor
+        # runs them in either order, so if the cycle has not run yet the report waits for
+        # it (_on_timer publishes it). On wall time a cycle is due only if it is late.
+        last = self._last_cycle_ns
+        if (self.active and self.trigger == 'timer' and last is not None
+                and self._now_ns() - last >= self._period_ns - 1_000):
+            self._diagnostics_due = True
             return
-        if self.trigger == 'timer':
-            self.control_step()
-        elif self._failsafe_reason(self._now_ns()) is not None:
-            self.control_step()     # publishes the failsafe zero command
+        self.publish_diagnostics()
 
     estimate_timeout_s = property(lambda self: self.pipeline.estimate_timeout_s)
 
@@ -311,6 +328,7 @@ class SlidingModeControllerNode(LifecycleNode):
         """One control cycle: command from the newest estimate, or failsafe zero."""
         now_ns = self._now_ns()
         self.cycles += 1
+        self._last_cycle_ns = now_ns
         stamp_ns, x, xdot = self.estimate or (NO_ESTIMATE_NS, math.nan, math.nan)
         step = self.pipeline.step(now_ns, stamp_ns, x, xdot, self.setpoint)
         command = self._command_msg
