@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ
 from auv_msgs_util.metrics import format_settling
 from auv_msgs_util.ros_domain import (MAX_DOMAIN_ID, DomainLease, DomainUnavailableError,
                                       acquire_domain, parse_domain_id, user_domain)
@@ -83,11 +84,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--host', default='127.0.0.1', metavar='ADDR',
                         help='with --foxglove: address to bind (default 127.0.0.1, this '
                              'machine only; another address is warned about)')
-    parser.add_argument('--foxglove-max-rate', type=float, default=100.0, metavar='HZ',
+    parser.add_argument('--foxglove-max-rate', type=float, default=DEFAULT_MAX_RATE_HZ,
+                        metavar='HZ',
                         help='with --foxglove: messages each channel forwards per second of '
-                             'wall time on average at most (default 100: every message at '
-                             'real time; a faster-than-real-time run is thinned for the live '
-                             'view only, the bag keeps all; 0 = every message)')
+                             f'wall time on average at most (default {DEFAULT_MAX_RATE_HZ:g}: '
+                             'every message at real time; a faster-than-real-time run is '
+                             'thinned for the live view only, the bag keeps all; 0 = every '
+                             'message)')
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
