@@ -42,7 +42,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.foxglove_channels import (BURST_S, DEFAULT_MAX_RATE_HZ, TIME_BROADCAST_NS,
-                                             Forward, RateLimit, ServedTopic)
+                                             Forward, RateLimit, ServedTopic, check_max_rate)
 from auv_msgs_util.foxglove_params import (check_port, is_loopback, split_parameter_name,
                                            to_foxglove_parameter, to_ros_parameter)
 
@@ -174,10 +174,7 @@ class FoxgloveBridge(Node):
 
     @max_rate_hz.setter
     def max_rate_hz(self, value: float) -> None:
-        self._rate = RateLimit(value)
-
-    def _due(self, served: ServedTopic) -> bool:
-        return self._rate.due(served)
+        self._rate.max_rate_hz = value   # the one bucket every tap and subscription uses
 
     @property
     def port(self) -> int:
@@ -217,7 +214,7 @@ class FoxgloveBridge(Node):
         on_clock = self._on_clock if topic == _CLOCK_TOPIC else None
 
         on_clock_ns = self._on_clock_ns
-        due = self._due
+        due = self._rate.due
 
         def tapped_publish(msg: Any) -> None:
             served = topics.get(topic)
@@ -232,8 +229,7 @@ class FoxgloveBridge(Node):
                 # is, not serialized here (a lockstep run publishes /clock every plant step
                 # and its topics at up to 100x their rate)
                 publish(msg)
-                if on_clock is not None and (time.monotonic_ns() - self._last_time_wall_ns
-                                             >= TIME_BROADCAST_NS):
+                if on_clock is not None:
                     stamp = msg.clock
                     on_clock_ns(stamp.sec * 1_000_000_000 + stamp.nanosec)
                 return
@@ -380,7 +376,7 @@ class FoxgloveBridge(Node):
                         t == _CLOCK_TOPIC and any_client))) != (v.sub is not None)]
         for topic, served in todo:
             if served.sub is None:
-                forward = Forward(served, lambda: self._rate, self._now_ns,
+                forward = Forward(served, self._rate, self._now_ns,
                                    self._on_clock if topic == _CLOCK_TOPIC else None)
                 served.sub = self.create_subscription(served.msg_type, topic, forward,
                                                       served.qos, raw=True)
@@ -556,9 +552,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     problem = check_port(args.port)
     if problem is None and not args.discovery_period > 0:
         problem = f'--discovery-period = {args.discovery_period} is not allowed: must be > 0 s'
-    if problem is None and not args.max_rate >= 0:
-        problem = (f'--max-rate = {args.max_rate} is not allowed: must be >= 0 Hz '
-                   '(0: every message)')
+    if problem is None:
+        try:
+            check_max_rate(args.max_rate)
+        except UserError as exc:
+            problem = str(exc)
     if problem:
         parser.error(problem)
     from rclpy.experimental import EventsExecutor

@@ -14,7 +14,7 @@ from typing import Any, Callable
 from auv_msgs_util.errors import UserError
 
 __all__ = ['BURST_S', 'DEFAULT_MAX_RATE_HZ', 'TIME_BROADCAST_NS', 'Forward', 'RateLimit',
-           'ServedTopic']
+           'ServedTopic', 'check_max_rate']
 
 #: Messages a channel forwards per second of wall time on average at most (0: every
 #: message), with bursts of :data:`BURST_S` of that rate. A run faster than real time
@@ -45,25 +45,35 @@ class ServedTopic:
     last_ns: int = 0             # monotonic time of the bucket's last refill [ns]
 
 
+def check_max_rate(value: float, name: str = '--max-rate') -> float:
+    """``value`` [Hz] as a float if it is a number >= 0 (0: every message), else a
+    :class:`UserError` naming ``name``: the one check of the bridge's option, of ``auv-servo
+    run --foxglove-max-rate`` and of :class:`RateLimit`."""
+    if not (isinstance(value, (int, float)) and value >= 0.0):
+        raise UserError(f'{name} = {value} is not allowed: must be >= 0 Hz (0: every message)')
+    return float(value)
+
+
 class RateLimit:
     """The token bucket of every channel: ``max_rate_hz`` messages per second of wall time on
     average, bursts of :data:`BURST_S` of it (at least one message); 0 (or inf) forwards
-    every message.
-
-    Raises
-    ------
-    UserError
-        If ``max_rate_hz`` is not a number >= 0.
+    every message. ``max_rate_hz`` may be set later (checked by :func:`check_max_rate`).
     """
 
     def __init__(self, max_rate_hz: float = DEFAULT_MAX_RATE_HZ) -> None:
-        if not (isinstance(max_rate_hz, (int, float)) and max_rate_hz >= 0.0):
-            raise UserError(f'--max-rate = {max_rate_hz} is not allowed: must be >= 0 Hz '
-                            '(0: every message)')
-        self.max_rate_hz = float(max_rate_hz)
-        unlimited = max_rate_hz == 0 or max_rate_hz == float('inf')
-        self._per_ns = 0.0 if unlimited else max_rate_hz * 1e-9
-        self._burst = 0.0 if unlimited else max(1.0, max_rate_hz * BURST_S)
+        self.max_rate_hz = max_rate_hz
+
+    @property
+    def max_rate_hz(self) -> float:
+        """The average rate [Hz] (0: every message)."""
+        return self._max_rate_hz
+
+    @max_rate_hz.setter
+    def max_rate_hz(self, value: float) -> None:
+        self._max_rate_hz = check_max_rate(value)
+        unlimited = value == 0 or value == float('inf')
+        self._per_ns = 0.0 if unlimited else value * 1e-9
+        self._burst = 0.0 if unlimited else max(1.0, value * BURST_S)
 
     def due(self, served: ServedTopic) -> bool:
         """True (and a token taken from ``served``'s bucket) if it may forward a message now."""
@@ -82,12 +92,12 @@ class RateLimit:
 
 class Forward:
     """Callable of one raw subscription: CDR bytes -> the topic's Foxglove channel, while a
-    client subscribes to it and ``limit()`` (the bridge's current :class:`RateLimit`)
-    allows; ``on_clock(data)`` too, for /clock."""
+    client subscribes to it and ``limit`` (the bridge's :class:`RateLimit`) allows;
+    ``on_clock(data)`` too, for /clock."""
 
     __slots__ = ('served', 'limit', 'channel', 'now_ns', 'on_clock')
 
-    def __init__(self, served: ServedTopic, limit: Callable[[], RateLimit],
+    def __init__(self, served: ServedTopic, limit: RateLimit,
                  now_ns: Callable[[], int], on_clock: Any = None) -> None:
         self.served, self.limit = served, limit
         self.channel = served.channel.base   # the SDK's native channel: one call per message
@@ -95,7 +105,7 @@ class Forward:
         self.on_clock = on_clock
 
     def __call__(self, data: bytes) -> None:
-        if self.served.clients > 0 and self.limit().due(self.served):
+        if self.served.clients > 0 and self.limit.due(self.served):
             self.channel.log(data, self.now_ns(), None)
         if self.on_clock is not None:
             self.on_clock(data)

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from auv_msgs_util.errors import UserError
-from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ
+from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ, check_max_rate
 from auv_msgs_util.metrics import format_settling
 from auv_msgs_util.ros_domain import (MAX_DOMAIN_ID, DomainLease, DomainUnavailableError,
                                       acquire_domain, parse_domain_id, user_domain)
@@ -170,10 +170,8 @@ def run(args: argparse.Namespace) -> int:
         from auv_msgs_util.foxglove_bridge import check_port
         if check_port(args.port):
             raise UserError(check_port(args.port))
-        if not args.foxglove_max_rate >= 0.0:
-            raise UserError(f'--foxglove-max-rate = {args.foxglove_max_rate} is not allowed: '
-                            'must be >= 0 Hz (0: every message)')
-        foxglove = (args.host, args.port, args.foxglove_max_rate)
+        foxglove = (args.host, args.port,
+                    check_max_rate(args.foxglove_max_rate, '--foxglove-max-rate'))
     out: Path = args.out
     bag = None if args.no_record else out / 'bag'
     if bag is not None:
