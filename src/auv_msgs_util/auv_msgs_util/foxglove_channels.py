@@ -19,7 +19,7 @@ __all__ = ['BURST_S', 'DEFAULT_MAX_RATE_HZ', 'TIME_BROADCAST_NS', 'Forward', 'Ra
 #: Messages a channel forwards per second of wall time on average at most (0: every
 #: message), with bursts of :data:`BURST_S` of that rate. A run faster than real time
 #: publishes its 20 Hz topics at 2 kHz (100x); no display shows more than ~100 frames a
-#: second, and serializing and sending every message cost the lockstep graph 42-51 % of its
+#: second, and serializing and sending every message cost the lockstep graph 22-51 % of its
 #: wall time with one client (benchmarks/bench_foxglove.py). At real time every message of a
 #: topic up to 100 Hz is forwarded, its jitter absorbed by the burst.
 DEFAULT_MAX_RATE_HZ = 100.0
