@@ -94,7 +94,8 @@ class Driver:
         deadline = time.monotonic() + 60.0
         renew = time.monotonic() + 10.0
         while not client.service_is_ready():
-            assert time.monotonic() < deadline, f'timed out waiting for service {name}'
+            assert time.monotonic() < deadline, (
+                f'timed out waiting for service {name}: {self._graph_report(name)}')
             if time.monotonic() > renew:
                 self.node.destroy_client(client)
                 client = self._clients[key] = self.node.create_client(srv_type, name)
@@ -103,6 +104,14 @@ class Driver:
         future = client.call_async(request)
         self.spin_until(future.done, f'the response of {name}')
         return future.result()
+
+    def _graph_report(self, name: str) -> str:
+        """What this participant's graph holds for ``name`` (for a failing wait)."""
+        node = self.node
+        listed = any(s == name for s, _ in node.get_service_names_and_types())
+        nodes = sorted(ns.rstrip('/') + '/' + n for n, ns in node.get_node_names_and_namespaces())
+        return (f'{node.count_services(name)} server(s), {node.count_clients(name)} '
+                f'client(s), listed: {listed}; nodes: {nodes}')
 
     def change_state(self, node_name: str, transition: str) -> bool:
         """Request a transition through ``/<node>/change_state``; True on success."""
