@@ -137,8 +137,16 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                           'processes) and list the tests whose tier marker does not match')
 
 
+def _build_machine_caches() -> None:
+    """Build, before any guard, what a library builds once per machine by starting a process:
+    matplotlib's font cache runs ``fc-list`` on a machine that has none (a fresh CI machine),
+    which would otherwise be charged to whichever test plots first."""
+    import matplotlib.font_manager  # noqa: F401  (builds ~/.cache/matplotlib/fontlist*.json)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     GUARD.audit = bool(config.getoption('--tier-audit'))
+    _build_machine_caches()
     _install_guards()
 
 
