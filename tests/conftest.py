@@ -314,3 +314,11 @@ def spawn(request: pytest.FixtureRequest,
         yield spawner
     finally:
         stop_processes(spawner.procs, signal.SIGINT, timeout_s=5.0)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Bound the exit: a process still alive 120 s after the session shows its stacks and is
+    killed (tests/exit_watchdog.py)."""
+    import exit_watchdog
+    exit_watchdog.start()
