@@ -12,7 +12,8 @@ it forwards, every node to /clock), ten layout clients, one slow client (reads o
 old path forward all of them (``max_rate_hz`` 0), as before the limit. The clients run in
 another process (as the Foxglove app would), on the same 2 cores. Configurations are
 interleaved over 3 rounds (2 with --quick); each figure is the round with the smallest wall
-time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``.
+time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``; ``--pairs N`` measures
+the <= 10 % target alone as N paired runs (see :func:`paired`).
 """
 
 from __future__ import annotations
@@ -175,9 +176,39 @@ def run(quick: bool = False) -> dict:
     lines.append(f'same trajectory in every configuration: {same}; one client (layout topics) '
                  f'adds {one:+.1%} wall time (old path {old_one:+.1%} over its own '
                  f'no-bridge run; target <= {TARGET_OVERHEAD:.0%}): {one <= TARGET_OVERHEAD}')
+    pairs = paired(4 if quick else 12, duration)
+    lines.append(pairs['table'].splitlines()[1])
     return {'configs': best, 'one_client_overhead': one, 'identical': same,
-            'meets_target': one <= TARGET_OVERHEAD, 'table': '\n'.join(lines)}
+            'paired_overheads': pairs['overheads'], 'paired_median': pairs['median'],
+            'meets_target': pairs['meets_target'], 'table': '\n'.join(lines)}
+
+
+def paired(pairs: int, duration_s: float = 60.0) -> dict:
+    """The target alone, as paired runs: ``pairs`` times the graph without the bridge and with
+    one layout client, back to back (order alternating, so drift and warm-up cancel); each
+    pair's wall-time ratio, summarised over the pairs. One run's wall time varies by +-10 %
+    on this machine (0.57-0.70 s for the 60 s scenario), so a single best-of-3 cannot show a
+    10 % bound; the median of paired ratios can."""
+    cases = {'none': (None, 0, '', ''), 'client': ('bridge', 1, 'fast', LAYOUT)}
+    ratios = []
+    for i in range(pairs):
+        order = ('none', 'client') if i % 2 == 0 else ('client', 'none')
+        wall = {c: _one(duration_s, *cases[c])['wall_s'] for c in order}
+        ratios.append(wall['client'] / wall['none'])
+    r = np.asarray(ratios) - 1.0
+    q1, med, q3 = np.percentile(r, [25, 50, 75])
+    line = (f'command: {COMMAND} --pairs {pairs}\n'
+            f'one layout client vs no bridge, {pairs} paired runs of {duration_s:.0f} s: '
+            f'median {med:+.1%} (quartiles {q1:+.1%} .. {q3:+.1%}), mean {r.mean():+.1%} '
+            f'+- {r.std(ddof=1):.1%} sd; pairs within {TARGET_OVERHEAD:.0%}: '
+            f'{int((r <= TARGET_OVERHEAD).sum())}/{pairs}; target (median <= '
+            f'{TARGET_OVERHEAD:.0%}): {med <= TARGET_OVERHEAD}')
+    return {'overheads': r.tolist(), 'median': float(med), 'meets_target':
+            bool(med <= TARGET_OVERHEAD), 'table': line}
 
 
 if __name__ == '__main__':
-    print(run(quick='--quick' in sys.argv)['table'])
+    if '--pairs' in sys.argv:
+        print(paired(int(sys.argv[sys.argv.index('--pairs') + 1]))['table'])
+    else:
+        print(run(quick='--quick' in sys.argv)['table'])
