@@ -88,18 +88,13 @@ class Driver:
         if key not in self._clients:
             self._clients[key] = self.node.create_client(srv_type, name)
         client = self._clients[key]
-        # A client kept from an earlier call once stayed "not ready" for 60 s in a full suite
-        # run beside a CPU hog (1 of 5 runs; never alone). After 10 s it is replaced by a new
-        # one, as `ros2 lifecycle set` makes one per call; the service must still answer.
+        # A wait that times out names what the graph holds: a dead server of the same name
+        # (a lifecycle node destroyed but not collected, before node_lifecycle.destroy) kept
+        # this client "not ready" for 60 s in 1 of 5 full suite runs.
         deadline = time.monotonic() + 60.0
-        renew = time.monotonic() + 10.0
         while not client.service_is_ready():
             assert time.monotonic() < deadline, (
                 f'timed out waiting for service {name}: {self._graph_report(name)}')
-            if time.monotonic() > renew:
-                self.node.destroy_client(client)
-                client = self._clients[key] = self.node.create_client(srv_type, name)
-                renew = deadline
             self.executor.spin_once(timeout_sec=0.01)
         future = client.call_async(request)
         self.spin_until(future.done, f'the response of {name}')

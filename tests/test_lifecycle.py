@@ -230,3 +230,36 @@ def test_lifecycle_services_and_topics_follow_the_namespace(context):
     finally:
         drv.close()
         ctl.destroy_node()
+
+
+def test_destroyed_lifecycle_nodes_leave_the_graph_at_once(context):
+    # rclpy's LifecycleNode.destroy_node kept the state machine, and with it the node and its
+    # lifecycle services, until the garbage collector ran: a later node of the same name then
+    # met a dead change_state server (a 60 s wait in 1 of 5 full suite runs). gc is off here,
+    # so only an explicit destruction can remove them.
+    import gc
+
+    import rclpy
+
+    from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
+    probe = rclpy.create_node('graph_probe', context=context)
+    names = {'sliding_mode_controller', 'range_estimator'}
+    services = [f'/{n}/{s}' for n in names for s in ('change_state', 'get_state')]
+
+    def listed() -> set[str]:
+        return {n for n, _ in probe.get_node_names_and_namespaces()} & names
+
+    gc.disable()
+    try:
+        nodes = [SlidingModeControllerNode(context=context), RangeEstimatorNode(context=context)]
+        assert listed() == names
+        assert all(probe.count_services(s) == 1 for s in services)
+        for node in nodes:
+            node.destroy_node()
+        nodes[0].destroy_node()    # a second call is harmless
+        del nodes, node
+        assert listed() == set()
+        assert [probe.count_services(s) for s in services] == [0] * len(services)
+    finally:
+        gc.enable()
+        probe.destroy_node()

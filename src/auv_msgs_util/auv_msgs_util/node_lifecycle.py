@@ -8,7 +8,7 @@ so ``ros2 run`` alone closes the loop; with ``autostart:=false`` they wait in un
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
@@ -35,6 +35,19 @@ def autostart(node: LifecycleNode) -> None:
         result = trigger()
         if result != TransitionCallbackReturn.SUCCESS:
             raise RuntimeError(f'{node.get_name()}: autostart {name} returned {result}')
+
+
+def destroy(node: LifecycleNode, destroy_node: Callable[[], None]) -> None:
+    """Destroy a lifecycle node now: ``destroy_node`` (the base class's), then its state machine.
+
+    rclpy's (Jazzy) ``LifecycleNode.destroy_node`` leaves the state machine alive, and the state
+    machine holds the node's handle and its five lifecycle services, so the node stayed in the
+    ROS graph, its services discoverable and never answered, until the garbage collector broke
+    the node object's reference cycles. A second node of the same name on the domain (the next
+    graph in one process, ``ros2 lifecycle set``) then met a dead ``change_state`` server.
+    """
+    destroy_node()
+    node._state_machine.destroy_when_not_in_use()
 
 
 def time_source(node: Node) -> str:
