@@ -91,7 +91,8 @@ def bench_writer(n: int, tmp: Path, stock: bool = False) -> dict:
     return {'messages': n, 'msg_per_s': n / (time.perf_counter() - t0)}
 
 
-def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False) -> dict:
+def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False,
+              depth: int = DEPTH, tag: str = '') -> dict:
     """Publisher process at ``rate`` msg/s -> recorder spun by ``executor`` -> bag
     (``stock``: the recorder's writer through mcap's own ``add_message``)."""
     ctx = Context()
@@ -101,7 +102,7 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False
         ex = EventsExecutor(context=ctx)
     else:
         ex = SingleThreadedExecutor(context=ctx)
-    bag = tmp / f'e2e_{executor}_{rate:.0f}_{stock}'
+    bag = tmp / f'e2e_{executor}_{rate:.0f}_{stock}_{depth}{tag}'
     proc = None
     try:
         if stock:
@@ -109,7 +110,7 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False
                                                        stock_mcap=True)
         try:
             rec = BagRecorder(bag, [TOPIC], context=ctx, discovery_period_s=0.05,
-                              queue_depth=DEPTH, message_info=(executor != 'events'))
+                              queue_depth=depth, message_info=(executor != 'events'))
         finally:
             recorder.Rosbag2Writer = Rosbag2Writer   # type: ignore[misc]
         ex.add_node(rec)
@@ -140,7 +141,7 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False
         rclpy.try_shutdown(context=ctx)
     values = [deserialize_message(m.data, Range).range for m in iter_messages(bag, [TOPIC])]
     in_order = values == sorted(values) and len(set(values)) == len(values)
-    return {'executor': executor, 'stock': stock, 'rate': rate, 'messages': n,
+    return {'executor': executor, 'stock': stock, 'rate': rate, 'messages': n, 'depth': depth,
             'recorded': count, 'dropped': n - count,
             'publisher_msg_per_s': sent_rate, 'in_order': in_order,
             'msg_per_s': ((count - first_count) / (t_last - t_first)
@@ -181,5 +182,32 @@ def run(quick: bool = False) -> dict:
             'table': '\n'.join(lines)}
 
 
+def depth_study(runs: int, depths: tuple[int, ...] = (1000, 10_000), n: int = 100_000,
+                rate: float = 32_000.0) -> dict:
+    """Drops per run against the recorder's queue depth, ``runs`` runs per depth interleaved
+    (EventsExecutor, new writer; the publisher keeps its own depth of 1000). A reliable reader
+    acknowledges what is in its history from the DDS thread, so a deeper recorder queue lets
+    the publisher's history drain while the recorder's Python thread is held up."""
+    drops: dict[int, list[int]] = {d: [] for d in depths}
+    rates: dict[int, list[float]] = {d: [] for d in depths}
+    with tempfile.TemporaryDirectory() as tmpdir:
+        for i in range(runs):
+            for d in depths:
+                r = bench_e2e(n, rate, 'events', Path(tmpdir), depth=d, tag=f'_{i}')
+                assert r['in_order'], r
+                drops[d].append(r['dropped'])
+                rates[d].append(r['msg_per_s'])
+    lines = [f'command: {COMMAND} --depth-study {runs}',
+             f'{"recorder queue depth":<22} {"runs with 0 drops":>18} {"drops per run":<40} '
+             f'{"msg/s (median)":>15}']
+    for d in depths:
+        lines.append(f'{d:<22} {sum(x == 0 for x in drops[d]):>11}/{runs:<6} '
+                     f'{str(drops[d]):<40} {sorted(rates[d])[len(rates[d]) // 2]:>15.0f}')
+    return {'drops': drops, 'msg_per_s': rates, 'table': '\n'.join(lines)}
+
+
 if __name__ == '__main__':
-    print(run(quick='--quick' in sys.argv)['table'])
+    if '--depth-study' in sys.argv:
+        print(depth_study(int(sys.argv[sys.argv.index('--depth-study') + 1]))['table'])
+    else:
+        print(run(quick='--quick' in sys.argv)['table'])

@@ -91,7 +91,7 @@ class Driver:
         # A wait that times out names what the graph holds: a dead server of the same name
         # (a lifecycle node destroyed but not collected, before node_lifecycle.destroy) kept
         # this client "not ready" for 60 s in 1 of 5 full suite runs.
-        deadline = time.monotonic() + 60.0
+        deadline = time.monotonic() + float(__import__("os").environ.get("LC_WAIT", 60))
         while not client.service_is_ready():
             assert time.monotonic() < deadline, (
                 f'timed out waiting for service {name}: {self._graph_report(name)}')
