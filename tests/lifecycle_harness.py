@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 import time
+import warnings
 from typing import Any, Callable
 
 import rclpy
@@ -43,6 +44,7 @@ def log_lines(stderr: str, logger: str) -> list[tuple[str, str]]:
 
 
 PERIOD_NS = 50_000_000          # 20 Hz control
+READY_WAIT_S = 10.0             # how long a service call waits for readiness (Driver._call)
 SETPOINT = -2.0
 X = SETPOINT + 0.1              # 0.1 m too close: the integrator winds, sigma inside the layer
 
@@ -88,13 +90,18 @@ class Driver:
         if key not in self._clients:
             self._clients[key] = self.node.create_client(srv_type, name)
         client = self._clients[key]
-        # A wait that times out names what the graph holds: a dead server of the same name
-        # (a lifecycle node destroyed but not collected, before node_lifecycle.destroy) kept
-        # this client "not ready" for 60 s in 1 of 5 full suite runs.
-        deadline = time.monotonic() + float(__import__("os").environ.get("LC_WAIT", 60))
+        # 1 of 5 full suite runs waited 60 s here for a service whose node was alive. The
+        # suspected cause: rmw_fastrtps calls a service ready only when the graph's counts of
+        # request readers and reply writers under its name are equal, and dead servers of the
+        # same name (destroyed but uncollected lifecycle nodes, before node_lifecycle.destroy)
+        # were in the graph. After 10 s the request is sent anyway, with a warning naming what
+        # the graph holds; a server that does not answer still fails the response wait below.
+        deadline = time.monotonic() + READY_WAIT_S
         while not client.service_is_ready():
-            assert time.monotonic() < deadline, (
-                f'timed out waiting for service {name}: {self._graph_report(name)}')
+            if time.monotonic() > deadline:
+                warnings.warn(f'{name} not ready after {READY_WAIT_S} s, called anyway: '
+                              f'{self._graph_report(name)}', stacklevel=2)
+                break
             self.executor.spin_once(timeout_sec=0.01)
         future = client.call_async(request)
         self.spin_until(future.done, f'the response of {name}')
@@ -105,7 +112,11 @@ class Driver:
         node = self.node
         listed = any(s == name for s, _ in node.get_service_names_and_types())
         nodes = sorted(ns.rstrip('/') + '/' + n for n, ns in node.get_node_names_and_namespaces())
-        return (f'{node.count_services(name)} server(s), {node.count_clients(name)} '
+        readers = node.get_subscriptions_info_by_topic(f'rq{name}Request', no_mangle=True)
+        writers = node.get_publishers_info_by_topic(f'rr{name}Reply', no_mangle=True)
+        return (f'request readers of {sorted(i.node_name for i in readers)}, reply writers of '
+                f'{sorted(i.node_name for i in writers)}; '
+                f'{node.count_services(name)} server(s), {node.count_clients(name)} '
                 f'client(s), listed: {listed}; nodes: {nodes}')
 
     def change_state(self, node_name: str, transition: str) -> bool:

@@ -263,3 +263,19 @@ def test_destroyed_lifecycle_nodes_leave_the_graph_at_once(context):
     finally:
         gc.enable()
         probe.destroy_node()
+
+
+def test_a_call_the_rmw_calls_not_ready_is_sent_after_the_wait_and_answered(context, monkeypatch):
+    # the harness's fallback (lifecycle_harness.Driver._call): a request sent while the
+    # client reports the service not ready still reaches a live server, with a warning
+    import lifecycle_harness
+    from rclpy.client import Client
+    monkeypatch.setattr(lifecycle_harness, 'READY_WAIT_S', 0.2)
+    monkeypatch.setattr(Client, 'service_is_ready', lambda self: False)
+    rig = ControllerRig(context)
+    try:
+        with pytest.warns(UserWarning, match='/sliding_mode_controller/get_state not ready '
+                                             'after 0.2 s, called anyway: request readers of'):
+            assert rig.drv.get_state('sliding_mode_controller') == 'active'
+    finally:
+        rig.close()
