@@ -52,7 +52,7 @@ PUBLISHER = textwrap.dedent('''
     n, rate = int(sys.argv[1]), float(sys.argv[2])
     rclpy.init()
     node = rclpy.create_node('bench_e2e_publisher')
-    qos = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+    qos = QoSProfile(depth=int(sys.argv[4]), history=HistoryPolicy.KEEP_LAST,
                      reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(Range, sys.argv[3], qos)
     while pub.get_subscription_count() < 1:
@@ -92,7 +92,7 @@ def bench_writer(n: int, tmp: Path, stock: bool = False) -> dict:
 
 
 def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False,
-              depth: int = DEPTH, tag: str = '') -> dict:
+              depth: int = DEPTH, tag: str = '', publisher_depth: int = 1000) -> dict:
     """Publisher process at ``rate`` msg/s -> recorder spun by ``executor`` -> bag
     (``stock``: the recorder's writer through mcap's own ``add_message``)."""
     ctx = Context()
@@ -102,7 +102,7 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False
         ex = EventsExecutor(context=ctx)
     else:
         ex = SingleThreadedExecutor(context=ctx)
-    bag = tmp / f'e2e_{executor}_{rate:.0f}_{stock}_{depth}{tag}'
+    bag = tmp / f'e2e_{executor}_{rate:.0f}_{stock}_{depth}_{publisher_depth}{tag}'
     proc = None
     try:
         if stock:
@@ -114,7 +114,8 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False
         finally:
             recorder.Rosbag2Writer = Rosbag2Writer   # type: ignore[misc]
         ex.add_node(rec)
-        proc = subprocess.Popen([sys.executable, '-c', PUBLISHER, str(n), str(rate), TOPIC],
+        proc = subprocess.Popen([sys.executable, '-c', PUBLISHER, str(n), str(rate), TOPIC,
+                                 str(publisher_depth)],
                                 stdout=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 60
         # the executor serves callbacks without returning to Python between messages (as
@@ -142,6 +143,7 @@ def bench_e2e(n: int, rate: float, executor: str, tmp: Path, stock: bool = False
     values = [deserialize_message(m.data, Range).range for m in iter_messages(bag, [TOPIC])]
     in_order = values == sorted(values) and len(set(values)) == len(values)
     return {'executor': executor, 'stock': stock, 'rate': rate, 'messages': n, 'depth': depth,
+            'publisher_depth': publisher_depth,
             'recorded': count, 'dropped': n - count,
             'publisher_msg_per_s': sent_rate, 'in_order': in_order,
             'msg_per_s': ((count - first_count) / (t_last - t_first)
@@ -182,28 +184,31 @@ def run(quick: bool = False) -> dict:
             'table': '\n'.join(lines)}
 
 
-def depth_study(runs: int, depths: tuple[int, ...] = (1000, 10_000), n: int = 100_000,
-                rate: float = 32_000.0) -> dict:
-    """Drops per run against the recorder's queue depth, ``runs`` runs per depth interleaved
-    (EventsExecutor, new writer; the publisher keeps its own depth of 1000). A reliable reader
-    acknowledges what is in its history from the DDS thread, so a deeper recorder queue lets
-    the publisher's history drain while the recorder's Python thread is held up."""
-    drops: dict[int, list[int]] = {d: [] for d in depths}
-    rates: dict[int, list[float]] = {d: [] for d in depths}
+def depth_study(runs: int, n: int = 100_000, rate: float = 32_000.0) -> dict:
+    """Drops per run against the queue depths, ``runs`` runs per case interleaved
+    (EventsExecutor, new writer): the recorder's and the publisher's keep-last depths, each
+    1000 or 10,000 (0.31 s at 32,000 msg/s). A reliable writer drops a sample when its
+    history wraps before the reader acknowledged it, a keep-last reader when its history
+    wraps before the recorder took it: which depth bounds the stall the pair survives."""
+    cases = [(1000, 1000), (10_000, 1000), (1000, 10_000), (10_000, 10_000)]  # (rec., pub.)
+    drops: dict[tuple[int, int], list[int]] = {c: [] for c in cases}
+    rates: dict[tuple[int, int], list[float]] = {c: [] for c in cases}
     with tempfile.TemporaryDirectory() as tmpdir:
         for i in range(runs):
-            for d in depths:
-                r = bench_e2e(n, rate, 'events', Path(tmpdir), depth=d, tag=f'_{i}')
+            for c in cases:
+                r = bench_e2e(n, rate, 'events', Path(tmpdir), depth=c[0], tag=f'_{i}',
+                              publisher_depth=c[1])
                 assert r['in_order'], r
-                drops[d].append(r['dropped'])
-                rates[d].append(r['msg_per_s'])
+                drops[c].append(r['dropped'])
+                rates[c].append(r['msg_per_s'])
     lines = [f'command: {COMMAND} --depth-study {runs}',
-             f'{"recorder queue depth":<22} {"runs with 0 drops":>18} {"drops per run":<40} '
-             f'{"msg/s (median)":>15}']
-    for d in depths:
-        lines.append(f'{d:<22} {sum(x == 0 for x in drops[d]):>11}/{runs:<6} '
-                     f'{str(drops[d]):<40} {sorted(rates[d])[len(rates[d]) // 2]:>15.0f}')
-    return {'drops': drops, 'msg_per_s': rates, 'table': '\n'.join(lines)}
+             f'{"recorder depth":>14} {"publisher depth":>16} {"runs, 0 drops":>14}  '
+             f'{"drops per run":<36} {"msg/s (median)":>14}']
+    for c in cases:
+        lines.append(f'{c[0]:>14} {c[1]:>16} {sum(x == 0 for x in drops[c]):>9}/{runs:<4}  '
+                     f'{str(drops[c]):<36} {sorted(rates[c])[len(rates[c]) // 2]:>14.0f}')
+    return {'cases': cases, 'drops': {str(c): d for c, d in drops.items()},
+            'msg_per_s': {str(c): r for c, r in rates.items()}, 'table': '\n'.join(lines)}
 
 
 if __name__ == '__main__':
