@@ -70,7 +70,7 @@ def test_process_failure_shows_stderr(spawn):
 
 
 def _pytest(spawn, where: Path, *args: str) -> tuple[int, str]:
-    for name in ('conftest.py', 'process_helpers.py'):
+    for name in ('conftest.py', 'process_helpers.py', 'exit_watchdog.py'):
         shutil.copy(ROOT / 'tests' / name, where / name)
     shutil.copy(ROOT / 'pytest.ini', where / 'pytest.ini')
     p = spawn([sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-rf',
