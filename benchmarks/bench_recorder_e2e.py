@@ -42,7 +42,7 @@ DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhos
 COMMAND = '.venv/bin/python benchmarks/bench_recorder_e2e.py'
 TARGET_MSG_PER_S = 30_000
 TOPIC = '/bench/e2e_range'
-DEPTH = 1000   # record's default --queue-depth
+DEPTH = recorder.DEFAULT_QUEUE_DEPTH   # record's default --queue-depth
 
 PUBLISHER = textwrap.dedent('''
     import sys, time

@@ -22,7 +22,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
@@ -35,6 +35,11 @@ from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml, read_bag_info, repair_bag)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def deserialize_range(data: bytes) -> Range:
+    return deserialize_message(data, Range)
+
 SRC = str(Path(__file__).resolve().parents[1] / 'src' / 'auv_msgs_util')
 T0 = 1_700_000_000_000_000_000
 
@@ -132,6 +137,35 @@ def test_records_every_published_message(ros, tmp_path: Path) -> None:
         float(i) for i in range(n)]
     for m in iter_messages(tmp_path / 'bag'):
         assert 0 <= m.log_time_ns - m.publish_time_ns < 1_000_000_000  # source timestamp
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('depth', [None, 1000])
+def test_a_burst_while_the_recorder_is_held_up_is_kept_up_to_its_queue_depth(
+        ros, tmp_path: Path, depth: int | None) -> None:
+    # 5,000 messages (0.16 s at 32,000 msg/s) published while the recorder's executor does not
+    # spin, as when its thread is held up: the default depth keeps them all, depth 1000 only
+    # the last 1000 (the loss the end-to-end benchmark saw at that depth)
+    ctx, ex = ros
+    node = rclpy.create_node('burst_publisher', context=ctx)
+    pub = node.create_publisher(
+        Range, '/burst', QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+    kwargs = {} if depth is None else {'queue_depth': depth}
+    rec = BagRecorder(tmp_path / 'bag', ['/burst'], context=ctx, **kwargs)
+    ex.add_node(rec)
+    assert spin_until(ex, lambda: pub.get_subscription_count() == 1, 10.0)
+    n = 5000
+    for i in range(n):
+        pub.publish(_range(i))
+    expected = n if depth is None else depth
+    spin_until(ex, lambda: rec.recorded_counts().get('/burst', 0) >= n, 5.0)
+    spin_for(ex, 0.2)
+    ex.remove_node(rec)
+    rec.close()
+    node.destroy_node()
+    ranges = [deserialize_range(m.data).range for m in iter_messages(tmp_path / 'bag')]
+    assert len(ranges) == expected
+    assert ranges == [0.5 * i for i in range(n - expected, n)]   # the newest, in order
 
 
 @pytest.mark.graph

@@ -51,11 +51,21 @@ def import_message_type(type_name: str) -> type:
                        f'{pkg}.{kind}.{name})') from None
 
 
-def request_qos_for(endpoint_profiles: Sequence[QoSProfile], depth: int = 1000) -> QoSProfile:
+#: Keep-last depth of the recorder's subscriptions: 0.31 s of a 32,000 msg/s topic. A reliable
+#: keep-last reader drops what it cannot hold while the recorder's thread is held up (chunk
+#: compression, the scheduler); with 1000 the end-to-end benchmark at 32,000 msg/s lost
+#: 12-1544 messages in 9 of 10 runs, with 10,000 none in 10 of 10
+#: (``benchmarks/bench_recorder_e2e.py --depth-study 5``, twice). Samples are allocated as
+#: they arrive, so the depth costs memory only while the recorder is behind.
+DEFAULT_QUEUE_DEPTH = 10_000
+
+
+def request_qos_for(endpoint_profiles: Sequence[QoSProfile],
+                    depth: int = DEFAULT_QUEUE_DEPTH) -> QoSProfile:
     """QoS a recorder should request to connect to every offering publisher (as rosbag2).
 
     Reliable only if all publishers are reliable, transient-local only if all are;
-    keep-last ``depth`` so bursts at 100 Hz are not dropped.
+    keep-last ``depth`` (:data:`DEFAULT_QUEUE_DEPTH`) so bursts are not dropped.
     """
     reliable = bool(endpoint_profiles) and all(
         p.reliability == ReliabilityPolicy.RELIABLE for p in endpoint_profiles)
@@ -116,7 +126,7 @@ class BagRecorder(Node):
     def __init__(self, bag_dir: str | os.PathLike[str], topics: Iterable[str] | None = None,
                  all_topics: bool = False, *, node_name: str = 'bag_recorder',
                  context: Context | None = None, exclude: Iterable[str] = (),
-                 discovery_period_s: float = 0.5, queue_depth: int = 1000,
+                 discovery_period_s: float = 0.5, queue_depth: int = DEFAULT_QUEUE_DEPTH,
                  flush_period_s: float = 1.0, compression: str = 'zstd',
                  include_hidden: bool = False, message_info: bool = True,
                  flush_log_period_s: float | None = FLUSH_LOG_PERIOD_S,
@@ -319,8 +329,9 @@ def _parser() -> argparse.ArgumentParser:
                    help='replace an existing bag in --output (default: refuse)')
     p.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
                    help='MCAP chunk compression (default zstd)')
-    p.add_argument('--queue-depth', type=int, default=1000, metavar='N',
-                   help='subscription keep-last depth (default 1000)')
+    p.add_argument('--queue-depth', type=int, default=DEFAULT_QUEUE_DEPTH, metavar='N',
+                   help='subscription keep-last depth (default %(default)s: 0.3 s of a '
+                        '32,000 msg/s topic)')
     p.add_argument('--executor', choices=('events', 'single'), default='events',
                    help='events (default): rclpy EventsExecutor, about 10x the message rate, '
                         'publish time recorded = receive time (it delivers no MessageInfo); '
