@@ -169,6 +169,15 @@ def test_a_burst_while_the_recorder_is_held_up_is_kept_up_to_its_queue_depth(
 
 
 @pytest.mark.graph
+def test_a_bad_queue_depth_is_refused_before_the_bag_exists(ros, tmp_path: Path) -> None:
+    from auv_msgs_util.errors import UserError
+    ctx, _ = ros
+    with pytest.raises(UserError, match=r'^queue_depth = 0 is not allowed: must be .*>= 1'):
+        BagRecorder(tmp_path / 'bag', ['/x'], context=ctx, queue_depth=0)
+    assert not (tmp_path / 'bag').exists()
+
+
+@pytest.mark.graph
 def test_all_topics_discovers_late_publishers(ros, tmp_path: Path) -> None:
     ctx, ex = ros
     rec = BagRecorder(tmp_path / 'all', all_topics=True, context=ctx, discovery_period_s=0.1)
@@ -380,6 +389,14 @@ def test_cli_user_errors_are_one_line(tmp_path: Path) -> None:
         (tmp_path / name).write_bytes(blob)
         _assert_one_line_error(_run('auv_msgs_util.player', str(tmp_path / name)))
     _assert_one_line_error(_run('auv_msgs_util.player', str(tmp_path / 'missing')))
+    for depth in ('0', '-5'):
+        proc = _run('auv_msgs_util.recorder', '-o', str(tmp_path / 'qd'), '--queue-depth',
+                    depth, '/x')
+        assert proc.returncode == 2 and 'Traceback' not in proc.stderr, proc.stderr
+        assert proc.stderr.splitlines()[-1] == (
+            f'record: error: --queue-depth {depth} is not allowed: must be >= 1 (the '
+            'keep-last depth of each subscription)')
+        assert not (tmp_path / 'qd').exists()
     for module in ('auv_msgs_util.recorder', 'auv_msgs_util.player'):
         proc = _run(module, '--help')
         assert proc.returncode == 0 and 'usage' in proc.stdout

@@ -27,6 +27,7 @@ from auv_msgs_util.ros_params import clock_ns_function
 from auv_msgs_util.rosbag2_mcap import (FLUSH_BYTES, FLUSH_LOG_PERIOD_S, BagError,
                                         Rosbag2Writer, message_definition, qos_profile_to_yaml)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, EXIT_USAGE, StopSignals
+from auv_msgs_util.validation import require_int
 
 __all__ = ['BagRecorder', 'import_message_type', 'main', 'request_qos_for']
 
@@ -138,6 +139,7 @@ class BagRecorder(Node):
         topic_list = list(topics or [])
         if not topic_list and not all_topics:
             raise BagError('nothing to record: give topics or all_topics=True')
+        depth = require_int('queue_depth', queue_depth, ge=1)   # before the bag folder exists
         writer = Rosbag2Writer(bag_dir, compression=compression,
                                flush_period_s=flush_period_s,
                                flush_log_period_s=flush_log_period_s,
@@ -152,7 +154,7 @@ class BagRecorder(Node):
         self._wanted = [self.resolve_topic_name(t) for t in topic_list]
         self._exclude = {self.resolve_topic_name(t) for t in exclude}
         self._include_hidden = include_hidden
-        self._depth = int(queue_depth)
+        self._depth = depth
         self._subs: dict[str, Any] = {}
         self._warned: set[str] = set()
         self._closed = False
@@ -352,6 +354,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in ('flush_period', 'flush_message_time', 'flush_bytes'):
         if not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be > 0")
+    if args.queue_depth < 1:
+        parser.error(f'--queue-depth {args.queue_depth} is not allowed: must be >= 1 (the '
+                     'keep-last depth of each subscription)')
     with StopSignals() as stop:
         return _record(args, full, stop)
 
