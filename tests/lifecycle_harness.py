@@ -93,9 +93,10 @@ class Driver:
         # 1 of 5 full suite runs waited 60 s here for a service whose node was alive. The
         # suspected cause: rmw_fastrtps calls a service ready only when the graph's counts of
         # request readers and reply writers under its name are equal, and dead servers of the
-        # same name (destroyed but uncollected lifecycle nodes, before node_lifecycle.destroy)
-        # were in the graph. After 10 s the request is sent anyway, with a warning naming what
-        # the graph holds; a server that does not answer still fails the response wait below.
+        # same name (destroyed but uncollected lifecycle nodes, before
+        # node_lifecycle.destroy_state_machine) were in the graph. After 10 s the request is
+        # sent anyway, with a warning naming what the graph holds; a server that does not
+        # answer still fails the response wait below.
         deadline = time.monotonic() + READY_WAIT_S
         while not client.service_is_ready():
             if time.monotonic() > deadline:

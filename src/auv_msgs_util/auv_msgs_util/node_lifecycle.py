@@ -8,7 +8,7 @@ so ``ros2 run`` alone closes the loop; with ``autostart:=false`` they wait in un
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
@@ -37,8 +37,8 @@ def autostart(node: LifecycleNode) -> None:
             raise RuntimeError(f'{node.get_name()}: autostart {name} returned {result}')
 
 
-def destroy(node: LifecycleNode, destroy_node: Callable[[], None]) -> None:
-    """Destroy a lifecycle node now: ``destroy_node`` (the base class's), then its state machine.
+def destroy_state_machine(node: LifecycleNode) -> None:
+    """Destroy a lifecycle node's state machine; call it after the base ``destroy_node``.
 
     rclpy's (Jazzy) ``LifecycleNode.destroy_node`` leaves the state machine alive, and the state
     machine holds the node's handle and its five lifecycle services, so the node stayed in the
@@ -46,7 +46,6 @@ def destroy(node: LifecycleNode, destroy_node: Callable[[], None]) -> None:
     the node object's reference cycles. A second node of the same name on the domain (the next
     graph in one process, ``ros2 lifecycle set``) then met a dead ``change_state`` server.
     """
-    destroy_node()
     node._state_machine.destroy_when_not_in_use()
 
 

@@ -42,7 +42,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from auv_msgs_util.node_lifecycle import AUTOSTART, destroy, start, time_source
+from auv_msgs_util.node_lifecycle import AUTOSTART, destroy_state_machine, start, time_source
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
@@ -238,8 +238,9 @@ class SlidingModeControllerNode(LifecycleNode):
         return super().on_cleanup(state)
 
     def destroy_node(self) -> None:
-        """Destroy the node and its lifecycle state machine (node_lifecycle.destroy)."""
-        destroy(self, super().destroy_node)
+        """Destroy the node and its lifecycle state machine (rclpy leaves the latter)."""
+        super().destroy_node()
+        destroy_state_machine(self)
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Any state -> finalized: a last zero command if it was active."""
