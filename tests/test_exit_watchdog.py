@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+import exit_watchdog
+
 pytestmark = pytest.mark.process
 
 HERE = Path(__file__).parent
@@ -24,36 +26,31 @@ if {hang}:
 '''
 
 
-def _run(hang: bool) -> tuple[subprocess.CompletedProcess[str], int, float]:
-    t0 = time.monotonic()
+def _run(hang: bool) -> tuple[subprocess.CompletedProcess[str], int]:
+    # bounded: a watchdog that never fires (or fires far past its 1 s) fails on the timeout
     done = subprocess.run([sys.executable, '-c', _CHILD.format(here=str(HERE), hang=hang)],
-                          capture_output=True, text=True, timeout=200)
-    return done, int(done.stdout.split()[0]), time.monotonic() - t0
+                          capture_output=True, text=True, timeout=150)
+    return done, int(done.stdout.split()[0])
 
 
 def _gone(pid: int, within_s: float) -> bool:
     end = time.monotonic() + within_s
     while time.monotonic() < end:
-        try:
-            with open(f'/proc/{pid}/stat') as f:
-                if f.read().rsplit(')', 1)[1].split()[0] == 'Z':
-                    return True
-        except OSError:
+        if not exit_watchdog.is_alive(pid):
             return True
         time.sleep(0.05)
     return False
 
 
 def test_a_process_hanging_at_exit_is_killed_with_its_stacks_shown():
-    done, watchdog, elapsed = _run(hang=True)
+    done, watchdog = _run(hang=True)
     assert done.returncode == -9, done.stderr
     assert 'did not exit within 1 s after the session ended' in done.stderr
     assert 'exit watchdog: killing ' in done.stderr
-    assert elapsed < 150
     assert _gone(watchdog, 10.0)
 
 
 def test_a_process_that_exits_is_left_alone_and_the_watchdog_ends_too():
-    done, watchdog, _ = _run(hang=False)
+    done, watchdog = _run(hang=False)
     assert done.returncode == 0 and 'exit watchdog' not in done.stderr, done.stderr
     assert _gone(watchdog, 5.0)
