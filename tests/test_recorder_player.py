@@ -35,11 +35,6 @@ from auv_msgs_util.rosbag2_mcap import (Rosbag2Writer, iter_messages,
                                         qos_profile_to_yaml, read_bag_info, repair_bag)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-
-
-def deserialize_range(data: bytes) -> Range:
-    return deserialize_message(data, Range)
-
 SRC = str(Path(__file__).resolve().parents[1] / 'src' / 'auv_msgs_util')
 T0 = 1_700_000_000_000_000_000
 
@@ -158,12 +153,12 @@ def test_a_burst_while_the_recorder_is_held_up_is_kept_up_to_its_queue_depth(
     for i in range(n):
         pub.publish(_range(i))
     expected = n if depth is None else depth
-    spin_until(ex, lambda: rec.recorded_counts().get('/burst', 0) >= n, 5.0)
-    spin_for(ex, 0.2)
+    spin_until(ex, lambda: rec.recorded_counts().get('/burst', 0) >= expected, 5.0)
+    spin_for(ex, 0.2)   # anything past the depth would arrive here
     ex.remove_node(rec)
     rec.close()
     node.destroy_node()
-    ranges = [deserialize_range(m.data).range for m in iter_messages(tmp_path / 'bag')]
+    ranges = [deserialize_message(m.data, Range).range for m in iter_messages(tmp_path / 'bag')]
     assert len(ranges) == expected
     assert ranges == [0.5 * i for i in range(n - expected, n)]   # the newest, in order
 
