@@ -337,7 +337,8 @@ class PlantSimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run auv_plant_sim plant_sim``."""
-    return run_node(PlantSimNode, 'plant_sim', args, description=__doc__, params=PARAMS)
+    return run_node(PlantSimNode, 'plant_sim', args, description=__doc__, params=PARAMS,
+                    exit_process=True)
 
 
 if __name__ == '__main__':
