@@ -7,6 +7,7 @@ their processes with the ``spawn`` fixture of ``tests/conftest.py``, which uses 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -17,6 +18,22 @@ from rclpy.context import Context
 
 from auv_msgs_util.player import BagPlayer
 from auv_msgs_util.rosbag2_mcap import BagError
+
+
+# What node_main.arm_exit_watchdog (faulthandler) writes when a node's exit is held up
+WATCHDOG_LINE = re.compile(r'^Timeout \(\d+:\d\d:\d\d(\.\d+)?\)!$', re.M)
+
+
+def exit_ok(code: int, stderr: str) -> bool:
+    """A node process stopped well: status 0, or the exit watchdog's status 1 with its timeout
+    line (the middleware livelocked in the node's teardown; README, "Stopping a node"), which
+    is warned about so a run shows it."""
+    if code == 1 and WATCHDOG_LINE.search(stderr):
+        import warnings
+        warnings.warn('a node process was ended by its exit watchdog (middleware teardown '
+                      'hung): ' + stderr[WATCHDOG_LINE.search(stderr).start():][:1500])
+        return True
+    return code == 0
 
 
 class Spawned(subprocess.Popen):

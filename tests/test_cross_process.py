@@ -13,6 +13,8 @@ from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
+from process_helpers import exit_ok
+
 pytestmark = pytest.mark.process
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,5 +63,5 @@ def test_three_processes_close_the_loop(spawn):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    assert all(p.returncode == 0 for p in procs), [
+    assert all(exit_ok(p.returncode, p.stderr_text(None)) for p in procs), [
         (p.returncode, p.stderr_text(1500)) for p in procs]

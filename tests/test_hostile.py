@@ -29,6 +29,7 @@ from sensor_msgs.msg import Range
 from auv_msgs_util.ros_params import ns_to_stamp, stamp_to_ns
 from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.graph import Graph
+from process_helpers import exit_ok
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -412,4 +413,5 @@ def test_cross_process_realtime_flood_is_survived(spawn):
     assert unlimited['sent'] > 0, unlimited
     assert unlimited['flood'] + unlimited['out_of_order'] > 0.1 * unlimited['sent'], unlimited
     assert 0.75 <= unlimited['after'] <= 1.25, unlimited
-    assert all(p.returncode == 0 for p in procs), [p.stderr_text(1500) for p in procs]
+    assert all(exit_ok(p.returncode, p.stderr_text(None)) for p in procs), [
+        (p.returncode, p.stderr_text(1500)) for p in procs]

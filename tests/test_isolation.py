@@ -19,6 +19,7 @@ from auv_msgs_util.ros_domain import (DomainUnavailableError, acquire_domain, bo
                                       describe_foreign, domain_in_use, domain_ports,
                                       foreign_publishers, parse_domain_id, user_domain)
 from auv_plant_sim.graph_setup import OWNED_TOPICS
+from process_helpers import exit_ok
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -216,7 +217,8 @@ def test_run_next_to_the_standalone_nodes(tmp_path, spawn):
             assert p.poll() is None, p.stderr_text(2000)
     finally:
         codes = spawn.stop(*nodes, sig=signal.SIGTERM)
-    assert codes == [0, 0, 0]
+    assert all(exit_ok(c, p.stderr_text(None)) for c, p in zip(codes, nodes)), [
+        (c, p.stderr_text(1500)) for c, p in zip(codes, nodes)]
     errors = [line for line in stderr.splitlines() if 'error' in line.lower()]
     assert visible.returncode == 3, stderr[-2000:]
     assert 'Traceback' not in stderr and len(errors) == 1, stderr

@@ -20,6 +20,7 @@ from sensor_msgs.msg import Range
 from auv_msgs_util.ros_params import UnknownParameterError
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
+from process_helpers import exit_ok
 
 BIN = Path(sys.executable).parent
 EXECUTABLES = ['plant_sim', 'range_estimator', 'sliding_mode_controller']
@@ -61,7 +62,7 @@ def test_command_line_typo_warns_once_naming_the_closest_parameter(spawn):
     finally:
         codes = spawn.stop(proc, sig=signal.SIGTERM)
         reader.join(timeout=10)
-    assert codes == [0]
+    assert exit_ok(codes[0], ''.join(lines)), ''.join(lines)
     warned = [line for line in lines if 'unknown parameter' in line]
     assert len(warned) == 1 and '[WARN]' in warned[0] and TYPO in warned[0]
 

@@ -1,5 +1,6 @@
-"""A node process ends promptly on SIGTERM with its status even when something in the
-teardown or the interpreter's exit would hold it (node_main.TeardownGuard, end_process)."""
+"""A node process ends promptly on SIGTERM even when something in its teardown or in the
+interpreter's exit would hold it (node_main.arm_exit_watchdog): status 1, the watchdog's
+timeout line and the stacks."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import textwrap
 
 import pytest
 
-# A node process as the executables run it (node_main.run_node with exit_process), whose node
+from process_helpers import WATCHDOG_LINE, exit_ok
+
+# A node process as the executables run it (node_main.run_node with bound_exit), whose node
 # can be made to hang in destroy_node or to leave a thread that never ends (standing in for a
 # middleware thread that blocks the exit).
 SCRIPT = textwrap.dedent('''
@@ -33,8 +36,7 @@ SCRIPT = textwrap.dedent('''
             if mode == 'hang':
                 time.sleep(3600)
 
-    node_main.run_node(Demo, 'exit_demo', [], exit_process=True)
-    print('not reached', flush=True)
+    node_main.run_node(Demo, 'exit_demo', [], bound_exit=True)
 ''')
 
 
@@ -43,25 +45,31 @@ def _run_and_stop(spawn, mode: str) -> tuple[int, str]:
     proc = spawn([sys.executable, '-c', SCRIPT, mode], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == 'spinning', proc.stderr_text()
     (code,) = spawn.stop(proc, sig=signal.SIGTERM, timeout_s=30.0)
-    assert proc.stdout.read() == ''   # end_process: run_node never returned to the script
     return code, proc.stderr_text(None)
 
 
 @pytest.mark.process
-def test_a_teardown_hung_in_destroy_node_ends_with_the_status_and_the_stack(spawn):
+def test_a_teardown_hung_in_destroy_node_ends_with_the_watchdog_and_the_stack(spawn):
     code, stderr = _run_and_stop(spawn, 'hang')
-    assert code == 0, stderr
-    warnings = [line for line in stderr.splitlines() if 'warning: teardown' in line]
-    assert warnings == ['exit_demo: warning: teardown still running 1 s after the shutdown '
-                        'began (hung in the middleware); exiting with status 0; the threads '
-                        'were at:'], stderr
-    # the stack names the call that hung
-    assert 'in destroy_node' in stderr.split(warnings[0])[1], stderr
+    assert code == 1, stderr
+    assert WATCHDOG_LINE.search(stderr), stderr
+    after = stderr[WATCHDOG_LINE.search(stderr).end():]
+    assert 'in destroy_node' in after and 'in run_node' in after, stderr   # the call that hung
     assert 'shutting down: SIGTERM' in stderr
+    with pytest.warns(UserWarning, match='ended by its exit watchdog'):
+        assert exit_ok(1, stderr)
+    assert not exit_ok(2, stderr) and not exit_ok(1, 'Timeout') and exit_ok(0, '')
 
 
 @pytest.mark.process
 def test_a_thread_left_running_does_not_hold_the_exit(spawn):
+    # the interpreter's exit joins every non-daemon thread: the watchdog is armed past run_node
     code, stderr = _run_and_stop(spawn, 'thread')
-    assert code == 0, stderr
-    assert 'warning: teardown' not in stderr and 'Traceback' not in stderr, stderr
+    assert code == 1, stderr
+    assert WATCHDOG_LINE.search(stderr) and 'in _shutdown' in stderr, stderr
+
+
+@pytest.mark.process
+def test_a_clean_stop_is_status_0_without_the_watchdog(spawn):
+    code, stderr = _run_and_stop(spawn, 'clean')
+    assert code == 0 and not WATCHDOG_LINE.search(stderr), stderr

@@ -17,6 +17,7 @@ from rclpy.parameter import Parameter
 from auv_msgs_util.state_changes import ENTERED, LEFT, StateChanges
 from auv_plant_sim.plant_sim_node import PlantSimNode
 from lifecycle_harness import ControllerRig, Driver, EstimatorRig, log_lines
+from process_helpers import exit_ok
 
 WARN, INFO = 'WARN', 'INFO'
 ROOT = Path(__file__).resolve().parents[1]
@@ -193,7 +194,7 @@ def test_log_level_argument_and_log_file(tmp_path, level_args, startup_shown, sp
     finally:
         codes = spawn.stop(proc, sig=signal.SIGTERM)
     stderr = proc.stderr_text(None)
-    assert codes == [0], stderr
+    assert exit_ok(codes[0], stderr), stderr
     content = ''.join(f.read_text() for f in tmp_path.glob('*.log'))
     assert ('lambda1 1 1/s' in content) == startup_shown
     assert ('lambda1 1 1/s' in stderr) == startup_shown

@@ -19,8 +19,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.errors import UserError
 
-# A node's teardown (executor, node, context) normally takes well under a second; past this,
-# the middleware is taken to be hung in it and the process ends anyway (TeardownGuard).
+# A node's teardown (executor, node, context) and exit normally take well under a second; past
+# this, the middleware is taken to be hung in it and the process ends anyway (status 1).
 TEARDOWN_TIMEOUT_S = 5.0
 
 
@@ -123,55 +123,24 @@ def _init_or_problem(args: Sequence[str] | None) -> str | None:
     return problem
 
 
-class TeardownGuard:
-    """End the process if a teardown begun now is still running after ``timeout_s`` [s]
-    (default :data:`TEARDOWN_TIMEOUT_S`).
+def arm_exit_watchdog(timeout_s: float | None = None) -> None:
+    """From now on the process has ``timeout_s`` [s] (default :data:`TEARDOWN_TIMEOUT_S`) to
+    exit; past that, ``faulthandler`` writes ``Timeout (0:00:05)!`` and every thread's Python
+    stack to stderr and ends the process with status 1.
 
-    A daemon thread waits; unless :meth:`done` is called first, it writes one warning line
-    naming ``prog`` and the exit status, then every thread's Python stack (so the call that hung
-    is on record), and ends the process with ``code`` (:func:`os._exit`: a thread stuck in the
-    middleware cannot be joined). The node's own shutdown (the controller's last zero command)
-    has happened before the teardown begins, so ``code`` is still the truth about the node.
+    faulthandler's watchdog is a C thread: it needs no GIL, which rclpy holds while the
+    middleware is stuck in a node's teardown (Fast DDS 2.14 can livelock in
+    ``DomainParticipant::set_listener`` when a discovery callback ends as the participant is
+    deleted; README, "Stopping a node"). ``faulthandler.cancel_dump_traceback_later()``
+    disarms it.
     """
-
-    def __init__(self, prog: str, code: int, timeout_s: float | None = None) -> None:
-        timeout_s = TEARDOWN_TIMEOUT_S if timeout_s is None else timeout_s
-        self._finished = threading.Event()
-        self._thread = threading.Thread(target=self._watch, args=(prog, code, timeout_s),
-                                        name='teardown-guard', daemon=True)
-        self._thread.start()
-
-    def done(self) -> None:
-        """The teardown finished: the guard stands down."""
-        self._finished.set()
-
-    def _watch(self, prog: str, code: int, timeout_s: float) -> None:
-        if self._finished.wait(timeout_s):
-            return
-        # os.write, not sys.stderr: the hung thread may hold the stream's lock
-        os.write(2, (f'{prog}: warning: teardown still running {timeout_s:g} s after the '
-                     f'shutdown began (hung in the middleware); exiting with status {code}; '
-                     'the threads were at:\n').encode())
-        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
-        os._exit(code)
-
-
-def end_process(code: int) -> None:
-    """Flush stdio and end the process with ``code`` now, skipping the interpreter's and the
-    shared libraries' exit-time teardown (a middleware thread left blocking there would keep a
-    node that has shut down alive until SIGKILL). For a node executable's ``main`` after
-    :func:`run_node` returned: every node, executor and context is destroyed by then."""
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(code)
+    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S if timeout_s is None else timeout_s,
+                                      exit=True)
 
 
 def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None = None, *,
              description: str = '', params: Sequence[Any] = (),
-             exit_process: bool = False) -> int:
+             bound_exit: bool = False) -> int:
     """Create the node with ``factory`` and spin it until SIGINT or SIGTERM.
 
     The signals only set a flag that the spin loop checks every 0.1 s, so a callback is never
@@ -181,9 +150,9 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
     arguments rcl refuses, and (with ``strict_parameters:=true``) an override naming no
     declared parameter print one line ``prog: error: ...`` and exit 2. ``-h`` /
     ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table.
-    The teardown is bounded (:class:`TeardownGuard`); with ``exit_process`` (a node
-    executable's ``main``) the process then ends with the status (:func:`end_process`)
-    instead of returning it.
+    The teardown is bounded (:func:`arm_exit_watchdog`); with ``bound_exit`` (a node
+    executable's ``main``) the bound holds until the process has exited, interpreter exit
+    included.
     """
     argv = list(sys.argv[1:] if args is None else args)
     if _wants_help(argv):
@@ -221,15 +190,14 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
         if node is not None and code == 0:
             from auv_msgs_util.node_lifecycle import shutdown
             shutdown(node, stopped_by[0] if stopped_by else 'context shut down')
-        guard = TeardownGuard(prog, code)
+        arm_exit_watchdog()
         executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        guard.done()
+        if not bound_exit:
+            faulthandler.cancel_dump_traceback_later()
         for s, handler in previous.items():
             signal.signal(s, handler)
-    if exit_process:
-        end_process(code)
     return code
 

@@ -338,7 +338,7 @@ class PlantSimNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run auv_plant_sim plant_sim``."""
     return run_node(PlantSimNode, 'plant_sim', args, description=__doc__, params=PARAMS,
-                    exit_process=True)
+                    bound_exit=True)
 
 
 if __name__ == '__main__':

@@ -320,7 +320,7 @@ class RangeEstimatorNode(LifecycleNode):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run auv_sonar_servo range_estimator``."""
     return run_node(RangeEstimatorNode, 'range_estimator', args, description=__doc__,
-                    params=PARAMS, exit_process=True)
+                    params=PARAMS, bound_exit=True)
 
 
 if __name__ == '__main__':

@@ -443,7 +443,7 @@ class SlidingModeControllerNode(LifecycleNode):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run auv_sonar_servo sliding_mode_controller``."""
     return run_node(SlidingModeControllerNode, 'sliding_mode_controller', args,
-                    description=__doc__, params=PARAMS, exit_process=True)
+                    description=__doc__, params=PARAMS, bound_exit=True)
 
 
 if __name__ == '__main__':
