@@ -22,7 +22,8 @@ SCRIPT = textwrap.dedent('''
     from auv_msgs_util import node_main
 
     mode = sys.argv[1]
-    node_main.TEARDOWN_TIMEOUT_S = 1.0
+    if mode != 'clean':   # a clean stop keeps the 5 s of the executables
+        node_main.TEARDOWN_TIMEOUT_S = 1.0
 
     class Demo(Node):
         def __init__(self):

@@ -150,9 +150,9 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
     arguments rcl refuses, and (with ``strict_parameters:=true``) an override naming no
     declared parameter print one line ``prog: error: ...`` and exit 2. ``-h`` /
     ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table.
-    The teardown is bounded (:func:`arm_exit_watchdog`); with ``bound_exit`` (a node
-    executable's ``main``) the bound holds until the process has exited, interpreter exit
-    included.
+    With ``bound_exit`` (a node executable's ``main``; not for a caller in a process that
+    goes on) the process has :data:`TEARDOWN_TIMEOUT_S` from the shutdown to exit, interpreter
+    exit included (:func:`arm_exit_watchdog`).
     """
     argv = list(sys.argv[1:] if args is None else args)
     if _wants_help(argv):
@@ -190,13 +190,12 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
         if node is not None and code == 0:
             from auv_msgs_util.node_lifecycle import shutdown
             shutdown(node, stopped_by[0] if stopped_by else 'context shut down')
-        arm_exit_watchdog()
+        if bound_exit:
+            arm_exit_watchdog()
         executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        if not bound_exit:
-            faulthandler.cancel_dump_traceback_later()
         for s, handler in previous.items():
             signal.signal(s, handler)
     return code
