@@ -59,9 +59,11 @@ def test_three_processes_close_the_loop(spawn):
         assert settled >= 20, f'loop did not settle: last position {truth[-1:]}'
         # the plant starts at x = 0, so settling at 3.048 m means the loop moved it there
     finally:
-        spawn.stop(*procs, sig=signal.SIGTERM)
+        # the test's participant is deleted first, while the processes' stay up: one deleted
+        # as others leave can livelock in Fast DDS 2.14 (README, Stopping a node)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        spawn.stop(*procs, sig=signal.SIGTERM)
     assert all(exit_ok(p.returncode, p.stderr_text(None)) for p in procs), [
         (p.returncode, p.stderr_text(1500)) for p in procs]

@@ -384,10 +384,12 @@ def test_cross_process_realtime_flood_is_survived(spawn):
     finally:
         if flood is not None:
             spawn.stop(flood, sig=signal.SIGKILL)
-        spawn.stop(*procs, sig=signal.SIGTERM)
+        # the test's participant is deleted first, while the processes' stay up: one deleted
+        # as others leave can livelock in Fast DDS 2.14 (README, Stopping a node)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        spawn.stop(*procs, sig=signal.SIGTERM)
     rate_before = ratio('before')
     for name in phases:
         phases[name].update(during=ratio(name + ' during'), after=ratio(name + ' after'))

@@ -113,12 +113,14 @@ def test_estimator_killed_and_restarted(tmp_path, spawn):
         assert rec.returncode == 0, rec.stderr_text(2000)
         always.remove(rec)
     finally:
-        for p in (est2, ctl, plant, est, rec):
-            if p is not None:
-                spawn.stop(p, sig=signal.SIGTERM, timeout_s=15.0)
+        # the test's participant is deleted first, while the processes' stay up: one deleted
+        # as others leave can livelock in Fast DDS 2.14 (README, Stopping a node)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        for p in (est2, ctl, plant, est, rec):
+            if p is not None:
+                spawn.stop(p, sig=signal.SIGTERM, timeout_s=15.0)
 
     # while the estimator was dead: zero commands once the estimate timed out
     # (0.5 s sim = 0.25 s wall at sim_speed 2; allow latency), controller ERROR

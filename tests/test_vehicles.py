@@ -259,7 +259,9 @@ def test_two_namespaced_process_graphs_converge_independently(spawn):
             assert node.count_publishers(f'{ns}/sonar/range') == 1
         assert node.count_publishers('/clock') == 1
     finally:
-        spawn.stop(*procs, sig=signal.SIGTERM)
+        # the test's participant is deleted first, while the processes' stay up: one deleted
+        # as others leave can livelock in Fast DDS 2.14 (README, Stopping a node)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        spawn.stop(*procs, sig=signal.SIGTERM)
