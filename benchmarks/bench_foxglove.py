@@ -12,8 +12,9 @@ it forwards, every node to /clock), ten layout clients, one slow client (reads o
 old path forward all of them (``max_rate_hz`` 0), as before the limit. The clients run in
 another process (as the Foxglove app would), on the same 2 cores. Configurations are
 interleaved over 3 rounds (2 with --quick); each figure is the round with the smallest wall
-time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``; ``--pairs N`` measures
-the <= 10 % target alone as N paired runs (see :func:`paired`).
+time. Usage: ``.venv/bin/python benchmarks/bench_foxglove.py [--quick]``; ``--pairs N
+[--duration S]`` measures the <= 10 % target alone as N paired runs of S s of sim time
+(default 60; longer runs average the machine's jitter out, see :func:`paired`).
 """
 
 from __future__ import annotations
@@ -197,7 +198,8 @@ def paired(pairs: int, duration_s: float = 60.0) -> dict:
         ratios.append(wall['client'] / wall['none'])
     r = np.asarray(ratios) - 1.0
     q1, med, q3 = np.percentile(r, [25, 50, 75])
-    line = (f'command: {COMMAND} --pairs {pairs}\n'
+    line = (f'command: {COMMAND} --pairs {pairs}'
+            + (f' --duration {duration_s:g}' if duration_s != 60.0 else '') + '\n'
             f'one layout client vs no bridge, {pairs} paired runs of {duration_s:.0f} s: '
             f'median {med:+.1%} (quartiles {q1:+.1%} .. {q3:+.1%}), mean {r.mean():+.1%} '
             f'+- {r.std(ddof=1):.1%} sd; pairs within {TARGET_OVERHEAD:.0%}: '
@@ -209,6 +211,8 @@ def paired(pairs: int, duration_s: float = 60.0) -> dict:
 
 if __name__ == '__main__':
     if '--pairs' in sys.argv:
-        print(paired(int(sys.argv[sys.argv.index('--pairs') + 1]))['table'])
+        duration = (float(sys.argv[sys.argv.index('--duration') + 1])
+                    if '--duration' in sys.argv else 60.0)
+        print(paired(int(sys.argv[sys.argv.index('--pairs') + 1]), duration)['table'])
     else:
         print(run(quick='--quick' in sys.argv)['table'])
