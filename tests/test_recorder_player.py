@@ -340,6 +340,7 @@ def test_cli_sigterm_and_sigint_finish_bag_cleanly(ros, tmp_path: Path, spawn) -
         _, err = proc.communicate(timeout=20)
         assert proc.returncode == 0, err
         assert 'Traceback' not in err
+        assert f'[cli_rec]: bag complete: {n} messages on 1 topic in {out}' in err, err
         info = read_bag_info(out)
         assert info.complete and info.topics['/sonar/range'].message_count == n
         with Reader(out) as reader:

@@ -192,7 +192,8 @@ class BagRecorder(Node):
         self._discover()
 
     def close(self) -> None:
-        """Stop recording, finish the bag (summary + metadata.yaml) and destroy the node.
+        """Stop recording, finish the bag (summary + metadata.yaml), log ``bag complete: N
+        messages on K topics in DIR`` and destroy the node.
 
         Raises
         ------
@@ -210,6 +211,11 @@ class BagRecorder(Node):
         except BagError as exc:
             self.error = self.error or exc
             raise
+        else:
+            counts = self._writer.message_counts()
+            self.get_logger().info(
+                f'bag complete: {sum(counts.values())} messages on {len(counts)} '
+                f'topic{"" if len(counts) == 1 else "s"} in {self.bag_dir}')
         finally:
             self.destroy_node()
 
