@@ -11,6 +11,7 @@ import re
 import signal
 import subprocess
 import time
+import warnings
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -28,10 +29,10 @@ def exit_ok(code: int, stderr: str) -> bool:
     """A node process stopped well: status 0, or the exit watchdog's status 1 with its timeout
     line (the middleware livelocked in the node's teardown; README, "Stopping a node"), which
     is warned about so a run shows it."""
-    if code == 1 and WATCHDOG_LINE.search(stderr):
-        import warnings
+    fired = WATCHDOG_LINE.search(stderr) if code == 1 else None
+    if fired is not None:
         warnings.warn('a node process was ended by its exit watchdog (middleware teardown '
-                      'hung): ' + stderr[WATCHDOG_LINE.search(stderr).start():][:1500])
+                      'hung): ' + stderr[fired.start():][:1500])
         return True
     return code == 0
 

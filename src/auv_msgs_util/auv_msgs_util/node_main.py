@@ -123,10 +123,10 @@ def _init_or_problem(args: Sequence[str] | None) -> str | None:
     return problem
 
 
-def arm_exit_watchdog(timeout_s: float | None = None) -> None:
-    """From now on the process has ``timeout_s`` [s] (default :data:`TEARDOWN_TIMEOUT_S`) to
-    exit; past that, ``faulthandler`` writes ``Timeout (0:00:05)!`` and every thread's Python
-    stack to stderr and ends the process with status 1.
+def arm_exit_watchdog() -> None:
+    """From now on the process has :data:`TEARDOWN_TIMEOUT_S` [s] to exit; past that,
+    ``faulthandler`` writes ``Timeout (0:00:05)!`` and every thread's Python stack to stderr
+    and ends the process with status 1.
 
     faulthandler's watchdog is a C thread: it needs no GIL, which rclpy holds while the
     middleware is stuck in a node's teardown (Fast DDS 2.14 can livelock in
@@ -134,8 +134,7 @@ def arm_exit_watchdog(timeout_s: float | None = None) -> None:
     deleted; README, "Stopping a node"). ``faulthandler.cancel_dump_traceback_later()``
     disarms it.
     """
-    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S if timeout_s is None else timeout_s,
-                                      exit=True)
+    faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)
 
 
 def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None = None, *,
