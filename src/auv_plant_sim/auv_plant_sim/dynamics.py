@@ -283,11 +283,11 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
         cache = params.__dict__.setdefault('_batch_cache', {})
         floor = cache.get('scalar_floor')
         if floor is None:        # the speeds that do not depend on the state
-            top = params.max_propeller_speed * math.sqrt(params.beta / alpha)
-            floor = cache['scalar_floor'] = max(abs(params.current),
-                                                top if math.isfinite(top) else 0.0)
+            floor = cache['scalar_floor'] = speed_floor(params.current,
+                                                        params.max_propeller_speed,
+                                                        params.beta, alpha)
         u_max = abs(float(u)) if u.ndim == 0 else float(np.max(np.abs(u)))
-        need = alpha * max(u_max, floor) * dt / 0.5
+        return substeps_for_speed(alpha, max(u_max, floor), dt)
     else:
         cache = params.__dict__.setdefault('_batch_cache', {})
         if 'floor' not in cache:   # the speeds that do not depend on the state
@@ -301,6 +301,24 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
         else:
             speed = np.maximum(np.abs(u), cache['floor'])
             need = float(np.max(params.alpha * speed * dt / 0.5))
+    return _substeps(need)
+
+
+def speed_floor(current: float, max_propeller_speed: float, beta: float,
+                alpha: float) -> float:
+    """The speed [m/s] :func:`substeps_for` allows for whatever the state: the larger of the
+    current and the top speed ``n_max sqrt(beta / alpha)`` (0 without a propeller limit)."""
+    top = max_propeller_speed * math.sqrt(beta / alpha)
+    return max(abs(current), top if math.isfinite(top) else 0.0)
+
+
+def substeps_for_speed(alpha: float, speed: float, dt: float) -> int:
+    """RK4 sub-steps of one step of ``dt`` [s] at ``speed`` [m/s] (the larger of the vehicle's
+    and :func:`speed_floor`): :func:`substeps_for`'s rule for one vehicle."""
+    return _substeps(alpha * speed * dt / 0.5)
+
+
+def _substeps(need: float) -> int:
     if not need <= MAX_SUBSTEPS:                       # a diverged (inf / NaN) state
         return MAX_SUBSTEPS if need > MAX_SUBSTEPS else 1
     return max(1, math.ceil(need))
@@ -313,13 +331,19 @@ def held_command(n_cmd: ArrayLike, received_ns: Any, now_ns: int, timeout_s: flo
     if received_ns is None:
         return 0.0
     if isinstance(received_ns, (int, np.integer)) and isinstance(timeout_s, (int, float)):
-        stale = received_ns == NO_COMMAND_NS or (now_ns - received_ns) * 1e-9 > timeout_s
+        stale = command_stale(received_ns, now_ns, timeout_s)
         if isinstance(n_cmd, (int, float)):         # one command time for every vehicle
             return 0.0 if stale else float(n_cmd)
         return np.zeros(np.shape(n_cmd)) if stale else n_cmd
     have = np.asarray(received_ns) != NO_COMMAND_NS
     age = (now_ns - np.where(have, received_ns, now_ns)) * 1e-9
     return np.where(have & ~(age > timeout_s), n_cmd, 0.0)
+
+
+def command_stale(received_ns: int, now_ns: int, timeout_s: float) -> bool:
+    """No command has arrived (``received_ns`` is :data:`NO_COMMAND_NS`) or the last one, at
+    ``received_ns`` [ns], is more than ``timeout_s`` [s] old at ``now_ns`` [ns]."""
+    return received_ns == NO_COMMAND_NS or (now_ns - received_ns) * 1e-9 > timeout_s
 
 
 NO_COMMAND_NS = np.iinfo(np.int64).min // 2
@@ -347,4 +371,5 @@ __all__ = [
     'ALPHA_SI', 'BETA_SI', 'SurgeParams', 'initial_state', 'bollard_thrust',
     'clip_propeller_speed', 'surge_derivatives', 'surge_step', 'ground_speed', 'thrust_newtons',
     'substeps_for', 'held_command', 'plant_step', 'NO_COMMAND_NS', 'MAX_SUBSTEPS',
+    'speed_floor', 'substeps_for_speed', 'command_stale',
 ]

@@ -228,9 +228,7 @@ class SonarModel:
         dropped: Any = self._dropout_until > t
         if any(t0 <= t < t1 for t0, t1 in p.dropout_windows):
             dropped = np.ones(shape, dtype=bool) if shape else True
-        r = where(r > p.max_range, math.inf, r)
-        r = where(r < p.min_range, -math.inf, r)
-        r = where(dropped, math.inf, r)
+        r = no_return_codes(r, p.min_range, p.max_range, dropped)
         if p.bad_value_probability > 0.0:
             bad = one(self.rng.random(shape)) < p.bad_value_probability
             kind = self.rng.integers(0, 6, shape)
@@ -241,6 +239,15 @@ class SonarModel:
             r = self._last_return.copy()
         self._last_return = np.array(r, dtype=float)
         return r if shape else np.asarray(float(r))
+
+
+def no_return_codes(r: Any, min_range: Any, max_range: Any, dropped: Any) -> Any:
+    """REP-117 codes of a return ``r`` [m] (scalars or arrays alike): ``+inf`` beyond
+    ``max_range`` or when ``dropped``, ``-inf`` below ``min_range``; what
+    :meth:`SonarModel.measure` and each vehicle of :mod:`auv_plant_sim.fused` apply."""
+    r = where(r > max_range, math.inf, r)
+    r = where(r < min_range, -math.inf, r)
+    return where(dropped, math.inf, r)
 
 
 class RowStreams:

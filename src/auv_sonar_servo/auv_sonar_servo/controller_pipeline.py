@@ -75,6 +75,12 @@ def failsafe_reason(now_ns: int, estimate_ns: int | None, x: float, xdot: float,
     return 'estimate is not finite'
 
 
+def control_interval(now_ns: int, last_ns: int, period_s: float) -> float:
+    """Step length [s] of a control cycle at ``now_ns`` after one at ``last_ns`` [ns]: the
+    time between them, clamped to ``[0, 5 period_s]`` (a late or stalled timer)."""
+    return min(max((now_ns - last_ns) * 1e-9, 0.0), 5.0 * period_s)
+
+
 class ControllerPipeline:
     """Control period, failsafe and the sliding-mode law of a batch of controllers.
 
@@ -101,9 +107,8 @@ class ControllerPipeline:
 
     def control_dt(self, now_ns: int) -> float:
         """Step length of a cycle at ``now_ns`` [s], and remember the cycle."""
-        p = self.period_s
-        dt = p if self.last_control_ns is None else min(
-            max((now_ns - self.last_control_ns) * 1e-9, 0.0), 5.0 * p)
+        dt = (self.period_s if self.last_control_ns is None else
+              control_interval(now_ns, self.last_control_ns, self.period_s))
         self.last_control_ns = now_ns
         return dt
 

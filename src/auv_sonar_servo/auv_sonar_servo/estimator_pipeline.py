@@ -153,6 +153,53 @@ def _ns(a: Any) -> Any:
     return a * 1e-9
 
 
+def screen(stamp: Any, value: Any, min_range: Any, max_range: Any, foreign: Any,
+           last_stamp_ns: Any, prev_in_order_ns: Any, identical_run: Any, last_value: Any,
+           max_rate_hz: float, frozen_count: int, frozen_is_invalid: bool) -> tuple:
+    """Steps 1-3 of the pipeline for one return per element (Python scalars or arrays alike):
+    order and rate screening (``foreign`` decided by the caller), frozen detection and
+    validity against the message's own ``[min_range, max_range]``.
+
+    Returns ``(out_of_order, flood, used, interval_s, dt_s, z, last_stamp_ns,
+    prev_in_order_ns, identical_run, last_value)``: the masks, the stamp interval to the
+    previous in-order return (NaN if none), the filter's prediction interval, the range the
+    filter gets (NaN when invalid) and the new screening state. :meth:`EstimatorPipeline.step`
+    and each vehicle of the compiled closed loop (:mod:`auv_plant_sim.fused`) run it.
+    """
+    has_last = last_stamp_ns != _NEVER
+    out_of_order = logical_not(foreign) & has_last & (stamp <= last_stamp_ns)
+    in_order = logical_not(foreign | out_of_order)
+    has_prev = in_order & (prev_in_order_ns != _NEVER) & (stamp > prev_in_order_ns)
+    interval = where(has_prev, _ns(stamp - prev_in_order_ns), math.nan)
+    prev_in_order_ns = where(in_order, stamp, prev_in_order_ns)
+    dt = where(has_last, _ns(stamp - last_stamp_ns), 0.0)
+    flood = in_order & has_last & too_fast(dt, max_rate_hz)
+    used = in_order & logical_not(flood)
+    last_stamp_ns = where(used, stamp, last_stamp_ns)
+    # bit-identical finite ranges in a row; a run of +-inf (no return) is a dropout
+    same = (value == last_value) & (abs(value) < math.inf)
+    identical_run = where(used, where(same, identical_run + 1, 1), identical_run)
+    last_value = where(used, value, last_value)
+    valid = (min_range <= value) & (value <= max_range)   # REP-117
+    if frozen_is_invalid:
+        valid = valid & logical_not(identical_run >= frozen_count)
+    z = where(valid, value, math.nan)
+    return (out_of_order, flood, used, interval, dt, z, last_stamp_ns, prev_in_order_ns,
+            identical_run, last_value)
+
+
+def coast(used: Any, status: Any, stamp: Any, last_accepted_ns: Any,
+          coast_timeout_s: float) -> tuple[Any, Any]:
+    """Step 5 (elementwise): a used return accepted, initialised or re-acquired by the
+    filter renews the estimate; it is published while the last such return is at most
+    ``coast_timeout_s`` [s] old (by stamp). Returns ``(publish, last_accepted_ns)``."""
+    fresh = used & ((status == ACCEPTED) | (status == INITIALIZED) | (status == REACQUIRED))
+    last_accepted_ns = where(fresh, stamp, last_accepted_ns)
+    publish = used & (last_accepted_ns != _NEVER) \
+        & (_ns(stamp - last_accepted_ns) <= coast_timeout_s)
+    return publish, last_accepted_ns
+
+
 class EstimatorPipeline:
     """Screening, frozen detection, validity, gated Kalman filter and coast, batch-shaped.
 
@@ -229,29 +276,13 @@ class EstimatorPipeline:
             | type_mismatch(kind, s.expected_radiation_type)
         if shape:
             foreign = _batch(foreign, bool, shape)
-        has_last = self.has_stamp
-        out_of_order = logical_not(foreign) & has_last & (stamp <= self.last_stamp_ns)
-        in_order = logical_not(foreign | out_of_order)
-        has_prev = in_order & (self.prev_in_order_ns != _NEVER) \
-            & (stamp > self.prev_in_order_ns)
-        interval = where(has_prev, _ns(stamp - self.prev_in_order_ns), math.nan)
-        self.prev_in_order_ns = where(in_order, stamp, self.prev_in_order_ns)
-        dt = where(has_last, _ns(stamp - self.last_stamp_ns), 0.0)
-        flood = in_order & has_last & too_fast(dt, s.max_rate_hz)
-        used = in_order & logical_not(flood)
+        (out_of_order, flood, used, interval, dt, z, self.last_stamp_ns, self.prev_in_order_ns,
+         self.identical_run, self.last_value) = screen(
+            stamp, value, ret.min_range, ret.max_range, foreign, self.last_stamp_ns,
+            self.prev_in_order_ns, self.identical_run, self.last_value, s.max_rate_hz,
+            s.frozen_count, s.frozen_is_invalid)
         for name, mask in zip(SCREENED_NAMES, (foreign, out_of_order, flood)):
             self.counts[name] += mask
-        self.last_stamp_ns = where(used, stamp, self.last_stamp_ns)
-        # bit-identical finite ranges in a row; a run of +-inf (no return) is a dropout
-        same = (value == self.last_value) & (abs(value) < math.inf)
-        self.identical_run = where(used, where(same, self.identical_run + 1, 1),
-                                   self.identical_run)
-        self.last_value = where(used, value, self.last_value)
-        valid = (ret.min_range <= value) & (value <= ret.max_range)   # REP-117
-        if s.frozen_is_invalid:
-            valid = valid & logical_not(self.frozen)
-        z = where(valid, value, math.nan)
-
         status: Any = where(foreign, FOREIGN, where(out_of_order, OUT_OF_ORDER, FLOOD))
         nis: Any = math.nan if not shape else np.full(shape, np.nan)
         if all_(used):
@@ -262,10 +293,8 @@ class EstimatorPipeline:
             res = self._masked_step(z, dt, used)
             status, nis = np.where(used, res.status, status), np.where(used, res.nis, np.nan)
         self.counts['processed'] += used
-        fresh = used & ((status == ACCEPTED) | (status == INITIALIZED) | (status == REACQUIRED))
-        self.last_accepted_ns = where(fresh, stamp, self.last_accepted_ns)
-        publish = used & self.has_accepted \
-            & (_ns(stamp - self.last_accepted_ns) <= s.coast_timeout_s)
+        publish, self.last_accepted_ns = coast(used, status, stamp, self.last_accepted_ns,
+                                               s.coast_timeout_s)
         self.counts['published'] += publish
         return PipelineStep(status, nis, publish, interval)
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -223,9 +223,7 @@ class RangeEstimator:
         vmax = self.params.max_variance
         d = (P[0][0], P[1][1], P[2][2])
         if not self.batch_shape:
-            if d[0] <= vmax[0] and d[1] <= vmax[1] and d[2] <= vmax[2]:
-                return P
-            sc = [math.sqrt(min(1.0, vmax[i] / max(d[i], 1e-300))) for i in range(3)]
+            return bound_covariance(P, vmax)
         else:
             if all(bool(np.all(d[i] <= vmax[i])) for i in range(3)):
                 return P
@@ -336,45 +334,22 @@ class RangeEstimator:
         return UpdateResult(status, nis)
 
     def _update_scalar(self, z: Any, parts: tuple | None = None) -> UpdateResult:
-        # One filter (batch_shape == ()): the same rules as update() on Python floats.
-        # ``parts`` lets step() hand over the predicted components without a round trip
-        # through numpy arrays.
+        # One filter (batch_shape == ()): filter_update on Python floats. ``parts`` lets
+        # step() hand over the predicted components without a round trip through numpy.
         p = self.params
-        z = float(z)
-        valid = math.isfinite(z) and p.min_range <= z <= p.max_range
-        nis = math.nan
-        x, P = parts if parts is not None else (None, None)
-        if not valid:
-            status = INVALID
-        else:
-            if x is None:
-                x, P = self._parts()
-            R = p.measurement_noise
-            S = P[0][0] + R
-            y = z - x[0]
-            nis = y * y / S          # reported also on initialisation, as update() does
-            if not self.initialized:
-                status = INITIALIZED
-            elif nis <= p.gate_threshold:
-                status = ACCEPTED
-                x, P = self._update_parts(x, P, y, S, R)
-            elif int(self.consecutive_rejects) + 1 >= p.reacquire_count:
-                status = REACQUIRED
-            else:
-                status = REJECTED
+        x, P = parts if parts is not None else self._parts()
+        status, nis, x, P, initialized, rejects = filter_update(
+            x, P, bool(self.initialized), int(self.consecutive_rejects), float(z), p.min_range,
+            p.max_range, p.measurement_noise, p.gate_threshold, p.reacquire_count,
+            p.initial_variance)
         if status == INITIALIZED or status == REACQUIRED:
-            x1 = 0.0 if status == INITIALIZED else float(x[1])
-            self.x = np.array((z, x1, 0.0))
-            self.P = np.diag(p.initial_variance)
+            self.x = np.array(x)
+            self.P = np.array(P)
             self.initialized = np.asarray(True)
         elif parts is not None or status == ACCEPTED:
-            if x is None:
-                x, P = cast(tuple, parts)
             self._store(x, P)
-        if status == REJECTED:
-            self.consecutive_rejects = self.consecutive_rejects + 1
-        elif status != INVALID and self.consecutive_rejects:
-            self.consecutive_rejects = np.zeros((), dtype=np.int64)
+        if rejects != self.consecutive_rejects:
+            self.consecutive_rejects = np.asarray(rejects, dtype=np.int64)
         count = self.counts[STATUS_NAMES[status]]
         count[()] = count.item() + 1        # in place, cheaper than += on a 0-d array
         self.last_nis = np.float64(nis)
@@ -405,3 +380,59 @@ class RangeEstimator:
     def range_std(self) -> np.ndarray:
         """Standard deviation of the range estimate [m]."""
         return np.sqrt(self.P[..., 0, 0])
+
+
+def bound_covariance(P: tuple, vmax: tuple) -> tuple:
+    """Cap the diagonal of one covariance ``P`` (3 x 3 nested tuples of floats) at ``vmax``,
+    scaling rows and columns so that ``P`` stays a covariance: the rule of
+    :meth:`RangeEstimator.predict`, on Python floats (one filter, and each vehicle of the
+    compiled closed loop, :mod:`auv_plant_sim.fused`)."""
+    d0, d1, d2 = P[0][0], P[1][1], P[2][2]
+    if d0 <= vmax[0] and d1 <= vmax[1] and d2 <= vmax[2]:
+        return P
+    s0 = math.sqrt(min(1.0, vmax[0] / max(d0, 1e-300)))
+    s1 = math.sqrt(min(1.0, vmax[1] / max(d1, 1e-300)))
+    s2 = math.sqrt(min(1.0, vmax[2] / max(d2, 1e-300)))
+    return ((P[0][0] * s0 * s0, P[0][1] * s0 * s1, P[0][2] * s0 * s2),
+            (P[1][0] * s1 * s0, P[1][1] * s1 * s1, P[1][2] * s1 * s2),
+            (P[2][0] * s2 * s0, P[2][1] * s2 * s1, P[2][2] * s2 * s2))
+
+
+def filter_update(x: tuple, P: tuple, initialized: bool, rejects: int, z: float,
+                  min_range: float, max_range: float, R: float, gate_threshold: float,
+                  reacquire_count: int, initial_variance: tuple) -> tuple:
+    """One return through one filter on Python floats: validity, innovation gate,
+    re-acquisition and the Kalman update (:meth:`RangeEstimator.update`'s rules, bit for bit).
+
+    ``x`` (3 floats) and ``P`` (3 x 3 nested tuples) are the predicted state; ``rejects`` the
+    consecutive rejections so far. Returns ``(status, nis, x, P, initialized, rejects)`` after
+    the return (NIS NaN for an invalid one). The node's filter and each vehicle of the
+    compiled closed loop (:mod:`auv_plant_sim.fused`) run this function.
+    """
+    valid = math.isfinite(z) and min_range <= z <= max_range
+    nis = math.nan
+    if not valid:
+        status = INVALID
+    else:
+        S = P[0][0] + R
+        y = z - x[0]
+        nis = y * y / S          # reported also on initialisation, as update() does
+        if not initialized:
+            status = INITIALIZED
+        elif nis <= gate_threshold:
+            status = ACCEPTED
+            x, P = RangeEstimator._update_parts(x, P, y, S, R)
+        elif rejects + 1 >= reacquire_count:
+            status = REACQUIRED
+        else:
+            status = REJECTED
+    if status == INITIALIZED or status == REACQUIRED:
+        x = (z, 0.0 if status == INITIALIZED else x[1], 0.0)
+        v0, v1, v2 = initial_variance
+        P = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
+        initialized = True
+    if status == REJECTED:
+        rejects = rejects + 1
+    elif status != INVALID:
+        rejects = 0
+    return status, nis, x, P, initialized, rejects

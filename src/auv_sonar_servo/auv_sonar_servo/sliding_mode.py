@@ -503,33 +503,52 @@ class SlidingModeController:
 
     def _step_scalar(self, x: float, xdot: float, dt: float, x_com: float, xdot_com: float,
                      xddot_com: float) -> ControlOutput:
-        # One controller on Python floats (a node's step): the arithmetic of control_law() and
-        # integrate_error() without numpy's per-call overhead on 0-d arrays.
+        # One controller on Python floats (a node's step): law_step_scalar.
         p = self.params
-        z = min(max(float(self.z), -p.z_limit), p.z_limit)
-        x_err = x - x_com
-        xdot_err = xdot - xdot_com
-        l1x = p.lambda1 * x_err
-        l2z = p.lambda2 * z
-        sigma = xdot_err + l1x + l2z
-        s = sigma / p.phi
-        switching = p.eta * (min(max(s, -1.0), 1.0) if p.boundary_layer == 'sat'
-                             else float(np.tanh(s)))   # np.tanh: bit-equal to the batch path
-        u_hat = xdot - p.current_hat
-        n2 = (xddot_com - p.lambda1 * xdot_err - p.lambda2 * x_err
-              + p.alpha_hat * u_hat * abs(u_hat) - switching)
-        sign = 1.0 if n2 > 0.0 else (-1.0 if n2 < 0.0 else 0.0)
-        n_unlimited = sign * math.sqrt(abs(n2) / p.beta_hat)
-        limit = p.max_propeller_speed
-        n = min(max(n_unlimited, -limit), limit)
-        saturated = abs(n_unlimited) > limit
-        if not saturated:
-            self.z = np.asarray(min(max(z + dt * x_err, -p.z_limit), p.z_limit))
-        else:
-            self.z = np.asarray(z)
+        (n, n_unlimited, saturated, sigma, l1x, l2z, z, switching, x_err, xdot_err,
+         z_next) = law_step_scalar(float(self.z), x, xdot, dt, x_com, xdot_com, xddot_com,
+                                   p.lambda1, p.lambda2, p.eta, p.phi,
+                                   p.boundary_layer == 'tanh', p.alpha_hat, p.beta_hat,
+                                   p.current_hat, p.max_propeller_speed, p.z_limit)
+        self.z = np.asarray(z_next)
         f = np.float64
         return ControlOutput(f(n), f(n_unlimited), np.bool_(saturated), f(sigma), f(l1x), f(l2z),
                              f(z), f(switching), f(x_err), f(xdot_err))
+
+
+def law_step_scalar(z: float, x: float, xdot: float, dt: float, x_com: float, xdot_com: float,
+                    xddot_com: float, lambda1: float, lambda2: float, eta: float, phi: float,
+                    tanh_layer: bool, alpha_hat: float, beta_hat: float, current_hat: float,
+                    max_propeller_speed: float, z_limit: float) -> tuple:
+    """One step of the paper's law and its anti-windup integrator on Python floats: the
+    arithmetic of :func:`control_law` and :func:`integrate_error`, bit for bit, without
+    numpy's per-call overhead on 0-d arrays (a node's step), and the function the compiled
+    closed loop (:mod:`auv_plant_sim.fused`) runs per vehicle.
+
+    ``z`` [m s] is re-clamped to ``+-z_limit`` first (the limit may have been lowered live).
+    Returns ``(n, n_unlimited, saturated, sigma, lambda1_x_err, lambda2_z, z, switching,
+    x_err, xdot_err, z_next)``: the :class:`ControlOutput` fields and the integral after
+    ``dt`` [s] (held while the command saturates).
+    """
+    z = min(max(z, -z_limit), z_limit)
+    x_err = x - x_com
+    xdot_err = xdot - xdot_com
+    l1x = lambda1 * x_err
+    l2z = lambda2 * z
+    sigma = xdot_err + l1x + l2z
+    s = sigma / phi
+    switching = eta * (float(np.tanh(s)) if tanh_layer    # np.tanh: bit-equal to the batch
+                       else min(max(s, -1.0), 1.0))
+    u_hat = xdot - current_hat
+    n2 = (xddot_com - lambda1 * xdot_err - lambda2 * x_err
+          + alpha_hat * u_hat * abs(u_hat) - switching)
+    sign = 1.0 if n2 > 0.0 else (-1.0 if n2 < 0.0 else 0.0)
+    n_unlimited = sign * math.sqrt(abs(n2) / beta_hat)
+    limit = max_propeller_speed
+    n = min(max(n_unlimited, -limit), limit)
+    saturated = abs(n_unlimited) > limit
+    z_next = z if saturated else min(max(z + dt * x_err, -z_limit), z_limit)
+    return (n, n_unlimited, saturated, sigma, l1x, l2z, z, switching, x_err, xdot_err, z_next)
 
 
 def _scalar_params(p: SlidingModeParams) -> bool:
