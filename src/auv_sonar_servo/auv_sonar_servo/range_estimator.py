@@ -43,6 +43,42 @@ for _a in _STATUS_0D:
     _a.setflags(write=False)
 
 
+# The filter's arithmetic, written out component by component for the constant-acceleration
+# F and H = [1 0 0]: the same functions run on Python floats (one filter: no numpy per-call
+# overhead), on batch arrays (elementwise, no (B, 3, 3) matrix products) and compiled per
+# vehicle (auv_plant_sim.fused), so a node and a sweep agree bit for bit.
+def predict_parts(x: Any, P: Any, dt: Any, q: Any) -> tuple[tuple, tuple]:
+    """``F x`` and ``F P F^T + Q(dt)`` on components (floats or arrays)."""
+    (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
+    h = 0.5 * dt * dt
+    dt2 = dt * dt
+    dt3 = dt2 * dt
+    a00, a01, a02 = p00 + dt * p10 + h * p20, p01 + dt * p11 + h * p21, p02 + dt * p12 + h * p22
+    a10, a11, a12 = p10 + dt * p20, p11 + dt * p21, p12 + dt * p22
+    P_new = ((a00 + dt * a01 + h * a02 + q * (dt3 * dt2 / 20.0),
+              a01 + dt * a02 + q * (dt2 * dt2 / 8.0), a02 + q * (dt3 / 6.0)),
+             (a10 + dt * a11 + h * a12 + q * (dt2 * dt2 / 8.0),
+              a11 + dt * a12 + q * (dt3 / 3.0), a12 + q * (dt2 / 2.0)),
+             (p20 + dt * p21 + h * p22 + q * (dt3 / 6.0),
+              p21 + dt * p22 + q * (dt2 / 2.0), p22 + q * dt))
+    return (x0 + dt * x1 + h * x2, x1 + dt * x2, x2), P_new
+
+
+def update_parts(x: Any, P: Any, y: Any, S: Any, R: Any) -> tuple[tuple, tuple]:
+    """Kalman update with innovation ``y``, ``S = P00 + R``; Joseph form
+    ``(I-KH) P (I-KH)^T + R K K^T`` (as filterpy), on components."""
+    (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
+    k0, k1, k2 = p00 / S, p10 / S, p20 / S
+    m00, m01, m02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
+    m10, m11, m12 = p10 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
+    m20, m21, m22 = p20 - k2 * p00, p21 - k2 * p01, p22 - k2 * p02
+    rk0, rk1, rk2 = R * k0, R * k1, R * k2
+    P_new = ((m00 - m00 * k0 + rk0 * k0, m01 - m00 * k1 + rk0 * k1, m02 - m00 * k2 + rk0 * k2),
+             (m10 - m10 * k0 + rk1 * k0, m11 - m10 * k1 + rk1 * k1, m12 - m10 * k2 + rk1 * k2),
+             (m20 - m20 * k0 + rk2 * k0, m21 - m20 * k1 + rk2 * k1, m22 - m20 * k2 + rk2 * k2))
+    return (x0 + k0 * y, x1 + k1 * y, x2 + k2 * y), P_new
+
+
 @dataclass(frozen=True)
 class RangeEstimatorParams:
     """Filter tuning (SI units), validated on construction.
@@ -182,42 +218,9 @@ class RangeEstimator:
                        for name in STATUS_NAMES}
         self.last_nis: np.ndarray | np.float64 = np.full(self.batch_shape, np.nan)
 
-    # -- model ---------------------------------------------------------------------------
-    # The arithmetic is written out component by component for the constant-acceleration
-    # F and H = [1 0 0]. The same functions run on Python floats (one filter: no numpy
-    # per-call overhead) and on batch arrays (elementwise, no (B, 3, 3) matrix products), so
-    # a node and a 10,000-scenario sweep share one code path and agree bit for bit.
-    @staticmethod
-    def _predict_parts(x: Any, P: Any, dt: Any, q: Any) -> tuple[tuple, tuple]:
-        """``F x`` and ``F P F^T + Q(dt)`` on components (floats or arrays)."""
-        (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
-        h = 0.5 * dt * dt
-        dt2 = dt * dt
-        dt3 = dt2 * dt
-        a00, a01, a02 = p00 + dt * p10 + h * p20, p01 + dt * p11 + h * p21, p02 + dt * p12 + h * p22
-        a10, a11, a12 = p10 + dt * p20, p11 + dt * p21, p12 + dt * p22
-        P_new = ((a00 + dt * a01 + h * a02 + q * (dt3 * dt2 / 20.0),
-                  a01 + dt * a02 + q * (dt2 * dt2 / 8.0), a02 + q * (dt3 / 6.0)),
-                 (a10 + dt * a11 + h * a12 + q * (dt2 * dt2 / 8.0),
-                  a11 + dt * a12 + q * (dt3 / 3.0), a12 + q * (dt2 / 2.0)),
-                 (p20 + dt * p21 + h * p22 + q * (dt3 / 6.0),
-                  p21 + dt * p22 + q * (dt2 / 2.0), p22 + q * dt))
-        return (x0 + dt * x1 + h * x2, x1 + dt * x2, x2), P_new
-
-    @staticmethod
-    def _update_parts(x: Any, P: Any, y: Any, S: Any, R: Any) -> tuple[tuple, tuple]:
-        """Kalman update with innovation ``y``, ``S = P00 + R``; Joseph form
-        ``(I-KH) P (I-KH)^T + R K K^T`` (as filterpy), on components."""
-        (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
-        k0, k1, k2 = p00 / S, p10 / S, p20 / S
-        m00, m01, m02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
-        m10, m11, m12 = p10 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
-        m20, m21, m22 = p20 - k2 * p00, p21 - k2 * p01, p22 - k2 * p02
-        rk0, rk1, rk2 = R * k0, R * k1, R * k2
-        P_new = ((m00 - m00 * k0 + rk0 * k0, m01 - m00 * k1 + rk0 * k1, m02 - m00 * k2 + rk0 * k2),
-                 (m10 - m10 * k0 + rk1 * k0, m11 - m10 * k1 + rk1 * k1, m12 - m10 * k2 + rk1 * k2),
-                 (m20 - m20 * k0 + rk2 * k0, m21 - m20 * k1 + rk2 * k1, m22 - m20 * k2 + rk2 * k2))
-        return (x0 + k0 * y, x1 + k1 * y, x2 + k2 * y), P_new
+    # -- model (predict_parts, update_parts) ----------------------------------------------
+    _predict_parts = staticmethod(predict_parts)
+    _update_parts = staticmethod(update_parts)
 
     def _bound_parts(self, P: Any) -> Any:
         vmax = self.params.max_variance
@@ -421,7 +424,7 @@ def filter_update(x: tuple, P: tuple, initialized: bool, rejects: int, z: float,
             status = INITIALIZED
         elif nis <= gate_threshold:
             status = ACCEPTED
-            x, P = RangeEstimator._update_parts(x, P, y, S, R)
+            x, P = update_parts(x, P, y, S, R)
         elif rejects + 1 >= reacquire_count:
             status = REACQUIRED
         else:
