@@ -4,8 +4,9 @@
     Python, in vehicle-steps per second (one vehicle-step = one plant tick of one scenario).
     Two variants: perfect state (plant + controller) and full (plant + sonar + estimator +
     controller). The scalar run is shorter and scaled by its step count.
-(c) The full closed loop as ``auv-servo sweep`` runs it, on 1 and 2 processes, against
-    ``simulate`` on one batch in one process, with the largest difference in final position.
+(c) The full closed loop: ``simulate`` on the numpy path and compiled (auv_plant_sim.fused,
+    1 and 2 processes), and as ``auv-servo sweep`` runs it (1 and 2 processes), with the
+    largest difference in final position from the numpy path.
 (b) One RangeEstimator step (predict+update) versus filterpy's KalmanFilter predict()+update() on
     the same measurements, with the results compared.
 
@@ -47,7 +48,8 @@ def bench_closed_loop(quick: bool) -> list[dict]:
         sc_scalar = Scenario(duration_s=scalar_duration, **kw)
         steps = int(round(sc.duration_s * sc.plant_rate_hz))
         steps_scalar = int(round(sc_scalar.duration_s * sc_scalar.plant_rate_hz))
-        t_batch = _best_of(lambda: simulate(sc, batch_shape=(batch,), record=False), 1)
+        t_batch = _best_of(lambda: simulate(sc, batch_shape=(batch,), record=False,
+                                            engine='numpy'), 1)
         t_scalar = _best_of(lambda: simulate(sc_scalar, batch_shape=(), record=False),
                             1 if quick else 2)
         vb = batch * steps / t_batch
@@ -59,55 +61,104 @@ def bench_closed_loop(quick: bool) -> list[dict]:
     return rows
 
 
+def _engine_case(quick: bool) -> tuple:
+    from auv_plant_sim.closed_loop import load_scenario
+    from auv_plant_sim.overrides import apply_overrides
+
+    duration = 6.0 if quick else 60.0
+    etas = (0.1524, 0.3048, 0.6096, 0.9144)
+    seeds = 250 if quick else 2500                  # 4 points x seeds = 1000 / 10000 runs
+    base = load_scenario('paper_step').replace(duration_s=duration)
+    seed_list = [base.seed + j for j in range(seeds)]
+    return base, etas, seed_list, apply_overrides(base, {'controller.eta': np.array(etas)})
+
+
+def _warm(quick: bool) -> None:
+    # a worker process: import and load (or compile) the compiled loop before the clock runs
+    from auv_plant_sim import fused
+    base = _engine_case(quick)[0]
+    fused.simulate(base.replace(duration_s=0.1), (2,), record=False, seed=[1, 2])
+
+
+def _half(quick: bool, part: int) -> tuple:
+    from auv_plant_sim.closed_loop import simulate
+    _, etas, seed_list, sc = _engine_case(quick)
+    half = seed_list[part * len(seed_list) // 2:(part + 1) * len(seed_list) // 2]
+    t0 = time.perf_counter()
+    res = simulate(sc, (len(half), len(etas)), record=False, seed=half, engine='compiled')
+    return time.perf_counter() - t0, res.x[-1] - res.setpoint[-1]
+
+
+def _wait(_: int) -> int:
+    time.sleep(1.0)     # holds a worker, so that each of the two takes one
+    return os.getpid()
+
+
 def bench_engine(quick: bool) -> dict:
-    """The full closed loop as ``auv-servo sweep`` runs it (one run per (point, seed), the
-    metrics computed in the chunk) on 1 and 2 processes, against ``simulate`` on one batch in
-    this process (the single-process numpy path), and the largest difference of the final
-    position [m] between the two over the same (point, seed) runs."""
+    """The full closed loop (sonar + estimator + controller + plant): ``simulate`` on one batch
+    on the numpy path and compiled (:mod:`auv_plant_sim.fused`) in this process, compiled on 2
+    processes (half the seeds each, started and warmed before the clock), and as
+    ``auv-servo sweep`` runs it (one run per (point, seed), the metrics computed in the chunk)
+    on 1 and 2 processes; the largest difference of the final position [m] from the numpy
+    path over the same (point, seed) runs."""
+    import multiprocessing
     import shutil
     import tempfile
     from pathlib import Path
 
     import pyarrow.parquet as pq
 
-    from auv_plant_sim.closed_loop import load_scenario, simulate
-    from auv_plant_sim.overrides import apply_overrides
+    from auv_plant_sim.closed_loop import simulate
     from auv_plant_sim.sweep import SweepSpec, sweep
 
-    duration = 6.0 if quick else 60.0
-    etas = (0.1524, 0.3048, 0.6096, 0.9144)
-    seeds = 250 if quick else 2500                  # 4 points x seeds = 1000 / 10000 runs
+    base, etas, seed_list, sc = _engine_case(quick)
+    seeds, duration = len(seed_list), base.duration_s
+    steps = int(round(duration * base.plant_rate_hz))
     spec = SweepSpec(scenario='paper_step', grid=(('controller.eta', etas),),   # 2 chunks,
                      seeds=seeds, duration_s=duration, window_s=duration / 6,  # one per core
                      chunk_runs=len(etas) * seeds // 2)
-    base = load_scenario('paper_step').replace(duration_s=duration)
-    steps = int(round(duration * base.plant_rate_hz))
-    seed_list = [base.seed + j for j in range(seeds)]
-    sc = apply_overrides(base, {'controller.eta': np.array(etas)})
+    rows: dict[str, dict] = {}
+    diffs: dict[str, float] = {}
     t0 = time.perf_counter()
-    res = simulate(sc, (seeds, len(etas)), record=False, seed=seed_list)
-    t_sim = time.perf_counter() - t0
+    res = simulate(sc, (seeds, len(etas)), record=False, seed=seed_list, engine='numpy')
+    rows['simulate, numpy path, 1 process'] = dict(wall_s=time.perf_counter() - t0, chunks=1)
     final = res.x[-1] - res.setpoint[-1]            # (seeds, points)
+    _warm(quick)
+    t0 = time.perf_counter()
+    res = simulate(sc, (seeds, len(etas)), record=False, seed=seed_list, engine='compiled')
+    name = 'simulate, compiled, 1 process'
+    rows[name] = dict(wall_s=time.perf_counter() - t0, chunks=1)
+    diffs[name] = float(np.max(np.abs(res.x[-1] - res.setpoint[-1] - final)))
+    ctx = multiprocessing.get_context('spawn')
+    with ctx.Pool(2, initializer=_warm, initargs=(quick,)) as pool:
+        assert len(set(pool.map(_wait, range(2), chunksize=1))) == 2
+        t0 = time.perf_counter()
+        halves = pool.starmap(_half, [(quick, 0), (quick, 1)], chunksize=1)
+        wall = time.perf_counter() - t0
+    name = 'simulate, compiled, 2 processes'
+    rows[name] = dict(wall_s=wall, chunks=2)
+    diffs[name] = float(np.max(np.abs(np.concatenate([h[1] for h in halves]) - final)))
     tmp = Path(tempfile.mkdtemp(prefix='bench_cores_'))
-    rows = {'simulate, one batch, 1 process': dict(wall_s=t_sim, chunks=1)}
-    diffs = {}
     try:
         for jobs in (1, 2):
             s = sweep(spec, tmp / f'j{jobs}', plots=False, jobs=jobs)
             runs = pq.read_table(tmp / f'j{jobs}' / 'runs.parquet').to_pydict()
             got = np.array(runs['final_error_m']).reshape(len(etas), seeds).T
-            diffs[jobs] = float(np.max(np.abs(got - final)))
-            rows[f'sweep engine, {jobs} process{"es" if jobs > 1 else ""}'] = dict(
-                wall_s=s['wall_time_s'], chunks=s['chunks'], max_abs_diff_m=diffs[jobs])
+            name = f'sweep engine, {jobs} process{"es" if jobs > 1 else ""}'
+            diffs[name] = float(np.max(np.abs(got - final)))
+            rows[name] = dict(wall_s=s['wall_time_s'], chunks=s['chunks'])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    ref = rows['simulate, one batch, 1 process']['wall_s']
-    for r in rows.values():
+    ref = rows['simulate, numpy path, 1 process']['wall_s']
+    for name, r in rows.items():
         r['vehicle_steps_per_s'] = len(etas) * seeds * steps / r['wall_s']
         r['ratio'] = ref / r['wall_s']
+        if name in diffs:
+            r['max_abs_diff_m'] = diffs[name]
+    best = max(r['vehicle_steps_per_s'] for n, r in rows.items() if n.startswith('simulate'))
     return dict(case='full closed loop, paper_step x 4 eta', runs=len(etas) * seeds,
                 duration_s=duration, rows=rows, max_abs_diff_m=max(diffs.values()),
-                meets_5e7=max(r['vehicle_steps_per_s'] for r in rows.values()) >= 5e7)
+                meets_5e7=best >= 5e7, meets_1e_9=max(diffs.values()) <= 1e-9)
 
 
 def bench_estimator(quick: bool) -> dict:
@@ -182,14 +233,15 @@ def format_table(result: dict) -> str:
     g = result['engine']
     lines += ['', f"{g['case']}: {g['runs']} runs x {g['duration_s']:g} s (metrics included "
               'in the sweep engine)', '',
-              '| engine | chunks | wall s | vehicle-steps/s | vs simulate | max abs diff m |',
+              '| engine | chunks | wall s | vehicle-steps/s | vs numpy path | max abs diff m |',
               '|---|---|---|---|---|---|']
     for name, r in g['rows'].items():
         diff = r.get('max_abs_diff_m')
         lines.append(f"| {name} | {r['chunks']} | {r['wall_s']:.2f} | "
                      f"{r['vehicle_steps_per_s']:.3g} | {r['ratio']:.2f}x | "
                      f"{'-' if diff is None else f'{diff:.1e}'} |")
-    lines.append(f"target >= 5e7 vehicle-steps/s: {'yes' if g['meets_5e7'] else 'NO'}; "
+    lines.append(f"target >= 5e7 vehicle-steps/s: {'yes' if g['meets_5e7'] else 'NO'}, "
+                 f"the same results to 1e-9 m: {'yes' if g['meets_1e_9'] else 'NO'}; "
                  f'1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores '
                  '(compare ratios on a loaded machine)')
     e = result['estimator']

@@ -340,10 +340,18 @@ CONTROL_RATE = ('n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'd
 PROGRESS_CALLS = 50
 
 
+#: Engines of :func:`simulate`.
+ENGINES = ('auto', 'numpy', 'compiled')
+#: Vehicles from which ``engine='auto'`` compiles a batch (a smaller one is not worth the
+#: compilation, a few seconds once per process without numba's disk cache).
+AUTO_COMPILED_VEHICLES = 64
+
+
 def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
              record: bool | Collection[str] = True,
              seed: int | Sequence[int] | None = None,
-             progress: Callable[[float], None] | None = None) -> SimulationResult:
+             progress: Callable[[float], None] | None = None,
+             engine: str = 'auto') -> SimulationResult:
     """Run ``scenario`` for ``duration_s`` on a batch of identical vehicles.
 
     Parameters
@@ -363,7 +371,21 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     progress : callable, optional
         Called with the fraction of the steps done (0 to 1, :data:`PROGRESS_CALLS` times per
         run); it does not change the results.
+    engine : {'auto', 'numpy', 'compiled'}
+        ``numpy`` steps the batch with the cores' array code; ``compiled`` runs each vehicle
+        through the cores' scalar rules compiled with numba (:mod:`auv_plant_sim.fused`: the
+        same results, several times faster; not for every scenario, see
+        :func:`auv_plant_sim.fused.unsupported`); ``auto`` compiles batches of at least
+        :data:`AUTO_COMPILED_VEHICLES` vehicles that it can run.
     """
+    if engine not in ENGINES:
+        raise ValueError(f'engine = {engine!r} is not allowed: one of ' + ', '.join(ENGINES))
+    if engine == 'compiled' or (engine == 'auto' and record is not True and int(np.prod(
+            batch_shape, dtype=np.int64)) >= AUTO_COMPILED_VEHICLES):
+        from auv_plant_sim import fused        # imports numba: only when it may be used
+        if engine == 'compiled' or fused.unsupported(scenario, record) is None:
+            return fused.simulate(scenario, batch_shape, record=record, seed=seed,
+                                  progress=progress)
     sc = scenario
     plant = sc.plant
     dt = 1.0 / sc.plant_rate_hz

@@ -172,7 +172,7 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
         tau = params.tau
         lag = (True, math.exp(-0.5 * h / tau), math.exp(-h / tau)) if tau > 0.0 else None
         x0, u0, f0 = state.tolist()
-        x, u, f_c = _rk4(x0, u0, f0, params.beta * n * abs(n), lag, -params.alpha,
+        x, u, f_c = rk4(x0, u0, f0, params.beta * n * abs(n), lag, -params.alpha,
                          h * params.current, h, substeps, None)
         return np.array([x, u, f_c])
     n = clip_propeller_speed(n, params)
@@ -182,7 +182,7 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
                                 np.shape(h_current), np.shape(lag[0]) if lag else ())
     x, u, f_c = (state[..., i].copy() if state.shape[:-1] == shape else
                  np.broadcast_to(state[..., i], shape).copy() for i in (X, U, F_C))
-    x, u, f_c = _rk4(x, u, f_c, np.broadcast_to(f_inf, shape), lag, neg_alpha, h_current, h,
+    x, u, f_c = rk4(x, u, f_c, np.broadcast_to(f_inf, shape), lag, neg_alpha, h_current, h,
                      substeps, shape)
     out = np.empty(shape + (STATE_SIZE,))
     out[..., X] = x
@@ -208,9 +208,9 @@ def _batch_constants(params: SurgeParams, h: float) -> tuple[Any, ...]:
     return cast(tuple, cache[h])
 
 
-def _accel(u: Any, neg_alpha: Any, f: Any) -> Any:
+def surge_accel(u: Any, neg_alpha: Any, f: Any) -> Any:
     """Surge acceleration ``-alpha u|u| + f`` [m/s^2] (``neg_alpha`` = ``-alpha``): THE drag
-    rule of :func:`_rk4`'s four stages (:func:`surge_derivatives` keeps its own, an oracle
+    rule of :func:`rk4`'s four stages (:func:`surge_derivatives` keeps its own, an oracle
     for the ODE solvers); a new array (or float), updated in place after the first product."""
     k = u * neg_alpha
     k *= abs(u)
@@ -218,7 +218,7 @@ def _accel(u: Any, neg_alpha: Any, f: Any) -> Any:
     return k
 
 
-def _rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_current: Any,
+def rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_current: Any,
          h: float, substeps: int, shape: tuple[int, ...] | None) -> tuple[Any, Any, Any]:
     """``substeps`` RK4 sub-steps of ``h`` [s] for ``x`` and ``u`` with the exact lagged
     thrust at each stage: THE surge integrator, on Python floats (``shape`` None) or on
@@ -238,16 +238,16 @@ def _rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_curre
         else:
             f0 = f_half = f_end = f_inf
         # k_i = -alpha u_i |u_i| + f_i;  u_{i+1} = u + dt_i k_i
-        k1 = _accel(u, neg_alpha, f0)
+        k1 = surge_accel(u, neg_alpha, f0)
         u2 = k1 * half
         u2 += u
-        k2 = _accel(u2, neg_alpha, f_half)
+        k2 = surge_accel(u2, neg_alpha, f_half)
         u3 = k2 * half
         u3 += u
-        k3 = _accel(u3, neg_alpha, f_half)
+        k3 = surge_accel(u3, neg_alpha, f_half)
         u4 = k3 * h
         u4 += u
-        k4 = _accel(u4, neg_alpha, f_end)
+        k4 = surge_accel(u4, neg_alpha, f_end)
         s = u2 * 2.0             # x += h/6 (u + 2 u2 + 2 u3 + u4) + h current
         s += u
         u3 *= 2.0
@@ -301,7 +301,7 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
         else:
             speed = np.maximum(np.abs(u), cache['floor'])
             need = float(np.max(params.alpha * speed * dt / 0.5))
-    return _substeps(need)
+    return substeps_from_need(need)
 
 
 def speed_floor(current: float, max_propeller_speed: float, beta: float,
@@ -315,10 +315,10 @@ def speed_floor(current: float, max_propeller_speed: float, beta: float,
 def substeps_for_speed(alpha: float, speed: float, dt: float) -> int:
     """RK4 sub-steps of one step of ``dt`` [s] at ``speed`` [m/s] (the larger of the vehicle's
     and :func:`speed_floor`): :func:`substeps_for`'s rule for one vehicle."""
-    return _substeps(alpha * speed * dt / 0.5)
+    return substeps_from_need(alpha * speed * dt / 0.5)
 
 
-def _substeps(need: float) -> int:
+def substeps_from_need(need: float) -> int:
     if not need <= MAX_SUBSTEPS:                       # a diverged (inf / NaN) state
         return MAX_SUBSTEPS if need > MAX_SUBSTEPS else 1
     return max(1, math.ceil(need))
@@ -331,7 +331,7 @@ def held_command(n_cmd: ArrayLike, received_ns: Any, now_ns: int, timeout_s: flo
     if received_ns is None:
         return 0.0
     if isinstance(received_ns, (int, np.integer)) and isinstance(timeout_s, (int, float)):
-        stale = command_stale(received_ns, now_ns, timeout_s)
+        stale = command_stale(int(received_ns), now_ns, timeout_s)
         if isinstance(n_cmd, (int, float)):         # one command time for every vehicle
             return 0.0 if stale else float(n_cmd)
         return np.zeros(np.shape(n_cmd)) if stale else n_cmd

@@ -20,7 +20,7 @@ controller step length, failsafe          ``control_interval``, ``estimate_ok``
                                           (:mod:`~auv_sonar_servo.controller_pipeline`)
 sliding-mode law, anti-windup integrator  ``law_step_scalar`` (:mod:`~auv_sonar_servo.sliding_mode`)
 command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_speed``,
-                                          ``_rk4`` (:mod:`.dynamics`)
+                                          ``rk4`` (:mod:`.dynamics`)
 ========================================  ================================================
 
 What the loop itself decides is only the order of a tick, which is
@@ -40,19 +40,24 @@ diverged vehicle or a far larger step than the shipped scenarios.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import sys
+import tempfile
 import types
-from typing import Any, Callable, Collection, Sequence
+from pathlib import Path
+from typing import Any, Callable, cast, Collection, Sequence
 
 import numba
 import numpy as np
 
 from auv_plant_sim import dynamics, sonar as sonar_module
-from auv_sonar_servo import (controller_pipeline, estimator_pipeline,
+from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
 
-_JIT = dict(nogil=True, cache=False)
+_JIT: dict[str, Any] = dict(nogil=True, cache=False)
 
 
 def jit_rule(func: Callable[..., Any], **callees: Any) -> Any:
@@ -74,15 +79,16 @@ def _logical_not(cond: Any) -> Any:
 
 
 # batch_ops on scalars, compiled: the meaning batch_ops gives them for one element
-_INLINE = dict(inline='always', **_JIT)
+_INLINE: dict[str, Any] = dict(inline='always', **_JIT)
 _ops = dict(where=numba.njit(**_INLINE)(_where),
             logical_not=numba.njit(**_INLINE)(_logical_not),
             isfinite=numba.njit(**_INLINE)(lambda x: math.isfinite(x)))
-_ns = jit_rule(estimator_pipeline._ns)
+_ns = jit_rule(estimator_pipeline.ns_to_s)
 no_return_codes = jit_rule(sonar_module.no_return_codes, where=_ops['where'])
 screen = jit_rule(estimator_pipeline.screen, where=_ops['where'],
-                  logical_not=_ops['logical_not'], too_fast=jit_rule(screening.too_fast), _ns=_ns)
-coast = jit_rule(estimator_pipeline.coast, where=_ops['where'], _ns=_ns)
+                  logical_not=_ops['logical_not'], too_fast=jit_rule(screening.too_fast),
+                  ns_to_s=_ns)
+coast = jit_rule(estimator_pipeline.coast, where=_ops['where'], ns_to_s=_ns)
 predict_parts = jit_rule(range_estimator.predict_parts)
 bound_covariance = jit_rule(range_estimator.bound_covariance)
 filter_update = jit_rule(range_estimator.filter_update,
@@ -91,8 +97,9 @@ control_interval = jit_rule(controller_pipeline.control_interval)
 estimate_ok = jit_rule(controller_pipeline.estimate_ok, isfinite=_ops['isfinite'])
 law_step_scalar = jit_rule(sliding_mode.law_step_scalar)
 command_stale = jit_rule(dynamics.command_stale)
-substeps_for_speed = jit_rule(dynamics.substeps_for_speed, _substeps=jit_rule(dynamics._substeps))
-rk4 = jit_rule(dynamics._rk4, _accel=jit_rule(dynamics._accel))
+substeps_for_speed = jit_rule(dynamics.substeps_for_speed,
+                              substeps_from_need=jit_rule(dynamics.substeps_from_need))
+rk4 = jit_rule(dynamics.rk4, surge_accel=jit_rule(dynamics.surge_accel))
 
 #: Histories the compiled loop keeps, in the order of its ``hist`` argument (``d_hat`` and
 #: ``tau_estimate`` are NaN throughout without the beyond-the-paper features).
@@ -106,7 +113,7 @@ VEHICLE_PARAMS = ('alpha', 'beta', 'current', 'tau', 'plant_max_speed', 'speed_f
                   'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit')
 (_ALPHA, _BETA, _CURRENT, _TAU, _PLANT_NMAX, _FLOOR, _DECAY_HALF, _DECAY_FULL, _Q, _R, _GATE,
  _L1, _L2, _ETA, _PHI, _AHAT, _BHAT, _CHAT, _NMAX, _ZLIM) = range(len(VEHICLE_PARAMS))
-_NEVER = int(estimator_pipeline._NEVER)
+_NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
 _FOREIGN, _OUT_OF_ORDER, _FLOOD = (estimator_pipeline.FOREIGN, estimator_pipeline.OUT_OF_ORDER,
@@ -117,138 +124,202 @@ COUNT_NAMES = STATUS_NAMES + ('received', 'processed', 'published', 'foreign',
 _RECEIVED, _PROCESSED, _PUBLISHED, _C_FOREIGN, _C_OUT_OF_ORDER, _C_FLOOD = range(6, 12)
 
 
-@numba.njit(**_JIT)
-def _run(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
+#: Vehicles advanced together, tick by tick: their dependency chains (a plant step is a
+#: chain of about 20 dependent floating-point operations) overlap in the processor.
+LANES = 8
+
+
+def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
          dt, control_period, x0, setpoint, target, min_range, max_range, min_range32,
          max_range32, has_estimator, est_min_range, est_max_range, reacquire_count,
          initial_variance, max_variance, max_rate_hz, frozen_count, frozen_is_invalid,
          coast_timeout, estimate_timeout, command_timeout, tanh_layer, plant_ids, sonar_ids,
          control_ids, hist_plant, hist_sonar, hist_control, final, counts):
     nan = math.nan
-    vals = np.empty(final.shape[0])
-    for b in range(b0, b1):
-        alpha, beta, current, tau = pv[_ALPHA, b], pv[_BETA, b], pv[_CURRENT, b], pv[_TAU, b]
-        plant_nmax, floor = pv[_PLANT_NMAX, b], pv[_FLOOR, b]
-        lag = (True, pv[_DECAY_HALF, b], pv[_DECAY_FULL, b])
-        q, R, gate = pv[_Q, b], pv[_R, b], pv[_GATE, b]
-        # plant, held command
-        x, u, f_c = x0, 0.0, 0.0
-        n_cmd, cmd_ns = 0.0, _NO_COMMAND
-        # sonar, estimator pipeline, filter
-        last_return, has_return = nan, False
-        last_stamp, prev_in_order, last_accepted = _NEVER, _NEVER, _NEVER
-        identical_run, last_value = 0, nan
-        xs = (0.0, 0.0, 0.0)
-        v0, v1, v2 = initial_variance
-        P = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
-        initialized, rejects = False, 0
-        estimate_ns = _NO_ESTIMATE
+    v0, v1, v2 = initial_variance
+    P_init = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
+    for g0 in range(b0, b1, LANES):
+        lanes = min(LANES, b1 - g0)
+        # plant and held command
+        x = np.full(lanes, x0)
+        u = np.zeros(lanes)
+        f_c = np.zeros(lanes)
+        n_cmd = np.zeros(lanes)
+        cmd_ns = _NO_COMMAND
+        # sonar, estimator pipeline and filter
+        last_return = np.full(lanes, nan)
+        last_stamp = np.full(lanes, _NEVER)
+        prev_in_order = np.full(lanes, _NEVER)
+        last_accepted = np.full(lanes, _NEVER)
+        identical_run = np.zeros(lanes, dtype=np.int64)
+        last_value = np.full(lanes, nan)
+        xs = [(0.0, 0.0, 0.0)] * lanes
+        P = [P_init] * lanes
+        initialized = np.zeros(lanes, dtype=np.bool_)
+        rejects = np.zeros(lanes, dtype=np.int64)
+        estimate_ns = np.full(lanes, _NO_ESTIMATE)
         # controller
-        z_int, last_control = 0.0, _NEVER
-        # the held values a history records
-        x_est = xdot_est = x_est_std = range_measured = nis_last = nan
-        n_rec = sigma = l1x = l2z = z_rec = switching = 0.0
+        z_int = np.zeros(lanes)
+        last_control = _NEVER
+        # the held values a history records: x_est, xdot_est, x_est_std, range_measured,
+        # nis, n, sigma, lambda1_x_err, lambda2_z, z, switching
+        held = np.full((lanes, 11), nan)
+        held[:, 5:] = 0.0
         ping = 0
         for k in range(steps + 1):
             now = t_ns[k]
-            x_t = x - target
-            xdot_t = u + current
-            if k % sonar_div == 0 and k < steps:
-                r = target - x + noise[noise_row[b], ping]
-                r = no_return_codes(r, min_range, max_range, dropped[ping])
-                if has_return and frozen[ping]:
-                    r = last_return
-                last_return, has_return = r, True
-                range_measured = r
-                if has_estimator:
-                    value = float(np.float32(r))
-                    counts[_RECEIVED, b] += 1
-                    (out_of_order, flood, used, interval, dt_f, z, last_stamp, prev_in_order,
-                     identical_run, last_value) = screen(
-                        now, value, min_range32, max_range32, False, last_stamp,
-                        prev_in_order, identical_run, last_value, max_rate_hz, frozen_count,
-                        frozen_is_invalid)
-                    if out_of_order:
-                        counts[_C_OUT_OF_ORDER, b] += 1
-                    if flood:
-                        counts[_C_FLOOD, b] += 1
-                    status = _FLOOD if flood else _OUT_OF_ORDER
-                    nis = nan
-                    if used:
-                        if initialized and dt_f != 0.0:
-                            xs, P = predict_parts(xs, P, dt_f, q)
-                            P = bound_covariance(P, max_variance)
-                        status, nis, xs, P, initialized, rejects = filter_update(
-                            xs, P, initialized, rejects, z, est_min_range, est_max_range, R,
-                            gate, reacquire_count, initial_variance)
-                        counts[status, b] += 1
-                        counts[_PROCESSED, b] += 1
-                    publish, last_accepted = coast(used, status, now, last_accepted,
-                                                   coast_timeout)
-                    nis_last = nis
-                    if publish:
-                        counts[_PUBLISHED, b] += 1
-                        estimate_ns = now
-                        x_est, xdot_est = -xs[0], -xs[1]
-                        x_est_std = math.sqrt(P[0][0])
-                ping += 1
-            if k % control_div == 0 and 0 < k < steps:
-                if has_estimator:
-                    x_in, xdot_in, stamp_in = x_est, xdot_est, estimate_ns
-                else:
-                    x_in, xdot_in, stamp_in = x_t, xdot_t, now
+            sonar_tick = k % sonar_div == 0 and k < steps
+            control_tick = k % control_div == 0 and 0 < k < steps
+            at_sonar, at_control = k % sonar_div == 0, k % control_div == 0
+            row_sonar, row_control = k // sonar_div, k // control_div
+            step_dt = 0.0
+            if control_tick:
                 step_dt = (control_period if last_control == _NEVER else
                            control_interval(now, last_control, control_period))
                 last_control = now
-                if estimate_ok(now, stamp_in, x_in, xdot_in, estimate_timeout):
-                    (n_cmd, _, _, sigma, l1x, l2z, z_rec, switching, _, _,
-                     z_int) = law_step_scalar(
-                        z_int, x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, pv[_L1, b],
-                        pv[_L2, b], pv[_ETA, b], pv[_PHI, b], tanh_layer, pv[_AHAT, b],
-                        pv[_BHAT, b], pv[_CHAT, b], pv[_NMAX, b], pv[_ZLIM, b])
-                else:
-                    n_cmd = 0.0
-                cmd_ns = now
-                n_rec = n_cmd
-            at_sonar, at_control = k % sonar_div == 0, k % control_div == 0
-            if (at_sonar and sonar_ids.size) or (at_control and control_ids.size) \
-                    or plant_ids.size or k == steps:
-                vals[0], vals[1], vals[2], vals[3] = x_t, xdot_t, f_c, setpoint
-                vals[4], vals[5], vals[6], vals[7] = x_est, xdot_est, x_est_std, range_measured
-                vals[8], vals[9], vals[10], vals[11] = nis_last, n_rec, sigma, l1x
-                vals[12], vals[13], vals[14] = l2z, z_rec, switching
-                for j in range(plant_ids.size):
-                    hist_plant[j, b, k] = vals[plant_ids[j]]
-                if at_sonar:
-                    for j in range(sonar_ids.size):
-                        hist_sonar[j, b, k // sonar_div] = vals[sonar_ids[j]]
-                if at_control:
-                    for j in range(control_ids.size):
-                        hist_control[j, b, k // control_div] = vals[control_ids[j]]
-                if k == steps:
-                    for j in range(vals.size):
-                        final[j, b] = vals[j]
-            if k < steps:
-                applied = 0.0 if command_stale(cmd_ns, now, command_timeout) else n_cmd
-                n = min(max(applied, -plant_nmax), plant_nmax)
-                substeps = substeps_for_speed(alpha, max(abs(u), floor), dt)
-                if substeps == 1:       # the usual case, with the sub-step loop unrolled
-                    if tau > 0.0:
-                        x, u, f_c = rk4(x, u, f_c, beta * n * abs(n), lag, -alpha,
-                                        dt * current, dt, 1, None)
+            for j in range(lanes):
+                b = g0 + j
+                current = pv[_CURRENT, b]
+                x_t = x[j] - target
+                xdot_t = u[j] + current
+                if sonar_tick:
+                    r = target - x[j] + noise[noise_row[b], ping]
+                    r = no_return_codes(r, min_range, max_range, dropped[ping])
+                    if ping > 0 and frozen[ping]:
+                        r = last_return[j]
+                    last_return[j] = r
+                    held[j, 3] = r
+                    if has_estimator:
+                        value = float(np.float32(r))
+                        counts[_RECEIVED, b] += 1
+                        (out_of_order, flood, used, interval, dt_f, z, last_stamp[j],
+                         prev_in_order[j], identical_run[j], last_value[j]) = screen(
+                            now, value, min_range32, max_range32, False, last_stamp[j],
+                            prev_in_order[j], identical_run[j], last_value[j], max_rate_hz,
+                            frozen_count, frozen_is_invalid)
+                        if out_of_order:
+                            counts[_C_OUT_OF_ORDER, b] += 1
+                        if flood:
+                            counts[_C_FLOOD, b] += 1
+                        status = _FLOOD if flood else _OUT_OF_ORDER
+                        nis = nan
+                        if used:
+                            xj, Pj = xs[j], P[j]
+                            if initialized[j] and dt_f != 0.0:
+                                xj, Pj = predict_parts(xj, Pj, dt_f, pv[_Q, b])
+                                Pj = bound_covariance(Pj, max_variance)
+                            status, nis, xj, Pj, initialized[j], rejects[j] = filter_update(
+                                xj, Pj, initialized[j], rejects[j], z, est_min_range,
+                                est_max_range, pv[_R, b], pv[_GATE, b], reacquire_count,
+                                initial_variance)
+                            xs[j], P[j] = xj, Pj
+                            counts[status, b] += 1
+                            counts[_PROCESSED, b] += 1
+                        publish, last_accepted[j] = coast(used, status, now, last_accepted[j],
+                                                          coast_timeout)
+                        held[j, 4] = nis
+                        if publish:
+                            counts[_PUBLISHED, b] += 1
+                            estimate_ns[j] = now
+                            held[j, 0], held[j, 1] = -xs[j][0], -xs[j][1]
+                            held[j, 2] = math.sqrt(P[j][0][0])
+                if control_tick:
+                    if has_estimator:
+                        x_in, xdot_in, stamp_in = held[j, 0], held[j, 1], estimate_ns[j]
                     else:
-                        x, u, f_c = rk4(x, u, f_c, beta * n * abs(n), None, -alpha,
-                                        dt * current, dt, 1, None)
-                    continue
-                h = dt / substeps
-                if tau > 0.0:
-                    if substeps != 1:
-                        lag = (True, math.exp(-0.5 * h / tau), math.exp(-h / tau))
-                    x, u, f_c = rk4(x, u, f_c, beta * n * abs(n), lag, -alpha, h * current, h,
-                                    substeps, None)
-                else:
-                    x, u, f_c = rk4(x, u, f_c, beta * n * abs(n), None, -alpha, h * current, h,
-                                    substeps, None)
+                        x_in, xdot_in, stamp_in = x_t, xdot_t, now
+                    if estimate_ok(now, stamp_in, x_in, xdot_in, estimate_timeout):
+                        (n_cmd[j], _, _, held[j, 6], held[j, 7], held[j, 8], held[j, 9],
+                         held[j, 10], _, _, z_int[j]) = law_step_scalar(
+                            z_int[j], x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, pv[_L1, b],
+                            pv[_L2, b], pv[_ETA, b], pv[_PHI, b], tanh_layer, pv[_AHAT, b],
+                            pv[_BHAT, b], pv[_CHAT, b], pv[_NMAX, b], pv[_ZLIM, b])
+                    else:
+                        n_cmd[j] = 0.0
+                    held[j, 5] = n_cmd[j]
+                for i in range(plant_ids.size):
+                    hid = plant_ids[i]
+                    hist_plant[i, b, k] = (x_t if hid == 0 else xdot_t if hid == 1 else
+                                           f_c[j] if hid == 2 else setpoint)
+                if at_sonar:
+                    for i in range(sonar_ids.size):
+                        hist_sonar[i, b, row_sonar] = held[j, sonar_ids[i] - 4]
+                if at_control:
+                    for i in range(control_ids.size):
+                        hist_control[i, b, row_control] = held[j, control_ids[i] - 4]
+                if k == steps:
+                    final[0, b], final[1, b], final[2, b], final[3, b] = (x_t, xdot_t, f_c[j],
+                                                                          setpoint)
+                    final[4:, b] = held[j]
+                if k < steps:
+                    # the command is sent at once to every lane (cmd_ns after this lane loop)
+                    sent = now if control_tick else cmd_ns
+                    applied = 0.0 if command_stale(sent, now, command_timeout) else n_cmd[j]
+                    alpha, beta, tau = pv[_ALPHA, b], pv[_BETA, b], pv[_TAU, b]
+                    nmax = pv[_PLANT_NMAX, b]
+                    n = min(max(applied, -nmax), nmax)
+                    f_inf = beta * n * abs(n)
+                    substeps = substeps_for_speed(alpha, max(abs(u[j]), pv[_FLOOR, b]), dt)
+                    if substeps == 1:       # the usual case, with the sub-step loop unrolled
+                        if tau > 0.0:
+                            lag = (True, pv[_DECAY_HALF, b], pv[_DECAY_FULL, b])
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, lag, -alpha,
+                                                     dt * current, dt, 1, None)
+                        else:
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None, -alpha,
+                                                     dt * current, dt, 1, None)
+                    else:
+                        h = dt / substeps
+                        if tau > 0.0:
+                            lag = (True, math.exp(-0.5 * h / tau), math.exp(-h / tau))
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, lag, -alpha,
+                                                     h * current, h, substeps, None)
+                        else:
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None, -alpha,
+                                                     h * current, h, substeps, None)
+            if control_tick:
+                cmd_ns = now
+            if sonar_tick:
+                ping += 1
+
+
+def cache_dir() -> Path | None:
+    """Where the compiled loop is kept between processes: ``$AUV_SERVO_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/auv_servo`` (``~/.cache/auv_servo``), in a folder named by a hash of the
+    sources of every rule it compiles and of the numba and numpy versions (an edited rule is
+    compiled anew, never taken stale from the cache); None when that folder cannot be made
+    (then every process compiles, a few seconds)."""
+    base = os.environ.get('AUV_SERVO_CACHE_DIR') or os.path.join(
+        os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
+        'auv_servo')
+    digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
+    for module in (sys.modules[__name__], dynamics, sonar_module, estimator_pipeline,
+                   range_estimator, controller_pipeline, sliding_mode, screening, batch_ops):
+        digest.update(Path(cast(str, module.__file__)).read_bytes())
+    path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError:
+        return None
+    return path
+
+
+def _compile_loop(func: Callable[..., Any]) -> Any:
+    where = cache_dir()
+    if where is None:
+        return numba.njit(**_JIT)(func)
+    config = cast(Any, numba.config)
+    saved = config.CACHE_DIR
+    config.CACHE_DIR = str(where)   # read once, when the dispatcher makes its cache
+    try:
+        return numba.njit(**{**_JIT, 'cache': True})(func)
+    finally:
+        config.CACHE_DIR = saved
+
+
+_run = _compile_loop(_run_py)
 
 
 def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | None:
@@ -293,7 +364,7 @@ def draw_noise(scenario: Any, shape: tuple[int, ...], seed: int | Sequence[int],
         gens = [np.random.default_rng(int(s)) for s in seed]   # type: ignore[union-attr]
         shape_rows, block = (len(gens), pings), None
     else:
-        gens = [np.random.default_rng(int(seed))]
+        gens = [np.random.default_rng(int(cast(int, seed)))]
         shape_rows, block = (size, pings), (pings,) + tuple(shape)
     if p.noise_model == 'none':
         noise = np.zeros(shape_rows)
@@ -320,26 +391,25 @@ def _vehicle_params(sc: Any, shape: tuple[int, ...], dt: float) -> np.ndarray:
 
     def flat(v: Any) -> np.ndarray:
         return np.broadcast_to(np.asarray(v, dtype=float), shape).reshape(size)
-    tau = flat(p.tau)
-    lag_on = tau > 0.0
-    safe_tau = np.where(lag_on, tau, 1.0)
-    floor = np.array([dynamics.speed_floor(cu, nm, be, al) for cu, nm, be, al in
-                      zip(flat(p.current), flat(p.max_propeller_speed), flat(p.beta),
-                          flat(p.alpha))])
-    rows = {
-        'alpha': p.alpha, 'beta': p.beta, 'current': p.current, 'tau': tau,
-        'plant_max_speed': p.max_propeller_speed, 'speed_floor': floor,
-        # as dynamics._batch_constants computes them (numpy's exp) for one sub-step
-        'decay_half': np.where(lag_on, np.exp(-0.5 * dt / safe_tau), 0.0),
-        'decay_full': np.where(lag_on, np.exp(-dt / safe_tau), 0.0),
-        'process_noise': est.process_noise if est is not None else 1.0,
-        'measurement_noise': est.measurement_noise if est is not None else 1.0,
-        'gate_threshold': est.gate_threshold if est is not None else 1.0,
+    one = 1.0     # filter fields of a perfect-state run: not used
+    rows = {name: flat(value) for name, value in {
+        'alpha': p.alpha, 'beta': p.beta, 'current': p.current, 'tau': p.tau,
+        'plant_max_speed': p.max_propeller_speed,
+        'process_noise': est.process_noise if est is not None else one,
+        'measurement_noise': est.measurement_noise if est is not None else one,
+        'gate_threshold': est.gate_threshold if est is not None else one,
         'lambda1': c.lambda1, 'lambda2': c.lambda2, 'eta': c.eta, 'phi': c.phi,
         'alpha_hat': c.alpha_hat, 'beta_hat': c.beta_hat, 'current_hat': c.current_hat,
-        'max_propeller_speed': c.max_propeller_speed, 'z_limit': c.z_limit,
-    }
-    return np.ascontiguousarray(np.stack([flat(rows[name]) for name in VEHICLE_PARAMS]))
+        'max_propeller_speed': c.max_propeller_speed, 'z_limit': c.z_limit}.items()}
+    tau = rows['tau']
+    lag_on = tau > 0.0
+    safe_tau = np.where(lag_on, tau, 1.0)
+    rows['speed_floor'] = np.array([dynamics.speed_floor(*v) for v in zip(
+        rows['current'], rows['plant_max_speed'], rows['beta'], rows['alpha'])])
+    # as dynamics._batch_constants computes them (numpy's exp) for one sub-step
+    rows['decay_half'] = np.where(lag_on, np.exp(-0.5 * dt / safe_tau), 0.0)
+    rows['decay_full'] = np.where(lag_on, np.exp(-dt / safe_tau), 0.0)
+    return np.ascontiguousarray(np.stack([rows[name] for name in VEHICLE_PARAMS]))
 
 
 def _f32(v: float) -> float:
@@ -381,7 +451,6 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
                        dtype=np.bool_)
     frozen = np.array([any(t0 <= t < t1 for t0, t1 in p.frozen_windows) for t in ping_t],
                       dtype=np.bool_)
-    names = HISTORIES + ('d_hat', 'tau_estimate')
     wanted = set() if isinstance(record, bool) else set(record)
     ids = {rate: np.array([i for i, k in enumerate(HISTORIES) if k in wanted and k in group],
                           dtype=np.int64)

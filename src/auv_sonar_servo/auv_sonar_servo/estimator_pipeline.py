@@ -50,7 +50,7 @@ FOREIGN, OUT_OF_ORDER, FLOOD = 6, 7, 8
 SCREENED_NAMES = ('foreign', 'out_of_order', 'flood')
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 """Diagnostic levels (the values of diagnostic_msgs/DiagnosticStatus)."""
-_NEVER = np.iinfo(np.int64).min // 2
+NEVER_NS = np.iinfo(np.int64).min // 2
 
 
 class SonarReturn(NamedTuple):
@@ -149,7 +149,8 @@ def _batch(value: Any, dtype: Any, shape: tuple[int, ...]) -> np.ndarray:
     return a if a.shape == shape else np.broadcast_to(a, shape)
 
 
-def _ns(a: Any) -> Any:
+def ns_to_s(a: Any) -> Any:
+    """Nanoseconds to seconds (elementwise)."""
     return a * 1e-9
 
 
@@ -166,13 +167,13 @@ def screen(stamp: Any, value: Any, min_range: Any, max_range: Any, foreign: Any,
     filter gets (NaN when invalid) and the new screening state. :meth:`EstimatorPipeline.step`
     and each vehicle of the compiled closed loop (:mod:`auv_plant_sim.fused`) run it.
     """
-    has_last = last_stamp_ns != _NEVER
+    has_last = last_stamp_ns != NEVER_NS
     out_of_order = logical_not(foreign) & has_last & (stamp <= last_stamp_ns)
     in_order = logical_not(foreign | out_of_order)
-    has_prev = in_order & (prev_in_order_ns != _NEVER) & (stamp > prev_in_order_ns)
-    interval = where(has_prev, _ns(stamp - prev_in_order_ns), math.nan)
+    has_prev = in_order & (prev_in_order_ns != NEVER_NS) & (stamp > prev_in_order_ns)
+    interval = where(has_prev, ns_to_s(stamp - prev_in_order_ns), math.nan)
     prev_in_order_ns = where(in_order, stamp, prev_in_order_ns)
-    dt = where(has_last, _ns(stamp - last_stamp_ns), 0.0)
+    dt = where(has_last, ns_to_s(stamp - last_stamp_ns), 0.0)
     flood = in_order & has_last & too_fast(dt, max_rate_hz)
     used = in_order & logical_not(flood)
     last_stamp_ns = where(used, stamp, last_stamp_ns)
@@ -195,8 +196,8 @@ def coast(used: Any, status: Any, stamp: Any, last_accepted_ns: Any,
     ``coast_timeout_s`` [s] old (by stamp). Returns ``(publish, last_accepted_ns)``."""
     fresh = used & ((status == ACCEPTED) | (status == INITIALIZED) | (status == REACQUIRED))
     last_accepted_ns = where(fresh, stamp, last_accepted_ns)
-    publish = used & (last_accepted_ns != _NEVER) \
-        & (_ns(stamp - last_accepted_ns) <= coast_timeout_s)
+    publish = used & (last_accepted_ns != NEVER_NS) \
+        & (ns_to_s(stamp - last_accepted_ns) <= coast_timeout_s)
     return publish, last_accepted_ns
 
 
@@ -222,9 +223,9 @@ class EstimatorPipeline:
         self.screening = screening if screening is not None else ScreeningParams()
         # batch shape (): Python scalars (the node's per-message path), else arrays
         ints = (lambda v: v) if not shape else (lambda v: np.full(shape, v, dtype=np.int64))
-        self.last_stamp_ns: Any = ints(_NEVER)            # last used return
-        self.prev_in_order_ns: Any = ints(_NEVER)
-        self.last_accepted_ns: Any = ints(_NEVER)
+        self.last_stamp_ns: Any = ints(NEVER_NS)            # last used return
+        self.prev_in_order_ns: Any = ints(NEVER_NS)
+        self.last_accepted_ns: Any = ints(NEVER_NS)
         self.identical_run: Any = ints(0)
         self.last_value: Any = math.nan if not shape else np.full(shape, np.nan)
         self.counts: dict[str, Any] = {
@@ -234,12 +235,12 @@ class EstimatorPipeline:
     @property
     def has_stamp(self) -> Any:
         """A return has been used (passed screening)."""
-        return self.last_stamp_ns != _NEVER
+        return self.last_stamp_ns != NEVER_NS
 
     @property
     def has_accepted(self) -> Any:
         """A return has been accepted (or initialised / re-acquired) by the filter."""
-        return self.last_accepted_ns != _NEVER
+        return self.last_accepted_ns != NEVER_NS
 
     @property
     def frozen(self) -> Any:
@@ -249,7 +250,7 @@ class EstimatorPipeline:
     def coasting_s(self) -> Any:
         """Stamp time from the last accepted to the last used return [s] (0 before any)."""
         return where(self.has_accepted & self.has_stamp,
-                     _ns(self.last_stamp_ns - self.last_accepted_ns), 0.0)
+                     ns_to_s(self.last_stamp_ns - self.last_accepted_ns), 0.0)
 
     def filter_counts(self) -> dict[str, Any]:
         """accepted (incl. initialised) / rejected / invalid / reacquired, as on /diagnostics."""

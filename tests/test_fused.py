@@ -1,0 +1,183 @@
+"""The compiled closed loop (auv_plant_sim.fused) against the numpy path of
+closed_loop.simulate: the same histories and counts, bit for bit, over the scenarios it runs;
+the scenarios it does not run go to the numpy path (engine='auto') or are refused (compiled)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from auv_plant_sim import fused
+from auv_plant_sim.closed_loop import (AUTO_COMPILED_VEHICLES, CONTROL_RATE, SONAR_RATE,
+                                       load_scenario, simulate)
+from auv_plant_sim.overrides import apply_overrides
+
+pytestmark = pytest.mark.pure
+
+ALL = fused.HISTORIES + ('d_hat', 'tau_estimate')
+
+
+def _same(a, b, names=ALL, atol=0.0):
+    """Every named history, the time axis, the decimations and the counts equal bit for bit
+    (or to ``atol``)."""
+    assert np.array_equal(a.t, b.t)
+    assert a.every == b.every
+    for name in names:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        same = (np.array_equal(x, y, equal_nan=True) if atol == 0.0 else
+                np.allclose(x, y, rtol=0.0, atol=atol, equal_nan=True))
+        assert same, f'{name}: max difference {np.nanmax(np.abs(x - y))}'
+    assert a.counts.keys() == b.counts.keys()
+    for key in b.counts:
+        assert np.array_equal(a.counts[key], b.counts[key]), key
+
+
+def _paper(duration=12.0):
+    return load_scenario('paper_step').replace(duration_s=duration)
+
+
+def _variants():
+    sc = _paper()
+    s, c, p = sc.sonar, sc.controller, sc.plant
+    return {
+        'paper_step': sc,
+        'thruster lag': sc.replace(plant=p.replace(tau=0.4)),
+        'perfect state': sc.replace(estimator=None),
+        'gaussian noise': sc.replace(sonar=s.replace(noise_model='gaussian')),
+        # no noise: bit-identical returns in a row (frozen detection) once the vehicle settles
+        'no noise': sc.replace(sonar=s.replace(noise_model='none')),
+        'windows and gate': sc.replace(
+            sonar=s.replace(dropout_windows=((2.0, 3.1),), frozen_windows=((5.0, 5.6),)),
+            estimator=sc.estimator.replace(gate_threshold=2.0, reacquire_count=3)),
+        'coast and failsafe': sc.replace(
+            sonar=s.replace(dropout_windows=((3.0, 5.0),)), coast_timeout_s=0.2,
+            estimate_timeout_s=0.3),
+        'saturation and windup': sc.replace(
+            controller=c.replace(max_propeller_speed=60.0, z_limit=0.2)),
+        'two RK4 sub-steps': sc.replace(plant=p.replace(alpha=60.0)),
+        'slow sonar, fast control': sc.replace(sonar_rate_hz=10.0, control_rate_hz=50.0),
+    }
+
+
+@pytest.mark.parametrize('name', list(_variants()))
+def test_histories_equal_the_numpy_path(name):
+    sc = _variants()[name]
+    seeds = [3, 17, 101, 7]
+    rec = ('x', 'xdot', 'thrust', 'setpoint') + SONAR_RATE + CONTROL_RATE
+    a = simulate(sc, (4,), record=rec, seed=seeds, engine='compiled')
+    b = simulate(sc, (4,), record=rec, seed=seeds, engine='numpy')
+    _same(a, b)
+    assert np.all(np.isfinite(a.x))
+
+
+def test_tanh_layer_within_1e_9_m():
+    """numba's tanh is the C library's; numpy's array tanh may round its last bit otherwise:
+    the tanh boundary layer agrees to 1e-9 m (the issue's tolerance), not bit for bit."""
+    sc = load_scenario('paper_step')
+    sc = sc.replace(controller=sc.controller.replace(boundary_layer='tanh'))
+    seeds = [3, 17, 101, 7]
+    a = simulate(sc, (4,), record=('x', 'n', 'x_est'), seed=seeds, engine='compiled')
+    b = simulate(sc, (4,), record=('x', 'n', 'x_est'), seed=seeds, engine='numpy')
+    _same(a, b, names=('x', 'x_est'), atol=1e-9)
+    _same(a, b, names=('n',), atol=1e-6)          # rad/s
+
+
+def test_the_variants_exercise_the_rules_they_name():
+    """Each variant above reaches the branch it is there for (else the equality proves less)."""
+    v = _variants()
+    rec = ('n', 'x_est', 'nis', 'z')
+    runs = {k: simulate(sc, (4,), record=rec, seed=[3, 17, 101, 7], engine='compiled')
+            for k, sc in v.items()}
+    assert np.all(runs['no noise'].counts['invalid'] == 0)
+    frozen_runs = runs['no noise']
+    assert frozen_runs.counts['accepted'].min() > 0
+    windows = runs['windows and gate']
+    assert windows.counts['invalid'].min() >= 20          # 1.1 s of +inf returns at 20 Hz
+    assert windows.counts['rejected'].sum() + windows.counts['reacquired'].sum() > 0
+    coast = runs['coast and failsafe']
+    assert coast.counts['published'].max() < coast.counts['processed'].min()
+    assert np.any(coast.n[1:] == 0.0)                     # failsafe cycles: zero command
+    sat = runs['saturation and windup']
+    assert np.any(np.abs(sat.n) == 60.0) and np.all(np.abs(sat.z) <= 0.2)
+    assert fused.dynamics.substeps_for_speed(60.0, 1.2192, 0.01) == 2
+
+
+def test_sweep_batches_per_point_parameters_and_seed_rows():
+    """A sweep's chunk: (seeds, points) with a parameter per point column and one generator
+    per seed row shared along the row, and the final-sample-only record."""
+    sc = apply_overrides(_paper(8.0), {'controller.eta': np.array([0.15, 0.3, 0.6]),
+                                       'plant.tau': np.array([0.0, 0.3, 0.9])})
+    for record in (('x', 'n', 'x_est'), False):
+        a = simulate(sc, (5, 3), record=record, seed=[1, 2, 3, 4, 5], engine='compiled')
+        b = simulate(sc, (5, 3), record=record, seed=[1, 2, 3, 4, 5], engine='numpy')
+        _same(a, b)
+        assert a.x.shape[1:] == (5, 3)
+    # one seed for the whole batch (one generator draws every vehicle each ping)
+    _same(simulate(sc, (2, 3), record=('x',), seed=9, engine='compiled'),
+          simulate(sc, (2, 3), record=('x',), seed=9, engine='numpy'))
+
+
+def test_a_run_does_not_depend_on_its_batch():
+    """Seed per run: a vehicle's history is the same alone and among others, and the same as
+    one scenario of batch shape () on the numpy path (the node's scalar rules)."""
+    sc = _paper(6.0)
+    many = simulate(sc, (9,), record=('x', 'n'), seed=list(range(40, 49)), engine='compiled')
+    one = simulate(sc, (1,), record=('x', 'n'), seed=[44], engine='compiled')
+    assert np.array_equal(many.x[:, 4], one.x[:, 0])
+    scalar = simulate(sc.replace(seed=44), (), record=('x', 'n'), engine='numpy')
+    assert np.array_equal(one.x[:, 0], scalar.x)
+    assert np.array_equal(one.n[:, 0], scalar.n)
+
+
+def test_auto_compiles_large_batches_and_keeps_the_rest_on_numpy(monkeypatch):
+    calls = []
+    real = fused.simulate
+    monkeypatch.setattr(fused, 'simulate', lambda *a, **k: calls.append(a[1]) or real(*a, **k))
+    sc = _paper(1.0)
+    n = AUTO_COMPILED_VEHICLES
+    simulate(sc, (n,), record=False, seed=list(range(n)))
+    simulate(sc, (n - 1,), record=False, seed=list(range(n - 1)))      # too small
+    simulate(sc, (n,), record=True, seed=list(range(n)))               # full histories
+    spikes = sc.replace(sonar=sc.sonar.replace(spike_probability=0.1))
+    simulate(spikes, (n,), record=False, seed=list(range(n)))          # not compiled
+    assert calls == [(n,)]
+
+
+@pytest.mark.parametrize('change, words', [
+    (dict(events=({'t': 1.0, 'setpoint_m': -3.0},)), 'events'),
+    (dict(sonar='spike_probability'), 'sonar spikes'),
+    (dict(sonar='stamp_disorder_probability'), 'stamp disorder'),
+    (dict(controller='disturbance_observer'), 'beyond-the-paper'),
+])
+def test_compiled_refuses_what_it_does_not_run(change, words):
+    sc = _paper(1.0)
+    if 'sonar' in change:
+        sc = sc.replace(sonar=sc.sonar.replace(**{change['sonar']: 0.1}))
+    elif 'controller' in change:
+        sc = sc.replace(controller=sc.controller.replace(**{change['controller']: True}))
+    else:
+        sc = sc.replace(**change)
+    assert words in fused.unsupported(sc, record=False)
+    with pytest.raises(ValueError, match=words):
+        simulate(sc, (2,), record=False, seed=[1, 2], engine='compiled')
+    with pytest.raises(ValueError, match='full histories'):
+        simulate(_paper(1.0), (2,), record=True, seed=[1, 2], engine='compiled')
+    with pytest.raises(ValueError, match="engine = 'fast' is not allowed"):
+        simulate(_paper(1.0), (2,), engine='fast')
+
+
+def test_the_cache_folder_follows_the_rule_sources(tmp_path, monkeypatch):
+    """An edited rule gets a new cache folder (never a stale compiled loop); no usable folder:
+    None (compile in memory)."""
+    monkeypatch.setenv('AUV_SERVO_CACHE_DIR', str(tmp_path / 'cache'))
+    first = fused.cache_dir()
+    assert first is not None and first.parent == tmp_path / 'cache'
+    real = fused.Path.read_bytes
+    monkeypatch.setattr(fused.Path, 'read_bytes', lambda self: real(self) + (
+        b'# edited' if self.name == 'dynamics.py' else b''))
+    assert fused.cache_dir() not in (None, first)
+    blocked = tmp_path / 'file'
+    blocked.write_text('not a folder')
+    monkeypatch.setenv('AUV_SERVO_CACHE_DIR', str(blocked))
+    assert fused.cache_dir() is None
