@@ -26,6 +26,7 @@ import numpy as np
 
 from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.sweep import SweepSpec, build_points, sweep
+from auv_plant_sim.sweep_engines import batch_malloc
 from auv_plant_sim.sweep_plan import history_bytes_per_run, makespan, plan_chunks
 
 COMMAND = '.venv/bin/python benchmarks/bench_sweep.py'
@@ -62,6 +63,7 @@ def run(quick: bool = False, seeds: int = 652) -> dict:
     """Run the engines on the sweep (see the module docstring; ``seeds`` per point of the big
     sweep, 652: 1.0e9 vehicle-steps); a dict with a ``table``."""
     small, big = _specs(quick, seeds)
+    batch_malloc()      # the in-process engine runs in this process, as in `auv-servo sweep`
     load0 = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix='bench_sweep_'))
     rows: dict[str, dict] = {}

@@ -149,6 +149,20 @@ def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again()
     assert on_worker < 3_000, on_worker
 
 
+@pytest.mark.process
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='glibc malloc')
+def test_jobs_pool_processes_run_with_the_batch_malloc_settings():
+    # the compiled closed loop leaves a chunk mostly its metrics' temporaries: with glibc's
+    # default settings a 7,824-run chunk faulted in 463,000 pages and took 1.65x as long
+    from auv_plant_sim.sweep_engines import PoolEngine, pool_batch_malloc
+    engine = PoolEngine(1)
+    try:
+        assert engine.executor.submit(pool_batch_malloc).result(timeout=120) is True
+    finally:
+        engine.close()
+    assert pool_batch_malloc() is False       # this process: never set by the pool
+
+
 def _worker_plugins(dask_scheduler) -> list[str]:
     return sorted(dask_scheduler.worker_plugins)
 

@@ -13,6 +13,7 @@ from typing import Any, Callable
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.overrides import parse_assignment, parse_value
 from auv_plant_sim.sweep import SweepSpec, sweep
+from auv_plant_sim.sweep_engines import batch_malloc
 
 
 def parse_grid(text: str) -> tuple[str, tuple[Any, ...]]:
@@ -130,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     """``auv-servo sweep``."""
     spec = spec_from_args(args)
     overlay = analytic_overlay() if args.overlay_analytic else None
+    batch_malloc()      # this process is the in-process engine's (sweep_engines.batch_malloc)
     summary = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
                     resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay,
                     jobs=args.jobs)

@@ -103,11 +103,19 @@ class DaskReport:
 
 #: The queue a pool process reports to (set by the pool's initializer in each process).
 _POOL_QUEUE: Any = None
+#: Whether this pool process runs with :func:`batch_malloc`'s settings (set likewise).
+POOL_BATCH_MALLOC = False
 
 
 def _pool_init(queue: Any) -> None:
-    global _POOL_QUEUE
+    global _POOL_QUEUE, POOL_BATCH_MALLOC
     _POOL_QUEUE = queue
+    POOL_BATCH_MALLOC = batch_malloc()
+
+
+def pool_batch_malloc() -> bool:
+    """In a ``--jobs`` pool process: whether it runs with :func:`batch_malloc`'s settings."""
+    return POOL_BATCH_MALLOC
 
 
 class PoolReport:
@@ -136,7 +144,10 @@ def batch_malloc() -> bool:
     Why: a Dask nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``, so each step's
     freed numpy temporaries go back to the system and the next step's page-fault in again:
     1.5 million minor page faults per 7,824-run chunk against 3,000-12,000 in-process, the bulk of
-    the Dask engine's overhead at 1e9 vehicle-steps (``benchmarks/bench_sweep.py``)."""
+    the Dask engine's overhead at 1e9 vehicle-steps (``benchmarks/bench_sweep.py``). With the
+    compiled closed loop a chunk is mostly its metrics' temporaries: default settings fault
+    in 463,000 pages per 7,824-run chunk, these 1,750, and the chunk takes 2.74 s instead of
+    4.53 s. The ``--jobs`` pool processes and the ``auv-servo sweep`` process use them too."""
     name = ctypes.util.find_library('c')
     try:
         mallopt = ctypes.CDLL(name).mallopt
