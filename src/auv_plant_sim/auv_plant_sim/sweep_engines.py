@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import functools
 import logging
 import threading
@@ -148,9 +147,8 @@ def batch_malloc() -> bool:
     compiled closed loop a chunk is mostly its metrics' temporaries: default settings fault
     in 463,000 pages per 7,824-run chunk, these 1,750, and the chunk takes 2.74 s instead of
     4.53 s. The ``--jobs`` pool processes and the ``auv-servo sweep`` process use them too."""
-    name = ctypes.util.find_library('c')
-    try:
-        mallopt = ctypes.CDLL(name).mallopt
+    try:   # the process's own symbols (libc among them); find_library would run ldconfig
+        mallopt = ctypes.CDLL(None).mallopt
     except (OSError, AttributeError, TypeError):
         return False
     return bool(mallopt(M_TRIM_THRESHOLD, BATCH_TRIM_THRESHOLD)) and bool(
