@@ -45,7 +45,8 @@ def _variants():
         'thruster lag': sc.replace(plant=p.replace(tau=0.4)),
         'perfect state': sc.replace(estimator=None),
         'gaussian noise': sc.replace(sonar=s.replace(noise_model='gaussian')),
-        # no noise: bit-identical returns in a row (frozen detection) once the vehicle settles
+        # no noise: no draws, every return valid (frozen detection only counts identical
+        # returns here: the scenario's screening keeps frozen_is_invalid off)
         'no noise': sc.replace(sonar=s.replace(noise_model='none')),
         'windows and gate': sc.replace(
             sonar=s.replace(dropout_windows=((2.0, 3.1),), frozen_windows=((5.0, 5.6),)),

@@ -150,6 +150,12 @@ class Scenario:
                                self.plant_rate_hz)
 
     @property
+    def screening(self) -> ScreeningParams:
+        """The estimator pipeline's screening of a simulated sonar: the defaults, with the
+        scenario's ``coast_timeout_s``."""
+        return ScreeningParams(coast_timeout_s=self.coast_timeout_s)
+
+    @property
     def setpoint_odom_m(self) -> float:
         """Setpoint as a ground position in ``odom`` [m]."""
         return self.sonar.target_position + self.setpoint_m
@@ -394,7 +400,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     sonar_period_ns = int(round(dt * sonar_div * 1e9))
     shape = tuple(batch_shape)
     sonar = SonarModel(sc.sonar, seed=sc.seed if seed is None else seed, batch_shape=shape)
-    screening = ScreeningParams(coast_timeout_s=sc.coast_timeout_s)
+    screening = sc.screening
     estimator = (EstimatorPipeline(sc.estimator, screening, shape)
                  if sc.estimator is not None else None)
     controller = ControllerPipeline(sc.controller, 1.0 / sc.control_rate_hz,

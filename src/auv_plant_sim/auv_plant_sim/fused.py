@@ -87,7 +87,7 @@ _ns = jit_rule(estimator_pipeline.ns_to_s)
 no_return_codes = jit_rule(sonar_module.no_return_codes, where=_ops['where'])
 screen = jit_rule(estimator_pipeline.screen, where=_ops['where'],
                   logical_not=_ops['logical_not'], too_fast=jit_rule(screening.too_fast),
-                  ns_to_s=_ns)
+                  ns_to_s=_ns, frozen_run=jit_rule(estimator_pipeline.frozen_run))
 coast = jit_rule(estimator_pipeline.coast, where=_ops['where'], ns_to_s=_ns)
 predict_parts = jit_rule(range_estimator.predict_parts)
 bound_covariance = jit_rule(range_estimator.bound_covariance)
@@ -116,12 +116,13 @@ VEHICLE_PARAMS = ('alpha', 'beta', 'current', 'tau', 'plant_max_speed', 'speed_f
 _NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
-_FOREIGN, _OUT_OF_ORDER, _FLOOD = (estimator_pipeline.FOREIGN, estimator_pipeline.OUT_OF_ORDER,
-                                   estimator_pipeline.FLOOD)
+_OUT_OF_ORDER, _FLOOD = estimator_pipeline.OUT_OF_ORDER, estimator_pipeline.FLOOD
 #: Rows of the loop's ``counts``: the filter statuses, then the pipeline's own counts.
 COUNT_NAMES = STATUS_NAMES + ('received', 'processed', 'published', 'foreign',
                               'out_of_order', 'flood')
-_RECEIVED, _PROCESSED, _PUBLISHED, _C_FOREIGN, _C_OUT_OF_ORDER, _C_FLOOD = range(6, 12)
+# (a simulated sonar has no foreign returns: the 'foreign' row stays 0)
+_RECEIVED, _PROCESSED, _PUBLISHED = range(6, 9)
+_C_OUT_OF_ORDER, _C_FLOOD = range(10, 12)
 
 
 #: Vehicles advanced together, tick by tick: their dependency chains (a plant step is a
@@ -337,7 +338,6 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
         (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
         (bool(np.any(np.asarray(c.setpoint_rate_limit) > 0.0)), 'a setpoint rate limit'),
         (bool(c.beyond_paper), 'the beyond-the-paper controller features'),
-        (c.boundary_layer not in ('sat', 'tanh'), f'boundary_layer {c.boundary_layer}'),
     ]
     if not isinstance(record, bool):
         extra = sorted(set(record) - set(HISTORIES) - {'d_hat', 'tau_estimate'})
@@ -464,8 +464,7 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
     final = np.empty((len(HISTORIES), size))
     counts = np.zeros((len(COUNT_NAMES), size), dtype=np.int64)
     est = sc.estimator
-    from auv_sonar_servo.estimator_pipeline import ScreeningParams
-    screening_params = ScreeningParams(coast_timeout_s=sc.coast_timeout_s)
+    screening_params = sc.screening
     args = (_vehicle_params(sc, shape, dt), noise, noise_row.astype(np.int64), t_ns, dropped,
             frozen, steps, sonar_div, control_div, dt, 1.0 / sc.control_rate_hz,
             float(sc.initial_position_m), float(sc.setpoint_m), float(p.target_position),

@@ -154,6 +154,11 @@ def ns_to_s(a: Any) -> Any:
     return a * 1e-9
 
 
+def frozen_run(identical_run: Any, frozen_count: int) -> Any:
+    """A frozen sonar: ``frozen_count`` or more bit-identical returns in a row (elementwise)."""
+    return identical_run >= frozen_count
+
+
 def screen(stamp: Any, value: Any, min_range: Any, max_range: Any, foreign: Any,
            last_stamp_ns: Any, prev_in_order_ns: Any, identical_run: Any, last_value: Any,
            max_rate_hz: float, frozen_count: int, frozen_is_invalid: bool) -> tuple:
@@ -183,7 +188,7 @@ def screen(stamp: Any, value: Any, min_range: Any, max_range: Any, foreign: Any,
     last_value = where(used, value, last_value)
     valid = (min_range <= value) & (value <= max_range)   # REP-117
     if frozen_is_invalid:
-        valid = valid & logical_not(identical_run >= frozen_count)
+        valid = valid & logical_not(frozen_run(identical_run, frozen_count))
     z = where(valid, value, math.nan)
     return (out_of_order, flood, used, interval, dt, z, last_stamp_ns, prev_in_order_ns,
             identical_run, last_value)
@@ -245,7 +250,7 @@ class EstimatorPipeline:
     @property
     def frozen(self) -> Any:
         """The sonar repeats bit-identical returns (``identical_run >= frozen_count``)."""
-        return self.identical_run >= self.screening.frozen_count
+        return frozen_run(self.identical_run, self.screening.frozen_count)
 
     def coasting_s(self) -> Any:
         """Stamp time from the last accepted to the last used return [s] (0 before any)."""
