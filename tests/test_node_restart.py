@@ -3,7 +3,13 @@
 Separate processes, as `ros2 run` starts them: plant_sim owning /clock at sim_speed 2,
 range_estimator, sliding_mode_controller and the `record` CLI (all with the param files in
 config/), plus a probe node in this process. The estimator is SIGKILLed after the loop has
-settled and restarted ~2 s (wall) later. Every wait is bounded.
+settled and restarted once the controller has failed safe (at least 2 s wall later). Every wait
+is bounded.
+
+The failsafe is judged on the controller's own stamps, in the order it published, not on when
+the probe got round to a message: a command from an estimate carries that estimate's stamp, a
+failsafe zero the controller's sim time. (On a loaded machine the probe's callbacks lag and the
+plant's /clock runs slower than sim_speed, so wall-clock windows misjudge it.)
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
@@ -39,6 +46,16 @@ def _level(value) -> int:
 
 
 OK, ERROR = _level(DiagnosticStatus.OK), _level(DiagnosticStatus.ERROR)
+_CTL = yaml.safe_load((ROOT / 'config' / 'sliding_mode_controller.yaml').read_text())
+_CTL = _CTL['/**/sliding_mode_controller']['ros__parameters']
+#: the controller's estimate_timeout_s and control period [s], from its param file
+ESTIMATE_TIMEOUT_S, CONTROL_PERIOD_S = _CTL['estimate_timeout_s'], 1.0 / _CTL['control_rate_hz']
+#: failsafe zero commands to see before the estimator is restarted
+FAILSAFE_CMDS = 3
+
+
+def _ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def test_estimator_killed_and_restarted(tmp_path, spawn):
@@ -57,17 +74,18 @@ def test_estimator_killed_and_restarted(tmp_path, spawn):
     rclpy.init(context=ctx)
     node = rclpy.create_node('restart_probe', context=ctx)
     truth: list[tuple[float, float]] = []       # (wall, x target frame)
-    cmds: list[tuple[float, float]] = []        # (wall, propeller rad/s)
-    ctl_diag: list[tuple[float, int, str]] = []
+    cmds: list[tuple[float, int, float]] = []   # (wall, stamp ns, propeller rad/s)
+    ctl_diag: list[tuple[float, int, int, str]] = []   # (wall, stamp ns, level, message)
     node.create_subscription(Odometry, '/truth/odom', lambda m: truth.append(
         (time.monotonic(), m.pose.pose.position.x - TARGET)), 100)
     node.create_subscription(JointState, '/thruster/command', lambda m: cmds.append(
-        (time.monotonic(), float(m.velocity[0]))), 100)
+        (time.monotonic(), _ns(m.header.stamp), float(m.velocity[0]))), 100)
 
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:
             if s.name == 'sliding_mode_controller':
-                ctl_diag.append((time.monotonic(), _level(s.level), s.message))
+                ctl_diag.append((time.monotonic(), _ns(msg.header.stamp), _level(s.level),
+                                 s.message))
 
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
     executor = SingleThreadedExecutor(context=ctx)
@@ -101,7 +119,14 @@ def test_estimator_killed_and_restarted(tmp_path, spawn):
         est.send_signal(signal.SIGKILL)
         est.wait(timeout=10)
         assert est.returncode == -signal.SIGKILL
+        n_kill = len(cmds)
         spin_for(2.0)
+        deadline = time.monotonic() + 60.0
+        while not (sum(n == 0.0 for _, _, n in cmds[n_kill:]) >= FAILSAFE_CMDS and any(
+                lvl == ERROR for t, _, lvl, _ in ctl_diag if t > t_kill)):
+            assert time.monotonic() < deadline, ('no failsafe after the kill', cmds[-5:],
+                                                 ctl_diag[-2:])
+            spin_for(0.1)
         t_restart = time.monotonic()
         est2 = _start('range_estimator', 'range_estimator.yaml')
         always.append(est2)
@@ -122,27 +147,38 @@ def test_estimator_killed_and_restarted(tmp_path, spawn):
             if p is not None:
                 spawn.stop(p, sig=signal.SIGTERM, timeout_s=15.0)
 
-    # while the estimator was dead: zero commands once the estimate timed out
-    # (0.5 s sim = 0.25 s wall at sim_speed 2; allow latency), controller ERROR
-    margin = 0.6
-    gap_cmds = [n for t, n in cmds if t_kill + margin < t < t_restart]
-    # (how many commands fall in the wall-clock gap depends on the machine's load: the
-    # controller kept publishing, zeros, rather than going silent)
-    assert len(gap_cmds) >= 3, len(gap_cmds)
-    assert all(n == 0.0 for n in gap_cmds), [(round(t - t_kill, 3), n) for t, n in cmds
-                                            if t_kill < t < t_restart + 0.5 and n != 0.0][:20]
-    gap_diag = [(lvl, msg) for t, lvl, msg in ctl_diag if t_kill + margin < t < t_restart]
+    # while the estimator was dead, in the order the controller published: commands from the
+    # last estimate (stamped with it), then failsafe zeros (stamped with the controller's sim
+    # time) once that estimate is estimate_timeout old, and nothing else until commands from
+    # the restarted estimator's estimates
+    assert all(n != 0.0 for _, _, n in cmds[n_kill // 2:n_kill])   # settled: commanding
+    first_zero = next(i for i in range(n_kill, len(cmds)) if cmds[i][2] == 0.0)
+    last_estimate_ns = cmds[first_zero - 1][1]
+    resumed = next((i for i in range(first_zero, len(cmds)) if cmds[i][2] != 0.0), None)
+    assert resumed is not None, 'no command after the restart'
+    gap = cmds[first_zero:resumed]
+    assert len(gap) >= FAILSAFE_CMDS, len(gap)
+    assert all(n == 0.0 for _, _, n in gap)
+    # the commands after the gap come from the new estimator's estimates (stamped after the
+    # failsafe began), not from a stale one
+    assert cmds[resumed][1] > cmds[first_zero][1], (cmds[resumed], cmds[first_zero])
+    # the failsafe began on time, on sim time: estimate_timeout after the last estimate, within
+    # a few control periods (the controller's timer may fire late on a loaded machine)
+    late_s = (cmds[first_zero][1] - last_estimate_ns) * 1e-9
+    assert ESTIMATE_TIMEOUT_S < late_s <= ESTIMATE_TIMEOUT_S + 5 * CONTROL_PERIOD_S, late_s
+    # the controller's diagnostics while it failed safe: ERROR, naming the failsafe
+    gap_diag = [(lvl, msg) for _, stamp, lvl, msg in ctl_diag
+                if cmds[first_zero][1] <= stamp < cmds[resumed][1]]
     assert gap_diag, 'no controller diagnostics while the estimator was dead'
-    assert all(lvl == ERROR and 'failsafe' in msg for lvl, msg in gap_diag), \
-        gap_diag
+    assert all(lvl == ERROR and 'failsafe' in msg for lvl, msg in gap_diag), gap_diag
     # the plant kept running throughout (its rate is checked on sim time in the bag below)
     gap_truth = [t for t, _ in truth if t_kill < t < t_restart]
     assert gap_truth
     # after the restart the loop resumed: non-zero commands, settled again, no ERROR at the end
-    assert any(n != 0.0 for t, n in cmds if t > t_restart)
+    assert any(n != 0.0 for t, _, n in cmds if t > t_restart)
     # (re-settling took t_resettled - t_restart wall seconds: printed below, bounded by
     # wait_settled's timeout, not asserted)
-    assert ctl_diag[-1][1] == OK, ctl_diag[-1]
+    assert ctl_diag[-1][2] == OK, ctl_diag[-1]
 
     # the recorder kept recording; its bag shows the gap in /range_estimate only
     log_t: dict[str, list[int]] = {'/range_estimate': [], '/truth/odom': []}
@@ -160,4 +196,5 @@ def test_estimator_killed_and_restarted(tmp_path, spawn):
     assert series.cmd_t.size > 100
     print(f'estimate gap {est_gap:.2f} s sim, largest truth gap {truth_gap:.3f} s; '
           f're-settled {t_resettled - t_restart:.1f} s wall after restart; '
-          f'{len(gap_cmds)} zero commands in the gap')
+          f'{len(gap)} zero commands in the gap, the first {late_s:.3f} s sim after the last '
+          'estimate')
