@@ -134,19 +134,36 @@ def _alloc_faults(rounds: int = 300, size: int = 40_000) -> int:
     return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - f0
 
 
+def _worker_threads(dask_worker) -> dict[str, object]:
+    return {'profiler': 'profile' in dask_worker.periodic_callbacks,
+            'tick_s': dask_worker._tick_interval}
+
+
 @pytest.mark.process
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='glibc malloc, RUSAGE_THREAD')
 def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again():
     # issue 9: the nanny's MALLOC_TRIM_THRESHOLD_=65536 made every freed batch temporary go
     # back to the system (about 50 page faults per 320 kB array: 47,000 in this loop); the
-    # engine's worker plugin gives every worker the settings the in-process engine runs with
+    # engine's worker plugin gives every worker the settings the in-process engine runs with.
+    # And the LocalCluster's workers run without the threads that woke every 10-100 ms for the
+    # GIL (profiler, event-loop tick, monitors); this process's dask config is left as it was.
+    import dask
+    import distributed  # noqa: F401  (its config defaults)
+    from auv_plant_sim.sweep_engines import LOCAL_CLUSTER_CONFIG, worker_config
+    before = {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
     engine = DaskEngine(workers=1, scheduler=None)
     try:
         assert list(engine.batch_malloc().values()) == [True]
         on_worker = engine.client.submit(_alloc_faults, pure=False).result()
+        configs = list(engine.client.run(worker_config).values())
+        threads = list(engine.client.run(_worker_threads).values())
     finally:
         engine.close()
     assert on_worker < 3_000, on_worker
+    assert configs == [LOCAL_CLUSTER_CONFIG]
+    assert threads == [{'profiler': False, 'tick_s': 1.0}]
+    assert {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG} == before
+    assert before['distributed.worker.profile.enabled'] is True   # the default, here
 
 
 @pytest.mark.process

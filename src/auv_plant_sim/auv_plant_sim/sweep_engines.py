@@ -155,8 +155,31 @@ def batch_malloc() -> bool:
         mallopt(M_MMAP_THRESHOLD, BATCH_MMAP_THRESHOLD))
 
 
+#: Dask settings of the LocalCluster ``--workers N`` starts (its scheduler and workers): no
+#: statistical profiler (a thread sampling the compute thread's stack every 10 ms), and the
+#: event-loop health tick, system monitor and memory monitor at 1 s, 5 s and 1 s instead of 20,
+#: 500 and 100 ms. Each of these wakes a thread that needs the GIL the chunk's thread holds: with
+#: the defaults a worker spent 4-5 % more CPU than its chunks' wall time, with these 0.3 %
+#: (``benchmarks/bench_sweep.py``, README "Sweeps"). Workers of a ``--scheduler`` cluster keep
+#: their own settings: start them with the ``DASK_DISTRIBUTED__...`` variables of these keys.
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    'distributed.worker.profile.enabled': False,
+    'distributed.admin.tick.interval': '1s',
+    'distributed.admin.system-monitor.interval': '5s',
+    'distributed.worker.memory.monitor-interval': '1s',
+}
+
+
+def worker_config(dask_worker: Any) -> dict[str, Any]:
+    """The :data:`LOCAL_CLUSTER_CONFIG` keys as ``dask_worker``'s process has them (for
+    ``Client.run``)."""
+    import dask
+    return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
+
+
 class DaskEngine:
-    """A Dask distributed client: a LocalCluster of ``workers`` processes or ``scheduler``."""
+    """A Dask distributed client: a LocalCluster of ``workers`` processes (with
+    :data:`LOCAL_CLUSTER_CONFIG`) or ``scheduler``."""
 
     def __init__(self, workers: int | None, scheduler: str | None) -> None:
         from dask.distributed import Client, LocalCluster
@@ -169,9 +192,11 @@ class DaskEngine:
                                 f'({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})'
                                 ) from None
         else:
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        host='127.0.0.1', dashboard_address=':0',
-                                        silence_logs=logging.ERROR)
+            import dask
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):   # the nannies pass it to the workers
+                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                            processes=True, host='127.0.0.1',
+                                            dashboard_address=':0', silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
         from auv_plant_sim.dask_worker import BatchMallocPlugin
         self.client.register_plugin(BatchMallocPlugin())
