@@ -1,8 +1,9 @@
 """The default scenario through the whole node graph on sim time: wall time and real-time
 factor with rclpy's SingleThreadedExecutor and the experimental EventsExecutor, side by side,
-without a bag, recording on the graph's executor (same) and from a recorder thread (thread);
-with the EventsExecutor also on the path before issue 13's changes (old) beside the shipped
-one (new), ratio new/old in wall time.
+without a bag, recording drained by the lockstep loop (drain, shipped: graph.RECORDER_DRAIN),
+on the graph's executor (same) and from a recorder thread (thread); with the EventsExecutor
+also on the path before issue 13's changes (old) beside the shipped one (new), ratio new/old in
+wall time, and each recording's wall time against the run without a bag of the same round.
 
 Usage: ``.venv/bin/python benchmarks/bench_graph.py`` (or via ``make bench``).
 """
@@ -20,6 +21,7 @@ os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 import contextlib  # noqa: E402
 import functools  # noqa: E402
 import shutil  # noqa: E402
+import statistics  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Iterator  # noqa: E402
@@ -51,8 +53,9 @@ def path(name: str) -> Iterator[None]:
         recorder.Rosbag2Writer = stock.func   # type: ignore[misc]
 
 
-CONFIGS = ([('single', 'new', rec) for rec in (False, 'same')]
-           + [('events', p, rec) for rec in (False, 'same', 'thread') for p in ('old', 'new')])
+CONFIGS = ([('single', 'new', rec) for rec in (False, 'drain', 'same')]
+           + [('events', p, rec) for rec in (False, 'drain', 'same', 'thread')
+              for p in ('old', 'new') if not (rec == 'drain' and p == 'old')])
 
 
 def run(quick: bool = False) -> dict:
@@ -67,18 +70,27 @@ def run(quick: bool = False) -> dict:
         # executor in a thread (graph.SIDE_NODES_THREAD). 3 interleaved rounds (1 when
         # quick), the fastest of each configuration kept: the machine's load changes quickly
         best: dict = {}
+        cost: dict = {}    # (executor, path, recording) -> wall / wall without a bag, per round
         for k in range(1 if quick else 3):
+            walls: dict = {}
             for executor, p, record in CONFIGS:
                 bag = tmp / f'{executor}_{p}_{record}_{k}' if record else None
                 graph.SIDE_NODES_THREAD = record == 'thread'
+                graph.RECORDER_DRAIN = record == 'drain'
                 try:
                     with path(p):
                         result = run_scenario(scenario, duration_s=duration,
                                               executor=executor, record_dir=bag)
                 finally:
                     graph.SIDE_NODES_THREAD = False
+                    graph.RECORDER_DRAIN = True
+                walls[(executor, p, record)] = result.metrics['wall_time_s']
+                if record:
+                    cost.setdefault((executor, p, record), []).append(
+                        walls[(executor, p, record)] / walls[(executor, p, False)])
                 m = result.metrics
-                row = dict(executor=executor, path=p, recording=record, sim_s=m['duration_s'],
+                row = dict(executor=executor, path=p, recording=record,
+                           shipped_recording=record == 'drain', sim_s=m['duration_s'],
                            wall_s=m['wall_time_s'], real_time_factor=m['real_time_factor'],
                            final_error_m=m['final_error_m'])
                 key = (executor, p, record)
@@ -97,11 +109,18 @@ def run(quick: bool = False) -> dict:
         lines.append(f'{r["executor"]:<8} {r["path"]:<5} {r["recording"] or "no":<7} '
                      f'{r["sim_s"]:6.1f} {r["wall_s"]:7.2f} {r["real_time_factor"]:6.1f}x '
                      f'{ratio:>8} {r["final_error_m"]:+12.6f}')
+    lines.append('recording wall time / the same round without a bag (median of rounds): '
+                 + ', '.join(f'{e} {p} {r} {statistics.median(v):.3f}'
+                             for (e, p, r), v in cost.items()))
     same = len({round(r['final_error_m'], 9) for r in rows}) == 1
-    rec = base[('events', 'new', 'same')]['real_time_factor']
+    rec = base[('events', 'new', 'drain')]['real_time_factor']
     lines.append(f'identical trajectories across executors, paths and recording: {same}; '
-                 f'events, new path, recording: {rec:.1f}x (target >= 100x): {rec >= 100}')
-    return dict(rows=rows, identical=same, target_rtf=100.0, table='\n'.join(lines))
+                 f'events, new path, recording (drain): {rec:.1f}x (target >= 100x): '
+                 f'{rec >= 100}')
+    return dict(rows=rows, identical=same, target_rtf=100.0,
+                recording_cost={f'{e} {p} {r}': statistics.median(v)
+                                for (e, p, r), v in cost.items()},
+                table='\n'.join(lines))
 
 
 if __name__ == '__main__':

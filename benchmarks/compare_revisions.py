@@ -96,8 +96,12 @@ def _graph(r: dict) -> list[Figure]:
     out: list[Figure] = []
     for row in r.get('rows', []):
         rec = row.get('recording')
-        bag = {False: 'no bag', True: 'bag', 'same': 'bag', None: 'no bag'}.get(
-            rec, f'bag ({rec})')
+        if 'shipped_recording' in row:   # bench_graph since the drained recorder
+            bag = ('no bag' if not rec else 'bag' if row['shipped_recording']
+                   else f'bag ({rec})')
+        else:                            # before: recording on the executor was shipped
+            bag = {False: 'no bag', True: 'bag', 'same': 'bag', None: 'no bag'}.get(
+                rec, f'bag ({rec})')
         label = f'graph: {row["executor"]}, {bag}'
         out.append((f'{label}, real-time factor', 'x', 'higher', 'timing',
                     _num(row.get('real_time_factor'))))

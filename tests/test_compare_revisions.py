@@ -71,6 +71,14 @@ def test_graph_rows_of_both_revisions_map_to_the_same_figures():
                          final_error_m=0.01)]}
     assert cr._graph(old)[0][0] == cr._graph(new)[0][0] == 'graph: events, bag, real-time factor'
     assert cr._graph(new)[2][0] == 'graph: events, bag (thread), real-time factor'
+    # since the drained recorder is shipped, its rows say so: the shipped path is 'bag'
+    drained = {'rows': [dict(executor='events', recording=r, shipped_recording=r == 'drain',
+                             real_time_factor=70.0, final_error_m=0.01)
+                        for r in (False, 'drain', 'same')]}
+    labels = [f[0] for f in cr._graph(drained)][::2]
+    assert labels == ['graph: events, no bag, real-time factor',
+                      'graph: events, bag, real-time factor',
+                      'graph: events, bag (same), real-time factor']
 
 
 def test_demo_figures_parse_the_printed_run_table_and_metrics():

@@ -156,6 +156,7 @@ class BagRecorder(Node):
         self._include_hidden = include_hidden
         self._depth = depth
         self._subs: dict[str, Any] = {}
+        self._drain_now: Callable[[], int] | None = None
         self._warned: set[str] = set()
         self._closed = False
         self.error: BagError | None = None
@@ -190,6 +191,36 @@ class BagRecorder(Node):
     def discover_now(self) -> None:
         """Scan the ROS graph for recordable topics immediately."""
         self._discover()
+
+    def drain(self) -> int:
+        """Write every message waiting in the subscriptions now; return how many.
+
+        For a recorder whose node is on no executor: its owner's loop calls this instead of
+        an executor calling back once per message. ``auv-servo run`` in lockstep drains at the
+        end of each control tick, so each message is logged at the first ``/clock`` at or after
+        its send time. Messages are taken raw with their ``MessageInfo``: the publish time is
+        the sender's DDS source timestamp. Also flushes when ``flush_period_s`` has passed (the
+        flush timer needs an executor). A write error stops the recording as in a callback.
+        """
+        if self._drain_now is None:
+            self._drain_now = clock_ns_function(self.get_clock())
+        now_ns = self._drain_now
+        write = self._writer.write
+        written = 0
+        for topic, sub in list(self._subs.items()):
+            handle, msg_type = sub.handle, sub.msg_type
+            taken = handle.take_message(msg_type, True)
+            while taken is not None:
+                log_ns = now_ns()
+                try:
+                    write(topic, taken[0], log_ns, taken[1].get('source_timestamp') or log_ns)
+                except BagError as exc:
+                    self._on_write_error(exc)
+                    return written
+                written += 1
+                taken = handle.take_message(msg_type, True)
+        self._writer.maybe_flush()
+        return written
 
     def close(self) -> None:
         """Stop recording, finish the bag (summary + metadata.yaml), log ``bag complete: N

@@ -39,7 +39,8 @@ from auv_plant_sim.plant_sim_node import WINDOW_FIELDS, PlantSimNode, flatten_wi
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 
-__all__ = ['SIDE_NODES_THREAD', 'DIRECT_TIME', 'BRIDGE_TAP', 'STALL_TIMEOUT_S', 'GraphError',
+__all__ = ['SIDE_NODES_THREAD', 'DIRECT_TIME', 'BRIDGE_TAP', 'RECORDER_DRAIN', 'STALL_TIMEOUT_S',
+           'GraphError',
            'ForeignPublisherError',
            'Vehicle', 'Graph']
 
@@ -56,6 +57,12 @@ SIDE_NODES_THREAD = False
 # bench_foxglove.py, which run both side by side.
 DIRECT_TIME = True
 BRIDGE_TAP = True
+# True: on sim time the recorder is on no executor; the lockstep loop drains its subscriptions
+# at the end of each control tick (BagRecorder.drain): the same messages in the same order
+# without an executor callback per message, each logged at the first /clock at or after its
+# send time (on the executor: at whatever /clock its callback happened to run). False: the
+# recorder on the graph's executor (the path before, kept for benchmarks/bench_graph.py).
+RECORDER_DRAIN = True
 STALL_TIMEOUT_S = 5.0
 
 
@@ -149,9 +156,11 @@ class Graph:
                 if listener is not None:
                     self.plant.clock_listeners.append(listener)
         self.executor = make_executor(executor, context)
-        side = [n for n in (self.recorder, self.bridge) if n is not None]
+        # the recorder drained by step_sim, on no executor (RECORDER_DRAIN)
+        self.drained = self.recorder if (sim_time and RECORDER_DRAIN) else None
+        side = [n for n in (self.recorder, self.bridge) if n is not None and n is not self.drained]
         for node in self.all_nodes():
-            if node not in side or not SIDE_NODES_THREAD:
+            if node is not self.drained and (node not in side or not SIDE_NODES_THREAD):
                 self.executor.add_node(node)
         self._side_thread: threading.Thread | None = None
         self._side_error: BaseException | None = None
@@ -326,6 +335,10 @@ class Graph:
                 if plant.commands_received < count:
                     self.spin_until(lambda: plant.commands_received >= count,
                                     'the propeller command at the plant' + self._where(v))
+        if self.drained is not None and (control_tick or clock.step_count == 0):
+            # everything sent up to this /clock (t = 0: the runner's first), logged at it:
+            # never before its send time and less than one control period after it
+            self.drained.drain()
         # Between control ticks nothing the plant needs is in flight; queued messages (for
         # the recorder, diagnostics) are served by the next spin.
         for v in self.vehicles:
@@ -349,6 +362,8 @@ class Graph:
             end = time.monotonic() + 0.3
             while time.monotonic() < end:
                 self.executor.spin_once(timeout_sec=0.02)
+                if self.drained is not None:
+                    self.drained.drain()
         self._stop_side()
         if self.recorder is not None:
             try:
