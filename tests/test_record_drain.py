@@ -10,15 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.serialization import deserialize_message
 
 from auv_msgs_util.recorder import import_message_type
-from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim import graph
 from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.run_graph import run_scenario
+from scenario_helpers import run_recorded
 
 pytestmark = pytest.mark.graph
 
@@ -39,17 +36,7 @@ def _stamp(m, topic: str) -> int:
 
 def _run(bag: Path, monkeypatch, drain: bool, duration_s: float = 6.0, **kw):
     monkeypatch.setattr(graph, 'RECORDER_DRAIN', drain)
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        sc = load_scenario('sonar_spikes').replace(duration_s=duration_s)
-        result = run_scenario(sc, context=ctx, record_dir=bag, **kw)
-    finally:
-        rclpy.try_shutdown(context=ctx)
-    by_topic: dict[str, list] = {}
-    for m in iter_messages(bag):
-        by_topic.setdefault(m.topic, []).append(m)
-    return result, by_topic
+    return run_recorded(bag, duration_s, **kw)
 
 
 @pytest.mark.parametrize('executor', ['events', 'single'])

@@ -8,31 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 
-from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim import graph
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.run_graph import run_scenario
+from scenario_helpers import run_recorded
 
 pytestmark = pytest.mark.graph
 
 
 def _run(tmp_path: Path, monkeypatch, thread: bool):
     monkeypatch.setattr(graph, 'SIDE_NODES_THREAD', thread)
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        bag = tmp_path / ('thread' if thread else 'same')
-        sc = load_scenario('sonar_spikes').replace(duration_s=6.0)
-        result = run_scenario(sc, context=ctx, record_dir=bag)
-    finally:
-        rclpy.try_shutdown(context=ctx)
-    by_topic: dict[str, list] = {}
-    for m in iter_messages(bag):
-        by_topic.setdefault(m.topic, []).append(m)
-    return result, by_topic
+    return run_recorded(tmp_path / ('thread' if thread else 'same'))
 
 
 def test_threaded_recorder_keeps_every_message_in_order(tmp_path, monkeypatch):
