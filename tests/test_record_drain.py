@@ -15,6 +15,7 @@ from rclpy.serialization import deserialize_message
 from auv_msgs_util.recorder import import_message_type
 from auv_plant_sim import graph
 from auv_plant_sim.closed_loop import load_scenario
+from disk_helpers import fill_disk_at
 from scenario_helpers import run_recorded
 
 pytestmark = pytest.mark.graph
@@ -74,25 +75,7 @@ def test_drained_recorder_records_what_the_executor_delivers(tmp_path, monkeypat
 def test_drained_recorder_stops_the_run_on_a_full_disk(tmp_path, monkeypatch):
     # ENOSPC while draining: the run stops early and says why, the bag keeps a readable
     # prefix, as with the recorder on the executor (tests/test_recording_safety.py)
-    import errno
-    import os
-
-    from auv_msgs_util.bag_writer import Rosbag2Writer
-
-    class FullDisk:
-        def __init__(self, fh) -> None:
-            self._fh = fh
-
-        def write(self, data) -> int:
-            if self._fh.tell() + len(data) > 60_000:
-                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-            return self._fh.write(data)
-
-        def __getattr__(self, name):
-            return getattr(self._fh, name)
-
-    real_open = Rosbag2Writer._open_stream
-    monkeypatch.setattr(Rosbag2Writer, '_open_stream', lambda self, p: FullDisk(real_open(self, p)))
+    fill_disk_at(monkeypatch, 60_000)
     result, by_topic = _run(tmp_path / 'full', monkeypatch, True, duration_s=60.0)
     m = result.metrics
     assert m['stopped_early'] and m['stop_reason'] == 'recording failed', m['stop_reason']

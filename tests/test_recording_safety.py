@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import re
@@ -23,6 +22,7 @@ from auv_msgs_util.rosbag2_mcap import (RESERVE_NAME, BagError, Rosbag2Writer, i
                                         prepare_bag_dir, read_bag_info)
 from auv_msgs_util.stop_signals import StopSignals
 from auv_plant_sim import cli
+from disk_helpers import fill_disk_at, full_disk_writer
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 BIN = Path(sys.executable).parent
@@ -218,27 +218,8 @@ def test_reestimate_stopped_early_leaves_a_complete_prefix(tmp_path) -> None:
 
 
 # ---------------------------------------------------------------- flush bound
-class _FullDisk:
-    """File wrapper that raises ENOSPC once more than ``limit`` bytes were written."""
-
-    def __init__(self, fh, limit: int) -> None:
-        self._fh, self._limit = fh, limit
-
-    def write(self, data) -> int:
-        if self._fh.tell() + len(data) > self._limit:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return self._fh.write(data)
-
-    def __getattr__(self, name):
-        return getattr(self._fh, name)
-
-
 def _fill_until_full(path: Path, limit: int, **kw) -> tuple[Rosbag2Writer, list[int], str]:
-    class Writer(Rosbag2Writer):
-        def _open_stream(self, p):
-            return _FullDisk(super()._open_stream(p), limit)
-
-    w = Writer(path, flush_period_s=1e9, compression='none', **kw)
+    w = full_disk_writer(limit)(path, flush_period_s=1e9, compression='none', **kw)
     w.add_topic('/x', 'std_msgs/msg/String', schema_text='string data')
     times = []
     with pytest.raises(BagError, match='disk full') as ei:
@@ -323,9 +304,7 @@ def test_disk_full_run_exits_nonzero_and_keeps_a_readable_prefix(tmp_path, capfd
             (line,) = _error_lines(again.stderr)
             assert 'cannot record' in line and 'No space left on device' in line
         else:             # no mount possible: the same with ENOSPC injected in the writer
-            real_open = Rosbag2Writer._open_stream
-            monkeypatch.setattr(Rosbag2Writer, '_open_stream',
-                                lambda self, p: _FullDisk(real_open(self, p), 100_000))
+            fill_disk_at(monkeypatch, 100_000)
             out = tmp_path / 'R'
             rc = cli.main(['run', '--out', str(out)])
             _check_disk_full_run(out, rc, capfd.readouterr().err)

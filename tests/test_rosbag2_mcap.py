@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import os
 import random
 import shutil
@@ -29,6 +28,7 @@ from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, iter_messages,
                                         message_definition, msg_dependencies,
                                         qos_profile_to_yaml, qos_profiles_from_yaml,
                                         read_bag_info, repair_bag)
+from disk_helpers import full_disk_writer
 
 pytestmark = pytest.mark.pure
 
@@ -345,27 +345,8 @@ def test_unwritable_path_raises_one_line_bag_error(tmp_path: Path) -> None:
         Rosbag2Writer(tmp_path)
 
 
-class _FullDisk:
-    """File wrapper that raises ENOSPC once more than ``limit`` bytes were written."""
-
-    def __init__(self, fh, limit: int) -> None:
-        self._fh, self._limit = fh, limit
-
-    def write(self, data) -> int:
-        if self._fh.tell() + len(data) > self._limit:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return self._fh.write(data)
-
-    def __getattr__(self, name):
-        return getattr(self._fh, name)
-
-
 def test_disk_full_stops_cleanly_and_keeps_flushed_data(tmp_path: Path) -> None:
-    class Writer(Rosbag2Writer):
-        def _open_stream(self, path):
-            return _FullDisk(super()._open_stream(path), 6000)
-
-    w = Writer(tmp_path / 'full', flush_period_s=1e9, compression='none')
+    w = full_disk_writer(6000)(tmp_path / 'full', flush_period_s=1e9, compression='none')
     w.add_topic('/x', 'std_msgs/msg/String', schema_text='string data')
     written = 0
     with pytest.raises(BagError, match='disk full') as ei:
