@@ -150,13 +150,13 @@ class BagRecorder(Node):
             writer.close()
             raise
         self._writer = writer
+        self._now_ns = clock_ns_function(self.get_clock())   # receive time on the node clock
         self._all = bool(all_topics)
         self._wanted = [self.resolve_topic_name(t) for t in topic_list]
         self._exclude = {self.resolve_topic_name(t) for t in exclude}
         self._include_hidden = include_hidden
         self._depth = depth
         self._subs: dict[str, Any] = {}
-        self._drain_now: Callable[[], int] | None = None
         self._warned: set[str] = set()
         self._closed = False
         self.error: BagError | None = None
@@ -202,20 +202,13 @@ class BagRecorder(Node):
         the sender's DDS source timestamp. Also flushes when ``flush_period_s`` has passed (the
         flush timer needs an executor). A write error stops the recording as in a callback.
         """
-        if self._drain_now is None:
-            self._drain_now = clock_ns_function(self.get_clock())
-        now_ns = self._drain_now
-        write = self._writer.write
+        record = self._record
         written = 0
         for topic, sub in list(self._subs.items()):
             handle, msg_type = sub.handle, sub.msg_type
             taken = handle.take_message(msg_type, True)
             while taken is not None:
-                log_ns = now_ns()
-                try:
-                    write(topic, taken[0], log_ns, taken[1].get('source_timestamp') or log_ns)
-                except BagError as exc:
-                    self._on_write_error(exc)
+                if not record(topic, taken[0], taken[1].get('source_timestamp')):
                     return written
                 written += 1
                 taken = handle.take_message(msg_type, True)
@@ -296,28 +289,31 @@ class BagRecorder(Node):
         except BagError as exc:
             self._warn_once(topic, f'not recording {topic}: {exc}')
             return
-        writer_write = self._writer.write
-        now_ns = clock_ns_function(self.get_clock())
+        record = self._record
 
         def callback_with_info(data: bytes, info: dict[str, Any]) -> None:
-            log_ns = now_ns()
-            try:
-                writer_write(topic, data, log_ns, info.get('source_timestamp') or log_ns)
-            except BagError as exc:
-                self._on_write_error(exc)
+            record(topic, data, info.get('source_timestamp'))
 
         def callback_without_info(data: bytes) -> None:
-            log_ns = now_ns()
-            try:
-                writer_write(topic, data, log_ns, log_ns)
-            except BagError as exc:
-                self._on_write_error(exc)
+            record(topic, data, None)
 
         callback = callback_with_info if self._message_info else callback_without_info
 
         self._subs[topic] = self.create_subscription(
             msg_type, topic, callback, request_qos_for(profiles, self._depth), raw=True)
         self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _record(self, topic: str, data: bytes, publish_ns: int | None) -> bool:
+        """Write one received message, logged now on the node clock, published at
+        ``publish_ns`` (the receive time when unknown); False once a write error stopped the
+        recording (:meth:`_on_write_error`)."""
+        log_ns = self._now_ns()
+        try:
+            self._writer.write(topic, data, log_ns, publish_ns or log_ns)
+        except BagError as exc:
+            self._on_write_error(exc)
+            return False
+        return True
 
     def _on_write_error(self, exc: BagError) -> None:
         if self.error is not None:
