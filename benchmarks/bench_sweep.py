@@ -132,8 +132,7 @@ def run(quick: bool = False, seeds: int = 652, rounds: int = 3) -> dict:
                 busiest_share=_busiest_share(spec, s),
                 sweep='small' if spec.duration_s == small.duration_s and
                 spec.seeds == small.seeds else 'big'))
-            tables.setdefault(rows[name][-1]['sweep'], [])
-            tables[rows[name][-1]['sweep']].append(b''.join(_tables(out)))
+            tables.setdefault(rows[name][-1]['sweep'], []).append(b''.join(_tables(out)))
             shutil.rmtree(out, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -147,10 +147,9 @@ def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again()
     # engine's worker plugin gives every worker the settings the in-process engine runs with.
     # And the LocalCluster's workers run without the threads that woke every 10-100 ms for the
     # GIL (profiler, event-loop tick, monitors); this process's dask config is left as it was.
-    import dask
     import distributed  # noqa: F401  (its config defaults)
     from auv_plant_sim.sweep_engines import LOCAL_CLUSTER_CONFIG, worker_config
-    before = {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
+    before = worker_config(None)   # this process's values of the keys
     engine = DaskEngine(workers=1, scheduler=None)
     try:
         assert list(engine.batch_malloc().values()) == [True]
@@ -162,7 +161,7 @@ def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again()
     assert on_worker < 3_000, on_worker
     assert configs == [LOCAL_CLUSTER_CONFIG]
     assert threads == [{'profiler': False, 'tick_s': 1.0}]
-    assert {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG} == before
+    assert worker_config(None) == before
     assert before['distributed.worker.profile.enabled'] is True   # the default, here
 
 
