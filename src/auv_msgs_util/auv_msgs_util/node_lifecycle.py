@@ -1,18 +1,27 @@
-"""What the managed (lifecycle) nodes share: autostart, shutdown, the time-source phrase.
+"""What the managed (lifecycle) nodes share: autostart, shutdown, the time-source phrase and
+the watch over the publishers of their clock topic.
 
 The estimator and the controller are ``rclpy.lifecycle.LifecycleNode`` s (configure, activate,
 deactivate, cleanup, shutdown through ``/<node>/change_state``, as ``ros2 lifecycle set``
 uses). Their ``autostart`` parameter (default true) takes them to active in the constructor,
 so ``ros2 run`` alone closes the loop; with ``autostart:=false`` they wait in unconfigured.
+
+On sim time each of them says when more than one node publishes its ``/clock``
+(:func:`watch_clock`, the rule in :mod:`auv_msgs_util.clock_watch`), in its log and on its
+``/diagnostics`` (:func:`add_clock_diagnostics`).
 """
 
 from __future__ import annotations
 
 from typing import Any
+from weakref import WeakKeyDictionary
 
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 
+from auv_msgs_util.clock_watch import CLOCK_WATCH_PERIOD_S, WARN, ClockWatch, node_label
 from auv_msgs_util.ros_params import ParamSpec
 
 AUTOSTART = ParamSpec('autostart', True, 'Configure and activate at start-up; false waits in '
@@ -22,8 +31,10 @@ AUTOSTART = ParamSpec('autostart', True, 'Configure and activate at start-up; fa
 
 def start(node: LifecycleNode, autostart_on: bool) -> None:
     """Finish a lifecycle node's construction: guard its change_state service against
-    transitions its state does not have and, with ``autostart_on``, make it active."""
+    transitions its state does not have, watch its clock topic (:func:`watch_clock`) and, with
+    ``autostart_on``, make it active."""
     _guard_change_state(node)
+    watch_clock(node)
     if autostart_on:
         autostart(node)
 
@@ -52,6 +63,70 @@ def destroy_state_machine(node: LifecycleNode) -> None:
 def time_source(node: Node) -> str:
     """``'sim time (/clock)'`` or ``'system time'``, as the node's clock runs."""
     return 'sim time (/clock)' if node.get_parameter('use_sim_time').value else 'system time'
+
+
+_WATCHES: WeakKeyDictionary[Node, ClockWatch] = WeakKeyDictionary()
+
+
+def watch_clock(node: Node, period_s: float = CLOCK_WATCH_PERIOD_S) -> ClockWatch:
+    """Poll the publishers of ``node``'s clock topic every ``period_s`` [s] and log changes.
+
+    The topic is ``/clock`` as the node resolves it (remapping applies, as to the
+    subscription of its time source). A poll on sim time hands the fully qualified names of
+    the publishing nodes (``get_publishers_info_by_topic``) to a :class:`ClockWatch`, which
+    decides what to log: one WARN per change of a set of more than one, one INFO when it is
+    back to one. A node that does not subscribe the topic itself (its time set directly by an
+    in-process runner) and a node off sim time are not warned. The timer runs on steady
+    time, so a clock that stopped does not stop the watch.
+
+    Returns
+    -------
+    ClockWatch
+        The watch (its ``warning`` is what :func:`add_clock_diagnostics` reports).
+    """
+    topic = node.resolve_topic_name('/clock')
+    watch = ClockWatch(topic)
+    _WATCHES[node] = watch
+    me = (node.get_name(), node.get_namespace())
+
+    def poll() -> None:
+        if node.get_parameter('use_sim_time').value:
+            publishers = [node_label(i.node_name, i.node_namespace)
+                          for i in node.get_publishers_info_by_topic(topic)]
+            listening = len(publishers) < 2 or any(
+                (i.node_name, i.node_namespace) == me
+                for i in node.get_subscriptions_info_by_topic(topic))
+        else:
+            publishers, listening = [], False
+        said = watch.update(publishers, listening)
+        if said is not None:
+            level, line = said
+            if level == WARN:       # one call site per severity (rclpy's logger insists)
+                node.get_logger().warning(line)
+            else:
+                node.get_logger().info(line)
+
+    node.create_timer(period_s, poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    return watch
+
+
+def add_clock_diagnostics(node: Node, status: DiagnosticStatus) -> DiagnosticStatus:
+    """Add ``node``'s clock warning (:func:`watch_clock`) to ``status`` and return it.
+
+    While more than one node publishes the clock topic the level is at least WARN, the
+    message ends with ``; N publishers on /clock: /a, /b`` and the key ``clock_publishers``
+    lists them; otherwise ``status`` is unchanged.
+    """
+    watch = _WATCHES.get(node)
+    if watch is None or watch.warning is None:
+        return status
+    names = ', '.join(sorted(set(watch.publishers)))
+    if status.level < DiagnosticStatus.WARN:
+        status.level = DiagnosticStatus.WARN
+    status.message += (f'; {len(watch.publishers)} publishers on {watch.topic}: {names}'
+                       if status.message else watch.warning)
+    status.values.append(KeyValue(key='clock_publishers', value=names))
+    return status
 
 
 def shutdown(node: Node, reason: str) -> None:
