@@ -5,7 +5,9 @@
 sections (footer and summary CRC checked) and :meth:`BagReader.messages` then reads the data
 once, streamed: each chunk is checked before its messages are returned and the file-wide
 checks raise :class:`~auv_msgs_util.bag_common.BagError` at the end, so a command that needs
-the topics and then the messages reads the bag once.
+the topics and then the messages reads the bag once. Damage that ``auv-servo bag repair``
+recovers from ends its one-line message with that command (:func:`repair_hint`), whichever
+command opened the bag.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from __future__ import annotations
 import bisect
 import heapq
 import os
+import shlex
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, NamedTuple
@@ -20,11 +24,27 @@ from typing import Any, Iterable, Iterator, Mapping, NamedTuple
 import yaml
 
 from auv_msgs_util.bag_common import BagError, one_line
-from auv_msgs_util.mcap_scan import McapScan, McapSummary, iter_scan, read_summary, scan_mcap
+from auv_msgs_util.mcap_scan import (McapScan, McapSummary, RepairableBagError, iter_scan,
+                                     read_summary, scan_mcap)
 
 __all__ = ['BagInfo', 'BagMessage', 'BagReader', 'ChannelRef', 'MessageStream', 'TopicInfo',
            'check_rosbag2_metadata', 'iter_messages', 'open_bag', 'read_bag_info',
-           'resolve_bag', 'scan_bag', 'topic_infos']
+           'repair_hint', 'resolve_bag', 'scan_bag', 'topic_infos']
+
+
+def repair_hint(bag: str | os.PathLike[str]) -> str:
+    """What to do about a damaged or truncated bag: the end of its one-line error."""
+    return f'to recover the intact messages: auv-servo bag repair {shlex.quote(str(bag))}'
+
+
+@contextmanager
+def _repairable(bag: str | os.PathLike[str]) -> Iterator[None]:
+    """Re-raise a :class:`RepairableBagError` as a :class:`BagError` ending with
+    :func:`repair_hint` for ``bag`` (the path the user gave)."""
+    try:
+        yield
+    except RepairableBagError as exc:
+        raise BagError(f'{one_line(exc)}; {repair_hint(bag)}') from None
 
 
 class BagMessage(NamedTuple):
@@ -93,7 +113,7 @@ def resolve_bag(path: str | os.PathLike[str]) -> tuple[Path, list[Path], dict | 
             files = [p / str(x) for x in info['relative_file_paths']]
         except (yaml.YAMLError, KeyError, TypeError, UnicodeDecodeError) as exc:
             raise BagError(f'{meta_path} is not valid rosbag2 metadata: '
-                           f'{one_line(exc)}') from None
+                           f'{one_line(exc)}; {repair_hint(p)}') from None
         if info.get('storage_identifier') != 'mcap':
             raise BagError(f'{p} uses storage {info.get("storage_identifier")!r}, '
                            'only mcap is supported')
@@ -140,12 +160,13 @@ def check_rosbag2_metadata(path: Path, scan: McapScan, infos: Mapping[str, Topic
                   for t in meta.get('topics_with_message_count') or []}
         total = int(meta['message_count'])
     except (yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise BagError(f'{path} has a corrupted rosbag2 metadata record: '
-                       f'{one_line(exc)}') from None
+        raise RepairableBagError(f'{path} has a corrupted rosbag2 metadata record: '
+                                 f'{one_line(exc)}') from None
     actual = {k: v.message_count for k, v in infos.items()}
     if total != sum(scan.counts.values()) or any(actual.get(k, 0) != v
                                                  for k, v in listed.items()):
-        raise BagError(f'{path} is corrupted: rosbag2 metadata counts do not match messages')
+        raise RepairableBagError(f'{path} is corrupted: rosbag2 metadata counts do not match '
+                                 'messages')
     return meta
 
 
@@ -165,8 +186,14 @@ def read_bag_info(path: str | os.PathLike[str]) -> BagInfo:
     Raises
     ------
     BagError
-        Missing, not MCAP, truncated or corrupted input (one-line reason).
+        Missing, not MCAP, truncated or corrupted input (one-line reason; ending with
+        :func:`repair_hint` where a repair recovers it).
     """
+    with _repairable(path):
+        return _read_bag_info(path)
+
+
+def _read_bag_info(path: str | os.PathLike[str]) -> BagInfo:
     root, files, meta = resolve_bag(path)
     topics: dict[str, TopicInfo] = {}
     start, end, total, profile, complete = None, None, 0, '', True
@@ -213,7 +240,12 @@ class BagReader:
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
+        with _repairable(path):
+            self._open(path)
+
+    def _open(self, path: str | os.PathLike[str]) -> None:
         root, files, meta = resolve_bag(path)
+        self._bag = path
         self.files = files
         self._release_times: list[list[int] | None] = []
         topics: dict[str, TopicInfo] = {}
@@ -221,10 +253,9 @@ class BagReader:
         for f in files:
             s = read_summary(f)
             if s is None:
-                raise BagError(f'{f} is truncated or incomplete (no summary): auv-servo bag '
-                               'repair completes it')
+                raise RepairableBagError(f'{f} is truncated or incomplete (no summary)')
             if s.statistics is None:     # not written by rosbag2 or this package: count
-                info = read_bag_info(f)
+                info = _read_bag_info(f)
                 _merge_topics(topics, info.topics)
                 n, lo, hi = info.message_count, info.start_ns, info.end_ns
                 self._release_times.append(None)
@@ -251,7 +282,7 @@ class BagReader:
         chunk's messages are returned.
         """
         return MessageStream(self.files, self._release_times,
-                             set(topics) if topics is not None else None)
+                             set(topics) if topics is not None else None, bag=self._bag)
 
 
 def _release_times(s: McapSummary) -> list[int] | None:
@@ -280,8 +311,9 @@ class MessageStream(Iterator[BagMessage]):
     """
 
     def __init__(self, files: list[Path], release: list[list[int] | None],
-                 wanted: set[str] | None) -> None:
+                 wanted: set[str] | None, bag: str | os.PathLike[str] | None = None) -> None:
         self.held = 0
+        self._bag = bag
         self.max_held = 0
         self._wanted = wanted
         streams = [self._file_messages(fi, f, release[fi]) for fi, f in enumerate(files)]
@@ -295,6 +327,11 @@ class MessageStream(Iterator[BagMessage]):
         return next(self._it)
 
     def _file_messages(self, fi: int, path: Path, release: list[int] | None) \
+            -> Iterator[tuple[int, int, int, BagMessage]]:
+        with _repairable(path if self._bag is None else self._bag):
+            yield from self._file_rows(fi, path, release)
+
+    def _file_rows(self, fi: int, path: Path, release: list[int] | None) \
             -> Iterator[tuple[int, int, int, BagMessage]]:
         held: list[tuple[int, int, int, BagMessage]] = []      # sorted
         names: dict[int, tuple[str, str]] = {}
@@ -360,8 +397,14 @@ def scan_bag(path: str | os.PathLike[str], on_channel: Any, *, progress: Any = N
     Raises
     ------
     BagError
-        Missing, not MCAP, truncated or corrupted input (one-line reason).
+        Missing, not MCAP, truncated or corrupted input (one-line reason; ending with
+        :func:`repair_hint` where a repair recovers it).
     """
+    with _repairable(path):
+        return _scan_bag(path, on_channel, progress)
+
+
+def _scan_bag(path: str | os.PathLike[str], on_channel: Any, progress: Any) -> int:
     def register(ch: Any, schema: Any) -> Any:
         return on_channel(ChannelRef(ch.topic, ch.schema_id, schema.name if schema else ''))
 

@@ -21,11 +21,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        description='topics, types, message counts and duration of a bag')
     p.add_argument('bag', metavar='BAG', help='bag folder or .mcap file')
     p.set_defaults(_bag_action=_info)
-    p = sub.add_parser('repair', help='complete a bag whose recorder died (missing summary, '
-                                      'truncated tail)',
-                       description='complete a bag whose recorder died: recovers every intact '
-                                   'message, rewrites the MCAP summary and metadata.yaml')
+    p = sub.add_parser(
+        'repair', help='recover every intact message of a damaged or truncated bag (the '
+                       'original is kept)',
+        description='Recover a damaged or truncated bag (a killed recorder, a bit flip, a bad '
+                    'record). Every intact chunk is kept: a chunk that fails its CRC or does '
+                    'not decompress is dropped whole, after a damaged record the scan resumes '
+                    'at the next intact chunk, a cut tail is dropped; what was dropped is '
+                    'printed per topic (message count and log-time range). A damaged .mcap '
+                    'is rewritten complete and its original kept beside it as '
+                    '<file>.mcap.damaged (a replaced metadata.yaml as metadata.yaml.damaged); '
+                    'with --out DIR the repaired bag goes to DIR and BAG is only read. A bag '
+                    'that reads cleanly is left untouched ("nothing to repair"). Split bags '
+                    '(several .mcap files) are repaired file by file, metadata.yaml rewritten '
+                    'to match what was kept.')
     p.add_argument('bag', metavar='BAG', help='bag folder or .mcap file')
+    p.add_argument('--out', metavar='DIR', default=None,
+                   help='write the repaired bag to this new folder and leave BAG untouched '
+                        '(default: repair in place, keeping each original as *.damaged)')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace an existing bag in DIR (default: refuse)')
     p.set_defaults(_bag_action=_repair)
 
 
@@ -50,10 +65,8 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _repair(args: argparse.Namespace) -> int:
-    report = repair_bag(args.bag)
+    report = repair_bag(args.bag, out=args.out, overwrite=args.overwrite)
     print(str(report))
-    for topic, n in sorted(report.topic_counts.items()):
-        print(f'  {topic}: {n}')
     return 0
 
 

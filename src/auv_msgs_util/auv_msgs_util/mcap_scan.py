@@ -1,10 +1,14 @@
 """The one MCAP parser of the project: a validating record scanner (strict or tolerant).
 
 ``strict``: every inconsistency raises :class:`~auv_msgs_util.bag_common.BagError`, the
-summary must be present and all CRCs must match. Tolerant: stop at the first bad or
-incomplete record and report the readable prefix (for repair); what only the strict mode
-rejects is noted in :attr:`McapScan.strict_problem`, so one tolerant pass tells whether the
-strict reader would accept the file. :func:`iter_scan` yields after every chunk, so a reader
+summary must be present and all CRCs must match; what ``auv-servo bag repair`` can recover
+from raises :class:`RepairableBagError`. Tolerant (for repair): a chunk that does not
+decompress or fails its CRC is skipped whole, a damaged or cut record makes the scan resume
+at the next intact chunk (fields adding up, CRC matching); each skip is noted in
+:attr:`McapScan.skipped` with the chunks it lost (from the message indexes after a skipped
+chunk, or the summary's chunk index). What only the strict mode rejects is noted in
+:attr:`McapScan.strict_problem`, so one tolerant pass tells whether the strict reader would
+accept the file. :func:`iter_scan` yields after every chunk, so a reader
 can stream messages with memory bounded by a chunk; :func:`read_summary` reads only the
 summary section at the end of a file.
 """
@@ -28,8 +32,45 @@ from mcap.records import Channel, ChunkIndex, Footer, Header, Metadata, Schema, 
 
 from auv_msgs_util.bag_common import MCAP_MAGIC, BagError, one_line
 
-__all__ = ['McapScan', 'McapSummary', 'ScannedMessage', 'iter_scan', 'read_summary',
-           'scan_mcap']
+__all__ = ['McapScan', 'McapSummary', 'RepairableBagError', 'ScannedMessage', 'SkippedChunk',
+           'SkippedSpan', 'iter_scan', 'read_summary', 'scan_mcap']
+
+
+class RepairableBagError(BagError):
+    """The bag is damaged or truncated in a way ``auv-servo bag repair`` recovers from
+    (``bag_reader`` adds the repair command to the message)."""
+
+
+@dataclass
+class SkippedChunk:
+    """A chunk a tolerant scan could not keep.
+
+    ``per_channel`` maps a channel id to [message count, lowest, highest log time [ns]]
+    from the chunk's message indexes; ``None`` if those were not readable.
+    """
+
+    offset: int
+    start_ns: int
+    end_ns: int
+    per_channel: dict[int, list[int]] | None
+
+
+@dataclass
+class SkippedSpan:
+    """Bytes ``start .. end`` a tolerant scan skipped (damaged or cut), and why.
+
+    ``chunks``: the chunks lost in them; ``complete``: that list is known to be all of them
+    (the span is one chunk, or the summary's chunk index covers it). ``prev_ns`` /
+    ``next_ns``: the highest kept log time before and the lowest after the span [ns].
+    """
+
+    start: int
+    end: int
+    reason: str
+    chunks: list[SkippedChunk] = field(default_factory=list)
+    complete: bool = False
+    prev_ns: int | None = None
+    next_ns: int | None = None
 
 
 @dataclass
@@ -67,6 +108,10 @@ class McapScan:
     log_start: int | None = None                              # lowest log time [ns]
     log_end: int | None = None                                # highest log time [ns]
     unchunked: int = 0                                        # message records outside chunks
+    skipped: list[SkippedSpan] = field(default_factory=list)  # tolerant: what was skipped
+    # tolerant: the file's own summary, for channels defined only in a skipped chunk and the
+    # chunks of a skipped span
+    fallback: McapSummary | None = None
 
     def reject(self, strict: bool, reason: str) -> None:
         """Raise (strict) or note (tolerant) what only the strict mode rejects."""
@@ -91,6 +136,20 @@ def _register_channel(scan: McapScan, ch: Channel) -> None:
             scan.handlers[ch.id] = scan.on_channel(ch, scan.schemas.get(ch.schema_id))
 
 
+def _adopt_channel(scan: McapScan, cid: int) -> bool:
+    """Register channel ``cid`` (and its schema) from the summary a tolerant scan was given
+    (its definition was in a skipped chunk); False if it has none."""
+    s = scan.fallback
+    if s is None or cid not in s.channels:
+        return False
+    ch = s.channels[cid]
+    if ch.schema_id in s.schemas and ch.schema_id not in scan.schemas:
+        scan.schemas[ch.schema_id] = s.schemas[ch.schema_id]
+    scan.reject(False, f'channel {cid} is defined only in the summary')
+    _register_channel(scan, ch)
+    return True
+
+
 class _Corrupt(Exception):
     pass
 
@@ -112,6 +171,7 @@ def _body_stream(body: bytes) -> _StrictStream:
 _MSG_HDR = struct.Struct('<HIQQ')
 _KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 _REC_HDR = struct.Struct('<BQ')
+_CHUNK_OPCODE = bytes([Opcode.CHUNK])
 
 
 def _parse_chunk_records(data: bytes, scan: McapScan, *, strict: bool,
@@ -133,7 +193,7 @@ def _parse_chunk_records(data: bytes, scan: McapScan, *, strict: bool,
             if length < 22:
                 raise _Corrupt('message record too short')
             cid, seq, log_t, pub_t = unpack_msg(data, start)
-            if cid not in counts:
+            if cid not in counts and not _adopt_channel(scan, cid):
                 raise _Corrupt(f'message refers to unknown channel {cid}')
             counts[cid] += 1
             count += 1
@@ -178,18 +238,22 @@ def _decompress(compression: str, payload: bytes, size: int) -> bytes:
 
 
 def iter_scan(path: Path, *, strict: bool, want_data: bool = True,
-              on_channel: Any = None, progress: Any = None) -> Iterator[McapScan]:
+              on_channel: Any = None, progress: Any = None,
+              fallback: McapSummary | None = None) -> Iterator[McapScan]:
     """Scan an MCAP file record by record, yielding the scan after every chunk.
 
     ``strict``: every inconsistency raises :class:`BagError`, the summary must be present
     and all CRCs must match (a chunk's CRC is checked before its messages are yielded; the
-    file-wide checks raise after the last yield). Otherwise stop at the first bad or
-    incomplete record and report the readable prefix in ``good_offset`` and ``problem``.
+    file-wide checks raise after the last yield). Otherwise skip damaged chunks and
+    records (see the module docstring): ``problem`` is the first damage, ``skipped`` lists
+    every skip; ``fallback`` (the file's summary, if readable) defines the channels of a
+    skipped chunk and tells which chunks a damaged span held.
     With ``on_channel`` the messages are streamed to per-channel handlers instead of
     collected (see :class:`McapScan`); else a consumer may take and clear ``scan.messages``
     at each yield, holding one chunk at a time. The last yield is the finished scan.
     """
-    scan = McapScan(on_channel=on_channel, progress=progress)
+    scan = McapScan(on_channel=on_channel, progress=progress,
+                    fallback=None if strict else fallback)
     try:
         fh = open(path, 'rb')
     except FileNotFoundError:
@@ -210,13 +274,155 @@ def iter_scan(path: Path, *, strict: bool, want_data: bool = True,
 
 
 def scan_mcap(path: Path, *, strict: bool, want_data: bool = True,
-              on_channel: Any = None, progress: Any = None) -> McapScan:
+              on_channel: Any = None, progress: Any = None,
+              fallback: McapSummary | None = None) -> McapScan:
     """Scan a whole MCAP file (see :func:`iter_scan`) and return the finished scan."""
     scan = McapScan()
     for scan in iter_scan(path, strict=strict, want_data=want_data, on_channel=on_channel,
-                          progress=progress):
+                          progress=progress, fallback=fallback):
         pass
     return scan
+
+
+def _chunk_header(buf: Any, start: int, length: int) -> tuple[int, int, int, int, str, int]:
+    """(start, end log time, uncompressed size, CRC, compression, payload offset) of the
+    chunk record body at ``start``; :class:`_Corrupt` if its fields do not add up."""
+    if length < 40:
+        raise _Corrupt('chunk record too short')
+    t0, t1, usize, ucrc, clen = struct.unpack_from('<QQQII', buf, start)
+    if 32 + clen + 8 > length:
+        raise _Corrupt('chunk header is inconsistent')
+    comp = bytes(buf[start + 32:start + 32 + clen]).decode('utf-8')
+    (dlen,) = struct.unpack_from('<Q', buf, start + 32 + clen)
+    if 40 + clen + dlen != length:
+        raise _Corrupt('chunk payload size does not match its record')
+    return t0, t1, usize, ucrc, comp, start + 40 + clen
+
+
+def _chunk_data(buf: Any, pos: int, comp: str, payload: int, end: int, usize: int,
+                ucrc: int, scan: McapScan, strict: bool) -> bytes:
+    """The decompressed, CRC-checked records of the chunk at ``pos``."""
+    try:
+        data = _decompress(comp, buf[payload:end], usize)
+    except zstandard.ZstdError as exc:
+        raise _Corrupt(f'chunk does not decompress ({exc})') from None
+    crc_ok = bool(ucrc) and zlib.crc32(data) == ucrc
+    if ucrc and not crc_ok:
+        raise _Corrupt(f'chunk CRC mismatch at byte {pos}')
+    if len(data) != usize:
+        if strict or not crc_ok:
+            raise _Corrupt('chunk decompresses to the wrong size')
+        scan.reject(strict, f'chunk at byte {pos} has a wrong uncompressed size')
+    return data
+
+
+def _records_framed(data: bytes) -> bool:
+    """True if ``data`` is a sequence of whole message, schema and channel records."""
+    pos, n = 0, len(data)
+    while pos < n:
+        if pos + 9 > n:
+            return False
+        opcode, length = _REC_HDR.unpack_from(data, pos)
+        pos += 9 + length
+        if pos > n or opcode not in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
+            return False
+    return True
+
+
+def _intact_chunk(buf: Any, size: int, pos: int) -> bool:
+    """True if bytes ``pos..`` hold a whole chunk record (any opcode byte): its fields add up,
+    it decompresses, and its CRC matches (its records are whole where it has no CRC)."""
+    if pos + 9 + 40 > size:
+        return False
+    (length,) = struct.unpack_from('<Q', buf, pos + 1)
+    if pos + 9 + length > size:
+        return False
+    try:
+        t0, t1, usize, ucrc, comp, payload = _chunk_header(buf, pos + 9, length)
+        if comp not in ('', 'zstd', 'lz4') or t0 > t1 or usize > 1 << 32:
+            return False
+        data = _decompress(comp, buf[payload:pos + 9 + length], usize)
+    except Exception:        # any failure: not an intact chunk
+        return False
+    if ucrc:
+        return zlib.crc32(data) == ucrc
+    return len(data) == usize and _records_framed(data)
+
+
+def _next_intact_chunk(buf: Any, size: int, pos: int) -> int | None:
+    """Offset of the first intact chunk record (:func:`_intact_chunk`) at or after ``pos``."""
+    while pos + 9 + 40 <= size:
+        pos = buf.find(_CHUNK_OPCODE, pos)
+        if pos < 0:
+            return None
+        if _intact_chunk(buf, size, pos):
+            return pos
+        pos += 1
+    return None
+
+
+def _index_entries(buf: Any, start: int, length: int) -> tuple[int, list[int]] | None:
+    """(channel id, [count, lowest, highest log time]) of a message index record body, or
+    ``None`` if it is malformed."""
+    if length < 6:
+        return None
+    cid, n = struct.unpack_from('<HI', buf, start)
+    if 6 + n != length or n % 16:
+        return None
+    if not n:
+        return cid, [0, -1, -1]
+    times = struct.unpack_from(f'<{n // 8}Q', buf, start + 6)[0::2]
+    return cid, [len(times), min(times), max(times)]
+
+
+def _note_index(chunk: SkippedChunk, buf: Any, start: int, length: int) -> None:
+    entry = _index_entries(buf, start, length)
+    if entry is None:
+        return
+    if chunk.per_channel is None:
+        chunk.per_channel = {}
+    chunk.per_channel[entry[0]] = entry[1]
+
+
+def _summary_chunks(buf: Any, size: int, summary: McapSummary, lo: int, hi: int) \
+        -> list[SkippedChunk]:
+    """The chunks the summary's chunk index puts in bytes ``lo..hi``, with the message
+    counts of their message indexes where those are readable."""
+    out = []
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if not lo <= ci.chunk_start_offset < hi:
+            continue
+        chunk = SkippedChunk(ci.chunk_start_offset, ci.message_start_time,
+                             ci.message_end_time, {})
+        for cid, off in ci.message_index_offsets.items():
+            entry = None
+            if off + 9 <= size:
+                opcode, length = _REC_HDR.unpack_from(buf, off)
+                if opcode == Opcode.MESSAGE_INDEX and off + 9 + length <= size:
+                    entry = _index_entries(buf, off + 9, length)
+            if entry is None or entry[0] != cid:
+                chunk.per_channel = None
+                break
+            assert chunk.per_channel is not None
+            chunk.per_channel[cid] = entry[1]
+        out.append(chunk)
+    return out
+
+
+def _skip(scan: McapScan, buf: Any, size: int, lo: int, hi: int, reason: str) -> SkippedSpan:
+    """Note bytes ``lo..hi`` as skipped (damaged), with the chunks they held if known."""
+    span = SkippedSpan(lo, hi, reason, prev_ns=scan.log_end)
+    if scan.fallback is not None and scan.fallback.chunk_indexes:
+        span.chunks = _summary_chunks(buf, size, scan.fallback, lo, hi)
+        span.complete = True
+    elif lo + 9 + 16 <= size and buf[lo] == Opcode.CHUNK:
+        t0, t1 = struct.unpack_from('<QQ', buf, lo + 9)
+        if t0 <= t1:
+            span.chunks = [SkippedChunk(lo, t0, t1, None)]
+    scan.skipped.append(span)
+    if not scan.problem:
+        scan.problem = reason
+    return span
 
 
 def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data: bool,
@@ -228,8 +434,9 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
     stat_checked_counts: dict[int, int] = {}
     chunk_offsets: list[int] = []
     chunk_index_offsets: list[int] = []
-    try:
-        while True:
+    dropped: SkippedChunk | None = None        # a skipped chunk whose message indexes follow
+    while True:
+        try:
             if pos + 9 > size:
                 raise _Corrupt('file ends inside a record header (truncated)')
             opcode, length = _REC_HDR.unpack_from(buf, pos)
@@ -237,6 +444,12 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
             if end > size:
                 raise _Corrupt(f'record at byte {pos} overruns the end of the file '
                                '(truncated)')
+            if opcode != Opcode.MESSAGE_INDEX:
+                dropped = None
+            if (not strict and seen_header and summary_start_pos is None
+                    and opcode != Opcode.CHUNK and _intact_chunk(buf, size, pos)):
+                scan.reject(strict, f'chunk at byte {pos} has a damaged opcode')
+                opcode = Opcode.CHUNK
             if not seen_header:
                 if opcode != Opcode.HEADER:
                     raise _Corrupt('first record is not an MCAP header')
@@ -246,32 +459,35 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
                     scan.reject(strict, f"MCAP profile is {hdr.profile!r}, expected 'ros2'")
                 seen_header = True
             elif opcode == Opcode.CHUNK:
-                body = buf[start:end]
-                if length < 40:
-                    raise _Corrupt('chunk record too short')
-                t0, t1, usize, ucrc = struct.unpack_from('<QQQI', body, 0)
-                (clen,) = struct.unpack_from('<I', body, 28)
-                if 32 + clen + 8 > length:
-                    raise _Corrupt('chunk header is inconsistent')
-                comp = bytes(body[32:32 + clen]).decode('utf-8')
-                (dlen,) = struct.unpack_from('<Q', body, 32 + clen)
-                if 40 + clen + dlen != length:
-                    raise _Corrupt('chunk payload size does not match its record')
-                payload = body[40 + clen:]
+                t0, t1, usize, ucrc, comp, payload = _chunk_header(buf, start, length)
+                n0 = len(scan.messages)
+                counts0 = None if strict else dict(scan.counts)
                 try:
-                    data = _decompress(comp, payload, usize)
-                except zstandard.ZstdError as exc:
-                    raise _Corrupt(f'chunk does not decompress ({exc})') from None
-                if len(data) != usize:
-                    raise _Corrupt('chunk decompresses to the wrong size')
-                if ucrc and zlib.crc32(data) != ucrc:
-                    raise _Corrupt(f'chunk CRC mismatch at byte {pos}')
-                count, lo, hi = _parse_chunk_records(data, scan, strict=strict,
-                                                     want_data=want_data)
+                    data = _chunk_data(buf, pos, comp, payload, end, usize, ucrc, scan, strict)
+                    count, lo, hi = _parse_chunk_records(data, scan, strict=strict,
+                                                         want_data=want_data)
+                except (_Corrupt, McapError, struct.error, UnicodeDecodeError, ValueError,
+                        IndexError) as exc:
+                    if strict or counts0 is None:
+                        raise
+                    del scan.messages[n0:]          # a chunk is kept whole or not at all
+                    for k in scan.counts:
+                        scan.counts[k] = counts0.get(k, 0)
+                    reason = str(exc) if isinstance(exc, _Corrupt) else \
+                        f'malformed chunk at byte {pos}: {one_line(exc)}'
+                    span = _skip(scan, buf, size, pos, end, reason)
+                    if not span.chunks or span.chunks[0].offset != pos:
+                        span.chunks = [SkippedChunk(pos, t0, t1, None)]
+                    span.complete = True
+                    dropped = span.chunks[0]
+                    pos = end
+                    continue
                 if count and (lo != t0 or hi != t1):
                     scan.reject(strict, 'chunk time range does not match its messages')
                 if count:
                     scan.note_times(lo, hi)
+                    if scan.skipped and scan.skipped[-1].next_ns is None:
+                        scan.skipped[-1].next_ns = lo
                 scan.chunk_count += 1
                 chunk_offsets.append(pos)
                 if scan.progress is not None:
@@ -285,7 +501,7 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
                 if length < 22:
                     raise _Corrupt('message record too short')
                 cid, seq, log_t, pub_t = _MSG_HDR.unpack_from(buf, start)
-                if cid not in scan.counts:
+                if cid not in scan.counts and not _adopt_channel(scan, cid):
                     raise _Corrupt(f'message refers to unknown channel {cid}')
                 scan.counts[cid] += 1
                 scan.unchunked += 1
@@ -316,14 +532,22 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
                     scan.reject(strict, f'summary channel {ch.id} differs from the data '
                                 'section')
             elif opcode == Opcode.MESSAGE_INDEX:
-                pass   # one entry per message: covered by the data-section CRC, not parsed
+                # one entry per message: covered by the data-section CRC, not parsed (but
+                # checked when tolerant, and counted for a skipped chunk)
+                if not strict and summary_start_pos is None:
+                    if _index_entries(buf, start, length) is None:
+                        raise _Corrupt(f'malformed message index at byte {pos}')
+                    if dropped is not None:
+                        _note_index(dropped, buf, start, length)
             elif opcode == Opcode.METADATA:
                 md = Metadata.read(_body_stream(buf[start:end]))
                 scan.metadata[md.name] = md.metadata
             elif opcode == Opcode.DATA_END:
                 (crc,) = struct.unpack_from('<I', buf, start) if length >= 4 else (0,)
                 if crc and zlib.crc32(buf[0:pos]) != crc:
-                    raise _Corrupt('data section CRC mismatch (file is corrupted)')
+                    if strict:
+                        raise _Corrupt('data section CRC mismatch (file is corrupted)')
+                    scan.reject(strict, 'data section CRC mismatch')
                 summary_start_pos = end
                 scan.good_offset = pos
             elif opcode == Opcode.STATISTICS:
@@ -352,14 +576,24 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
             pos = end
             if summary_start_pos is None:
                 scan.good_offset = pos
-    except _Corrupt as exc:
-        scan.problem = str(exc)
-    except (McapError, struct.error, UnicodeDecodeError, ValueError, IndexError) as exc:
-        scan.problem = f'malformed record at byte {pos}: {one_line(exc)}'
+            continue
+        except _Corrupt as exc:
+            problem = str(exc)
+        except (McapError, struct.error, UnicodeDecodeError, ValueError, IndexError) as exc:
+            problem = f'malformed record at byte {pos}: {one_line(exc)}'
+        if strict or not seen_header or summary_start_pos is not None or pos >= size:
+            scan.problem = scan.problem or problem
+            break
+        # tolerant: skip to the next intact chunk (or drop the rest of the file)
+        nxt = _next_intact_chunk(buf, size, pos + 1)
+        _skip(scan, buf, size, pos, size if nxt is None else nxt, problem)
+        if nxt is None:
+            break
+        pos = nxt
     if not seen_header and not scan.problem:
         scan.problem = 'no MCAP header record'
     if strict and scan.problem:
-        raise BagError(f'{path} is corrupted or truncated: {scan.problem}')
+        raise RepairableBagError(f'{path} is corrupted or truncated: {scan.problem}')
     if scan.statistics is not None:
         if scan.statistics.message_count != sum(scan.counts.values()) or any(
                 stat_checked_counts.get(k, 0) != v for k, v in scan.counts.items() if v):
@@ -372,7 +606,7 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
 
 def _final_reject(scan: McapScan, strict: bool, reason: str) -> None:
     if strict:
-        raise BagError(reason)
+        raise RepairableBagError(reason)
     if not scan.strict_problem:
         scan.strict_problem = reason
 
@@ -451,7 +685,8 @@ def read_summary(path: Path) -> McapSummary | None:
                     out.chunk_indexes.append(ChunkIndex.read(body))
                 pos = stop
         except _Corrupt as exc:
-            raise BagError(f'{path} is corrupted: {exc}') from None
+            raise RepairableBagError(f'{path} is corrupted: {exc}') from None
         except (McapError, struct.error, UnicodeDecodeError, ValueError, IndexError) as exc:
-            raise BagError(f'{path} has a malformed summary: {one_line(exc)}') from None
+            raise RepairableBagError(f'{path} has a malformed summary: {one_line(exc)}') \
+                from None
     return out
