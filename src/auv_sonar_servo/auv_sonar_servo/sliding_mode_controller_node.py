@@ -16,7 +16,11 @@ of ln tau over the observer bank), and at ``diagnostics_rate_hz`` ``/diagnostics
 Stand-off: a setpoint outside ``[-max_standoff, -min_standoff]`` (m, target frame) or a
 ``/setpoint`` whose ``header.frame_id`` is neither empty nor ``target_frame`` is refused and
 the previous setpoint kept: ``ros2 param set`` gets the reason; on ``/setpoint`` the first
-refusal of a burst is one WARN, and ``/diagnostics`` counts them (``setpoints_refused``).
+refusal of a burst is one WARN, and ``/diagnostics`` counts them (``setpoints_refused``). An
+accepted ``/setpoint`` sets the ``setpoint`` parameter (one parameter event when the value
+changes), so ``ros2 param get`` shows the setpoint in use and a later ``ros2 param set``
+still applies; ``/diagnostics`` shows it (``setpoint_m``) and where it came from
+(``setpoint_source``: ``parameter`` or ``topic``).
 
 Failsafe: when the newest estimate is older than ``estimate_timeout_s`` or not finite the
 node commands zero propeller speed, freezes the integrator and reports ERROR; it resumes from
@@ -39,6 +43,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelWithCovarianceStamped, PointStamped
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -127,6 +132,10 @@ STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err',
                'n_unlimited')
 
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: ``setpoint_source`` on /diagnostics: the setpoint in use was set as a parameter, or came
+#: on the ``/setpoint`` topic (which also set the parameter).
+SOURCE_PARAMETER = 'parameter'
+SOURCE_TOPIC = 'topic'
 
 
 class SlidingModeControllerNode(LifecycleNode):
@@ -139,6 +148,8 @@ class SlidingModeControllerNode(LifecycleNode):
                                            1.0 / v['control_rate_hz'], v['estimate_timeout_s'])
         p = self.controller.params
         self.setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
+        self.setpoint_source = SOURCE_PARAMETER     # where self.setpoint came from
+        self._setting_from_topic = False    # True while _on_setpoint sets the parameter
         self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
         self.target_frame = prefixed_frame(self.frame_prefix, v['target_frame'])
         self.setpoints_refused = 0          # /setpoint messages refused since start
@@ -174,6 +185,7 @@ class SlidingModeControllerNode(LifecycleNode):
                                            _RELIABLE)
         sp_sub = self.create_subscription(PointStamped, 'setpoint', self._on_setpoint,
                                           _RELIABLE)
+        self._setpoint_topic = sp_sub.topic_name
         self.disturbance_pub = self.create_lifecycle_publisher(
             AccelWithCovarianceStamped, 'disturbance_estimate', _RELIABLE)
         self.lag_pub = self.create_lifecycle_publisher(JointState, 'controller/lag_estimate',
@@ -259,7 +271,8 @@ class SlidingModeControllerNode(LifecycleNode):
                                       new.max_standoff, 'setpoint' if 'setpoint' in changes
                                       else 'setpoint (in use)')
             if 'setpoint' in changes:
-                self._accept_setpoint(setpoint)
+                self._accept_setpoint(setpoint, SOURCE_TOPIC if self._setting_from_topic
+                                      else SOURCE_PARAMETER)
         if 'estimate_timeout_s' in changes:
             self.pipeline.estimate_timeout_s = float(changes['estimate_timeout_s'])
         self.controller.params = new
@@ -321,14 +334,26 @@ class SlidingModeControllerNode(LifecycleNode):
                 self.get_logger().warn(f'refused {exc}; keeping setpoint {self.setpoint:g} m '
                                        '(further refusals are counted on /diagnostics)')
             return
-        self._accept_setpoint(x)
+        if x == self.setpoint:              # the parameter holds it already: no event
+            self._accept_setpoint(x, SOURCE_TOPIC)
+            return
+        # through the parameter, so that `ros2 param get` shows the setpoint in use; the set
+        # runs _apply_parameters (the same stand-off rule) and publishes one parameter event
+        self._setting_from_topic = True
+        try:
+            result = self.set_parameters([Parameter('setpoint', Parameter.Type.DOUBLE, x)])[0]
+        finally:
+            self._setting_from_topic = False
+        if not result.successful:           # not expected: the rule above is the same one
+            self.get_logger().warn(f'/setpoint x = {x:g} not applied: {result.reason}')
 
-    def _accept_setpoint(self, x: float) -> None:
+    def _accept_setpoint(self, x: float, source: str) -> None:
         if self.refusal_burst:
             self.get_logger().info(f'setpoint {x:g} m accepted after {self.refusal_burst} '
                                    'refused /setpoint messages')
         self.refusal_burst = 0
         self.setpoint = x
+        self.setpoint_source = source
 
     def control_step(self) -> None:
         """One control cycle: command from the newest estimate, or failsafe zero."""
@@ -398,7 +423,9 @@ class SlidingModeControllerNode(LifecycleNode):
             self.get_logger().info('saturation left: integrator running')
 
     def _log_setpoint(self, old: float, new: float) -> None:
-        self.get_logger().info(f'setpoint changed: {old:g} -> {new:g} m')
+        origin = (self._setpoint_topic if self.setpoint_source == SOURCE_TOPIC
+                  else 'parameter setpoint')
+        self.get_logger().info(f'setpoint changed: {old:g} -> {new:g} m (from {origin})')
 
     def diagnostic_status(self) -> DiagnosticStatus:
         """The controller's current health as a DiagnosticStatus."""
@@ -419,7 +446,8 @@ class SlidingModeControllerNode(LifecycleNode):
         else:
             status.level = DiagnosticStatus.OK
             status.message = 'tracking'
-        values = {'setpoint_m': self.setpoint, 'cycles': self.cycles,
+        values = {'setpoint_m': self.setpoint, 'setpoint_source': self.setpoint_source,
+                  'cycles': self.cycles,
                   'failsafe_cycles': self.failsafe_cycles,
                   'setpoints_refused': self.setpoints_refused,
                   'z': float(self.controller.z)}
