@@ -52,8 +52,21 @@ def test_watch_is_quiet_for_none_or_one_and_while_not_listening():
     said = watch.update(['/a', '/b'])
     assert said is not None and '/sim/clock' in said[1]
     assert watch.update([]) == (INFO, '/sim/clock: no publisher')
-    assert clock_publishers_warning(['/a', '/a']).startswith('2 publishers on /clock: '
-                                                             '/a (2 publishers);')
+    assert clock_publishers_warning(['/a', '/a']).startswith('2 publishers on /clock: /a (x2);')
+
+
+@pytest.mark.pure
+def test_a_publisher_not_yet_named_is_held_back_one_poll():
+    watch = ClockWatch()
+    unnamed = '_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_'
+    assert watch.update(['/plant_sim', unnamed]) is None        # just discovered: wait
+    said = watch.update(['/plant_sim', '/sim2/plant_sim'])      # named by the next poll
+    assert said is not None and said[1].startswith('2 publishers on /clock: /plant_sim, '
+                                                   '/sim2/plant_sim;')
+    watch = ClockWatch()
+    assert watch.update(['/plant_sim', unnamed]) is None
+    said = watch.update(['/plant_sim', unnamed])                # still unnamed: say so
+    assert said is not None and '(unnamed node), /plant_sim;' in said[1]
 
 
 # -- the nodes ----------------------------------------------------------------------------------

@@ -18,14 +18,16 @@ from __future__ import annotations
 from collections import Counter
 from typing import Iterable, Sequence
 
-__all__ = ['CLOCK_WATCH_PERIOD_S', 'WARN', 'INFO', 'ClockWatch', 'clock_publishers_warning',
-           'node_label']
+__all__ = ['CLOCK_WATCH_PERIOD_S', 'WARN', 'INFO', 'UNNAMED', 'ClockWatch',
+           'clock_publishers_warning', 'node_label']
 
 #: How often the node polls the publishers of its clock topic [s] (steady time: a clock
 #: that stopped must not stop the watch). One poll costs about 60 us (``rclpy`` graph query).
 CLOCK_WATCH_PERIOD_S = 1.0
 WARN = 'warn'
 INFO = 'info'
+#: The node name rmw reports for an endpoint whose node it has not yet discovered.
+UNNAMED = '_NODE_NAME_UNKNOWN_'
 
 
 def node_label(name: str, namespace: str) -> str:
@@ -33,10 +35,13 @@ def node_label(name: str, namespace: str) -> str:
     return namespace.rstrip('/') + '/' + name
 
 
+def _unnamed(name: str) -> bool:
+    return UNNAMED in name
+
+
 def _listed(publishers: Sequence[str]) -> str:
-    counts = Counter(publishers)
-    return ', '.join(name if n == 1 else f'{name} ({n} publishers)'
-                     for name, n in sorted(counts.items()))
+    counts = Counter('(unnamed node)' if _unnamed(p) else p for p in publishers)
+    return ', '.join(name if n == 1 else f'{name} (x{n})' for name, n in sorted(counts.items()))
 
 
 def clock_publishers_warning(publishers: Sequence[str], topic: str = '/clock') -> str | None:
@@ -45,8 +50,8 @@ def clock_publishers_warning(publishers: Sequence[str], topic: str = '/clock') -
     Parameters
     ----------
     publishers : sequence of str
-        Fully qualified name of the node behind each publisher (a node with two publishers
-        appears twice).
+        Fully qualified name of the node behind each publisher (two nodes of one name, or a
+        node with two publishers, appear twice: listed once with ``(x2)``).
     topic : str
         The clock topic the node subscribes (``/clock`` unless remapped).
     """
@@ -78,6 +83,7 @@ class ClockWatch:
         self.publishers: tuple[str, ...] = ()
         self.warning: str | None = None
         self._key: tuple[tuple[str, ...], bool] = ((), True)
+        self._held: tuple[tuple[str, ...], bool] | None = None
 
     def update(self, publishers: Iterable[str],
                listening: bool = True) -> tuple[str, str] | None:
@@ -95,12 +101,19 @@ class ClockWatch:
         -------
         tuple of (str, str) or None
             ``(WARN, line)`` when the set changed and has more than one publisher,
-            ``(INFO, line)`` when a warned-about set is back to one or none, else None.
+            ``(INFO, line)`` when a warned-about set is back to one or none, else None. A new
+            set with a publisher whose node is not yet named (:data:`UNNAMED`, just
+            discovered) is held back one poll, so its name usually comes in the same line.
         """
         seen = tuple(sorted(publishers))
         key = (seen, bool(listening))
         if key == self._key:
+            self._held = None
             return None
+        if any(map(_unnamed, seen)) and self._held != key:
+            self._held = key
+            return None
+        self._held = None
         self._key = key
         self.publishers = seen
         before = self.warning
