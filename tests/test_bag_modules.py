@@ -31,8 +31,8 @@ from auv_plant_sim import cli
 
 T0 = 1_700_000_000_000_000_000  # a fixed epoch time [ns]
 PKG = Path(auv_msgs_util.__file__).parent
-BAG_MODULES = ('bag_common', 'bag_qos', 'bag_msgdefs', 'bag_writer', 'mcap_scan', 'bag_reader',
-               'bag_repair', 'mcap_finish', 'mcap_chunks', 'cdr', 'rosbag2_mcap')
+BAG_MODULES = ('bag_common', 'bag_qos', 'bag_msgdefs', 'bag_writer', 'mcap_scan', 'mcap_records',
+               'bag_reader', 'bag_repair', 'mcap_finish', 'mcap_chunks', 'cdr', 'rosbag2_mcap')
 
 
 def _payload(i: int) -> bytes:

@@ -31,6 +31,9 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, Footer, Header, Metadata, Schema, Statistics
 
 from auv_msgs_util.bag_common import MCAP_MAGIC, BagError, one_line
+from auv_msgs_util.mcap_records import (CorruptRecord, SkippedChunk, SkippedSpan, chunk_header,
+                                        decompress, index_entries, intact_chunk,
+                                        next_intact_chunk)
 
 __all__ = ['McapScan', 'McapSummary', 'RepairableBagError', 'ScannedMessage', 'SkippedChunk',
            'SkippedSpan', 'iter_scan', 'read_summary', 'scan_mcap']
@@ -39,38 +42,6 @@ __all__ = ['McapScan', 'McapSummary', 'RepairableBagError', 'ScannedMessage', 'S
 class RepairableBagError(BagError):
     """The bag is damaged or truncated in a way ``auv-servo bag repair`` recovers from
     (``bag_reader`` adds the repair command to the message)."""
-
-
-@dataclass
-class SkippedChunk:
-    """A chunk a tolerant scan could not keep.
-
-    ``per_channel`` maps a channel id to [message count, lowest, highest log time [ns]]
-    from the chunk's message indexes; ``None`` if those were not readable.
-    """
-
-    offset: int
-    start_ns: int
-    end_ns: int
-    per_channel: dict[int, list[int]] | None
-
-
-@dataclass
-class SkippedSpan:
-    """Bytes ``start .. end`` a tolerant scan skipped (damaged or cut), and why.
-
-    ``chunks``: the chunks lost in them; ``complete``: that list is known to be all of them
-    (the span is one chunk, or the summary's chunk index covers it). ``prev_ns`` /
-    ``next_ns``: the highest kept log time before and the lowest after the span [ns].
-    """
-
-    start: int
-    end: int
-    reason: str
-    chunks: list[SkippedChunk] = field(default_factory=list)
-    complete: bool = False
-    prev_ns: int | None = None
-    next_ns: int | None = None
 
 
 @dataclass
@@ -150,10 +121,6 @@ def _adopt_channel(scan: McapScan, cid: int) -> bool:
     return True
 
 
-class _Corrupt(Exception):
-    pass
-
-
 class _StrictStream(ReadDataStream):
     """ReadDataStream that refuses short reads."""
 
@@ -168,10 +135,10 @@ def _body_stream(body: bytes) -> _StrictStream:
     return _StrictStream(io.BytesIO(body))
 
 
+_Corrupt = CorruptRecord
 _MSG_HDR = struct.Struct('<HIQQ')
 _KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
 _REC_HDR = struct.Struct('<BQ')
-_CHUNK_OPCODE = bytes([Opcode.CHUNK])
 
 
 def _parse_chunk_records(data: bytes, scan: McapScan, *, strict: bool,
@@ -222,21 +189,6 @@ def _parse_chunk_records(data: bytes, scan: McapScan, *, strict: bool,
     return count, lo, hi
 
 
-def _decompress(compression: str, payload: bytes, size: int) -> bytes:
-    if compression == 'zstd':
-        return zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
-    if compression == '':
-        return payload
-    if compression == 'lz4':
-        try:
-            import lz4.frame
-        except ImportError:
-            raise _Corrupt('lz4-compressed chunk but the lz4 module is not installed') \
-                from None
-        return lz4.frame.decompress(payload)
-    raise _Corrupt(f'unsupported chunk compression {compression!r}')
-
-
 def iter_scan(path: Path, *, strict: bool, want_data: bool = True,
               on_channel: Any = None, progress: Any = None,
               fallback: McapSummary | None = None) -> Iterator[McapScan]:
@@ -284,26 +236,11 @@ def scan_mcap(path: Path, *, strict: bool, want_data: bool = True,
     return scan
 
 
-def _chunk_header(buf: Any, start: int, length: int) -> tuple[int, int, int, int, str, int]:
-    """(start, end log time, uncompressed size, CRC, compression, payload offset) of the
-    chunk record body at ``start``; :class:`_Corrupt` if its fields do not add up."""
-    if length < 40:
-        raise _Corrupt('chunk record too short')
-    t0, t1, usize, ucrc, clen = struct.unpack_from('<QQQII', buf, start)
-    if 32 + clen + 8 > length:
-        raise _Corrupt('chunk header is inconsistent')
-    comp = bytes(buf[start + 32:start + 32 + clen]).decode('utf-8')
-    (dlen,) = struct.unpack_from('<Q', buf, start + 32 + clen)
-    if 40 + clen + dlen != length:
-        raise _Corrupt('chunk payload size does not match its record')
-    return t0, t1, usize, ucrc, comp, start + 40 + clen
-
-
 def _chunk_data(buf: Any, pos: int, comp: str, payload: int, end: int, usize: int,
                 ucrc: int, scan: McapScan, strict: bool) -> bytes:
     """The decompressed, CRC-checked records of the chunk at ``pos``."""
     try:
-        data = _decompress(comp, buf[payload:end], usize)
+        data = decompress(comp, buf[payload:end], usize)
     except zstandard.ZstdError as exc:
         raise _Corrupt(f'chunk does not decompress ({exc})') from None
     crc_ok = bool(ucrc) and zlib.crc32(data) == ucrc
@@ -316,67 +253,8 @@ def _chunk_data(buf: Any, pos: int, comp: str, payload: int, end: int, usize: in
     return data
 
 
-def _records_framed(data: bytes) -> bool:
-    """True if ``data`` is a sequence of whole message, schema and channel records."""
-    pos, n = 0, len(data)
-    while pos < n:
-        if pos + 9 > n:
-            return False
-        opcode, length = _REC_HDR.unpack_from(data, pos)
-        pos += 9 + length
-        if pos > n or opcode not in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
-            return False
-    return True
-
-
-def _intact_chunk(buf: Any, size: int, pos: int) -> bool:
-    """True if bytes ``pos..`` hold a whole chunk record (any opcode byte): its fields add up,
-    it decompresses, and its CRC matches (its records are whole where it has no CRC)."""
-    if pos + 9 + 40 > size:
-        return False
-    (length,) = struct.unpack_from('<Q', buf, pos + 1)
-    if pos + 9 + length > size:
-        return False
-    try:
-        t0, t1, usize, ucrc, comp, payload = _chunk_header(buf, pos + 9, length)
-        if comp not in ('', 'zstd', 'lz4') or t0 > t1 or usize > 1 << 32:
-            return False
-        data = _decompress(comp, buf[payload:pos + 9 + length], usize)
-    except Exception:        # any failure: not an intact chunk
-        return False
-    if ucrc:
-        return zlib.crc32(data) == ucrc
-    return len(data) == usize and _records_framed(data)
-
-
-def _next_intact_chunk(buf: Any, size: int, pos: int) -> int | None:
-    """Offset of the first intact chunk record (:func:`_intact_chunk`) at or after ``pos``."""
-    while pos + 9 + 40 <= size:
-        pos = buf.find(_CHUNK_OPCODE, pos)
-        if pos < 0:
-            return None
-        if _intact_chunk(buf, size, pos):
-            return pos
-        pos += 1
-    return None
-
-
-def _index_entries(buf: Any, start: int, length: int) -> tuple[int, list[int]] | None:
-    """(channel id, [count, lowest, highest log time]) of a message index record body, or
-    ``None`` if it is malformed."""
-    if length < 6:
-        return None
-    cid, n = struct.unpack_from('<HI', buf, start)
-    if 6 + n != length or n % 16:
-        return None
-    if not n:
-        return cid, [0, -1, -1]
-    times = struct.unpack_from(f'<{n // 8}Q', buf, start + 6)[0::2]
-    return cid, [len(times), min(times), max(times)]
-
-
 def _note_index(chunk: SkippedChunk, buf: Any, start: int, length: int) -> None:
-    entry = _index_entries(buf, start, length)
+    entry = index_entries(buf, start, length)
     if entry is None:
         return
     if chunk.per_channel is None:
@@ -399,7 +277,7 @@ def _summary_chunks(buf: Any, size: int, summary: McapSummary, lo: int, hi: int)
             if off + 9 <= size:
                 opcode, length = _REC_HDR.unpack_from(buf, off)
                 if opcode == Opcode.MESSAGE_INDEX and off + 9 + length <= size:
-                    entry = _index_entries(buf, off + 9, length)
+                    entry = index_entries(buf, off + 9, length)
             if entry is None or entry[0] != cid:
                 chunk.per_channel = None
                 break
@@ -447,7 +325,7 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
             if opcode != Opcode.MESSAGE_INDEX:
                 dropped = None
             if (not strict and seen_header and summary_start_pos is None
-                    and opcode != Opcode.CHUNK and _intact_chunk(buf, size, pos)):
+                    and opcode != Opcode.CHUNK and intact_chunk(buf, size, pos)):
                 scan.reject(strict, f'chunk at byte {pos} has a damaged opcode')
                 opcode = Opcode.CHUNK
             if not seen_header:
@@ -459,7 +337,7 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
                     scan.reject(strict, f"MCAP profile is {hdr.profile!r}, expected 'ros2'")
                 seen_header = True
             elif opcode == Opcode.CHUNK:
-                t0, t1, usize, ucrc, comp, payload = _chunk_header(buf, start, length)
+                t0, t1, usize, ucrc, comp, payload = chunk_header(buf, start, length)
                 n0 = len(scan.messages)
                 counts0 = None if strict else dict(scan.counts)
                 try:
@@ -535,7 +413,7 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
                 # one entry per message: covered by the data-section CRC, not parsed (but
                 # checked when tolerant, and counted for a skipped chunk)
                 if not strict and summary_start_pos is None:
-                    if _index_entries(buf, start, length) is None:
+                    if index_entries(buf, start, length) is None:
                         raise _Corrupt(f'malformed message index at byte {pos}')
                     if dropped is not None:
                         _note_index(dropped, buf, start, length)
@@ -585,7 +463,7 @@ def _scan_buffer(buf: Any, size: int, scan: McapScan, *, strict: bool, want_data
             scan.problem = scan.problem or problem
             break
         # tolerant: skip to the next intact chunk (or drop the rest of the file)
-        nxt = _next_intact_chunk(buf, size, pos + 1)
+        nxt = next_intact_chunk(buf, size, pos + 1)
         _skip(scan, buf, size, pos, size if nxt is None else nxt, problem)
         if nxt is None:
             break
