@@ -4,7 +4,7 @@ bag analysis (pure numpy; time in s, positions in m unless the caller converts).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -21,8 +21,9 @@ def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> Any:
         Sample times [s], increasing.
     error : array_like, shape (T,) or (..., T)
         Tracking error (a batch of runs along the leading axes).
-    band : float
-        Half-width of the settling band (same unit as ``error``), > 0.
+    band : float or array_like, shape (...)
+        Half-width of the settling band (same unit as ``error``), > 0; for a batch, one per
+        run allowed.
 
     Returns
     -------
@@ -31,7 +32,8 @@ def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> Any:
     """
     t = np.asarray(t, dtype=float)
     err = np.asarray(error, dtype=float)
-    outside = ~(np.abs(err) <= band)
+    half = np.asarray(band, dtype=float)
+    outside = ~(np.abs(err) <= (half[..., None] if half.ndim else band))
     if err.ndim > 1:
         if t.size == 0:
             return np.full(err.shape[:-1], math.nan)
@@ -51,6 +53,27 @@ def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> Any:
 BAND_FRACTION = 0.02
 #: The noise floor of the settling band, in standard deviations of the position sensor noise.
 NOISE_FLOOR_SIGMAS = 2.0
+#: A sample at most this long [s] before a setpoint change already belongs to the new segment
+#: (the simulation applies an event at the first plant tick at or after its time, to 1e-12 s).
+SEGMENT_TOLERANCE_S = 1e-9
+#: The one rule of the settling band, in words (sweep summaries, help texts).
+SETTLING_RULE = (f'inside the settling band until the end: the larger of '
+                 f'{100 * BAND_FRACTION:g} % of the step and a noise floor of '
+                 f'{NOISE_FLOOR_SIGMAS:g} sigma of the sensor noise')
+
+#: A setpoint history: ``(t_start_s, setpoint)`` per change, the first one in force from the start.
+Setpoints = Sequence[tuple[float, float]]
+
+
+def _band_rule(floor_wins: bool, fraction: float, noise_sigmas: float) -> str:
+    if floor_wins:
+        return f'noise floor, {noise_sigmas:g} sigma of sensor noise'
+    return f'{100 * fraction:g} % of step'
+
+
+def _check_noise(noise_std: float) -> None:
+    if not math.isfinite(noise_std) or noise_std < 0.0:
+        raise UserError(f'noise_std = {noise_std} is not allowed: must be a finite number >= 0')
 
 
 def settling_band(step: float, noise_std: float = 0.0, *, fraction: float = BAND_FRACTION,
@@ -78,33 +101,183 @@ def settling_band(step: float, noise_std: float = 0.0, *, fraction: float = BAND
     label : str
         ``'2 % of step'`` or ``'noise floor, 2 sigma of sensor noise'``.
     """
-    if not math.isfinite(noise_std) or noise_std < 0.0:
-        raise UserError(f'noise_std = {noise_std} is not allowed: must be a finite number >= 0')
+    _check_noise(noise_std)
     by_step = fraction * abs(step)
     floor = noise_sigmas * noise_std
     if floor > by_step:
-        return floor, f'noise floor, {noise_sigmas:g} sigma of sensor noise'
-    return by_step, f'{100 * fraction:g} % of step'
+        return floor, _band_rule(True, fraction, noise_sigmas)
+    return by_step, _band_rule(False, fraction, noise_sigmas)
+
+
+def _bands(step: Any, noise_std: float, fraction: float) -> tuple[Any, str]:
+    """:func:`settling_band` of a step, or of a step per run (array: bands per run)."""
+    if np.ndim(step) == 0:
+        return settling_band(float(step), noise_std, fraction=fraction)
+    _check_noise(noise_std)
+    by_step = fraction * np.abs(step)
+    floor = NOISE_FLOOR_SIGMAS * noise_std
+    wins = floor > by_step
+    band = np.where(wins, floor, by_step)
+    if wins.all() or not wins.any():
+        return band, _band_rule(bool(wins.all()), fraction, NOISE_FLOOR_SIGMAS)
+    return band, (f'per run the larger of {100 * fraction:g} % of step and '
+                  f'{NOISE_FLOOR_SIGMAS:g} sigma of sensor noise')
+
+
+def setpoint_changes(t: ArrayLike, setpoint: ArrayLike) -> list[tuple[float, float]]:
+    """The setpoint history of a sampled setpoint, for :func:`segment_metrics`.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Sample times [s], increasing.
+    setpoint : array_like, shape (T,)
+        The setpoint in force at each sample; NaN where it is not known (skipped).
+
+    Returns
+    -------
+    list of (float, float)
+        ``(time of the first sample holding a new value [s], value)`` per change, the first at
+        the first known sample; empty when no sample is known.
+    """
+    ts = np.asarray(t, dtype=float)
+    sp = np.asarray(setpoint, dtype=float)
+    known = np.isfinite(sp)
+    ts, sp = ts[known], sp[known]
+    if sp.size == 0:
+        return []
+    new = np.concatenate(([True], sp[1:] != sp[:-1]))
+    return [(float(a), float(b)) for a, b in zip(ts[new], sp[new])]
+
+
+def _segment_starts(t: np.ndarray, setpoints: Setpoints) -> list[tuple[int, float]]:
+    """(index of the first sample, setpoint) of each segment: the first from sample 0, changes
+    after the last sample dropped, several at one sample the last of them, a change to the value
+    already in force none."""
+    if len(setpoints) == 0:
+        raise UserError('setpoints is empty: give at least one (t_start_s, setpoint) pair')
+    starts: list[tuple[int, float]] = []
+    for t0, value in sorted(setpoints, key=lambda p: float(p[0])):
+        t0, value = float(t0), float(value)
+        if not (math.isfinite(t0) and math.isfinite(value)):
+            raise UserError(f'setpoints: ({t0}, {value}) is not allowed: the time [s] and the '
+                            'setpoint must be finite numbers')
+        a = 0 if not starts else int(np.searchsorted(t, t0 - SEGMENT_TOLERANCE_S, side='left'))
+        if a >= t.size:
+            continue
+        if starts and a <= starts[-1][0]:
+            starts[-1] = (starts[-1][0], value)
+        else:
+            starts.append((a, value))
+    merged = starts[:1]
+    for a, value in starts[1:]:
+        if value != merged[-1][1]:
+            merged.append((a, value))
+    return merged
+
+
+def segment_metrics(t: ArrayLike, position: ArrayLike, setpoints: Setpoints, initial: Any,
+                    *, noise_std: float = 0.0,
+                    band_fraction: float = BAND_FRACTION) -> list[dict[str, Any]]:
+    """Step metrics of each setpoint segment of a run: the one rule of overshoot, settling and
+    IAE (:func:`step_response_metrics` summarises them).
+
+    Segment ``i`` holds the samples from the first one at or after its ``t_start_s`` (a sample
+    :data:`SEGMENT_TOLERANCE_S` before counts) to the next segment's first; its step runs from
+    the position at its first sample (``initial`` for the first segment) to its setpoint.
+
+    Parameters
+    ----------
+    t : array_like, shape (T,)
+        Sample times [s], increasing.
+    position : array_like, shape (T,) or (..., T)
+        Position (a batch of runs along the leading axes), in the unit of the setpoints.
+    setpoints : sequence of (float, float)
+        ``(t_start_s, setpoint)`` per setpoint change (e.g. scenario events, or
+        :func:`setpoint_changes`); the earliest is in force from the first sample.
+    initial : float
+        Position at the start of the run (the first segment's step starts there).
+    noise_std : float
+        Standard deviation of the position sensor noise (the band's floor, :func:`settling_band`).
+    band_fraction : float
+        The band as a fraction of the segment's step.
+
+    Returns
+    -------
+    list of dict
+        Per segment, in time order: ``t_start_s`` (time of its first sample), ``setpoint_m``,
+        ``initial_m`` (position at its start), ``overshoot_m`` (largest excursion beyond its
+        setpoint in its step direction, >= 0), ``settling_time_s`` (from ``t_start_s``: first
+        time after which the error stays within the band until the segment ends; None, NaN in
+        a batch, if never or for a zero step), ``iae_m_s`` (integral of ``|position - setpoint|``
+        from its start to the next segment's), ``settling_band_m`` and ``settling_band_rule``.
+        Values carry the unit of ``position`` (``_m`` for this package's convention); in a batch
+        they are arrays of shape ``(...)``, equal bit for bit to the runs one at a time.
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(position, dtype=float)
+    if t.size == 0:
+        raise UserError('t is empty: a step response needs at least one sample')
+    batch = x.ndim > 1
+    if batch:   # runs along the leading axes, time along the last, C-contiguous: numpy then
+        x = np.ascontiguousarray(x)   # sums each run pairwise, bit for bit as one run alone
+    starts = _segment_starts(t, setpoints)
+    out = []
+    for i, (a, setpoint) in enumerate(starts):
+        b = starts[i + 1][0] if i + 1 < len(starts) else t.size
+        ts, err = (t, x - setpoint) if (a, b) == (0, t.size) else (t[a:b], x[..., a:b] - setpoint)
+        start = initial if i == 0 else (x[..., a].copy() if batch else float(x[a]))
+        step = setpoint - start
+        band, rule = _bands(step, noise_std, band_fraction)
+        last = min(b + 1, t.size)             # the IAE runs on to the next segment's start
+        t_iae, e_iae = (ts, err) if last == b else (t[a:last], x[..., a:last] - setpoint)
+        if batch:
+            sign = np.where(np.asarray(step) >= 0, 1.0, -1.0)
+            worst = np.fmax.reduce(err * (sign[..., None] if sign.ndim else sign), axis=-1)
+            overshoot: Any = np.where(worst > 0.0, worst, 0.0)
+            shape = x.shape[:-1]
+            settle: Any = (np.where(step != 0, settling_time(ts, err, band), math.nan)
+                           if np.ndim(step) else settling_time(ts, err, band) if step
+                           else np.full(shape, math.nan)) - t[a]
+            iae: Any = (np.trapezoid(np.abs(e_iae), t_iae, axis=-1) if t_iae.size > 1
+                        else np.zeros(shape))
+        else:
+            direction = 1.0 if step >= 0 else -1.0
+            overshoot = float(max(0.0, np.nanmax(err * direction)))
+            settle = settling_time(ts, err, band) if step else None
+            settle = None if settle is None else settle - float(t[a])
+            iae = float(np.trapezoid(np.abs(e_iae), t_iae)) if t_iae.size > 1 else 0.0
+        out.append({'t_start_s': float(t[a]), 'setpoint_m': setpoint, 'initial_m': start,
+                    'overshoot_m': overshoot, 'settling_time_s': settle, 'iae_m_s': iae,
+                    'settling_band_m': band if np.ndim(band) else float(band),
+                    'settling_band_rule': rule})
+    return out
 
 
 def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, initial: float,
-                          *, command: ArrayLike | None = None, late_window: float = 10.0,
+                          *, setpoints: Setpoints | None = None,
+                          command: ArrayLike | None = None, late_window: float = 10.0,
                           band_fraction: float = BAND_FRACTION,
                           noise_std: float = 0.0) -> dict[str, Any]:
-    """Metrics of a step response from ``initial`` to ``setpoint``.
+    """Metrics of a step response from ``initial`` to ``setpoint``, per setpoint segment.
+
+    ``setpoints`` (``(t_start_s, setpoint)`` per change, :func:`segment_metrics`) is the
+    setpoint history; without it ``setpoint`` holds throughout (one segment).
 
     Returns
     -------
     dict
-        ``final_error`` (position minus setpoint at the end), ``overshoot`` (largest excursion
-        beyond the setpoint in the step direction, >= 0), ``settling_time_s`` (first time after
-        which the error stays within :func:`settling_band` of the step and ``noise_std``, or
-        None), ``settling_band`` and ``settling_band_rule`` (its half-width, same unit as the
-        position, and which rule set it), ``late_p2p`` (peak-to-peak position in the last
-        ``late_window`` s), ``iae`` (integral of absolute error), ``duration_s``, and, when a
-        ``command`` is given, ``late_command_std`` (its standard deviation over the late
-        window) and ``command_total_variation``. With ``position`` (and ``command``) of shape
-        ``(..., T)`` (a batch of runs) the per-run values are arrays of shape ``(...)``
+        ``segments`` (:func:`segment_metrics`), and summarising them: ``overshoot`` (the
+        largest segment overshoot, >= 0), ``iae`` (the sum of the segments' IAE, the integral
+        of the absolute error against the setpoint in force), ``settling_time_s`` (the last
+        segment's, measured from that segment's start; None if it never settles),
+        ``settling_band`` and ``settling_band_rule`` (the last segment's band, same unit as the
+        position, and which rule of :func:`settling_band` set it); also ``final_error``
+        (position minus the setpoint in force at the end), ``late_p2p`` (peak-to-peak position in the
+        last ``late_window`` s), ``duration_s``, and, when a ``command`` is given,
+        ``late_command_std`` (its standard deviation over the late window) and
+        ``command_total_variation``. With ``position`` (and ``command``) of shape ``(..., T)``
+        (a batch of runs) the per-run values are arrays of shape ``(...)``
         (``settling_time_s`` NaN for not settled, ``diverged`` a bool array), equal bit for bit
         to the runs one at a time.
     """
@@ -115,31 +288,32 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     batch = x.ndim > 1
     if batch:   # runs along the leading axes, time along the last, C-contiguous: numpy then
         x = np.ascontiguousarray(x)   # sums each run pairwise, bit for bit as one run alone
-    step = setpoint - initial
-    err = x - setpoint
-    direction = 1.0 if step >= 0 else -1.0
+    history = [(float(t[0]), setpoint)] if setpoints is None else setpoints
+    segments = segment_metrics(t, x, history, initial, noise_std=noise_std,
+                               band_fraction=band_fraction)
+    err = x - segments[-1]['setpoint_m']
     late = t >= t[-1] - late_window
-    band, rule = settling_band(step, noise_std, fraction=band_fraction)
+    overshoot, iae = segments[0]['overshoot_m'], segments[0]['iae_m_s']
+    for seg in segments[1:]:        # in time order, so a run alone sums as in a batch
+        overshoot = np.maximum(overshoot, seg['overshoot_m'])
+        iae = iae + seg['iae_m_s']
     out: dict[str, Any]
     if batch:
-        worst = np.fmax.reduce(err * direction, axis=-1)
         out = {
             'final_error': err[..., -1].copy(),
-            'overshoot': np.where(worst > 0.0, worst, 0.0),
-            'settling_time_s': (settling_time(t, err, band) if step
-                                else np.full(x.shape[:-1], math.nan)),
+            'overshoot': overshoot,
+            'settling_time_s': segments[-1]['settling_time_s'],
             'late_p2p': np.ptp(x[..., late], axis=-1),
-            'iae': (np.trapezoid(np.abs(err), t, axis=-1) if t.size > 1
-                    else np.zeros(x.shape[:-1])),
+            'iae': iae,
             'duration_s': float(t[-1] - t[0]),
         }
     else:
         out = {
             'final_error': float(err[-1]),
-            'overshoot': float(max(0.0, np.nanmax(err * direction))),
-            'settling_time_s': settling_time(t, err, band) if step else None,
+            'overshoot': float(overshoot),
+            'settling_time_s': segments[-1]['settling_time_s'],
             'late_p2p': float(np.ptp(x[late])),
-            'iae': float(np.trapezoid(np.abs(err), t)) if t.size > 1 else 0.0,
+            'iae': float(iae),
             'duration_s': float(t[-1] - t[0]),
         }
     if command is not None:
@@ -158,8 +332,9 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
             out['diverged'] = bad
     elif not all(v is None or math.isfinite(v) for v in out.values()):
         out['diverged'] = True
-    out['settling_band'] = float(band)
-    out['settling_band_rule'] = rule
+    out['settling_band'] = segments[-1]['settling_band_m']
+    out['settling_band_rule'] = segments[-1]['settling_band_rule']
+    out['segments'] = segments
     return out
 
 
@@ -176,3 +351,17 @@ def format_settling(metrics: dict[str, Any], unit: str = 'm') -> str:
     if band is None:
         return head
     return f"{head} (band +-{band:.3g} {unit}: {metrics.get('settling_band_rule')})"
+
+
+def segment_table(segments: Sequence[dict[str, Any]], unit: str = 'm') -> str:
+    """The per-segment rows of a metrics table (one run's :func:`segment_metrics`), as text."""
+    lines = [f"{'segment':<8} {'from':>8} {'setpoint':>10} {'overshoot':>10} "
+             f"{'settling':>12} {'IAE':>10}"]
+    for i, seg in enumerate(segments, 1):
+        settle = seg.get('settling_time_s')
+        settle = ('not settled' if settle is None or not math.isfinite(settle)
+                  else f'{settle:.2f} s')
+        lines.append(f"{i:<8} {seg['t_start_s']:>6.2f} s {seg['setpoint_m']:>+8.3f} {unit} "
+                     f"{seg['overshoot_m']:>8.4f} {unit} {settle:>12} "
+                     f"{seg['iae_m_s']:>6.3f} {unit} s")
+    return '\n'.join(lines)

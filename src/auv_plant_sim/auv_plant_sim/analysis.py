@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from auv_msgs_util.bag_common import BagError
-from auv_msgs_util.metrics import format_settling
+from auv_msgs_util.metrics import format_settling, segment_table
 from auv_plant_sim.analysis_metrics import compute_metrics, derive_setpoint
 from auv_plant_sim.analysis_plots import write_plots
 from auv_plant_sim.analysis_series import AnalysisError, load_fleet, load_series
@@ -141,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
         width = max(len(k) for k, _ in rows)
         for k, v in rows:
             print(f'{k:<{width}}  {v}')
+        if len(m.get('segments') or ()) > 1:   # overshoot: the largest, IAE: the sum
+            print(segment_table(m['segments']))
         print()
     print(f'metrics: {out / "metrics.json"}   plots: ' + ', '.join(doc['plots']))
     return 0

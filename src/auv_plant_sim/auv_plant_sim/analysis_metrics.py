@@ -6,6 +6,12 @@ from the ``/sonar/range`` variance), overshoot, steady-state error, IAE, propell
 estimator error against truth, the sonar returns accepted / rejected / invalid within the bag,
 failsafe time, and the final online thruster-lag estimate when the bag has one. The setpoint
 and the target position are derived from the bag unless given.
+
+Step metrics are per setpoint segment (``segments``, :func:`~auv_msgs_util.metrics.
+segment_metrics`) of the controller's setpoint history in the bag
+(:func:`~auv_plant_sim.analysis_series.setpoint_history`; ``--setpoint`` gives one segment):
+the top-level overshoot is the largest segment's, the IAE their sum and the settling time the
+last segment's, measured from its start, as ``auv-servo run`` reports them.
 """
 
 from __future__ import annotations
@@ -57,7 +63,10 @@ def derive_target_position(s: BagSeries) -> float | None:
 
 
 def derive_setpoint(s: BagSeries) -> tuple[float | None, str]:
-    """The controller's setpoint (target frame) and where it came from."""
+    """The controller's final setpoint (target frame) and where it came from: the last of its
+    setpoint history (:attr:`BagSeries.setpoint_history`), else derived."""
+    if s.setpoint_history:
+        return s.setpoint_history[-1][1], s.setpoint_history_source
     if s.setpoint_topic is not None and math.isfinite(s.setpoint_topic):
         return float(s.setpoint_topic), '/setpoint'
     sp = as_float(s.controller_last.get('setpoint_m'))
@@ -103,8 +112,9 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
         target_src = '--target-position'
     if setpoint is None:
         setpoint, sp_src = derive_setpoint(s)
+        history = s.setpoint_history or None
     else:
-        sp_src = '--setpoint'
+        sp_src, history = '--setpoint', None
     t, x, pos_src = position_series(s, target_position)
     out: dict[str, Any] = {
         'bag': s.name, 'namespace': s.namespace, 'message_count': s.message_count,
@@ -116,20 +126,20 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
     noise_std = float(np.sqrt(np.median(var))) if var.size else 0.0
     if t.size and setpoint is not None:
         m = step_response_metrics(t, x, setpoint, float(x[0]), late_window=LATE_WINDOW_S,
-                                  noise_std=noise_std)
+                                  noise_std=noise_std, setpoints=history)
         out.update({
             'initial_position_m': float(x[0]),
             'final_position_m': float(x[-1]),
             'final_error_m': m['final_error'],
             'steady_state_error_m': float(np.mean(x[t >= t[-1] - LATE_WINDOW_S]) - setpoint),
             'overshoot_m': m['overshoot'],
-            'settling_time_s': (None if m['settling_time_s'] is None
-                                else m['settling_time_s'] - float(t[0])),
+            'settling_time_s': m['settling_time_s'],
             'settling_band_m': m['settling_band'],
             'settling_band_rule': m['settling_band_rule'] + (
                 ' from the /sonar/range variance' if m['settling_band_rule'] != '2 % of step'
                 else ''),
             'iae_m_s': m['iae'],
+            'segments': m['segments'],
             'late_p2p_m': m['late_p2p'],
             'duration_s': m['duration_s'],
         })

@@ -13,7 +13,7 @@ import numpy as np
 from auv_plant_sim.analysis_metrics import position_series
 from auv_plant_sim.analysis_series import BagSeries
 
-__all__ = ['write_plots', 'start_time']
+__all__ = ['write_plots', 'setpoint_steps', 'start_time']
 
 
 def write_plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list[Path]:
@@ -42,9 +42,10 @@ def write_plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list
         t, x, src = position_series(s, m.get('target_position_m'))
         ax.plot(t - t0, x, color=c, lw=1.3,
                 label=f'{s.name} ({src})' if multi else f'position ({src})')
-        if m.get('setpoint_m') is not None:
-            ax.axhline(m['setpoint_m'], color=c, ls='--', lw=1,
-                       label=f'{s.name} setpoint' if multi else 'setpoint')
+        steps = setpoint_steps(m.get('segments'), float(t[-1]) if t.size else None)
+        if steps is not None:
+            ax.plot(steps[0] - t0, steps[1], color=c, ls='--', lw=1, drawstyle='steps-post',
+                    label=f'{s.name} setpoint' if multi else 'setpoint')
     ax.set(xlabel='time [s]', ylabel='position in target frame [m]',
            title='Vehicle position and setpoint')
     ax.grid(alpha=0.3)
@@ -143,6 +144,17 @@ def write_plots(runs: list[tuple[BagSeries, dict[str, Any]]], out: Path) -> list
         ax.legend(fontsize=8)
         save(fig, 'thruster_lag.png')
     return written
+
+
+def setpoint_steps(segments: list[dict[str, Any]] | None,
+                   t_end: float | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Times [s] and values [m] of the setpoint as a ``steps-post`` line from the segments'
+    starts to ``t_end`` (None without segments)."""
+    if not segments or t_end is None:
+        return None
+    ts = [float(g['t_start_s']) for g in segments]
+    sp = [float(g['setpoint_m']) for g in segments]
+    return np.asarray(ts + [max(t_end, ts[-1])]), np.asarray(sp + sp[-1:])
 
 
 def start_time(s: BagSeries) -> float:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.metrics import setpoint_changes
 from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_namespace,
                                       split_topic)
 from auv_msgs_util.bag_common import BagError
@@ -37,7 +38,7 @@ from auv_msgs_util.cdr import (CdrError, decode_joint_state, decode_odometry,
 from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
 
 __all__ = ['AnalysisError', 'BagSeries', 'COUNT_KEYS', 'PROGRESS_THRESHOLD', 'load_series',
-           'load_fleet', 'counts_over_bag', 'as_float', 'as_int']
+           'load_fleet', 'counts_over_bag', 'setpoint_history', 'as_float', 'as_int']
 
 PROGRESS_THRESHOLD = 100_000
 
@@ -93,6 +94,10 @@ class BagSeries:
     lag_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lag_tau: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lag_spread: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: the controller's setpoint history, ``(t_start [s], setpoint [m, target frame])`` per
+    #: change (:func:`setpoint_history`), and where it came from
+    setpoint_history: list[tuple[float, float]] = field(default_factory=list)
+    setpoint_history_source: str = 'none'
 
 
 class _Collector:
@@ -271,6 +276,7 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
     est_counts: list[dict[str, str]] = []
     est_last: dict[str, str] = {}
     ctl_last: dict[str, str] = {}
+    ctl_sp: list[float] = []
     for msg in diags:
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         for s in msg.status:
@@ -283,6 +289,7 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
                 gate.append(as_float(values.get('gate_threshold')))
             elif s.name == ctl_name:
                 ctl_last = values
+                ctl_sp.append(as_float(values.get('setpoint_m')))
                 ctl_t.append(t)
                 ctl_level.append(s.level[0] if isinstance(s.level, bytes) else int(s.level))
     rt, rz, rvar = _cols(col.range, 3)
@@ -299,6 +306,10 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
             else np.zeros((0, len(col.state_names or []))))
     order = np.argsort(st_t, kind='stable')
     state = {name: rows[order, i] for i, name in enumerate(col.state_names or [])}
+    ctl_order = np.argsort(np.asarray(ctl_t, dtype=float), kind='stable')
+    history, history_src = setpoint_history(
+        st_t[order], state.get('setpoint'), np.asarray(ctl_t, dtype=float)[ctl_order],
+        np.asarray(ctl_sp, dtype=float)[ctl_order], col.setpoint)
     return BagSeries(
         name=f'{p.name} {ns}' if multi else p.name, namespace=ns,
         range_t=rt, range_z=rz, range_var=rvar, truth_t=tt, truth_x=tx, truth_v=tv,
@@ -308,7 +319,35 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
         controller_level=np.asarray(ctl_level, dtype=int), controller_last=ctl_last,
         estimator_counts=counts_over_bag(est_counts, diag_t, rt),
         setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n,
-        lag_t=lt, lag_tau=ltau, lag_spread=lspread)
+        lag_t=lt, lag_tau=ltau, lag_spread=lspread, setpoint_history=history,
+        setpoint_history_source=history_src)
+
+
+def setpoint_history(state_t: np.ndarray, state_setpoint: np.ndarray | None,
+                     diag_t: np.ndarray, diag_setpoint: np.ndarray,
+                     topic: list[tuple]) -> tuple[list[tuple[float, float]], str]:
+    """The controller's setpoint history in a bag and its source, the most exact one first.
+
+    ``/controller/state`` ``setpoint`` (the setpoint each control cycle used, at the stamp of
+    the estimate it used: ``ros2 param set``, ``/setpoint`` and scenario events alike), else
+    the controller's ``/diagnostics`` ``setpoint_m`` (a change is placed at the first status
+    holding it, up to one diagnostics period late), else the ``/setpoint`` messages (stamps;
+    refused ones included). Each a list of ``(t_start [s], setpoint [m])`` per change
+    (:func:`~auv_msgs_util.metrics.setpoint_changes`); empty with source ``'none'``.
+    """
+    if state_setpoint is not None:
+        changes = setpoint_changes(state_t, state_setpoint)
+        if changes:
+            return changes, '/controller/state'
+    changes = setpoint_changes(diag_t, diag_setpoint)
+    if changes:
+        return changes, 'controller diagnostics'
+    if topic:
+        t, x = _sorted(*_cols(topic, 2))
+        changes = setpoint_changes(t, x)
+        if changes:
+            return changes, '/setpoint'
+    return [], 'none'
 
 
 COUNT_KEYS = ('accepted', 'rejected', 'invalid', 'reacquired')

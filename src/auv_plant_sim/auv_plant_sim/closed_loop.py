@@ -26,6 +26,7 @@ floods (returns from another frame, type or sender) do not exist in a simulated 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ import numpy as np
 import yaml
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.metrics import Setpoints, step_response_metrics
 from auv_msgs_util.validation import require_divider, require_int, require_range
 from auv_plant_sim.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
                                     plant_step)
@@ -159,6 +161,21 @@ class Scenario:
     def setpoint_odom_m(self) -> float:
         """Setpoint as a ground position in ``odom`` [m]."""
         return self.sonar.target_position + self.setpoint_m
+
+    @property
+    def position_noise_std(self) -> float:
+        """Standard deviation [m] of the position noise the loop closes on: the sonar's with
+        an estimator, 0 for perfect state (the settling band's floor, :func:`scenario_metrics`)."""
+        return math.sqrt(self.sonar.noise_variance) if self.estimator is not None else 0.0
+
+    @property
+    def setpoint_history(self) -> list[tuple[float, float]]:
+        """``(t_start_s, setpoint_m)`` of ``setpoint_m`` (from 0 s) and of each event that sets
+        one, in the order :func:`simulate` applies them: the setpoint history of the step
+        metrics (:func:`~auv_msgs_util.metrics.segment_metrics`), target frame [m]."""
+        events = sorted(self.events, key=lambda e: e['t'])
+        return [(0.0, float(self.setpoint_m))] + [
+            (float(e['t']), float(e['setpoint_m'])) for e in events if 'setpoint_m' in e]
 
     def replace(self, **changes: Any) -> 'Scenario':
         """Return a copy with some fields changed."""
@@ -511,3 +528,39 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                   **{k: v for k, v in estimator.counts.items()}}
     return SimulationResult(t=t_axis, counts=counts, scenario=sc,
                             every={k: d for k, d in every.items() if d > 1}, **hist)
+
+
+def scenario_metrics(sc: Scenario, t: np.ndarray, x: np.ndarray, *,
+                     setpoints: Setpoints | None = None, command: np.ndarray | None = None,
+                     late_window: float = 10.0, unit_m: float = 1.0) -> dict[str, Any]:
+    """Step metrics of a run of ``sc``: the one call of
+    :func:`~auv_msgs_util.metrics.step_response_metrics` that ``auv-servo run``, sweeps and the
+    paper tools share, per setpoint segment, with the noise-floor settling band.
+
+    Parameters
+    ----------
+    sc : Scenario
+        The scenario run: its initial target-frame position, its position noise (the band's
+        floor, :attr:`Scenario.position_noise_std`) and, unless ``setpoints`` is given, its
+        setpoint history
+        (:attr:`Scenario.setpoint_history`).
+    t : numpy.ndarray, shape (T,)
+        Sample times [s] from 0.
+    x : numpy.ndarray, shape (T,) or (..., T)
+        Target-frame position [m] (a batch of runs along the leading axes).
+    setpoints : sequence of (float, float), optional
+        ``(t_start_s, setpoint_m)`` per change, e.g. what the controller held in a graph run.
+    command : numpy.ndarray, optional
+        Propeller command, any unit (``late_command_std``, ``command_total_variation``).
+    late_window : float
+        Late window [s] of ``late_p2p`` and ``late_command_std``.
+    unit_m : float
+        Metres per output unit of position (the paper tools: ``FT_TO_M``, metrics in ft).
+    """
+    history = sc.setpoint_history if setpoints is None else setpoints
+    scaled = [(t0, sp / unit_m) for t0, sp in history]
+    initial = sc.initial_position_m - sc.sonar.target_position
+    return step_response_metrics(t, np.asarray(x) / unit_m if unit_m != 1.0 else x,
+                                 scaled[-1][1], initial / unit_m, setpoints=scaled,
+                                 command=command, late_window=late_window,
+                                 noise_std=sc.position_noise_std / unit_m)

@@ -16,9 +16,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from auv_msgs_util.metrics import step_response_metrics
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
-from auv_plant_sim.closed_loop import Scenario, simulate
+from auv_plant_sim.closed_loop import Scenario, scenario_metrics, simulate
 from auv_plant_sim.overrides import apply_overrides
 from auv_plant_sim.sweep import run_metrics
 
@@ -75,10 +74,10 @@ def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndar
     initial = sc.initial_position_m - sc.sonar.target_position
     control_div = sc.control_div
     v = run_metrics(t, x, n, x_est, sc.setpoint_m, initial, window_s, control_div,
-                    1.0 / sc.control_rate_hz, sc.estimator is not None)
-    m = step_response_metrics(t, x / FT, sc.setpoint_m / FT, initial / FT,
-                              command=n / RPM_TO_RAD_S, late_window=LATE_WINDOW_S,
-                              noise_std=math.sqrt(sc.sonar.noise_variance) / FT)
+                    1.0 / sc.control_rate_hz, sc.estimator is not None,
+                    noise_std=sc.position_noise_std)
+    m = scenario_metrics(sc, t, x, command=n / RPM_TO_RAD_S, late_window=LATE_WINDOW_S,
+                         unit_m=FT)
     settle = m['settling_time_s']
     return {
         'final_error_ft': m['final_error'], 'overshoot_ft': m['overshoot'],
@@ -87,6 +86,7 @@ def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndar
         'window_p2p_first_ft': v['amplitude_first_m'] / FT,
         'window_p2p_last_ft': v['amplitude_last_m'] / FT,
         'decay_ratio': v['decay_ratio'], 'stable': float(v['stable']),
+        'verdict': float(v['verdict']),
         'sigma_end_ft_s': sigma_end / FT,
     }
 

@@ -43,11 +43,11 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from auv_msgs_util.errors import UserError
-from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS, step_response_metrics
+from auv_msgs_util.metrics import BAND_FRACTION, NOISE_FLOOR_SIGMAS
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
 from auv_plant_sim.sonar import SonarParams
-from auv_plant_sim.closed_loop import Scenario, SimulationResult, simulate
+from auv_plant_sim.closed_loop import Scenario, SimulationResult, scenario_metrics, simulate
 from auv_plant_sim.paper_ensemble import ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, NO_CLAMP_M_S
 from auv_plant_sim.paper_judge import judge
 from auv_plant_sim.paper_robustness import ROBUST_SEEDS, ROBUST_WINDOW_S
@@ -195,18 +195,17 @@ def _finite_or_none(value: float | None, digits: int = 4) -> float | None:
 def summarize(result: SimulationResult) -> dict[str, Any]:
     """The summary.json entry of one run, in the paper's units (ft, s, rpm).
 
-    ``settling_time_s`` uses :func:`~auv_msgs_util.metrics.settling_band`: the larger of 2 %
-    of the 10 ft step and 2 sigma of the sonar noise (``settling_band_ft``; None if never
-    settled);
+    Step metrics per setpoint segment of the scenario (:func:`~auv_plant_sim.closed_loop.
+    scenario_metrics`, the rule of ``auv-servo run`` and sweeps): the overshoot is the
+    largest segment's; ``settling_time_s`` the last segment's from its start, in the band of
+    :func:`~auv_msgs_util.metrics.settling_band`: the larger of 2 % of the step and 2 sigma of
+    the sonar noise (``settling_band_ft``; None if never settled);
     ``late_p2p_ft`` the position peak-to-peak and ``late_rpm_rms`` the standard deviation of the
     propeller speed over the last 10 s.
     """
-    sc = result.scenario
-    m = step_response_metrics(result.t, np.asarray(result.x) / FT, sc.setpoint_m / FT,
-                              _initial_target_frame_m(sc) / FT,
-                              command=np.asarray(result.n) / RPM_TO_RAD_S,
-                              late_window=LATE_WINDOW_S,
-                              noise_std=math.sqrt(sc.sonar.noise_variance) / FT)
+    m = scenario_metrics(result.scenario, result.t, np.asarray(result.x),
+                         command=np.asarray(result.n) / RPM_TO_RAD_S,
+                         late_window=LATE_WINDOW_S, unit_m=FT)
     return {
         'final_error_ft': _finite_or_none(m['final_error']),
         'overshoot_ft': _finite_or_none(m['overshoot']),

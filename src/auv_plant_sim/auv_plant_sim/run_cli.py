@@ -20,7 +20,7 @@ from typing import Any
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ, check_max_rate
-from auv_msgs_util.metrics import format_settling
+from auv_msgs_util.metrics import format_settling, segment_table
 from auv_msgs_util.ros_domain import (MAX_DOMAIN_ID, DomainLease, DomainUnavailableError,
                                       acquire_domain, parse_domain_id, user_domain)
 from auv_msgs_util.rosbag2_mcap import BagError, prepare_bag_dir
@@ -94,14 +94,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _print_metrics(metrics: dict[str, Any]) -> None:
+    segments = metrics.get('segments') or []
+    multi = len(segments) > 1
     rows = [('scenario', metrics['scenario']), ('mode', metrics['mode']),
             ('simulated time', f"{metrics['duration_s']:.2f} s"),
             ('wall time', f"{metrics['wall_time_s']:.2f} s"),
             ('real-time factor', f"{metrics['real_time_factor']:.1f}x"),
             ('final error', f"{metrics['final_error_m']:+.4f} m"),
-            ('overshoot', f"{metrics['overshoot_m']:.4f} m"),
-            ('settling time', format_settling(metrics)),
-            ('IAE', f"{metrics['iae_m_s']:.3f} m s"),
+            ('overshoot' + (' (largest segment)' if multi else ''),
+             f"{metrics['overshoot_m']:.4f} m"),
+            ('settling time' + (' (last segment, from its start)' if multi else ''),
+             format_settling(metrics)),
+            ('IAE' + (' (sum of segments)' if multi else ''), f"{metrics['iae_m_s']:.3f} m s"),
             ('late propeller std', f"{metrics['late_propeller_std_rad_s']:.2f} rad/s"),
             ('sonar accepted/rejected/invalid',
              '{accepted}/{rejected}/{invalid}'.format(**metrics['estimator_counts'])),
@@ -112,6 +116,8 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         print(f'{key:<{width}}  {value}')
+    if multi:
+        print(segment_table(segments))
     if len(metrics.get('vehicles', ())) > 1:
         print(f"{'vehicle':<8} {'seed':>6} {'final error':>12} {'overshoot':>10} "
               f"{'settling':>9} {'IAE':>8}  sonar a/r/i")

@@ -22,8 +22,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 
-from auv_msgs_util.metrics import step_response_metrics
-from auv_plant_sim.closed_loop import Scenario
+from auv_msgs_util.metrics import setpoint_changes
+from auv_plant_sim.closed_loop import Scenario, scenario_metrics
 from auv_plant_sim.graph import STALL_TIMEOUT_S, Graph, Vehicle
 
 __all__ = ['DISCOVERY_WAIT_S', 'RunResult', 'run_scenario', 'vehicle_metrics']
@@ -188,11 +188,15 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
 
 def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarray,
                     setpoint: np.ndarray) -> dict[str, Any]:
-    """One vehicle's metrics of a run (the per-vehicle keys of ``metrics.json``)."""
-    sc, plant = vehicle.scenario, vehicle.plant
-    target = plant.sonar.params.target_position
-    m = step_response_metrics(t, x, float(setpoint[-1]), sc.initial_position_m - target,
-                              command=n, noise_std=math.sqrt(plant.sonar.params.noise_variance))
+    """One vehicle's metrics of a run (the per-vehicle keys of ``metrics.json``).
+
+    Step metrics per setpoint segment (``segments``, :func:`~auv_msgs_util.metrics.
+    segment_metrics`) from the setpoint the controller held at each sample: scenario events,
+    ``ros2 param set`` and ``/setpoint`` alike; the top-level overshoot is the largest segment's,
+    the IAE their sum, the settling time the last segment's from its start.
+    """
+    sc = vehicle.scenario
+    m = scenario_metrics(sc, t, x, setpoints=setpoint_changes(t, setpoint), command=n)
     return {
         'scenario': sc.name,
         'namespace': vehicle.namespace,
@@ -203,6 +207,7 @@ def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarra
         'settling_band_m': m['settling_band'],
         'settling_band_rule': m['settling_band_rule'],
         'iae_m_s': m['iae'],
+        'segments': m['segments'],
         'late_p2p_m': m['late_p2p'],
         'late_propeller_std_rad_s': m['late_command_std'],
         'duration_s': m['duration_s'],

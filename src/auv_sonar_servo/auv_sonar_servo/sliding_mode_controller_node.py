@@ -5,7 +5,8 @@ Subscribes ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/setpoint
 ``control_rate_hz`` publishes ``/thruster/command`` (sensor_msgs/JointState, joint
 ``propeller``, velocity in rad/s, stamped with the estimate it used), ``/controller/state``
 (sensor_msgs/JointState whose names are the surface terms and whose positions are their
-values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited), while
+values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited, and
+setpoint, the setpoint in use [m], so a bag records every change of it), while
 the disturbance observer runs ``/disturbance_estimate`` (geometry_msgs/AccelWithCovarianceStamped,
 linear.x = lumped disturbance acceleration [m/s^2], covariance[0] its variance), while
 the thruster lag is estimated online ``/controller/lag_estimate`` (sensor_msgs/JointState,
@@ -129,7 +130,7 @@ LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', '
               'disturbance_observer',
               'observer_state', 'observer_process_noise', 'observer_measurement_noise')
 STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err', 'xdot_err',
-               'n_unlimited')
+               'n_unlimited', 'setpoint')
 
 _RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: ``setpoint_source`` on /diagnostics: the setpoint in use was set as a parameter, or came
@@ -391,7 +392,7 @@ class SlidingModeControllerNode(LifecycleNode):
         state.header.stamp.nanosec = command.header.stamp.nanosec
         state.position = [float(out.sigma), float(out.lambda1_x_err), float(out.lambda2_z),
                           float(out.z), float(out.switching), float(out.x_err),
-                          float(out.xdot_err), float(out.n_unlimited)]
+                          float(out.xdot_err), float(out.n_unlimited), float(self.setpoint)]
         self.state_pub.publish(state)
         if self.controller.params.observer_on and math.isfinite(self.controller.d_hat):
             accel = AccelWithCovarianceStamped()
