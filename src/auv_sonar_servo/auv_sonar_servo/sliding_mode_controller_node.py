@@ -425,7 +425,7 @@ class SlidingModeControllerNode(LifecycleNode):
 
     def _log_setpoint(self, old: float, new: float) -> None:
         origin = (self._setpoint_topic if self.setpoint_source == SOURCE_TOPIC
-                  else 'parameter setpoint')
+                  else 'the setpoint parameter')
         self.get_logger().info(f'setpoint changed: {old:g} -> {new:g} m (from {origin})')
 
     def diagnostic_status(self) -> DiagnosticStatus:
