@@ -17,10 +17,11 @@ setup(
     description='Generic ROS 2 plumbing, rosbag2-compatible MCAP recording, playback and repair.',
     license='Apache-2.0',
     entry_points={
+        # entry: an interrupt while the modules import ends with one line (auv_msgs_util.entry)
         'console_scripts': [
-            'record = auv_msgs_util.recorder:main',
-            'play = auv_msgs_util.player:main',
-            'foxglove_bridge = auv_msgs_util.foxglove_bridge:main',
+            'record = auv_msgs_util.entry:record',
+            'play = auv_msgs_util.entry:play',
+            'foxglove_bridge = auv_msgs_util.entry:foxglove_bridge',
         ],
     },
 )

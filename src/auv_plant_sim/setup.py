@@ -22,9 +22,10 @@ setup(
                 'simulation, the auv-servo command, sweeps, paper reproduction, bag analysis.',
     license='Apache-2.0',
     entry_points={
+        # entry: an interrupt while the modules import ends with one line (auv_msgs_util.entry)
         'console_scripts': [
-            'plant_sim = auv_plant_sim.plant_sim_node:main',
-            'auv-servo = auv_plant_sim.cli:main',
+            'plant_sim = auv_plant_sim.entry:plant_sim',
+            'auv-servo = auv_plant_sim.entry:auv_servo',
         ],
     },
 )

@@ -21,9 +21,10 @@ setup(
     description='Onboard: gated Kalman range estimator and sliding-mode controller, cores, nodes.',
     license='Apache-2.0',
     entry_points={
+        # entry: an interrupt while the modules import ends with one line (auv_msgs_util.entry)
         'console_scripts': [
-            'range_estimator = auv_sonar_servo.range_estimator_node:main',
-            'sliding_mode_controller = auv_sonar_servo.sliding_mode_controller_node:main',
+            'range_estimator = auv_sonar_servo.entry:range_estimator',
+            'sliding_mode_controller = auv_sonar_servo.entry:sliding_mode_controller',
         ],
     },
 )

@@ -11,6 +11,12 @@ Exit statuses of the project's commands (documented in README.md, "Exit statuses
 :data:`EXIT_OK` 0, :data:`EXIT_INCOMPLETE` 1 (recording incomplete: disk full or I/O error),
 :data:`EXIT_USAGE` 2 (bad input), 128 + signal number (130 SIGINT, 143 SIGTERM) for a job
 with a defined end (``auv-servo run``, ``reestimate``) stopped early after clean finalisation.
+
+Outside such a block a command is interrupted by an exception: SIGINT raises
+``KeyboardInterrupt`` as usual and SIGTERM :class:`Terminated` (a ``KeyboardInterrupt``, so
+one ``except`` serves both) once :func:`install_interrupt_handlers` ran (the console-script
+entries, :mod:`auv_msgs_util.entry`); the command prints :func:`interrupted_line` and exits
+with :func:`interrupt_status`.
 """
 
 from __future__ import annotations
@@ -20,12 +26,46 @@ import threading
 from types import FrameType, TracebackType
 from typing import Any
 
-__all__ = ['EXIT_INCOMPLETE', 'EXIT_OK', 'EXIT_USAGE', 'STOP_SIGNALS', 'StopSignals']
+__all__ = ['EXIT_INCOMPLETE', 'EXIT_OK', 'EXIT_USAGE', 'STOP_SIGNALS', 'StopSignals',
+           'Terminated', 'install_interrupt_handlers', 'interrupt_status', 'interrupted_line']
 
 EXIT_OK = 0
 EXIT_INCOMPLETE = 1
 EXIT_USAGE = 2
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM as an exception in the main thread (what ``KeyboardInterrupt`` is to SIGINT)."""
+
+
+def _raise_terminated(signum: int, frame: FrameType | None) -> None:
+    raise Terminated()
+
+
+def install_interrupt_handlers() -> None:
+    """SIGINT raises ``KeyboardInterrupt``, SIGTERM :class:`Terminated`; a signal the process
+    was started with ignored (``nohup``, a background job) stays ignored. Main thread only."""
+    for s, handler in ((signal.SIGINT, signal.default_int_handler),
+                       (signal.SIGTERM, _raise_terminated)):
+        if signal.getsignal(s) is not signal.SIG_IGN:
+            signal.signal(s, handler)
+
+
+def interrupt_status(exc: BaseException | int) -> int:
+    """Exit status of a command interrupted by ``exc`` (or by signal number ``exc``): 130 for
+    SIGINT (``KeyboardInterrupt``), 143 for SIGTERM (:class:`Terminated`)."""
+    if isinstance(exc, BaseException):
+        exc = signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT
+    return 128 + int(exc)
+
+
+def interrupted_line(prog: str, exc: BaseException | int) -> str:
+    """The one line an interrupted command ends with: ``PROG: interrupted`` (SIGINT) or
+    ``PROG: interrupted by SIGTERM``."""
+    signum = interrupt_status(exc) - 128
+    return f'{prog}: interrupted' + ('' if signum == signal.SIGINT
+                                     else f' by {signal.Signals(signum).name}')
 
 
 class StopSignals:

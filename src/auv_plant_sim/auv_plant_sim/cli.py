@@ -7,7 +7,8 @@ invalid parameter, an existing bag without ``--overwrite``: a
 ``auv-servo: error: ...`` and exit 2, never a traceback; any other exception is a bug and
 shows its traceback. An incomplete recording (disk full)
 exits 1, a job stopped early by SIGINT / SIGTERM after finalising its outputs 130 / 143
-(:mod:`auv_msgs_util.stop_signals`, README "Exit statuses").
+(:mod:`auv_msgs_util.stop_signals`, README "Exit statuses"); any other command interrupted
+prints one line ``auv-servo COMMAND: interrupted`` and exits 130 (SIGTERM: 143).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import sys
 from typing import Sequence
 
 from auv_msgs_util.errors import UserError, one_line
+from auv_msgs_util.stop_signals import interrupt_status, interrupted_line
 
 # sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -38,7 +40,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-__all__ = ['UserError', 'build_parser', 'main']
+__all__ = ['UserError', 'build_parser', 'main', 'parse_args', 'run_args']
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,10 +63,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``auv-servo``."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The parsed command line (``sys.argv[1:]`` by default); ``_argv`` keeps the tokens."""
+    args = build_parser().parse_args(argv)
+    args._argv = list(sys.argv[1:] if argv is None else argv)
+    return args
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """Run the parsed command; its exit status."""
     try:
         return int(args._module.run(args) or 0)
     except UserError as exc:
@@ -76,9 +83,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'auv-servo: error: {exc.filename}: {exc.strerror or one_line(exc)}',
               file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print('auv-servo: interrupted', file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:    # SIGINT, or SIGTERM (stop_signals.Terminated)
+        print(interrupted_line(f'auv-servo {args.command}', exc), file=sys.stderr)
+        return interrupt_status(exc)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``auv-servo`` (the console script enters through :func:`auv_plant_sim.entry.auv_servo`,
+    which also stops cleanly on an interrupt while the modules import)."""
+    return run_args(parse_args(argv))
 
 
 if __name__ == '__main__':

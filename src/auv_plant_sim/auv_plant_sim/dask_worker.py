@@ -3,6 +3,8 @@ Dask engine is used: it imports distributed)."""
 
 from __future__ import annotations
 
+import signal
+import threading
 from typing import Any
 
 from distributed import WorkerPlugin
@@ -20,6 +22,21 @@ class BatchMallocPlugin(WorkerPlugin):
     def setup(self, worker: Any) -> None:
         """Called by distributed on each worker as it starts (or when registered)."""
         worker.auv_batch_malloc = batch_malloc()
+
+
+class IgnoreSigintPlugin(WorkerPlugin):
+    """SIGINT ignored on every worker of a LocalCluster ``auv-servo sweep`` started: a
+    terminal's Ctrl-C reaches the whole process group, and the sweep's process, not the
+    workers, handles it (it closes the cluster). Workers start with SIGINT blocked
+    (:func:`~auv_plant_sim.sweep_engines.sigint_blocked`); this covers any that would not."""
+
+    name = 'auv-sweep-ignore-sigint'
+    idempotent = True
+
+    def setup(self, worker: Any) -> None:
+        """Called by distributed on each worker (in its process's main thread)."""
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def worker_batch_malloc(dask_worker: Any) -> bool:

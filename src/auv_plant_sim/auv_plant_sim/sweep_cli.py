@@ -6,11 +6,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import shlex
+import shutil
 import sys
 from pathlib import Path
 from typing import Any, Callable
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.stop_signals import interrupt_status, interrupted_line
 from auv_plant_sim.overrides import parse_assignment, parse_value
 from auv_plant_sim.sweep import SweepSpec, sweep
 from auv_plant_sim.sweep_engines import batch_malloc
@@ -127,14 +131,40 @@ def analytic_overlay() -> Callable[..., None]:
     return draw
 
 
+def _program() -> str:
+    """How to call ``auv-servo`` again: its name if that is what PATH finds, else its path."""
+    me = sys.argv[0] if sys.argv and os.path.basename(sys.argv[0]) == 'auv-servo' else None
+    found = shutil.which('auv-servo')
+    if me is None or (found is not None and os.path.exists(me)
+                      and os.path.samefile(found, me)):
+        return 'auv-servo'
+    return me
+
+
+def resume_command(args: argparse.Namespace) -> str:
+    """The command line that continues this sweep: the one given, with ``--resume``."""
+    argv = list(getattr(args, '_argv', None) or ['sweep', '...', '--out', str(args.out)])
+    if '--resume' not in argv:
+        argv.append('--resume')
+    return shlex.join([_program(), *argv])
+
+
 def run(args: argparse.Namespace) -> int:
-    """``auv-servo sweep``."""
+    """``auv-servo sweep``; interrupted (SIGINT, SIGTERM), it closes its engine and prints one
+    line naming the ``--resume`` command that continues it (exit 130 / 143)."""
     spec = spec_from_args(args)
     overlay = analytic_overlay() if args.overlay_analytic else None
     batch_malloc()      # this process is the in-process engine's (sweep_engines.batch_malloc)
-    summary = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
-                    resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay,
-                    jobs=args.jobs)
+    try:
+        summary = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
+                        resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay,
+                        jobs=args.jobs)
+    except KeyboardInterrupt as exc:    # SIGTERM too (stop_signals.Terminated)
+        line = interrupted_line('auv-servo sweep', exc)
+        if (Path(args.out) / 'spec.json').is_file():    # the sweep has started: resumable
+            line += f'; finished chunks are kept, continue with: {resume_command(args)}'
+        print(line, file=sys.stderr)
+        return interrupt_status(exc)
     rate = summary['vehicle_steps_per_s']
     print(f"{summary['runs']} runs ({summary['points']} points x {summary['seeds']} seeds, "
           f"{summary['runs_resumed']} resumed) on {summary['engine']['kind']} in "

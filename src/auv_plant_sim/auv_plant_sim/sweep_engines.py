@@ -10,6 +10,8 @@ import contextlib
 import ctypes
 import functools
 import logging
+import signal
+import sys
 import threading
 from typing import Any, Callable, Iterable, Iterator
 
@@ -17,6 +19,9 @@ from auv_msgs_util.errors import UserError
 
 #: Bound on each step of a LocalCluster's shutdown [s] (closing workers, scheduler, client).
 CLOSE_TIMEOUT_S = 20.0
+#: Grace a worker gets to stop when the sweep is interrupted [s] (then it is terminated): an
+#: interrupted chunk is not kept anyway, and a graceful close would wait for it to end.
+INTERRUPT_GRACE_S = 1.0
 #: Loggers of distributed that report the expected connection losses while a cluster shuts
 #: down (heartbeats and batched comms to a scheduler that has just closed).
 SHUTDOWN_LOGGERS = ('distributed', 'tornado')
@@ -43,6 +48,24 @@ def quiet_shutdown(prefixes: Iterable[str] = SHUTDOWN_LOGGERS) -> Iterator[None]
     finally:
         for lg, level in zip(loggers, levels):
             lg.setLevel(level)
+
+
+@contextlib.contextmanager
+def sigint_blocked() -> Iterator[None]:
+    """Block SIGINT in this thread for the duration: the threads started meanwhile (a
+    LocalCluster's event loop and the threads that start its worker processes) and those
+    processes inherit the mask, so a terminal's Ctrl-C, which reaches the whole process group,
+    never interrupts a worker; this process's own SIGINT is delivered when the block ends.
+    Outside the main thread, or without ``pthread_sigmask``, it does nothing."""
+    if not hasattr(signal, 'pthread_sigmask') or \
+            threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _silence_worker_logs() -> None:
@@ -184,22 +207,36 @@ class DaskEngine:
     def __init__(self, workers: int | None, scheduler: str | None) -> None:
         from dask.distributed import Client, LocalCluster
         self.cluster: Any = None
-        if scheduler:
-            try:
-                self.client = Client(scheduler, timeout='5s')
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise UserError(f'--scheduler {scheduler!r}: cannot connect '
-                                f'({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})'
-                                ) from None
-        else:
-            import dask
-            with dask.config.set(LOCAL_CLUSTER_CONFIG):   # the nannies pass it to the workers
-                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                            processes=True, host='127.0.0.1',
-                                            dashboard_address=':0', silence_logs=logging.ERROR)
-            self.client = Client(self.cluster)
-        from auv_plant_sim.dask_worker import BatchMallocPlugin
-        self.client.register_plugin(BatchMallocPlugin())
+        self.client: Any = None
+        try:
+            if scheduler:
+                try:
+                    self.client = Client(scheduler, timeout='5s')
+                except (OSError, TimeoutError, ValueError) as exc:
+                    reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                    raise UserError(f'--scheduler {scheduler!r}: cannot connect ({reason})'
+                                    ) from None
+            else:
+                import dask
+                # SIGINT is this process's: it closes the cluster, the workers never see it
+                with sigint_blocked():
+                    with dask.config.set(LOCAL_CLUSTER_CONFIG):   # the nannies pass it on
+                        self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                                    processes=True, host='127.0.0.1',
+                                                    dashboard_address=':0',
+                                                    silence_logs=logging.ERROR)
+                    self.client = Client(self.cluster)
+            from auv_plant_sim.dask_worker import BatchMallocPlugin, IgnoreSigintPlugin
+            self.client.register_plugin(BatchMallocPlugin())
+            if self.cluster is not None:    # our own workers (and those a nanny restarts)
+                self.client.register_plugin(IgnoreSigintPlugin())
+        except BaseException:   # e.g. the Ctrl-C held back while the cluster started
+            with quiet_shutdown(), contextlib.suppress(Exception):
+                if self.client is not None:
+                    self.client.close(timeout=CLOSE_TIMEOUT_S)
+                if self.cluster is not None:
+                    self.cluster.close(timeout=CLOSE_TIMEOUT_S)
+            raise
 
     def batch_malloc(self) -> dict[str, bool]:
         """Per worker address: whether it runs with :func:`batch_malloc`'s settings."""
@@ -240,7 +277,11 @@ class DaskEngine:
         before it closes the scheduler), each step bounded by :data:`CLOSE_TIMEOUT_S`.
         distributed's loggers, here (scheduler, nannies, client) and on the workers, are
         silenced for the shutdown only: a worker slow to stop on a loaded machine logs a
-        ``CommClosedError`` heartbeat traceback against the closed scheduler."""
+        ``CommClosedError`` heartbeat traceback against the closed scheduler. Called while
+        an interrupt (``KeyboardInterrupt``, :class:`~auv_msgs_util.stop_signals.Terminated`)
+        propagates, the LocalCluster's workers get :data:`INTERRUPT_GRACE_S` to stop instead
+        of the time their running chunks take."""
+        interrupted = isinstance(sys.exc_info()[1], KeyboardInterrupt)
         if self.cluster is None:
             # a cluster we only visit: workers that join later do not get our malloc settings
             from auv_plant_sim.dask_worker import BatchMallocPlugin
@@ -251,8 +292,17 @@ class DaskEngine:
         with quiet_shutdown():
             with contextlib.suppress(Exception):   # a dead worker must not stop the shutdown
                 self.client.run(_silence_worker_logs)
+            if interrupted:
+                with contextlib.suppress(Exception):
+                    self.cluster.sync(self._stop_workers, INTERRUPT_GRACE_S)
             self.client.close(timeout=CLOSE_TIMEOUT_S)
             self.cluster.close(timeout=CLOSE_TIMEOUT_S)
+
+    async def _stop_workers(self, grace_s: float) -> None:
+        import asyncio
+        await asyncio.gather(*(w.close(timeout=grace_s, reason='auv-servo sweep interrupted')
+                               for w in list(self.cluster.workers.values())),
+                             return_exceptions=True)
 
 
 class PoolEngine:
