@@ -545,7 +545,8 @@ def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
         res = simulate(sc, seed=row['seed'])
         m = run_metrics(res.t, res.x, res.n, res.x_est, float(res.setpoint[-1]),
                         sc.initial_position_m - sc.sonar.target_position, 2.0, control_div,
-                        1.0 / sc.control_rate_hz, True)
+                        1.0 / sc.control_rate_hz, True, noise_std=sc.position_noise_std,
+                        setpoints=sc.setpoint_history)
         for key, value in m.items():
             got = row[key]
             if isinstance(value, bool) or math.isnan(value):

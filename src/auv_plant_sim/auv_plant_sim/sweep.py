@@ -11,11 +11,15 @@ common random numbers) and each column its own ``plant`` / ``controller`` values
 on the chunk, the engine or the worker count. Points that differ in any other field (sonar, the
 other estimator fields, scenario) go to separate chunks.
 
-Per run: final error, overshoot, settling time (2 % band of the step), IAE, late-window
-peak-to-peak, propeller std over the late window and total variation, estimator RMSE against
-truth, failsafe time (control periods with the failsafe's zero command), and two verdicts:
+Per run: final error, overshoot, settling time and IAE per setpoint segment as ``auv-servo run``
+reports them (:func:`~auv_plant_sim.closed_loop.scenario_metrics`: the largest overshoot, the
+summed IAE, the last segment's settling time from its start, in the band of
+:func:`~auv_msgs_util.metrics.settling_band`: the larger of 2 % of the step and 2 sigma of the
+sonar noise), late-window peak-to-peak, propeller std over the late window and total
+variation, estimator RMSE against truth, failsafe time (control periods with the failsafe's
+zero command), and two verdicts:
 
-* ``settled``: the error stays inside the 2 % band from some time to the end;
+* ``settled``: the error stays inside that settling band from some time to the end;
 * ``stable`` (independent of where in a cycle the run stops): the peak-to-peak position
   ``A_1, A_2, A_3`` over the last three windows of ``--window`` s is finite and either
   ``A_3 <= 10 %`` of the step (what sonar noise leaves is about 5 %) or the envelope shrinks
@@ -57,14 +61,12 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from auv_msgs_util.errors import UserError
-from auv_msgs_util.metrics import step_response_metrics
+from auv_msgs_util.metrics import SETTLING_RULE, Setpoints, step_response_metrics
 from auv_plant_sim.closed_loop import Scenario, load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, is_vector
 from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, PoolEngine, task_report
 from auv_plant_sim.sweep_plan import Chunk, default_chunk_runs, plan_chunks
 
-#: Settling band as a fraction of the step (as ``auv-servo run`` and ``analyze``).
-BAND_FRACTION = 0.02
 #: Stable when the last window's amplitude is at most this fraction of the first's ...
 DECAY_RATIO = 0.9
 #: ... or at most this fraction of the step (peak-to-peak).
@@ -141,7 +143,9 @@ METRIC_HISTORIES = ('x', 'n', 'x_est')
 
 def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
                 setpoint: float, initial: float, window_s: float, control_div: int,
-                control_period_s: float, has_estimator: bool) -> dict[str, Any]:
+                control_period_s: float, has_estimator: bool,
+                noise_std: float = 0.0,
+                setpoints: Setpoints | None = None) -> dict[str, Any]:
     """Metrics and verdicts of one run from its histories (positions in the target frame, m;
     ``n`` in rad/s), as documented in the module docstring.
 
@@ -152,8 +156,10 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     batch = np.ndim(x) > 1
     if batch:
         x, n, x_est = (np.ascontiguousarray(a, dtype=float) for a in (x, n, x_est))
-    m = step_response_metrics(t, x, setpoint, initial, command=n, late_window=window_s,
-                              band_fraction=BAND_FRACTION)
+    # the one settling rule (of auv-servo run): per setpoint segment (``setpoints``, default
+    # ``setpoint`` throughout), band floor 2 sigma of ``noise_std``
+    m = step_response_metrics(t, x, setpoint, initial, setpoints=setpoints, command=n,
+                              late_window=window_s, noise_std=noise_std)
     end = t[-1]
     amps = []
     for i in range(VERDICT_WINDOWS, 0, -1):
@@ -260,7 +266,8 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
 
         m = run_metrics(res.t, runs('x'), runs('n'), runs('x_est'), setpoint, initial,
                         window_s, control_div, 1.0 / sc.control_rate_hz,
-                        sc.estimator is not None)
+                        sc.estimator is not None, noise_std=sc.position_noise_std,
+                        setpoints=sc.setpoint_history)
         for p in range(ps.start, ps.stop):
             for j in range(js.start, js.stop):
                 cols['run_id'].append(point_ids[p] * n_seeds + seed_indices[j])
@@ -484,7 +491,7 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
                    f'{VERDICT_WINDOWS} windows of {spec.window_s} s is <= '
                    f'{AMPLITUDE_FLOOR:.0%} of the step, or the windows\' p2p decrease '
                    f'and the last is <= {DECAY_RATIO} x the first; '
-                   f'settled: inside the {BAND_FRACTION:.0%} band until the end',
+                   f'settled: {SETTLING_RULE}',
         'files': ['runs.parquet', 'points.parquet'],
     }
     if plots:
