@@ -191,3 +191,24 @@ def test_the_watch_follows_a_remapped_clock_topic(context, capfd):
         spinner.executor.shutdown()
         for node in [ctl] + others:
             node.destroy_node()
+
+
+@pytest.mark.graph
+def test_a_plant_on_sim_time_warns_too(context, capfd):
+    """Every vehicle node gets the watch (it comes with ``declare_parameters``), the plant
+    that follows /clock included: here it is one of the two publishers itself."""
+    from auv_plant_sim.plant_sim_node import PlantSimNode
+    plant = PlantSimNode(context=context, parameter_overrides=[
+        Parameter('use_sim_time', value=True), Parameter('publish_clock', value=True)])
+    other = _clock_publisher(context, 'plant_sim', namespace='/sim2')
+    spinner = _Spinner(context, [plant, other], capfd)
+    try:
+        # the plant's step timer takes most spin_once calls: bounded by far more of them
+        assert spinner.spin(lambda: _clock_lines(spinner.lines('plant_sim')), spins=5000)
+        said = _clock_lines(spinner.lines('plant_sim'))
+        assert len(said) == 1 and said[0][0] == 'WARN'
+        assert said[0][1].startswith('2 publishers on /clock: /plant_sim, /sim2/plant_sim')
+    finally:
+        spinner.executor.shutdown()
+        plant.destroy_node()
+        other.destroy_node()

@@ -6,9 +6,10 @@ deactivate, cleanup, shutdown through ``/<node>/change_state``, as ``ros2 lifecy
 uses). Their ``autostart`` parameter (default true) takes them to active in the constructor,
 so ``ros2 run`` alone closes the loop; with ``autostart:=false`` they wait in unconfigured.
 
-On sim time each of them says when more than one node publishes its ``/clock``
-(:func:`watch_clock`, the rule in :mod:`auv_msgs_util.clock_watch`), in its log and on its
-``/diagnostics`` (:func:`add_clock_diagnostics`).
+On sim time each of them, and the plant, says when more than one node publishes its
+``/clock`` (:func:`watch_clock`, installed by ``ros_params.declare_parameters``; the rule in
+:mod:`auv_msgs_util.clock_watch`), in its log and on its ``/diagnostics``
+(:func:`add_clock_diagnostics`).
 """
 
 from __future__ import annotations
@@ -31,10 +32,8 @@ AUTOSTART = ParamSpec('autostart', True, 'Configure and activate at start-up; fa
 
 def start(node: LifecycleNode, autostart_on: bool) -> None:
     """Finish a lifecycle node's construction: guard its change_state service against
-    transitions its state does not have, watch its clock topic (:func:`watch_clock`) and, with
-    ``autostart_on``, make it active."""
+    transitions its state does not have and, with ``autostart_on``, make it active."""
     _guard_change_state(node)
-    watch_clock(node)
     if autostart_on:
         autostart(node)
 
@@ -75,8 +74,8 @@ def watch_clock(node: Node, period_s: float = CLOCK_WATCH_PERIOD_S) -> ClockWatc
     subscription of its time source). A poll on sim time hands the fully qualified names of
     the publishing nodes (``get_publishers_info_by_topic``) to a :class:`ClockWatch`, which
     decides what to log: one WARN per change of a set of more than one, one INFO when it is
-    back to one. A node that does not subscribe the topic itself (its time set directly by an
-    in-process runner) and a node off sim time are not warned. The timer runs on steady
+    back to one. A node that neither subscribes nor publishes the topic itself (its time set
+    directly by an in-process runner) and a node off sim time are not warned. The timer runs on steady
     time, so a clock that stopped does not stop the watch.
 
     Returns
@@ -91,9 +90,11 @@ def watch_clock(node: Node, period_s: float = CLOCK_WATCH_PERIOD_S) -> ClockWatc
 
     def poll() -> None:
         if node.get_parameter('use_sim_time').value:
-            publishers = [node_label(i.node_name, i.node_namespace)
-                          for i in node.get_publishers_info_by_topic(topic)]
+            infos = node.get_publishers_info_by_topic(topic)
+            publishers = [node_label(i.node_name, i.node_namespace) for i in infos]
+            # a node that reads the clock, or publishes it itself (a plant owning time)
             listening = len(publishers) < 2 or any(
+                (i.node_name, i.node_namespace) == me for i in infos) or any(
                 (i.node_name, i.node_namespace) == me
                 for i in node.get_subscriptions_info_by_topic(topic))
         else:

@@ -159,7 +159,9 @@ def check_parameter_overrides(node: Node, strict: bool) -> list[str]:
 
 def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
     """Declare every spec and :data:`COMMON_PARAMS` on ``node`` (overrides from YAML / ``-p``
-    apply), check the overrides for unknown names (:func:`check_parameter_overrides`), and
+    apply), check the overrides for unknown names (:func:`check_parameter_overrides`), start
+    the watch over the publishers of its clock topic (``node_lifecycle.watch_clock``: every
+    node that declares its parameters here warns of a second ``/clock`` publisher), and
     return the values.
 
     A string parameter whose override is not among its ``choices`` raises ``ValueError``.
@@ -188,6 +190,8 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
                              + ', '.join(repr(c) for c in spec.choices))
         values[spec.name] = value
     check_parameter_overrides(node, bool(values[STRICT_PARAMETERS.name]))
+    from auv_msgs_util.node_lifecycle import watch_clock    # it imports this module
+    watch_clock(node)
     return values
 
 
