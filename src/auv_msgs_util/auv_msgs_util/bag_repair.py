@@ -163,8 +163,9 @@ class RepairReport:
                 out.append(f'  {f.name}: intact, {f.messages_kept} messages')
                 continue
             where = f'; the original is kept as {f.original.name}' if f.original else ''
-            out.append(f'  {f.name}: {f.problem or "incomplete"}; {f.bytes_before} -> '
-                       f'{f.bytes_after} bytes{where}')
+            what = (f'{len(f.skipped)} damaged range{"s" * (len(f.skipped) > 1)} skipped'
+                    if f.skipped else f.problem or 'incomplete')
+            out.append(f'  {f.name}: {what}; {f.bytes_before} -> {f.bytes_after} bytes{where}')
             for span in f.skipped:
                 out.append(f'    skipped bytes {span.start}-{span.end} ({span.reason}):')
                 out.extend('      ' + line for line in _span_lines(span, f, t_ref))
@@ -202,21 +203,21 @@ def _span_lines(span: SkippedSpan, f: FileRepair, t_ref: int) -> list[str]:
     out = []
     for chunk in span.chunks:
         if chunk.per_channel is None:
-            out.append(f'a chunk of unknown message count (its index is lost), '
-                       f'{_range_s(chunk.start_ns, chunk.end_ns, t_ref)}')
+            out.append(f'a chunk of {_range_s(chunk.start_ns, chunk.end_ns, t_ref)}: message '
+                       'count unknown (its index is lost or was never written)')
             continue
         for cid, (n, lo, hi) in sorted(chunk.per_channel.items(),
                                        key=lambda kv: f.topic_of.get(kv[0], '')):
             if n:
                 out.append(f'{f.topic_of.get(cid, f"channel {cid}")}: {n} messages, '
                            f'{_range_s(lo, hi, t_ref)}')
-    if not span.complete:
+    if not span.complete and not out:
         after, before = span.prev_ns, span.next_ns
         parts = [] if after is None else [f'after log time {_time_s(after)} s']
         parts += [] if before is None else [f'before log time {_time_s(before)} s']
         bound = ' and '.join(parts)
-        out.append('no index tells what else these bytes held' +
-                   (f' (messages lost lie {bound})' if bound else ''))
+        out.append('what these bytes held is unknown (no index)' +
+                   (f'; messages lost lie {bound}' if bound else ''))
     elif not out:
         out.append('no messages lost (no chunk in these bytes)')
     return out
