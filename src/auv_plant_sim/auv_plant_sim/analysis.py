@@ -15,8 +15,8 @@ import argparse
 import json
 import math
 import os
-from pathlib import Path
-from typing import Any, Iterable
+from pathlib import Path, PurePath
+from typing import Any, Iterable, Sequence
 
 from auv_msgs_util.bag_common import BagError
 from auv_msgs_util.metrics import format_settling, segment_table
@@ -24,7 +24,38 @@ from auv_plant_sim.analysis_metrics import compute_metrics, derive_setpoint
 from auv_plant_sim.analysis_plots import write_plots
 from auv_plant_sim.analysis_series import AnalysisError, load_fleet, load_series
 
-__all__ = ['analyze_bag', 'add_arguments', 'run']
+__all__ = ['analyze_bag', 'add_arguments', 'bag_labels', 'run']
+
+
+def _run_parts(path: str | os.PathLike[str]) -> tuple[str, ...]:
+    # the run folder of a bag: DIR of DIR/bag (auv-servo run) or DIR/bag/FILE.mcap, else the
+    # bag (folder or .mcap file) itself; components without the root
+    parts = PurePath(os.fspath(path)).parts
+    parts = parts[1:] if parts and PurePath(parts[0]).anchor == parts[0] else parts
+    if len(parts) > 2 and parts[-1].endswith('.mcap') and parts[-2] == 'bag':
+        parts = parts[:-1]
+    if len(parts) > 1 and parts[-1] == 'bag':
+        parts = parts[:-1]
+    return tuple(parts) or ('bag',)
+
+
+def bag_labels(paths: Sequence[str | os.PathLike[str]]) -> list[str]:
+    """Labels of compared bags: the run folder's name (``DIR`` of ``DIR/bag``), or the shortest
+    path suffix that tells it apart from the others' (``x/run``, ``y/run``); the same bag given
+    twice gets ``(2)``, ``(3)``, ..."""
+    runs = [_run_parts(p) for p in paths]
+    labels = []
+    for parts in runs:
+        k = 1
+        while k < len(parts) and any(o != parts and o[-k:] == parts[-k:] for o in runs):
+            k += 1
+        labels.append('/'.join(parts[-k:]))
+    seen: dict[str, int] = {}
+    out = []
+    for label in labels:
+        seen[label] = seen.get(label, 0) + 1
+        out.append(label if seen[label] == 1 else f'{label} ({seen[label]})')
+    return out
 
 
 def analyze_bag(path: str | os.PathLike[str], *, setpoint: float | None = None,
@@ -51,12 +82,16 @@ def analyze_bag(path: str | os.PathLike[str], *, setpoint: float | None = None,
         Bag without the needed data.
     """
     runs = []
-    for i, p in enumerate([path, *compare]):
+    paths = [path, *compare]
+    labels = bag_labels(paths)
+    for i, p in enumerate(paths):
         if namespace is None:
             series = list(load_fleet(p, progress=progress).values())
         else:
             series = [load_series(p, progress=progress, namespace=namespace)]
         for s in series:
+            if len(paths) > 1:    # compared bags: each named by its run (s.name: bag [ns])
+                s.name = labels[i] + s.name[len(Path(p).name):]
             sp = setpoint
             if sp is None and i > 0 and derive_setpoint(s)[0] is None:
                 # e.g. a reestimated bag: same run, same setpoint

@@ -30,7 +30,8 @@ from auv_plant_sim.fleet import fleet_size, vehicle_scenarios
 from auv_plant_sim.graph import STALL_TIMEOUT_S, GraphError
 from auv_plant_sim.run_graph import RunResult, run_scenario
 
-__all__ = ['DEFAULT_SCENARIO', 'GRAPH_FAILURE_EXIT', 'add_arguments', 'select_domain', 'run']
+__all__ = ['DEFAULT_SCENARIO', 'GRAPH_FAILURE_EXIT', 'add_arguments', 'check_out', 'select_domain',
+           'run']
 
 DEFAULT_SCENARIO = 'paper_step'
 #: Exit status of ``auv-servo run`` when the graph stalls or meets a foreign publisher.
@@ -150,6 +151,25 @@ def select_domain(visible: bool, domain: str | None) -> tuple[int, DomainLease |
             'discovery; --visible to watch it)')
 
 
+def check_out(out: Path, *, record: bool, overwrite: bool) -> Path | None:
+    """The run's bag folder ``OUT/bag`` (None without ``record``) once ``out`` may take the
+    run: a recording there is replaced only with ``overwrite`` (:func:`prepare_bag_dir`), and
+    without ``overwrite`` a run that records nothing does not put its metrics.json beside
+    another run's bag either (UserError, one line; nothing is written)."""
+    bag = out / 'bag'
+    if record:
+        try:
+            prepare_bag_dir(bag, overwrite=overwrite)
+        except BagError as exc:
+            raise UserError(str(exc)) from None
+        return bag
+    if not overwrite and bag.is_dir() and any(bag.iterdir()):
+        raise UserError(f'bag directory {bag} already exists and is not empty (refusing to '
+                        "replace its run's metrics.json with --no-record; --overwrite "
+                        'replaces it)')
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     """``auv-servo run``."""
     scenario = load_scenario(args.scenario)
@@ -164,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
     if not (stall_timeout > 0 and math.isfinite(stall_timeout)):
         raise UserError(f'--stall-timeout = {stall_timeout} is not allowed: must be > 0 '
                          '(s)')
+    bag = check_out(args.out, record=not args.no_record, overwrite=args.overwrite)
     visible = getattr(args, 'visible', False) or getattr(args, 'domain', None) is not None
     try:
         domain, lease, header = select_domain(getattr(args, 'visible', False),
@@ -179,12 +200,6 @@ def run(args: argparse.Namespace) -> int:
         foxglove = (args.host, args.port,
                     check_max_rate(args.foxglove_max_rate, '--foxglove-max-rate'))
     out: Path = args.out
-    bag = None if args.no_record else out / 'bag'
-    if bag is not None:
-        try:
-            prepare_bag_dir(bag, overwrite=args.overwrite)
-        except BagError as exc:
-            raise UserError(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
 
     def progress(fraction: float) -> None:
