@@ -7,4 +7,5 @@
     gate_threshold: 10.83      # chi-square(1) 99.9 %
     reacquire_count: 10
     stale_timeout_s: 0.5
-    coast_timeout_s: 0.5
+    coast_timeout_s: 0.2
+    confirm_count: 10          # returns that confirm a (re-)initialised filter before publishing

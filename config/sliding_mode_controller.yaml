@@ -15,4 +15,4 @@
     max_standoff: 45.0
     setpoint_rate_limit: 0.0   # m/s; 0 = setpoints as steps (the paper)
     control_rate_hz: 20.0
-    estimate_timeout_s: 0.5
+    estimate_timeout_s: 0.25

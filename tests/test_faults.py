@@ -235,13 +235,19 @@ def test_dropout_grows_covariance_then_failsafe_then_recovery_without_jump(runs)
     before = P00[np.searchsorted(t, 29.95)]
     assert P00[np.flatnonzero(during)[-1]] == pytest.approx(cap)
     assert P00[np.searchsorted(t, 30.5)] > 10 * before
-    # the short dropout (0.5 s at 20 s) is bridged by prediction: no failsafe
-    assert not fs[(t > 1.0) & (t < 30.0)].any()
-    # the estimate is withheld after coast_timeout_s and the controller times out 0.5 s later
-    fs_idx = np.flatnonzero(fs & (t > 29.0))
-    t_fs0, t_fs1 = t[fs_idx[0]], t[fs_idx[-1]]
-    assert 30.9 <= t_fs0 <= 31.15, t_fs0
-    assert 32.9 <= t_fs1 <= 33.1, t_fs1
+    sc = log.scenario
+    coast, timeout = sc.coast_timeout_s, sc.estimate_timeout_s
+    confirm_s = (sc.screening.confirm_count - 1) / sc.sonar_rate_hz
+    # the estimate is withheld after coast_timeout_s and the controller times out
+    # estimate_timeout_s later; after the dropout the filter, stale, starts afresh and its
+    # estimate is withheld until confirm_count returns confirm it
+    for start, end in ((20.0, 20.5), (30.0, 33.0)):
+        fs_idx = np.flatnonzero(fs & (t > start - 1.0) & (t < end + 2.0))
+        t_fs0, t_fs1 = t[fs_idx[0]], t[fs_idx[-1]]
+        assert start + coast + timeout - 0.06 <= t_fs0 <= start + coast + timeout + 0.11, t_fs0
+        assert end + confirm_s - 0.06 <= t_fs1 <= end + confirm_s + 0.11, t_fs1
+        assert np.all(fs[fs_idx[0]:fs_idx[-1] + 1])
+    assert not fs[(t > 1.0) & (t < 20.0)].any()
     assert np.all(fs[fs_idx[0]:fs_idx[-1] + 1])
     # failsafe: zero command held by the plant, ERROR on the controller's diagnostics
     in_fs = fs_idx

@@ -76,7 +76,8 @@ def test_batch_pipeline_equals_one_pipeline_per_element():
 
 @pytest.mark.pure
 def test_validity_uses_the_messages_own_interval_and_coast_withholds():
-    pipe = EstimatorPipeline(RangeEstimatorParams(), ScreeningParams(coast_timeout_s=0.1))
+    pipe = EstimatorPipeline(RangeEstimatorParams(),
+                             ScreeningParams(coast_timeout_s=0.1, confirm_count=1))
     ok = pipe.step(SonarReturn(PERIOD_NS, 5.0, 0.1, 50.0))
     assert bool(ok.publish)
     for k, r in enumerate((0.05, 60.0, math.inf), start=2):   # outside [0.1, 50]: invalid

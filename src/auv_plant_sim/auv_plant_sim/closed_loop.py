@@ -41,7 +41,8 @@ from auv_msgs_util.validation import require_divider, require_int, require_range
 from auv_plant_sim.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
                                     plant_step)
 from auv_plant_sim.sonar import SonarModel, SonarParams, window_list
-from auv_sonar_servo.controller_pipeline import NO_ESTIMATE_NS, ControllerPipeline
+from auv_sonar_servo.controller_pipeline import (ESTIMATE_TIMEOUT_S, NO_ESTIMATE_NS,
+                                                 ControllerPipeline)
 from auv_sonar_servo.estimator_pipeline import (EstimatorPipeline, ScreeningParams,
                                                 SonarReturn)
 from auv_sonar_servo.range_estimator import RangeEstimatorParams
@@ -77,8 +78,8 @@ class Scenario:
     sonar_rate_hz: float = 20.0
     control_rate_hz: float = 20.0
     truth_rate_hz: float = 20.0
-    coast_timeout_s: float = 0.5
-    estimate_timeout_s: float = 0.5
+    coast_timeout_s: float = ScreeningParams.coast_timeout_s
+    estimate_timeout_s: float = ESTIMATE_TIMEOUT_S
     command_timeout_s: float = 1.0
     events: tuple[dict[str, Any], ...] = ()
     vehicles: int = 1

@@ -14,8 +14,9 @@ sonar no-return codes (REP-117)           ``no_return_codes`` (:mod:`.sonar`)
 screening, frozen detection, validity     ``screen`` (:mod:`auv_sonar_servo.estimator_pipeline`)
 Kalman predict, covariance bound          ``predict_parts``, ``bound_covariance``
                                           (:mod:`~auv_sonar_servo.range_estimator`)
+stale filter dropped after a gap          ``stale_filter`` (:mod:`~auv_sonar_servo.estimator_pipeline`)
 gate, re-acquisition, Kalman update       ``filter_update``, ``update_parts`` (same)
-coast (publish or withhold)               ``coast`` (:mod:`~auv_sonar_servo.estimator_pipeline`)
+confirm and coast (publish or withhold)   ``coast`` (:mod:`~auv_sonar_servo.estimator_pipeline`)
 controller step length, failsafe          ``control_interval``, ``estimate_ok``
                                           (:mod:`~auv_sonar_servo.controller_pipeline`)
 sliding-mode law, anti-windup integrator  ``law_step_scalar`` (:mod:`~auv_sonar_servo.sliding_mode`)
@@ -89,6 +90,8 @@ screen = jit_rule(estimator_pipeline.screen, where=_ops['where'],
                   logical_not=_ops['logical_not'], too_fast=jit_rule(screening.too_fast),
                   ns_to_s=_ns, frozen_run=jit_rule(estimator_pipeline.frozen_run))
 coast = jit_rule(estimator_pipeline.coast, where=_ops['where'], ns_to_s=_ns)
+stale_filter = jit_rule(estimator_pipeline.stale_filter, ns_to_s=_ns,
+                        isfinite=_ops['isfinite'])
 predict_parts = jit_rule(range_estimator.predict_parts)
 bound_covariance = jit_rule(range_estimator.bound_covariance)
 filter_update = jit_rule(range_estimator.filter_update,
@@ -134,7 +137,7 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
          dt, control_period, x0, setpoint, target, min_range, max_range, min_range32,
          max_range32, has_estimator, est_min_range, est_max_range, reacquire_count,
          initial_variance, max_variance, max_rate_hz, frozen_count, frozen_is_invalid,
-         coast_timeout, estimate_timeout, command_timeout, tanh_layer, plant_ids, sonar_ids,
+         coast_timeout, confirm_count, estimate_timeout, command_timeout, tanh_layer, plant_ids, sonar_ids,
          control_ids, hist_plant, hist_sonar, hist_control, final, counts):
     nan = math.nan
     v0, v1, v2 = initial_variance
@@ -152,6 +155,8 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         last_stamp = np.full(lanes, _NEVER)
         prev_in_order = np.full(lanes, _NEVER)
         last_accepted = np.full(lanes, _NEVER)
+        last_valid = np.full(lanes, _NEVER)
+        confirmed = np.zeros(lanes, dtype=np.int64)
         identical_run = np.zeros(lanes, dtype=np.int64)
         last_value = np.full(lanes, nan)
         xs = [(0.0, 0.0, 0.0)] * lanes
@@ -205,6 +210,9 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                         status = _FLOOD if flood else _OUT_OF_ORDER
                         nis = nan
                         if used:
+                            if stale_filter(used, z, est_min_range, est_max_range, now,
+                                            last_valid[j], coast_timeout):
+                                initialized[j] = False
                             xj, Pj = xs[j], P[j]
                             if initialized[j] and dt_f != 0.0:
                                 xj, Pj = predict_parts(xj, Pj, dt_f, pv[_Q, b])
@@ -216,8 +224,9 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                             xs[j], P[j] = xj, Pj
                             counts[status, b] += 1
                             counts[_PROCESSED, b] += 1
-                        publish, last_accepted[j] = coast(used, status, now, last_accepted[j],
-                                                          coast_timeout)
+                        publish, last_accepted[j], last_valid[j], confirmed[j] = coast(
+                            used, status, now, last_accepted[j], last_valid[j], confirmed[j],
+                            coast_timeout, confirm_count)
                         held[j, 4] = nis
                         if publish:
                             counts[_PUBLISHED, b] += 1
@@ -475,6 +484,7 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
             tuple(float(v) for v in est.max_variance) if est else (1.0, 1.0, 1.0),
             float(screening_params.max_rate_hz), int(screening_params.frozen_count),
             bool(screening_params.frozen_is_invalid), float(screening_params.coast_timeout_s),
+            int(screening_params.confirm_count),
             float(sc.estimate_timeout_s), float(sc.command_timeout_s),
             sc.controller.boundary_layer == 'tanh',
             ids['plant'], ids['sonar'], ids['control'], hists['plant'], hists['sonar'],

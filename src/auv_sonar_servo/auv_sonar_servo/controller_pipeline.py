@@ -29,6 +29,11 @@ from auv_sonar_servo.sliding_mode import ControlOutput, SlidingModeController, S
 
 NO_ESTIMATE_NS = np.iinfo(np.int64).min // 2
 """Estimate stamp meaning "no estimate received yet"."""
+ESTIMATE_TIMEOUT_S = 0.25
+"""Default estimate age that triggers the failsafe [s]: five 20 Hz control periods. With the
+estimator's 0.2 s coast this bounds the time the law acts on predictions alone to 0.45 s; at
+0.5 s + 0.5 s a sonar dropout let the law push the vehicle on an extrapolated estimate for a
+full second (below ``min_standoff`` in 5 of 32 seeds of ``paper_step``)."""
 
 
 class ControlStep(NamedTuple):
@@ -97,7 +102,7 @@ class ControllerPipeline:
     """
 
     def __init__(self, params: SlidingModeParams, period_s: float,
-                 estimate_timeout_s: float = 0.5, batch_shape: tuple[int, ...] = ()) -> None:
+                 estimate_timeout_s: float = ESTIMATE_TIMEOUT_S, batch_shape: tuple[int, ...] = ()) -> None:
         self.controller = SlidingModeController(params, batch_shape)
         self.period_s = require_range('period_s', period_s, gt=0.0, unit='s')
         self.estimate_timeout_s = require_range('estimate_timeout_s', estimate_timeout_s,

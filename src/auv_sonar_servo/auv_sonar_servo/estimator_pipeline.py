@@ -11,11 +11,19 @@ frame and radiation type) goes through, in order:
    (invalid with ``frozen_is_invalid``);
 3. **validity** (REP-117): NaN, +-inf and values outside the message's own
    ``[min_range, max_range]`` never reach the filter;
-4. the gated **Kalman filter** with re-acquisition
+4. **stale filter**: after more than ``coast_timeout_s`` without a valid return (a sonar
+   dropout, the node inactive for a while), the filter's rate and acceleration no longer
+   describe the vehicle, and a prediction across the gap (its covariance capped at
+   ``max_variance``) would correct them by a large, wrong amount on the first return; the
+   first valid return after such a gap initialises the filter afresh instead (a run of
+   returns rejected by the gate is the re-acquire rule's, step 5);
+5. the gated **Kalman filter** with re-acquisition
    (:class:`~auv_sonar_servo.range_estimator.RangeEstimator`), predicted by the stamp
    difference;
-5. **coast**: the estimate is published only while the last accepted return is at most
-   ``coast_timeout_s`` old (by stamp).
+6. **confirm and coast**: after the filter (re-)initialises, the estimate is withheld until
+   ``confirm_count`` returns (the initialising one included) were taken by the filter, so the
+   controller stays in its failsafe until the rate estimate has converged; it is then
+   published while the last accepted return is at most ``coast_timeout_s`` old (by stamp).
 
 Every array has a leading batch shape: the ``range_estimator`` node steps batch shape ``()``
 on each message, ``auv-servo reestimate`` on each recorded message, and the closed-loop
@@ -33,7 +41,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from auv_msgs_util.validation import require_int, require_range
-from auv_sonar_servo.batch_ops import all_, any_, logical_not, where
+from auv_sonar_servo.batch_ops import all_, any_, isfinite, logical_not, where
 from auv_sonar_servo.screening import frame_mismatch, too_fast, type_mismatch
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
                                              REJECTED, UNINITIALIZED, RangeEstimator,
@@ -41,7 +49,8 @@ from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REA
 
 __all__ = ['ACCEPTED', 'REJECTED', 'INVALID', 'REACQUIRED', 'INITIALIZED', 'UNINITIALIZED',
            'FOREIGN', 'OUT_OF_ORDER', 'FLOOD', 'SCREENED_NAMES', 'OK', 'WARN', 'ERROR', 'STALE',
-           'FILTER_FIELDS', 'SCREENING_FIELDS', 'SonarReturn', 'ScreeningParams',
+           'FILTER_FIELDS', 'SCREENING_FIELDS', 'SonarReturn', 'ScreeningParams', 'coast',
+           'stale_filter',
            'PipelineStep', 'EstimatorPipeline', 'diagnostic_report', 'estimator_params',
            'screening_params']
 
@@ -96,7 +105,11 @@ class ScreeningParams:
     frozen_is_invalid : bool
         Returns of a frozen sonar are invalid.
     coast_timeout_s : float
-        The estimate is withheld once no return was accepted for this long [s], >= 0.
+        The estimate is withheld once no return was accepted for this long [s], >= 0; the
+        next valid return after such a gap initialises the filter afresh.
+    confirm_count : int
+        After the filter (re-)initialises, the estimate is published only once this many
+        returns were taken by it (initialising and accepted ones), >= 1 (1: at once).
     frame_prefix : str
         The vehicle's frame prefix (``auv1/``, :mod:`auv_msgs_util.namespaces`): returns must
         come from ``frame_prefix + expected_frame_id``.
@@ -107,7 +120,8 @@ class ScreeningParams:
     max_rate_hz: float = 200.0
     frozen_count: int = 10
     frozen_is_invalid: bool = False
-    coast_timeout_s: float = 0.5
+    coast_timeout_s: float = 0.2
+    confirm_count: int = 10
     frame_prefix: str = ''
 
     def __post_init__(self) -> None:
@@ -116,6 +130,7 @@ class ScreeningParams:
         require_int('frozen_count', self.frozen_count, ge=2)
         require_range('coast_timeout_s', self.coast_timeout_s, ge=0.0, unit='s',
                       allow_inf=True)
+        require_int('confirm_count', self.confirm_count, ge=1)
 
     def replace(self, **changes: Any) -> 'ScreeningParams':
         """Return a copy with some fields changed (validated again)."""
@@ -194,16 +209,36 @@ def screen(stamp: Any, value: Any, min_range: Any, max_range: Any, foreign: Any,
             identical_run, last_value)
 
 
-def coast(used: Any, status: Any, stamp: Any, last_accepted_ns: Any,
-          coast_timeout_s: float) -> tuple[Any, Any]:
-    """Step 5 (elementwise): a used return accepted, initialised or re-acquired by the
-    filter renews the estimate; it is published while the last such return is at most
-    ``coast_timeout_s`` [s] old (by stamp). Returns ``(publish, last_accepted_ns)``."""
-    fresh = used & ((status == ACCEPTED) | (status == INITIALIZED) | (status == REACQUIRED))
-    last_accepted_ns = where(fresh, stamp, last_accepted_ns)
-    publish = used & (last_accepted_ns != NEVER_NS) \
+def stale_filter(used: Any, z: Any, min_range: float, max_range: float, stamp: Any,
+                 last_valid_ns: Any, coast_timeout_s: float) -> Any:
+    """Step 4 (elementwise): a used return ``z`` [m] that the filter will find valid (finite,
+    in ``[min_range, max_range]``) comes more than ``coast_timeout_s`` [s] (by stamp) after
+    the last valid one, ``last_valid_ns``: the filter is stale and is dropped before the
+    return reaches it, so that the return initialises it afresh."""
+    return used & isfinite(z) & (min_range <= z) & (z <= max_range) \
+        & (last_valid_ns != NEVER_NS) & (ns_to_s(stamp - last_valid_ns) > coast_timeout_s)
+
+
+def coast(used: Any, status: Any, stamp: Any, last_accepted_ns: Any, last_valid_ns: Any,
+          confirmed: Any, coast_timeout_s: float, confirm_count: int) -> tuple[Any, Any, Any,
+                                                                            Any]:
+    """Step 6 (elementwise): a used return accepted, initialised or re-acquired by the
+    filter renews the estimate. ``confirmed`` counts the returns taken since the filter last
+    (re-)initialised (1 on that return, saturating at ``confirm_count``); the estimate is
+    published once it reaches ``confirm_count`` and while the last renewing return is at most
+    ``coast_timeout_s`` [s] old (by stamp). ``last_valid_ns`` is the stamp of the last return
+    the filter found valid (for :func:`stale_filter`). Returns ``(publish, last_accepted_ns,
+    last_valid_ns, confirmed)``."""
+    fresh = used & ((status == INITIALIZED) | (status == REACQUIRED))
+    accepted = used & (status == ACCEPTED)
+    confirmed = where(fresh, 1, where(accepted & (confirmed < confirm_count), confirmed + 1,
+                                      confirmed))
+    last_accepted_ns = where(fresh | accepted, stamp, last_accepted_ns)
+    last_valid_ns = where(fresh | accepted | (used & (status == REJECTED)), stamp,
+                          last_valid_ns)
+    publish = used & (last_accepted_ns != NEVER_NS) & (confirmed >= confirm_count) \
         & (ns_to_s(stamp - last_accepted_ns) <= coast_timeout_s)
-    return publish, last_accepted_ns
+    return publish, last_accepted_ns, last_valid_ns, confirmed
 
 
 class EstimatorPipeline:
@@ -231,7 +266,9 @@ class EstimatorPipeline:
         self.last_stamp_ns: Any = ints(NEVER_NS)            # last used return
         self.prev_in_order_ns: Any = ints(NEVER_NS)
         self.last_accepted_ns: Any = ints(NEVER_NS)
+        self.last_valid_ns: Any = ints(NEVER_NS)          # last return the filter found valid
         self.identical_run: Any = ints(0)
+        self.confirmed: Any = ints(0)       # returns taken since the filter (re-)initialised
         self.last_value: Any = math.nan if not shape else np.full(shape, np.nan)
         self.counts: dict[str, Any] = {
             k: ints(0) for k in ('received', 'processed', 'published') + SCREENED_NAMES}
@@ -251,6 +288,12 @@ class EstimatorPipeline:
     def frozen(self) -> Any:
         """The sonar repeats bit-identical returns (``identical_run >= frozen_count``)."""
         return frozen_run(self.identical_run, self.screening.frozen_count)
+
+    @property
+    def confirming(self) -> Any:
+        """The filter (re-)initialised and has taken fewer than ``confirm_count`` returns
+        since: the estimate is withheld."""
+        return self.has_accepted & (self.confirmed < self.screening.confirm_count)
 
     def coasting_s(self) -> Any:
         """Stamp time from the last accepted to the last used return [s] (0 before any)."""
@@ -291,6 +334,12 @@ class EstimatorPipeline:
             self.counts[name] += mask
         status: Any = where(foreign, FOREIGN, where(out_of_order, OUT_OF_ORDER, FLOOD))
         nis: Any = math.nan if not shape else np.full(shape, np.nan)
+        est = self.estimator
+        stale = stale_filter(used, z, est.params.min_range, est.params.max_range, stamp,
+                             self.last_valid_ns, s.coast_timeout_s)
+        if any_(stale):                      # dropped: this return initialises it afresh
+            est.initialized = (est.initialized & logical_not(stale) if shape
+                               else np.asarray(False))
         if all_(used):
             res = self.estimator.step(z, dt)
             status, nis = ((res.status, res.nis) if shape
@@ -299,8 +348,9 @@ class EstimatorPipeline:
             res = self._masked_step(z, dt, used)
             status, nis = np.where(used, res.status, status), np.where(used, res.nis, np.nan)
         self.counts['processed'] += used
-        publish, self.last_accepted_ns = coast(used, status, stamp, self.last_accepted_ns,
-                                               s.coast_timeout_s)
+        publish, self.last_accepted_ns, self.last_valid_ns, self.confirmed = coast(
+            used, status, stamp, self.last_accepted_ns, self.last_valid_ns, self.confirmed,
+            s.coast_timeout_s, s.confirm_count)
         self.counts['published'] += publish
         return PipelineStep(status, nis, publish, interval)
 
@@ -351,6 +401,18 @@ def diagnostic_report(pipe: EstimatorPipeline, *, age_s: float | None,
         message = 'no sonar returns' if age_s is None else f'no sonar return for {age_s:.2f} s'
     elif coast > pipe.screening.coast_timeout_s:
         level, message = ERROR, f'no accepted return for {coast:.2f} s; estimate withheld'
+        last = float(pipe.last_value)
+        if not math.isfinite(last) or not (est.params.min_range <= last
+                                           <= est.params.max_range):
+            message += '; the last return is ' + (
+                'no return (+inf: nothing within the sonar\'s range, the target may be out of '
+                'range)' if last == math.inf else 'too close (-inf)' if last == -math.inf
+                else 'erroneous (NaN)' if math.isnan(last)
+                else f'{last:g} m, outside the valid interval')
+    elif bool(pipe.confirming):
+        level, message = WARN, (f'filter (re-)initialised: {int(pipe.confirmed)} of '
+                                f'{pipe.screening.confirm_count} returns taken; estimate '
+                                'withheld until confirmed')
     elif bool(pipe.frozen):
         level, message = WARN, f'sonar frozen: {run} identical returns in a row'
     elif rejects > 0:
@@ -372,6 +434,7 @@ def diagnostic_report(pipe: EstimatorPipeline, *, age_s: float | None,
         'identical_run': run,
         'frozen': bool(pipe.frozen),
         'consecutive_rejects': rejects,
+        'confirmed': f'{int(pipe.confirmed)}/{pipe.screening.confirm_count}',
         'range_m': f'{float(est.range):.4f}',
         'range_std_m': f'{float(est.range_std):.4g}',
         'sonar_age_s': 'never' if age_s is None else f'{age_s:.3f}',
@@ -401,6 +464,6 @@ FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacqu
                  'min_range', 'max_range')
 """Node parameters that are :class:`RangeEstimatorParams` fields."""
 SCREENING_FIELDS = ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
-                    'frozen_count', 'frozen_is_invalid', 'coast_timeout_s')
+                    'frozen_count', 'frozen_is_invalid', 'coast_timeout_s', 'confirm_count')
 """Node parameters that are :class:`ScreeningParams` fields."""
 

@@ -16,8 +16,12 @@ Fault handling, per measurement:
 * innovation gate: the normalised innovation squared ``NIS = y^2 / S`` is compared with
   ``gate_threshold`` (chi-square, 1 degree of freedom); above it the return is rejected;
 * re-acquisition: after ``reacquire_count`` consecutive rejections the filter re-initialises
-  its range on the newest return (a genuine jump is followed, not ignored forever); every
-  accepted update resets the consecutive-rejection counter;
+  on the newest return (a genuine jump is followed, not ignored forever), exactly as on its
+  first return: range from the return, rate and acceleration zero, the initial covariance.
+  Every state the rejections made stale is reset, so a re-acquire cannot carry a wrong rate
+  into the next gate (which would reject every later return, re-acquire after
+  ``reacquire_count`` more, and so on without end); every accepted update resets the
+  consecutive-rejection counter;
 * the covariance diagonal is capped at ``max_variance`` (scaled congruently, so it stays
   positive definite) to bound its growth during long dropouts.
 
@@ -320,7 +324,7 @@ class RangeEstimator:
         if fresh.any():
             x_fresh = self.x.copy()
             x_fresh[..., 0] = np.where(valid, z, 0.0)
-            x_fresh[..., 1] = np.where(initialize, 0.0, self.x[..., 1])
+            x_fresh[..., 1] = 0.0
             x_fresh[..., 2] = 0.0
             P0 = np.broadcast_to(np.diag(p.initial_variance), self.P.shape)
             f = fresh[..., None]
@@ -430,7 +434,7 @@ def filter_update(x: tuple, P: tuple, initialized: bool, rejects: int, z: float,
         else:
             status = REJECTED
     if status == INITIALIZED or status == REACQUIRED:
-        x = (z, 0.0 if status == INITIALIZED else x[1], 0.0)
+        x = (z, 0.0, 0.0)
         v0, v1, v2 = initial_variance
         P = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
         initialized = True

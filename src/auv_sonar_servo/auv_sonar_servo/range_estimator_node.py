@@ -16,11 +16,17 @@ return from a wrong frame or of a wrong type, or a sonar faster than ``max_rate_
 explained once at WARN and on ``/diagnostics`` (keys ``screening_<cause>``): the value seen, the
 parameter that drops it and how to change it (:mod:`auv_sonar_servo.screening`).
 
+After the filter (re-)initialises (its first return, a re-acquire, or the first return after
+more than ``coast_timeout_s`` without an accepted one: a sonar gap, or the node inactive for a
+while) the estimate is withheld until ``confirm_count`` returns were taken, so the controller
+stays in its failsafe until the new estimate has converged.
+
 Lifecycle (managed node): with ``autostart`` (default) the node is active at once. Inactive it
-ignores returns and publishes nothing, holding its filter; cleanup resets the filter (the next
-return initialises it afresh) and every count. Logged once per change: filter initialised,
-re-acquired, STALE entered / left, estimate withheld / resumed, frozen sonar, flood, each
-transition.
+ignores returns and publishes nothing; its filter is dropped on the first return after
+re-activation when the gap exceeds ``coast_timeout_s``. Cleanup resets the filter and every
+count. Logged once per change: filter initialised or re-initialised (and why), re-acquired,
+estimate confirmed, STALE entered / left, estimate withheld / resumed, frozen sonar, flood,
+each transition.
 """
 
 from __future__ import annotations
@@ -45,13 +51,15 @@ from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameter
 from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_sonar_servo.estimator_pipeline import (FILTER_FIELDS, SCREENED_NAMES,
                                                 SCREENING_FIELDS, EstimatorPipeline,
-                                                SonarReturn, diagnostic_report,
+                                                ScreeningParams, SonarReturn,
+                                                diagnostic_report,
                                                 estimator_params, screening_params)
 from auv_sonar_servo.range_estimator import (INITIALIZED, REACQUIRED, RangeEstimator,
                                              RangeEstimatorParams)
 from auv_sonar_servo.screening import PARAMETER, ScreeningExplainer
 
 _E = RangeEstimatorParams()
+_S = ScreeningParams()
 PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('process_noise', _E.process_noise, 'White-jerk spectral density q [m^2/s^5], > 0;'
               ' larger = faster filter', 1e-9, 1e9),
@@ -66,8 +74,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2], '
               '>= the initial range variance', 1.0, 1e12),
     ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
-    ParamSpec('coast_timeout_s', 0.5, 'Without an accepted return for this long the estimate is '
+    ParamSpec('coast_timeout_s', _S.coast_timeout_s, 'Without an accepted return for this long the estimate is '
               'no longer published (predictions only bridge shorter gaps) [s]', 0.0, 3600.0),
+    ParamSpec('confirm_count', _S.confirm_count, 'After the filter (re-)initialises (first '
+              'return, re-acquire, or a gap longer than coast_timeout_s) the estimate is '
+              'withheld until this many returns were taken (1 = at once)', 1, 1000000),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
     ParamSpec('expected_frame_id', 'sonar', 'Only returns with this frame_id are used '
@@ -226,14 +237,20 @@ class RangeEstimatorNode(LifecycleNode):
         self._explain(self.explainer.observe_identity(
             msg.header.frame_id, msg.radiation_type, screening.expected_frame_id,
             screening.expected_radiation_type, self.frame_prefix))
-        step = self.pipeline.step(SonarReturn(
+        pipe = self.pipeline
+        last_accepted_ns, confirmed = pipe.last_accepted_ns, pipe.confirmed
+        step = pipe.step(SonarReturn(
             stamp_to_ns(msg.header.stamp), msg.range, msg.min_range, msg.max_range,
             msg.header.frame_id, msg.radiation_type))
         if not math.isnan(step.interval_s):
             self._explain(self.explainer.observe_interval(float(step.interval_s),
                                                           screening.max_rate_hz))
         if step.status in (INITIALIZED, REACQUIRED):
-            self._log_fresh(int(step.status))
+            self._log_fresh(int(step.status), pipe.last_accepted_ns - last_accepted_ns
+                            if pipe.estimator.counts['initialized'] > 1 else None)
+        if step.publish and confirmed < screening.confirm_count and confirmed > 0:
+            self.get_logger().info(f'estimate confirmed by {screening.confirm_count} returns: '
+                                   'published again')
         if step.publish:
             self.estimate_pub.publish(self._odometry(msg.header.stamp))
 
@@ -283,14 +300,21 @@ class RangeEstimatorNode(LifecycleNode):
         add_clock_diagnostics(self, msg.status[0])
         self.diag_pub.publish(msg)
 
-    def _log_fresh(self, status: int) -> None:
+    def _log_fresh(self, status: int, gap_ns: int | None) -> None:
         r = float(self.estimator.range)
-        if status == INITIALIZED:
-            self.get_logger().info(f'filter initialised on range {r:.3f} m')
+        withheld = (f'; estimate withheld until {self.pipeline.screening.confirm_count} '
+                    'returns confirm it' if self.pipeline.screening.confirm_count > 1 else '')
+        if status == INITIALIZED and gap_ns is None:
+            self.get_logger().info(f'filter initialised on range {r:.3f} m{withheld}')
+        elif status == INITIALIZED:
+            self.get_logger().warn(
+                f'filter re-initialised on range {r:.3f} m: no accepted return for '
+                f'{gap_ns * 1e-9:.2f} s (coast_timeout_s '
+                f'{self.pipeline.screening.coast_timeout_s:g}), its rate was stale{withheld}')
         else:
             self.get_logger().warn(
                 f're-acquired on range {r:.3f} m after {self.estimator.params.reacquire_count} '
-                'consecutive returns outside the gate')
+                f'consecutive returns outside the gate{withheld}')
 
     def _log_changes(self, status: DiagnosticStatus) -> None:
         # Conditions evaluated at the diagnostics rate, each logged when it changes.

@@ -56,7 +56,8 @@ from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameter
                                       clock_ns_function, install_parameter_handlers,
                                       stamp_to_ns)
 from auv_msgs_util.state_changes import StateChanges
-from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS, ControllerPipeline,
+from auv_sonar_servo.controller_pipeline import (ESTIMATE_TIMEOUT_S, NO_ESTIMATE_NS,
+                                                 ControllerPipeline,
                                                  failsafe_reason)
 from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
@@ -117,7 +118,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               'estimate: command as soon as each estimate arrives (lowest latency), the timer '
               'then only watches for stale estimates', choices=('timer', 'estimate'),
               read_only=True),
-    ParamSpec('estimate_timeout_s', 0.5, 'Estimate older than this triggers the failsafe [s]',
+    ParamSpec('estimate_timeout_s', ESTIMATE_TIMEOUT_S, 'Estimate older than this triggers the failsafe [s]',
               1e-3, 3600.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
