@@ -20,6 +20,7 @@ from auv_plant_sim import cli
 from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, parse_sets
 from auv_plant_sim.sonar import RowStreams
+from auv_plant_sim.stability_verdict import STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES
 from auv_plant_sim.sweep import SweepSpec, build_points, run_chunk, run_metrics, sweep
 from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, quiet_shutdown
 from auv_plant_sim.sweep_plan import makespan, plan_chunks
@@ -462,18 +463,30 @@ def test_verdict_does_not_depend_on_where_the_cycle_stops(stop_s):
     period = 4.0
     kw = dict(setpoint=setpoint, initial=initial, window_s=10.0, control_div=5,
               control_period_s=0.05, has_estimator=False)
-    sustained = setpoint + 0.5 * np.sin(2 * np.pi * t / period)
-    growing = setpoint + 0.05 * np.exp(t / 20.0) * np.sin(2 * np.pi * t / period)
-    decaying = setpoint + 2.0 * np.exp(-t / 15.0) * np.sin(2 * np.pi * t / period)
-    quiet = setpoint + 0.01 * np.sin(2 * np.pi * t / period)
-    noisy = setpoint + 0.05 * (1 + t / 40.0) * np.sin(2 * np.pi * t / period)  # grows, < floor
+
+    def wave(t):
+        return {'sustained': setpoint + 0.5 * np.sin(2 * np.pi * t / period),
+                'growing': setpoint + 0.05 * np.exp(t / 20.0) * np.sin(2 * np.pi * t / period),
+                'decaying': setpoint + 2.0 * np.exp(-t / 15.0) * np.sin(2 * np.pi * t / period),
+                'quiet': setpoint + 0.01 * np.sin(2 * np.pi * t / period),
+                # grows, but stays within the floor (10 % of the step: 0.3 m p2p)
+                'noisy': setpoint + 0.05 * (1 + t / 40.0) * np.sin(2 * np.pi * t / period)}
+
     n = np.zeros_like(t)
-    assert not run_metrics(t, sustained, n, n, **kw)['stable']
-    assert not run_metrics(t, growing, n, n, **kw)['stable']
-    assert run_metrics(t, decaying, n, n, **kw)['stable']
-    assert run_metrics(t, quiet, n, n, **kw)['stable']
-    assert run_metrics(t, noisy, n, n, **kw)['stable']
-    assert not run_metrics(t, np.where(t > 30, np.nan, sustained), n, n, **kw)['stable']
+    # still 0.6 m p2p (twice the floor) at about 40 s: decaying, but too early to call stable
+    want = {'sustained': UNSTABLE, 'growing': UNSTABLE, 'decaying': UNDETERMINED,
+            'quiet': STABLE, 'noisy': STABLE}
+    for kind, x in wave(t).items():
+        m = run_metrics(t, x, n, n, **kw)
+        assert (m['verdict'], m['stable']) == (want[kind], want[kind] == STABLE), kind
+    cut = run_metrics(t, np.where(t > 30, np.nan, wave(t)['sustained']), n, n, **kw)
+    assert (cut['verdict'], cut['stable']) == (UNSTABLE, False)
+    # the suggested duration decides the decaying cycle: it is within the floor by then
+    longer = run_metrics(t, wave(t)['decaying'], n, n, **kw)['suggest_duration_s']
+    assert stop_s < longer <= 120.0
+    t2 = np.arange(0.0, longer, 0.01)
+    assert run_metrics(t2, wave(t2)['decaying'], np.zeros_like(t2), np.zeros_like(t2),
+                       **kw)['verdict'] == STABLE
 
 
 @pytest.mark.pure
@@ -549,7 +562,9 @@ def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
                         setpoints=sc.setpoint_history)
         for key, value in m.items():
             got = row[key]
-            if isinstance(value, bool) or math.isnan(value):
+            if key == 'verdict':        # the table holds the verdict's name
+                assert got == VERDICT_NAMES[value], (got, value)
+            elif isinstance(value, bool) or math.isnan(value):
                 assert got == value or (math.isnan(value) and math.isnan(got)), key
             else:
                 assert abs(got - value) <= 1e-12 * max(1.0, abs(value)), (key, got, value)

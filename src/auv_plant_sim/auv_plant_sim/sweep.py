@@ -64,19 +64,18 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import SETTLING_RULE, Setpoints, step_response_metrics
 from auv_plant_sim.closed_loop import Scenario, load_scenario, simulate
 from auv_plant_sim.overrides import apply_overrides, is_vector
+from auv_plant_sim.stability_verdict import (STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES,
+                                             VERDICT_WINDOWS, describe_rule, stability_verdict)
 from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, PoolEngine, task_report
 from auv_plant_sim.sweep_plan import Chunk, default_chunk_runs, plan_chunks
 
-#: Stable when the last window's amplitude is at most this fraction of the first's ...
-DECAY_RATIO = 0.9
-#: ... or at most this fraction of the step (peak-to-peak).
-AMPLITUDE_FLOOR = 0.1
-#: Number of late windows the stability verdict compares.
-VERDICT_WINDOWS = 3
 FLOAT_METRICS = ('final_error_m', 'overshoot_m', 'settling_time_s', 'iae_m_s', 'late_p2p_m',
                  'propeller_std_rad_s', 'propeller_tv_rad_s', 'estimator_rmse_m',
                  'failsafe_time_s', 'amplitude_first_m', 'amplitude_last_m', 'decay_ratio')
 BOOL_METRICS = ('settled', 'stable')
+#: Per-run columns of the stability verdict (:mod:`auv_plant_sim.stability_verdict`) that the
+#: points table does not average: the verdict's name and what would decide an undetermined run.
+VERDICT_METRICS = ('verdict', 'period_s', 'suggest_duration_s', 'suggest_window_s')
 
 
 @dataclass(frozen=True)
@@ -133,6 +132,41 @@ def build_points(spec: SweepSpec) -> tuple[Scenario, list[tuple[Any, ...]]]:
     return base, rows
 
 
+def verdict_summary(runs: Any) -> dict[str, Any]:
+    """Fractions of runs per verdict and, if any run is undetermined, what would decide it.
+
+    ``undetermined`` is None when every run is decided, else ``runs`` / ``points`` counts and
+    the largest ``suggest_duration_s`` / ``suggest_window_s`` [s] over those runs.
+    """
+    verdicts = np.asarray(runs.column('verdict').to_pylist())
+    out: dict[str, Any] = {f'fraction_{VERDICT_NAMES[c]}': float(np.mean(verdicts
+                                                                         == VERDICT_NAMES[c]))
+                           for c in (UNSTABLE, UNDETERMINED)}
+    und = verdicts == VERDICT_NAMES[UNDETERMINED]
+    out['undetermined'] = None
+    if und.any():
+        def largest(name: str) -> float | None:
+            v = np.asarray(runs.column(name).to_numpy(), dtype=float)[und]
+            return float(np.nanmax(v)) if np.isfinite(v).any() else None
+        points = np.asarray(runs.column('point_id').to_numpy())[und]
+        out['undetermined'] = {'runs': int(und.sum()), 'points': int(np.unique(points).size),
+                               'suggest_duration_s': largest('suggest_duration_s'),
+                               'suggest_window_s': largest('suggest_window_s')}
+    return out
+
+
+def _check_resumed_chunks(paths: Sequence[Path], out: Path, dask: Any) -> None:
+    """Refuse (UserError) to resume chunks written before the stability verdict's columns:
+    their ``stable`` is another rule's, and their tables do not concatenate with new ones."""
+    import pyarrow.parquet as pq
+    if all(set(VERDICT_METRICS) <= set(pq.read_schema(p).names) for p in paths):
+        return
+    if dask is not None:
+        dask.close()
+    raise UserError(f'--resume: the chunks in {out} were written by an older auv-servo sweep '
+                    '(no stability verdict columns); run the sweep again into another --out')
+
+
 def _option(spec: SweepSpec, name: str) -> str:
     return '--grid' if name in dict(spec.grid) else '--random'
 
@@ -160,22 +194,16 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     # ``setpoint`` throughout), band floor 2 sigma of ``noise_std``
     m = step_response_metrics(t, x, setpoint, initial, setpoints=setpoints, command=n,
                               late_window=window_s, noise_std=noise_std)
-    end = t[-1]
-    amps = []
-    for i in range(VERDICT_WINDOWS, 0, -1):
-        sel = (t >= end - i * window_s - 1e-9) & (t < end - (i - 1) * window_s - 1e-9) \
-            if i > 1 else (t >= end - window_s - 1e-9)
-        amps.append(np.ptp(x[..., sel], axis=-1) if batch else float(np.ptp(x[sel])))
-    floor = AMPLITUDE_FLOOR * abs(setpoint - initial)
+    # the one stability rule (noise_std [m]: the position sensor noise the loop closes on)
+    v = stability_verdict(t, x, setpoint, initial, noise_std, window_s)
+    amps: list[Any] = [v.amplitudes[..., 0], v.amplitudes[..., -1]]   # first, last window
+    verdict = v.code if batch else int(v.code)
+    stable = verdict == STABLE
     shape = np.shape(x)[:-1]
     ticks = np.arange(t.size)
     control = (ticks % control_div == 0) & (ticks > 0) & (ticks < t.size - 1)
     settling = m['settling_time_s']
     if batch:
-        finite = np.all(np.isfinite(x), axis=-1)
-        shrinking = (amps[0] > amps[1]) & (amps[1] > amps[2]) & (amps[-1] <= DECAY_RATIO
-                                                                  * amps[0])
-        stable = finite & ((amps[-1] <= floor) | shrinking)
         rmse = np.full(shape, math.nan)
         failsafe = np.zeros(shape)
         if has_estimator:
@@ -187,22 +215,15 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
             for i in zip(*np.nonzero(~every & ok.any(axis=-1))):
                 rmse[i] = float(np.sqrt(np.mean((x_est[i][ok[i]] - x[i][ok[i]]) ** 2)))
             failsafe = np.count_nonzero(n[..., control] == 0.0, axis=-1) * control_period_s
-        with np.errstate(divide='ignore', invalid='ignore'):
-            ratio = np.where(amps[0] > 0, amps[-1] / np.where(amps[0] > 0, amps[0], 1.0),
-                             np.where(amps[-1] == 0, 0.0, math.inf))
         settled = ~np.isnan(settling)
     else:
-        finite = bool(np.all(np.isfinite(x)))
-        shrinking = all(a > b for a, b in zip(amps, amps[1:])) and \
-            amps[-1] <= DECAY_RATIO * amps[0]
-        stable = finite and (amps[-1] <= floor or shrinking)
+        amps = [float(a) for a in amps]
         if has_estimator:
             ok = np.isfinite(x_est)
             rmse = float(np.sqrt(np.mean((x_est[ok] - x[ok]) ** 2))) if ok.any() else math.nan
             failsafe = float(np.count_nonzero(n[control] == 0.0) * control_period_s)
         else:
             rmse, failsafe = math.nan, 0.0
-        ratio = amps[-1] / amps[0] if amps[0] > 0 else (0.0 if amps[-1] == 0 else math.inf)
         settled = settling is not None
         settling = math.nan if settling is None else settling
     return {
@@ -213,7 +234,11 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
         'propeller_tv_rad_s': m['command_total_variation'],
         'estimator_rmse_m': rmse, 'failsafe_time_s': failsafe,
         'amplitude_first_m': amps[0], 'amplitude_last_m': amps[-1],
-        'decay_ratio': ratio, 'settled': settled, 'stable': stable,
+        'decay_ratio': v.decay_ratio if batch else float(v.decay_ratio),
+        'settled': settled, 'stable': stable, 'verdict': verdict,
+        'period_s': v.period_s if batch else float(v.period_s),
+        'suggest_duration_s': v.suggest_duration_s if batch else float(v.suggest_duration_s),
+        'suggest_window_s': v.suggest_window_s if batch else float(v.suggest_window_s),
     }
 
 
@@ -247,7 +272,8 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
     setpoint = float(res.setpoint[-1].flat[0])   # scenario-wide: np.full over the batch
     cols: dict[str, list[Any]] = {'run_id': [], 'point_id': [], 'seed': []}
     cols.update({name: [] for name in names})
-    cols.update({m: [] for m in FLOAT_METRICS + BOOL_METRICS})
+    cols.update({m: [] for m in FLOAT_METRICS + BOOL_METRICS + VERDICT_METRICS})
+    noise_std = sc.position_noise_std    # the verdict's noise floor (0 on perfect state)
     # blocks of at most METRICS_BLOCK_RUNS runs, in (point, seed) order: several points with
     # all their seeds, or one point's seeds in slices
     per_block = max(1, METRICS_BLOCK_RUNS // shape[0])
@@ -266,7 +292,7 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
 
         m = run_metrics(res.t, runs('x'), runs('n'), runs('x_est'), setpoint, initial,
                         window_s, control_div, 1.0 / sc.control_rate_hz,
-                        sc.estimator is not None, noise_std=sc.position_noise_std,
+                        sc.estimator is not None, noise_std=noise_std,
                         setpoints=sc.setpoint_history)
         for p in range(ps.start, ps.stop):
             for j in range(js.start, js.stop):
@@ -277,7 +303,8 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
                     cols[name].append(rows[p][i])
         for key, value in m.items():
             flat = np.asarray(value).reshape(-1)
-            cols[key].extend(flat.tolist() if key not in BOOL_METRICS
+            cols[key].extend([VERDICT_NAMES[int(v)] for v in flat] if key == 'verdict'
+                             else flat.tolist() if key not in BOOL_METRICS
                              else [bool(v) for v in flat])
     return cols
 
@@ -291,7 +318,7 @@ def _arrow_table(cols: dict[str, list[Any]], names: Sequence[str]) -> Any:
             arrays[key] = pa.array(values, type=pa.int64())
         elif key in BOOL_METRICS:
             arrays[key] = pa.array(values, type=pa.bool_())
-        elif key in names and values and isinstance(values[0], str):
+        elif key == 'verdict' or (key in names and values and isinstance(values[0], str)):
             arrays[key] = pa.array(values, type=pa.string())
         else:
             arrays[key] = pa.array(np.asarray(values, dtype=float), type=pa.float64())
@@ -335,6 +362,11 @@ def points_table(runs: Any, names: Sequence[str]) -> Any:
         v = runs.column(metric).to_numpy(zero_copy_only=False).astype(float)
         cols[f'fraction_{metric}'] = pa.array([float(np.mean(v[g])) for g in groups],
                                               type=pa.float64())
+    verdicts = np.asarray(runs.column('verdict').to_pylist())
+    for code in (UNSTABLE, UNDETERMINED):
+        name = VERDICT_NAMES[code]
+        cols[f'fraction_{name}'] = pa.array([float(np.mean(verdicts[g] == name))
+                                             for g in groups], type=pa.float64())
     return pa.table(cols)
 
 
@@ -431,6 +463,8 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         return chunk_dir / f'chunk_{c.index:06d}.parquet'
 
     todo = [c for c in chunks if not chunk_path(c).is_file()]
+    if resume and len(todo) < len(chunks):
+        _check_resumed_chunks([chunk_path(c) for c in chunks if c not in todo], out, dask)
     total_runs = sum(c.runs for c in chunks)
     resumed_runs = total_runs - sum(c.runs for c in todo)
     steps = int(round(base.duration_s * base.plant_rate_hz))
@@ -487,10 +521,8 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         'vehicle_steps_per_s': computed * steps / wall if wall > 0 and computed else None,
         'fraction_stable': float(np.mean(runs.column('stable').to_numpy(zero_copy_only=False))),
         'fraction_settled': float(np.mean(runs.column('settled').to_numpy(zero_copy_only=False))),
-        'verdict': f'stable: finite and the peak-to-peak position over the last of '
-                   f'{VERDICT_WINDOWS} windows of {spec.window_s} s is <= '
-                   f'{AMPLITUDE_FLOOR:.0%} of the step, or the windows\' p2p decrease '
-                   f'and the last is <= {DECAY_RATIO} x the first; '
+        **verdict_summary(runs),
+        'verdict': describe_rule(spec.window_s) + '; '
                    f'settled: {SETTLING_RULE}',
         'files': ['runs.parquet', 'points.parquet'],
     }

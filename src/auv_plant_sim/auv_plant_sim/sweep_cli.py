@@ -77,8 +77,21 @@ def spec_from_args(args: argparse.Namespace) -> SweepSpec:
                      chunk_runs=args.chunk_runs)
 
 
+#: What ``auv-servo sweep --help`` says about the stability verdict.
+VERDICT_EPILOG = (
+    'Each run gets a stability verdict from the peak-to-peak position over its last 3 '
+    '--window windows, against a floor of max(10 % of the step, 6 sigma of the sonar '
+    'noise): stable when the last two windows are within the floor; unstable when it '
+    'diverges or oscillates above the floor without decaying (an oscillation above the floor '
+    'is never stable); undetermined when the run is too short to tell (still decaying above '
+    'the floor, an oscillation slower than the window, or shorter than 3 windows). '
+    'Undetermined runs give a warning naming a --duration (and --window) that decides them; '
+    'summary.json holds fraction_stable, fraction_unstable and fraction_undetermined.')
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``auv-servo sweep``."""
+    """Arguments of ``auv-servo sweep`` (and the verdict's epilog of its ``--help``)."""
+    parser.epilog = VERDICT_EPILOG
     parser.add_argument('--scenario', default='paper_step', metavar='NAME|FILE.yaml',
                         help='shipped scenario name or a scenario YAML file (default paper_step)')
     parser.add_argument('--grid', action='append', metavar='SECTION.FIELD=V1,V2,...',
@@ -169,6 +182,30 @@ def run(args: argparse.Namespace) -> int:
     print(f"{summary['runs']} runs ({summary['points']} points x {summary['seeds']} seeds, "
           f"{summary['runs_resumed']} resumed) on {summary['engine']['kind']} in "
           f"{summary['wall_time_s']:.1f} s" + (f', {rate:.3g} vehicle-steps/s' if rate else ''))
-    print(f"stable {summary['fraction_stable']:.0%}, settled {summary['fraction_settled']:.0%}; "
-          f"tables and plots in {args.out}")
+    print(f"stable {summary['fraction_stable']:.0%}, unstable {summary['fraction_unstable']:.0%}"
+          f", undetermined {summary['fraction_undetermined']:.0%}, "
+          f"settled {summary['fraction_settled']:.0%}; tables and plots in {args.out}")
+    warning = undetermined_warning(summary)
+    if warning:
+        print(warning, file=sys.stderr)
     return 0
+
+
+def undetermined_warning(summary: dict[str, Any]) -> str | None:
+    """One line for a sweep with undetermined runs (None when every run is decided), naming
+    a ``--duration`` (and, if the oscillation is slower than the window, a ``--window``) that
+    should decide them."""
+    und = summary.get('undetermined')
+    if not und:
+        return None
+    window = float(summary['spec']['window_s'])
+    duration = und['suggest_duration_s'] or 2.0 * float(summary['duration_s'])
+    wider = und['suggest_window_s']
+    hint = f'--duration {duration:g}' + (f' --window {wider:g}' if wider and wider > window
+                                         else '')
+    return (f"warning: {und['runs']} of {summary['runs']} runs ({und['points']} of "
+            f"{summary['points']} points) are undetermined: {summary['duration_s']:g} s is too "
+            f"short to call them stable or unstable (their late oscillation is above the noise "
+            f"floor but still decaying, or too slow for the {window:g} s window, or the run is "
+            f"shorter than the verdict's windows); rerun into another --out with {hint} (s) "
+            f"or longer")
