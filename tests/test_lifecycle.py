@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from auv_sonar_servo.sliding_mode import control_law
@@ -148,26 +147,44 @@ def test_estimator_lifecycle_gates_output_holds_filter_and_cleanup_resets_it(con
         assert est.processed == 0
         assert drv.change_state('range_estimator', 'activate')
         assert drv.get_state('range_estimator') == 'active'
+        confirm = est.pipeline.screening.confirm_count
         first = _r(rig.k + 1)
         for _ in range(20):
             rig.ret(_r(rig.k + 1))
-        # the first return (float32 in sensor_msgs/Range) initialises the filter
-        assert drv.estimates[0] == -float(np.float32(first))
-        assert len(drv.estimates) == 20
+        # the first return (float32 in sensor_msgs/Range) initialises the filter; its estimate
+        # is withheld until confirm_count returns confirm it
+        assert len(drv.estimates) == 20 - confirm + 1
+        assert abs(drv.estimates[0] + first) < 0.05
         held = float(est.estimator.range)
         accepted = int(est.estimator.counts['accepted'])
 
+        # inactive for one return (0.1 s, shorter than coast_timeout_s): the filter is held
+        # and goes on from its state
         assert drv.change_state('range_estimator', 'deactivate')
         assert drv.get_state('range_estimator') == 'inactive'
-        for _ in range(10):
-            rig.ret(_r(rig.k + 1))
+        rig.ret(_r(rig.k + 1))
         assert float(est.estimator.range) == held, 'an inactive estimator holds its filter'
         assert drv.change_state('range_estimator', 'activate')
+        published = len(drv.estimates)
         rig.ret(_r(rig.k + 1))
-        # nothing was published while inactive: exactly one more estimate, from the held filter
-        assert len(drv.estimates) == 21
-        assert abs(drv.estimates[-1] + _r(rig.k)) < 0.05
+        assert len(drv.estimates) == published + 1
         assert int(est.estimator.counts['accepted']) == accepted + 1
+        assert int(est.estimator.counts['initialized']) == 1
+
+        # inactive for 10 returns (0.55 s without a return, longer than coast_timeout_s): the
+        # held filter's rate is stale, the first return starts a fresh one, withheld again
+        assert drv.change_state('range_estimator', 'deactivate')
+        for _ in range(10):
+            rig.ret(_r(rig.k + 1))
+        assert drv.change_state('range_estimator', 'activate')
+        published = len(drv.estimates)
+        for _ in range(confirm - 1):
+            rig.ret(_r(rig.k + 1))
+        assert len(drv.estimates) == published, 'withheld until confirmed'
+        assert int(est.estimator.counts['initialized']) == 2
+        rig.ret(_r(rig.k + 1))
+        assert len(drv.estimates) == published + 1
+        assert abs(drv.estimates[-1] + _r(rig.k)) < 0.05
 
         assert drv.change_state('range_estimator', 'deactivate')
         assert drv.change_state('range_estimator', 'cleanup')
@@ -177,9 +194,10 @@ def test_estimator_lifecycle_gates_output_holds_filter_and_cleanup_resets_it(con
         assert drv.change_state('range_estimator', 'configure')
         assert drv.change_state('range_estimator', 'activate')
         rig.published_before = len(drv.estimates)
-        rig.ret(8.0)
+        for _ in range(confirm):
+            rig.ret(8.0)
         # a fresh filter initialises on the new return; the held one would have gated a 3 m jump
-        assert drv.estimates[-1] == -8.0
+        assert abs(drv.estimates[-1] + 8.0) < 1e-6
         assert int(est.estimator.counts['initialized']) == 1
         assert int(est.estimator.counts['rejected']) == 0
     finally:

@@ -150,9 +150,10 @@ def _dropout(gap_s: float, duration_s: float | None = None):
 @pytest.mark.parametrize('gap_s', GAPS)
 def test_sonar_gaps_never_bring_the_vehicle_inside_min_standoff(gap_s):
     """16 seeds of paper_step with a sonar dropout of ``gap_s`` from t = 30 s, 25 s after it:
-    in every seed the true range stays >= min_standoff, 2 s after the first return the
-    estimate is within 0.2 m of the truth and its returns pass the gate (while the vehicle
-    closes a gap of up to 24 m at several m/s the fast filter's lag reaches 0.3 m), and the
+    in every seed the true range stays >= min_standoff; from 2 s after the first return the
+    estimate is as close to the truth as in the nominal loop (95 % of samples within 0.2 m;
+    while the vehicle closes a gap of up to 24 m at up to 3.9 m/s the filter's lag reaches
+    0.3 m, the nominal loop's noise alone 0.2 m) and its returns pass the gate, and the
     vehicle settles at the setpoint."""
     sc = _dropout(gap_s)
     record = ('x', 'x_est', 'nis')
@@ -162,10 +163,9 @@ def test_sonar_gaps_never_bring_the_vehicle_inside_min_standoff(gap_s):
     true_range = -x[t >= 29.0]
     assert np.all(true_range.min(axis=0) >= min_standoff), true_range.min(axis=0)
     back = 30.0 + gap_s
-    at_2s = (t >= back + 2.0) & (t < back + 2.5)
-    assert np.max(np.abs(x_est[at_2s] - x[at_2s])) <= 0.2
     after = t >= back + 2.0
-    assert np.max(np.abs(x_est[after] - x[after])) <= 0.35
+    error = np.abs(x_est[after] - x[after])
+    assert np.quantile(error, 0.95) <= 0.2 and np.max(error) <= 0.35, np.quantile(error, 0.95)
     nis = r.history('nis')[after]
     assert np.mean(nis <= float(sc.estimator.gate_threshold)) >= 0.995
     assert np.max(np.abs(x[-1] - sc.setpoint_m)) <= 0.1
@@ -186,7 +186,10 @@ def test_a_gap_that_carries_the_target_out_of_range_keeps_the_controller_safe():
     gone = t >= 30.0 + 60.0
     assert np.all(-r.x[gone] > 50.0)         # out of range for the rest of the run
     assert np.all(r.history('n')[t >= 30.5] == 0.0)   # failsafe: zero propeller speed
-    assert np.all(r.counts['published'] == r.counts['published'])
+    # no estimate is published once the coasting after the dropout's start ends
+    x_est = r.history('x_est')
+    held = x_est[t >= 30.0 + sc.coast_timeout_s + 0.06]
+    assert np.all(held == held[0]) and np.all(np.abs(held[0] + 2.0) < 0.3)
 
 
 # -- the nodes: lifecycle deactivate / activate on sim time ---------------------------------

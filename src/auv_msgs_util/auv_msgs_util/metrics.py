@@ -273,8 +273,8 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
         segment's, measured from that segment's start; None if it never settles),
         ``settling_band`` and ``settling_band_rule`` (the last segment's band, same unit as the
         position, and which rule of :func:`settling_band` set it); also ``final_error``
-        (position minus the setpoint in force at the end), ``late_p2p`` (peak-to-peak position in the
-        last ``late_window`` s), ``duration_s``, and, when a ``command`` is given,
+        (position minus the setpoint in force at the end), ``late_p2p`` (peak-to-peak position in
+        the last ``late_window`` s), ``duration_s``, and, when a ``command`` is given,
         ``late_command_std`` (its standard deviation over the late window) and
         ``command_total_variation``. With ``position`` (and ``command``) of shape ``(..., T)``
         (a batch of runs) the per-run values are arrays of shape ``(...)``

@@ -75,8 +75,8 @@ def watch_clock(node: Node, period_s: float = CLOCK_WATCH_PERIOD_S) -> ClockWatc
     the publishing nodes (``get_publishers_info_by_topic``) to a :class:`ClockWatch`, which
     decides what to log: one WARN per change of a set of more than one, one INFO when it is
     back to one. A node that neither subscribes nor publishes the topic itself (its time set
-    directly by an in-process runner) and a node off sim time are not warned. The timer runs on steady
-    time, so a clock that stopped does not stop the watch.
+    directly by an in-process runner) and a node off sim time are not warned. The timer runs
+    on steady time, so a clock that stopped does not stop the watch.
 
     Returns
     -------

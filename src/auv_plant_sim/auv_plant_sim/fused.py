@@ -14,7 +14,7 @@ sonar no-return codes (REP-117)           ``no_return_codes`` (:mod:`.sonar`)
 screening, frozen detection, validity     ``screen`` (:mod:`auv_sonar_servo.estimator_pipeline`)
 Kalman predict, covariance bound          ``predict_parts``, ``bound_covariance``
                                           (:mod:`~auv_sonar_servo.range_estimator`)
-stale filter dropped after a gap          ``stale_filter`` (:mod:`~auv_sonar_servo.estimator_pipeline`)
+stale filter dropped after a gap          ``stale_filter`` (the pipeline module, as ``screen``)
 gate, re-acquisition, Kalman update       ``filter_update``, ``update_parts`` (same)
 confirm and coast (publish or withhold)   ``coast`` (:mod:`~auv_sonar_servo.estimator_pipeline`)
 controller step length, failsafe          ``control_interval``, ``estimate_ok``
@@ -137,8 +137,8 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
          dt, control_period, x0, setpoint, target, min_range, max_range, min_range32,
          max_range32, has_estimator, est_min_range, est_max_range, reacquire_count,
          initial_variance, max_variance, max_rate_hz, frozen_count, frozen_is_invalid,
-         coast_timeout, confirm_count, estimate_timeout, command_timeout, tanh_layer, plant_ids, sonar_ids,
-         control_ids, hist_plant, hist_sonar, hist_control, final, counts):
+         coast_timeout, confirm_count, estimate_timeout, command_timeout, tanh_layer, plant_ids,
+         sonar_ids, control_ids, hist_plant, hist_sonar, hist_control, final, counts):
     nan = math.nan
     v0, v1, v2 = initial_variance
     P_init = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))

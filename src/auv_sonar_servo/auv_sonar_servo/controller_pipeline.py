@@ -102,7 +102,8 @@ class ControllerPipeline:
     """
 
     def __init__(self, params: SlidingModeParams, period_s: float,
-                 estimate_timeout_s: float = ESTIMATE_TIMEOUT_S, batch_shape: tuple[int, ...] = ()) -> None:
+                 estimate_timeout_s: float = ESTIMATE_TIMEOUT_S,
+                 batch_shape: tuple[int, ...] = ()) -> None:
         self.controller = SlidingModeController(params, batch_shape)
         self.period_s = require_range('period_s', period_s, gt=0.0, unit='s')
         self.estimate_timeout_s = require_range('estimate_timeout_s', estimate_timeout_s,

@@ -118,8 +118,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               'estimate: command as soon as each estimate arrives (lowest latency), the timer '
               'then only watches for stale estimates', choices=('timer', 'estimate'),
               read_only=True),
-    ParamSpec('estimate_timeout_s', ESTIMATE_TIMEOUT_S, 'Estimate older than this triggers the failsafe [s]',
-              1e-3, 3600.0),
+    ParamSpec('estimate_timeout_s', ESTIMATE_TIMEOUT_S,
+              'Estimate older than this triggers the failsafe [s]', 1e-3, 3600.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
     AUTOSTART,
