@@ -230,41 +230,61 @@ def test_bitflip_in_every_region_is_detected(run_bag, tmp_path):
                 raise ValueError(str(exc)) from None
 
 
-def _trimmed_copy(bag, out, skip_s):
+def _trimmed_copy(bag, out, skip_s, drop=()):
     """A bag holding only the messages after the first ``skip_s`` seconds: what a recorder
-    started while the nodes were already running would hold."""
+    started while the nodes were already running would hold (without the ``drop`` topics)."""
     from auv_msgs_util.rosbag2_mcap import Rosbag2Writer, read_bag_info
     info = read_bag_info(bag)
     messages = list(iter_messages(bag))
     t0 = min(m.log_time_ns for m in messages) + int(skip_s * 1e9)
     writer = Rosbag2Writer(out)
     for topic, ti in info.topics.items():
-        writer.add_topic(topic, ti.type_name, schema_text=ti.schema_text or None,
-                         qos_profiles_yaml=ti.offered_qos_profiles, type_hash=ti.type_hash)
+        if topic not in drop:
+            writer.add_topic(topic, ti.type_name, schema_text=ti.schema_text or None,
+                             qos_profiles_yaml=ti.offered_qos_profiles, type_hash=ti.type_hash)
     for m in messages:
-        if m.log_time_ns >= t0:
+        if m.log_time_ns >= t0 and m.topic not in drop:
             writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
     writer.close()
     return out
 
 
 def test_sonar_counts_are_the_bags_own_when_recording_started_late(run_bag, tmp_path, capsys):
-    _, bag, _ = run_bag
+    _, bag, result = run_bag
     late = _trimmed_copy(bag, tmp_path / 'late', 10.0)
     m = analyze_bag(late)['sonar']
-    returns = m['returns']
-    assert 150 < returns < 250                     # 10 s of the 20 s run at 20 Hz
-    counted = m['accepted'] + m['rejected'] + m['invalid']
-    # the node's own counters cover all 20 s (~400 returns); the bag's counts cannot exceed
-    # its returns and miss at most the returns before the first /diagnostics (2 Hz)
-    assert m['node_total_accepted'] > returns
-    assert returns - 2 * 10 <= counted <= returns
-    assert m['counts_source'].startswith('diagnostics increase from t = ')
+    in_bag = m['returns_in_bag']
+    assert 150 < in_bag < 250                      # 10 s of the 20 s run at 20 Hz
+    # the counts are those of the estimator's statuses recorded in the bag: one per return
+    assert m['counts_source'] == 'range_estimator/return_status'
+    assert abs(m['returns'] - in_bag) <= 1        # a return and its status at the cut
+    assert m['returns'] == m['accepted'] + m['rejected'] + m['invalid'] + m['reacquired']
+    # the node's own counters cover all 20 s (~400 returns)
+    assert m['node_total_accepted'] > m['returns']
     full = analyze_bag(bag)['sonar']
-    assert full['counts_source'] == 'diagnostics (node started in the bag)'
-    assert full['returns'] - 10 <= full['accepted'] <= full['returns']
+    assert {k: full[k] for k in result.metrics['estimator_counts']} \
+        == result.metrics['estimator_counts']
     assert main(['analyze', str(late), '--out', str(tmp_path / 'ana')]) == 0
-    assert f'of {returns} returns in the bag (diagnostics increase' in capsys.readouterr().out
+    assert (f"of {m['returns']} returns the estimator took in (its statuses on "
+            f'range_estimator/return_status)') in capsys.readouterr().out
+
+
+def test_sonar_counts_of_a_bag_without_statuses(run_bag, tmp_path, capsys):
+    """A bag recorded without range_estimator/return_status: the /diagnostics counters."""
+    _, bag, _ = run_bag
+    late = _trimmed_copy(bag, tmp_path / 'late', 10.0, drop=('/range_estimator/return_status',))
+    m = analyze_bag(late)['sonar']
+    in_bag = m['returns_in_bag']
+    assert 150 < in_bag < 250
+    assert m['returns'] is None and m['published'] is None    # not known from /diagnostics
+    counted = m['accepted'] + m['rejected'] + m['invalid']
+    # the bag's counts cannot exceed its returns and miss at most the returns before the
+    # first /diagnostics (2 Hz)
+    assert in_bag - 2 * 10 <= counted <= in_bag
+    assert m['counts_source'].startswith('diagnostics increase from t = ')
+    assert main(['analyze', str(late), '--out', str(tmp_path / 'ana')]) == 0
+    assert (f'of {in_bag} /sonar/range returns in the bag, non-finite 0 (diagnostics '
+            'increase') in capsys.readouterr().out
 
 
 def test_settling_band_and_time_agree_between_run_and_analyze(run_bag, analyzed):

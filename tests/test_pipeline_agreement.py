@@ -57,10 +57,8 @@ def test_graph_simulation_and_reestimate_agree(context, tmp_path, name):
     re = reestimate(str(tmp_path / 'bag'), str(tmp_path / 're'), _node_values(sc))
 
     recorded, again = _estimates(tmp_path / 'bag'), _estimates(tmp_path / 're')
-    g = {**graph.metrics['estimator_counts'], **graph.metrics['estimator_screened']}
-    graph_counts = {k: g[k] for k in KEYS if k in g}
-    graph_counts['accepted'] = g['accepted'] + g['initialized']
-    graph_counts['published'] = len(recorded)          # every estimate the node published
+    graph_counts = {k: graph.metrics['estimator_counts'][k] for k in KEYS}
+    assert graph_counts['published'] == len(recorded)  # every estimate the node published
     core_counts = {k: int(core.counts[k]) for k in KEYS}
     core_counts['accepted'] += int(core.counts['initialized'])
     re_counts = {k: re[k] for k in KEYS}

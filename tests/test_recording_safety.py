@@ -173,7 +173,7 @@ def test_sigterm_to_run_finalises_bag_and_metrics(tmp_path, spawn) -> None:
     assert rec['complete'] and rec['messages_kept'] == rec['messages_received'] > 0
     stamps = _assert_complete_prefix(out / 'bag', rec['messages_kept'], sim_time=False)
     # every sonar return the estimator saw up to the stop is in the bag (one may be in flight)
-    assert abs(len(stamps) - sum(metrics['estimator_counts'].values())) <= 1
+    assert abs(len(stamps) - metrics['estimator_counts']['returns']) <= 1
 
 
 @pytest.mark.process

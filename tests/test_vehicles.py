@@ -181,8 +181,13 @@ def test_three_vehicles_equal_three_solo_runs_and_bag_tools(context, tmp_path):
         reestimate(str(bag), str(tmp_path / 're'), values)
     r = reestimate(str(bag), str(tmp_path / 're'), values, namespace='/auv2')
     assert set(read_bag_info(tmp_path / 're').topics) == {
-        '/auv2/sonar/range', '/auv2/truth/odom', '/auv2/range_estimate', '/diagnostics'}
+        '/auv2/sonar/range', '/auv2/truth/odom', '/auv2/range_estimate',
+        '/auv2/range_estimator/return_status', '/diagnostics'}
     assert r['published'] > 0 and r['position_rmse_m'] is not None
+    # each vehicle's counts: its run's, analyze's and reestimate's of the same statuses
+    assert {k: sections[1]['sonar'][k] for k in metrics[1]['estimator_counts']} == \
+        metrics[1]['estimator_counts']
+    assert {k: r[k] for k in metrics[1]['estimator_counts']} == metrics[1]['estimator_counts']
 
     # play one vehicle's topics of it back, record them again: every message, same bytes
     topic = '/auv2/sonar/range'

@@ -21,7 +21,7 @@ __all__ = ['VEHICLE_TOPICS', 'GLOBAL_TOPICS', 'normalize_namespace', 'namespace_
 
 VEHICLE_TOPICS = ('sonar/range', 'truth/odom', 'thruster/thrust', 'thruster/command',
                   'range_estimate', 'controller/state', 'disturbance_estimate',
-                  'controller/lag_estimate', 'setpoint')
+                  'controller/lag_estimate', 'range_estimator/return_status', 'setpoint')
 """The relative topic names of one vehicle's graph."""
 GLOBAL_TOPICS = ('/clock', '/diagnostics')
 """Topics that stay global under a namespace (one /clock, the ROS-wide /diagnostics)."""

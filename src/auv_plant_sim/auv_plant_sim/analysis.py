@@ -23,8 +23,21 @@ from auv_msgs_util.metrics import format_settling, segment_table
 from auv_plant_sim.analysis_metrics import compute_metrics, derive_setpoint
 from auv_plant_sim.analysis_plots import write_plots
 from auv_plant_sim.analysis_series import AnalysisError, load_fleet, load_series
+from auv_sonar_servo.return_counts import describe_counts
 
 __all__ = ['analyze_bag', 'add_arguments', 'bag_labels', 'run']
+
+
+def _sonar_counts(sonar: dict[str, Any]) -> str:
+    """The sonar counts line: the estimator's per-return statuses in the bag, counted as
+    ``auv-servo run`` and ``reestimate`` count them, beside the returns the bag holds."""
+    in_bag = (f"{sonar['returns_in_bag']} /sonar/range returns in the bag, non-finite "
+              f"{sonar['invalid_nonfinite']}")
+    if sonar.get('returns') is None:       # a bag without range_estimator/return_status
+        return (f"{sonar['accepted']}/{sonar['rejected']}/{sonar['invalid']} of "
+                f"{in_bag} ({sonar['counts_source']})")
+    return (describe_counts(sonar, f"returns the estimator took in (its statuses on "
+                                   f"{sonar['counts_source']})") + f'; {in_bag}')
 
 
 def _run_parts(path: str | os.PathLike[str]) -> tuple[str, ...]:
@@ -162,10 +175,7 @@ def run(args: argparse.Namespace) -> int:
                                                ' rad/s', '.0f')),
             ('estimator position RMSE', _fmt(est.get('position_rmse_m'), ' m')),
             ('estimator velocity RMSE', _fmt(est.get('velocity_rmse_m_s'), ' m/s')),
-            ('sonar accepted/rejected/invalid',
-             f"{sonar['accepted']}/{sonar['rejected']}/{sonar['invalid']}"
-             f" of {sonar['returns']} returns in the bag ({sonar['counts_source']}; "
-             f"non-finite returns {sonar['invalid_nonfinite']})"),
+            ('sonar accepted/rejected/invalid', _sonar_counts(sonar)),
             ('failsafe time', f"{_fmt(m['failsafe_time_s'], ' s', '.2f')} "
                               f"({m['failsafe_source']})"),
         ]

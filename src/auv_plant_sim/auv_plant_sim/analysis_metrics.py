@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 
 from auv_msgs_util.metrics import step_response_metrics
-from auv_plant_sim.analysis_series import (COUNT_KEYS, AnalysisError, BagSeries, as_float,
+from auv_sonar_servo.return_counts import COUNT_NAMES
+from auv_plant_sim.analysis_series import (AnalysisError, BagSeries, as_float,
                                            as_int)
 
 __all__ = ['LATE_WINDOW_S', 'clean_json', 'derive_target_position', 'derive_setpoint',
@@ -162,9 +163,11 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
             }
     last = s.estimator_last
     out['sonar'] = {
-        'returns': int(s.range_t.size),
+        # the estimator's counts of its per-return statuses (auv_sonar_servo.return_counts);
+        # returns: those it took in, returns_in_bag: the /sonar/range messages recorded
+        **{k: s.estimator_counts.get(k) for k in COUNT_NAMES},
+        'returns_in_bag': int(s.range_t.size),
         'invalid_nonfinite': int(np.sum(~np.isfinite(s.range_z))),
-        **{k: s.estimator_counts[k] for k in COUNT_KEYS},
         'counts_source': s.estimator_counts['source'],
         'node_total_accepted': as_int(last.get('accepted')),
         'last_nis': as_float(last.get('nis')),

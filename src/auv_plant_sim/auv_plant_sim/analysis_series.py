@@ -6,9 +6,11 @@ statistics and ``rosbag2`` metadata counts: a truncated, bit-flipped or non-MCAP
 the CDR bytes (``sensor_msgs/Range``, ``nav_msgs/Odometry``, ``sensor_msgs/JointState``:
 command, controller state and the online thruster-lag estimate,
 ``geometry_msgs/PointStamped``); ``/diagnostics`` (a few Hz) goes through
-``rclpy.serialization.deserialize_message``. The sonar returns accepted / rejected / invalid
-within the bag come from the estimator's cumulative ``/diagnostics`` counters
-(:func:`counts_over_bag`).
+``rclpy.serialization.deserialize_message``. The estimator's counts are those of the
+per-return statuses in the bag (``range_estimator/return_status``, counted by
+:func:`auv_sonar_servo.return_counts.count_returns`, as ``auv-servo run`` and ``reestimate``
+count them); a bag recorded without that topic falls back to the estimator's cumulative
+``/diagnostics`` counters (:func:`counts_over_bag`, a ``source`` saying so).
 
 Vehicles: each vehicle topic is matched by its relative name in any namespace
 (:mod:`auv_msgs_util.namespaces`), so a bag of ``auv-servo run --vehicles N`` gives one series
@@ -36,9 +38,12 @@ from auv_msgs_util.bag_reader import ChannelRef, resolve_bag, scan_bag
 from auv_msgs_util.cdr import (CdrError, decode_joint_state, decode_odometry,
                                decode_point_stamped_x, decode_range_variance)
 from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
+from auv_sonar_servo.return_counts import (COUNT_NAMES, RETURN_STATUS_TOPIC, STATUS_FIELDS,
+                                           count_returns)
 
 __all__ = ['AnalysisError', 'BagSeries', 'COUNT_KEYS', 'PROGRESS_THRESHOLD', 'load_series',
-           'load_fleet', 'counts_over_bag', 'setpoint_history', 'as_float', 'as_int']
+           'load_fleet', 'counts_over_bag', 'return_status_counts', 'setpoint_history',
+           'as_float', 'as_int']
 
 PROGRESS_THRESHOLD = 100_000
 
@@ -112,6 +117,7 @@ class _Collector:
         self.diag: list[bytes] = []
         self.setpoint: list[tuple] = []
         self.lag: list[tuple] = []
+        self.status: list[tuple] | None = None   # per-return statuses (None: no such topic)
         self.problems: list[str] = []
 
     def on_channel(self, ch: ChannelRef, rel: str) -> Any:
@@ -131,6 +137,9 @@ class _Collector:
             return self._wrap(self.setpoint.append, decode_point_stamped_x, topic)
         if rel == 'controller/lag_estimate' and t == 'sensor_msgs/msg/JointState':
             return self._wrap(self.lag.append, _lag_estimate, topic)
+        if rel == RETURN_STATUS_TOPIC and t == 'sensor_msgs/msg/JointState':
+            self.status = self.status if self.status is not None else []
+            return self._wrap(self.status.append, _return_status, topic)
         return None
 
     def has_data(self) -> bool:
@@ -193,6 +202,30 @@ def _lag_estimate(data: Any) -> tuple[float, float, float]:
     values = dict(zip(names, pos))
     tau, spread = ESTIMATE_NAMES
     return t, values.get(tau, math.nan), values.get(spread, math.nan)
+
+
+def _return_status(data: Any) -> tuple[float, float]:
+    _t, names, pos, _vel = decode_joint_state(data)
+    values = dict(zip(names, pos))
+    status, published = STATUS_FIELDS
+    return values.get(status, math.nan), values.get(published, math.nan)
+
+
+def return_status_counts(statuses: list[tuple] | None, diags: list[dict[str, str]],
+                         diag_t: list[float], range_t: np.ndarray) -> dict[str, Any]:
+    """The estimator's counts of a bag: :func:`~auv_sonar_servo.return_counts.count_returns`
+    of its recorded per-return statuses (``(status, published)`` each; ``source``
+    ``'range_estimator/return_status'``), or without that topic the ``/diagnostics`` fallback
+    of :func:`counts_over_bag` (``returns`` and ``published`` None: not known there)."""
+    if statuses is not None:
+        try:
+            counts: dict[str, Any] = count_returns([s for s, _ in statuses],
+                                                   [p for _, p in statuses])
+        except ValueError as exc:
+            raise AnalysisError(f'{RETURN_STATUS_TOPIC}: {exc}') from None
+        return {**counts, 'source': RETURN_STATUS_TOPIC}
+    old = counts_over_bag(diags, diag_t, range_t)
+    return {**dict.fromkeys(COUNT_NAMES), **old}
 
 
 def _cols(rows: list[tuple], k: int) -> list[np.ndarray]:
@@ -317,7 +350,7 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
         state_t=st_t[order], state=state, diag_t=np.asarray(diag_t), nis=np.asarray(nis),
         gate=np.asarray(gate), estimator_last=est_last, controller_t=np.asarray(ctl_t),
         controller_level=np.asarray(ctl_level, dtype=int), controller_last=ctl_last,
-        estimator_counts=counts_over_bag(est_counts, diag_t, rt),
+        estimator_counts=return_status_counts(col.status, est_counts, diag_t, rt),
         setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n,
         lag_t=lt, lag_tau=ltau, lag_spread=lspread, setpoint_history=history,
         setpoint_history_source=history_src)

@@ -24,7 +24,8 @@ __all__ = ['GRAPH_TOPICS', 'OWNED_TOPICS', 'graph_topics', 'owned_topics', 'to_p
 
 GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
                 '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock',
-                '/disturbance_estimate', '/controller/lag_estimate')
+                '/disturbance_estimate', '/controller/lag_estimate',
+                '/range_estimator/return_status')
 #: Topics only the graph may publish (``/setpoint`` is the user's input).
 OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
 

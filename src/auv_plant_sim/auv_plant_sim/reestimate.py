@@ -6,8 +6,12 @@ detection; validity against each message's own min_range / max_range; gate, filt
 re-acquisition; coast), so a bag of the node re-estimated with the node's parameters gives the
 node's counts and estimates, and writes a new bag with the original ``/sonar/range`` and
 ``/truth/odom`` plus the new
-``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/diagnostics`` (at
-``diagnostics_rate_hz`` of stamp time), so ``auv-servo analyze A --compare B`` compares tunings.
+``/range_estimate`` (nav_msgs/Odometry, target frame), ``range_estimator/return_status`` (one
+status per return, as the node publishes it) and ``/diagnostics`` (at ``diagnostics_rate_hz`` of
+stamp time), so ``auv-servo analyze A --compare B`` compares tunings. Its counts are
+:func:`auv_sonar_servo.return_counts.count_returns` of those statuses, the definition ``run``
+and ``analyze`` use; they cover every return in the bag (the live node may have taken in fewer:
+returns before it was active, or before the recording started, are not in its counts).
 ``--namespace /auv1`` takes one vehicle of a multi-vehicle bag (its ``/auv1/...`` topics, kept
 under those names in the new bag).
 """
@@ -36,7 +40,7 @@ __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
 COPIED_TOPICS = ('/sonar/range', '/truth/odom')
 EXTRA_FIELDS = ('max_range_variance', 'coast_timeout_s', 'diagnostics_rate_hz', 'frame_id',
                 'frame_prefix', 'expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
-                'frozen_count', 'frozen_is_invalid')
+                'frozen_count', 'frozen_is_invalid', 'confirm_count')
 
 
 class ReestimateError(UserError):
@@ -197,18 +201,22 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
 
     from auv_msgs_util.cdr import decode_range_return
     from auv_plant_sim.analysis_metrics import compute_metrics
     from auv_plant_sim.analysis_series import load_series
     from auv_sonar_servo.estimator_pipeline import (SCREENED_NAMES, EstimatorPipeline,
                                                     SonarReturn, diagnostic_report)
+    from auv_sonar_servo.return_counts import RETURN_STATUS_TOPIC, STATUS_FIELDS, ReturnTally
 
     params = _estimator_params(values)
     reader = open_bag(bag)        # summary only: the data are read once, below
     info = reader.info
     ns = bag_namespace(bag, list(info.topics), namespace)
     sonar_topic, estimate_topic = topic_in(ns, 'sonar/range'), topic_in(ns, 'range_estimate')
+    status_topic = topic_in(ns, RETURN_STATUS_TOPIC)
+    tally = ReturnTally()         # the statuses written to status_topic
     copied = tuple(topic_in(ns, t.lstrip('/')) for t in COPIED_TOPICS)
     prefix = resolve_frame_prefix(str(values.get('frame_prefix', '')), ns)
     pipe = EstimatorPipeline(params, _screening_params(values, prefix))
@@ -225,6 +233,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                                  qos_profiles_yaml=ti.offered_qos_profiles,
                                  type_hash=ti.type_hash)
         for topic, type_name in ((estimate_topic, 'nav_msgs/msg/Odometry'),
+                                 (status_topic, 'sensor_msgs/msg/JointState'),
                                  ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray')):
             ti = info.topics.get(topic)
             if ti is not None and ti.type_name == type_name:
@@ -239,6 +248,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
         odom.header.frame_id = frame_id
         odom.child_frame_id = prefixed_frame(prefix, 'base_link')
         odom.pose.pose.orientation.w = 1.0
+        status_msg = JointState(name=list(STATUS_FIELDS))
         for m in reader.messages(copied):
             if should_stop is not None and should_stop():
                 stopped = True
@@ -264,6 +274,10 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 odom.pose.covariance = pc
                 odom.twist.covariance = tc
                 writer.write(estimate_topic, serialize_message(odom), m.log_time_ns)
+            tally.add(step.status, step.publish)
+            status_msg.header.stamp.sec, status_msg.header.stamp.nanosec = sec, nsec
+            status_msg.position = [float(step.status), float(bool(step.publish))]
+            writer.write(status_topic, serialize_message(status_msg), m.log_time_ns)
             if next_diag is None:
                 next_diag = stamp_ns + diag_period_ns
             elif stamp_ns >= next_diag:
@@ -287,7 +301,6 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
             raise
     finally:
         writer.close()
-    counts = {k: int(v) for k, v in pipe.filter_counts().items()}
     try:
         metrics = compute_metrics(load_series(out, progress=False, namespace=ns),
                                   setpoint=0.0)
@@ -295,8 +308,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
         if writer.error is None:
             raise
         metrics = {}
-    return {**counts, **{k: int(pipe.counts[k]) for k in SCREENED_NAMES},
-            'published': int(pipe.counts['published']),
+    return {**tally.counts(), 'returns_in_bag': info.topics[sonar_topic].message_count,
             'position_rmse_m': (metrics.get('estimator') or {}).get('position_rmse_m'),
             'velocity_rmse_m_s': (metrics.get('estimator') or {}).get('velocity_rmse_m_s'),
             'out': str(out), 'stopped_early': stopped,
@@ -369,8 +381,11 @@ def run(args: argparse.Namespace) -> int:
     if ignored:
         print('ignored (no effect on re-estimation): ' + ', '.join(ignored))
     print('parameters: ' + ', '.join(f'{k}={values[k]}' for k in FILTER_FIELDS))
-    print(f"sonar accepted/rejected/invalid: {r['accepted']}/{r['rejected']}/{r['invalid']}"
-          f"  (re-acquired {r['reacquired']}, out of order {r['out_of_order']})")
+    from auv_sonar_servo.return_counts import describe_counts
+    whole = ('every return in the bag' if r['returns'] == r['returns_in_bag']
+             else f"of {r['returns_in_bag']} in the bag")
+    print('sonar accepted/rejected/invalid: ' + describe_counts(
+        r, f'returns re-estimated ({whole})'))
     rmse = r['position_rmse_m']
     print('position RMSE vs truth: ' + ('n/a (no /truth/odom)' if rmse is None
                                        else f'{rmse:.4f} m'))

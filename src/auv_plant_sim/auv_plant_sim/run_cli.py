@@ -29,6 +29,7 @@ from auv_plant_sim.closed_loop import available_scenarios, load_scenario
 from auv_plant_sim.fleet import fleet_size, vehicle_scenarios
 from auv_plant_sim.graph import STALL_TIMEOUT_S, GraphError
 from auv_plant_sim.run_graph import RunResult, run_scenario
+from auv_sonar_servo.return_counts import describe_counts
 
 __all__ = ['DEFAULT_SCENARIO', 'GRAPH_FAILURE_EXIT', 'add_arguments', 'check_out', 'select_domain',
            'run']
@@ -109,7 +110,7 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
             ('IAE' + (' (sum of segments)' if multi else ''), f"{metrics['iae_m_s']:.3f} m s"),
             ('late propeller std', f"{metrics['late_propeller_std_rad_s']:.2f} rad/s"),
             ('sonar accepted/rejected/invalid',
-             '{accepted}/{rejected}/{invalid}'.format(**metrics['estimator_counts'])),
+             describe_counts(metrics['estimator_counts'], 'returns the estimator took in')),
             ('failsafe cycles', str(metrics['failsafe_cycles']))]
     if 'ros_domain_id' in metrics:
         rows.append(('ROS domain', f"{metrics['ros_domain_id']} "

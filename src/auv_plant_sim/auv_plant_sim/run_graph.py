@@ -211,7 +211,8 @@ def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarra
         'late_p2p_m': m['late_p2p'],
         'late_propeller_std_rad_s': m['late_command_std'],
         'duration_s': m['duration_s'],
-        'estimator_counts': {k: int(v) for k, v in vehicle.estimator.estimator.counts.items()},
+        # the statuses the node emitted, one per return (auv_sonar_servo.return_counts)
+        'estimator_counts': vehicle.estimator.return_counts,
         'failsafe_cycles': vehicle.controller.failsafe_cycles,
         'estimator_screened': vehicle.estimator.screened,
     }

@@ -6,7 +6,9 @@ stamp and updates (invalid returns, REP-117 +-inf and NaN or values outside the 
 ``/range_estimate`` (nav_msgs/Odometry in the target-fixed frame ``sonar_target``: position
 x = -range, velocity x = -range rate, with variances) and, at ``diagnostics_rate_hz``,
 ``/diagnostics`` (NIS, accepted / rejected / invalid / re-acquired counts, STALE when no return
-arrived for ``stale_timeout_s``).
+arrived for ``stale_timeout_s``). Each return it takes in gets its status on
+``range_estimator/return_status`` (the counts of every tool come from these:
+:mod:`auv_sonar_servo.return_counts`).
 
 Before the filter, each message is screened: a wrong ``frame_id`` or ``radiation_type`` (a
 foreign publisher), a duplicate or backwards stamp, or a return arriving faster than
@@ -39,7 +41,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Range
+from sensor_msgs.msg import JointState, Range
 
 from auv_msgs_util.node_lifecycle import (AUTOSTART, add_clock_diagnostics,
                                           destroy_state_machine, start, time_source)
@@ -56,6 +58,7 @@ from auv_sonar_servo.estimator_pipeline import (FILTER_FIELDS, SCREENED_NAMES,
                                                 estimator_params, screening_params)
 from auv_sonar_servo.range_estimator import (INITIALIZED, REACQUIRED, RangeEstimator,
                                              RangeEstimatorParams)
+from auv_sonar_servo.return_counts import RETURN_STATUS_TOPIC, STATUS_FIELDS, ReturnTally
 from auv_sonar_servo.screening import PARAMETER, ScreeningExplainer
 
 _E = RangeEstimatorParams()
@@ -117,6 +120,7 @@ class RangeEstimatorNode(LifecycleNode):
         self.stale_timeout_s = v['stale_timeout_s']
         self.last_receive_ns: int | None = None
         self.ignored = 0                # returns received while not active
+        self.tally = ReturnTally()      # the statuses published on range_estimator/return_status
         self._screened_reported: dict[str, int] = {}
         self.explainer = ScreeningExplainer()
         self._explained: set[str] = set()
@@ -133,6 +137,9 @@ class RangeEstimatorNode(LifecycleNode):
                                                             _RELIABLE)
         self.diag_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics',
                                                         _RELIABLE)
+        self.status_pub = self.create_lifecycle_publisher(JointState, RETURN_STATUS_TOPIC,
+                                                          _RELIABLE)
+        self._status_msg = JointState(name=list(STATUS_FIELDS))
         sub = self.create_subscription(Range, 'sonar/range', self._on_range, _RELIABLE)
         self.create_timer(1.0 / v['diagnostics_rate_hz'], self.publish_diagnostics)
         p, screening = self.estimator.params, self.pipeline.screening
@@ -164,6 +171,8 @@ class RangeEstimatorNode(LifecycleNode):
     published = property(lambda self: int(self.pipeline.counts['published']))
     identical_run = property(lambda self: int(self.pipeline.identical_run))
     screened = property(lambda self: {k: int(self.pipeline.counts[k]) for k in SCREENED_NAMES})
+    #: the counts of the returns taken in (auv_sonar_servo.return_counts.COUNT_NAMES)
+    return_counts = property(lambda self: self.tally.counts())
 
     # -- lifecycle -----------------------------------------------------------------------
     def _transition_log(self, text: str) -> None:
@@ -175,6 +184,7 @@ class RangeEstimatorNode(LifecycleNode):
         self.pipeline = EstimatorPipeline(self.estimator.params, self.pipeline.screening)
         self.last_receive_ns = None
         self.ignored = 0
+        self.tally = ReturnTally()
         self._screened_reported = {}
         self.changes.reset()
 
@@ -253,6 +263,11 @@ class RangeEstimatorNode(LifecycleNode):
                                    'published again')
         if step.publish:
             self.estimate_pub.publish(self._odometry(msg.header.stamp))
+        self.tally.add(step.status, step.publish)
+        status_msg = self._status_msg
+        status_msg.header.stamp = msg.header.stamp
+        status_msg.position = [float(step.status), float(bool(step.publish))]
+        self.status_pub.publish(status_msg)
 
     def _explain(self, begun: list[str]) -> None:
         """WARN each screening cause that just began; INFO each explained one that ended."""
