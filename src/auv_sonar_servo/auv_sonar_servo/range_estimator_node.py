@@ -77,8 +77,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2], '
               '>= the initial range variance', 1.0, 1e12),
     ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
-    ParamSpec('coast_timeout_s', _S.coast_timeout_s, 'Without an accepted return for this long the estimate is '
-              'no longer published (predictions only bridge shorter gaps) [s]', 0.0, 3600.0),
+    ParamSpec('coast_timeout_s', _S.coast_timeout_s, 'Without an accepted return for this '
+              'long the estimate is no longer published (predictions only bridge shorter '
+              'gaps) [s]', 0.0, 3600.0),
     ParamSpec('confirm_count', _S.confirm_count, 'After the filter (re-)initialises (first '
               'return, re-acquire, or a gap longer than coast_timeout_s) the estimate is '
               'withheld until this many returns were taken (1 = at once)', 1, 1000000),
@@ -258,9 +259,12 @@ class RangeEstimatorNode(LifecycleNode):
         if step.status in (INITIALIZED, REACQUIRED):
             self._log_fresh(int(step.status), pipe.last_accepted_ns - last_accepted_ns
                             if pipe.estimator.counts['initialized'] > 1 else None)
+            if bool(pipe.confirming):    # that line says the estimate is withheld
+                self.changes.update('withheld', True)
         if step.publish and confirmed < screening.confirm_count and confirmed > 0:
+            self.changes.update('withheld', False)
             self.get_logger().info(f'estimate confirmed by {screening.confirm_count} returns: '
-                                   'published again')
+                                   'published' + (' again' if self.tally.published else ''))
         if step.publish:
             self.estimate_pub.publish(self._odometry(msg.header.stamp))
         self.tally.add(step.status, step.publish)
@@ -338,7 +342,8 @@ class RangeEstimatorNode(LifecycleNode):
         conditions = (
             ('stale', status.level == DiagnosticStatus.STALE,
              f'STALE: {status.message}', 'sonar returns again'),
-            ('withheld', status.level == DiagnosticStatus.ERROR,
+            # withheld: no estimate (ERROR), or a fresh filter not yet confirmed
+            ('withheld', status.level == DiagnosticStatus.ERROR or bool(self.pipeline.confirming),
              status.message, 'estimate published again'),
             ('frozen', self.pipeline.frozen,
              f'sonar frozen: {self.identical_run} identical returns in a row',
