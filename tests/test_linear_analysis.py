@@ -168,6 +168,22 @@ def test_overlay_marks_where_sweep_and_linear_verdicts_differ(tmp_path, capsys):
     assert summary['differ_count'] == 1
     assert summary['differ'][0]['tau_s'] == 1.5 and summary['differ'][0]['k'] == kk[flip]
     assert (out / 'overlay.png').stat().st_size > 1000
+    assert summary['undetermined_count'] == 0
+    # Undetermined points (too short a sweep) are compared with nothing: the flipped point
+    # and one more, both undetermined, leave no disagreement and are listed as undetermined
+    other = int(np.argmax(tt == 0.6))
+    und = np.zeros_like(frac)
+    und[[flip, other]] = 1.0
+    pq.write_table(pa.table({'plant.tau': tt, 'controller.eta': kk * phi,
+                             'controller.phi': np.full_like(kk, phi),
+                             'fraction_stable': np.where(und > 0, 0.0, frac),
+                             'fraction_undetermined': und}), sweep / 'points.parquet')
+    capsys.readouterr()
+    assert main(['stability', '--out', str(out), '--overlay', str(sweep)]) == 0
+    summary = json.loads((out / 'stability.json').read_text())['overlay']
+    assert summary['differ_count'] == 0 and summary['undetermined_count'] == 2
+    assert sorted(d['tau_s'] for d in summary['undetermined']) == [0.6, 1.5]
+    assert '2 undetermined' in capsys.readouterr().out
     # A sweep over another field cannot be drawn against a k or q boundary.
     pq.write_table(pa.table({'plant.tau': tt, 'sonar.noise_amplitude': kk,
                              'fraction_stable': frac}), sweep / 'points.parquet')

@@ -166,9 +166,15 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     tc_at = tc[np.searchsorted(xs, x)]
     analytic = tau < tc_at
     nonlinear = frac >= 0.5
+    # a point the sweep could not decide (half its seeds or more undetermined: too short a
+    # run) is compared with nothing; a sweep from before the verdict has no such column
+    undecided = cols.get('fraction_undetermined', np.zeros_like(frac)) >= 0.5
     differ = [dict(tau_s=float(t), **{key: float(v)}, fraction_stable=float(f),
                    critical_tau_s=float(c))
-              for t, v, f, c, a, n in zip(tau, x, frac, tc_at, analytic, nonlinear) if a != n]
+              for t, v, f, c, a, n, u in zip(tau, x, frac, tc_at, analytic, nonlinear, undecided)
+              if a != n and not u]
+    undetermined = [dict(tau_s=float(t), **{key: float(v)}, critical_tau_s=float(c))
+                    for t, v, c, u in zip(tau, x, tc_at, undecided) if u]
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -184,6 +190,10 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     ax.plot(xs, np.where(np.isfinite(tc), tc, np.nan), 'k-', lw=2, label=boundary_label(sc))
     ax.scatter([d[key] for d in differ], [d['tau_s'] for d in differ], marker='x', c='k',
                s=30, label='verdicts differ')
+    if undetermined:
+        ax.scatter([d[key] for d in undetermined], [d['tau_s'] for d in undetermined],
+                   marker='s', facecolors='none', edgecolors='0.3', s=60,
+                   label='undetermined (longer sweep --duration)')
     if key == 'q':
         ax.set_xscale('log')
     ax.set_xlabel(xlabel)
@@ -196,7 +206,8 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     plt.close(fig)
     return dict(sweep_dir=str(sweep_dir), axis=key, points=int(len(tau)),
                 boundary={f'{v:g}': float(c) for v, c in zip(xs, tc)},
-                differ_count=len(differ), differ=differ)
+                differ_count=len(differ), differ=differ,
+                undetermined_count=len(undetermined), undetermined=undetermined)
 
 
 def _sweep_scenario(sweep_dir: str | None) -> str | None:
@@ -256,7 +267,9 @@ def run(args: argparse.Namespace) -> int:
                                      perfect_state=args.perfect_state, tau_max=args.tau_max)
         o = summary['overlay']
         print(f"overlay: {o['points']} sweep points, {o['differ_count']} where the nonlinear "
-              f"verdict (fraction_stable >= 0.5) differs from the linearised one")
+              f"verdict (fraction_stable >= 0.5) differs from the linearised one"
+              + (f", {o['undetermined_count']} undetermined (not compared: rerun the sweep "
+                 'with a longer --duration)' if o['undetermined_count'] else ''))
     (out / 'stability.json').write_text(json.dumps(summary, indent=2) + '\n')
     print(f'wrote {out}/critical_tau.csv, critical_tau.png, stability.json'
           + (', overlay.png' if args.overlay else ''))
