@@ -130,7 +130,8 @@ def test_compare_and_reestimate(run_bag, analyzed, capsys):
     out_dir = tmp / 'cmp'
     assert main(['analyze', str(bag), '--compare', str(slow), '--out', str(out_dir)]) == 0
     doc = json.loads((out_dir / 'metrics.json').read_text())
-    assert [b['bag'] for b in doc['bags']] == ['bag', 'slow']
+    # compared bags are named by their run folders (DIR of DIR/bag)
+    assert [b['bag'] for b in doc['bags']] == [bag.parent.name, 'slow']
     assert doc['bags'][1]['estimator']['position_rmse_m'] > m['estimator']['position_rmse_m']
     assert (out_dir / 'estimate.png').stat().st_size > 10_000
 

@@ -378,12 +378,15 @@ def test_graph_publishes_and_records_the_lag_estimate(tmp_path):
     msgs = [deserialize_message(m.data, JointState)
             for m in iter_messages(tmp_path / 'bag', topics=['/controller/lag_estimate'])]
     ticks = int(round(sc.duration_s * sc.control_rate_hz)) - 1
-    assert len(msgs) == ticks                              # one per control cycle
+    # one per control cycle out of failsafe (the start-up's, while the first estimate is
+    # confirmed, publish none)
+    failsafe = result.metrics['failsafe_cycles']
+    assert len(msgs) == ticks - failsafe
     assert all(list(m.name) == list(ESTIMATE_NAMES) for m in msgs)
     tau = np.array([m.position[0] for m in msgs])
     spread = np.array([m.position[1] for m in msgs])
     div = sc.control_div   # control tick i + 1: core row
-    np.testing.assert_allclose(tau, core.tau_estimate[div::div][:ticks], rtol=1e-6)
+    np.testing.assert_allclose(tau, core.tau_estimate[div::div][failsafe:ticks], rtol=1e-6)
     assert tau[0] < 1.0 and spread[0] > 1.0                # the bank's centre, equal weights
     late = tau[int(10.0 * sc.control_rate_hz):]            # from 10 s on
     assert np.all(np.abs(late / PUBLISHED_TAU - 1.0) <= 0.01)

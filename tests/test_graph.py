@@ -20,6 +20,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.graph import Graph
 from auv_plant_sim.run_graph import run_scenario
+from auv_sonar_servo.estimator_pipeline import ScreeningParams
 from scenario_helpers import quiet_scenario
 
 pytestmark = pytest.mark.graph
@@ -193,8 +194,12 @@ def test_recorded_counts_equal_published_counts(context, tmp_path, monkeypatch):
     ticks = int(round(sc.duration_s * sc.control_rate_hz)) - 1
     assert counts['/clock'] == 1 + ticks
     assert counts['/thruster/command'] == ticks
-    assert counts['/controller/state'] == ticks
-    assert counts['/range_estimate'] == result.published['/sonar/range']
+    # a state per cycle out of failsafe; an estimate per return but the first confirm_count - 1
+    # (withheld until the fresh filter is confirmed)
+    assert counts['/controller/state'] == ticks - result.metrics['failsafe_cycles']
+    assert result.metrics['failsafe_cycles'] > 0
+    confirm = ScreeningParams().confirm_count
+    assert counts['/range_estimate'] == result.published['/sonar/range'] - (confirm - 1)
     assert counts['/diagnostics'] > 0
 
 

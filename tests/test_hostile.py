@@ -29,6 +29,7 @@ from sensor_msgs.msg import Range
 from auv_msgs_util.ros_params import ns_to_stamp, stamp_to_ns
 from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.graph import Graph
+from auv_sonar_servo.estimator_pipeline import ScreeningParams
 from process_helpers import exit_ok
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -193,7 +194,8 @@ def test_garbage_interleaved_with_the_real_sonar_is_screened_and_control_converg
     assert abs(e[-1]) < 0.05
     assert np.max(np.abs(e[res['t'] > 20.0])) < 0.15
     assert abs(res['commands'] - res['ticks']) <= 1
-    assert res['failsafe_cycles'] <= 1                        # only 'no estimate yet' at t = 0
+    # only 'no estimate yet' at the start, while the first estimate is confirmed
+    assert res['failsafe_cycles'] <= ScreeningParams().confirm_count - 1
 
 
 FLOOD_BURST = 100                  # hostile messages per 10 ms plant step: 10 kHz equivalent
@@ -230,7 +232,7 @@ def test_flood_keeps_estimator_rate_memory_and_control_period():
     # (memory growth over the ~120,000 hostile messages: benchmarks/bench_hostile.py)
     # the controller keeps its period
     assert abs(res['commands'] - res['ticks']) <= 1
-    assert res['failsafe_cycles'] <= 1
+    assert res['failsafe_cycles'] <= ScreeningParams().confirm_count - 1
     e = res['x'] - res['setpoint']
     assert abs(e[-1]) < 0.1
     # and the event is on /diagnostics

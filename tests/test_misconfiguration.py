@@ -284,7 +284,9 @@ def test_foreign_frame_sonar_is_explained_within_one_second_once(capfd):
         s.node.set_parameters([Parameter('expected_frame_id', value='sonar_link')])
         assert 'screening_frame_id' not in s.diagnostics()
         published = s.node.published
-        s.send(10, frame='sonar_link')
+        # after the dropped returns a fresh filter starts, confirmed by confirm_count returns
+        confirm = s.node.pipeline.screening.confirm_count
+        s.send(10 + confirm - 1, frame='sonar_link')
         assert s.node.published == published + 10
         assert 'screening_frame_id' not in s.diagnostics()
     finally:

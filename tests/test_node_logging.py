@@ -104,15 +104,26 @@ def test_estimator_logs_each_state_change_once(context, capfd):
         lines = log_lines(capfd.readouterr().err, 'range_estimator')
         assert est.screened['flood'] == 4
         assert int(est.estimator.counts['reacquired']) == 1
+        confirm = est.pipeline.screening.confirm_count
         for text, level in (('filter initialised on range 5.000 m', INFO),
                             ('STALE: no sonar return for', WARN),
+                            # the gap made the filter's rate stale: a fresh one
+                            ('filter re-initialised on range 5.000 m: no accepted return for '
+                             '1.55 s', WARN),
                             ('sonar returns again', INFO),
+                            # the gated returns: the estimate is withheld once coasting ends
+                            ('no accepted return for 0.45 s; estimate withheld', WARN),
                             ('re-acquired on range 8.0', WARN),
                             ('sonar frozen: ', WARN), ('sonar no longer frozen', INFO),
                             ('flood: 4 returns', WARN), ('flood over', INFO)):
             assert _levels(lines, text) == [level], (text, lines)
-        # 185 periods, 18 diagnostics ticks: the start-up line and the eight changes only
-        assert len(lines) == 9, lines
+        # each (re-)initialisation and the re-acquire withhold the estimate until confirmed
+        assert _levels(lines, f'withheld until {confirm} returns confirm it') == [INFO, WARN, WARN]
+        assert [m for _, m in lines if m.startswith('estimate confirmed')] == [
+            f'estimate confirmed by {confirm} returns: published'] + 2 * [
+            f'estimate confirmed by {confirm} returns: published again']
+        # 185 periods, 18 diagnostics ticks: the start-up line and the changes only
+        assert len(lines) == 14, lines
     finally:
         rig.close()
 
@@ -131,7 +142,10 @@ def test_dropout_is_logged_as_withheld_estimate_not_as_frozen_sonar(context, cap
             rig.ret(5.0 + 0.002 * (rig.k % 7))
         lines = log_lines(capfd.readouterr().err, 'range_estimator')
         assert _levels(lines, 'frozen') == []
-        assert _levels(lines, 'estimate withheld') == [WARN]
+        # withheld when coasting ends; the first return after the gap starts a fresh filter,
+        # whose estimate is published again once confirmed
+        assert _levels(lines, 'estimate withheld; the last return is no return (+inf') == [WARN]
+        assert _levels(lines, 'filter re-initialised on range 5.0') == [WARN]
         assert _levels(lines, 'published again') == [INFO]
     finally:
         rig.close()

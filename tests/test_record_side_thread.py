@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from auv_plant_sim import graph
+from auv_sonar_servo.estimator_pipeline import ScreeningParams
 from scenario_helpers import run_recorded
 
 pytestmark = pytest.mark.graph
@@ -38,4 +39,8 @@ def test_threaded_recorder_keeps_every_message_in_order(tmp_path, monkeypatch):
             assert [m.data for m in a[topic]] == [m.data for m in b[topic]], topic
         logs = [m.log_time_ns for m in a[topic]]
         assert logs == sorted(logs), topic
-    assert len(a['/range_estimate']) == 120 and len(a['/controller/state']) == 119
+    # every return but the first confirm_count - 1 gives an estimate (withheld until the fresh
+    # filter is confirmed); a controller state per control tick out of failsafe
+    confirm = ScreeningParams().confirm_count
+    assert len(a['/range_estimate']) == 120 - (confirm - 1)
+    assert len(a['/controller/state']) == 119 - threaded.metrics['failsafe_cycles']

@@ -321,6 +321,10 @@ def test_topic_refusals_warn_once_per_burst_count_and_the_loop_still_converges(c
         plant.publish_clock_now()
         for _ in range(int(5.0 * sc.plant_rate_hz)):
             graph.step_sim()
+        # what the start-up logged (the failsafe while the first estimate is confirmed, the
+        # saturated first commands) is not what this test counts
+        log.warnings.clear()
+        log.infos.clear()
         burst = [(1e9, ''), (0.0, ''), (2.0, 'sonar_target'), (-46.0, ''), (-3.0, 'odom')]
         for x, frame in burst:
             send(x, frame)
