@@ -223,8 +223,8 @@ CLAIMS: tuple[Claim, ...] = (
           _fig6_more_oscillatory, (('fig6_tau_0.2', 'overshoot_ft'),
                                    ('fig6_tau_0.5', 'overshoot_ft'))),
     Claim('fig6_tau_1.0', 'Fig. 6', 'tau = 1.0 s is unstable',
-          'not stable by the sweep verdict (last window p2p > 10 % of the step and not '
-          'shrinking)', ('fig6_tau_1.0',), _unstable('fig6_tau_1.0'),
+          'not stable by the sweep verdict (the late windows\' p2p not within the noise '
+          'floor)', ('fig6_tau_1.0',), _unstable('fig6_tau_1.0'),
           (('fig6_tau_1.0', 'window_p2p_last_ft'), ('fig6_tau_1.0', 'decay_ratio')), True),
     Claim('fig6_tau_1.0_vs_0.2', 'Fig. 6', 'tau = 1.0 s oscillates far more than tau = 0.2 s',
           'late p2p >= 5x that at tau = 0.2 s (same seed)', ('fig6_tau_0.2', 'fig6_tau_1.0'),
