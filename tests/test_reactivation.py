@@ -241,3 +241,51 @@ def test_estimator_reactivated_after_a_gap_recovers_safely(gap_s):
     assert np.max(np.abs(est_x[late] - truth[late])) <= 0.25
     assert abs(truth[-1] - sc.setpoint_m) <= 0.1
     assert int(est.estimator.counts['reacquired']) == 0
+
+
+@pytest.mark.pure
+def test_withheld_why_names_the_statuses_of_the_unpublished_returns():
+    from auv_sonar_servo.estimator_pipeline import ACCEPTED, INVALID
+    from auv_sonar_servo.return_counts import WithheldRun, withheld_why
+    run = WithheldRun()
+    assert withheld_why(run, 0, 0.25) == ''                     # no status seen: nothing
+    run.add(ACCEPTED, 1.0, 1_000_000_000)
+    assert withheld_why(run, 1_050_000_000, 0.25) == ''          # published: nothing to say
+    for k in range(3):
+        run.add(float(INVALID), 0.0, 1_050_000_000 + k * 50_000_000)
+    why = withheld_why(run, 1_200_000_000, 0.25)
+    assert why.startswith('the estimator withholds it: its last 3 returns were invalid (no '
+                          "target within the sonar's range")
+    # no status for longer than the timeout: nothing reaches the estimator
+    assert withheld_why(run, 1_500_000_000, 0.25) == (
+        'the estimator took in no sonar return for 0.35 s (sonar silent, or the estimator '
+        'inactive)')
+    run.add(INITIALIZED, 0.0, 2_000_000_000)
+    assert 'confirming a fresh filter (its last 4 returns were taken' in withheld_why(
+        run, 2_000_000_000, 0.25)
+
+
+@pytest.mark.graph
+def test_controller_says_why_while_the_target_is_out_of_range():
+    """The graph on sim time: a 60 s dropout carries the target past the sonar's 50 m; the
+    controller's failsafe reason says the estimator's returns are invalid, for the rest of
+    the run, and never publishes a command other than zero."""
+    sc = _dropout(60.0, duration_s=95.0)
+    ctx = Context()
+    rclpy.init(context=ctx)
+    graph = Graph(sc, context=ctx)
+    plant, ctl = graph.plant, graph.controller
+    reasons = []
+    try:
+        plant.publish_clock_now()
+        for _ in range(int(round(sc.duration_s * sc.plant_rate_hz))):
+            graph.step_sim()
+            if plant.sim_time_s >= 91.0 and plant.step_count % plant.sonar_div == 0:
+                reasons.append(ctl.failsafe_reason)
+    finally:
+        graph.close()
+        rclpy.try_shutdown(context=ctx)
+    assert reasons and all(r is not None and 'estimate is' in r and
+                           "returns were invalid (no target within the sonar's range" in r
+                           for r in reasons), reasons[-1]
+    assert plant.position - plant.sonar.params.target_position < -50.0

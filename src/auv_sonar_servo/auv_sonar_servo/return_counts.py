@@ -41,7 +41,8 @@ from auv_sonar_servo.estimator_pipeline import (ACCEPTED, FLOOD, FOREIGN, INITIA
                                                 UNINITIALIZED)
 
 __all__ = ['RETURN_STATUS_TOPIC', 'STATUS_FIELDS', 'COUNT_NAMES', 'STATUS_NAMES',
-           'count_returns', 'counts_from_histogram', 'describe_counts', 'ReturnTally']
+           'count_returns', 'counts_from_histogram', 'describe_counts', 'ReturnTally',
+           'WithheldRun', 'withheld_why']
 
 RETURN_STATUS_TOPIC = 'range_estimator/return_status'
 """Relative topic of the estimator's per-return status (in the vehicle's namespace)."""
@@ -127,3 +128,57 @@ class ReturnTally:
     def counts(self) -> dict[str, int]:
         """:func:`counts_from_histogram` of the statuses added so far."""
         return counts_from_histogram(self.histogram, self.published)
+
+
+#: Why the estimator publishes nothing, by the status of its unpublished returns in a row.
+_WHY = {INVALID: 'invalid (no target within the sonar\'s range, or outside its valid '
+                 'interval)',
+        REJECTED: 'outside the innovation gate',
+        UNINITIALIZED: 'taken in with no filter to take them',
+        FOREIGN: 'from a foreign frame or radiation type',
+        OUT_OF_ORDER: 'out of order', FLOOD: 'too close together (flood)'}
+
+
+class WithheldRun:
+    """The estimator's unpublished returns in a row, from its per-return statuses (what a
+    consumer of :data:`RETURN_STATUS_TOPIC` keeps to say why no estimate comes)."""
+
+    def __init__(self) -> None:
+        self.run = 0                     # unpublished returns since the last published one
+        self.status: int | None = None   # the last one's status code
+        self.received_ns: int | None = None
+
+    def add(self, status: Any, published: Any, received_ns: int) -> None:
+        """One status message: its code, its published flag and when it arrived [ns]."""
+        self.run = 0 if bool(published) else self.run + 1
+        self.status = int(status)
+        self.received_ns = int(received_ns)
+
+
+def withheld_why(run: WithheldRun, now_ns: int, silent_s: float) -> str:
+    """Why the estimator publishes no estimate, in words ('' when its statuses say nothing:
+    none received, or its last return was published).
+
+    Parameters
+    ----------
+    run : WithheldRun
+        The statuses received so far.
+    now_ns : int
+        Now [ns] on the receiver's clock.
+    silent_s : float
+        A status older than this [s] means the estimator takes in no return (sonar silent, or
+        the estimator inactive).
+    """
+    if run.received_ns is None or run.status is None:
+        return ''
+    age = (now_ns - run.received_ns) * 1e-9
+    if age > silent_s:
+        return (f'the estimator took in no sonar return for {age:.2f} s (sonar silent, or '
+                'the estimator inactive)')
+    if run.run == 0:
+        return ''
+    n = f'its last {run.run} returns were' if run.run > 1 else 'its last return was'
+    if run.status in (INITIALIZED, ACCEPTED, REACQUIRED):
+        return (f'the estimator is confirming a fresh filter ({n} taken, not yet '
+                'published)')
+    return f'the estimator withholds it: {n} {_WHY.get(run.status, STATUS_NAMES[run.status])}'

@@ -60,6 +60,7 @@ from auv_sonar_servo.controller_pipeline import (ESTIMATE_TIMEOUT_S, NO_ESTIMATE
                                                  ControllerPipeline,
                                                  failsafe_reason)
 from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
+from auv_sonar_servo.return_counts import RETURN_STATUS_TOPIC, WithheldRun, withheld_why
 from auv_sonar_servo.sliding_mode import (BOUNDARY_LAYERS, SlidingModeController,
                                           SlidingModeParams)
 from auv_sonar_servo.standoff import TARGET_FRAME, check_setpoint, check_setpoint_frame
@@ -187,6 +188,10 @@ class SlidingModeControllerNode(LifecycleNode):
                                            _RELIABLE)
         sp_sub = self.create_subscription(PointStamped, 'setpoint', self._on_setpoint,
                                           _RELIABLE)
+        # the estimator's per-return statuses: why no estimate comes, in the failsafe reason
+        self.withheld = WithheldRun()
+        self.create_subscription(JointState, RETURN_STATUS_TOPIC, self._on_return_status,
+                                 _RELIABLE)
         self._setpoint_topic = sp_sub.topic_name
         self.disturbance_pub = self.create_lifecycle_publisher(
             AccelWithCovarianceStamped, 'disturbance_estimate', _RELIABLE)
@@ -319,9 +324,16 @@ class SlidingModeControllerNode(LifecycleNode):
     def controller(self, value: SlidingModeController) -> None:
         self.pipeline.controller = value
 
+    def _on_return_status(self, msg: JointState) -> None:
+        if len(msg.position) >= 2:
+            self.withheld.add(msg.position[0], msg.position[1], self._now_ns())
+
     def _failsafe_reason(self, now_ns: int) -> str | None:
         stamp_ns, x, xdot = self.estimate or (None, math.nan, math.nan)
-        return failsafe_reason(now_ns, stamp_ns, x, xdot, self.pipeline.estimate_timeout_s)
+        timeout = self.pipeline.estimate_timeout_s
+        reason = failsafe_reason(now_ns, stamp_ns, x, xdot, timeout)
+        why = withheld_why(self.withheld, now_ns, timeout) if reason is not None else ''
+        return reason if not why else f'{reason}; {why}'
 
     def _on_setpoint(self, msg: PointStamped) -> None:
         p = self.controller.params
