@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import pytest
 
+from auv_msgs_util.ros_domain import acquire_domain
 from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.analysis_series import load_series
 from auv_plant_sim.reestimate import reestimate
@@ -68,10 +69,14 @@ def _pick(counts: dict) -> dict:
 
 
 @pytest.mark.graph
-def test_run_analyze_and_reestimate_counts_agree(context, tmp_path):
+def test_run_analyze_and_reestimate_counts_agree(tmp_path):
     sc = load_scenario('paper_step')
     bag, again = tmp_path / 'bag', tmp_path / 're'
-    result = run_scenario(sc, duration_s=20.0, context=context, record_dir=bag)
+    # on a domain of its own, as auv-servo run: after some sequences of graph tests in this
+    # process the shared test domain still lists an estimator's and a controller's endpoints
+    # for a while, which the graph's foreign-publisher check refuses
+    with acquire_domain() as lease:
+        result = run_scenario(sc, duration_s=20.0, record_dir=bag, domain_id=lease.domain_id)
     run_counts = _pick(result.metrics['estimator_counts'])
     analyze_counts = _pick(load_series(bag, progress=False).estimator_counts)
     re_counts = _pick(reestimate(str(bag), str(again), _node_values(sc)))

@@ -95,9 +95,16 @@ def test_estimator_deactivated_then_activated_recovers_without_passing_min_stand
     assert drifted > -SETPOINT + 3.0, f'the current did not carry the vehicle off: {drifted}'
     assert min(after) >= MIN_STANDOFF, min(after)
     assert max(after) < 25.0
+    # after the activation: one fresh filter (the gap made the held one stale), confirmed,
+    # and no re-acquire loop (before the deactivation a loaded machine may delay returns
+    # past coast_timeout_s too: that is the same rule, not what this test judges)
     log = procs[1].stderr_text(None)
-    assert log.count('filter re-initialised') == 1, log[-3000:]
-    assert 'estimate confirmed by' in log
-    assert 're-acquired' not in log.split('filter re-initialised')[1], log[-3000:]
+    assert '] [range_estimator]: activated' in log, log[-3000:]
+    after_on = log.split('] [range_estimator]: activated', 1)[1]
+    fresh = [line for line in after_on.splitlines() if 'filter re-initialised' in line]
+    assert len(fresh) == 1, log[-3000:]
+    gap = float(fresh[0].split('no accepted return for ')[1].split(' s')[0])
+    assert gap >= GAP_S, fresh[0]
+    assert 'estimate confirmed by' in after_on and 're-acquired' not in after_on, log[-3000:]
     assert all(exit_ok(p.returncode, p.stderr_text(None)) for p in procs), [
         (p.returncode, p.stderr_text(1500)) for p in procs]
