@@ -1,9 +1,11 @@
-"""``auv-servo bag info BAG`` and ``auv-servo bag repair BAG``."""
+"""``auv-servo bag info BAG`` and ``auv-servo bag repair BAG`` (their arguments:
+:mod:`auv_msgs_util.bag_tools_args`)."""
 
 from __future__ import annotations
 
 import argparse
 
+from auv_msgs_util.bag_tools_args import add_arguments
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.rosbag2_mcap import BagError, read_bag_info, repair_bag
 
@@ -12,36 +14,6 @@ __all__ = ['BagToolError', 'add_arguments', 'run']
 
 class BagToolError(UserError):
     """Bad bag input (one-line message, exit 2)."""
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Sub-sub-commands ``info`` and ``repair``."""
-    sub = parser.add_subparsers(dest='bag_command', metavar='ACTION', required=True)
-    p = sub.add_parser('info', help='topics, types, message counts and duration of a bag',
-                       description='topics, types, message counts and duration of a bag')
-    p.add_argument('bag', metavar='BAG', help='bag folder or .mcap file')
-    p.set_defaults(_bag_action=_info)
-    p = sub.add_parser(
-        'repair', help='recover every intact message of a damaged or truncated bag (the '
-                       'original is kept)',
-        description='Recover a damaged or truncated bag (a killed recorder, a bit flip, a bad '
-                    'record). Every intact chunk is kept: a chunk that fails its CRC or does '
-                    'not decompress is dropped whole, after a damaged record the scan resumes '
-                    'at the next intact chunk, a cut tail is dropped; what was dropped is '
-                    'printed per topic (message count and log-time range). A damaged .mcap '
-                    'is rewritten complete and its original kept beside it as '
-                    '<file>.mcap.damaged (a replaced metadata.yaml as metadata.yaml.damaged); '
-                    'with --out DIR the repaired bag goes to DIR and BAG is only read. A bag '
-                    'that reads cleanly is left untouched ("nothing to repair"). Split bags '
-                    '(several .mcap files) are repaired file by file, metadata.yaml rewritten '
-                    'to match what was kept.')
-    p.add_argument('bag', metavar='BAG', help='bag folder or .mcap file')
-    p.add_argument('--out', metavar='DIR', default=None,
-                   help='write the repaired bag to this new folder and leave BAG untouched '
-                        '(default: repair in place, keeping each original as *.damaged)')
-    p.add_argument('--overwrite', action='store_true',
-                   help='replace an existing bag in DIR (default: refuse)')
-    p.set_defaults(_bag_action=_repair)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -70,9 +42,12 @@ def _repair(args: argparse.Namespace) -> int:
     return 0
 
 
+_ACTIONS = {'info': _info, 'repair': _repair}
+
+
 def run(args: argparse.Namespace) -> int:
     """``auv-servo bag ...``."""
     try:
-        return args._bag_action(args)
+        return _ACTIONS[args.bag_command](args)
     except BagError as exc:
         raise BagToolError(str(exc).splitlines()[0] if str(exc) else 'bad bag') from None

@@ -20,6 +20,7 @@ from typing import Any, Iterable, Sequence
 
 from auv_msgs_util.bag_common import BagError
 from auv_msgs_util.metrics import format_settling, segment_table
+from auv_plant_sim.analysis_args import add_arguments
 from auv_plant_sim.analysis_metrics import compute_metrics, derive_setpoint
 from auv_plant_sim.analysis_plots import write_plots
 from auv_plant_sim.analysis_series import AnalysisError, load_fleet, load_series
@@ -119,23 +120,6 @@ def analyze_bag(path: str | os.PathLike[str], *, setpoint: float | None = None,
         doc = {'bags': [m for _, m in runs], 'plots': [p.name for p in plots]}
         (out / 'metrics.json').write_text(json.dumps(doc, indent=2) + '\n')
     return result
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``auv-servo analyze``."""
-    parser.add_argument('bag', metavar='BAG', help='bag folder or .mcap file')
-    parser.add_argument('--out', metavar='DIR', default=None,
-                        help='output directory for metrics.json and PNG plots '
-                             '(default: out/analysis/<bag name>)')
-    parser.add_argument('--compare', metavar='BAG2', nargs='+', default=[],
-                        help='further bags overlaid on the same plots')
-    parser.add_argument('--setpoint', metavar='M', type=float, default=None,
-                        help='setpoint in the target frame [m] (default: from the bag)')
-    parser.add_argument('--target-position', metavar='M', type=float, default=None,
-                        help='sonar target position in odom [m] (default: derived)')
-    parser.add_argument('--namespace', metavar='NS', default=None,
-                        help='analyse the vehicle in namespace NS (e.g. /auv1); default: '
-                             'every vehicle of the bag, one section each')
 
 
 def _fmt(v: Any, unit: str = '', spec: str = '.4f') -> str:

@@ -1,8 +1,13 @@
 """``auv-servo``: the project's command line (run the graph, reproduce the paper, work on bags).
 
-Each sub-command lives in its own module exposing ``add_arguments(parser)`` and
-``run(args) -> int``; this file only dispatches. User errors (bad scenario, unreadable bag,
-invalid parameter, an existing bag without ``--overwrite``: a
+Each sub-command has an arguments module exposing ``add_arguments(parser)`` and an
+implementation module exposing ``run(args) -> int``; this file only dispatches. The arguments
+modules are light (standard library and constants), so building the parser (``--help``) imports
+none of numpy, rclpy, scipy, Dask, numba, matplotlib; :func:`parse_args` imports the chosen
+command's implementation once the command line is parsed.
+
+User errors (bad scenario, unreadable bag, invalid parameter, an existing bag without
+``--overwrite``: a
 :class:`~auv_msgs_util.errors.UserError`, or an OSError on a named file) print one line
 ``auv-servo: error: ...`` and exit 2, never a traceback; any other exception is a bug and
 shows its traceback. An incomplete recording (disk full)
@@ -15,26 +20,28 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 from typing import Sequence
 
 from auv_msgs_util.errors import UserError, one_line
 from auv_msgs_util.stop_signals import interrupt_status, interrupted_line
 
-# sub-command -> (module, one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    'run': ('auv_plant_sim.run_cli',
+# sub-command -> (arguments module, implementation module, one-line help)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    'run': ('auv_plant_sim.run_args', 'auv_plant_sim.run_cli',
             'run the node graph on a scenario (sim time by default), record a bag, print metrics'),
-    'reproduce': ('auv_plant_sim.reproduce',
+    'reproduce': ('auv_plant_sim.reproduce_args', 'auv_plant_sim.reproduce',
                   "reproduce the paper's Figures 3-10 from the pure cores (PNG + summary.json)"),
-    'analyze': ('auv_plant_sim.analysis',
+    'analyze': ('auv_plant_sim.analysis_args', 'auv_plant_sim.analysis',
                 'metrics and plots from a recorded bag, optionally compared with others'),
-    'reestimate': ('auv_plant_sim.reestimate',
+    'reestimate': ('auv_plant_sim.reestimate_args', 'auv_plant_sim.reestimate',
                    'rerun the range estimator over a bag with other tunings, write a new bag'),
-    'bag': ('auv_msgs_util.bag_tools', 'bag utilities: info, repair'),
-    'sweep': ('auv_plant_sim.sweep_cli',
+    'bag': ('auv_msgs_util.bag_tools_args', 'auv_msgs_util.bag_tools',
+            'bag utilities: info, repair'),
+    'sweep': ('auv_plant_sim.sweep_args', 'auv_plant_sim.sweep_cli',
               'Monte-Carlo stability and performance maps over scenario fields x seeds'),
-    'stability': ('auv_plant_sim.stability',
+    'stability': ('auv_plant_sim.stability_args', 'auv_plant_sim.stability',
                   'critical thruster lag of the linearised loop over a k x q grid '
                   '(+ sweep overlay)'),
 }
@@ -50,23 +57,29 @@ def build_parser() -> argparse.ArgumentParser:
         description='Sliding-mode acoustic servoing for an AUV (ROS 2 Jazzy): run the node '
                     'graph, reproduce the paper, record and analyse MCAP bags.')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
-    for name, (module_name, help_text) in COMMANDS.items():
+    for name, (arguments_name, module_name, help_text) in COMMANDS.items():
         try:
-            module = importlib.import_module(module_name)
+            arguments = importlib.import_module(arguments_name)
+            installed = importlib.util.find_spec(module_name) is not None
         except ModuleNotFoundError as exc:
-            if exc.name and module_name.startswith(exc.name):
+            if exc.name and (arguments_name.startswith(exc.name)
+                             or module_name.startswith(exc.name)):
                 continue  # sub-command not installed in this build
             raise
+        if not installed:
+            continue
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(_module=module)
+        arguments.add_arguments(p)
+        p.set_defaults(_module_name=module_name)
     return parser
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """The parsed command line (``sys.argv[1:]`` by default); ``_argv`` keeps the tokens."""
+    """The parsed command line (``sys.argv[1:]`` by default); ``_argv`` keeps the tokens and
+    ``_module`` is the command's implementation module, imported here (after ``--help``)."""
     args = build_parser().parse_args(argv)
     args._argv = list(sys.argv[1:] if argv is None else argv)
+    args._module = importlib.import_module(args._module_name)
     return args
 
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Collection, Mapping, Sequence
@@ -38,6 +37,10 @@ import yaml
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.metrics import Setpoints, step_response_metrics
 from auv_msgs_util.validation import require_divider, require_int, require_range
+# the shipped YAML files: a light module (``auv-servo --help`` lists the scenarios), re-exported
+from auv_plant_sim.config_files import available_scenarios as available_scenarios
+from auv_plant_sim.config_files import config_dir as config_dir
+from auv_plant_sim.config_files import config_search_path as config_search_path
 from auv_plant_sim.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
                                     plant_step)
 from auv_plant_sim.sonar import SonarModel, SonarParams, window_list
@@ -226,47 +229,6 @@ def scenario_from_dict(data: Mapping[str, Any], *, where: str = 'scenario') -> S
                          'mappings, one per vehicle')
     data['vehicle_overrides'] = tuple(dict(o) for o in overrides)
     return Scenario(**data)
-
-
-def config_search_path(module_file: str | Path | None = None,
-                       prefixes: str | None = None) -> list[Path]:
-    """Where the shipped parameter and scenario YAML files are looked for, in order.
-
-    1. the package's own share directory next to the imported module (a colcon or pip install:
-       ``<prefix>/lib/pythonX.Y/site-packages/auv_plant_sim`` -> ``<prefix>/share/
-       auv_plant_sim/config``), so the code and the YAML of one install go together;
-    2. the source tree of an editable install (``<repo>/config``);
-    3. ``share/auv_plant_sim/config`` of every prefix on ``AMENT_PREFIX_PATH`` (the ament
-       index), in order.
-
-    Parameters
-    ----------
-    module_file : path, optional
-        This module's file (default ``__file__``).
-    prefixes : str, optional
-        An ``os.pathsep``-separated prefix list (default ``$AMENT_PREFIX_PATH``).
-    """
-    here = Path(module_file or __file__).resolve()
-    share = Path('share') / 'auv_plant_sim' / 'config'
-    candidates = []
-    if here.parents[1].name in ('site-packages', 'dist-packages') and len(here.parents) > 4:
-        candidates.append(here.parents[4] / share)
-    candidates += [here.parents[3] / 'config', here.parents[1] / 'config']
-    env = os.environ.get('AMENT_PREFIX_PATH', '') if prefixes is None else prefixes
-    candidates += [Path(p) / share for p in env.split(os.pathsep) if p]
-    return list(dict.fromkeys(candidates))
-
-
-def config_dir() -> Path:
-    """The directory holding the shipped parameter and scenario YAML files: the first entry of
-    :func:`config_search_path` that has a ``scenarios`` folder (else the first entry)."""
-    path = config_search_path()
-    return next((c for c in path if (c / 'scenarios').is_dir()), path[0])
-
-
-def available_scenarios() -> list[str]:
-    """Names of the scenarios shipped in ``config/scenarios``."""
-    return sorted(p.stem for p in (config_dir() / 'scenarios').glob('*.yaml'))
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

@@ -13,7 +13,7 @@ __all__ = ['auv_servo', 'plant_sim']
 
 def _load_auv_servo() -> Callable[[], int]:
     from auv_plant_sim import cli
-    args = cli.parse_args(sys.argv[1:])     # imports every sub-command's module
+    args = cli.parse_args(sys.argv[1:])     # imports the chosen sub-command's module
     return lambda: cli.run_args(args)
 
 

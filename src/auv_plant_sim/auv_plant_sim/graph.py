@@ -36,6 +36,7 @@ from auv_plant_sim.fleet import vehicle_namespaces, vehicle_scenarios
 from auv_plant_sim.graph_setup import (direct_time_source, graph_topics, make_executor,
                                        node_overrides, owned_topics, to_parameter)
 from auv_plant_sim.plant_sim_node import WINDOW_FIELDS, PlantSimNode, flatten_windows
+from auv_plant_sim.run_args import STALL_TIMEOUT_S     # auv-servo run --help shows it
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 
@@ -63,7 +64,6 @@ BRIDGE_TAP = True
 # send time (on the executor: at whatever /clock its callback happened to run). False: the
 # recorder on the graph's executor (the path before, kept for benchmarks/bench_graph.py).
 RECORDER_DRAIN = True
-STALL_TIMEOUT_S = 5.0
 
 
 class GraphError(RuntimeError):

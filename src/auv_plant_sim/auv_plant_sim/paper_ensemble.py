@@ -19,15 +19,14 @@ import numpy as np
 from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.closed_loop import Scenario, scenario_metrics, simulate
 from auv_plant_sim.overrides import apply_overrides
+# seeds per noisy case and window [s]: shown by auv-servo reproduce --help
+from auv_plant_sim.reproduce_args import ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S
 from auv_plant_sim.sweep import run_metrics
 
 __all__ = ['FT', 'ENSEMBLE_SEEDS', 'ENSEMBLE_WINDOW_S', 'LATE_WINDOW_S', 'NO_CLAMP_M_S',
            'BATCH_BYTES', 'POINT_FIELDS', 'Ens', 'is_noisy', 'run_seed_metrics', 'run_ensemble']
 
 FT = FT_TO_M
-#: Seeds per noisy case and window [s] of ``auv-servo reproduce`` (stability claims need >= 300 s).
-ENSEMBLE_SEEDS = 32
-ENSEMBLE_WINDOW_S = 300.0
 #: Late window of the reproduce metrics (p2p, rpm std) [s], as in reproduce.LATE_WINDOW_S.
 LATE_WINDOW_S = 10.0
 #: Anti-windup clamp "off" for the wind-up case [m s] (the core needs a finite value).

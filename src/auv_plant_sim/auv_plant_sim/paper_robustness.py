@@ -12,14 +12,12 @@ from typing import Any, Callable, Mapping, Sequence
 from auv_plant_sim.closed_loop import Scenario
 from auv_plant_sim.paper_claims import analytic_conditions, judge_claims
 from auv_plant_sim.paper_ensemble import Ens, run_ensemble
+# seeds per noisy case and window [s] of each variant: shown by auv-servo reproduce --help
+from auv_plant_sim.reproduce_args import ROBUST_SEEDS, ROBUST_WINDOW_S
 
 __all__ = ['ROBUST_SEEDS', 'ROBUST_WINDOW_S', 'ROBUST_FACTORS', 'ROBUST_PARAMS',
            'variant_cases', 'robustness', 'fragility']
 
-#: Seeds per noisy case and window [s] of each robustness variant (36 extra batches: the
-#: estimator and rate variants cannot share one, so they run shorter than the claims).
-ROBUST_SEEDS = 8
-ROBUST_WINDOW_S = 120.0
 #: Robustness factors applied to each assumed parameter.
 ROBUST_FACTORS = (0.5, 1.5)
 

@@ -33,6 +33,7 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, message_definition, open_bag,
                                         prepare_bag_dir)
 from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
+from auv_plant_sim.reestimate_args import add_arguments
 
 __all__ = ['ReestimateError', 'add_arguments', 'load_params', 'reestimate',
            'resolve_params', 'run', 'shipped_params_file']
@@ -335,27 +336,6 @@ def bag_namespace(bag: str, topics: list[str], namespace: str | None) -> str:
         raise ReestimateError(f'{bag} holds {len(found)} vehicles ({", ".join(found)}): '
                               'choose one with --namespace')
     return found[0]
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``auv-servo reestimate``."""
-    parser.add_argument('bag', metavar='BAG', help='recorded bag folder or .mcap file')
-    parser.add_argument('--params', metavar='FILE.yaml', default=None,
-                        help='ROS parameter file (range_estimator: ros__parameters: {...}), '
-                             'e.g. a `ros2 param dump /range_estimator`; applied over the '
-                             "node's code defaults (default: the shipped "
-                             'config/range_estimator.yaml)')
-    parser.add_argument('--set', metavar='NAME=VALUE', action='append', default=[],
-                        help='override one estimator parameter (repeatable) over the '
-                             '--params file or the shipped YAML, e.g. '
-                             '--set process_noise=0.001')
-    parser.add_argument('--out', metavar='BAG2', default=None,
-                        help='new bag folder (default: <BAG>_reestimated)')
-    parser.add_argument('--overwrite', action='store_true',
-                        help='replace an existing bag in BAG2 (default: refuse)')
-    parser.add_argument('--namespace', metavar='NS', default=None,
-                        help='the vehicle of a multi-vehicle bag to re-estimate (e.g. /auv1; '
-                             "default: the bag's only vehicle)")
 
 
 def run(args: argparse.Namespace) -> int:

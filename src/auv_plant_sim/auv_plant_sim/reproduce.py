@@ -48,9 +48,10 @@ from auv_msgs_util.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.dynamics import SurgeParams
 from auv_plant_sim.sonar import SonarParams
 from auv_plant_sim.closed_loop import Scenario, SimulationResult, scenario_metrics, simulate
-from auv_plant_sim.paper_ensemble import ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, NO_CLAMP_M_S
+from auv_plant_sim.paper_ensemble import NO_CLAMP_M_S
 from auv_plant_sim.paper_judge import judge
-from auv_plant_sim.paper_robustness import ROBUST_SEEDS, ROBUST_WINDOW_S
+from auv_plant_sim.reproduce_args import (ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, FIGURES,
+                                          ROBUST_SEEDS, ROBUST_WINDOW_S, add_arguments)
 from auv_sonar_servo.range_estimator import RangeEstimatorParams
 from auv_sonar_servo.sliding_mode import SlidingModeParams
 
@@ -145,21 +146,9 @@ def _build_cases() -> dict[str, Scenario]:
     return {sc.name: sc for sc in cases}
 
 
-#: Case name -> Scenario, in the paper's order.
+#: Case name -> Scenario, in the paper's order (the names: reproduce_args.PAPER_CASE_NAMES, for
+#: ``--help`` without building the cases; tests/test_cli_imports.py checks they agree).
 PAPER_CASES: dict[str, Scenario] = _build_cases()
-
-#: Figure -> the cases it draws (Fig. 4 reuses Fig. 3's, Fig. 7 the tau = 0.2 s case).
-FIGURES: dict[str, tuple[str, ...]] = {
-    'fig3': ('fig3_integral', 'fig3_no_integral'),
-    'fig4': ('fig3_integral', 'fig3_no_integral'),
-    'fig3_windup': ('fig3_integral', 'fig3_windup'),
-    'fig5': ('fig5_noise_0.2', 'fig5_noise_0.5'),
-    'fig6': ('fig6_tau_0.2', 'fig6_tau_0.5', 'fig6_tau_1.0'),
-    'fig7': ('fig6_tau_0.2',),
-    'fig8': ('fig8_slow_controller',),
-    'fig9': ('fig9_fast_kf',),
-    'fig10': ('fig10_slow_kf',),
-}
 
 SUMMARY_KEYS = ('final_error_ft', 'overshoot_ft', 'settling_time_s', 'settling_band_ft',
                 'late_p2p_ft', 'late_rpm_rms', 'duration_s')
@@ -543,37 +532,6 @@ def format_claims(summary: dict[str, Any]) -> str:
     lines = ['  '.join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
     lines.insert(1, '  '.join('-' * w for w in widths))
     return '\n'.join(lines)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``auv-servo reproduce``."""
-    parser.add_argument('--out', metavar='DIR', type=Path, default=Path('out/paper'),
-                        help='output directory for fig3.png ... fig10.png and summary.json '
-                             '(default: out/paper)')
-    parser.add_argument('--cases', metavar='NAME', nargs='+', default=None,
-                        help='run only these cases (default: all): ' + ', '.join(PAPER_CASES))
-    parser.add_argument('--no-plots', action='store_true',
-                        help='write summary.json only, no PNG figures')
-    parser.add_argument('--seeds', metavar='N', type=int, default=ENSEMBLE_SEEDS,
-                        help='seeds per noisy case in the claim ensembles (default: '
-                             f'{ENSEMBLE_SEEDS})')
-    parser.add_argument('--window', metavar='S', type=float,
-                        default=ENSEMBLE_WINDOW_S,
-                        help='length of each ensemble run [s], >= 30 (default: '
-                             f'{ENSEMBLE_WINDOW_S:g})')
-    parser.add_argument('--robust-seeds', metavar='N', type=int,
-                        default=ROBUST_SEEDS,
-                        help='seeds per robustness variant, 0 = no robustness table (default: '
-                             f'{ROBUST_SEEDS})')
-    parser.add_argument('--robust-window', metavar='S', type=float,
-                        default=ROBUST_WINDOW_S,
-                        help='length of each robustness run [s], >= 30 (default: '
-                             f'{ROBUST_WINDOW_S:g})')
-    parser.add_argument('--no-claims', action='store_true',
-                        help='only the single-seed cases and figures, no ensembles')
-    parser.add_argument('--beyond-seeds', metavar='N', type=int, default=32,
-                        help='seeds of the "beyond the paper" ensembles run without --cases '
-                             '(default 32; 0 skips them)')
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,6 +24,7 @@ from auv_msgs_util.errors import UserError
 from auv_plant_sim.closed_loop import SECTIONS, Scenario, load_scenario
 from auv_plant_sim.linear_analysis import (boundary_label, critical_tau, critical_tau_grid,
                                             with_overrides)
+from auv_plant_sim.stability_args import add_arguments as add_arguments     # re-exported
 
 K_FIELDS = ('controller.eta', 'controller.phi')
 Q_FIELD = 'estimator.process_noise'
@@ -48,24 +49,6 @@ def parse_values(option: str, text: str) -> list[float]:
     if not values or not all(math.isfinite(v) and v > 0.0 for v in values):
         raise UserError(f'{option} = {text!r} is not allowed: values must be > 0 and finite')
     return [float(v) for v in values]
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``auv-servo stability``."""
-    parser.add_argument('--scenario', default=None,
-                        help="shipped scenario name or YAML file (default: the overlaid sweep's "
-                             "scenario from SWEEP_DIR/summary.json, else paper_step)")
-    parser.add_argument('--k', metavar='VALUES',
-                        help='boundary-layer gains eta/phi [1/s]: V1,V2,... or LO:HI:N[:log]')
-    parser.add_argument('--q', metavar='VALUES',
-                        help='estimator process noise [m^2/s^5]: V1,V2,... or LO:HI:N[:log]')
-    parser.add_argument('--perfect-state', action='store_true',
-                        help='analyse the loop on true state instead of the Kalman filter')
-    parser.add_argument('--tau-max', type=float, default=20.0,
-                        help='upper end of the search [s] (default 20)')
-    parser.add_argument('--out', default='out/stability', help='output directory')
-    parser.add_argument('--overlay', metavar='SWEEP_DIR',
-                        help="draw the analytic boundary over SWEEP_DIR/points.parquet")
 
 
 def _write_table(path: Path, rows: list[dict[str, float]]) -> None:
