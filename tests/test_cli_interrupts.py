@@ -55,13 +55,18 @@ def _send_at(proc, sig: int, point: str | float) -> None:
     os.killpg(proc.pid, sig)
 
 
+#: A node's own INFO / WARN log line (rclpy logging), which a run prints before any signal.
+ROS_LOG = re.compile(r'\[(INFO|WARN)\] \[\d+\.\d+\] \[[^\]]+\]: ')
+
+
 def _one_line(proc, status: int, pattern: str) -> str:
-    """Assert: exit ``status``, no traceback, stderr is one line matching ``pattern``."""
+    """Assert: exit ``status``, no traceback, stderr is one line matching ``pattern`` (besides
+    the nodes' INFO / WARN log lines of a run the signal found started)."""
     code = proc.wait(timeout=120)
     err = proc.stderr_text(None)
     assert code == status, err
     assert 'Traceback' not in err, err
-    lines = err.strip().splitlines()
+    lines = [line for line in err.strip().splitlines() if not ROS_LOG.match(line)]
     assert len(lines) == 1 and re.fullmatch(pattern, lines[0]), err
     return lines[0]
 
@@ -69,7 +74,7 @@ def _one_line(proc, status: int, pattern: str) -> str:
 @pytest.mark.process
 @pytest.mark.parametrize('point', ['entry', 0.2, 0.5, 1.0])
 def test_sigint_while_auv_servo_run_starts_ends_with_one_line(tmp_path, spawn, point):
-    proc = spawn([BIN / 'auv-servo', 'run', '--out', tmp_path / 'run', '--duration', '2'],
+    proc = spawn([BIN / 'auv-servo', 'run', '--out', tmp_path / 'run', '--duration', '60'],
                  env=ENV)
     _send_at(proc, signal.SIGINT, point)
     # interrupted while importing / preparing, or the run stopped early and finalised its bag
@@ -79,7 +84,7 @@ def test_sigint_while_auv_servo_run_starts_ends_with_one_line(tmp_path, spawn, p
 @pytest.mark.process
 @pytest.mark.parametrize('point', ['entry', 0.5])
 def test_sigterm_while_auv_servo_starts_ends_with_one_line(tmp_path, spawn, point):
-    proc = spawn([BIN / 'auv-servo', 'run', '--out', tmp_path / 'run', '--duration', '2'],
+    proc = spawn([BIN / 'auv-servo', 'run', '--out', tmp_path / 'run', '--duration', '60'],
                  env=ENV)
     _send_at(proc, signal.SIGTERM, point)
     _one_line(proc, 143, r'auv-servo( run)?: (interrupted by SIGTERM|stopped early by SIGTERM .*)')
