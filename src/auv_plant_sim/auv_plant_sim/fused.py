@@ -90,12 +90,14 @@ screen = jit_rule(estimator_pipeline.screen, where=_ops['where'],
                   logical_not=_ops['logical_not'], too_fast=jit_rule(screening.too_fast),
                   ns_to_s=_ns, frozen_run=jit_rule(estimator_pipeline.frozen_run))
 coast = jit_rule(estimator_pipeline.coast, where=_ops['where'], ns_to_s=_ns)
+measurement_valid = jit_rule(range_estimator.measurement_valid, isfinite=_ops['isfinite'])
 stale_filter = jit_rule(estimator_pipeline.stale_filter, ns_to_s=_ns,
-                        isfinite=_ops['isfinite'])
+                        measurement_valid=measurement_valid)
 predict_parts = jit_rule(range_estimator.predict_parts)
 bound_covariance = jit_rule(range_estimator.bound_covariance)
 filter_update = jit_rule(range_estimator.filter_update,
-                         update_parts=jit_rule(range_estimator.update_parts))
+                         update_parts=jit_rule(range_estimator.update_parts),
+                         measurement_valid=measurement_valid)
 control_interval = jit_rule(controller_pipeline.control_interval)
 estimate_ok = jit_rule(controller_pipeline.estimate_ok, isfinite=_ops['isfinite'])
 law_step_scalar = jit_rule(sliding_mode.law_step_scalar)

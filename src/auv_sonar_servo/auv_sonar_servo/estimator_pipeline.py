@@ -41,10 +41,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from auv_msgs_util.validation import require_int, require_range
-from auv_sonar_servo.batch_ops import all_, any_, isfinite, logical_not, where
+from auv_sonar_servo.batch_ops import all_, any_, logical_not, where
 from auv_sonar_servo.screening import frame_mismatch, too_fast, type_mismatch
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
                                              REJECTED, UNINITIALIZED, RangeEstimator,
+                                             measurement_valid,
                                              RangeEstimatorParams)
 
 __all__ = ['ACCEPTED', 'REJECTED', 'INVALID', 'REACQUIRED', 'INITIALIZED', 'UNINITIALIZED',
@@ -215,7 +216,7 @@ def stale_filter(used: Any, z: Any, min_range: float, max_range: float, stamp: A
     in ``[min_range, max_range]``) comes more than ``coast_timeout_s`` [s] (by stamp) after
     the last valid one, ``last_valid_ns``: the filter is stale and is dropped before the
     return reaches it, so that the return initialises it afresh."""
-    return used & isfinite(z) & (min_range <= z) & (z <= max_range) \
+    return used & measurement_valid(z, min_range, max_range) \
         & (last_valid_ns != NEVER_NS) & (ns_to_s(stamp - last_valid_ns) > coast_timeout_s)
 
 
@@ -402,8 +403,7 @@ def diagnostic_report(pipe: EstimatorPipeline, *, age_s: float | None,
     elif coast > pipe.screening.coast_timeout_s:
         level, message = ERROR, f'no accepted return for {coast:.2f} s; estimate withheld'
         last = float(pipe.last_value)
-        if not math.isfinite(last) or not (est.params.min_range <= last
-                                           <= est.params.max_range):
+        if not measurement_valid(last, est.params.min_range, est.params.max_range):
             message += '; the last return is ' + (
                 'no return (+inf: nothing within the sonar\'s range, the target may be out of '
                 'range)' if last == math.inf else 'too close (-inf)' if last == -math.inf

@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_int, require_range, require_range_array
+from auv_sonar_servo.batch_ops import isfinite
 
 ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
 STATUS_NAMES = ('accepted', 'rejected', 'invalid', 'reacquired', 'initialized', 'uninitialized')
@@ -51,6 +52,14 @@ for _a in _STATUS_0D:
 # F and H = [1 0 0]: the same functions run on Python floats (one filter: no numpy per-call
 # overhead), on batch arrays (elementwise, no (B, 3, 3) matrix products) and compiled per
 # vehicle (auv_plant_sim.fused), so a node and a sweep agree bit for bit.
+def measurement_valid(z: Any, min_range: Any, max_range: Any) -> Any:
+    """Elementwise: the filter takes the range ``z`` [m] (finite, REP-117's no-return codes
+    NaN / +-inf excluded, and within ``[min_range, max_range]``) -- the one validity rule of
+    the filter, its gap rule (:func:`~auv_sonar_servo.estimator_pipeline.stale_filter`) and
+    the estimator's diagnostics."""
+    return isfinite(z) & (min_range <= z) & (z <= max_range)
+
+
 def predict_parts(x: Any, P: Any, dt: Any, q: Any) -> tuple[tuple, tuple]:
     """``F x`` and ``F P F^T + Q(dt)`` on components (floats or arrays)."""
     (x0, x1, x2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22)) = x, P
@@ -299,7 +308,7 @@ class RangeEstimator:
             return self._update_scalar(z)
         p = self.params
         z = np.broadcast_to(np.asarray(z, dtype=float), self.batch_shape)
-        valid = np.isfinite(z) & (z >= p.min_range) & (z <= p.max_range)
+        valid = measurement_valid(z, p.min_range, p.max_range)
         R = p.measurement_noise
         S = self.P[..., 0, 0] + R
         y = np.where(valid, z, 0.0) - self.x[..., 0]
@@ -416,7 +425,7 @@ def filter_update(x: tuple, P: tuple, initialized: bool, rejects: int, z: float,
     the return (NIS NaN for an invalid one). The node's filter and each vehicle of the
     compiled closed loop (:mod:`auv_plant_sim.fused`) run this function.
     """
-    valid = math.isfinite(z) and min_range <= z <= max_range
+    valid = measurement_valid(z, min_range, max_range)
     nis = math.nan
     if not valid:
         status = INVALID
