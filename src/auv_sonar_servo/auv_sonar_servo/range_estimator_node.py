@@ -249,7 +249,7 @@ class RangeEstimatorNode(LifecycleNode):
             msg.header.frame_id, msg.radiation_type, screening.expected_frame_id,
             screening.expected_radiation_type, self.frame_prefix))
         pipe = self.pipeline
-        last_accepted_ns, confirmed = pipe.last_accepted_ns, pipe.confirmed
+        last_accepted_ns, confirming = pipe.last_accepted_ns, bool(pipe.confirming)
         step = pipe.step(SonarReturn(
             stamp_to_ns(msg.header.stamp), msg.range, msg.min_range, msg.max_range,
             msg.header.frame_id, msg.radiation_type))
@@ -261,7 +261,7 @@ class RangeEstimatorNode(LifecycleNode):
                             if pipe.estimator.counts['initialized'] > 1 else None)
             if bool(pipe.confirming):    # that line says the estimate is withheld
                 self.changes.update('withheld', True)
-        if step.publish and confirmed < screening.confirm_count and confirmed > 0:
+        if step.publish and confirming:       # this return confirmed the fresh filter
             self.changes.update('withheld', False)
             self.get_logger().info(f'estimate confirmed by {screening.confirm_count} returns: '
                                    'published' + (' again' if self.tally.published else ''))
