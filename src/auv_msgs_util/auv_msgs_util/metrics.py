@@ -176,6 +176,18 @@ def _segment_starts(t: np.ndarray, setpoints: Setpoints) -> list[tuple[int, floa
     return merged
 
 
+def _runs(t: ArrayLike, position: ArrayLike) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(t, position, batch)`` as float arrays, a batch C-contiguous (runs along the leading
+    axes, time along the last: numpy then sums each run pairwise, bit for bit as one run
+    alone); an empty ``t`` is a UserError."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(position, dtype=float)
+    if t.size == 0:
+        raise UserError('t is empty: a step response needs at least one sample')
+    batch = x.ndim > 1
+    return t, (np.ascontiguousarray(x) if batch else x), batch
+
+
 def segment_metrics(t: ArrayLike, position: ArrayLike, setpoints: Setpoints, initial: Any,
                     *, noise_std: float = 0.0,
                     band_fraction: float = BAND_FRACTION) -> list[dict[str, Any]]:
@@ -214,13 +226,7 @@ def segment_metrics(t: ArrayLike, position: ArrayLike, setpoints: Setpoints, ini
         Values carry the unit of ``position`` (``_m`` for this package's convention); in a batch
         they are arrays of shape ``(...)``, equal bit for bit to the runs one at a time.
     """
-    t = np.asarray(t, dtype=float)
-    x = np.asarray(position, dtype=float)
-    if t.size == 0:
-        raise UserError('t is empty: a step response needs at least one sample')
-    batch = x.ndim > 1
-    if batch:   # runs along the leading axes, time along the last, C-contiguous: numpy then
-        x = np.ascontiguousarray(x)   # sums each run pairwise, bit for bit as one run alone
+    t, x, batch = _runs(t, position)
     starts = _segment_starts(t, setpoints)
     out = []
     for i, (a, setpoint) in enumerate(starts):
@@ -281,13 +287,7 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
         (``settling_time_s`` NaN for not settled, ``diverged`` a bool array), equal bit for bit
         to the runs one at a time.
     """
-    t = np.asarray(t, dtype=float)
-    x = np.asarray(position, dtype=float)
-    if t.size == 0:
-        raise UserError('t is empty: a step response needs at least one sample')
-    batch = x.ndim > 1
-    if batch:   # runs along the leading axes, time along the last, C-contiguous: numpy then
-        x = np.ascontiguousarray(x)   # sums each run pairwise, bit for bit as one run alone
+    t, x, batch = _runs(t, position)
     history = [(float(t[0]), setpoint)] if setpoints is None else setpoints
     segments = segment_metrics(t, x, history, initial, noise_std=noise_std,
                                band_fraction=band_fraction)
