@@ -24,15 +24,9 @@ pytestmark = pytest.mark.graph
 @pytest.fixture(scope='module')
 def run_bag(tmp_path_factory):
     from auv_plant_sim.closed_loop import load_scenario
-    from auv_plant_sim.run_graph import run_scenario
+    from scenario_helpers import run_graph
     tmp = tmp_path_factory.mktemp('analysis')
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        result = run_scenario(load_scenario('paper_step').replace(duration_s=20.0),
-                              context=ctx, record_dir=tmp / 'bag')
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    result = run_graph(load_scenario('paper_step').replace(duration_s=20.0), tmp / 'bag')
     return tmp, tmp / 'bag', result
 
 

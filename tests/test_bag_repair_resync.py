@@ -85,6 +85,15 @@ def _flip_in_chunk_data(f: Path, k: int) -> bytes:
     return bytes(data)
 
 
+def _damaged_bag(tmp_path: Path, k: int) -> tuple[Path, Path, list, bytes]:
+    """A one-file bag ``tmp_path/bag`` (:func:`_write_bag`) with chunk k damaged: the bag,
+    its file, the rows written and the damaged file's bytes."""
+    bag = tmp_path / 'bag'
+    rows = _write_bag(bag)
+    (f,) = bag.glob('*.mcap')
+    return bag, f, rows, _flip_in_chunk_data(f, k)
+
+
 def _kept(rows: list, dropped_chunk: int, first: int = 0) -> list:
     lo, hi = first + dropped_chunk * PER_CHUNK, first + (dropped_chunk + 1) * PER_CHUNK
     return [r for r in rows if not lo * MS <= r[1] - T0 < hi * MS]
@@ -116,10 +125,7 @@ def _check_readers(bag: Path, expected: list) -> None:
 
 @pytest.mark.pure
 def test_repair_skips_a_damaged_chunk_and_keeps_the_rest_and_the_original(tmp_path, capsys):
-    bag = tmp_path / 'bag'
-    rows = _write_bag(bag)
-    (f,) = bag.glob('*.mcap')
-    damaged = _flip_in_chunk_data(f, 4)
+    bag, f, rows, damaged = _damaged_bag(tmp_path, 4)
     with pytest.raises(BagError):
         read_bag_info(bag)
     assert cli.main(['bag', 'repair', str(bag)]) == 0
@@ -146,10 +152,7 @@ def test_repair_skips_a_damaged_chunk_and_keeps_the_rest_and_the_original(tmp_pa
 
 @pytest.mark.pure
 def test_repair_report_numbers(tmp_path):
-    bag = tmp_path / 'bag'
-    _write_bag(bag)
-    (f,) = bag.glob('*.mcap')
-    _flip_in_chunk_data(f, 7)
+    bag, _, _, _ = _damaged_bag(tmp_path, 7)
     report = repair_bag(bag)
     assert not report.was_complete
     assert report.messages_recovered == 330 and report.messages_dropped == 30
@@ -161,10 +164,7 @@ def test_repair_report_numbers(tmp_path):
 
 @pytest.mark.pure
 def test_repair_with_out_leaves_the_input_untouched(tmp_path, capsys):
-    bag = tmp_path / 'bag'
-    rows = _write_bag(bag)
-    (f,) = bag.glob('*.mcap')
-    damaged = _flip_in_chunk_data(f, 2)
+    bag, f, rows, damaged = _damaged_bag(tmp_path, 2)
     before = sorted(p.name for p in bag.iterdir())
     out = tmp_path / 'fixed'
     assert cli.main(['bag', 'repair', str(bag), '--out', str(out)]) == 0
@@ -297,10 +297,7 @@ def test_commands_on_a_killed_bag_tell_how_to_repair_it(tmp_path, capsys, comman
 
 @pytest.mark.pure
 def test_damaged_bag_error_names_the_repair_command_for_a_file_argument(tmp_path):
-    bag = tmp_path / 'bag'
-    _write_bag(bag)
-    (f,) = bag.glob('*.mcap')
-    _flip_in_chunk_data(f, 1)
+    bag, f, _, _ = _damaged_bag(tmp_path, 1)
     with pytest.raises(BagError) as err:
         read_bag_info(f)
     assert str(err.value).endswith(f'auv-servo bag repair {f}')

@@ -15,8 +15,6 @@ from __future__ import annotations
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-import rclpy
-from rclpy.context import Context
 
 from auv_plant_sim import beyond
 from auv_plant_sim.beyond import FT
@@ -24,6 +22,7 @@ from auv_plant_sim.closed_loop import load_scenario, simulate
 from auv_plant_sim.sweep import SweepSpec, sweep
 from auv_sonar_servo.lag_compensation import compensate, thrust_model_step
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
+from scenario_helpers import run_graph
 
 SEEDS = 8
 #: Ensemble of the lag targets (the issue: >= 32 seeds).
@@ -235,15 +234,8 @@ def test_graph_publishes_and_records_the_disturbance_estimate(tmp_path):
     from rclpy.serialization import deserialize_message
 
     from auv_msgs_util.rosbag2_mcap import iter_messages
-    from auv_plant_sim.run_graph import run_scenario
-
     sc = load_scenario('beyond_observer_no_integral').replace(duration_s=30.0)
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        result = run_scenario(sc, context=ctx, record_dir=tmp_path / 'bag')
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    result = run_graph(sc, tmp_path / 'bag')
     core = simulate(sc)
     assert np.max(np.abs(result.x - core.x)) < 1e-4        # the nodes run the same core
     msgs = [deserialize_message(m.data, AccelWithCovarianceStamped)
@@ -259,19 +251,12 @@ def test_features_switch_on_live_through_the_parameter_services():
     """An event sets the node parameters atomically (as ``ros2 param set`` does): the graph
     with lag compensation switched on at 20 s follows the core's run of the same event, and
     the tau = 1 s oscillation of the paper's law dies out."""
-    from auv_plant_sim.run_graph import run_scenario
-
     base = load_scenario('beyond_lag_tau1')
     off = dict(thruster_tau_hat=0.0, observer_state=False)
     sc = base.replace(duration_s=60.0, controller=base.controller.replace(**off),
                       events=({'t': 20.0, 'controller': dict(thruster_tau_hat=1.0,
                                                              observer_state=True)},))
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        graph = run_scenario(sc, context=ctx)
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    graph = run_graph(sc)
     core = simulate(sc)
     assert np.max(np.abs(graph.x - core.x)) < 1e-4
     paper = simulate(sc.replace(events=()))
@@ -333,17 +318,6 @@ def test_simulate_keeps_the_lag_estimate_which_converges_to_the_plant_lag():
         controller=sc.controller.replace(**fixed)), (2, SEEDS), record=False).tau_estimate))
 
 
-def _run_recorded(sc, bag):
-    from auv_plant_sim.run_graph import run_scenario
-
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        return run_scenario(sc, context=ctx, record_dir=bag)
-    finally:
-        rclpy.try_shutdown(context=ctx)
-
-
 def _controller_diagnostics(bag):
     """The controller's /diagnostics key/values of a bag, in order."""
     from diagnostic_msgs.msg import DiagnosticArray
@@ -372,7 +346,7 @@ def test_graph_publishes_and_records_the_lag_estimate(tmp_path):
 
     base = load_scenario('beyond_lag_tau1')
     sc = base.replace(duration_s=40.0, plant=base.plant.replace(tau=PUBLISHED_TAU))
-    result = _run_recorded(sc, tmp_path / 'bag')
+    result = run_graph(sc, tmp_path / 'bag')
     core = simulate(sc)
     assert np.max(np.abs(result.x - core.x)) < 1e-4        # the nodes run the same core
     msgs = [deserialize_message(m.data, JointState)
@@ -411,7 +385,7 @@ def test_default_graph_publishes_no_lag_estimate(tmp_path):
     from auv_plant_sim.analysis import analyze_bag
 
     sc = load_scenario('paper_step').replace(duration_s=5.0)
-    _run_recorded(sc, tmp_path / 'bag')
+    run_graph(sc, tmp_path / 'bag')
     counts = {name: t.message_count for name, t in read_bag_info(tmp_path / 'bag').topics.items()}
     assert counts.get('/controller/lag_estimate', 0) == 0
     assert counts['/controller/state'] > 0

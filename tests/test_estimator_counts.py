@@ -17,8 +17,7 @@ from auv_plant_sim.closed_loop import load_scenario
 from auv_plant_sim.analysis_series import load_series
 from auv_plant_sim.reestimate import reestimate
 from auv_plant_sim.run_graph import run_scenario
-from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
-from auv_sonar_servo.range_estimator_node import PARAMS
+from scenario_helpers import estimator_node_values
 
 #: The names every tool reports (auv_sonar_servo.return_counts.COUNT_NAMES).
 NAMES = ('returns', 'accepted', 'initialized', 'reacquired', 'rejected', 'invalid',
@@ -55,15 +54,6 @@ def test_count_returns_hand_worked_case():
         count_returns([ACCEPTED], [True, False])
 
 
-def _node_values(sc) -> dict:
-    """The range_estimator parameters the graph starts the node with for ``sc``."""
-    values = {p.name: p.default for p in PARAMS}
-    values.update({k: getattr(sc.estimator, k) for k in FILTER_FIELDS})
-    values['max_range_variance'] = sc.estimator.max_variance[0]
-    values['coast_timeout_s'] = sc.coast_timeout_s
-    return values
-
-
 def _pick(counts: dict) -> dict:
     return {k: counts.get(k) for k in NAMES}
 
@@ -79,7 +69,7 @@ def test_run_analyze_and_reestimate_counts_agree(tmp_path):
         result = run_scenario(sc, duration_s=20.0, record_dir=bag, domain_id=lease.domain_id)
     run_counts = _pick(result.metrics['estimator_counts'])
     analyze_counts = _pick(load_series(bag, progress=False).estimator_counts)
-    re_counts = _pick(reestimate(str(bag), str(again), _node_values(sc)))
+    re_counts = _pick(reestimate(str(bag), str(again), estimator_node_values(sc)))
     assert run_counts == analyze_counts == re_counts
     assert 390 <= run_counts['returns'] <= 401        # 20 s of a 20 Hz sonar
     # the estimate is withheld until confirm_count returns confirm the first one

@@ -17,10 +17,9 @@ import pytest
 from auv_msgs_util.cdr import decode_odometry
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim.closed_loop import available_scenarios, load_scenario, simulate
-from auv_sonar_servo.estimator_pipeline import FILTER_FIELDS
-from auv_sonar_servo.range_estimator_node import PARAMS
 from auv_plant_sim.reestimate import reestimate
 from auv_plant_sim.run_graph import run_scenario
+from scenario_helpers import estimator_node_values
 
 KEYS = ('accepted', 'rejected', 'invalid', 'reacquired', 'out_of_order', 'published')
 
@@ -34,15 +33,6 @@ def _estimates(bag) -> dict[int, tuple[float, float]]:
     return out
 
 
-def _node_values(sc) -> dict:
-    """The range_estimator parameters the graph starts the node with for ``sc``."""
-    values = {p.name: p.default for p in PARAMS}
-    values.update({k: getattr(sc.estimator, k) for k in FILTER_FIELDS})
-    values['max_range_variance'] = sc.estimator.max_variance[0]
-    values['coast_timeout_s'] = sc.coast_timeout_s
-    return values
-
-
 @pytest.mark.pure
 def test_every_shipped_scenario_is_covered():
     assert len(available_scenarios()) >= 10 and 'stamp_disorder' in available_scenarios()
@@ -54,7 +44,7 @@ def test_graph_simulation_and_reestimate_agree(context, tmp_path, name):
     sc = load_scenario(name)
     graph = run_scenario(sc, context=context, record_dir=tmp_path / 'bag')
     core = simulate(sc)
-    re = reestimate(str(tmp_path / 'bag'), str(tmp_path / 're'), _node_values(sc))
+    re = reestimate(str(tmp_path / 'bag'), str(tmp_path / 're'), estimator_node_values(sc))
 
     recorded, again = _estimates(tmp_path / 'bag'), _estimates(tmp_path / 're')
     graph_counts = {k: graph.metrics['estimator_counts'][k] for k in KEYS}

@@ -135,18 +135,10 @@ def test_the_sweep_settles_by_the_rule_of_run(tmp_path):
 
 @pytest.mark.graph
 def test_run_and_analyze_give_the_same_segments(tmp_path):
-    import rclpy
-    from rclpy.context import Context
-
     from auv_plant_sim.analysis import analyze_bag
-    from auv_plant_sim.run_graph import run_scenario
+    from scenario_helpers import run_graph
     sc = load_scenario('paper_step').replace(duration_s=45.0, events=(EVENT,))
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        result = run_scenario(sc, context=ctx, record_dir=tmp_path / 'bag')
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    result = run_graph(sc, tmp_path / 'bag')
     run = result.metrics
     ana = analyze_bag(tmp_path / 'bag', out_dir=tmp_path / 'ana')
     assert ana['setpoint_source'] == '/controller/state'
