@@ -4,6 +4,7 @@ Environment: every ROS test creates its own rclpy Context; this file makes sure 
 processes (or a test process and a developer's graph) ever see each other: an explicit
 ``ROS_DOMAIN_ID`` is kept, otherwise ``auv_msgs_util.ros_domain`` leases one that no other
 process on the machine uses, held for the whole session (the processes a test starts inherit it).
+Under pytest-xdist (``make test`` runs ``-n auto``) every worker leases a domain of its own.
 
 Tiers: every test carries exactly one of the markers registered in ``pytest.ini``:
 
@@ -42,6 +43,10 @@ import pytest
 from auv_msgs_util.ros_domain import isolate_process
 from process_helpers import Spawned, stop_processes
 
+if os.environ.get('PYTEST_XDIST_WORKER'):
+    # an xdist worker inherits the controller's environment, its domain included: each worker
+    # leases a domain of its own, so workers' graphs never see each other
+    os.environ.pop('ROS_DOMAIN_ID', None)
 DOMAIN_LEASE = isolate_process()
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
@@ -221,12 +226,17 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Itera
         if text:
             report.sections.append(('stderr of the processes spawn started', text))
     _RAN.add(item.nodeid)
-    tier = tier_of(item)
-    if tier is not None:
-        _TIMES[tier][1] += report.duration
-        if report.when == 'call' or (report.when == 'setup' and not report.passed):
-            _TIMES[tier][0] += 1
     return report
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    # the per-tier totals are counted where reports arrive: in the one process of a serial
+    # run, in the controller of an xdist run (a worker's report carries the test's keywords)
+    names = [t for t in TIERS if t in report.keywords]
+    if len(names) == 1:
+        _TIMES[names[0]][1] += report.duration
+        if report.when == 'call' or (report.when == 'setup' and not report.passed):
+            _TIMES[names[0]][0] += 1
 
 
 def pytest_terminal_summary(terminalreporter: Any, exitstatus: int,

@@ -303,7 +303,11 @@ def test_cross_process_realtime_flood_is_survived(spawn):
     procs = [
         _start(spawn, 'plant_sim', 'plant_sim.yaml', '-p', 'publish_clock:=false', '-p',
                'current:=0.0', '-p', 'noise_model:=none'),
-        _start(spawn, 'range_estimator', 'range_estimator.yaml', '-p', 'use_sim_time:=false'),
+        # coast 0.5 s: this test judges the screening of a flood, not the re-initialisation
+        # after a gap; with the default 0.2 s a loaded machine's delivery stall of 0.3 s
+        # starts a fresh filter whose 10 confirming returns (0.5 s) the estimate rate counts
+        _start(spawn, 'range_estimator', 'range_estimator.yaml', '-p', 'use_sim_time:=false',
+               '-p', 'coast_timeout_s:=0.5'),
     ]
     ctx = _context()
     node = rclpy.create_node('flood_probe', context=ctx)
