@@ -12,13 +12,14 @@ VENV_PREFIX := $(abspath $(VENV))
 export AMENT_PREFIX_PATH := $(if $(AMENT_PREFIX_PATH),$(if $(findstring $(VENV_PREFIX),$(AMENT_PREFIX_PATH)),$(AMENT_PREFIX_PATH),$(AMENT_PREFIX_PATH):$(VENV_PREFIX)),$(VENV_PREFIX))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo lint test test-pure test-graph test-process bench reproduce paper-docs colcon docs clean help
+.PHONY: setup demo lint test test-evidence test-pure test-graph test-process bench reproduce paper-docs colcon docs clean help
 
 help:
 	@echo "make setup      create .venv and install pinned dependencies + the three packages (idempotent)"
 	@echo "make demo       run the main job (writes into $(OUT)/)"
 	@echo "make lint       ruff (src tests benchmarks docs) and mypy (the files mypy.ini lists)"
-	@echo "make test       run the whole test suite (all three tiers, one pytest run)"
+	@echo "make test       the fast gate: every test but the long evidence ones, parallel (pytest-xdist)"
+	@echo "make test-evidence the long evidence tests (seed ensembles, the paper's claims, long fuzz)"
 	@echo "make test-pure  the pure tier: no rclpy Context, no other process (cores, bags, sweeps)"
 	@echo "make test-graph the graph tier: rclpy nodes in the test process"
 	@echo "make test-process the process tier: tests that start processes (executables, colcon)"
@@ -50,11 +51,16 @@ lint: setup
 	$(BIN)/ruff check src tests benchmarks docs
 	$(BIN)/mypy
 
+# JOBS: pytest-xdist workers (auto: one per core); each worker leases a ROS domain of its own
+JOBS ?= auto
 test: setup
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n $(JOBS) -m "not evidence" tests
+
+test-evidence: setup
+	$(BIN)/python -m pytest -q -n $(JOBS) -m evidence tests
 
 test-pure test-graph test-process: test-%: setup
-	$(BIN)/python -m pytest -q -m $* tests
+	$(BIN)/python -m pytest -q -n $(JOBS) -m "$* and not evidence" tests
 
 bench: setup
 	$(BIN)/python benchmarks/run_all.py

@@ -155,6 +155,7 @@ def test_truncated_at_chosen_offsets(capsys, work, valid_bag):
         check_all_tools(capsys, work, bag, f'truncated at {cut} of {len(data)}')
 
 
+@pytest.mark.evidence
 @pytest.mark.graph
 @settings(FUZZ, max_examples=40)
 @given(fraction=st.floats(0.0, 1.0, exclude_max=True))
@@ -166,6 +167,7 @@ def test_truncated_anywhere(capsys, work, valid_bag, fraction):
 
 
 # -- bit flips --------------------------------------------------------------------------------
+@pytest.mark.evidence
 @pytest.mark.graph
 @settings(FUZZ, max_examples=60)
 @given(fraction=st.floats(0.0, 1.0, exclude_max=True), bit=st.integers(0, 7))
@@ -192,6 +194,7 @@ def test_bit_flips_in_header_footer_and_summary(capsys, work, valid_bag):
 
 
 # -- random bytes, empty file, no mcap, garbage metadata ------------------------------------
+@pytest.mark.evidence
 @pytest.mark.graph
 @settings(FUZZ, max_examples=40)
 @given(payload=st.binary(max_size=2048), with_magic=st.booleans())

@@ -99,6 +99,7 @@ def test_model_following_makes_a_lagged_thrust_follow_with_the_rolloff():
     assert t63 == pytest.approx(tau_r, abs=2 * dt)
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_lag_compensation_settles_from_half_to_twice_tau_hat_in_every_seed(reference,
                                                                            compensated):
@@ -117,6 +118,7 @@ def test_lag_compensation_settles_from_half_to_twice_tau_hat_in_every_seed(refer
     assert np.all(compensated['late_p2p_ft'].max(axis=1) <= 1.15 * ref.max())
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_lag_compensation_propeller_std_within_1_2x_of_tau_0_2(reference, compensated):
     ref = reference['tau_0.2']['late_rpm_std'].mean()
@@ -148,6 +150,7 @@ def test_lag_bank_identifies_the_plant_lag_from_a_quarter_to_four_times_the_prio
     assert np.all(np.abs(est[:, :2] - taus[:2]) <= 0.1)
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_observer_estimates_the_fig3_mismatch_and_removes_the_offset():
     r = simulate(beyond.fig3_case(**beyond.OBSERVER_CONTROLLER))
@@ -160,6 +163,7 @@ def test_observer_estimates_the_fig3_mismatch_and_removes_the_offset():
     assert (paper.x[-1] - paper.scenario.setpoint_m) / FT == pytest.approx(-0.80, abs=0.02)
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_observer_does_not_drift_at_half_eta():
     obs = simulate(beyond.fig3_case(**beyond.OBSERVER_CONTROLLER, eta=0.5 * FT))
@@ -168,6 +172,7 @@ def test_observer_does_not_drift_at_half_eta():
     assert abs(paper.x[-1] - paper.scenario.setpoint_m) / FT > 10.0   # the paper's law drifts
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_observer_retrims_a_current_step_in_half_the_integral_time():
     paper = beyond.retrim_time(simulate(beyond.current_step_case()), 60.0)
@@ -176,6 +181,7 @@ def test_observer_retrims_a_current_step_in_half_the_integral_time():
     assert np.isfinite(paper) and obs <= 0.5 * paper
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_low_chatter_halves_the_propeller_std(reference):
     low = _stats(beyond.noisy_case(0.0, **beyond.LOW_CHATTER_CONTROLLER))
@@ -200,6 +206,7 @@ def _stable_points(out, scenario, grid):
 @pytest.mark.parametrize('axis, values, nominal', [
     ('controller.eta', (0.1524, 0.3048, 0.9144), 0.3048),            # k = 0.5, 1, 3 1/s
     ('estimator.process_noise', (0.316, 10.0, 100.0), 10.0)])
+@pytest.mark.evidence
 def test_all_three_stable_region_strictly_contains_the_papers_and_reaches_3_s(
         tmp_path, axis, values, nominal):
     """The tau x k and tau x q maps on a coarse grid: every point where the paper's law is
@@ -214,6 +221,7 @@ def test_all_three_stable_region_strictly_contains_the_papers_and_reaches_3_s(
     assert (3.0, nominal) in features
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_all_three_at_tau_2_and_3_s_keeps_no_limit_cycle_in_nine_of_ten_seeds(tmp_path):
     """The map setting (20 Hz, 400 rad/s limit, prior tau_hat = 1 s) at the paper's k and q,
@@ -292,6 +300,7 @@ def test_lag_estimate_spread_and_its_absence_while_not_estimated_online():
         assert np.all(np.isnan(SlidingModeController(params, (3,)).tau_online))
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_simulate_keeps_the_lag_estimate_which_converges_to_the_plant_lag():
     """Seeded noisy runs (8 seeds each, prior 1 s, plants 2 s, a member of the bank's grid, and

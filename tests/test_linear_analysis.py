@@ -71,6 +71,7 @@ def test_steady_state_gain_is_where_the_estimator_converges(tau_case):
     assert est.P[1, 0] == pytest.approx(est_params.measurement_noise * K[1], rel=1e-9)
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 @pytest.mark.parametrize('perfect_state', [False, True])
 def test_linear_boundary_agrees_with_closed_loop_simulate(tau_case, perfect_state):

@@ -23,7 +23,7 @@ from auv_plant_sim.paper_judge import judge, stability_story
 from auv_plant_sim.paper_robustness import fragility, variant_cases
 from auv_plant_sim.reproduce import PAPER_CASES, reproduce, run_case
 
-pytestmark = pytest.mark.pure
+pytestmark = [pytest.mark.pure, pytest.mark.evidence]
 
 FT = FT_TO_M
 SEEDS, WINDOW_S = 8, 120.0

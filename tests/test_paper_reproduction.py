@@ -20,7 +20,7 @@ from auv_plant_sim.reproduce import (
     FIGURES, PAPER_CASES, SUMMARY_KEYS, fig8_reference, reproduce, run_case, summarize,
     validate_cases)
 
-pytestmark = pytest.mark.pure
+pytestmark = [pytest.mark.pure, pytest.mark.evidence]
 
 FT = FT_TO_M
 STEP_FT = 10.0

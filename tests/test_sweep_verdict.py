@@ -36,6 +36,7 @@ def _chunk(grid: tuple[tuple[str, tuple[float, ...]], ...], seeds: int, duration
                      [base.seed + j for j in range(seeds)], list(range(seeds)), seeds, window_s)
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_reproduced_oscillation_is_not_stable_at_60_s_and_is_decided_when_run_longer(tmp_path):
     # 60 s: the late p2p (0.75-1.0 m) is above the 0.53 m floor and still decaying, so no
@@ -141,6 +142,7 @@ MAP_SEEDS = 4
 MAP_DURATION_S = 150.0
 
 
+@pytest.mark.evidence
 @pytest.mark.pure
 def test_simulated_verdicts_agree_with_the_linear_analysis_away_from_the_boundary():
     base = load_scenario('paper_step')
