@@ -51,8 +51,9 @@ lint: setup
 	$(BIN)/ruff check src tests benchmarks docs
 	$(BIN)/mypy
 
-# JOBS: pytest-xdist workers (auto: one per core); each worker leases a ROS domain of its own
-JOBS ?= auto
+# JOBS: pytest-xdist workers, one more than the cores (the process tests spend much of their time
+# waiting for the processes they start); each worker leases a ROS domain of its own
+JOBS ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 test: setup
 	$(BIN)/python -m pytest -q -n $(JOBS) -m "not evidence" tests
 

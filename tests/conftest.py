@@ -4,7 +4,8 @@ Environment: every ROS test creates its own rclpy Context; this file makes sure 
 processes (or a test process and a developer's graph) ever see each other: an explicit
 ``ROS_DOMAIN_ID`` is kept, otherwise ``auv_msgs_util.ros_domain`` leases one that no other
 process on the machine uses, held for the whole session (the processes a test starts inherit it).
-Under pytest-xdist (``make test`` runs ``-n auto``) every worker leases a domain of its own.
+Under pytest-xdist (``make test`` runs ``-n auto``) every worker leases a domain of its own, and
+every ``graph`` and ``process`` test one more for itself (:func:`_test_domain`).
 
 Tiers: every test carries exactly one of the markers registered in ``pytest.ini``:
 
@@ -40,7 +41,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import pytest
 
-from auv_msgs_util.ros_domain import isolate_process
+from auv_msgs_util.ros_domain import acquire_domain, isolate_process
 from process_helpers import Spawned, stop_processes
 
 if os.environ.get('PYTEST_XDIST_WORKER'):
@@ -55,6 +56,22 @@ TIERS = ('pure', 'graph', 'process')
 #: What each tier may use: 'graph' = initialise an rclpy Context, 'process' = start a process.
 ALLOWED = {'pure': frozenset(), 'graph': frozenset({'graph'}),
            'process': frozenset({'graph', 'process'})}
+
+
+@pytest.fixture(autouse=True)
+def _test_domain(request: pytest.FixtureRequest,
+                 monkeypatch: pytest.MonkeyPatch) -> Iterator[int | None]:
+    """A ``graph`` or ``process`` test runs on a ROS domain of its own (``ROS_DOMAIN_ID`` set
+    for the test, so the Contexts it creates and the processes it starts share it): what an
+    earlier test of this process left on the graph (a node still being destroyed, a process
+    still exiting) is never seen as a foreign publisher. Leased like the session's domain, so
+    it holds no other process's participants either."""
+    if tier_of(request.node) == 'pure':
+        yield None
+        return
+    with acquire_domain() as lease:
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(lease.domain_id))
+        yield lease.domain_id
 
 
 @pytest.fixture
