@@ -49,6 +49,11 @@ if os.environ.get('PYTEST_XDIST_WORKER'):
     # leases a domain of its own, so workers' graphs never see each other
     os.environ.pop('ROS_DOMAIN_ID', None)
 DOMAIN_LEASE = isolate_process()
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    # started in the background of a shell script (or by nohup): SIGINT is ignored, and
+    # every process a test starts would inherit that, so a Ctrl-C test could not send one;
+    # a handler here is reset to the default in each child at exec
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
