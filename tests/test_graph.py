@@ -158,9 +158,11 @@ def test_setpoint_event_matches_core_on_sim_time(context):
 def test_realtime_mode_runs_on_the_wall_clock_and_applies_events(context):
     sc = quiet_scenario(events=({'t': 0.5, 'setpoint_m': -2.5},))
     start = time.monotonic()
-    result = run_scenario(sc, duration_s=2.0, context=context, realtime=True)
+    # 4 s: on a starved machine a delivery stall past coast_timeout_s starts a fresh filter
+    # whose estimate is withheld for 0.5 s (10 returns), each time; 2 s left too little
+    result = run_scenario(sc, duration_s=4.0, context=context, realtime=True)
     wall = time.monotonic() - start
-    assert wall >= 1.9                               # really on the wall clock
+    assert wall >= 3.9                               # really on the wall clock
     assert result.metrics['mode'] == 'realtime'
     assert result.metrics['real_time_factor'] < 1.5   # not ahead of the wall (load: slower)
     assert result.setpoint[0] == -2.0 and result.setpoint[-1] == -2.5
