@@ -118,6 +118,47 @@ def test_lag_compensation_settles_from_half_to_twice_tau_hat_in_every_seed(refer
     assert np.all(compensated['late_p2p_ft'].max(axis=1) <= 1.15 * ref.max())
 
 
+def _fixed_lag_runs(taus, ratios, seeds, duration_s, noise=True):
+    """The lag setting (beyond.LAG_CONTROLLER) with tau_hat fixed at ``ratios`` x each plant
+    tau: {tau: SimulationResult of shape (len(ratios), seeds)}, position histories only."""
+    out = {}
+    for tau in taus:
+        sc = beyond.noisy_case(tau, **dict(beyond.LAG_CONTROLLER, thruster_tau_adaptive=False))
+        if not noise:
+            sc = sc.replace(sonar=sc.sonar.replace(noise_model='none', noise_amplitude=0.0))
+        tau_hat = np.repeat(np.asarray(ratios) * tau, seeds).reshape(len(ratios), seeds)
+        sc = sc.replace(duration_s=duration_s,
+                        controller=sc.controller.replace(thruster_tau_hat=tau_hat))
+        out[tau] = simulate(sc, (len(ratios), seeds), record=('x',), engine='numpy')
+    return out
+
+
+@pytest.mark.pure
+def test_fixed_tau_hat_over_by_up_to_2x_settles_without_noise():
+    """tau_hat fixed (no online estimate) at 1.5 and 2 x the plant's 2 s lag, no sensor noise:
+    the loop settles (late p2p under 0.01 ft). Before the residual-lag predictor ran on the
+    fixed path (and the lead's gain was 5) it kept limit cycles of 1.3 ft at 1.5 tau and 17 ft
+    at 2 tau. (Under-estimates, 0.6 tau, decay slowly: judged over seeds below.)"""
+    ratios = (1.5, 2.0)
+    r = _fixed_lag_runs((2.0,), ratios, 1, 150.0, noise=False)[2.0]
+    x = np.asarray(r.x)[r.t >= 130.0]
+    p2p = (x.max(axis=0) - x.min(axis=0))[:, 0] / FT
+    assert np.all(p2p < 0.01), dict(zip(ratios, p2p))
+
+
+@pytest.mark.evidence
+@pytest.mark.pure
+def test_fixed_tau_hat_from_0_6_to_2_tau_is_stable_in_every_seed():
+    """16 seeds x 200 s per point, tau_hat fixed at 0.6 and 2 x the plant lag, tau = 1, 2 and
+    4 s: every run stable by the sweep's rule (stability_verdict, 3 windows of 20 s)."""
+    from auv_plant_sim.stability_verdict import STABLE, stability_verdict
+    noise_std = 0.5 * FT / np.sqrt(3.0)
+    for tau, r in _fixed_lag_runs((1.0, 2.0, 4.0), (0.6, 2.0), 16, 200.0).items():
+        x = np.moveaxis(np.asarray(r.x), 0, -1)
+        v = stability_verdict(r.t, x, r.scenario.setpoint_m, float(x[0, 0, 0]), noise_std, 20.0)
+        assert np.all(v.code == STABLE), (tau, v.code)
+
+
 @pytest.mark.evidence
 @pytest.mark.pure
 def test_lag_compensation_propeller_std_within_1_2x_of_tau_0_2(reference, compensated):

@@ -15,11 +15,13 @@ the thrust state with a model-based thrust estimate (Slotine & Li, *Applied Nonl
 eq. 12, here with the model state integrated from the limited command, so it does not wind
 up when the propeller saturates). ``tau_hat = 0`` is the paper's law exactly (no state).
 
-The compensated thrust still lags the demand by ``tau_r``; on the adaptive path the law is
-fed its state predicted ``tau_r`` ahead (:func:`predict_state`, a predictor for the residual
-lag: Smith, "A controller to overcome dead time", ISA J. 1959; Artstein, "Linear systems with
-delayed controls: a reduction", IEEE TAC 1982), which restores the phase the roll-off takes
-without raising the lead's noise gain.
+The compensated thrust still lags the demand by ``tau_r``; on every path that compensates
+(``tau_hat`` fixed or estimated online) the law is fed its state predicted ``tau_r`` ahead
+(:func:`predict_state`, a predictor for the residual lag: Smith, "A controller to overcome
+dead time", ISA J. 1959; Artstein, "Linear systems with delayed controls: a reduction", IEEE
+TAC 1982). The roll-off is scheduled as ``tau_r = tau_hat / 2`` (:data:`MAX_GAIN`, chosen by
+measurement): a lead of gain 2 with the predictor over the rest keeps the loop stable from
+``tau_hat = 0.6 tau`` to ``2 tau``, where the former gain of 5 lost it at ``2 tau``.
 
 All functions broadcast over a leading batch axis.
 """
@@ -57,20 +59,20 @@ def compensate(a_des: ArrayLike, f_hat: ArrayLike, tau_hat: ArrayLike,
     return np.where(gain > 1.0, f_hat + gain * (a_des - f_hat), a_des)
 
 
-#: Largest compensation gain tau_hat / tau_r up to MAX_ROLLOFF_S: above it the roll-off is
-#: scheduled on tau_hat (chosen by measurement, README "Beyond the paper": a gain of 7
-#: throughout raises the propeller std at tau = 2 s to 1.36x, 3-5 throughout leave too much
-#: lag at tau = 3 s, 10 loses tau = 4 s).
-MAX_GAIN = 5.0
-#: Longest scheduled roll-off [s]: beyond tau_hat = MAX_GAIN * MAX_ROLLOFF_S the gain grows.
-MAX_ROLLOFF_S = 0.4
+#: Largest compensation gain tau_hat / tau_r: the roll-off is scheduled as tau_hat / MAX_GAIN.
+#: Chosen by measurement with the residual-lag predictor on (fixed tau_hat, 8 seeds x 200 s per
+#: point, tau_hat / tau from 0.5 to 2 at tau = 1-4 s; adaptive step responses at tau = 0.5-2 s):
+#: a larger gain speeds the step response but narrows the tau_hat / tau range the loop is
+#: stable in (gain 5, the former schedule capped at 0.4 s, kept 62 % of the seeds at
+#: tau_hat = 2 tau, tau = 2 s, and none at tau = 4 s; 3 kept every seed); a smaller one widens it and lowers the propeller
+#: std but slows the step (gain 1.5: 14.3 s settling at tau = 2 s with the prior 1 s, 2: 13.0 s).
+MAX_GAIN = 2.0
 
 
 def scheduled_rolloff(tau_hat: ArrayLike, tau_r: ArrayLike) -> np.ndarray:
-    """Roll-off [s] used with a lag estimate ``tau_hat`` [s]:
-    ``max(tau_r, min(tau_hat / MAX_GAIN, MAX_ROLLOFF_S))``, so the lead's high-frequency gain
-    (and the propeller's chatter) stays bounded while the residual lag stays short."""
-    sched = np.minimum(np.asarray(tau_hat, dtype=float) / MAX_GAIN, MAX_ROLLOFF_S)
+    """Roll-off [s] used with a lag estimate ``tau_hat`` [s]: ``max(tau_r, tau_hat / MAX_GAIN)``,
+    the horizon of the residual-lag predictor (:func:`predict_state`)."""
+    sched = np.asarray(tau_hat, dtype=float) / MAX_GAIN
     return np.maximum(np.asarray(tau_r, dtype=float), sched)
 
 

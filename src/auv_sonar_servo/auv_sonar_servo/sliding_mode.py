@@ -15,9 +15,10 @@ printed eq. 10 swaps lambda1/lambda2, flips the drag sign and puts beta^-1 outsi
 Beyond the paper (all off by default, then the code path above is unchanged):
 ``thruster_tau_hat`` compensates thruster lag (:mod:`auv_sonar_servo.lag_compensation`),
 ``disturbance_observer`` cancels an observed lumped disturbance and ``observer_state`` feeds
-the law the observer's smooth state (:mod:`auv_sonar_servo.disturbance_observer`; with the
-adaptive lag estimate predicted by the compensation's residual lag ``tau_r``,
-:func:`~auv_sonar_servo.lag_compensation.predict_state`), both in
+the law the observer's smooth state (:mod:`auv_sonar_servo.disturbance_observer`); with lag
+compensation on (fixed or adaptive ``tau_hat``) the law's state is predicted by the
+compensation's residual lag ``tau_r`` (:func:`~auv_sonar_servo.lag_compensation.predict_state`),
+all in
 :meth:`SlidingModeController.step`. Enabled live, the model thrust starts from zero.
 
 All functions broadcast over a leading batch axis.
@@ -435,12 +436,8 @@ class SlidingModeController:
         else:
             x_law, xdot_law = x, xdot
         tau_r = scheduled_rolloff(tau_law, p.thrust_rolloff)
-        if adaptive and p.observer_state:
-            # the compensated thrust lags the demand by tau_r: the law sees the observer's
-            # state tau_r ahead under its own model acceleration (lag_compensation.predict_state)
-            obs = np.where(np.isfinite(self.observer.x), self.observer.x, 0.0)
-            accel = dob.model_acceleration(obs, self.f_hat, p.alpha_hat, p.current_hat)
-            x_law, xdot_law = predict_state(x_law, xdot_law, accel, tau_r)
+        if p.lag_compensated:
+            x_law, xdot_law = self._predicted(x_law, xdot_law, tau_law, tau_r)
         self.z = np.clip(self.z, -p.z_limit, p.z_limit)
         out = control_law(p, x_law, xdot_law, self.z, x_com, xdot_com, xddot_com)
         a_des = p.beta_hat * out.n_unlimited * np.abs(out.n_unlimited)
@@ -461,6 +458,23 @@ class SlidingModeController:
         self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, saturated)
         self._saturated = saturated
         return out._replace(n=n, n_unlimited=n_unlimited, saturated=saturated)
+
+    def _predicted(self, x: ArrayLike, xdot: ArrayLike, tau_law: ArrayLike,
+                   tau_r: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        # The compensated thrust lags the demand by tau_r, whether tau_hat is fixed or
+        # estimated online: the law sees its state tau_r ahead under the model acceleration
+        # (lag_compensation.predict_state) wherever the lag is compensated (tau_law > 0).
+        # The acceleration is the observer's where it runs, else the drag model's at the
+        # law's own state (no disturbance estimate).
+        p = self.params
+        if p.observer_on:
+            state = np.where(np.isfinite(self.observer.x), self.observer.x, 0.0)
+        else:
+            state = np.stack(np.broadcast_arrays(np.asarray(x, dtype=float),
+                                                 np.asarray(xdot, dtype=float), 0.0), axis=-1)
+        accel = dob.model_acceleration(state, self.f_hat, p.alpha_hat, p.current_hat)
+        horizon = np.where(np.asarray(tau_law) > 0.0, tau_r, 0.0)
+        return predict_state(x, xdot, accel, horizon)
 
     def _reference(self, x: ArrayLike, dt: float, x_com: ArrayLike,
                    xdot_com: ArrayLike) -> tuple[Any, Any]:
