@@ -64,8 +64,9 @@ def compensate(a_des: ArrayLike, f_hat: ArrayLike, tau_hat: ArrayLike,
 #: point, tau_hat / tau from 0.5 to 2 at tau = 1-4 s; adaptive step responses at tau = 0.5-2 s):
 #: a larger gain speeds the step response but narrows the tau_hat / tau range the loop is
 #: stable in (gain 5, the former schedule capped at 0.4 s, kept 62 % of the seeds at
-#: tau_hat = 2 tau, tau = 2 s, and none at tau = 4 s; 3 kept every seed); a smaller one widens it and lowers the propeller
-#: std but slows the step (gain 1.5: 14.3 s settling at tau = 2 s with the prior 1 s, 2: 13.0 s).
+#: tau_hat = 2 tau, tau = 2 s, and none at tau = 4 s; 3 kept every seed); a smaller one
+#: widens it and lowers the propeller std but slows the step (gain 1.5: 14.3 s settling at
+#: tau = 2 s with the prior 1 s, 2: 13.0 s).
 MAX_GAIN = 2.0
 
 
