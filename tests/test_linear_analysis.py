@@ -121,8 +121,11 @@ def test_stability_command_writes_table_and_plot(tmp_path, capsys):
     out = tmp_path / 'stab'
     assert main(['stability', '--k', '0.5,1', '--q', '1:100:3:log', '--out', str(out)]) == 0
     rows = (out / 'critical_tau.csv').read_text().splitlines()
-    assert rows[0] == 'k_per_s,q_m2_s5,critical_tau_s' and len(rows) == 1 + 6
-    k, q, tc = (float(v) for v in rows[1 + 3 + 1].split(','))    # k = 1, q = 10
+    assert rows[0] == 'k_per_s,q_m2_s5,critical_tau_s,unstable_bands_s' and len(rows) == 1 + 6
+    k, q, tc = (float(v) for v in rows[1 + 3 + 1].split(',')[:3])    # k = 1, q = 10
+    bands = rows[1 + 3 + 1].split(',')[3]
+    assert bands == ';'.join(f'{lo:.6g}-{hi:.6g}'
+                             for lo, hi in la.unstable_bands('paper_step', k=1.0, q=10.0))
     assert (k, q) == (1.0, pytest.approx(10.0))
     assert tc == pytest.approx(la.critical_tau('paper_step', k=1.0, q=10.0), abs=1e-6)
     assert (out / 'critical_tau.png').stat().st_size > 1000
@@ -139,6 +142,58 @@ def test_stability_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, field):
     assert main(['stability', '--out', str(tmp_path / 'o')] + argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and field in err[0] and 'Traceback' not in err[0]
+
+
+@pytest.mark.pure
+def test_unstable_bands_find_the_loop_stable_again_above_its_critical_tau():
+    """paper_tau at k = 2/s, q = 1: unstable for tau in [0.068, 0.249) s, stable again up to
+    1.177 s, unstable above (the independent re-implementation's figures, to 1 ms); the
+    critical tau is only the first band's start. The spectral radius at the bands' midpoints
+    and between them says the same."""
+    bands = la.unstable_bands('paper_tau', k=2.0, q=1.0)
+    assert len(bands) == 2 and bands[1][1] == math.inf
+    (a, b), (c, _) = bands
+    assert (a, b, c) == (pytest.approx(0.068, abs=1e-3), pytest.approx(0.249, abs=1e-3),
+                         pytest.approx(1.177, abs=1e-3))
+    assert la.critical_tau('paper_tau', k=2.0, q=1.0) == pytest.approx(a, abs=1e-6)
+    sc = la.with_overrides('paper_tau', k=2.0, q=1.0)
+
+    def rho(tau):
+        return la.spectral_radius(sc.replace(plant=sc.plant.replace(tau=tau)))
+    assert rho(0.5 * (a + b)) > 1.0 and rho(0.5 * (b + c)) < 1.0 and rho(2.0 * c) > 1.0
+    assert list(la.in_bands([0.05, 0.1, 0.5, 2.0], bands)) == [False, True, False, True]
+    assert la.format_bands(bands).startswith('[0.06767, 0.2488) s, [1.176')
+    assert la.unstable_bands('paper_step', k=1.0, q=10.0)[0][0] == pytest.approx(
+        la.critical_tau('paper_step', k=1.0, q=10.0), abs=1e-6)
+
+
+@pytest.mark.pure
+def test_overlay_judges_a_point_between_two_bands_stable(tmp_path):
+    """A sweep point above the critical tau but below the second band is stable for the
+    linearised loop too: a sweep that finds it stable agrees (the first-crossing rule called
+    it a disagreement)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    phi = 0.3048
+    ks, taus = [1.9, 2.0], [0.1, 0.5, 3.0]
+    kk, tt = (v.ravel() for v in np.meshgrid(ks, taus))
+    bands = {k: la.unstable_bands('paper_tau', k=k, q=1.0) for k in ks}
+    for k in ks:                      # 0.5 s lies above the critical tau, below band 2
+        assert bands[k][0][0] < 0.5 < bands[k][1][0] and len(bands[k]) == 2
+    frac = np.array([0.0 if la.in_bands(t, bands[k]) else 1.0 for k, t in zip(kk, tt)])
+    assert list(frac[tt == 0.5]) == [1.0, 1.0]
+    sweep = tmp_path / 'sweep'
+    sweep.mkdir()
+    pq.write_table(pa.table({'plant.tau': tt, 'controller.eta': kk * phi,
+                             'controller.phi': np.full_like(kk, phi),
+                             'estimator.process_noise': np.ones_like(kk),
+                             'fraction_stable': frac}), sweep / 'points.parquet')
+    (sweep / 'summary.json').write_text(json.dumps({'spec': {'scenario': 'paper_tau'}}))
+    out = tmp_path / 'stab'
+    assert main(['stability', '--out', str(out), '--overlay', str(sweep)]) == 0
+    summary = json.loads((out / 'stability.json').read_text())['overlay']
+    assert summary['differ_count'] == 0, summary['differ']
+    assert summary['unstable_bands_s']['2'][0] == pytest.approx(list(bands[2.0][0]))
 
 
 @pytest.mark.pure

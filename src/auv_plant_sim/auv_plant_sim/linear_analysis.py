@@ -23,8 +23,11 @@ update, then the plant step under the held command. The product of these per-tic
 one period of the rates (lcm of the sonar and control dividers) is the monodromy matrix; the
 loop is stable when its spectral radius is below 1. The critical lag is the smallest
 ``tau`` at which the spectral radius reaches 1 (``scipy.optimize.brentq`` on a bracket found
-by a scan). Saturation (boundary layer, propeller limit, anti-windup clamp) is outside the
-linearisation: a nonlinear run may settle into a limit cycle the linear model does not predict.
+by a scan); the loop may be stable again above it, so :func:`unstable_bands` gives every
+interval of ``tau`` where it is unstable (e.g. ``paper_tau`` at ``k = 2/s``, ``q = 1``:
+``[0.068, 0.249)`` and from 1.18 s on). Saturation (boundary layer, propeller limit,
+anti-windup clamp) is outside the linearisation: a nonlinear run may settle into a limit
+cycle the linear model does not predict.
 """
 
 from __future__ import annotations
@@ -32,9 +35,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import solve_discrete_are
 from scipy.optimize import brentq
 from scipy.signal import cont2discrete
@@ -249,10 +253,51 @@ def with_overrides(scenario: Scenario | str | Path, *, k: float | None = None,
     return sc
 
 
+def unstable_bands(scenario: Scenario | str | Path, *, k: float | None = None,
+                   q: float | None = None, perfect_state: bool = False,
+                   tau_max: float = 20.0, xtol: float = 1e-6) -> list[tuple[float, float]]:
+    """Every interval of thruster lag [s] over which the linearised loop is unstable.
+
+    The spectral radius is scanned on ``0`` and 40 geometric points from 1 ms to ``tau_max``
+    and each crossing of 1 refined by ``brentq`` (a band narrower than the scan's spacing,
+    about 27 % of its lag, can be missed). Parameters as :func:`critical_tau`.
+
+    Returns
+    -------
+    list of (float, float)
+        ``(start, end)`` of each unstable band in increasing order; ``start`` is 0.0 where the
+        loop is unstable without lag, ``end`` is ``inf`` where it stays unstable up to
+        ``tau_max``. Empty: stable up to ``tau_max``.
+    """
+    sc = with_overrides(scenario, k=k, q=q, perfect_state=perfect_state)
+
+    def margin(tau: float) -> float:
+        return spectral_radius(sc.replace(plant=sc.plant.replace(tau=tau))) - 1.0
+
+    grid = np.concatenate(([0.0], np.geomspace(1e-3, tau_max, 40)))
+    bands: list[tuple[float, float]] = []
+    prev_tau, prev_unstable = 0.0, margin(0.0) >= 0.0
+    start: float | None = 0.0 if prev_unstable else None
+    for tau in (float(t) for t in grid[1:]):
+        unstable = margin(tau) >= 0.0
+        if unstable != prev_unstable:
+            edge = float(brentq(margin, prev_tau, tau, xtol=xtol))
+            if unstable:
+                start = edge
+            else:
+                bands.append((cast(float, start), edge))
+                start = None
+        prev_tau, prev_unstable = tau, unstable
+    if start is not None:
+        bands.append((start, math.inf))
+    return bands
+
+
 def critical_tau(scenario: Scenario | str | Path, *, k: float | None = None,
                  q: float | None = None, perfect_state: bool = False,
                  tau_max: float = 20.0, xtol: float = 1e-6) -> float:
-    """Smallest thruster lag [s] at which the linearised loop loses stability.
+    """Smallest thruster lag [s] at which the linearised loop loses stability: the start of
+    the first of its :func:`unstable_bands` (the loop may be stable again above its end).
 
     Parameters
     ----------
@@ -289,6 +334,20 @@ def critical_tau(scenario: Scenario | str | Path, *, k: float | None = None,
             return float(brentq(margin, prev, float(tau), xtol=xtol))
         prev = float(tau)
     return math.inf
+
+
+def in_bands(tau: ArrayLike, bands: Sequence[tuple[float, float]]) -> np.ndarray:
+    """True where ``tau`` [s] lies in one of ``bands`` (:func:`unstable_bands`)."""
+    t = np.asarray(tau, dtype=float)
+    out = np.zeros(t.shape, dtype=bool)
+    for lo, hi in bands:
+        out |= (t >= lo) & (t < hi)
+    return out
+
+
+def format_bands(bands: Sequence[tuple[float, float]]) -> str:
+    """``'[0.068, 0.249) s, [1.177, inf) s'``; ``'none'`` for no band."""
+    return ', '.join(f'[{lo:.4g}, {hi:.4g}) s' for lo, hi in bands) or 'none'
 
 
 def critical_tau_grid(scenario: Scenario | str | Path,
@@ -368,5 +427,6 @@ def overlay_boundary(ax: object, scenario: Scenario, x_field: str, x_values: Ite
 
 __all__ = ['NoLinearEquilibrium', 'Equilibrium', 'equilibrium', 'kalman_gain', 'monodromy',
            'spectral_radius', 'growth_rate', 'with_overrides', 'critical_tau',
+           'unstable_bands', 'in_bands', 'format_bands',
            'critical_tau_grid', 'critical_tau_along', 'boundary_label', 'overlay_boundary',
            'BOUNDARY_FIELDS']

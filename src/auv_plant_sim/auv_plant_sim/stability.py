@@ -1,12 +1,15 @@
 """``auv-servo stability``: critical thruster lag of the linearised loop over a k x q grid.
 
 Writes ``DIR/critical_tau.csv`` (one row per grid point: ``k_per_s``, ``q_m2_s5``,
-``critical_tau_s``), ``DIR/stability.json`` (the spec and the table) and
+``critical_tau_s``, the first lag at which the loop is unstable, and ``unstable_bands_s``,
+every interval of lag where it is, as ``start-end`` separated by ``;``: the loop can be
+stable again above its critical tau), ``DIR/stability.json`` (the spec and the table) and
 ``DIR/critical_tau.png`` (a map over k x q, or a line over k or q alone). With
 ``--overlay SWEEP_DIR`` it also draws the analytic boundary over the nonlinear sweep's map
 ``SWEEP_DIR/points.parquet`` (columns ``plant.tau``, ``controller.eta`` / ``controller.phi``
-or ``estimator.process_noise``, ``fraction_stable``) into ``DIR/overlay.png`` and lists the
-points where the two verdicts differ. The analysis itself is :mod:`linear_analysis`.
+or ``estimator.process_noise``, ``fraction_stable``) into ``DIR/overlay.png`` with the
+unstable bands, and lists the points where the two verdicts differ (linearised: stable
+outside every band). The analysis itself is :mod:`linear_analysis`.
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.closed_loop import SECTIONS, Scenario, load_scenario
-from auv_plant_sim.linear_analysis import (boundary_label, critical_tau, critical_tau_grid,
-                                            with_overrides)
+from auv_plant_sim.linear_analysis import (NoLinearEquilibrium, boundary_label, format_bands,
+                                            in_bands, unstable_bands, with_overrides)
 from auv_plant_sim.stability_args import add_arguments as add_arguments     # re-exported
 
 K_FIELDS = ('controller.eta', 'controller.phi')
@@ -51,9 +54,10 @@ def parse_values(option: str, text: str) -> list[float]:
     return [float(v) for v in values]
 
 
-def _write_table(path: Path, rows: list[dict[str, float]]) -> None:
+def _write_table(path: Path, rows: list[dict[str, Any]]) -> None:
     with path.open('w', newline='') as fh:
-        writer = csv.DictWriter(fh, fieldnames=['k_per_s', 'q_m2_s5', 'critical_tau_s'])
+        writer = csv.DictWriter(fh, fieldnames=['k_per_s', 'q_m2_s5', 'critical_tau_s',
+                                                'unstable_bands_s'])
         writer.writeheader()
         writer.writerows(rows)
 
@@ -144,10 +148,14 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     else:
         x, xlabel, key = cols[Q_FIELD], r'q [m$^2$/s$^5$]', 'q'
     xs = np.unique(x)
-    tc = np.array([critical_tau(sc, perfect_state=perfect_state, tau_max=tau_max,
-                                **{key: float(v)}) for v in xs])
-    tc_at = tc[np.searchsorted(xs, x)]
-    analytic = tau < tc_at
+    bands = [unstable_bands(sc, perfect_state=perfect_state, tau_max=tau_max,
+                            **{key: float(v)}) for v in xs]
+    tc = np.array([b[0][0] if b else math.inf for b in bands])
+    at = np.searchsorted(xs, x)
+    tc_at = tc[at]
+    # the linearised verdict at each point: stable outside every unstable band (the loop
+    # may be stable again above its critical tau)
+    analytic = np.array([not in_bands(t, bands[i]) for t, i in zip(tau, at)])
     nonlinear = frac >= 0.5
     # a point the sweep could not decide (half its seeds or more undetermined: too short a
     # run) is compared with nothing; a sweep from before the verdict has no such column
@@ -171,6 +179,12 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
         mesh = ax.scatter(x, tau, c=frac, cmap='RdYlGn', vmin=0, vmax=1, s=40)
     fig.colorbar(mesh, ax=ax, label='fraction of seeds stable (nonlinear sweep)')
     ax.plot(xs, np.where(np.isfinite(tc), tc, np.nan), 'k-', lw=2, label=boundary_label(sc))
+    top = float(taus.max() + 0.05 * np.ptp(taus))
+    segments = [(v, lo, min(hi, top)) for v, b in zip(xs, bands) for lo, hi in b]
+    if segments:
+        ax.vlines([v for v, _, _ in segments], [lo for _, lo, _ in segments],
+                  [hi for _, _, hi in segments], colors='k', lw=5, alpha=0.35,
+                  label='linearised: unstable bands of tau')
     ax.scatter([d[key] for d in differ], [d['tau_s'] for d in differ], marker='x', c='k',
                s=30, label='verdicts differ')
     if undetermined:
@@ -189,6 +203,8 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     plt.close(fig)
     return dict(sweep_dir=str(sweep_dir), axis=key, points=int(len(tau)),
                 boundary={f'{v:g}': float(c) for v, c in zip(xs, tc)},
+                unstable_bands_s={f'{v:g}': [[lo, hi if math.isfinite(hi) else 'inf']
+                                             for lo, hi in b] for v, b in zip(xs, bands)},
                 differ_count=len(differ), differ=differ,
                 undetermined_count=len(undetermined), undetermined=undetermined)
 
@@ -221,13 +237,26 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f'--q is not allowed: scenario {sc.name!r} has no estimator')
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tc = critical_tau_grid(sc, ks, qs, perfect_state=args.perfect_state, tau_max=args.tau_max)
     k_axis = ks or [float(sc.controller.eta) / float(sc.controller.phi)]
     q_axis = qs or [float(sc.estimator.process_noise) if sc.estimator is not None
                     and not args.perfect_state else math.nan]
-    rows = [dict(k_per_s=k, q_m2_s5=q, critical_tau_s=float(tc[i, j]))
-            for i, k in enumerate(k_axis) for j, q in enumerate(q_axis)]
-    _write_table(out / 'critical_tau.csv', rows)
+    tc = np.empty((len(k_axis), len(q_axis)))
+    rows: list[dict[str, Any]] = []
+    for i, k in enumerate(ks or [None]):
+        for j, q in enumerate(qs or [None]):
+            try:
+                bands: list[tuple[float, float]] | None = unstable_bands(
+                    sc, k=k, q=q, perfect_state=args.perfect_state, tau_max=args.tau_max)
+            except NoLinearEquilibrium:
+                bands = None       # no unsaturated equilibrium: NaN, as critical_tau_grid
+            tc[i, j] = math.nan if bands is None else bands[0][0] if bands else math.inf
+            rows.append(dict(k_per_s=k_axis[i], q_m2_s5=q_axis[j],
+                             critical_tau_s=float(tc[i, j]),
+                             unstable_bands_s='' if bands is None else ';'.join(
+                                 f'{lo:.6g}-{hi:.6g}' for lo, hi in bands),
+                             _bands=bands))
+    _write_table(out / 'critical_tau.csv',
+                 [{c: v for c, v in r.items() if not c.startswith('_')} for r in rows])
     state = 'perfect state' if args.perfect_state else 'Kalman filter'
     title = (f'{sc.name}: critical thruster lag of the linearised loop\n({state}; '
              f'plant {sc.plant_rate_hz:g} Hz, sonar {sc.sonar_rate_hz:g} Hz, '
@@ -238,12 +267,17 @@ def run(args: argparse.Namespace) -> int:
         rates_hz=dict(plant=sc.plant_rate_hz, sonar=sc.sonar_rate_hz,
                       control=sc.control_rate_hz),
         k_per_s=k_axis, q_m2_s5=q_axis,
-        critical_tau_s=[[r if math.isfinite(r) else str(r) for r in row] for row in tc.tolist()])
+        critical_tau_s=[[r if math.isfinite(r) else str(r) for r in row] for row in tc.tolist()],
+        unstable_bands_s=[None if r['_bands'] is None else
+                          [[lo, hi if math.isfinite(hi) else 'inf'] for lo, hi in r['_bands']]
+                          for r in rows])
     for row in rows:
         q_text = (f"q = {row['q_m2_s5']:8.4g} m^2/s^5" if math.isfinite(row['q_m2_s5'])
                   else 'perfect state')
+        bands_text = ('no equilibrium' if row['_bands'] is None
+                      else 'unstable for tau in ' + format_bands(row['_bands']))
         print(f"k = {row['k_per_s']:8.4g} 1/s   {q_text}   "
-              f"critical tau = {row['critical_tau_s']:.4f} s")
+              f"critical tau = {row['critical_tau_s']:.4f} s; {bands_text}")
     if args.overlay:
         base = with_overrides(sc, perfect_state=args.perfect_state)
         summary['overlay'] = overlay(base, Path(args.overlay), out,
