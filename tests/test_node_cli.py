@@ -31,6 +31,27 @@ def test_help_lists_every_parameter_with_units(exe):
     for spec in params:
         assert f'  {spec.name} (' in proc.stdout
     assert '[' in proc.stdout and 'read-only' in proc.stdout
+    # plain text: the docstring's reST markup is not shown raw
+    for markup in ('``', ':func:', ':mod:', ':class:', ':data:', ':meth:', '`'):
+        assert markup not in proc.stdout, markup
+
+
+@pytest.mark.process
+@pytest.mark.parametrize('exe', ['range_estimator', 'auv-servo'])
+def test_help_into_a_closed_pipe_ends_quietly(exe):
+    """`exe --help | head -1`: the reader is gone before the help is written; the command
+    ends without a traceback, as one killed by SIGPIPE would (128 + 13; argparse's help of
+    auv-servo exits 0 before its buffered text is flushed, and the flush is dropped)."""
+    import os
+    r, w = os.pipe()
+    os.close(r)                          # every write to w fails with EPIPE
+    try:
+        proc = subprocess.run([str(BIN / exe), '--help'], stdout=w, stderr=subprocess.PIPE,
+                              text=True, timeout=30)
+    finally:
+        os.close(w)
+    assert proc.stderr == '', proc.stderr
+    assert proc.returncode == (141 if exe == 'range_estimator' else 0), proc.returncode
 
 
 @pytest.mark.process

@@ -60,7 +60,8 @@ def exit_on_signal(prog: str) -> Iterator[None]:
 def run_entry(prog: str, load: Callable[[], Callable[[], int | None]]) -> NoReturn:
     """Exit with the status of ``load()()``: ``load`` imports (and may parse arguments) under
     :func:`exit_on_signal`, the command it returns runs with the interrupt exceptions; an
-    interrupt reaching here prints one line and exits 130 (SIGINT) or 143 (SIGTERM)."""
+    interrupt reaching here prints one line and exits 130 (SIGINT) or 143 (SIGTERM); a closed
+    stdout (a pipe whose reader ended) exits 141 without a traceback."""
     with exit_on_signal(prog):
         command = load()
     try:
@@ -68,6 +69,13 @@ def run_entry(prog: str, load: Callable[[], Callable[[], int | None]]) -> NoRetu
     except KeyboardInterrupt as exc:       # Terminated (SIGTERM) included
         print(interrupted_line(prog, exc), file=sys.stderr)
         code = interrupt_status(exc)
+    except BrokenPipeError:
+        # the reader of stdout went away (`--help | head`): end as a shell command killed by
+        # SIGPIPE does, quietly, with 128 + 13; stdout points at /dev/null so the
+        # interpreter's final flush does not raise again
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        code = 128 + signal.SIGPIPE
     # the work is done: an interrupt while the interpreter shuts down ends it at once
     handler = _exit_at_once(prog)
     for s in STOP_SIGNALS:

@@ -148,17 +148,19 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
     Invalid parameters given at start-up, a ``--params-file`` that is missing or malformed, ROS
     arguments rcl refuses, and (with ``strict_parameters:=true``) an override naming no
     declared parameter print one line ``prog: error: ...`` and exit 2. ``-h`` /
-    ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table.
+    ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table as plain
+text (:func:`auv_msgs_util.help_text.plain_text`: no reST markup).
     With ``bound_exit`` (a node executable's ``main``; not for a caller in a process that
     goes on) the process has :data:`TEARDOWN_TIMEOUT_S` from the shutdown to exit, interpreter
     exit included (:func:`arm_exit_watchdog`).
     """
     argv = list(sys.argv[1:] if args is None else args)
     if _wants_help(argv):
+        from auv_msgs_util.help_text import plain_text
         from auv_msgs_util.ros_params import COMMON_PARAMS, format_parameter_help
         print(f'usage: {prog} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] '
-              f'[-r FROM:=TO ...]]\n\n{description.strip()}\n\nparameters:\n'
-              f'{format_parameter_help(tuple(params) + COMMON_PARAMS)}')
+              f'[-r FROM:=TO ...]]\n\n{plain_text(description.strip())}\n\nparameters:\n'
+              f'{plain_text(format_parameter_help(tuple(params) + COMMON_PARAMS))}')
         return 0
     problem = ros_arguments_problem(argv)
     if problem is None:
