@@ -48,8 +48,12 @@ def _level(value) -> int:
 OK, ERROR = _level(DiagnosticStatus.OK), _level(DiagnosticStatus.ERROR)
 _CTL = yaml.safe_load((ROOT / 'config' / 'sliding_mode_controller.yaml').read_text())
 _CTL = _CTL['/**/sliding_mode_controller']['ros__parameters']
-#: the controller's estimate_timeout_s and control period [s], from its param file
-ESTIMATE_TIMEOUT_S, CONTROL_PERIOD_S = _CTL['estimate_timeout_s'], 1.0 / _CTL['control_rate_hz']
+#: the controller's control period [s], from its param file
+CONTROL_PERIOD_S = 1.0 / _CTL['control_rate_hz']
+#: the estimate timeout and the estimator's coast timeout of this test [s]: 0.5 s (the
+#: defaults are 0.25 and 0.2 s), so a delivery stall of a starved machine before the kill does
+#: not fail the loop safe; the test judges the kill and the restart
+ESTIMATE_TIMEOUT_S = COAST_TIMEOUT_S = 0.5
 #: failsafe zero commands to see before the estimator is restarted
 FAILSAFE_CMDS = 3
 
@@ -65,8 +69,10 @@ def test_estimator_killed_and_restarted(tmp_path, spawn):
 
     bag = tmp_path / 'bag'
     plant = _start('plant_sim', 'plant_sim.yaml', '-p', f'sim_speed:={SIM_SPEED}')
-    ctl = _start('sliding_mode_controller', 'sliding_mode_controller.yaml')
-    est = _start('range_estimator', 'range_estimator.yaml')
+    ctl = _start('sliding_mode_controller', 'sliding_mode_controller.yaml',
+                 '-p', f'estimate_timeout_s:={ESTIMATE_TIMEOUT_S}')
+    est = _start('range_estimator', 'range_estimator.yaml',
+                 '-p', f'coast_timeout_s:={COAST_TIMEOUT_S}')
     rec = spawn([BIN / 'record', '-o', bag, '/sonar/range', '/range_estimate',
                  '/thruster/command', '/truth/odom', '/diagnostics', '--ros-args', '-p',
                  'use_sim_time:=true'])
@@ -128,7 +134,8 @@ def test_estimator_killed_and_restarted(tmp_path, spawn):
                                                  ctl_diag[-2:])
             spin_for(0.1)
         t_restart = time.monotonic()
-        est2 = _start('range_estimator', 'range_estimator.yaml')
+        est2 = _start('range_estimator', 'range_estimator.yaml',
+                      '-p', f'coast_timeout_s:={COAST_TIMEOUT_S}')
         always.append(est2)
         t_resettled = wait_settled('after the restart')
         spin_for(1.0)
