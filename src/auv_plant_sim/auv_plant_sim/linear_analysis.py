@@ -255,12 +255,14 @@ def with_overrides(scenario: Scenario | str | Path, *, k: float | None = None,
 
 def unstable_bands(scenario: Scenario | str | Path, *, k: float | None = None,
                    q: float | None = None, perfect_state: bool = False,
-                   tau_max: float = 20.0, xtol: float = 1e-6) -> list[tuple[float, float]]:
+                   tau_max: float = 20.0, xtol: float = 1e-6,
+                   first_only: bool = False) -> list[tuple[float, float]]:
     """Every interval of thruster lag [s] over which the linearised loop is unstable.
 
     The spectral radius is scanned on ``0`` and 40 geometric points from 1 ms to ``tau_max``
     and each crossing of 1 refined by ``brentq`` (a band narrower than the scan's spacing,
-    about 27 % of its lag, can be missed). Parameters as :func:`critical_tau`.
+    about 27 % of its lag, can be missed). Parameters as :func:`critical_tau`; with
+    ``first_only`` the scan stops at the first band's start (its end is then NaN).
 
     Returns
     -------
@@ -279,6 +281,8 @@ def unstable_bands(scenario: Scenario | str | Path, *, k: float | None = None,
     prev_tau, prev_unstable = 0.0, margin(0.0) >= 0.0
     start: float | None = 0.0 if prev_unstable else None
     for tau in (float(t) for t in grid[1:]):
+        if first_only and start is not None:
+            return [(start, math.nan)]
         unstable = margin(tau) >= 0.0
         if unstable != prev_unstable:
             edge = float(brentq(margin, prev_tau, tau, xtol=xtol))
@@ -320,20 +324,14 @@ def critical_tau(scenario: Scenario | str | Path, *, k: float | None = None,
         Critical ``tau`` [s]; 0.0 if unstable already without lag, ``inf`` if stable up to
         ``tau_max``.
     """
-    sc = with_overrides(scenario, k=k, q=q, perfect_state=perfect_state)
+    return critical_tau_of(unstable_bands(scenario, k=k, q=q, perfect_state=perfect_state,
+                                          tau_max=tau_max, xtol=xtol, first_only=True))
 
-    def margin(tau: float) -> float:
-        return spectral_radius(sc.replace(plant=sc.plant.replace(tau=tau))) - 1.0
 
-    if margin(0.0) >= 0.0:
-        return 0.0
-    grid = np.concatenate(([0.0], np.geomspace(1e-3, tau_max, 40)))
-    prev = 0.0
-    for tau in grid[1:]:
-        if margin(float(tau)) >= 0.0:
-            return float(brentq(margin, prev, float(tau), xtol=xtol))
-        prev = float(tau)
-    return math.inf
+def critical_tau_of(bands: Sequence[tuple[float, float]] | None) -> float:
+    """The critical tau [s] of :func:`unstable_bands` ``bands``: the first band's start,
+    ``inf`` for no band, NaN for None (no unsaturated equilibrium)."""
+    return math.nan if bands is None else bands[0][0] if bands else math.inf
 
 
 def in_bands(tau: ArrayLike, bands: Sequence[tuple[float, float]]) -> np.ndarray:
@@ -360,17 +358,32 @@ def critical_tau_grid(scenario: Scenario | str | Path,
     an unsaturated equilibrium (:class:`NoLinearEquilibrium`, e.g. ``eta`` too small for the
     current-estimate error) are NaN.
     """
+    bands = unstable_bands_grid(scenario, k_values, q_values, perfect_state=perfect_state,
+                                tau_max=tau_max, first_only=True)
+    return np.array([[critical_tau_of(b) for b in row] for row in bands], dtype=float)
+
+
+def unstable_bands_grid(scenario: Scenario | str | Path,
+                        k_values: Iterable[float] | None = None,
+                        q_values: Iterable[float] | None = None, *,
+                        perfect_state: bool = False, tau_max: float = 20.0,
+                        first_only: bool = False) -> list[list[list[tuple[float, float]] | None]]:
+    """:func:`unstable_bands` over a ``k x q`` grid: ``[i][j]`` for ``k_values[i]``,
+    ``q_values[j]``, None where there is no unsaturated equilibrium. ``None`` for either axis
+    uses the scenario's value (an axis of length 1), as :func:`critical_tau_grid`."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     ks = [None] if k_values is None else [float(v) for v in k_values]
     qs = [None] if q_values is None else [float(v) for v in q_values]
-    out = np.empty((len(ks), len(qs)))
-    for i, k in enumerate(ks):
-        for j, q in enumerate(qs):
+    out: list[list[list[tuple[float, float]] | None]] = []
+    for k in ks:
+        row: list[list[tuple[float, float]] | None] = []
+        for q in qs:
             try:
-                out[i, j] = critical_tau(sc, k=k, q=q, perfect_state=perfect_state,
-                                         tau_max=tau_max)
+                row.append(unstable_bands(sc, k=k, q=q, perfect_state=perfect_state,
+                                          tau_max=tau_max, first_only=first_only))
             except NoLinearEquilibrium:
-                out[i, j] = math.nan
+                row.append(None)
+        out.append(row)
     return out
 
 
@@ -427,6 +440,7 @@ def overlay_boundary(ax: object, scenario: Scenario, x_field: str, x_values: Ite
 
 __all__ = ['NoLinearEquilibrium', 'Equilibrium', 'equilibrium', 'kalman_gain', 'monodromy',
            'spectral_radius', 'growth_rate', 'with_overrides', 'critical_tau',
-           'unstable_bands', 'in_bands', 'format_bands',
+           'unstable_bands', 'unstable_bands_grid', 'critical_tau_of', 'in_bands',
+           'format_bands',
            'critical_tau_grid', 'critical_tau_along', 'boundary_label', 'overlay_boundary',
            'BOUNDARY_FIELDS']

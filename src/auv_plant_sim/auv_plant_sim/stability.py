@@ -25,8 +25,9 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.closed_loop import SECTIONS, Scenario, load_scenario
-from auv_plant_sim.linear_analysis import (NoLinearEquilibrium, boundary_label, format_bands,
-                                            in_bands, unstable_bands, with_overrides)
+from auv_plant_sim.linear_analysis import (boundary_label, critical_tau_of, format_bands,
+                                            in_bands, unstable_bands, unstable_bands_grid,
+                                            with_overrides)
 from auv_plant_sim.stability_args import add_arguments as add_arguments     # re-exported
 
 K_FIELDS = ('controller.eta', 'controller.phi')
@@ -150,7 +151,7 @@ def overlay(sc: Scenario, sweep_dir: Path, out_dir: Path, *, perfect_state: bool
     xs = np.unique(x)
     bands = [unstable_bands(sc, perfect_state=perfect_state, tau_max=tau_max,
                             **{key: float(v)}) for v in xs]
-    tc = np.array([b[0][0] if b else math.inf for b in bands])
+    tc = np.array([critical_tau_of(b) for b in bands])
     at = np.searchsorted(xs, x)
     tc_at = tc[at]
     # the linearised verdict at each point: stable outside every unstable band (the loop
@@ -240,23 +241,15 @@ def run(args: argparse.Namespace) -> int:
     k_axis = ks or [float(sc.controller.eta) / float(sc.controller.phi)]
     q_axis = qs or [float(sc.estimator.process_noise) if sc.estimator is not None
                     and not args.perfect_state else math.nan]
-    tc = np.empty((len(k_axis), len(q_axis)))
-    rows: list[dict[str, Any]] = []
-    for i, k in enumerate(ks or [None]):
-        for j, q in enumerate(qs or [None]):
-            try:
-                bands: list[tuple[float, float]] | None = unstable_bands(
-                    sc, k=k, q=q, perfect_state=args.perfect_state, tau_max=args.tau_max)
-            except NoLinearEquilibrium:
-                bands = None       # no unsaturated equilibrium: NaN, as critical_tau_grid
-            tc[i, j] = math.nan if bands is None else bands[0][0] if bands else math.inf
-            rows.append(dict(k_per_s=k_axis[i], q_m2_s5=q_axis[j],
-                             critical_tau_s=float(tc[i, j]),
-                             unstable_bands_s='' if bands is None else ';'.join(
-                                 f'{lo:.6g}-{hi:.6g}' for lo, hi in bands),
-                             _bands=bands))
-    _write_table(out / 'critical_tau.csv',
-                 [{c: v for c, v in r.items() if not c.startswith('_')} for r in rows])
+    grid = unstable_bands_grid(sc, ks, qs, perfect_state=args.perfect_state,
+                               tau_max=args.tau_max)
+    tc = np.array([[critical_tau_of(b) for b in row] for row in grid], dtype=float)
+    points = [(k, q, grid[i][j]) for i, k in enumerate(k_axis) for j, q in enumerate(q_axis)]
+    rows = [dict(k_per_s=k, q_m2_s5=q, critical_tau_s=critical_tau_of(b),
+                 unstable_bands_s='' if b is None else ';'.join(
+                     f'{lo:.6g}-{hi:.6g}' for lo, hi in b))
+            for k, q, b in points]
+    _write_table(out / 'critical_tau.csv', rows)
     state = 'perfect state' if args.perfect_state else 'Kalman filter'
     title = (f'{sc.name}: critical thruster lag of the linearised loop\n({state}; '
              f'plant {sc.plant_rate_hz:g} Hz, sonar {sc.sonar_rate_hz:g} Hz, '
@@ -268,14 +261,14 @@ def run(args: argparse.Namespace) -> int:
                       control=sc.control_rate_hz),
         k_per_s=k_axis, q_m2_s5=q_axis,
         critical_tau_s=[[r if math.isfinite(r) else str(r) for r in row] for row in tc.tolist()],
-        unstable_bands_s=[None if r['_bands'] is None else
-                          [[lo, hi if math.isfinite(hi) else 'inf'] for lo, hi in r['_bands']]
-                          for r in rows])
-    for row in rows:
+        unstable_bands_s=[None if b is None else
+                          [[lo, hi if math.isfinite(hi) else 'inf'] for lo, hi in b]
+                          for _, _, b in points])
+    for row, (_, _, b) in zip(rows, points):
         q_text = (f"q = {row['q_m2_s5']:8.4g} m^2/s^5" if math.isfinite(row['q_m2_s5'])
                   else 'perfect state')
-        bands_text = ('no equilibrium' if row['_bands'] is None
-                      else 'unstable for tau in ' + format_bands(row['_bands']))
+        bands_text = ('no equilibrium' if b is None
+                      else 'unstable for tau in ' + format_bands(b))
         print(f"k = {row['k_per_s']:8.4g} 1/s   {q_text}   "
               f"critical tau = {row['critical_tau_s']:.4f} s; {bands_text}")
     if args.overlay:
