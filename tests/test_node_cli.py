@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,7 +43,6 @@ def test_help_into_a_closed_pipe_ends_quietly(exe):
     """`exe --help | head -1`: the reader is gone before the help is written; the command
     ends without a traceback, as one killed by SIGPIPE would (128 + 13; argparse's help of
     auv-servo exits 0 before its buffered text is flushed, and the flush is dropped)."""
-    import os
     r, w = os.pipe()
     os.close(r)                          # every write to w fails with EPIPE
     try:

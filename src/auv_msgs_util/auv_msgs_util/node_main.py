@@ -149,7 +149,7 @@ def run_node(factory: Callable[[], Node], prog: str, args: Sequence[str] | None 
     arguments rcl refuses, and (with ``strict_parameters:=true``) an override naming no
     declared parameter print one line ``prog: error: ...`` and exit 2. ``-h`` /
     ``--help`` (before ``--ros-args``) prints ``description`` and the parameter table as plain
-text (:func:`auv_msgs_util.help_text.plain_text`: no reST markup).
+    text (:func:`auv_msgs_util.help_text.plain_text`: no reST markup).
     With ``bound_exit`` (a node executable's ``main``; not for a caller in a process that
     goes on) the process has :data:`TEARDOWN_TIMEOUT_S` from the shutdown to exit, interpreter
     exit included (:func:`arm_exit_watchdog`).
