@@ -12,9 +12,9 @@ Of repeated runs the best value is kept (the fastest, as in bench_graph).
 
 Usage::
 
-    .venv/bin/python benchmarks/compare_revisions.py [--base REV] [--base-dir DIR]
+    .venv/bin/python tools/compare_revisions.py [--base REV] [--base-dir DIR]
         [--quick] [--repeats N] [--only bench_graph,demo] [--out out/bench/compare.json]
-    .venv/bin/python benchmarks/compare_revisions.py --retable out/bench/compare.json
+    .venv/bin/python tools/compare_revisions.py --retable out/bench/compare.json
 
 Prints one table (figure, unit, base, current, current/base, verdict with the direction of
 "better") and writes it with every raw value to ``out/bench/compare.json``. Wall-clock figures
@@ -38,7 +38,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-RUN_ALL = Path(__file__).resolve().parent / 'run_all.py'
+RUN_ALL = Path(__file__).resolve().parents[1] / 'benchmarks' / 'run_all.py'
 sys.path.insert(0, str(RUN_ALL.parent))
 from run_all import jsonable  # noqa: E402  (one copy, also used by the child below)
 
@@ -469,7 +469,7 @@ def main(argv: list[str] | None = None) -> int:
                                    text=True).strip()
     dirty = bool(subprocess.check_output(['git', '-C', str(ROOT), 'status', '--porcelain',
                                           '--untracked-files=no'], text=True).strip())
-    command = 'python benchmarks/compare_revisions.py ' + ' '.join(argv or sys.argv[1:])
+    command = 'python tools/compare_revisions.py ' + ' '.join(argv or sys.argv[1:])
     changes = ' (+ uncommitted changes)' if dirty else ''
     print(f'\n$ {command.strip()}\nbase {args.base}, current {head}{changes}'
           f', {repeats} interleaved repeat(s), quick={args.quick}, load average '

@@ -9,7 +9,7 @@ native stacks from ``gdb`` where installed, then SIGKILL). The stderr of every s
 clean, and any gdb output, is kept in ``--out``. Slow (about 5 s a stop) and not part of
 ``make bench``.
 
-Usage: ``.venv/bin/python benchmarks/stop_loop.py [--stops N] [--out DIR]``.
+Usage: ``.venv/bin/python tools/stop_loop.py [--stops N] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         odd = {n: e for n, e in ended.items() if e != 'clean'}
         if odd:
             print(f'stop {k}: {odd}', flush=True)
-    print(f'command: .venv/bin/python benchmarks/stop_loop.py --stops {args.stops}\n'
+    print(f'command: .venv/bin/python tools/stop_loop.py --stops {args.stops}\n'
           f'{args.stops} stops of the three nodes together, {3 * args.stops} process exits: '
           + ', '.join(f'{n} {what}' for what, n in sorted(tally.items()))
           + f'; logs of the others in {args.out}')

@@ -1,4 +1,4 @@
-"""The table and verdict logic of benchmarks/compare_revisions.py (no benchmark runs here)."""
+"""The table and verdict logic of tools/compare_revisions.py (no benchmark runs here)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 
 pytestmark = pytest.mark.pure
 
-PATH = Path(__file__).resolve().parents[1] / 'benchmarks' / 'compare_revisions.py'
+PATH = Path(__file__).resolve().parents[1] / 'compare_revisions.py'
 _spec = importlib.util.spec_from_file_location('compare_revisions', PATH)
 assert _spec is not None and _spec.loader is not None
 cr = importlib.util.module_from_spec(_spec)
