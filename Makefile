@@ -12,12 +12,12 @@ VENV_PREFIX := $(abspath $(VENV))
 export AMENT_PREFIX_PATH := $(if $(AMENT_PREFIX_PATH),$(if $(findstring $(VENV_PREFIX),$(AMENT_PREFIX_PATH)),$(AMENT_PREFIX_PATH),$(AMENT_PREFIX_PATH):$(VENV_PREFIX)),$(VENV_PREFIX))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo lint test test-evidence test-pure test-graph test-process bench reproduce paper-docs colcon docs clean help
+.PHONY: setup demo lint test test-evidence test-pure test-graph test-process bench reproduce paper-docs colcon param-docs clean help
 
 help:
-	@echo "make setup      create .venv and install pinned dependencies + the three packages (idempotent)"
+	@echo "make setup      create .venv, install requirements/{runtime,test,dev}.txt + the three packages (idempotent)"
 	@echo "make demo       run the main job (writes into $(OUT)/)"
-	@echo "make lint       ruff (src tests benchmarks docs) and mypy (the files mypy.ini lists)"
+	@echo "make lint       ruff (src tests benchmarks tools) and mypy (the files mypy.ini lists)"
 	@echo "make test       the fast gate: every test but the long evidence ones, parallel (pytest-xdist)"
 	@echo "make test-evidence the long evidence tests (seed ensembles, the paper's claims, long fuzz)"
 	@echo "make test-pure  the pure tier: no rclpy Context, no other process (cores, bags, sweeps)"
@@ -27,13 +27,17 @@ help:
 	@echo "make reproduce  reproduce the paper's Figures 3-10 into $(OUT)/paper"
 	@echo "make paper-docs copy $(OUT)/paper/summary.json to docs/ and regenerate the paper tables from it"
 	@echo "make colcon     colcon build the three ament_python packages into install/"
-	@echo "make docs       regenerate the README's parameter tables from the nodes' declarations"
+	@echo "make param-docs regenerate the README's parameter tables from the nodes' declarations"
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt constraints.txt $(addsuffix /setup.py,$(PKGS))
+# requirements/runtime.txt: what the packages import; test.txt: the tests' extra readers and
+# references; dev.txt: lint and colcon. constraints.txt pins everything they pull in.
+REQS := requirements/runtime.txt requirements/test.txt requirements/dev.txt
+
+$(STAMP): $(REQS) constraints.txt $(addsuffix /setup.py,$(PKGS))
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --disable-pip-version-check -r requirements.txt -c constraints.txt
+	$(BIN)/python -m pip install -q --disable-pip-version-check $(addprefix -r ,$(REQS)) -c constraints.txt
 	$(BIN)/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation $(addprefix -e ,$(PKGS))
 	@touch $@
 
@@ -45,10 +49,10 @@ reproduce: setup
 	$(BIN)/auv-servo reproduce --out $(OUT)/paper
 
 paper-docs: setup
-	$(BIN)/python -m auv_plant_sim.paper_docs $(OUT)/paper/summary.json
+	$(BIN)/python tools/paper_docs.py $(OUT)/paper/summary.json
 
 lint: setup
-	$(BIN)/ruff check src tests benchmarks docs
+	$(BIN)/ruff check src tests benchmarks tools
 	$(BIN)/mypy
 
 # JOBS: pytest-xdist workers, one more than the cores (the process tests spend much of their time
@@ -69,8 +73,8 @@ bench: setup
 colcon: setup
 	. $(BIN)/activate && colcon build --base-paths src --build-base build --install-base install
 
-docs: setup
-	$(BIN)/python -m auv_plant_sim.param_docs README.md
+param-docs: setup
+	$(BIN)/python tools/param_docs.py README.md
 
 clean:
 	rm -rf build install log $(OUT) .pytest_cache
