@@ -16,9 +16,18 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <!-- Python dependencies (rosdep keys of rosdistro's rosdep/python.yaml; pinned for pip in
+       requirements/runtime.txt) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs zstandard from requirements/runtime.txt -->
   <exec_depend>python3-zstandard</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs lz4 from requirements/runtime.txt -->
+  <exec_depend>python3-lz4</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs mcap from requirements/runtime.txt -->
+  <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs foxglove-sdk from requirements/runtime.txt -->
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -13,8 +13,10 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
+  <!-- Python dependencies (rosdep keys of rosdistro's rosdep/python.yaml; pinned for pip in
+       requirements/runtime.txt and requirements/test.txt) -->
   <exec_depend>python3-numpy</exec_depend>
-  <test_depend>python3-filterpy</test_depend>
+  <test_depend>python3-filterpy-pip</test_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>
