@@ -20,6 +20,9 @@ from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import Writer
 
+from auv_msgs_util.mcap_compat import (finalize_chunk, record_buffer, writer_chunk_builder,
+                                       writer_chunk_size, writer_statistics)
+
 __all__ = ['BackgroundSync', 'FastWriter', 'MESSAGE_PREFIX']
 
 #: opcode, record length, channel id, sequence, log time, publish time (the Message record
@@ -32,16 +35,16 @@ _MESSAGE = int(Opcode.MESSAGE)
 class FastWriter(Writer):
     """``mcap.writer.Writer`` (chunked) with a short ``add_message`` (see module docstring).
 
-    The stock writer's private state is reached through its name-mangled attributes
-    (``_Writer__...``, mcap 1.6 as pinned in ``constraints.txt``); the byte-identity test
-    fails if a new mcap version changes them.
+    The stock writer's private state is reached through :mod:`auv_msgs_util.mcap_compat`
+    (mcap 1.6 as pinned in ``constraints.txt``); the byte-identity test fails if a new mcap
+    version changes it.
     """
 
     def __init__(self, output: Any, **kwargs: Any) -> None:
         super().__init__(output, **kwargs)
-        self._stats: Any = self._Writer__statistics   # type: ignore[attr-defined]
-        self._chunk: Any = self._Writer__chunk_builder   # type: ignore[attr-defined]
-        self._chunk_limit = int(self._Writer__chunk_size)   # type: ignore[attr-defined]
+        self._stats: Any = writer_statistics(self)
+        self._chunk: Any = writer_chunk_builder(self)
+        self._chunk_limit = writer_chunk_size(self)
         if self._chunk is None:
             raise ValueError('FastWriter needs chunking (use_chunking=True)')
         self._pack = MESSAGE_PREFIX.pack
@@ -61,7 +64,7 @@ class FastWriter(Writer):
             chunk.message_start_time = log_time
         if log_time > chunk.message_end_time:
             chunk.message_end_time = log_time
-        buffer = chunk.record_writer._buffer
+        buffer = record_buffer(chunk.record_writer)
         offset = buffer.tell()
         index = chunk.message_indices.get(channel_id)
         if index is None:
@@ -73,7 +76,7 @@ class FastWriter(Writer):
                                 log_time, publish_time))
         buffer.write(data)
         if offset + MESSAGE_PREFIX.size + len(data) > self._chunk_limit:
-            self._Writer__finalize_chunk()   # type: ignore[attr-defined]
+            finalize_chunk(self)
 
 
 class BackgroundSync:

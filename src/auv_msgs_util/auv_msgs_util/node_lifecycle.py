@@ -23,6 +23,8 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 
 from auv_msgs_util.clock_watch import CLOCK_WATCH_PERIOD_S, WARN, ClockWatch, node_label
+from auv_msgs_util.rclpy_compat import (available_transition_ids, change_state_service,
+                                        destroy_lifecycle_state_machine, lifecycle_state_label)
 from auv_msgs_util.ros_params import ParamSpec
 
 AUTOSTART = ParamSpec('autostart', True, 'Configure and activate at start-up; false waits in '
@@ -56,7 +58,7 @@ def destroy_state_machine(node: LifecycleNode) -> None:
     the node object's reference cycles. A second node of the same name on the domain (the next
     graph in one process, ``ros2 lifecycle set``) then met a dead ``change_state`` server.
     """
-    node._state_machine.destroy_when_not_in_use()
+    destroy_lifecycle_state_machine(node)
 
 
 def time_source(node: Node) -> str:
@@ -135,7 +137,7 @@ def shutdown(node: Node, reason: str) -> None:
     transition (the controller sends its last zero command there)."""
     node.get_logger().info(f'shutting down: {reason}')
     if isinstance(node, LifecycleNode) and node.context.ok():
-        label = _state_label(node)
+        label = lifecycle_state_label(node)
         if label in ('unconfigured', 'inactive', 'active'):
             node.trigger_shutdown()
 
@@ -143,24 +145,18 @@ def shutdown(node: Node, reason: str) -> None:
 def _guard_change_state(node: LifecycleNode) -> None:
     # rclpy's change_state service raises RCLError inside the executor (ending the node's
     # spin) for a transition id the current state does not have; answer success=false.
-    service = node._service_change_state
+    service = change_state_service(node)
     handle = service.callback
 
     def checked(request: Any, response: Any) -> Any:
         if not request.transition.label:
-            available = {t[0] for t in node._state_machine.available_transitions}
+            available = available_transition_ids(node)
             if request.transition.id not in available:
                 node.get_logger().warn(
                     f'refused transition id {request.transition.id} in state '
-                    f'{_state_label(node)}: available {sorted(available)}')
+                    f'{lifecycle_state_label(node)}: available {sorted(available)}')
                 response.success = False
                 return response
         return handle(request, response)
 
     service.callback = checked
-
-
-def _state_label(node: LifecycleNode) -> str:
-    # rclpy exposes the state only through its services; the state machine holds it.
-    state: Any = node._state_machine.current_state
-    return str(state[1])

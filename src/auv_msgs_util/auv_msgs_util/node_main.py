@@ -13,11 +13,11 @@ from typing import Any, Callable, Sequence
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.rclpy_compat import rcl_error_class
 
 # A node's teardown (executor, node, context) and exit normally take well under a second; past
 # this, the middleware is taken to be hung in it and the process ends anyway (status 1).
@@ -111,7 +111,7 @@ def _init_or_problem(args: Sequence[str] | None) -> str | None:
         try:
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
             problem = None
-        except _rclpy.RCLError as exc:
+        except rcl_error_class() as exc:
             problem = rcl_error_line(exc)
         finally:
             os.dup2(saved, 2)

@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.rclpy_compat import allows_undeclared_parameters, parameter_overrides
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
@@ -139,6 +140,12 @@ def unknown_parameter_message(node_name: str, name: str, declared: Iterable[str]
     return f'unknown parameter {name!r} for {node_name}; {hint}'
 
 
+def _declared_names(node: Node) -> list[str]:
+    # every declared name: no prefix filter, DEPTH_RECURSIVE (0)
+    names: list[str] = node.list_parameters([], 0).names
+    return names
+
+
 def check_parameter_overrides(node: Node, strict: bool) -> list[str]:
     """Report start-up overrides of ``node`` that name no declared parameter; return the lines.
 
@@ -146,8 +153,8 @@ def check_parameter_overrides(node: Node, strict: bool) -> list[str]:
     parameter file), so other nodes' sections are never seen here. Each unknown name is one
     WARN; with ``strict`` a ``ValueError`` carries them all in one line instead.
     """
-    declared = set(node._parameters)
-    unknown = sorted(set(getattr(node, '_parameter_overrides', {})) - declared)
+    declared = set(_declared_names(node))
+    unknown = sorted(set(parameter_overrides(node)) - declared)
     lines = [unknown_parameter_message(node.get_fully_qualified_name(), name, declared)
              for name in unknown]
     if lines and strict:
@@ -167,7 +174,7 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
     A string parameter whose override is not among its ``choices`` raises ``ValueError``.
     """
     values = {}
-    overrides = getattr(node, '_parameter_overrides', {})
+    overrides = parameter_overrides(node)
     specs = tuple(specs)
     names = {s.name for s in specs}
     for spec in specs + tuple(c for c in COMMON_PARAMS if c.name not in names):
@@ -207,9 +214,9 @@ def install_parameter_handlers(node: Node, specs: Sequence[ParamSpec],
     def pre_set(parameters: list[Parameter]) -> list[Parameter]:
         out = []
         for param in parameters:
-            if not node.has_parameter(param.name) and not node._allow_undeclared_parameters:
+            if not node.has_parameter(param.name) and not allows_undeclared_parameters(node):
                 message = unknown_parameter_message(node.get_fully_qualified_name(),
-                                                    param.name, node._parameters)
+                                                    param.name, _declared_names(node))
                 node.get_logger().warning(message + ' (set refused)')
                 raise UnknownParameterError(message)
             spec = by_name.get(param.name)
