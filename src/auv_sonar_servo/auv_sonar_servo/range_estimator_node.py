@@ -166,14 +166,40 @@ class RangeEstimatorNode(LifecycleNode):
     def estimator(self, value: RangeEstimator) -> None:
         self.pipeline.estimator = value
 
-    # counters of the pipeline, as plain ints (received includes returns ignored inactive)
-    received = property(lambda self: int(self.pipeline.counts['received']) + self.ignored)
-    processed = property(lambda self: int(self.pipeline.counts['processed']))
-    published = property(lambda self: int(self.pipeline.counts['published']))
-    identical_run = property(lambda self: int(self.pipeline.identical_run))
-    screened = property(lambda self: {k: int(self.pipeline.counts[k]) for k in SCREENED_NAMES})
-    #: the counts of the returns taken in (auv_sonar_servo.return_counts.COUNT_NAMES)
-    return_counts = property(lambda self: self.tally.counts())
+    # -- read-only counters (what an in-process runner and the tests read) -----------------
+    @property
+    def received(self) -> int:
+        """Returns received since start (``sonar/range``), those ignored while not active
+        included."""
+        return int(self.pipeline.counts['received']) + self.ignored
+
+    @property
+    def processed(self) -> int:
+        """Returns past the screening (in order, not flooding) that the filter stepped on."""
+        return int(self.pipeline.counts['processed'])
+
+    @property
+    def published(self) -> int:
+        """Estimates published on ``range_estimate``."""
+        return int(self.pipeline.counts['published'])
+
+    @property
+    def identical_run(self) -> int:
+        """Bit-identical finite ranges in a row among the returns past the screening (the
+        frozen-sonar check)."""
+        return int(self.pipeline.identical_run)
+
+    @property
+    def screened(self) -> dict[str, int]:
+        """Returns dropped before the filter, by reason
+        (``estimator_pipeline.SCREENED_NAMES``: foreign, out_of_order, flood)."""
+        return {k: int(self.pipeline.counts[k]) for k in SCREENED_NAMES}
+
+    @property
+    def return_counts(self) -> dict[str, int]:
+        """The counts of the returns taken in, from the statuses published on
+        ``range_estimator/return_status`` (``return_counts.COUNT_NAMES``)."""
+        return self.tally.counts()
 
     # -- lifecycle -----------------------------------------------------------------------
     def _transition_log(self, text: str) -> None:

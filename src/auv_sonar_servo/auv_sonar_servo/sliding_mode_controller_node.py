@@ -150,7 +150,7 @@ class SlidingModeControllerNode(LifecycleNode):
         self.pipeline = ControllerPipeline(SlidingModeParams(**{k: v[k] for k in LAW_FIELDS}),
                                            1.0 / v['control_rate_hz'], v['estimate_timeout_s'])
         p = self.controller.params
-        self.setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
+        self._setpoint = check_setpoint(v['setpoint'], p.min_standoff, p.max_standoff)
         self.setpoint_source = SOURCE_PARAMETER     # where self.setpoint came from
         self._setting_from_topic = False    # True while _on_setpoint sets the parameter
         self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
@@ -164,7 +164,7 @@ class SlidingModeControllerNode(LifecycleNode):
         self.estimate: tuple[int, float, float] | None = None   # stamp ns, x, xdot
         self.estimates_received = 0
         self.failsafe_reason: str | None = 'no estimate yet'
-        self.failsafe_cycles = 0
+        self._failsafe_cycles = 0
         self.cycles = 0
         self._last_cycle_ns: int | None = None   # time of the newest control cycle
         self._diagnostics_due = False            # held for the cycle of this tick
@@ -316,6 +316,17 @@ class SlidingModeControllerNode(LifecycleNode):
     estimate_timeout_s = property(lambda self: self.pipeline.estimate_timeout_s)
 
     @property
+    def setpoint(self) -> float:
+        """The setpoint in use [m, target frame] (the ``setpoint`` parameter or the last
+        accepted ``/setpoint``; ``setpoint_source`` says which)."""
+        return self._setpoint
+
+    @property
+    def failsafe_cycles(self) -> int:
+        """Control cycles since start that sent the failsafe zero command."""
+        return self._failsafe_cycles
+
+    @property
     def controller(self) -> SlidingModeController:
         """The pipeline's sliding-mode law (assignable: replaces the pipeline's law)."""
         return self.pipeline.controller
@@ -366,7 +377,7 @@ class SlidingModeControllerNode(LifecycleNode):
             self.get_logger().info(f'setpoint {x:g} m accepted after {self.refusal_burst} '
                                    'refused /setpoint messages')
         self.refusal_burst = 0
-        self.setpoint = x
+        self._setpoint = x
         self.setpoint_source = source
 
     def control_step(self) -> None:
@@ -384,7 +395,7 @@ class SlidingModeControllerNode(LifecycleNode):
             self._log_failsafe(reason)
         if out is None:
             self.failsafe_reason = reason
-            self.failsafe_cycles += 1
+            self._failsafe_cycles += 1
             command.header.stamp = self.get_clock().now().to_msg()
             command.velocity = [0.0]
             self.command_pub.publish(command)
