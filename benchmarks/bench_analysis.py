@@ -121,7 +121,7 @@ def _odom_x_offset(data: bytes) -> int:
 
 def run(quick: bool = False) -> dict:
     """Synthesise the bag and time ``analyze_bag`` (metrics only, then with plots)."""
-    from auv_plant_sim.analysis import analyze_bag
+    from auv_plant_sim.analysis.cli import analyze_bag
     n = 100_000 if quick else 1_000_000
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'bench_bag'

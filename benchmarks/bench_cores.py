@@ -4,7 +4,7 @@
     Python, in vehicle-steps per second (one vehicle-step = one plant tick of one scenario).
     Two variants: perfect state (plant + controller) and full (plant + sonar + estimator +
     controller). The scalar run is shorter and scaled by its step count.
-(c) The full closed loop: ``simulate`` on the numpy path and compiled (auv_plant_sim.fused,
+(c) The full closed loop: ``simulate`` on the numpy path and compiled (auv_plant_sim.sim.compiled,
     1 and 2 processes), and as ``auv-servo sweep`` runs it (1 and 2 processes), with the
     largest difference in final position from the numpy path.
 (b) One RangeEstimator step (predict+update) versus filterpy's KalmanFilter predict()+update() on
@@ -36,7 +36,8 @@ def _best_of(fn, repeat):
 
 
 def bench_closed_loop(quick: bool) -> list[dict]:
-    from auv_plant_sim.closed_loop import Scenario, simulate
+    from auv_plant_sim.scenario.model import Scenario
+    from auv_plant_sim.sim.engine import simulate
 
     batch = 1000 if quick else 10_000
     duration = 6.0 if quick else 60.0
@@ -62,8 +63,8 @@ def bench_closed_loop(quick: bool) -> list[dict]:
 
 
 def _engine_case(quick: bool) -> tuple:
-    from auv_plant_sim.closed_loop import load_scenario
-    from auv_plant_sim.overrides import apply_overrides
+    from auv_plant_sim.scenario.model import load_scenario
+    from auv_plant_sim.scenario.overrides import apply_overrides
 
     duration = 6.0 if quick else 60.0
     etas = (0.1524, 0.3048, 0.6096, 0.9144)
@@ -75,13 +76,13 @@ def _engine_case(quick: bool) -> tuple:
 
 def _warm(quick: bool) -> None:
     # a worker process: import and load (or compile) the compiled loop before the clock runs
-    from auv_plant_sim import fused
+    from auv_plant_sim.sim import compiled as fused
     base = _engine_case(quick)[0]
     fused.simulate(base.replace(duration_s=0.1), (2,), record=False, seed=[1, 2])
 
 
 def _half(quick: bool, part: int) -> tuple:
-    from auv_plant_sim.closed_loop import simulate
+    from auv_plant_sim.sim.engine import simulate
     _, etas, seed_list, sc = _engine_case(quick)
     half = seed_list[part * len(seed_list) // 2:(part + 1) * len(seed_list) // 2]
     t0 = time.perf_counter()
@@ -96,7 +97,8 @@ def _wait(_: int) -> int:
 
 def bench_engine(quick: bool) -> dict:
     """The full closed loop (sonar + estimator + controller + plant): ``simulate`` on one batch
-    on the numpy path and compiled (:mod:`auv_plant_sim.fused`) in this process, compiled on 2
+    on the numpy path and compiled (:mod:`auv_plant_sim.sim.compiled`) in this process, compiled
+    on 2
     processes (half the seeds each, started and warmed before the clock), and as
     ``auv-servo sweep`` runs it (one run per (point, seed), the metrics computed in the chunk)
     on 1 and 2 processes; the largest difference of the final position [m] from the numpy
@@ -108,8 +110,8 @@ def bench_engine(quick: bool) -> dict:
 
     import pyarrow.parquet as pq
 
-    from auv_plant_sim.closed_loop import simulate
-    from auv_plant_sim.sweep import SweepSpec, sweep
+    from auv_plant_sim.sim.engine import simulate
+    from auv_plant_sim.sweep.runner import SweepSpec, sweep
 
     base, etas, seed_list, sc = _engine_case(quick)
     seeds, duration = len(seed_list), base.duration_s

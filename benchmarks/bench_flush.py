@@ -21,8 +21,8 @@ from pathlib import Path
 
 import auv_msgs_util.recorder as recorder_mod
 from auv_msgs_util.rosbag2_mcap import read_bag_info
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.graph.run import run_scenario
 
 from auv_msgs_util.ros_domain import isolate_process
 

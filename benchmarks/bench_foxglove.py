@@ -33,9 +33,9 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim import graph as graph_module
-from auv_plant_sim.graph import Graph
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.graph import graph as graph_module
+from auv_plant_sim.graph.graph import Graph
 
 from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ
 from auv_msgs_util.ros_domain import isolate_process

@@ -26,10 +26,10 @@ import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Iterator  # noqa: E402
 
-from auv_plant_sim.closed_loop import load_scenario  # noqa: E402
+from auv_plant_sim.scenario.model import load_scenario  # noqa: E402
 from auv_msgs_util import recorder  # noqa: E402
-from auv_plant_sim import graph  # noqa: E402
-from auv_plant_sim.run_graph import run_scenario  # noqa: E402
+from auv_plant_sim.graph import graph  # noqa: E402
+from auv_plant_sim.graph.run import run_scenario  # noqa: E402
 
 COMMAND = '.venv/bin/python benchmarks/bench_graph.py'
 

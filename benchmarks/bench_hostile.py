@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tests'))   # the test's lockstep harness (one copy, in tests/)
 from test_hostile import Hostile, flood_attack, run_hostile  # noqa: E402
 
-from auv_plant_sim.closed_loop import load_scenario  # noqa: E402
+from auv_plant_sim.scenario.model import load_scenario  # noqa: E402
 
 COMMAND = '.venv/bin/python benchmarks/bench_hostile.py'
 

@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.sweep import SweepSpec, build_points, sweep
-from auv_plant_sim.sweep_engines import batch_malloc
-from auv_plant_sim.sweep_plan import history_bytes_per_run, makespan, plan_chunks
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sweep.runner import SweepSpec, build_points, sweep
+from auv_plant_sim.sweep.memory import batch_malloc
+from auv_plant_sim.sweep.plan import history_bytes_per_run, makespan, plan_chunks
 
 COMMAND = '.venv/bin/python benchmarks/bench_sweep.py'
 

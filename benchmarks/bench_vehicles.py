@@ -16,8 +16,8 @@ from auv_msgs_util.ros_domain import isolate_process
 DOMAIN_LEASE = isolate_process()  # a ROS domain no other process uses, localhost only
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
-from auv_plant_sim.closed_loop import load_scenario  # noqa: E402
-from auv_plant_sim.run_graph import run_scenario  # noqa: E402
+from auv_plant_sim.scenario.model import load_scenario  # noqa: E402
+from auv_plant_sim.graph.run import run_scenario  # noqa: E402
 
 COMMAND = '.venv/bin/python benchmarks/bench_vehicles.py'
 FLEET_SIZES = (1, 2, 4, 8)

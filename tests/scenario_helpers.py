@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from auv_plant_sim.closed_loop import Scenario, load_scenario
+from auv_plant_sim.scenario.model import Scenario, load_scenario
 
 
 def quiet_scenario(**changes: Any) -> Scenario:
@@ -16,12 +16,12 @@ def quiet_scenario(**changes: Any) -> Scenario:
 
 def run_graph(sc: Scenario, bag: Any = None, **kw: Any) -> Any:
     """``sc`` through the node graph in an rclpy Context of its own (shut down after it),
-    recorded to ``bag`` if given; the :class:`~auv_plant_sim.run_graph.RunResult` (``kw`` goes
-    to :func:`~auv_plant_sim.run_graph.run_scenario`)."""
+    recorded to ``bag`` if given; the :class:`~auv_plant_sim.graph.run.RunResult` (``kw`` goes
+    to :func:`~auv_plant_sim.graph.run.run_scenario`)."""
     import rclpy
     from rclpy.context import Context
 
-    from auv_plant_sim.run_graph import run_scenario
+    from auv_plant_sim.graph.run import run_scenario
 
     ctx = Context()
     rclpy.init(context=ctx)
@@ -47,7 +47,7 @@ def estimator_node_values(sc: Scenario) -> dict[str, Any]:
 def run_recorded(bag: Any, duration_s: float = 6.0, **kw: Any) -> tuple[Any, dict[str, list]]:
     """``sonar_spikes`` for ``duration_s`` through the node graph in a Context of its own,
     recorded to ``bag``: the run's result and the bag's messages by topic, in file order
-    (``kw`` goes to :func:`~auv_plant_sim.run_graph.run_scenario`)."""
+    (``kw`` goes to :func:`~auv_plant_sim.graph.run.run_scenario`)."""
     from auv_msgs_util.rosbag2_mcap import iter_messages
 
     result = run_graph(load_scenario('sonar_spikes').replace(duration_s=duration_s), bag, **kw)

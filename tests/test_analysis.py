@@ -14,7 +14,7 @@ from rclpy.context import Context
 
 from auv_msgs_util.bag_common import BagError
 from auv_msgs_util.cdr import decode_joint_state, decode_odometry, decode_range
-from auv_plant_sim.analysis import analyze_bag
+from auv_plant_sim.analysis.cli import analyze_bag
 from auv_msgs_util.rosbag2_mcap import iter_messages
 from auv_plant_sim.cli import main
 
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.graph
 
 @pytest.fixture(scope='module')
 def run_bag(tmp_path_factory):
-    from auv_plant_sim.closed_loop import load_scenario
+    from auv_plant_sim.scenario.model import load_scenario
     from scenario_helpers import run_graph
     tmp = tmp_path_factory.mktemp('analysis')
     result = run_graph(load_scenario('paper_step').replace(duration_s=20.0), tmp / 'bag')

@@ -26,8 +26,8 @@ from hypothesis import strategies as st
 from rclpy.context import Context
 
 from auv_plant_sim import cli
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.graph.run import run_scenario
 
 BIN = Path(sys.executable).parent
 MAGIC = b'\x89MCAP0\r\n'

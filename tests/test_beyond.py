@@ -16,10 +16,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from auv_plant_sim import beyond
-from auv_plant_sim.beyond import FT
-from auv_plant_sim.closed_loop import load_scenario, simulate
-from auv_plant_sim.sweep import SweepSpec, sweep
+from auv_plant_sim.paper import beyond
+from auv_plant_sim.paper.beyond import FT
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.sweep.runner import SweepSpec, sweep
 from auv_sonar_servo.lag_compensation import compensate, thrust_model_step
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams
 from scenario_helpers import run_graph
@@ -151,7 +152,7 @@ def test_fixed_tau_hat_over_by_up_to_2x_settles_without_noise():
 def test_fixed_tau_hat_from_0_6_to_2_tau_is_stable_in_every_seed():
     """16 seeds x 200 s per point, tau_hat fixed at 0.6 and 2 x the plant lag, tau = 1, 2 and
     4 s: every run stable by the sweep's rule (stability_verdict, 3 windows of 20 s)."""
-    from auv_plant_sim.stability_verdict import STABLE, stability_verdict
+    from auv_plant_sim.sweep.verdict import STABLE, stability_verdict
     noise_std = 0.5 * FT / np.sqrt(3.0)
     for tau, r in _fixed_lag_runs((1.0, 2.0, 4.0), (0.6, 2.0), 16, 200.0).items():
         x = np.moveaxis(np.asarray(r.x), 0, -1)
@@ -171,7 +172,7 @@ def test_lag_bank_identifies_the_plant_lag_from_a_quarter_to_four_times_the_prio
     """Perfect state, the 10 ft step: the online estimate (prior 1 s) is within 10 % of the
     plant's lag (1 .. 4 s) by 10 s and stays there in station keeping (the excitation gate
     holds it)."""
-    from auv_plant_sim.dynamics import initial_state, plant_step
+    from auv_plant_sim.plant.dynamics import initial_state, plant_step
     taus = np.array([0.25, 0.5, 1.0, 2.0, 4.0])
     sc = beyond.noisy_case(1.0, **beyond.LAG_CONTROLLER)
     plant = sc.plant.replace(tau=taus)
@@ -391,7 +392,7 @@ def test_graph_publishes_and_records_the_lag_estimate(tmp_path):
     from sensor_msgs.msg import JointState
 
     from auv_msgs_util.rosbag2_mcap import iter_messages
-    from auv_plant_sim.analysis import analyze_bag
+    from auv_plant_sim.analysis.cli import analyze_bag
     from auv_sonar_servo.lag_estimator import ESTIMATE_NAMES
 
     base = load_scenario('beyond_lag_tau1')
@@ -432,7 +433,7 @@ def test_default_graph_publishes_no_lag_estimate(tmp_path):
     """The paper's law (adaptive off): no message on /controller/lag_estimate, the
     controller's /diagnostics keys as before, no lag entry or plot in the analysis."""
     from auv_msgs_util.rosbag2_mcap import read_bag_info
-    from auv_plant_sim.analysis import analyze_bag
+    from auv_plant_sim.analysis.cli import analyze_bag
 
     sc = load_scenario('paper_step').replace(duration_s=5.0)
     run_graph(sc, tmp_path / 'bag')

@@ -60,7 +60,7 @@ def test_help_imports_no_heavy_package(argv):
 @pytest.mark.process
 def test_top_level_help_lists_every_command_and_run_help_the_shipped_scenarios():
     from auv_plant_sim import cli
-    from auv_plant_sim.closed_loop import available_scenarios
+    from auv_plant_sim.scenario.files import available_scenarios
     top = _help_imports(['--help'])['help']
     assert all(name in top for name in cli.COMMANDS)
     run = ' '.join(_help_imports(['run', '--help'])['help'].split())
@@ -69,11 +69,15 @@ def test_top_level_help_lists_every_command_and_run_help_the_shipped_scenarios()
 
 @pytest.mark.pure
 def test_light_argument_modules_agree_with_their_implementations():
-    from auv_plant_sim import (graph, paper_ensemble, paper_robustness, reproduce,
-                               reproduce_args, run_args)
+    from auv_plant_sim.graph import graph
+    from auv_plant_sim.paper import ensemble as paper_ensemble
+    from auv_plant_sim.paper import robustness as paper_robustness
+    from auv_plant_sim.paper import cases, figures
+    from auv_plant_sim.paper import args as reproduce_args
+    from auv_plant_sim.graph import args as run_args
     # the --cases help lists the names of the cases reproduce builds, in the same order
-    assert reproduce_args.PAPER_CASE_NAMES == tuple(reproduce.PAPER_CASES)
-    assert reproduce.FIGURES is reproduce_args.FIGURES
+    assert reproduce_args.PAPER_CASE_NAMES == tuple(cases.PAPER_CASES)
+    assert figures.FIGURES is reproduce_args.FIGURES
     # one copy of each default shown in a --help (the heavy modules import it)
     assert graph.STALL_TIMEOUT_S is run_args.STALL_TIMEOUT_S
     assert paper_ensemble.ENSEMBLE_SEEDS is reproduce_args.ENSEMBLE_SEEDS

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from auv_plant_sim import cli
-from auv_plant_sim.analysis import bag_labels
+from auv_plant_sim.analysis.cli import bag_labels
 
 
 def _old_run(out: Path) -> dict[str, bytes]:

@@ -197,7 +197,7 @@ def test_the_watch_follows_a_remapped_clock_topic(context, capfd):
 def test_a_plant_on_sim_time_warns_too(context, capfd):
     """Every vehicle node gets the watch (it comes with ``declare_parameters``), the plant
     that follows /clock included: here it is one of the two publishers itself."""
-    from auv_plant_sim.plant_sim_node import PlantSimNode
+    from auv_plant_sim.plant.node import PlantSimNode
     plant = PlantSimNode(context=context, parameter_overrides=[
         Parameter('use_sim_time', value=True), Parameter('publish_clock', value=True)])
     other = _clock_publisher(context, 'plant_sim', namespace='/sim2')

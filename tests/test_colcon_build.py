@@ -68,8 +68,8 @@ def test_installed_auv_servo_runs_from_the_install_space(workspace, tmp_path):
 
 @pytest.mark.pure
 def test_config_is_found_next_to_an_installed_copy(tmp_path):
-    from auv_plant_sim.closed_loop import config_search_path
-    module = tmp_path / 'prefix/lib/python3.11/site-packages/auv_plant_sim/closed_loop.py'
+    from auv_plant_sim.scenario.files import config_search_path
+    module = tmp_path / 'prefix/lib/python3.11/site-packages/auv_plant_sim/sim/numpy_loop.py'
     path = config_search_path(module, prefixes=os.pathsep.join(['/a', '/b']))
     assert path[0] == tmp_path / 'prefix/share/auv_plant_sim/config'
     assert path[-2:] == [Path('/a/share/auv_plant_sim/config'),

@@ -11,7 +11,7 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
-from auv_plant_sim.graph_setup import direct_time_source
+from auv_plant_sim.graph.setup import direct_time_source
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 
 pytestmark = pytest.mark.graph

@@ -1,4 +1,4 @@
-"""Tests of the surge-dynamics core :mod:`auv_plant_sim.dynamics`.
+"""Tests of the surge-dynamics core :mod:`auv_plant_sim.plant.dynamics`.
 
 The fixed-step integrator (RK4 on ``x, u`` with the exact zero-order-hold thrust lag) is
 checked against an adaptive high-order reference solver, against the paper's identified
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from auv_plant_sim.dynamics import (
-    ALPHA_SI, BETA_SI, SurgeParams, bollard_thrust, clip_propeller_speed, ground_speed,
-    initial_state, surge_derivatives, surge_step, thrust_newtons)
+from auv_plant_sim.plant.dynamics import (ALPHA_SI, BETA_SI, SurgeParams, bollard_thrust,
+                                          clip_propeller_speed, ground_speed, initial_state,
+                                          surge_derivatives, surge_step, thrust_newtons)
 
 pytestmark = pytest.mark.pure
 

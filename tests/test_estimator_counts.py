@@ -13,10 +13,10 @@ from __future__ import annotations
 import pytest
 
 from auv_msgs_util.ros_domain import acquire_domain
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.analysis_series import load_series
-from auv_plant_sim.reestimate import reestimate
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.analysis.series import load_series
+from auv_plant_sim.analysis.reestimate import reestimate
+from auv_plant_sim.graph.run import run_scenario
 from scenario_helpers import estimator_node_values
 
 #: The names every tool reports (auv_sonar_servo.return_counts.COUNT_NAMES).

@@ -20,9 +20,9 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.context import Context
 
-from auv_plant_sim.plant_sim_node import WINDOW_FIELDS, flatten_windows
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.graph import Graph
+from auv_plant_sim.plant.node import WINDOW_FIELDS, flatten_windows
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.graph.graph import Graph
 from auv_msgs_util.ros_params import stamp_to_ns
 
 pytestmark = pytest.mark.graph
@@ -397,8 +397,8 @@ def test_frozen_is_invalid_makes_the_filter_coast_and_the_controller_fail_safe()
     import rclpy as _rclpy
     from rclpy.context import Context as _Context
 
-    from auv_plant_sim.closed_loop import load_scenario as _load
-    from auv_plant_sim.graph import Graph as _Graph
+    from auv_plant_sim.scenario.model import load_scenario as _load
+    from auv_plant_sim.graph.graph import Graph as _Graph
 
     sc = _load('frozen_sonar').replace(duration_s=40.0)
     ctx = _Context()

@@ -30,10 +30,10 @@ from websockets.sync.client import connect
 
 from auv_msgs_util.foxglove_bridge import is_loopback, split_parameter_name
 from auv_msgs_util.rosbag2_mcap import message_definition
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.graph import Graph
-from auv_plant_sim.graph_setup import GRAPH_TOPICS
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.graph.graph import Graph
+from auv_plant_sim.graph.setup import GRAPH_TOPICS
+from auv_plant_sim.graph.run import run_scenario
 
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']   # what the app offers
 _MSG = struct.Struct('<BIQ')       # opcode 1, subscription id, log time [ns]

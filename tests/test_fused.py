@@ -1,4 +1,4 @@
-"""The compiled closed loop (auv_plant_sim.fused) against the numpy path of
+"""The compiled closed loop (auv_plant_sim.sim.compiled) against the numpy path of
 closed_loop.simulate: the same histories and counts, bit for bit, over the scenarios it runs;
 the scenarios it does not run go to the numpy path (engine='auto') or are refused (compiled)."""
 
@@ -7,10 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from auv_plant_sim import fused
-from auv_plant_sim.closed_loop import (AUTO_COMPILED_VEHICLES, CONTROL_RATE, SONAR_RATE,
-                                       load_scenario, simulate)
-from auv_plant_sim.overrides import apply_overrides
+from auv_plant_sim.sim import compiled as fused
+from auv_plant_sim.sim.engine import AUTO_COMPILED_VEHICLES, simulate
+from auv_plant_sim.sim.result import CONTROL_RATE, SONAR_RATE
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.scenario.overrides import apply_overrides
 
 pytestmark = pytest.mark.pure
 

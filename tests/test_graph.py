@@ -17,9 +17,10 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
-from auv_plant_sim.closed_loop import load_scenario, simulate
-from auv_plant_sim.graph import Graph
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.graph.graph import Graph
+from auv_plant_sim.graph.run import run_scenario
 from auv_sonar_servo.estimator_pipeline import ScreeningParams
 from scenario_helpers import quiet_scenario
 

@@ -27,8 +27,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Range
 
 from auv_msgs_util.ros_params import ns_to_stamp, stamp_to_ns
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.graph import Graph
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.graph.graph import Graph
 from auv_sonar_servo.estimator_pipeline import ScreeningParams
 from process_helpers import exit_ok
 

@@ -18,7 +18,7 @@ from auv_msgs_util import ros_domain
 from auv_msgs_util.ros_domain import (DomainUnavailableError, acquire_domain, bound_udp_ports,
                                       describe_foreign, domain_in_use, domain_ports,
                                       foreign_publishers, parse_domain_id, user_domain)
-from auv_plant_sim.graph_setup import OWNED_TOPICS
+from auv_plant_sim.graph.setup import OWNED_TOPICS
 from process_helpers import exit_ok
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -270,9 +270,9 @@ def test_shared_domain_run_refuses_a_foreign_publisher_but_not_a_setpoint_publis
     from rclpy.context import Context
     from sensor_msgs.msg import Range
 
-    from auv_plant_sim.closed_loop import load_scenario
-    from auv_plant_sim.graph import ForeignPublisherError
-    from auv_plant_sim.run_graph import run_scenario
+    from auv_plant_sim.scenario.model import load_scenario
+    from auv_plant_sim.graph.graph import ForeignPublisherError
+    from auv_plant_sim.graph.run import run_scenario
     user, graph_ctx = Context(), Context()
     rclpy.init(context=user)
     rclpy.init(context=graph_ctx)

@@ -13,11 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from auv_plant_sim import linear_analysis as la
+from auv_plant_sim.analysis import linear as la
 from auv_plant_sim.cli import main
-from auv_plant_sim.closed_loop import load_scenario, simulate
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
 from auv_sonar_servo.range_estimator import RangeEstimator
-from auv_plant_sim.reproduce import PAPER_CASES
+from auv_plant_sim.paper.cases import PAPER_CASES
 
 
 @pytest.fixture(scope='module')
@@ -253,8 +254,8 @@ def test_overlay_boundary_draws_the_critical_tau_of_each_column():
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from auv_plant_sim.linear_analysis import (boundary_label, critical_tau,
-                                                 critical_tau_along, overlay_boundary)
+    from auv_plant_sim.analysis.linear import (boundary_label, critical_tau, critical_tau_along,
+                                               overlay_boundary)
     sc = load_scenario('paper_step')
     etas = [0.3048, 0.6096]
     fig, ax = plt.subplots()

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from auv_msgs_util.metrics import format_settling, settling_band, step_response_metrics
+from auv_plant_sim.metrics.step import format_settling, settling_band, step_response_metrics
 
 pytestmark = pytest.mark.pure
 

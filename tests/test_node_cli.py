@@ -25,7 +25,7 @@ def test_help_lists_every_parameter_with_units(exe):
                           timeout=30)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith(f'usage: {exe}')
-    module = {'plant_sim': 'auv_plant_sim.plant_sim_node',
+    module = {'plant_sim': 'auv_plant_sim.plant.node',
               'range_estimator': 'auv_sonar_servo.range_estimator_node',
               'sliding_mode_controller': 'auv_sonar_servo.sliding_mode_controller_node'}[exe]
     params = __import__(module, fromlist=['PARAMS']).PARAMS

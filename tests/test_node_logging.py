@@ -15,7 +15,7 @@ import pytest
 from rclpy.parameter import Parameter
 
 from auv_msgs_util.state_changes import ENTERED, LEFT, StateChanges
-from auv_plant_sim.plant_sim_node import PlantSimNode
+from auv_plant_sim.plant.node import PlantSimNode
 from lifecycle_harness import ControllerRig, Driver, EstimatorRig, log_lines
 from process_helpers import exit_ok
 

@@ -29,7 +29,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
-from auv_plant_sim.analysis_series import load_series
+from auv_plant_sim.analysis.series import load_series
 from auv_msgs_util.rosbag2_mcap import iter_messages
 
 pytestmark = pytest.mark.process

@@ -50,7 +50,7 @@ import importlib
 for name in {MODULES!r}:
     importlib.import_module(name)
 try:
-    import auv_plant_sim.closed_loop
+    import auv_plant_sim.sim.numpy_loop
 except ImportError:
     pass
 else:

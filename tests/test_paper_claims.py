@@ -1,4 +1,4 @@
-"""The paper's claims judged over seed ensembles (auv_plant_sim.paper_claims, paper_judge).
+"""The paper's claims judged over seed ensembles (auv_plant_sim.paper.claims, paper_judge).
 
 A reduced ensemble (8 seeds x 120 s per noisy case, the size ``auv-servo reproduce --seeds 8
 --window 120`` runs) keeps the suite fast; the claims asserted here hold at that size. The
@@ -13,15 +13,16 @@ import math
 import numpy as np
 import pytest
 
-from auv_msgs_util.units import FT_TO_M
+from auv_plant_sim.paper.units import FT_TO_M
 from auv_plant_sim import cli
-from auv_plant_sim.linear_analysis import critical_tau
-from auv_plant_sim.paper_claims import (CLAIMS, NO_FRACTION, YES_FRACTION, clamp_offset,
+from auv_plant_sim.analysis.linear import critical_tau
+from auv_plant_sim.paper.claims import (CLAIMS, NO_FRACTION, YES_FRACTION, clamp_offset,
                                         clamp_threshold, drag_mismatch, verdict)
-from auv_plant_sim.paper_ensemble import run_ensemble
-from auv_plant_sim.paper_judge import judge, stability_story
-from auv_plant_sim.paper_robustness import fragility, variant_cases
-from auv_plant_sim.reproduce import PAPER_CASES, reproduce, run_case
+from auv_plant_sim.paper.ensemble import run_ensemble
+from auv_plant_sim.paper.judge import judge, stability_story
+from auv_plant_sim.paper.robustness import fragility, variant_cases
+from auv_plant_sim.paper.cases import PAPER_CASES, run_case
+from auv_plant_sim.paper.reproduce import reproduce
 
 pytestmark = [pytest.mark.pure, pytest.mark.evidence]
 

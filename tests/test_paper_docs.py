@@ -10,10 +10,12 @@ import json
 
 import pytest
 
-from auv_plant_sim import paper_docs
-from auv_plant_sim.paper_claims import CLAIMS
-from auv_plant_sim.paper_robustness import ROBUST_FACTORS, ROBUST_PARAMS
-from auv_plant_sim.reproduce import PAPER_CASES
+from tools_loader import load_tool
+from auv_plant_sim.paper.claims import CLAIMS
+from auv_plant_sim.paper.robustness import ROBUST_FACTORS, ROBUST_PARAMS
+from auv_plant_sim.paper.cases import PAPER_CASES
+
+paper_docs = load_tool('paper_docs')
 
 REPO = paper_docs.REPO
 

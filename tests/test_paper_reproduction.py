@@ -13,12 +13,14 @@ import math
 import numpy as np
 import pytest
 
-from auv_msgs_util.units import FT_TO_M
+from auv_plant_sim.paper.units import FT_TO_M
 from auv_plant_sim import cli
-from auv_plant_sim.closed_loop import simulate
-from auv_plant_sim.reproduce import (
-    FIGURES, PAPER_CASES, SUMMARY_KEYS, fig8_reference, reproduce, run_case, summarize,
-    validate_cases)
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.paper.args import FIGURES
+from auv_plant_sim.paper.reproduce import reproduce
+from auv_plant_sim.paper.cases import (PAPER_CASES, SUMMARY_KEYS, run_case, summarize,
+                                       validate_cases)
+from auv_plant_sim.paper.figures import fig8_reference
 
 pytestmark = [pytest.mark.pure, pytest.mark.evidence]
 

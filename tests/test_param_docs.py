@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from auv_plant_sim import param_docs
+from tools_loader import load_tool
+
+param_docs = load_tool('param_docs')
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

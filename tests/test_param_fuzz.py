@@ -38,11 +38,11 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 
-from auv_plant_sim import plant_sim_node
-from auv_plant_sim.plant_sim_node import PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS
+from auv_plant_sim.plant import node as plant_sim_node
+from auv_plant_sim.plant.node import PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS
 from auv_sonar_servo import range_estimator_node, sliding_mode_controller_node
 from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
-from auv_plant_sim.graph import Graph
+from auv_plant_sim.graph.graph import Graph
 from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS
 from scenario_helpers import quiet_scenario
 

@@ -2,7 +2,7 @@
 ``auv-servo reestimate`` of the graph's own bag agree on every shipped scenario.
 
 All three run the same pure pipelines (``estimator_pipeline``, ``controller_pipeline``,
-``auv_plant_sim.dynamics.plant_step``), so the counts are identical and the estimates equal to
+``auv_plant_sim.plant.dynamics.plant_step``), so the counts are identical and the estimates equal to
 1e-9 m. Stamp disorder is included: the simulated sonar stamps its returns with the plant
 node's own rule (``SonarModel.stamp_ns``). Foreign frames / radiation types and floods come
 from other publishers, not from a sonar model, so no scenario (and no simulation) has them;
@@ -16,9 +16,11 @@ import pytest
 
 from auv_msgs_util.cdr import decode_odometry
 from auv_msgs_util.rosbag2_mcap import iter_messages
-from auv_plant_sim.closed_loop import available_scenarios, load_scenario, simulate
-from auv_plant_sim.reestimate import reestimate
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.scenario.files import available_scenarios
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.analysis.reestimate import reestimate
+from auv_plant_sim.graph.run import run_scenario
 from scenario_helpers import estimator_node_values
 
 KEYS = ('accepted', 'rejected', 'invalid', 'reacquired', 'out_of_order', 'published')

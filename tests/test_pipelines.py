@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from auv_msgs_util.errors import UserError
-from auv_plant_sim.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, substeps_for,
-                                    surge_step)
+from auv_plant_sim.plant.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, substeps_for,
+                                          surge_step)
 from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS, ControllerPipeline,
                                                  failsafe_reason)
 from auv_sonar_servo.estimator_pipeline import (ACCEPTED, FLOOD, FOREIGN, INVALID,
@@ -151,5 +151,5 @@ def test_core_validation_errors_are_user_errors():
 @pytest.mark.process
 def test_importing_the_pipelines_does_not_import_rclpy():
     code = ('import sys, auv_sonar_servo.estimator_pipeline, auv_sonar_servo.controller_pipeline,'
-            ' auv_plant_sim.dynamics; sys.exit("rclpy" in sys.modules)')
+            ' auv_plant_sim.plant.dynamics; sys.exit("rclpy" in sys.modules)')
     assert subprocess.run([sys.executable, '-c', code]).returncode == 0

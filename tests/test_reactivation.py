@@ -20,8 +20,9 @@ import pytest
 import rclpy
 from rclpy.context import Context
 
-from auv_plant_sim.closed_loop import load_scenario, simulate
-from auv_plant_sim.graph import Graph
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.graph.graph import Graph
 from auv_sonar_servo.estimator_pipeline import (INITIALIZED, REACQUIRED, REJECTED, ERROR,
                                                 EstimatorPipeline, ScreeningParams, SonarReturn,
                                                 diagnostic_report)

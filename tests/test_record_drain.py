@@ -13,8 +13,8 @@ import pytest
 from rclpy.serialization import deserialize_message
 
 from auv_msgs_util.recorder import import_message_type
-from auv_plant_sim import graph
-from auv_plant_sim.closed_loop import load_scenario
+from auv_plant_sim.graph import graph
+from auv_plant_sim.scenario.model import load_scenario
 from disk_helpers import fill_disk_at
 from scenario_helpers import run_recorded
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from auv_plant_sim import graph
+from auv_plant_sim.graph import graph
 from auv_sonar_servo.estimator_pipeline import ScreeningParams
 from scenario_helpers import run_recorded
 

@@ -198,7 +198,7 @@ def test_sigterm_to_play_ends_it_cleanly(tmp_path, spawn) -> None:
 
 @pytest.mark.graph
 def test_reestimate_stopped_early_leaves_a_complete_prefix(tmp_path) -> None:
-    from auv_plant_sim.reestimate import load_params, reestimate
+    from auv_plant_sim.analysis.reestimate import load_params, reestimate
     src = tmp_path / 'R'
     assert cli.main(['run', '--duration', '3', '--out', str(src)]) == 0
     calls = {'n': 0}

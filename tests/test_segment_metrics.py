@@ -6,9 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from auv_msgs_util.metrics import (SETTLING_RULE, segment_metrics, setpoint_changes,
-                                   step_response_metrics)
-from auv_plant_sim.closed_loop import load_scenario, scenario_metrics, simulate
+from auv_plant_sim.metrics.step import (SETTLING_RULE, segment_metrics, setpoint_changes,
+                                        step_response_metrics)
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.metrics.run import scenario_metrics
+from auv_plant_sim.sim.engine import simulate
 
 #: paper_step with the setpoint moved from -2 m to -3 m at 30 s (a 1 m step toward the target)
 EVENT = {'t': 30.0, 'setpoint_m': -3.0}
@@ -118,7 +120,7 @@ def test_a_setpoint_event_gives_one_segment_per_setpoint_in_the_simulation(event
 def test_the_sweep_settles_by_the_rule_of_run(tmp_path):
     import pyarrow.parquet as pq
 
-    from auv_plant_sim.sweep import SweepSpec, sweep
+    from auv_plant_sim.sweep.runner import SweepSpec, sweep
     spec = SweepSpec(scenario='paper_step', grid=(('plant.tau', (0.0,)),), seeds=2,
                      duration_s=20.0, window_s=2.0)
     summary = sweep(spec, tmp_path, plots=False)
@@ -135,7 +137,7 @@ def test_the_sweep_settles_by_the_rule_of_run(tmp_path):
 
 @pytest.mark.graph
 def test_run_and_analyze_give_the_same_segments(tmp_path):
-    from auv_plant_sim.analysis import analyze_bag
+    from auv_plant_sim.analysis.cli import analyze_bag
     from scenario_helpers import run_graph
     sc = load_scenario('paper_step').replace(duration_s=45.0, events=(EVENT,))
     result = run_graph(sc, tmp_path / 'bag')

@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from auv_plant_sim.dynamics import SurgeParams, initial_state, surge_step
-from auv_plant_sim.sonar import SonarParams
-from auv_plant_sim.closed_loop import Scenario, simulate
+from auv_plant_sim.plant.dynamics import SurgeParams, initial_state, surge_step
+from auv_plant_sim.plant.sonar import SonarParams
+from auv_plant_sim.scenario.model import Scenario
+from auv_plant_sim.sim.engine import simulate
 from auv_sonar_servo.sliding_mode import (
     SlidingModeController, SlidingModeParams, boundary_layer, control_law, integrate_error,
     sat, sliding_surface)

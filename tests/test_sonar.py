@@ -1,4 +1,4 @@
-"""Tests of the sonar model :mod:`auv_plant_sim.sonar`: seeding, noise statistics, faults,
+"""Tests of the sonar model :mod:`auv_plant_sim.plant.sonar`: seeding, noise statistics, faults,
 range limits (REP-117 codes) and parameter validation."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from auv_plant_sim.sonar import (
-    SonarModel, SonarParams, uniform_noise_amplitude_for_variance, window_list)
+from auv_plant_sim.plant.sonar import (SonarModel, SonarParams,
+                                       uniform_noise_amplitude_for_variance, window_list)
 
 pytestmark = pytest.mark.pure
 

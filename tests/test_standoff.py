@@ -22,10 +22,12 @@ from geometry_msgs.msg import PointStamped
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from auv_plant_sim.sonar import SonarParams
-from auv_plant_sim.closed_loop import Scenario, config_dir, load_scenario, simulate
-from auv_plant_sim.graph import Graph
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.plant.sonar import SonarParams
+from auv_plant_sim.scenario.model import Scenario, load_scenario
+from auv_plant_sim.scenario.files import config_dir
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.graph.graph import Graph
+from auv_plant_sim.graph.run import run_scenario
 from auv_sonar_servo.sliding_mode import SlidingModeController, SlidingModeParams, control_law
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
                                       check_setpoint, check_setpoint_frame, reference_step)

@@ -15,15 +15,16 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from auv_msgs_util.metrics import step_response_metrics
+from auv_plant_sim.metrics.step import step_response_metrics
 from auv_plant_sim import cli
-from auv_plant_sim.closed_loop import load_scenario, simulate
-from auv_plant_sim.overrides import apply_overrides, parse_sets
-from auv_plant_sim.sonar import RowStreams
-from auv_plant_sim.stability_verdict import STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES
-from auv_plant_sim.sweep import SweepSpec, build_points, run_chunk, run_metrics, sweep
-from auv_plant_sim.sweep_engines import ChunkProgress, DaskEngine, quiet_shutdown
-from auv_plant_sim.sweep_plan import makespan, plan_chunks
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.scenario.overrides import apply_overrides, parse_sets
+from auv_plant_sim.plant.sonar import RowStreams
+from auv_plant_sim.sweep.verdict import STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES
+from auv_plant_sim.sweep.runner import SweepSpec, build_points, run_chunk, run_metrics, sweep
+from auv_plant_sim.sweep.engines import ChunkProgress, DaskEngine, quiet_shutdown
+from auv_plant_sim.sweep.plan import makespan, plan_chunks
 
 BIN = Path(sys.executable).parent
 TINY = ['--grid', 'plant.tau=0,0.8', '--grid', 'controller.eta=0.3048,0.6096',
@@ -149,7 +150,7 @@ def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again()
     # And the LocalCluster's workers run without the threads that woke every 10-100 ms for the
     # GIL (profiler, event-loop tick, monitors); this process's dask config is left as it was.
     import distributed  # noqa: F401  (its config defaults)
-    from auv_plant_sim.sweep_engines import LOCAL_CLUSTER_CONFIG, worker_config
+    from auv_plant_sim.sweep.engines import LOCAL_CLUSTER_CONFIG, worker_config
     before = worker_config(None)   # this process's values of the keys
     engine = DaskEngine(workers=1, scheduler=None)
     try:
@@ -171,7 +172,7 @@ def test_dask_workers_keep_batch_temporaries_instead_of_faulting_them_in_again()
 def test_jobs_pool_processes_run_with_the_batch_malloc_settings():
     # the compiled closed loop leaves a chunk mostly its metrics' temporaries: with glibc's
     # default settings a 7,824-run chunk faulted in 463,000 pages and took 1.65x as long
-    from auv_plant_sim.sweep_engines import PoolEngine, pool_batch_malloc
+    from auv_plant_sim.sweep.engines import PoolEngine, pool_batch_malloc
     engine = PoolEngine(1)
     try:
         assert engine.executor.submit(pool_batch_malloc).result(timeout=120) is True
@@ -189,7 +190,7 @@ def test_a_visited_scheduler_keeps_no_plugin_of_ours_after_the_sweep():
     # --scheduler: the workers run the sweep with the batch malloc settings, and workers
     # that join the (shared) cluster after it do not get them
     from dask.distributed import Client, LocalCluster
-    from auv_plant_sim.dask_worker import BatchMallocPlugin
+    from auv_plant_sim.sweep.dask_worker import BatchMallocPlugin
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host='127.0.0.1',
                       dashboard_address=':0') as cluster, Client(cluster) as owner:
         engine = DaskEngine(workers=None, scheduler=cluster.scheduler_address)
@@ -518,7 +519,7 @@ def test_run_set_through_the_node_graph_gives_the_sweep_point(tmp_path):
 @pytest.mark.pure
 @pytest.mark.parametrize('noise_model', ['uniform', 'gaussian'])
 def test_sonar_seed_rows_draw_like_single_sonars(noise_model):
-    from auv_plant_sim.sonar import SonarModel, SonarParams
+    from auv_plant_sim.plant.sonar import SonarModel, SonarParams
     params = SonarParams(noise_model=noise_model, noise_amplitude=0.2, spike_probability=0.2,
                          dropout_probability=0.05, bad_value_probability=0.1)
     seeds = [3, 11, 4]

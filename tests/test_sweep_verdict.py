@@ -1,4 +1,4 @@
-"""The sweep's stability verdict (:mod:`auv_plant_sim.stability_verdict`): an oscillation above
+"""The sweep's stability verdict (:mod:`auv_plant_sim.sweep.verdict`): an oscillation above
 the noise floor is never stable, a run too short to decide is undetermined (with a duration
 that decides it), and the simulated verdicts agree with the linearised loop away from its
 boundary."""
@@ -14,12 +14,12 @@ import pytest
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim import cli
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.linear_analysis import critical_tau
-from auv_plant_sim.stability_verdict import (FLOOR_NOISE_SIGMAS, STABLE, UNDETERMINED,
-                                             UNSTABLE, stability_verdict)
-from auv_plant_sim.sweep import SweepSpec, build_points, run_chunk, run_metrics, sweep
-from auv_plant_sim.sweep_cli import undetermined_warning
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.analysis.linear import critical_tau
+from auv_plant_sim.sweep.verdict import (FLOOR_NOISE_SIGMAS, STABLE, UNDETERMINED, UNSTABLE,
+                                         stability_verdict)
+from auv_plant_sim.sweep.runner import SweepSpec, build_points, run_chunk, run_metrics, sweep
+from auv_plant_sim.sweep.cli import undetermined_warning
 
 #: The reproduced point: tau = 1.3 s, eta = 0.1524 m/s^2 (k = eta/phi = 0.5 /s).
 REPRO = (('plant.tau', (1.3,)), ('controller.eta', (0.1524,)))

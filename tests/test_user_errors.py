@@ -6,7 +6,8 @@ import pytest
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.node_main import run_node
-from auv_plant_sim import cli, reproduce
+from auv_plant_sim import cli
+from auv_plant_sim.paper import reproduce
 
 
 def _raiser(exc: BaseException):
@@ -63,7 +64,7 @@ def test_node_main_bad_parameter_is_exit_2_and_a_bug_propagates(capfd):
 def test_a_rate_that_does_not_divide_the_plant_rate_is_refused_by_one_rule(rate):
     # the scenario and the plant node share require_divider: the same words for both
     from auv_msgs_util.validation import require_divider
-    from auv_plant_sim.closed_loop import Scenario
+    from auv_plant_sim.scenario.model import Scenario
     line = f'sonar_rate_hz = {rate} is not allowed: must divide plant_rate_hz = 100.0 (Hz)'
     with pytest.raises(UserError) as scenario_error:
         Scenario(sonar_rate_hz=rate)

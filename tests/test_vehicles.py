@@ -19,18 +19,18 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Range
 
-from auv_plant_sim.analysis import analyze_bag
+from auv_plant_sim.analysis.cli import analyze_bag
 from auv_msgs_util.namespaces import (namespaces_in, node_section, resolve_frame_prefix,
                                       split_topic, topic_in)
 from process_helpers import play_bag_fast
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import iter_messages, read_bag_info
 from auv_plant_sim import cli
-from auv_plant_sim.closed_loop import load_scenario, scenario_from_dict
-from auv_plant_sim.fleet import fleet_size, vehicle_scenarios
-from auv_plant_sim.reestimate import ReestimateError, reestimate, resolve_params
-from auv_plant_sim.graph import Graph
-from auv_plant_sim.run_graph import run_scenario
+from auv_plant_sim.scenario.model import load_scenario, scenario_from_dict
+from auv_plant_sim.graph.fleet import fleet_size, vehicle_scenarios
+from auv_plant_sim.analysis.reestimate import ReestimateError, reestimate, resolve_params
+from auv_plant_sim.graph.graph import Graph
+from auv_plant_sim.graph.run import run_scenario
 from auv_sonar_servo.screening import ScreeningExplainer, frame_mismatch
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -89,7 +89,7 @@ def run_once(python: str, tree: Path, repeats: int, profile_lines: int = 0,
     env['AMENT_PREFIX_PATH'] = str(Path(python).resolve().parents[1])
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     # run_graph lives in auv_plant_sim after the split (173456e), in auv_sonar_servo before
-    pkg = ('auv_plant_sim' if (tree / 'src/auv_plant_sim/auv_plant_sim/run_graph.py').is_file()
+    pkg = ('auv_plant_sim' if (tree / 'src/auv_plant_sim/auv_plant_sim/graph/run.py').is_file()
            else 'auv_sonar_servo')
     args = [python, '-c', CHILD, pkg, str(repeats), str(profile_lines), str(int(record))]
     proc = subprocess.run(args, env=env, cwd=tree, capture_output=True, text=True,

@@ -30,7 +30,7 @@ def _read(src: str, bag: str, what: str) -> None:
         sys.path.insert(0, str(Path(src) / sub))
     t0 = time.perf_counter()
     if what == 'analyze':
-        from auv_plant_sim.analysis import analyze_bag
+        from auv_plant_sim.analysis.cli import analyze_bag
         n = analyze_bag(bag, progress=False)['message_count']
     else:
         from auv_msgs_util.rosbag2_mcap import iter_messages

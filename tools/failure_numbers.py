@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'tests'))
 
 from auv_msgs_util.ros_domain import isolate_process  # noqa: E402
-from auv_plant_sim.closed_loop import available_scenarios  # noqa: E402
+from auv_plant_sim.scenario.files import available_scenarios  # noqa: E402
 
 
 def main(names: list[str]) -> int:

@@ -12,8 +12,8 @@ import sys
 
 import numpy as np
 
-from auv_plant_sim.beyond import LAG_CONTROLLER, ensemble_stats, noisy_case
-from auv_plant_sim.closed_loop import simulate
+from auv_plant_sim.paper.beyond import LAG_CONTROLLER, ensemble_stats, noisy_case
+from auv_plant_sim.sim.engine import simulate
 
 LIMIT_FT = 0.25
 

@@ -13,9 +13,10 @@ import sys
 
 import numpy as np
 
-from auv_plant_sim import beyond
-from auv_plant_sim.closed_loop import load_scenario, simulate
-from auv_plant_sim.sweep import AMPLITUDE_FLOOR, DECAY_RATIO
+from auv_plant_sim.paper import beyond
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.sweep.runner import AMPLITUDE_FLOOR, DECAY_RATIO
 
 TAUS = (0.5, 1.0, 2.0, 3.0)
 

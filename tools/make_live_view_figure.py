@@ -29,8 +29,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from websockets.sync.client import connect
 
-from auv_plant_sim.closed_loop import load_scenario
-from auv_plant_sim.graph import Graph
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.graph.graph import Graph
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt

@@ -29,19 +29,19 @@ from auv_msgs_util.stop_signals import interrupt_status, interrupted_line
 
 # sub-command -> (arguments module, implementation module, one-line help)
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    'run': ('auv_plant_sim.run_args', 'auv_plant_sim.run_cli',
+    'run': ('auv_plant_sim.graph.args', 'auv_plant_sim.graph.cli',
             'run the node graph on a scenario (sim time by default), record a bag, print metrics'),
-    'reproduce': ('auv_plant_sim.reproduce_args', 'auv_plant_sim.reproduce',
+    'reproduce': ('auv_plant_sim.paper.args', 'auv_plant_sim.paper.reproduce',
                   "reproduce the paper's Figures 3-10 from the pure cores (PNG + summary.json)"),
-    'analyze': ('auv_plant_sim.analysis_args', 'auv_plant_sim.analysis',
+    'analyze': ('auv_plant_sim.analysis.args', 'auv_plant_sim.analysis.cli',
                 'metrics and plots from a recorded bag, optionally compared with others'),
-    'reestimate': ('auv_plant_sim.reestimate_args', 'auv_plant_sim.reestimate',
+    'reestimate': ('auv_plant_sim.analysis.reestimate_args', 'auv_plant_sim.analysis.reestimate',
                    'rerun the range estimator over a bag with other tunings, write a new bag'),
     'bag': ('auv_msgs_util.bag_tools_args', 'auv_msgs_util.bag_tools',
             'bag utilities: info, repair'),
-    'sweep': ('auv_plant_sim.sweep_args', 'auv_plant_sim.sweep_cli',
+    'sweep': ('auv_plant_sim.sweep.args', 'auv_plant_sim.sweep.cli',
               'Monte-Carlo stability and performance maps over scenario fields x seeds'),
-    'stability': ('auv_plant_sim.stability_args', 'auv_plant_sim.stability',
+    'stability': ('auv_plant_sim.analysis.stability_args', 'auv_plant_sim.analysis.stability',
                   'critical thruster lag of the linearised loop over a k x q grid '
                   '(+ sweep overlay)'),
 }

@@ -23,5 +23,5 @@ def auv_servo() -> NoReturn:
 
 
 def plant_sim() -> NoReturn:
-    """Console script ``plant_sim`` (:func:`auv_plant_sim.plant_sim_node.main`)."""
-    run_entry('plant_sim', main_of('auv_plant_sim.plant_sim_node'))
+    """Console script ``plant_sim`` (:func:`auv_plant_sim.plant.node.main`)."""
+    run_entry('plant_sim', main_of('auv_plant_sim.plant.node'))

@@ -1,0 +1,2 @@
+"""Bag analysis, re-estimation and linear stability analysis (``analyze``, ``reestimate``,
+``stability``)."""

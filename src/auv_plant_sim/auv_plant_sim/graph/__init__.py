@@ -1,0 +1,1 @@
+"""The node graph in one process: set-up, run, fleets, and ``auv-servo run``."""

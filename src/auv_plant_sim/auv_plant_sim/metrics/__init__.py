@@ -1,0 +1,1 @@
+"""Step-response metrics: the rules every tool reports by."""

@@ -1,0 +1,1 @@
+"""The paper reproduced: its cases, seed ensembles, claims, robustness, judge, figures, beyond."""

@@ -1,0 +1,345 @@
+"""``plant_sim`` node: the AUV surge dynamics and its sonar, as a thin adapter over the cores.
+
+Publishes ``/sonar/range`` (sensor_msgs/Range), ``/truth/odom`` (nav_msgs/Odometry, ground
+truth in ``odom``) and ``/thruster/thrust`` (geometry_msgs/WrenchStamped, actual lagged thrust
+in N); subscribes ``/thruster/command`` (sensor_msgs/JointState, joint ``propeller``, rad/s).
+
+Time: with ``publish_clock`` false the plant steps on a timer of its own clock (wall time, or
+``/clock`` if ``use_sim_time``). With ``publish_clock`` true it owns simulated time: each step
+advances by exactly one plant period and publishes ``/clock`` (so no other node's timer is
+ever skipped), paced at ``sim_speed`` times real time (0 = as fast as possible), or driven
+step by step by an in-process runner through :meth:`PlantSimNode.advance`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Callable
+
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState, Range
+
+from auv_msgs_util.namespaces import prefixed_frame, resolve_frame_prefix
+from auv_msgs_util.errors import UserError
+from auv_msgs_util.validation import require_divider
+from auv_msgs_util.node_main import run_node
+from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,
+                                      install_parameter_handlers, stamp_to_ns)
+from auv_msgs_util.node_lifecycle import time_source
+from auv_msgs_util.state_changes import ENTERED, StateChanges
+from auv_plant_sim.plant.dynamics import (SurgeParams, held_command, initial_state, plant_step,
+                                          thrust_newtons)
+from auv_plant_sim.plant.sonar import NOISE_MODELS, SonarModel, SonarParams
+
+__all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
+           'flatten_windows']
+
+PLANT_FIELDS = ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass')
+SONAR_FIELDS = ('target_position', 'noise_model', 'noise_amplitude', 'spike_probability',
+                'spike_min', 'spike_max', 'dropout_probability', 'dropout_duration',
+                'bad_value_probability', 'stamp_disorder_probability', 'min_range',
+                'max_range', 'field_of_view')
+WINDOW_FIELDS = ('dropout_windows', 'frozen_windows')
+
+_P = SurgeParams()
+_S = SonarParams()
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec('plant_rate_hz', 100.0, 'Integration rate of the plant [Hz]', 1.0, 2000.0,
+              read_only=True),
+    ParamSpec('sonar_rate_hz', 20.0, 'Sonar ping rate [Hz]; must divide plant_rate_hz',
+              0.1, 1000.0, read_only=True),
+    ParamSpec('truth_rate_hz', 100.0, 'Rate of /truth/odom and /thruster/thrust [Hz]; must '
+              'divide plant_rate_hz', 0.1, 2000.0, read_only=True),
+    ParamSpec('publish_clock', False, 'Own simulated time: step by one plant period and '
+              'publish /clock', read_only=True),
+    ParamSpec('sim_speed', 1.0, 'With publish_clock: simulated seconds per wall second '
+              '(0 = as fast as possible)', 0.0, 10000.0, read_only=True),
+    ParamSpec('initial_position', 0.0, 'Initial ground position x0 in odom [m]', -1e4, 1e4,
+              read_only=True),
+    ParamSpec('seed', 1, 'Seed of the sonar noise and fault generator', 0, 2**31 - 1,
+              read_only=True),
+    ParamSpec('command_timeout_s', 1.0, 'Propeller command older than this is dropped to '
+              'zero speed [s]', 0.0, 3600.0),
+    ParamSpec('alpha', float(_P.alpha), 'Quadratic drag coefficient alpha [1/m], > 0',
+              1e-4, 10.0),
+    ParamSpec('beta', float(_P.beta), 'Thrust coefficient beta [m/(s^2 (rad/s)^2)], > 0',
+              1e-9, 1e-2),
+    ParamSpec('current', float(_P.current), 'Ocean current along surge u_cx [m/s]',
+              -10.0, 10.0),
+    ParamSpec('tau', float(_P.tau), 'Thruster lag time constant [s], 0 = no lag', 0.0, 60.0),
+    ParamSpec('max_propeller_speed', float(_P.max_propeller_speed),
+              'Propeller speed limit [rad/s], > 0', 1e-3, 2000.0),
+    ParamSpec('mass', float(_P.mass), 'Vehicle mass incl. added mass, for thrust in N [kg]',
+              1.0, 1e6),
+    ParamSpec('target_position', _S.target_position, 'Sonar target position in odom [m]',
+              -1e4, 1e4),
+    ParamSpec('noise_model', _S.noise_model, 'Range noise model', choices=NOISE_MODELS),
+    ParamSpec('noise_amplitude', _S.noise_amplitude, 'Uniform half-width or Gaussian std of '
+              'range noise [m]', 0.0, 100.0),
+    ParamSpec('spike_probability', _S.spike_probability, 'Probability a return is a spike',
+              0.0, 1.0),
+    ParamSpec('spike_min', _S.spike_min, 'Smallest spike offset [m]', -1e3, 1e3),
+    ParamSpec('spike_max', _S.spike_max, 'Largest spike offset [m], >= spike_min', -1e3, 1e3),
+    ParamSpec('dropout_probability', _S.dropout_probability, 'Probability per return that a '
+              'dropout (no return, +inf) starts', 0.0, 1.0),
+    ParamSpec('dropout_duration', _S.dropout_duration, 'Length of a random dropout [s]',
+              0.0, 3600.0),
+    ParamSpec('min_range', _S.min_range, 'Sonar minimum range [m]; closer reads -inf', 0.0,
+              1000.0),
+    ParamSpec('max_range', _S.max_range, 'Sonar maximum range [m]; farther reads +inf', 0.0,
+              10000.0),
+    ParamSpec('field_of_view', _S.field_of_view, 'Sonar beam width [rad]', 0.0, math.pi),
+    ParamSpec('dropout_windows', [0.0, 0.0], 'Scheduled sonar dropouts as flattened '
+              '[t_start, t_end, ...] pairs of sim time [s]; [0, 0] = none'),
+    ParamSpec('frozen_windows', [0.0, 0.0], 'Intervals in which the sonar repeats its last '
+              'return, flattened [t_start, t_end, ...] pairs [s]; [0, 0] = none'),
+    ParamSpec('bad_value_probability', _S.bad_value_probability, 'Probability a return is '
+              'replaced by NaN, +-inf, a negative or an out-of-range value', 0.0, 1.0),
+    ParamSpec('stamp_disorder_probability', _S.stamp_disorder_probability,
+              'Probability a sonar stamp is a duplicate of '
+              'the previous one or one period behind it', 0.0, 1.0),
+    ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
+    FRAME_PREFIX,
+)
+
+_RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def flatten_windows(pairs: Any) -> list[float]:
+    """``((t0, t1), ...)`` to the flattened ``[t0, t1, ...]`` form of the window parameters."""
+    flat = [float(v) for pair in pairs for v in pair]
+    return flat or [0.0, 0.0]
+
+
+def _windows(name: str, flat: Any) -> tuple[tuple[float, float], ...]:
+    values = [float(v) for v in flat]
+    if len(values) % 2:
+        raise UserError(f'{name} = {values} is not allowed: must hold pairs '
+                         '[t_start, t_end, ...] (s)')
+    pairs = tuple((values[i], values[i + 1]) for i in range(0, len(values), 2))
+    return tuple(p for p in pairs if p != (0.0, 0.0))
+
+
+class PlantSimNode(Node):
+    """Surge dynamics + sonar node (see module docstring)."""
+
+    def __init__(self, node_name: str = 'plant_sim', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        v = declare_parameters(self, PARAMS)
+        self.plant_params = SurgeParams(**{k: v[k] for k in PLANT_FIELDS})
+        self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS},
+                                            **{k: _windows(k, v[k]) for k in WINDOW_FIELDS}),
+                                seed=v['seed'])
+        self.plant_rate_hz = v['plant_rate_hz']
+        self.dt = 1.0 / self.plant_rate_hz
+        self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
+        self.truth_div = self._divider('truth_rate_hz', v['truth_rate_hz'])
+        self.command_timeout_s = v['command_timeout_s']
+        self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
+        self.frame_id = prefixed_frame(self.frame_prefix, v['frame_id'])
+        self.publish_clock = v['publish_clock']
+        self.state = initial_state(x0=v['initial_position'])
+        self.step_count = 0
+        self.n_command = 0.0
+        self.command_stamp_ns: int | None = None
+        self.command_received_ns: int | None = None
+        self.commands_received = 0
+        self.published = {'/sonar/range': 0, '/truth/odom': 0, '/thruster/thrust': 0,
+                          '/clock': 0}
+        install_parameter_handlers(self, PARAMS, self._apply_parameters)
+        self._make_messages()
+        self.range_pub = self.create_publisher(Range, 'sonar/range', _RELIABLE)
+        self.odom_pub = self.create_publisher(Odometry, 'truth/odom', _RELIABLE)
+        self.thrust_pub = self.create_publisher(WrenchStamped, 'thruster/thrust', _RELIABLE)
+        command_sub = self.create_subscription(JointState, 'thruster/command', self._on_command,
+                                               _RELIABLE)
+        self.clock_pub = None
+        self.clock_listeners: list[Callable[[ClockMsg], None]] = []
+        self.timer = None
+        if self.publish_clock:
+            self.sim_time_ns = 0
+            self.clock_pub = self.create_publisher(
+                ClockMsg, '/clock', QoSProfile(depth=1,
+                                               reliability=ReliabilityPolicy.BEST_EFFORT))
+            speed = v['sim_speed']
+            period = self.dt / speed if speed > 0 else 0.0
+            self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+            # the first step (advance, or the runner's first publish_clock_now) announces
+            # t = 0: a /clock sent here would reach no recorder created after this node, so
+            # a bag would hold one /clock fewer than published
+            self.timer = self.create_timer(period, self.advance, clock=self._wall)
+        else:
+            self.sim_time_ns = self.get_clock().now().nanoseconds
+            self.timer = self.create_timer(self.dt, self._on_timer)
+        self.changes = StateChanges()   # what has been logged: command timeout
+        p, s = self.plant_params, self.sonar.params
+        clock = (f'publishes /clock (sim_speed {v["sim_speed"]:g})' if self.publish_clock
+                 else time_source(self))
+        self.get_logger().info(
+            f'x0 {v["initial_position"]:g} m, target {s.target_position:g} m, current '
+            f'{float(p.current):g} m/s, tau {float(p.tau):g} s, noise {s.noise_model} '
+            f'{s.noise_amplitude:g} m, seed {v["seed"]}; {self.range_pub.topic_name} at '
+            f'{v["sonar_rate_hz"]:g} Hz, /truth/odom + /thruster/thrust at '
+            f'{v["truth_rate_hz"]:g} Hz, plant {self.plant_rate_hz:g} Hz; commands from '
+            f'{command_sub.topic_name} (timeout {self.command_timeout_s:g} s); {clock}')
+
+    # -- configuration -------------------------------------------------------------------
+    def _divider(self, name: str, rate: float) -> int:
+        return require_divider(name, rate, 'plant_rate_hz', self.plant_rate_hz)
+
+    def _apply_parameters(self, changes: dict[str, Any]) -> None:
+        plant = {k: changes[k] for k in PLANT_FIELDS if k in changes}
+        sonar = {k: changes[k] for k in SONAR_FIELDS if k in changes}
+        for key in WINDOW_FIELDS:
+            if key in changes:
+                sonar[key] = _windows(key, changes[key])
+
+        new_plant = self.plant_params.replace(**plant) if plant else self.plant_params
+        new_sonar = self.sonar.params.replace(**sonar) if sonar else self.sonar.params
+        if 'command_timeout_s' in changes:
+            self.command_timeout_s = float(changes['command_timeout_s'])
+        self.plant_params = new_plant
+        self.sonar.params = new_sonar
+
+    # -- I/O -----------------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            i = list(msg.name).index('propeller') if msg.name else 0
+            n = float(msg.velocity[i])
+        except (ValueError, IndexError):
+            self.get_logger().warn('ignoring /thruster/command without a propeller velocity',
+                                   throttle_duration_sec=5.0)
+            return
+        if not math.isfinite(n):
+            self.get_logger().warn(f'ignoring non-finite propeller command {n}',
+                                   throttle_duration_sec=5.0)
+            return
+        self.n_command = n
+        self.command_stamp_ns = stamp_to_ns(msg.header.stamp)
+        self.command_received_ns = self.sim_time_ns
+        self.commands_received += 1
+
+    def _command_timed_out(self) -> bool:
+        # the plant's own rule (dynamics.held_command) decides; this only reads it for the log
+        return self.command_received_ns is not None and held_command(
+            1.0, self.command_received_ns, self.sim_time_ns, self.command_timeout_s) == 0.0
+
+    def _log_command_timeout(self, change: str) -> None:
+        if change == ENTERED:
+            self.get_logger().warn(f'command timeout: no /thruster/command for more than '
+                                   f'{self.command_timeout_s:g} s; propeller speed 0')
+        else:
+            self.get_logger().info('commands resumed')
+
+    def _active_command(self) -> float:
+        return held_command(self.n_command, self.command_received_ns, self.sim_time_ns,
+                            self.command_timeout_s)
+
+    def publish_clock_now(self) -> None:
+        """Publish the current simulated time on /clock (publish_clock mode) and hand the
+        message to each of :attr:`clock_listeners` (in-process nodes whose time an in-process
+        runner sets directly, :func:`auv_plant_sim.graph.setup.direct_time_source`)."""
+        if self.clock_pub is not None:
+            msg = self._clock_msg      # refilled: publish and the listeners only read it
+            msg.clock.sec, msg.clock.nanosec = divmod(self.sim_time_ns, 1_000_000_000)
+            self.clock_pub.publish(msg)
+            self.published['/clock'] += 1
+            for listener in self.clock_listeners:
+                listener(msg)
+
+    def _make_messages(self) -> None:
+        # Messages are built once and refilled each step (message construction dominates
+        # the cost of a publish in rclpy).
+        self._range_msg = Range(radiation_type=Range.ULTRASOUND)
+        self._range_msg.header.frame_id = self.frame_id
+        self._odom_msg = Odometry()
+        self._odom_msg.header.frame_id = prefixed_frame(self.frame_prefix, 'odom')
+        self._odom_msg.child_frame_id = prefixed_frame(self.frame_prefix, 'base_link')
+        self._odom_msg.pose.pose.orientation.w = 1.0
+        self._clock_msg = ClockMsg()
+        self._wrench_msg = WrenchStamped()
+        self._wrench_msg.header.frame_id = prefixed_frame(self.frame_prefix, 'base_link')
+
+    def _sonar_stamp_ns(self) -> int:
+        # A faulty driver (stamp_disorder fault) repeats or steps back its stamps.
+        return self.sonar.stamp_ns(self.sim_time_ns, int(round(self.dt * self.sonar_div * 1e9)))
+
+    def publish_sensors(self) -> None:
+        """Publish the sonar return and ground truth due at the current step."""
+        sec, nanosec = divmod(self.sim_time_ns, 1_000_000_000)
+        t = self.sim_time_ns * 1e-9
+        if self.step_count % self.sonar_div == 0:
+            p = self.sonar.params
+            msg = self._range_msg
+            stamp_ns = self._sonar_stamp_ns()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            msg.field_of_view = float(p.field_of_view)
+            msg.min_range = float(p.min_range)
+            msg.max_range = float(p.max_range)
+            msg.range = float(self.sonar.measure(self.state[0], t))
+            msg.variance = float(p.noise_variance)
+            self.range_pub.publish(msg)
+            self.published['/sonar/range'] += 1
+        if self.step_count % self.truth_div == 0:
+            odom = self._odom_msg
+            odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nanosec
+            odom.pose.pose.position.x = float(self.state[0])
+            odom.twist.twist.linear.x = float(self.state[1] + self.plant_params.current)
+            self.odom_pub.publish(odom)
+            wrench = self._wrench_msg
+            wrench.header.stamp.sec, wrench.header.stamp.nanosec = sec, nanosec
+            wrench.wrench.force.x = float(thrust_newtons(self.state, self.plant_params))
+            self.thrust_pub.publish(wrench)
+            self.published['/truth/odom'] += 1
+            self.published['/thruster/thrust'] += 1
+
+    def integrate(self) -> None:
+        """Advance the dynamics by one plant period with the active command held.
+
+        RK4 sub-steps are added when the drag time scale 1/(alpha |u|) gets short against the
+        plant period (an extreme live retune), so the integration stays stable; at the paper's
+        values one step suffices (:func:`auv_plant_sim.plant.dynamics.plant_step`).
+        """
+        change = self.changes.update('command_timeout', self._command_timed_out())
+        if change is not None:
+            self._log_command_timeout(change)
+        self.state = plant_step(self.state, self._active_command(), self.plant_params, self.dt)
+        self.step_count += 1
+
+    def advance(self) -> None:
+        """One simulated step (publish_clock mode): sensors and /clock at t, then integrate."""
+        self.publish_sensors()
+        self.publish_clock_now()
+        self.integrate()
+        self.sim_time_ns = int(round(self.step_count * self.dt * 1e9))
+
+    def _on_timer(self) -> None:
+        self.sim_time_ns = self.get_clock().now().nanoseconds
+        self.publish_sensors()
+        self.integrate()
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time of the plant [s]."""
+        return self.sim_time_ns * 1e-9
+
+    @property
+    def position(self) -> float:
+        """Ground position x [m]."""
+        return float(self.state[0])
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run auv_plant_sim plant_sim``."""
+    return run_node(PlantSimNode, 'plant_sim', args, description=__doc__, params=PARAMS,
+                    bound_exit=True)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Scenarios: the type, its YAML files and ``--set`` overrides."""

@@ -1,0 +1,1 @@
+"""Closed-loop simulation engines (numpy batch loop, compiled loop) and their one result type."""

@@ -1,0 +1,517 @@
+"""The closed loop compiled per vehicle with numba: the engine of sweeps (same results as
+:func:`auv_plant_sim.sim.engine.simulate`'s numpy path, several times faster).
+
+The numpy path steps a whole batch one plant tick at a time, a few dozen array operations per
+tick, each a pass over memory. This engine runs each vehicle's whole run in one compiled
+loop, its state in registers. It does not restate any rule: it compiles the cores' own
+scalar functions, the ones the nodes run on Python floats, by loading each function's code
+with its callees replaced by their compiled versions (:func:`jit_rule`):
+
+========================================  ================================================
+rule                                      function (module)
+========================================  ================================================
+sonar no-return codes (REP-117)           ``no_return_codes`` (:mod:`.sonar`)
+screening, frozen detection, validity     ``screen`` (:mod:`auv_sonar_servo.estimator_pipeline`)
+Kalman predict, covariance bound          ``predict_parts``, ``bound_covariance``
+                                          (:mod:`~auv_sonar_servo.range_estimator`)
+stale filter dropped after a gap          ``stale_filter`` (the pipeline module, as ``screen``)
+gate, re-acquisition, Kalman update       ``filter_update``, ``update_parts`` (same)
+confirm and coast (publish or withhold)   ``coast`` (:mod:`~auv_sonar_servo.estimator_pipeline`)
+controller step length, failsafe          ``control_interval``, ``estimate_ok``
+                                          (:mod:`~auv_sonar_servo.controller_pipeline`)
+sliding-mode law, anti-windup integrator  ``law_step_scalar`` (:mod:`~auv_sonar_servo.sliding_mode`)
+command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_speed``,
+                                          ``rk4`` (:mod:`.dynamics`)
+========================================  ================================================
+
+What the loop itself decides is only the order of a tick, which is
+:func:`~auv_plant_sim.sim.engine.simulate`'s: events (none here), sonar return, estimator,
+controller, record, plant step. The sonar noise is drawn before the run from the same seeded
+generators, in the same order (:func:`draw_noise`).
+
+Scope: what :func:`unsupported` does not name. Random sonar faults (spikes, random dropouts,
+bad values, stamp disorder), events, the beyond-the-paper controller features, a setpoint
+rate limit and full histories (``record=True``) take the numpy path; ``simulate`` chooses
+(its ``engine`` argument). Dropout and frozen windows, thruster lag, perfect-state runs and
+per-vehicle parameters (a sweep point per column) are compiled. One difference by design:
+the numpy path takes the RK4 sub-step count of the fastest vehicle of the batch, this one
+each vehicle's own (a run does not depend on its chunk); both give 1 sub-step except for a
+diverged vehicle or a far larger step than the shipped scenarios.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import sys
+import tempfile
+import types
+from pathlib import Path
+from typing import Any, Callable, cast, Collection, Sequence
+
+import numba
+import numpy as np
+
+from auv_plant_sim.plant import dynamics
+from auv_plant_sim.plant import sonar as sonar_module
+from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
+                             range_estimator, screening, sliding_mode)
+from auv_sonar_servo.range_estimator import STATUS_NAMES
+
+_JIT: dict[str, Any] = dict(nogil=True, cache=False)
+
+
+def jit_rule(func: Callable[..., Any], **callees: Any) -> Any:
+    """Compile ``func`` (a core's pure scalar rule) with numba, its global names ``callees``
+    bound to compiled functions instead of the module's own (the text is the core's)."""
+    scope = dict(func.__globals__)
+    scope.update(callees)
+    clone = types.FunctionType(func.__code__, scope, func.__name__, func.__defaults__,
+                               func.__closure__)
+    return numba.njit(inline='always', **_JIT)(clone)
+
+
+def _where(cond: Any, a: Any, b: Any) -> Any:
+    return a if cond else b
+
+
+def _logical_not(cond: Any) -> Any:
+    return not cond
+
+
+# batch_ops on scalars, compiled: the meaning batch_ops gives them for one element
+_INLINE: dict[str, Any] = dict(inline='always', **_JIT)
+_ops = dict(where=numba.njit(**_INLINE)(_where),
+            logical_not=numba.njit(**_INLINE)(_logical_not),
+            isfinite=numba.njit(**_INLINE)(lambda x: math.isfinite(x)))
+_ns = jit_rule(estimator_pipeline.ns_to_s)
+no_return_codes = jit_rule(sonar_module.no_return_codes, where=_ops['where'])
+screen = jit_rule(estimator_pipeline.screen, where=_ops['where'],
+                  logical_not=_ops['logical_not'], too_fast=jit_rule(screening.too_fast),
+                  ns_to_s=_ns, frozen_run=jit_rule(estimator_pipeline.frozen_run))
+coast = jit_rule(estimator_pipeline.coast, where=_ops['where'], ns_to_s=_ns)
+measurement_valid = jit_rule(range_estimator.measurement_valid, isfinite=_ops['isfinite'])
+stale_filter = jit_rule(estimator_pipeline.stale_filter, ns_to_s=_ns,
+                        measurement_valid=measurement_valid)
+predict_parts = jit_rule(range_estimator.predict_parts)
+bound_covariance = jit_rule(range_estimator.bound_covariance)
+filter_update = jit_rule(range_estimator.filter_update,
+                         update_parts=jit_rule(range_estimator.update_parts),
+                         measurement_valid=measurement_valid)
+control_interval = jit_rule(controller_pipeline.control_interval)
+estimate_ok = jit_rule(controller_pipeline.estimate_ok, isfinite=_ops['isfinite'])
+law_step_scalar = jit_rule(sliding_mode.law_step_scalar)
+command_stale = jit_rule(dynamics.command_stale)
+substeps_for_speed = jit_rule(dynamics.substeps_for_speed,
+                              substeps_from_need=jit_rule(dynamics.substeps_from_need))
+rk4 = jit_rule(dynamics.rk4, surge_accel=jit_rule(dynamics.surge_accel))
+
+#: Histories the compiled loop keeps, in the order of its ``hist`` argument (``d_hat`` and
+#: ``tau_estimate`` are NaN throughout without the beyond-the-paper features).
+HISTORIES = ('x', 'xdot', 'thrust', 'setpoint', 'x_est', 'xdot_est', 'x_est_std',
+             'range_measured', 'nis', 'n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z',
+             'switching')
+#: Per-vehicle parameters, the rows of the loop's ``pv`` argument.
+VEHICLE_PARAMS = ('alpha', 'beta', 'current', 'tau', 'plant_max_speed', 'speed_floor',
+                  'decay_half', 'decay_full', 'process_noise', 'measurement_noise',
+                  'gate_threshold', 'lambda1', 'lambda2', 'eta', 'phi', 'alpha_hat',
+                  'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit')
+(_ALPHA, _BETA, _CURRENT, _TAU, _PLANT_NMAX, _FLOOR, _DECAY_HALF, _DECAY_FULL, _Q, _R, _GATE,
+ _L1, _L2, _ETA, _PHI, _AHAT, _BHAT, _CHAT, _NMAX, _ZLIM) = range(len(VEHICLE_PARAMS))
+_NEVER = int(estimator_pipeline.NEVER_NS)
+_NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
+_NO_COMMAND = int(dynamics.NO_COMMAND_NS)
+_OUT_OF_ORDER, _FLOOD = estimator_pipeline.OUT_OF_ORDER, estimator_pipeline.FLOOD
+#: Rows of the loop's ``counts``: the filter statuses, then the pipeline's own counts.
+COUNT_NAMES = STATUS_NAMES + ('received', 'processed', 'published', 'foreign',
+                              'out_of_order', 'flood')
+# (a simulated sonar has no foreign returns: the 'foreign' row stays 0)
+_RECEIVED, _PROCESSED, _PUBLISHED = range(6, 9)
+_C_OUT_OF_ORDER, _C_FLOOD = range(10, 12)
+
+
+#: Vehicles advanced together, tick by tick: their dependency chains (a plant step is a
+#: chain of about 20 dependent floating-point operations) overlap in the processor.
+LANES = 8
+
+
+def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
+         dt, control_period, x0, setpoint, target, min_range, max_range, min_range32,
+         max_range32, has_estimator, est_min_range, est_max_range, reacquire_count,
+         initial_variance, max_variance, max_rate_hz, frozen_count, frozen_is_invalid,
+         coast_timeout, confirm_count, estimate_timeout, command_timeout, tanh_layer, plant_ids,
+         sonar_ids, control_ids, hist_plant, hist_sonar, hist_control, final, counts):
+    nan = math.nan
+    v0, v1, v2 = initial_variance
+    P_init = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
+    for g0 in range(b0, b1, LANES):
+        lanes = min(LANES, b1 - g0)
+        # plant and held command
+        x = np.full(lanes, x0)
+        u = np.zeros(lanes)
+        f_c = np.zeros(lanes)
+        n_cmd = np.zeros(lanes)
+        cmd_ns = _NO_COMMAND
+        # sonar, estimator pipeline and filter
+        last_return = np.full(lanes, nan)
+        last_stamp = np.full(lanes, _NEVER)
+        prev_in_order = np.full(lanes, _NEVER)
+        last_accepted = np.full(lanes, _NEVER)
+        last_valid = np.full(lanes, _NEVER)
+        confirmed = np.zeros(lanes, dtype=np.int64)
+        identical_run = np.zeros(lanes, dtype=np.int64)
+        last_value = np.full(lanes, nan)
+        xs = [(0.0, 0.0, 0.0)] * lanes
+        P = [P_init] * lanes
+        initialized = np.zeros(lanes, dtype=np.bool_)
+        rejects = np.zeros(lanes, dtype=np.int64)
+        estimate_ns = np.full(lanes, _NO_ESTIMATE)
+        # controller
+        z_int = np.zeros(lanes)
+        last_control = _NEVER
+        # the held values a history records: x_est, xdot_est, x_est_std, range_measured,
+        # nis, n, sigma, lambda1_x_err, lambda2_z, z, switching
+        held = np.full((lanes, 11), nan)
+        held[:, 5:] = 0.0
+        ping = 0
+        for k in range(steps + 1):
+            now = t_ns[k]
+            sonar_tick = k % sonar_div == 0 and k < steps
+            control_tick = k % control_div == 0 and 0 < k < steps
+            at_sonar, at_control = k % sonar_div == 0, k % control_div == 0
+            row_sonar, row_control = k // sonar_div, k // control_div
+            step_dt = 0.0
+            if control_tick:
+                step_dt = (control_period if last_control == _NEVER else
+                           control_interval(now, last_control, control_period))
+                last_control = now
+            for j in range(lanes):
+                b = g0 + j
+                current = pv[_CURRENT, b]
+                x_t = x[j] - target
+                xdot_t = u[j] + current
+                if sonar_tick:
+                    r = target - x[j] + noise[noise_row[b], ping]
+                    r = no_return_codes(r, min_range, max_range, dropped[ping])
+                    if ping > 0 and frozen[ping]:
+                        r = last_return[j]
+                    last_return[j] = r
+                    held[j, 3] = r
+                    if has_estimator:
+                        value = float(np.float32(r))
+                        counts[_RECEIVED, b] += 1
+                        (out_of_order, flood, used, interval, dt_f, z, last_stamp[j],
+                         prev_in_order[j], identical_run[j], last_value[j]) = screen(
+                            now, value, min_range32, max_range32, False, last_stamp[j],
+                            prev_in_order[j], identical_run[j], last_value[j], max_rate_hz,
+                            frozen_count, frozen_is_invalid)
+                        if out_of_order:
+                            counts[_C_OUT_OF_ORDER, b] += 1
+                        if flood:
+                            counts[_C_FLOOD, b] += 1
+                        status = _FLOOD if flood else _OUT_OF_ORDER
+                        nis = nan
+                        if used:
+                            if stale_filter(used, z, est_min_range, est_max_range, now,
+                                            last_valid[j], coast_timeout):
+                                initialized[j] = False
+                            xj, Pj = xs[j], P[j]
+                            if initialized[j] and dt_f != 0.0:
+                                xj, Pj = predict_parts(xj, Pj, dt_f, pv[_Q, b])
+                                Pj = bound_covariance(Pj, max_variance)
+                            status, nis, xj, Pj, initialized[j], rejects[j] = filter_update(
+                                xj, Pj, initialized[j], rejects[j], z, est_min_range,
+                                est_max_range, pv[_R, b], pv[_GATE, b], reacquire_count,
+                                initial_variance)
+                            xs[j], P[j] = xj, Pj
+                            counts[status, b] += 1
+                            counts[_PROCESSED, b] += 1
+                        publish, last_accepted[j], last_valid[j], confirmed[j] = coast(
+                            used, status, now, last_accepted[j], last_valid[j], confirmed[j],
+                            coast_timeout, confirm_count)
+                        held[j, 4] = nis
+                        if publish:
+                            counts[_PUBLISHED, b] += 1
+                            estimate_ns[j] = now
+                            held[j, 0], held[j, 1] = -xs[j][0], -xs[j][1]
+                            held[j, 2] = math.sqrt(P[j][0][0])
+                if control_tick:
+                    if has_estimator:
+                        x_in, xdot_in, stamp_in = held[j, 0], held[j, 1], estimate_ns[j]
+                    else:
+                        x_in, xdot_in, stamp_in = x_t, xdot_t, now
+                    if estimate_ok(now, stamp_in, x_in, xdot_in, estimate_timeout):
+                        (n_cmd[j], _, _, held[j, 6], held[j, 7], held[j, 8], held[j, 9],
+                         held[j, 10], _, _, z_int[j]) = law_step_scalar(
+                            z_int[j], x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, pv[_L1, b],
+                            pv[_L2, b], pv[_ETA, b], pv[_PHI, b], tanh_layer, pv[_AHAT, b],
+                            pv[_BHAT, b], pv[_CHAT, b], pv[_NMAX, b], pv[_ZLIM, b])
+                    else:
+                        n_cmd[j] = 0.0
+                    held[j, 5] = n_cmd[j]
+                for i in range(plant_ids.size):
+                    hid = plant_ids[i]
+                    hist_plant[i, b, k] = (x_t if hid == 0 else xdot_t if hid == 1 else
+                                           f_c[j] if hid == 2 else setpoint)
+                if at_sonar:
+                    for i in range(sonar_ids.size):
+                        hist_sonar[i, b, row_sonar] = held[j, sonar_ids[i] - 4]
+                if at_control:
+                    for i in range(control_ids.size):
+                        hist_control[i, b, row_control] = held[j, control_ids[i] - 4]
+                if k == steps:
+                    final[0, b], final[1, b], final[2, b], final[3, b] = (x_t, xdot_t, f_c[j],
+                                                                          setpoint)
+                    final[4:, b] = held[j]
+                if k < steps:
+                    # the command is sent at once to every lane (cmd_ns after this lane loop)
+                    sent = now if control_tick else cmd_ns
+                    applied = 0.0 if command_stale(sent, now, command_timeout) else n_cmd[j]
+                    alpha, beta, tau = pv[_ALPHA, b], pv[_BETA, b], pv[_TAU, b]
+                    nmax = pv[_PLANT_NMAX, b]
+                    n = min(max(applied, -nmax), nmax)
+                    f_inf = beta * n * abs(n)
+                    substeps = substeps_for_speed(alpha, max(abs(u[j]), pv[_FLOOR, b]), dt)
+                    if substeps == 1:       # the usual case, with the sub-step loop unrolled
+                        if tau > 0.0:
+                            lag = (True, pv[_DECAY_HALF, b], pv[_DECAY_FULL, b])
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, lag, -alpha,
+                                                     dt * current, dt, 1, None)
+                        else:
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None, -alpha,
+                                                     dt * current, dt, 1, None)
+                    else:
+                        h = dt / substeps
+                        if tau > 0.0:
+                            lag = (True, math.exp(-0.5 * h / tau), math.exp(-h / tau))
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, lag, -alpha,
+                                                     h * current, h, substeps, None)
+                        else:
+                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None, -alpha,
+                                                     h * current, h, substeps, None)
+            if control_tick:
+                cmd_ns = now
+            if sonar_tick:
+                ping += 1
+
+
+def cache_dir() -> Path | None:
+    """Where the compiled loop is kept between processes: ``$AUV_SERVO_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/auv_servo`` (``~/.cache/auv_servo``), in a folder named by a hash of the
+    sources of every rule it compiles and of the numba and numpy versions (an edited rule is
+    compiled anew, never taken stale from the cache); None when that folder cannot be made
+    (then every process compiles, a few seconds)."""
+    base = os.environ.get('AUV_SERVO_CACHE_DIR') or os.path.join(
+        os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
+        'auv_servo')
+    digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
+    for module in (sys.modules[__name__], dynamics, sonar_module, estimator_pipeline,
+                   range_estimator, controller_pipeline, sliding_mode, screening, batch_ops):
+        digest.update(Path(cast(str, module.__file__)).read_bytes())
+    path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError:
+        return None
+    return path
+
+
+def _compile_loop(func: Callable[..., Any]) -> Any:
+    where = cache_dir()
+    if where is None:
+        return numba.njit(**_JIT)(func)
+    config = cast(Any, numba.config)
+    saved = config.CACHE_DIR
+    config.CACHE_DIR = str(where)   # read once, when the dispatcher makes its cache
+    try:
+        return numba.njit(**{**_JIT, 'cache': True})(func)
+    finally:
+        config.CACHE_DIR = saved
+
+
+_run = _compile_loop(_run_py)
+
+
+def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | None:
+    """Why ``scenario`` (with ``simulate``'s ``record``) needs the numpy path; None when this
+    engine runs it."""
+    sc = scenario
+    s, c = sc.sonar, sc.controller
+    reasons = [
+        (record is True, 'full histories (record=True)'),
+        (bool(sc.events), 'events'),
+        (s.noise_model not in ('uniform', 'gaussian', 'none'), f'noise_model {s.noise_model}'),
+        (s.spike_probability > 0.0, 'sonar spikes'),
+        (s.dropout_probability > 0.0, 'random sonar dropouts'),
+        (s.bad_value_probability > 0.0, 'bad sonar values'),
+        (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
+        (bool(np.any(np.asarray(c.setpoint_rate_limit) > 0.0)), 'a setpoint rate limit'),
+        (bool(c.beyond_paper), 'the beyond-the-paper controller features'),
+    ]
+    if not isinstance(record, bool):
+        extra = sorted(set(record) - set(HISTORIES) - {'d_hat', 'tau_estimate'})
+        reasons.append((bool(extra), f'histories {extra}'))
+    found = [why for bad, why in reasons if bad]
+    return ', '.join(found) if found else None
+
+
+def draw_noise(scenario: Any, shape: tuple[int, ...], seed: int | Sequence[int],
+               pings: int) -> tuple[np.ndarray, np.ndarray]:
+    """The sonar noise of every ping, drawn as :class:`~auv_plant_sim.plant.sonar.SonarModel` draws
+    it: ``(noise, row)`` with ``noise[row[b], i]`` the noise [m] of vehicle ``b`` (C order
+    over ``shape``) at ping ``i``.
+
+    One seed per batch row (:class:`~auv_plant_sim.plant.sonar.RowStreams`): each row's generator
+    draws one value per ping, shared by the row's vehicles. One seed for the batch: one
+    generator draws the whole batch each ping. Uniform and Gaussian draws of one generator are
+    the same values whether drawn one at a time or as a block.
+    """
+    p = scenario.sonar
+    size = int(np.prod(shape, dtype=np.int64))
+    per_row = not isinstance(seed, (int, np.integer))
+    if per_row:
+        gens = [np.random.default_rng(int(s)) for s in seed]   # type: ignore[union-attr]
+        shape_rows, block = (len(gens), pings), None
+    else:
+        gens = [np.random.default_rng(int(cast(int, seed)))]
+        shape_rows, block = (size, pings), (pings,) + tuple(shape)
+    if p.noise_model == 'none':
+        noise = np.zeros(shape_rows)
+    else:
+        a = p.noise_amplitude
+
+        def draw(g: np.random.Generator, n: Any) -> np.ndarray:
+            return g.uniform(-a, a, n) if p.noise_model == 'uniform' else g.normal(0.0, a, n)
+        if per_row:
+            noise = np.array([draw(g, pings) for g in gens]).reshape(shape_rows)
+        else:
+            noise = np.ascontiguousarray(draw(gens[0], block).reshape(pings, size).T)
+    if per_row:
+        rows = np.repeat(np.arange(len(gens)), size // max(len(gens), 1))
+    else:
+        rows = np.arange(size)
+    return noise, rows
+
+
+def _vehicle_params(sc: Any, shape: tuple[int, ...], dt: float) -> np.ndarray:
+    p, c = sc.plant, sc.controller
+    est = sc.estimator
+    size = int(np.prod(shape, dtype=np.int64))
+
+    def flat(v: Any) -> np.ndarray:
+        return np.broadcast_to(np.asarray(v, dtype=float), shape).reshape(size)
+    one = 1.0     # filter fields of a perfect-state run: not used
+    rows = {name: flat(value) for name, value in {
+        'alpha': p.alpha, 'beta': p.beta, 'current': p.current, 'tau': p.tau,
+        'plant_max_speed': p.max_propeller_speed,
+        'process_noise': est.process_noise if est is not None else one,
+        'measurement_noise': est.measurement_noise if est is not None else one,
+        'gate_threshold': est.gate_threshold if est is not None else one,
+        'lambda1': c.lambda1, 'lambda2': c.lambda2, 'eta': c.eta, 'phi': c.phi,
+        'alpha_hat': c.alpha_hat, 'beta_hat': c.beta_hat, 'current_hat': c.current_hat,
+        'max_propeller_speed': c.max_propeller_speed, 'z_limit': c.z_limit}.items()}
+    tau = rows['tau']
+    lag_on = tau > 0.0
+    safe_tau = np.where(lag_on, tau, 1.0)
+    rows['speed_floor'] = np.array([dynamics.speed_floor(*v) for v in zip(
+        rows['current'], rows['plant_max_speed'], rows['beta'], rows['alpha'])])
+    # as dynamics._batch_constants computes them (numpy's exp) for one sub-step
+    rows['decay_half'] = np.where(lag_on, np.exp(-0.5 * dt / safe_tau), 0.0)
+    rows['decay_full'] = np.where(lag_on, np.exp(-dt / safe_tau), 0.0)
+    return np.ascontiguousarray(np.stack([rows[name] for name in VEHICLE_PARAMS]))
+
+
+def _f32(v: float) -> float:
+    return float(np.float32(v))    # sensor_msgs/Range carries float32
+
+
+#: Vehicles per compiled call (between progress reports).
+BLOCK = 256
+
+
+def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
+             record: bool | Collection[str] = False, seed: int | Sequence[int] | None = None,
+             progress: Callable[[float], None] | None = None) -> Any:
+    """:func:`auv_plant_sim.sim.engine.simulate` of a scenario this engine runs
+    (:func:`unsupported` is None), compiled per vehicle; the same arguments and result."""
+    from auv_plant_sim.sim.result import CONTROL_RATE, SONAR_RATE, SimulationResult
+
+    sc = scenario
+    why = unsupported(sc, record)
+    if why is not None:
+        raise ValueError(f'the compiled engine does not run {why}: use the numpy path')
+    shape = tuple(int(n) for n in batch_shape)
+    size = int(np.prod(shape, dtype=np.int64))
+    dt = 1.0 / sc.plant_rate_hz
+    steps = int(round(sc.duration_s * sc.plant_rate_hz))
+    sonar_div, control_div = sc.sonar_div, sc.control_div
+    seed = sc.seed if seed is None else seed
+    if not isinstance(seed, (int, np.integer)):
+        seed = [int(s) for s in seed]
+        if not shape or len(seed) != shape[0]:
+            raise ValueError(f'seed has {len(seed)} values, not allowed: one per row of '
+                             f'batch_shape {shape} is needed')
+    pings = len(range(0, steps, sonar_div))
+    noise, noise_row = draw_noise(sc, shape, seed, pings)
+    t_ns = np.array([int(round(k * dt * 1e9)) for k in range(steps + 1)], dtype=np.int64)
+    p = sc.sonar
+    ping_t = [k * dt for k in range(0, steps, sonar_div)]
+    dropped = np.array([any(t0 <= t < t1 for t0, t1 in p.dropout_windows) for t in ping_t],
+                       dtype=np.bool_)
+    frozen = np.array([any(t0 <= t < t1 for t0, t1 in p.frozen_windows) for t in ping_t],
+                      dtype=np.bool_)
+    wanted = set() if isinstance(record, bool) else set(record)
+    ids = {rate: np.array([i for i, k in enumerate(HISTORIES) if k in wanted and k in group],
+                          dtype=np.int64)
+           for rate, group in (('plant', set(HISTORIES) - set(SONAR_RATE) - set(CONTROL_RATE)),
+                               ('sonar', SONAR_RATE), ('control', CONTROL_RATE))}
+    rows = {'plant': steps + 1, 'sonar': steps // sonar_div + 1,
+            'control': steps // control_div + 1}
+    # (vehicle, time) in memory, each vehicle's history contiguous as the loop writes it;
+    # the result holds (time, *batch_shape) views of them
+    hists = {rate: np.empty((ids[rate].size, size, rows[rate])) for rate in ids}
+    final = np.empty((len(HISTORIES), size))
+    counts = np.zeros((len(COUNT_NAMES), size), dtype=np.int64)
+    est = sc.estimator
+    screening_params = sc.screening
+    args = (_vehicle_params(sc, shape, dt), noise, noise_row.astype(np.int64), t_ns, dropped,
+            frozen, steps, sonar_div, control_div, dt, 1.0 / sc.control_rate_hz,
+            float(sc.initial_position_m), float(sc.setpoint_m), float(p.target_position),
+            float(p.min_range), float(p.max_range), _f32(p.min_range), _f32(p.max_range),
+            est is not None, float(est.min_range) if est else 0.0,
+            float(est.max_range) if est else math.inf, int(est.reacquire_count) if est else 1,
+            tuple(float(v) for v in est.initial_variance) if est else (1.0, 1.0, 1.0),
+            tuple(float(v) for v in est.max_variance) if est else (1.0, 1.0, 1.0),
+            float(screening_params.max_rate_hz), int(screening_params.frozen_count),
+            bool(screening_params.frozen_is_invalid), float(screening_params.coast_timeout_s),
+            int(screening_params.confirm_count),
+            float(sc.estimate_timeout_s), float(sc.command_timeout_s),
+            sc.controller.boundary_layer == 'tanh',
+            ids['plant'], ids['sonar'], ids['control'], hists['plant'], hists['sonar'],
+            hists['control'], final, counts)
+    for b0 in range(0, size, BLOCK):
+        _run(b0, min(b0 + BLOCK, size), *args)
+        if progress is not None:
+            progress(min(b0 + BLOCK, size) / size)
+    t_axis = np.arange(steps + 1) * dt if record is not False else np.array([steps * dt])
+    out: dict[str, np.ndarray] = {}
+    every: dict[str, int] = {}
+    divs = {'plant': 1, 'sonar': sonar_div, 'control': control_div}
+    for rate, group in ids.items():
+        for j, i in enumerate(group):
+            out[HISTORIES[i]] = np.moveaxis(hists[rate][j].reshape(shape + (rows[rate],)), -1, 0)
+            every[HISTORIES[i]] = divs[rate]
+    for i, name in enumerate(HISTORIES):
+        if name not in out:
+            out[name] = final[i].reshape((1,) + shape)
+    for name in ('d_hat', 'tau_estimate'):
+        d = control_div if name in wanted else 0
+        out[name] = np.full(((steps // d + 1) if d else 1,) + shape, np.nan)
+        every[name] = d
+    count_dict = ({k: counts[i].reshape(shape) for i, k in enumerate(COUNT_NAMES)}
+                  if est is not None else {})
+    return SimulationResult(t=t_axis, counts=count_dict, scenario=sc,
+                            every={k: d for k, d in every.items() if d > 1}, **out)

@@ -1,0 +1,318 @@
+"""Where ``auv-servo sweep`` computes its chunks: local ``spawn`` processes or a Dask
+distributed cluster (a ``LocalCluster`` of worker processes on loopback, or a running
+scheduler). Each engine maps a pure chunk function over ``(chunk, args)`` tasks and yields
+``(chunk, result)`` as they finish; with a :class:`ChunkProgress` the function also gets a
+``report(fraction)`` keyword that reaches the progress bar from whatever process runs it."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import logging
+import signal
+import sys
+import threading
+from typing import Any, Callable, Iterable, Iterator
+
+from auv_msgs_util.errors import UserError
+from auv_plant_sim.sweep.memory import batch_malloc
+
+#: Bound on each step of a LocalCluster's shutdown [s] (closing workers, scheduler, client).
+CLOSE_TIMEOUT_S = 20.0
+#: Grace a worker gets to stop when the sweep is interrupted [s] (then it is terminated): an
+#: interrupted chunk is not kept anyway, and a graceful close would wait for it to end.
+INTERRUPT_GRACE_S = 1.0
+#: Loggers of distributed that report the expected connection losses while a cluster shuts
+#: down (heartbeats and batched comms to a scheduler that has just closed).
+SHUTDOWN_LOGGERS = ('distributed', 'tornado')
+
+
+def _loggers(prefixes: Iterable[str]) -> list[logging.Logger]:
+    # the prefix loggers and every logger below them (each may have a level of its own)
+    prefixes = tuple(prefixes)
+    names = set(prefixes) | {n for n in logging.root.manager.loggerDict
+                             if n.startswith(tuple(p + '.' for p in prefixes))}
+    return [logging.getLogger(n) for n in sorted(names)]
+
+
+@contextlib.contextmanager
+def quiet_shutdown(prefixes: Iterable[str] = SHUTDOWN_LOGGERS) -> Iterator[None]:
+    """Raise the level of the loggers under ``prefixes`` above CRITICAL for the duration (the
+    known shutdown-time noise of distributed); they get their levels back afterwards."""
+    loggers = _loggers(prefixes)
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+@contextlib.contextmanager
+def sigint_blocked() -> Iterator[None]:
+    """Block SIGINT in this thread for the duration: the threads started meanwhile (a
+    LocalCluster's event loop and the threads that start its worker processes) and those
+    processes inherit the mask, so a terminal's Ctrl-C, which reaches the whole process group,
+    never interrupts a worker; this process's own SIGINT is delivered when the block ends.
+    Outside the main thread, or without ``pthread_sigmask``, it does nothing."""
+    if not hasattr(signal, 'pthread_sigmask') or \
+            threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _silence_worker_logs() -> None:
+    # run on each worker process right before the cluster closes: nothing of the run is left
+    for lg in _loggers(SHUTDOWN_LOGGERS):
+        lg.setLevel(logging.CRITICAL + 1)
+
+
+#: Share of a chunk's time its simulation takes (the rest: metrics, its Parquet file); the
+#: progress reported from within the simulation counts for this share of the chunk's runs.
+SIMULATION_SHARE = 0.9
+
+
+class ChunkProgress:
+    """Runs done for a progress bar: fractions of chunks reported while they run, the rest
+    when they finish. Thread-safe (reports come from an engine's threads); ``update(runs)``
+    gets positive integer increments only."""
+
+    def __init__(self, runs: dict[int, int], update: Callable[[int], None]) -> None:
+        self.runs = runs
+        self.update = update
+        self.done = dict.fromkeys(runs, 0)
+        self.lock = threading.Lock()
+
+    def report(self, index: int, fraction: float) -> None:
+        """Chunk ``index`` has simulated ``fraction`` (0..1) of its steps."""
+        self._advance(index, int(SIMULATION_SHARE * min(max(fraction, 0.0), 1.0)
+                                 * self.runs[index]))
+
+    def finish(self, index: int) -> None:
+        """Chunk ``index`` is written."""
+        self._advance(index, self.runs[index])
+
+    def _advance(self, index: int, done: int) -> None:
+        with self.lock:
+            delta = done - self.done.get(index, done)
+            if delta > 0:
+                self.done[index] = done
+                self.update(delta)
+
+
+def task_report(progress: ChunkProgress | None, index: int) -> Callable[[float], None] | None:
+    """The ``report`` of chunk ``index`` run in this process."""
+    return None if progress is None else functools.partial(progress.report, index)
+
+
+class DaskReport:
+    """A chunk's ``report`` on a Dask worker: an event on ``topic`` the client subscribes to."""
+
+    def __init__(self, topic: str, index: int) -> None:
+        self.topic, self.index = topic, index
+
+    def __call__(self, fraction: float) -> None:
+        from dask.distributed import get_worker
+        get_worker().log_event(self.topic, (self.index, fraction))
+
+
+#: The queue a pool process reports to (set by the pool's initializer in each process).
+_POOL_QUEUE: Any = None
+#: Whether this pool process runs with :func:`batch_malloc`'s settings (set likewise).
+POOL_BATCH_MALLOC = False
+
+
+def _pool_init(queue: Any) -> None:
+    global _POOL_QUEUE, POOL_BATCH_MALLOC
+    _POOL_QUEUE = queue
+    POOL_BATCH_MALLOC = batch_malloc()
+
+
+def pool_batch_malloc() -> bool:
+    """In a ``--jobs`` pool process: whether it runs with :func:`batch_malloc`'s settings."""
+    return POOL_BATCH_MALLOC
+
+
+class PoolReport:
+    """A chunk's ``report`` in a pool process: put on the queue the pool was started with."""
+
+    def __init__(self, index: int) -> None:
+        self.index = index
+
+    def __call__(self, fraction: float) -> None:
+        if _POOL_QUEUE is not None:
+            _POOL_QUEUE.put((self.index, fraction))
+
+
+#: Dask settings of the LocalCluster ``--workers N`` starts (its scheduler and workers): no
+#: statistical profiler (a thread sampling the compute thread's stack every 10 ms), and the
+#: event-loop health tick, system monitor and memory monitor at 1 s, 5 s and 1 s instead of 20,
+#: 500 and 100 ms. Each of these wakes a thread that needs the GIL the chunk's thread holds: with
+#: the defaults a worker spent 4-5 % more CPU than its chunks' wall time, with these 0.3 %
+#: (``benchmarks/bench_sweep.py``, README "Sweeps"). Workers of a ``--scheduler`` cluster keep
+#: their own settings: start them with the ``DASK_DISTRIBUTED__...`` variables of these keys.
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    'distributed.worker.profile.enabled': False,
+    'distributed.admin.tick.interval': '1s',
+    'distributed.admin.system-monitor.interval': '5s',
+    'distributed.worker.memory.monitor-interval': '1s',
+}
+
+
+def worker_config(dask_worker: Any) -> dict[str, Any]:
+    """The :data:`LOCAL_CLUSTER_CONFIG` keys as ``dask_worker``'s process has them (for
+    ``Client.run``)."""
+    import dask
+    return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
+
+
+class DaskEngine:
+    """A Dask distributed client: a LocalCluster of ``workers`` processes (with
+    :data:`LOCAL_CLUSTER_CONFIG`) or ``scheduler``."""
+
+    def __init__(self, workers: int | None, scheduler: str | None) -> None:
+        from dask.distributed import Client, LocalCluster
+        self.cluster: Any = None
+        self.client: Any = None
+        try:
+            if scheduler:
+                try:
+                    self.client = Client(scheduler, timeout='5s')
+                except (OSError, TimeoutError, ValueError) as exc:
+                    reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                    raise UserError(f'--scheduler {scheduler!r}: cannot connect ({reason})'
+                                    ) from None
+            else:
+                import dask
+                # SIGINT is this process's: it closes the cluster, the workers never see it
+                with sigint_blocked():
+                    with dask.config.set(LOCAL_CLUSTER_CONFIG):   # the nannies pass it on
+                        self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                                    processes=True, host='127.0.0.1',
+                                                    dashboard_address=':0',
+                                                    silence_logs=logging.ERROR)
+                    self.client = Client(self.cluster)
+            from auv_plant_sim.sweep.dask_worker import BatchMallocPlugin, IgnoreSigintPlugin
+            self.client.register_plugin(BatchMallocPlugin())
+            if self.cluster is not None:    # our own workers (and those a nanny restarts)
+                self.client.register_plugin(IgnoreSigintPlugin())
+        except BaseException:   # e.g. the Ctrl-C held back while the cluster started
+            with quiet_shutdown(), contextlib.suppress(Exception):
+                if self.client is not None:
+                    self.client.close(timeout=CLOSE_TIMEOUT_S)
+                if self.cluster is not None:
+                    self.cluster.close(timeout=CLOSE_TIMEOUT_S)
+            raise
+
+    def batch_malloc(self) -> dict[str, bool]:
+        """Per worker address: whether it runs with :func:`batch_malloc`'s settings."""
+        from auv_plant_sim.sweep.dask_worker import worker_batch_malloc
+        return {k: bool(v) for k, v in self.client.run(worker_batch_malloc).items()}
+
+    @property
+    def workers(self) -> int:
+        """Workers the scheduler knows now."""
+        return len(self.client.scheduler_info().get('workers', {}))
+
+    @property
+    def address(self) -> str:
+        """The scheduler's address."""
+        return str(self.client.scheduler.address)
+
+    def map(self, fn: Callable[..., Any], tasks: list[tuple[Any, tuple[Any, ...]]],
+            progress: ChunkProgress | None = None) -> Iterable[tuple[Any, Any]]:
+        """``fn(*args)`` of every task on the cluster, yielded as they finish."""
+        from dask.distributed import as_completed
+        topic = f'auv-sweep-progress-{id(self)}'
+        if progress is not None:
+            self.client.subscribe_topic(topic, lambda event: progress.report(*event[1]))
+        try:
+            futures = {self.client.submit(fn, *args, pure=False,
+                                          report=None if progress is None else
+                                          DaskReport(topic, c.index)): c for c, args in tasks}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+                fut.release()
+        finally:
+            if progress is not None:
+                with contextlib.suppress(Exception):   # the client may be closed already
+                    self.client.unsubscribe_topic(topic)
+
+    def close(self) -> None:
+        """Close the client and, for a LocalCluster, the cluster (which retires its workers
+        before it closes the scheduler), each step bounded by :data:`CLOSE_TIMEOUT_S`.
+        distributed's loggers, here (scheduler, nannies, client) and on the workers, are
+        silenced for the shutdown only: a worker slow to stop on a loaded machine logs a
+        ``CommClosedError`` heartbeat traceback against the closed scheduler. Called while
+        an interrupt (``KeyboardInterrupt``, :class:`~auv_msgs_util.stop_signals.Terminated`)
+        propagates, the LocalCluster's workers get :data:`INTERRUPT_GRACE_S` to stop instead
+        of the time their running chunks take."""
+        interrupted = isinstance(sys.exc_info()[1], KeyboardInterrupt)
+        if self.cluster is None:
+            # a cluster we only visit: workers that join later do not get our malloc settings
+            from auv_plant_sim.sweep.dask_worker import BatchMallocPlugin
+            with contextlib.suppress(Exception):   # the scheduler may be gone already
+                self.client.unregister_worker_plugin(BatchMallocPlugin.name)
+            self.client.close(timeout=CLOSE_TIMEOUT_S)
+            return
+        with quiet_shutdown():
+            with contextlib.suppress(Exception):   # a dead worker must not stop the shutdown
+                self.client.run(_silence_worker_logs)
+            if interrupted:
+                with contextlib.suppress(Exception):
+                    self.cluster.sync(self._stop_workers, INTERRUPT_GRACE_S)
+            self.client.close(timeout=CLOSE_TIMEOUT_S)
+            self.cluster.close(timeout=CLOSE_TIMEOUT_S)
+
+    async def _stop_workers(self, grace_s: float) -> None:
+        import asyncio
+        await asyncio.gather(*(w.close(timeout=grace_s, reason='auv-servo sweep interrupted')
+                               for w in list(self.cluster.workers.values())),
+                             return_exceptions=True)
+
+
+class PoolEngine:
+    """The in-process engine on ``jobs`` local processes (``spawn``: no state is inherited, a
+    chunk's result is a function of its arguments alone, whatever process runs it)."""
+
+    def __init__(self, jobs: int) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        ctx = multiprocessing.get_context('spawn')
+        self.queue = ctx.Queue()
+        self.executor = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
+                                            initializer=_pool_init, initargs=(self.queue,))
+        self.reader: threading.Thread | None = None
+
+    def map(self, fn: Callable[..., Any], tasks: list[tuple[Any, tuple[Any, ...]]],
+            progress: ChunkProgress | None = None) -> Iterable[tuple[Any, Any]]:
+        """``fn(*args)`` of every task on the pool, yielded as they finish."""
+        from concurrent.futures import as_completed
+        if progress is not None:
+            self.reader = threading.Thread(target=self._read, args=(progress,), daemon=True,
+                                           name='sweep-progress')
+            self.reader.start()
+        futures = {self.executor.submit(fn, *args, report=None if progress is None else
+                                        PoolReport(c.index)): c for c, args in tasks}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+
+    def _read(self, progress: ChunkProgress) -> None:
+        while (item := self.queue.get()) is not None:
+            progress.report(*item)
+
+    def close(self) -> None:
+        """Cancel what has not started, wait for the processes and the progress reader."""
+        self.executor.shutdown(wait=True, cancel_futures=True)
+        self.queue.put(None)
+        if self.reader is not None:
+            self.reader.join(timeout=CLOSE_TIMEOUT_S)
+        self.queue.close()
+        self.queue.join_thread()

@@ -1,0 +1,536 @@
+"""``auv-servo sweep``: Monte-Carlo stability and performance maps over scenario parameters.
+
+A sweep runs every *point* (one value of each ``--grid`` field, times ``--samples`` uniform
+draws of the ``--random`` fields) with ``--seeds`` noise seeds: run ``(point p, seed j)`` is
+:func:`auv_plant_sim.sim.engine.simulate` of the scenario with the point's overrides and
+seed ``scenario.seed + j``. Runs are computed in vectorised *chunks* (batch shape
+``(seeds, points)``): each row has its own sonar generator (:class:`~auv_plant_sim.plant.sonar.
+RowStreams`, the same draws as a single run with that seed, shared by the row's points as
+common random numbers) and each column its own ``plant`` / ``controller`` values and estimator
+``process_noise`` / ``measurement_noise`` / ``gate_threshold``, so a run's numbers do not depend
+on the chunk, the engine or the worker count. Points that differ in any other field (sonar, the
+other estimator fields, scenario) go to separate chunks.
+
+Per run: final error, overshoot, settling time and IAE per setpoint segment as ``auv-servo run``
+reports them (:func:`~auv_plant_sim.metrics.run.scenario_metrics`: the largest overshoot, the
+summed IAE, the last segment's settling time from its start, in the band of
+:func:`~auv_plant_sim.metrics.step.settling_band`: the larger of 2 % of the step and 2 sigma of the
+sonar noise), late-window peak-to-peak, propeller std over the late window and total
+variation, estimator RMSE against truth, failsafe time (control periods with the failsafe's
+zero command), and two verdicts:
+
+* ``settled``: the error stays inside that settling band from some time to the end;
+* ``stable`` (independent of where in a cycle the run stops): the peak-to-peak position
+  ``A_1, A_2, A_3`` over the last three windows of ``--window`` s is finite and either
+  ``A_3 <= 10 %`` of the step (what sonar noise leaves is about 5 %) or the envelope shrinks
+  steadily: ``A_1 > A_2 > A_3`` and ``A_3 <= 0.9 A_1``. A window of at least one
+  oscillation period makes each ``A_i`` independent of the phase; a sustained or growing
+  limit cycle larger than the floor is unstable. The windows should lie after the step's
+  transient (e.g. 10 s windows in runs of 60 s or more).
+
+Per point: mean and sd (over seeds, ``ddof=1``) of every metric, settling time averaged over the
+runs that settle, and the fractions of seeds that settle and stay stable.
+
+Output in ``--out DIR``: ``runs.parquet`` and ``points.parquet`` (pyarrow; pandas, polars and
+DuckDB read them), ``summary.json`` (spec, engine, wall time, ``vehicle_steps_per_s``), heat maps
+for 2-D grids (stable/unstable boundary drawn at a stable fraction of 0.5) or line plots with
++-1 sd bands for 1-D grids, and ``chunks/`` holding one Parquet file per finished chunk, written
+atomically, which ``--resume`` keeps and only the missing chunks are computed, and
+``plan.json``: the chunk plan (:mod:`auv_plant_sim.sweep.plan`: with more runs than one chunk,
+a multiple of the engine's processes, so none idles at the end; a resume keeps it).
+
+Engines: in-process (default, chunks in this process; ``--jobs N`` runs them on N local
+processes), or a Dask distributed cluster:
+``--workers N`` starts a ``LocalCluster`` of N single-threaded worker processes on loopback,
+``--scheduler tcp://HOST:PORT`` connects to a running one (its workers need this package)
+(:mod:`auv_plant_sim.sweep.engines`). The progress bar counts runs as chunks simulate.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from auv_msgs_util.errors import UserError
+from auv_plant_sim.metrics.step import SETTLING_RULE, Setpoints, step_response_metrics
+from auv_plant_sim.scenario.model import Scenario, load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.scenario.overrides import apply_overrides, is_vector
+from auv_plant_sim.sweep.verdict import (STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES,
+                                         VERDICT_WINDOWS, describe_rule, stability_verdict)
+from auv_plant_sim.sweep.engines import ChunkProgress, DaskEngine, PoolEngine, task_report
+from auv_plant_sim.sweep.plan import Chunk, default_chunk_runs, plan_chunks
+
+FLOAT_METRICS = ('final_error_m', 'overshoot_m', 'settling_time_s', 'iae_m_s', 'late_p2p_m',
+                 'propeller_std_rad_s', 'propeller_tv_rad_s', 'estimator_rmse_m',
+                 'failsafe_time_s', 'amplitude_first_m', 'amplitude_last_m', 'decay_ratio')
+BOOL_METRICS = ('settled', 'stable')
+#: Per-run columns of the stability verdict (:mod:`auv_plant_sim.sweep.verdict`) that the
+#: points table does not average: the verdict's name and what would decide an undetermined run.
+VERDICT_METRICS = ('verdict', 'period_s', 'suggest_duration_s', 'suggest_window_s')
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What to sweep (the command line, validated; stored in ``summary.json``)."""
+
+    scenario: str
+    grid: tuple[tuple[str, tuple[Any, ...]], ...] = ()
+    random: tuple[tuple[str, float, float], ...] = ()
+    samples: int = 0
+    seeds: int = 1
+    duration_s: float | None = None
+    window_s: float = 10.0
+    sample_seed: int = 0
+    chunk_runs: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready form (lists for tuples)."""
+        d = asdict(self)
+        d['grid'] = [[name, list(values)] for name, values in self.grid]
+        d['random'] = [list(r) for r in self.random]
+        return d
+
+    @property
+    def fields(self) -> list[str]:
+        """Swept field names, grid fields first."""
+        return [name for name, _ in self.grid] + [name for name, _, _ in self.random]
+
+
+def build_points(spec: SweepSpec) -> tuple[Scenario, list[tuple[Any, ...]]]:
+    """The base scenario and every point's values (in ``spec.fields`` order), each checked by
+    building its scenario, so a bad value fails before anything runs."""
+    base = load_scenario(spec.scenario)
+    if spec.duration_s is not None:
+        base = base.replace(duration_s=float(spec.duration_s))
+    if VERDICT_WINDOWS * spec.window_s > base.duration_s + 1e-9:
+        raise UserError(f'--window = {spec.window_s} is not allowed: the verdict needs '
+                         f'{VERDICT_WINDOWS} windows within the duration {base.duration_s} s')
+    grid_rows = list(itertools.product(*[values for _, values in spec.grid])) or [()]
+    if spec.random:
+        rng = np.random.default_rng(spec.sample_seed)
+        draws = rng.uniform([lo for _, lo, _ in spec.random], [hi for _, _, hi in spec.random],
+                            (spec.samples, len(spec.random)))
+        rows = [g + tuple(float(v) for v in d) for g in grid_rows for d in draws]
+    else:
+        rows = grid_rows
+    names = spec.fields
+    checked: set[tuple[str, Any]] = set()
+    for row in rows:   # each value once is enough: fields are validated independently
+        for name, value in zip(names, row):
+            if (name, value) not in checked:
+                apply_overrides(base, {name: value}, where=_option(spec, name))
+                checked.add((name, value))
+    return base, rows
+
+
+def verdict_summary(runs: Any) -> dict[str, Any]:
+    """Fractions of runs per verdict and, if any run is undetermined, what would decide it.
+
+    ``undetermined`` is None when every run is decided, else ``runs`` / ``points`` counts and
+    the largest ``suggest_duration_s`` / ``suggest_window_s`` [s] over those runs.
+    """
+    verdicts = np.asarray(runs.column('verdict').to_pylist())
+    out: dict[str, Any] = {f'fraction_{VERDICT_NAMES[c]}': float(np.mean(verdicts
+                                                                         == VERDICT_NAMES[c]))
+                           for c in (UNSTABLE, UNDETERMINED)}
+    und = verdicts == VERDICT_NAMES[UNDETERMINED]
+    out['undetermined'] = None
+    if und.any():
+        def largest(name: str) -> float | None:
+            v = np.asarray(runs.column(name).to_numpy(), dtype=float)[und]
+            return float(np.nanmax(v)) if np.isfinite(v).any() else None
+        points = np.asarray(runs.column('point_id').to_numpy())[und]
+        out['undetermined'] = {'runs': int(und.sum()), 'points': int(np.unique(points).size),
+                               'suggest_duration_s': largest('suggest_duration_s'),
+                               'suggest_window_s': largest('suggest_window_s')}
+    return out
+
+
+def _check_resumed_chunks(paths: Sequence[Path], out: Path, dask: Any) -> None:
+    """Refuse (UserError) to resume chunks written before the stability verdict's columns:
+    their ``stable`` is another rule's, and their tables do not concatenate with new ones."""
+    import pyarrow.parquet as pq
+    if all(set(VERDICT_METRICS) <= set(pq.read_schema(p).names) for p in paths):
+        return
+    if dask is not None:
+        dask.close()
+    raise UserError(f'--resume: the chunks in {out} were written by an older auv-servo sweep '
+                    '(no stability verdict columns); run the sweep again into another --out')
+
+
+def _option(spec: SweepSpec, name: str) -> str:
+    return '--grid' if name in dict(spec.grid) else '--random'
+
+
+#: The histories a chunk keeps for the metrics (at their update rates, see ``simulate``).
+METRIC_HISTORIES = ('x', 'n', 'x_est')
+
+
+def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
+                setpoint: float, initial: float, window_s: float, control_div: int,
+                control_period_s: float, has_estimator: bool,
+                noise_std: float = 0.0,
+                setpoints: Setpoints | None = None) -> dict[str, Any]:
+    """Metrics and verdicts of one run from its histories (positions in the target frame, m;
+    ``n`` in rad/s), as documented in the module docstring.
+
+    ``x``, ``n`` and ``x_est`` of shape ``(..., T)`` are a batch of runs: every value is then
+    an array of shape ``(...)``, equal bit for bit to the runs one at a time (each reduction
+    is over the contiguous time axis, as for one run).
+    """
+    batch = np.ndim(x) > 1
+    if batch:
+        x, n, x_est = (np.ascontiguousarray(a, dtype=float) for a in (x, n, x_est))
+    # the one settling rule (of auv-servo run): per setpoint segment (``setpoints``, default
+    # ``setpoint`` throughout), band floor 2 sigma of ``noise_std``
+    m = step_response_metrics(t, x, setpoint, initial, setpoints=setpoints, command=n,
+                              late_window=window_s, noise_std=noise_std)
+    # the one stability rule (noise_std [m]: the position sensor noise the loop closes on)
+    v = stability_verdict(t, x, setpoint, initial, noise_std, window_s)
+    amps: list[Any] = [v.amplitudes[..., 0], v.amplitudes[..., -1]]   # first, last window
+    verdict = v.code if batch else int(v.code)
+    stable = verdict == STABLE
+    shape = np.shape(x)[:-1]
+    ticks = np.arange(t.size)
+    control = (ticks % control_div == 0) & (ticks > 0) & (ticks < t.size - 1)
+    settling = m['settling_time_s']
+    if batch:
+        rmse = np.full(shape, math.nan)
+        failsafe = np.zeros(shape)
+        if has_estimator:
+            ok = np.isfinite(x_est)
+            every = ok.all(axis=-1)
+            if every.any():   # rows estimated throughout: one row-wise mean
+                d = np.ascontiguousarray(x_est[every] - x[every])
+                rmse[every] = np.sqrt(np.mean(d ** 2, axis=-1))
+            for i in zip(*np.nonzero(~every & ok.any(axis=-1))):
+                rmse[i] = float(np.sqrt(np.mean((x_est[i][ok[i]] - x[i][ok[i]]) ** 2)))
+            failsafe = np.count_nonzero(n[..., control] == 0.0, axis=-1) * control_period_s
+        settled = ~np.isnan(settling)
+    else:
+        amps = [float(a) for a in amps]
+        if has_estimator:
+            ok = np.isfinite(x_est)
+            rmse = float(np.sqrt(np.mean((x_est[ok] - x[ok]) ** 2))) if ok.any() else math.nan
+            failsafe = float(np.count_nonzero(n[control] == 0.0) * control_period_s)
+        else:
+            rmse, failsafe = math.nan, 0.0
+        settled = settling is not None
+        settling = math.nan if settling is None else settling
+    return {
+        'final_error_m': m['final_error'], 'overshoot_m': m['overshoot'],
+        'settling_time_s': settling,
+        'iae_m_s': m['iae'], 'late_p2p_m': m['late_p2p'],
+        'propeller_std_rad_s': m['late_command_std'],
+        'propeller_tv_rad_s': m['command_total_variation'],
+        'estimator_rmse_m': rmse, 'failsafe_time_s': failsafe,
+        'amplitude_first_m': amps[0], 'amplitude_last_m': amps[-1],
+        'decay_ratio': v.decay_ratio if batch else float(v.decay_ratio),
+        'settled': settled, 'stable': stable, 'verdict': verdict,
+        'period_s': v.period_s if batch else float(v.period_s),
+        'suggest_duration_s': v.suggest_duration_s if batch else float(v.suggest_duration_s),
+        'suggest_window_s': v.suggest_window_s if batch else float(v.suggest_window_s),
+    }
+
+
+#: Runs whose metrics are computed together (bounds the metrics' temporary memory).
+METRICS_BLOCK_RUNS = 64
+
+
+def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ...]],
+              point_ids: Sequence[int], seeds: Sequence[int], seed_indices: Sequence[int],
+              n_seeds: int, window_s: float, report: Callable[[float], None] | None = None
+              ) -> dict[str, list[Any]]:
+    """Simulate one chunk (batch ``(len(seeds), len(point_ids))``) and return its run columns.
+
+    Pure function of its arguments (what a Dask worker runs); ``report(fraction)``, if given,
+    is called as the simulation advances (``simulate``'s ``progress``). The simulation keeps
+    only the histories the metrics need, each at its update rate
+    (:func:`~auv_plant_sim.sweep.plan.history_bytes_per_run`), and the metrics are computed
+    on blocks of runs at a time.
+    """
+    overrides: dict[str, Any] = {}
+    for i, name in enumerate(names):
+        values = [row[i] for row in rows]
+        overrides[name] = (np.array(values, dtype=float) if is_vector(name, values[0])
+                           else values[0])
+    sc = apply_overrides(base, overrides, where='--grid')
+    shape = (len(seeds), len(point_ids))
+    res = simulate(sc, shape, seed=[int(s) for s in seeds], record=METRIC_HISTORIES,
+                   progress=report)
+    control_div = sc.control_div
+    initial = sc.initial_position_m - sc.sonar.target_position
+    setpoint = float(res.setpoint[-1].flat[0])   # scenario-wide: np.full over the batch
+    cols: dict[str, list[Any]] = {'run_id': [], 'point_id': [], 'seed': []}
+    cols.update({name: [] for name in names})
+    cols.update({m: [] for m in FLOAT_METRICS + BOOL_METRICS + VERDICT_METRICS})
+    noise_std = sc.position_noise_std    # the verdict's noise floor (0 on perfect state)
+    # blocks of at most METRICS_BLOCK_RUNS runs, in (point, seed) order: several points with
+    # all their seeds, or one point's seeds in slices
+    per_block = max(1, METRICS_BLOCK_RUNS // shape[0])
+    seed_block = min(shape[0], METRICS_BLOCK_RUNS)
+    blocks = [(slice(p0, min(p0 + per_block, shape[1])), slice(j0, min(j0 + seed_block,
+                                                                      shape[0])))
+              for p0 in range(0, shape[1], per_block) for j0 in range(0, shape[0], seed_block)]
+    for ps, js in blocks:
+
+        def runs(name: str) -> np.ndarray:
+            # (T, seeds, points) -> (points, seeds, T): runs in (point, seed) order
+            d = res.every.get(name, 1)
+            h = getattr(res, name)[:, js, ps]
+            h = h if d == 1 else np.repeat(h, d, axis=0)[:res.t.size]
+            return np.ascontiguousarray(h.transpose(2, 1, 0))
+
+        m = run_metrics(res.t, runs('x'), runs('n'), runs('x_est'), setpoint, initial,
+                        window_s, control_div, 1.0 / sc.control_rate_hz,
+                        sc.estimator is not None, noise_std=noise_std,
+                        setpoints=sc.setpoint_history)
+        for p in range(ps.start, ps.stop):
+            for j in range(js.start, js.stop):
+                cols['run_id'].append(point_ids[p] * n_seeds + seed_indices[j])
+                cols['point_id'].append(point_ids[p])
+                cols['seed'].append(int(seeds[j]))
+                for i, name in enumerate(names):
+                    cols[name].append(rows[p][i])
+        for key, value in m.items():
+            flat = np.asarray(value).reshape(-1)
+            cols[key].extend([VERDICT_NAMES[int(v)] for v in flat] if key == 'verdict'
+                             else flat.tolist() if key not in BOOL_METRICS
+                             else [bool(v) for v in flat])
+    return cols
+
+
+# -- tables -----------------------------------------------------------------------------------
+def _arrow_table(cols: dict[str, list[Any]], names: Sequence[str]) -> Any:
+    import pyarrow as pa
+    arrays = {}
+    for key, values in cols.items():
+        if key in ('run_id', 'point_id', 'seed', 'n_seeds'):
+            arrays[key] = pa.array(values, type=pa.int64())
+        elif key in BOOL_METRICS:
+            arrays[key] = pa.array(values, type=pa.bool_())
+        elif key == 'verdict' or (key in names and values and isinstance(values[0], str)):
+            arrays[key] = pa.array(values, type=pa.string())
+        else:
+            arrays[key] = pa.array(np.asarray(values, dtype=float), type=pa.float64())
+    return pa.table(arrays)
+
+
+def _write_atomic(table: Any, path: Path) -> None:
+    import pyarrow.parquet as pq
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
+    pq.write_table(table, tmp)
+    with open(tmp, 'rb') as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def points_table(runs: Any, names: Sequence[str]) -> Any:
+    """Per-point aggregates of the runs table: mean and sd (ddof=1) of each metric over seeds,
+    settling time over the runs that settle, fractions settled and stable."""
+    import pyarrow as pa
+    point_ids = np.asarray(runs.column('point_id').to_numpy())
+    order = np.unique(point_ids)
+    first = {int(p): int(np.flatnonzero(point_ids == p)[0]) for p in order}
+    cols: dict[str, Any] = {'point_id': pa.array(order, type=pa.int64())}
+    for name in names:
+        col = runs.column(name).to_pylist()
+        cols[name] = pa.array([col[first[int(p)]] for p in order],
+                              type=runs.schema.field(name).type)
+    groups = [np.flatnonzero(point_ids == p) for p in order]
+    cols['n_seeds'] = pa.array([len(g) for g in groups], type=pa.int64())
+    for metric in FLOAT_METRICS:
+        v = runs.column(metric).to_numpy()
+        means, sds = [], []
+        for g in groups:
+            vals = v[g]
+            vals = vals[np.isfinite(vals)] if metric == 'settling_time_s' else vals
+            means.append(float(np.mean(vals)) if vals.size else math.nan)
+            sds.append(float(np.std(vals, ddof=1)) if vals.size > 1 else math.nan)
+        cols[f'{metric}_mean'] = pa.array(means, type=pa.float64())
+        cols[f'{metric}_sd'] = pa.array(sds, type=pa.float64())
+    for metric in BOOL_METRICS:
+        v = runs.column(metric).to_numpy(zero_copy_only=False).astype(float)
+        cols[f'fraction_{metric}'] = pa.array([float(np.mean(v[g])) for g in groups],
+                                              type=pa.float64())
+    verdicts = np.asarray(runs.column('verdict').to_pylist())
+    for code in (UNSTABLE, UNDETERMINED):
+        name = VERDICT_NAMES[code]
+        cols[f'fraction_{name}'] = pa.array([float(np.mean(verdicts[g] == name))
+                                             for g in groups], type=pa.float64())
+    return pa.table(cols)
+
+
+# -- engines ----------------------------------------------------------------------------------
+def _chunk_args(chunk: Chunk, base: Scenario, spec: SweepSpec,
+                rows: Sequence[tuple[Any, ...]]) -> tuple[Any, ...]:
+    return (base, spec.fields, [rows[p] for p in chunk.points], list(chunk.points),
+            [base.seed + j for j in chunk.seed_indices], list(chunk.seed_indices), spec.seeds,
+            spec.window_s)
+
+
+def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
+          scheduler: str | None = None, resume: bool = False, progress: bool = False,
+          overlay: Callable[..., None] | None = None, plots: bool = True,
+          jobs: int = 1) -> dict[str, Any]:
+    """Run (or continue) a sweep into ``out`` and return its summary.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        What to run.
+    out : Path
+        Output directory (tables, summary.json, plots, chunks/).
+    workers, scheduler : optional
+        Dask engine: a LocalCluster of ``workers`` processes, or the scheduler's address.
+    resume : bool
+        Keep the finished chunks of an earlier, interrupted sweep of the same spec.
+    progress : bool
+        Show a tqdm progress bar with ETA on stderr.
+    overlay : callable, optional
+        ``overlay(ax, scenario, x_field, x_values, y_field, y_values)`` draws on each heat map
+        (the analytic stability boundary).
+    jobs : int
+        In-process engine: chunks on this many local processes (1: in this process; 0: one
+        per core). The tables are the same bit for bit whatever the engine and ``jobs``.
+    """
+    if not isinstance(jobs, int) or jobs < 0:
+        raise UserError(f'--jobs = {jobs} is not allowed: must be an integer >= 0 '
+                         '(0: one per core)')
+    jobs = jobs or (os.cpu_count() or 1)
+    if jobs > 1 and (workers is not None or scheduler):
+        raise UserError('--jobs is not allowed with --workers or --scheduler: it sets the '
+                         'processes of the in-process engine')
+    if workers is not None and workers < 1:
+        raise UserError(f'--workers = {workers} is not allowed: must be >= 1')
+    if workers is not None and scheduler:
+        raise UserError('--workers and --scheduler are not allowed together: pick one engine')
+    base, rows = build_points(spec)
+    max_runs = spec.chunk_runs or default_chunk_runs(base, len(rows) * spec.seeds)
+    chunk_dir = out / 'chunks'
+    spec_path = out / 'spec.json'
+    plan_path = out / 'plan.json'
+    spec_json = spec.to_json()
+    if resume:
+        if not spec_path.is_file():
+            raise UserError(f'--resume: {out} holds no sweep (no spec.json)')
+        if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec_json)):
+            raise UserError(f'--resume: the sweep in {out} has another spec; '
+                             'give the same options or another --out')
+    elif spec_path.exists() or (chunk_dir.is_dir() and any(chunk_dir.iterdir())):
+        raise UserError(f'--out {out} already holds a sweep: add --resume to continue it or '
+                         'choose another directory')
+    wall0 = time.perf_counter()
+    dask = None
+    engine: dict[str, Any] = {'kind': 'in-process', 'workers': jobs}
+    if workers is not None or scheduler:   # connect before anything is written
+        dask = DaskEngine(workers, scheduler)
+        engine = {'kind': 'dask-local' if scheduler is None else 'dask',
+                  'workers': dask.workers, 'scheduler': scheduler or dask.address,
+                  'start_s': time.perf_counter() - wall0}
+    try:
+        # the chunk count is a multiple of the engine's processes; a resume keeps the count
+        # the sweep was planned for (1 for a sweep from before plan.json: the fixed plan)
+        if resume:
+            parallel = (int(json.loads(plan_path.read_text())['parallel'])
+                        if plan_path.is_file() else 1)
+        else:
+            parallel = max(1, int(engine['workers']))
+        chunks = plan_chunks(spec, rows, max_runs, parallel)
+        chunk_dir.mkdir(parents=True, exist_ok=True)
+        if not resume:
+            for path, doc in ((plan_path, {'parallel': parallel, 'chunks': len(chunks),
+                                           'max_chunk_runs': max_runs}),
+                              (spec_path, spec_json)):
+                tmp = path.with_name(f'.{path.name}.tmp')
+                tmp.write_text(json.dumps(doc, indent=2) + '\n')
+                os.replace(tmp, path)
+    except BaseException:
+        if dask is not None:
+            dask.close()
+        raise
+
+    def chunk_path(c: Chunk) -> Path:
+        return chunk_dir / f'chunk_{c.index:06d}.parquet'
+
+    todo = [c for c in chunks if not chunk_path(c).is_file()]
+    if resume and len(todo) < len(chunks):
+        _check_resumed_chunks([chunk_path(c) for c in chunks if c not in todo], out, dask)
+    total_runs = sum(c.runs for c in chunks)
+    resumed_runs = total_runs - sum(c.runs for c in todo)
+    steps = int(round(base.duration_s * base.plant_rate_hz))
+    bar = tracker = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=total_runs, initial=resumed_runs, unit='run', desc='sweep',
+                   file=sys.stderr, dynamic_ncols=True)
+        # runs advance while chunks simulate (not only when one finishes): an ETA from the
+        # first seconds, also when every worker has a single chunk
+        tracker = ChunkProgress({c.index: c.runs for c in todo}, bar.update)
+    # largest first: workers that take the next chunk when free end nearly together
+    tasks = [(c, _chunk_args(c, base, spec, rows))
+             for c in sorted(todo, key=lambda c: -c.runs)]
+    pool: PoolEngine | None = None
+    try:
+        if dask is not None:
+            results: Iterable[tuple[Chunk, Any]] = dask.map(run_chunk, tasks, tracker)
+        elif jobs > 1 and len(tasks) > 1:
+            pool = PoolEngine(min(jobs, len(tasks)))
+            results = pool.map(run_chunk, tasks, tracker)
+        else:
+            results = ((c, run_chunk(*args, report=task_report(tracker, c.index)))
+                       for c, args in tasks)
+        for c, cols in results:
+            _write_atomic(_arrow_table(cols, spec.fields), chunk_path(c))
+            if tracker is not None:
+                tracker.finish(c.index)
+    finally:
+        wall = time.perf_counter() - wall0
+        if dask is not None:
+            dask.close()
+        if pool is not None:
+            pool.close()
+        if bar is not None:
+            bar.close()
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    runs = pa.concat_tables([pq.read_table(chunk_path(c)) for c in chunks])
+    runs = runs.take(pa.array(np.argsort(runs.column('run_id').to_numpy(), kind='stable')))
+    points = points_table(runs, spec.fields)
+    _write_atomic(runs, out / 'runs.parquet')
+    _write_atomic(points, out / 'points.parquet')
+    computed = total_runs - resumed_runs
+    summary = {
+        'spec': spec_json, 'scenario': base.name, 'duration_s': base.duration_s,
+        'fields': spec.fields, 'points': len(rows), 'seeds': spec.seeds,
+        'seed_values': [base.seed + j for j in range(spec.seeds)], 'runs': total_runs,
+        'chunks': len(chunks), 'chunk_runs': max_runs,
+        'largest_chunk_runs': max(c.runs for c in chunks), 'plan_parallel': parallel,
+        'runs_computed': computed,
+        'runs_resumed': resumed_runs, 'engine': engine, 'wall_time_s': wall,
+        'vehicle_steps': computed * steps,
+        'vehicle_steps_per_s': computed * steps / wall if wall > 0 and computed else None,
+        'fraction_stable': float(np.mean(runs.column('stable').to_numpy(zero_copy_only=False))),
+        'fraction_settled': float(np.mean(runs.column('settled').to_numpy(zero_copy_only=False))),
+        **verdict_summary(runs),
+        'verdict': describe_rule(spec.window_s) + '; '
+                   f'settled: {SETTLING_RULE}',
+        'files': ['runs.parquet', 'points.parquet'],
+    }
+    if plots:
+        from auv_plant_sim.sweep.plots import plot_sweep
+        summary['files'] += plot_sweep(points, spec, base, out, overlay=overlay)
+    tmp = out / '.summary.json.tmp'
+    tmp.write_text(json.dumps(summary, indent=2) + '\n')
+    os.replace(tmp, out / 'summary.json')
+    return summary

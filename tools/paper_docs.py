@@ -1,0 +1,229 @@
+"""The paper-comparison sections of README.md and docs/paper_vs_ours.md, from summary.json.
+
+``make paper-docs`` (= ``python -m auv_plant_sim.paper_docs out/paper/summary.json``) copies
+the summary of ``auv-servo reproduce`` to ``docs/paper_summary.json`` and rewrites the text
+between the ``<!-- BEGIN paper ... -->`` / ``<!-- END paper ... -->`` markers;
+``tests/test_paper_docs.py`` fails when the committed text differs from the rendering of the
+committed summary. Pure (no rclpy).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, Mapping
+
+REPO = Path(__file__).resolve().parents[1]
+SUMMARY = Path('docs/paper_summary.json')
+#: Files and the sections rendered into them.
+TARGETS = {Path('README.md'): ('summary',),
+           Path('docs/paper_vs_ours.md'): ('claims', 'robustness', 'stability')}
+COMMAND = ('.venv/bin/auv-servo reproduce --out out/paper && make paper-docs')
+
+
+def _timing(e: Mapping[str, Any]) -> str:
+    cpu = f", {e['cpu_time_s']:g} s CPU" if 'cpu_time_s' in e else ''
+    return (f"{e['wall_time_s']:g} s wall{cpu} at load average {e['load_average_1min']:g} on "
+            '2 cores')
+
+
+def _begin(section: str) -> str:
+    return (f'<!-- BEGIN paper {section}: generated from docs/paper_summary.json by '
+            '`make paper-docs`; do not edit -->')
+
+
+def _end(section: str) -> str:
+    return f'<!-- END paper {section} -->'
+
+
+def _cell(text: str) -> str:
+    """Text safe inside a markdown table cell (``|`` escaped)."""
+    return text.replace('|', '\\|')
+
+
+def _num(v: Any, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return 'never'
+    return f'{v:.{digits}f}'
+
+
+def _ms(stat: Mapping[str, Any], digits: int = 2) -> str:
+    """``mean ± sd`` (``never`` when no run gives a finite value; ``k/n`` finite when some)."""
+    if stat['mean'] is None:
+        return 'never'
+    text = _num(stat['mean'], digits)
+    if stat['n'] > 1:
+        text += f' ± {_num(stat["sd"], digits)}'
+    if stat['n_finite'] < stat['n']:
+        text += f' ({stat["n_finite"]}/{stat["n"]} finite)'
+    return text
+
+
+_UNITS = {'final_error_ft': ('final error', 'ft', 3), 'overshoot_ft': ('overshoot', 'ft', 2),
+          'settling_time_s': ('settling', 's', 1), 'late_p2p_ft': ('late p2p', 'ft', 2),
+          'late_rpm_std': ('rpm std', 'rpm', 0), 'window_p2p_last_ft': ('last-window p2p', 'ft', 2),
+          'decay_ratio': ('decay ratio', '', 2), 'sigma_end_ft_s': ('final sigma', 'ft/s', 3)}
+
+
+def _stats_text(claim: Mapping[str, Any]) -> str:
+    parts = []
+    for key, stat in claim['stats'].items():
+        case, metric = key.rsplit('.', 1)       # case names may hold dots, metrics do not
+        label, unit, digits = _UNITS.get(metric, (metric, '', 3))
+        value = _ms(stat, digits)
+        parts.append(f'`{case}` {label} {value}{(" " + unit) if unit and value != "never" else ""}')
+    return '; '.join(parts)
+
+
+def render_claims(summary: Mapping[str, Any]) -> str:
+    """The full claims table (docs/paper_vs_ours.md)."""
+    e = summary['ensemble']
+    lines = [f"Ensembles: {e['seeds']} seeds (from {e['first_seed']}) per noisy case, "
+             f"{e['window_s']:g} s per run; noise-free cases are deterministic and run once. "
+             f"Verdict `yes` when the claim holds in >= {e['yes_fraction']:.0%} of the seeds, "
+             f"`no` at <= {e['no_fraction']:.0%}, else `partly`. The whole `auv-servo reproduce` "
+             f"(pictures, ensembles, robustness, stability): {_timing(e)}.", '',
+             '| figure | paper\'s claim | criterion (per seed) | seeds × window | holds | '
+             'ensemble statistics (mean ± sd) | verdict |', '|---|---|---|---|---|---|---|']
+    for c in summary['claims']:
+        lines.append(f"| {c['figure']} | {_cell(c['claim'])} | {_cell(c['criterion'])} | "
+                     f"{c['seeds']} × "
+                     f"{c['window_s']:g} s | {c['holds_fraction']:.2f} | {_stats_text(c)} | "
+                     f"**{c['verdict']}** |")
+    a = summary['analytic']
+    lines += ['', 'Analytic conditions (computed by `auv_plant_sim.paper.claims` from the '
+              'cases):', '',
+              f"* Fig. 3: eta = {a['fig3_eta_ft_s2']:g} ft/s² against the drag mismatch "
+              f"|δf| = {a['fig3_delta_f_ft_s2']:g} ft/s² (`drag_mismatch`): the no-integral "
+              f"offset -φ|δf|/(ηλ1) = {a['fig3_no_integral_offset_ft']:g} ft exists only while "
+              f"η > |δf| ({'holds' if a['fig3_eta_exceeds_delta_f'] else 'violated'}).",
+              f"* Fig. 8: the anti-windup clamp leaves x̃ = -(|δf| - (η/φ) λ2 z_lim) / "
+              f"(λ2 + (η/φ) λ1) = {a['fig8_clamp_offset_ft']:g} ft (`clamp_offset`), zero once "
+              f"z_lim exceeds φ|δf|/(ηλ2) = {a['fig8_clamp_threshold_m_s']:g} m s "
+              f"(`clamp_threshold`; z_lim = {a['fig8_z_limit_m_s']:g} m s)."]
+    return '\n'.join(lines)
+
+
+def render_robustness(summary: Mapping[str, Any]) -> str:
+    """The robustness table: holds fraction of each claim per parameter and factor."""
+    r = summary.get('robustness')
+    if not r:
+        return 'No robustness table in this summary (`--robust-seeds 0`).'
+    keys = [c['key'] for c in summary['claims']]
+    cols = [f"{v['param']} ×{v['factor']:g}" for v in r['variants']]
+    lines = [f"Each assumed parameter at ×{' and ×'.join(f'{f:g}' for f in r['factors'])}, "
+             f"{r['seeds']} seeds × {r['window_s']:g} s per noisy case; cells are the fraction "
+             'of seeds in which the claim holds (verdict changes against the baseline of the '
+             'same size in bold). What each parameter scales:',
+             '', ', '.join(f"`{v['param']}`: {v['scales']}" for v in r['variants'][::2]), '',
+             '| claim | baseline | ' + ' | '.join(cols) + ' |',
+             '|---|---|' + '---|' * len(cols)]
+    for k in keys:
+        base = r['baseline'][k]
+        cells = []
+        for v in r['variants']:
+            c = v['claims'][k]
+            text = f"{c['holds_fraction']:.2f}"
+            cells.append(f'**{text}**' if c['verdict'] != base['verdict'] else text)
+        lines.append(f"| `{k}` | {base['holds_fraction']:.2f} | " + ' | '.join(cells) + ' |')
+    lines.append('| analytic: η > \\|δf\\| (Fig. 3) | '
+                 f"{'yes' if summary['analytic']['fig3_eta_exceeds_delta_f'] else 'no'} | "
+                 + ' | '.join('yes' if v['analytic']['fig3_eta_exceeds_delta_f'] else '**no**'
+                              for v in r['variants']) + ' |')
+    lines.append(f"| analytic: Fig. 8 clamp offset [ft] | "
+                 f"{summary['analytic']['fig8_clamp_offset_ft']:g} | "
+                 + ' | '.join(f"{v['analytic']['fig8_clamp_offset_ft']:g}"
+                              for v in r['variants']) + ' |')
+    fragile = summary.get('fragile', {})
+    robust = [k for k in keys if not fragile.get(k)]
+    lines += ['', 'Holds (same verdict) under every variant: '
+              + (', '.join(f'`{k}`' for k in robust) or 'none') + '.',
+              'Fragile (verdict changes): '
+              + ('; '.join(f"`{k}` ({', '.join(v)})" for k, v in fragile.items() if v)
+                 or 'none') + '.']
+    return '\n'.join(lines)
+
+
+def render_stability(summary: Mapping[str, Any]) -> str:
+    """Critical tau next to the paper's "unstable at 1.0 s" and the noise-free tau runs."""
+    s = summary.get('stability')
+    if not s:
+        return 'No stability section in this summary.'
+    runs = s['runs']
+    t10, t15, perfect = runs['tau_1.0_fast_filter'], runs['tau_1.5_fast_filter'], \
+        runs['tau_1.0_perfect_state']
+    w = s['window_s']
+    seq = ', '.join(f'{p:.2f}' for p in t10['window_p2p_ft'][2:11])
+    return '\n'.join([
+        f"* Linearised critical τ of the Fig. 6 loop (`linear_analysis.critical_tau`): "
+        f"**{s['critical_tau_fast_filter_s']:.3f} s** with the fast filter, "
+        f"**{s['critical_tau_perfect_state_s']:.3f} s** on perfect state; the paper calls "
+        f"τ = {s['paper_unstable_tau_s']:g} s unstable.",
+        f"* τ = 1.0 s, fast filter, no noise, {s['duration_s']:g} s: p2p per {w:g} s window "
+        f"from {2 * w:g} s to {11 * w:g} s: {seq} ft — "
+        + ('a slowly decaying oscillation, not a sustained one.'
+           if t10['window_p2p_ft'][10] < t10['window_p2p_ft'][2] else 'not decaying.'),
+        f"* τ = 1.0 s on perfect state: late p2p {perfect['late_p2p_min_ft']:.2f}"
+        f"-{perfect['late_p2p_max_ft']:.2f} ft over the second half, period "
+        f"{_num(perfect['period_s'])} s: a limit cycle (critical τ below 1.0 s).",
+        f"* τ = 1.5 s, fast filter, no noise: p2p {t15['late_p2p_min_ft']:.2f}-"
+        f"{t15['late_p2p_max_ft']:.2f} ft per window over the second half, period "
+        f"{_num(t15['period_s'])} s: a bounded limit cycle, not a divergence.",
+    ])
+
+
+def render_summary(summary: Mapping[str, Any]) -> str:
+    """The short README table: claim, ensemble result, verdict."""
+    e = summary['ensemble']
+    lines = [f"Over {e['seeds']} seeds × {e['window_s']:g} s per noisy case "
+             f"(`auv-servo reproduce`: {_timing(e)}):", '',
+             "| figure | paper's claim | holds (seeds) | ours | verdict |", '|---|---|---|---|---|']
+    for c in summary['claims']:
+        lines.append(f"| {c['figure']} | {_cell(c['claim'])} | {c['holds_fraction']:.2f} "
+                     f"({c['seeds']}) | {_stats_text(c)} | {c['verdict']} |")
+    return '\n'.join(lines)
+
+
+RENDER = {'summary': render_summary, 'claims': render_claims, 'robustness': render_robustness,
+          'stability': render_stability}
+
+
+def rewrite(text: str, summary: Mapping[str, Any], sections: tuple[str, ...]) -> str:
+    """``text`` with each section's marked block replaced by its rendering."""
+    for section in sections:
+        begin, end = _begin(section), _end(section)
+        if begin not in text or end not in text:
+            raise ValueError(f'markers of section {section!r} not found: add the lines '
+                             f'{begin!r} and {end!r}')
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
+        text = f'{head}{begin}\n{RENDER[section](summary)}\n{end}{tail}'
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Copy ``SUMMARY_JSON`` (default: the committed one) into docs/ and rewrite the docs."""
+    argv = sys.argv[1:] if argv is None else argv
+    src = Path(argv[0]) if argv else REPO / SUMMARY
+    try:
+        summary = json.loads(src.read_text())
+    except (OSError, ValueError) as exc:
+        print(f'paper_docs: error: {src}: cannot be read as JSON ({exc})', file=sys.stderr)
+        return 2
+    if 'claims' not in summary:
+        print(f'paper_docs: error: {src}: has no claims (run auv-servo reproduce without '
+              '--cases / --no-claims)', file=sys.stderr)
+        return 2
+    if src.resolve() != (REPO / SUMMARY).resolve():
+        shutil.copyfile(src, REPO / SUMMARY)
+    for path, sections in TARGETS.items():
+        full = REPO / path
+        full.write_text(rewrite(full.read_text(), summary, sections))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
