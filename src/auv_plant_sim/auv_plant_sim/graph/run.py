@@ -115,7 +115,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         t.append(elapsed)
         for i, v in enumerate(graph.vehicles):
             x[i].append(v.plant.position - v.plant.sonar.params.target_position)
-            n[i].append(v.plant._active_command())
+            n[i].append(v.plant.active_command())
             sp[i].append(v.controller.setpoint)
 
     recorder = graph.recorder

@@ -12,7 +12,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from auv_msgs_util.errors import UserError
-from auv_msgs_util.namespaces import GLOBAL_TOPICS, VEHICLE_TOPICS, topic_in
+from auv_msgs_util.namespaces import topic_in
+from auv_sonar_servo.topics import GLOBAL_TOPICS, VEHICLE_TOPICS
+from auv_msgs_util.rclpy_compat import detach_clock_subscription
 from auv_plant_sim.scenario.model import Scenario
 from auv_plant_sim.plant.node import PLANT_FIELDS, SONAR_FIELDS, WINDOW_FIELDS, flatten_windows
 from auv_sonar_servo.range_estimator_node import FILTER_FIELDS
@@ -106,15 +108,12 @@ def direct_time_source(node: Any) -> Callable[[Any], None] | None:
     woken as on a ``/clock`` delivery); ``None`` when the node is not on sim time. The lockstep
     runner hands it each ``/clock`` it publishes (``PlantSimNode.clock_listeners``), so a
     tick costs no middleware delivery and executor callback per node; ``/clock`` is still
-    published for every other subscriber (recorder, bridge, other processes). rclpy 7.1
-    (``Node._time_source``, ``TimeSource._clock_sub``): a node whose time source has no
-    subscription is left alone.
+    published for every other subscriber (recorder, bridge, other processes). A node whose
+    time source has no subscription is left alone
+    (:func:`auv_msgs_util.rclpy_compat.detach_clock_subscription`).
     """
-    source = getattr(node, '_time_source', None)
-    sub = getattr(source, '_clock_sub', None)
-    if source is None or sub is None:
+    source = detach_clock_subscription(node)
+    if source is None:
         return None
-    node.destroy_subscription(sub)
-    source._clock_sub = None
     callback: Callable[[Any], None] = source.clock_callback
     return callback

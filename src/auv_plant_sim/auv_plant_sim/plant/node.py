@@ -237,9 +237,13 @@ class PlantSimNode(Node):
         else:
             self.get_logger().info('commands resumed')
 
-    def _active_command(self) -> float:
+    def active_command(self) -> float:
+        """The propeller speed [rad/s] the plant applies now: the last command while it is at
+        most ``command_timeout_s`` old, zero before any command and after a timeout."""
         return held_command(self.n_command, self.command_received_ns, self.sim_time_ns,
                             self.command_timeout_s)
+
+    _active_command = active_command     # the former private name (tests still read it)
 
     def publish_clock_now(self) -> None:
         """Publish the current simulated time on /clock (publish_clock mode) and hand the
@@ -309,7 +313,7 @@ class PlantSimNode(Node):
         change = self.changes.update('command_timeout', self._command_timed_out())
         if change is not None:
             self._log_command_timeout(change)
-        self.state = plant_step(self.state, self._active_command(), self.plant_params, self.dt)
+        self.state = plant_step(self.state, self.active_command(), self.plant_params, self.dt)
         self.step_count += 1
 
     def advance(self) -> None:
