@@ -20,8 +20,8 @@ from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import Range
 
 from auv_plant_sim.analysis.cli import analyze_bag
-from auv_msgs_util.namespaces import (namespaces_in, node_section, resolve_frame_prefix,
-                                      split_topic, topic_in)
+from auv_msgs_util.namespaces import node_section, resolve_frame_prefix, topic_in
+from auv_sonar_servo.topics import namespaces_in, split_topic
 from process_helpers import play_bag_fast
 from auv_msgs_util.recorder import BagRecorder
 from auv_msgs_util.rosbag2_mcap import iter_messages, read_bag_info

@@ -3,9 +3,9 @@
 One rule, used by the three nodes, the estimator's frame screening, ``auv-servo run
 --vehicles N`` and the bag tools:
 
-* Every vehicle topic is relative (:data:`VEHICLE_TOPICS`), so ``-r __ns:=/auv1`` moves a
-  vehicle's whole graph to ``/auv1/sonar/range`` ...; :data:`GLOBAL_TOPICS` (``/clock``,
-  ``/diagnostics`` as ROS tools expect them) stay global.
+* Every vehicle topic is relative, so ``-r __ns:=/auv1`` moves a vehicle's whole graph to
+  ``/auv1/sonar/range`` ...; ``/clock`` and ``/diagnostics`` (as ROS tools expect them) stay
+  global. (The servo's own topic list: :mod:`auv_sonar_servo.topics`.)
 * Frame ids are ``frame_prefix + frame`` (``'auv1/' + 'sonar'``). The ``frame_prefix``
   parameter of every node is resolved by :func:`resolve_frame_prefix`: empty (the default)
   derives it from the node's namespace (``/`` -> none, ``/auv1`` -> ``auv1/``), ``/`` forces no
@@ -15,17 +15,8 @@ One rule, used by the three nodes, the estimator's frame screening, ``auv-servo 
 
 from __future__ import annotations
 
-__all__ = ['VEHICLE_TOPICS', 'GLOBAL_TOPICS', 'normalize_namespace', 'namespace_prefix',
-           'resolve_frame_prefix', 'prefixed_frame', 'topic_in', 'vehicle_namespace',
-           'vehicle_seed', 'diagnostic_name', 'split_topic', 'namespaces_in', 'node_section']
-
-VEHICLE_TOPICS = ('sonar/range', 'truth/odom', 'thruster/thrust', 'thruster/command',
-                  'range_estimate', 'controller/state', 'disturbance_estimate',
-                  'controller/lag_estimate', 'range_estimator/return_status', 'setpoint')
-"""The relative topic names of one vehicle's graph."""
-GLOBAL_TOPICS = ('/clock', '/diagnostics')
-"""Topics that stay global under a namespace (one /clock, the ROS-wide /diagnostics)."""
-
+__all__ = ['normalize_namespace', 'namespace_prefix', 'resolve_frame_prefix', 'prefixed_frame',
+           'topic_in', 'vehicle_namespace', 'vehicle_seed', 'diagnostic_name', 'node_section']
 
 def normalize_namespace(namespace: str | None) -> str:
     """``None``, ``''`` or ``'/'`` -> ``'/'``; ``'auv1'`` or ``'/auv1/'`` -> ``'/auv1'``."""
@@ -74,27 +65,6 @@ def vehicle_seed(seed: int, index: int) -> int:
 def diagnostic_name(namespace: str | None, node_name: str) -> str:
     """``DiagnosticStatus.name`` of a node: ``range_estimator``, ``auv1/range_estimator``."""
     return f'{namespace_prefix(namespace)}{node_name}'
-
-
-def split_topic(topic: str) -> tuple[str, str] | None:
-    """``'/auv1/sonar/range'`` -> ``('/auv1', 'sonar/range')``; None for a non-vehicle topic."""
-    for rel in VEHICLE_TOPICS:
-        if topic == f'/{rel}':
-            return '/', rel
-        if topic.endswith(f'/{rel}') and topic.startswith('/'):
-            return normalize_namespace(topic[:-len(rel) - 1]), rel
-    return None
-
-
-def namespaces_in(topics: list[str] | tuple[str, ...] | set[str]) -> list[str]:
-    """The vehicle namespaces with a ``sonar/range`` topic among ``topics``, sorted (``/auv2``
-    before ``/auv10``)."""
-    found = {s[0] for s in map(split_topic, topics) if s is not None and s[1] == 'sonar/range'}
-
-    def key(ns: str) -> tuple:
-        digits = ''.join(c for c in ns if c.isdigit())
-        return (ns.rstrip('0123456789'), int(digits) if digits else -1, ns)
-    return sorted(found, key=key)
 
 
 def node_section(doc: object, node_name: str) -> dict | None:

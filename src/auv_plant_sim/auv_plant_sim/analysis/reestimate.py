@@ -26,9 +26,9 @@ from typing import Any, Callable
 
 import yaml
 
-from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_namespace,
-                                      node_section, prefixed_frame, resolve_frame_prefix,
-                                      topic_in)
+from auv_msgs_util.namespaces import (diagnostic_name, node_section, normalize_namespace,
+                                      prefixed_frame, resolve_frame_prefix, topic_in)
+from auv_sonar_servo.topics import namespaces_in
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.rosbag2_mcap import (BagError, Rosbag2Writer, message_definition, open_bag,
                                         prepare_bag_dir)

@@ -31,8 +31,8 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.metrics.step import setpoint_changes
-from auv_msgs_util.namespaces import (diagnostic_name, namespaces_in, normalize_namespace,
-                                      split_topic)
+from auv_msgs_util.namespaces import diagnostic_name, normalize_namespace
+from auv_sonar_servo.topics import namespaces_in, split_topic
 from auv_msgs_util.bag_common import BagError
 from auv_msgs_util.bag_reader import ChannelRef, resolve_bag, scan_bag
 from auv_msgs_util.cdr import (CdrError, decode_joint_state, decode_odometry,
