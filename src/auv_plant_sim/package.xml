@@ -15,11 +15,22 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
+  <!-- Python dependencies (rosdep keys of rosdistro's rosdep/python.yaml; pinned for pip in
+       requirements/runtime.txt) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- rosdistro defines python3-numba for Debian and older Ubuntu releases only; pip installs
+       numba from requirements/runtime.txt -->
+  <exec_depend>python3-numba</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs dask from requirements/runtime.txt -->
+  <exec_depend>python3-dask</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs distributed from requirements/runtime.txt -->
+  <exec_depend>python3-distributed</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs pyarrow from requirements/runtime.txt -->
+  <exec_depend>python3-pyarrow-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>
