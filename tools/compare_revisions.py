@@ -214,7 +214,7 @@ def demo_figures(stdout: str, metrics: dict | None) -> list[Figure]:
 
 
 # ---------------------------------------------------------------------------------------------
-# pure table logic (tested in tests/test_compare_revisions.py)
+# pure table logic (tested in tools/tests/test_compare_revisions.py)
 
 def best_of(values: Iterable[float | None], better: str) -> float | None:
     """The best of repeated measurements: max for 'higher', the smallest magnitude for
