@@ -1,4 +1,4 @@
-"""README.md and docs/paper_vs_ours.md agree with the committed docs/paper_summary.json.
+"""docs/paper_vs_ours.md agrees with the committed docs/paper_summary.json.
 
 The summary is the output of a full ``auv-servo reproduce`` (32 seeds x 300 s per noisy case,
 robustness 8 seeds x 120 s); ``make paper-docs`` copies it and renders the marked blocks.
@@ -28,6 +28,7 @@ def summary():
 @pytest.mark.pure
 @pytest.mark.parametrize('path', list(paper_docs.TARGETS))
 def test_docs_equal_the_rendering_of_the_committed_summary(summary, path):
+    assert set(paper_docs.TARGETS[path]) == set(paper_docs.RENDER)     # every section is shown
     text = (REPO / path).read_text()
     assert text == paper_docs.rewrite(text, summary, paper_docs.TARGETS[path]), \
         f'{path} is stale: run `make paper-docs`'

@@ -1,4 +1,4 @@
-"""The README's parameter tables are the nodes' declarations; the recorder's help names commands."""
+"""docs/nodes.md's parameter tables are the nodes' declarations; the recorder's help names commands."""
 
 import subprocess
 import sys
@@ -15,10 +15,11 @@ BIN = Path(sys.executable).parent
 
 
 @pytest.mark.pure
-def test_readme_parameter_tables_equal_the_generated_ones():
-    text = (ROOT / 'README.md').read_text(encoding='utf-8')
+def test_nodes_page_parameter_tables_equal_the_generated_ones():
+    text = (ROOT / param_docs.PAGE).read_text(encoding='utf-8')
     assert param_docs.replace_block(text, param_docs.parameter_tables()) == text, \
-        'README parameter tables drifted from the ParamSpec declarations: run `make docs`'
+        f'{param_docs.PAGE} parameter tables drifted from the ParamSpec declarations: ' \
+        'run `make param-docs`'
 
 
 @pytest.mark.pure
@@ -40,7 +41,7 @@ def test_every_declared_parameter_has_a_row(node, names):
 
 @pytest.mark.graph
 def test_check_mode_reports_drift(tmp_path):
-    readme = tmp_path / 'README.md'
+    readme = tmp_path / 'nodes.md'
     readme.write_text(f'# x\n{param_docs.BEGIN}\n| stale |\n{param_docs.END}\ntail\n')
     assert param_docs.main(['--check', str(readme)]) == 1
     assert param_docs.main([str(readme)]) == 0

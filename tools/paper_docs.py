@@ -1,6 +1,6 @@
-"""The paper-comparison sections of README.md and docs/paper_vs_ours.md, from summary.json.
+"""The paper-comparison sections of docs/paper_vs_ours.md, from summary.json.
 
-``make paper-docs`` (= ``python -m auv_plant_sim.paper_docs out/paper/summary.json``) copies
+``make paper-docs`` (= ``python tools/paper_docs.py out/paper/summary.json``) copies
 the summary of ``auv-servo reproduce`` to ``docs/paper_summary.json`` and rewrites the text
 between the ``<!-- BEGIN paper ... -->`` / ``<!-- END paper ... -->`` markers;
 ``tests/test_paper_docs.py`` fails when the committed text differs from the rendering of the
@@ -19,15 +19,14 @@ from typing import Any, Mapping
 REPO = Path(__file__).resolve().parents[1]
 SUMMARY = Path('docs/paper_summary.json')
 #: Files and the sections rendered into them.
-TARGETS = {Path('README.md'): ('summary',),
-           Path('docs/paper_vs_ours.md'): ('claims', 'robustness', 'stability')}
+TARGETS = {Path('docs/paper_vs_ours.md'): ('summary', 'claims', 'robustness', 'stability')}
 COMMAND = ('.venv/bin/auv-servo reproduce --out out/paper && make paper-docs')
 
 
 def _timing(e: Mapping[str, Any]) -> str:
+    """Wall (and CPU) time of the run; the machine's load is not part of the docs."""
     cpu = f", {e['cpu_time_s']:g} s CPU" if 'cpu_time_s' in e else ''
-    return (f"{e['wall_time_s']:g} s wall{cpu} at load average {e['load_average_1min']:g} on "
-            '2 cores')
+    return f"{e['wall_time_s']:g} s wall{cpu}"
 
 
 def _begin(section: str) -> str:
@@ -176,7 +175,7 @@ def render_stability(summary: Mapping[str, Any]) -> str:
 
 
 def render_summary(summary: Mapping[str, Any]) -> str:
-    """The short README table: claim, ensemble result, verdict."""
+    """The short summary table: claim, ensemble result, verdict."""
     e = summary['ensemble']
     lines = [f"Over {e['seeds']} seeds × {e['window_s']:g} s per noisy case "
              f"(`auv-servo reproduce`: {_timing(e)}):", '',

@@ -1,7 +1,8 @@
-"""The README's parameter tables, generated from the nodes' :class:`ParamSpec` declarations.
+"""The parameter tables of docs/nodes.md, generated from the nodes' :class:`ParamSpec` declarations.
 
-``python -m auv_plant_sim.param_docs README.md`` (``make docs``) rewrites the block between
-:data:`BEGIN` and :data:`END`; ``--check`` only compares and exits 1 when the README has drifted.
+``python tools/param_docs.py docs/nodes.md`` (``make param-docs``) rewrites the block between
+:data:`BEGIN` and :data:`END`; ``--check`` only compares and exits 1 when the page has drifted
+(``tests/test_param_docs.py`` and the site build, ``make docs``, fail on a drift too).
 Each row is one declared parameter: type, code default, the value in the shipped
 ``config/<node>.yaml``, range / choices / read-only, and the declared description (with units).
 """
@@ -17,16 +18,18 @@ from typing import Any, Sequence
 
 import yaml
 
-__all__ = ['BEGIN', 'END', 'NODES', 'parameter_tables', 'replace_block', 'main']
+__all__ = ['BEGIN', 'END', 'NODES', 'PAGE', 'parameter_tables', 'replace_block', 'main']
 
-#: (node name, module holding its ``PARAMS``), in README order.
+#: The page the tables live in (relative to the repository).
+PAGE = Path('docs/nodes.md')
+#: (node name, module holding its ``PARAMS``), in page order.
 NODES: tuple[tuple[str, str], ...] = (
     ('sliding_mode_controller', 'auv_sonar_servo.sliding_mode_controller_node'),
     ('range_estimator', 'auv_sonar_servo.range_estimator_node'),
     ('plant_sim', 'auv_plant_sim.plant.node'),
 )
 BEGIN = ('<!-- BEGIN parameter tables: generated from the nodes\' PARAMS by '
-         '`make docs`; do not edit -->')
+         '`make param-docs`; do not edit -->')
 END = '<!-- END parameter tables -->'
 
 def _value(v: Any) -> str:
@@ -104,19 +107,19 @@ def parameter_tables(config: Path | None = None) -> str:
 def replace_block(text: str, block: str) -> str:
     """``text`` with the part from :data:`BEGIN` to :data:`END` replaced by ``block``."""
     if text.count(BEGIN) != 1 or text.count(END) != 1:
-        raise ValueError(f'the README must hold the markers {BEGIN!r} and {END!r} once each')
+        raise ValueError(f'the page must hold the markers {BEGIN!r} and {END!r} once each')
     head, rest = text.split(BEGIN)
     _, tail = rest.split(END)
     return head + block + tail
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m auv_plant_sim.param_docs [--check] [README.md]``."""
-    p = argparse.ArgumentParser(prog='python -m auv_plant_sim.param_docs',
+    """``python tools/param_docs.py [--check] [docs/nodes.md]``."""
+    p = argparse.ArgumentParser(prog='tools/param_docs.py',
                                 description=__doc__.splitlines()[0])
-    p.add_argument('readme', nargs='?', default='README.md', type=Path)
+    p.add_argument('readme', nargs='?', default=PAGE, type=Path, metavar='PAGE')
     p.add_argument('--check', action='store_true',
-                   help='only compare; exit 1 if the README block differs')
+                   help='only compare; exit 1 if the page\'s block differs')
     args = p.parse_args(argv)
     try:
         text = args.readme.read_text(encoding='utf-8')
@@ -127,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.check:
         if new != text:
             print(f'{args.readme}: the parameter tables differ from the declarations; '
-                  'run `make docs`', file=sys.stderr)
+                  'run `make param-docs`', file=sys.stderr)
             return 1
         return 0
     if new != text:
