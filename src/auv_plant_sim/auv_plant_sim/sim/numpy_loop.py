@@ -7,9 +7,10 @@ the vehicle sits at ``x - target_position = -range`` and the setpoint ``setpoint
 (negative) stand-off position. The paper's 10 ft step is ``initial 0, target 5.048 m,
 setpoint -2.0 m``.
 
-At every plant tick ``t_k = k / plant_rate_hz``: timed events apply; the sonar returns (on its
-ticks) feed the estimator; the controller (on its ticks) computes the propeller command from
-the newest estimate; the plant advances to ``t_{k+1}`` with the held command.
+At every plant tick ``t_k = k / plant_rate_hz`` the loop follows the tick order of
+:mod:`auv_plant_sim.sim.tick`: timed events apply; the sonar returns (on its ticks) feed the
+estimator; the controller (on its ticks) computes the propeller command from the newest
+estimate; the sample is recorded; the plant advances to ``t_{k+1}`` with the held command.
 
 The nodes' own code decides every step, composed over the batch axis: the sonar stamps and
 measures (:class:`~auv_plant_sim.plant.sonar.SonarModel`, stamp disorder included), the return goes
@@ -36,6 +37,7 @@ from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS,
                                                  ControllerPipeline)
 from auv_sonar_servo.estimator_pipeline import EstimatorPipeline, SonarReturn
 from auv_plant_sim.scenario.model import Scenario
+from auv_plant_sim.sim.tick import control_due, plant_due, sonar_due
 from auv_plant_sim.sim.result import CONTROL_RATE, PROGRESS_CALLS, SONAR_RATE, SimulationResult
 
 
@@ -144,7 +146,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         target = sonar.params.target_position
         x_t = state[..., 0] - target if want_x or k == steps else None
         xdot_t = state[..., 1] + plant.current if want_xdot or k == steps else None
-        if k % sonar_div == 0 and k < steps:   # the final sample only records the state
+        if sonar_due(k, steps, sonar_div):
             stamp = sonar.stamp_ns(t_ns, sonar_period_ns)
             r = sonar.measure(state[..., 0], t)
             last['range_measured'] = r
@@ -160,7 +162,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 last['x_est'] = np.where(publish, -est.range, last['x_est'])
                 last['xdot_est'] = np.where(publish, -est.range_rate, last['xdot_est'])
                 last['x_est_std'] = np.where(publish, est.range_std, last['x_est_std'])
-        if k % control_div == 0 and 0 < k < steps:  # like a ROS timer: first tick one period in
+        if control_due(k, steps, control_div):
             if estimator is None:
                 x_in, xdot_in, stamp_in = x_t, xdot_t, np.full(shape, t_ns, dtype=np.int64)
             else:
@@ -193,7 +195,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                     hist[name][k // d] = last[name]
                 elif not d and k == steps:
                     hist[name][0] = last[name]
-        if k < steps:
+        if plant_due(k, steps):
             applied = held_command(n_cmd if shape else float(n_cmd), cmd_ns, t_ns,
                                    sc.command_timeout_s)
             state = plant_step(state, applied, plant, dt)
