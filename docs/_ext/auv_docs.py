@@ -94,7 +94,7 @@ def cli_page() -> str:
              'Generated from the parsers the commands use (`auv_plant_sim.cli.build_parser()`) '
              f'at a width of {HELP_COLUMNS} columns: `COLUMNS={HELP_COLUMNS} '
              'auv-servo COMMAND --help` prints the same text. Exit statuses: '
-             '[Failure behaviour](failure_behaviour.md#exit-statuses).', '']
+             '{ref}`exit-statuses`.', '']
     for words, text in help_texts():
         lines += [f'## `{words}`', '', '```text', text.rstrip('\n'), '```', '']
     return '\n'.join(lines)
@@ -125,7 +125,7 @@ def scenarios_page() -> str:
         desc = r['description'].replace('|', '\\|')
         lines.append(f"| `{r['name']}` | {dur} | {desc} | `config/scenarios/{r['file']}` |")
     lines += ['', 'The fault scenarios and what the system does under each: '
-              '[Failure behaviour](failure_behaviour.md).', '']
+              '{doc}`/failure_behaviour`.', '']
     return '\n'.join(lines)
 
 
@@ -221,17 +221,20 @@ def node_graph_png(path: Path) -> None:
         ax.add_patch(FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle='round,pad=0.01',
                                     fc='#e8f0fe' if name else '#f1f3f4', ec='#1a73e8'))
         ax.text(x, y, label[name], ha='center', va='center', fontsize=9)
-    curve = {('range_estimator', 'sliding_mode_controller', 'range_estimator/return_status'):
-             'arc3,rad=-0.25'}
+    # (start, end, label position, label alignment) of each edge, at the boxes' borders
+    route = {
+        '/sonar/range': ((0.2, 0.57), (0.39, 0.82), (0.26, 0.72), 'right'),
+        '/range_estimate': ((0.61, 0.84), (0.86, 0.57), (0.76, 0.76), 'left'),
+        'range_estimator/return_status': ((0.56, 0.755), (0.77, 0.54), (0.64, 0.6), 'right'),
+        '/thruster/command': ((0.77, 0.47), (0.23, 0.47), (0.5, 0.42), 'center'),
+        '/setpoint': ((0.88, 0.165), (0.88, 0.435), (0.895, 0.3), 'left'),
+    }
     for src, topic, dst in EDGES:
-        (x0, y0), (x1, y1) = pos[src], pos[dst]
-        style = curve.get((src, dst, topic), 'arc3,rad=0.12')
-        ax.annotate('', xy=(x1, y1), xytext=(x0, y0),
-                    arrowprops=dict(arrowstyle='-|>', color='#444', shrinkA=32, shrinkB=32,
-                                    connectionstyle=style))
-        mx, my = (x0 + x1) / 2, (y0 + y1) / 2
-        dy = {'/thruster/command': -0.1, 'range_estimator/return_status': -0.1}.get(topic, 0.06)
-        ax.text(mx, my + dy, topic, ha='center', fontsize=8, family='monospace', color='#0b5394')
+        start, end, (lx, ly), align = route[topic]
+        ax.annotate('', xy=end, xytext=start,
+                    arrowprops=dict(arrowstyle='-|>', color='#444', shrinkA=0, shrinkB=0))
+        ax.text(lx, ly, topic, ha=align, va='center', fontsize=8, family='monospace',
+                color='#0b5394')
     ax.text(0.12, 0.2, 'also from plant_sim: /clock (sim time),\n/truth/odom, /thruster/thrust',
             ha='center', fontsize=8, family='monospace', color='#555')
     ax.text(0.5, 0.02, 'every node: /diagnostics, /rosout; record and foxglove_bridge take any '
