@@ -10,7 +10,7 @@ commit under another venv (e.g. the base revision's own ``.venv``).
 
 Usage::
 
-    .venv/bin/python benchmarks/bisect_graph.py [--rounds 3] [--record] [--profile REV] REV ...
+    .venv/bin/python tools/bisect_graph.py [--rounds 3] [--record] [--profile REV] REV ...
 
 The first REV is the base of the ratios (wall time of base / wall time of REV: > 1 is faster).
 ``--profile REV`` also prints that commit's cProfile of one run, sorted by tottime.

@@ -4,7 +4,7 @@ Writes a synthetic bag (the mix of ``bench_analysis.py``) once, then reads it in
 process per checkout, so the peak RSS is the reader's own. Run::
 
     git archive <commit> src | tar -x -C /tmp/before
-    AMENT_PREFIX_PATH=.venv .venv/bin/python benchmarks/compare_iter_messages.py /tmp/before/src src
+    AMENT_PREFIX_PATH=.venv .venv/bin/python tools/compare_iter_messages.py /tmp/before/src src
         [--analyze] [--messages N] [--repeat K]
 
 Checkouts alternate ``--repeat`` times, so a loaded machine affects them alike.
@@ -54,7 +54,8 @@ def main() -> int:
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         bag = str(Path(tmp) / 'bag')
-        spec = importlib.util.spec_from_file_location('_ba', HERE / 'bench_analysis.py')
+        spec = importlib.util.spec_from_file_location(
+            '_ba', HERE.parent / 'benchmarks' / 'bench_analysis.py')
         assert spec is not None and spec.loader is not None
         mod = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(mod)

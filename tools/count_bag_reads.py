@@ -5,7 +5,7 @@ the mappings of the input file for ``auv-servo bag info``, ``bag repair`` (compl
 truncated bag), ``reestimate`` and ``play``. ``--src DIR`` runs another checkout's
 ``src/`` (e.g. the code before a change, exported with ``git archive``). Run::
 
-    AMENT_PREFIX_PATH=.venv ROS_DOMAIN_ID=28 .venv/bin/python benchmarks/count_bag_reads.py \
+    AMENT_PREFIX_PATH=.venv ROS_DOMAIN_ID=28 .venv/bin/python tools/count_bag_reads.py \
         [--src DIR]
 """
 

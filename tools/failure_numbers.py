@@ -1,7 +1,7 @@
 """Print the per-scenario numbers of docs/failure_behaviour.md (estimate RMSE, failsafe window,
 counts, final error), from the same logged lockstep run the fault tests use.
 
-Usage: ``.venv/bin/python docs/failure_numbers.py [SCENARIO ...]`` (default: every shipped
+Usage: ``.venv/bin/python tools/failure_numbers.py [SCENARIO ...]`` (default: every shipped
 scenario). Each scenario runs the node graph on sim time in its own private ROS domain.
 """
 

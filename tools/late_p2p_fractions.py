@@ -3,7 +3,7 @@ law at plant tau = 0.2 s and 0 s (the reference level) beside the adaptive lag c
 (prior tau_hat = 1 s) at plant tau 0.5-3 s, as mean +- sd, median, 90th percentile, worst and
 the fraction of seeds at or below 0.25 ft (README, Beyond the paper). About 2 min.
 
-    .venv/bin/python docs/late_p2p_fractions.py [SEEDS]
+    .venv/bin/python tools/late_p2p_fractions.py [SEEDS]
 """
 
 from __future__ import annotations

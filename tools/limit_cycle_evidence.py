@@ -1,8 +1,8 @@
 """The adaptive lag controller at plant tau 0.5-3 s (prior tau_hat = 1 s), 32 seeds x 120 s
 (README, Beyond the paper: limit cycles at tau >= 2 s). Prints one Markdown table.
 
-    .venv/bin/python docs/limit_cycle_evidence.py paper   # beyond.noisy_case: 100 Hz, no limit
-    .venv/bin/python docs/limit_cycle_evidence.py sweep   # beyond_all_three: 20 Hz, 400 rad/s
+    .venv/bin/python tools/limit_cycle_evidence.py paper   # beyond.noisy_case: 100 Hz, no limit
+    .venv/bin/python tools/limit_cycle_evidence.py sweep   # beyond_all_three: 20 Hz, 400 rad/s
 
 An optional third argument sets the range filter's process noise q [m^2/s^5].
 """
@@ -16,10 +16,14 @@ import numpy as np
 from auv_plant_sim.paper import beyond
 from auv_plant_sim.scenario.model import load_scenario
 from auv_plant_sim.sim.engine import simulate
-from auv_plant_sim.sweep.runner import AMPLITUDE_FLOOR, DECAY_RATIO
 
 TAUS = (0.5, 1.0, 2.0, 3.0)
 
+
+# the old three-window rule this tool measures: A_3 <= 10 % of the step, or A_1 > A_2 > A_3 with
+# A_3 <= 0.9 A_1 (today's verdict: auv_plant_sim.sweep.verdict)
+AMPLITUDE_FLOOR = 0.1
+DECAY_RATIO = 0.9
 
 def main(setting: str = 'paper', seeds: int = 32, q: float | None = None) -> None:
     if setting == 'paper':

@@ -7,7 +7,7 @@ topics the shipped layout (docs/foxglove_layout.json) plots, decodes the CDR it 
 matplotlib draws the layout's panels from those messages only (the layout script's derived
 series computed the same way).
 
-    .venv/bin/python docs/make_live_view_figure.py [--out docs/figures/live_view.png]
+    .venv/bin/python tools/make_live_view_figure.py [--out docs/figures/live_view.png]
 """
 
 from __future__ import annotations
