@@ -1,4 +1,4 @@
-"""docs/nodes.md's parameter tables are the nodes' declarations; the recorder's help names commands."""
+"""docs/nodes.md's parameter tables are the declarations; the recorder's help names commands."""
 
 import subprocess
 import sys
