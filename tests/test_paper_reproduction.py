@@ -127,7 +127,7 @@ def test_fig3_integral_action_is_faster(results):
 
 
 def test_fig3_perfect_state_has_no_chatter(summary):
-    assert summary['fig3_integral']['late_rpm_rms'] < 1.0
+    assert summary['fig3_integral']['late_rpm_std'] < 1.0
 
 
 # -- Fig. 4: sliding-surface terms -------------------------------------------------------------
@@ -170,8 +170,8 @@ def test_fig5_noise_barely_moves_the_position(summary):
 
 def test_fig5_propeller_chatter_grows_with_noise(summary):
     low, high = summary['fig5_noise_0.2'], summary['fig5_noise_0.5']
-    assert low['late_rpm_rms'] > 100.0          # the command does chatter with noise
-    assert high['late_rpm_rms'] > 1.4 * low['late_rpm_rms']
+    assert low['late_rpm_std'] > 100.0          # the command does chatter with noise
+    assert high['late_rpm_std'] > 1.4 * low['late_rpm_std']
     # the chatter is far larger, relative to the steady command, than the position motion
     assert high['late_p2p_ft'] > low['late_p2p_ft']
 

@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
             ('settling time', format_settling(m) if 'settling_band_m' in m else '-'),
             ('IAE', _fmt(m.get('iae_m_s'), ' m s', '.3f')),
             ('late propeller std', _fmt(m.get('late_propeller_std_rad_s'), ' rad/s', '.2f')),
-            ('propeller total variation', _fmt(m.get('propeller_total_variation_rad_s'),
+            ('propeller total variation', _fmt(m.get('propeller_tv_rad_s'),
                                                ' rad/s', '.0f')),
             ('estimator position RMSE', _fmt(est.get('position_rmse_m'), ' m')),
             ('estimator velocity RMSE', _fmt(est.get('velocity_rmse_m_s'), ' m/s')),

@@ -11,7 +11,8 @@ Step metrics are per setpoint segment (``segments``, :func:`~auv_plant_sim.metri
 segment_metrics`) of the controller's setpoint history in the bag
 (:func:`~auv_plant_sim.analysis.series.setpoint_history`; ``--setpoint`` gives one segment):
 the top-level overshoot is the largest segment's, the IAE their sum and the settling time the
-last segment's, measured from its start, as ``auv-servo run`` reports them.
+last segment's, measured from its start, as ``auv-servo run`` reports them. The keys are the
+analyze names of the run-metrics schema (:mod:`auv_plant_sim.metrics.schema`).
 """
 
 from __future__ import annotations
@@ -21,14 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S, schema_metrics
 from auv_plant_sim.metrics.step import step_response_metrics
 from auv_sonar_servo.return_counts import COUNT_NAMES
 from auv_plant_sim.analysis.series import AnalysisError, BagSeries, as_float, as_int
 
 __all__ = ['LATE_WINDOW_S', 'clean_json', 'derive_target_position', 'derive_setpoint',
            'position_series', 'failsafe_time', 'compute_metrics']
-
-LATE_WINDOW_S = 10.0
 
 
 def clean_json(v: Any) -> Any:
@@ -124,31 +124,24 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
     }
     var = s.range_var[np.isfinite(s.range_var) & (s.range_var >= 0.0)]
     noise_std = float(np.sqrt(np.median(var))) if var.size else 0.0
+    m = None
     if t.size and setpoint is not None:
         m = step_response_metrics(t, x, setpoint, float(x[0]), late_window=LATE_WINDOW_S,
                                   noise_std=noise_std, setpoints=history)
         out.update({
             'initial_position_m': float(x[0]),
             'final_position_m': float(x[-1]),
-            'final_error_m': m['final_error'],
             'steady_state_error_m': float(np.mean(x[t >= t[-1] - LATE_WINDOW_S]) - setpoint),
-            'overshoot_m': m['overshoot'],
-            'settling_time_s': m['settling_time_s'],
-            'settling_band_m': m['settling_band'],
             'settling_band_rule': m['settling_band_rule'] + (
                 ' from the /sonar/range variance' if m['settling_band_rule'] != '2 % of step'
                 else ''),
-            'iae_m_s': m['iae'],
-            'segments': m['segments'],
-            'late_p2p_m': m['late_p2p'],
-            'duration_s': m['duration_s'],
         })
     elif t.size == 0:
         raise AnalysisError(f'{s.name}: no position data (/truth/odom or /range_estimate)')
-    if s.cmd_t.size:
+    if s.cmd_t.size:        # the commands' own stamps: the late window of the last command
         late = s.cmd_t >= s.cmd_t[-1] - LATE_WINDOW_S
         out['late_propeller_std_rad_s'] = float(np.std(s.cmd[late]))
-        out['propeller_total_variation_rad_s'] = float(np.sum(np.abs(np.diff(s.cmd))))
+        out['propeller_tv_rad_s'] = float(np.sum(np.abs(np.diff(s.cmd))))
     if s.truth_t.size >= 2 and s.est_t.size and target_position is not None:
         ok = (s.est_t >= s.truth_t[0]) & (s.est_t <= s.truth_t[-1])
         if ok.any():
@@ -179,4 +172,4 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
     if s.lag_t.size:       # /controller/lag_estimate: only while the lag is estimated online
         out['thruster_tau_estimate_s'] = float(s.lag_tau[-1])
         out['thruster_tau_log_spread'] = float(s.lag_spread[-1])
-    return clean_json(out)
+    return clean_json(schema_metrics('analyze', m, **out))

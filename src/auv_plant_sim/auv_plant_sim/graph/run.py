@@ -23,6 +23,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 
+from auv_plant_sim.metrics.schema import schema_metrics
 from auv_plant_sim.metrics.step import setpoint_changes
 from auv_plant_sim.scenario.model import Scenario
 from auv_plant_sim.metrics.run import scenario_metrics
@@ -169,19 +170,19 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     t_arr = np.asarray(t)
     per_vehicle = [vehicle_metrics(v, t_arr, np.asarray(xi), np.asarray(ni), np.asarray(si))
                    for v, xi, ni, si in zip(graph.vehicles, x, n, sp)]
-    metrics = dict(per_vehicle[0])
-    metrics.update({
+    run: dict[str, Any] = {
         'wall_time_s': wall,
-        'real_time_factor': metrics['duration_s'] / wall if wall > 0 else math.inf,
+        'real_time_factor': per_vehicle[0]['duration_s'] / wall if wall > 0 else math.inf,
         'mode': 'realtime' if realtime else 'sim_time',
         'executor': executor,
         'stopped_early': bool(stop_why),
         'stop_reason': stop_why[0] if stop_why else None,
         'ros_domain_id': domain,
         'vehicles': per_vehicle,
-    })
+    }
     if recorder is not None:
-        metrics['recording'] = recorder.recording_status()
+        run['recording'] = recorder.recording_status()
+    metrics = schema_metrics('run', per_vehicle[0], **run)
     return RunResult(t_arr, np.asarray(x[0]), np.asarray(n[0]), np.asarray(sp[0]), metrics,
                      published, record_dir, vehicle_x=[np.asarray(xi) for xi in x],
                      vehicle_n=[np.asarray(ni) for ni in n],
@@ -190,7 +191,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
 
 def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarray,
                     setpoint: np.ndarray) -> dict[str, Any]:
-    """One vehicle's metrics of a run (the per-vehicle keys of ``metrics.json``).
+    """One vehicle's metrics of a run (the per-vehicle keys of ``metrics.json``, by the names
+    of the run-metrics schema, :mod:`auv_plant_sim.metrics.schema`).
 
     Step metrics per setpoint segment (``segments``, :func:`~auv_plant_sim.metrics.step.
     segment_metrics`) from the setpoint the controller held at each sample: scenario events,
@@ -199,23 +201,10 @@ def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarra
     """
     sc = vehicle.scenario
     m = scenario_metrics(sc, t, x, setpoints=setpoint_changes(t, setpoint), command=n)
-    return {
-        'scenario': sc.name,
-        'namespace': vehicle.namespace,
-        'seed': int(sc.seed),
-        'final_error_m': m['final_error'],
-        'overshoot_m': m['overshoot'],
-        'settling_time_s': m['settling_time_s'],
-        'settling_band_m': m['settling_band'],
-        'settling_band_rule': m['settling_band_rule'],
-        'iae_m_s': m['iae'],
-        'segments': m['segments'],
-        'late_p2p_m': m['late_p2p'],
-        'late_propeller_std_rad_s': m['late_command_std'],
-        'duration_s': m['duration_s'],
+    return schema_metrics(
+        'run', m, scenario=sc.name, namespace=vehicle.namespace, seed=int(sc.seed),
         # the statuses the node emitted, one per return (auv_sonar_servo.return_counts)
-        'estimator_counts': vehicle.estimator.return_counts,
-        'failsafe_cycles': vehicle.controller.failsafe_cycles,
-        'estimator_screened': vehicle.estimator.screened,
-    }
+        estimator_counts=vehicle.estimator.return_counts,
+        failsafe_cycles=vehicle.controller.failsafe_cycles,
+        estimator_screened=vehicle.estimator.screened)
 

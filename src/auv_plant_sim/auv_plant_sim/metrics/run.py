@@ -7,24 +7,25 @@ from typing import Any
 
 import numpy as np
 
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S
 from auv_plant_sim.metrics.step import Setpoints, step_response_metrics
 from auv_plant_sim.scenario.model import Scenario
 
 
 def scenario_metrics(sc: Scenario, t: np.ndarray, x: np.ndarray, *,
                      setpoints: Setpoints | None = None, command: np.ndarray | None = None,
-                     late_window: float = 10.0, unit_m: float = 1.0) -> dict[str, Any]:
+                     late_window: float = LATE_WINDOW_S) -> dict[str, Any]:
     """Step metrics of a run of ``sc``: the one call of
-    :func:`~auv_plant_sim.metrics.step.step_response_metrics` that ``auv-servo run``, sweeps and the
-    paper tools share, per setpoint segment, with the noise-floor settling band.
+    :func:`~auv_plant_sim.metrics.step.step_response_metrics` that ``auv-servo run``, sweeps and
+    the paper tools share, per setpoint segment, with the noise-floor settling band (SI; the
+    tools name them by :func:`~auv_plant_sim.metrics.schema.schema_metrics`).
 
     Parameters
     ----------
     sc : Scenario
         The scenario run: its initial target-frame position, its position noise (the band's
         floor, :attr:`Scenario.position_noise_std`) and, unless ``setpoints`` is given, its
-        setpoint history
-        (:attr:`Scenario.setpoint_history`).
+        setpoint history (:attr:`Scenario.setpoint_history`).
     t : numpy.ndarray, shape (T,)
         Sample times [s] from 0.
     x : numpy.ndarray, shape (T,) or (..., T)
@@ -32,16 +33,12 @@ def scenario_metrics(sc: Scenario, t: np.ndarray, x: np.ndarray, *,
     setpoints : sequence of (float, float), optional
         ``(t_start_s, setpoint_m)`` per change, e.g. what the controller held in a graph run.
     command : numpy.ndarray, optional
-        Propeller command, any unit (``late_command_std``, ``command_total_variation``).
+        Propeller command [rad/s] (``late_command_std``, ``command_total_variation``).
     late_window : float
         Late window [s] of ``late_p2p`` and ``late_command_std``.
-    unit_m : float
-        Metres per output unit of position (the paper tools: ``FT_TO_M``, metrics in ft).
     """
     history = sc.setpoint_history if setpoints is None else setpoints
-    scaled = [(t0, sp / unit_m) for t0, sp in history]
     initial = sc.initial_position_m - sc.sonar.target_position
-    return step_response_metrics(t, np.asarray(x) / unit_m if unit_m != 1.0 else x,
-                                 scaled[-1][1], initial / unit_m, setpoints=scaled,
+    return step_response_metrics(t, x, history[-1][1], initial, setpoints=history,
                                  command=command, late_window=late_window,
-                                 noise_std=sc.position_noise_std / unit_m)
+                                 noise_std=sc.position_noise_std)

@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.errors import UserError
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S
 
 
 def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> Any:
@@ -262,7 +263,8 @@ def segment_metrics(t: ArrayLike, position: ArrayLike, setpoints: Setpoints, ini
 
 def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, initial: float,
                           *, setpoints: Setpoints | None = None,
-                          command: ArrayLike | None = None, late_window: float = 10.0,
+                          command: ArrayLike | None = None,
+                          late_window: float = LATE_WINDOW_S,
                           band_fraction: float = BAND_FRACTION,
                           noise_std: float = 0.0) -> dict[str, Any]:
     """Metrics of a step response from ``initial`` to ``setpoint``, per setpoint segment.

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S
 from auv_plant_sim.metrics.step import settling_time
 from auv_plant_sim.paper.units import RPM_TO_RAD_S
 from auv_plant_sim.scenario.model import Scenario
@@ -25,8 +26,6 @@ from auv_plant_sim.paper.cases import FT, KF_FAST_Q, paper_filter, paper_scenari
 
 #: Length of every beyond-the-paper run [s].
 WINDOW_S = 120.0
-#: Late window for peak-to-peak, propeller std and total variation [s].
-LATE_S = 10.0
 #: Settling band of the noisy cases [ft]: 2 sigma of the +-0.5 ft uniform noise.
 NOISE_BAND_FT = 2.0 * 0.5 / math.sqrt(3.0)
 
@@ -80,11 +79,12 @@ def true_mismatch(result: SimulationResult) -> np.ndarray:
 
 def ensemble_stats(result: SimulationResult, band_ft: float = NOISE_BAND_FT) -> dict[str, Any]:
     """Per-run figures over the batch: settling time [s] (inf = never), late p2p [ft], late
-    propeller std [rpm] and late total variation per second [rpm/s] (the wear figure)."""
+    propeller std [rpm] and late total variation per second [rpm/s] (the wear figure), over
+    the late window :data:`~auv_plant_sim.metrics.schema.LATE_WINDOW_S`."""
     t = result.t
     x = np.asarray(result.x) / FT
     err = x - result.scenario.setpoint_m / FT
-    late = t >= t[-1] - LATE_S
+    late = t >= t[-1] - LATE_WINDOW_S
     n_rpm = np.asarray(result.n) / RPM_TO_RAD_S
     err2 = err.reshape(len(t), -1)
     settle = np.array([s if s is not None else np.inf for s in
@@ -93,7 +93,7 @@ def ensemble_stats(result: SimulationResult, band_ft: float = NOISE_BAND_FT) -> 
         'settling_s': settle.reshape(err.shape[1:]),
         'late_p2p_ft': np.ptp(x[late], axis=0),
         'late_rpm_std': np.std(n_rpm[late], axis=0),
-        'late_rpm_tv_per_s': np.sum(np.abs(np.diff(n_rpm[late], axis=0)), axis=0) / LATE_S,
+        'late_rpm_tv_per_s': np.sum(np.abs(np.diff(n_rpm[late], axis=0)), axis=0) / LATE_WINDOW_S,
     }
 
 

@@ -39,6 +39,7 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.metrics.run import scenario_metrics
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S, reported, schema_metrics
 from auv_plant_sim.paper.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.plant.dynamics import SurgeParams
 from auv_plant_sim.plant.sonar import SonarParams
@@ -55,8 +56,6 @@ LBF_TO_N = 4.4482216152605
 STEP_FT = 10.0
 #: Stand-off from the target at the commanded position [m] (not in the paper; any value works).
 STANDOFF_M = 2.0
-#: Window at the end of each run for the late peak-to-peak and rpm statistics [s].
-LATE_WINDOW_S = 10.0
 #: Anti-windup clamp "off" for the wind-up case [m s] (the core needs a finite value).
 NO_CLAMP_M_S = 1.0e6
 #: Seed of every noisy case: one fixed draw, shared, so cases differ only in what they vary.
@@ -145,8 +144,40 @@ def _build_cases() -> dict[str, Scenario]:
 #: ``--help`` without building the cases; tests/test_cli_imports.py checks they agree).
 PAPER_CASES: dict[str, Scenario] = _build_cases()
 
-SUMMARY_KEYS = ('final_error_ft', 'overshoot_ft', 'settling_time_s', 'settling_band_ft',
-                'late_p2p_ft', 'late_rpm_rms', 'duration_s')
+#: The paper's units of the run-metrics schema's SI quantities
+#: (:mod:`auv_plant_sim.metrics.schema`): name -> (paper name, SI units per paper unit); a name
+#: not here (s, dimensionless, labels) keeps its name and value.
+PAPER_UNITS: dict[str, tuple[str, float]] = {
+    'final_error_m': ('final_error_ft', FT_TO_M),
+    'overshoot_m': ('overshoot_ft', FT_TO_M),
+    'settling_band_m': ('settling_band_ft', FT_TO_M),
+    'late_p2p_m': ('late_p2p_ft', FT_TO_M),
+    'late_propeller_std_rad_s': ('late_rpm_std', RPM_TO_RAD_S),
+    'amplitude_first_m': ('window_p2p_first_ft', FT_TO_M),
+    'amplitude_last_m': ('window_p2p_last_ft', FT_TO_M),
+    'sigma_end_m_s': ('sigma_end_ft_s', FT_TO_M),
+}
+
+
+def paper_name(name: str) -> str:
+    """The paper's name of a schema name (:data:`PAPER_UNITS`)."""
+    return PAPER_UNITS.get(name, (name, 1.0))[0]
+
+
+def to_paper_units(metrics: dict[str, Any]) -> dict[str, Any]:
+    """``metrics`` by schema name (SI) in the paper's names and units (:data:`PAPER_UNITS`);
+    None stays None, arrays are divided elementwise."""
+    out = {}
+    for name, value in metrics.items():
+        paper, per_unit = PAPER_UNITS.get(name, (name, 1.0))
+        out[paper] = value if value is None or name not in PAPER_UNITS else value / per_unit
+    return out
+
+
+#: Keys of a :func:`summarize` entry.
+SUMMARY_KEYS = tuple(paper_name(n) for n in reported('summarize'))
+#: Decimals of the summary's values (the rest: 4).
+SUMMARY_DIGITS = {'settling_time_s': 2, 'duration_s': 2, 'late_rpm_std': 1}
 
 
 def validate_cases(cases: Iterable[str] | None) -> list[str]:
@@ -179,23 +210,17 @@ def _finite_or_none(value: float | None, digits: int = 4) -> float | None:
 def summarize(result: SimulationResult) -> dict[str, Any]:
     """The summary.json entry of one run, in the paper's units (ft, s, rpm).
 
-    Step metrics per setpoint segment of the scenario (:func:`~auv_plant_sim.sim.numpy_loop.
-    scenario_metrics`, the rule of ``auv-servo run`` and sweeps): the overshoot is the
-    largest segment's; ``settling_time_s`` the last segment's from its start, in the band of
-    :func:`~auv_plant_sim.metrics.step.settling_band`: the larger of 2 % of the step and 2 sigma of
-    the sonar noise (``settling_band_ft``; None if never settled);
-    ``late_p2p_ft`` the position peak-to-peak and ``late_rpm_rms`` the standard deviation of the
-    propeller speed over the last 10 s.
+    Step metrics per setpoint segment of the scenario (:func:`~auv_plant_sim.metrics.run.
+    scenario_metrics`, the rule of ``auv-servo run`` and sweeps), by the summarize names of
+    the run-metrics schema in SI, in the paper's units by :func:`to_paper_units`: the
+    overshoot is the largest segment's; ``settling_time_s`` the last segment's from its start,
+    in the band of :func:`~auv_plant_sim.metrics.step.settling_band`: the larger of 2 % of the
+    step and 2 sigma of the sonar noise (``settling_band_ft``; None if never settled);
+    ``late_p2p_ft`` the position peak-to-peak and ``late_rpm_std`` the standard deviation of the
+    propeller speed over the late window (:data:`~auv_plant_sim.metrics.schema.LATE_WINDOW_S`).
+    Rounded to :data:`SUMMARY_DIGITS` decimals.
     """
     m = scenario_metrics(result.scenario, result.t, np.asarray(result.x),
-                         command=np.asarray(result.n) / RPM_TO_RAD_S,
-                         late_window=LATE_WINDOW_S, unit_m=FT)
-    return {
-        'final_error_ft': _finite_or_none(m['final_error']),
-        'overshoot_ft': _finite_or_none(m['overshoot']),
-        'settling_time_s': _finite_or_none(m['settling_time_s'], 2),
-        'settling_band_ft': _finite_or_none(m['settling_band']),
-        'late_p2p_ft': _finite_or_none(m['late_p2p']),
-        'late_rpm_rms': _finite_or_none(m['late_command_std'], 1),
-        'duration_s': _finite_or_none(m['duration_s'], 2),
-    }
+                         command=np.asarray(result.n), late_window=LATE_WINDOW_S)
+    paper = to_paper_units(schema_metrics('summarize', m))
+    return {k: _finite_or_none(v, SUMMARY_DIGITS.get(k, 4)) for k, v in paper.items()}

@@ -6,20 +6,20 @@ are deterministic and run once). The runs of one sonar/estimator/rate configurat
 vectorised batch ``(seeds, points)`` of ``sim.engine.simulate`` (the sweep engine's layout:
 each seed row its own sonar generator, each point column its own plant / controller values),
 and each run is judged by the sweep's :func:`~auv_plant_sim.sweep.runner.run_metrics` (stability
-verdict over three late windows) plus the reproduce metrics in ft.
+verdict over three late windows, the step metrics over the late window
+:data:`~auv_plant_sim.metrics.schema.LATE_WINDOW_S`), in the paper's units
+(:func:`~auv_plant_sim.paper.cases.to_paper_units`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from auv_plant_sim.paper.cases import FT, LATE_WINDOW_S, NO_CLAMP_M_S
-from auv_plant_sim.paper.units import RPM_TO_RAD_S
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S, schema_metrics
+from auv_plant_sim.paper.cases import FT, NO_CLAMP_M_S, to_paper_units
 from auv_plant_sim.scenario.model import Scenario
-from auv_plant_sim.metrics.run import scenario_metrics
 from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.scenario.overrides import apply_overrides
 # seeds per noisy case and window [s]: shown by auv-servo reproduce --help
@@ -64,28 +64,22 @@ def _group_key(sc: Scenario) -> str:
 
 def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
                      sigma_end: float, sc: Scenario, window_s: float) -> dict[str, float]:
-    """Per-run metrics: the sweep's (m, verdict) and the reproduce ones (ft, rpm).
+    """Per-run metrics of the ensemble: the sweep's (:func:`~auv_plant_sim.sweep.runner.
+    run_metrics`, SI, ``settling_time_s`` NaN if never) by the ensemble names of the
+    run-metrics schema, in the paper's units (ft, rpm; ``stable`` and ``verdict`` as floats).
 
-    ``window_s`` is the verdict window of :func:`~auv_plant_sim.sweep.runner.run_metrics` [s].
+    ``window_s`` is the verdict window of :func:`~auv_plant_sim.sweep.runner.run_metrics` [s];
+    ``sigma_end`` the sliding surface at the end [m/s].
     """
     initial = sc.initial_position_m - sc.sonar.target_position
     control_div = sc.control_div
     v = run_metrics(t, x, n, x_est, sc.setpoint_m, initial, window_s, control_div,
                     1.0 / sc.control_rate_hz, sc.estimator is not None,
-                    noise_std=sc.position_noise_std)
-    m = scenario_metrics(sc, t, x, command=n / RPM_TO_RAD_S, late_window=LATE_WINDOW_S,
-                         unit_m=FT)
-    settle = m['settling_time_s']
-    return {
-        'final_error_ft': m['final_error'], 'overshoot_ft': m['overshoot'],
-        'settling_time_s': math.nan if settle is None else settle,
-        'late_p2p_ft': m['late_p2p'], 'late_rpm_std': m['late_command_std'],
-        'window_p2p_first_ft': v['amplitude_first_m'] / FT,
-        'window_p2p_last_ft': v['amplitude_last_m'] / FT,
-        'decay_ratio': v['decay_ratio'], 'stable': float(v['stable']),
-        'verdict': float(v['verdict']),
-        'sigma_end_ft_s': sigma_end / FT,
-    }
+                    noise_std=sc.position_noise_std, setpoints=sc.setpoint_history,
+                    late_window_s=LATE_WINDOW_S)
+    m = schema_metrics('ensemble', v, stable=float(v['stable']), verdict=float(v['verdict']),
+                       sigma_end_m_s=sigma_end)
+    return to_paper_units(m)
 
 
 def run_ensemble(cases: Mapping[str, Scenario], seeds: Sequence[int],

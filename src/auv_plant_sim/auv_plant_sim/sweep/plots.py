@@ -19,7 +19,7 @@ PLOTTED = (('fraction_stable', 'fraction of seeds stable'),
            ('fraction_undetermined', 'fraction of seeds undetermined'),
            ('late_p2p_m_mean', 'late-window p2p position [m]'),
            ('settling_time_s_mean', 'settling time of settled runs [s]'),
-           ('propeller_std_rad_s_mean', 'late propeller std [rad/s]'),
+           ('late_propeller_std_rad_s_mean', 'late propeller std [rad/s]'),
            ('final_error_m_mean', 'final error [m]'))
 
 

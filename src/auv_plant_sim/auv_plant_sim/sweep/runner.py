@@ -15,9 +15,9 @@ Per run: final error, overshoot, settling time and IAE per setpoint segment as `
 reports them (:func:`~auv_plant_sim.metrics.run.scenario_metrics`: the largest overshoot, the
 summed IAE, the last segment's settling time from its start, in the band of
 :func:`~auv_plant_sim.metrics.step.settling_band`: the larger of 2 % of the step and 2 sigma of the
-sonar noise), late-window peak-to-peak, propeller std over the late window and total
-variation, estimator RMSE against truth, failsafe time (control periods with the failsafe's
-zero command), and two verdicts:
+sonar noise), peak-to-peak position and propeller std over the late window (the last
+``--window`` s), the propeller's total variation, estimator RMSE against truth, failsafe time
+(control periods with the failsafe's zero command), and two verdicts:
 
 * ``settled``: the error stays inside that settling band from some time to the end;
 * ``stable`` (independent of where in a cycle the run stops): the peak-to-peak position
@@ -28,6 +28,7 @@ zero command), and two verdicts:
   limit cycle larger than the floor is unstable. The windows should lie after the step's
   transient (e.g. 10 s windows in runs of 60 s or more).
 
+The columns are the sweep's names of the run-metrics schema (:mod:`auv_plant_sim.metrics.schema`).
 Per point: mean and sd (over seeds, ``ddof=1``) of every metric, settling time averaged over the
 runs that settle, and the fractions of seeds that settle and stay stable.
 
@@ -61,6 +62,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from auv_msgs_util.errors import UserError
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S, reported, schema_metrics
 from auv_plant_sim.metrics.step import SETTLING_RULE, Setpoints, step_response_metrics
 from auv_plant_sim.scenario.model import Scenario, load_scenario
 from auv_plant_sim.sim.engine import simulate
@@ -70,13 +72,14 @@ from auv_plant_sim.sweep.verdict import (STABLE, UNDETERMINED, UNSTABLE, VERDICT
 from auv_plant_sim.sweep.engines import ChunkProgress, DaskEngine, PoolEngine, task_report
 from auv_plant_sim.sweep.plan import Chunk, default_chunk_runs, plan_chunks
 
-FLOAT_METRICS = ('final_error_m', 'overshoot_m', 'settling_time_s', 'iae_m_s', 'late_p2p_m',
-                 'propeller_std_rad_s', 'propeller_tv_rad_s', 'estimator_rmse_m',
-                 'failsafe_time_s', 'amplitude_first_m', 'amplitude_last_m', 'decay_ratio')
-BOOL_METRICS = ('settled', 'stable')
 #: Per-run columns of the stability verdict (:mod:`auv_plant_sim.sweep.verdict`) that the
 #: points table does not average: the verdict's name and what would decide an undetermined run.
 VERDICT_METRICS = ('verdict', 'period_s', 'suggest_duration_s', 'suggest_window_s')
+#: Per-run metric columns the points table averages (``<name>_mean``, ``<name>_sd``) and those
+#: it counts (``fraction_<name>``): the sweep's names of the run-metrics schema
+#: (:mod:`auv_plant_sim.metrics.schema`).
+FLOAT_METRICS = tuple(n for n in reported('sweep', 'float') if n not in VERDICT_METRICS)
+BOOL_METRICS = reported('sweep', 'bool')
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,7 @@ class SweepSpec:
     samples: int = 0
     seeds: int = 1
     duration_s: float | None = None
-    window_s: float = 10.0
+    window_s: float = LATE_WINDOW_S
     sample_seed: int = 0
     chunk_runs: int | None = None
 
@@ -157,15 +160,17 @@ def verdict_summary(runs: Any) -> dict[str, Any]:
 
 
 def _check_resumed_chunks(paths: Sequence[Path], out: Path, dask: Any) -> None:
-    """Refuse (UserError) to resume chunks written before the stability verdict's columns:
-    their ``stable`` is another rule's, and their tables do not concatenate with new ones."""
+    """Refuse (UserError) to resume chunks without this version's metric columns (before the
+    stability verdict's, or the schema's names): their ``stable`` may be another rule's, and
+    their tables do not concatenate with new ones."""
     import pyarrow.parquet as pq
-    if all(set(VERDICT_METRICS) <= set(pq.read_schema(p).names) for p in paths):
+    want = set(FLOAT_METRICS + BOOL_METRICS + VERDICT_METRICS)
+    if all(want <= set(pq.read_schema(p).names) for p in paths):
         return
     if dask is not None:
         dask.close()
     raise UserError(f'--resume: the chunks in {out} were written by an older auv-servo sweep '
-                    '(no stability verdict columns); run the sweep again into another --out')
+                    '(other metric columns); run the sweep again into another --out')
 
 
 def _option(spec: SweepSpec, name: str) -> str:
@@ -180,9 +185,14 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
                 setpoint: float, initial: float, window_s: float, control_div: int,
                 control_period_s: float, has_estimator: bool,
                 noise_std: float = 0.0,
-                setpoints: Setpoints | None = None) -> dict[str, Any]:
+                setpoints: Setpoints | None = None,
+                late_window_s: float | None = None) -> dict[str, Any]:
     """Metrics and verdicts of one run from its histories (positions in the target frame, m;
-    ``n`` in rad/s), as documented in the module docstring.
+    ``n`` in rad/s), as documented in the module docstring, by the sweep's names of the
+    run-metrics schema (:func:`~auv_plant_sim.metrics.schema.schema_metrics`).
+
+    ``window_s`` [s] is the verdict's window and, unless ``late_window_s`` [s] is given, the
+    late window of ``late_p2p_m`` and ``late_propeller_std_rad_s``.
 
     ``x``, ``n`` and ``x_est`` of shape ``(..., T)`` are a batch of runs: every value is then
     an array of shape ``(...)``, equal bit for bit to the runs one at a time (each reduction
@@ -194,7 +204,8 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     # the one settling rule (of auv-servo run): per setpoint segment (``setpoints``, default
     # ``setpoint`` throughout), band floor 2 sigma of ``noise_std``
     m = step_response_metrics(t, x, setpoint, initial, setpoints=setpoints, command=n,
-                              late_window=window_s, noise_std=noise_std)
+                              late_window=window_s if late_window_s is None else late_window_s,
+                              noise_std=noise_std)
     # the one stability rule (noise_std [m]: the position sensor noise the loop closes on)
     v = stability_verdict(t, x, setpoint, initial, noise_std, window_s)
     amps: list[Any] = [v.amplitudes[..., 0], v.amplitudes[..., -1]]   # first, last window
@@ -227,20 +238,14 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
             rmse, failsafe = math.nan, 0.0
         settled = settling is not None
         settling = math.nan if settling is None else settling
-    return {
-        'final_error_m': m['final_error'], 'overshoot_m': m['overshoot'],
-        'settling_time_s': settling,
-        'iae_m_s': m['iae'], 'late_p2p_m': m['late_p2p'],
-        'propeller_std_rad_s': m['late_command_std'],
-        'propeller_tv_rad_s': m['command_total_variation'],
-        'estimator_rmse_m': rmse, 'failsafe_time_s': failsafe,
-        'amplitude_first_m': amps[0], 'amplitude_last_m': amps[-1],
-        'decay_ratio': v.decay_ratio if batch else float(v.decay_ratio),
-        'settled': settled, 'stable': stable, 'verdict': verdict,
-        'period_s': v.period_s if batch else float(v.period_s),
-        'suggest_duration_s': v.suggest_duration_s if batch else float(v.suggest_duration_s),
-        'suggest_window_s': v.suggest_window_s if batch else float(v.suggest_window_s),
-    }
+    return schema_metrics(
+        'sweep', m, settling_time_s=settling, estimator_rmse_m=rmse, failsafe_time_s=failsafe,
+        amplitude_first_m=amps[0], amplitude_last_m=amps[-1],
+        decay_ratio=v.decay_ratio if batch else float(v.decay_ratio),
+        settled=settled, stable=stable, verdict=verdict,
+        period_s=v.period_s if batch else float(v.period_s),
+        suggest_duration_s=v.suggest_duration_s if batch else float(v.suggest_duration_s),
+        suggest_window_s=v.suggest_window_s if batch else float(v.suggest_window_s))
 
 
 #: Runs whose metrics are computed together (bounds the metrics' temporary memory).

@@ -1,0 +1,169 @@
+"""The run-metrics schema: every tool reports by its names, once each, and the shared function
+gives hand-worked numbers of a synthetic run."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import pyarrow.parquet as pq
+
+from auv_msgs_util.errors import UserError
+from auv_plant_sim.metrics.schema import (LATE_WINDOW_S, QUANTITIES, SCHEMA, STEP_NAMES, TOOLS,
+                                          reported, schema_metrics)
+from auv_plant_sim.metrics.step import step_response_metrics
+from auv_plant_sim.paper.cases import (PAPER_CASES, PAPER_UNITS, SUMMARY_KEYS, paper_name,
+                                       summarize, to_paper_units)
+from auv_plant_sim.paper.units import FT_TO_M, RPM_TO_RAD_S
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.sweep.runner import (BOOL_METRICS, FLOAT_METRICS, VERDICT_METRICS, SweepSpec,
+                                        run_metrics, sweep)
+
+#: Columns of a sweep's tables that are not run metrics: its keys and the swept fields.
+SWEEP_KEYS = ('run_id', 'point_id', 'seed')
+
+
+def _suffix_unit(name: str) -> str | None:
+    for suffix, unit in (('_rad_s', 'rad/s'), ('_m_s', None), ('_m', 'm'), ('_s', 's')):
+        if name.endswith(suffix):
+            return unit
+    return None
+
+
+@pytest.mark.pure
+def test_names_are_unique_marked_and_carry_their_unit():
+    names = [q.name for q in QUANTITIES]
+    assert len(names) == len(set(names)) == len(SCHEMA)
+    for q in QUANTITIES:
+        assert q.tools and set(q.tools) <= set(TOOLS), q.name
+        assert q.dtype in ('float', 'int', 'bool', 'str', 'list', 'dict'), q.name
+        assert q.description and '\n' not in q.description, q.name
+        want = _suffix_unit(q.name)
+        assert want is None or q.unit == want, (q.name, q.unit)
+        if q.name.endswith('_m_s'):        # m s (an integral) or m/s (a rate)
+            assert q.unit in ('m s', 'm/s'), q.name
+    assert set(STEP_NAMES.values()) <= set(SCHEMA)
+    assert all(reported(tool) for tool in TOOLS)
+    # the paper's names are one per quantity too, and none is another quantity's SI name
+    paper = [paper_name(n) for n in SCHEMA]
+    assert len(paper) == len(set(paper))
+    assert set(PAPER_UNITS) <= set(SCHEMA)
+
+
+@pytest.mark.pure
+def test_an_extra_outside_the_schema_or_the_tool_is_refused():
+    with pytest.raises(ValueError, match='propeller_std_rad_s'):
+        schema_metrics('sweep', propeller_std_rad_s=1.0)
+    with pytest.raises(ValueError, match="'bag' is not marked for 'sweep'"):
+        schema_metrics('sweep', bag='b')
+    with pytest.raises(ValueError, match='tool'):
+        reported('plot')
+    # a step metric the tool does not report is left out; an extra wins over the step value
+    m = {'final_error': 1.0, 'command_total_variation': 2.0, 'diverged': True}
+    assert schema_metrics('run', m, final_error_m=3.0) == {'final_error_m': 3.0}
+
+
+def _synthetic():
+    """A ramp from -1 m onto setpoint 0 m in 10 s, then +-A about it; the command 300 rad/s
+    during the ramp, then 100 +- 10 rad/s alternating (dt = 0.5 s, 20 s)."""
+    dt, amp = 0.5, 0.02
+    i = np.arange(41)
+    t = i * dt
+    x = np.where(t <= 10.0, -1.0 + 0.1 * t, amp * (-1.0) ** i)
+    n = np.where(t < 10.0, 300.0, 100.0 + 10.0 * (-1.0) ** i)
+    return t, x, n, dt, amp
+
+
+@pytest.mark.pure
+def test_hand_worked_run_through_the_shared_function():
+    t, x, n, dt, amp = _synthetic()
+    # by hand: the late window [10, 20] s holds samples 20..40, x(10 s) = 0 and +-A after, so
+    # p2p = 2 A; the command there is 110 at the 11 even and 90 at the 10 odd samples
+    late_p2p = 2 * amp
+    mean = (11 * 110.0 + 10 * 90.0) / 21
+    late_std = math.sqrt((11 * (110.0 - mean) ** 2 + 10 * (90.0 - mean) ** 2) / 21)
+    # IAE (trapezoid on |x|): the ramp's triangle, the interval 0 -> A, 19 intervals at A
+    iae = 0.5 * 10.0 * 1.0 + 0.5 * amp * dt + 19 * amp * dt
+    m = step_response_metrics(t, x, 0.0, -1.0, command=n)
+    run = schema_metrics('run', m)
+    assert run['late_p2p_m'] == pytest.approx(late_p2p, rel=1e-12)
+    assert run['late_propeller_std_rad_s'] == pytest.approx(late_std, rel=1e-12)
+    assert run['iae_m_s'] == pytest.approx(iae, rel=1e-12)
+    assert run['overshoot_m'] == pytest.approx(amp, rel=1e-12)
+    assert run['settling_time_s'] == 10.0          # the band is 2 % of the 1 m step = A
+    # the sweep names them alike and the paper converts the same numbers
+    sw = run_metrics(t, x, n, x, 0.0, -1.0, LATE_WINDOW_S, 1, dt, False)
+    for name in ('late_p2p_m', 'late_propeller_std_rad_s', 'iae_m_s'):
+        assert sw[name] == run[name], name
+    paper = to_paper_units(schema_metrics('summarize', m))
+    assert paper['late_p2p_ft'] == pytest.approx(late_p2p / FT_TO_M, rel=1e-12)
+    assert paper['late_rpm_std'] == pytest.approx(late_std / RPM_TO_RAD_S, rel=1e-12)
+    assert paper['settling_time_s'] == 10.0
+
+
+@pytest.mark.pure
+def test_sweep_tables_use_the_schema_names(tmp_path):
+    spec = SweepSpec(scenario='paper_step', grid=(('controller.phi', (0.2, 0.4)),), seeds=2,
+                     duration_s=6.0, window_s=2.0)
+    sweep(spec, tmp_path, plots=False)
+    runs = pq.read_schema(tmp_path / 'runs.parquet').names
+    metrics = [c for c in runs if c not in spec.fields]
+    assert metrics == list(reported('sweep'))
+    assert list(FLOAT_METRICS + BOOL_METRICS + VERDICT_METRICS) == [
+        c for c in metrics if c not in SWEEP_KEYS]
+    points = pq.read_schema(tmp_path / 'points.parquet').names
+    for col in points:
+        if col in spec.fields or col in ('point_id', 'n_seeds'):
+            continue
+        if col.startswith('fraction_'):
+            assert col[len('fraction_'):] in BOOL_METRICS + ('unstable', 'undetermined'), col
+        else:
+            base, stat = col.rsplit('_', 1)
+            assert stat in ('mean', 'sd') and base in FLOAT_METRICS, col
+    assert 'late_propeller_std_rad_s_mean' in points
+
+
+@pytest.mark.pure
+def test_resuming_chunks_with_old_metric_names_is_refused(tmp_path):
+    spec = SweepSpec(scenario='paper_step', grid=(('plant.tau', (0.3, 0.5)),), seeds=1,
+                     duration_s=6.0, window_s=2.0, chunk_runs=1)
+    sweep(spec, tmp_path, plots=False)
+    chunks = sorted((tmp_path / 'chunks').iterdir())
+    old = pq.read_table(chunks[0])
+    pq.write_table(old.rename_columns(['propeller_std_rad_s' if c == 'late_propeller_std_rad_s'
+                                       else c for c in old.column_names]), chunks[0])
+    chunks[1].unlink()
+    with pytest.raises(UserError, match='older auv-servo sweep'):
+        sweep(spec, tmp_path, resume=True, plots=False)
+
+
+@pytest.mark.pure
+def test_run_metrics_and_the_paper_tools_use_the_schema_names():
+    from auv_plant_sim.paper.ensemble import run_seed_metrics
+    sc = PAPER_CASES['fig5_noise_0.2'].replace(duration_s=12.0)
+    res = simulate(sc)
+    m = run_metrics(res.t, res.x, res.n, res.x_est, sc.setpoint_m,
+                    sc.initial_position_m - sc.sonar.target_position, 2.0, sc.control_div,
+                    1.0 / sc.control_rate_hz, True, noise_std=sc.position_noise_std)
+    assert list(m) == [n for n in reported('sweep') if n not in SWEEP_KEYS]
+    assert SUMMARY_KEYS == tuple(paper_name(n) for n in reported('summarize'))
+    assert tuple(summarize(res)) == SUMMARY_KEYS
+    ens = run_seed_metrics(res.t, res.x, res.n, res.x_est, float(res.sigma[-1]), sc, 2.0)
+    assert list(ens) == [paper_name(n) for n in reported('ensemble')]
+
+
+@pytest.mark.graph
+def test_run_and_analyze_use_the_schema_names(tmp_path):
+    from auv_plant_sim.analysis.cli import analyze_bag
+    from auv_plant_sim.scenario.model import load_scenario
+    from scenario_helpers import run_graph
+    result = run_graph(load_scenario('paper_step').replace(duration_s=4.0), tmp_path / 'bag')
+    run = set(reported('run'))
+    assert set(result.metrics) <= run
+    for vehicle in result.metrics['vehicles']:
+        assert set(vehicle) <= run and 'late_propeller_std_rad_s' in vehicle
+    analyze_bag(tmp_path / 'bag', out_dir=tmp_path / 'ana')
+    doc = json.loads((tmp_path / 'ana' / 'metrics.json').read_text())
+    for section in doc['bags']:
+        assert set(section) <= set(reported('analyze'))
+        assert {'late_propeller_std_rad_s', 'propeller_tv_rad_s', 'late_p2p_m'} <= set(section)
