@@ -186,7 +186,7 @@ def screen(stamp: Any, value: Any, min_range: Any, max_range: Any, foreign: Any,
     prev_in_order_ns, identical_run, last_value)``: the masks, the stamp interval to the
     previous in-order return (NaN if none), the filter's prediction interval, the range the
     filter gets (NaN when invalid) and the new screening state. :meth:`EstimatorPipeline.step`
-    and each vehicle of the compiled closed loop (:mod:`auv_plant_sim.fused`) run it.
+    and each vehicle of the compiled closed loop (:mod:`auv_plant_sim.sim.compiled`) run it.
     """
     has_last = last_stamp_ns != NEVER_NS
     out_of_order = logical_not(foreign) & has_last & (stamp <= last_stamp_ns)

@@ -39,7 +39,8 @@ from numpy.typing import ArrayLike
 
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_int, require_range, require_range_array
-from auv_sonar_servo.batch_ops import isfinite
+from auv_sonar_servo.batch_ops import (ARRAY_OPS, SCALAR_OPS, all_, isfinite, maximum, minimum,
+                                       select, specialise, sqrt, where)
 
 ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
 STATUS_NAMES = ('accepted', 'rejected', 'invalid', 'reacquired', 'initialized', 'uninitialized')
@@ -48,10 +49,11 @@ for _a in _STATUS_0D:
     _a.setflags(write=False)
 
 
-# The filter's arithmetic, written out component by component for the constant-acceleration
-# F and H = [1 0 0]: the same functions run on Python floats (one filter: no numpy per-call
+# The filter's rules, written out component by component for the constant-acceleration F and
+# H = [1 0 0] (measurement_valid, predict_parts, update_parts, bound_covariance,
+# filter_update): the same texts run on Python floats (one filter: no numpy per-call
 # overhead), on batch arrays (elementwise, no (B, 3, 3) matrix products) and compiled per
-# vehicle (auv_plant_sim.fused), so a node and a sweep agree bit for bit.
+# vehicle (auv_plant_sim.sim.compiled), so a node and a sweep agree bit for bit.
 def measurement_valid(z: Any, min_range: Any, max_range: Any) -> Any:
     """Elementwise: the filter takes the range ``z`` [m] (finite, REP-117's no-return codes
     NaN / +-inf excluded, and within ``[min_range, max_range]``) -- the one validity rule of
@@ -231,26 +233,10 @@ class RangeEstimator:
                        for name in STATUS_NAMES}
         self.last_nis: np.ndarray | np.float64 = np.full(self.batch_shape, np.nan)
 
-    # -- model (predict_parts, update_parts) ----------------------------------------------
-    _predict_parts = staticmethod(predict_parts)
-    _update_parts = staticmethod(update_parts)
-
-    def _bound_parts(self, P: Any) -> Any:
-        vmax = self.params.max_variance
-        d = (P[0][0], P[1][1], P[2][2])
-        if not self.batch_shape:
-            return bound_covariance(P, vmax)
-        else:
-            if all(bool(np.all(d[i] <= vmax[i])) for i in range(3)):
-                return P
-            sc = [np.sqrt(np.minimum(1.0, vmax[i] / np.maximum(d[i], 1e-300)))
-                  for i in range(3)]
-        return tuple(tuple(P[i][j] * sc[i] * sc[j] for j in range(3)) for i in range(3))
-
     def _parts(self) -> tuple[tuple, tuple]:
         if not self.batch_shape:
             x, P = self.x.tolist(), self.P.tolist()
-            return tuple(x), tuple(tuple(r) for r in P)
+            return tuple(x), tuple(map(tuple, P))
         return (tuple(self.x[..., i] for i in range(3)),
                 tuple(tuple(self.P[..., i, j] for j in range(3)) for i in range(3)))
 
@@ -288,8 +274,10 @@ class RangeEstimator:
             return
         if not self.initialized.any():
             return
-        x, P = self._predict_parts(*self._parts(), dt, self.params.process_noise)
-        self._store(x, self._bound_parts(P), None if not self.batch_shape else self.initialized)
+        rules = _ARRAY if self.batch_shape else _SCALAR
+        x, P = rules.predict_parts(*self._parts(), dt, self.params.process_noise)
+        self._store(x, rules.bound_covariance(P, self.params.max_variance),
+                    None if not self.batch_shape else self.initialized)
 
     def update(self, z: ArrayLike) -> UpdateResult:
         """Incorporate one range return per filter, with validity check and innovation gate.
@@ -304,72 +292,39 @@ class RangeEstimator:
         UpdateResult
             Per-filter status and NIS.
         """
-        if not self.batch_shape:
-            return self._update_scalar(z)
+        return self._update(z)
+
+    def _update(self, z: Any, parts: tuple | None = None) -> UpdateResult:
+        # filter_update, on Python floats for one filter (``parts``: the predicted components,
+        # handed over by step() without a round trip through numpy) or on batch arrays
         p = self.params
+        x, P = parts if parts is not None else self._parts()
+        if not self.batch_shape:
+            status, nis, x, P, initialized, rejects = _SCALAR.filter_update(
+                x, P, bool(self.initialized), int(self.consecutive_rejects), float(z),
+                p.min_range, p.max_range, p.measurement_noise, p.gate_threshold,
+                p.reacquire_count, p.initial_variance)
+            if status == INITIALIZED or status == REACQUIRED:
+                self.x = np.array(x)
+                self.P = np.array(P)
+                self.initialized = np.asarray(True)
+            elif parts is not None or status == ACCEPTED:
+                self._store(x, P)
+            if rejects != self.consecutive_rejects:
+                self.consecutive_rejects = np.asarray(rejects, dtype=np.int64)
+            count = self.counts[STATUS_NAMES[status]]
+            count[()] = count.item() + 1        # in place, cheaper than += on a 0-d array
+            self.last_nis = np.float64(nis)
+            return UpdateResult(_STATUS_0D[status], self.last_nis)
         z = np.broadcast_to(np.asarray(z, dtype=float), self.batch_shape)
-        valid = measurement_valid(z, p.min_range, p.max_range)
-        R = p.measurement_noise
-        S = self.P[..., 0, 0] + R
-        y = np.where(valid, z, 0.0) - self.x[..., 0]
-        nis = np.where(valid, y * y / S, np.nan)
-        accept = valid & self.initialized & (nis <= p.gate_threshold)
-        reject = valid & self.initialized & ~accept
-        reacquire = reject & (self.consecutive_rejects + 1 >= p.reacquire_count)
-        reject = reject & ~reacquire
-        initialize = valid & ~self.initialized
-
-        status = np.full(self.batch_shape, UNINITIALIZED, dtype=np.int64)
-        status[~valid] = INVALID
-        status[accept] = ACCEPTED
-        status[reject] = REJECTED
-        status[reacquire] = REACQUIRED
-        status[initialize] = INITIALIZED
-
-        if accept.any():
-            x, P = self._update_parts(*self._parts(), y, S, R)
-            self._store(x, P, accept)
-        fresh = initialize | reacquire
-        if fresh.any():
-            x_fresh = self.x.copy()
-            x_fresh[..., 0] = np.where(valid, z, 0.0)
-            x_fresh[..., 1] = 0.0
-            x_fresh[..., 2] = 0.0
-            P0 = np.broadcast_to(np.diag(p.initial_variance), self.P.shape)
-            f = fresh[..., None]
-            self.x = np.where(f, x_fresh, self.x)
-            self.P = np.where(f[..., None], P0, self.P)
-            self.initialized = self.initialized | initialize
-
-        self.consecutive_rejects = np.where(reject, self.consecutive_rejects + 1,
-                                            np.where(accept | fresh, 0,
-                                                     self.consecutive_rejects))
+        status, nis, x, P, self.initialized, self.consecutive_rejects = _ARRAY.filter_update(
+            x, P, self.initialized, self.consecutive_rejects, z, p.min_range, p.max_range,
+            p.measurement_noise, p.gate_threshold, p.reacquire_count, p.initial_variance)
+        self._store(x, P)
         for code, name in enumerate(STATUS_NAMES):
             self.counts[name] += status == code
         self.last_nis = nis
         return UpdateResult(status, nis)
-
-    def _update_scalar(self, z: Any, parts: tuple | None = None) -> UpdateResult:
-        # One filter (batch_shape == ()): filter_update on Python floats. ``parts`` lets
-        # step() hand over the predicted components without a round trip through numpy.
-        p = self.params
-        x, P = parts if parts is not None else self._parts()
-        status, nis, x, P, initialized, rejects = filter_update(
-            x, P, bool(self.initialized), int(self.consecutive_rejects), float(z), p.min_range,
-            p.max_range, p.measurement_noise, p.gate_threshold, p.reacquire_count,
-            p.initial_variance)
-        if status == INITIALIZED or status == REACQUIRED:
-            self.x = np.array(x)
-            self.P = np.array(P)
-            self.initialized = np.asarray(True)
-        elif parts is not None or status == ACCEPTED:
-            self._store(x, P)
-        if rejects != self.consecutive_rejects:
-            self.consecutive_rejects = np.asarray(rejects, dtype=np.int64)
-        count = self.counts[STATUS_NAMES[status]]
-        count[()] = count.item() + 1        # in place, cheaper than += on a 0-d array
-        self.last_nis = np.float64(nis)
-        return UpdateResult(_STATUS_0D[status], self.last_nis)
 
     def step(self, z: ArrayLike, dt: Any) -> UpdateResult:
         """``predict(dt)`` then ``update(z)`` (fused for one filter, same result)."""
@@ -378,8 +333,8 @@ class RangeEstimator:
             return self.update(z)
         if not dt >= 0.0 or not math.isfinite(dt):
             raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
-        x, P = self._predict_parts(*self._parts(), dt, self.params.process_noise)
-        return self._update_scalar(z, (x, self._bound_parts(P)))
+        x, P = _SCALAR.predict_parts(*self._parts(), dt, self.params.process_noise)
+        return self._update(z, (x, _SCALAR.bound_covariance(P, self.params.max_variance)))
 
     # -- outputs -------------------------------------------------------------------------
     @property
@@ -399,56 +354,49 @@ class RangeEstimator:
 
 
 def bound_covariance(P: tuple, vmax: tuple) -> tuple:
-    """Cap the diagonal of one covariance ``P`` (3 x 3 nested tuples of floats) at ``vmax``,
-    scaling rows and columns so that ``P`` stays a covariance: the rule of
-    :meth:`RangeEstimator.predict`, on Python floats (one filter, and each vehicle of the
-    compiled closed loop, :mod:`auv_plant_sim.fused`)."""
+    """Cap the diagonal of the covariance ``P`` (3 x 3 nested tuples of components) at
+    ``vmax`` (3 floats), scaling rows and columns so that ``P`` stays a covariance: the rule
+    of :meth:`RangeEstimator.predict`, on floats, on arrays and compiled per vehicle
+    (:mod:`auv_plant_sim.sim.compiled`)."""
     d0, d1, d2 = P[0][0], P[1][1], P[2][2]
-    if d0 <= vmax[0] and d1 <= vmax[1] and d2 <= vmax[2]:
+    if all_((d0 <= vmax[0]) & (d1 <= vmax[1]) & (d2 <= vmax[2])):
         return P
-    s0 = math.sqrt(min(1.0, vmax[0] / max(d0, 1e-300)))
-    s1 = math.sqrt(min(1.0, vmax[1] / max(d1, 1e-300)))
-    s2 = math.sqrt(min(1.0, vmax[2] / max(d2, 1e-300)))
+    s0 = sqrt(minimum(1.0, vmax[0] / maximum(d0, 1e-300)))
+    s1 = sqrt(minimum(1.0, vmax[1] / maximum(d1, 1e-300)))
+    s2 = sqrt(minimum(1.0, vmax[2] / maximum(d2, 1e-300)))
     return ((P[0][0] * s0 * s0, P[0][1] * s0 * s1, P[0][2] * s0 * s2),
             (P[1][0] * s1 * s0, P[1][1] * s1 * s1, P[1][2] * s1 * s2),
             (P[2][0] * s2 * s0, P[2][1] * s2 * s1, P[2][2] * s2 * s2))
 
 
-def filter_update(x: tuple, P: tuple, initialized: bool, rejects: int, z: float,
-                  min_range: float, max_range: float, R: float, gate_threshold: float,
-                  reacquire_count: int, initial_variance: tuple) -> tuple:
-    """One return through one filter on Python floats: validity, innovation gate,
-    re-acquisition and the Kalman update (:meth:`RangeEstimator.update`'s rules, bit for bit).
+def filter_update(x: tuple, P: tuple, initialized: Any, rejects: Any, z: Any, min_range: Any,
+                  max_range: Any, R: Any, gate_threshold: Any, reacquire_count: int,
+                  initial_variance: tuple) -> tuple:
+    """One return per filter: validity, innovation gate, re-acquisition and the Kalman update
+    (:meth:`RangeEstimator.update`'s rules), on floats (one filter), on batch arrays and
+    compiled per vehicle (:mod:`auv_plant_sim.sim.compiled`).
 
-    ``x`` (3 floats) and ``P`` (3 x 3 nested tuples) are the predicted state; ``rejects`` the
-    consecutive rejections so far. Returns ``(status, nis, x, P, initialized, rejects)`` after
-    the return (NIS NaN for an invalid one). The node's filter and each vehicle of the
-    compiled closed loop (:mod:`auv_plant_sim.fused`) run this function.
+    ``x`` (3 components) and ``P`` (3 x 3 nested tuples) are the predicted state; ``rejects``
+    the consecutive rejections so far. Returns ``(status, nis, x, P, initialized, rejects)``
+    after the return (NIS NaN for an invalid one).
     """
     valid = measurement_valid(z, min_range, max_range)
-    nis = math.nan
-    if not valid:
-        status = INVALID
-    else:
-        S = P[0][0] + R
-        y = z - x[0]
-        nis = y * y / S          # reported also on initialisation, as update() does
-        if not initialized:
-            status = INITIALIZED
-        elif nis <= gate_threshold:
-            status = ACCEPTED
-            x, P = update_parts(x, P, y, S, R)
-        elif rejects + 1 >= reacquire_count:
-            status = REACQUIRED
-        else:
-            status = REJECTED
-    if status == INITIALIZED or status == REACQUIRED:
-        x = (z, 0.0, 0.0)
-        v0, v1, v2 = initial_variance
-        P = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
-        initialized = True
-    if status == REJECTED:
-        rejects = rejects + 1
-    elif status != INVALID:
-        rejects = 0
-    return status, nis, x, P, initialized, rejects
+    S = P[0][0] + R
+    y = where(valid, z, 0.0) - x[0]
+    nis = where(valid, y * y / S, math.nan)     # reported also on initialisation
+    status = where(valid, where(initialized, where(
+        nis <= gate_threshold, ACCEPTED, where(rejects + 1 >= reacquire_count, REACQUIRED,
+                                               REJECTED)), INITIALIZED), INVALID)
+    x_new, P_new = update_parts(x, P, y, S, R)
+    x, P = select(status == ACCEPTED, (x_new, P_new), (x, P))
+    v0, v1, v2 = initial_variance
+    x, P = select((status == INITIALIZED) | (status == REACQUIRED),
+                  ((z, 0.0, 0.0), ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))), (x, P))
+    rejects = where(status == REJECTED, rejects + 1, where(status == INVALID, rejects, 0))
+    return status, nis, x, P, initialized | valid, rejects
+
+
+# the rules specialised once: to Python floats (one filter) and to numpy arrays (a batch)
+_RULES = (measurement_valid, predict_parts, update_parts, bound_covariance, filter_update)
+_SCALAR = specialise(SCALAR_OPS, *_RULES)
+_ARRAY = specialise(ARRAY_OPS, *_RULES)

@@ -11,6 +11,8 @@ printed eq. 10 swaps lambda1/lambda2, flips the drag sign and puts beta^-1 outsi
 
 ``B`` is the boundary layer, ``sat`` (eq. 9) or ``tanh``. With exact model estimates this gives
 ``dsigma/dt = -eta B(sigma/phi)``. While the output saturates the integrator is frozen.
+The law and its integrator are one text, :func:`law_step`, that a node's controller runs on
+Python floats, a batch on numpy arrays and the compiled closed loop per vehicle.
 
 Beyond the paper (all off by default, then the code path above is unchanged):
 ``thruster_tau_hat`` compensates thruster lag (:mod:`auv_sonar_servo.lag_compensation`),
@@ -37,6 +39,8 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_choice, require_range, require_range_array
 from auv_sonar_servo import disturbance_observer as dob
 from auv_sonar_servo import lag_estimator
+from auv_sonar_servo.batch_ops import (ARRAY_OPS, SCALAR_OPS, maximum, minimum, specialise,
+                                       sqrt, tanh, where)
 from auv_sonar_servo.lag_compensation import (compensate, predict_state, propeller_speed,
                                               scheduled_rolloff, thrust_model_step)
 from auv_sonar_servo.standoff import (DEFAULT_MAX_STANDOFF, DEFAULT_MIN_STANDOFF,
@@ -154,6 +158,9 @@ class SlidingModeParams:
                                                     'alpha_hat', 'beta_hat', 'current_hat',
                                                     'max_propeller_speed',
                                                     'setpoint_rate_limit')))
+        object.__setattr__(self, '_law_params', (
+            self.lambda1, self.lambda2, self.eta, self.phi, self.boundary_layer == 'tanh',
+            self.alpha_hat, self.beta_hat, self.current_hat, self.max_propeller_speed))
 
     def replace(self, **changes: Any) -> 'SlidingModeParams':
         """Return a copy with some fields changed (validated again)."""
@@ -239,10 +246,54 @@ def sliding_surface(x_err: ArrayLike, xdot_err: ArrayLike, z: ArrayLike,
     return np.asarray(xdot_err) + lambda1 * np.asarray(x_err) + lambda2 * np.asarray(z)
 
 
+def integrate_error(z: Any, x_err: Any, dt: Any, z_limit: Any, frozen: Any = False) -> Any:
+    """One anti-windup integrator step: ``clip(z + dt x~, -z_limit, z_limit)`` (eq. 4, 11).
+
+    Where ``frozen`` is true (output saturated) ``z`` is kept as it is. Floats or arrays.
+    """
+    return where(frozen, z, minimum(maximum(z + dt * x_err, -z_limit), z_limit))
+
+
+def law_step(z: Any, x: Any, xdot: Any, dt: Any, x_com: Any, xdot_com: Any, xddot_com: Any,
+             lambda1: Any, lambda2: Any, eta: Any, phi: Any, tanh_layer: bool, alpha_hat: Any,
+             beta_hat: Any, current_hat: Any, max_propeller_speed: Any, z_limit: Any) -> tuple:
+    """THE sliding-mode law (eq. 6-10, corrected) and its anti-windup integrator
+    (:func:`integrate_error`), one text on Python floats (a node's controller), on arrays (a
+    batch; the :mod:`~auv_sonar_servo.batch_ops` names) and compiled per vehicle
+    (:mod:`auv_plant_sim.sim.compiled`).
+
+    For the integral ``z`` [m s], estimated position ``x`` [m] and speed ``xdot`` [m/s] and
+    the commanded position ``x_com`` [m], speed ``xdot_com`` [m/s] and acceleration
+    ``xddot_com`` [m/s^2]; ``tanh_layer`` picks the boundary layer. ``z`` is re-clamped to
+    ``+-z_limit`` first (the limit may have been lowered live). Returns ``(n, n_unlimited,
+    saturated, sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, z_next)``: the
+    :class:`ControlOutput` fields and the integral after ``dt`` [s] (held while the command
+    saturates).
+    """
+    z = minimum(maximum(z, -z_limit), z_limit)
+    x_err = x - x_com
+    xdot_err = xdot - xdot_com
+    l1x = lambda1 * x_err
+    l2z = lambda2 * z
+    sigma = xdot_err + l1x + l2z
+    s = sigma / phi
+    switching = eta * (tanh(s) if tanh_layer else minimum(maximum(s, -1.0), 1.0))
+    u_hat = xdot - current_hat
+    n2 = (xddot_com - lambda1 * xdot_err - lambda2 * x_err
+          + alpha_hat * u_hat * abs(u_hat) - switching)
+    root = sqrt(abs(n2) / beta_hat)
+    n_unlimited = where(n2 < 0.0, -root, root)          # sign(n2) sqrt(|n2| / beta_hat)
+    n = minimum(maximum(n_unlimited, -max_propeller_speed), max_propeller_speed)
+    saturated = abs(n_unlimited) > max_propeller_speed
+    z_next = integrate_error(z, x_err, dt, z_limit, saturated)
+    return (n, n_unlimited, saturated, sigma, l1x, l2z, z, switching, x_err, xdot_err, z_next)
+
+
 def control_law(params: SlidingModeParams, x: ArrayLike, xdot: ArrayLike, z: ArrayLike,
                 x_com: ArrayLike = 0.0, xdot_com: ArrayLike = 0.0,
                 xddot_com: ArrayLike = 0.0) -> ControlOutput:
-    """Evaluate the sliding-mode law for estimated position ``x`` [m] and speed ``xdot`` [m/s].
+    """Evaluate the sliding-mode law (:func:`law_step` on arrays, without the integrator step)
+    for estimated position ``x`` [m] and speed ``xdot`` [m/s].
 
     Parameters
     ----------
@@ -260,33 +311,10 @@ def control_law(params: SlidingModeParams, x: ArrayLike, xdot: ArrayLike, z: Arr
     ControlOutput
         The command and every term of the surface.
     """
-    p = params
-    x_err = np.asarray(x, dtype=float) - x_com
-    xdot_err = np.asarray(xdot, dtype=float) - xdot_com
-    z = np.asarray(z, dtype=float)
-    l1x = p.lambda1 * x_err
-    l2z = p.lambda2 * z
-    sigma = xdot_err + l1x + l2z
-    switching = p.eta * boundary_layer(sigma / p.phi, p.boundary_layer)
-    u_hat = np.asarray(xdot, dtype=float) - p.current_hat
-    n2 = (xddot_com - p.lambda1 * xdot_err - p.lambda2 * x_err
-          + p.alpha_hat * u_hat * np.abs(u_hat) - switching)
-    n_unlimited = np.sign(n2) * np.sqrt(np.abs(n2) / p.beta_hat)
-    n = np.clip(n_unlimited, -p.max_propeller_speed, p.max_propeller_speed)
-    saturated = np.abs(n_unlimited) > p.max_propeller_speed
-    return ControlOutput(n, n_unlimited, saturated, sigma, l1x, l2z, z, switching,
-                         x_err, xdot_err)
-
-
-def integrate_error(z: ArrayLike, x_err: ArrayLike, dt: float, z_limit: np.ndarray | float,
-                    frozen: ArrayLike = False) -> np.ndarray:
-    """One anti-windup integrator step: ``clip(z + dt x~, -z_limit, z_limit)`` (eq. 4, 11).
-
-    Where ``frozen`` is true (output saturated) ``z`` is kept as it is.
-    """
-    z = np.asarray(z, dtype=float)
-    z_new = np.clip(z + dt * np.asarray(x_err, dtype=float), -z_limit, z_limit)
-    return np.where(frozen, z, z_new)
+    out = _ARRAY.law_step(np.asarray(z, dtype=float), np.asarray(x, dtype=float),
+                          np.asarray(xdot, dtype=float), 0.0, x_com, xdot_com, xddot_com,
+                          *_law_params(params), math.inf)     # z as given: no clamp
+    return ControlOutput(*out[:10])
 
 
 class SlidingModeController:
@@ -455,7 +483,7 @@ class SlidingModeController:
             self._dt_prev = dt
         else:
             self._advance_thrust(n, dt, self.f_hat)
-        self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, saturated)
+        self.z = _ARRAY.integrate_error(self.z, out.x_err, dt, p.z_limit, saturated)
         self._saturated = saturated
         return out._replace(n=n, n_unlimited=n_unlimited, saturated=saturated)
 
@@ -504,67 +532,36 @@ class SlidingModeController:
             return self._step_beyond(x, xdot, dt, x_com, xdot_com, xddot_com)
         if not self.batch_shape and _scalar_params(p) and all(
                 isinstance(v, (float, int)) for v in (x, xdot, x_com, xdot_com, xddot_com)):
+            # one controller on Python floats (a node's step): no numpy per-call overhead;
             # all Python numbers here (the isinstance check above, which mypy cannot narrow)
             sx, sxdot, sx_com, sxdot_com, sxddot_com = cast(
                 tuple[float, float, float, float, float], (x, xdot, x_com, xdot_com, xddot_com))
-            return self._step_scalar(float(sx), float(sxdot), dt, float(sx_com),
-                                     float(sxdot_com), float(sxddot_com))
-        # Re-clamp in case z_limit was lowered live.
-        self.z = np.clip(self.z, -p.z_limit, p.z_limit)
-        out = control_law(p, x, xdot, self.z, x_com, xdot_com, xddot_com)
-        self.z = integrate_error(self.z, out.x_err, dt, p.z_limit, out.saturated)
-        return out
-
-    def _step_scalar(self, x: float, xdot: float, dt: float, x_com: float, xdot_com: float,
-                     xddot_com: float) -> ControlOutput:
-        # One controller on Python floats (a node's step): law_step_scalar.
-        p = self.params
-        (n, n_unlimited, saturated, sigma, l1x, l2z, z, switching, x_err, xdot_err,
-         z_next) = law_step_scalar(float(self.z), x, xdot, dt, x_com, xdot_com, xddot_com,
-                                   p.lambda1, p.lambda2, p.eta, p.phi,
-                                   p.boundary_layer == 'tanh', p.alpha_hat, p.beta_hat,
-                                   p.current_hat, p.max_propeller_speed, p.z_limit)
-        self.z = np.asarray(z_next)
-        f = np.float64
-        return ControlOutput(f(n), f(n_unlimited), np.bool_(saturated), f(sigma), f(l1x), f(l2z),
-                             f(z), f(switching), f(x_err), f(xdot_err))
+            (n, n_unlimited, saturated, sigma, l1x, l2z, z, switching, x_err, xdot_err,
+             z_next) = _SCALAR.law_step(float(self.z), float(sx), float(sxdot), dt,
+                                        float(sx_com), float(sxdot_com), float(sxddot_com),
+                                        *_law_params(p), p.z_limit)
+            self.z = np.asarray(z_next)
+            f = np.float64
+            return ControlOutput(f(n), f(n_unlimited), np.bool_(saturated), f(sigma), f(l1x),
+                                 f(l2z), f(z), f(switching), f(x_err), f(xdot_err))
+        *terms, z_next = _ARRAY.law_step(self.z, np.asarray(x, dtype=float),
+                                         np.asarray(xdot, dtype=float), dt, x_com, xdot_com,
+                                         xddot_com, *_law_params(p), p.z_limit)
+        self.z = z_next
+        return ControlOutput(*terms)
 
 
-def law_step_scalar(z: float, x: float, xdot: float, dt: float, x_com: float, xdot_com: float,
-                    xddot_com: float, lambda1: float, lambda2: float, eta: float, phi: float,
-                    tanh_layer: bool, alpha_hat: float, beta_hat: float, current_hat: float,
-                    max_propeller_speed: float, z_limit: float) -> tuple:
-    """One step of the paper's law and its anti-windup integrator on Python floats: the
-    arithmetic of :func:`control_law` and :func:`integrate_error`, bit for bit, without
-    numpy's per-call overhead on 0-d arrays (a node's step), and the function the compiled
-    closed loop (:mod:`auv_plant_sim.fused`) runs per vehicle.
-
-    ``z`` [m s] is re-clamped to ``+-z_limit`` first (the limit may have been lowered live).
-    Returns ``(n, n_unlimited, saturated, sigma, lambda1_x_err, lambda2_z, z, switching,
-    x_err, xdot_err, z_next)``: the :class:`ControlOutput` fields and the integral after
-    ``dt`` [s] (held while the command saturates).
-    """
-    z = min(max(z, -z_limit), z_limit)
-    x_err = x - x_com
-    xdot_err = xdot - xdot_com
-    l1x = lambda1 * x_err
-    l2z = lambda2 * z
-    sigma = xdot_err + l1x + l2z
-    s = sigma / phi
-    switching = eta * (float(np.tanh(s)) if tanh_layer    # np.tanh: bit-equal to the batch
-                       else min(max(s, -1.0), 1.0))
-    u_hat = xdot - current_hat
-    n2 = (xddot_com - lambda1 * xdot_err - lambda2 * x_err
-          + alpha_hat * u_hat * abs(u_hat) - switching)
-    sign = 1.0 if n2 > 0.0 else (-1.0 if n2 < 0.0 else 0.0)
-    n_unlimited = sign * math.sqrt(abs(n2) / beta_hat)
-    limit = max_propeller_speed
-    n = min(max(n_unlimited, -limit), limit)
-    saturated = abs(n_unlimited) > limit
-    z_next = z if saturated else min(max(z + dt * x_err, -z_limit), z_limit)
-    return (n, n_unlimited, saturated, sigma, l1x, l2z, z, switching, x_err, xdot_err, z_next)
+def _law_params(p: SlidingModeParams) -> tuple:
+    # law_step's parameters from lambda1 to max_propeller_speed (computed once, in
+    # SlidingModeParams.__post_init__: params are replaced, never changed in place)
+    return cast(tuple, p.__dict__['_law_params'])
 
 
 def _scalar_params(p: SlidingModeParams) -> bool:
     # every law parameter a plain float (computed in SlidingModeParams.__post_init__)
     return cast(bool, p.__dict__['_scalar'])
+
+
+# the rules specialised once: to Python floats (a node) and to numpy arrays (a batch)
+_SCALAR = specialise(SCALAR_OPS, integrate_error, law_step)
+_ARRAY = specialise(ARRAY_OPS, integrate_error, law_step)

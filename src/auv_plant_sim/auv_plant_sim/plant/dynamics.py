@@ -23,6 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.validation import require_range_array
+from auv_sonar_servo.batch_ops import (SCALAR_OPS, amax, isfinite, maximum, specialise, sqrt,
+                                       where)
 
 #: Paper drag coefficient, 1/18.8 ft^-1 converted to 1/m.
 ALPHA_SI: float = (1.0 / 18.8) / 0.3048
@@ -275,50 +277,42 @@ def substeps_for(state: ArrayLike, params: SurgeParams, dt: float) -> int:
     """RK4 sub-steps that keep one step of ``dt`` [s] stable: enough that the drag time scale
     ``1 / (alpha |u|)`` is at least two sub-steps, for the fastest of the speed, the current
     and the top speed (``u_max = n_max sqrt(beta / alpha)``) of every vehicle of the batch;
-    1 at the paper's values, at most :data:`MAX_SUBSTEPS`."""
+    1 at the paper's values, at most :data:`MAX_SUBSTEPS` (:func:`substeps_for_speed`)."""
     u = np.asarray(state, dtype=float)[..., U]
     alpha = params.alpha
-    if params.is_scalar:
-        # scalar parameters (a node, or a batch of one model): Python floats, one reduction
-        cache = params.__dict__.setdefault('_batch_cache', {})
-        floor = cache.get('scalar_floor')
-        if floor is None:        # the speeds that do not depend on the state
-            floor = cache['scalar_floor'] = speed_floor(params.current,
-                                                        params.max_propeller_speed,
-                                                        params.beta, alpha)
+    cache = params.__dict__.setdefault('_batch_cache', {})
+    floor = cache.get('floor')
+    if floor is None:            # the speeds that do not depend on the state
+        floor = cache['floor'] = speed_floor(params.current, params.max_propeller_speed,
+                                             params.beta, alpha)
+        cache['floor_max'] = float(np.max(floor))
+    if isinstance(alpha, float) and u.size:
+        # one drag coefficient (a node, or a batch of one model), Python floats and one
+        # reduction: max(alpha s dt / 0.5) = alpha max(s) dt / 0.5 exactly (rounding is
+        # monotonic)
         u_max = abs(float(u)) if u.ndim == 0 else float(np.max(np.abs(u)))
-        return substeps_for_speed(alpha, max(u_max, floor), dt)
-    else:
-        cache = params.__dict__.setdefault('_batch_cache', {})
-        if 'floor' not in cache:   # the speeds that do not depend on the state
-            top = params.max_propeller_speed * np.sqrt(params.beta / alpha)
-            top = np.where(np.isfinite(top), top, 0.0)     # no propeller limit: no top speed
-            cache['floor'] = np.maximum(np.abs(params.current), top)
-        if np.ndim(alpha) == 0 and u.size:
-            # max(alpha s dt / 0.5) = alpha max(s) dt / 0.5 exactly (rounding is monotonic)
-            speed_max = np.maximum(np.max(np.abs(u)), np.max(cache['floor']))
-            need = float(alpha * speed_max * dt / 0.5)
-        else:
-            speed = np.maximum(np.abs(u), cache['floor'])
-            need = float(np.max(params.alpha * speed * dt / 0.5))
-    return substeps_from_need(need)
+        return _SCALAR.substeps_for_speed(alpha, max(u_max, cache['floor_max']), dt)
+    return substeps_for_speed(alpha, np.maximum(np.abs(u), floor), dt)
 
 
-def speed_floor(current: float, max_propeller_speed: float, beta: float,
-                alpha: float) -> float:
+def speed_floor(current: Any, max_propeller_speed: Any, beta: Any, alpha: Any) -> Any:
     """The speed [m/s] :func:`substeps_for` allows for whatever the state: the larger of the
-    current and the top speed ``n_max sqrt(beta / alpha)`` (0 without a propeller limit)."""
-    top = max_propeller_speed * math.sqrt(beta / alpha)
-    return max(abs(current), top if math.isfinite(top) else 0.0)
+    current and the top speed ``n_max sqrt(beta / alpha)`` (0 without a propeller limit);
+    floats or arrays (one per vehicle)."""
+    top = max_propeller_speed * sqrt(beta / alpha)
+    return maximum(abs(current), where(isfinite(top), top, 0.0))
 
 
-def substeps_for_speed(alpha: float, speed: float, dt: float) -> int:
+def substeps_for_speed(alpha: Any, speed: Any, dt: float) -> int:
     """RK4 sub-steps of one step of ``dt`` [s] at ``speed`` [m/s] (the larger of the vehicle's
-    and :func:`speed_floor`): :func:`substeps_for`'s rule for one vehicle."""
-    return substeps_from_need(alpha * speed * dt / 0.5)
+    and :func:`speed_floor`): THE sub-step rule, for one vehicle (floats, and compiled per
+    vehicle) or for the fastest of a batch (arrays: the largest need)."""
+    return substeps_from_need(amax(alpha * speed * dt / 0.5))
 
 
 def substeps_from_need(need: float) -> int:
+    """Sub-steps for ``need`` = ``alpha speed dt / 0.5``: its ceiling, at least 1 and at most
+    :data:`MAX_SUBSTEPS` (a diverged, inf or NaN, state takes the cap or 1)."""
     if not need <= MAX_SUBSTEPS:                       # a diverged (inf / NaN) state
         return MAX_SUBSTEPS if need > MAX_SUBSTEPS else 1
     return max(1, math.ceil(need))
@@ -326,24 +320,24 @@ def substeps_from_need(need: float) -> int:
 
 def held_command(n_cmd: ArrayLike, received_ns: Any, now_ns: int, timeout_s: float) -> Any:
     """The propeller speed [rad/s] the plant applies at ``now_ns`` [ns]: the last command,
-    received at ``received_ns`` [ns] (None, or :data:`NO_COMMAND_NS` in a batch: none yet),
-    while it is at most ``timeout_s`` [s] old; zero before any command and after a timeout."""
+    received at ``received_ns`` [ns] (None, or :data:`NO_COMMAND_NS`: none yet), while it is
+    at most ``timeout_s`` [s] old (:func:`command_stale`); zero before any command and after
+    a timeout."""
     if received_ns is None:
         return 0.0
-    if isinstance(received_ns, (int, np.integer)) and isinstance(timeout_s, (int, float)):
-        stale = command_stale(int(received_ns), now_ns, timeout_s)
-        if isinstance(n_cmd, (int, float)):         # one command time for every vehicle
-            return 0.0 if stale else float(n_cmd)
-        return np.zeros(np.shape(n_cmd)) if stale else n_cmd
-    have = np.asarray(received_ns) != NO_COMMAND_NS
-    age = (now_ns - np.where(have, received_ns, now_ns)) * 1e-9
-    return np.where(have & ~(age > timeout_s), n_cmd, 0.0)
+    stale = command_stale(received_ns, now_ns, timeout_s)
+    if not isinstance(stale, (bool, np.bool_)):     # a receive time per vehicle
+        return np.where(stale, 0.0, n_cmd)
+    if isinstance(n_cmd, (int, float)):             # one command time for every vehicle
+        return 0.0 if stale else float(n_cmd)
+    return np.zeros(np.shape(n_cmd)) if stale else n_cmd
 
 
-def command_stale(received_ns: int, now_ns: int, timeout_s: float) -> bool:
+def command_stale(received_ns: Any, now_ns: Any, timeout_s: Any) -> Any:
     """No command has arrived (``received_ns`` is :data:`NO_COMMAND_NS`) or the last one, at
-    ``received_ns`` [ns], is more than ``timeout_s`` [s] old at ``now_ns`` [ns]."""
-    return received_ns == NO_COMMAND_NS or (now_ns - received_ns) * 1e-9 > timeout_s
+    ``received_ns`` [ns], is more than ``timeout_s`` [s] old at ``now_ns`` [ns]: THE command
+    timeout rule, on Python ints, on arrays (elementwise) and compiled per vehicle."""
+    return (received_ns == NO_COMMAND_NS) | ((now_ns - received_ns) * 1e-9 > timeout_s)
 
 
 NO_COMMAND_NS = np.iinfo(np.int64).min // 2
@@ -373,3 +367,6 @@ __all__ = [
     'substeps_for', 'held_command', 'plant_step', 'NO_COMMAND_NS', 'MAX_SUBSTEPS',
     'speed_floor', 'substeps_for_speed', 'command_stale',
 ]
+
+# the sub-step rule specialised once to Python floats (a node's plant step)
+_SCALAR = specialise(SCALAR_OPS, substeps_from_need, substeps_for_speed)

@@ -19,7 +19,7 @@ gate, re-acquisition, Kalman update       ``filter_update``, ``update_parts`` (s
 confirm and coast (publish or withhold)   ``coast`` (:mod:`~auv_sonar_servo.estimator_pipeline`)
 controller step length, failsafe          ``control_interval``, ``estimate_ok``
                                           (:mod:`~auv_sonar_servo.controller_pipeline`)
-sliding-mode law, anti-windup integrator  ``law_step_scalar`` (:mod:`~auv_sonar_servo.sliding_mode`)
+sliding-mode law, anti-windup integrator  ``law_step`` (:mod:`~auv_sonar_servo.sliding_mode`)
 command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_speed``,
                                           ``rk4`` (:mod:`.dynamics`)
 ========================================  ================================================
@@ -55,6 +55,7 @@ import numpy as np
 
 from auv_plant_sim.plant import dynamics
 from auv_plant_sim.plant import sonar as sonar_module
+from auv_plant_sim.sim import tick
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
@@ -72,19 +73,11 @@ def jit_rule(func: Callable[..., Any], **callees: Any) -> Any:
     return numba.njit(inline='always', **_JIT)(clone)
 
 
-def _where(cond: Any, a: Any, b: Any) -> Any:
-    return a if cond else b
-
-
-def _logical_not(cond: Any) -> Any:
-    return not cond
-
-
-# batch_ops on scalars, compiled: the meaning batch_ops gives them for one element
+# batch_ops' scalar ops compiled (the builtins and math functions among them numba types
+# itself): the meaning batch_ops gives them for one element
 _INLINE: dict[str, Any] = dict(inline='always', **_JIT)
-_ops = dict(where=numba.njit(**_INLINE)(_where),
-            logical_not=numba.njit(**_INLINE)(_logical_not),
-            isfinite=numba.njit(**_INLINE)(lambda x: math.isfinite(x)))
+_ops = {name: numba.njit(**_INLINE)(op) if isinstance(op, types.FunctionType) else op
+        for name, op in batch_ops.SCALAR_OPS.items()}
 _ns = jit_rule(estimator_pipeline.ns_to_s)
 no_return_codes = jit_rule(sonar_module.no_return_codes, where=_ops['where'])
 screen = jit_rule(estimator_pipeline.screen, where=_ops['where'],
@@ -95,16 +88,21 @@ measurement_valid = jit_rule(range_estimator.measurement_valid, isfinite=_ops['i
 stale_filter = jit_rule(estimator_pipeline.stale_filter, ns_to_s=_ns,
                         measurement_valid=measurement_valid)
 predict_parts = jit_rule(range_estimator.predict_parts)
-bound_covariance = jit_rule(range_estimator.bound_covariance)
+bound_covariance = jit_rule(range_estimator.bound_covariance, **_ops)
 filter_update = jit_rule(range_estimator.filter_update,
                          update_parts=jit_rule(range_estimator.update_parts),
-                         measurement_valid=measurement_valid)
+                         measurement_valid=measurement_valid, **_ops)
 control_interval = jit_rule(controller_pipeline.control_interval)
 estimate_ok = jit_rule(controller_pipeline.estimate_ok, isfinite=_ops['isfinite'])
-law_step_scalar = jit_rule(sliding_mode.law_step_scalar)
+law_step = jit_rule(sliding_mode.law_step,
+                    integrate_error=jit_rule(sliding_mode.integrate_error, **_ops), **_ops)
 command_stale = jit_rule(dynamics.command_stale)
 substeps_for_speed = jit_rule(dynamics.substeps_for_speed,
-                              substeps_from_need=jit_rule(dynamics.substeps_from_need))
+                              substeps_from_need=jit_rule(dynamics.substeps_from_need), **_ops)
+sonar_due = jit_rule(tick.sonar_due)
+control_due = jit_rule(tick.control_due)
+plant_due = jit_rule(tick.plant_due)
+on_period = jit_rule(tick.on_period)
 rk4 = jit_rule(dynamics.rk4, surge_accel=jit_rule(dynamics.surge_accel))
 
 #: Histories the compiled loop keeps, in the order of its ``hist`` argument (``d_hat`` and
@@ -177,9 +175,9 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         ping = 0
         for k in range(steps + 1):
             now = t_ns[k]
-            sonar_tick = k % sonar_div == 0 and k < steps
-            control_tick = k % control_div == 0 and 0 < k < steps
-            at_sonar, at_control = k % sonar_div == 0, k % control_div == 0
+            sonar_tick = sonar_due(k, steps, sonar_div)
+            control_tick = control_due(k, steps, control_div)
+            at_sonar, at_control = on_period(k, sonar_div), on_period(k, control_div)
             row_sonar, row_control = k // sonar_div, k // control_div
             step_dt = 0.0
             if control_tick:
@@ -243,7 +241,7 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                         x_in, xdot_in, stamp_in = x_t, xdot_t, now
                     if estimate_ok(now, stamp_in, x_in, xdot_in, estimate_timeout):
                         (n_cmd[j], _, _, held[j, 6], held[j, 7], held[j, 8], held[j, 9],
-                         held[j, 10], _, _, z_int[j]) = law_step_scalar(
+                         held[j, 10], _, _, z_int[j]) = law_step(
                             z_int[j], x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, pv[_L1, b],
                             pv[_L2, b], pv[_ETA, b], pv[_PHI, b], tanh_layer, pv[_AHAT, b],
                             pv[_BHAT, b], pv[_CHAT, b], pv[_NMAX, b], pv[_ZLIM, b])
@@ -264,7 +262,7 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                     final[0, b], final[1, b], final[2, b], final[3, b] = (x_t, xdot_t, f_c[j],
                                                                           setpoint)
                     final[4:, b] = held[j]
-                if k < steps:
+                if plant_due(k, steps):
                     # the command is sent at once to every lane (cmd_ns after this lane loop)
                     sent = now if control_tick else cmd_ns
                     applied = 0.0 if command_stale(sent, now, command_timeout) else n_cmd[j]
@@ -307,7 +305,8 @@ def cache_dir() -> Path | None:
         'auv_servo')
     digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
     for module in (sys.modules[__name__], dynamics, sonar_module, estimator_pipeline,
-                   range_estimator, controller_pipeline, sliding_mode, screening, batch_ops):
+                   range_estimator, controller_pipeline, sliding_mode, screening, batch_ops,
+                   tick):
         digest.update(Path(cast(str, module.__file__)).read_bytes())
     path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
     try:
