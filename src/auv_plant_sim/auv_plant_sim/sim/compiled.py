@@ -415,8 +415,8 @@ def _vehicle_params(sc: Any, shape: tuple[int, ...], dt: float) -> np.ndarray:
     tau = rows['tau']
     lag_on = tau > 0.0
     safe_tau = np.where(lag_on, tau, 1.0)
-    rows['speed_floor'] = np.array([dynamics.speed_floor(*v) for v in zip(
-        rows['current'], rows['plant_max_speed'], rows['beta'], rows['alpha'])])
+    rows['speed_floor'] = dynamics.speed_floor(rows['current'], rows['plant_max_speed'],
+                                               rows['beta'], rows['alpha'])
     # as dynamics._batch_constants computes them (numpy's exp) for one sub-step
     rows['decay_half'] = np.where(lag_on, np.exp(-0.5 * dt / safe_tau), 0.0)
     rows['decay_full'] = np.where(lag_on, np.exp(-dt / safe_tau), 0.0)
