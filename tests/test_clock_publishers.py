@@ -3,7 +3,7 @@
 Before, a second /clock publisher (a second plant started without ``publish_clock:=false``)
 made the estimators flap between STALE and tracking and failed the controller safe, and no log
 line or diagnostic said why. Now every managed node polls the publishers of its clock topic
-(``node_lifecycle.watch_clock``, rule in ``auv_msgs_util.clock_watch``): one WARN naming them
+(``node_clock.watch_clock``, rule in ``auv_msgs_util.clock_watch``): one WARN naming them
 per change of their set, an INFO when one is left, and the warning on its /diagnostics.
 """
 

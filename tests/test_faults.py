@@ -117,7 +117,7 @@ def run_logged(name: str) -> Log:
                     z=float(out.z), failsafe=ctl.failsafe_reason is not None,
                     saturated=bool(ctl.last_output.saturated) if ctl.last_output is not None
                     else False,
-                    n_cmd=plant._active_command(), n_sent=float(ctl._command_msg.velocity[0])
+                    n_cmd=plant.active_command(), n_sent=float(ctl._command_msg.velocity[0])
                     if len(ctl._command_msg.velocity) else 0.0,
                     range_msg=float(rmsg.range), range_min=float(rmsg.min_range),
                     range_max=float(rmsg.max_range),

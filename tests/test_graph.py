@@ -124,7 +124,7 @@ def test_stale_sonar_triggers_failsafe_then_recovers_without_jump(context):
         while plant.sim_time_s < sc.duration_s:
             graph.step_sim()
             if plant.step_count % graph.control_div == 0:
-                log.append((plant.sim_time_s, plant._active_command(), ctl.failsafe_reason,
+                log.append((plant.sim_time_s, plant.active_command(), ctl.failsafe_reason,
                             float(ctl.controller.z), plant.position - sc.sonar.target_position,
                             ctl.diagnostic_status().level))
     finally:

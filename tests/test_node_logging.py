@@ -166,7 +166,7 @@ def test_plant_logs_command_timeout_once(context, capfd):
         command(50.0)
         for _ in range(250):        # 2.5 s without commands
             plant.advance()
-        assert plant._active_command() == 0.0
+        assert plant.active_command() == 0.0
         command(50.0)
         for _ in range(10):
             plant.advance()

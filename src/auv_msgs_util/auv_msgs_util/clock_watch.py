@@ -8,7 +8,7 @@ safe, and nothing else says why.
 
 :class:`ClockWatch` is fed, every poll, the nodes (fully qualified names) that publish the
 node's clock topic; it returns a line to log only when that set changes: a WARN naming them
-while there is more than one, an INFO when it is back to one or none. ``node_lifecycle``
+while there is more than one, an INFO when it is back to one or none. ``node_clock``
 installs the poll on every managed node (``watch_clock``) and puts the warning on its
 ``/diagnostics``.
 """

@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from auv_msgs_util.errors import UserError
+from auv_msgs_util.node_clock import watch_clock
 from auv_msgs_util.rclpy_compat import allows_undeclared_parameters, parameter_overrides
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
@@ -167,7 +168,7 @@ def check_parameter_overrides(node: Node, strict: bool) -> list[str]:
 def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
     """Declare every spec and :data:`COMMON_PARAMS` on ``node`` (overrides from YAML / ``-p``
     apply), check the overrides for unknown names (:func:`check_parameter_overrides`), start
-    the watch over the publishers of its clock topic (``node_lifecycle.watch_clock``: every
+    the watch over the publishers of its clock topic (``node_clock.watch_clock``: every
     node that declares its parameters here warns of a second ``/clock`` publisher), and
     return the values.
 
@@ -197,7 +198,6 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]
                              + ', '.join(repr(c) for c in spec.choices))
         values[spec.name] = value
     check_parameter_overrides(node, bool(values[STRICT_PARAMETERS.name]))
-    from auv_msgs_util.node_lifecycle import watch_clock    # it imports this module
     watch_clock(node)
     return values
 

@@ -48,8 +48,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from auv_msgs_util.node_lifecycle import (AUTOSTART, add_clock_diagnostics,
-                                          destroy_state_machine, start, time_source)
+from auv_msgs_util.node_clock import add_clock_diagnostics
+from auv_msgs_util.node_lifecycle import AUTOSTART, destroy_state_machine, start, time_source
 from auv_msgs_util.node_main import run_node
 from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameters,

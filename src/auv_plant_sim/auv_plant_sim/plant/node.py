@@ -243,8 +243,6 @@ class PlantSimNode(Node):
         return held_command(self.n_command, self.command_received_ns, self.sim_time_ns,
                             self.command_timeout_s)
 
-    _active_command = active_command     # the former private name (tests still read it)
-
     def publish_clock_now(self) -> None:
         """Publish the current simulated time on /clock (publish_clock mode) and hand the
         message to each of :attr:`clock_listeners` (in-process nodes whose time an in-process
