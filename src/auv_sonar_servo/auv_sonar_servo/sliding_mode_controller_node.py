@@ -2,8 +2,11 @@
 
 Subscribes ``/range_estimate`` (nav_msgs/Odometry, target frame) and ``/setpoint``
 (geometry_msgs/PointStamped, x = commanded position in the target frame, m). At
-``control_rate_hz`` publishes ``/thruster/command`` (sensor_msgs/JointState, joint
-``propeller``, velocity in rad/s, stamped with the estimate it used), ``/controller/state``
+``control_rate_hz`` publishes the command, stamped with the estimate it used: with
+``command_interface`` ``propeller_speed`` (default) ``/thruster/command`` (sensor_msgs/JointState,
+joint ``propeller``, velocity in rad/s), with ``wrench`` ``/thruster/wrench``
+(geometry_msgs/WrenchStamped, ``force.x`` = the surge force ``mass_hat beta_hat n|n|`` in N, frame
+``base_link``) for a thruster-allocation stack; and ``/controller/state``
 (sensor_msgs/JointState whose names are the surface terms and whose positions are their
 values: sigma, lambda1_x_err, lambda2_z, z, switching, x_err, xdot_err, n_unlimited, and
 setpoint, the setpoint in use [m], so a bag records every change of it), while
@@ -41,7 +44,7 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import AccelWithCovarianceStamped, PointStamped
+from geometry_msgs.msg import AccelWithCovarianceStamped, PointStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -56,6 +59,8 @@ from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameter
                                       clock_ns_function, install_parameter_handlers,
                                       stamp_to_ns)
 from auv_msgs_util.state_changes import StateChanges
+from auv_sonar_servo.command_interface import (COMMAND_INTERFACES, COMMAND_TOPICS,
+                                               PROPELLER_SPEED, WRENCH, surge_force)
 from auv_sonar_servo.controller_pipeline import (ESTIMATE_TIMEOUT_S, NO_ESTIMATE_NS,
                                                  ControllerPipeline,
                                                  failsafe_reason)
@@ -114,6 +119,13 @@ PARAMS: tuple[ParamSpec, ...] = (
               'of the position estimate seen by the observer [m^2], > 0', 1e-12, 1e6),
     ParamSpec('target_frame', TARGET_FRAME, 'frame_id a /setpoint may carry besides empty '
               '(the estimator\'s frame_id)', read_only=True),
+    ParamSpec('command_interface', PROPELLER_SPEED, 'What the command is: propeller_speed '
+              '(sensor_msgs/JointState on thruster/command, rad/s) or wrench (the surge force '
+              'mass_hat beta_hat n|n| as geometry_msgs/WrenchStamped on thruster/wrench, N, for '
+              'a thruster-allocation stack)', choices=COMMAND_INTERFACES, read_only=True),
+    ParamSpec('mass_hat', 215.0, 'Estimated vehicle mass incl. added mass [kg], > 0: turns '
+              'the law\'s thrust per unit mass into the surge force of command_interface '
+              'wrench (the plant\'s mass; unused with propeller_speed)', 1.0, 1e6),
     ParamSpec('control_rate_hz', 20.0, 'Control loop rate [Hz]', 0.1, 2000.0, read_only=True),
     ParamSpec('trigger', 'timer', 'timer: command at control_rate_hz from the newest estimate; '
               'estimate: command as soon as each estimate arrives (lowest latency), the timer '
@@ -159,6 +171,9 @@ class SlidingModeControllerNode(LifecycleNode):
         self.refusal_burst = 0              # ... since the last accepted setpoint
         self.last_refusal: str | None = None
         self.trigger = v['trigger']
+        self.command_interface = v['command_interface']
+        self._wrench = self.command_interface == WRENCH
+        self.mass_hat = float(v['mass_hat'])
         self.period = self.pipeline.period_s
         self._period_ns = int(round(self.period * 1e9))
         self.estimate: tuple[int, float, float] | None = None   # stamp ns, x, xdot
@@ -175,11 +190,15 @@ class SlidingModeControllerNode(LifecycleNode):
         self._quiet_transitions = bool(v['autostart'])
         install_parameter_handlers(self, PARAMS, self._apply_parameters)
         self._now_ns = clock_ns_function(self.get_clock())     # once per cycle
-        self._command_msg = JointState(name=['propeller'])     # refilled every cycle
+        self._command_msg: Any = JointState(name=['propeller'])    # refilled every cycle
+        if self._wrench:
+            self._command_msg = WrenchStamped()
+            self._command_msg.header.frame_id = prefixed_frame(self.frame_prefix, 'base_link')
         self._state_msg = JointState(name=list(STATE_NAMES))
         self._lag_msg = JointState(name=list(ESTIMATE_NAMES))
-        self.command_pub = self.create_lifecycle_publisher(JointState, 'thruster/command',
-                                                           _RELIABLE)
+        self.command_pub = self.create_lifecycle_publisher(
+            WrenchStamped if self._wrench else JointState,
+            COMMAND_TOPICS[self.command_interface], _RELIABLE)
         self.state_pub = self.create_lifecycle_publisher(JointState, 'controller/state',
                                                          _RELIABLE)
         self.diag_pub = self.create_lifecycle_publisher(DiagnosticArray, '/diagnostics',
@@ -220,7 +239,7 @@ class SlidingModeControllerNode(LifecycleNode):
     def _publish_zero(self) -> None:
         command = self._command_msg
         command.header.stamp = self.get_clock().now().to_msg()
-        command.velocity = [0.0]
+        self._fill_command(0.0)
         self.command_pub.publish(command)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -282,7 +301,17 @@ class SlidingModeControllerNode(LifecycleNode):
                                       else SOURCE_PARAMETER)
         if 'estimate_timeout_s' in changes:
             self.pipeline.estimate_timeout_s = float(changes['estimate_timeout_s'])
+        if 'mass_hat' in changes:
+            self.mass_hat = float(changes['mass_hat'])
         self.controller.params = new
+
+    def _fill_command(self, n: float) -> None:
+        """Put propeller speed ``n`` [rad/s] into the command message of the interface."""
+        if self._wrench:
+            self._command_msg.wrench.force.x = surge_force(
+                n, float(self.controller.params.beta_hat), self.mass_hat)
+        else:
+            self._command_msg.velocity = [n]
 
     def _on_estimate(self, msg: Odometry) -> None:
         self.estimate = (stamp_to_ns(msg.header.stamp), float(msg.pose.pose.position.x),
@@ -397,7 +426,7 @@ class SlidingModeControllerNode(LifecycleNode):
             self.failsafe_reason = reason
             self._failsafe_cycles += 1
             command.header.stamp = self.get_clock().now().to_msg()
-            command.velocity = [0.0]
+            self._fill_command(0.0)
             self.command_pub.publish(command)
             return
         self.failsafe_reason = None
@@ -409,7 +438,7 @@ class SlidingModeControllerNode(LifecycleNode):
             self._log_saturation(out)
         command.header.stamp.sec = stamp_ns // 1_000_000_000
         command.header.stamp.nanosec = stamp_ns % 1_000_000_000
-        command.velocity = [float(out.n)]
+        self._fill_command(float(out.n))
         self.command_pub.publish(command)
         state = self._state_msg
         state.header.stamp.sec = command.header.stamp.sec

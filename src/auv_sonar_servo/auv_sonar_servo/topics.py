@@ -8,7 +8,7 @@ from auv_msgs_util.namespaces import normalize_namespace
 __all__ = ['VEHICLE_TOPICS', 'GLOBAL_TOPICS', 'split_topic', 'namespaces_in']
 
 VEHICLE_TOPICS = ('sonar/range', 'truth/odom', 'thruster/thrust', 'thruster/command',
-                  'range_estimate', 'controller/state', 'disturbance_estimate',
+                  'thruster/wrench', 'range_estimate', 'controller/state', 'disturbance_estimate',
                   'controller/lag_estimate', 'range_estimator/return_status', 'setpoint')
 """The relative topic names of one vehicle's graph."""
 GLOBAL_TOPICS = ('/clock', '/diagnostics')

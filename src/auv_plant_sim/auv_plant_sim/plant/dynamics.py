@@ -361,11 +361,19 @@ def thrust_newtons(state: ArrayLike, params: SurgeParams) -> np.ndarray:
     return np.asarray(state)[..., F_C] * params.mass
 
 
+def propeller_speed_for_force(force: ArrayLike, params: SurgeParams) -> np.ndarray:
+    """The propeller speed [rad/s] whose bollard thrust is the surge force ``force`` [N]: the
+    inverse of :func:`bollard_thrust` times ``params.mass``, ``sign(F) sqrt(|F| / (m beta))``
+    (a ``thruster/wrench`` command as the propeller speed the plant holds)."""
+    f = np.asarray(force, dtype=float) / (params.mass * params.beta)
+    return np.sign(f) * np.sqrt(np.abs(f))
+
+
 __all__ = [
     'ALPHA_SI', 'BETA_SI', 'SurgeParams', 'initial_state', 'bollard_thrust',
     'clip_propeller_speed', 'surge_derivatives', 'surge_step', 'ground_speed', 'thrust_newtons',
     'substeps_for', 'held_command', 'plant_step', 'NO_COMMAND_NS', 'MAX_SUBSTEPS',
-    'speed_floor', 'substeps_for_speed', 'command_stale',
+    'speed_floor', 'substeps_for_speed', 'command_stale', 'propeller_speed_for_force',
 ]
 
 # the sub-step rule specialised once to Python floats (a node's plant step)

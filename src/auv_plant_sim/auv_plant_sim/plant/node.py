@@ -2,7 +2,11 @@
 
 Publishes ``/sonar/range`` (sensor_msgs/Range), ``/truth/odom`` (nav_msgs/Odometry, ground
 truth in ``odom``) and ``/thruster/thrust`` (geometry_msgs/WrenchStamped, actual lagged thrust
-in N); subscribes ``/thruster/command`` (sensor_msgs/JointState, joint ``propeller``, rad/s).
+in N); subscribes ``/thruster/command`` (sensor_msgs/JointState, joint ``propeller``, rad/s)
+and ``/thruster/wrench`` (geometry_msgs/WrenchStamped, ``force.x`` = surge force in N, the
+controller's ``command_interface`` ``wrench``), whichever comes: a force becomes the propeller
+speed of that bollard thrust at the plant's ``mass`` and ``beta``
+(:func:`auv_plant_sim.plant.dynamics.propeller_speed_for_force`), then both are held alike.
 
 Time: with ``publish_clock`` false the plant steps on a timer of its own clock (wall time, or
 ``/clock`` if ``use_sim_time``). With ``publish_clock`` true it owns simulated time: each step
@@ -34,7 +38,7 @@ from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameter
 from auv_msgs_util.node_lifecycle import time_source
 from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_plant_sim.plant.dynamics import (SurgeParams, held_command, initial_state, plant_step,
-                                          thrust_newtons)
+                                          propeller_speed_for_force, thrust_newtons)
 from auv_plant_sim.plant.sonar import NOISE_MODELS, SonarModel, SonarParams
 
 __all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
@@ -159,6 +163,8 @@ class PlantSimNode(Node):
         self.thrust_pub = self.create_publisher(WrenchStamped, 'thruster/thrust', _RELIABLE)
         command_sub = self.create_subscription(JointState, 'thruster/command', self._on_command,
                                                _RELIABLE)
+        wrench_sub = self.create_subscription(WrenchStamped, 'thruster/wrench', self._on_wrench,
+                                              _RELIABLE)
         self.clock_pub = None
         self.clock_listeners: list[Callable[[ClockMsg], None]] = []
         self.timer = None
@@ -187,7 +193,8 @@ class PlantSimNode(Node):
             f'{s.noise_amplitude:g} m, seed {v["seed"]}; {self.range_pub.topic_name} at '
             f'{v["sonar_rate_hz"]:g} Hz, /truth/odom + /thruster/thrust at '
             f'{v["truth_rate_hz"]:g} Hz, plant {self.plant_rate_hz:g} Hz; commands from '
-            f'{command_sub.topic_name} (timeout {self.command_timeout_s:g} s); {clock}')
+            f'{command_sub.topic_name} or {wrench_sub.topic_name} (timeout '
+            f'{self.command_timeout_s:g} s); {clock}')
 
     # -- configuration -------------------------------------------------------------------
     def _divider(self, name: str, rate: float) -> int:
@@ -220,8 +227,19 @@ class PlantSimNode(Node):
             self.get_logger().warn(f'ignoring non-finite propeller command {n}',
                                    throttle_duration_sec=5.0)
             return
+        self._hold(n, msg.header.stamp)
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        force = float(msg.wrench.force.x)
+        if not math.isfinite(force):
+            self.get_logger().warn(f'ignoring non-finite surge force {force} on '
+                                   '/thruster/wrench', throttle_duration_sec=5.0)
+            return
+        self._hold(float(propeller_speed_for_force(force, self.plant_params)), msg.header.stamp)
+
+    def _hold(self, n: float, stamp: Any) -> None:
         self.n_command = n
-        self.command_stamp_ns = stamp_to_ns(msg.header.stamp)
+        self.command_stamp_ns = stamp_to_ns(stamp)
         self.command_received_ns = self.sim_time_ns
         self.commands_received += 1
 
