@@ -13,6 +13,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/config/scenarios', glob('config/scenarios/*.yaml')),
+        # ros2 launch auv_plant_sim sim.launch.py (generated: tools/launch_files.py)
+        ('share/' + package_name + '/launch', ['launch/sim.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -13,6 +13,8 @@ setup(
         # simulation's and install with the simulation package
         ('share/' + package_name + '/config',
          ['config/range_estimator.yaml', 'config/sliding_mode_controller.yaml']),
+        # ros2 launch auv_sonar_servo servo.launch.py (generated: tools/launch_files.py)
+        ('share/' + package_name + '/launch', ['launch/servo.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
