@@ -31,6 +31,9 @@ from auv_msgs_util.stop_signals import interrupt_status, interrupted_line
 COMMANDS: dict[str, tuple[str, str, str]] = {
     'run': ('auv_plant_sim.graph.args', 'auv_plant_sim.graph.cli',
             'run the node graph on a scenario (sim time by default), record a bag, print metrics'),
+    'up': ('auv_plant_sim.graph.up_args', 'auv_plant_sim.graph.up',
+           'start the node graph as separate processes (as sim.launch.py) until Ctrl-C or '
+           '--duration'),
     'reproduce': ('auv_plant_sim.paper.args', 'auv_plant_sim.paper.reproduce',
                   "reproduce the paper's Figures 3-10 from the pure cores (PNG + summary.json)"),
     'analyze': ('auv_plant_sim.analysis.args', 'auv_plant_sim.analysis.cli',

@@ -24,7 +24,7 @@ from auv_sonar_servo.bringup import (LaunchArgument, NodeSpec, SERVO_ARGUMENTS, 
 from auv_sonar_servo.topics import GLOBAL_TOPICS, VEHICLE_TOPICS
 
 __all__ = ['PACKAGE', 'PLANT', 'RECORDER', 'SIM_ARGUMENTS', 'SIM_LAUNCH_FILE', 'graph_topics',
-           'sim_nodes', 'sim_launch', 'vehicle_namespaces']
+           'recorder_node', 'sim_nodes', 'sim_launch', 'vehicle_namespaces']
 
 PACKAGE = 'auv_plant_sim'
 PLANT = 'plant_sim'
@@ -44,6 +44,18 @@ def graph_topics(namespaces: Sequence[str]) -> list[str]:
     """The topics the recorder records: each vehicle's topics, then ``/clock`` and
     ``/diagnostics``."""
     return [topic_in(ns, t) for ns in namespaces for t in VEHICLE_TOPICS] + list(GLOBAL_TOPICS)
+
+
+def recorder_node(namespaces: Sequence[str], record_dir: str | None = None, *,
+                  overwrite: bool = False, use_sim_time: bool = True) -> NodeSpec:
+    """The recorder of the vehicles in ``namespaces``: every :func:`graph_topics` topic into
+    ``record_dir`` (None: the recorder's default ``rosbag2_<date>`` folder), logged on
+    ``/clock`` with ``use_sim_time``."""
+    args: list[str] = ['-o', record_dir] if record_dir else []
+    args += ['--overwrite'] if overwrite else []
+    return NodeSpec(RECORDER[0], RECORDER[1], RECORDER[2],
+                    arguments=(*args, *graph_topics(namespaces)),
+                    parameters=(('use_sim_time', bool(use_sim_time)),))
 
 
 def _file_seed(files: Sequence[str]) -> int:
@@ -90,11 +102,7 @@ def sim_nodes(vehicles: int = 1, params_files: Sequence[str] = (), *, namespace:
     namespaces = vehicle_namespaces(vehicles, namespace)
     nodes: list[NodeSpec] = []
     if record:
-        args: list[str] = ['-o', record_dir] if record_dir else []
-        args += ['--overwrite'] if overwrite else []
-        nodes.append(NodeSpec(RECORDER[0], RECORDER[1], RECORDER[2],
-                              arguments=(*args, *graph_topics(namespaces)),
-                              parameters=(('use_sim_time', True),)))
+        nodes.append(recorder_node(namespaces, record_dir, overwrite=overwrite))
     for i, ns in enumerate(namespaces):
         nodes += servo_nodes(ns, params_files, use_sim_time=True)
         own: list[tuple[str, Any]] = [('publish_clock', i == 0)]
