@@ -27,7 +27,7 @@ WATCHDOG_LINE = re.compile(r'^Timeout \(\d+:\d\d:\d\d(\.\d+)?\)!$', re.M)
 
 def exit_ok(code: int, stderr: str) -> bool:
     """A node process stopped well: status 0, or the exit watchdog's status 1 with its timeout
-    line (the middleware livelocked in the node's teardown; README, "Stopping a node"), which
+    line (the middleware livelocked in the node's teardown; docs/nodes.md, "Stopping a node"), which
     is warned about so a run shows it."""
     fired = WATCHDOG_LINE.search(stderr) if code == 1 else None
     if fired is not None:

@@ -5,9 +5,9 @@ axis of ``simulate``) and on small ``auv-servo sweep`` maps.
 Runs are the paper's setting (100 Hz sonar and control). The lag targets use 32 seeds (the
 issue's ensemble) over 60 s windows (the claims are settling within 15 s and the last 10 s);
 the others the smallest ensembles that carry each claim (8 seeds, 120 s). ``auv-servo
-reproduce`` runs the 32-seed, 120 s versions whose figures the README quotes. Bounds are the
-issue's targets where they were reached; where a target was missed the test asserts the
-measured level (named so) and the README says so.
+reproduce`` runs the 32-seed, 120 s versions whose figures docs/beyond_the_paper.md quotes.
+Bounds are the issue's targets where they were reached; where a target was missed the test asserts
+the measured level (named so) and docs/beyond_the_paper.md says so.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ SEEDS = 8
 #: Ensemble of the lag targets (the issue: >= 32 seeds).
 LAG_SEEDS = 32
 #: Window of the lag tests [s]: the claims are settling within 15 s and the late (last 10 s)
-#: peak-to-peak after it; reproduce's 120 s runs give the README's figures.
+#: peak-to-peak after it; reproduce's 120 s runs give the figures of docs/beyond_the_paper.md.
 LAG_WINDOW_S = 60.0
 #: Plant lags of the robustness target: 0.5 tau_hat .. 2 tau_hat (tau_hat = 1 s).
 LAG_TAUS = (0.5, 1.0, 2.0)
@@ -111,7 +111,7 @@ def test_lag_compensation_settles_from_half_to_twice_tau_hat_in_every_seed(refer
     assert np.all(compensated['settling_s'] <= 15.0)
     # Late p2p at the uncompensated tau = 0.2 s level (0.25 ft) on the ensemble mean, at each
     # plant tau. The worst seed misses 0.25 ft, as the tau = 0.2 s reference's own worst seed
-    # does (README, Beyond the paper): asserted at the measured level, 1.15x the reference's
+    # does (docs/beyond_the_paper.md): asserted at the measured level, 1.15x the reference's
     # (measured 0.83-1.08x; 1.08-1.26x before the residual-lag predictor).
     ref = reference['tau_0.2']['late_p2p_ft']
     assert ref.max() > 0.25
@@ -230,14 +230,14 @@ def test_low_chatter_halves_the_propeller_std(reference):
     paper = reference['tau_0']
     assert low['late_rpm_std'].mean() <= 0.5 * paper['late_rpm_std'].mean()
     assert low['late_rpm_tv_per_s'].mean() <= 0.2 * paper['late_rpm_tv_per_s'].mean()
-    # position: target <= 1.1x the paper's late p2p; measured level 1.2x (see README)
+    # position: target <= 1.1x the paper's late p2p; measured level 1.2x (docs/runs.md)
     assert low['late_p2p_ft'].mean() <= 1.3 * paper['late_p2p_ft'].mean()
     assert np.all(np.isfinite(low['settling_s']))
 
 
 def _stable_points(out, scenario, grid):
     """Points of a small ``auv-servo sweep`` (4 seeds x 120 s) where half the seeds or more
-    are stable by the sweep's verdict (the README maps' boundary)."""
+    are stable by the sweep's verdict (the boundary of the maps in docs/beyond_the_paper.md)."""
     spec = SweepSpec(scenario=scenario, grid=grid, seeds=4, duration_s=120.0)
     sweep(spec, out / scenario, plots=False)
     rows = pq.read_table(out / scenario / 'points.parquet').to_pylist()

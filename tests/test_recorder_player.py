@@ -153,7 +153,12 @@ def test_a_burst_while_the_recorder_is_held_up_is_kept_up_to_its_queue_depth(
     for i in range(n):
         pub.publish(_range(i))
     expected = n if depth is None else depth
-    spin_until(ex, lambda: rec.recorded_counts().get('/burst', 0) >= expected, 5.0)
+    # wait while the recording makes progress (a loaded machine delivers the burst slower; a
+    # whole 5 s without a new message ends the wait)
+    last = -1
+    while (got := rec.recorded_counts().get('/burst', 0)) < expected and got != last:
+        last = got
+        spin_until(ex, lambda: rec.recorded_counts().get('/burst', 0) >= expected, 5.0)
     spin_for(ex, 0.2)   # anything past the depth would arrive here
     ex.remove_node(rec)
     rec.close()

@@ -1,7 +1,7 @@
 """Late-window peak-to-peak of the lag target over 64 seeds x 120 s: the uncompensated paper's
 law at plant tau = 0.2 s and 0 s (the reference level) beside the adaptive lag compensation
 (prior tau_hat = 1 s) at plant tau 0.5-3 s, as mean +- sd, median, 90th percentile, worst and
-the fraction of seeds at or below 0.25 ft (README, Beyond the paper). About 2 min.
+the fraction of seeds at or below 0.25 ft (docs/beyond_the_paper.md). About 2 min.
 
     .venv/bin/python tools/late_p2p_fractions.py [SEEDS]
 """

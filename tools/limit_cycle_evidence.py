@@ -1,5 +1,5 @@
 """The adaptive lag controller at plant tau 0.5-3 s (prior tau_hat = 1 s), 32 seeds x 120 s
-(README, Beyond the paper: limit cycles at tau >= 2 s). Prints one Markdown table.
+(docs/beyond_the_paper.md: limit cycles at tau >= 2 s). Prints one Markdown table.
 
     .venv/bin/python tools/limit_cycle_evidence.py paper   # beyond.noisy_case: 100 Hz, no limit
     .venv/bin/python tools/limit_cycle_evidence.py sweep   # beyond_all_three: 20 Hz, 400 rad/s

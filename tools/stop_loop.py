@@ -4,9 +4,9 @@ Each stop starts ``plant_sim``, ``range_estimator`` and ``sliding_mode_controlle
 ``config/`` files, a ROS domain no other process uses), lets them run 3-5.8 s, sends all three
 SIGTERM at once and waits 10 s. A process then has exited 0 (a clean stop), exited 1 with the
 exit watchdog's ``Timeout (0:00:05)!`` line (node_main.arm_exit_watchdog ended a teardown held
-by the middleware: README, "Stopping a node"), exited otherwise, or is still alive (a hang: its
-native stacks from ``gdb`` where installed, then SIGKILL). The stderr of every stop that was not
-clean, and any gdb output, is kept in ``--out``. Slow (about 5 s a stop) and not part of
+by the middleware: docs/nodes.md, "Stopping a node"), exited otherwise, or is still alive (a
+hang: its native stacks from ``gdb`` where installed, then SIGKILL). The stderr of every stop that
+was not clean, and any gdb output, is kept in ``--out``. Slow (about 5 s a stop) and not part of
 ``make bench``.
 
 Usage: ``.venv/bin/python tools/stop_loop.py [--stops N] [--out DIR]``.

@@ -131,7 +131,7 @@ def arm_exit_watchdog() -> None:
     faulthandler's watchdog is a C thread: it needs no GIL, which rclpy holds while the
     middleware is stuck in a node's teardown (Fast DDS 2.14 can livelock in
     ``DomainParticipant::set_listener`` when a discovery callback ends as the participant is
-    deleted; README, "Stopping a node"). ``faulthandler.cancel_dump_traceback_later()``
+    deleted; docs/nodes.md, "Stopping a node"). ``faulthandler.cancel_dump_traceback_later()``
     disarms it.
     """
     faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)

@@ -7,7 +7,7 @@ outputs for the part that ran and exits with :meth:`StopSignals.exit_status`. A 
 signal exits at once (status 128 + signal number); a bag left that way is completed by
 ``auv-servo bag repair``.
 
-Exit statuses of the project's commands (documented in README.md, "Exit statuses"):
+Exit statuses of the project's commands (documented in docs/failure_behaviour.md, "Exit statuses"):
 :data:`EXIT_OK` 0, :data:`EXIT_INCOMPLETE` 1 (recording incomplete: disk full or I/O error),
 :data:`EXIT_USAGE` 2 (bad input), 128 + signal number (130 SIGINT, 143 SIGTERM) for a job
 with a defined end (``auv-servo run``, ``reestimate``) stopped early after clean finalisation.

@@ -12,8 +12,8 @@ User errors (bad scenario, unreadable bag, invalid parameter, an existing bag wi
 ``auv-servo: error: ...`` and exit 2, never a traceback; any other exception is a bug and
 shows its traceback. An incomplete recording (disk full)
 exits 1, a job stopped early by SIGINT / SIGTERM after finalising its outputs 130 / 143
-(:mod:`auv_msgs_util.stop_signals`, README "Exit statuses"); any other command interrupted
-prints one line ``auv-servo COMMAND: interrupted`` and exits 130 (SIGTERM: 143).
+(:mod:`auv_msgs_util.stop_signals`, docs/failure_behaviour.md, "Exit statuses"); any other
+command interrupted prints one line ``auv-servo COMMAND: interrupted`` and exits 130 (SIGTERM: 143).
 """
 
 from __future__ import annotations

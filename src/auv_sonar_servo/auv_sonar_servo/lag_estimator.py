@@ -28,7 +28,7 @@ The lag estimate is the weighted geometric mean ``exp(sum w_m log tau_m)``, the 
 and the observer state the weighted means of the members'. Forgetting keeps every member
 alive, so the estimate follows a plant whose lag changes. The position input is the range
 filter's estimate, whose errors are correlated in time, so the likelihoods are over-confident;
-the forgetting time bounds that (and was chosen by measurement, README "Beyond the paper").
+the forgetting time bounds that (and was chosen by measurement, docs/beyond_the_paper.md).
 
 All arrays have a leading batch shape and a trailing member axis of length ``M``.
 """

@@ -19,6 +19,7 @@ from pathlib import Path, PurePath
 from typing import Any, Iterable, Sequence
 
 from auv_msgs_util.bag_common import BagError
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S
 from auv_plant_sim.metrics.step import format_settling, segment_table
 from auv_plant_sim.analysis.args import add_arguments
 from auv_plant_sim.analysis.metrics import compute_metrics, derive_setpoint
@@ -150,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
             ('messages', str(m['message_count'])),
             ('setpoint', f"{_fmt(m['setpoint_m'], ' m', '+.3f')} ({m['setpoint_source']})"),
             ('final error', _fmt(m.get('final_error_m'), ' m', '+.4f')),
-            ('steady-state error (last 10 s)', _fmt(m.get('steady_state_error_m'), ' m', '+.4f')),
+            (f'steady-state error (last {LATE_WINDOW_S:g} s)',
+             _fmt(m.get('steady_state_error_m'), ' m', '+.4f')),
             ('overshoot', _fmt(m.get('overshoot_m'), ' m')),
             ('settling time', format_settling(m) if 'settling_band_m' in m else '-'),
             ('IAE', _fmt(m.get('iae_m_s'), ' m s', '.3f')),

@@ -60,7 +60,7 @@ def _defaults() -> dict[str, Any]:
 
 
 def shipped_params_file() -> Path:
-    """The shipped ``config/range_estimator.yaml`` (what the README starts the node with)."""
+    """The shipped ``config/range_estimator.yaml`` (what docs/nodes.md starts the node with)."""
     from auv_plant_sim.scenario.files import config_dir
     return config_dir() / 'range_estimator.yaml'
 

@@ -5,7 +5,7 @@ no other process on the machine uses it) with localhost-only discovery, so concu
 a graph already running never cross-talk. ``--visible`` / ``--domain N`` put it on a shared
 domain instead, where a foreign publisher on one of the graph's topics stops the run with a
 one-line error rather than being mixed in. Writes ``OUT/metrics.json`` and records
-``OUT/bag``; exit statuses in README "Exit statuses".
+``OUT/bag``; exit statuses in docs/failure_behaviour.md, "Exit statuses".
 """
 
 from __future__ import annotations
@@ -179,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _report(result: RunResult, out: Path, bag: Path | None, stop: StopSignals) -> int:
-    """Write metrics.json, print the table and return the exit status (see README)."""
+    """Write metrics.json, print the table and return the exit status (docs/runs.md)."""
     metrics = result.metrics
     recording = metrics.get('recording')
     try:

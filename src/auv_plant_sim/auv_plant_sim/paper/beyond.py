@@ -184,7 +184,7 @@ def evidence(seeds: int = 32, progress: bool = False) -> tuple[dict[str, Any], d
         res[f'chatter_{key}'] = r
         say(f'beyond: chatter {key}')
     out['chatter'] = chat
-    # 4. The stability maps are `auv-servo sweep` runs (README, Beyond the paper).
+    # 4. The stability maps are `auv-servo sweep` runs (docs/beyond_the_paper.md).
     return out, res
 
 

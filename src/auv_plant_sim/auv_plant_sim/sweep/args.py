@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S
+
 __all__ = ['VERDICT_EPILOG', 'add_arguments']
 
 #: What ``auv-servo sweep --help`` says about the stability verdict.
@@ -40,9 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='noise seeds per point: scenario seed + 0 .. N-1 (default 8)')
     parser.add_argument('--duration', type=float, default=None, metavar='S',
                         help="simulated seconds per run (default: the scenario's duration_s)")
-    parser.add_argument('--window', type=float, default=10.0, metavar='S',
+    parser.add_argument('--window', type=float, default=LATE_WINDOW_S, metavar='S',
                         help='late window for p2p, propeller std and the stability verdict '
-                             '(default 10 s; the verdict uses the last 3 windows)')
+                             f'(default {LATE_WINDOW_S:g} s; the verdict uses the last 3 windows)')
     parser.add_argument('--out', type=Path, required=True, metavar='DIR',
                         help='output directory (runs.parquet, points.parquet, summary.json, PNG)')
     engine = parser.add_mutually_exclusive_group()
@@ -57,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='continue an interrupted sweep in DIR (finished chunks are kept)')
     parser.add_argument('--chunk-runs', type=int, default=None, metavar='N',
                         help='runs per vectorised chunk (default: what fits 512 MB of '
-                             'histories, see README)')
+                             'histories, see docs/sweeps.md)')
     parser.add_argument('--overlay-analytic', action='store_true',
                         help='draw the linearised stability boundary on the heat maps '
                              '(needs auv_plant_sim.analysis.linear)')

@@ -156,7 +156,7 @@ class PoolReport:
 #: event-loop health tick, system monitor and memory monitor at 1 s, 5 s and 1 s instead of 20,
 #: 500 and 100 ms. Each of these wakes a thread that needs the GIL the chunk's thread holds: with
 #: the defaults a worker spent 4-5 % more CPU than its chunks' wall time, with these 0.3 %
-#: (``benchmarks/bench_sweep.py``, README "Sweeps"). Workers of a ``--scheduler`` cluster keep
+#: (``benchmarks/bench_sweep.py``, docs/sweeps.md). Workers of a ``--scheduler`` cluster keep
 #: their own settings: start them with the ``DASK_DISTRIBUTED__...`` variables of these keys.
 LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
     'distributed.worker.profile.enabled': False,
