@@ -1,7 +1,9 @@
 """CPU and memory of the estimator and controller processes beside the bare-rclpy floor.
 
 For each clock mode (``wall``: the system clock; ``sim``: ``use_sim_time`` with ``/clock`` at
-100 Hz, as the plant publishes it) one run starts, side by side on the same machine:
+100 Hz, every step of a plant started alone; ``sim20``: ``/clock`` at 20 Hz, the control rate,
+as the plant of ``auv-servo up`` / ``sim.launch.py`` publishes it, ``clock_rate_hz``) one run
+starts, side by side on the same machine:
 
 - a feeder publishing ``sonar/range`` at 20 Hz into each namespace below (and ``/clock``);
 - the real ``range_estimator`` and ``sliding_mode_controller`` executables (shipped parameter
@@ -40,7 +42,9 @@ ROOT = HERE.parents[1]
 BIN = Path(sys.executable).parent
 NODES = ('range_estimator', 'sliding_mode_controller')
 FLOORS = ('single', 'events')
-CLOCK_HZ, SONAR_HZ = 100.0, 20.0
+PLANT_HZ, SONAR_HZ = 100.0, 20.0
+#: the clock modes: /clock rate [Hz] (None: the system clock)
+MODES = {'wall': None, 'sim': 100.0, 'sim20': 20.0}
 TARGET_RATIO = 1.2
 #: per node: what it publishes on each message of a subscription / each tick of a timer
 #: (relative topic names; the timers by period [s])
@@ -155,9 +159,9 @@ def floor_main(spec: dict[str, Any], role: str, namespace: str, executor_kind: s
     return 0
 
 
-def feeder_main(namespaces: list[str], sim_time: bool) -> int:
+def feeder_main(namespaces: list[str], clock_hz: float | None) -> int:
     """Publish ``sonar/range`` at 20 Hz into each namespace (stamped with the feeder's time)
-    and, on sim time, ``/clock`` at 100 Hz advancing 10 ms per tick, until SIGINT."""
+    and, on sim time, ``/clock`` at ``clock_hz`` (plant steps of 10 ms), until SIGINT."""
     import numpy as np
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -181,24 +185,26 @@ def feeder_main(namespaces: list[str], sim_time: bool) -> int:
     msg.header.frame_id = 'sonar'
     clock_msg = Clock()
     state = {'tick': 0}
-    div = int(round(CLOCK_HZ / SONAR_HZ))
+    sonar_div = int(round(PLANT_HZ / SONAR_HZ))
+    clock_div = int(round(PLANT_HZ / clock_hz)) if clock_hz else 0
 
     def tick() -> None:
         k = state['tick']
         state['tick'] += 1
-        if sim_time:
-            ns = k * int(1e9 / CLOCK_HZ)
-            clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(ns, 1_000_000_000)
-            clock_pub.publish(clock_msg)
+        if clock_div:
+            ns = k * int(1e9 / PLANT_HZ)
+            if k % clock_div == 0:
+                clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(ns, 1_000_000_000)
+                clock_pub.publish(clock_msg)
         else:
             ns = node.get_clock().now().nanoseconds
-        if k % div == 0:
+        if k % sonar_div == 0:
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
             msg.range = float(5.0 + rng.uniform(-0.15, 0.15))
             for pub in sonar:
                 pub.publish(msg)
 
-    node.create_timer(1.0 / CLOCK_HZ, tick)
+    node.create_timer(1.0 / PLANT_HZ, tick)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     while not stop:
@@ -224,14 +230,16 @@ def rss_mb(pid: int) -> float:
     return float('nan')
 
 
-def measure_mode(sim_time: bool, warmup_s: float, window_s: float) -> dict[str, dict]:
-    """One clock mode: every process side by side; CPU [% of a core] and RSS [MB] of each."""
+def measure_mode(clock_hz: float | None, warmup_s: float, window_s: float) -> dict[str, dict]:
+    """One clock mode (/clock at ``clock_hz``, None: the system clock): every process side by
+    side; CPU [% of a core] and RSS [MB] of each."""
+    sim_time = clock_hz is not None
     env = dict(os.environ, PYTHONUNBUFFERED='1')
     procs: dict[str, subprocess.Popen] = {}
     namespaces = ['/real'] + [f'/floor_{k}' for k in FLOORS]
     try:
         procs['feeder'] = subprocess.Popen(
-            [sys.executable, str(HERE), '--child', 'feeder', '--sim-time', str(int(sim_time)),
+            [sys.executable, str(HERE), '--child', 'feeder', '--clock-hz', str(clock_hz or 0),
              '--namespaces', ','.join(namespaces)], env=env, stderr=subprocess.DEVNULL)
         for node in NODES:
             procs[f'{node}'] = subprocess.Popen(
@@ -244,7 +252,7 @@ def measure_mode(sim_time: bool, warmup_s: float, window_s: float) -> dict[str, 
                 procs[f'{node}/floor_{kind}'] = subprocess.Popen(
                     [sys.executable, str(HERE), '--child', 'floor', '--role', node,
                      '--namespaces', f'/floor_{kind}', '--executor', kind,
-                     '--sim-time', str(int(sim_time)), '--spec', spec], env=env,
+                     '--clock-hz', str(clock_hz or 0), '--spec', spec], env=env,
                     stderr=subprocess.DEVNULL)
         time.sleep(warmup_s)
         for name, p in procs.items():
@@ -274,39 +282,42 @@ def run(quick: bool = False) -> dict:
     lease = isolate_process()   # a ROS domain no other process uses, localhost only
     warmup_s, window_s = (4.0, 6.0) if quick else (6.0, 20.0)
     try:
-        modes = {mode: measure_mode(mode == 'sim', warmup_s, window_s)
-                 for mode in ('wall', 'sim')}
+        modes = {mode: measure_mode(hz, warmup_s, window_s) for mode, hz in MODES.items()}
     finally:
         lease.release()
     rows = []
     out: dict[str, Any] = dict(window_s=window_s, modes=modes, nodes={})
     for node in NODES:
-        for mode in ('wall', 'sim'):
+        for mode in MODES:
             m = modes[mode]
             cpu = m[node]['cpu_pct']
             floors = {k: m[f'{node}/floor_{k}']['cpu_pct'] for k in FLOORS}
             ratio = cpu / floors['single'] if floors['single'] > 0 else float('inf')
+            events = cpu / floors['events'] if floors['events'] > 0 else float('inf')
             entry = dict(cpu_pct=cpu, rss_mb=m[node]['rss_mb'],
                          floor_single_pct=floors['single'], floor_events_pct=floors['events'],
                          floor_rss_mb=m[f'{node}/floor_single']['rss_mb'],
-                         ratio_to_floor=ratio, meets_floor_target=ratio <= TARGET_RATIO)
-            if mode == 'sim':
+                         ratio_to_floor=ratio, meets_floor_target=ratio <= TARGET_RATIO,
+                         ratio_to_events_floor=events)
+            if MODES[mode] is not None:
                 wall = modes['wall'][node]['cpu_pct']
                 entry['sim_over_wall'] = cpu / wall if wall > 0 else float('inf')
                 entry['meets_sim_target'] = entry['sim_over_wall'] <= TARGET_RATIO
             out['nodes'][f'{node}/{mode}'] = entry
             rows.append((node, mode, entry))
     head = (f"{'node':<24} {'clock':<5} {'CPU %':>6} {'RSS MB':>7} {'floor %':>8} "
-            f"{'events %':>9} {'x floor':>8} {'sim/wall':>9}")
+            f"{'floor MB':>8} {'events %':>9} {'x floor':>8} {'x events':>9} {'sim/wall':>9}")
     lines = [f'node CPU (% of one core over {window_s:g} s) beside the bare-rclpy floor '
              '(SingleThreadedExecutor; events = the nodes\' EventsExecutor loop), side by side',
              head, '-' * len(head)]
     for node, mode, e in rows:
         sim_wall = f"{e['sim_over_wall']:.2f}" if 'sim_over_wall' in e else ''
         lines.append(f"{node:<24} {mode:<5} {e['cpu_pct']:>6.2f} {e['rss_mb']:>7.1f} "
-                     f"{e['floor_single_pct']:>8.2f} {e['floor_events_pct']:>9.2f} "
-                     f"{e['ratio_to_floor']:>8.2f} {sim_wall:>9}")
-    lines.append(f'targets: x floor <= {TARGET_RATIO}, sim/wall <= {TARGET_RATIO}')
+                     f"{e['floor_single_pct']:>8.2f} {e['floor_rss_mb']:>8.1f} "
+                     f"{e['floor_events_pct']:>9.2f} {e['ratio_to_floor']:>8.2f} "
+                     f"{e['ratio_to_events_floor']:>9.2f} {sim_wall:>9}")
+    lines.append(f'targets: x floor <= {TARGET_RATIO}, sim/wall <= {TARGET_RATIO} (sim: /clock '
+                 'at 100 Hz, every plant step; sim20: at 20 Hz, as auv-servo up runs the plant)')
     out['table'] = '\n'.join(lines)
     return out
 
@@ -318,15 +329,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--role', help=argparse.SUPPRESS)
     ap.add_argument('--namespaces', default='', help=argparse.SUPPRESS)
     ap.add_argument('--executor', default='single', help=argparse.SUPPRESS)
-    ap.add_argument('--sim-time', default='0', help=argparse.SUPPRESS)
+    ap.add_argument('--clock-hz', type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument('--spec', help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    sim_time = args.sim_time == '1'
     if args.child == 'feeder':
-        return feeder_main(args.namespaces.split(','), sim_time)
+        return feeder_main(args.namespaces.split(','), args.clock_hz or None)
     if args.child == 'floor':
         return floor_main(json.loads(args.spec), args.role, args.namespaces, args.executor,
-                          sim_time)
+                          args.clock_hz > 0)
     result = run(quick=args.quick)
     print(result['table'])
     return 0

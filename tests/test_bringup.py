@@ -176,3 +176,25 @@ def _setup_kwargs(package: str, monkeypatch) -> dict:
 def test_setup_installs_the_launch_file(package, launch, monkeypatch):
     data = dict(_setup_kwargs(package, monkeypatch)['data_files'])
     assert data[f'share/{package}/launch'] == [str(launch.relative_to(ROOT / 'src' / package))]
+
+
+def test_one_plant_publishes_clock_at_the_graph_rate_several_every_step(tmp_path):
+    def plant_params(nodes):
+        return [dict(n.parameters) for n in nodes if n.executable == 'plant_sim']
+
+    (one,) = plant_params(sim.sim_nodes(1))
+    ctl = servo.shipped_params('sliding_mode_controller')
+    control_hz = sim.file_value([ctl], 'sliding_mode_controller', 'control_rate_hz', None)
+    assert one['clock_rate_hz'] == control_hz
+    # followers step on a timer of /clock: it must tick every plant period
+    assert all('clock_rate_hz' not in p for p in plant_params(sim.sim_nodes(2)))
+    fast = tmp_path / 'fast.yaml'
+    fast.write_text('/**/sliding_mode_controller:\n  ros__parameters:\n'
+                    '    control_rate_hz: 50.0\n')
+    (one,) = plant_params(sim.sim_nodes(1, [str(fast)]))
+    assert one['clock_rate_hz'] == 50.0
+    odd = tmp_path / 'odd.yaml'
+    odd.write_text('/**/sliding_mode_controller:\n  ros__parameters:\n'
+                   '    control_rate_hz: 30.0\n')
+    (one,) = plant_params(sim.sim_nodes(1, [str(odd)]))
+    assert 'clock_rate_hz' not in one         # 30 Hz does not divide 100 Hz: every step

@@ -6,7 +6,9 @@ no rclpy, no ``launch``).
 :func:`sim_nodes` describes. Vehicle 1's plant owns simulated time (``publish_clock``) and
 every other node follows its ``/clock`` (``use_sim_time``); with ``vehicles`` N > 1 vehicle
 ``i`` runs in ``/auv<i>`` with the noise seed ``seed + i - 1`` (``seed`` as the parameter files
-give it), as ``auv-servo run --vehicles N`` does.
+give it), as ``auv-servo run --vehicles N`` does. One vehicle's plant publishes ``/clock`` at
+the graph's fastest rate (:func:`clock_rate`, 20 Hz with the shipped files) rather than every
+plant step: each node on sim time wakes for every ``/clock``.
 """
 
 from __future__ import annotations
@@ -19,12 +21,14 @@ import yaml
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.namespaces import (node_section, normalize_namespace, topic_in,
                                       vehicle_namespace, vehicle_seed)
-from auv_sonar_servo.bringup import (LaunchArgument, NodeSpec, SERVO_ARGUMENTS, config_dir,
-                                     launch_file_text, parse_bool, parse_files, servo_nodes)
+from auv_sonar_servo.bringup import (CONTROLLER, LaunchArgument, NodeSpec, SERVO_ARGUMENTS,
+                                     config_dir, launch_file_text, parse_bool, parse_files,
+                                     servo_nodes, shipped_params)
 from auv_sonar_servo.topics import GLOBAL_TOPICS, VEHICLE_TOPICS
 
 __all__ = ['PACKAGE', 'PLANT', 'RECORDER', 'SIM_ARGUMENTS', 'SIM_LAUNCH_FILE', 'graph_topics',
-           'recorder_node', 'sim_nodes', 'sim_launch', 'vehicle_namespaces']
+           'clock_rate', 'file_value', 'recorder_node', 'sim_nodes', 'sim_launch',
+           'vehicle_namespaces']
 
 PACKAGE = 'auv_plant_sim'
 PLANT = 'plant_sim'
@@ -58,15 +62,28 @@ def recorder_node(namespaces: Sequence[str], record_dir: str | None = None, *,
                     parameters=(('use_sim_time', bool(use_sim_time)),))
 
 
-def _file_seed(files: Sequence[str]) -> int:
-    """The plant's ``seed`` as the last of ``files`` that sets it gives it (default 1)."""
-    seed = 1
+def file_value(files: Sequence[str], node: str, name: str, default: Any) -> Any:
+    """Parameter ``name`` of ``node`` as the last of the parameter ``files`` that sets it
+    gives it (``default`` when none does)."""
+    value = default
     for path in files:
-        section = node_section(yaml.safe_load(Path(path).read_text()), PLANT)
+        section = node_section(yaml.safe_load(Path(path).read_text()), node)
         params = (section or {}).get('ros__parameters', section or {})
-        if isinstance(params, dict) and isinstance(params.get('seed'), int):
-            seed = params['seed']
-    return seed
+        if isinstance(params, dict) and name in params:
+            value = params[name]
+    return value
+
+
+def clock_rate(plant_files: Sequence[str], controller_files: Sequence[str]) -> float | None:
+    """The ``/clock`` rate the plant owning time needs [Hz]: the fastest of the control, sonar
+    and truth rates (every timer and message of the graph falls on its ticks); None (every
+    plant step) when that does not divide the plant rate."""
+    plant = float(file_value(plant_files, PLANT, 'plant_rate_hz', 100.0))
+    rate = max(float(file_value(controller_files, CONTROLLER, 'control_rate_hz', 20.0)),
+               float(file_value(plant_files, PLANT, 'sonar_rate_hz', 20.0)),
+               float(file_value(plant_files, PLANT, 'truth_rate_hz', 100.0)))
+    ratio = plant / rate
+    return rate if rate > 0 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1 else None
 
 
 def sim_nodes(vehicles: int = 1, params_files: Sequence[str] = (), *, namespace: str = '/',
@@ -98,7 +115,12 @@ def sim_nodes(vehicles: int = 1, params_files: Sequence[str] = (), *, namespace:
         raise UserError(f'namespace = {namespace!r} is not allowed with vehicles = {vehicles}: '
                         'the vehicles run in /auv1 ... /auvN')
     plant_files = (str(config_dir(PACKAGE) / f'{PLANT}.yaml'), *params_files)
-    seed = _file_seed(plant_files)
+    seed = int(file_value(plant_files, PLANT, 'seed', 1))
+    # one vehicle: /clock at the graph's fastest rate, not every plant step, so each node on
+    # sim time wakes for it 5x less often (benchmarks/bench_node_cpu.py); several: every step,
+    # since the other plants step on a timer of that /clock
+    rate = clock_rate(plant_files, (shipped_params(CONTROLLER), *params_files)) \
+        if vehicles == 1 else None
     namespaces = vehicle_namespaces(vehicles, namespace)
     nodes: list[NodeSpec] = []
     if record:
@@ -107,6 +129,8 @@ def sim_nodes(vehicles: int = 1, params_files: Sequence[str] = (), *, namespace:
         nodes += servo_nodes(ns, params_files, use_sim_time=True)
         own: list[tuple[str, Any]] = [('publish_clock', i == 0)]
         own += [('sim_speed', float(sim_speed))] if i == 0 else [('use_sim_time', True)]
+        if i == 0 and rate is not None:
+            own.append(('clock_rate_hz', rate))
         if vehicles > 1:
             own.append(('seed', vehicle_seed(seed, i)))
         nodes.append(NodeSpec(PACKAGE, PLANT, PLANT, ns, plant_files, tuple(own)))

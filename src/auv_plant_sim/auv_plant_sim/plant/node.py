@@ -11,7 +11,8 @@ speed of that bollard thrust at the plant's ``mass`` and ``beta``
 Time: with ``publish_clock`` false the plant steps on a timer of its own clock (wall time, or
 ``/clock`` if ``use_sim_time``). With ``publish_clock`` true it owns simulated time: each step
 advances by exactly one plant period and publishes ``/clock`` (so no other node's timer is
-ever skipped), paced at ``sim_speed`` times real time (0 = as fast as possible), or driven
+ever skipped; with ``clock_rate_hz`` every that many plant periods), paced at ``sim_speed``
+times real time (0 = as fast as possible), or driven
 step by step by an in-process runner through :meth:`PlantSimNode.advance`.
 """
 
@@ -62,6 +63,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               'divide plant_rate_hz', 0.1, 2000.0, read_only=True),
     ParamSpec('publish_clock', False, 'Own simulated time: step by one plant period and '
               'publish /clock', read_only=True),
+    ParamSpec('clock_rate_hz', 0.0, 'With publish_clock: rate of /clock [Hz], must divide '
+              'plant_rate_hz; 0 = every plant step. The fastest timer of the graph (the '
+              'control rate) is enough, and each /clock wakes every node on sim time',
+              0.0, 2000.0, read_only=True),
     ParamSpec('sim_speed', 1.0, 'With publish_clock: simulated seconds per wall second '
               '(0 = as fast as possible)', 0.0, 10000.0, read_only=True),
     ParamSpec('initial_position', 0.0, 'Initial ground position x0 in odom [m]', -1e4, 1e4,
@@ -144,6 +149,8 @@ class PlantSimNode(Node):
         self.dt = 1.0 / self.plant_rate_hz
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
         self.truth_div = self._divider('truth_rate_hz', v['truth_rate_hz'])
+        self.clock_div = (self._divider('clock_rate_hz', v['clock_rate_hz'])
+                          if v['clock_rate_hz'] > 0 else 1)
         self.command_timeout_s = v['command_timeout_s']
         self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
         self.frame_id = prefixed_frame(self.frame_prefix, v['frame_id'])
@@ -333,9 +340,11 @@ class PlantSimNode(Node):
         self.step_count += 1
 
     def advance(self) -> None:
-        """One simulated step (publish_clock mode): sensors and /clock at t, then integrate."""
+        """One simulated step (publish_clock mode): sensors and (every ``clock_rate_hz``
+        period) /clock at t, then integrate."""
         self.publish_sensors()
-        self.publish_clock_now()
+        if self.step_count % self.clock_div == 0:
+            self.publish_clock_now()
         self.integrate()
         self.sim_time_ns = int(round(self.step_count * self.dt * 1e9))
 
