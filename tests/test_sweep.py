@@ -5,6 +5,7 @@ LocalCluster), resume after a kill, agreement with ``closed_loop.simulate``, the
 from __future__ import annotations
 
 import json
+import os
 import math
 import signal
 import sys
@@ -572,3 +573,16 @@ def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
     runs = pq.read_table(tmp_path / 'runs.parquet').to_pydict()
     assert set(runs['estimator.process_noise']) == set(qs)
     assert len(set(runs['estimator_rmse_m'])) == 12     # every point filters differently
+
+
+@pytest.mark.pure
+def test_the_command_runs_on_every_usable_core_by_default_and_jobs_1_opts_out(tmp_path):
+    from auv_plant_sim.sweep.runner import usable_cores
+    cores = usable_cores()
+    assert cores == len(os.sched_getaffinity(0))
+    for argv, workers in (([], cores), (['--jobs', '1'], 1), (['--jobs', '0'], cores)):
+        out = tmp_path / f'sweep{len(argv)}{workers}'
+        assert cli.main(['sweep', '--out', str(out), *TINY, *argv]) == 0
+        summary = json.loads((out / 'summary.json').read_text())
+        assert summary['engine'] == {'kind': 'in-process', 'workers': workers}
+        assert summary['plan_parallel'] == workers

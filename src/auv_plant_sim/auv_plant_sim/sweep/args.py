@@ -52,9 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='start a Dask LocalCluster of N worker processes on loopback')
     engine.add_argument('--scheduler', default=None, metavar='tcp://HOST:PORT',
                         help='run on an existing Dask distributed scheduler')
-    parser.add_argument('--jobs', type=int, default=1, metavar='N',
-                        help='in-process engine: run chunks on N local processes '
-                             '(default 1; 0 = one per core)')
+    parser.add_argument('--jobs', type=int, default=None, metavar='N',
+                        help='in-process engine: run chunks on N local processes (default and '
+                             '0: one per core; 1: all in this process)')
     parser.add_argument('--resume', action='store_true',
                         help='continue an interrupted sweep in DIR (finished chunks are kept)')
     parser.add_argument('--chunk-runs', type=int, default=None, metavar='N',

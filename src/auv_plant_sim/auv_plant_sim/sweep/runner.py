@@ -384,10 +384,19 @@ def _chunk_args(chunk: Chunk, base: Scenario, spec: SweepSpec,
             spec.window_s)
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity; ``os.cpu_count()`` where that is
+    not known): the in-process engine's default process count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
           scheduler: str | None = None, resume: bool = False, progress: bool = False,
           overlay: Callable[..., None] | None = None, plots: bool = True,
-          jobs: int = 1) -> dict[str, Any]:
+          jobs: int | None = 1) -> dict[str, Any]:
     """Run (or continue) a sweep into ``out`` and return its summary.
 
     Parameters
@@ -405,17 +414,20 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     overlay : callable, optional
         ``overlay(ax, scenario, x_field, x_values, y_field, y_values)`` draws on each heat map
         (the analytic stability boundary).
-    jobs : int
-        In-process engine: chunks on this many local processes (1: in this process; 0: one
-        per core). The tables are the same bit for bit whatever the engine and ``jobs``.
+    jobs : int, optional
+        In-process engine: chunks on this many local processes (1, the default here: in this
+        process; None or 0: one per core, ``auv-servo sweep``'s default; a sweep of one chunk
+        runs in this process). The tables are the same bit for bit whatever the engine and
+        ``jobs``.
     """
-    if not isinstance(jobs, int) or jobs < 0:
+    dask_engine = workers is not None or bool(scheduler)
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 0):
         raise UserError(f'--jobs = {jobs} is not allowed: must be an integer >= 0 '
                          '(0: one per core)')
-    jobs = jobs or (os.cpu_count() or 1)
-    if jobs > 1 and (workers is not None or scheduler):
+    if jobs is not None and jobs > 1 and dask_engine:
         raise UserError('--jobs is not allowed with --workers or --scheduler: it sets the '
                          'processes of the in-process engine')
+    jobs = 1 if dask_engine else (jobs or usable_cores())
     if workers is not None and workers < 1:
         raise UserError(f'--workers = {workers} is not allowed: must be >= 1')
     if workers is not None and scheduler:
