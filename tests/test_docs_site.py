@@ -142,6 +142,18 @@ def test_cli_page_is_the_commands_help(site, words):
 
 
 @pytest.mark.process
+@pytest.mark.parametrize('name', ['plant_sim', 'range_estimator', 'sliding_mode_controller',
+                                  'record', 'play', 'foxglove_bridge'])
+def test_cli_page_holds_every_other_executables_help(site, name):
+    assert name in _auv_docs().EXECUTABLES
+    env = dict(os.environ, COLUMNS=str(_auv_docs().HELP_COLUMNS))
+    proc = subprocess.run([str(BIN / name), '--help'], capture_output=True, text=True, env=env,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.rstrip('\n') in [b.rstrip('\n') for b in _pre_blocks(site / 'cli.html')]
+
+
+@pytest.mark.process
 def test_parameter_and_scenario_pages_hold_every_declaration(site):
     nodes = (site / 'nodes.html').read_text(encoding='utf-8')
     from auv_sonar_servo.sliding_mode_controller_node import PARAMS

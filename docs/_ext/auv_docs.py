@@ -3,7 +3,9 @@
 On ``config-inited`` (before Sphinx looks for sources) it writes into ``docs/_generated/``:
 
 * ``cli.md``: every ``auv-servo`` command's ``--help``, from :func:`auv_plant_sim.cli.build_parser`
-  (the parser the command itself uses, at a fixed width of :data:`HELP_COLUMNS`);
+  (the parser the command itself uses, at a fixed width of :data:`HELP_COLUMNS`), and the
+  ``--help`` of every other executable the packages install (:data:`EXECUTABLES`, run as
+  users run them);
 * ``scenarios.md``: the shipped ``config/scenarios/*.yaml`` with their ``description`` fields;
 * ``benchmarks.md``: the results JSON that ``make bench`` writes (``out/bench/results.json``, or
   the file named by ``$AUV_BENCH_JSON``), or how to produce it when there is none;
@@ -21,6 +23,8 @@ import contextlib
 import importlib.util
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -33,6 +37,11 @@ GENERATED = DOCS / '_generated'
 HELP_COLUMNS = 100
 #: Where ``make bench`` (``benchmarks/run_all.py``) writes its results.
 BENCH_JSON = REPO / 'out' / 'bench' / 'results.json'
+
+#: The other console scripts of the three packages (their setup.py ``console_scripts``), whose
+#: ``--help`` the CLI page shows as they print it.
+EXECUTABLES = ('plant_sim', 'range_estimator', 'sliding_mode_controller', 'record', 'play',
+               'foxglove_bridge')
 
 #: One vehicle's graph: (publisher, topic, subscriber); '' for the outside world.
 EDGES: tuple[tuple[str, str, str], ...] = (
@@ -88,6 +97,20 @@ def help_texts() -> list[tuple[str, str]]:
     return out
 
 
+def executable_help(name: str) -> str:
+    """``NAME --help`` as the installed console script prints it (``COLUMNS`` =
+    :data:`HELP_COLUMNS`); raises if it is missing or the help fails."""
+    exe = Path(sys.executable).parent / name
+    if not exe.is_file():
+        raise FileNotFoundError(f'{exe}: the executable {name!r} is not installed')
+    env = {**os.environ, 'COLUMNS': str(HELP_COLUMNS)}
+    proc = subprocess.run([str(exe), '--help'], capture_output=True, text=True, env=env,
+                          timeout=120)
+    if proc.returncode != 0:
+        raise RuntimeError(f'{name} --help exited {proc.returncode}: {proc.stderr[-500:]}')
+    return proc.stdout
+
+
 def cli_page() -> str:
     """The CLI reference (Markdown): one section per command with its ``--help``."""
     lines = ['# CLI reference', '',
@@ -97,6 +120,11 @@ def cli_page() -> str:
              '{ref}`exit-statuses`.', '']
     for words, text in help_texts():
         lines += [f'## `{words}`', '', '```text', text.rstrip('\n'), '```', '']
+    lines += ['# Node and tool executables', '',
+              'The `--help` of the other executables, as they print it (a node passes everything '
+              'after `--ros-args` to ROS).', '']
+    for name in EXECUTABLES:
+        lines += [f'## `{name}`', '', '```text', executable_help(name).rstrip('\n'), '```', '']
     return '\n'.join(lines)
 
 
