@@ -5,7 +5,8 @@ statistics and ``rosbag2`` metadata counts: a truncated, bit-flipped or non-MCAP
 :class:`~auv_msgs_util.rosbag2_mcap.BagError`) and decodes only the fields it needs straight from
 the CDR bytes (``sensor_msgs/Range``, ``nav_msgs/Odometry``, ``sensor_msgs/JointState``:
 command, controller state and the online thruster-lag estimate,
-``geometry_msgs/PointStamped``); ``/diagnostics`` (a few Hz) goes through
+``geometry_msgs/PointStamped``, the ``force.x`` of ``geometry_msgs/WrenchStamped``
+``thruster/thrust``); ``/diagnostics`` (a few Hz) goes through
 ``rclpy.serialization.deserialize_message``. The estimator's counts are those of the
 per-return statuses in the bag (``range_estimator/return_status``, counted by
 :func:`auv_sonar_servo.return_counts.count_returns`, as ``auv-servo run`` and ``reestimate``
@@ -43,7 +44,7 @@ from auv_sonar_servo.return_counts import (COUNT_NAMES, RETURN_STATUS_TOPIC, STA
 
 __all__ = ['AnalysisError', 'BagSeries', 'COUNT_KEYS', 'PROGRESS_THRESHOLD', 'load_series',
            'load_fleet', 'counts_over_bag', 'return_status_counts', 'setpoint_history',
-           'as_float', 'as_int']
+           'as_float', 'as_int', 'STATUS_NIS_FIELD']
 
 PROGRESS_THRESHOLD = 100_000
 
@@ -103,6 +104,13 @@ class BagSeries:
     #: change (:func:`setpoint_history`), and where it came from
     setpoint_history: list[tuple[float, float]] = field(default_factory=list)
     setpoint_history_source: str = 'none'
+    #: ``thruster/thrust``: stamps [s] and the plant's actual (lagged) surge thrust [N]
+    thrust_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    thrust_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: ``range_estimator/return_status``: the stamp [s] of every return the estimator took in
+    #: and its NIS (NaN where the status carries none: a ``nis`` field is optional)
+    status_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    status_nis: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class _Collector:
@@ -118,6 +126,8 @@ class _Collector:
         self.setpoint: list[tuple] = []
         self.lag: list[tuple] = []
         self.status: list[tuple] | None = None   # per-return statuses (None: no such topic)
+        self.status_nis: list[tuple] = []        # (stamp, NIS) per return status
+        self.thrust: list[tuple] = []
         self.problems: list[str] = []
 
     def on_channel(self, ch: ChannelRef, rel: str) -> Any:
@@ -139,13 +149,21 @@ class _Collector:
             return self._wrap(self.lag.append, _lag_estimate, topic)
         if rel == RETURN_STATUS_TOPIC and t == 'sensor_msgs/msg/JointState':
             self.status = self.status if self.status is not None else []
-            return self._wrap(self.status.append, _return_status, topic)
+            return self._wrap(self._on_status, _return_status, topic)
+        if rel == 'thruster/thrust' and t == 'geometry_msgs/msg/WrenchStamped':
+            # Wrench starts with force (a Vector3) as PointStamped with its point: force.x
+            return self._wrap(self.thrust.append, decode_point_stamped_x, topic)
         return None
 
     def has_data(self) -> bool:
         """A vehicle's sonar, truth or estimate was recorded."""
         return bool(self.range or self.truth or self.est)
 
+
+    def _on_status(self, row: tuple[float, float, float, float]) -> None:
+        assert self.status is not None
+        self.status.append(row[:2])
+        self.status_nis.append(row[2:])
 
     def _wrap(self, append: Any, decode: Any, topic: str) -> Any:
         def handler(data: Any, _log_t: int) -> None:
@@ -204,11 +222,16 @@ def _lag_estimate(data: Any) -> tuple[float, float, float]:
     return t, values.get(tau, math.nan), values.get(spread, math.nan)
 
 
-def _return_status(data: Any) -> tuple[float, float]:
-    _t, names, pos, _vel = decode_joint_state(data)
+#: The optional name of a per-return status's NIS (``position`` value), when it carries one.
+STATUS_NIS_FIELD = 'nis'
+
+
+def _return_status(data: Any) -> tuple[float, float, float, float]:
+    t, names, pos, _vel = decode_joint_state(data)
     values = dict(zip(names, pos))
     status, published = STATUS_FIELDS
-    return values.get(status, math.nan), values.get(published, math.nan)
+    return (values.get(status, math.nan), values.get(published, math.nan), t,
+            values.get(STATUS_NIS_FIELD, math.nan))
 
 
 def return_status_counts(statuses: list[tuple] | None, diags: list[dict[str, str]],
@@ -334,6 +357,8 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
     et, ex, ev, evar, evarv = _sorted(et, ex, ev, evar, evarv)
     ct, cv = _sorted(ct, cv)
     lt, ltau, lspread = _sorted(*_cols(col.lag, 3))
+    tht, thf = _sorted(*_cols(col.thrust, 2))
+    rst, rsnis = _sorted(*_cols(col.status_nis, 2))
     st_t = np.asarray(col.state_t, dtype=float)
     rows = (np.asarray(col.state_rows, dtype=float) if col.state_rows
             else np.zeros((0, len(col.state_names or []))))
@@ -353,7 +378,8 @@ def _series(p: Path, col: _Collector, diags: list[Any], ns: str, n: int,
         estimator_counts=return_status_counts(col.status, est_counts, diag_t, rt),
         setpoint_topic=col.setpoint[-1][1] if col.setpoint else None, message_count=n,
         lag_t=lt, lag_tau=ltau, lag_spread=lspread, setpoint_history=history,
-        setpoint_history_source=history_src)
+        setpoint_history_source=history_src, thrust_t=tht, thrust_n=thf, status_t=rst,
+        status_nis=rsnis)
 
 
 def setpoint_history(state_t: np.ndarray, state_setpoint: np.ndarray | None,
