@@ -1,0 +1,1 @@
+"""``auv-servo tune``: robust gains over the plant's uncertainty (:mod:`.search`)."""
