@@ -31,6 +31,7 @@ PYTHON_DEPS = {
     'dask': ('python3-dask', 'dask'),
     'distributed': ('python3-distributed', 'distributed'),
     'pyarrow': ('python3-pyarrow-pip', 'pyarrow'),
+    'optuna': ('python3-optuna-pip', 'optuna'),
 }
 # ROS packages (from the ros-jazzy wheels of requirements/runtime.txt): the module is the key
 ROS_PACKAGES = frozenset({
