@@ -1,7 +1,9 @@
 """Plots of an ``auv-servo sweep``: heat maps of a 2-D grid with the stable / unstable boundary
 (where half the seeds stay stable) and the undetermined points hatched (half the seeds or
 more undetermined: the runs were too short to decide), line plots with +-1 sd bands for a 1-D
-grid (undetermined points marked on each panel)."""
+grid (undetermined points marked on each panel). Axes carry the swept field's unit
+(:func:`field_unit`), colour bars and panels the metric's (:func:`metric_unit`, from
+:mod:`auv_plant_sim.metrics.schema`); legends sit outside the data."""
 
 from __future__ import annotations
 
@@ -10,17 +12,87 @@ from typing import Any, Callable
 
 import numpy as np
 
+from auv_plant_sim.metrics.schema import SCHEMA
 from auv_plant_sim.scenario.model import Scenario
+
+__all__ = ['plot_sweep', 'sweep_figures', 'field_unit', 'metric_unit', 'axis_label',
+           'FIELD_UNITS', 'PLOTTED', 'UNDETERMINED_SHOWN']
 
 #: A point is drawn as undetermined when at least this fraction of its seeds is.
 UNDETERMINED_SHOWN = 0.5
-#: (column, colour-bar / axis label) of the plotted point metrics.
+#: (column, colour-bar / axis label without its unit) of the plotted point metrics.
 PLOTTED = (('fraction_stable', 'fraction of seeds stable'),
            ('fraction_undetermined', 'fraction of seeds undetermined'),
-           ('late_p2p_m_mean', 'late-window p2p position [m]'),
-           ('settling_time_s_mean', 'settling time of settled runs [s]'),
-           ('late_propeller_std_rad_s_mean', 'late propeller std [rad/s]'),
-           ('final_error_m_mean', 'final error [m]'))
+           ('late_p2p_m_mean', 'late-window p2p position'),
+           ('settling_time_s_mean', 'settling time of settled runs'),
+           ('late_propeller_std_rad_s_mean', 'late propeller std'),
+           ('final_error_m_mean', 'final error'))
+
+_PROBABILITY = '1'
+#: SI unit of a swept ``SECTION.FIELD`` (the unit its validator names); ``scenario.*`` fields
+#: carry theirs as a name suffix (:func:`field_unit`).
+FIELD_UNITS: dict[str, str] = {
+    **{f'plant.{k}': u for k, u in (
+        ('alpha', '1/m'), ('beta', 'm/(s^2 (rad/s)^2)'), ('current', 'm/s'), ('tau', 's'),
+        ('max_propeller_speed', 'rad/s'), ('mass', 'kg'))},
+    **{f'controller.{k}': u for k, u in (
+        ('lambda1', '1/s'), ('lambda2', '1/s^2'), ('eta', 'm/s^2'), ('phi', 'm/s'),
+        ('z_limit', 'm s'), ('alpha_hat', '1/m'), ('beta_hat', 'm/(s^2 (rad/s)^2)'),
+        ('current_hat', 'm/s'), ('max_propeller_speed', 'rad/s'), ('min_standoff', 'm'),
+        ('max_standoff', 'm'), ('setpoint_rate_limit', 'm/s'), ('thruster_tau_hat', 's'),
+        ('thrust_rolloff', 's'), ('observer_process_noise', 'm^2/s^5'),
+        ('observer_measurement_noise', 'm^2'))},
+    **{f'estimator.{k}': u for k, u in (
+        ('process_noise', 'm^2/s^5'), ('measurement_noise', 'm^2'), ('gate_threshold', '1'),
+        ('min_range', 'm'), ('max_range', 'm'))},
+    **{f'sonar.{k}': u for k, u in (
+        ('target_position', 'm'), ('noise_amplitude', 'm'), ('spike_probability', _PROBABILITY),
+        ('spike_min', 'm'), ('spike_max', 'm'), ('dropout_probability', _PROBABILITY),
+        ('dropout_duration', 's'), ('bad_value_probability', _PROBABILITY),
+        ('stamp_disorder_probability', _PROBABILITY), ('min_range', 'm'), ('max_range', 'm'),
+        ('field_of_view', 'rad'))},
+}
+_SUFFIX_UNITS = (('_hz', 'Hz'), ('_s', 's'), ('_m', 'm'))
+
+
+def field_unit(name: str) -> str:
+    """SI unit of the swept field ``name`` (``SECTION.FIELD``): :data:`FIELD_UNITS`, else a
+    ``scenario.*_s`` / ``_m`` / ``_hz`` suffix; ``''`` when not known (a count, or unlisted)."""
+    if name in FIELD_UNITS:
+        return FIELD_UNITS[name]
+    if name.startswith('scenario.'):
+        for suffix, unit in _SUFFIX_UNITS:
+            if name.endswith(suffix):
+                return unit
+    return ''
+
+
+def metric_unit(column: str) -> str:
+    """SI unit of a ``points.parquet`` column: ``fraction_<name>`` is ``'1'``, ``<name>_mean``
+    and ``<name>_sd`` carry the unit of ``<name>`` in the run-metrics schema; ``''`` if not
+    known."""
+    if column.startswith('fraction_'):
+        return '1'
+    for suffix in ('_mean', '_sd'):
+        if column.endswith(suffix):
+            column = column[:-len(suffix)]
+    q = SCHEMA.get(column)
+    return q.unit if q is not None else ''
+
+
+def axis_label(text: str, unit: str) -> str:
+    """``'text [unit]'`` (``text`` alone without a unit)."""
+    return f'{text} [{unit}]' if unit else text
+
+
+def _outside_legend(ax: Any, below: bool = False) -> None:
+    if not ax.get_legend_handles_labels()[0]:
+        return
+    if below:       # under the axes (the colour bar holds the right)
+        ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.14), fontsize=7, ncol=2,
+                  frameon=False)
+    else:
+        ax.legend(loc='upper left', bbox_to_anchor=(1.02, 1.0), fontsize=7, borderaxespad=0.0)
 
 
 def _edges(values: np.ndarray) -> np.ndarray:
@@ -36,6 +108,18 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
 
     Only numeric grids without random fields are plotted (2-D: heat maps, 1-D: line plots).
     """
+    figs = sweep_figures(points, spec, scenario, overlay)
+    import matplotlib.pyplot as plt
+    for name, fig in figs.items():
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110, bbox_inches='tight')
+        plt.close(fig)
+    return list(figs)
+
+
+def sweep_figures(points: Any, spec: Any, scenario: Scenario,
+                  overlay: Callable[..., None] | None = None) -> dict[str, Any]:
+    """The figures of :func:`plot_sweep` by file name (``points``: the points table)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -43,15 +127,16 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
     grid = [(name, values) for name, values in spec.grid]
     if spec.random or not grid or len(grid) > 2 \
             or any(isinstance(v, str) for _, values in grid for v in values):
-        return []
+        return {}
     cols = {name: points.column(name).to_numpy(zero_copy_only=False)
             for name in points.column_names}
-    files: list[str] = []
+    figs: dict[str, Any] = {}
     if len(grid) == 1:
         (name, values), = grid
         x = cols[name].astype(float)
         order = np.argsort(x)
-        fig, axes = plt.subplots(len(PLOTTED), 1, figsize=(6, 2.2 * len(PLOTTED)), sharex=True)
+        fig, axes = plt.subplots(len(PLOTTED), 1, figsize=(7.5, 2.2 * len(PLOTTED)),
+                                 sharex=True)
         und = cols['fraction_undetermined'][order] >= UNDETERMINED_SHOWN
         for ax, (col, label) in zip(axes, PLOTTED):
             y = cols[col][order]
@@ -63,18 +148,21 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
             if sd_col in cols:
                 sd = cols[sd_col][order]
                 ax.fill_between(x[order], y - sd, y + sd, alpha=0.25, label='+-1 sd')
-            if und.any() or sd_col in cols:
-                ax.legend(loc='best', fontsize=7)
-            ax.set_ylabel(label, fontsize=8)
+            ax.set_ylabel(axis_label(label, metric_unit(col)), fontsize=8)
             ax.grid(alpha=0.3)
         if np.all(x > 0) and x.max() >= 100 * x.min():   # e.g. a process-noise decade sweep
             axes[-1].set_xscale('log')
-        axes[-1].set_xlabel(name)
+        handles: dict[str, Any] = {}     # one legend for the panels, right of the top one
+        for ax in axes:
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                handles.setdefault(lab, h)
+        if handles:
+            axes[0].legend(list(handles.values()), list(handles), loc='upper left',
+                           bbox_to_anchor=(1.02, 1.0), fontsize=7, borderaxespad=0.0)
+        axes[-1].set_xlabel(axis_label(name, field_unit(name)))
         fig.suptitle(f'{scenario.name}: {spec.seeds} seeds, {scenario.duration_s:g} s')
-        fig.tight_layout()
-        fig.savefig(out / 'lines.png', dpi=110)
-        plt.close(fig)
-        return ['lines.png']
+        figs['lines.png'] = fig
+        return figs
     (xn, xv), (yn, yv) = grid
     xs, ys = np.array(sorted(xv), dtype=float), np.array(sorted(yv), dtype=float)
     xi = np.searchsorted(xs, cols[xn].astype(float))
@@ -93,11 +181,12 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
     for col, label in PLOTTED:
         z = np.full((ys.size, xs.size), np.nan)
         z[yi, xi] = cols[col]
-        fig, ax = plt.subplots(figsize=(6.4, 4.8))
+        fig, ax = plt.subplots(figsize=(6.4, 5.2))
+        lo, hi = (0.0, 1.0) if col.startswith('fraction') else (None, None)
         mesh = ax.pcolormesh(*edges, np.ma.masked_invalid(z), shading='flat',
                              cmap='RdYlGn' if col == 'fraction_stable' else 'viridis',
-                             **(dict(vmin=0.0, vmax=1.0) if col.startswith('fraction') else {}))
-        fig.colorbar(mesh, ax=ax, label=label)
+                             vmin=lo, vmax=hi)
+        fig.colorbar(mesh, ax=ax, label=axis_label(label, metric_unit(col)))
         if boundary:
             ax.contour(xs, ys, np.ma.masked_invalid(decided), levels=[0.5], colors='k',
                        linewidths=2)
@@ -116,20 +205,14 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
                                    lw=0.0, label='undetermined (longer --duration)'))
         if overlay is not None:
             overlay(ax, scenario, xn, xs, yn, ys)
-        ax.set_xlabel(xn)
-        ax.set_ylabel(yn)
+        ax.set_xlabel(axis_label(xn, field_unit(xn)))
+        ax.set_ylabel(axis_label(yn, field_unit(yn)))
         if logs[0]:
             ax.set_xscale('log')
         if logs[1]:
             ax.set_yscale('log')
         ax.set_title(f'{scenario.name}: {label}\n{spec.seeds} seeds, {scenario.duration_s:g} s'
                      ', black line: stable/unstable boundary', fontsize=9)
-        handles, _ = ax.get_legend_handles_labels()
-        if handles:
-            ax.legend(loc='best', fontsize=7)
-        fig.tight_layout()
-        name = f'map_{col}.png'
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
-        files.append(name)
-    return files
+        _outside_legend(ax, below=True)
+        figs[f'map_{col}.png'] = fig
+    return figs
