@@ -62,6 +62,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--set', action='append', default=[], metavar='SECTION.FIELD=VALUE',
                         help='override a scenario field (repeatable), e.g. plant.tau=0.5, as '
                              'auv-servo sweep --grid does')
+    parser.add_argument('--params-file', action='append', default=[], type=Path, metavar='FILE',
+                        help='a ROS 2 parameter file (repeatable, a later one wins; --set wins '
+                             'over all): its sliding_mode_controller and range_estimator '
+                             'ros__parameters set the run\'s controller and estimator (other '
+                             'nodes\' sections and use_sim_time are ignored), e.g. the '
+                             'params/*.yaml of auv-servo tune')
     parser.add_argument('--foxglove', action='store_true',
                         help='serve the graph live over the Foxglove WebSocket protocol '
                              '(auv_msgs_util foxglove_bridge, in this process); with '

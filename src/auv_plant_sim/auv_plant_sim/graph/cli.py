@@ -116,6 +116,11 @@ def check_out(out: Path, *, record: bool, overwrite: bool) -> Path | None:
 def run(args: argparse.Namespace) -> int:
     """``auv-servo run``."""
     scenario = load_scenario(args.scenario)
+    if getattr(args, 'params_file', None):
+        from auv_plant_sim.scenario.overrides import apply_overrides
+        from auv_plant_sim.tune.params import params_file_overrides
+        scenario = apply_overrides(scenario, params_file_overrides(args.params_file),
+                                   where='--params-file')
     if getattr(args, 'set', None):
         from auv_plant_sim.scenario.overrides import apply_overrides, parse_sets
         scenario = apply_overrides(scenario, parse_sets(args.set))

@@ -1,0 +1,175 @@
+"""``auv-servo tune`` on a tiny problem (paper_step, 2 plant samples x 2 seeds, 20 s):
+determinism, the defaults as trial 0, resume after an interrupted study, the constraints, bad
+input, and the ROS 2 parameter files it writes (read back by ``auv-servo run --params-file``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from auv_plant_sim import cli
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.scenario.overrides import apply_overrides
+from auv_plant_sim.tune import search as search_mod
+from auv_plant_sim.tune.params import (CONTROLLER_NODE, ESTIMATOR_NODE, params_file_overrides,
+                                       write_params_files)
+from auv_plant_sim.tune.search import TuneSpec, summarise
+from auv_plant_sim.tune.study import pick, run_tune
+
+pytestmark = pytest.mark.pure
+
+TINY = TuneSpec(scenario='paper_step',
+                tune=(('controller.eta', 0.05, 1.5, True), ('controller.lambda1', 0.2, 3.0, False)),
+                uncertain=(('plant.current', -1.6, -0.8),), objective='iae+0.01*chatter',
+                trials=6, seeds=2, samples=2, duration_s=20.0, window_s=5.0, seed=3, batch=3,
+                held_out_samples=2, held_out_seeds=2)
+
+
+def _tune(out: Path, spec: TuneSpec = TINY, **kw) -> dict:
+    return run_tune(spec, out, graph=False, plots=False, **kw)
+
+
+@pytest.fixture(scope='module')
+def whole(tmp_path_factory) -> dict:
+    """The tiny tune, uninterrupted."""
+    return _tune(tmp_path_factory.mktemp('tune') / 'whole')
+
+
+def _trials(report: dict) -> list[tuple]:
+    return [(t['number'], t['params'], t['objective'], t['feasible'])
+            for t in report['search']['history']]
+
+
+def test_same_seed_same_result_and_defaults_are_trial_0(tmp_path, whole):
+    a = whole
+    b = _tune(tmp_path / 'b')
+    assert _trials(a) == _trials(b) and a['pick'] == b['pick'] and a['tuned'] == b['tuned']
+    base = load_scenario('paper_step')
+    first = a['search']['history'][0]
+    assert first['number'] == 0
+    assert first['params'] == {'controller.eta': base.controller.eta,
+                               'controller.lambda1': base.controller.lambda1}
+    assert a['defaults'] == first['params']
+    assert len({json.dumps(t['params'], sort_keys=True) for t in a['search']['history']}) == 6
+
+
+def test_pick_is_feasible_and_nothing_better_is(whole):
+    report = whole
+    trials = report['search']['history']
+    best = [t for t in trials if t['number'] == report['pick_trial']][0]
+    assert best['feasible'] and best['fraction_stable'] == 1.0
+    assert best['min_standoff_m'] >= load_scenario('paper_step').controller.min_standoff
+    assert all(not t['feasible'] for t in trials if t['objective'] < best['objective'])
+    # the held-out check is on draws and seeds the search never used
+    held, srch = report['held_out'], report['search']
+    assert not set(held['seed_values']) & set(srch['seed_values'])
+    assert held['runs'] == 4 and report['tuned']['runs'] == 4
+
+
+def test_unstable_or_too_close_candidate_is_never_picked():
+    base = apply_overrides(load_scenario('paper_step'), {'scenario.duration_s': 20.0})
+    shape = (3, 2, 2)
+    runs = {'stable': np.ones(shape, bool), 'verdict': np.full(shape, 'stable', object),
+            'iae_m_s': np.full(shape, 5.0), 'settling_time_s': np.full(shape, 10.0),
+            'late_propeller_std_rad_s': np.full(shape, 20.0),
+            'overshoot_m': np.zeros(shape)}
+    runs['iae_m_s'][0] = 1.0                      # best objective, one run unstable
+    runs['stable'][0, 1, 0] = False
+    runs['verdict'][0, 1, 0] = 'unstable'
+    runs['iae_m_s'][1] = 2.0                      # next best, passes within 0.5 m of the target
+    runs['overshoot_m'][1, 0, 1] = 1.5
+    spec = TuneSpec(**{**TINY.__dict__, 'duration_s': 20.0})
+    summaries = summarise(spec, base, runs, [1.0, 1.0, 1.0])
+    assert [s['feasible'] for s in summaries] == [False, False, True]
+    assert summaries[0]['constraints'][0] == 1.0 and summaries[1]['min_standoff_m'] == 0.5
+    trials = [{'number': i, **s} for i, s in enumerate(summaries)]
+    assert pick(trials)['number'] == 2
+    assert pick(trials[:2]) is None
+
+
+def test_resume_after_an_interrupted_study_equals_an_uninterrupted_one(tmp_path, monkeypatch,
+                                                                     whole):
+    calls = {'n': 0}
+    real = search_mod.Evaluator.runs
+
+    def interrupted(self, *args, **kw):
+        calls['n'] += 1
+        if calls['n'] == 2:           # the second batch: asked, being simulated
+            raise KeyboardInterrupt
+        return real(self, *args, **kw)
+
+    monkeypatch.setattr(search_mod.Evaluator, 'runs', interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _tune(tmp_path / 'cut')
+    monkeypatch.setattr(search_mod.Evaluator, 'runs', real)
+    assert not (tmp_path / 'cut' / 'report.json').exists()
+    with pytest.raises(search_mod.UserError, match='already holds a tune'):
+        _tune(tmp_path / 'cut')
+    resumed = _tune(tmp_path / 'cut', resume=True)
+    assert _trials(resumed) == _trials(whole)
+    assert resumed['pick'] == whole['pick'] and resumed['tuned'] == whole['tuned']
+
+
+@pytest.mark.parametrize('extra, named', [
+    (['--tune', 'controller.etaa=0.1:1'], 'etaa'),
+    (['--tune', 'controller.eta=1:0.1'], 'controller.eta'),
+    (['--tune', 'controller.phi=-1:1'], 'controller.phi'),
+    (['--tune', 'controller.eta=0.1:1', '--uncertain', 'plant.tau=-1:1'], 'plant.tau'),
+    (['--tune', 'plant.tau=0:1'], 'plant.tau'),
+    (['--tune', 'controller.eta=0.1:1', '--trials', '0'], '--trials'),
+])
+def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, extra, named):
+    out = tmp_path / 'out'
+    argv = ['tune', '--scenario', 'paper_step', '--trials', '3', '--duration', '20',
+            '--window', '5', '--out', str(out), *extra]
+    assert cli.main(argv) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and err[0].startswith('auv-servo: error:') and named in err[0], err
+    assert not out.exists()
+
+
+def test_params_files_load_back_as_declared_parameters(tmp_path):
+    from auv_sonar_servo.range_estimator_node import PARAMS as EST_PARAMS
+    from auv_sonar_servo.sliding_mode_controller_node import PARAMS as CTL_PARAMS
+    base = load_scenario('paper_tau')
+    tuned = apply_overrides(base, {'controller.eta': 0.7, 'controller.lambda2': 2.5,
+                                   'estimator.process_noise': 3.0})
+    paths = write_params_files(tuned, tmp_path / 'params', header='test')
+    assert [p.name for p in paths] == [f'{CONTROLLER_NODE}.yaml', f'{ESTIMATOR_NODE}.yaml']
+    declared = {CONTROLLER_NODE: {p.name: p for p in CTL_PARAMS},
+                ESTIMATOR_NODE: {p.name: p for p in EST_PARAMS}}
+    for path in paths:
+        node = path.stem
+        doc = yaml.safe_load(path.read_text())
+        assert list(doc) == [f'/**/{node}']
+        params = doc[f'/**/{node}']['ros__parameters']
+        for name, value in params.items():
+            spec = declared[node][name]      # KeyError: not a declared parameter
+            assert not spec.read_only and type(value) is spec.type, (name, value)
+            if spec.low is not None:
+                assert spec.low <= value <= spec.high, (name, value)
+    overrides = params_file_overrides(paths)
+    assert overrides['controller.eta'] == 0.7 and overrides['estimator.process_noise'] == 3.0
+    again = apply_overrides(base, overrides, where='--params-file')
+    assert dataclasses.asdict(again.controller) == dataclasses.asdict(tuned.controller)
+    assert again.estimator.process_noise == 3.0
+
+
+def test_run_params_file_bad_parameter_is_one_line(tmp_path, capsys):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('sliding_mode_controller:\n  ros__parameters:\n    trigger: estimate\n')
+    out = tmp_path / 'run'
+    assert cli.main(['run', '--params-file', str(bad), '--out', str(out), '--no-record']) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "'trigger'" in err[0] and str(bad) in err[0], err
+    assert not out.exists()
+    none = tmp_path / 'none.yaml'
+    none.write_text('/other_node:\n  ros__parameters:\n    x: 1\n')
+    assert cli.main(['run', '--params-file', str(none), '--out', str(out)]) == 2
+    assert 'no ros__parameters' in capsys.readouterr().err
