@@ -33,8 +33,14 @@ def settling_time(t: ArrayLike, error: ArrayLike, band: float) -> Any:
     """
     t = np.asarray(t, dtype=float)
     err = np.asarray(error, dtype=float)
+    return _settling_time_abs(t, np.abs(err), band)
+
+
+def _settling_time_abs(t: np.ndarray, abs_err: np.ndarray, band: Any) -> Any:
+    """:func:`settling_time` of the absolute error ``abs_err`` (``t`` a float array)."""
     half = np.asarray(band, dtype=float)
-    outside = ~(np.abs(err) <= (half[..., None] if half.ndim else band))
+    err = abs_err
+    outside = ~(abs_err <= (half[..., None] if half.ndim else band))
     if err.ndim > 1:
         if t.size == 0:
             return np.full(err.shape[:-1], math.nan)
@@ -177,6 +183,23 @@ def _segment_starts(t: np.ndarray, setpoints: Setpoints) -> list[tuple[int, floa
     return merged
 
 
+def _trapezoid_rows(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``np.trapezoid(y, t, axis=-1)`` of rows ``y`` (..., T), the same values bit for bit
+    (the same operations in the same order, on one temporary instead of four)."""
+    s = y[..., 1:] + y[..., :-1]
+    s *= np.diff(t)
+    s /= 2.0
+    return np.asarray(s.sum(axis=-1))
+
+
+def _tail(t: np.ndarray, late: np.ndarray) -> slice | np.ndarray:
+    """The samples of the mask ``late`` as a slice when they are the trailing ones (a late
+    window of increasing times: a view instead of a copy), else the mask."""
+    first = int(np.argmax(late)) if late.size else 0
+    return slice(first, None) if late.size and late[first:].all() and \
+        not late[:first].any() else late
+
+
 def _runs(t: ArrayLike, position: ArrayLike) -> tuple[np.ndarray, np.ndarray, bool]:
     """``(t, position, batch)`` as float arrays, a batch C-contiguous (runs along the leading
     axes, time along the last: numpy then sums each run pairwise, bit for bit as one run
@@ -239,15 +262,21 @@ def segment_metrics(t: ArrayLike, position: ArrayLike, setpoints: Setpoints, ini
         last = min(b + 1, t.size)             # the IAE runs on to the next segment's start
         t_iae, e_iae = (ts, err) if last == b else (t[a:last], x[..., a:last] - setpoint)
         if batch:
-            sign = np.where(np.asarray(step) >= 0, 1.0, -1.0)
-            worst = np.fmax.reduce(err * (sign[..., None] if sign.ndim else sign), axis=-1)
+            # the error's magnitude once for the band and, over the same samples, the IAE
+            abs_err = np.abs(err)
+            if np.ndim(step):
+                sign = np.where(np.asarray(step) >= 0, 1.0, -1.0)
+                worst = np.fmax.reduce(err * sign[..., None], axis=-1)
+            else:   # one direction: +-err exactly, without the product
+                worst = (np.fmax.reduce(err, axis=-1) if step >= 0 else
+                         -np.fmin.reduce(err, axis=-1))
             overshoot: Any = np.where(worst > 0.0, worst, 0.0)
             shape = x.shape[:-1]
-            settle: Any = (np.where(step != 0, settling_time(ts, err, band), math.nan)
-                           if np.ndim(step) else settling_time(ts, err, band) if step
+            settle: Any = (np.where(step != 0, _settling_time_abs(ts, abs_err, band), math.nan)
+                           if np.ndim(step) else _settling_time_abs(ts, abs_err, band) if step
                            else np.full(shape, math.nan)) - t[a]
-            iae: Any = (np.trapezoid(np.abs(e_iae), t_iae, axis=-1) if t_iae.size > 1
-                        else np.zeros(shape))
+            iae: Any = (_trapezoid_rows(abs_err if e_iae is err else np.abs(e_iae), t_iae)
+                        if t_iae.size > 1 else np.zeros(shape))
         else:
             direction = 1.0 if step >= 0 else -1.0
             overshoot = float(max(0.0, np.nanmax(err * direction)))
@@ -293,8 +322,7 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     history = [(float(t[0]), setpoint)] if setpoints is None else setpoints
     segments = segment_metrics(t, x, history, initial, noise_std=noise_std,
                                band_fraction=band_fraction)
-    err = x - segments[-1]['setpoint_m']
-    late = t >= t[-1] - late_window
+    late = _tail(t, t >= t[-1] - late_window)
     overshoot, iae = segments[0]['overshoot_m'], segments[0]['iae_m_s']
     for seg in segments[1:]:        # in time order, so a run alone sums as in a batch
         overshoot = np.maximum(overshoot, seg['overshoot_m'])
@@ -302,7 +330,7 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     out: dict[str, Any]
     if batch:
         out = {
-            'final_error': err[..., -1].copy(),
+            'final_error': x[..., -1] - segments[-1]['setpoint_m'],
             'overshoot': overshoot,
             'settling_time_s': segments[-1]['settling_time_s'],
             'late_p2p': np.ptp(x[..., late], axis=-1),
@@ -311,7 +339,7 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
         }
     else:
         out = {
-            'final_error': float(err[-1]),
+            'final_error': float(x[-1] - segments[-1]['setpoint_m']),
             'overshoot': float(overshoot),
             'settling_time_s': segments[-1]['settling_time_s'],
             'late_p2p': float(np.ptp(x[late])),
@@ -321,7 +349,8 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     if command is not None:
         c = np.ascontiguousarray(command, dtype=float)
         out['late_command_std'] = np.std(np.ascontiguousarray(c[..., late]), axis=-1)
-        out['command_total_variation'] = np.sum(np.abs(np.diff(c, axis=-1)), axis=-1)
+        steps = np.diff(c, axis=-1)
+        out['command_total_variation'] = np.sum(np.abs(steps, out=steps), axis=-1)
         if not batch:
             out['late_command_std'] = float(out['late_command_std'])
             out['command_total_variation'] = float(out['command_total_variation'])

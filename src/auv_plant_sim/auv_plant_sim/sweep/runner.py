@@ -221,7 +221,10 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
         if has_estimator:
             ok = np.isfinite(x_est)
             every = ok.all(axis=-1)
-            if every.any():   # rows estimated throughout: one row-wise mean
+            if every.all():   # (the usual case: no row copied out)
+                d = x_est - x
+                rmse[...] = np.sqrt(np.mean(np.square(d, out=d), axis=-1))
+            elif every.any():   # rows estimated throughout: one row-wise mean
                 d = np.ascontiguousarray(x_est[every] - x[every])
                 rmse[every] = np.sqrt(np.mean(d ** 2, axis=-1))
             for i in zip(*np.nonzero(~every & ok.any(axis=-1))):
@@ -246,6 +249,16 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
         period_s=v.period_s if batch else float(v.period_s),
         suggest_duration_s=v.suggest_duration_s if batch else float(v.suggest_duration_s),
         suggest_window_s=v.suggest_window_s if batch else float(v.suggest_window_s))
+
+
+def _expand_held(h: np.ndarray, every: int, size: int) -> np.ndarray:
+    """Rows ``h`` (runs, R) kept every ``every`` ticks as (runs, ``size``): sample ``k`` holds
+    ``h[:, k // every]`` (``np.repeat`` along time, cut to ``size``, and contiguous)."""
+    out = np.empty((h.shape[0], size))
+    m = (size - 1) // every
+    out[:, :m * every].reshape(h.shape[0], m, every)[...] = h[:, :m, None]
+    out[:, m * every:] = h[:, m:m + 1]
+    return out
 
 
 #: Runs whose metrics are computed together (bounds the metrics' temporary memory).
@@ -276,42 +289,55 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
     control_div = sc.control_div
     initial = sc.initial_position_m - sc.sonar.target_position
     setpoint = float(res.setpoint[-1].flat[0])   # scenario-wide: np.full over the batch
-    cols: dict[str, list[Any]] = {'run_id': [], 'point_id': [], 'seed': []}
-    cols.update({name: [] for name in names})
-    cols.update({m: [] for m in FLOAT_METRICS + BOOL_METRICS + VERDICT_METRICS})
     noise_std = sc.position_noise_std    # the verdict's noise floor (0 on perfect state)
-    # blocks of at most METRICS_BLOCK_RUNS runs, in (point, seed) order: several points with
-    # all their seeds, or one point's seeds in slices
-    per_block = max(1, METRICS_BLOCK_RUNS // shape[0])
-    seed_block = min(shape[0], METRICS_BLOCK_RUNS)
-    blocks = [(slice(p0, min(p0 + per_block, shape[1])), slice(j0, min(j0 + seed_block,
-                                                                      shape[0])))
-              for p0 in range(0, shape[1], per_block) for j0 in range(0, shape[0], seed_block)]
-    for ps, js in blocks:
+    n_s, n_p = shape
+    size = n_s * n_p
+    # the histories in vehicle order, (seeds, points, T) (the compiled engine's memory: views,
+    # no copy); blocks of at most METRICS_BLOCK_RUNS runs that are contiguous rows there:
+    # several seed rows with all their points, or one seed row's points in slices. Every
+    # metric reduces over each run's contiguous time axis, so a run's values do not depend
+    # on its block; they are put back in (point, seed) order at the end.
+    if n_p <= METRICS_BLOCK_RUNS:
+        per_seed = max(1, METRICS_BLOCK_RUNS // n_p)
+        blocks = [(slice(j0, min(j0 + per_seed, n_s)), slice(0, n_p))
+                  for j0 in range(0, n_s, per_seed)]
+    else:
+        blocks = [(slice(j, j + 1), slice(p0, min(p0 + METRICS_BLOCK_RUNS, n_p)))
+                  for j in range(n_s) for p0 in range(0, n_p, METRICS_BLOCK_RUNS)]
+    t_size = res.t.size
+    vehicle = {name: np.moveaxis(getattr(res, name), 0, -1) for name in METRIC_HISTORIES}
+    held = {name: d for name in METRIC_HISTORIES if (d := res.every.get(name, 1)) != 1}
+    per_run: dict[str, np.ndarray] = {}
+    for js, ps in blocks:
 
         def runs(name: str) -> np.ndarray:
-            # (T, seeds, points) -> (points, seeds, T): runs in (point, seed) order
-            d = res.every.get(name, 1)
-            h = getattr(res, name)[:, js, ps]
-            h = h if d == 1 else np.repeat(h, d, axis=0)[:res.t.size]
-            return np.ascontiguousarray(h.transpose(2, 1, 0))
+            # (runs, T), runs in (seed, point) order; a history kept at its update rate
+            # expanded to every plant tick (the value held in between)
+            h = vehicle[name][js, ps].reshape(-1, vehicle[name].shape[-1])
+            return h if name not in held else _expand_held(h, held[name], t_size)
 
         m = run_metrics(res.t, runs('x'), runs('n'), runs('x_est'), setpoint, initial,
                         window_s, control_div, 1.0 / sc.control_rate_hz,
                         sc.estimator is not None, noise_std=noise_std,
                         setpoints=sc.setpoint_history)
-        for p in range(ps.start, ps.stop):
-            for j in range(js.start, js.stop):
-                cols['run_id'].append(point_ids[p] * n_seeds + seed_indices[j])
-                cols['point_id'].append(point_ids[p])
-                cols['seed'].append(int(seeds[j]))
-                for i, name in enumerate(names):
-                    cols[name].append(rows[p][i])
         for key, value in m.items():
-            flat = np.asarray(value).reshape(-1)
-            cols[key].extend([VERDICT_NAMES[int(v)] for v in flat] if key == 'verdict'
-                             else flat.tolist() if key not in BOOL_METRICS
-                             else [bool(v) for v in flat])
+            if key not in per_run:
+                per_run[key] = np.empty(shape, dtype=np.asarray(value).dtype)
+            per_run[key][js, ps] = np.asarray(value).reshape(js.stop - js.start,
+                                                            ps.stop - ps.start)
+    # (point, seed) order: point p's seeds in turn
+    point_of = np.repeat(np.asarray(point_ids, dtype=np.int64), n_s)
+    seed_index = np.tile(np.asarray(seed_indices, dtype=np.int64), n_p)
+    cols: dict[str, list[Any]] = {
+        'run_id': (point_of * n_seeds + seed_index).tolist(), 'point_id': point_of.tolist(),
+        'seed': np.tile(np.asarray([int(s) for s in seeds], dtype=np.int64), n_p).tolist()}
+    for i, name in enumerate(names):
+        cols[name] = [rows[p][i] for p in range(n_p) for _ in range(n_s)]
+    for key in FLOAT_METRICS + BOOL_METRICS + VERDICT_METRICS:
+        flat = per_run[key].T.reshape(size) if size else np.empty(0)
+        cols[key] = ([VERDICT_NAMES[int(v)] for v in flat] if key == 'verdict'
+                     else [bool(v) for v in flat] if key in BOOL_METRICS
+                     else flat.tolist())
     return cols
 
 
