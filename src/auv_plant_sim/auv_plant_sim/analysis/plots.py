@@ -314,18 +314,17 @@ def make_figures(runs: list[tuple[BagSeries, dict[str, Any]]],
         c = colors[i % len(colors)]
         name = prefix(s)
         if np.isfinite(s.status_nis).any():
-            t, nis, what = s.status_t, s.status_nis, 'every return (return_status)'
+            t, nis, what = s.status_t, s.status_nis, 'every return'
         else:
-            t, nis, what = s.diag_t, s.nis, 'diagnostics samples only'
+            t, nis, what = s.diag_t, s.nis, 'diagnostics samples'
         inside = fraction_inside(nis, low, high)
-        share = (f', {100 * inside:.1f} % inside the 95 % interval' if inside is not None
-                 else '')
-        ax.plot(t - t0, nis, color=c, marker='.', ms=3, lw=0, label=f'{name}NIS, {what}{share}')
+        share = f': {100 * inside:.1f} % in the 95 % interval' if inside is not None else ''
+        ax.plot(t - t0, nis, color=c, marker='.', ms=3, lw=0, label=f'{name}NIS ({what}){share}')
         if s.gate.size:
             gate = s.gate[np.isfinite(s.gate)]
             ax.plot(s.diag_t - t0, s.gate, color=c, ls='--', lw=1,
                     label=f'{name}gate' + (f' {gate[-1]:.4g}' if gate.size else ''))
-        if what != 'every return (return_status)' and s.status_t.size:
+        if what != 'every return' and s.status_t.size:
             notes.append(f'{name}range_estimator/return_status carries no NIS: the NIS of '
                          'every innovation needs one there')
     for bound, lab in ((low, f'chi2(1) {100 * (1 - NIS_LEVEL) / 2:g} %'),
