@@ -90,7 +90,7 @@ def _outside_legend(ax: Any, below: bool = False) -> None:
         return
     if below:       # under the axes (the colour bar holds the right)
         ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.14), fontsize=7, ncol=2,
-                  frameon=False)
+                  facecolor='0.75', edgecolor='none', framealpha=1.0)   # shows a white line
     else:
         ax.legend(loc='upper left', bbox_to_anchor=(1.02, 1.0), fontsize=7, borderaxespad=0.0)
 
