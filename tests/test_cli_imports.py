@@ -47,7 +47,7 @@ def _help_imports(argv: list[str]) -> dict:
 @pytest.mark.parametrize('argv', [['--help'], ['run', '--help'], ['reproduce', '--help'],
                                   ['analyze', '--help'], ['reestimate', '--help'],
                                   ['bag', 'repair', '--help'], ['sweep', '--help'],
-                                  ['stability', '--help']],
+                                  ['stability', '--help'], ['tune', '--help'], ['up', '--help']],
                          ids=lambda a: ' '.join(a))
 def test_help_imports_no_heavy_package(argv):
     result = _help_imports(argv)

@@ -42,7 +42,9 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                    'rerun the range estimator over a bag with other tunings, write a new bag'),
     'bag': ('auv_msgs_util.bag_tools_args', 'auv_msgs_util.bag_tools',
             'bag utilities: info, repair'),
-    'tune': ('auv_plant_sim.tune.args', 'auv_plant_sim.tune.cli', 'recommend robust gains over the plant uncertainty: search, held-out check, ROS 2 params files'),  # noqa: E501
+    'tune': ('auv_plant_sim.tune.args', 'auv_plant_sim.tune.cli',
+             'recommend robust gains over the plant uncertainty: search, held-out check, '
+             'ROS 2 params files'),
     'sweep': ('auv_plant_sim.sweep.args', 'auv_plant_sim.sweep.cli',
               'Monte-Carlo stability and performance maps over scenario fields x seeds'),
     'stability': ('auv_plant_sim.analysis.stability_args', 'auv_plant_sim.analysis.stability',
