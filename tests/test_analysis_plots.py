@@ -209,7 +209,7 @@ def test_series_reads_thrust_and_a_per_return_nis(tmp_path):
             f = WrenchStamped()
             f.header.stamp = r.header.stamp
             f.wrench.force.x, f.wrench.force.y, f.wrench.torque.x = 100.0 * i - 150.0, 7.0, 9.0
-            st = JointState(name=[*STATUS_FIELDS, STATUS_NIS_FIELD],
+            st = JointState(name=list(STATUS_FIELDS),
                             position=[0.0, 1.0, 0.25 * i])
             st.header.stamp = r.header.stamp
             w.write('/sonar/range', serialize_message(r), ns)
@@ -220,6 +220,7 @@ def test_series_reads_thrust_and_a_per_return_nis(tmp_path):
     assert s.thrust_t == pytest.approx(1.0 + 0.05 * np.arange(5))
     assert list(s.status_nis) == [0.0, 0.25, 0.5, 0.75, 1.0]
     assert s.estimator_counts['returns'] == 5
+    assert STATUS_FIELDS[2] == STATUS_NIS_FIELD   # the node publishes the NIS per return
 
 
 # -- sweep plots -------------------------------------------------------------------------------

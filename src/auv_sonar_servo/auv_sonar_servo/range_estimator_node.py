@@ -296,7 +296,7 @@ class RangeEstimatorNode(LifecycleNode):
         self.tally.add(step.status, step.publish)
         status_msg = self._status_msg
         status_msg.header.stamp = msg.header.stamp
-        status_msg.position = [float(step.status), float(bool(step.publish))]
+        status_msg.position = [float(step.status), float(bool(step.publish)), float(step.nis)]
         self.status_pub.publish(status_msg)
 
     def _explain(self, begun: list[str]) -> None:

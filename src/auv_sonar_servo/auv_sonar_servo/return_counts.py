@@ -3,8 +3,9 @@
 The ``range_estimator`` node steps :class:`~auv_sonar_servo.estimator_pipeline.EstimatorPipeline`
 once per sonar return it takes in (while active) and publishes that return's status on
 :data:`RETURN_STATUS_TOPIC` (sensor_msgs/JointState, stamp = the return's stamp, names
-:data:`STATUS_FIELDS`, values in ``position``: the status code and 1.0 if the estimate was
-published for it). ``auv-servo run`` counts the statuses its node emitted, ``auv-servo
+:data:`STATUS_FIELDS`, values in ``position``: the status code, 1.0 if the estimate was
+published for it, and the return's normalised innovation squared, NaN where the filter made no
+innovation). ``auv-servo run`` counts the statuses its node emitted, ``auv-servo
 analyze`` the statuses recorded in the bag and ``auv-servo reestimate`` the statuses of its own
 run over the recorded returns, each with :func:`count_returns`, so the same statuses give the
 same numbers under the same names (:data:`COUNT_NAMES`):
@@ -46,7 +47,7 @@ __all__ = ['RETURN_STATUS_TOPIC', 'STATUS_FIELDS', 'COUNT_NAMES', 'STATUS_NAMES'
 
 RETURN_STATUS_TOPIC = 'range_estimator/return_status'
 """Relative topic of the estimator's per-return status (in the vehicle's namespace)."""
-STATUS_FIELDS = ('status', 'published')
+STATUS_FIELDS = ('status', 'published', 'nis')
 """JointState ``name`` of a per-return status; the values are in ``position``."""
 COUNT_NAMES = ('returns', 'accepted', 'initialized', 'reacquired', 'rejected', 'invalid',
                'uninitialized', 'foreign', 'out_of_order', 'flood', 'published')

@@ -277,7 +277,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 writer.write(estimate_topic, serialize_message(odom), m.log_time_ns)
             tally.add(step.status, step.publish)
             status_msg.header.stamp.sec, status_msg.header.stamp.nanosec = sec, nsec
-            status_msg.position = [float(step.status), float(bool(step.publish))]
+            status_msg.position = [float(step.status), float(bool(step.publish)),
+                                   float(step.nis)]
             writer.write(status_topic, serialize_message(status_msg), m.log_time_ns)
             if next_diag is None:
                 next_diag = stamp_ns + diag_period_ns

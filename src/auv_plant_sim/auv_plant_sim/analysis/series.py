@@ -222,14 +222,15 @@ def _lag_estimate(data: Any) -> tuple[float, float, float]:
     return t, values.get(tau, math.nan), values.get(spread, math.nan)
 
 
-#: The optional name of a per-return status's NIS (``position`` value), when it carries one.
-STATUS_NIS_FIELD = 'nis'
+#: The name of a per-return status's NIS (``position`` value; a bag recorded before it was
+#: published has none: NaN).
+STATUS_NIS_FIELD = STATUS_FIELDS[2]
 
 
 def _return_status(data: Any) -> tuple[float, float, float, float]:
     t, names, pos, _vel = decode_joint_state(data)
     values = dict(zip(names, pos))
-    status, published = STATUS_FIELDS
+    status, published = STATUS_FIELDS[:2]
     return (values.get(status, math.nan), values.get(published, math.nan), t,
             values.get(STATUS_NIS_FIELD, math.nan))
 
