@@ -505,6 +505,11 @@ class SlidingModeControllerNode(LifecycleNode):
                   'failsafe_cycles': self.failsafe_cycles,
                   'setpoints_refused': self.setpoints_refused,
                   'z': float(self.controller.z)}
+        # what a plot of the run needs (auv-servo analyze): the boundary layer, the limit and
+        # the thrust map of the law's model
+        law = self.controller.params
+        values.update(phi=float(law.phi), max_propeller_speed=float(law.max_propeller_speed),
+                      beta_hat=float(law.beta_hat), mass_hat=self.mass_hat)
         if out is not None:
             values.update(sigma=float(out.sigma), x_err=float(out.x_err), n=float(out.n))
         if self.controller.params.lag_adaptive:     # absent while the lag is not estimated

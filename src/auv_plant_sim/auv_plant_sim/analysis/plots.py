@@ -36,6 +36,9 @@ __all__ = ['write_plots', 'make_figures', 'setpoint_steps', 'start_time', 'settl
 #: The parameters the plots draw, with their units.
 PLOT_PARAMETERS = {'max_propeller_speed': 'rad/s', 'phi': 'm/s', 'beta': 'm/(s^2 (rad/s)^2)',
                    'mass': 'kg'}
+#: The controller's estimate of a plant parameter, in its ``/diagnostics``, used when the bag
+#: does not show the plant's own value.
+MODEL_ESTIMATES = {'beta': 'beta_hat', 'mass': 'mass_hat'}
 #: Probability of the two-sided chi-square interval drawn on the NIS plot.
 NIS_LEVEL = 0.95
 
@@ -118,7 +121,8 @@ def fraction_inside(values: Any, low: float, high: float) -> float | None:
 def bag_parameters(s: BagSeries) -> Known:
     """The :data:`PLOT_PARAMETERS` a bag shows, each with where it came from.
 
-    A name among the controller's last ``/diagnostics`` values is taken from there. The
+    A name among the controller's last ``/diagnostics`` values is taken from there (``beta``
+    and ``mass`` from its model estimates ``beta_hat`` and ``mass_hat`` otherwise). The
     command limit is otherwise known when the controller clipped a command: the law clips
     ``n_unlimited`` (``/controller/state``) to +-``max_propeller_speed``, so when some
     ``|n_unlimited|`` exceeds every ``|command|``, the largest ``|command|`` is the limit.
@@ -128,6 +132,10 @@ def bag_parameters(s: BagSeries) -> Known:
         v = as_float(s.controller_last.get(name))
         if math.isfinite(v) and v > 0:
             known[name] = (v, 'controller diagnostics')
+        elif name in MODEL_ESTIMATES:     # the law's model of the plant (beta_hat, mass_hat)
+            v = as_float(s.controller_last.get(MODEL_ESTIMATES[name]))
+            if math.isfinite(v) and v > 0:
+                known[name] = (v, f"controller's {MODEL_ESTIMATES[name]}")
     n_free = s.state.get('n_unlimited')
     if 'max_propeller_speed' not in known and n_free is not None and s.cmd.size:
         cmd = np.abs(s.cmd[np.isfinite(s.cmd)])
