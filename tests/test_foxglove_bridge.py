@@ -146,7 +146,10 @@ def client(live):
 
 @pytest.mark.graph
 def test_serves_every_graph_topic_with_the_bags_schemas(live, client):
-    client.pump(lambda: set(GRAPH_TOPICS) - {'/setpoint'} <= set(client.channels))
+    # every topic a publisher serves: not the user's /setpoint, not /thruster/wrench (the
+    # controller's wrench interface is off by default)
+    client.pump(lambda: set(GRAPH_TOPICS) - {'/setpoint', '/thruster/wrench'}
+                <= set(client.channels))
     info = client.op('serverInfo')
     assert client.ws.subprotocol == 'foxglove.sdk.v1'
     assert {'parameters', 'time'} <= set(info['capabilities'])

@@ -23,10 +23,8 @@ from auv_sonar_servo.sliding_mode_controller_node import LAW_FIELDS
 __all__ = ['GRAPH_TOPICS', 'OWNED_TOPICS', 'graph_topics', 'owned_topics', 'to_parameter',
            'node_overrides', 'make_executor', 'direct_time_source']
 
-GRAPH_TOPICS = ('/sonar/range', '/truth/odom', '/thruster/thrust', '/thruster/command',
-                '/range_estimate', '/controller/state', '/diagnostics', '/setpoint', '/clock',
-                '/disturbance_estimate', '/controller/lag_estimate',
-                '/range_estimator/return_status')
+#: Every topic of a one-vehicle graph (the servo's topic list in the root namespace).
+GRAPH_TOPICS = tuple(topic_in('/', t) for t in VEHICLE_TOPICS) + GLOBAL_TOPICS
 #: Topics only the graph may publish (``/setpoint`` is the user's input).
 OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
 
@@ -34,8 +32,6 @@ OWNED_TOPICS = tuple(t for t in GRAPH_TOPICS if t != '/setpoint')
 def graph_topics(namespaces: list[str]) -> tuple[str, ...]:
     """Every topic of a graph of vehicles in ``namespaces`` (``['/']``: :data:`GRAPH_TOPICS`):
     each vehicle's relative topics in its namespace, then ``/clock`` and ``/diagnostics``."""
-    if list(namespaces) == ['/']:
-        return GRAPH_TOPICS
     return tuple(topic_in(ns, t) for ns in namespaces for t in VEHICLE_TOPICS) + GLOBAL_TOPICS
 
 
