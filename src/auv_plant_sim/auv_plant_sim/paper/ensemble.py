@@ -24,7 +24,7 @@ from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.scenario.overrides import apply_overrides
 # seeds per noisy case and window [s]: shown by auv-servo reproduce --help
 from auv_plant_sim.paper.args import ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S
-from auv_plant_sim.sweep.runner import run_metrics
+from auv_plant_sim.sweep.runner import METRIC_HISTORIES, run_metrics
 
 __all__ = ['FT', 'ENSEMBLE_SEEDS', 'ENSEMBLE_WINDOW_S', 'LATE_WINDOW_S', 'NO_CLAMP_M_S',
            'BATCH_BYTES', 'POINT_FIELDS', 'Ens', 'is_noisy', 'run_seed_metrics', 'run_ensemble']
@@ -60,6 +60,38 @@ def _group_key(sc: Scenario) -> str:
                  sc.setpoint_m, sc.initial_position_m, sc.coast_timeout_s,
                  sc.estimate_timeout_s, sc.events, c.boundary_layer, c.beta_hat,
                  c.max_propeller_speed, c.setpoint_rate_limit, is_noisy(sc)))
+
+
+#: The histories a batch keeps: the metrics' (the sliding surface's final value comes with them).
+RECORD = METRIC_HISTORIES
+
+
+def _engine(sc: Scenario) -> str:
+    """The compiled loop for a batch it runs (the same results as the numpy path, bit for bit,
+    at any batch size), else the numpy path."""
+    from auv_plant_sim.sim import compiled   # imports numba: only when an ensemble runs
+    return 'compiled' if compiled.unsupported(sc, RECORD) is None else 'numpy'
+
+
+def batch_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
+                       sigma_end: np.ndarray, sc: Scenario,
+                       window_s: float) -> list[dict[str, float]]:
+    """:func:`run_seed_metrics` of a batch of runs of ``sc`` (histories ``(runs, T)``, each
+    at every plant tick; ``sigma_end`` of shape ``(runs,)``), one dict per run, equal bit for
+    bit to the runs one at a time (:func:`~auv_plant_sim.sweep.runner.run_metrics` on a
+    batch)."""
+    initial = sc.initial_position_m - sc.sonar.target_position
+    v = run_metrics(t, x, n, x_est, sc.setpoint_m, initial, window_s, sc.control_div,
+                    1.0 / sc.control_rate_hz, sc.estimator is not None,
+                    noise_std=sc.position_noise_std, setpoints=sc.setpoint_history,
+                    late_window_s=LATE_WINDOW_S)
+    out = []
+    for j in range(np.shape(x)[0]):
+        one = {k: (val[j] if np.ndim(val) else val) for k, val in v.items()}
+        m = schema_metrics('ensemble', one, stable=float(one['stable']),
+                           verdict=float(one['verdict']), sigma_end_m_s=float(sigma_end[j]))
+        out.append(to_paper_units(m))
+    return out
 
 
 def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
@@ -107,18 +139,21 @@ def run_ensemble(cases: Mapping[str, Scenario], seeds: Sequence[int],
             per_seeds = max(1, max_runs // len(block))
             values = {f: np.array([p[j] for p in block]) for j, f in enumerate(POINT_FIELDS)}
             sc = apply_overrides(base, values, where='ensemble')
+            engine = _engine(sc)
             for s0 in range(0, len(run_seeds), per_seeds):
                 block_seeds = run_seeds[s0:s0 + per_seeds]
-                res = simulate(sc, (len(block_seeds), len(block)), seed=block_seeds)
+                res = simulate(sc, (len(block_seeds), len(block)), seed=block_seeds,
+                               record=RECORD, engine=engine)
+                # (seeds, points, T) at every plant tick: each point's seeds one batch of runs
+                hist = {k: np.moveaxis(res.history(k), 0, -1) for k in RECORD}
                 for name in names:
                     if _point(cases[name]) not in block:
                         continue
                     p = block.index(_point(cases[name]))
                     acc = out.setdefault(name, {})
-                    for j in range(len(block_seeds)):
-                        m = run_seed_metrics(res.t, res.x[:, j, p], res.n[:, j, p],
-                                             res.x_est[:, j, p], float(res.sigma[-1, j, p]),
-                                             cases[name], verdict_window)
+                    runs = [np.ascontiguousarray(hist[k][:, p]) for k in RECORD]
+                    for m in batch_seed_metrics(res.t, *runs, res.sigma[-1, :, p],
+                                                cases[name], verdict_window):
                         for key, value in m.items():
                             acc.setdefault(key, []).append(value)
     return {name: {k: np.asarray(v, dtype=float) for k, v in out[name].items()}

@@ -20,7 +20,8 @@ from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.scenario.overrides import apply_overrides
 from auv_plant_sim.paper.claims import (CLAIMS, NO_FRACTION, YES_FRACTION, analytic_conditions,
                                         judge_claims)
-from auv_plant_sim.paper.ensemble import FT, ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, run_ensemble
+from auv_plant_sim.paper.ensemble import (FT, ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, _engine,
+                                           run_ensemble)
 from auv_plant_sim.paper.robustness import ROBUST_SEEDS, ROBUST_WINDOW_S, fragility, robustness
 
 __all__ = ['STABILITY_DURATION_S', 'STABILITY_WINDOW_S', 'stability_story', 'judge']
@@ -66,9 +67,12 @@ def stability_story(tau_case: Scenario,
         'paper_unstable_tau_s': 1.0, 'window_s': STABILITY_WINDOW_S,
         'duration_s': duration_s, 'runs': {}}
     taus = np.array([1.0, 1.5])
-    res = simulate(apply_overrides(quiet, {'plant.tau': taus}, where='stability'), (1, 2),
-                   seed=[1])
-    perfect = simulate(quiet.replace(estimator=None, plant=quiet.plant.replace(tau=1.0)))
+    # only the position is judged: kept alone, through the compiled loop where it runs (the
+    # same positions bit for bit, ensemble._engine)
+    tau_runs = apply_overrides(quiet, {'plant.tau': taus}, where='stability')
+    res = simulate(tau_runs, (1, 2), seed=[1], record=('x',), engine=_engine(tau_runs))
+    perfect_case = quiet.replace(estimator=None, plant=quiet.plant.replace(tau=1.0))
+    perfect = simulate(perfect_case, record=('x',), engine=_engine(perfect_case))
     runs = {'tau_1.0_fast_filter': res.x[:, 0, 0], 'tau_1.5_fast_filter': res.x[:, 0, 1],
             'tau_1.0_perfect_state': perfect.x}
     half = duration_s / 2

@@ -7,6 +7,7 @@ claims judged over seed ensembles by :mod:`auv_plant_sim.paper.judge`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -18,14 +19,28 @@ from typing import Any, Iterable
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.metrics.step import BAND_FRACTION, NOISE_FLOOR_SIGMAS
+from auv_plant_sim.scenario.model import Scenario
+from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.sim.result import SimulationResult
-from auv_plant_sim.paper.cases import (PAPER_CASES, SEED, SUMMARY_KEYS, run_case, summarize,
+from auv_plant_sim.paper.cases import (PAPER_CASES, SEED, SUMMARY_KEYS, summarize,
                                        validate_cases)
 from auv_plant_sim.paper.figures import draw_figures
 from auv_plant_sim.paper.judge import judge
 from auv_plant_sim.paper.args import (ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, ROBUST_SEEDS,
                                       ROBUST_WINDOW_S)
 
+
+def full_run(sc: Scenario) -> SimulationResult:
+    """``simulate(sc)``: every history at every plant tick, the same arrays bit for bit,
+    through the compiled loop when it runs ``sc`` (its histories kept at their update rates
+    and expanded, :meth:`~auv_plant_sim.sim.result.SimulationResult.history`), else the
+    numpy path (:func:`~auv_plant_sim.paper.cases.run_case`'s run, several times faster)."""
+    from auv_plant_sim.sim import compiled   # imports numba: only for a run
+    names = compiled.HISTORIES + ('d_hat', 'tau_estimate')
+    if compiled.unsupported(sc, names) is not None:
+        return simulate(sc)
+    res = simulate(sc, record=names, engine='compiled')
+    return dataclasses.replace(res, every={}, **{k: res.history(k) for k in res.every})
 
 
 def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
@@ -71,7 +86,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
     results: dict[str, SimulationResult] = {}
     for i, name in enumerate(names, start=1):
         start = time.perf_counter()
-        results[name] = run_case(name)
+        results[name] = full_run(PAPER_CASES[name])
         if progress:
             print(f'[{i}/{len(names)}] {name}: {time.perf_counter() - start:.1f} s',
                   file=sys.stderr, flush=True)

@@ -1,0 +1,88 @@
+"""The fast paths of sweeps and ``auv-servo reproduce`` give the numbers of the slow ones, bit
+for bit: a sweep chunk's metrics whatever its metric blocks, the paper's figure runs through
+the compiled loop, the ensembles' batched metrics and engine."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from auv_plant_sim.paper import ensemble
+from auv_plant_sim.paper.cases import PAPER_CASES
+from auv_plant_sim.paper.reproduce import full_run
+from auv_plant_sim.scenario.model import load_scenario
+from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.sweep import runner
+
+pytestmark = pytest.mark.pure
+
+
+def _bits(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.kind == 'f' and b.dtype.kind == 'f':
+        return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+    return a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_sweep_chunk_columns_do_not_depend_on_the_metric_blocks(monkeypatch):
+    base = load_scenario('paper_step').replace(duration_s=15.0)
+    args = (base, ['controller.phi', 'plant.tau'], [(0.2, 0.0), (0.4, 0.3), (0.6, 0.6)],
+            [4, 7, 9], [11, 12, 13, 14], [0, 1, 2, 3], 6, 5.0)
+    whole = runner.run_chunk(*args)
+    # 3 points: blocks of 2 runs slice one seed row's points, of 5 take whole seed rows
+    for block_runs in (2, 5):
+        monkeypatch.setattr(runner, 'METRICS_BLOCK_RUNS', block_runs)
+        blocked = runner.run_chunk(*args)
+        assert whole.keys() == blocked.keys()
+        for key in whole:
+            assert whole[key] == blocked[key] or _bits(whole[key], blocked[key]), key
+    # runs in (point, seed) order
+    assert whole['run_id'][:5] == [24, 25, 26, 27, 42]
+    assert whole['seed'][:5] == [11, 12, 13, 14, 11]
+
+
+@pytest.mark.parametrize('name', ['fig6_tau_0.5', 'fig3_windup'])
+def test_figure_run_equals_the_numpy_run(name):
+    sc = PAPER_CASES[name].replace(duration_s=6.0)
+    fast, slow = full_run(sc), simulate(sc, engine='numpy')
+    assert fast.every == slow.every == {}
+    for f in dataclasses.fields(slow):
+        a, b = getattr(fast, f.name), getattr(slow, f.name)
+        if f.name == 'counts':
+            assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+        elif isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and _bits(a, b), f.name
+        else:
+            assert a == b, f.name
+
+
+def test_ensemble_batch_metrics_equal_one_run_at_a_time():
+    sc = PAPER_CASES['fig5_noise_0.5'].replace(duration_s=30.0)
+    res = simulate(sc, (3, 1), seed=[1, 2, 3], record=ensemble.RECORD, engine='compiled')
+    hist = {k: np.moveaxis(res.history(k), 0, -1)[:, 0] for k in ensemble.RECORD}
+    batch = ensemble.batch_seed_metrics(res.t, *(np.ascontiguousarray(hist[k])
+                                                 for k in ensemble.RECORD),
+                                        res.sigma[-1, :, 0], sc, 10.0)
+    assert len(batch) == 3
+    for j, m in enumerate(batch):
+        one = ensemble.run_seed_metrics(res.t, *(hist[k][j] for k in ensemble.RECORD),
+                                        float(res.sigma[-1, j, 0]), sc, 10.0)
+        assert m.keys() == one.keys()
+        assert all(_bits(m[k], one[k]) for k in m), j
+    # the seeds' runs differ (the noise draws), so the comparison saw distinct runs
+    assert len({m['final_error_ft'] for m in batch}) == 3
+
+
+def test_ensemble_compiled_equals_the_numpy_path(monkeypatch):
+    # one batch of two points (the numpy path takes a few seconds)
+    cases = {n: PAPER_CASES[n] for n in ('fig6_tau_0.2', 'fig6_tau_1.0')}
+    fast = ensemble.run_ensemble(cases, [3], 30.0)
+    monkeypatch.setattr(ensemble, '_engine', lambda sc: 'numpy')
+    slow = ensemble.run_ensemble(cases, [3], 30.0)
+    assert fast.keys() == slow.keys()
+    for case in fast:
+        assert fast[case].keys() == slow[case].keys()
+        for key in fast[case]:
+            assert _bits(fast[case][key], slow[case][key]), (case, key)
