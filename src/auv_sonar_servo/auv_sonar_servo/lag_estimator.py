@@ -13,22 +13,32 @@ its measurement likelihood with exponential forgetting over ``FORGETTING_S``:
 
     L_m <- exp(-dt / T_f) L_m + log p(z | model m),    w = softmax(L)
 
-while the position error exceeds ``EXCITATION_M`` (a step, a disturbance, or the oscillation
-a wrong lag itself causes); closer to the setpoint ``L`` is held, and after a command at the
-propeller limit too (the controller's gate: every member's thrust tends to the same limit
-thrust, so saturated data carry no lag information; through a saturated transient the estimate
+while the position error exceeds ``EXCITATION_M`` (0.03 m, about the range estimate's own
+error at the paper's +-0.5 ft noise, so station keeping keeps weighing the models), and not
+after a command at the propeller limit (every member's thrust tends to the same limit thrust,
+so saturated data carry no lag information; through a saturated transient the estimate
 otherwise drifted to the grid's ends, 1/8 or 5.7x, and the loop locked into a relay cycle at
-the limit). In station keeping the
-commands follow the sensor noise, which the position input also carries: that closed-loop
-correlation biases every identification toward a fast thruster (Ljung, *System
-Identification*, 1999, ch. 13.4), measured here as the estimate of a 1 s lag drifting to
-0.4 s within a minute of station keeping without the gate.
+the limit).
+
+What the estimate does, measured (the paper's 100 Hz setting, docs/beyond_the_paper.md): a
+step (or any error well above the gate) identifies the lag within 10 % in about 10 s. In
+station keeping the commands follow the sensor noise, which the position input also carries,
+and that closed-loop correlation biases the identification (Ljung, *System Identification*,
+1999, ch. 13.4), in a direction set by the gate: learning from every sample drives a 1 s lag
+to 0.4-0.7 s, learning only above 0.15 m (the former gate) learns nothing, so after a lag
+change without a new step the estimate stayed at the old lag and the loop was left lightly
+damped (1 -> 2 s: late p2p 1.2 ft against 0.14 ft with the true lag). With the 0.03 m gate
+it keeps learning but settles about 1.3x above the plant's lag from trim, and after a change
+it wanders within roughly 0.7-1.4x the new lag (forgetting ``FORGETTING_S``): inside the
+compensation's stable range (tau_hat from 0.6 to 2 tau), so the loop stays near its
+true-lag p2p, but it is not an identification to 20 %. Neither the raw sonar returns as the
+bank's input nor a small known dither on the command removed the bias (measured).
 
 The lag estimate is the weighted geometric mean ``exp(sum w_m log tau_m)``, the model thrust
 and the observer state the weighted means of the members'. Forgetting keeps every member
-alive, so the estimate follows a plant whose lag changes. The position input is the range
-filter's estimate, whose errors are correlated in time, so the likelihoods are over-confident;
-the forgetting time bounds that (and was chosen by measurement, docs/beyond_the_paper.md).
+alive. The position input is the range filter's estimate, whose errors are correlated in
+time, so the likelihoods are over-confident (the spread :func:`tau_log_spread` understates
+the error); the forgetting time bounds that.
 
 All arrays have a leading batch shape and a trailing member axis of length ``M``.
 """
@@ -46,10 +56,12 @@ from auv_sonar_servo.lag_compensation import thrust_model_step
 #: Candidate lags as multiples of the configured tau_hat: 2^(k/4), k = -12..10 (1/8 .. 5.7x;
 #: a grid of 2^(1/2) lost half the seeds at plant tau = 2.5 s, between two members).
 TAU_RATIOS = 2.0 ** (np.arange(-12, 11) / 4.0)
-#: Forgetting time constant of the accumulated log-likelihoods [s].
-FORGETTING_S = 10.0
-#: Position error [m] above which the data weigh the models (persistent excitation gate).
-EXCITATION_M = 0.15
+#: Forgetting time constant of the accumulated log-likelihoods [s] (10 s left the estimate
+#: after a lag change wandering 2x; 30 s did not follow a change within 120 s).
+FORGETTING_S = 15.0
+#: Position error [m] above which the data weigh the models (excitation gate; 0.15 m learned
+#: nothing in station keeping, 0 biased the estimate to about half the lag).
+EXCITATION_M = 0.03
 #: Names of the estimate [s] and its spread (:func:`tau_log_spread`) where they are published
 #: (``/controller/lag_estimate``, a sensor_msgs/JointState with the values in ``position``).
 ESTIMATE_NAMES = ('tau_estimate', 'tau_log_spread')

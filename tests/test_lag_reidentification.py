@@ -1,0 +1,71 @@
+"""The online lag estimate after the plant's lag changes mid-run without a new step.
+
+The paper's Fig. 6 setting (100 Hz, +-0.5 ft noise, fast filter) with the adaptive lag
+controller (``beyond.LAG_CONTROLLER``), the prior = the first lag; at ``t_change`` the plant's
+lag changes (a scenario event), the setpoint does not. One batch holds the six changes of the
+issue (columns) over the seeds (rows, one noise stream each, shared by a row's six vehicles).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from auv_plant_sim.paper import beyond
+from auv_plant_sim.paper.beyond import FT
+from auv_plant_sim.sim.engine import simulate
+
+#: (lag before, lag after) [s].
+CHANGES = [(1.0, 2.0), (2.0, 1.0), (2.0, 3.0), (3.0, 2.0), (2.0, 4.0), (4.0, 2.0)]
+BEFORE = np.array([a for a, _ in CHANGES])
+AFTER = np.array([b for _, b in CHANGES])
+#: Late window of the p2p [s].
+LATE_S = 20.0
+
+
+def run_changes(seeds: int, t_change: float, duration: float, columns: slice = slice(None),
+                adaptive: bool = True, changed: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Final lag estimate [s] and late p2p [ft], shape ``(seeds, columns)``. With ``changed``
+    False the plant has the second lag from the start and the loop is given it (the
+    reference: ``thruster_tau_hat`` = the plant's lag, fixed unless ``adaptive``)."""
+    before, after = BEFORE[columns], AFTER[columns]
+    prior = before if changed else after
+    sc = beyond.noisy_case(1.0, **dict(beyond.LAG_CONTROLLER, thruster_tau_hat=prior,
+                                        thruster_tau_adaptive=adaptive))
+    sc = sc.replace(duration_s=duration, plant=sc.plant.replace(tau=prior),
+                    events=({'t': t_change, 'plant': {'tau': after}},) if changed else ())
+    r = simulate(sc, (seeds, len(after)), record=('x', 'tau_estimate'), seed=list(range(seeds)))
+    x = np.asarray(r.history('x'))
+    late = r.t >= duration - LATE_S
+    p2p = (x[late].max(axis=0) - x[late].min(axis=0)) / FT
+    return np.asarray(r.history('tau_estimate'))[-1], p2p
+
+
+@pytest.mark.pure
+def test_the_estimate_keeps_learning_in_station_keeping_after_a_lag_change():
+    """1 -> 2 s at 20 s, 4 seeds: the estimate leaves the old lag without a new step (the
+    former 0.15 m gate held it at 1.0-1.35 s) and the loop is not left oscillating (former
+    late p2p 1.2 ft on average, 0.14 ft with the true lag)."""
+    est, p2p = run_changes(4, 20.0, 100.0, slice(0, 1))
+    assert np.median(est) >= 1.5, est
+    assert np.all(est >= 1.2), est
+    assert np.mean(p2p) <= 0.3, p2p
+
+
+@pytest.mark.evidence
+@pytest.mark.pure
+def test_after_a_lag_change_the_loop_stays_near_its_true_lag_p2p():
+    """32 seeds x 220 s, the change at 100 s, the estimate and the p2p at 220 s.
+
+    Measured (see docs/beyond_the_paper.md, "Lag changes"): late p2p within 1.2x of the loop
+    given the true lag (fixed tau_hat = the new lag) in every case; every estimate inside the
+    compensation's stable range (0.6 .. 2 times the new lag); within 20 % of the new lag in
+    only part of the seeds (the issue's 90 % target is not met)."""
+    est, p2p = run_changes(32, 100.0, 220.0)
+    _, ref = run_changes(32, 100.0, 220.0, adaptive=False, changed=False)
+    ratio = est / AFTER
+    within = np.mean(np.abs(ratio - 1.0) <= 0.2, axis=0)
+    print('within 20 %:', dict(zip(map(str, CHANGES), within.round(2))))
+    print('p2p ratio:', (p2p.mean(axis=0) / ref.mean(axis=0)).round(2))
+    assert np.all(p2p.mean(axis=0) <= 1.2 * ref.mean(axis=0))
+    assert np.all((ratio >= 0.6) & (ratio <= 2.0))
