@@ -441,7 +441,7 @@ def test_default_graph_publishes_no_lag_estimate(tmp_path):
     assert counts.get('/controller/lag_estimate', 0) == 0
     assert counts['/controller/state'] > 0
     keys = {'setpoint_m', 'setpoint_source', 'cycles', 'failsafe_cycles', 'setpoints_refused',
-            'z'}
+            'z', 'phi', 'max_propeller_speed', 'beta_hat', 'mass_hat'}
     law = {'sigma', 'x_err', 'n'}                          # once the law has run
     diags = _controller_diagnostics(tmp_path / 'bag')
     assert diags and all(set(d) in (keys, keys | law) for d in diags)
