@@ -1,4 +1,5 @@
-"""docs/paper_vs_ours.md agrees with the committed docs/paper_summary.json.
+"""docs/paper_vs_ours.md and docs/beyond_the_paper.md agree with the committed
+docs/paper_summary.json.
 
 The summary is the output of a full ``auv-servo reproduce`` (32 seeds x 300 s per noisy case,
 robustness 8 seeds x 120 s); ``make paper-docs`` copies it and renders the marked blocks.
@@ -28,7 +29,8 @@ def summary():
 @pytest.mark.pure
 @pytest.mark.parametrize('path', list(paper_docs.TARGETS))
 def test_docs_equal_the_rendering_of_the_committed_summary(summary, path):
-    assert set(paper_docs.TARGETS[path]) == set(paper_docs.RENDER)     # every section is shown
+    shown = {s for sections in paper_docs.TARGETS.values() for s in sections}
+    assert shown == set(paper_docs.RENDER)                              # every section is shown
     text = (REPO / path).read_text()
     assert text == paper_docs.rewrite(text, summary, paper_docs.TARGETS[path]), \
         f'{path} is stale: run `make paper-docs`'
@@ -60,6 +62,31 @@ def test_robustness_verdicts_follow_the_analytic_conditions(summary):
             assert v['claims']['fig8_offset']['verdict'] == 'no', (v['param'], v['factor'])
         elif 0.06 < offset < 0.9:
             assert v['claims']['fig8_offset']['verdict'] == 'yes', (v['param'], v['factor'])
+
+
+@pytest.mark.pure
+def test_beyond_section_states_seeds_windows_and_the_20_hz_trade_off():
+    """Every beyond-the-paper row carries its settled count out of the seeds, and the 20 Hz
+    low-chatter line puts the late p2p beside the propeller std with the paired fraction."""
+    b = {'seeds': 4, 'window_s': 120.0,
+         'thruster_lag': {'paper_tau_0.2': dict(
+             runs=4, late_window_s=10.0, settled_all=False, settled_fraction=0.75,
+             settling_max_s=float('inf'), late_p2p_max_ft=0.3, late_p2p_mean_ft=0.2,
+             late_p2p_sd_ft=0.05, late_rpm_std_mean=800.0, late_rpm_std_sd=20.0)}}
+    c = dict(b['thruster_lag']['paper_tau_0.2'], settled_all=True, settled_fraction=1.0,
+             settling_max_s=6.0)
+    b['chatter'] = {'paper': c, 'low_chatter': dict(c, late_rpm_std_mean=400.0)}
+    text = paper_docs.render_beyond({'beyond_the_paper': b})
+    assert "paper's law, τ = 0.2 s (the reference) | 3/4 |" in text
+    assert '| 4/4, worst 6.00 s | 0.200 ± 0.050 (worst 0.300) | 400 ± 20 |' in text
+    assert '20 Hz' not in text                                  # absent from this summary
+    b['chatter_20hz'] = {'seeds': 4, 'window_s': 120.0, 'late_window_s': 10.0, 'paper': c,
+                         'low_chatter': dict(c, late_p2p_mean_ft=0.22),
+                         'late_p2p_ratio': 1.1, 'late_rpm_std_ratio': 0.61,
+                         'late_p2p_worse_fraction': 0.75}
+    text = paper_docs.render_beyond({'beyond_the_paper': b})
+    assert '= 0.61x, late p2p 0.220 ± 0.050 (worst 0.300) vs 0.200' in text
+    assert '= 1.10x; low-chatter has the larger late p2p in 75% of the paired seeds' in text
 
 
 @pytest.mark.pure

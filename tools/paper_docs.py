@@ -1,4 +1,5 @@
-"""The paper-comparison sections of docs/paper_vs_ours.md, from summary.json.
+"""The paper-comparison sections of docs/paper_vs_ours.md and docs/beyond_the_paper.md, from
+summary.json.
 
 ``make paper-docs`` (= ``python tools/paper_docs.py out/paper/summary.json``) copies
 the summary of ``auv-servo reproduce`` to ``docs/paper_summary.json`` and rewrites the text
@@ -19,7 +20,8 @@ from typing import Any, Mapping
 REPO = Path(__file__).resolve().parents[1]
 SUMMARY = Path('docs/paper_summary.json')
 #: Files and the sections rendered into them.
-TARGETS = {Path('docs/paper_vs_ours.md'): ('summary', 'claims', 'robustness', 'stability')}
+TARGETS = {Path('docs/paper_vs_ours.md'): ('summary', 'claims', 'robustness', 'stability'),
+           Path('docs/beyond_the_paper.md'): ('beyond',)}
 COMMAND = ('.venv/bin/auv-servo reproduce --out out/paper && make paper-docs')
 
 
@@ -186,8 +188,74 @@ def render_summary(summary: Mapping[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def _p2p(c: Mapping[str, Any]) -> str:
+    """Late p2p ``mean ± sd`` (sd where the summary has it) and the worst seed [ft]."""
+    sd = f" ± {c['late_p2p_sd_ft']:.3f}" if 'late_p2p_sd_ft' in c else ''
+    return f"{c['late_p2p_mean_ft']:.3f}{sd} (worst {c['late_p2p_max_ft']:.3f})"
+
+
+def _rpm_std(c: Mapping[str, Any]) -> str:
+    sd = f" ± {c['late_rpm_std_sd']:.0f}" if 'late_rpm_std_sd' in c else ''
+    return f"{c['late_rpm_std_mean']:.0f}{sd}"
+
+
+def _settled(c: Mapping[str, Any]) -> str:
+    frac = c.get('settled_fraction', 1.0 if c['settled_all'] else None)
+    runs = c['runs']
+    if frac is None:
+        return f"not every one of {runs}"
+    worst = (f", worst {c['settling_max_s']:.2f} s" if math.isfinite(c['settling_max_s'])
+             else '')
+    return f"{round(frac * runs)}/{runs}{worst}"
+
+
+_LAG_ROWS = [('paper_tau_0.2', "paper's law, τ = 0.2 s (the reference)"),
+             ('paper_tau_1.0', "paper's law, τ = 1.0 s"),
+             *[(f'compensated_tau_{t}', f'adaptive (prior τ̂ = 1 s), τ = {t} s')
+               for t in ('0.5', '1.0', '2.0', '3.0')],
+             *[(f'fixed_tau_hat_tau_{t}', f'τ̂ fixed at 1 s, τ = {t} s') for t in ('0.5', '2.0')]]
+
+
+def render_beyond(summary: Mapping[str, Any]) -> str:
+    """The beyond-the-paper ensembles (docs/beyond_the_paper.md): every lag case and the
+    chatter trade-off at 100 Hz and at the graph's 20 Hz, each with its seeds and windows."""
+    b = summary.get('beyond_the_paper')
+    if not b:
+        return 'No beyond-the-paper section in this summary (`--beyond-seeds 0`).'
+    lag, chat = b['thruster_lag'], b['chatter']
+    late = next(iter(lag.values())).get('late_window_s', 10.0)
+    lines = [f"{b['seeds']} seeds × {b['window_s']:g} s per case (`beyond.evidence`, the "
+             f"paper's setting at 100 Hz); late = the last {late:g} s; settled = inside the "
+             '2σ noise band (0.577 ft) to the end.', '',
+             '| case | settled (seeds) | late p2p [ft], mean ± sd | late propeller std [rpm] |',
+             '|---|---|---|---|']
+    for key, label in _LAG_ROWS:
+        if key in lag:
+            c = lag[key]
+            lines.append(f'| {label} | {_settled(c)} | {_p2p(c)} | {_rpm_std(c)} |')
+    for key, label in [('paper', "paper's law, no lag"), ('low_chatter', 'low-chatter, no lag')]:
+        c = chat[key]
+        lines.append(f'| {label} | {_settled(c)} | {_p2p(c)} | {_rpm_std(c)} |')
+    p, lc = chat['paper'], chat['low_chatter']
+    lines += ['', f"Low-chatter at 100 Hz: propeller std "
+              f"{lc['late_rpm_std_mean'] / p['late_rpm_std_mean']:.2f}x, late p2p "
+              f"{lc['late_p2p_mean_ft'] / p['late_p2p_mean_ft']:.2f}x the paper's law "
+              f"({b['seeds']} seeds × {b['window_s']:g} s)."]
+    c20 = b.get('chatter_20hz')
+    if c20:
+        p, lc = c20['paper'], c20['low_chatter']
+        lines.append(
+            f"At the graph's 20 Hz (`paper_step` against `beyond_low_chatter`, the same "
+            f"{c20['seeds']} noise draws × {c20['window_s']:g} s, late = last "
+            f"{c20['late_window_s']:g} s): propeller std {_rpm_std(lc)} vs {_rpm_std(p)} rpm "
+            f"= {c20['late_rpm_std_ratio']:.2f}x, late p2p {_p2p(lc)} vs {_p2p(p)} ft = "
+            f"{c20['late_p2p_ratio']:.2f}x; low-chatter has the larger late p2p in "
+            f"{c20['late_p2p_worse_fraction']:.0%} of the paired seeds.")
+    return '\n'.join(lines)
+
+
 RENDER = {'summary': render_summary, 'claims': render_claims, 'robustness': render_robustness,
-          'stability': render_stability}
+          'stability': render_stability, 'beyond': render_beyond}
 
 
 def rewrite(text: str, summary: Mapping[str, Any], sections: tuple[str, ...]) -> str:

@@ -98,15 +98,20 @@ def ensemble_stats(result: SimulationResult, band_ft: float = NOISE_BAND_FT) -> 
 
 
 def summary(stats: dict[str, Any]) -> dict[str, float]:
-    """Ensemble summary of :func:`ensemble_stats`: worst settling, worst and mean p2p, mean
-    std and total variation (rounded for ``summary.json``)."""
+    """Ensemble summary of :func:`ensemble_stats`: the runs, the fraction that settles, worst
+    settling, worst, mean and sd of the late p2p, mean and sd of the propeller std and mean
+    total variation (rounded for ``summary.json``; the late window is ``late_window_s``)."""
     return {
         'runs': int(np.size(stats['settling_s'])),
+        'late_window_s': LATE_WINDOW_S,
         'settled_all': bool(np.all(np.isfinite(stats['settling_s']))),
+        'settled_fraction': round(float(np.mean(np.isfinite(stats['settling_s']))), 4),
         'settling_max_s': round(float(np.max(stats['settling_s'])), 2),
         'late_p2p_max_ft': round(float(np.max(stats['late_p2p_ft'])), 4),
         'late_p2p_mean_ft': round(float(np.mean(stats['late_p2p_ft'])), 4),
+        'late_p2p_sd_ft': round(float(np.std(stats['late_p2p_ft'])), 4),
         'late_rpm_std_mean': round(float(np.mean(stats['late_rpm_std'])), 1),
+        'late_rpm_std_sd': round(float(np.std(stats['late_rpm_std'])), 1),
         'late_rpm_tv_per_s_mean': round(float(np.mean(stats['late_rpm_tv_per_s'])), 0),
     }
 
@@ -184,8 +189,36 @@ def evidence(seeds: int = 32, progress: bool = False) -> tuple[dict[str, Any], d
         res[f'chatter_{key}'] = r
         say(f'beyond: chatter {key}')
     out['chatter'] = chat
+    out['chatter_20hz'] = chatter_20hz(seeds, res)
+    say('beyond: chatter at 20 Hz')
     # 4. The stability maps are `auv-servo sweep` runs (docs/beyond_the_paper.md).
     return out, res
+
+
+def chatter_20hz(seeds: int, res: dict[str, Any] | None = None,
+                 duration_s: float = WINDOW_S) -> dict[str, Any]:
+    """The low-chatter trade-off at the graph's 20 Hz: ``paper_step`` against
+    ``beyond_low_chatter`` (``config/scenarios``) on the same ``seeds`` noise draws for
+    ``duration_s`` [s]: each one's :func:`summary`, the ratios of the ensemble means (late p2p,
+    propeller std) and the fraction of paired seeds in which low-chatter control has the
+    larger late p2p."""
+    from auv_plant_sim.scenario.model import load_scenario
+    stats = {}
+    for key, name in [('paper', 'paper_step'), ('low_chatter', 'beyond_low_chatter')]:
+        r = simulate(load_scenario(name).replace(duration_s=duration_s), (seeds,), seed=1)
+        stats[key] = ensemble_stats(r)
+        if res is not None:
+            res[f'chatter_20hz_{key}'] = r
+    p2p = {k: v['late_p2p_ft'] for k, v in stats.items()}
+    rpm = {k: v['late_rpm_std'] for k, v in stats.items()}
+    return {
+        'seeds': seeds, 'window_s': duration_s, 'late_window_s': LATE_WINDOW_S,
+        'paper': summary(stats['paper']), 'low_chatter': summary(stats['low_chatter']),
+        'late_p2p_ratio': round(float(np.mean(p2p['low_chatter']) / np.mean(p2p['paper'])), 3),
+        'late_rpm_std_ratio': round(float(np.mean(rpm['low_chatter'])
+                                          / np.mean(rpm['paper'])), 3),
+        'late_p2p_worse_fraction': round(float(np.mean(p2p['low_chatter'] > p2p['paper'])), 4),
+    }
 
 
 def _pos_ft(r: SimulationResult, i: int | None = 0) -> np.ndarray:
