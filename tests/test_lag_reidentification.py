@@ -58,9 +58,9 @@ def test_the_estimate_keeps_learning_in_station_keeping_after_a_lag_change():
 def test_after_a_lag_change_the_loop_stays_near_its_true_lag_p2p():
     """32 seeds x 220 s, the change at 100 s, the estimate and the p2p at 220 s.
 
-    Measured (docs/beyond_the_paper.md, "Lag changes"): the late p2p is 1.07-1.13x that of
+    Measured (docs/beyond_the_paper.md, "Lag changes"): the late p2p is 1.04-1.10x that of
     the loop given the true lag (fixed tau_hat = the new lag; the former 0.15 m gate: up to
-    8x); the estimate is within 20 % of the new lag in 6-53 % of the seeds (the issue's 90 %
+    6x); the estimate is within 20 % of the new lag in 6-53 % of the seeds (the issue's 90 %
     target is not met) and stays within 0.35-2.2x of it."""
     est, p2p = run_changes(32, 100.0, 220.0)
     _, ref = run_changes(32, 100.0, 220.0, adaptive=False, changed=False)

@@ -13,26 +13,28 @@ its measurement likelihood with exponential forgetting over ``FORGETTING_S``:
 
     L_m <- exp(-dt / T_f) L_m + log p(z | model m),    w = softmax(L)
 
-while the position error exceeds ``EXCITATION_M`` (0.03 m, about the range estimate's own
-error at the paper's +-0.5 ft noise, so station keeping keeps weighing the models), and not
-after a command at the propeller limit (every member's thrust tends to the same limit thrust,
-so saturated data carry no lag information; through a saturated transient the estimate
-otherwise drifted to the grid's ends, 1/8 or 5.7x, and the loop locked into a relay cycle at
-the limit).
+while the position error exceeds ``EXCITATION_M`` (0.03 m, chosen from 0, 0.03, 0.05, 0.07,
+0.1 and 0.15 m by the lag-change runs below), and not after a command at the propeller limit
+(every member's thrust tends to the same limit thrust, so saturated data carry no lag
+information; through a saturated transient the estimate otherwise drifted to the grid's
+ends, 1/8 or 5.7x, and the loop locked into a relay cycle at the limit).
 
-What the estimate does, measured (the paper's 100 Hz setting, docs/beyond_the_paper.md): a
-step (or any error well above the gate) identifies the lag within 10 % in about 10 s. In
-station keeping the commands follow the sensor noise, which the position input also carries,
-and that closed-loop correlation biases the identification (Ljung, *System Identification*,
-1999, ch. 13.4), in a direction set by the gate: learning from every sample drives a 1 s lag
-to 0.4-0.7 s, learning only above 0.15 m (the former gate) learns nothing, so after a lag
-change without a new step the estimate stayed at the old lag and the loop was left lightly
-damped (1 -> 2 s: late p2p 1.2 ft against 0.14 ft with the true lag). With the 0.03 m gate
-it keeps learning but settles about 1.3x above the plant's lag from trim, and after a change
-it wanders within roughly 0.7-1.4x the new lag (forgetting ``FORGETTING_S``): inside the
-compensation's stable range (tau_hat from 0.6 to 2 tau), so the loop stays near its
-true-lag p2p, but it is not an identification to 20 %. Neither the raw sonar returns as the
-bank's input nor a small known dither on the command removed the bias (measured).
+What the estimate does, measured (the paper's 100 Hz setting, docs/beyond_the_paper.md,
+"Lag changes"): a step (or any error well above the gate) identifies the lag within 10 % in
+about 10 s. In station keeping the commands follow the sensor noise, which the position
+input also carries, and that closed-loop correlation biases the identification (Ljung,
+*System Identification*, 1999, ch. 13.4) in a direction set by the gate: learning from every
+sample drives a 1 s lag to 0.4-0.7 s; learning only above 0.15 m (the former gate) learns
+nothing once the loop has settled, so after a lag change without a new step the estimate
+stayed at the old lag and the loop was left lightly damped (32 seeds, 1 -> 2 s: late p2p
+0.92 ft against 0.15 ft with the true lag). With the 0.03 m gate it keeps learning (32 seeds,
+120 s after a change at 100 s, or 120 s from trim): the loop's late p2p stays within
+1.04-1.10x of the loop given the true lag, but the estimate is within 20 % of the new lag in
+only 6-53 % of the seeds after a change (medians 0.9-1.5x the new lag, every seed within
+0.35-2.2x) and in 62-91 % from trim (medians 1.08-1.14x). It follows a changed lag, mostly
+into the compensation's tolerance (tau_hat from 0.6 to 2 tau); it does not identify it to
+20 %. Neither the raw sonar returns as the bank's input nor a small known dither on the
+command removed the bias (measured).
 
 The lag estimate is the weighted geometric mean ``exp(sum w_m log tau_m)``, the model thrust
 and the observer state the weighted means of the members'. Forgetting keeps every member
