@@ -70,3 +70,32 @@ def test_after_a_lag_change_the_loop_stays_near_its_true_lag_p2p():
     print('p2p ratio:', (p2p.mean(axis=0) / ref.mean(axis=0)).round(2))
     assert np.all(p2p.mean(axis=0) <= 1.2 * ref.mean(axis=0))
     assert np.all((ratio >= 0.3) & (ratio <= 3.0))      # no runaway to the grid's ends
+
+
+@pytest.mark.pure
+def test_uncertainty_adds_the_estimates_wander_to_the_spread():
+    """A bank whose weights sit on one member has spread 0; while the estimate moves between
+    members the uncertainty grows by the wander; held still, the wander decays."""
+    from auv_sonar_servo import lag_estimator as le
+
+    m = len(le.TAU_RATIOS)
+    bank = le.initial((2,))
+    np.testing.assert_allclose(le.tau_log_uncertainty(bank), le.tau_log_spread(bank))
+
+    def on(bank: le.LagBank, member: int, z: float) -> le.LagBank:
+        # a measurement the observers take, then weights forced onto one member
+        bank = le.observe(bank, [z, np.nan], [0.0, 0.0], 0.0, 0.0, 0.1, 0.001, 0.00774)
+        bank = bank._replace(log_l=np.where(np.arange(m) == member, 0.0, -1e3)
+                             + np.zeros((2, 1)))
+        return le.observe(bank, [z, np.nan], [0.0, 0.0], 0.0, 0.0, 0.1, 0.001, 0.00774,
+                          excited=False)
+
+    for k in range(600):                      # 60 s between two members a factor 2 apart
+        bank = on(bank, 12 if k % 2 else 16, -2.0)
+    assert float(le.tau_log_spread(bank)[0]) == pytest.approx(0.0, abs=1e-9)
+    moving = le.tau_log_uncertainty(bank)
+    assert 0.25 < moving[0] < 0.45            # sd of ln r over the two members: ln 2 / 2
+    assert moving[1] == pytest.approx(0.0, abs=1e-9)      # nothing measured: no wander
+    for _ in range(1200):                     # 120 s on one member
+        bank = on(bank, 12, -2.0)
+    assert le.tau_log_uncertainty(bank)[0] < 0.25 * moving[0]

@@ -64,6 +64,8 @@ FORGETTING_S = 15.0
 #: Position error [m] above which the data weigh the models (excitation gate; 0.15 m learned
 #: nothing in station keeping, 0 biased the estimate to about half the lag).
 EXCITATION_M = 0.03
+#: Averaging time [s] of the estimate's wander (:func:`tau_log_uncertainty`).
+WANDER_S = 60.0
 #: Names of the estimate [s] and its spread (:func:`tau_log_spread`) where they are published
 #: (``/controller/lag_estimate``, a sensor_msgs/JointState with the values in ``position``).
 ESTIMATE_NAMES = ('tau_estimate', 'tau_log_spread')
@@ -71,12 +73,15 @@ ESTIMATE_NAMES = ('tau_estimate', 'tau_log_spread')
 
 class LagBank(NamedTuple):
     """The bank: member observers, their model thrusts [m/s^2] (now and at the start of the
-    last command interval) and accumulated log-likelihoods."""
+    last command interval), accumulated log-likelihoods, and the exponentially weighted mean
+    and variance over ``WANDER_S`` of the estimate's ``ln(tau / tau_hat)`` (batch shape)."""
 
     observers: dob.ObserverState
     f_hat: np.ndarray
     f_start: np.ndarray
     log_l: np.ndarray
+    log_mean: np.ndarray
+    log_var: np.ndarray
 
 
 def candidates(tau_hat: ArrayLike) -> np.ndarray:
@@ -87,7 +92,8 @@ def candidates(tau_hat: ArrayLike) -> np.ndarray:
 def initial(batch_shape: tuple[int, ...] = ()) -> LagBank:
     """A bank with uninitialised observers, zero model thrust and equal weights."""
     shape = tuple(batch_shape) + (len(TAU_RATIOS),)
-    return LagBank(dob.initial(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape))
+    return LagBank(dob.initial(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape),
+                   np.zeros(tuple(batch_shape)), np.zeros(tuple(batch_shape)))
 
 
 def weights(bank: LagBank) -> np.ndarray:
@@ -113,6 +119,15 @@ def tau_log_spread(bank: LagBank) -> np.ndarray:
     log_r = np.log(TAU_RATIOS)         # ln tau_m - ln tau_hat: the spread is tau_hat-free
     mean = np.sum(w * log_r, axis=-1, keepdims=True)
     return np.sqrt(np.sum(w * (log_r - mean) ** 2, axis=-1))
+
+
+def tau_log_uncertainty(bank: LagBank) -> np.ndarray:
+    """Uncertainty of :func:`tau_estimate` (dimensionless, in ``ln tau`` like the spread):
+    ``sqrt(spread^2 + wander^2)``, the wander being the standard deviation of the estimate's
+    log over the last ``WANDER_S`` (exponentially weighted). The spread alone falls toward 0
+    while the estimate still moves (:func:`tau_log_spread`); the wander is how far it moved.
+    Neither bounds the estimate's bias (module docstring)."""
+    return np.sqrt(tau_log_spread(bank) ** 2 + bank.log_var)
 
 
 def mixed(bank: LagBank) -> tuple[np.ndarray, dob.ObserverState]:
@@ -149,4 +164,10 @@ def observe(bank: LagBank, z_x: ArrayLike, z_xdot: ArrayLike, alpha_hat: ArrayLi
                                        ax(alpha_hat), ax(current_hat), dt, ax(q_d), ax(r))
     log_l = np.where(np.asarray(excited)[..., None],
                      bank.log_l * np.exp(-dt / FORGETTING_S) + ll, bank.log_l)
-    return bank._replace(observers=obs, log_l=log_l - np.max(log_l, axis=-1, keepdims=True))
+    bank = bank._replace(observers=obs, log_l=log_l - np.max(log_l, axis=-1, keepdims=True))
+    # the estimate's wander: exponentially weighted mean and variance of its log
+    log_r = np.sum(weights(bank) * np.log(TAU_RATIOS), axis=-1)
+    a = np.where(np.isfinite(np.asarray(z_x, dtype=float)), 1.0 - np.exp(-dt / WANDER_S), 0.0)
+    delta = log_r - bank.log_mean
+    return bank._replace(log_mean=bank.log_mean + a * delta,
+                         log_var=(1.0 - a) * (bank.log_var + a * delta * delta))

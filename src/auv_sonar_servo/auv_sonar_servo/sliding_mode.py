@@ -380,6 +380,18 @@ class SlidingModeController:
                                                    np.nan)
 
     @property
+    def tau_log_uncertainty(self) -> np.ndarray:
+        """Uncertainty of the online lag estimate (:func:`lag_estimator.tau_log_uncertainty`,
+        dimensionless, in ln tau), NaN where the lag is not estimated online."""
+        p = self.params
+        if not p.lag_adaptive:
+            return np.full(self.batch_shape, np.nan)
+        bank = self.lag_bank if self.lag_bank is not None else lag_estimator.initial(
+            self.batch_shape)
+        return np.where(np.asarray(p.thruster_tau_hat) > 0.0,
+                        lag_estimator.tau_log_uncertainty(bank), np.nan)
+
+    @property
     def d_hat(self) -> np.ndarray:
         """Observer estimate of the lumped disturbance acceleration [m/s^2] (NaN when off)."""
         return self.observer.x[..., 2]

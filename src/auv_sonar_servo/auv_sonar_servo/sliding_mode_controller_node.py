@@ -15,7 +15,8 @@ linear.x = lumped disturbance acceleration [m/s^2], covariance[0] its variance),
 the thruster lag is estimated online ``/controller/lag_estimate`` (sensor_msgs/JointState,
 positions named ``tau_estimate`` [s] and ``tau_log_spread``, the weighted standard deviation
 of ln tau over the observer bank), and at ``diagnostics_rate_hz`` ``/diagnostics`` (with
-``thruster_tau_estimate_s`` and ``thruster_tau_log_spread`` while the lag is estimated).
+``thruster_tau_estimate_s``, ``thruster_tau_log_spread`` and ``thruster_tau_log_uncertainty``
+(:func:`~auv_sonar_servo.lag_estimator.tau_log_uncertainty`) while the lag is estimated).
 
 Stand-off: a setpoint outside ``[-max_standoff, -min_standoff]`` (m, target frame) or a
 ``/setpoint`` whose ``header.frame_id`` is neither empty nor ``target_frame`` is refused and
@@ -515,7 +516,9 @@ class SlidingModeControllerNode(LifecycleNode):
         if self.controller.params.lag_adaptive:     # absent while the lag is not estimated
             tau, spread = self.controller.tau_online
             values.update(thruster_tau_estimate_s=float(tau),
-                          thruster_tau_log_spread=float(spread))
+                          thruster_tau_log_spread=float(spread),
+                          thruster_tau_log_uncertainty=float(
+                              self.controller.tau_log_uncertainty))
         status.values = [KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
                          for k, v in values.items()]
         return status
