@@ -16,9 +16,6 @@ from auv_plant_sim.scenario.model import load_scenario
 from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.sweep import runner
 
-pytestmark = pytest.mark.pure
-
-
 def _bits(a, b) -> bool:
     a, b = np.asarray(a), np.asarray(b)
     if a.dtype.kind == 'f' and b.dtype.kind == 'f':
@@ -26,6 +23,7 @@ def _bits(a, b) -> bool:
     return a.shape == b.shape and np.array_equal(a, b)
 
 
+@pytest.mark.pure
 def test_sweep_chunk_columns_do_not_depend_on_the_metric_blocks(monkeypatch):
     base = load_scenario('paper_step').replace(duration_s=15.0)
     args = (base, ['controller.phi', 'plant.tau'], [(0.2, 0.0), (0.4, 0.3), (0.6, 0.6)],
@@ -43,6 +41,7 @@ def test_sweep_chunk_columns_do_not_depend_on_the_metric_blocks(monkeypatch):
     assert whole['seed'][:5] == [11, 12, 13, 14, 11]
 
 
+@pytest.mark.pure
 @pytest.mark.parametrize('name', ['fig6_tau_0.5', 'fig3_windup'])
 def test_figure_run_equals_the_numpy_run(name):
     sc = PAPER_CASES[name].replace(duration_s=6.0)
@@ -58,6 +57,7 @@ def test_figure_run_equals_the_numpy_run(name):
             assert a == b, f.name
 
 
+@pytest.mark.pure
 def test_ensemble_batch_metrics_equal_one_run_at_a_time():
     sc = PAPER_CASES['fig5_noise_0.5'].replace(duration_s=30.0)
     res = simulate(sc, (3, 1), seed=[1, 2, 3], record=ensemble.RECORD, engine='compiled')
@@ -75,6 +75,7 @@ def test_ensemble_batch_metrics_equal_one_run_at_a_time():
     assert len({m['final_error_ft'] for m in batch}) == 3
 
 
+@pytest.mark.pure
 def test_ensemble_compiled_equals_the_numpy_path(monkeypatch):
     # one batch of two points (the numpy path takes a few seconds)
     cases = {n: PAPER_CASES[n] for n in ('fig6_tau_0.2', 'fig6_tau_1.0')}
@@ -86,3 +87,28 @@ def test_ensemble_compiled_equals_the_numpy_path(monkeypatch):
         assert fast[case].keys() == slow[case].keys()
         for key in fast[case]:
             assert _bits(fast[case][key], slow[case][key]), (case, key)
+
+
+def _pool_process_state(i: int, report=None) -> tuple[bool, bool]:
+    import sys
+    from auv_plant_sim.sweep import warm
+    return warm.WARM, 'auv_plant_sim.sim.compiled' in sys.modules
+
+
+@pytest.mark.process
+def test_pool_processes_start_with_the_compiled_loop_loaded():
+    from auv_plant_sim.sweep.engines import PoolEngine, pool_context
+    if pool_context().get_start_method() != 'forkserver':
+        pytest.skip('no forkserver here: the pool spawns its processes')
+
+    class Task:
+        def __init__(self, index):
+            self.index = index
+    pool = PoolEngine(2)
+    try:
+        states = [r for _, r in pool.map(_pool_process_state, [(Task(i), (i,))
+                                                                for i in range(2)])]
+    finally:
+        pool.close()
+    # forked from the fork server after its preload: the loop was loaded before any task
+    assert states == [(True, True), (True, True)]

@@ -1,4 +1,4 @@
-"""Where ``auv-servo sweep`` computes its chunks: local ``spawn`` processes or a Dask
+"""Where ``auv-servo sweep`` computes its chunks: local processes or a Dask
 distributed cluster (a ``LocalCluster`` of worker processes on loopback, or a running
 scheduler). Each engine maps a pure chunk function over ``(chunk, args)`` tasks and yields
 ``(chunk, result)`` as they finish; with a :class:`ChunkProgress` the function also gets a
@@ -278,14 +278,45 @@ class DaskEngine:
                              return_exceptions=True)
 
 
+def load_compiled_loop() -> None:
+    """Import numba and load the compiled closed loop in this process (from numba's disk
+    cache, or compile it): one 1-vehicle, one-tick run."""
+    from auv_plant_sim.scenario.model import load_scenario
+    from auv_plant_sim.sim import compiled
+    sc = load_scenario('paper_step')
+    compiled.simulate(sc.replace(duration_s=1.0 / sc.plant_rate_hz), (1,), record=('x',),
+                      seed=[0])
+
+
+#: Module the fork server imports before it forks pool processes (:mod:`.warm`).
+WARM_MODULE = 'auv_plant_sim.sweep.warm'
+
+
+def pool_context() -> Any:
+    """The multiprocessing context of :class:`PoolEngine`: ``forkserver`` where there is one
+    (POSIX), its server started now with :data:`WARM_MODULE` preloaded, so it loads the
+    compiled loop while this process goes on (e.g. plans the sweep); else ``spawn``. Either
+    way no state of this process is inherited: a pool process starts from a fresh interpreter
+    (the fork server's) and its results are functions of its tasks' arguments."""
+    import multiprocessing
+    if 'forkserver' not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context('spawn')
+    ctx = multiprocessing.get_context('forkserver')
+    ctx.set_forkserver_preload([WARM_MODULE])
+    from multiprocessing import forkserver
+    forkserver.ensure_running()
+    return ctx
+
+
 class PoolEngine:
-    """The in-process engine on ``jobs`` local processes (``spawn``: no state is inherited, a
-    chunk's result is a function of its arguments alone, whatever process runs it)."""
+    """The in-process engine on ``jobs`` local processes (:func:`pool_context`: forked from a
+    fresh server process that has loaded the compiled loop, or ``spawn``; no state of this
+    process is inherited, a chunk's result is a function of its arguments alone, whatever
+    process runs it)."""
 
     def __init__(self, jobs: int) -> None:
-        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
-        ctx = multiprocessing.get_context('spawn')
+        ctx = pool_context()
         self.queue = ctx.Queue()
         self.executor = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
                                             initializer=_pool_init, initargs=(self.queue,))

@@ -66,10 +66,12 @@ from auv_plant_sim.metrics.schema import LATE_WINDOW_S, reported, schema_metrics
 from auv_plant_sim.metrics.step import SETTLING_RULE, Setpoints, step_response_metrics
 from auv_plant_sim.scenario.model import Scenario, load_scenario
 from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.sim.result import SimulationResult
 from auv_plant_sim.scenario.overrides import apply_overrides, is_vector
 from auv_plant_sim.sweep.verdict import (STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES,
                                          VERDICT_WINDOWS, describe_rule, stability_verdict)
-from auv_plant_sim.sweep.engines import ChunkProgress, DaskEngine, PoolEngine, task_report
+from auv_plant_sim.sweep.engines import (ChunkProgress, DaskEngine, PoolEngine, pool_context,
+                                         task_report)
 from auv_plant_sim.sweep.plan import Chunk, default_chunk_runs, plan_chunks
 
 #: Per-run columns of the stability verdict (:mod:`auv_plant_sim.sweep.verdict`) that the
@@ -277,15 +279,32 @@ def run_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ..
     (:func:`~auv_plant_sim.sweep.plan.history_bytes_per_run`), and the metrics are computed
     on blocks of runs at a time.
     """
+    res = simulate_chunk(base, names, rows, seeds, report)
+    return chunk_columns(res, names, rows, point_ids, seeds, seed_indices, n_seeds, window_s)
+
+
+def simulate_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ...]],
+                   seeds: Sequence[int], report: Callable[[float], None] | None = None
+                   ) -> SimulationResult:
+    """The simulation of :func:`run_chunk` (batch ``(len(seeds), len(rows))``, the
+    :data:`METRIC_HISTORIES` at their update rates)."""
     overrides: dict[str, Any] = {}
     for i, name in enumerate(names):
         values = [row[i] for row in rows]
         overrides[name] = (np.array(values, dtype=float) if is_vector(name, values[0])
                            else values[0])
     sc = apply_overrides(base, overrides, where='--grid')
+    return simulate(sc, (len(seeds), len(rows)), seed=[int(s) for s in seeds],
+                    record=METRIC_HISTORIES, progress=report)
+
+
+def chunk_columns(res: SimulationResult, names: Sequence[str],
+                  rows: Sequence[tuple[Any, ...]], point_ids: Sequence[int],
+                  seeds: Sequence[int], seed_indices: Sequence[int], n_seeds: int,
+                  window_s: float) -> dict[str, list[Any]]:
+    """The run columns of :func:`run_chunk` from its simulation (:func:`simulate_chunk`)."""
+    sc = res.scenario
     shape = (len(seeds), len(point_ids))
-    res = simulate(sc, shape, seed=[int(s) for s in seeds], record=METRIC_HISTORIES,
-                   progress=report)
     control_div = sc.control_div
     initial = sc.initial_position_m - sc.sonar.target_position
     setpoint = float(res.setpoint[-1].flat[0])   # scenario-wide: np.full over the batch
@@ -474,6 +493,10 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         raise UserError(f'--out {out} already holds a sweep: add --resume to continue it or '
                          'choose another directory')
     wall0 = time.perf_counter()
+    if jobs > 1 and len(rows) * spec.seeds > max_runs:
+        # more than one chunk: the pool's fork server loads the compiled loop while this
+        # process plans the chunks (engines.pool_context)
+        pool_context()
     dask = None
     engine: dict[str, Any] = {'kind': 'in-process', 'workers': jobs}
     if workers is not None or scheduler:   # connect before anything is written
