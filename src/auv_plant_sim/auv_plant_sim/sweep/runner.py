@@ -229,8 +229,19 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
             elif every.any():   # rows estimated throughout: one row-wise mean
                 d = np.ascontiguousarray(x_est[every] - x[every])
                 rmse[every] = np.sqrt(np.mean(d ** 2, axis=-1))
-            for i in zip(*np.nonzero(~every & ok.any(axis=-1))):
-                rmse[i] = float(np.sqrt(np.mean((x_est[i][ok[i]] - x[i][ok[i]]) ** 2)))
+            partly = ~every & ok.any(axis=-1)
+            if partly.any():
+                # rows estimated from some sample k0 on (no estimate before the first one): a
+                # row-wise mean over the samples from k0 per group of rows with one k0, the
+                # same contiguous values as the row's finite samples alone
+                first = np.argmax(ok, axis=-1)
+                suffix = partly & (np.count_nonzero(ok, axis=-1) == t.size - first)
+                for k0 in np.unique(first[suffix]):
+                    sel = suffix & (first == k0)
+                    d = np.ascontiguousarray(x_est[sel][..., k0:] - x[sel][..., k0:])
+                    rmse[sel] = np.sqrt(np.mean(np.square(d, out=d), axis=-1))
+                for i in zip(*np.nonzero(partly & ~suffix)):
+                    rmse[i] = float(np.sqrt(np.mean((x_est[i][ok[i]] - x[i][ok[i]]) ** 2)))
             failsafe = np.count_nonzero(n[..., control] == 0.0, axis=-1) * control_period_s
         settled = ~np.isnan(settling)
     else:
