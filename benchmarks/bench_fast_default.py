@@ -104,7 +104,7 @@ def _strip_timings(doc: Any) -> Any:
 def _breakdown(seeds: int) -> dict[str, Any]:
     """Where the sweep's time goes, in this (fresh) process: see the module docstring."""
     t0 = time.perf_counter()
-    from auv_plant_sim.sweep import runner
+    from auv_plant_sim.sweep import runner, tables
     from auv_plant_sim.sweep.engines import load_compiled_loop
     from auv_plant_sim.sweep.memory import batch_malloc
     from auv_plant_sim.sweep.plan import plan_chunks
@@ -126,17 +126,17 @@ def _breakdown(seeds: int) -> dict[str, Any]:
     t4 = time.perf_counter()
     cols = runner.chunk_columns(res, spec.fields, *args[2:])
     t5 = time.perf_counter()
-    table = runner._arrow_table(cols, spec.fields)
+    table = tables.arrow_table(cols, spec.fields)
     tmp = Path(tempfile.mkdtemp(prefix='bench_fast_'))
     try:
-        runner._write_atomic(table, tmp / 'chunk.parquet')
+        tables.write_atomic(table, tmp / 'chunk.parquet')
         t6 = time.perf_counter()
         import pyarrow as pa
         runs = pa.concat_tables([table] * len(chunks))    # a whole sweep's worth of rows
         t7 = time.perf_counter()
-        points = runner.points_table(runs, spec.fields)
-        runner._write_atomic(runs, tmp / 'runs.parquet')
-        runner._write_atomic(points, tmp / 'points.parquet')
+        points = tables.points_table(runs, spec.fields)
+        tables.write_atomic(runs, tmp / 'runs.parquet')
+        tables.write_atomic(points, tmp / 'points.parquet')
         t8 = time.perf_counter()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

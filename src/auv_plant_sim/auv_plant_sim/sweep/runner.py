@@ -62,7 +62,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from auv_msgs_util.errors import UserError
-from auv_plant_sim.metrics.schema import LATE_WINDOW_S, reported, schema_metrics
+from auv_plant_sim.metrics.schema import LATE_WINDOW_S, schema_metrics
 from auv_plant_sim.metrics.step import SETTLING_RULE, Setpoints, step_response_metrics
 from auv_plant_sim.scenario.model import Scenario, load_scenario
 from auv_plant_sim.sim.engine import simulate
@@ -73,15 +73,9 @@ from auv_plant_sim.sweep.verdict import (STABLE, UNDETERMINED, UNSTABLE, VERDICT
 from auv_plant_sim.sweep.engines import (ChunkProgress, DaskEngine, PoolEngine, pool_context,
                                          task_report)
 from auv_plant_sim.sweep.plan import Chunk, default_chunk_runs, plan_chunks
+from auv_plant_sim.sweep.tables import (BOOL_METRICS, FLOAT_METRICS, VERDICT_METRICS,
+                                        arrow_table, points_table, write_atomic)
 
-#: Per-run columns of the stability verdict (:mod:`auv_plant_sim.sweep.verdict`) that the
-#: points table does not average: the verdict's name and what would decide an undetermined run.
-VERDICT_METRICS = ('verdict', 'period_s', 'suggest_duration_s', 'suggest_window_s')
-#: Per-run metric columns the points table averages (``<name>_mean``, ``<name>_sd``) and those
-#: it counts (``fraction_<name>``): the sweep's names of the run-metrics schema
-#: (:mod:`auv_plant_sim.metrics.schema`).
-FLOAT_METRICS = tuple(n for n in reported('sweep', 'float') if n not in VERDICT_METRICS)
-BOOL_METRICS = reported('sweep', 'bool')
 
 
 @dataclass(frozen=True)
@@ -371,67 +365,6 @@ def chunk_columns(res: SimulationResult, names: Sequence[str],
     return cols
 
 
-# -- tables -----------------------------------------------------------------------------------
-def _arrow_table(cols: dict[str, list[Any]], names: Sequence[str]) -> Any:
-    import pyarrow as pa
-    arrays = {}
-    for key, values in cols.items():
-        if key in ('run_id', 'point_id', 'seed', 'n_seeds'):
-            arrays[key] = pa.array(values, type=pa.int64())
-        elif key in BOOL_METRICS:
-            arrays[key] = pa.array(values, type=pa.bool_())
-        elif key == 'verdict' or (key in names and values and isinstance(values[0], str)):
-            arrays[key] = pa.array(values, type=pa.string())
-        else:
-            arrays[key] = pa.array(np.asarray(values, dtype=float), type=pa.float64())
-    return pa.table(arrays)
-
-
-def _write_atomic(table: Any, path: Path) -> None:
-    import pyarrow.parquet as pq
-    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
-    pq.write_table(table, tmp)
-    with open(tmp, 'rb') as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def points_table(runs: Any, names: Sequence[str]) -> Any:
-    """Per-point aggregates of the runs table: mean and sd (ddof=1) of each metric over seeds,
-    settling time over the runs that settle, fractions settled and stable."""
-    import pyarrow as pa
-    point_ids = np.asarray(runs.column('point_id').to_numpy())
-    order = np.unique(point_ids)
-    first = {int(p): int(np.flatnonzero(point_ids == p)[0]) for p in order}
-    cols: dict[str, Any] = {'point_id': pa.array(order, type=pa.int64())}
-    for name in names:
-        col = runs.column(name).to_pylist()
-        cols[name] = pa.array([col[first[int(p)]] for p in order],
-                              type=runs.schema.field(name).type)
-    groups = [np.flatnonzero(point_ids == p) for p in order]
-    cols['n_seeds'] = pa.array([len(g) for g in groups], type=pa.int64())
-    for metric in FLOAT_METRICS:
-        v = runs.column(metric).to_numpy()
-        means, sds = [], []
-        for g in groups:
-            vals = v[g]
-            vals = vals[np.isfinite(vals)] if metric == 'settling_time_s' else vals
-            means.append(float(np.mean(vals)) if vals.size else math.nan)
-            sds.append(float(np.std(vals, ddof=1)) if vals.size > 1 else math.nan)
-        cols[f'{metric}_mean'] = pa.array(means, type=pa.float64())
-        cols[f'{metric}_sd'] = pa.array(sds, type=pa.float64())
-    for metric in BOOL_METRICS:
-        v = runs.column(metric).to_numpy(zero_copy_only=False).astype(float)
-        cols[f'fraction_{metric}'] = pa.array([float(np.mean(v[g])) for g in groups],
-                                              type=pa.float64())
-    verdicts = np.asarray(runs.column('verdict').to_pylist())
-    for code in (UNSTABLE, UNDETERMINED):
-        name = VERDICT_NAMES[code]
-        cols[f'fraction_{name}'] = pa.array([float(np.mean(verdicts[g] == name))
-                                             for g in groups], type=pa.float64())
-    return pa.table(cols)
-
-
 # -- engines ----------------------------------------------------------------------------------
 def _chunk_args(chunk: Chunk, base: Scenario, spec: SweepSpec,
                 rows: Sequence[tuple[Any, ...]]) -> tuple[Any, ...]:
@@ -568,7 +501,7 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
             results = ((c, run_chunk(*args, report=task_report(tracker, c.index)))
                        for c, args in tasks)
         for c, cols in results:
-            _write_atomic(_arrow_table(cols, spec.fields), chunk_path(c))
+            write_atomic(arrow_table(cols, spec.fields), chunk_path(c))
             if tracker is not None:
                 tracker.finish(c.index)
     finally:
@@ -584,8 +517,8 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     runs = pa.concat_tables([pq.read_table(chunk_path(c)) for c in chunks])
     runs = runs.take(pa.array(np.argsort(runs.column('run_id').to_numpy(), kind='stable')))
     points = points_table(runs, spec.fields)
-    _write_atomic(runs, out / 'runs.parquet')
-    _write_atomic(points, out / 'points.parquet')
+    write_atomic(runs, out / 'runs.parquet')
+    write_atomic(points, out / 'points.parquet')
     computed = total_runs - resumed_runs
     summary = {
         'spec': spec_json, 'scenario': base.name, 'duration_s': base.duration_s,
