@@ -256,8 +256,11 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
                      + f' | {ratio(key, higher.get(key, False), v)} |')
     same_tables = (_same_tables(tables['current'], tables['base'])
                    if 'base' in tables else None)
-    same_summary = (summaries['current'] == summaries['base'] if 'base' in summaries
-                    else None)
+    same_summary: Any = None
+    if 'base' in summaries:   # True, or the top-level sections that differ
+        cur, bas = summaries['current'], summaries['base']
+        same_summary = cur == bas or sorted(k for k in set(cur) | set(bas)
+                                            if cur.get(k) != bas.get(k))
     b = breakdown
     steps = b['simulate_vehicle_steps_per_s']
     lines += ['', f"where one sweep process's time goes (this tree; the largest chunk of "
@@ -271,7 +274,8 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f"{pools['spawn']['start_s']:.2f} s, warm forkserver "
               f"{pools['forkserver']['start_s']:.2f} s",
               f'sweep tables bit for bit against the base: {same_tables}',
-              f'reproduce summary.json (without timings) equal to the base: {same_summary}']
+              f'reproduce summary.json (without timings) equal to the base: {same_summary} '
+              '(a list: the sections that differ)']
     return dict(sweeps=sweeps, reproduce=repro, breakdown=breakdown, pools=pools,
                 figures=fig, identical_tables=same_tables, identical_summary=same_summary,
                 load_average=[load0, load1], table='\n'.join(lines))
