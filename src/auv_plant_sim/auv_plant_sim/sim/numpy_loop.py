@@ -66,27 +66,8 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
              record: bool | Collection[str] = True,
              seed: int | Sequence[int] | None = None,
              progress: Callable[[float], None] | None = None) -> SimulationResult:
-    """Run ``scenario`` for ``duration_s`` on a batch of identical vehicles.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        What to run.
-    batch_shape : tuple of int
-        Independent copies (different noise draws from one seeded generator).
-    record : bool or collection of str
-        Keep full time histories; False keeps only the final sample. A collection of names
-        keeps only those histories (the others hold the final sample, one row), each at its
-        update rate: sonar-rate variables (:data:`SONAR_RATE`) one row per sonar period,
-        control-rate ones (:data:`CONTROL_RATE`) one per control period, held in between;
-        :meth:`SimulationResult.history` expands them exactly (a sweep's compact memory).
-    seed : int or sequence of int, optional
-        Overrides ``scenario.seed`` (one per batch row:
-        :class:`~auv_plant_sim.plant.sonar.SonarModel`).
-    progress : callable, optional
-        Called with the fraction of the steps done (0 to 1, :data:`PROGRESS_CALLS` times per
-        run); it does not change the results.
-    """
+    """The numpy engine of :func:`auv_plant_sim.sim.engine.simulate`: the same parameters
+    (without ``engine``) and the same result, the batch stepped with the cores' array code."""
     sc = scenario
     plant = sc.plant
     dt = 1.0 / sc.plant_rate_hz
