@@ -85,8 +85,8 @@ def render_claims(summary: Mapping[str, Any]) -> str:
     lines = [f"Ensembles: {e['seeds']} seeds (from {e['first_seed']}) per noisy case, "
              f"{e['window_s']:g} s per run; noise-free cases are deterministic and run once. "
              f"Verdict `yes` when the claim holds in >= {e['yes_fraction']:.0%} of the seeds, "
-             f"`no` at <= {e['no_fraction']:.0%}, else `partly`. The whole `auv-servo reproduce` "
-             f"(pictures, ensembles, robustness, stability): {_timing(e)}.", '',
+             f"`no` at <= {e['no_fraction']:.0%}, else `partly`. The claims' seed ensembles took "
+             f"{_timing(e)}.", '',
              '| figure | paper\'s claim | criterion (per seed) | seeds × window | holds | '
              'ensemble statistics (mean ± sd) | verdict |', '|---|---|---|---|---|---|---|']
     for c in summary['claims']:
@@ -180,7 +180,7 @@ def render_summary(summary: Mapping[str, Any]) -> str:
     """The short summary table: claim, ensemble result, verdict."""
     e = summary['ensemble']
     lines = [f"Over {e['seeds']} seeds × {e['window_s']:g} s per noisy case "
-             f"(`auv-servo reproduce`: {_timing(e)}):", '',
+             f"(the ensembles of `auv-servo reproduce`: {_timing(e)}):", '',
              "| figure | paper's claim | holds (seeds) | ours | verdict |", '|---|---|---|---|---|']
     for c in summary['claims']:
         lines.append(f"| {c['figure']} | {_cell(c['claim'])} | {c['holds_fraction']:.2f} "
