@@ -2,7 +2,9 @@
 
 Subscriptions are raw (CDR bytes, no deserialization). Each message is logged at its
 receive time on the node clock (sim time when ``use_sim_time`` is set, so bags line up
-with ``/clock``) and published-at the sender's DDS source timestamp.
+with ``/clock``) and published-at the sender's DDS source timestamp. An owner in the same
+process may hand the serialized messages of some topics in itself (``fed_topics``,
+:meth:`BagRecorder.fed_queue`): those topics get no subscription.
 """
 
 from __future__ import annotations
@@ -115,6 +117,10 @@ class BagRecorder(Node):
         MCAP chunk compression (``'zstd'`` or ``'none'``).
     include_hidden
         Also record hidden topics with ``--all``.
+    fed_topics
+        Topics whose messages the owner hands in (:meth:`fed_queue`, written by
+        :meth:`drain`) instead of a subscription; recorded once a publisher is discovered,
+        as any other topic.
     node_kwargs
         Passed to :class:`rclpy.node.Node`.
 
@@ -132,7 +138,7 @@ class BagRecorder(Node):
                  include_hidden: bool = False, message_info: bool = True,
                  flush_log_period_s: float | None = FLUSH_LOG_PERIOD_S,
                  flush_bytes: int | None = FLUSH_BYTES, overwrite: bool = False,
-                 **node_kwargs: Any) -> None:
+                 fed_topics: Iterable[str] = (), **node_kwargs: Any) -> None:
         # rclpy.experimental.EventsExecutor cannot deliver MessageInfo (two-argument raw
         # callbacks fail with SystemError); without it publish time = receive time.
         self._message_info = message_info
@@ -157,6 +163,11 @@ class BagRecorder(Node):
         self._include_hidden = include_hidden
         self._depth = depth
         self._subs: dict[str, Any] = {}
+        # topic -> (CDR bytes, publish time [ns]) handed in by the owner, not yet written
+        self._fed: dict[str, list[tuple[bytes, int]]] = {
+            self.resolve_topic_name(t): [] for t in fed_topics}
+        self._order: list[str] = []     # recorded topics, in the order they were added
+        self._fed_added: set[str] = set()
         self._warned: set[str] = set()
         self._closed = False
         self.error: BagError | None = None
@@ -192,8 +203,15 @@ class BagRecorder(Node):
         """Scan the ROS graph for recordable topics immediately."""
         self._discover()
 
+    def fed_queue(self, topic: str) -> list[tuple[bytes, int]] | None:
+        """The list the owner appends ``(CDR bytes, publish time [ns])`` of ``topic`` to
+        (one of ``fed_topics``; None for any other topic). :meth:`drain` writes and empties
+        it once the topic is recorded (a publisher discovered)."""
+        return self._fed.get(self.resolve_topic_name(topic))
+
     def drain(self) -> int:
-        """Write every message waiting in the subscriptions now; return how many.
+        """Write every message waiting in the subscriptions (and the fed queues) now, topic
+        by topic in the order the topics were added; return how many.
 
         For a recorder whose node is on no executor: its owner's loop calls this instead of
         an executor calling back once per message. ``auv-servo run`` in lockstep drains at the
@@ -204,7 +222,22 @@ class BagRecorder(Node):
         """
         record = self._record
         written = 0
-        for topic, sub in list(self._subs.items()):
+        if self.error is not None:
+            return 0
+        subs, fed = self._subs, self._fed
+        for topic in list(self._order):
+            queue = fed.get(topic)
+            if queue is not None:
+                n = len(queue)
+                for data, publish_ns in queue[:n]:
+                    if not record(topic, data, publish_ns):
+                        return written
+                    written += 1
+                del queue[:n]
+                continue
+            sub = subs.get(topic)
+            if sub is None:
+                continue
             handle, msg_type = sub.handle, sub.msg_type
             taken = handle.take_message(msg_type, True)
             while taken is not None:
@@ -262,7 +295,7 @@ class BagRecorder(Node):
         else:
             candidates = [t for t in self._wanted if t in graph]
         for topic in candidates:
-            if topic in self._subs or topic in self._exclude:
+            if topic in self._subs or topic in self._exclude or topic in self._fed_added:
                 continue
             types = graph[topic]
             if len(types) != 1:
@@ -288,6 +321,11 @@ class BagRecorder(Node):
                                    type_hash='' if type_hash == 'INVALID' else type_hash)
         except BagError as exc:
             self._warn_once(topic, f'not recording {topic}: {exc}')
+            return
+        self._order.append(topic)
+        if topic in self._fed:
+            self._fed_added.add(topic)
+            self.get_logger().info(f'recording {topic} [{type_name}] (handed in)')
             return
         record = self._record
 

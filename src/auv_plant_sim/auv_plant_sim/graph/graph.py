@@ -32,6 +32,7 @@ from auv_msgs_util.namespaces import namespace_prefix
 from auv_msgs_util.ros_domain import describe_foreign, foreign_publishers
 from auv_msgs_util.rosbag2_mcap import BagError
 from auv_plant_sim.scenario.model import Scenario
+from auv_plant_sim.graph.delivery import deliver_in_process
 from auv_plant_sim.graph.fleet import vehicle_namespaces, vehicle_scenarios
 from auv_plant_sim.graph.setup import (direct_time_source, graph_topics, make_executor,
                                        node_overrides, owned_topics, to_parameter)
@@ -40,7 +41,8 @@ from auv_plant_sim.graph.args import STALL_TIMEOUT_S  # auv-servo run --help sho
 from auv_sonar_servo.range_estimator_node import RangeEstimatorNode
 from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNode
 
-__all__ = ['SIDE_NODES_THREAD', 'DIRECT_TIME', 'BRIDGE_TAP', 'RECORDER_DRAIN', 'STALL_TIMEOUT_S',
+__all__ = ['SIDE_NODES_THREAD', 'DIRECT_TIME', 'BRIDGE_TAP', 'RECORDER_DRAIN', 'DIRECT_DELIVERY',
+           'STALL_TIMEOUT_S',
            'GraphError',
            'ForeignPublisherError',
            'Vehicle', 'Graph']
@@ -64,6 +66,13 @@ BRIDGE_TAP = True
 # send time (on the executor: at whatever /clock its callback happened to run). False: the
 # recorder on the graph's executor (the path before, kept for benchmarks/bench_graph.py).
 RECORDER_DRAIN = True
+# True: on sim time (with DIRECT_TIME) the graph's own topics reach the graph's own nodes
+# and the recorder inside the publisher's call (auv_plant_sim.graph.delivery): each message
+# serialized once, and only when the recorder or a subscriber in another process takes it;
+# the middleware carries only what another process subscribes to. The lockstep waits for
+# nothing in flight, and a control tick runs the timers due at it before the recorder drains.
+# False: every message through the middleware (the path before, for bench_run_record.py).
+DIRECT_DELIVERY = True
 
 
 class GraphError(RuntimeError):
@@ -132,11 +141,14 @@ class Graph:
         self.plant, self.estimator, self.controller = (first.plant, first.estimator,
                                                        first.controller)
         self.recorder = None
+        # the graph's own topics delivered in-process (DIRECT_DELIVERY), the recorder fed
+        self.direct = sim_time and DIRECT_DELIVERY and DIRECT_TIME and RECORDER_DRAIN
         if record_dir is not None:
             from auv_msgs_util.recorder import BagRecorder
             self.recorder = BagRecorder(
                 record_dir, topics=list(self.topics), context=context,
                 message_info=(executor != 'events'),
+                fed_topics=self.owned_topics if self.direct else (),
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
         self.stall_timeout_s = STALL_TIMEOUT_S
         self.bridge = None
@@ -147,14 +159,24 @@ class Graph:
                 host=foxglove[0], port=foxglove[1], context=context,
                 max_rate_hz=foxglove[2] if len(foxglove) > 2 else DEFAULT_MAX_RATE_HZ,
                 parameter_overrides=[Parameter('use_sim_time', value=sim_time)])
-            for pub in [p for n in self.nodes.values() for p in n.publishers]:
-                if BRIDGE_TAP and pub.topic_name in self.owned_topics:
-                    self.bridge.tap(pub)   # no subscription in this process: forwarded as sent
         if sim_time and DIRECT_TIME:   # the runner sets every in-process node's time
             for node in self.all_nodes():
                 listener = direct_time_source(node) if node is not self.plant else None
                 if listener is not None:
                     self.plant.clock_listeners.append(listener)
+        # timers of the servo nodes, run at a control tick before the recorder drains
+        self._timers: list[Any] = []
+        if self.direct:
+            recorder = self.recorder
+            deliver_in_process(self.nodes.values(), self.owned_topics,
+                               recorder.fed_queue if recorder is not None else lambda t: None)
+            self._timers = [t for n in self.nodes.values() for t in n.timers
+                            if t.clock is n.get_clock() and n.get_clock().ros_time_is_active]
+            self._flushes = 0     # tasks run by _flush_executor
+        if self.bridge is not None:   # after delivery: the bridge wraps the delivering publish
+            for pub in [p for n in self.nodes.values() for p in n.publishers]:
+                if BRIDGE_TAP and pub.topic_name in self.owned_topics:
+                    self.bridge.tap(pub)   # no subscription in this process: forwarded as sent
         self.executor = make_executor(executor, context)
         # the recorder drained by step_sim, on no executor (RECORDER_DRAIN)
         self.drained = self.recorder if (sim_time and RECORDER_DRAIN) else None
@@ -329,12 +351,20 @@ class Graph:
             # /clock moves one control period (the fastest timer in the graph) at a time, so
             # no timer is ever skipped; the controllers' timers then send their commands.
             commands = [v.plant.commands_received + 1 for v in self.vehicles]
+            if self._timers:
+                self._flush_executor()
             clock.publish_clock_now()
             for v, count in zip(self.vehicles, commands):
                 plant = v.plant
                 if plant.commands_received < count:
                     self.spin_until(lambda: plant.commands_received >= count,
                                     'the propeller command at the plant' + self._where(v))
+            if self._timers:
+                # the other timers due at this /clock (diagnostics) run at it, before the drain
+                timers = self._timers
+                if any(t.is_ready() for t in timers):
+                    self.spin_until(lambda: not any(t.is_ready() for t in timers),
+                                    'the timers due at this /clock')
         if self.drained is not None and (control_tick or clock.step_count == 0):
             # everything sent up to this /clock (t = 0: the runner's first), logged at it:
             # never before its send time and less than one control period after it
@@ -345,6 +375,17 @@ class Graph:
             plant = v.plant
             plant.integrate()
             plant.sim_time_ns = int(round(plant.step_count * plant.dt * 1e9))
+
+    def _on_sentinel(self) -> None:
+        self._flushes += 1
+
+    def _flush_executor(self) -> None:
+        # Run what the executor still has queued from the last tick before /clock moves: the
+        # EventsExecutor re-evaluates its timers after dispatching them, and a re-evaluation
+        # left queued until after the next /clock would dispatch a due timer twice.
+        target = self._flushes + 1
+        self.executor.create_task(self._on_sentinel)   # queued behind the rest
+        self.spin_until(lambda: self._flushes >= target, 'the executor to run its queue')
 
     def _where(self, vehicle: Vehicle) -> str:
         return '' if vehicle.namespace == '/' else f' of {vehicle.namespace}'
