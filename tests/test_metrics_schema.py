@@ -167,3 +167,57 @@ def test_run_and_analyze_use_the_schema_names(tmp_path):
     for section in doc['bags']:
         assert set(section) <= set(reported('analyze'))
         assert {'late_propeller_std_rad_s', 'propeller_tv_rad_s', 'late_p2p_m'} <= set(section)
+
+
+@pytest.mark.pure
+def test_saturation_fraction_of_a_hand_worked_command():
+    # the synthetic command over the control ticks 1..39 of 41 samples (none at 0 and at the
+    # end): 300 at ticks 1..19, then 110 at the 10 even ticks 20..38 and 90 at the 10 odd ones
+    t, x, n, dt, _ = _synthetic()
+    kw = dict(setpoint=0.0, initial=-1.0, window_s=LATE_WINDOW_S, control_div=1,
+              control_period_s=dt, has_estimator=False)
+    for limit, want in ((300.0, 19 / 39), (110.0, 29 / 39), (math.nextafter(110.0, 200.0),
+                                                            19 / 39),
+                        (90.0, 1.0), (math.inf, 0.0)):
+        assert run_metrics(t, x, n, x, max_propeller_speed=limit, **kw)[
+            'saturation_fraction'] == want, limit
+        # a reverse command saturates alike (|n|)
+        assert run_metrics(t, x, -n, x, max_propeller_speed=limit, **kw)[
+            'saturation_fraction'] == want, limit
+    assert run_metrics(t, x, n, x, **kw)['saturation_fraction'] == 0.0   # no limit given
+    # every second tick a control tick: 2..38, 300 at 2..18 (9 of 19), 110 at 20..38 (10)
+    kw['control_div'] = 2
+    assert run_metrics(t, x, n, x, max_propeller_speed=300.0, **kw)[
+        'saturation_fraction'] == 9 / 19
+    assert run_metrics(t, x, n, x, max_propeller_speed=110.0, **kw)[
+        'saturation_fraction'] == 1.0
+    # a batch with one limit per run gives each run's value
+    batch = run_metrics(t, np.stack([x] * 3), np.stack([n, -n, n]), np.stack([x] * 3),
+                        max_propeller_speed=np.array([300.0, 110.0, math.inf]), **kw)
+    assert batch['saturation_fraction'].tolist() == [9 / 19, 1.0, 0.0]
+
+
+@pytest.mark.pure
+def test_sweep_saturation_column_is_each_points_own_limit(tmp_path):
+    # a swept controller limit is one per point: each run's column is the count of its
+    # control ticks (sim.tick.control_due) with |n| at that point's limit, from a single run
+    from auv_plant_sim.scenario.model import load_scenario
+    from auv_plant_sim.scenario.overrides import apply_overrides
+    from auv_plant_sim.sim.tick import control_due
+    limits = (120.0, 400.0)
+    spec = SweepSpec(scenario='paper_step', grid=(('controller.max_propeller_speed', limits),),
+                     seeds=2, duration_s=6.0, window_s=2.0)
+    sweep(spec, tmp_path, plots=False)
+    rows = pq.read_table(tmp_path / 'runs.parquet').to_pylist()
+    base = load_scenario('paper_step').replace(duration_s=6.0)
+    seen = []
+    for row in rows:
+        limit = row['controller.max_propeller_speed']
+        res = simulate(apply_overrides(base, {'controller.max_propeller_speed': limit}),
+                       seed=row['seed'])
+        steps = res.t.size - 1
+        ticks = [k for k in range(res.t.size) if control_due(k, steps, base.control_div)]
+        at = sum(abs(float(res.n[k])) >= limit for k in ticks)
+        assert row['saturation_fraction'] == at / len(ticks), row
+        seen.append(at)
+    assert min(seen) < max(seen)     # the lower limit saturates more ticks

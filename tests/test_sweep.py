@@ -369,11 +369,16 @@ def test_batch_metrics_equal_the_runs_one_at_a_time_bitwise():
     x_est[5, :37] = np.nan
     x_est[6, 500:510] = np.nan
     x_est[7] = np.nan
+    n[8, 500:900] = np.where(n[8, 500:900] < 0, -60.0, 60.0)    # at the limit below
     kw = dict(setpoint=-2.0, initial=-5.048, window_s=3.0, control_div=5,
               control_period_s=0.05, has_estimator=True)
-    batch = run_metrics(t, x, n, x_est, **kw)
+    # the command limit one per run (saturation_fraction), 60 rad/s for row 8
+    limits = np.array([40.0, 60.0, 80.0, math.inf, 50.0, 60.0, 70.0, 45.0, 60.0])
+    batch = run_metrics(t, x, n, x_est, max_propeller_speed=limits, **kw)
+    assert 0 < batch['saturation_fraction'][8] < 1 and batch['saturation_fraction'][3] == 0
     for i in range(x.shape[0]):
-        one = run_metrics(t, x[i].copy(), n[i].copy(), x_est[i].copy(), **kw)
+        one = run_metrics(t, x[i].copy(), n[i].copy(), x_est[i].copy(),
+                          max_propeller_speed=float(limits[i]), **kw)
         for key, value in one.items():
             got = batch[key][i]
             assert np.array_equal(np.float64(got), np.float64(value), equal_nan=True) and \
@@ -561,7 +566,8 @@ def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
         m = run_metrics(res.t, res.x, res.n, res.x_est, float(res.setpoint[-1]),
                         sc.initial_position_m - sc.sonar.target_position, 2.0, control_div,
                         1.0 / sc.control_rate_hz, True, noise_std=sc.position_noise_std,
-                        setpoints=sc.setpoint_history)
+                        setpoints=sc.setpoint_history,
+                        max_propeller_speed=sc.controller.max_propeller_speed)
         for key, value in m.items():
             got = row[key]
             if key == 'verdict':        # the table holds the verdict's name

@@ -113,6 +113,9 @@ QUANTITIES: tuple[Quantity, ...] = (
              ('sweep',)),
     Quantity('failsafe_time_s', 's', 'float', 'time the controller spent in failsafe',
              ('sweep', 'analyze')),
+    Quantity('saturation_fraction', '1', 'float', 'fraction of the control ticks whose '
+             "command is at the controller's limit, |n| >= max_propeller_speed",
+             ('sweep',)),
     Quantity('amplitude_first_m', 'm', 'float',
              'peak-to-peak position over the first of the verdict windows', ('sweep', 'ensemble')),
     Quantity('amplitude_last_m', 'm', 'float',

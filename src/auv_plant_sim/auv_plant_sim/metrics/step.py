@@ -369,6 +369,38 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     return out
 
 
+def saturation_fraction(command: ArrayLike, limit: ArrayLike) -> Any:
+    """Fraction [1] of the command samples at the command limit: ``|command| >= limit``.
+
+    The rule of the run metric ``saturation_fraction`` (:mod:`auv_plant_sim.metrics.schema`):
+    the controller clips its command to exactly ``+-limit``, so a command at the limit is
+    counted; a NaN command is not.
+
+    Parameters
+    ----------
+    command : array_like, shape (C,) or (..., C)
+        The command at each control tick [rad/s] (a batch of runs along the leading axes).
+    limit : float or array_like, shape (...)
+        The controller's command limit ``max_propeller_speed`` [rad/s] (inf: never at it); for
+        a batch, one per run allowed.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        The count over ``C``, in [0, 1]; NaN when ``C`` is 0. For a batch an array of shape
+        ``(...)``, equal bit for bit to the runs one at a time (an integer count over ``C``).
+    """
+    c = np.asarray(command, dtype=float)
+    lim = np.asarray(limit, dtype=float)
+    size = c.shape[-1]
+    if c.ndim == 1:
+        at = int(np.count_nonzero(np.abs(c) >= float(lim)))
+        return at / size if size else math.nan
+    at_limit = np.abs(c) >= (lim[..., None] if lim.ndim else lim)
+    counts = np.count_nonzero(at_limit, axis=-1)
+    return counts / size if size else np.full(c.shape[:-1], math.nan)
+
+
 def format_settling(metrics: dict[str, Any], unit: str = 'm') -> str:
     """``'8.05 s (band +-0.176 m: noise floor, 2 sigma of sensor noise)'`` for a metrics table.
 

@@ -63,7 +63,8 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.metrics.schema import LATE_WINDOW_S, schema_metrics
-from auv_plant_sim.metrics.step import SETTLING_RULE, Setpoints, step_response_metrics
+from auv_plant_sim.metrics.step import (SETTLING_RULE, Setpoints, saturation_fraction,
+                                        step_response_metrics)
 from auv_plant_sim.scenario.model import Scenario, load_scenario
 from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.sim.result import SimulationResult
@@ -182,7 +183,8 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
                 control_period_s: float, has_estimator: bool,
                 noise_std: float = 0.0,
                 setpoints: Setpoints | None = None,
-                late_window_s: float | None = None) -> dict[str, Any]:
+                late_window_s: float | None = None,
+                max_propeller_speed: Any = math.inf) -> dict[str, Any]:
     """Metrics and verdicts of one run from its histories (positions in the target frame, m;
     ``n`` in rad/s), as documented in the module docstring, by the sweep's names of the
     run-metrics schema (:func:`~auv_plant_sim.metrics.schema.schema_metrics`).
@@ -190,9 +192,15 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     ``window_s`` [s] is the verdict's window and, unless ``late_window_s`` [s] is given, the
     late window of ``late_p2p_m`` and ``late_propeller_std_rad_s``.
 
+    ``saturation_fraction`` [1] is the fraction of the control ticks (every ``control_div``
+    plant ticks, the first one period in, none at the final sample) at which
+    ``|n| >= max_propeller_speed`` [rad/s], the controller's command limit (inf, the default:
+    0; :func:`~auv_plant_sim.metrics.step.saturation_fraction`).
+
     ``x``, ``n`` and ``x_est`` of shape ``(..., T)`` are a batch of runs: every value is then
     an array of shape ``(...)``, equal bit for bit to the runs one at a time (each reduction
-    is over the contiguous time axis, as for one run).
+    is over the contiguous time axis, as for one run); ``max_propeller_speed`` may then be one
+    per run, shape ``(...)``.
     """
     batch = np.ndim(x) > 1
     if batch:
@@ -208,8 +216,9 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     verdict = v.code if batch else int(v.code)
     stable = verdict == STABLE
     shape = np.shape(x)[:-1]
-    ticks = np.arange(t.size)
-    control = (ticks % control_div == 0) & (ticks > 0) & (ticks < t.size - 1)
+    # the control ticks (sim.tick.control_due): a strided view, no copy
+    control = slice(control_div, max(t.size - 1, 0), control_div)
+    saturation = saturation_fraction(n[..., control], max_propeller_speed)
     settling = m['settling_time_s']
     if batch:
         rmse = np.full(shape, math.nan)
@@ -252,7 +261,7 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
         'sweep', m, settling_time_s=settling, estimator_rmse_m=rmse, failsafe_time_s=failsafe,
         amplitude_first_m=amps[0], amplitude_last_m=amps[-1],
         decay_ratio=v.decay_ratio if batch else float(v.decay_ratio),
-        settled=settled, stable=stable, verdict=verdict,
+        saturation_fraction=saturation, settled=settled, stable=stable, verdict=verdict,
         period_s=v.period_s if batch else float(v.period_s),
         suggest_duration_s=v.suggest_duration_s if batch else float(v.suggest_duration_s),
         suggest_window_s=v.suggest_window_s if batch else float(v.suggest_window_s))
@@ -329,6 +338,8 @@ def chunk_columns(res: SimulationResult, names: Sequence[str],
         blocks = [(slice(j, j + 1), slice(p0, min(p0 + METRICS_BLOCK_RUNS, n_p)))
                   for j in range(n_s) for p0 in range(0, n_p, METRICS_BLOCK_RUNS)]
     t_size = res.t.size
+    # the controller's command limit per run (a swept controller field is one per point)
+    limit = np.broadcast_to(np.asarray(sc.controller.max_propeller_speed, dtype=float), shape)
     vehicle = {name: np.moveaxis(getattr(res, name), 0, -1) for name in METRIC_HISTORIES}
     held = {name: d for name in METRIC_HISTORIES if (d := res.every.get(name, 1)) != 1}
     per_run: dict[str, np.ndarray] = {}
@@ -343,7 +354,8 @@ def chunk_columns(res: SimulationResult, names: Sequence[str],
         m = run_metrics(res.t, runs('x'), runs('n'), runs('x_est'), setpoint, initial,
                         window_s, control_div, 1.0 / sc.control_rate_hz,
                         sc.estimator is not None, noise_std=noise_std,
-                        setpoints=sc.setpoint_history)
+                        setpoints=sc.setpoint_history,
+                        max_propeller_speed=limit[js, ps].reshape(-1))
         for key, value in m.items():
             if key not in per_run:
                 per_run[key] = np.empty(shape, dtype=np.asarray(value).dtype)
