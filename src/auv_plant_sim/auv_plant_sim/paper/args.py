@@ -66,6 +66,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'{ROBUST_WINDOW_S:g})')
     parser.add_argument('--no-claims', action='store_true',
                         help='only the single-seed cases and figures, no ensembles')
+    parser.add_argument('--jobs', metavar='N', type=int, default=0,
+                        help='processes for the figure runs, the ensembles and each '
+                             'beyond-the-paper run (default and 0: one per core; 1: all in '
+                             'this process); the summary is the same whatever N')
     parser.add_argument('--beyond-seeds', metavar='N', type=int, default=32,
                         help='seeds of the "beyond the paper" ensembles run without --cases '
                              '(default 32; 0 skips them)')

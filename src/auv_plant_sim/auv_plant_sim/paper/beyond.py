@@ -11,6 +11,7 @@ below (the shipped ``config/scenarios/beyond_*.yaml`` carry the same values).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -23,6 +24,7 @@ from auv_plant_sim.scenario.model import Scenario
 from auv_plant_sim.sim.result import SimulationResult
 from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.paper.cases import FT, KF_FAST_Q, paper_filter, paper_scenario
+from auv_plant_sim.paper.parallel import Task, TaskPool
 
 #: Length of every beyond-the-paper run [s].
 WINDOW_S = 120.0
@@ -116,9 +118,34 @@ def summary(stats: dict[str, Any]) -> dict[str, float]:
     }
 
 
+#: The histories the ensembles keep (their :func:`ensemble_stats` and figures read these).
+ENSEMBLE_RECORD = ('x', 'n')
+#: The histories the deterministic observer runs keep (final error, true mismatch, d_hat).
+OBSERVER_RECORD = ('x', 'xdot', 'd_hat')
+
+
+def numpy_reason(scenario: Scenario, record: tuple[str, ...] = ENSEMBLE_RECORD) -> str | None:
+    """Why :func:`run` takes the numpy path for ``scenario`` (the feature
+    :func:`~auv_plant_sim.sim.compiled.unsupported` names), None when it compiles it."""
+    from auv_plant_sim.sim import compiled   # imports numba: only when a run is planned
+    return compiled.unsupported(scenario, record)
+
+
+def run(scenario: Scenario, batch_shape: tuple[int, ...] = (),
+        record: tuple[str, ...] = ENSEMBLE_RECORD, seed: int | None = None) -> SimulationResult:
+    """``simulate(scenario, batch_shape, seed=seed)`` keeping only the ``record`` histories,
+    through the compiled loop where it runs ``scenario`` (:func:`numpy_reason`), else the
+    numpy path; those histories expanded to every plant tick, the same values bit for bit as
+    ``record=True`` (the others hold their final sample)."""
+    engine = 'numpy' if numpy_reason(scenario, record) else 'compiled'
+    r = simulate(scenario, batch_shape, record=record, seed=seed, engine=engine)
+    expanded: dict[str, Any] = {k: r.history(k) for k in r.every}
+    return dataclasses.replace(r, every={}, **expanded)
+
+
 def run_ensemble(scenario: Scenario, seeds: int, seed: int = 1) -> dict[str, Any]:
     """Simulate ``scenario`` on ``seeds`` noise draws and return its :func:`ensemble_stats`."""
-    return ensemble_stats(simulate(scenario, (seeds,), seed=seed))
+    return ensemble_stats(run(scenario, (seeds,), seed=seed))
 
 
 def retrim_time(result: SimulationResult, t_step: float, band_ft: float = 0.05) -> float:
@@ -133,37 +160,85 @@ def _round(v: float, digits: int = 4) -> float | None:
     return round(float(v), digits) if math.isfinite(v) else None
 
 
-def evidence(seeds: int = 32, progress: bool = False) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Run every beyond-the-paper case; return (summary dict, results for the figures)."""
+#: Run of :func:`plan`: (scenario, batch shape, histories kept, seed or None).
+RunArgs = tuple[Scenario, tuple[int, ...], tuple[str, ...], 'int | None']
+
+
+def _lag_runs() -> list[tuple[str, Scenario]]:
+    fixed = dict(LAG_CONTROLLER, thruster_tau_adaptive=False)
+    return [('paper_tau_0.2', noisy_case(0.2)), ('paper_tau_1.0', noisy_case(1.0)),
+            *[(f'compensated_tau_{tau}', noisy_case(tau, **LAG_CONTROLLER))
+              for tau in (0.5, 1.0, 2.0, 3.0)],
+            *[(f'fixed_tau_hat_tau_{tau}', noisy_case(tau, **fixed)) for tau in (0.5, 2.0)]]
+
+
+def _observer_runs() -> list[tuple[str, dict[str, Any]]]:
+    return [('paper_no_integral', dict(lambda2=0.0)),
+            ('observer_no_integral', OBSERVER_CONTROLLER),
+            ('paper_no_integral_eta_half', dict(lambda2=0.0, eta=0.5 * FT)),
+            ('observer_no_integral_eta_half', dict(OBSERVER_CONTROLLER, eta=0.5 * FT))]
+
+
+def _current_step_runs() -> list[tuple[str, dict[str, Any]]]:
+    return [('paper_integral', {}), ('observer_integral', OBSERVER_CONTROLLER | {'lambda2': 1.0}),
+            ('observer_no_integral', OBSERVER_CONTROLLER)]
+
+
+def plan(seeds: int, window_s: float = WINDOW_S) -> dict[str, RunArgs]:
+    """Every run of :func:`evidence` by its key in the figures' results: the arguments of
+    :func:`run` (``window_s`` [s] long; the current steps at half of it)."""
+    from auv_plant_sim.scenario.model import load_scenario
+    runs: dict[str, RunArgs] = {}
+    for key, sc in _lag_runs():
+        runs[key] = (sc.replace(duration_s=window_s), (seeds,), ENSEMBLE_RECORD, None)
+    for key, ctl in _observer_runs():
+        runs[key] = (fig3_case(**ctl).replace(duration_s=window_s), (), OBSERVER_RECORD, None)
+    for key, ctl in _current_step_runs():
+        runs[f'current_step_{key}'] = (current_step_case(window_s / 2.0, **ctl).replace(
+            duration_s=window_s), (), ('x',), None)
+    for key, ctl in [('paper', {}), ('low_chatter', LOW_CHATTER_CONTROLLER)]:
+        runs[f'chatter_{key}'] = (noisy_case(0.0, **ctl).replace(duration_s=window_s),
+                                  (seeds,), ENSEMBLE_RECORD, None)
+    for key, name in CHATTER_20HZ_CASES:
+        runs[f'chatter_20hz_{key}'] = (load_scenario(name).replace(duration_s=window_s),
+                                       (seeds,), ENSEMBLE_RECORD, 1)
+    return runs
+
+
+def submit(seeds: int, pool: TaskPool, window_s: float = WINDOW_S) -> dict[str, Task[Any]]:
+    """Queue every run of :func:`plan` on ``pool``: the numpy path's first (the longest,
+    :func:`numpy_reason`), each group in :func:`plan`'s order."""
+    runs = plan(seeds, window_s)
+    order = sorted(runs, key=lambda k: numpy_reason(runs[k][0], runs[k][2]) is None)
+    return {key: pool.submit(run, *runs[key]) for key in order}
+
+
+def evidence(seeds: int = 32, progress: bool = False, *, pool: TaskPool | None = None,
+             window_s: float = WINDOW_S,
+             tasks: dict[str, Task[Any]] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Run every beyond-the-paper case of ``seeds`` seeds for ``window_s`` [s]; return
+    (summary dict, results for the figures). The runs go on ``pool`` (default: this process),
+    or are ``tasks`` that :func:`submit` queued with the same arguments."""
     def say(msg: str) -> None:
         if progress:
             import sys
             print(msg, file=sys.stderr, flush=True)
 
-    out: dict[str, Any] = {'seeds': seeds, 'window_s': WINDOW_S}
+    if tasks is None:
+        tasks = submit(seeds, TaskPool(1) if pool is None else pool, window_s)
+    out: dict[str, Any] = {'seeds': seeds, 'window_s': window_s}
     res: dict[str, Any] = {}
     # 1. Thruster lag (Fig. 6 setting).
     lag: dict[str, Any] = {}
-    fixed = dict(LAG_CONTROLLER, thruster_tau_adaptive=False)
-    for key, sc in [('paper_tau_0.2', noisy_case(0.2)), ('paper_tau_1.0', noisy_case(1.0)),
-                    *[(f'compensated_tau_{tau}', noisy_case(tau, **LAG_CONTROLLER))
-                      for tau in (0.5, 1.0, 2.0, 3.0)],
-                    *[(f'fixed_tau_hat_tau_{tau}', noisy_case(tau, **fixed))
-                      for tau in (0.5, 2.0)]]:
-        r = simulate(sc, (seeds,))
+    for key, _ in _lag_runs():
+        r = res[key] = tasks[key].result()
         lag[key] = summary(ensemble_stats(r))
-        res[key] = r
         say(f'beyond: {key}')
     out['thruster_lag'] = lag
     # 2. Disturbance observer (Fig. 3 setting, perfect state, deterministic).
     obs: dict[str, Any] = {}
-    for key, ctl in [('paper_no_integral', dict(lambda2=0.0)),
-                     ('observer_no_integral', OBSERVER_CONTROLLER),
-                     ('paper_no_integral_eta_half', dict(lambda2=0.0, eta=0.5 * FT)),
-                     ('observer_no_integral_eta_half', dict(OBSERVER_CONTROLLER, eta=0.5 * FT))]:
-        r = fig3_case(**ctl)
-        r = simulate(r)
-        res[key] = r
+    for key, _ in _observer_runs():
+        r = res[key] = tasks[key].result()
         entry = {'final_error_ft': _round((r.x[-1] - r.scenario.setpoint_m) / FT)}
         if r.scenario.controller.observer_on:
             d_true = true_mismatch(r)
@@ -175,40 +250,50 @@ def evidence(seeds: int = 32, progress: bool = False) -> tuple[dict[str, Any], d
                 r.t[outside[-1]] if len(outside) else 0.0, 2)
         obs[key] = entry
         say(f'beyond: {key}')
-    for key, ctl in [('paper_integral', {}), ('observer_integral', OBSERVER_CONTROLLER | {
-            'lambda2': 1.0}), ('observer_no_integral', OBSERVER_CONTROLLER)]:
-        r = simulate(current_step_case(**ctl))
-        obs[f'current_step_{key}_retrim_s'] = _round(retrim_time(r, 60.0), 2)
-        res[f'current_step_{key}'] = r
+    for key, _ in _current_step_runs():
+        r = res[f'current_step_{key}'] = tasks[f'current_step_{key}'].result()
+        obs[f'current_step_{key}_retrim_s'] = _round(retrim_time(r, window_s / 2.0), 2)
     out['observer'] = obs
     # 3. Chatter (Fig. 5 setting, no lag).
     chat: dict[str, Any] = {}
-    for key, ctl in [('paper', {}), ('low_chatter', LOW_CHATTER_CONTROLLER)]:
-        r = simulate(noisy_case(0.0, **ctl), (seeds,))
+    for key in ('paper', 'low_chatter'):
+        r = res[f'chatter_{key}'] = tasks[f'chatter_{key}'].result()
         chat[key] = summary(ensemble_stats(r))
-        res[f'chatter_{key}'] = r
         say(f'beyond: chatter {key}')
     out['chatter'] = chat
-    out['chatter_20hz'] = chatter_20hz(seeds, res)
+    runs20 = {key: tasks[f'chatter_20hz_{key}'].result() for key, _ in CHATTER_20HZ_CASES}
+    res.update({f'chatter_20hz_{key}': r for key, r in runs20.items()})
+    out['chatter_20hz'] = chatter_20hz_summary(seeds, runs20, window_s)
     say('beyond: chatter at 20 Hz')
     # 4. The stability maps are `auv-servo sweep` runs (docs/beyond_the_paper.md).
     return out, res
+
+
+#: The 20 Hz chatter pair: key -> shipped scenario (``config/scenarios``).
+CHATTER_20HZ_CASES = (('paper', 'paper_step'), ('low_chatter', 'beyond_low_chatter'))
 
 
 def chatter_20hz(seeds: int, res: dict[str, Any] | None = None,
                  duration_s: float = WINDOW_S) -> dict[str, Any]:
     """The low-chatter trade-off at the graph's 20 Hz: ``paper_step`` against
     ``beyond_low_chatter`` (``config/scenarios``) on the same ``seeds`` noise draws for
-    ``duration_s`` [s]: each one's :func:`summary`, the ratios of the ensemble means (late p2p,
-    propeller std) and the fraction of paired seeds in which low-chatter control has the
-    larger late p2p."""
+    ``duration_s`` [s]: :func:`chatter_20hz_summary` of their runs (kept in ``res`` as
+    ``chatter_20hz_<key>`` when given)."""
     from auv_plant_sim.scenario.model import load_scenario
-    stats = {}
-    for key, name in [('paper', 'paper_step'), ('low_chatter', 'beyond_low_chatter')]:
-        r = simulate(load_scenario(name).replace(duration_s=duration_s), (seeds,), seed=1)
-        stats[key] = ensemble_stats(r)
-        if res is not None:
-            res[f'chatter_20hz_{key}'] = r
+    runs = {key: run(load_scenario(name).replace(duration_s=duration_s), (seeds,), seed=1)
+            for key, name in CHATTER_20HZ_CASES}
+    if res is not None:
+        res.update({f'chatter_20hz_{key}': r for key, r in runs.items()})
+    return chatter_20hz_summary(seeds, runs, duration_s)
+
+
+def chatter_20hz_summary(seeds: int, runs: dict[str, SimulationResult],
+                         duration_s: float) -> dict[str, Any]:
+    """The 20 Hz trade-off of the runs ``{'paper': ..., 'low_chatter': ...}`` of ``seeds``
+    seeds for ``duration_s`` [s]: each one's :func:`summary`, the ratios of the ensemble means
+    (late p2p, propeller std) and the fraction of paired seeds in which low-chatter control
+    has the larger late p2p."""
+    stats = {key: ensemble_stats(r) for key, r in runs.items()}
     p2p = {k: v['late_p2p_ft'] for k, v in stats.items()}
     rpm = {k: v['late_rpm_std'] for k, v in stats.items()}
     return {

@@ -26,6 +26,7 @@ from auv_plant_sim.paper.cases import (PAPER_CASES, SEED, SUMMARY_KEYS, summariz
                                        validate_cases)
 from auv_plant_sim.paper.figures import draw_figures
 from auv_plant_sim.paper.judge import judge
+from auv_plant_sim.paper.parallel import TaskPool, resolve_jobs
 from auv_plant_sim.paper.args import (ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, ROBUST_SEEDS,
                                       ROBUST_WINDOW_S)
 
@@ -40,7 +41,8 @@ def full_run(sc: Scenario) -> SimulationResult:
     if compiled.unsupported(sc, names) is not None:
         return simulate(sc)
     res = simulate(sc, record=names, engine='compiled')
-    return dataclasses.replace(res, every={}, **{k: res.history(k) for k in res.every})
+    expanded: dict[str, Any] = {k: res.history(k) for k in res.every}
+    return dataclasses.replace(res, every={}, **expanded)
 
 
 def check_ensemble_options(seeds: int, window_s: float, robust_seeds: int,
@@ -67,7 +69,7 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
               window_s: float = ENSEMBLE_WINDOW_S,
               robust_seeds: int = ROBUST_SEEDS,
               robust_window_s: float = ROBUST_WINDOW_S,
-              beyond_seeds: int = 0) -> dict[str, Any]:
+              beyond_seeds: int = 0, jobs: int | None = 1) -> dict[str, Any]:
     """Run the paper cases, write the figures and ``summary.json`` into ``out_dir``.
 
     Returns the summary ``{"cases": {name: {...}}, ...}`` also written to ``summary.json``:
@@ -77,44 +79,63 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
     ``robust_seeds`` per robustness variant, 0 = none, for ``robust_window_s`` [s]); with
     ``beyond_seeds > 0`` also the "beyond the paper" ensembles of that many seeds
     (:func:`auv_plant_sim.paper.beyond.evidence`) under ``"beyond_the_paper"``, with their figures.
+    ``jobs`` processes run the figure runs, the judgement and each beyond-the-paper run
+    (:class:`~auv_plant_sim.paper.parallel.TaskPool`; 1: all in this process, None or 0: one
+    per core); the summary is the same whatever ``jobs``, but for the ensemble's
+    ``wall_time_s``, ``cpu_time_s`` (this process's and the finished tasks') and
+    ``load_average_1min``.
     """
     names = validate_cases(cases)
     check_ensemble_options(seeds, window_s, robust_seeds, robust_window_s)
+    jobs = resolve_jobs(jobs)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     wall, cpu = time.perf_counter(), time.process_time()
-    results: dict[str, SimulationResult] = {}
-    for i, name in enumerate(names, start=1):
-        start = time.perf_counter()
-        results[name] = full_run(PAPER_CASES[name])
+    run_claims = claims and names == list(PAPER_CASES)
+    pool = TaskPool(jobs if run_claims or beyond_seeds > 0 else 1)
+
+    def say(text: str) -> None:
         if progress:
-            print(f'[{i}/{len(names)}] {name}: {time.perf_counter() - start:.1f} s',
-                  file=sys.stderr, flush=True)
-    summary: dict[str, Any] = {'cases': {name: summarize(r) for name, r in results.items()}}
-    if plots:
-        for path in draw_figures(results, out_dir):
-            if progress:
-                print(f'wrote {path}', file=sys.stderr, flush=True)
-    if claims and names == list(PAPER_CASES):
-        def say(text: str) -> None:
-            if progress:
-                print(f'{text} ({time.perf_counter() - wall:.0f} s so far)', file=sys.stderr,
-                      flush=True)
-        judged = judge(PAPER_CASES, seeds=seeds, window_s=float(window_s),
-                                    robust_seeds=robust_seeds,
-                                    robust_window_s=float(robust_window_s), first_seed=SEED,
-                                    progress=say)
-        judged['ensemble']['wall_time_s'] = round(time.perf_counter() - wall, 1)
-        judged['ensemble']['cpu_time_s'] = round(time.process_time() - cpu, 1)
-        judged['ensemble']['load_average_1min'] = round(os.getloadavg()[0], 2)
-        summary.update(judged)
-    if beyond_seeds > 0:
+            print(f'{text} ({time.perf_counter() - wall:.0f} s so far)', file=sys.stderr,
+                  flush=True)
+    try:
+        runs = {name: pool.submit(full_run, PAPER_CASES[name]) for name in names}
+        judged_task = pool.submit(
+            judge, PAPER_CASES, seeds=seeds, window_s=float(window_s),
+            robust_seeds=robust_seeds, robust_window_s=float(robust_window_s),
+            first_seed=SEED, progress=say if pool.jobs == 1 else None) if run_claims else None
         from auv_plant_sim.paper import beyond  # only when asked for
-        summary['beyond_the_paper'], beyond_results = beyond.evidence(beyond_seeds,
-                                                                       progress=progress)
-        for path in beyond.draw_figures(beyond_results, out_dir) if plots else ():
+        beyond_tasks = beyond.submit(beyond_seeds, pool) if beyond_seeds > 0 else None
+        results: dict[str, SimulationResult] = {}
+        for i, name in enumerate(names, start=1):
+            start = time.perf_counter()
+            results[name] = runs[name].result()
             if progress:
-                print(f'wrote {path}', file=sys.stderr, flush=True)
+                print(f'[{i}/{len(names)}] {name}: {time.perf_counter() - start:.1f} s',
+                      file=sys.stderr, flush=True)
+        summary: dict[str, Any] = {'cases': {name: summarize(r)
+                                             for name, r in results.items()}}
+        if plots:
+            for path in draw_figures(results, out_dir):
+                if progress:
+                    print(f'wrote {path}', file=sys.stderr, flush=True)
+        if judged_task is not None:
+            if pool.jobs > 1:
+                say(f'ensembles, robustness and stability on {pool.jobs} processes')
+            judged = judged_task.result()
+            judged['ensemble']['wall_time_s'] = round(time.perf_counter() - wall, 1)
+            judged['ensemble']['cpu_time_s'] = round(time.process_time() - cpu
+                                                     + pool.worker_cpu_s, 1)
+            judged['ensemble']['load_average_1min'] = round(os.getloadavg()[0], 2)
+            summary.update(judged)
+        if beyond_tasks is not None:
+            summary['beyond_the_paper'], beyond_results = beyond.evidence(
+                beyond_seeds, progress=progress, tasks=beyond_tasks)
+            for path in beyond.draw_figures(beyond_results, out_dir) if plots else ():
+                if progress:
+                    print(f'wrote {path}', file=sys.stderr, flush=True)
+    finally:
+        pool.close()
     (out_dir / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     return summary
 
@@ -154,7 +175,8 @@ def run(args: argparse.Namespace) -> int:
     summary = reproduce(args.out, cases=args.cases, progress=True, plots=not args.no_plots,
                         claims=not args.no_claims, seeds=args.seeds, window_s=args.window,
                         robust_seeds=args.robust_seeds, robust_window_s=args.robust_window,
-                        beyond_seeds=0 if args.cases else args.beyond_seeds)
+                        beyond_seeds=0 if args.cases else args.beyond_seeds,
+                        jobs=args.jobs)
     print(format_table(summary))
     if 'claims' in summary:
         print()
