@@ -19,7 +19,8 @@ from auv_plant_sim.scenario.overrides import apply_overrides
 from auv_plant_sim.tune import search as search_mod
 from auv_plant_sim.tune.params import (CONTROLLER_NODE, ESTIMATOR_NODE, params_file_overrides,
                                        write_params_files)
-from auv_plant_sim.tune.search import TuneSpec, summarise
+from auv_plant_sim.tune.search import (INFEASIBLE_VALUE, TuneSpec, cmaes_population,
+                                       search_value, summarise)
 from auv_plant_sim.tune.study import pick, run_tune
 
 pytestmark = pytest.mark.pure
@@ -78,7 +79,7 @@ def test_unstable_or_too_close_candidate_is_never_picked():
     runs = {'stable': np.ones(shape, bool), 'verdict': np.full(shape, 'stable', object),
             'iae_m_s': np.full(shape, 5.0), 'settling_time_s': np.full(shape, 10.0),
             'late_propeller_std_rad_s': np.full(shape, 20.0),
-            'overshoot_m': np.zeros(shape)}
+            'overshoot_m': np.zeros(shape), 'saturation_fraction': np.zeros(shape)}
     runs['iae_m_s'][0] = 1.0                      # best objective, one run unstable
     runs['stable'][0, 1, 0] = False
     runs['verdict'][0, 1, 0] = 'unstable'
@@ -123,6 +124,10 @@ def test_resume_after_an_interrupted_study_equals_an_uninterrupted_one(tmp_path,
     (['--tune', 'controller.eta=0.1:1', '--uncertain', 'plant.tau=-1:1'], 'plant.tau'),
     (['--tune', 'plant.tau=0:1'], 'plant.tau'),
     (['--tune', 'controller.eta=0.1:1', '--trials', '0'], '--trials'),
+    (['--tune', 'controller.eta=0.1:1', '--max-saturation', '1.5'], '--max-saturation'),
+    (['--tune', 'controller.eta=0.1:1', '--max-saturation', '-0.1'], '--max-saturation'),
+    (['--tune', 'controller.eta=0.1:1', '--max-saturation', 'nan'], '--max-saturation'),
+    (['--tune', 'controller.eta=0.1:1', '--sampler', 'cma'], '--sampler'),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, extra, named):
     out = tmp_path / 'out'
@@ -173,3 +178,102 @@ def test_run_params_file_bad_parameter_is_one_line(tmp_path, capsys):
     none.write_text('/other_node:\n  ros__parameters:\n    x: 1\n')
     assert cli.main(['run', '--params-file', str(none), '--out', str(out)]) == 2
     assert 'no ros__parameters' in capsys.readouterr().err
+
+
+def test_saturation_limit_makes_a_trial_that_saturates_infeasible(tmp_path):
+    # paper_step's step drives the command to the controller's 400 rad/s limit at the start:
+    # with --max-saturation 0 a trial is feasible only if it is otherwise feasible and no run
+    # ever commands the limit; report.json's trials carry the worst run's fraction
+    spec = dataclasses.replace(TINY, trials=3, max_saturation=0.0)
+    report = _tune(tmp_path / 'sat', spec)
+    trials = report['search']['history']
+    made_infeasible = 0
+    for t in trials:
+        assert 0.0 <= t['saturation_fraction'] <= t['max_saturation_fraction'] <= 1.0
+        assert len(t['constraints']) == 3
+        assert t['constraints'][2] == t['max_saturation_fraction'] - 0.0
+        otherwise = all(c <= 0.0 for c in t['constraints'][:2])
+        assert t['feasible'] == (otherwise and t['max_saturation_fraction'] <= 0.0)
+        made_infeasible += otherwise and not t['feasible']
+    assert made_infeasible >= 1
+    assert trials[0]['max_saturation_fraction'] > 0.0     # the defaults saturate
+    assert 'max_saturation_fraction' in report['baseline']
+    saved = json.loads((tmp_path / 'sat' / 'report.json').read_text())
+    assert saved['search']['history'][0]['max_saturation_fraction'] == \
+        trials[0]['max_saturation_fraction']
+    # the same tune without the limit keeps the first two constraints and values
+    free = _tune(tmp_path / 'free', dataclasses.replace(spec, max_saturation=None))
+    for a, b in zip(free['search']['history'], trials):
+        assert a['constraints'] == b['constraints'][:2]
+        assert a['max_saturation_fraction'] == b['max_saturation_fraction']
+
+
+def test_cmaes_is_told_a_penalty_for_an_infeasible_trial():
+    feasible = {'objective': 3.5, 'feasible': True, 'constraints': [0.0, -0.2]}
+    worse = {'objective': 0.1, 'feasible': False, 'constraints': [2.0, -0.2, 0.5]}
+    slight = {'objective': 9.0, 'feasible': False, 'constraints': [0.0, 0.25]}
+    tpe, cma = TINY, dataclasses.replace(TINY, sampler='cmaes')
+    assert [search_value(tpe, s) for s in (feasible, worse, slight)] == [3.5, 0.1, 9.0]
+    assert search_value(cma, feasible) == 3.5
+    assert search_value(cma, worse) == INFEASIBLE_VALUE + 2.5
+    assert search_value(cma, slight) == INFEASIBLE_VALUE + 0.25
+    # the population is whole batches: CMA-ES's default for 2 fields is 4 + floor(3 ln 2) = 6
+    assert [cmaes_population(dataclasses.replace(cma, batch=b)) for b in (1, 3, 4, 8)] == \
+        [6, 6, 8, 8]
+
+
+#: CMA-ES on the tiny problem: 5 batches of 3 (population 6): trial 0 and two random ones,
+#: generation 0 over two batches, generation 1 (CMA-ES told once) over the last two.
+CMA = dataclasses.replace(TINY, sampler='cmaes', trials=15, samples=2, seeds=1)
+
+
+def _generations(out: Path) -> list[int]:
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+    from auv_plant_sim.tune.study import JOURNAL, STUDY_NAME
+    study = optuna.load_study(study_name=STUDY_NAME, storage=JournalStorage(
+        JournalFileBackend(str(out / JOURNAL))))
+    return [t.system_attrs.get('cma:generation', -1) for t in study.trials]
+
+
+@pytest.fixture(scope='module')
+def cma_whole(tmp_path_factory) -> tuple[dict, Path]:
+    """The CMA-ES tune, uninterrupted, and its folder."""
+    out = tmp_path_factory.mktemp('tune') / 'cma'
+    return _tune(out, CMA), out
+
+
+def test_cmaes_same_seed_same_result_and_defaults_are_trial_0(tmp_path, cma_whole):
+    a, out = cma_whole
+    b = _tune(tmp_path / 'b', CMA)
+    assert _trials(a) == _trials(b) and a['pick'] == b['pick'] and a['tuned'] == b['tuned']
+    base = load_scenario('paper_step')
+    assert a['search']['history'][0]['params'] == {
+        'controller.eta': base.controller.eta, 'controller.lambda1': base.controller.lambda1}
+    # CMA-ES asked every trial after the first batch and was told generation 0
+    assert _generations(out) == [-1] * 3 + [0] * 6 + [1] * 6
+    # another seed: other CMA-ES draws (generation 0's first batch)
+    other = _tune(tmp_path / 'seed', dataclasses.replace(CMA, seed=4, trials=6))
+    assert all(t['params'] != u['params'] for t, u in zip(other['search']['history'][3:6],
+                                                          a['search']['history'][3:6]))
+
+
+def test_cmaes_resume_after_an_interrupted_study_equals_an_uninterrupted_one(
+        tmp_path, monkeypatch, cma_whole):
+    calls = {'n': 0}
+    real = search_mod.Evaluator.runs
+
+    def interrupted(self, *args, **kw):
+        calls['n'] += 1
+        if calls['n'] == 4:           # generation 1's first batch: CMA-ES told, asked
+            raise KeyboardInterrupt
+        return real(self, *args, **kw)
+
+    monkeypatch.setattr(search_mod.Evaluator, 'runs', interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _tune(tmp_path / 'cut', CMA)
+    monkeypatch.setattr(search_mod.Evaluator, 'runs', real)
+    resumed = _tune(tmp_path / 'cut', CMA, resume=True)
+    assert _trials(resumed) == _trials(cma_whole[0])
+    assert resumed['pick'] == cma_whole[0]['pick']

@@ -33,6 +33,8 @@
   <exec_depend>python3-pyarrow-pip</exec_depend>
   <!-- key unconfirmed in rosdistro: pip installs optuna from requirements/runtime.txt -->
   <exec_depend>python3-optuna-pip</exec_depend>
+  <!-- key unconfirmed in rosdistro: pip installs cmaes from requirements/runtime.txt -->
+  <exec_depend>python3-cmaes-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

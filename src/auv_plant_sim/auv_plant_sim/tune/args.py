@@ -12,7 +12,8 @@ from pathlib import Path
 from auv_plant_sim.metrics.schema import LATE_WINDOW_S
 
 __all__ = ['DEFAULT_BATCH', 'DEFAULT_DURATION_S', 'DEFAULT_HELD_OUT_SAMPLES',
-           'DEFAULT_HELD_OUT_SEEDS', 'TUNE_EPILOG', 'add_arguments']
+           'DEFAULT_HELD_OUT_SEEDS', 'INFEASIBLE_VALUE', 'SAMPLERS', 'TUNE_EPILOG',
+           'add_arguments']
 
 #: Simulated seconds per run by default [s] (long enough for the verdict's 3 late windows
 #: after the transient).
@@ -23,17 +24,28 @@ DEFAULT_BATCH = 8
 DEFAULT_HELD_OUT_SAMPLES = 64
 DEFAULT_HELD_OUT_SEEDS = 2
 
+#: What CMA-ES (``--sampler cmaes``, no constraints) is told for an infeasible trial, plus the
+#: sum of its constraint violations (above any feasible trial's objective).
+INFEASIBLE_VALUE = 1e9
+
+#: The Optuna samplers of ``--sampler``.
+SAMPLERS = ('tpe', 'cmaes')
+
 #: What ``auv-servo tune --help`` says about the search.
 TUNE_EPILOG = (
     'Each trial is one candidate of the --tune fields, run on every --uncertain plant sample '
     '(--samples uniform draws) x --seeds noise seeds; its objective is the mean over those '
     'runs. A candidate is feasible when every run is stable (the sweep verdict) and never '
     'comes closer to the target than the controller\'s min_standoff (and, with '
-    '--max-propeller-std, no run\'s late propeller std is above it). Trial 0 is the '
-    "scenario's defaults. The pick is the feasible trial of least objective, re-run with the "
-    'defaults on --held-out-samples fresh plant draws x --held-out-seeds fresh seeds, and once '
-    'through the node graph. Writes DIR/params/*.yaml (ROS 2 parameter files), report.json, '
-    'pareto.png, robustness.png; DIR/study.journal keeps the search for --resume.')
+    '--max-propeller-std / --max-saturation, no run\'s late propeller std / time in '
+    'saturation is above it). The sampler is TPE with these constraints, or CMA-ES '
+    f'(--sampler cmaes), which takes no constraints: it is told {INFEASIBLE_VALUE:g} plus the '
+    'sum of its constraint violations in place of an infeasible trial\'s objective. Trial 0 '
+    "is the scenario's defaults. The pick is the feasible trial of least objective, re-run "
+    'with the defaults on --held-out-samples fresh plant draws x --held-out-seeds fresh '
+    'seeds, and once through the node graph. Writes DIR/params/*.yaml (ROS 2 parameter '
+    'files), report.json, pareto.png, robustness.png; DIR/study.journal keeps the search for '
+    '--resume.')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -67,8 +79,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--max-propeller-std', type=float, default=None, metavar='RAD_S',
                         help='constraint: no run of a feasible trial has a late propeller std '
                              'above this [rad/s]')
-    parser.add_argument('--sampler', choices=('tpe', 'cmaes'), default='tpe',
-                        help="Optuna sampler: TPE (default) or CMA-ES")
+    parser.add_argument('--max-saturation', type=float, default=None, metavar='FRACTION',
+                        help='constraint: no run of a feasible trial spends more than this '
+                             'fraction [0, 1] of its control ticks with the command at the '
+                             "controller's max_propeller_speed")
+    parser.add_argument('--sampler', default='tpe', metavar='|'.join(SAMPLERS),
+                        help="Optuna sampler: tpe (default; TPE with the constraints) or "
+                             'cmaes (CMA-ES; infeasible trials penalised, see below)')
     parser.add_argument('--seed', type=int, default=0, metavar='N',
                         help='seed of the sampler and of the plant draws (default 0): the same '
                              'seed gives the same result')

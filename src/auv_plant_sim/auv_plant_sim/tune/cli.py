@@ -39,6 +39,7 @@ def spec_from_args(args: argparse.Namespace) -> TuneSpec:
                     objective=str(args.objective), trials=args.trials, seeds=args.seeds,
                     samples=samples, duration_s=float(args.duration),
                     window_s=float(args.window), max_propeller_std=args.max_propeller_std,
+                    max_saturation=args.max_saturation, sampler=str(args.sampler),
                     seed=args.seed, batch=args.batch, held_out_samples=held,
                     held_out_seeds=args.held_out_seeds)
 
@@ -48,7 +49,8 @@ def _row(label: str, s: dict[str, Any] | None) -> str:
         return f'{label:<9} -'
     return (f"{label:<9} objective {s['objective']:.4g}, stable {s['fraction_stable']:.0%}, "
             f"IAE {s['iae_m_s']:.3f} m s, settling {s['settling_time_s']:.1f} s, "
-            f"late propeller std {s['late_propeller_std_rad_s']:.2f} rad/s")
+            f"late propeller std {s['late_propeller_std_rad_s']:.2f} rad/s, "
+            f"saturated {s['saturation_fraction']:.1%} of the control ticks")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
     print(_row('pick', report['tuned']))
     if report['pick'] is None:
         print('auv-servo: error: no trial is feasible (stable on every run, outside '
-              f'min_standoff); widen the --tune ranges or add --trials; report: {out}',
+              'min_standoff, within the limits given); widen the --tune ranges or add '
+              f'--trials; report: {out}',
               file=sys.stderr)
         return NO_FEASIBLE_EXIT
     print('pick: ' + ', '.join(f'{n} = {v:g}' for n, v in report['pick'].items())

@@ -11,16 +11,24 @@ verdict. Its *objective* is the mean over those runs of a weighted sum of ``iae`
 
 A trial is *feasible* when every run is ``stable`` (the verdict over the last three windows;
 undetermined counts as not stable), the closest approach to the target of every run is at
-least the controller's ``min_standoff`` and, with a limit, every run's late propeller std is
-within it. Closest approach [m] of a step towards the target: ``|setpoint| - overshoot``; of a
-step away from it: the smaller of the start's and the setpoint's ranges (scenarios that move
+least the controller's ``min_standoff`` and, with the limits, every run's late propeller std
+and its time in saturation (the run metric ``saturation_fraction``: the fraction [0, 1] of its
+control ticks whose command is at the controller's ``max_propeller_speed``) are within them.
+Closest approach [m] of a step towards the target: ``|setpoint| - overshoot``; of a step away
+from it: the smaller of the start's and the setpoint's ranges (scenarios that move
 the setpoint are refused). The *pick* is the feasible trial of least objective.
 
-The search is Optuna's TPE sampler with the constraints above (``constraints_func``); trial 0
-is the scenario's own values (``enqueue_trial``). Each trial's sampler is seeded from
-``--seed`` and the trial number and the study lives in a journal file, so the same seed gives
-the same trials and a resumed study the same as one never interrupted: trials asked but not
-told when the tune stopped are evaluated again with their stored values.
+The search is Optuna's TPE sampler with the constraints above (``constraints_func``), or its
+CMA-ES sampler (``--sampler cmaes``), which takes no constraints: it is told an infeasible
+trial's :func:`search_value` instead of its objective (:data:`INFEASIBLE_VALUE` plus the sum of
+its constraint violations), so an infeasible trial ranks behind every feasible one and the less
+violating first; its population is the smallest multiple of ``--batch`` that is at least
+CMA-ES's default ``4 + floor(3 ln d)`` for ``d`` tuned fields (:func:`cmaes_population`), so a
+generation is whole batches. Trial 0 is the scenario's own values (``enqueue_trial``). Each
+trial's sampler is seeded from ``--seed`` and the trial number and the study (with CMA-ES's
+state) lives in a journal file, so the same seed gives the same trials and a resumed study the
+same as one never interrupted: trials asked but not told when the tune stopped are evaluated
+again with their stored values.
 
 Held-out check: the defaults and the pick re-run on fresh plant draws (another random stream)
 and fresh seeds (after the search's), judged as in the search.
@@ -44,11 +52,13 @@ from auv_plant_sim.sweep.engines import DaskEngine, PoolEngine
 from auv_plant_sim.sweep.plan import default_chunk_runs, plan_chunks
 from auv_plant_sim.sweep.runner import run_chunk
 from auv_plant_sim.sweep.verdict import VERDICT_WINDOWS
+from auv_plant_sim.tune.args import INFEASIBLE_VALUE, SAMPLERS
 from auv_plant_sim.tune.params import CONTROLLER_NODE, ESTIMATOR_NODE, NODE_FIELDS
 
-__all__ = ['OBJECTIVE_TERMS', 'TUNE_SECTIONS', 'UNCERTAIN_SECTIONS', 'Evaluator', 'TuneSpec',
-           'closest_approach', 'draw_samples', 'parse_objective', 'parse_range',
-           'summarise', 'validate']
+__all__ = ['INFEASIBLE_VALUE', 'OBJECTIVE_TERMS', 'SAMPLERS', 'TUNE_SECTIONS',
+           'UNCERTAIN_SECTIONS', 'Evaluator', 'TuneSpec', 'closest_approach',
+           'cmaes_population', 'draw_samples', 'parse_objective', 'parse_range',
+           'search_value', 'summarise', 'validate']
 
 #: Objective term -> the per-run metric it averages (the run-metrics schema's names).
 OBJECTIVE_TERMS = {'iae': 'iae_m_s', 'settling': 'settling_time_s',
@@ -58,7 +68,8 @@ TUNE_SECTIONS = ('controller', 'estimator')
 UNCERTAIN_SECTIONS = ('plant', 'sonar')
 #: Per-run columns a trial's summary reads.
 RUN_COLUMNS = ('stable', 'verdict', 'iae_m_s', 'settling_time_s', 'late_propeller_std_rad_s',
-               'overshoot_m')
+               'overshoot_m', 'saturation_fraction')
+
 
 
 @dataclass(frozen=True)
@@ -75,6 +86,8 @@ class TuneSpec:
     duration_s: float = 120.0
     window_s: float = LATE_WINDOW_S
     max_propeller_std: float | None = None
+    max_saturation: float | None = None
+    sampler: str = 'tpe'
     seed: int = 0
     batch: int = 8
     held_out_samples: int = 1
@@ -162,6 +175,12 @@ def validate(spec: TuneSpec) -> Scenario:
                                                    and spec.max_propeller_std > 0):
         raise UserError(f'--max-propeller-std = {spec.max_propeller_std} is not allowed: '
                         'must be > 0 (rad/s)')
+    if spec.max_saturation is not None and not 0.0 <= spec.max_saturation <= 1.0:
+        raise UserError(f'--max-saturation = {spec.max_saturation} is not allowed: must be a '
+                        'fraction of the control ticks in [0, 1]')
+    if spec.sampler not in SAMPLERS:
+        raise UserError(f'--sampler {spec.sampler!r} is not allowed: must be one of '
+                        + ', '.join(SAMPLERS))
     if not spec.tune:
         raise UserError('nothing to tune: give at least one --tune SECTION.FIELD=LOW:HIGH')
     if not spec.uncertain and (spec.samples != 1 or spec.held_out_samples != 1):
@@ -307,7 +326,9 @@ def summarise(spec: TuneSpec, base: Scenario, runs: dict[str, np.ndarray],
 
     ``constraints`` are Optuna's (feasible when all are <= 0): runs not stable, metres inside
     ``min_standoff`` at the closest approach and, with ``spec.max_propeller_std``, rad/s above
-    it at the worst run.
+    it at the worst run, and with ``spec.max_saturation``, the worst run's
+    ``saturation_fraction`` above it (``max_saturation_fraction``; ``saturation_fraction`` is
+    the mean over the runs).
     """
     weights = parse_objective(spec.objective)
     initial = base.initial_position_m - base.sonar.target_position
@@ -329,10 +350,15 @@ def summarise(spec: TuneSpec, base: Scenario, runs: dict[str, np.ndarray],
         settled = np.isfinite(np.asarray(runs['settling_time_s'][c], dtype=float))
         chatter = np.asarray(runs['late_propeller_std_rad_s'][c], dtype=float)
         worst_chatter = float(np.max(np.where(np.isfinite(chatter), chatter, math.inf)))
+        saturation = np.asarray(runs['saturation_fraction'][c], dtype=float)
+        saturation = np.where(np.isnan(saturation), math.inf, saturation)
+        worst_saturation = float(np.max(saturation))
         constraints = [float(np.count_nonzero(~stable)),
                        float(controller_min_standoff[c] - np.min(closest))]
         if spec.max_propeller_std is not None:
             constraints.append(worst_chatter - spec.max_propeller_std)
+        if spec.max_saturation is not None:
+            constraints.append(worst_saturation - spec.max_saturation)
         verdicts = runs['verdict'][c].reshape(-1).tolist()
         out.append({
             'objective': objective,
@@ -347,6 +373,25 @@ def summarise(spec: TuneSpec, base: Scenario, runs: dict[str, np.ndarray],
             'settling_time_s': values['settling_time_s'],
             'late_propeller_std_rad_s': values['late_propeller_std_rad_s'],
             'max_late_propeller_std_rad_s': worst_chatter,
+            'saturation_fraction': float(np.mean(saturation)),
+            'max_saturation_fraction': worst_saturation,
             'min_standoff_m': float(np.min(closest)),
         })
     return out
+
+
+def search_value(spec: TuneSpec, summary: dict[str, Any]) -> float:
+    """The value the sampler is told for a trial of :func:`summarise`: its objective; with
+    ``--sampler cmaes`` (no constraints), an infeasible trial's :data:`INFEASIBLE_VALUE` plus
+    the sum of its positive ``constraints`` instead."""
+    if spec.sampler != 'cmaes' or summary['feasible']:
+        return float(summary['objective'])
+    return INFEASIBLE_VALUE + float(sum(max(c, 0.0) for c in summary['constraints']))
+
+
+def cmaes_population(spec: TuneSpec) -> int:
+    """CMA-ES's population with ``--sampler cmaes``: the smallest multiple of ``spec.batch``
+    at least its default ``4 + floor(3 ln d)`` (``d`` tuned fields), so a generation is whole
+    batches and every trial asked is in its update."""
+    default = 4 + math.floor(3 * math.log(len(spec.tune)))
+    return spec.batch * math.ceil(default / spec.batch)

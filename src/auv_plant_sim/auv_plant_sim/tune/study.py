@@ -18,7 +18,8 @@ from auv_msgs_util.stop_signals import StopSignals, Terminated
 from auv_plant_sim.scenario.model import Scenario
 from auv_plant_sim.scenario.overrides import apply_overrides
 from auv_plant_sim.tune.params import write_params_files
-from auv_plant_sim.tune.search import Evaluator, TuneSpec, draw_samples, summarise, validate
+from auv_plant_sim.tune.search import (Evaluator, TuneSpec, cmaes_population, draw_samples,
+                                       search_value, summarise, validate)
 
 __all__ = ['JOURNAL', 'STUDY_NAME', 'candidate_scenario', 'graph_check', 'run_tune',
            'trial_seed']
@@ -62,9 +63,16 @@ def _constraints(trial: Any) -> list[float]:
 
 
 def _sampler(spec: TuneSpec, number: int) -> Any:
+    """The sampler that asks trial ``number``: seeded from ``--seed`` and the number (both
+    samplers keep their state in the study, so a fresh one per trial continues it)."""
     import optuna
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')     # constant_liar / constraints_func: experimental
+        if spec.sampler == 'cmaes':         # no constraints: told search_value
+            import cmaes  # noqa: F401  (CmaEsSampler's backend; an ImportError here names it)
+            return optuna.samplers.CmaEsSampler(seed=trial_seed(spec.seed, number),
+                                                popsize=cmaes_population(spec),
+                                                warn_independent_sampling=False)
         return optuna.samplers.TPESampler(seed=trial_seed(spec.seed, number),
                                           constraints_func=_constraints, constant_liar=True)
 
@@ -152,7 +160,7 @@ def search(study: Any, spec: TuneSpec, base: Scenario, evaluator: Evaluator,
             with StopSignals() as stop:
                 for (trial_id, number, _), summary in zip(batch, summaries):
                     Trial(study, trial_id).set_user_attr('summary', summary)
-                    study.tell(number, summary['objective'])
+                    study.tell(number, search_value(spec, summary))
             if bar is not None:
                 bar.update(len(batch))
             _stop(stop)
