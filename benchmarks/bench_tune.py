@@ -1,7 +1,8 @@
 """``auv-servo tune`` end to end, as the command runs it (one fresh process: imports, the
 compiled loop's load, the search, the held-out check, the node-graph run of the pick, the
 outputs): wall time of the whole tune and of its search, trials per second, and the held-out
-figures of the defaults and the pick.
+figures of the defaults and the pick (stable fraction, IAE, late propeller std, time in
+saturation).
 
 Usage: ``.venv/bin/python benchmarks/bench_tune.py [--quick]`` (or via ``make bench``). The
 full run is the issue's figure: ``paper_tau`` with ``plant.tau`` uniform in [0.5, 1.5] s and
@@ -70,13 +71,15 @@ def run(quick: bool = False) -> dict:
             ('held out', f"{report['held_out']['samples']} samples x "
                          f"{report['held_out']['seeds']} seeds x "
                          f"{report['held_out']['duration_s']:g} s"),
-            ('defaults: stable, IAE, chatter',
+            ('defaults: stable, IAE, chatter, saturated',
              f"{base['fraction_stable']:.1%}, {base['iae_m_s']:.2f} m s, "
-             f"{base['late_propeller_std_rad_s']:.1f} rad/s"),
-            ('pick: stable, IAE, chatter',
+             f"{base['late_propeller_std_rad_s']:.1f} rad/s, "
+             f"{base['saturation_fraction']:.1%} of the control ticks"),
+            ('pick: stable, IAE, chatter, saturated',
              f"{tuned.get('fraction_stable', float('nan')):.1%}, "
              f"{tuned.get('iae_m_s', float('nan')):.2f} m s, "
-             f"{tuned.get('late_propeller_std_rad_s', float('nan')):.1f} rad/s"),
+             f"{tuned.get('late_propeller_std_rad_s', float('nan')):.1f} rad/s, "
+             f"{tuned.get('saturation_fraction', float('nan')):.1%} of the control ticks"),
             ('pick', ', '.join(f'{k} = {v:.4g}' for k, v in (report['pick'] or {}).items())),
             ('load average at start', f'{load0:.2f}')]
     width = max(len(k) for k, _ in rows)

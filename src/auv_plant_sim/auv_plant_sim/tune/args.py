@@ -28,6 +28,8 @@ DEFAULT_HELD_OUT_SEEDS = 2
 #: sum of its constraint violations (above any feasible trial's objective).
 INFEASIBLE_VALUE = 1e9
 
+_PENALTY = f'{INFEASIBLE_VALUE:.0e}'.replace('e+0', 'e')    # '1e9'
+
 #: The Optuna samplers of ``--sampler``.
 SAMPLERS = ('tpe', 'cmaes')
 
@@ -39,7 +41,7 @@ TUNE_EPILOG = (
     'comes closer to the target than the controller\'s min_standoff (and, with '
     '--max-propeller-std / --max-saturation, no run\'s late propeller std / time in '
     'saturation is above it). The sampler is TPE with these constraints, or CMA-ES '
-    f'(--sampler cmaes), which takes no constraints: it is told {INFEASIBLE_VALUE:g} plus the '
+    f'(--sampler cmaes), which takes no constraints: it is told {_PENALTY} plus the '
     'sum of its constraint violations in place of an infeasible trial\'s objective. Trial 0 '
     "is the scenario's defaults. The pick is the feasible trial of least objective, re-run "
     'with the defaults on --held-out-samples fresh plant draws x --held-out-seeds fresh '
