@@ -277,3 +277,14 @@ def test_cmaes_resume_after_an_interrupted_study_equals_an_uninterrupted_one(
     resumed = _tune(tmp_path / 'cut', CMA, resume=True)
     assert _trials(resumed) == _trials(cma_whole[0])
     assert resumed['pick'] == cma_whole[0]['pick']
+
+
+def test_command_line_sets_the_sampler_and_the_saturation_limit():
+    from auv_plant_sim.tune.cli import spec_from_args
+    argv = ['tune', '--tune', 'controller.eta=0.1:1', '--trials', '3', '--out', 'x']
+    spec = spec_from_args(cli.parse_args(argv))
+    assert spec.sampler == 'tpe' and spec.max_saturation is None
+    spec = spec_from_args(cli.parse_args(argv + ['--sampler', 'cmaes',
+                                                 '--max-saturation', '0.25']))
+    assert spec.sampler == 'cmaes' and spec.max_saturation == 0.25
+    assert spec.to_json()['sampler'] == 'cmaes'      # in spec.json: --resume checks it
