@@ -173,24 +173,29 @@ def test_realtime_mode_runs_on_the_wall_clock_and_applies_events(context):
 def test_recorded_counts_equal_published_counts(context, tmp_path, monkeypatch):
     """Every message any node of the graph publishes is in the bag: the counts per topic are
     equal, /clock included (the plant sends no /clock before the recorder subscribes)."""
-    from rclpy.publisher import Publisher
-
     from auv_msgs_util.rosbag2_mcap import read_bag_info
+    from auv_plant_sim.graph import graph as graph_module
 
     sent: dict[str, int] = {}
-    publish = Publisher.publish
+    init = graph_module.Graph.__init__
 
-    def counting(self, msg):
-        sent[self.topic_name] = sent.get(self.topic_name, 0) + 1
-        publish(self, msg)
+    def counting_init(self, *args, **kwargs):
+        # count each call a node makes to its publisher (in-process delivery included)
+        init(self, *args, **kwargs)
+        for node in self.nodes.values():
+            for pub in node.publishers:
+                def counted(msg, _topic=pub.topic_name, _publish=pub.publish):
+                    sent[_topic] = sent.get(_topic, 0) + 1
+                    _publish(msg)
+                pub.publish = counted
 
-    monkeypatch.setattr(Publisher, 'publish', counting)
+    monkeypatch.setattr(graph_module.Graph, '__init__', counting_init)
     sc = load_scenario('paper_step').replace(duration_s=10.0)
     result = run_scenario(sc, context=context, record_dir=tmp_path / 'bag')
     info = read_bag_info(tmp_path / 'bag')
     counts = {name: topic.message_count for name, topic in info.topics.items()}
     assert counts == {topic: sent.get(topic, 0) for topic in counts}
-    assert set(sent) - set(counts) == {'/parameter_events'}   # not a graph topic
+    assert set(sent) - set(counts) <= {'/parameter_events'}   # not a graph topic
     for topic in ('/sonar/range', '/truth/odom', '/thruster/thrust', '/clock'):
         assert counts[topic] == result.published[topic], topic
     # /clock: t = 0, then one per control tick t = 0.05 s ... duration - 0.05 s

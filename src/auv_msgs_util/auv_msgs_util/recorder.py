@@ -228,12 +228,15 @@ class BagRecorder(Node):
         for topic in list(self._order):
             queue = fed.get(topic)
             if queue is not None:
-                n = len(queue)
-                for data, publish_ns in queue[:n]:
-                    if not record(topic, data, publish_ns):
+                if queue:     # one write call per topic, logged now as _record would
+                    n = len(queue)
+                    try:
+                        self._writer.write_many(topic, queue[:n], self._now_ns())
+                    except BagError as exc:
+                        self._on_write_error(exc)
                         return written
-                    written += 1
-                del queue[:n]
+                    del queue[:n]
+                    written += n
                 continue
             sub = subs.get(topic)
             if sub is None:

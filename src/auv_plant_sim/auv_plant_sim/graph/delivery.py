@@ -5,58 +5,91 @@ graph's own topics need not cross the middleware to reach the graph's other node
 publisher's ``publish`` is wrapped (:func:`deliver_in_process`) so that one call
 
 - hands the message to the graph's own subscribers of that topic at once, by calling their
-  callbacks (their ROS subscriptions are destroyed, so nothing arrives twice): the message
-  itself when every field survives the wire unchanged, else (a ``float`` field, which the
-  wire rounds to 32 bits) the message as the wire carries it, so a callback sees exactly what a
+  callbacks with the message itself, its 32-bit ``float`` fields rounded in place as the wire
+  rounds them (``sensor_msgs/Range``), or with the message as the wire carries it when such a
+  field is nested deeper (:func:`wire_rounding`): a callback sees exactly what its
   subscription would have delivered;
 - serializes the message once, and only when someone needs the bytes: the recorder's queue
   for the topic (:meth:`auv_msgs_util.recorder.BagRecorder.fed_queue`, written at its next
-  drain as a subscription's messages were) and a subscriber in another process;
-- publishes those bytes on the middleware only while the topic has a subscriber there
-  (``ros2 topic echo``, another recorder: a late one gets every message from then on).
+  drain as a subscription's messages were) or a subscriber elsewhere;
+- publishes nothing on the middleware while the graph's own subscriptions are the topic's
+  only ones. When another subscriber is matched (``ros2 topic echo``, a second recorder, a
+  test's node: a late one gets every message from then on) the bytes are published instead of
+  called back, and every subscriber, the graph's own included, takes them from the middleware
+  as before (the lockstep then waits for them as it did).
 
-A lockstep step then waits for nothing in flight: the sonar return is filtered and the
-estimate reaches the controller inside the plant's publish, the command reaches the plant
-inside the controller's timer callback. Inactive lifecycle publishers drop their messages as
-before (``is_activated``). The foreign-publisher checks are unchanged (the publishers stay).
+The graph's subscriptions stay, so messages from other publishers (a foreign or hostile one)
+still arrive through the executor. A lockstep step then waits for nothing in flight: the
+sonar return is filtered and the estimate reaches the controller inside the plant's publish,
+the command reaches the plant inside the controller's timer callback. Inactive lifecycle
+publishers drop their messages as before (``is_activated``).
 """
 
 from __future__ import annotations
 
 import importlib
 import time
+from array import array
 from collections.abc import Callable, Collection, Iterable
 from functools import lru_cache
 from typing import Any
 
 from rclpy.serialization import deserialize_message, serialize_message
 
-__all__ = ['deliver_in_process', 'wire_exact']
+__all__ = ['deliver_in_process', 'wire_exact', 'wire_rounding']
+
+
+def _nested(kind: str) -> type | None:
+    """The message class a field type names (``pkg/Name``, an array or sequence of it), or
+    None for a basic type."""
+    base = (kind.split('<', 1)[1].split('>', 1)[0].split(',')[0].strip()
+            if kind.startswith('sequence<') else kind.split('[', 1)[0])
+    if '/' not in base:
+        return None
+    pkg, name = base.split('/')
+    nested: type = getattr(importlib.import_module(f'{pkg}.msg'), name)
+    return nested
 
 
 @lru_cache(maxsize=None)
-def wire_exact(msg_type: type) -> bool:
+def wire_exact(msg_type: Any) -> bool:
     """Whether every field of ``msg_type`` holds after a CDR round trip exactly the value a
     Python message holds (False when some field, nested ones included, is a scalar 32-bit
-    ``float``: Python keeps it as a 64-bit float, the wire rounds it)."""
-    for field in msg_type.get_fields_and_field_types().values():
-        base = (field.split('<', 1)[1].split('>', 1)[0].split(',')[0].strip()
-                if field.startswith('sequence<') else field.split('[', 1)[0])
-        if field == 'float':
+    ``float``: Python keeps it as a 64-bit float, the wire rounds it; arrays and sequences of
+    ``float`` are 32-bit in Python too)."""
+    for kind in msg_type.get_fields_and_field_types().values():
+        nested = _nested(kind)
+        if kind == 'float' or (nested is not None and not wire_exact(nested)):
             return False
-        if '/' in base:
-            pkg, name = base.split('/')
-            nested = getattr(importlib.import_module(f'{pkg}.msg'), name)
-            if not wire_exact(nested):
-                return False
     return True
 
 
-def _wrap(publisher: Any, consumers: list[Callable[[Any], None]],
+@lru_cache(maxsize=None)
+def wire_rounding(msg_type: Any) -> tuple[str, ...] | None:
+    """The fields of ``msg_type`` to round to 32 bits so that a Python message holds what a
+    CDR round trip gives: ``()`` when :func:`wire_exact`, the top-level scalar ``float``
+    fields when every nested message is exact, None when a nested field needs rounding."""
+    rounded = []
+    for name, kind in msg_type.get_fields_and_field_types().items():
+        nested = _nested(kind)
+        if kind == 'float':
+            rounded.append(name)
+        elif nested is not None and not wire_exact(nested):
+            return None
+    return tuple(rounded)
+
+
+def _float32(value: float) -> float:
+    # the C cast of the message's conversion to its C struct, as the wire carries the field
+    return array('f', (value,))[0]
+
+
+def _wrap(publisher: Any, consumers: list[Callable[[Any], None]], own: int,
           queue: list[tuple[bytes, int]] | None) -> None:
     publish = publisher.publish       # the publisher's own (lifecycle check included)
     msg_type = publisher.msg_type
-    exact = wire_exact(msg_type)
+    rounding = wire_rounding(msg_type)
+    exact = rounding is not None      # the message itself can be delivered
     remote = publisher.get_subscription_count
     active = (lambda: publisher.is_activated) if hasattr(publisher, 'is_activated') \
         else (lambda: True)
@@ -66,16 +99,24 @@ def _wrap(publisher: Any, consumers: list[Callable[[Any], None]],
             publish(msg)               # an inactive lifecycle publisher drops it
             return
         raw = isinstance(msg, bytes)
-        data = msg if raw else None
-        elsewhere = remote() > 0
-        if data is None and (queue is not None or elsewhere or (consumers and not exact)):
+        elsewhere = remote() > own       # a subscriber besides the graph's own
+        direct = bool(consumers) and not elsewhere
+        data = b''
+        if raw:
+            data = msg
+        elif queue is not None or elsewhere or (direct and not exact):
             data = serialize_message(msg)
         if elsewhere:
-            publish(data)
+            publish(data)                # to every subscriber, the graph's own included
         if queue is not None:
             queue.append((data, time.time_ns()))
-        if consumers:
-            delivered = msg if exact and not raw else deserialize_message(data, msg_type)
+        if direct:
+            if exact and not raw:
+                delivered = msg
+                for name in rounding or ():
+                    setattr(msg, name, _float32(getattr(msg, name)))
+            else:
+                delivered = deserialize_message(data, msg_type)
             for callback in consumers:
                 callback(delivered)
 
@@ -88,20 +129,20 @@ def deliver_in_process(nodes: Iterable[Any], topics: Collection[str],
     docstring) and return the topics wired.
 
     ``fed(topic)`` is the recorder's queue of (CDR bytes, publish time [ns, wall]) for that
-    topic, or None when nothing records it. The subscriptions of ``nodes`` on ``topics`` are
-    destroyed: their callbacks are called by the publishers instead.
+    topic, or None when nothing records it. The subscriptions of ``nodes`` on ``topics`` (a
+    message callback each, not raw) are the ones called directly.
     """
     nodes = list(nodes)
     wired = sorted({pub.topic_name for n in nodes for pub in n.publishers
                     if pub.topic_name in topics})
     consumers: dict[str, list[Callable[[Any], None]]] = {t: [] for t in wired}
     for node in nodes:
-        for sub in list(node.subscriptions):
+        for sub in node.subscriptions:
             if sub.topic_name in consumers and not sub.raw:
                 consumers[sub.topic_name].append(sub.callback)
-                node.destroy_subscription(sub)
     for node in nodes:
         for pub in node.publishers:
             if pub.topic_name in consumers:
-                _wrap(pub, consumers[pub.topic_name], fed(pub.topic_name))
+                own = len(consumers[pub.topic_name])
+                _wrap(pub, consumers[pub.topic_name], own, fed(pub.topic_name))
     return wired

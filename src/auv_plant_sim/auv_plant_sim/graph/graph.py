@@ -44,7 +44,7 @@ from auv_sonar_servo.sliding_mode_controller_node import SlidingModeControllerNo
 __all__ = ['SIDE_NODES_THREAD', 'DIRECT_TIME', 'BRIDGE_TAP', 'RECORDER_DRAIN', 'DIRECT_DELIVERY',
            'STALL_TIMEOUT_S',
            'GraphError',
-           'ForeignPublisherError',
+           'ForeignPublisherError', 'LockstepTimer', 'lockstep_timers',
            'Vehicle', 'Graph']
 
 # True: the recorder and the Foxglove bridge spin their own executor in a thread, so their
@@ -70,9 +70,50 @@ RECORDER_DRAIN = True
 # and the recorder inside the publisher's call (auv_plant_sim.graph.delivery): each message
 # serialized once, and only when the recorder or a subscriber in another process takes it;
 # the middleware carries only what another process subscribes to. The lockstep waits for
-# nothing in flight, and a control tick runs the timers due at it before the recorder drains.
+# nothing in flight. The servo nodes' sim-time timers are then the runner's (LockstepTimer):
+# called in node order at each /clock they fall due at, with no executor dispatch per tick;
+# the executor serves everything else (services, foreign messages) once per control tick.
 # False: every message through the middleware (the path before, for bench_run_record.py).
 DIRECT_DELIVERY = True
+
+
+@dataclass
+class LockstepTimer:
+    """A node's sim-time timer run by the lockstep runner (:data:`DIRECT_DELIVERY`): due at
+    ``next_ns`` [ns, sim time], every ``period_ns``; a call advances ``next_ns`` as rcl does
+    (one period, or past ``now`` when a period was skipped)."""
+
+    period_ns: int
+    next_ns: int
+    callback: Callable[[], Any]
+
+    def run_due(self, now_ns: int) -> None:
+        """Call the callback if due at ``now_ns`` and move to the next call time."""
+        if self.next_ns <= now_ns:
+            nxt = self.next_ns + self.period_ns
+            if nxt < now_ns:
+                nxt += (1 + (now_ns - nxt) // self.period_ns) * self.period_ns
+            self.next_ns = nxt
+            self.callback()
+
+
+def lockstep_timers(nodes: list[Any]) -> list[LockstepTimer]:
+    """Take the sim-time timers of ``nodes`` (on the node's own clock, ROS time active, not
+    cancelled) out of rclpy into :class:`LockstepTimer` s, in node and creation order; the
+    rclpy timers are destroyed, so no executor calls them too."""
+    timers = []
+    for node in nodes:
+        clock = node.get_clock()
+        if not clock.ros_time_is_active:
+            continue
+        now = clock.now().nanoseconds
+        for timer in list(node.timers):
+            if timer.clock is clock and not timer.is_canceled():
+                until = timer.time_until_next_call()
+                timers.append(LockstepTimer(int(timer.timer_period_ns), now + int(until),
+                                            timer.callback))
+                node.destroy_timer(timer)
+    return timers
 
 
 class GraphError(RuntimeError):
@@ -164,15 +205,13 @@ class Graph:
                 listener = direct_time_source(node) if node is not self.plant else None
                 if listener is not None:
                     self.plant.clock_listeners.append(listener)
-        # timers of the servo nodes, run at a control tick before the recorder drains
-        self._timers: list[Any] = []
+        # the servo nodes' sim-time timers, run by step_sim (DIRECT_DELIVERY)
+        self.timers: list[LockstepTimer] = []
         if self.direct:
             recorder = self.recorder
             deliver_in_process(self.nodes.values(), self.owned_topics,
                                recorder.fed_queue if recorder is not None else lambda t: None)
-            self._timers = [t for n in self.nodes.values() for t in n.timers
-                            if t.clock is n.get_clock() and n.get_clock().ros_time_is_active]
-            self._flushes = 0     # tasks run by _flush_executor
+            self.timers = lockstep_timers(list(self.nodes.values()))
         if self.bridge is not None:   # after delivery: the bridge wraps the delivering publish
             for pub in [p for n in self.nodes.values() for p in n.publishers]:
                 if BRIDGE_TAP and pub.topic_name in self.owned_topics:
@@ -351,20 +390,20 @@ class Graph:
             # /clock moves one control period (the fastest timer in the graph) at a time, so
             # no timer is ever skipped; the controllers' timers then send their commands.
             commands = [v.plant.commands_received + 1 for v in self.vehicles]
-            if self._timers:
-                self._flush_executor()
+            if self.timers and clock.step_count % self._spin_div == 0:
+                # what came from outside the lockstep (services, foreign messages): one event
+                # a simulated second (a spin yields the CPU: 0.1-1.5 ms of wall time, often
+                # more than the tick's own work)
+                self.executor.spin_once(timeout_sec=0.0)
             clock.publish_clock_now()
+            now_ns = clock.sim_time_ns
+            for timer in self.timers:     # the controllers' commands are sent here
+                timer.run_due(now_ns)
             for v, count in zip(self.vehicles, commands):
                 plant = v.plant
                 if plant.commands_received < count:
                     self.spin_until(lambda: plant.commands_received >= count,
                                     'the propeller command at the plant' + self._where(v))
-            if self._timers:
-                # the other timers due at this /clock (diagnostics) run at it, before the drain
-                timers = self._timers
-                if any(t.is_ready() for t in timers):
-                    self.spin_until(lambda: not any(t.is_ready() for t in timers),
-                                    'the timers due at this /clock')
         if self.drained is not None and (control_tick or clock.step_count == 0):
             # everything sent up to this /clock (t = 0: the runner's first), logged at it:
             # never before its send time and less than one control period after it
@@ -376,19 +415,13 @@ class Graph:
             plant.integrate()
             plant.sim_time_ns = int(round(plant.step_count * plant.dt * 1e9))
 
-    def _on_sentinel(self) -> None:
-        self._flushes += 1
-
-    def _flush_executor(self) -> None:
-        # Run what the executor still has queued from the last tick before /clock moves: the
-        # EventsExecutor re-evaluates its timers after dispatching them, and a re-evaluation
-        # left queued until after the next /clock would dispatch a due timer twice.
-        target = self._flushes + 1
-        self.executor.create_task(self._on_sentinel)   # queued behind the rest
-        self.spin_until(lambda: self._flushes >= target, 'the executor to run its queue')
-
     def _where(self, vehicle: Vehicle) -> str:
         return '' if vehicle.namespace == '/' else f' of {vehicle.namespace}'
+
+    @functools.cached_property
+    def _spin_div(self) -> int:
+        # plant steps between the executor spins of a direct-delivery lockstep: one second
+        return max(self.control_div, int(round(self.scenario.plant_rate_hz)))
 
     @functools.cached_property
     def control_div(self) -> int:
