@@ -32,6 +32,7 @@ PYTHON_DEPS = {
     'distributed': ('python3-distributed', 'distributed'),
     'pyarrow': ('python3-pyarrow-pip', 'pyarrow'),
     'optuna': ('python3-optuna-pip', 'optuna'),
+    'cmaes': ('python3-cmaes-pip', 'cmaes'),
 }
 # ROS packages (from the ros-jazzy wheels of requirements/runtime.txt): the module is the key
 ROS_PACKAGES = frozenset({

@@ -17,7 +17,9 @@ summed IAE, the last segment's settling time from its start, in the band of
 :func:`~auv_plant_sim.metrics.step.settling_band`: the larger of 2 % of the step and 2 sigma of the
 sonar noise), peak-to-peak position and propeller std over the late window (the last
 ``--window`` s), the propeller's total variation, estimator RMSE against truth, failsafe time
-(control periods with the failsafe's zero command), and two verdicts:
+(control periods with the failsafe's zero command), the time in saturation
+(``saturation_fraction``: the fraction of the control ticks whose command is at the
+controller's ``max_propeller_speed``), and two verdicts:
 
 * ``settled``: the error stays inside that settling band from some time to the end;
 * ``stable`` (independent of where in a cycle the run stops): the peak-to-peak position
