@@ -90,7 +90,7 @@ def _wrap(publisher: Any, consumers: list[Callable[[Any], None]], own: int,
     msg_type = publisher.msg_type
     rounding = wire_rounding(msg_type)
     exact = rounding is not None      # the message itself can be delivered
-    remote = publisher.get_subscription_count
+    remote = publisher.handle.get_subscription_count    # (the public call, less its guard)
     active = (lambda: publisher.is_activated) if hasattr(publisher, 'is_activated') \
         else (lambda: True)
 

@@ -38,7 +38,8 @@ from auv_msgs_util.ros_params import (FRAME_PREFIX, ParamSpec, declare_parameter
                                       install_parameter_handlers, stamp_to_ns)
 from auv_msgs_util.node_lifecycle import time_source
 from auv_msgs_util.state_changes import ENTERED, StateChanges
-from auv_plant_sim.plant.dynamics import (SurgeParams, held_command, initial_state, plant_step,
+from auv_plant_sim.plant.dynamics import (SurgeParams, command_stale, held_command,
+                                          initial_state, plant_step,
                                           propeller_speed_for_force, thrust_newtons)
 from auv_plant_sim.plant.sonar import NOISE_MODELS, SonarModel, SonarParams
 
@@ -333,10 +334,15 @@ class PlantSimNode(Node):
         plant period (an extreme live retune), so the integration stays stable; at the paper's
         values one step suffices (:func:`auv_plant_sim.plant.dynamics.plant_step`).
         """
-        change = self.changes.update('command_timeout', self._command_timed_out())
+        # held_command's rule (command_stale) decided once for the log and the command
+        received = self.command_received_ns
+        stale = received is not None and bool(command_stale(received, self.sim_time_ns,
+                                                            self.command_timeout_s))
+        change = self.changes.update('command_timeout', stale)
         if change is not None:
             self._log_command_timeout(change)
-        self.state = plant_step(self.state, self.active_command(), self.plant_params, self.dt)
+        n = 0.0 if received is None or stale else float(self.n_command)
+        self.state = plant_step(self.state, n, self.plant_params, self.dt)
         self.step_count += 1
 
     def advance(self) -> None:
