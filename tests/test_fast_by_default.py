@@ -89,10 +89,12 @@ def test_ensemble_compiled_equals_the_numpy_path(monkeypatch):
             assert _bits(fast[case][key], slow[case][key]), (case, key)
 
 
-def _pool_process_state(i: int, report=None) -> tuple[bool, bool]:
+def _pool_process_state(i: int, report=None) -> tuple[bool, bool, bool]:
     import sys
+    from numba.np import arraymath
     from auv_plant_sim.sweep import warm
-    return warm.WARM, 'auv_plant_sim.sim.compiled' in sys.modules
+    # numba's BLAS check (scipy.linalg) was refused while the fork server loaded the loop
+    return warm.WARM, 'auv_plant_sim.sim.compiled' in sys.modules, arraymath._HAVE_BLAS
 
 
 @pytest.mark.process
@@ -111,4 +113,19 @@ def test_pool_processes_start_with_the_compiled_loop_loaded():
     finally:
         pool.close()
     # forked from the fork server after its preload: the loop was loaded before any task
-    assert states == [(True, True), (True, True)]
+    assert states == [(True, True, False), (True, True, False)]
+
+
+@pytest.mark.pure
+def test_without_module_refuses_an_import_for_its_duration_only():
+    import importlib
+    import sys
+    from auv_plant_sim.sweep.warm import without_module
+    name = 'json.tool'      # a standard module the test process has not imported
+    sys.modules.pop(name, None)
+    with without_module(name):
+        with pytest.raises(ImportError):
+            importlib.import_module(name)
+    assert importlib.import_module(name).__name__ == name
+    with without_module(name):    # imported already: left alone
+        assert importlib.import_module(name) is sys.modules[name]

@@ -129,9 +129,41 @@ _RECEIVED, _PROCESSED, _PUBLISHED = range(6, 9)
 _C_OUT_OF_ORDER, _C_FLOOD = range(10, 12)
 
 
+def _plant_usual_py(x, u, f_c, n_cmd, stale, alpha, floor, nmax, beta, neg_alpha, h_current,
+                    decay_half, decay_full, lag, dt, lanes):
+    # The plant step of the usual tick for every lane, when each takes one RK4 sub-step
+    # (else False, nothing done): with the lag in every lane (``lag``) or in none. A function
+    # of its own (not inlined), so that LLVM vectorises its loops over the lanes (the same
+    # IEEE operations per lane, several lanes per instruction).
+    for j in range(lanes):
+        if substeps_for_speed(alpha[j], max(abs(u[j]), floor[j]), dt) != 1:
+            return False
+    if lag:
+        for j in range(lanes):
+            n = min(max(0.0 if stale else n_cmd[j], -nmax[j]), nmax[j])
+            xj, uj, fj = rk4(x[j], u[j], f_c[j], beta[j] * n * abs(n),
+                             (True, decay_half[j], decay_full[j]), neg_alpha[j], h_current[j],
+                             dt, 1, None)
+            x[j], u[j], f_c[j] = xj, uj, fj
+    else:
+        for j in range(lanes):
+            n = min(max(0.0 if stale else n_cmd[j], -nmax[j]), nmax[j])
+            xj, uj, fj = rk4(x[j], u[j], f_c[j], beta[j] * n * abs(n), None, neg_alpha[j],
+                             h_current[j], dt, 1, None)
+            x[j], u[j], f_c[j] = xj, uj, fj
+    return True
+
+
+_plant_usual = numba.njit(**_JIT)(_plant_usual_py)
+
+
 #: Vehicles advanced together, tick by tick: their dependency chains (a plant step is a
-#: chain of about 20 dependent floating-point operations) overlap in the processor.
-LANES = 8
+#: chain of about 20 dependent floating-point operations) overlap in the processor, their
+#: plant steps run several lanes per vector instruction (:func:`_plant_usual_py`), and the
+#: tick's own work is shared by more lanes. The paper_step sweep chunk: 1.4x the vehicle-steps
+#: per CPU second of 8 lanes, the same as 256 (``benchmarks/bench_fast_default.py``); a
+#: group's per-tick working set (a history row and a dozen states per lane) stays in L1.
+LANES = 128
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
@@ -140,11 +172,41 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
          initial_variance, max_variance, max_rate_hz, frozen_count, frozen_is_invalid,
          coast_timeout, confirm_count, estimate_timeout, command_timeout, tanh_layer, plant_ids,
          sonar_ids, control_ids, hist_plant, hist_sonar, hist_control, final, counts):
+    # A tick runs its stages as phases, each a loop over the lanes (sonar and estimator,
+    # controller, record, plant step): a vehicle's operations, and their order, are those of
+    # one vehicle's tick; vehicles share only the clock (the tick's times, the held command's
+    # send time, the ping index). The plant phase of the usual tick (one RK4 sub-step for every
+    # lane, the lag on in all lanes or in none) is a loop without branches over the lanes.
     nan = math.nan
     v0, v1, v2 = initial_variance
     P_init = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
+    # the row of hist_plant of x, xdot, thrust and setpoint (-1: not kept)
+    plant_row = np.full(4, -1, dtype=np.int64)
+    for i in range(plant_ids.size):
+        plant_row[plant_ids[i]] = i
+    row_x, row_xdot, row_f, row_sp = plant_row[0], plant_row[1], plant_row[2], plant_row[3]
     for g0 in range(b0, b1, LANES):
         lanes = min(LANES, b1 - g0)
+        # the lanes' plant constants, out of the tick loop (the same values as per tick)
+        current = np.empty(lanes)
+        alpha = np.empty(lanes)
+        neg_alpha = np.empty(lanes)
+        beta = np.empty(lanes)
+        tau = np.empty(lanes)
+        nmax = np.empty(lanes)
+        floor = np.empty(lanes)
+        h_current = np.empty(lanes)
+        decay_half = np.empty(lanes)
+        decay_full = np.empty(lanes)
+        lagged = 0
+        for j in range(lanes):
+            b = g0 + j
+            current[j], alpha[j], beta[j] = pv[_CURRENT, b], pv[_ALPHA, b], pv[_BETA, b]
+            neg_alpha[j], h_current[j] = -alpha[j], dt * current[j]
+            tau[j], nmax[j], floor[j] = pv[_TAU, b], pv[_PLANT_NMAX, b], pv[_FLOOR, b]
+            decay_half[j], decay_full[j] = pv[_DECAY_HALF, b], pv[_DECAY_FULL, b]
+            if tau[j] > 0.0:
+                lagged += 1
         # plant and held command
         x = np.full(lanes, x0)
         u = np.zeros(lanes)
@@ -184,61 +246,61 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                 step_dt = (control_period if last_control == _NEVER else
                            control_interval(now, last_control, control_period))
                 last_control = now
-            for j in range(lanes):
-                b = g0 + j
-                current = pv[_CURRENT, b]
-                x_t = x[j] - target
-                xdot_t = u[j] + current
-                if sonar_tick:
+            if sonar_tick:
+                for j in range(lanes):
+                    b = g0 + j
                     r = target - x[j] + noise[noise_row[b], ping]
                     r = no_return_codes(r, min_range, max_range, dropped[ping])
                     if ping > 0 and frozen[ping]:
                         r = last_return[j]
                     last_return[j] = r
                     held[j, 3] = r
-                    if has_estimator:
-                        value = float(np.float32(r))
-                        counts[_RECEIVED, b] += 1
-                        (out_of_order, flood, used, interval, dt_f, z, last_stamp[j],
-                         prev_in_order[j], identical_run[j], last_value[j]) = screen(
-                            now, value, min_range32, max_range32, False, last_stamp[j],
-                            prev_in_order[j], identical_run[j], last_value[j], max_rate_hz,
-                            frozen_count, frozen_is_invalid)
-                        if out_of_order:
-                            counts[_C_OUT_OF_ORDER, b] += 1
-                        if flood:
-                            counts[_C_FLOOD, b] += 1
-                        status = _FLOOD if flood else _OUT_OF_ORDER
-                        nis = nan
-                        if used:
-                            if stale_filter(used, z, est_min_range, est_max_range, now,
-                                            last_valid[j], coast_timeout):
-                                initialized[j] = False
-                            xj, Pj = xs[j], P[j]
-                            if initialized[j] and dt_f != 0.0:
-                                xj, Pj = predict_parts(xj, Pj, dt_f, pv[_Q, b])
-                                Pj = bound_covariance(Pj, max_variance)
-                            status, nis, xj, Pj, initialized[j], rejects[j] = filter_update(
-                                xj, Pj, initialized[j], rejects[j], z, est_min_range,
-                                est_max_range, pv[_R, b], pv[_GATE, b], reacquire_count,
-                                initial_variance)
-                            xs[j], P[j] = xj, Pj
-                            counts[status, b] += 1
-                            counts[_PROCESSED, b] += 1
-                        publish, last_accepted[j], last_valid[j], confirmed[j] = coast(
-                            used, status, now, last_accepted[j], last_valid[j], confirmed[j],
-                            coast_timeout, confirm_count)
-                        held[j, 4] = nis
-                        if publish:
-                            counts[_PUBLISHED, b] += 1
-                            estimate_ns[j] = now
-                            held[j, 0], held[j, 1] = -xs[j][0], -xs[j][1]
-                            held[j, 2] = math.sqrt(P[j][0][0])
-                if control_tick:
+                    if not has_estimator:
+                        continue
+                    value = float(np.float32(r))
+                    counts[_RECEIVED, b] += 1
+                    (out_of_order, flood, used, interval, dt_f, z, last_stamp[j],
+                     prev_in_order[j], identical_run[j], last_value[j]) = screen(
+                        now, value, min_range32, max_range32, False, last_stamp[j],
+                        prev_in_order[j], identical_run[j], last_value[j], max_rate_hz,
+                        frozen_count, frozen_is_invalid)
+                    if out_of_order:
+                        counts[_C_OUT_OF_ORDER, b] += 1
+                    if flood:
+                        counts[_C_FLOOD, b] += 1
+                    status = _FLOOD if flood else _OUT_OF_ORDER
+                    nis = nan
+                    if used:
+                        if stale_filter(used, z, est_min_range, est_max_range, now,
+                                        last_valid[j], coast_timeout):
+                            initialized[j] = False
+                        xj, Pj = xs[j], P[j]
+                        if initialized[j] and dt_f != 0.0:
+                            xj, Pj = predict_parts(xj, Pj, dt_f, pv[_Q, b])
+                            Pj = bound_covariance(Pj, max_variance)
+                        status, nis, xj, Pj, initialized[j], rejects[j] = filter_update(
+                            xj, Pj, initialized[j], rejects[j], z, est_min_range,
+                            est_max_range, pv[_R, b], pv[_GATE, b], reacquire_count,
+                            initial_variance)
+                        xs[j], P[j] = xj, Pj
+                        counts[status, b] += 1
+                        counts[_PROCESSED, b] += 1
+                    publish, last_accepted[j], last_valid[j], confirmed[j] = coast(
+                        used, status, now, last_accepted[j], last_valid[j], confirmed[j],
+                        coast_timeout, confirm_count)
+                    held[j, 4] = nis
+                    if publish:
+                        counts[_PUBLISHED, b] += 1
+                        estimate_ns[j] = now
+                        held[j, 0], held[j, 1] = -xs[j][0], -xs[j][1]
+                        held[j, 2] = math.sqrt(P[j][0][0])
+            if control_tick:
+                for j in range(lanes):
+                    b = g0 + j
                     if has_estimator:
                         x_in, xdot_in, stamp_in = held[j, 0], held[j, 1], estimate_ns[j]
                     else:
-                        x_in, xdot_in, stamp_in = x_t, xdot_t, now
+                        x_in, xdot_in, stamp_in = x[j] - target, u[j] + current[j], now
                     if estimate_ok(now, stamp_in, x_in, xdot_in, estimate_timeout):
                         (n_cmd[j], _, _, held[j, 6], held[j, 7], held[j, 8], held[j, 9],
                          held[j, 10], _, _, z_int[j]) = law_step(
@@ -248,46 +310,57 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                     else:
                         n_cmd[j] = 0.0
                     held[j, 5] = n_cmd[j]
-                for i in range(plant_ids.size):
-                    hid = plant_ids[i]
-                    hist_plant[i, b, k] = (x_t if hid == 0 else xdot_t if hid == 1 else
-                                           f_c[j] if hid == 2 else setpoint)
+            for j in range(lanes):
+                b = g0 + j
+                if row_x >= 0:
+                    hist_plant[row_x, b, k] = x[j] - target
+                if row_xdot >= 0:
+                    hist_plant[row_xdot, b, k] = u[j] + current[j]
+                if row_f >= 0:
+                    hist_plant[row_f, b, k] = f_c[j]
+                if row_sp >= 0:
+                    hist_plant[row_sp, b, k] = setpoint
                 if at_sonar:
                     for i in range(sonar_ids.size):
                         hist_sonar[i, b, row_sonar] = held[j, sonar_ids[i] - 4]
                 if at_control:
                     for i in range(control_ids.size):
                         hist_control[i, b, row_control] = held[j, control_ids[i] - 4]
-                if k == steps:
-                    final[0, b], final[1, b], final[2, b], final[3, b] = (x_t, xdot_t, f_c[j],
-                                                                          setpoint)
+            if not plant_due(k, steps):
+                for j in range(lanes):
+                    b = g0 + j
+                    final[0, b], final[1, b], final[2, b], final[3, b] = (
+                        x[j] - target, u[j] + current[j], f_c[j], setpoint)
                     final[4:, b] = held[j]
-                if plant_due(k, steps):
-                    # the command is sent at once to every lane (cmd_ns after this lane loop)
-                    sent = now if control_tick else cmd_ns
-                    applied = 0.0 if command_stale(sent, now, command_timeout) else n_cmd[j]
-                    alpha, beta, tau = pv[_ALPHA, b], pv[_BETA, b], pv[_TAU, b]
-                    nmax = pv[_PLANT_NMAX, b]
-                    n = min(max(applied, -nmax), nmax)
-                    f_inf = beta * n * abs(n)
-                    substeps = substeps_for_speed(alpha, max(abs(u[j]), pv[_FLOOR, b]), dt)
-                    if substeps == 1:       # the usual case, with the sub-step loop unrolled
-                        if tau > 0.0:
-                            lag = (True, pv[_DECAY_HALF, b], pv[_DECAY_FULL, b])
-                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, lag, -alpha,
-                                                     dt * current, dt, 1, None)
-                        else:
-                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None, -alpha,
-                                                     dt * current, dt, 1, None)
+                continue
+            # the command is sent at once to every lane (cmd_ns after the plant phase)
+            sent = now if control_tick else cmd_ns
+            stale = command_stale(sent, now, command_timeout)
+            if (lagged == 0 or lagged == lanes) and _plant_usual(
+                    x, u, f_c, n_cmd, stale, alpha, floor, nmax, beta, neg_alpha, h_current,
+                    decay_half, decay_full, lagged > 0, dt, lanes):
+                pass
+            else:
+                for j in range(lanes):
+                    n = min(max(0.0 if stale else n_cmd[j], -nmax[j]), nmax[j])
+                    f_inf = beta[j] * n * abs(n)
+                    substeps = substeps_for_speed(alpha[j], max(abs(u[j]), floor[j]), dt)
+                    h = dt / substeps
+                    if substeps == 1 and tau[j] > 0.0:
+                        x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf,
+                                                 (True, decay_half[j], decay_full[j]),
+                                                 neg_alpha[j], h_current[j], dt, 1, None)
+                    elif substeps == 1:
+                        x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None,
+                                                 neg_alpha[j], h_current[j], dt, 1, None)
+                    elif tau[j] > 0.0:
+                        lag = (True, math.exp(-0.5 * h / tau[j]), math.exp(-h / tau[j]))
+                        x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, lag, neg_alpha[j],
+                                                 h * current[j], h, substeps, None)
                     else:
-                        h = dt / substeps
-                        if tau > 0.0:
-                            lag = (True, math.exp(-0.5 * h / tau), math.exp(-h / tau))
-                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, lag, -alpha,
-                                                     h * current, h, substeps, None)
-                        else:
-                            x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None, -alpha,
-                                                     h * current, h, substeps, None)
+                        x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf, None,
+                                                 neg_alpha[j], h * current[j], h, substeps,
+                                                 None)
             if control_tick:
                 cmd_ns = now
             if sonar_tick:
