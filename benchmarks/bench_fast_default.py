@@ -12,9 +12,10 @@ tree is a checkout of the previous revision with its own ``.venv`` (e.g. the wor
   whole process's wall; the runs and points tables compared bit for bit (NaN == NaN);
 * where a sweep's time goes (this tree, a fresh process): importing the sweep, loading the
   compiled loop, simulating and the metrics of one chunk of the sweep's plan, the chunk's
-  table, the points table and the Parquet files of the whole sweep; and a pool's start-up
-  to its first task, ``spawn`` against the warm ``forkserver`` (:mod:`auv_plant_sim.sweep.
-  warm`);
+  table, the points table and the Parquet files of the whole sweep, each in wall and CPU
+  time (vehicle-steps per CPU second of the simulation and of the metrics); a pool's
+  start-up to its first task, ``spawn`` against the warm ``forkserver``
+  (:mod:`auv_plant_sim.sweep.warm`), and the fork server's own start-up;
 * ``auv-servo reproduce`` as ``make reproduce`` runs it (:data:`REPRODUCE_ARGS`), once per
   tree; its ``summary.json`` compared without the timing fields (same claims and numbers).
 
@@ -102,16 +103,23 @@ def _strip_timings(doc: Any) -> Any:
 
 
 def _breakdown(seeds: int) -> dict[str, Any]:
-    """Where the sweep's time goes, in this (fresh) process: see the module docstring."""
-    t0 = time.perf_counter()
+    """Where the sweep's time goes, in this (fresh) process: see the module docstring. Each
+    stage's wall and CPU time (``*_s``, ``*_cpu_s``: the CPU time is what a loaded machine
+    inflates least)."""
+    marks: list[tuple[float, float]] = []
+
+    def mark() -> float:
+        marks.append((time.perf_counter(), time.process_time()))
+        return marks[-1][0]
+    t0 = mark()
     from auv_plant_sim.sweep import runner, tables
     from auv_plant_sim.sweep.engines import load_compiled_loop
     from auv_plant_sim.sweep.memory import batch_malloc
     from auv_plant_sim.sweep.plan import plan_chunks
     batch_malloc()
-    t1 = time.perf_counter()
+    t1 = mark()
     load_compiled_loop()
-    t2 = time.perf_counter()
+    t2 = mark()
     spec = runner.SweepSpec(scenario='paper_step',
                             grid=(('controller.phi', tuple(float(v) for v in PHI.split(','))),),
                             seeds=seeds, duration_s=60.0)
@@ -121,27 +129,32 @@ def _breakdown(seeds: int) -> dict[str, Any]:
     chunks = plan_chunks(spec, rows, max_runs, jobs)
     c = max(chunks, key=lambda c: c.runs)
     args = runner._chunk_args(c, base, spec, rows)
-    t3 = time.perf_counter()
+    t3 = mark()
     res = runner.simulate_chunk(base, spec.fields, args[2], args[4])
-    t4 = time.perf_counter()
+    t4 = mark()
     cols = runner.chunk_columns(res, spec.fields, *args[2:])
-    t5 = time.perf_counter()
+    t5 = mark()
     table = tables.arrow_table(cols, spec.fields)
     tmp = Path(tempfile.mkdtemp(prefix='bench_fast_'))
     try:
         tables.write_atomic(table, tmp / 'chunk.parquet')
-        t6 = time.perf_counter()
+        t6 = mark()
         import pyarrow as pa
         runs = pa.concat_tables([table] * len(chunks))    # a whole sweep's worth of rows
-        t7 = time.perf_counter()
+        t7 = mark()
         points = tables.points_table(runs, spec.fields)
         tables.write_atomic(runs, tmp / 'runs.parquet')
         tables.write_atomic(points, tmp / 'points.parquet')
-        t8 = time.perf_counter()
+        t8 = mark()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     steps = int(round(base.duration_s * base.plant_rate_hz)) * c.runs
-    return dict(import_s=t1 - t0, load_compiled_s=t2 - t1, plan_s=t3 - t2,
+    names = ('import', 'load_compiled', 'plan', 'simulate', 'metrics', 'chunk_table')
+    cpu = {f'{n}_cpu_s': marks[i + 1][1] - marks[i][1] for i, n in enumerate(names)}
+    cpu['sweep_tables_cpu_s'] = marks[8][1] - marks[7][1]
+    cpu['simulate_vehicle_steps_per_cpu_s'] = steps / cpu['simulate_cpu_s']
+    cpu['metrics_vehicle_steps_per_cpu_s'] = steps / cpu['metrics_cpu_s']
+    return dict(**cpu, import_s=t1 - t0, load_compiled_s=t2 - t1, plan_s=t3 - t2,
                 chunk_runs=c.runs, chunks=len(chunks), jobs=jobs, simulate_s=t4 - t3,
                 simulate_vehicle_steps_per_s=steps / (t4 - t3), metrics_s=t5 - t4,
                 chunk_table_s=t6 - t5, sweep_tables_s=t8 - t7,
@@ -166,6 +179,16 @@ def _pool_start(method: str) -> dict[str, float]:
     finally:
         pool.close()
     return dict(start_s=time.perf_counter() - t0)
+
+
+def _warm_start() -> dict[str, float]:
+    """The fork server's start-up: importing :mod:`auv_plant_sim.sweep.warm` (numba and the
+    compiled loop from numba's disk cache) in this (fresh) process."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    from auv_plant_sim.sweep import warm
+    if not warm.WARM:
+        raise RuntimeError('the fork server module did not load the compiled loop')
+    return dict(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
 
 
 def _load_and_pid(i: int, report: Any = None) -> int:
@@ -211,6 +234,7 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
                 shutil.rmtree(out, ignore_errors=True)
         breakdown = _child('breakdown', str(seeds))
         pools = {m: _child('pool', m) for m in ('spawn', 'forkserver')}
+        warm = _child('warm', '-')
         repro: dict[str, dict[str, Any]] = {}
         summaries: dict[str, Any] = {}
         for name in (['current'] if quick else list(trees)):
@@ -270,13 +294,20 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f"({steps:.3g} vehicle-steps/s), metrics {b['metrics_s']:.2f} s, chunk table "
               f"{b['chunk_table_s']:.2f} s; the sweep's runs + points tables "
               f"({b['sweep_table_runs']} runs) {b['sweep_tables_s']:.2f} s",
+              f"CPU time of the same stages: load {b['load_compiled_cpu_s']:.2f} s, simulate "
+              f"{b['simulate_cpu_s']:.2f} s ({b['simulate_vehicle_steps_per_cpu_s']:.3g} "
+              f"vehicle-steps per CPU s), metrics {b['metrics_cpu_s']:.2f} s "
+              f"({b['metrics_vehicle_steps_per_cpu_s']:.3g} per CPU s), chunk table "
+              f"{b['chunk_table_cpu_s']:.2f} s; the sweep's tables {b['sweep_tables_cpu_s']:.2f} s",
+              f"the fork server's start-up (import sweep.warm, fresh process): "
+              f"{warm['cpu_s']:.2f} s CPU, {warm['wall_s']:.2f} s wall",
               f"2-process pool to both processes holding the compiled loop: spawn "
               f"{pools['spawn']['start_s']:.2f} s, warm forkserver "
               f"{pools['forkserver']['start_s']:.2f} s",
               f'sweep tables bit for bit against the base: {same_tables}',
               f'reproduce summary.json (without timings) equal to the base: {same_summary} '
               '(a list: the sections that differ)']
-    return dict(sweeps=sweeps, reproduce=repro, breakdown=breakdown, pools=pools,
+    return dict(sweeps=sweeps, reproduce=repro, breakdown=breakdown, pools=pools, warm=warm,
                 figures=fig, identical_tables=same_tables, identical_summary=same_summary,
                 load_average=[load0, load1], table='\n'.join(lines))
 
@@ -290,7 +321,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.child:
         mode, arg = args.child
-        result = _breakdown(int(arg)) if mode == 'breakdown' else _pool_start(arg)
+        result = (_breakdown(int(arg)) if mode == 'breakdown' else _warm_start()
+                  if mode == 'warm' else _pool_start(arg))
         print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                           for k, v in result.items()}))
         return 0
