@@ -206,10 +206,12 @@ def plan(seeds: int, window_s: float = WINDOW_S) -> dict[str, RunArgs]:
 
 
 def submit(seeds: int, pool: TaskPool, window_s: float = WINDOW_S) -> dict[str, Task[Any]]:
-    """Queue every run of :func:`plan` on ``pool``: the numpy path's first (the longest,
-    :func:`numpy_reason`), each group in :func:`plan`'s order."""
+    """Queue every run of :func:`plan` on ``pool``, the longest first: the numpy path's
+    (:func:`numpy_reason`) before the compiled loop's, larger batches first, else in
+    :func:`plan`'s order."""
     runs = plan(seeds, window_s)
-    order = sorted(runs, key=lambda k: numpy_reason(runs[k][0], runs[k][2]) is None)
+    order = sorted(runs, key=lambda k: (numpy_reason(runs[k][0], runs[k][2]) is None,
+                                        -math.prod(runs[k][1])))
     return {key: pool.submit(run, *runs[key]) for key in order}
 
 

@@ -123,6 +123,8 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
             if pool.jobs > 1:
                 say(f'ensembles, robustness and stability on {pool.jobs} processes')
             judged = judged_task.result()
+            if pool.jobs > 1:
+                say('ensembles, robustness and stability judged')
             judged['ensemble']['wall_time_s'] = round(time.perf_counter() - wall, 1)
             judged['ensemble']['cpu_time_s'] = round(time.process_time() - cpu
                                                      + pool.worker_cpu_s, 1)
