@@ -76,8 +76,16 @@ def test_metrics_agree_with_run(run_bag, analyzed):
     assert m['sonar']['rejected'] <= counts['rejected']
     assert m['sonar']['invalid_nonfinite'] == 0
     assert m['failsafe_time_s'] < 1.0
-    assert 0.0 < m['estimator']['position_rmse_m'] < 0.2
+    assert 0.0 < m['estimate_rmse_m'] < 0.2
+    assert m['estimate_rmse_m'] < m['estimate_max_abs_error_m'] < 1.0
     assert m['estimator']['velocity_rmse_m_s'] > 0.0
+    # truth at its own stamps, the run's at every plant tick; the commands in the bag are the
+    # run's control ticks, the limit the controller's diagnostics report
+    assert m['min_range_m'] == pytest.approx(result.metrics['min_range_m'], abs=0.01)
+    assert m['min_range_m'] == pytest.approx(-np.max(result.x), abs=0.01)
+    assert 0.0 < result.metrics['saturation_fraction'] < 1.0      # the step saturates at first
+    assert m['saturation_fraction'] == pytest.approx(result.metrics['saturation_fraction'],
+                                                     abs=0.01)
 
 
 def test_metrics_agree_with_rosbags_decode(run_bag, analyzed):
@@ -98,7 +106,10 @@ def test_metrics_agree_with_rosbags_decode(run_bag, analyzed):
     assert m['final_position_m'] == pytest.approx(truth_x[int(np.argmax(truth_t))] - tp)
     tx = np.interp(est_t, truth_t, truth_x) - tp
     rmse = math.sqrt(float(np.mean((np.asarray(est_x) - tx) ** 2)))
-    assert m['estimator']['position_rmse_m'] == pytest.approx(rmse, rel=1e-6)
+    assert m['estimate_rmse_m'] == pytest.approx(rmse, rel=1e-6)
+    worst = float(np.max(np.abs(np.asarray(est_x) - tx)))
+    assert m['estimate_max_abs_error_m'] == pytest.approx(worst, rel=1e-6)
+    assert m['min_range_m'] == pytest.approx(-(max(truth_x) - tp), rel=1e-9)
     assert m['estimator']['samples'] == len(est_t)
 
 
@@ -126,7 +137,7 @@ def test_compare_and_reestimate(run_bag, analyzed, capsys):
     doc = json.loads((out_dir / 'metrics.json').read_text())
     # compared bags are named by their run folders (DIR of DIR/bag)
     assert [b['bag'] for b in doc['bags']] == [bag.parent.name, 'slow']
-    assert doc['bags'][1]['estimator']['position_rmse_m'] > m['estimator']['position_rmse_m']
+    assert doc['bags'][1]['estimate_rmse_m'] > m['estimate_rmse_m']
     assert (out_dir / 'estimate.png').stat().st_size > 10_000
 
 
@@ -137,8 +148,7 @@ def test_reestimate_params_file_matches_original(run_bag, tmp_path, capsys):
                  str(tmp_path / 'same')]) == 0
     a = analyze_bag(bag)
     b = analyze_bag(tmp_path / 'same')
-    assert b['estimator']['position_rmse_m'] == pytest.approx(
-        a['estimator']['position_rmse_m'], rel=0.1)
+    assert b['estimate_rmse_m'] == pytest.approx(a['estimate_rmse_m'], rel=0.1)
 
 
 @pytest.mark.parametrize('arg', ['process_noise=-1', 'process_noise=abc', 'bogus=1', 'novalue'])

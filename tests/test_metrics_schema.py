@@ -121,17 +121,23 @@ def test_sweep_tables_use_the_schema_names(tmp_path):
             base, stat = col.rsplit('_', 1)
             assert stat in ('mean', 'sd') and base in FLOAT_METRICS, col
     assert 'late_propeller_std_rad_s_mean' in points
+    for name in ('estimate_rmse_m', 'estimate_max_abs_error_m', 'min_range_m',
+                 'saturation_fraction'):
+        assert name in runs and f'{name}_mean' in points and f'{name}_sd' in points, name
 
 
 @pytest.mark.pure
-def test_resuming_chunks_with_old_metric_names_is_refused(tmp_path):
+@pytest.mark.parametrize('old_name, name', [('propeller_std_rad_s', 'late_propeller_std_rad_s'),
+                                            ('estimator_rmse_m', 'estimate_rmse_m')])
+def test_resuming_chunks_with_old_metric_names_is_refused(tmp_path, old_name, name):
     spec = SweepSpec(scenario='paper_step', grid=(('plant.tau', (0.3, 0.5)),), seeds=1,
                      duration_s=6.0, window_s=2.0, chunk_runs=1)
     sweep(spec, tmp_path, plots=False)
     chunks = sorted((tmp_path / 'chunks').iterdir())
     old = pq.read_table(chunks[0])
-    pq.write_table(old.rename_columns(['propeller_std_rad_s' if c == 'late_propeller_std_rad_s'
-                                       else c for c in old.column_names]), chunks[0])
+    assert name in old.column_names
+    pq.write_table(old.rename_columns([old_name if c == name else c
+                                       for c in old.column_names]), chunks[0])
     chunks[1].unlink()
     with pytest.raises(UserError, match='older auv-servo sweep'):
         sweep(spec, tmp_path, resume=True, plots=False)
@@ -162,11 +168,15 @@ def test_run_and_analyze_use_the_schema_names(tmp_path):
     assert set(result.metrics) <= run
     for vehicle in result.metrics['vehicles']:
         assert set(vehicle) <= run and 'late_propeller_std_rad_s' in vehicle
+        assert {'min_range_m', 'saturation_fraction'} <= set(vehicle)
     analyze_bag(tmp_path / 'bag', out_dir=tmp_path / 'ana')
     doc = json.loads((tmp_path / 'ana' / 'metrics.json').read_text())
     for section in doc['bags']:
         assert set(section) <= set(reported('analyze'))
-        assert {'late_propeller_std_rad_s', 'propeller_tv_rad_s', 'late_p2p_m'} <= set(section)
+        assert {'late_propeller_std_rad_s', 'propeller_tv_rad_s', 'late_p2p_m', 'min_range_m',
+                'saturation_fraction', 'estimate_rmse_m',
+                'estimate_max_abs_error_m'} <= set(section)
+        assert set(section['estimator']) == {'samples', 'velocity_rmse_m_s'}
 
 
 @pytest.mark.pure
@@ -221,3 +231,117 @@ def test_sweep_saturation_column_is_each_points_own_limit(tmp_path):
         assert row['saturation_fraction'] == at / len(ticks), row
         seen.append(at)
     assert min(seen) < max(seen)     # the lower limit saturates more ticks
+
+
+def _approach():
+    """Six samples 1 s apart (target frame, the target at 0): the vehicle closes from 3 m to
+    0.5 m at sample 3, backs off to 1.2 m; the estimate starts at sample 2."""
+    t = np.arange(6.0)
+    x = np.array([-3.0, -2.0, -1.5, -0.5, -1.0, -1.2])
+    est = np.array([np.nan, np.nan, -1.4, -0.8, -1.0, -1.0])
+    return t, x, est
+
+
+@pytest.mark.pure
+def test_estimate_errors_and_min_range_of_a_hand_worked_approach():
+    """By hand: the true range -x is 3, 2, 1.5, 0.5, 1, 1.2 m, so the closest approach is
+    0.5 m. The estimate exists at samples 2..5 with errors +0.1, -0.3, 0, +0.2 m: RMSE
+    sqrt((0.01 + 0.09 + 0 + 0.04) / 4) = sqrt(0.035) m, largest |error| 0.3 m. With a hole
+    instead (estimate -3.1, NaN, -1.5, -0.5, NaN, -1.2: errors -0.1, 0, 0, 0 at four samples)
+    the RMSE is sqrt(0.01 / 4) = 0.05 m and the largest error 0.1 m; without any estimate both
+    are NaN. Past the target (x = +0.25 m at its nearest) the closest range is -0.25 m."""
+    from auv_plant_sim.metrics.step import estimate_errors, min_range
+    t, x, est = _approach()
+    assert min_range(x) == 0.5
+    assert min_range(np.array([-1.0, 0.25, -0.5])) == -0.25
+    rmse, worst = estimate_errors(x, est)
+    assert rmse == pytest.approx(math.sqrt(0.035), rel=1e-12)
+    assert worst == pytest.approx(0.3, rel=1e-12)
+    hole = np.array([-3.1, np.nan, -1.5, -0.5, np.nan, -1.2])
+    assert estimate_errors(x, hole) == (pytest.approx(0.05, rel=1e-12),
+                                        pytest.approx(0.1, rel=1e-12))
+    assert all(math.isnan(v) for v in estimate_errors(x, np.full(6, np.nan)))
+    # the sweep's columns are these rules; without an estimator the estimate ones are NaN
+    kw = dict(setpoint=-1.0, initial=-3.0, window_s=1.0, control_div=1, control_period_s=1.0)
+    n = np.zeros(6)
+    sw = run_metrics(t, x, n, est, has_estimator=True, **kw)
+    assert (sw['estimate_rmse_m'], sw['estimate_max_abs_error_m'], sw['min_range_m']) == (
+        rmse, worst, 0.5)
+    sw = run_metrics(t, x, n, est, has_estimator=False, **kw)
+    assert math.isnan(sw['estimate_rmse_m']) and math.isnan(sw['estimate_max_abs_error_m'])
+    assert sw['min_range_m'] == 0.5
+
+
+@pytest.mark.pure
+def test_estimate_and_approach_columns_of_a_batch_equal_single_runs_bit_for_bit():
+    # rows of every kind the batch path groups: estimated throughout, from sample 40 on (two
+    # rows: one group), from sample 7 on, with holes, never, and a NaN true position
+    from auv_plant_sim.metrics.step import estimate_errors, min_range
+    rng = np.random.default_rng(3)
+    size = 200
+    t = np.arange(size) * 0.05
+    x = np.cumsum(rng.normal(0.0, 0.05, (2, 4, size)), axis=-1) - 2.0
+    est = x + rng.normal(0.0, 0.1, x.shape)
+    est[0, 1, :40] = np.nan
+    est[1, 2, :40] = np.nan
+    est[0, 2, :7] = np.nan
+    est[0, 3, 10:20] = np.nan
+    est[1, 0, :] = np.nan
+    x[1, 1, 50] = np.nan
+    n = rng.normal(0.0, 200.0, x.shape)
+    rmse, worst = estimate_errors(x, est)
+    closest = min_range(x)
+    kw = dict(setpoint=-1.0, initial=-2.0, window_s=2.0, control_div=2,
+              control_period_s=0.1, has_estimator=True)
+    batch = run_metrics(t, x, n, est, **kw)
+    for i in np.ndindex(x.shape[:-1]):
+        one = estimate_errors(x[i], est[i])
+        row = run_metrics(t, x[i], n[i], est[i], **kw)
+        for got, want in ((rmse[i], one[0]), (worst[i], one[1]), (closest[i], min_range(x[i])),
+                          (batch['estimate_rmse_m'][i], row['estimate_rmse_m']),
+                          (batch['estimate_max_abs_error_m'][i],
+                           row['estimate_max_abs_error_m']),
+                          (batch['min_range_m'][i], row['min_range_m'])):
+            assert np.array_equal(got, want, equal_nan=True), (i, got, want)
+    assert math.isnan(rmse[1, 0]) and math.isnan(rmse[1, 1]) and math.isnan(closest[1, 1])
+    assert np.isfinite(rmse[0]).all() and (worst[0] >= rmse[0]).all()
+    # a row's values are over its estimated samples only
+    ok = np.isfinite(est[0, 1])
+    assert rmse[0, 1] == pytest.approx(math.sqrt(np.mean((est[0, 1, ok] - x[0, 1, ok]) ** 2)))
+
+
+@pytest.mark.pure
+def test_run_metrics_json_agrees_with_the_sweep_on_one_run():
+    # auv-servo run's per-vehicle metrics come from scenario_metrics: on the engine's run the
+    # new names equal the sweep's run_metrics, and sample_delay=1 reads histories sampled
+    # one tick late (the graph run's, sampled before the plant step)
+    from auv_plant_sim.metrics.run import scenario_metrics
+    from auv_plant_sim.scenario.model import load_scenario
+    from auv_plant_sim.scenario.overrides import apply_overrides
+    sc = apply_overrides(load_scenario('paper_step').replace(duration_s=8.0),
+                         {'controller.max_propeller_speed': 150.0})
+    res = simulate(sc, record=('x', 'n', 'x_est'))
+    d = res.every
+    held = {k: np.repeat(np.asarray(getattr(res, k)), d.get(k, 1))[:res.t.size]
+            for k in ('n', 'x_est')}
+    x = np.asarray(res.x)
+    m = scenario_metrics(sc, res.t, x, command=held['n'], estimate=held['x_est'])
+    run = schema_metrics('run', m)
+    sw = run_metrics(res.t, x, held['n'], held['x_est'], sc.setpoint_m,
+                     sc.initial_position_m - sc.sonar.target_position, 2.0, sc.control_div,
+                     1.0 / sc.control_rate_hz, True, noise_std=sc.position_noise_std,
+                     max_propeller_speed=150.0)
+    for name in ('estimate_rmse_m', 'estimate_max_abs_error_m', 'min_range_m',
+                 'saturation_fraction'):
+        assert run[name] == sw[name], name
+    assert 0.0 < run['saturation_fraction'] < 1.0 and run['estimate_rmse_m'] > 0.0
+    # sampled one tick late: the same time in saturation, the estimate of tick k against the
+    # position at k (the final sample has none then)
+    from auv_plant_sim.metrics.step import estimate_errors
+    late = {k: np.concatenate(([v[0]], v[:-1])) for k, v in held.items()}
+    lagged = scenario_metrics(sc, res.t, x, command=late['n'], estimate=late['x_est'],
+                              sample_delay=1)
+    assert lagged['saturation_fraction'] == run['saturation_fraction']
+    assert (lagged['estimate_rmse_m'], lagged['estimate_max_abs_error_m']) == estimate_errors(
+        x[:-1], held['x_est'][:-1])
+    assert 'estimate_rmse_m' not in scenario_metrics(sc, res.t, x)   # no estimate given

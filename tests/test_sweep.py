@@ -422,7 +422,9 @@ def test_sweep_run_agrees_with_closed_loop_simulate(tmp_path):
     assert abs(row['late_p2p_m'] - m['late_p2p']) <= 1e-9
     assert abs(row['iae_m_s'] - m['iae']) <= 1e-9
     rmse = math.sqrt(np.nanmean((res.x_est - res.x) ** 2))
-    assert abs(row['estimator_rmse_m'] - rmse) <= 1e-9
+    assert abs(row['estimate_rmse_m'] - rmse) <= 1e-9
+    assert abs(row['estimate_max_abs_error_m'] - np.nanmax(np.abs(res.x_est - res.x))) <= 1e-9
+    assert row['min_range_m'] == pytest.approx(-np.max(res.x), abs=1e-9)
     # a different seed is different noise
     other = next(r for r in runs if r['plant.tau'] == 0.8 and r['controller.eta'] == 0.6096
                  and r['seed'] == base.seed)
@@ -578,7 +580,7 @@ def test_estimator_noise_sweep_is_one_chunk_and_equals_single_runs(tmp_path):
                 assert abs(got - value) <= 1e-12 * max(1.0, abs(value)), (key, got, value)
     runs = pq.read_table(tmp_path / 'runs.parquet').to_pydict()
     assert set(runs['estimator.process_noise']) == set(qs)
-    assert len(set(runs['estimator_rmse_m'])) == 12     # every point filters differently
+    assert len(set(runs['estimate_rmse_m'])) == 12     # every point filters differently
 
 
 @pytest.mark.pure

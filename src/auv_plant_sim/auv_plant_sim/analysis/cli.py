@@ -159,7 +159,10 @@ def run(args: argparse.Namespace) -> int:
             ('late propeller std', _fmt(m.get('late_propeller_std_rad_s'), ' rad/s', '.2f')),
             ('propeller total variation', _fmt(m.get('propeller_tv_rad_s'),
                                                ' rad/s', '.0f')),
-            ('estimator position RMSE', _fmt(est.get('position_rmse_m'), ' m')),
+            ('time in saturation', _fmt(m.get('saturation_fraction'), '', '.3f')),
+            ('closest approach (true range)', _fmt(m.get('min_range_m'), ' m', '.3f')),
+            ('estimator position RMSE', _fmt(m.get('estimate_rmse_m'), ' m')),
+            ('estimator largest position error', _fmt(m.get('estimate_max_abs_error_m'), ' m')),
             ('estimator velocity RMSE', _fmt(est.get('velocity_rmse_m_s'), ' m/s')),
             ('sonar accepted/rejected/invalid', _sonar_counts(sonar)),
             ('failsafe time', f"{_fmt(m['failsafe_time_s'], ' s', '.2f')} "

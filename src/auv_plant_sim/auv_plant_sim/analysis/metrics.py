@@ -3,7 +3,9 @@
 
 Settling time (in the band of :func:`~auv_plant_sim.metrics.step.settling_band`, its noise floor
 from the ``/sonar/range`` variance), overshoot, steady-state error, IAE, propeller chatter,
-estimator error against truth, the sonar returns accepted / rejected / invalid within the bag,
+the time in saturation (the commands at the limit the controller's ``/diagnostics`` report),
+the estimate's error against truth (``/truth/odom`` at the estimate stamps), the closest true
+approach to the target, the sonar returns accepted / rejected / invalid within the bag,
 failsafe time, and the final online thruster-lag estimate when the bag has one. The setpoint
 and the target position are derived from the bag unless given.
 
@@ -23,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from auv_plant_sim.metrics.schema import LATE_WINDOW_S, schema_metrics
-from auv_plant_sim.metrics.step import step_response_metrics
+from auv_plant_sim.metrics.step import (estimate_errors, min_range, saturation_fraction,
+                                        step_response_metrics)
 from auv_sonar_servo.return_counts import COUNT_NAMES
 from auv_plant_sim.analysis.series import AnalysisError, BagSeries, as_float, as_int
 
@@ -138,20 +141,26 @@ def compute_metrics(s: BagSeries, *, setpoint: float | None = None,
         })
     elif t.size == 0:
         raise AnalysisError(f'{s.name}: no position data (/truth/odom or /range_estimate)')
+    if pos_src == 'truth':
+        out['min_range_m'] = min_range(x)
     if s.cmd_t.size:        # the commands' own stamps: the late window of the last command
         late = s.cmd_t >= s.cmd_t[-1] - LATE_WINDOW_S
         out['late_propeller_std_rad_s'] = float(np.std(s.cmd[late]))
         out['propeller_tv_rad_s'] = float(np.sum(np.abs(np.diff(s.cmd))))
+        # one command per control tick; the limit as the controller reports it
+        limit = as_float(s.controller_last.get('max_propeller_speed'))
+        if math.isfinite(limit) and limit > 0.0:
+            out['saturation_fraction'] = saturation_fraction(s.cmd, limit)
     if s.truth_t.size >= 2 and s.est_t.size and target_position is not None:
         ok = (s.est_t >= s.truth_t[0]) & (s.est_t <= s.truth_t[-1])
         if ok.any():
             tx = np.interp(s.est_t[ok], s.truth_t, s.truth_x) - target_position
             tv = np.interp(s.est_t[ok], s.truth_t, s.truth_v)
+            out['estimate_rmse_m'], out['estimate_max_abs_error_m'] = estimate_errors(
+                tx, s.est_x[ok])
             out['estimator'] = {
                 'samples': int(ok.sum()),
-                'position_rmse_m': float(np.sqrt(np.mean((s.est_x[ok] - tx) ** 2))),
                 'velocity_rmse_m_s': float(np.sqrt(np.mean((s.est_v[ok] - tv) ** 2))),
-                'position_max_abs_error_m': float(np.max(np.abs(s.est_x[ok] - tx))),
             }
     last = s.estimator_last
     out['sonar'] = {

@@ -108,14 +108,21 @@ QUANTITIES: tuple[Quantity, ...] = (
              'total variation of the propeller command over the run', ('sweep', 'analyze')),
     Quantity('duration_s', 's', 'float', 'time from the first sample to the last',
              ('run', 'analyze', 'summarize')),
-    # sweep and ensemble (sweep.runner.run_metrics)
-    Quantity('estimator_rmse_m', 'm', 'float', 'RMS of estimate minus true position',
-             ('sweep',)),
+    # estimate, approach, failsafe and command (metrics.step: estimate_errors, min_range,
+    # saturation_fraction)
+    Quantity('estimate_rmse_m', 'm', 'float', 'RMS of estimate minus true position over the '
+             'samples with an estimate', ('sweep', 'run', 'analyze')),
+    Quantity('estimate_max_abs_error_m', 'm', 'float', 'largest |estimate - true position| '
+             'over the samples with an estimate', ('sweep', 'run', 'analyze')),
+    Quantity('min_range_m', 'm', 'float', 'closest true approach to the target: the smallest '
+             'true range -x (target frame), negative past the target',
+             ('sweep', 'run', 'analyze')),
     Quantity('failsafe_time_s', 's', 'float', 'time the controller spent in failsafe',
              ('sweep', 'analyze')),
     Quantity('saturation_fraction', '1', 'float', 'fraction of the control ticks whose '
              "command is at the controller's limit, |n| >= max_propeller_speed",
-             ('sweep',)),
+             ('sweep', 'run', 'analyze')),
+    # sweep and ensemble (sweep.runner.run_metrics)
     Quantity('amplitude_first_m', 'm', 'float',
              'peak-to-peak position over the first of the verdict windows', ('sweep', 'ensemble')),
     Quantity('amplitude_last_m', 'm', 'float',
@@ -141,8 +148,9 @@ QUANTITIES: tuple[Quantity, ...] = (
     Quantity('failsafe_cycles', '', 'int', 'control cycles in failsafe', ('run', 'analyze')),
     Quantity('estimator_screened', '', 'dict', 'returns dropped before the filter, by reason',
              ('run',)),
-    Quantity('estimator', '', 'dict', 'estimate against truth: samples, position and velocity '
-             'RMSE, largest position error', ('analyze',)),
+    Quantity('estimator', '', 'dict', 'estimate against truth: samples compared and velocity '
+             'RMSE (the position errors: estimate_rmse_m, estimate_max_abs_error_m)',
+             ('analyze',)),
     Quantity('sonar', '', 'dict', "the sonar returns: the estimator's counts and the bag's",
              ('analyze',)),
     Quantity('failsafe_source', '', 'str', 'where failsafe_time_s came from', ('analyze',)),

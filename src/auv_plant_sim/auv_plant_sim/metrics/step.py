@@ -401,6 +401,105 @@ def saturation_fraction(command: ArrayLike, limit: ArrayLike) -> Any:
     return counts / size if size else np.full(c.shape[:-1], math.nan)
 
 
+def control_ticks(size: int, control_div: int, delay: int = 0) -> slice:
+    """The samples of the control ticks in a history of ``size`` samples at every plant tick,
+    as a slice (a strided view, no copy): every ``control_div`` samples from the first one
+    period in, none at the final sample (:func:`auv_plant_sim.sim.tick.control_due`), each
+    ``delay`` samples later (1: a command sampled before the plant step that applies it)."""
+    return slice(control_div + delay, max(size - 1, 0) + delay, control_div)
+
+
+def min_range(position: ArrayLike) -> Any:
+    """Closest true approach to the target [m]: the smallest true range over the run.
+
+    The rule of the run metric ``min_range_m`` (:mod:`auv_plant_sim.metrics.schema`):
+    positions are in the target frame (the target at 0, the vehicle in front of it at
+    negative ``x``, setpoints negative stand-offs), so the true range is ``-x``, as the sonar
+    model has it, and its smallest value ``-max(x)``; negative when the vehicle passed the
+    target, NaN when a position is NaN (a diverged run).
+
+    Parameters
+    ----------
+    position : array_like, shape (T,) or (..., T)
+        True target-frame position [m] (a batch of runs along the leading axes).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        NaN when ``T`` is 0. For a batch an array of shape ``(...)``, equal bit for bit to the
+        runs one at a time (a maximum is exact).
+    """
+    x = np.asarray(position, dtype=float)
+    if x.shape[-1] == 0:
+        return math.nan if x.ndim == 1 else np.full(x.shape[:-1], math.nan)
+    if x.ndim == 1:
+        return -float(np.max(x))
+    return -np.max(x, axis=-1)
+
+
+def estimate_errors(position: ArrayLike, estimate: ArrayLike) -> tuple[Any, Any]:
+    """RMS and largest magnitude [m] of the estimate's error over the samples it exists.
+
+    The rules of the run metrics ``estimate_rmse_m`` and ``estimate_max_abs_error_m``
+    (:mod:`auv_plant_sim.metrics.schema`): the error ``estimate - position`` at the samples
+    where the estimate is finite (it is NaN before the estimator's first estimate), its root
+    mean square and its largest ``|error|``; NaN both when no sample has an estimate, and NaN
+    when a true position at an estimated sample is NaN.
+
+    Parameters
+    ----------
+    position : array_like, shape (T,) or (..., T)
+        True target-frame position [m] (a batch of runs along the leading axes).
+    estimate : array_like, same shape
+        The estimate of the position at the same samples [m], NaN where there is none.
+
+    Returns
+    -------
+    rmse, max_abs_error : float, or numpy.ndarray of shape (...)
+        For a batch, equal bit for bit to the runs one at a time: rows estimated throughout
+        in one row-wise reduction per metric, rows estimated from some sample on per group
+        of rows with that first sample (the same contiguous values as the row alone), any
+        other row alone.
+    """
+    x = np.asarray(position, dtype=float)
+    e = np.asarray(estimate, dtype=float)
+    if x.ndim == 1:
+        ok = np.isfinite(e)
+        if not ok.any():
+            return math.nan, math.nan
+        d = e[ok] - x[ok]
+        return float(np.sqrt(np.mean(d ** 2))), float(np.max(np.abs(d)))
+    x, e = np.ascontiguousarray(x), np.ascontiguousarray(e)
+    shape, size = x.shape[:-1], x.shape[-1]
+    rmse, worst = np.full(shape, math.nan), np.full(shape, math.nan)
+
+    def rows(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # |d| in place, its row maxima, then its square in place (|d|^2 == d^2 exactly)
+        np.abs(d, out=d)
+        top = np.max(d, axis=-1)
+        return np.sqrt(np.mean(np.square(d, out=d), axis=-1)), top
+
+    ok = np.isfinite(e)
+    every = ok.all(axis=-1)
+    if every.all():       # the usual case: no row copied out
+        rmse[...], worst[...] = rows(e - x)
+        return rmse, worst
+    if every.any():
+        rmse[every], worst[every] = rows(np.ascontiguousarray(e[every] - x[every]))
+    partly = ~every & ok.any(axis=-1)
+    if partly.any():
+        # rows estimated from some sample k0 on: per group of rows with one k0
+        first = np.argmax(ok, axis=-1)
+        suffix = partly & (np.count_nonzero(ok, axis=-1) == size - first)
+        for k0 in np.unique(first[suffix]):
+            sel = suffix & (first == k0)
+            rmse[sel], worst[sel] = rows(np.ascontiguousarray(e[sel][..., k0:]
+                                                              - x[sel][..., k0:]))
+        for i in zip(*np.nonzero(partly & ~suffix)):
+            rmse[i], worst[i] = estimate_errors(x[i], e[i])
+    return rmse, worst
+
+
 def format_settling(metrics: dict[str, Any], unit: str = 'm') -> str:
     """``'8.05 s (band +-0.176 m: noise floor, 2 sigma of sensor noise)'`` for a metrics table.
 

@@ -16,7 +16,9 @@ reports them (:func:`~auv_plant_sim.metrics.run.scenario_metrics`: the largest o
 summed IAE, the last segment's settling time from its start, in the band of
 :func:`~auv_plant_sim.metrics.step.settling_band`: the larger of 2 % of the step and 2 sigma of the
 sonar noise), peak-to-peak position and propeller std over the late window (the last
-``--window`` s), the propeller's total variation, estimator RMSE against truth, failsafe time
+``--window`` s), the propeller's total variation, the estimate's RMS and largest error against
+truth over the samples it exists (``estimate_rmse_m``, ``estimate_max_abs_error_m``), the closest
+true approach to the target (``min_range_m``: the smallest true range), failsafe time
 (control periods with the failsafe's zero command), the time in saturation
 (``saturation_fraction``: the fraction of the control ticks whose command is at the
 controller's ``max_propeller_speed``), and two verdicts:
@@ -65,7 +67,8 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.metrics.schema import LATE_WINDOW_S, schema_metrics
-from auv_plant_sim.metrics.step import (SETTLING_RULE, Setpoints, saturation_fraction,
+from auv_plant_sim.metrics.step import (SETTLING_RULE, Setpoints, control_ticks,
+                                        estimate_errors, min_range, saturation_fraction,
                                         step_response_metrics)
 from auv_plant_sim.scenario.model import Scenario, load_scenario
 from auv_plant_sim.sim.engine import simulate
@@ -197,7 +200,11 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     ``saturation_fraction`` [1] is the fraction of the control ticks (every ``control_div``
     plant ticks, the first one period in, none at the final sample) at which
     ``|n| >= max_propeller_speed`` [rad/s], the controller's command limit (inf, the default:
-    0; :func:`~auv_plant_sim.metrics.step.saturation_fraction`).
+    0; :func:`~auv_plant_sim.metrics.step.saturation_fraction`). ``estimate_rmse_m`` and
+    ``estimate_max_abs_error_m`` [m] compare ``x_est`` (NaN before the first estimate) with
+    ``x`` where it is finite (:func:`~auv_plant_sim.metrics.step.estimate_errors`; NaN without
+    an estimator), ``min_range_m`` [m] is the smallest true range ``-x``
+    (:func:`~auv_plant_sim.metrics.step.min_range`).
 
     ``x``, ``n`` and ``x_est`` of shape ``(..., T)`` are a batch of runs: every value is then
     an array of shape ``(...)``, equal bit for bit to the runs one at a time (each reduction
@@ -219,48 +226,26 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
     stable = verdict == STABLE
     shape = np.shape(x)[:-1]
     # the control ticks (sim.tick.control_due): a strided view, no copy
-    control = slice(control_div, max(t.size - 1, 0), control_div)
+    control = control_ticks(t.size, control_div)
     saturation = saturation_fraction(n[..., control], max_propeller_speed)
+    closest = min_range(x)
     settling = m['settling_time_s']
+    if has_estimator:
+        rmse, worst = estimate_errors(x, x_est)
+        failsafe = np.count_nonzero(n[..., control] == 0.0, axis=-1) * control_period_s
+    else:
+        rmse = worst = np.full(shape, math.nan) if batch else math.nan
+        failsafe = np.zeros(shape) if batch else 0.0
     if batch:
-        rmse = np.full(shape, math.nan)
-        failsafe = np.zeros(shape)
-        if has_estimator:
-            ok = np.isfinite(x_est)
-            every = ok.all(axis=-1)
-            if every.all():   # (the usual case: no row copied out)
-                d = x_est - x
-                rmse[...] = np.sqrt(np.mean(np.square(d, out=d), axis=-1))
-            elif every.any():   # rows estimated throughout: one row-wise mean
-                d = np.ascontiguousarray(x_est[every] - x[every])
-                rmse[every] = np.sqrt(np.mean(d ** 2, axis=-1))
-            partly = ~every & ok.any(axis=-1)
-            if partly.any():
-                # rows estimated from some sample k0 on (no estimate before the first one): a
-                # row-wise mean over the samples from k0 per group of rows with one k0, the
-                # same contiguous values as the row's finite samples alone
-                first = np.argmax(ok, axis=-1)
-                suffix = partly & (np.count_nonzero(ok, axis=-1) == t.size - first)
-                for k0 in np.unique(first[suffix]):
-                    sel = suffix & (first == k0)
-                    d = np.ascontiguousarray(x_est[sel][..., k0:] - x[sel][..., k0:])
-                    rmse[sel] = np.sqrt(np.mean(np.square(d, out=d), axis=-1))
-                for i in zip(*np.nonzero(partly & ~suffix)):
-                    rmse[i] = float(np.sqrt(np.mean((x_est[i][ok[i]] - x[i][ok[i]]) ** 2)))
-            failsafe = np.count_nonzero(n[..., control] == 0.0, axis=-1) * control_period_s
         settled = ~np.isnan(settling)
     else:
         amps = [float(a) for a in amps]
-        if has_estimator:
-            ok = np.isfinite(x_est)
-            rmse = float(np.sqrt(np.mean((x_est[ok] - x[ok]) ** 2))) if ok.any() else math.nan
-            failsafe = float(np.count_nonzero(n[control] == 0.0) * control_period_s)
-        else:
-            rmse, failsafe = math.nan, 0.0
+        failsafe = float(failsafe)
         settled = settling is not None
         settling = math.nan if settling is None else settling
     return schema_metrics(
-        'sweep', m, settling_time_s=settling, estimator_rmse_m=rmse, failsafe_time_s=failsafe,
+        'sweep', m, settling_time_s=settling, estimate_rmse_m=rmse,
+        estimate_max_abs_error_m=worst, min_range_m=closest, failsafe_time_s=failsafe,
         amplitude_first_m=amps[0], amplitude_last_m=amps[-1],
         decay_ratio=v.decay_ratio if batch else float(v.decay_ratio),
         saturation_fraction=saturation, settled=settled, stable=stable, verdict=verdict,

@@ -14,9 +14,9 @@ undetermined counts as not stable), the closest approach to the target of every 
 least the controller's ``min_standoff`` and, with the limits, every run's late propeller std
 and its time in saturation (the run metric ``saturation_fraction``: the fraction [0, 1] of its
 control ticks whose command is at the controller's ``max_propeller_speed``) are within them.
-Closest approach [m] of a step towards the target: ``|setpoint| - overshoot``; of a step away
-from it: the smaller of the start's and the setpoint's ranges (scenarios that move
-the setpoint are refused). The *pick* is the feasible trial of least objective.
+The closest approach [m] is the run metric ``min_range_m``, the smallest true range over the
+run (:func:`~auv_plant_sim.metrics.step.min_range`; a diverged run's NaN counts as -inf).
+The *pick* is the feasible trial of least objective.
 
 The search is Optuna's TPE sampler with the constraints above (``constraints_func``), or its
 CMA-ES sampler (``--sampler cmaes``), which takes no constraints: it is told an infeasible
@@ -68,7 +68,7 @@ TUNE_SECTIONS = ('controller', 'estimator')
 UNCERTAIN_SECTIONS = ('plant', 'sonar')
 #: Per-run columns a trial's summary reads.
 RUN_COLUMNS = ('stable', 'verdict', 'iae_m_s', 'settling_time_s', 'late_propeller_std_rad_s',
-               'overshoot_m', 'saturation_fraction')
+               'min_range_m', 'saturation_fraction')
 
 
 
@@ -236,14 +236,11 @@ def draw_samples(spec: TuneSpec, count: int, stream: int) -> list[tuple[float, .
     return [tuple(float(v) for v in row) for row in rng.uniform(lo, hi, (count, len(lo)))]
 
 
-def closest_approach(setpoint: float, initial: float, overshoot: np.ndarray) -> np.ndarray:
-    """Closest range to the target [m] of one-step runs (target frame, the target at 0, the
-    vehicle at negative positions): ``|setpoint| - overshoot`` towards the target, else the
-    smaller of ``|initial|`` and ``|setpoint|``."""
-    overshoot = np.asarray(overshoot, dtype=float)
-    if setpoint > initial:
-        return -setpoint - np.where(np.isfinite(overshoot), overshoot, math.inf)
-    return np.full(overshoot.shape, min(-initial, -setpoint))
+def closest_approach(min_range_m: np.ndarray) -> np.ndarray:
+    """Closest range to the target [m] of runs from their ``min_range_m`` column (the rule
+    :func:`~auv_plant_sim.metrics.step.min_range`), a NaN (a diverged run) as -inf."""
+    closest = np.asarray(min_range_m, dtype=float)
+    return np.where(np.isnan(closest), -math.inf, closest)
 
 
 @dataclass(frozen=True)
@@ -331,8 +328,6 @@ def summarise(spec: TuneSpec, base: Scenario, runs: dict[str, np.ndarray],
     the mean over the runs).
     """
     weights = parse_objective(spec.objective)
-    initial = base.initial_position_m - base.sonar.target_position
-    setpoint = base.setpoint_m
     out = []
     for c in range(runs['stable'].shape[0]):
         stable = runs['stable'][c].astype(bool)
@@ -346,7 +341,7 @@ def summarise(spec: TuneSpec, base: Scenario, runs: dict[str, np.ndarray],
         objective = float(sum(w * values[OBJECTIVE_TERMS[t]] for t, w in weights.items()))
         if math.isnan(objective):
             objective = math.inf
-        closest = closest_approach(setpoint, initial, runs['overshoot_m'][c])
+        closest = closest_approach(runs['min_range_m'][c])
         settled = np.isfinite(np.asarray(runs['settling_time_s'][c], dtype=float))
         chatter = np.asarray(runs['late_propeller_std_rad_s'][c], dtype=float)
         worst_chatter = float(np.max(np.where(np.isfinite(chatter), chatter, math.inf)))
