@@ -378,54 +378,58 @@ class Rosbag2Writer:
                 self._flush_locked()
 
     def write_many(self, topic: str, messages: list[tuple[bytes, int]],
-                   log_time_ns: int) -> int:
+                   log_time_ns: int) -> None:
         """Append ``messages`` (CDR bytes, publish time [ns]) of one topic, all logged at
-        ``log_time_ns``: as :meth:`write` for each in turn (the same records, statistics and
-        flushes), under one lock and one topic lookup. Returns how many were written before
-        an I/O error stopped the writer (all of them otherwise).
+        ``log_time_ns``: the records and statistics of one :meth:`write` each, under one lock
+        and one topic lookup; the flush bounds are checked once after them (the messages
+        share one log time, so the log-time bound is decided as after the first).
 
         Raises
         ------
         BagError
-            As :meth:`write`, for the first message it refuses.
+            As :meth:`write` (unknown topic, writer closed, or an I/O error that stopped it).
         """
+        if not messages:
+            return
         log_ns = int(log_time_ns)
-        written = 0
         with self._lock:
             if self._closed or self._error is not None:
                 self._check_open()
             info = self._topics.get(topic)
             if info is None:
                 raise BagError(f'topic {topic!r} was not added to the bag before writing')
-            add, channel = self._writer.add_message, info.channel_id
-            flush_log_ns, flush_bytes = self._flush_log_ns, self._flush_bytes
-            for data, publish_ns in messages:
-                if self._error is not None:
-                    break
-                self._offered += 1
-                try:
-                    add(channel, log_ns, data, log_ns if publish_ns is None else publish_ns, 0)
-                except OSError as exc:
-                    self._failed_at_ns = log_ns
-                    self._fail(exc)
-                info.count += 1
-                written += 1
-                if self._start_ns is None or self._end_ns is None:
-                    self._start_ns = self._end_ns = log_ns
-                elif log_ns > self._end_ns:
-                    self._end_ns = log_ns
-                elif log_ns < self._start_ns:
-                    self._start_ns = log_ns
-                first = self._pending_first_ns
-                if first is None:
-                    first = self._pending_first_ns = log_ns
-                self._pending_bytes += len(data)
-                if (time.monotonic() - self._last_flush >= self.flush_period_s
-                        or (flush_log_ns is not None and log_ns - first >= flush_log_ns)
-                        or (flush_bytes is not None and self._pending_bytes >= flush_bytes)):
-                    self._failed_at_ns = log_ns
-                    self._flush_locked()
-        return written
+            n = len(messages)
+            self._offered += n
+            batch = [(data, log_ns if publish_ns is None else publish_ns)
+                     for data, publish_ns in messages]
+            try:
+                add_messages = getattr(self._writer, 'add_messages', None)
+                if add_messages is not None:
+                    add_messages(info.channel_id, log_ns, batch)
+                else:                       # the stock mcap writer (stock_mcap)
+                    for data, publish_ns in batch:
+                        self._writer.add_message(info.channel_id, log_ns, data, publish_ns, 0)
+            except OSError as exc:
+                self._failed_at_ns = log_ns
+                self._fail(exc)
+            info.count += n
+            if self._start_ns is None or self._end_ns is None:
+                self._start_ns = self._end_ns = log_ns
+            elif log_ns > self._end_ns:
+                self._end_ns = log_ns
+            elif log_ns < self._start_ns:
+                self._start_ns = log_ns
+            first = self._pending_first_ns
+            if first is None:
+                first = self._pending_first_ns = log_ns
+            self._pending_bytes += sum(len(data) for data, _ in batch)
+            if (time.monotonic() - self._last_flush >= self.flush_period_s
+                    or (self._flush_log_ns is not None
+                        and log_ns - first >= self._flush_log_ns)
+                    or (self._flush_bytes is not None
+                        and self._pending_bytes >= self._flush_bytes)):
+                self._failed_at_ns = log_ns
+                self._flush_locked()
 
     def maybe_flush(self) -> None:
         """Flush if ``flush_period_s`` elapsed since the last flush (call from a timer)."""

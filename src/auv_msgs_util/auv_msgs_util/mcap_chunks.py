@@ -79,6 +79,49 @@ class FastWriter(Writer):
             finalize_chunk(self)
 
 
+    def add_messages(self, channel_id: int, log_time: int,
+                     messages: list[tuple[bytes, int]]) -> None:
+        """Append ``messages`` (data, publish time) of one channel, all logged at
+        ``log_time``: the records and statistics of one :meth:`add_message` each in turn,
+        with the bookkeeping shared by equal log times done once."""
+        if not messages:
+            return
+        stats = self._stats
+        if stats.message_count == 0 or log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += len(messages)
+        stats.message_count += len(messages)
+        pack, limit = self._pack, self._chunk_limit
+        pending = messages
+        while pending:
+            chunk = self._chunk
+            if chunk.num_messages == 0 or log_time < chunk.message_start_time:
+                chunk.message_start_time = log_time
+            if log_time > chunk.message_end_time:
+                chunk.message_end_time = log_time
+            buffer = record_buffer(chunk.record_writer)
+            index = chunk.message_indices.get(channel_id)
+            if index is None:
+                index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                         records=[])
+            records, write, tell = index.records, buffer.write, buffer.tell
+            done = 0
+            for data, publish_time in pending:
+                offset = tell()
+                records.append((log_time, offset))
+                chunk.num_messages += 1
+                write(pack(_MESSAGE, _FIELDS + len(data), channel_id, 0, log_time,
+                           publish_time))
+                write(data)
+                done += 1
+                if offset + MESSAGE_PREFIX.size + len(data) > limit:
+                    finalize_chunk(self)     # a new chunk (and buffer) for the rest
+                    break
+            pending = pending[done:]
+
+
 class BackgroundSync:
     """``os.fsync`` of one file descriptor on a thread of its own.
 
