@@ -15,8 +15,9 @@ least the controller's ``min_standoff`` and, with the limits, every run's late p
 and its time in saturation (the run metric ``saturation_fraction``: the fraction [0, 1] of its
 control ticks whose command is at the controller's ``max_propeller_speed``) are within them.
 The closest approach [m] is the run metric ``min_range_m``, the smallest true range over the
-run (:func:`~auv_plant_sim.metrics.step.min_range`; a diverged run's NaN counts as -inf).
-The *pick* is the feasible trial of least objective.
+run (:func:`~auv_plant_sim.metrics.step.min_range`; a diverged run's NaN counts as -inf);
+scenarios that move the setpoint are refused. The *pick* is the feasible trial of least
+objective.
 
 The search is Optuna's TPE sampler with the constraints above (``constraints_func``), or its
 CMA-ES sampler (``--sampler cmaes``), which takes no constraints: it is told an infeasible
