@@ -79,16 +79,20 @@ def test_unstable_or_too_close_candidate_is_never_picked():
     runs = {'stable': np.ones(shape, bool), 'verdict': np.full(shape, 'stable', object),
             'iae_m_s': np.full(shape, 5.0), 'settling_time_s': np.full(shape, 10.0),
             'late_propeller_std_rad_s': np.full(shape, 20.0),
-            'overshoot_m': np.zeros(shape), 'saturation_fraction': np.zeros(shape)}
+            'min_range_m': np.full(shape, 2.0), 'saturation_fraction': np.zeros(shape)}
     runs['iae_m_s'][0] = 1.0                      # best objective, one run unstable
     runs['stable'][0, 1, 0] = False
     runs['verdict'][0, 1, 0] = 'unstable'
     runs['iae_m_s'][1] = 2.0                      # next best, passes within 0.5 m of the target
-    runs['overshoot_m'][1, 0, 1] = 1.5
+    runs['min_range_m'][1, 0, 1] = 0.5
     spec = TuneSpec(**{**TINY.__dict__, 'duration_s': 20.0})
     summaries = summarise(spec, base, runs, [1.0, 1.0, 1.0])
     assert [s['feasible'] for s in summaries] == [False, False, True]
     assert summaries[0]['constraints'][0] == 1.0 and summaries[1]['min_standoff_m'] == 0.5
+    assert summaries[2]['min_standoff_m'] == 2.0
+    runs['min_range_m'][2, 1, 1] = np.nan         # a diverged run's closest approach: -inf
+    again = summarise(spec, base, runs, [1.0, 1.0, 1.0])
+    assert not again[2]['feasible'] and again[2]['min_standoff_m'] == -np.inf
     trials = [{'number': i, **s} for i, s in enumerate(summaries)]
     assert pick(trials)['number'] == 2
     assert pick(trials[:2]) is None

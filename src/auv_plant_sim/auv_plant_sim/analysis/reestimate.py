@@ -311,7 +311,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
             raise
         metrics = {}
     return {**tally.counts(), 'returns_in_bag': info.topics[sonar_topic].message_count,
-            'position_rmse_m': (metrics.get('estimator') or {}).get('position_rmse_m'),
+            'position_rmse_m': metrics.get('estimate_rmse_m'),
             'velocity_rmse_m_s': (metrics.get('estimator') or {}).get('velocity_rmse_m_s'),
             'out': str(out), 'stopped_early': stopped,
             'recording': {'complete': writer.error is None,
