@@ -380,39 +380,54 @@ class Rosbag2Writer:
     def write_many(self, topic: str, messages: list[tuple[bytes, int]],
                    log_time_ns: int) -> None:
         """Append ``messages`` (CDR bytes, publish time [ns]) of one topic, all logged at
-        ``log_time_ns``: the records and statistics of one :meth:`write` each, under one lock
-        and one topic lookup; the flush bounds are checked once after them (the messages
+        ``log_time_ns`` (:meth:`write_batches` of one topic)."""
+        self.write_batches([(topic, messages)], log_time_ns)
+
+    def write_batches(self, batches: list[tuple[str, list[tuple[bytes, int]]]],
+                      log_time_ns: int) -> None:
+        """Append each topic's messages (CDR bytes, publish time [ns]; None = the log time) in
+        turn, all logged at ``log_time_ns``: the records and statistics of one :meth:`write`
+        each, under one lock; the flush bounds are checked once after them (the messages
         share one log time, so the log-time bound is decided as after the first).
 
         Raises
         ------
         BagError
-            As :meth:`write` (unknown topic, writer closed, or an I/O error that stopped it).
+            As :meth:`write` (unknown topic, writer closed, or an I/O error that stopped it);
+            the topics before an unknown one are written.
         """
-        if not messages:
-            return
         log_ns = int(log_time_ns)
         with self._lock:
             if self._closed or self._error is not None:
                 self._check_open()
-            info = self._topics.get(topic)
-            if info is None:
-                raise BagError(f'topic {topic!r} was not added to the bag before writing')
-            n = len(messages)
-            self._offered += n
-            batch = [(data, log_ns if publish_ns is None else publish_ns)
-                     for data, publish_ns in messages]
-            try:
-                add_messages = getattr(self._writer, 'add_messages', None)
-                if add_messages is not None:
-                    add_messages(info.channel_id, log_ns, batch)
-                else:                       # the stock mcap writer (stock_mcap)
-                    for data, publish_ns in batch:
-                        self._writer.add_message(info.channel_id, log_ns, data, publish_ns, 0)
-            except OSError as exc:
-                self._failed_at_ns = log_ns
-                self._fail(exc)
-            info.count += n
+            add_messages = getattr(self._writer, 'add_messages', None)
+            written = size = 0
+            for topic, messages in batches:
+                if not messages:
+                    continue
+                info = self._topics.get(topic)
+                if info is None:
+                    raise BagError(f'topic {topic!r} was not added to the bag before writing')
+                n = len(messages)
+                self._offered += n
+                batch = [(data, log_ns if publish_ns is None else publish_ns)
+                         for data, publish_ns in messages]
+                try:
+                    if add_messages is not None:
+                        add_messages(info.channel_id, log_ns, batch)
+                    else:                       # the stock mcap writer (stock_mcap)
+                        for data, publish_ns in batch:
+                            self._writer.add_message(info.channel_id, log_ns, data,
+                                                     publish_ns, 0)
+                except OSError as exc:
+                    self._failed_at_ns = log_ns
+                    self._fail(exc)
+                info.count += n
+                written += n
+                for data, _ in batch:
+                    size += len(data)
+            if not written:
+                return
             if self._start_ns is None or self._end_ns is None:
                 self._start_ns = self._end_ns = log_ns
             elif log_ns > self._end_ns:
@@ -422,7 +437,7 @@ class Rosbag2Writer:
             first = self._pending_first_ns
             if first is None:
                 first = self._pending_first_ns = log_ns
-            self._pending_bytes += sum(len(data) for data, _ in batch)
+            self._pending_bytes += size
             if (time.monotonic() - self._last_flush >= self.flush_period_s
                     or (self._flush_log_ns is not None
                         and log_ns - first >= self._flush_log_ns)

@@ -225,19 +225,19 @@ class BagRecorder(Node):
         if self.error is not None:
             return 0
         subs, fed = self._subs, self._fed
+        batches: list[tuple[str, list[tuple[bytes, int]]]] = []
         for topic in list(self._order):
             queue = fed.get(topic)
             if queue is not None:
-                if queue:     # one write call per topic, logged now as _record would
-                    n = len(queue)
-                    try:
-                        self._writer.write_many(topic, queue[:n], self._now_ns())
-                    except BagError as exc:
-                        self._on_write_error(exc)
-                        return written
-                    del queue[:n]
-                    written += n
+                if queue:
+                    batches.append((topic, queue[:]))
+                    del queue[:]
                 continue
+            if batches:      # the fed topics before this one, in the order of the topics
+                if not self._write_batches(batches):
+                    return written
+                written += sum(len(b) for _, b in batches)
+                batches = []
             sub = subs.get(topic)
             if sub is None:
                 continue
@@ -248,8 +248,21 @@ class BagRecorder(Node):
                     return written
                 written += 1
                 taken = handle.take_message(msg_type, True)
+        if batches:
+            if not self._write_batches(batches):
+                return written
+            written += sum(len(b) for _, b in batches)
         self._writer.maybe_flush()
         return written
+
+    def _write_batches(self, batches: list[tuple[str, list[tuple[bytes, int]]]]) -> bool:
+        # the fed messages of a drain in one writer call, logged now as _record logs
+        try:
+            self._writer.write_batches(batches, self._now_ns())
+        except BagError as exc:
+            self._on_write_error(exc)
+            return False
+        return True
 
     def close(self) -> None:
         """Stop recording, finish the bag (summary + metadata.yaml), log ``bag complete: N
