@@ -6,7 +6,10 @@ a time, in lockstep with the graph: the sonar return at ``t_k`` is filtered and 
 controller, then ``/clock`` moves to ``t_k`` and the controller's timer (on its ticks) sends the
 command the plant then holds over ``[t_k, t_k+1)``. A wait that never ends raises
 :class:`GraphError` naming what was waited for; another process publishing one of the graph's
-own topics raises :class:`ForeignPublisherError`.
+own topics raises :class:`ForeignPublisherError`. In lockstep the graph's own topics go from
+publisher to subscriber (and recorder) inside the publish call, without the middleware, while
+no other subscriber listens (:mod:`auv_plant_sim.graph.delivery`), and the nodes' sim-time
+timers are called by the runner (:class:`LockstepTimer`): a step waits for nothing in flight.
 
 Several vehicles (:mod:`auv_plant_sim.graph.fleet`): vehicle ``i`` runs in ``/auv{i+1}`` with seed
 ``seed + i``; vehicle 1's plant publishes the one ``/clock``, the others follow it, and every
@@ -72,7 +75,8 @@ RECORDER_DRAIN = True
 # the middleware carries only what another process subscribes to. The lockstep waits for
 # nothing in flight. The servo nodes' sim-time timers are then the runner's (LockstepTimer):
 # called in node order at each /clock they fall due at, with no executor dispatch per tick;
-# the executor serves everything else (services, foreign messages) once per control tick.
+# the executor serves everything else (services, foreign messages) one event a simulated
+# second.
 # False: every message through the middleware (the path before, for bench_run_record.py).
 DIRECT_DELIVERY = True
 
@@ -420,8 +424,9 @@ class Graph:
 
     @functools.cached_property
     def _spin_div(self) -> int:
-        # plant steps between the executor spins of a direct-delivery lockstep: one second
-        return max(self.control_div, int(round(self.scenario.plant_rate_hz)))
+        # plant steps between the executor spins of a direct-delivery lockstep: the control
+        # ticks of about one simulated second (a multiple of control_div)
+        return self.control_div * max(1, int(round(self.scenario.control_rate_hz)))
 
     @functools.cached_property
     def control_div(self) -> int:
