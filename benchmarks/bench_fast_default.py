@@ -81,17 +81,27 @@ def _tables(out: Path) -> dict[str, Any]:
     return cols
 
 
-def _same_tables(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    if a.keys() != b.keys():
-        return False
-    for k in a:
+def _same_tables(a: dict[str, Any], b: dict[str, Any]) -> bool | str:
+    """True when the tables ``a`` (current) and ``b`` (base) hold the same columns bit for bit
+    (NaN == NaN); else which columns differ, and those only one of them has."""
+    differ = []
+    for k in sorted(a.keys() & b.keys()):
         x, y = a[k], b[k]
         if x.dtype == np.float64 and y.dtype == np.float64:
-            if not np.array_equal(x.view(np.int64), y.view(np.int64)):
-                return False
-        elif x.shape != y.shape or not np.array_equal(x, y):
-            return False
-    return True
+            same = x.shape == y.shape and np.array_equal(x.view(np.int64), y.view(np.int64))
+        else:
+            same = x.shape == y.shape and np.array_equal(x, y)
+        if not same:
+            differ.append(k)
+    if not differ and a.keys() == b.keys():
+        return True
+    parts = [f'{len(a.keys() & b.keys()) - len(differ)} common columns equal, '
+             f'differing: {differ}']
+    for name, only in (('current', sorted(a.keys() - b.keys())),
+                       ('base', sorted(b.keys() - a.keys()))):
+        if only:
+            parts.append(f'only in {name}: {only}')
+    return '; '.join(parts)
 
 
 def _strip_timings(doc: Any) -> Any:
