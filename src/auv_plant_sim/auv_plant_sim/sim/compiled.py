@@ -2,8 +2,9 @@
 :func:`auv_plant_sim.sim.engine.simulate`'s numpy path, several times faster).
 
 The numpy path steps a whole batch one plant tick at a time, a few dozen array operations per
-tick, each a pass over memory. This engine runs each vehicle's whole run in one compiled
-loop, its state in registers. It does not restate any rule: it compiles the cores' own
+tick, each a pass over memory. This engine runs a group of :data:`LANES` vehicles' whole runs
+in one compiled loop, their state in a few small arrays that stay in the processor's cache,
+each stage of a tick a loop over the group. It does not restate any rule: it compiles the cores' own
 scalar functions, the ones the nodes run on Python floats, by loading each function's code
 with its callees replaced by their compiled versions (:func:`jit_rule`):
 
