@@ -111,3 +111,49 @@ def test_lockstep_timer_keeps_rcls_schedule():
     assert calls == [1] and timer.next_ns == 100
     timer.run_due(260)                 # 100, 150, 200, 250 missed: one call
     assert calls == [1, 1] and timer.next_ns == 300
+
+
+def test_the_struct_encoders_give_what_rclpy_serializes():
+    """Each graph type's encoder (graph.encode) decodes to the message rclpy's own
+    serialization decodes to, over varied strings, stamps, sequences and special floats."""
+    import math
+    import random
+
+    from geometry_msgs.msg import WrenchStamped
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from auv_plant_sim.graph.encode import encoder_for
+
+    rng = random.Random(7)
+
+    def text() -> str:
+        return ''.join(rng.choice('ab_/z9') for _ in range(rng.randint(0, 9)))
+
+    def header(h) -> None:
+        h.stamp.sec, h.stamp.nanosec = rng.randint(-2**31, 2**31 - 1), rng.randint(0, 2**32 - 1)
+        h.frame_id = text()
+
+    for _ in range(300):
+        js = JointState(name=[text() for _ in range(rng.randint(0, 9))],
+                        position=[rng.uniform(-1e3, 1e3) for _ in range(rng.randint(0, 9))],
+                        velocity=[rng.random() for _ in range(rng.randint(0, 2))],
+                        effort=[math.inf, -0.0][:rng.randint(0, 2)])
+        od = Odometry(child_frame_id=text())
+        od.pose.pose.position.x, od.twist.twist.angular.z = rng.uniform(-9, 9), rng.random()
+        od.pose.covariance[rng.randint(0, 35)] = rng.random()
+        ws = WrenchStamped()
+        ws.wrench.force.x = rng.uniform(-500, 500)
+        rg = Range(radiation_type=rng.randint(0, 1), range=rng.choice([rng.uniform(0, 60),
+                                                                       math.inf, -math.inf]),
+                   min_range=0.1, max_range=50.0, field_of_view=rng.random())
+        for msg in (js, od, ws, rg):
+            header(msg.header)
+        ck = Clock()
+        ck.clock.sec, ck.clock.nanosec = rng.randint(0, 2**31 - 1), rng.randint(0, 10**9 - 1)
+        for msg in (js, od, ws, rg, ck):
+            kind = type(msg)
+            encode = encoder_for(kind)
+            assert encode is not None
+            assert (deserialize_message(encode(msg), kind)
+                    == deserialize_message(serialize_message(msg), kind))

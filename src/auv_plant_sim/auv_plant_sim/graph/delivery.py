@@ -9,7 +9,8 @@ publisher's ``publish`` is wrapped (:func:`deliver_in_process`) so that one call
   rounds them (``sensor_msgs/Range``), or with the message as the wire carries it when such a
   field is nested deeper (:func:`wire_rounding`): a callback sees exactly what its
   subscription would have delivered;
-- serializes the message once, and only when someone needs the bytes: the recorder's queue
+- serializes the message once (:mod:`auv_plant_sim.graph.encode` for the graph's frequent
+  types), and only when someone needs the bytes: the recorder's queue
   for the topic (:meth:`auv_msgs_util.recorder.BagRecorder.fed_queue`, written at its next
   drain as a subscription's messages were) or a subscriber elsewhere;
 - publishes nothing on the middleware while the graph's own subscriptions are the topic's
@@ -35,6 +36,8 @@ from functools import lru_cache
 from typing import Any
 
 from rclpy.serialization import deserialize_message, serialize_message
+
+from auv_plant_sim.graph.encode import encoder_for
 
 __all__ = ['deliver_in_process', 'wire_exact', 'wire_rounding']
 
@@ -89,6 +92,7 @@ def _wrap(publisher: Any, consumers: list[Callable[[Any], None]], own: int,
     publish = publisher.publish       # the publisher's own (lifecycle check included)
     msg_type = publisher.msg_type
     rounding = wire_rounding(msg_type)
+    serialize = encoder_for(msg_type) or serialize_message    # the graph's types: struct
     exact = rounding is not None      # the message itself can be delivered
     remote = publisher.handle.get_subscription_count    # (the public call, less its guard)
     active = (lambda: publisher.is_activated) if hasattr(publisher, 'is_activated') \
@@ -105,7 +109,7 @@ def _wrap(publisher: Any, consumers: list[Callable[[Any], None]], own: int,
         if raw:
             data = msg
         elif queue is not None or elsewhere or (direct and not exact):
-            data = serialize_message(msg)
+            data = serialize(msg)
         if elsewhere:
             publish(data)                # to every subscriber, the graph's own included
         if queue is not None:
