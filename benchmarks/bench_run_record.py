@@ -14,7 +14,8 @@ Usage: ``.venv/bin/python benchmarks/bench_run_record.py [--quick] [--base-dir D
   executor) and as shipped, interleaved: real-time factor and CPU per simulated second;
 * messages per simulated second per topic (the current tree's bag);
 * microseconds per message of each stage (one process, this tree): serialize
-  (``serialize_message``), publish through the middleware to a matched subscriber, take
+  (``serialize_message``; and :mod:`auv_plant_sim.graph.encode`'s encoder), publish
+  through the middleware to a matched subscriber, take
   (``take_message``, raw), executor dispatch (publish to callback through the
   EventsExecutor, less the publish), the in-process delivery of the shipped path, and the
   recorder's write (``Rosbag2Writer.write_many``); and per tick, an EventsExecutor
@@ -125,6 +126,7 @@ def _stages(n: int) -> dict[str, Any]:
 
     from auv_msgs_util.rosbag2_mcap import Rosbag2Writer
     from auv_plant_sim.graph.delivery import deliver_in_process
+    from auv_plant_sim.graph.encode import encoder_for
     from auv_plant_sim.graph.graph import LockstepTimer, lockstep_timers
 
     qos = QoSProfile(depth=n + 10, reliability=ReliabilityPolicy.RELIABLE)
@@ -158,6 +160,8 @@ def _stages(n: int) -> dict[str, Any]:
                 executor.spin_once(timeout_sec=0.01)
             data = serialize_message(msg)
             ser = _per_call(lambda: serialize_message(msg), n)[1]
+            encode = encoder_for(kind)
+            enc = _per_call(lambda: encode(msg), n)[1] if encode is not None else float('nan')
             # publish (the subscriber matched, nothing taken), then take each raw
             publish = _per_call(lambda: pub.publish(msg), n)[1]
             time.sleep(0.05)
@@ -183,7 +187,8 @@ def _stages(n: int) -> dict[str, Any]:
             deliver_in_process([node], {topic + '_direct'}, lambda t: None)
             direct = _per_call(lambda: dpub.publish(msg), n)[1]
             node.destroy_node()
-            rows[name] = dict(bytes=len(data), serialize_us=ser, publish_us=publish,
+            rows[name] = dict(bytes=len(data), serialize_us=ser, encode_us=enc,
+                              publish_us=publish,
                               take_us=take, dispatch_us=dispatch_c - publish,
                               publish_to_callback_wall_us=dispatch_w, direct_us=direct,
                               write_us=write)
@@ -294,14 +299,16 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 3,
                  'than before')
     lines += ['', 'messages per simulated second: ' + ', '.join(
         f'{t} {r:g}' for t, r in rates.items()) + f' (total {sum(rates.values()):g})', '',
-              'CPU microseconds per message (dispatch: publish to callback through the '
+              'CPU microseconds per message (serialize: rclpy\'s serialize_message; encode: '
+              'graph.encode\'s struct encoder; dispatch: publish to callback through the '
               'EventsExecutor less the publish; direct: the shipped in-process delivery to '
               'one callback):', '',
-              '| type | bytes | serialize | publish | take | dispatch | direct | write |',
-              '|---|---|---|---|---|---|---|---|']
+              '| type | bytes | serialize | encode | publish | take | dispatch | direct | write |',
+              '|---|---|---|---|---|---|---|---|---|']
     for name, s in stages['messages'].items():
         lines.append(f"| {name} | {s['bytes']} | {s['serialize_us']:.1f} | "
-                     f"{s['publish_us']:.1f} | {s['take_us']:.1f} | {s['dispatch_us']:.1f} | "
+                     f"{s['encode_us']:.1f} | {s['publish_us']:.1f} | {s['take_us']:.1f} | "
+                     f"{s['dispatch_us']:.1f} | "
                      f"{s['direct_us']:.1f} | {s['write_us']:.1f} |")
     t = stages['ticks']
     lines += ['', f"per tick: EventsExecutor spin_once with nothing to do "
