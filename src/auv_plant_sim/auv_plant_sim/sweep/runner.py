@@ -366,7 +366,9 @@ def chunk_columns(res: SimulationResult, names: Sequence[str],
 
 # -- engines ----------------------------------------------------------------------------------
 def _chunk_args(chunk: Chunk, base: Scenario, spec: SweepSpec,
-                rows: Sequence[tuple[Any, ...]]) -> tuple[Any, ...]:
+                rows: Sequence[tuple[Any, ...]]
+                ) -> tuple[Scenario, Sequence[str], list[tuple[Any, ...]], list[int], list[int],
+                           list[int], int, float]:
     return (base, spec.fields, [rows[p] for p in chunk.points], list(chunk.points),
             [base.seed + j for j in chunk.seed_indices], list(chunk.seed_indices), spec.seeds,
             spec.window_s)
