@@ -157,3 +157,35 @@ def test_the_struct_encoders_give_what_rclpy_serializes():
             assert encode is not None
             assert (deserialize_message(encode(msg), kind)
                     == deserialize_message(serialize_message(msg), kind))
+
+
+@pytest.mark.parametrize('shared', [False, True])
+def test_outside_callers_are_served_every_tick_on_a_shared_domain(context, shared):
+    """The lockstep spins its executor for what comes from outside (parameter sets, lifecycle
+    calls, /setpoint) every control tick on a shared domain (``--visible``, ``--domain``), once
+    a simulated second in a private one: the control ticks of paper_step (20 Hz) up to and
+    including t = 2 s spin 40 or 2 times outside the waits."""
+    sc = load_scenario('paper_step').replace(duration_s=2.0)
+    graph = Graph(sc, context=context, shared_domain=shared)
+    spins: list[float] = []
+
+    class Counted:      # the executor, its non-waiting spins counted
+        def __init__(self, real):
+            self.real = real
+
+        def spin_once(self, timeout_sec=None):
+            if timeout_sec == 0.0:
+                spins.append(graph.plant.sim_time_ns)
+            self.real.spin_once(timeout_sec=timeout_sec)
+
+        def __getattr__(self, name):
+            return getattr(self.real, name)
+    try:
+        graph.executor = Counted(graph.executor)
+        graph.plant.publish_clock_now()
+        for _ in range(int(round(sc.duration_s * sc.plant_rate_hz)) + 1):   # to t = 2 s
+            graph.step_sim()
+        ticks = int(round(sc.duration_s * sc.control_rate_hz))
+        assert len(spins) == (ticks if shared else int(sc.duration_s))
+    finally:
+        graph.close()

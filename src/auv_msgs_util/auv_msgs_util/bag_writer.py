@@ -15,15 +15,16 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
-import yaml
 from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer
 
 from auv_msgs_util.bag_common import BagError, one_line
+from auv_msgs_util.bag_folder import (BAG_FILE_NAMES, METADATA_VERSION, RESERVE_NAME,
+                                      ROS_DISTRO, bag_metadata_dict, prepare_bag_dir,
+                                      write_metadata_yaml, yaml_dump)
 from auv_msgs_util.bag_msgdefs import message_definition, split_type_name
-from auv_msgs_util.bag_qos import qos_profiles_from_yaml
 from auv_msgs_util.mcap_chunks import BackgroundSync, FastWriter
 from auv_msgs_util.mcap_finish import finish_prefix
 
@@ -31,8 +32,6 @@ __all__ = ['BAG_FILE_NAMES', 'FLUSH_BYTES', 'FLUSH_LOG_PERIOD_S', 'METADATA_VERS
            'RESERVE_BYTES', 'RESERVE_NAME', 'ROS_DISTRO', 'Rosbag2Writer', 'bag_metadata_dict',
            'prepare_bag_dir', 'write_metadata_yaml', 'yaml_dump']
 
-METADATA_VERSION = 9
-ROS_DISTRO = 'jazzy'
 
 #: Default flush bounds of :class:`Rosbag2Writer`: data reaches the disk before the unflushed
 #: messages span 1 s of log (e.g. simulated) time or 1 MiB of message data (or 1 s of wall
@@ -42,55 +41,6 @@ FLUSH_BYTES = 1024 * 1024
 #: Free space [B] a writer holds in ``<bag>/.space_reserve`` while recording; a full disk
 #: releases it to complete the kept prefix in place (summary, metadata.yaml).
 RESERVE_BYTES = 64 * 1024
-RESERVE_NAME = '.space_reserve'
-BAG_FILE_NAMES = ('metadata.yaml', 'metadata.yaml.tmp', RESERVE_NAME)
-
-
-def prepare_bag_dir(bag_dir: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
-    """Check that a new bag may be written to ``bag_dir`` (the one check of every command).
-
-    The folder must not exist or be empty. With ``overwrite`` an existing *bag* folder
-    (only ``metadata.yaml`` and ``*.mcap`` files) is emptied; anything else is never deleted.
-
-    Parameters
-    ----------
-    bag_dir
-        Bag folder to be created.
-    overwrite
-        Replace an existing recording (``--overwrite`` of the commands).
-
-    Returns
-    -------
-    Path
-        ``bag_dir`` (not created here).
-
-    Raises
-    ------
-    BagError
-        The folder holds a recording and ``overwrite`` is false, holds other files, or is
-        not a directory (one-line reason naming it).
-    """
-    p = Path(bag_dir)
-    if p.exists() and not p.is_dir():
-        raise BagError(f'bag path {p} exists and is not a directory')
-    if not p.is_dir():
-        return p
-    entries = list(p.iterdir())
-    if not entries:
-        return p
-    if not overwrite:
-        raise BagError(f'bag directory {p} already exists and is not empty (refusing to '
-                       'replace a recording; --overwrite replaces it)')
-    foreign = [e.name for e in entries
-               if not (e.is_file() and (e.suffix == '.mcap' or e.name in BAG_FILE_NAMES
-                                        or e.name.endswith('.repair-tmp')))]
-    if foreign:
-        raise BagError(f'--overwrite: {p} is not a bag folder (it holds {foreign[0]!r}); '
-                       'not deleting it')
-    for e in entries:
-        e.unlink()
-    return p
-
 
 
 # --------------------------------------------------------------------------------------
@@ -191,6 +141,7 @@ class Rosbag2Writer:
                               else max(1, int(round(flush_log_period_s * 1e9))))
         self._flush_bytes = None if flush_bytes is None else int(flush_bytes)
         self._pending_first_ns: int | None = None   # log time of the first unflushed message
+        self._last_batch_ns: int | None = None      # log time of the last write_batches call
         self._pending_bytes = 0                      # message bytes since the last flush
         self._offered = 0                            # write() calls for a known topic
         self._failed_at_ns: int | None = None
@@ -387,8 +338,9 @@ class Rosbag2Writer:
                       log_time_ns: int) -> None:
         """Append each topic's messages (CDR bytes, publish time [ns]; None = the log time) in
         turn, all logged at ``log_time_ns``: the records and statistics of one :meth:`write`
-        each, under one lock; the flush bounds are checked once after them (the messages
-        share one log time, so the log-time bound is decided as after the first).
+        each, under one lock; the flush bounds are checked once after them, the log-time bound
+        one batch ahead (at the log-time step since the last batch), so that the unflushed
+        messages span less than the bound, as when each message is written alone.
 
         Raises
         ------
@@ -438,9 +390,15 @@ class Rosbag2Writer:
             if first is None:
                 first = self._pending_first_ns = log_ns
             self._pending_bytes += size
+            # the log-time bound as if each message were written alone: a batch's messages
+            # flush with the batch, so the next batch (one cadence later) would already be
+            # past the bound: flush now, the unflushed messages span less than the bound
+            ahead = (log_ns - self._last_batch_ns
+                     if self._last_batch_ns is not None and log_ns > self._last_batch_ns else 0)
+            self._last_batch_ns = log_ns
             if (time.monotonic() - self._last_flush >= self.flush_period_s
                     or (self._flush_log_ns is not None
-                        and log_ns - first >= self._flush_log_ns)
+                        and log_ns + ahead - first >= self._flush_log_ns)
                     or (self._flush_bytes is not None
                         and self._pending_bytes >= self._flush_bytes)):
                 self._failed_at_ns = log_ns
@@ -612,50 +570,3 @@ class Rosbag2Writer:
                     for t in self._topics.values()],
             start_ns=start, duration_ns=duration, message_count=total,
             file_name=self._relative_name, compression=self._compression)
-
-
-def bag_metadata_dict(*, topics: Sequence[tuple[str, str, str, str, int]], start_ns: int,
-                       duration_ns: int, message_count: int, file_name: str,
-                       compression: str) -> dict[str, Any]:
-    """rosbag2 BagMetadata v9 (the node under ``rosbag2_bagfile_information``)."""
-    return {
-        'version': METADATA_VERSION,
-        'storage_identifier': 'mcap',
-        'duration': {'nanoseconds': int(duration_ns)},
-        'starting_time': {'nanoseconds_since_epoch': int(start_ns)},
-        'message_count': int(message_count),
-        'topics_with_message_count': [
-            {'topic_metadata': {
-                'name': name,
-                'type': type_name,
-                'serialization_format': 'cdr',
-                'offered_qos_profiles': qos_profiles_from_yaml(qos),
-                'type_description_hash': type_hash},
-             'message_count': int(count)}
-            for name, type_name, qos, type_hash, count in topics],
-        # MCAP chunk compression is storage-internal: rosbag2 records no bag compression.
-        'compression_format': '',
-        'compression_mode': '',
-        'relative_file_paths': [file_name],
-        'files': [{'path': file_name,
-                   'starting_time': {'nanoseconds_since_epoch': int(start_ns)},
-                   'duration': {'nanoseconds': int(duration_ns)},
-                   'message_count': int(message_count)}],
-        'custom_data': {},
-        'ros_distro': ROS_DISTRO,
-    }
-
-
-def yaml_dump(data: Any) -> str:
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=False,
-                          allow_unicode=True)
-
-
-def write_metadata_yaml(bag_dir: Path, meta: Mapping[str, Any]) -> None:
-    path = bag_dir / 'metadata.yaml'
-    tmp = bag_dir / 'metadata.yaml.tmp'
-    with open(tmp, 'w', encoding='utf-8') as fh:
-        fh.write(yaml_dump({'rosbag2_bagfile_information': dict(meta)}))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)

@@ -158,8 +158,13 @@ class Graph:
     def __init__(self, scenario: Scenario, *, context: Context, sim_time: bool = True,
                  executor: str = 'events', record_dir: Path | None = None,
                  vehicles: int | None = None,
-                 foxglove: tuple[str, int] | tuple[str, int, float] | None = None) -> None:
+                 foxglove: tuple[str, int] | tuple[str, int, float] | None = None,
+                 shared_domain: bool = False) -> None:
         self.scenario = scenario
+        # on a shared domain or with a live view, what comes from outside (parameter sets,
+        # lifecycle calls, /setpoint) is served every control tick, else once a simulated
+        # second (step_sim)
+        self.outside_every_tick = shared_domain or foxglove is not None
         self.context = context
         self.sim_time = sim_time
         scenarios = vehicle_scenarios(scenario, vehicles)
@@ -394,10 +399,12 @@ class Graph:
             # /clock moves one control period (the fastest timer in the graph) at a time, so
             # no timer is ever skipped; the controllers' timers then send their commands.
             commands = [v.plant.commands_received + 1 for v in self.vehicles]
-            if self.timers and clock.step_count % self._spin_div == 0:
+            if self.timers and (self.outside_every_tick
+                                or clock.step_count % self._spin_div == 0):
                 # what came from outside the lockstep (services, foreign messages): one event
-                # a simulated second (a spin yields the CPU: 0.1-1.5 ms of wall time, often
-                # more than the tick's own work)
+                # a simulated second in a private domain (a spin yields the CPU: 0.1-1.5 ms of
+                # wall time, often more than the tick's own work), every control tick where
+                # someone may call in (shared domain, live view)
                 self.executor.spin_once(timeout_sec=0.0)
             clock.publish_clock_now()
             now_ns = clock.sim_time_ns

@@ -93,7 +93,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     try:
         graph = Graph(scenario, context=context, sim_time=not realtime, executor=executor,
                       record_dir=record_dir, vehicles=vehicles,
-                      foxglove=foxglove)
+                      foxglove=foxglove, shared_domain=shared_domain)
     finally:
         if graph is None and own_context:
             rclpy.try_shutdown(context=context)
@@ -107,6 +107,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     x: list[list[float]] = [[] for _ in graph.vehicles]
     n: list[list[float]] = [[] for _ in graph.vehicles]
     sp: list[list[float]] = [[] for _ in graph.vehicles]
+    est: list[list[float]] = [[] for _ in graph.vehicles]
     pending = sorted(scenario.events, key=lambda e: e['t'])
 
     def sample(elapsed: float) -> None:
@@ -118,6 +119,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
             x[i].append(v.plant.position - v.plant.sonar.params.target_position)
             n[i].append(v.plant.active_command())
             sp[i].append(v.controller.setpoint)
+            last = v.controller.estimate     # the last estimate received, target frame
+            est[i].append(math.nan if last is None else last[1])
 
     recorder = graph.recorder
     stop_why: list[str] = []
@@ -168,8 +171,9 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
         if own_context:
             rclpy.try_shutdown(context=context)
     t_arr = np.asarray(t)
-    per_vehicle = [vehicle_metrics(v, t_arr, np.asarray(xi), np.asarray(ni), np.asarray(si))
-                   for v, xi, ni, si in zip(graph.vehicles, x, n, sp)]
+    per_vehicle = [vehicle_metrics(v, t_arr, np.asarray(xi), np.asarray(ni), np.asarray(si),
+                                   np.asarray(ei))
+                   for v, xi, ni, si, ei in zip(graph.vehicles, x, n, sp, est)]
     run: dict[str, Any] = {
         'wall_time_s': wall,
         'real_time_factor': per_vehicle[0]['duration_s'] / wall if wall > 0 else math.inf,
@@ -190,7 +194,8 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
 
 
 def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarray,
-                    setpoint: np.ndarray) -> dict[str, Any]:
+                    setpoint: np.ndarray, estimate: np.ndarray | None = None
+                    ) -> dict[str, Any]:
     """One vehicle's metrics of a run (the per-vehicle keys of ``metrics.json``, by the names
     of the run-metrics schema, :mod:`auv_plant_sim.metrics.schema`).
 
@@ -200,7 +205,10 @@ def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarra
     the IAE their sum, the settling time the last segment's from its start.
     """
     sc = vehicle.scenario
-    m = scenario_metrics(sc, t, x, setpoints=setpoint_changes(t, setpoint), command=n)
+    # each sample is taken before the plant step: the command and the estimate there are
+    # the previous plant tick's (sample_delay=1)
+    m = scenario_metrics(sc, t, x, setpoints=setpoint_changes(t, setpoint), command=n,
+                         estimate=estimate, sample_delay=1)
     return schema_metrics(
         'run', m, scenario=sc.name, namespace=vehicle.namespace, seed=int(sc.seed),
         # the statuses the node emitted, one per return (auv_sonar_servo.return_counts)
