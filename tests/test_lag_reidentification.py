@@ -24,16 +24,22 @@ LATE_S = 20.0
 
 
 def run_changes(seeds: int, t_change: float, duration: float, columns: slice = slice(None),
-                adaptive: bool = True, changed: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                adaptive: bool = True, changed: bool = True,
+                trim: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Final lag estimate [s] and late p2p [ft], shape ``(seeds, columns)``. With ``changed``
     False the plant has the second lag from the start and the loop is given it (the
-    reference: ``thruster_tau_hat`` = the plant's lag, fixed unless ``adaptive``)."""
+    reference: ``thruster_tau_hat`` = the plant's lag, fixed unless ``adaptive``). With
+    ``trim`` the run starts at the setpoint (no step) with the prior = the first lag and the
+    plant the second, no change."""
     before, after = BEFORE[columns], AFTER[columns]
     prior = before if changed else after
     sc = beyond.noisy_case(1.0, **dict(beyond.LAG_CONTROLLER, thruster_tau_hat=prior,
                                         thruster_tau_adaptive=adaptive))
-    sc = sc.replace(duration_s=duration, plant=sc.plant.replace(tau=prior),
-                    events=({'t': t_change, 'plant': {'tau': after}},) if changed else ())
+    sc = sc.replace(duration_s=duration, plant=sc.plant.replace(tau=after if trim else prior),
+                    events=({'t': t_change, 'plant': {'tau': after}},)
+                    if changed and not trim else ())
+    if trim:
+        sc = sc.replace(initial_position_m=sc.sonar.target_position + sc.setpoint_m)
     r = simulate(sc, (seeds, len(after)), record=('x', 'tau_estimate'), seed=list(range(seeds)))
     x = np.asarray(r.history('x'))
     late = r.t >= duration - LATE_S
@@ -42,34 +48,46 @@ def run_changes(seeds: int, t_change: float, duration: float, columns: slice = s
 
 
 @pytest.mark.pure
-def test_the_estimate_keeps_learning_in_station_keeping_after_a_lag_change():
-    """1 -> 2 s at 20 s, 4 seeds, 80 s after the change: the estimate leaves the old lag
-    without a new step and the oscillation the wrong lag starts is smaller (measured: the
-    estimate 1.20-1.46 s, late p2p 0.79-1.17 ft; with the former 0.15 m gate 0.99-1.08 s and
-    1.21-1.76 ft; 120 s after the change the p2p is near the true-lag loop's, see the
-    evidence test)."""
-    est, p2p = run_changes(4, 20.0, 100.0, slice(0, 1))
-    assert np.all(est >= 1.15), est
-    assert np.mean(p2p) <= 1.2, p2p
+def test_started_in_trim_the_estimate_identifies_the_lag():
+    """Prior 1 s on a 2 s plant and 2 s on a 1 s plant, started at the setpoint (no step), 4
+    seeds x 80 s: the estimate is within 10 % of the plant's lag in every seed (measured:
+    0.98-1.01x; the former bank, observers' likelihoods behind a 0.03 m gate: 62-91 % of 32
+    seeds within 20 % after 120 s) and the loop stays near the true-lag loop's p2p (measured
+    0.16-0.23 ft)."""
+    est, p2p = run_changes(4, 0.0, 80.0, slice(0, 2), trim=True)
+    ratio = est / AFTER[:2]
+    assert np.all(np.abs(ratio - 1.0) <= 0.1), ratio
+    assert np.all(p2p <= 0.3), p2p
 
 
 @pytest.mark.evidence
 @pytest.mark.pure
-def test_after_a_lag_change_the_loop_stays_near_its_true_lag_p2p():
-    """32 seeds x 220 s, the change at 100 s, the estimate and the p2p at 220 s.
+def test_after_a_lag_change_the_estimate_identifies_the_new_lag():
+    """32 seeds x 220 s, the change at 100 s, the estimate and the p2p at 220 s; from trim,
+    32 seeds x 120 s.
 
-    Measured (docs/beyond_the_paper.md, "Lag changes"): the late p2p is 1.04-1.10x that of
-    the loop given the true lag (fixed tau_hat = the new lag; the former 0.15 m gate: up to
-    6x); the estimate is within 20 % of the new lag in 6-53 % of the seeds (the issue's 90 %
-    target is not met) and stays within 0.35-2.2x of it."""
+    Measured (docs/beyond_the_paper.md, "Lag changes"): the estimate is within 20 % of the
+    new lag in 91-100 % of the seeds after a change (every seed within 0.75-1.22x) and in
+    every seed from trim (the issue's target: >= 90 % in each); the late p2p is 1.00-1.01x
+    that of the loop given the true lag (fixed tau_hat = the new lag)."""
     est, p2p = run_changes(32, 100.0, 220.0)
     _, ref = run_changes(32, 100.0, 220.0, adaptive=False, changed=False)
+    trim, _ = run_changes(32, 0.0, 120.0, trim=True)
     ratio = est / AFTER
     within = np.mean(np.abs(ratio - 1.0) <= 0.2, axis=0)
-    print('within 20 %:', dict(zip(map(str, CHANGES), within.round(2))))
-    print('p2p ratio:', (p2p.mean(axis=0) / ref.mean(axis=0)).round(2))
+    within_trim = np.mean(np.abs(trim / AFTER - 1.0) <= 0.2, axis=0)
+    for i, change in enumerate(CHANGES):
+        print(change, f'estimate {np.median(est[:, i]):.2f} [{est[:, i].min():.2f}, '
+              f'{est[:, i].max():.2f}] s, within 20 % {within[i]:.2f}, p2p '
+              f'{p2p[:, i].mean():.3f} +- {p2p[:, i].std():.3f} ft, true-lag loop '
+              f'{ref[:, i].mean():.3f} +- {ref[:, i].std():.3f} ft, ratio '
+              f'{p2p[:, i].mean() / ref[:, i].mean():.2f}; from trim {within_trim[i]:.2f}, '
+              f'median {np.median(trim[:, i]) / AFTER[i]:.2f}x, '
+              f'[{trim[:, i].min() / AFTER[i]:.2f}, {trim[:, i].max() / AFTER[i]:.2f}]x')
+    assert np.all(within >= 0.9), within
+    assert np.all(within_trim >= 0.9), within_trim
     assert np.all(p2p.mean(axis=0) <= 1.2 * ref.mean(axis=0))
-    assert np.all((ratio >= 0.3) & (ratio <= 3.0))      # no runaway to the grid's ends
+    assert np.all((ratio >= 0.5) & (ratio <= 2.0))      # no seed far off
 
 
 @pytest.mark.pure
