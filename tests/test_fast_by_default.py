@@ -129,28 +129,3 @@ def test_without_module_refuses_an_import_for_its_duration_only():
     assert importlib.import_module(name).__name__ == name
     with without_module(name):    # imported already: left alone
         assert importlib.import_module(name) is sys.modules[name]
-
-
-@pytest.mark.pure
-@pytest.mark.parametrize('argv, starts', [
-    (['--jobs', '2'], True), (['--jobs', '0'], None), ([], None), (['--jobs', '1'], False),
-    (['--workers', '2'], False), (['--scheduler', 'tcp://127.0.0.1:1'], False),
-    (['--jobs', '-1'], False)])
-def test_the_sweep_command_starts_its_pool_server_before_the_sweep_imports(monkeypatch, argv,
-                                                                           starts):
-    """``auv-servo sweep`` starts the ``--jobs`` pool's fork server from ``prepare`` (before
-    the sweep's modules import) exactly when the in-process engine runs on more than one
-    process: never with ``--jobs 1``, Dask or a rejected ``--jobs``; by default and with
-    ``--jobs 0`` when this process may use more than one core (None: as the cores say)."""
-    import os
-
-    from auv_plant_sim.cli import build_parser
-    from auv_plant_sim.sweep import args as sweep_args, engines
-    calls: list[int] = []
-    monkeypatch.setattr(engines, 'pool_context', lambda: calls.append(1))
-    ns = build_parser().parse_args(['sweep', '--grid', 'controller.phi=0.2,0.3', '--out', 'x',
-                                    *argv])
-    sweep_args.prepare(ns)
-    if starts is None:
-        starts = len(os.sched_getaffinity(0)) > 1
-    assert calls == ([1] if starts else [])

@@ -82,13 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The parsed command line (``sys.argv[1:]`` by default); ``_argv`` keeps the tokens and
-    ``_module`` is the command's implementation module, imported here (after ``--help``, and
-    after the arguments module's ``prepare(args)`` where it has one)."""
+    ``_module`` is the command's implementation module, imported here (after ``--help``)."""
     args = build_parser().parse_args(argv)
     args._argv = list(sys.argv[1:] if argv is None else argv)
-    prepare = getattr(importlib.import_module(COMMANDS[args.command][0]), 'prepare', None)
-    if prepare is not None:     # e.g. sweep: its pool's fork server starts during the imports
-        prepare(args)
     args._module = importlib.import_module(args._module_name)
     return args
 

@@ -63,23 +63,3 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--overlay-analytic', action='store_true',
                         help='draw the linearised stability boundary on the heat maps '
                              '(needs auv_plant_sim.analysis.linear)')
-
-
-def prepare(args: argparse.Namespace) -> None:
-    """Before the sweep's modules import (``auv-servo`` calls it after parsing): with the
-    in-process engine on more than one process, start the pool's fork server now, so it loads
-    the compiled loop while this process imports the sweep and plans its chunks
-    (:func:`auv_plant_sim.sweep.engines.pool_context`; the sweep reuses the running server).
-    A sweep of one chunk then leaves it unused."""
-    if args.workers is not None or args.scheduler or args.jobs == 1:
-        return
-    if isinstance(args.jobs, int) and args.jobs < 0:
-        return      # rejected by the sweep with its one-line error
-    import os
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    if (args.jobs or cores) > 1:
-        from auv_plant_sim.sweep.engines import pool_context
-        pool_context()
