@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>auv_msgs_util</name>
-  <version>0.2.0</version>
+  <version>0.3.0</version>
   <description>Generic ROS 2 plumbing: unit conversions, validation, parameter descriptors, node main and lifecycle helpers, rosbag2-compatible MCAP recording, playback, repair and a Foxglove live-view bridge.</description>
   <maintainer email="maintainers@auv-sonar-servo.invalid">AUV sonar servo maintainers</maintainer>
   <license>Apache-2.0</license>

@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>auv_plant_sim</name>
-  <version>0.2.0</version>
+  <version>0.3.0</version>
   <description>Surge dynamics of the NPS AUV II with ocean current and thruster lag, and a noisy, faulty sonar model, as a pure numpy core and a ROS 2 node; and the simulation side and tools built on auv_sonar_servo: the closed-loop simulation, the auv-servo command (run, reproduce, analyze, reestimate, sweep, stability), paper reproduction and bag analysis.</description>
   <maintainer email="maintainers@auv-sonar-servo.invalid">AUV sonar servo maintainers</maintainer>
   <license>Apache-2.0</license>

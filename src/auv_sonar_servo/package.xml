@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>auv_sonar_servo</name>
-  <version>0.2.0</version>
+  <version>0.3.0</version>
   <description>Sliding-mode acoustic servoing: a gated Kalman range estimator and a sliding-mode position controller with integral action and anti-windup, as pure cores and ROS 2 nodes (the onboard package: no simulation, no tools).</description>
   <maintainer email="maintainers@auv-sonar-servo.invalid">AUV sonar servo maintainers</maintainer>
   <license>Apache-2.0</license>
