@@ -127,12 +127,21 @@ def step_with_likelihood(state: ObserverState, z_x: ArrayLike, z_xdot: ArrayLike
         Q[..., 1, 2] = Q[..., 2, 1] = qd * dt ** 2 / 2
         Q[..., 2, 2] = qd * dt
         P = F @ P @ np.swapaxes(F, -1, -2) + Q
-    ok = np.isfinite(z_x) & ~fresh
+    x, P, loglik = position_update(x, P, z_x, r, np.isfinite(z_x) & ~fresh)
+    return ObserverState(x, P), loglik
+
+
+def position_update(x: np.ndarray, P: np.ndarray, z_x: np.ndarray, r: ArrayLike,
+                    ok: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Kalman update of a state ``x`` (position [m] first) and covariance ``P`` on a
+    measured position ``z_x`` [m] of variance ``r`` [m^2] where ``ok``; returns the state, the
+    (symmetrised) covariance and the Gaussian log-likelihood ``-(innov^2 / S + log S) / 2``,
+    ``S = P_xx + r`` (0 where not ``ok``). The one update of this observer and of the lag
+    bank's identification filters (:mod:`auv_sonar_servo.lag_estimator`)."""
     innov = np.where(ok, z_x - x[..., 0], 0.0)
     S = P[..., 0, 0] + r
     K = P[..., :, 0] / S[..., None]
     x = x + np.where(ok[..., None], K * innov[..., None], 0.0)
     P_new = P - K[..., :, None] * P[..., 0, :][..., None, :]
     P = np.where(ok[..., None, None], 0.5 * (P_new + np.swapaxes(P_new, -1, -2)), P)
-    loglik = np.where(ok, -0.5 * (innov * innov / S + np.log(S)), 0.0)
-    return ObserverState(x, P), loglik
+    return x, P, np.where(ok, -0.5 * (innov * innov / S + np.log(S)), 0.0)

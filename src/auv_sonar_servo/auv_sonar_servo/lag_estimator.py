@@ -241,14 +241,7 @@ def identification_step(bank: LagBank, z_x: np.ndarray, z_xdot: np.ndarray,
                            f_cmd + (f - f_cmd) * e, c], axis=-1)
         x = np.where(moving[..., None], x_pred, x)
         P = np.where(moving[..., None, None], F @ P @ np.swapaxes(F, -1, -2) + Q, P)
-    ok = np.isfinite(z_x) & ~fresh
-    innov = np.where(ok, z_x - x[..., 0], 0.0)
-    S = P[..., 0, 0] + r
-    K = P[..., :, 0] / S[..., None]
-    x = x + np.where(ok[..., None], K * innov[..., None], 0.0)
-    P_new = P - K[..., :, None] * P[..., 0, :][..., None, :]
-    P = np.where(ok[..., None, None], 0.5 * (P_new + np.swapaxes(P_new, -1, -2)), P)
-    return x, P, np.where(ok, -0.5 * (innov * innov / S + np.log(S)), 0.0)
+    return dob.position_update(x, P, z_x, r, np.isfinite(z_x) & ~fresh)
 
 
 def observe(bank: LagBank, z_x: ArrayLike, z_xdot: ArrayLike, alpha_hat: ArrayLike,
