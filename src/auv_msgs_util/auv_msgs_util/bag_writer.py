@@ -310,23 +310,7 @@ class Rosbag2Writer:
                 self._failed_at_ns = log_ns
                 self._fail(exc)
             info.count += 1
-            if self._start_ns is None or self._end_ns is None:
-                self._start_ns = self._end_ns = log_ns
-            elif log_ns > self._end_ns:
-                self._end_ns = log_ns
-            elif log_ns < self._start_ns:
-                self._start_ns = log_ns
-            first = self._pending_first_ns
-            if first is None:
-                first = self._pending_first_ns = log_ns
-            self._pending_bytes += len(data)
-            if (time.monotonic() - self._last_flush >= self.flush_period_s
-                    or (self._flush_log_ns is not None
-                        and log_ns - first >= self._flush_log_ns)
-                    or (self._flush_bytes is not None
-                        and self._pending_bytes >= self._flush_bytes)):
-                self._failed_at_ns = log_ns
-                self._flush_locked()
+            self._written_locked(log_ns, len(data))
 
     def write_many(self, topic: str, messages: list[tuple[bytes, int]],
                    log_time_ns: int) -> None:
@@ -380,29 +364,35 @@ class Rosbag2Writer:
                     size += len(data)
             if not written:
                 return
-            if self._start_ns is None or self._end_ns is None:
-                self._start_ns = self._end_ns = log_ns
-            elif log_ns > self._end_ns:
-                self._end_ns = log_ns
-            elif log_ns < self._start_ns:
-                self._start_ns = log_ns
-            first = self._pending_first_ns
-            if first is None:
-                first = self._pending_first_ns = log_ns
-            self._pending_bytes += size
             # the log-time bound as if each message were written alone: a batch's messages
             # flush with the batch, so the next batch (one cadence later) would already be
             # past the bound: flush now, the unflushed messages span less than the bound
             ahead = (log_ns - self._last_batch_ns
                      if self._last_batch_ns is not None and log_ns > self._last_batch_ns else 0)
             self._last_batch_ns = log_ns
-            if (time.monotonic() - self._last_flush >= self.flush_period_s
-                    or (self._flush_log_ns is not None
-                        and log_ns + ahead - first >= self._flush_log_ns)
-                    or (self._flush_bytes is not None
-                        and self._pending_bytes >= self._flush_bytes)):
-                self._failed_at_ns = log_ns
-                self._flush_locked()
+            self._written_locked(log_ns, size, ahead)
+
+    def _written_locked(self, log_ns: int, size: int, ahead: int = 0) -> None:
+        # after messages of ``size`` bytes logged at ``log_ns`` (lock held): the bag's time
+        # span, the unflushed messages, and a flush when a bound is reached (the log-time
+        # bound ``ahead`` [ns] early)
+        if self._start_ns is None or self._end_ns is None:
+            self._start_ns = self._end_ns = log_ns
+        elif log_ns > self._end_ns:
+            self._end_ns = log_ns
+        elif log_ns < self._start_ns:
+            self._start_ns = log_ns
+        first = self._pending_first_ns
+        if first is None:
+            first = self._pending_first_ns = log_ns
+        self._pending_bytes += size
+        if (time.monotonic() - self._last_flush >= self.flush_period_s
+                or (self._flush_log_ns is not None
+                    and log_ns + ahead - first >= self._flush_log_ns)
+                or (self._flush_bytes is not None
+                    and self._pending_bytes >= self._flush_bytes)):
+            self._failed_at_ns = log_ns
+            self._flush_locked()
 
     def maybe_flush(self) -> None:
         """Flush if ``flush_period_s`` elapsed since the last flush (call from a timer)."""
