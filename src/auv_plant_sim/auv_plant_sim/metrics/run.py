@@ -8,9 +8,10 @@ from typing import Any
 import numpy as np
 
 from auv_plant_sim.metrics.schema import LATE_WINDOW_S
-from auv_plant_sim.metrics.step import (Setpoints, control_ticks, estimate_errors, min_range,
+from auv_plant_sim.metrics.step import (Setpoints, estimate_errors, min_range,
                                         saturation_fraction, step_response_metrics)
 from auv_plant_sim.scenario.model import Scenario
+from auv_plant_sim.sim.tick import control_ticks
 
 
 def scenario_metrics(sc: Scenario, t: np.ndarray, x: np.ndarray, *,

@@ -401,14 +401,6 @@ def saturation_fraction(command: ArrayLike, limit: ArrayLike) -> Any:
     return counts / size if size else np.full(c.shape[:-1], math.nan)
 
 
-def control_ticks(size: int, control_div: int, delay: int = 0) -> slice:
-    """The samples of the control ticks in a history of ``size`` samples at every plant tick,
-    as a slice (a strided view, no copy): every ``control_div`` samples from the first one
-    period in, none at the final sample (:func:`auv_plant_sim.sim.tick.control_due`), each
-    ``delay`` samples later (1: a command sampled before the plant step that applies it)."""
-    return slice(control_div + delay, max(size - 1, 0) + delay, control_div)
-
-
 def min_range(position: ArrayLike) -> Any:
     """Closest true approach to the target [m]: the smallest true range over the run.
 

@@ -17,7 +17,7 @@ rules are plain integer arithmetic, so the compiled loop runs these texts under 
 
 from __future__ import annotations
 
-__all__ = ['TICK_ORDER', 'sonar_due', 'control_due', 'plant_due', 'on_period']
+__all__ = ['TICK_ORDER', 'sonar_due', 'control_due', 'control_ticks', 'plant_due', 'on_period']
 
 TICK_ORDER = ('events', 'sonar', 'control', 'record', 'plant')
 
@@ -32,6 +32,14 @@ def control_due(k: int, steps: int, control_div: int) -> bool:
     """Whether tick ``k`` of ``steps`` is a control tick (every ``control_div`` ticks, the first
     one period in, like a ROS timer; none at the final sample)."""
     return k % control_div == 0 and 0 < k < steps
+
+
+def control_ticks(size: int, control_div: int, delay: int = 0) -> slice:
+    """The samples of the control ticks in a history of ``size`` samples at every plant tick,
+    as a slice (a strided view, no copy): every ``control_div`` samples from the first one
+    period in, none at the final sample (:func:`control_due` over a history), each
+    ``delay`` samples later (1: a command sampled before the plant step that applies it)."""
+    return slice(control_div + delay, max(size - 1, 0) + delay, control_div)
 
 
 def plant_due(k: int, steps: int) -> bool:

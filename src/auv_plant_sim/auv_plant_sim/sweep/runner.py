@@ -67,9 +67,9 @@ import numpy as np
 
 from auv_msgs_util.errors import UserError
 from auv_plant_sim.metrics.schema import LATE_WINDOW_S, schema_metrics
-from auv_plant_sim.metrics.step import (SETTLING_RULE, Setpoints, control_ticks,
-                                        estimate_errors, min_range, saturation_fraction,
-                                        step_response_metrics)
+from auv_plant_sim.metrics.step import (SETTLING_RULE, Setpoints, estimate_errors, min_range,
+                                        saturation_fraction, step_response_metrics)
+from auv_plant_sim.sim.tick import control_ticks
 from auv_plant_sim.scenario.model import Scenario, load_scenario
 from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.sim.result import SimulationResult
