@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -292,3 +293,42 @@ def test_command_line_sets_the_sampler_and_the_saturation_limit():
                                                  '--max-saturation', '0.25']))
     assert spec.sampler == 'cmaes' and spec.max_saturation == 0.25
     assert spec.to_json()['sampler'] == 'cmaes'      # in spec.json: --resume checks it
+
+
+def test_a_scenario_that_moves_the_setpoint_is_judged_as_a_single_run_is(tmp_path):
+    # paper_step with its stand-off moved from 2 m to 3 m at 10 s: tune runs it (it used to be
+    # refused) and each run's IAE (summed over the two segments), settling time (the second
+    # segment's, from 10 s) and closest approach are those of the same run simulated alone and
+    # judged by the one metrics call of auv-servo run
+    from auv_plant_sim.metrics.run import scenario_metrics
+    from auv_plant_sim.sim.engine import simulate
+
+    from auv_plant_sim.scenario.files import config_dir
+
+    doc = yaml.safe_load((config_dir() / 'scenarios' / 'paper_step.yaml').read_text())
+    doc['scenario']['name'] = 'two_steps'
+    doc['scenario']['events'] = [{'t': 10.0, 'setpoint_m': -3.0}]
+    path = tmp_path / 'two_steps.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    spec = dataclasses.replace(TINY, scenario=str(path), uncertain=(), samples=1,
+                               held_out_samples=1, trials=1, seeds=2)
+    base = search_mod.validate(spec)
+    assert [e['setpoint_m'] for e in base.events] == [-3.0]
+    runs = search_mod.Evaluator(base, spec).runs([[base.controller.eta, base.controller.lambda1]],
+                                                 [()], [11, 12])
+    iae = []
+    for j, seed in enumerate((11, 12)):
+        res = simulate(base, seed=seed)
+        m = scenario_metrics(base, res.t, res.x, command=res.n)
+        assert [s['setpoint_m'] for s in m['segments']] == [-2.0, -3.0]
+        iae.append(m['iae'])
+        assert runs['iae_m_s'][0, 0, j] == m['iae']
+        settled = math.nan if m['settling_time_s'] is None else m['settling_time_s']
+        assert runs['settling_time_s'][0, 0, j] == pytest.approx(settled, nan_ok=True)
+        assert runs['min_range_m'][0, 0, j] == m['min_range_m']
+        assert runs['saturation_fraction'][0, 0, j] == m['saturation_fraction']
+    # the second segment counts: the IAE exceeds that of the first step alone
+    one_step = base.replace(events=())
+    single = simulate(one_step, seed=11)
+    alone = scenario_metrics(one_step, single.t, single.x)
+    assert iae[0] > alone['iae'] + 0.5

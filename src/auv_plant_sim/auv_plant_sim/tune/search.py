@@ -15,9 +15,10 @@ least the controller's ``min_standoff`` and, with the limits, every run's late p
 and its time in saturation (the run metric ``saturation_fraction``: the fraction [0, 1] of its
 control ticks whose command is at the controller's ``max_propeller_speed``) are within them.
 The closest approach [m] is the run metric ``min_range_m``, the smallest true range over the
-run (:func:`~auv_plant_sim.metrics.step.min_range`; a diverged run's NaN counts as -inf);
-scenarios that move the setpoint are refused. The *pick* is the feasible trial of least
-objective.
+run (:func:`~auv_plant_sim.metrics.step.min_range`; a diverged run's NaN counts as -inf).
+A scenario whose events move the setpoint is judged as the sweep judges it: IAE summed over
+its setpoint segments, the last segment's settling time from its start, the closest approach
+over the whole run. The *pick* is the feasible trial of least objective.
 
 The search is Optuna's TPE sampler with the constraints above (``constraints_func``), or its
 CMA-ES sampler (``--sampler cmaes``), which takes no constraints: it is told an infeasible
@@ -196,9 +197,6 @@ def validate(spec: TuneSpec) -> Scenario:
     if VERDICT_WINDOWS * spec.window_s > base.duration_s + 1e-9:
         raise UserError(f'--window = {spec.window_s} is not allowed: the verdict needs '
                         f'{VERDICT_WINDOWS} windows within --duration {base.duration_s} s')
-    if any('setpoint_m' in e for e in base.events):
-        raise UserError(f'scenario {base.name!r} moves the setpoint (events): tune judges the '
-                        'stand-off of one step; use a scenario with a single setpoint')
     for option, items, sections in (('--tune', spec.tune, TUNE_SECTIONS),
                                     ('--uncertain', spec.uncertain, UNCERTAIN_SECTIONS)):
         for item in items:
