@@ -332,3 +332,20 @@ def test_a_scenario_that_moves_the_setpoint_is_judged_as_a_single_run_is(tmp_pat
     single = simulate(one_step, seed=11)
     alone = scenario_metrics(one_step, single.t, single.x)
     assert iae[0] > alone['iae'] + 0.5
+
+
+def test_a_tune_written_before_the_sampler_and_saturation_options_resumes(tmp_path):
+    # 0.2's spec.json has no 'sampler' and no 'max_saturation': that tune ran TPE without a
+    # saturation limit, so it resumes with those options left out, and only with them
+    from auv_plant_sim.tune import study
+
+    out = tmp_path / 'old'
+    out.mkdir()
+    old = TINY.to_json()
+    del old['sampler'], old['max_saturation']
+    (out / 'spec.json').write_text(json.dumps(old))
+    (out / study.JOURNAL).write_text('')
+    study._engine_ready(out, TINY, resume=True)       # no error
+    for changed in (dict(sampler='cmaes'), dict(max_saturation=0.5), dict(trials=7)):
+        with pytest.raises(search_mod.UserError, match='has another spec'):
+            study._engine_ready(out, dataclasses.replace(TINY, **changed), resume=True)

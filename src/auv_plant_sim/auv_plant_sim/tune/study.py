@@ -3,6 +3,7 @@ in :mod:`auv_plant_sim.tune.search`; rclpy only for the node-graph check)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -199,12 +200,24 @@ def graph_check(scenario: Scenario, duration_s: float) -> dict[str, Any]:
     return {k: m.get(k) for k in keys} | {'scenario': scenario.name}
 
 
+def _saved_spec(path: Path, spec: TuneSpec) -> Any:
+    """The spec stored in ``path``; a field it lacks (written by a version before the field)
+    is taken at the default, which is what that version ran, so its tune resumes with the
+    option left out."""
+    saved = json.loads(path.read_text())
+    if isinstance(saved, dict):
+        for f in dataclasses.fields(TuneSpec):
+            if f.name not in saved and f.default is not dataclasses.MISSING:
+                saved[f.name] = json.loads(json.dumps(f.default))
+    return saved
+
+
 def _engine_ready(out: Path, spec: TuneSpec, resume: bool) -> None:
     spec_path = out / 'spec.json'
     if resume:
         if not spec_path.is_file() or not (out / JOURNAL).is_file():
             raise UserError(f'--resume: {out} holds no tune (no spec.json and {JOURNAL})')
-        if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec.to_json())):
+        if _saved_spec(spec_path, spec) != json.loads(json.dumps(spec.to_json())):
             raise UserError(f'--resume: the tune in {out} has another spec; give the same '
                             'options or another --out')
     elif spec_path.exists() or (out / JOURNAL).exists():
