@@ -170,8 +170,7 @@ def test_lag_compensation_propeller_std_within_1_2x_of_tau_0_2(reference, compen
 @pytest.mark.pure
 def test_lag_bank_identifies_the_plant_lag_from_a_quarter_to_four_times_the_prior():
     """Perfect state, the 10 ft step: the online estimate (prior 1 s) is within 10 % of the
-    plant's lag (1 .. 4 s) by 10 s and stays there in station keeping (the excitation gate
-    holds it)."""
+    plant's lag (1 .. 4 s) by 10 s and stays there in station keeping."""
     from auv_plant_sim.plant.dynamics import initial_state, plant_step
     taus = np.array([0.25, 0.5, 1.0, 2.0, 4.0])
     sc = beyond.noisy_case(1.0, **beyond.LAG_CONTROLLER)

@@ -14,9 +14,11 @@ the innovation likelihood of its identification filter with exponential forgetti
 
     L_m <- exp(-dt / T_f) L_m + log N(innov_m; 0, S_m),    w = softmax(L)
 
-at every sample (``EXCITATION_M`` = 0), but not after a command at the propeller limit (every
-member's thrust tends to the same limit thrust, so saturated data carry no lag information;
-through a saturated transient the estimate otherwise drifted to the grid's ends).
+at every sample, without an excitation gate (with these likelihoods a position-error gate of
+0.03 m only slowed learning: it left the estimate at the old lag 120 s after a change), but not
+after a command at the propeller limit (every member's thrust tends to the same limit thrust,
+so saturated data carry no lag information; through a saturated transient the estimate
+otherwise drifted to the grid's ends).
 
 The identification filter (:func:`identification_step`) is an extended Kalman filter on
 ``[x, xdot, f, current]`` with the vehicle model the law assumes (``alpha_hat``, ``beta_hat``,
@@ -69,10 +71,6 @@ TAU_RATIOS = 2.0 ** (np.arange(-12, 11) / 4.0)
 #: Forgetting time constant of the accumulated log-likelihoods [s] (the lag changes, 32 seeds:
 #: 15 s left the estimate wandering, 30 s did not follow a change within 120 s).
 FORGETTING_S = 20.0
-#: Position error [m] above which the data weigh the models: 0, every sample (with the
-#: identification filters' likelihoods a gate only slows learning; 0.03 m left the estimate
-#: at the old lag 120 s after a change, and was needed with the observers' likelihoods).
-EXCITATION_M = 0.0
 #: Spectral densities of the identification filters' process noise: unmodelled acceleration
 #: [m^2/s^3], thrust [m^2/s^5] and current random walk [m^2/s^3]. Small: the model is the
 #: vehicle's (white sonar noise, no process noise). Measured on the lag changes: 1e-4

@@ -452,10 +452,9 @@ class SlidingModeController:
         if adaptive:
             if self.lag_bank is None:
                 self.lag_bank = lag_estimator.initial(self.batch_shape)
-            excited = np.abs(np.asarray(x, dtype=float) - x_com) > lag_estimator.EXCITATION_M
             # a command at the propeller limit says nothing about the lag (every member's
             # thrust tends to the same limit thrust): the likelihoods are held after one
-            excited = excited & ~self._saturated
+            excited = ~np.asarray(self._saturated, dtype=bool)
             self.lag_bank = lag_estimator.observe(
                 self.lag_bank, x, xdot, p.alpha_hat, p.current_hat, self._dt_prev,
                 p.observer_process_noise, p.observer_measurement_noise, excited)
