@@ -49,28 +49,37 @@ class FastWriter(Writer):
             raise ValueError('FastWriter needs chunking (use_chunking=True)')
         self._pack = MESSAGE_PREFIX.pack
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
-                    sequence: int = 0) -> None:
-        """Append one message to the current chunk (as ``Writer.add_message``)."""
+    def _count(self, channel_id: int, log_time: int, count: int) -> None:
+        # the file's statistics: its time span and message counts
         stats = self._stats
         if stats.message_count == 0 or log_time < stats.message_start_time:
             stats.message_start_time = log_time
         if log_time > stats.message_end_time:
             stats.message_end_time = log_time
-        stats.channel_message_counts[channel_id] += 1
-        stats.message_count += 1
+        stats.channel_message_counts[channel_id] += count
+        stats.message_count += count
+
+    def _chunk_records(self, channel_id: int, log_time: int) -> tuple[Any, list[Any]]:
+        # the current chunk (its time span widened to log_time) and its index of channel_id
         chunk = self._chunk
         if chunk.num_messages == 0 or log_time < chunk.message_start_time:
             chunk.message_start_time = log_time
         if log_time > chunk.message_end_time:
             chunk.message_end_time = log_time
-        buffer = record_buffer(chunk.record_writer)
-        offset = buffer.tell()
         index = chunk.message_indices.get(channel_id)
         if index is None:
             index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
                                                                      records=[])
-        index.records.append((log_time, offset))
+        return chunk, index.records
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """Append one message to the current chunk (as ``Writer.add_message``)."""
+        self._count(channel_id, log_time, 1)
+        chunk, records = self._chunk_records(channel_id, log_time)
+        buffer = record_buffer(chunk.record_writer)
+        offset = buffer.tell()
+        records.append((log_time, offset))
         chunk.num_messages += 1
         buffer.write(self._pack(_MESSAGE, _FIELDS + len(data), channel_id, sequence,
                                 log_time, publish_time))
@@ -78,35 +87,20 @@ class FastWriter(Writer):
         if offset + MESSAGE_PREFIX.size + len(data) > self._chunk_limit:
             finalize_chunk(self)
 
-
     def add_messages(self, channel_id: int, log_time: int,
                      messages: list[tuple[bytes, int]]) -> None:
         """Append ``messages`` (data, publish time) of one channel, all logged at
         ``log_time``: the records and statistics of one :meth:`add_message` each in turn,
-        with the bookkeeping shared by equal log times done once."""
+        with the bookkeeping shared by equal log times done once per chunk."""
         if not messages:
             return
-        stats = self._stats
-        if stats.message_count == 0 or log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
-        stats.channel_message_counts[channel_id] += len(messages)
-        stats.message_count += len(messages)
+        self._count(channel_id, log_time, len(messages))
         pack, limit = self._pack, self._chunk_limit
         pending = messages
         while pending:
-            chunk = self._chunk
-            if chunk.num_messages == 0 or log_time < chunk.message_start_time:
-                chunk.message_start_time = log_time
-            if log_time > chunk.message_end_time:
-                chunk.message_end_time = log_time
+            chunk, records = self._chunk_records(channel_id, log_time)
             buffer = record_buffer(chunk.record_writer)
-            index = chunk.message_indices.get(channel_id)
-            if index is None:
-                index = chunk.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
-                                                                         records=[])
-            records, write, tell = index.records, buffer.write, buffer.tell
+            write, tell = buffer.write, buffer.tell
             done = 0
             for data, publish_time in pending:
                 offset = tell()
