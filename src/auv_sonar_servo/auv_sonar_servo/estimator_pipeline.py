@@ -78,6 +78,9 @@ class SonarReturn(NamedTuple):
         Header frame_id (one for the batch).
     radiation_type : int or ndarray of int
         0 ULTRASOUND, 1 INFRARED.
+    variance : float or ndarray
+        The return's reported variance [m^2] (0: unknown), read by the filter's
+        signal-quality rules (:mod:`auv_sonar_servo.return_quality`) when they are on.
     """
 
     stamp_ns: Any
@@ -86,6 +89,7 @@ class SonarReturn(NamedTuple):
     max_range: Any = math.inf
     frame_id: str = 'sonar'
     radiation_type: Any = 0
+    variance: Any = 0.0
 
 
 @dataclass(frozen=True)
@@ -341,12 +345,13 @@ class EstimatorPipeline:
         if any_(stale):                      # dropped: this return initialises it afresh
             est.initialized = (est.initialized & logical_not(stale) if shape
                                else np.asarray(False))
+        variance = ret.variance if est.params.uses_variance else None
         if all_(used):
-            res = self.estimator.step(z, dt)
+            res = self.estimator.step(z, dt, variance)
             status, nis = ((res.status, res.nis) if shape
                            else (int(res.status), float(res.nis)))
         elif any_(used):                     # a batch where only some elements are used
-            res = self._masked_step(z, dt, used)
+            res = self._masked_step(z, dt, used, variance)
             status, nis = np.where(used, res.status, status), np.where(used, res.nis, np.nan)
         self.counts['processed'] += used
         publish, self.last_accepted_ns, self.last_valid_ns, self.confirmed = coast(
@@ -355,13 +360,24 @@ class EstimatorPipeline:
         self.counts['published'] += publish
         return PipelineStep(status, nis, publish, interval)
 
-    def _masked_step(self, z: np.ndarray, dt: np.ndarray, used: np.ndarray) -> Any:
+    def _masked_step(self, z: np.ndarray, dt: np.ndarray, used: np.ndarray,
+                     variance: Any = None) -> Any:
         # Step every element, then restore the filter state of those not used.
         est = self.estimator
         keep = (est.x, est.P, est.initialized, est.consecutive_rejects, est.last_nis,
                 {k: v.copy() for k, v in est.counts.items()})
-        res = est.step(z, np.where(used, dt, 0.0))
+        faults = ({k: v.copy() for k, v in est.fault_counts.items()}, est.mp_sums,
+                  est.mp_motion, est.mp_run_t, est.mp_suspect_t, est.mp_candidate)
+        res = est.step(z, np.where(used, dt, 0.0), variance)
         m = used
+        if est.fault_counting:
+            for k, v in faults[0].items():
+                est.fault_counts[k] = np.where(m, est.fault_counts[k], v)
+            est.mp_sums = tuple(np.where(m, a, b) for a, b in zip(est.mp_sums, faults[1]))
+            est.mp_motion = tuple(np.where(m, a, b) for a, b in zip(est.mp_motion, faults[2]))
+            est.mp_run_t, est.mp_suspect_t, est.mp_candidate = (
+                np.where(m, a, b) for a, b in zip(
+                    (est.mp_run_t, est.mp_suspect_t, est.mp_candidate), faults[3:]))
         est.x = np.where(m[..., None], est.x, keep[0])
         est.P = np.where(m[..., None, None], est.P, keep[1])
         est.initialized = np.where(m, est.initialized, keep[2])
@@ -423,6 +439,11 @@ def diagnostic_report(pipe: EstimatorPipeline, *, age_s: float | None,
             ['dropped returns since last report: ' + dropped] if dropped else []))
     else:
         level, message = OK, 'tracking'
+    if est.fault_counting and level != STALE and float(est.mp_suspect_t) >= 0.0:
+        level = max(level, WARN)
+        message += (f'; multipath suspected: re-acquire on a consistent return at '
+                    f'{float(est.mp_candidate):.2f} m refused for {float(est.mp_suspect_t):.2f}'
+                    ' s (it does not agree with the predicted motion)')
     counts = {k: int(v) for k, v in pipe.filter_counts().items()}
     values: dict[str, Any] = {
         'nis': f'{float(est.last_nis):.4g}',
@@ -439,6 +460,9 @@ def diagnostic_report(pipe: EstimatorPipeline, *, age_s: float | None,
         'range_std_m': f'{float(est.range_std):.4g}',
         'sonar_age_s': 'never' if age_s is None else f'{age_s:.3f}',
     }
+    if est.fault_counting:
+        values.update({k: int(v) for k, v in est.fault_counts.items()})
+        values['multipath_candidate_m'] = f'{float(est.mp_candidate):.4f}'
     values.update({f'screening_{c}': text for c, text in explanations.items()})
     return level, message, {k: str(v) for k, v in values.items()}
 
@@ -461,7 +485,8 @@ def estimator_params(values: dict[str, Any],
 
 
 FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacquire_count',
-                 'min_range', 'max_range')
+                 'min_range', 'max_range', 'max_return_variance', 'use_return_variance',
+                 'multipath_check', 'multipath_rate_tolerance', 'multipath_hold_s')
 """Node parameters that are :class:`RangeEstimatorParams` fields."""
 SCREENING_FIELDS = ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
                     'frozen_count', 'frozen_is_invalid', 'coast_timeout_s', 'confirm_count')

@@ -23,7 +23,13 @@ Fault handling, per measurement:
   ``reacquire_count`` more, and so on without end); every accepted update resets the
   consecutive-rejection counter;
 * the covariance diagonal is capped at ``max_variance`` (scaled congruently, so it stays
-  positive definite) to bound its growth during long dropouts.
+  positive definite) to bound its growth during long dropouts;
+* signal quality (:mod:`auv_sonar_servo.return_quality`, off by default): a return whose
+  reported variance exceeds ``max_return_variance`` is dropped (invalid, counted
+  ``low_quality``); with ``use_return_variance`` the update takes the return's variance as R;
+* multipath (:mod:`auv_sonar_servo.multipath`, off by default): with ``multipath_check`` a
+  re-acquire must agree with the predicted motion, else it is refused and counted
+  ``multipath_suspected``.
 
 Every array has a leading batch shape so that one code path serves a node and a sweep.
 """
@@ -41,8 +47,12 @@ from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_int, require_range, require_range_array
 from auv_sonar_servo.batch_ops import (ARRAY_OPS, SCALAR_OPS, all_, isfinite, maximum, minimum,
                                        select, specialise, sqrt, where)
+from auv_sonar_servo.multipath import multipath_after, multipath_gate
+from auv_sonar_servo.return_quality import low_quality, measurement_R
 
 ACCEPTED, REJECTED, INVALID, REACQUIRED, INITIALIZED, UNINITIALIZED = 0, 1, 2, 3, 4, 5
+FAULT_COUNT_NAMES = ('low_quality', 'multipath_suspected')
+"""Counts of the signal-quality and multipath rules (kept while those features are on)."""
 STATUS_NAMES = ('accepted', 'rejected', 'invalid', 'reacquired', 'initialized', 'uninitialized')
 _STATUS_0D = tuple(np.asarray(code, dtype=np.int64) for code in range(len(STATUS_NAMES)))
 for _a in _STATUS_0D:
@@ -117,6 +127,18 @@ class RangeEstimatorParams:
         Cap of the covariance diagonal, each >= the initial variance.
     min_range, max_range : float
         Valid return interval [m], 0 <= min_range < max_range.
+    max_return_variance : float
+        Returns reporting a larger variance [m^2] are dropped as low quality, > 0 (``inf``:
+        none are).
+    use_return_variance : bool
+        The update takes a return's reported variance as R (when known), not
+        ``measurement_noise``.
+    multipath_check : bool
+        A re-acquire must agree with the predicted motion (:mod:`auv_sonar_servo.multipath`).
+    multipath_rate_tolerance : float
+        Largest difference between the candidate's and the predicted range rate [m/s], > 0.
+    multipath_hold_s : float
+        A refused candidate persisting this long [s] is re-acquired, > 0 (``inf``: never).
     """
 
     process_noise: Any = 1.0
@@ -127,6 +149,11 @@ class RangeEstimatorParams:
     max_variance: tuple[float, float, float] = (100.0, 100.0, 100.0)
     min_range: float = 0.0
     max_range: float = math.inf
+    max_return_variance: float = math.inf
+    use_return_variance: bool = False
+    multipath_check: bool = False
+    multipath_rate_tolerance: float = 0.3
+    multipath_hold_s: float = 5.0
 
     def __post_init__(self) -> None:
         # q, R and the gate may be batch-shaped (one value per sweep column), validated
@@ -153,6 +180,22 @@ class RangeEstimatorParams:
         require_range('min_range', self.min_range, ge=0.0, unit='m')
         require_range('max_range', self.max_range, gt=float(self.min_range), unit='m',
                       allow_inf=True)
+        require_range('max_return_variance', self.max_return_variance, gt=0.0, unit='m^2',
+                      allow_inf=True)
+        require_range('multipath_rate_tolerance', self.multipath_rate_tolerance, gt=0.0,
+                      unit='m/s')
+        require_range('multipath_hold_s', self.multipath_hold_s, gt=0.0, unit='s',
+                      allow_inf=True)
+        for name in ('use_return_variance', 'multipath_check'):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise UserError(f'{name} = {getattr(self, name)!r} is not allowed: must be '
+                                'true or false')
+            object.__setattr__(self, name, bool(getattr(self, name)))
+
+    @property
+    def uses_variance(self) -> bool:
+        """The filter reads the returns' reported variance (a quality threshold or R)."""
+        return self.use_return_variance or self.max_return_variance < math.inf
 
     def replace(self, **changes: Any) -> 'RangeEstimatorParams':
         """Return a copy with some fields changed (validated again)."""
@@ -232,6 +275,22 @@ class RangeEstimator:
         self.counts = {name: np.zeros(self.batch_shape, dtype=np.int64)
                        for name in STATUS_NAMES}
         self.last_nis: np.ndarray | np.float64 = np.full(self.batch_shape, np.nan)
+        # signal quality and multipath (used only with those features on)
+        self.fault_counts = {name: np.zeros(self.batch_shape, dtype=np.int64)
+                             for name in FAULT_COUNT_NAMES}
+        zero: Any = 0.0 if not self.batch_shape else np.zeros(self.batch_shape)
+        self.mp_sums: tuple = (zero,) * 5       # the candidate track's least-squares sums
+        self.mp_run_t: Any = zero               # its time at the last return [s]
+        self.mp_motion: tuple = (zero,) * 5     # the motion reference's weighted sums
+        self.mp_suspect_t: Any = zero * math.nan   # since the first refusal [s] (NaN: none)
+        self.mp_candidate: Any = zero * math.nan   # the last refused return's range [m]
+        self._dt: Any = zero
+
+    @property
+    def fault_counting(self) -> bool:
+        """Signal quality or multipath features are on (their counts are kept)."""
+        p = self.params
+        return p.uses_variance or p.multipath_check
 
     def _parts(self) -> tuple[tuple, tuple]:
         if not self.batch_shape:
@@ -262,6 +321,7 @@ class RangeEstimator:
         """Propagate state and covariance by ``dt`` [s] (>= 0); uninitialised filters stay.
 
         ``dt`` may be batch-shaped (one interval per filter; 0 leaves a filter as it is)."""
+        self._dt = dt
         if np.ndim(dt):
             dt = np.broadcast_to(np.asarray(dt, dtype=float), self.batch_shape)
             if not np.all((dt >= 0.0) & np.isfinite(dt)):
@@ -279,31 +339,71 @@ class RangeEstimator:
         self._store(x, rules.bound_covariance(P, self.params.max_variance),
                     None if not self.batch_shape else self.initialized)
 
-    def update(self, z: ArrayLike) -> UpdateResult:
+    def update(self, z: ArrayLike, variance: ArrayLike | None = None) -> UpdateResult:
         """Incorporate one range return per filter, with validity check and innovation gate.
 
         Parameters
         ----------
         z : array_like, batch-shaped
             Measured range [m]; NaN or +-inf (REP-117 no-return codes) are invalid.
+        variance : array_like, batch-shaped, optional
+            The return's reported variance [m^2] (0: unknown), read by the signal-quality
+            rules only.
 
         Returns
         -------
         UpdateResult
             Per-filter status and NIS.
         """
-        return self._update(z)
+        return self._update(z, variance=variance)
 
-    def _update(self, z: Any, parts: tuple | None = None) -> UpdateResult:
+    def _faults_before(self, z: Any, variance: Any, x: tuple, rejects: Any) -> tuple:
+        # the signal-quality and multipath rules ahead of filter_update: the range it takes
+        # (NaN for a low-quality return), R, the gate and re-acquire count in force
+        p = self.params
+        R, gate, count, mp = p.measurement_noise, p.gate_threshold, p.reacquire_count, None
+        if variance is not None and p.uses_variance:
+            low = low_quality(variance, p.max_return_variance)
+            self.fault_counts['low_quality'] += low
+            z = where(low, math.nan, z)
+            R = measurement_R(variance, R, p.use_return_variance)
+        if p.multipath_check:
+            gate, count, t, with_z, self.mp_motion = multipath_gate(
+                z, x[0], x[1], rejects, self.mp_run_t, self._dt, self.mp_sums, self.mp_motion,
+                self.mp_suspect_t, gate, count, p.multipath_rate_tolerance, p.multipath_hold_s)
+            mp = (t, with_z)
+        return z, R, gate, count, mp
+
+    def _faults_after(self, status: Any, rejects_before: Any, z: Any, mp: tuple) -> None:
+        t, with_z = mp
+        rejected, invalid = status == REJECTED, status == INVALID
+        refused = rejected & (rejects_before + 1 >= self.params.reacquire_count)
+        self.fault_counts['multipath_suspected'] += refused
+        fresh = (status == INITIALIZED) | (status == REACQUIRED)
+        (self.mp_sums, self.mp_motion, self.mp_run_t, self.mp_suspect_t,
+         self.mp_candidate) = multipath_after(
+            rejected, invalid, refused, fresh, z, t, self._dt, with_z, self.mp_sums,
+            self.mp_motion, self.mp_run_t, self.mp_suspect_t, self.mp_candidate)
+
+    def _update(self, z: Any, parts: tuple | None = None, variance: Any = None
+                ) -> UpdateResult:
         # filter_update, on Python floats for one filter (``parts``: the predicted components,
         # handed over by step() without a round trip through numpy) or on batch arrays
         p = self.params
         x, P = parts if parts is not None else self._parts()
+        faults = self.fault_counting
         if not self.batch_shape:
+            R, gate, count, mp = p.measurement_noise, p.gate_threshold, p.reacquire_count, None
+            rejects_before = int(self.consecutive_rejects)
+            z = float(z)
+            if faults:
+                z, R, gate, count, mp = self._faults_before(
+                    z, None if variance is None else float(variance), x, rejects_before)
             status, nis, x, P, initialized, rejects = _SCALAR.filter_update(
-                x, P, bool(self.initialized), int(self.consecutive_rejects), float(z),
-                p.min_range, p.max_range, p.measurement_noise, p.gate_threshold,
-                p.reacquire_count, p.initial_variance)
+                x, P, bool(self.initialized), rejects_before, z,
+                p.min_range, p.max_range, R, gate, count, p.initial_variance)
+            if mp is not None:
+                self._faults_after(status, rejects_before, z, mp)
             if status == INITIALIZED or status == REACQUIRED:
                 self.x = np.array(x)
                 self.P = np.array(P)
@@ -317,24 +417,34 @@ class RangeEstimator:
             self.last_nis = np.float64(nis)
             return UpdateResult(_STATUS_0D[status], self.last_nis)
         z = np.broadcast_to(np.asarray(z, dtype=float), self.batch_shape)
+        R, gate, count, mp = p.measurement_noise, p.gate_threshold, p.reacquire_count, None
+        rejects_before = self.consecutive_rejects
+        if faults:
+            z, R, gate, count, mp = self._faults_before(
+                z, None if variance is None else np.broadcast_to(
+                    np.asarray(variance, dtype=float), self.batch_shape), x, rejects_before)
         status, nis, x, P, self.initialized, self.consecutive_rejects = _ARRAY.filter_update(
-            x, P, self.initialized, self.consecutive_rejects, z, p.min_range, p.max_range,
-            p.measurement_noise, p.gate_threshold, p.reacquire_count, p.initial_variance)
+            x, P, self.initialized, rejects_before, z, p.min_range, p.max_range,
+            R, gate, count, p.initial_variance)
+        if mp is not None:
+            self._faults_after(status, rejects_before, z, mp)
         self._store(x, P)
         for code, name in enumerate(STATUS_NAMES):
             self.counts[name] += status == code
         self.last_nis = nis
         return UpdateResult(status, nis)
 
-    def step(self, z: ArrayLike, dt: Any) -> UpdateResult:
-        """``predict(dt)`` then ``update(z)`` (fused for one filter, same result)."""
+    def step(self, z: ArrayLike, dt: Any, variance: ArrayLike | None = None) -> UpdateResult:
+        """``predict(dt)`` then ``update(z, variance)`` (fused for one filter, same result)."""
         if self.batch_shape or not self.initialized or dt == 0.0:
             self.predict(dt)
-            return self.update(z)
+            return self.update(z, variance)
         if not dt >= 0.0 or not math.isfinite(dt):
             raise ValueError(f'dt = {dt} is not allowed: must be >= 0 and finite (s)')
+        self._dt = dt
         x, P = _SCALAR.predict_parts(*self._parts(), dt, self.params.process_noise)
-        return self._update(z, (x, _SCALAR.bound_covariance(P, self.params.max_variance)))
+        return self._update(z, (x, _SCALAR.bound_covariance(P, self.params.max_variance)),
+                            variance)
 
     # -- outputs -------------------------------------------------------------------------
     @property

@@ -76,6 +76,20 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_range', 1000.0, 'Returns above this are invalid [m]', 0.0, 1e6),
     ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2], '
               '>= the initial range variance', 1.0, 1e12),
+    ParamSpec('max_return_variance', _E.max_return_variance, 'Returns whose Range variance '
+              'is above this are dropped as low quality (counted low_quality) [m^2]; inf = '
+              'none', 1e-12, math.inf),
+    ParamSpec('use_return_variance', _E.use_return_variance, 'The Kalman update takes each '
+              "return's Range variance as R (when known, > 0) instead of measurement_noise"),
+    ParamSpec('multipath_check', _E.multipath_check, 'A re-acquire must agree with the '
+              'predicted motion (range rate, not near twice the predicted range), else it is '
+              'refused as multipath and the estimate stays withheld'),
+    ParamSpec('multipath_rate_tolerance', _E.multipath_rate_tolerance, 'Largest difference '
+              "of a re-acquire candidate's range rate from the predicted one [m/s]", 1e-6,
+              1e3),
+    ParamSpec('multipath_hold_s', _E.multipath_hold_s, 'A refused re-acquire candidate that '
+              'persists this long is taken as a real change [s]; inf = never', 1e-3,
+              math.inf),
     ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
     ParamSpec('coast_timeout_s', _S.coast_timeout_s, 'Without an accepted return for this '
               'long the estimate is no longer published (predictions only bridge shorter '
@@ -278,7 +292,7 @@ class RangeEstimatorNode(LifecycleNode):
         last_accepted_ns, confirming = pipe.last_accepted_ns, bool(pipe.confirming)
         step = pipe.step(SonarReturn(
             stamp_to_ns(msg.header.stamp), msg.range, msg.min_range, msg.max_range,
-            msg.header.frame_id, msg.radiation_type))
+            msg.header.frame_id, msg.radiation_type, msg.variance))
         if not math.isnan(step.interval_s):
             self._explain(self.explainer.observe_interval(float(step.interval_s),
                                                           screening.max_rate_hz))

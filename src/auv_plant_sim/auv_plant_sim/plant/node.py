@@ -41,7 +41,8 @@ from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_plant_sim.plant.dynamics import (SurgeParams, command_stale, held_command,
                                           initial_state, plant_step,
                                           propeller_speed_for_force, thrust_newtons)
-from auv_plant_sim.plant.sonar import NOISE_MODELS, SonarModel, SonarParams
+from auv_plant_sim.plant.sonar import (MULTIPATH_MODES, NOISE_MODELS, QUALITY_MODELS,
+                                       SonarModel, SonarParams)
 
 __all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
            'flatten_windows']
@@ -50,8 +51,10 @@ PLANT_FIELDS = ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass'
 SONAR_FIELDS = ('target_position', 'noise_model', 'noise_amplitude', 'spike_probability',
                 'spike_min', 'spike_max', 'dropout_probability', 'dropout_duration',
                 'bad_value_probability', 'stamp_disorder_probability', 'min_range',
-                'max_range', 'field_of_view')
-WINDOW_FIELDS = ('dropout_windows', 'frozen_windows')
+                'max_range', 'field_of_view', 'quality_model', 'variance_per_m',
+                'low_quality_probability', 'low_quality_noise', 'multipath_mode',
+                'multipath_range')
+WINDOW_FIELDS = ('dropout_windows', 'frozen_windows', 'multipath_windows')
 
 _P = SurgeParams()
 _S = SonarParams()
@@ -114,6 +117,20 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('stamp_disorder_probability', _S.stamp_disorder_probability,
               'Probability a sonar stamp is a duplicate of '
               'the previous one or one period behind it', 0.0, 1.0),
+    ParamSpec('quality_model', _S.quality_model, "Per-return variance on /sonar/range: 'none' "
+              "= the noise variance; 'range' = growing with range, with low-quality returns",
+              choices=QUALITY_MODELS),
+    ParamSpec('variance_per_m', _S.variance_per_m, 'Growth of the reported variance with '
+              'range [m^2/m]', 0.0, 1e3),
+    ParamSpec('low_quality_probability', _S.low_quality_probability, 'Probability a return is '
+              'of low quality (extra noise, larger variance)', 0.0, 1.0),
+    ParamSpec('low_quality_noise', _S.low_quality_noise, "Std of a low-quality return's extra "
+              'noise [m]', 0.0, 1e3),
+    ParamSpec('multipath_windows', [0.0, 0.0], 'Intervals in which the sonar locks on to a '
+              'false echo, flattened [t_start, t_end, ...] pairs [s]; [0, 0] = none'),
+    ParamSpec('multipath_mode', _S.multipath_mode, "The false echo: 'double' = twice the range, "
+              "'reflector' = the fixed range multipath_range", choices=MULTIPATH_MODES),
+    ParamSpec('multipath_range', _S.multipath_range, 'Range of the reflector [m]', 1e-6, 1e4),
     ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
     FRAME_PREFIX,
 )
@@ -311,7 +328,7 @@ class PlantSimNode(Node):
             msg.min_range = float(p.min_range)
             msg.max_range = float(p.max_range)
             msg.range = float(self.sonar.measure(self.state[0], t))
-            msg.variance = float(p.noise_variance)
+            msg.variance = float(self.sonar.variance)   # the noise variance, or per return
             self.range_pub.publish(msg)
             self.published['/sonar/range'] += 1
         if self.step_count % self.truth_div == 0:

@@ -10,10 +10,20 @@ or Gaussian with standard deviation A) and may suffer a fault:
 * bad value: with ``bad_value_probability`` the return is replaced by one of NaN, +inf, -inf,
   a negative range, a finite value below ``min_range`` or above ``max_range`` (what a faulty
   driver sends, to exercise the receivers' validity checks);
-* frozen: inside ``frozen_windows`` the sonar repeats its last return bit for bit.
+* frozen: inside ``frozen_windows`` the sonar repeats its last return bit for bit;
+* multipath (:func:`multipath_range`): inside ``multipath_windows`` the sonar locks on to a
+  false echo, a second bounce at twice the range or a reflector at the fixed range
+  ``multipath_range``, with the usual noise.
+
+Signal quality (:func:`return_variance`, off with ``quality_model='none'``): each return
+reports a variance [m^2] (sensor_msgs/Range ``variance``) growing with range, and with
+``low_quality_probability`` a return is of low quality, its range given extra Gaussian noise
+of standard deviation ``low_quality_noise`` and its variance that much larger.
 
 Scheduled dropout windows ``[(t_start, t_end), ...]`` model a planned loss of signal.
-All random draws come from one seeded :class:`numpy.random.Generator`.
+All random draws come from one seeded :class:`numpy.random.Generator`; the quality model's
+draws from a second one seeded from the same seed (:func:`quality_seed`), so that the others
+are the same with the model on or off.
 """
 
 from __future__ import annotations
@@ -30,6 +40,8 @@ from auv_msgs_util.validation import require_choice, require_int, require_range
 from auv_sonar_servo.batch_ops import where
 
 NOISE_MODELS = ('none', 'uniform', 'gaussian')
+QUALITY_MODELS = ('none', 'range')
+MULTIPATH_MODES = ('double', 'reflector')
 
 
 @dataclass(frozen=True)
@@ -65,6 +77,22 @@ class SonarParams:
         Measurable range [m], 0 <= min_range < max_range.
     field_of_view : float
         Beam width [rad], in (0, pi].
+    quality_model : {'none', 'range'}
+        'none': every return reports the noise variance (as before); 'range': the variance
+        grows with range, ``noise_variance + variance_per_m * r``, and low-quality returns.
+    variance_per_m : float
+        Growth of the reported variance with range [m^2/m], >= 0.
+    low_quality_probability : float
+        Probability that a return is of low quality, in [0, 1] ('range' model).
+    low_quality_noise : float
+        Standard deviation of a low-quality return's extra noise [m], >= 0.
+    multipath_windows : tuple of (float, float)
+        Intervals ``(t_start, t_end)`` [s] in which the sonar returns a false echo.
+    multipath_mode : {'double', 'reflector'}
+        The false echo: a second bounce at twice the true range, or a reflector at the
+        fixed range ``multipath_range``.
+    multipath_range : float
+        Range of the reflector [m], > 0 ('reflector' mode).
     """
 
     target_position: float = 5.048
@@ -82,6 +110,13 @@ class SonarParams:
     min_range: float = 0.1
     max_range: float = 50.0
     field_of_view: float = 0.2
+    quality_model: str = 'none'
+    variance_per_m: float = 0.0
+    low_quality_probability: float = 0.0
+    low_quality_noise: float = 0.5
+    multipath_windows: tuple[tuple[float, float], ...] = field(default_factory=tuple)
+    multipath_mode: str = 'double'
+    multipath_range: float = 4.0
 
     def __post_init__(self) -> None:
         require_range('target_position', self.target_position, unit='m')
@@ -98,7 +133,14 @@ class SonarParams:
         require_range('min_range', self.min_range, ge=0.0, unit='m')
         require_range('max_range', self.max_range, gt=float(self.min_range), unit='m')
         require_range('field_of_view', self.field_of_view, gt=0.0, le=math.pi, unit='rad')
-        for name in ('dropout_windows', 'frozen_windows'):
+        require_choice('quality_model', self.quality_model, QUALITY_MODELS)
+        require_range('variance_per_m', self.variance_per_m, ge=0.0, unit='m^2/m')
+        require_range('low_quality_probability', self.low_quality_probability, ge=0.0,
+                      le=1.0)
+        require_range('low_quality_noise', self.low_quality_noise, ge=0.0, unit='m')
+        require_choice('multipath_mode', self.multipath_mode, MULTIPATH_MODES)
+        require_range('multipath_range', self.multipath_range, gt=0.0, unit='m')
+        for name in ('dropout_windows', 'frozen_windows', 'multipath_windows'):
             windows = []
             for i, window in enumerate(getattr(self, name)):
                 if len(window) != 2:
@@ -158,6 +200,9 @@ class SonarModel:
             self.rng = RowStreams(seeds)
         self._dropout_until = np.full(self.batch_shape, -math.inf)
         self._last_return: np.ndarray | None = None
+        self._quality_rng: np.random.Generator | RowStreams | None = None
+        self.variance: Any = params.noise_variance
+        """Variance [m^2] the last return reports (sensor_msgs/Range ``variance``)."""
         self._last_stamp_ns: np.ndarray | None = None
 
     def stamp_ns(self, t_ns: int, period_ns: int) -> Any:
@@ -216,6 +261,8 @@ class SonarModel:
             noise = one(self.rng.normal(0.0, p.noise_amplitude, shape))
         else:
             noise = one(np.zeros(shape))
+        if p.multipath_windows:
+            r_true = multipath_range(r_true, t, p)
         r = r_true + noise
         if p.spike_probability > 0.0:
             spike = one(self.rng.random(shape)) < p.spike_probability
@@ -237,8 +284,55 @@ class SonarModel:
             r = where(bad, one(values[kind]), r)
         if self._last_return is not None and any(t0 <= t < t1 for t0, t1 in p.frozen_windows):
             r = self._last_return.copy()
+        if p.quality_model != 'none':
+            r = self._quality(r, shape)
+        else:
+            self.variance = p.noise_variance
         self._last_return = np.array(r, dtype=float)
         return r if shape else np.asarray(float(r))
+
+    # -- signal quality and multipath ----------------------------------------------------
+    def _quality(self, r: Any, shape: tuple[int, ...]) -> Any:
+        # the quality model's draws, from their own stream (the others stay as without it)
+        p = self.params
+        if self._quality_rng is None:
+            self._quality_rng = (RowStreams([quality_seed(s) for s in self.seed])
+                                 if isinstance(self.seed, tuple)
+                                 else np.random.default_rng(quality_seed(self.seed)))
+        rng = self._quality_rng
+        low = np.asarray(rng.random(shape)) < p.low_quality_probability
+        extra = np.asarray(rng.normal(0.0, 1.0, shape)) * p.low_quality_noise
+        r_out, var = return_variance(r, low, extra, p.noise_variance, p.variance_per_m,
+                                     p.low_quality_noise)
+        self.variance = var if shape else float(var)
+        return r_out if shape else float(r_out)
+
+
+def quality_seed(seed: int) -> int:
+    """Seed [-] of the quality model's own generator, derived from the sonar's ``seed``."""
+    return int(seed) + (0x5155414C << 20)
+
+
+def multipath_range(r_true: Any, t: float, p: SonarParams) -> Any:
+    """The range [m] the sonar sees at ``t`` [s]: inside a ``multipath_windows`` interval the
+    false echo (``2 r_true``, or ``multipath_range``), else the true range ``r_true``."""
+    if not any(t0 <= t < t1 for t0, t1 in p.multipath_windows):
+        return r_true
+    if p.multipath_mode == 'double':
+        return 2.0 * r_true
+    return r_true * 0.0 + p.multipath_range
+
+
+def return_variance(r: Any, low: Any, extra: Any, noise_variance: float,
+                    variance_per_m: float, low_quality_noise: float) -> tuple[Any, Any]:
+    """A return ``r`` [m] and the variance it reports [m^2], ``noise_variance +
+    variance_per_m * |r|``; a ``low`` quality one gets the ``extra`` noise [m] and reports
+    ``low_quality_noise^2`` more (elementwise; a no-return code keeps its variance floor)."""
+    finite = np.isfinite(r)
+    var = noise_variance + variance_per_m * np.where(finite, np.abs(r), 0.0)
+    r = np.where(low & finite, r + extra, r)
+    var = np.where(low, var + low_quality_noise ** 2, var)
+    return r, var
 
 
 def no_return_codes(r: Any, min_range: Any, max_range: Any, dropped: Any) -> Any:

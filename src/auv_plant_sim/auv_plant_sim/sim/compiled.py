@@ -423,6 +423,11 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
         (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
         (bool(np.any(np.asarray(c.setpoint_rate_limit) > 0.0)), 'a setpoint rate limit'),
         (bool(c.beyond_paper), 'the beyond-the-paper controller features'),
+        (s.quality_model != 'none', 'the sonar quality model'),
+        (bool(s.multipath_windows), 'sonar multipath windows'),
+        (sc.estimator is not None and (sc.estimator.uses_variance
+                                       or sc.estimator.multipath_check),
+         'the estimator\'s signal-quality or multipath rules'),
     ]
     if not isinstance(record, bool):
         extra = sorted(set(record) - set(HISTORIES) - {'d_hat', 'tau_estimate'})

@@ -133,9 +133,11 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             last['range_measured'] = r
             if estimator is not None:
                 p = sonar.params
+                variance = (_f32(sonar.variance) if estimator.estimator.params.uses_variance
+                            else 0.0)              # the Range message's variance, float32
                 res = estimator.step(SonarReturn(stamp, _f32(r), _f32(p.min_range),
                                                  _f32(p.max_range), screening.expected_frame_id,
-                                                 screening.expected_radiation_type))
+                                                 screening.expected_radiation_type, variance))
                 est = estimator.estimator
                 publish = res.publish
                 estimate_ns = np.where(publish, stamp, estimate_ns)
@@ -184,7 +186,9 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     counts: dict[str, np.ndarray] = {}
     if estimator is not None:
         counts = {**estimator.estimator.counts,
-                  **{k: v for k, v in estimator.counts.items()}}
+                  **{k: v for k, v in estimator.counts.items()},
+                  **(estimator.estimator.fault_counts if estimator.estimator.fault_counting
+                     else {})}
     return SimulationResult(t=t_axis, counts=counts, scenario=sc,
                             every={k: d for k, d in every.items() if d > 1}, **hist)
 
