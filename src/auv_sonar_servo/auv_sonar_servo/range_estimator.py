@@ -393,15 +393,15 @@ class RangeEstimator:
         x, P = parts if parts is not None else self._parts()
         faults = self.fault_counting
         if not self.batch_shape:
-            R, gate, count, mp = p.measurement_noise, p.gate_threshold, p.reacquire_count, None
-            rejects_before = int(self.consecutive_rejects)
+            R, gate, n_re, mp = p.measurement_noise, p.gate_threshold, p.reacquire_count, None
+            rejects_before: Any = int(self.consecutive_rejects)
             z = float(z)
             if faults:
-                z, R, gate, count, mp = self._faults_before(
+                z, R, gate, n_re, mp = self._faults_before(
                     z, None if variance is None else float(variance), x, rejects_before)
             status, nis, x, P, initialized, rejects = _SCALAR.filter_update(
                 x, P, bool(self.initialized), rejects_before, z,
-                p.min_range, p.max_range, R, gate, count, p.initial_variance)
+                p.min_range, p.max_range, R, gate, n_re, p.initial_variance)
             if mp is not None:
                 self._faults_after(status, rejects_before, z, mp)
             if status == INITIALIZED or status == REACQUIRED:
@@ -417,15 +417,15 @@ class RangeEstimator:
             self.last_nis = np.float64(nis)
             return UpdateResult(_STATUS_0D[status], self.last_nis)
         z = np.broadcast_to(np.asarray(z, dtype=float), self.batch_shape)
-        R, gate, count, mp = p.measurement_noise, p.gate_threshold, p.reacquire_count, None
+        R, gate, n_re, mp = p.measurement_noise, p.gate_threshold, p.reacquire_count, None
         rejects_before = self.consecutive_rejects
         if faults:
-            z, R, gate, count, mp = self._faults_before(
+            z, R, gate, n_re, mp = self._faults_before(
                 z, None if variance is None else np.broadcast_to(
                     np.asarray(variance, dtype=float), self.batch_shape), x, rejects_before)
         status, nis, x, P, self.initialized, self.consecutive_rejects = _ARRAY.filter_update(
             x, P, self.initialized, rejects_before, z, p.min_range, p.max_range,
-            R, gate, count, p.initial_variance)
+            R, gate, n_re, p.initial_variance)
         if mp is not None:
             self._faults_after(status, rejects_before, z, mp)
         self._store(x, P)
