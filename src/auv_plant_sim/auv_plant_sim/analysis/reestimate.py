@@ -204,7 +204,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from auv_msgs_util.cdr import decode_range_return
+    from auv_msgs_util.cdr import decode_range_return, decode_range_variance
     from auv_plant_sim.analysis.metrics import compute_metrics
     from auv_plant_sim.analysis.series import load_series
     from auv_sonar_servo.estimator_pipeline import (SCREENED_NAMES, EstimatorPipeline,
@@ -263,7 +263,8 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
                 raise ReestimateError(f'{bag}: a {sonar_topic} message does not decode') \
                     from None
             sec, nsec = divmod(stamp_ns, 10**9)
-            step = pipe.step(SonarReturn(stamp_ns, z, rmin, rmax, sonar_frame, kind))
+            variance = decode_range_variance(m.data)[2] if est.params.uses_variance else 0.0
+            step = pipe.step(SonarReturn(stamp_ns, z, rmin, rmax, sonar_frame, kind, variance))
             if step.publish:
                 odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nsec
                 odom.pose.pose.position.x = -float(est.range)
