@@ -118,7 +118,7 @@ def multipath_gate(z: Any, r_pred: Any, rate_pred: Any, rejects: Any, run_t: Any
     with_z = candidate_add(sums, t, z, (abs(z) < math.inf) & logical_not(double))
     agrees = (with_z[0] >= MIN_CANDIDATE) & (abs(candidate_rate(with_z) - v_ref)
                                               <= rate_tolerance)
-    held = suspect_t >= hold_s
+    held = suspect_t + dt >= hold_s           # the time since the first refusal, now
     allowed = (agrees & logical_not(double)) | held
     count = where(allowed, reacquire_count, NEVER_REACQUIRE)
     # (held: the gate takes nothing, so the return re-acquires: the coasted state is stale)
