@@ -290,6 +290,8 @@ class RangeEstimatorNode(LifecycleNode):
             screening.expected_radiation_type, self.frame_prefix))
         pipe = self.pipeline
         last_accepted_ns, confirming = pipe.last_accepted_ns, bool(pipe.confirming)
+        rejects = int(pipe.estimator.consecutive_rejects)
+        suspected = float(pipe.estimator.mp_suspect_t) >= 0.0
         step = pipe.step(SonarReturn(
             stamp_to_ns(msg.header.stamp), msg.range, msg.min_range, msg.max_range,
             msg.header.frame_id, msg.radiation_type, msg.variance))
@@ -298,7 +300,8 @@ class RangeEstimatorNode(LifecycleNode):
                                                           screening.max_rate_hz))
         if step.status in (INITIALIZED, REACQUIRED):
             self._log_fresh(int(step.status), pipe.last_accepted_ns - last_accepted_ns
-                            if pipe.estimator.counts['initialized'] > 1 else None)
+                            if pipe.estimator.counts['initialized'] > 1 else None,
+                            rejects + 1, suspected)
             if bool(pipe.confirming):    # that line says the estimate is withheld
                 self.changes.update('withheld', True)
         if step.publish and confirming:       # this return confirmed the fresh filter
@@ -359,7 +362,8 @@ class RangeEstimatorNode(LifecycleNode):
         add_clock_diagnostics(self, msg.status[0])
         self.diag_pub.publish(msg)
 
-    def _log_fresh(self, status: int, gap_ns: int | None) -> None:
+    def _log_fresh(self, status: int, gap_ns: int | None, run: int = 0,
+                   suspected: bool = False) -> None:
         r = float(self.estimator.range)
         withheld = (f'; estimate withheld until {self.pipeline.screening.confirm_count} '
                     'returns confirm it' if self.pipeline.screening.confirm_count > 1 else '')
@@ -371,9 +375,12 @@ class RangeEstimatorNode(LifecycleNode):
                 f'{gap_ns * 1e-9:.2f} s (coast_timeout_s '
                 f'{self.pipeline.screening.coast_timeout_s:g}), its rate was stale{withheld}')
         else:
+            held = (f' (multipath suspected for multipath_hold_s '
+                    f'{self.estimator.params.multipath_hold_s:g} s: taken as a real change)'
+                    if suspected else '')
             self.get_logger().warn(
-                f're-acquired on range {r:.3f} m after {self.estimator.params.reacquire_count} '
-                f'consecutive returns outside the gate{withheld}')
+                f're-acquired on range {r:.3f} m after {run} consecutive returns outside the '
+                f'gate{held}{withheld}')
 
     def _log_changes(self, status: DiagnosticStatus) -> None:
         # Conditions evaluated at the diagnostics rate, each logged when it changes.
