@@ -230,6 +230,15 @@ def test_while_moving_only_a_track_at_the_vehicles_rate_is_taken(name, track, re
 
 
 @pytest.mark.pure
+def test_limitation_a_fixed_range_echo_nearer_than_the_target_at_rest_is_taken():
+    # at rest, a constant false range below 1.5 x the range has the vehicle's range rate (0)
+    # and is what a target that moved looks like: the rule cannot tell them apart
+    est, st = _hover_then(1.4, 30, multipath_check=True)
+    assert st[40] == REJECTED and st[-1] == ACCEPTED and abs(float(est.range) - 1.4) < 0.05
+    assert int(est.fault_counts['multipath_suspected']) == 0
+
+
+@pytest.mark.pure
 def test_a_refused_candidate_persisting_for_the_hold_is_taken_as_real():
     est, st = _hover_then(4.0, 60, multipath_check=True, multipath_hold_s=0.98)
     first = st.index(REACQUIRED)
