@@ -9,3 +9,9 @@
     stale_timeout_s: 0.5
     coast_timeout_s: 0.2
     confirm_count: 10          # returns that confirm a (re-)initialised filter before publishing
+    # signal quality and multipath (docs/sonar_quality.md), off by default:
+    # max_return_variance: 0.1       # m^2: returns whose Range variance is above are dropped
+    # use_return_variance: true      # R = each return's Range variance
+    # multipath_check: true          # a re-acquire must agree with the motion reference
+    # multipath_rate_tolerance: 0.3  # m/s
+    # multipath_hold_s: 5.0          # s: a refused candidate persisting this long is real

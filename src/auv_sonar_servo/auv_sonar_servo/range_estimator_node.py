@@ -23,6 +23,14 @@ more than ``coast_timeout_s`` without an accepted one: a sonar gap, or the node 
 while) the estimate is withheld until ``confirm_count`` returns were taken, so the controller
 stays in its failsafe until the new estimate has converged.
 
+Signal quality and multipath (off by default; :mod:`auv_sonar_servo.return_quality`,
+:mod:`auv_sonar_servo.multipath`): returns whose Range ``variance`` exceeds
+``max_return_variance`` are dropped (``low_quality`` on ``/diagnostics``); with
+``use_return_variance`` the update takes that variance as R; with ``multipath_check`` a
+re-acquire must agree with the motion the accepted returns explained, else it is refused
+(``multipath_suspected``, ``multipath_candidate_m``, WARN "multipath suspected") and the estimate
+stays withheld.
+
 Lifecycle (managed node): with ``autostart`` (default) the node is active at once. Inactive it
 ignores returns and publishes nothing; its filter is dropped on the first return after
 re-activation when the gap exceeds ``coast_timeout_s``. Cleanup resets the filter and every
