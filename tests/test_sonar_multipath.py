@@ -176,12 +176,12 @@ def test_second_bounce_at_hover_is_refused_and_named():
     est, st = _hover_then(4.0, 40)
     assert st[40:50] == [REJECTED] * 9 + [REACQUIRED] and float(est.range) == 4.0
     # with it: every return of the window rejected, re-acquires refused from the 10th on;
-    # while suspected, the true range back at the prediction passes the gate only once
-    # MIN_CANDIDATE = 5 returns show it at the motion reference's rate (0 m/s)
+    # the true range back at the motion reference is re-acquired once MIN_CANDIDATE = 5
+    # returns show it at the reference's rate (0 m/s): a fresh filter on 2.0 m
     est, st = _hover_then(4.0, 40, after=[2.0] * 6, multipath_check=True)
-    assert st[40:80] == [REJECTED] * 40 and REACQUIRED not in st
+    assert st[40:80] == [REJECTED] * 40
     assert float(est.mp_candidate) == 2.0            # the last refused one: a true return
-    assert st[80:] == [REJECTED] * 4 + [ACCEPTED] * 2 and abs(float(est.range) - 2.0) < 1e-6
+    assert st[80:] == [REJECTED] * 4 + [REACQUIRED, ACCEPTED] and float(est.range) == 2.0
     assert int(est.fault_counts['multipath_suspected']) == 31 + 4
     pipe = EstimatorPipeline(RangeEstimatorParams(**FILTER, multipath_check=True))
     for i, z in enumerate([2.0] * 40 + [4.0] * 20):
@@ -364,3 +364,21 @@ def test_sonar_quality_dropping_and_weighting_improve_the_estimate_over_32_seeds
           f'{_summary(dropped)} of 1200 returns')
     assert np.all(rms['quality rules'] < rms['neither'])
     assert np.all(dropped > 60)            # ~10 % of 1200 returns
+
+
+@pytest.mark.pure
+@pytest.mark.evidence
+def test_sonar_multipath_with_a_reflector_stays_clear_of_the_target_over_32_seeds():
+    """sonar_multipath's windows with a reflector at 3.5 m instead of the second bounce,
+    seeds 0-31, 0-60 s: never closer than min_standoff; the published error is reported (at
+    rest a fixed-range echo is what a moved target looks like, the documented limitation)."""
+    sc = load_scenario('sonar_multipath')
+    sc = sc.replace(sonar=sc.sonar.replace(multipath_mode='reflector', multipath_range=3.5))
+    run = simulate(sc, batch_shape=(SEEDS,), seed=list(range(SEEDS)))
+    err, closest = _published_error(run), np.min(-run.x, axis=0)
+    print(f'\nsonar_multipath, reflector at 3.5 m, {SEEDS} seeds: max published error '
+          f'{_summary(err)} m (<= 0.5 m in {np.mean(err <= 0.5):.0%}), closest range '
+          f'{_summary(closest)} m, multipath_suspected '
+          f'{_summary(run.counts["multipath_suspected"])}')
+    assert np.all(closest >= float(sc.controller.min_standoff))
+    assert np.mean(err <= 0.5) >= 0.9

@@ -9,7 +9,9 @@ rejected returns is a *candidate track* (time ``t`` from the run's first rejecti
 *motion reference*, a straight line ``r_ref(t) = a + b t`` fitted to the accepted returns by
 least squares with weights ``exp(-age / MOTION_WINDOW_S)`` and carried on through the run
 (the filter's own rate is too noisy with a fast filter, and its prediction extrapolates the
-acceleration too, drifting within a second):
+acceleration too, drifting within a second); a second bounce in a long run of rejections
+joins it at half its range, the true range it carries, so that the reference follows the
+vehicle through the echo:
 
 * the return is not closer to twice the reference range than to it
   (``|z - 2 r_ref| < |z - r_ref|``, i.e. ``z > 1.5 r_ref``: the second-bounce signature);
@@ -24,7 +26,9 @@ kept for /diagnostics), the filter keeps coasting and the estimate stays withhel
 controller's estimate timeout holds the vehicle in its failsafe. The covariance grows while
 the filter coasts, and the gate widens with it: during a run of rejections a second-bounce
 return is not accepted through the gate either, and after :data:`LONG_RUN` rejections or
-while suspected a return passes the gate only if a re-acquire on it would be allowed. A
+while suspected a return passes the gate only if a re-acquire on it would be allowed; once a
+re-acquire is due, an allowed return re-acquires (a fresh filter, confirmed by
+``confirm_count`` returns before it is published) rather than updating the coasted state. A
 candidate that persists for ``multipath_hold_s`` [s] after the first refusal is taken as a
 real change and re-acquired (the filter re-initialises on it, as after any re-acquire).
 
@@ -108,8 +112,10 @@ def multipath_gate(z: Any, r_pred: Any, rate_pred: Any, rejects: Any, run_t: Any
     so far, the candidate track (its time ``run_t`` [s] at the last return, the prediction
     interval ``dt`` [s], its ``sums``), the motion reference's sums at the last return and
     the time since the first refusal ``suspect_t`` [s] (NaN: none). Returns ``(gate,
-    reacquire_count, t, sums, motion)``: the candidate track with this return and the motion
-    reference moved on to it, for :func:`multipath_after`."""
+    reacquire_count, t, sums, motion, second)``: the candidate track with this return, the
+    motion reference moved on to it and whether the return is read as a second bounce of the
+    true range (the signature after :data:`LONG_RUN` rejections), for
+    :func:`multipath_after`."""
     run = rejects > 0
     t = where(run, run_t + dt, 0.0)          # (the sums are empty at no rejection)
     motion = motion_shift(motion, dt)
@@ -121,20 +127,24 @@ def multipath_gate(z: Any, r_pred: Any, rate_pred: Any, rejects: Any, run_t: Any
     held = suspect_t + dt >= hold_s           # the time since the first refusal, now
     allowed = (agrees & logical_not(double)) | held
     count = where(allowed, reacquire_count, NEVER_REACQUIRE)
-    # (held: the gate takes nothing, so the return re-acquires: the coasted state is stale)
-    gate = where(held | (((suspect_t >= 0.0) | (rejects >= LONG_RUN)) & logical_not(allowed))
-                 | (run & double), -1.0, gate_threshold)
-    return gate, count, t, with_z, motion
+    # (a re-acquire due: the gate takes nothing, so an allowed return re-acquires: the state
+    # coasted through the run is stale, and a fresh filter is confirmed before publishing)
+    gate = where((rejects + 1 >= reacquire_count) | (run & double)
+                 | (((suspect_t >= 0.0) | (rejects >= LONG_RUN)) & logical_not(allowed)),
+                 -1.0, gate_threshold)
+    return gate, count, t, with_z, motion, (rejects >= LONG_RUN) & double
 
 
 def multipath_after(status_rejected: Any, status_invalid: Any, refused: Any, fresh: Any,
-                    z: Any, t: Any, dt: Any, with_z: tuple, sums: tuple, motion: tuple,
-                    run_t: Any, suspect_t: Any, candidate: Any) -> tuple:
+                    second: Any, z: Any, t: Any, dt: Any, with_z: tuple, sums: tuple,
+                    motion: tuple, run_t: Any, suspect_t: Any, candidate: Any) -> tuple:
     """The candidate track after the filter's decision: a rejected return joins it, an
     invalid one lets its time run on, any other status ends it. ``refused``: the re-acquire
     was due but refused (starts or continues the suspicion); ``fresh``: the filter
     (re-)initialised on it, which starts the motion reference afresh (an accepted return
-    joins it). Returns ``(sums, motion, run_t, suspect_t, candidate)``, ``candidate`` the
+    joins it); a rejected ``second`` bounce joins it at half its range, the true range it
+    carries (so that the reference follows the vehicle through the echo, the failsafe's drift
+    included). Returns ``(sums, motion, run_t, suspect_t, candidate)``, ``candidate`` the
     last refused return's range [m]."""
     keep = status_rejected | status_invalid
     zero = 0.0 * t
@@ -145,7 +155,8 @@ def multipath_after(status_rejected: Any, status_invalid: Any, refused: Any, fre
     suspect_t = where(keep, where(active, suspect_t + dt, where(refused, zero, suspect_t)),
                       math.nan)
     candidate = where(refused, z, candidate)
-    took = logical_not(keep) & (abs(z) < math.inf)
+    took = (logical_not(keep) | (status_rejected & second)) & (abs(z) < math.inf)
+    seen = where(status_rejected, 0.5 * z, z)
     motion = tuple(where(fresh, zero, m) + where(took, e, zero)
-                   for m, e in zip(motion, (1.0, 0.0, z, 0.0, 0.0)))
+                   for m, e in zip(motion, (1.0, 0.0, seen, 0.0, 0.0)))
     return sums, motion, run_t, suspect_t, candidate

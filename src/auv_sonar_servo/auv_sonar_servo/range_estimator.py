@@ -368,21 +368,21 @@ class RangeEstimator:
             z = where(low, math.nan, z)
             R = measurement_R(variance, R, p.use_return_variance)
         if p.multipath_check:
-            gate, count, t, with_z, self.mp_motion = multipath_gate(
+            gate, count, t, with_z, self.mp_motion, second = multipath_gate(
                 z, x[0], x[1], rejects, self.mp_run_t, self._dt, self.mp_sums, self.mp_motion,
                 self.mp_suspect_t, gate, count, p.multipath_rate_tolerance, p.multipath_hold_s)
-            mp = (t, with_z)
+            mp = (t, with_z, second)
         return z, R, gate, count, mp
 
     def _faults_after(self, status: Any, rejects_before: Any, z: Any, mp: tuple) -> None:
-        t, with_z = mp
+        t, with_z, second = mp
         rejected, invalid = status == REJECTED, status == INVALID
         refused = rejected & (rejects_before + 1 >= self.params.reacquire_count)
         self.fault_counts['multipath_suspected'] += refused
         fresh = (status == INITIALIZED) | (status == REACQUIRED)
         (self.mp_sums, self.mp_motion, self.mp_run_t, self.mp_suspect_t,
          self.mp_candidate) = multipath_after(
-            rejected, invalid, refused, fresh, z, t, self._dt, with_z, self.mp_sums,
+            rejected, invalid, refused, fresh, second, z, t, self._dt, with_z, self.mp_sums,
             self.mp_motion, self.mp_run_t, self.mp_suspect_t, self.mp_candidate)
 
     def _update(self, z: Any, parts: tuple | None = None, variance: Any = None
