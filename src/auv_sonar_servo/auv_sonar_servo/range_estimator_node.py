@@ -23,6 +23,14 @@ more than ``coast_timeout_s`` without an accepted one: a sonar gap, or the node 
 while) the estimate is withheld until ``confirm_count`` returns were taken, so the controller
 stays in its failsafe until the new estimate has converged.
 
+Signal quality and multipath (off by default; :mod:`auv_sonar_servo.return_quality`,
+:mod:`auv_sonar_servo.multipath`): returns whose Range ``variance`` exceeds
+``max_return_variance`` are dropped (``low_quality`` on ``/diagnostics``); with
+``use_return_variance`` the update takes that variance as R; with ``multipath_check`` a
+re-acquire must agree with the motion the accepted returns explained, else it is refused
+(``multipath_suspected``, ``multipath_candidate_m``, WARN "multipath suspected") and the estimate
+stays withheld.
+
 Lifecycle (managed node): with ``autostart`` (default) the node is active at once. Inactive it
 ignores returns and publishes nothing; its filter is dropped on the first return after
 re-activation when the gap exceeds ``coast_timeout_s``. Cleanup resets the filter and every
@@ -76,6 +84,20 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_range', 1000.0, 'Returns above this are invalid [m]', 0.0, 1e6),
     ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2], '
               '>= the initial range variance', 1.0, 1e12),
+    ParamSpec('max_return_variance', _E.max_return_variance, 'Returns whose Range variance '
+              'is above this are dropped as low quality (counted low_quality) [m^2]; inf = '
+              'none', 1e-12, math.inf),
+    ParamSpec('use_return_variance', _E.use_return_variance, 'The Kalman update takes each '
+              "return's Range variance as R (when known, > 0) instead of measurement_noise"),
+    ParamSpec('multipath_check', _E.multipath_check, 'A re-acquire must agree with the '
+              'predicted motion (range rate, not near twice the predicted range), else it is '
+              'refused as multipath and the estimate stays withheld'),
+    ParamSpec('multipath_rate_tolerance', _E.multipath_rate_tolerance, 'Largest difference '
+              "of a re-acquire candidate's range rate from the predicted one [m/s]", 1e-6,
+              1e3),
+    ParamSpec('multipath_hold_s', _E.multipath_hold_s, 'A refused re-acquire candidate that '
+              'persists this long is taken as a real change [s]; inf = never', 1e-3,
+              math.inf),
     ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
     ParamSpec('coast_timeout_s', _S.coast_timeout_s, 'Without an accepted return for this '
               'long the estimate is no longer published (predictions only bridge shorter '
@@ -276,15 +298,18 @@ class RangeEstimatorNode(LifecycleNode):
             screening.expected_radiation_type, self.frame_prefix))
         pipe = self.pipeline
         last_accepted_ns, confirming = pipe.last_accepted_ns, bool(pipe.confirming)
+        rejects = int(pipe.estimator.consecutive_rejects)
+        suspected = float(pipe.estimator.mp_suspect_t) >= 0.0
         step = pipe.step(SonarReturn(
             stamp_to_ns(msg.header.stamp), msg.range, msg.min_range, msg.max_range,
-            msg.header.frame_id, msg.radiation_type))
+            msg.header.frame_id, msg.radiation_type, msg.variance))
         if not math.isnan(step.interval_s):
             self._explain(self.explainer.observe_interval(float(step.interval_s),
                                                           screening.max_rate_hz))
         if step.status in (INITIALIZED, REACQUIRED):
             self._log_fresh(int(step.status), pipe.last_accepted_ns - last_accepted_ns
-                            if pipe.estimator.counts['initialized'] > 1 else None)
+                            if pipe.estimator.counts['initialized'] > 1 else None,
+                            rejects + 1, suspected)
             if bool(pipe.confirming):    # that line says the estimate is withheld
                 self.changes.update('withheld', True)
         if step.publish and confirming:       # this return confirmed the fresh filter
@@ -345,7 +370,8 @@ class RangeEstimatorNode(LifecycleNode):
         add_clock_diagnostics(self, msg.status[0])
         self.diag_pub.publish(msg)
 
-    def _log_fresh(self, status: int, gap_ns: int | None) -> None:
+    def _log_fresh(self, status: int, gap_ns: int | None, run: int = 0,
+                   suspected: bool = False) -> None:
         r = float(self.estimator.range)
         withheld = (f'; estimate withheld until {self.pipeline.screening.confirm_count} '
                     'returns confirm it' if self.pipeline.screening.confirm_count > 1 else '')
@@ -357,9 +383,12 @@ class RangeEstimatorNode(LifecycleNode):
                 f'{gap_ns * 1e-9:.2f} s (coast_timeout_s '
                 f'{self.pipeline.screening.coast_timeout_s:g}), its rate was stale{withheld}')
         else:
+            held = (f' (multipath suspected for multipath_hold_s '
+                    f'{self.estimator.params.multipath_hold_s:g} s: taken as a real change)'
+                    if suspected else '')
             self.get_logger().warn(
-                f're-acquired on range {r:.3f} m after {self.estimator.params.reacquire_count} '
-                f'consecutive returns outside the gate{withheld}')
+                f're-acquired on range {r:.3f} m after {run} consecutive returns outside the '
+                f'gate{held}{withheld}')
 
     def _log_changes(self, status: DiagnosticStatus) -> None:
         # Conditions evaluated at the diagnostics rate, each logged when it changes.
