@@ -44,13 +44,15 @@ FIELD_UNITS: dict[str, str] = {
         ('observer_measurement_noise', 'm^2'))},
     **{f'estimator.{k}': u for k, u in (
         ('process_noise', 'm^2/s^5'), ('measurement_noise', 'm^2'), ('gate_threshold', '1'),
-        ('min_range', 'm'), ('max_range', 'm'))},
+        ('min_range', 'm'), ('max_range', 'm'), ('max_return_variance', 'm^2'),
+        ('multipath_rate_tolerance', 'm/s'), ('multipath_hold_s', 's'))},
     **{f'sonar.{k}': u for k, u in (
         ('target_position', 'm'), ('noise_amplitude', 'm'), ('spike_probability', _PROBABILITY),
         ('spike_min', 'm'), ('spike_max', 'm'), ('dropout_probability', _PROBABILITY),
         ('dropout_duration', 's'), ('bad_value_probability', _PROBABILITY),
         ('stamp_disorder_probability', _PROBABILITY), ('min_range', 'm'), ('max_range', 'm'),
-        ('field_of_view', 'rad'))},
+        ('field_of_view', 'rad'), ('variance_per_m', 'm^2/m'), ('low_quality_noise', 'm'),
+        ('multipath_range', 'm'))},
 }
 _SUFFIX_UNITS = (('_hz', 'Hz'), ('_s', 's'), ('_m', 'm'))
 
