@@ -7,6 +7,9 @@ Equations (paper eq. 1, 2, 12, 13; SI units)::
     df_c/dt = -(1/tau) f_c + (beta/tau) n|n|         lagged thrust per unit mass f_c [m/s^2]
 
 With ``tau == 0`` the thrust follows the propeller at once, ``f_c = beta n|n|`` (eq. 1).
+That is the default ``thruster_model = 'first_order'``; :class:`SurgeParams` also selects a
+``zero_order``, a ``yoerger`` and a ``bessa`` thruster, a deadband, a reverse/forward thrust
+ratio and a thrust rate limit (:func:`thruster_rk4`; ``docs/thruster_models.md``).
 
 Every function works on a leading batch axis: the state is an array of shape ``(..., 3)``
 holding ``[x, u, f_c]`` and the propeller speed ``n`` broadcasts against ``state[..., 0]``,
@@ -23,8 +26,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.validation import require_range_array
-from auv_sonar_servo.batch_ops import (SCALAR_OPS, amax, isfinite, maximum, specialise, sqrt,
-                                       where)
+from auv_msgs_util.errors import UserError
+from auv_msgs_util.validation import require_choice
+from auv_plant_sim.plant import thruster as _thruster
+from auv_plant_sim.plant.thruster import BESSA, THRUSTER_MODELS, YOERGER, thruster_stages
+from auv_sonar_servo.batch_ops import (ARRAY_OPS, SCALAR_OPS, amax, isfinite, maximum,
+                                       specialise, sqrt, where)
 
 #: Paper drag coefficient, 1/18.8 ft^-1 converted to 1/m.
 ALPHA_SI: float = (1.0 / 18.8) / 0.3048
@@ -33,6 +40,10 @@ BETA_SI: float = (1.0 / 910024.0) * 0.3048 / (2.0 * math.pi / 60.0) ** 2
 
 X, U, F_C = 0, 1, 2
 STATE_SIZE = 3
+
+#: The paper's trim propeller speed [rad/s]: ``beta n^2 = alpha u^2`` at the -4 ft/s current
+#: (about 167 rad/s), the default ``thruster_reference_speed``.
+TRIM_PROPELLER_SPEED: float = 4.0 * 0.3048 * math.sqrt(ALPHA_SI / BETA_SI)
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,6 +67,31 @@ class SurgeParams:
         Propeller speed limit [rad/s], > 0 (``inf`` for none). Commands are clipped to it.
     mass : float
         Vehicle mass including added mass [kg], > 0; only used to report thrust in newtons.
+    thruster_model : {'first_order', 'zero_order', 'yoerger', 'bessa'}
+        One for the whole batch. ``first_order`` (default): the thrust lags ``beta n|n|`` by
+        ``tau``. ``zero_order``: the thrust is ``beta n|n|`` at once (needs ``tau = 0``).
+        ``yoerger`` and ``bessa`` (need ``tau > 0``): the third state is the propeller speed
+        ``w`` [rad/s], driven by the command ``n`` as Yoerger, Cooke & Slotine (1990) and
+        Bessa, Dutra & Kreuzer (2008) model the motor (:func:`propeller_accel`), the thrust
+        ``beta w|w|``. Their constants are derived so that the steady state under a held
+        ``n`` is ``w = n`` (the thrust the bollard thrust ``beta n|n|`` of the command) and
+        the time constant of the linearisation at ``w = thruster_reference_speed`` is ``tau``:
+        Yoerger ``dw/dt = k_q (n|n| - w|w|)`` with ``k_q = 1 / (2 tau w_r)``; Bessa
+        ``dw/dt = k_l (n - w) + k_q (n|n| - w|w|)`` with ``k_l = phi / tau`` and
+        ``k_q = (1 - phi) / (2 tau w_r)``, ``phi`` = ``bessa_viscous_fraction``.
+    deadband : float
+        Propeller speed below which no thrust is made [rad/s], >= 0 (default 0): of the
+        command ``n`` (first and zero order) or of the propeller ``w`` (Yoerger, Bessa).
+    reverse_thrust_ratio : float
+        Reverse over forward thrust at the same propeller speed, > 0 (default 1).
+    thrust_rate_limit : float
+        Largest rate of the thrust per unit mass [m/s^3], > 0 (default ``inf``: none).
+    thruster_reference_speed : float
+        Propeller speed ``w_r`` [rad/s], > 0, at which the Yoerger and Bessa thrusters' time
+        constant is ``tau``; default the paper's trim, :data:`TRIM_PROPELLER_SPEED`.
+    bessa_viscous_fraction : float
+        Share ``phi`` in [0, 1] of the Bessa motor's damping at ``w_r`` that is viscous
+        (linear in ``w``), default 0.5; 0 is the Yoerger model.
     """
 
     alpha: Any = ALPHA_SI
@@ -64,6 +100,12 @@ class SurgeParams:
     tau: Any = 0.0
     max_propeller_speed: Any = 400.0
     mass: Any = 215.0
+    thruster_model: str = 'first_order'
+    deadband: Any = 0.0
+    reverse_thrust_ratio: Any = 1.0
+    thrust_rate_limit: Any = math.inf
+    thruster_reference_speed: Any = TRIM_PROPELLER_SPEED
+    bessa_viscous_fraction: Any = 0.5
 
     def __post_init__(self) -> None:
         checks: dict[str, dict[str, Any]] = {
@@ -73,14 +115,31 @@ class SurgeParams:
             'tau': dict(ge=0.0, unit='s'),
             'max_propeller_speed': dict(gt=0.0, unit='rad/s', allow_inf=True),
             'mass': dict(gt=0.0, unit='kg'),
+            'deadband': dict(ge=0.0, unit='rad/s'),
+            'reverse_thrust_ratio': dict(gt=0.0, le=100.0),
+            'thrust_rate_limit': dict(gt=0.0, unit='m/s^3', allow_inf=True),
+            'thruster_reference_speed': dict(gt=0.0, unit='rad/s'),
+            'bessa_viscous_fraction': dict(ge=0.0, le=1.0),
         }
         for name, bounds in checks.items():
             object.__setattr__(self, name,
                                require_range_array(name, getattr(self, name), **bounds))
+        model = require_choice('thruster_model', self.thruster_model, THRUSTER_MODELS)
+        tau = np.asarray(self.tau)
+        if model == 'zero_order' and np.any(tau != 0.0):
+            raise UserError(f'tau = {self.tau} is not allowed with thruster_model zero_order: '
+                             'must be 0 (s)')
+        if model in ('yoerger', 'bessa') and np.any(tau <= 0.0):
+            raise UserError(f'tau = {self.tau} is not allowed with thruster_model {model}: '
+                             'must be > 0 (s), its time constant at thruster_reference_speed')
         # computed once (the fields never change in place): a node's step asks every period
         object.__setattr__(self, '_scalar', all(
             isinstance(getattr(self, f), float) for f in
-            ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass')))
+            ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass') + THRUSTER_FIELDS))
+        object.__setattr__(self, '_thruster_default', model == 'first_order' and bool(
+            np.all(np.asarray(self.deadband) == 0.0)
+            and np.all(np.asarray(self.reverse_thrust_ratio) == 1.0)
+            and np.all(np.asarray(self.thrust_rate_limit) == math.inf)))
 
     def replace(self, **changes: Any) -> 'SurgeParams':
         """Return a copy with some fields changed (validated again)."""
@@ -90,6 +149,33 @@ class SurgeParams:
     def is_scalar(self) -> bool:
         """True when every field is a plain float (one vehicle, not a sweep)."""
         return cast(bool, self.__dict__['_scalar'])
+
+    @property
+    def thruster_default(self) -> bool:
+        """True for the paper's thruster: ``first_order`` without deadband, with equal
+        reverse thrust and no rate limit (the plant steps as it always has)."""
+        return cast(bool, self.__dict__['_thruster_default'])
+
+    def thruster(self) -> tuple[Any, ...]:
+        """The thruster constants :func:`thruster_rk4` takes: ``(model code, beta, deadband,
+        reverse_thrust_ratio, thrust_rate_limit, tau, k_l [1/s], k_q [1/rad])`` (floats, or
+        arrays of the batch), ``k_l`` and ``k_q`` as the class docstring derives them (0 for
+        first and zero order)."""
+        model = THRUSTER_MODELS.index(self.thruster_model)
+        tau = np.asarray(self.tau, dtype=float)
+        safe = np.where(tau > 0.0, tau, 1.0)
+        phi = np.asarray(self.bessa_viscous_fraction if model == BESSA else 0.0)
+        k_l = phi / safe if model >= YOERGER else 0.0 * safe
+        k_q = (1.0 - phi) / (2.0 * safe * self.thruster_reference_speed) if model >= YOERGER \
+            else 0.0 * safe
+        out = (float(model), self.beta, self.deadband, self.reverse_thrust_ratio,
+               self.thrust_rate_limit, self.tau, k_l, k_q)
+        return tuple(float(v) if np.ndim(v) == 0 else v for v in out)
+
+
+#: The thruster fields of :class:`SurgeParams` besides ``thruster_model`` (SI, per vehicle).
+THRUSTER_FIELDS = ('deadband', 'reverse_thrust_ratio', 'thrust_rate_limit',
+                   'thruster_reference_speed', 'bessa_viscous_fraction')
 
 
 def initial_state(batch_shape: tuple[int, ...] = (), x0: ArrayLike = 0.0,
@@ -163,6 +249,8 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
         raise ValueError(f'dt = {dt} is not allowed: must be > 0 and finite (s)')
     state = np.asarray(state, dtype=float)
     h = dt / substeps
+    if not params.thruster_default:
+        return _thruster_step(state, n, params, h, substeps)
     lag: Any
     if (state.shape == (STATE_SIZE,) and params.is_scalar
             and (isinstance(n, float) or np.ndim(n) == 0)):
@@ -191,6 +279,29 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
     out[..., U] = u
     out[..., F_C] = f_c
     return out
+
+
+def _thruster_step(state: np.ndarray, n: ArrayLike, params: SurgeParams, h: float,
+                   substeps: int) -> np.ndarray:
+    """:func:`surge_step` of a thruster other than the paper's (:func:`thruster_rk4`)."""
+    if (state.shape == (STATE_SIZE,) and params.is_scalar
+            and (isinstance(n, float) or np.ndim(n) == 0)):
+        limit = params.max_propeller_speed
+        n = min(max(float(cast(SupportsFloat, n)), -limit), limit)
+        x0, u0, s0 = state.tolist()
+        return np.array(_SCALAR.thruster_rk4(x0, u0, s0, n, params.thruster(), -params.alpha,
+                                             h * params.current, h, substeps))
+    n = clip_propeller_speed(n, params)
+    th = params.thruster()
+    neg_alpha, h_current = -params.alpha, h * params.current
+    shape = np.broadcast_shapes(state.shape[:-1], np.shape(n), np.shape(neg_alpha),
+                                np.shape(h_current), *(np.shape(v) for v in th))
+    x, u, s = (np.broadcast_to(state[..., i], shape).copy() for i in (X, U, F_C))
+    th = tuple(np.broadcast_to(v, shape) for v in th[1:])
+    x, u, s = _ARRAY.thruster_rk4(x, u, s, np.broadcast_to(n, shape),
+                                  (THRUSTER_MODELS.index(params.thruster_model),) + th,
+                                  neg_alpha, h_current, h, substeps)
+    return np.stack([x, u, s], axis=-1)
 
 
 def _batch_constants(params: SurgeParams, h: float) -> tuple[Any, ...]:
@@ -228,7 +339,6 @@ def rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_curren
     update a fresh array in place, so one text serves both at full speed (a float step about
     0.8 us) and one vehicle and a batch agree bit for bit. ``x`` is updated in place: the
     caller passes a copy."""
-    half, sixth = 0.5 * h, h / 6.0
     for _ in range(substeps):
         if lag is not None:      # f(t) = f_inf + (f0 - f_inf) * exp(-t / tau)
             f0 = np.where(lag[0], f_c, f_inf) if shape is not None else f_c
@@ -239,34 +349,81 @@ def rk4(x: Any, u: Any, f_c: Any, f_inf: Any, lag: Any, neg_alpha: Any, h_curren
             f_end += f_inf
         else:
             f0 = f_half = f_end = f_inf
-        # k_i = -alpha u_i |u_i| + f_i;  u_{i+1} = u + dt_i k_i
-        k1 = surge_accel(u, neg_alpha, f0)
-        u2 = k1 * half
-        u2 += u
-        k2 = surge_accel(u2, neg_alpha, f_half)
-        u3 = k2 * half
-        u3 += u
-        k3 = surge_accel(u3, neg_alpha, f_half)
-        u4 = k3 * h
-        u4 += u
-        k4 = surge_accel(u4, neg_alpha, f_end)
-        s = u2 * 2.0             # x += h/6 (u + 2 u2 + 2 u3 + u4) + h current
-        s += u
-        u3 *= 2.0
-        s += u3
-        s += u4
-        s *= sixth
-        x += s
-        x += h_current
-        s = k2 * 2.0             # u += h/6 (k1 + 2 k2 + 2 k3 + k4)
-        s += k1
-        k3 *= 2.0
-        s += k3
-        s += k4
-        s *= sixth
-        u = u + s
+        x, u = rk4_stages(x, u, f0, f_half, f_half, f_end, neg_alpha, h_current, h)
         f_c = f_end
     return x, u, f_c
+
+
+def rk4_stages(x: Any, u: Any, f1: Any, f2: Any, f3: Any, f4: Any, neg_alpha: Any,
+               h_current: Any, h: float) -> tuple[Any, Any]:
+    """One classical RK4 sub-step of ``h`` [s] for ``x`` [m] and ``u`` [m/s] with the thrust
+    per unit mass ``f1 .. f4`` [m/s^2] at its four stages: THE surge integrator's step, of
+    :func:`rk4` and :func:`thruster_rk4`. ``x`` is updated in place (an array)."""
+    half, sixth = 0.5 * h, h / 6.0
+    # k_i = -alpha u_i |u_i| + f_i;  u_{i+1} = u + dt_i k_i
+    k1 = surge_accel(u, neg_alpha, f1)
+    u2 = k1 * half
+    u2 += u
+    k2 = surge_accel(u2, neg_alpha, f2)
+    u3 = k2 * half
+    u3 += u
+    k3 = surge_accel(u3, neg_alpha, f3)
+    u4 = k3 * h
+    u4 += u
+    k4 = surge_accel(u4, neg_alpha, f4)
+    s = u2 * 2.0             # x += h/6 (u + 2 u2 + 2 u3 + u4) + h current
+    s += u
+    u3 *= 2.0
+    s += u3
+    s += u4
+    s *= sixth
+    x += s
+    x += h_current
+    s = k2 * 2.0             # u += h/6 (k1 + 2 k2 + 2 k3 + k4)
+    s += k1
+    k3 *= 2.0
+    s += k3
+    s += k4
+    s *= sixth
+    return x, u + s
+
+
+def thruster_rk4(x: Any, u: Any, s: Any, n: Any, th: tuple[Any, ...], neg_alpha: Any,
+                 h_current: Any, h: float, substeps: int) -> tuple[Any, Any, Any]:
+    """``substeps`` RK4 sub-steps of ``h`` [s] of the surge model with a thruster other than
+    the paper's default (``th`` = :meth:`SurgeParams.thruster`, ``s`` the third state, ``n``
+    the held, clipped command [rad/s]): :func:`thruster_stages` then :func:`rk4_stages`, on
+    Python floats, batch arrays (``x`` updated in place) or compiled per vehicle."""
+    for _ in range(substeps):
+        f1, f2, f3, f4, s = thruster_stages(s, n, th, h)
+        x, u = rk4_stages(x, u, f1, f2, f3, f4, neg_alpha, h_current, h)
+    return x, u, s
+
+
+def thrust_of_state(state: ArrayLike, params: SurgeParams) -> np.ndarray:
+    """The thrust per unit mass [m/s^2] of a state: its third component, or for the
+    Yoerger and Bessa thrusters (whose third state is the propeller speed) its
+    :func:`static_thrust`."""
+    s = np.asarray(state)[..., F_C]
+    model = THRUSTER_MODELS.index(params.thruster_model)
+    if model < YOERGER:
+        return s
+    return cast(np.ndarray, np.asarray(_thruster.ARRAY.state_thrust(s, params.thruster())))
+
+
+#: The compiled engine's per-vehicle thruster rows (:func:`thruster_rows`).
+THRUSTER_ROWS = ('thruster_model', 'thruster_beta', 'deadband', 'reverse_thrust_ratio',
+                 'thrust_rate_limit', 'thruster_tau', 'k_l', 'k_q', 'thruster_special')
+#: The plant's step rules after the thruster's, each after those it calls (compiled in order).
+PLANT_RULES = (surge_accel, rk4_stages, rk4, thruster_rk4)
+
+
+def thruster_rows(params: SurgeParams) -> dict[str, Any]:
+    """:data:`THRUSTER_ROWS`: :meth:`SurgeParams.thruster`'s eight constants (the compiled
+    engine passes them as ``th``) and ``thruster_special``, 1.0 unless
+    :attr:`SurgeParams.thruster_default`."""
+    values = params.thruster() + (0.0 if params.thruster_default else 1.0,)
+    return dict(zip(THRUSTER_ROWS, values))
 
 
 MAX_SUBSTEPS = 1000
@@ -357,8 +514,9 @@ def ground_speed(state: ArrayLike, params: SurgeParams) -> np.ndarray:
 
 
 def thrust_newtons(state: ArrayLike, params: SurgeParams) -> np.ndarray:
-    """Actual thrust [N]: the lagged thrust per unit mass times the vehicle mass."""
-    return np.asarray(state)[..., F_C] * params.mass
+    """Actual thrust [N]: the thrust per unit mass (:func:`thrust_of_state`) times the
+    vehicle mass."""
+    return thrust_of_state(state, params) * params.mass
 
 
 def propeller_speed_for_force(force: ArrayLike, params: SurgeParams) -> np.ndarray:
@@ -374,7 +532,14 @@ __all__ = [
     'clip_propeller_speed', 'surge_derivatives', 'surge_step', 'ground_speed', 'thrust_newtons',
     'substeps_for', 'held_command', 'plant_step', 'NO_COMMAND_NS', 'MAX_SUBSTEPS',
     'speed_floor', 'substeps_for_speed', 'command_stale', 'propeller_speed_for_force',
+    'THRUSTER_FIELDS', 'TRIM_PROPELLER_SPEED', 'thruster_rk4', 'rk4_stages', 'thrust_of_state',
+    'thruster_rows', 'THRUSTER_ROWS', 'PLANT_RULES',
 ]
 
-# the sub-step rule specialised once to Python floats (a node's plant step)
-_SCALAR = specialise(SCALAR_OPS, substeps_from_need, substeps_for_speed)
+# the sub-step and thruster rules specialised once to Python floats (a node's plant step) and
+# to arrays (a batch)
+_SCALAR = specialise(dict(SCALAR_OPS, thruster_stages=_thruster.SCALAR.thruster_stages),
+                     substeps_from_need, substeps_for_speed, surge_accel, rk4_stages,
+                     thruster_rk4)
+_ARRAY = specialise(dict(ARRAY_OPS, thruster_stages=_thruster.ARRAY.thruster_stages),
+                    surge_accel, rk4_stages, thruster_rk4)

@@ -22,7 +22,7 @@ controller step length, failsafe          ``control_interval``, ``estimate_ok``
                                           (:mod:`~auv_sonar_servo.controller_pipeline`)
 sliding-mode law, anti-windup integrator  ``law_step`` (:mod:`~auv_sonar_servo.sliding_mode`)
 command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_speed``,
-                                          ``rk4`` (:mod:`.dynamics`)
+                                          ``rk4``, ``thruster_rk4`` (:mod:`.dynamics`)
 ========================================  ================================================
 
 What the loop itself decides is only the order of a tick, which is
@@ -54,7 +54,7 @@ from typing import Any, Callable, cast, Collection, Sequence
 import numba
 import numpy as np
 
-from auv_plant_sim.plant import dynamics
+from auv_plant_sim.plant import dynamics, thruster as thruster_module
 from auv_plant_sim.plant import sonar as sonar_module
 from auv_plant_sim.sim import tick
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
@@ -104,7 +104,10 @@ sonar_due = jit_rule(tick.sonar_due)
 control_due = jit_rule(tick.control_due)
 plant_due = jit_rule(tick.plant_due)
 on_period = jit_rule(tick.on_period)
-rk4 = jit_rule(dynamics.rk4, surge_accel=jit_rule(dynamics.surge_accel))
+_plant: dict[str, Any] = dict(_ops)     # the thruster's and plant's rules, callees first
+for _rule in thruster_module.RULES + dynamics.PLANT_RULES:
+    _plant[_rule.__name__] = jit_rule(_rule, **_plant)
+rk4, thruster_rk4, state_thrust = _plant['rk4'], _plant['thruster_rk4'], _plant['state_thrust']
 
 #: Histories the compiled loop keeps, in the order of its ``hist`` argument (``d_hat`` and
 #: ``tau_estimate`` are NaN throughout without the beyond-the-paper features).
@@ -115,9 +118,10 @@ HISTORIES = ('x', 'xdot', 'thrust', 'setpoint', 'x_est', 'xdot_est', 'x_est_std'
 VEHICLE_PARAMS = ('alpha', 'beta', 'current', 'tau', 'plant_max_speed', 'speed_floor',
                   'decay_half', 'decay_full', 'process_noise', 'measurement_noise',
                   'gate_threshold', 'lambda1', 'lambda2', 'eta', 'phi', 'alpha_hat',
-                  'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit')
+                  'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit'
+                  ) + dynamics.THRUSTER_ROWS    # _TM: the first (th[0] .. th[7], special)
 (_ALPHA, _BETA, _CURRENT, _TAU, _PLANT_NMAX, _FLOOR, _DECAY_HALF, _DECAY_FULL, _Q, _R, _GATE,
- _L1, _L2, _ETA, _PHI, _AHAT, _BHAT, _CHAT, _NMAX, _ZLIM) = range(len(VEHICLE_PARAMS))
+ _L1, _L2, _ETA, _PHI, _AHAT, _BHAT, _CHAT, _NMAX, _ZLIM, _TM) = range(21)
 _NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
@@ -199,15 +203,14 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         h_current = np.empty(lanes)
         decay_half = np.empty(lanes)
         decay_full = np.empty(lanes)
-        lagged = 0
+        lagged = special = 0
         for j in range(lanes):
             b = g0 + j
             current[j], alpha[j], beta[j] = pv[_CURRENT, b], pv[_ALPHA, b], pv[_BETA, b]
             neg_alpha[j], h_current[j] = -alpha[j], dt * current[j]
             tau[j], nmax[j], floor[j] = pv[_TAU, b], pv[_PLANT_NMAX, b], pv[_FLOOR, b]
             decay_half[j], decay_full[j] = pv[_DECAY_HALF, b], pv[_DECAY_FULL, b]
-            if tau[j] > 0.0:
-                lagged += 1
+            lagged, special = lagged + int(tau[j] > 0.0), special + int(pv[_TM + 8, b] > 0.0)
         # plant and held command
         x = np.full(lanes, x0)
         u = np.zeros(lanes)
@@ -318,7 +321,7 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                 if row_xdot >= 0:
                     hist_plant[row_xdot, b, k] = u[j] + current[j]
                 if row_f >= 0:
-                    hist_plant[row_f, b, k] = f_c[j]
+                    hist_plant[row_f, b, k] = state_thrust(f_c[j], pv[_TM:_TM + 8, b])
                 if row_sp >= 0:
                     hist_plant[row_sp, b, k] = setpoint
                 if at_sonar:
@@ -331,13 +334,14 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                 for j in range(lanes):
                     b = g0 + j
                     final[0, b], final[1, b], final[2, b], final[3, b] = (
-                        x[j] - target, u[j] + current[j], f_c[j], setpoint)
+                        x[j] - target, u[j] + current[j],
+                        state_thrust(f_c[j], pv[_TM:_TM + 8, b]), setpoint)
                     final[4:, b] = held[j]
                 continue
             # the command is sent at once to every lane (cmd_ns after the plant phase)
             sent = now if control_tick else cmd_ns
             stale = command_stale(sent, now, command_timeout)
-            if (lagged == 0 or lagged == lanes) and _plant_usual(
+            if special == 0 and (lagged == 0 or lagged == lanes) and _plant_usual(
                     x, u, f_c, n_cmd, stale, alpha, floor, nmax, beta, neg_alpha, h_current,
                     decay_half, decay_full, lagged > 0, dt, lanes):
                 pass
@@ -347,7 +351,10 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                     f_inf = beta[j] * n * abs(n)
                     substeps = substeps_for_speed(alpha[j], max(abs(u[j]), floor[j]), dt)
                     h = dt / substeps
-                    if substeps == 1 and tau[j] > 0.0:
+                    if pv[_TM + 8, b] > 0.0:     # a thruster other than the paper's
+                        x[j], u[j], f_c[j] = thruster_rk4(x[j], u[j], f_c[j], n, pv[
+                            _TM:_TM + 8, b], neg_alpha[j], h * current[j], h, substeps)
+                    elif substeps == 1 and tau[j] > 0.0:
                         x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf,
                                                  (True, decay_half[j], decay_full[j]),
                                                  neg_alpha[j], h_current[j], dt, 1, None)
@@ -378,9 +385,9 @@ def cache_dir() -> Path | None:
         os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
         'auv_servo')
     digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
-    for module in (sys.modules[__name__], dynamics, sonar_module, estimator_pipeline,
-                   range_estimator, controller_pipeline, sliding_mode, screening, batch_ops,
-                   tick):
+    for module in (sys.modules[__name__], dynamics, thruster_module, sonar_module,
+                   estimator_pipeline, range_estimator, controller_pipeline, sliding_mode,
+                   screening, batch_ops, tick):
         digest.update(Path(cast(str, module.__file__)).read_bytes())
     path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
     try:
@@ -485,7 +492,8 @@ def _vehicle_params(sc: Any, shape: tuple[int, ...], dt: float) -> np.ndarray:
         'gate_threshold': est.gate_threshold if est is not None else one,
         'lambda1': c.lambda1, 'lambda2': c.lambda2, 'eta': c.eta, 'phi': c.phi,
         'alpha_hat': c.alpha_hat, 'beta_hat': c.beta_hat, 'current_hat': c.current_hat,
-        'max_propeller_speed': c.max_propeller_speed, 'z_limit': c.z_limit}.items()}
+        'max_propeller_speed': c.max_propeller_speed, 'z_limit': c.z_limit,
+        **dynamics.thruster_rows(p)}.items()}
     tau = rows['tau']
     lag_on = tau > 0.0
     safe_tau = np.where(lag_on, tau, 1.0)

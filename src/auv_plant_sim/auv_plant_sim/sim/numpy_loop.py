@@ -31,7 +31,7 @@ from typing import Any, Callable, Collection, Mapping, Sequence
 import numpy as np
 
 from auv_plant_sim.plant.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
-                                          plant_step)
+                                          plant_step, thrust_of_state)
 from auv_plant_sim.plant.sonar import SonarModel
 from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS,
                                                  ControllerPipeline)
@@ -161,13 +161,13 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             last['tau_estimate'] = ctl.tau_online[0] if ctl.params.lag_adaptive else no_tau
         if isinstance(record, bool):
             if record or k == steps:   # record=False keeps only the final sample
-                last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2],
+                last.update(x=x_t, xdot=xdot_t, thrust=thrust_of_state(state, plant),
                             setpoint=np.full(shape, setpoint))
                 row = k if record else 0
                 for name in names:
                     hist[name][row] = last[name]
         else:                          # some histories, each at its update rate
-            last.update(x=x_t, xdot=xdot_t, thrust=state[..., 2])
+            last.update(x=x_t, xdot=xdot_t, thrust=thrust_of_state(state, plant))
             if every['setpoint'] or k == steps:
                 last['setpoint'] = np.full(shape, setpoint)
             for name in names:
