@@ -12,6 +12,11 @@
     current: -1.2192
     tau: 0.0
     max_propeller_speed: 400.0
+    thruster_model: first_order  # or zero_order (tau 0), yoerger, bessa (tau > 0)
+    deadband: 0.0              # rad/s
+    reverse_thrust_ratio: 1.0
+    thrust_rate_limit: .inf    # m/s^3 (thrust per unit mass)
+    diagnostics_rate_hz: 1.0   # /diagnostics: thruster model, deadband and rate-limit steps
     target_position: 5.048
     noise_model: uniform
     noise_amplitude: 0.1524

@@ -161,6 +161,9 @@ class SurgeParams:
         reverse_thrust_ratio, thrust_rate_limit, tau, k_l [1/s], k_q [1/rad])`` (floats, or
         arrays of the batch), ``k_l`` and ``k_q`` as the class docstring derives them (0 for
         first and zero order)."""
+        cache = self.__dict__.setdefault('_batch_cache', {})
+        if 'thruster' in cache:
+            return cast(tuple, cache['thruster'])
         model = THRUSTER_MODELS.index(self.thruster_model)
         tau = np.asarray(self.tau, dtype=float)
         safe = np.where(tau > 0.0, tau, 1.0)
@@ -170,7 +173,8 @@ class SurgeParams:
             else 0.0 * safe
         out = (float(model), self.beta, self.deadband, self.reverse_thrust_ratio,
                self.thrust_rate_limit, self.tau, k_l, k_q)
-        return tuple(float(v) if np.ndim(v) == 0 else v for v in out)
+        cache['thruster'] = tuple(float(v) if np.ndim(v) == 0 else v for v in out)
+        return cast(tuple, cache['thruster'])
 
 
 #: The thruster fields of :class:`SurgeParams` besides ``thruster_model`` (SI, per vehicle).

@@ -7,6 +7,8 @@ and ``/thruster/wrench`` (geometry_msgs/WrenchStamped, ``force.x`` = surge force
 controller's ``command_interface`` ``wrench``), whichever comes: a force becomes the propeller
 speed of that bollard thrust at the plant's ``mass`` and ``beta``
 (:func:`auv_plant_sim.plant.dynamics.propeller_speed_for_force`), then both are held alike.
+At ``diagnostics_rate_hz`` of simulated time it publishes ``/diagnostics``: the thruster model
+and the plant steps in its deadband and at its thrust rate limit (``docs/thruster_models.md``).
 
 Time: with ``publish_clock`` false the plant steps on a timer of its own clock (wall time, or
 ``/clock`` if ``use_sim_time``). With ``publish_clock`` true it owns simulated time: each step
@@ -22,6 +24,7 @@ import math
 import sys
 from typing import Any, Callable
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -30,7 +33,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, Range
 
-from auv_msgs_util.namespaces import prefixed_frame, resolve_frame_prefix
+from auv_msgs_util.namespaces import diagnostic_name, prefixed_frame, resolve_frame_prefix
 from auv_msgs_util.errors import UserError
 from auv_msgs_util.validation import require_divider
 from auv_msgs_util.node_main import run_node
@@ -40,13 +43,17 @@ from auv_msgs_util.node_lifecycle import time_source
 from auv_msgs_util.state_changes import ENTERED, StateChanges
 from auv_plant_sim.plant.dynamics import (SurgeParams, command_stale, held_command,
                                           initial_state, plant_step,
-                                          propeller_speed_for_force, thrust_newtons)
+                                          propeller_speed_for_force, thrust_newtons,
+                                          thrust_of_state)
+from auv_plant_sim.plant import thruster
 from auv_plant_sim.plant.sonar import NOISE_MODELS, SonarModel, SonarParams
 
 __all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
            'flatten_windows']
 
-PLANT_FIELDS = ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass')
+PLANT_FIELDS = ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass',
+                'thruster_model', 'deadband', 'reverse_thrust_ratio', 'thrust_rate_limit',
+                'thruster_reference_speed', 'bessa_viscous_fraction')
 SONAR_FIELDS = ('target_position', 'noise_model', 'noise_amplitude', 'spike_probability',
                 'spike_min', 'spike_max', 'dropout_probability', 'dropout_duration',
                 'bad_value_probability', 'stamp_disorder_probability', 'min_range',
@@ -87,6 +94,21 @@ PARAMS: tuple[ParamSpec, ...] = (
               'Propeller speed limit [rad/s], > 0', 1e-3, 2000.0),
     ParamSpec('mass', float(_P.mass), 'Vehicle mass incl. added mass, for thrust in N [kg]',
               1.0, 1e6),
+    ParamSpec('thruster_model', _P.thruster_model, 'Thruster dynamics (zero_order needs tau '
+              '= 0, yoerger and bessa tau > 0)', choices=thruster.THRUSTER_MODELS,
+              read_only=True),
+    ParamSpec('deadband', float(_P.deadband), 'Propeller speed below which there is no '
+              'thrust [rad/s]', 0.0, 2000.0),
+    ParamSpec('reverse_thrust_ratio', float(_P.reverse_thrust_ratio), 'Reverse over forward '
+              'thrust at the same propeller speed, > 0', 1e-3, 100.0),
+    ParamSpec('thrust_rate_limit', float(_P.thrust_rate_limit), 'Largest rate of the thrust '
+              'per unit mass [m/s^3], > 0; .inf = none'),
+    ParamSpec('thruster_reference_speed', float(_P.thruster_reference_speed), 'Propeller '
+              'speed at which the yoerger and bessa time constant is tau [rad/s]', 1e-3, 2000.0),
+    ParamSpec('bessa_viscous_fraction', float(_P.bessa_viscous_fraction), 'Viscous share of '
+              'the bessa motor damping at thruster_reference_speed', 0.0, 1.0),
+    ParamSpec('diagnostics_rate_hz', 1.0, 'Rate of /diagnostics in simulated time [Hz]; must '
+              'divide plant_rate_hz, 0 = none', 0.0, 2000.0, read_only=True),
     ParamSpec('target_position', _S.target_position, 'Sonar target position in odom [m]',
               -1e4, 1e4),
     ParamSpec('noise_model', _S.noise_model, 'Range noise model', choices=NOISE_MODELS),
@@ -152,6 +174,10 @@ class PlantSimNode(Node):
         self.truth_div = self._divider('truth_rate_hz', v['truth_rate_hz'])
         self.clock_div = (self._divider('clock_rate_hz', v['clock_rate_hz'])
                           if v['clock_rate_hz'] > 0 else 1)
+        self.diag_div = (self._divider('diagnostics_rate_hz', v['diagnostics_rate_hz'])
+                         if v['diagnostics_rate_hz'] > 0 else 0)
+        #: Plant steps with a demand in the thruster's deadband, and at its rate limit.
+        self.deadband_steps = self.rate_limited_steps = 0
         self.command_timeout_s = v['command_timeout_s']
         self.frame_prefix = resolve_frame_prefix(v['frame_prefix'], self.get_namespace())
         self.frame_id = prefixed_frame(self.frame_prefix, v['frame_id'])
@@ -169,6 +195,8 @@ class PlantSimNode(Node):
         self.range_pub = self.create_publisher(Range, 'sonar/range', _RELIABLE)
         self.odom_pub = self.create_publisher(Odometry, 'truth/odom', _RELIABLE)
         self.thrust_pub = self.create_publisher(WrenchStamped, 'thruster/thrust', _RELIABLE)
+        self.diag_pub = (self.create_publisher(DiagnosticArray, '/diagnostics', _RELIABLE)
+                         if self.diag_div else None)
         command_sub = self.create_subscription(JointState, 'thruster/command', self._on_command,
                                                _RELIABLE)
         wrench_sub = self.create_subscription(WrenchStamped, 'thruster/wrench', self._on_wrench,
@@ -326,6 +354,28 @@ class PlantSimNode(Node):
             self.thrust_pub.publish(wrench)
             self.published['/truth/odom'] += 1
             self.published['/thruster/thrust'] += 1
+        if self.diag_pub is not None and self.step_count % self.diag_div == 0:
+            diag = DiagnosticArray()
+            diag.header.stamp.sec, diag.header.stamp.nanosec = sec, nanosec
+            diag.status = [self.diagnostic_status()]
+            self.diag_pub.publish(diag)
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """The plant's /diagnostics status: the thruster model, the plant steps with a demand
+        in its deadband and at its thrust rate limit, the thrust [N] and propeller speed."""
+        p = self.plant_params
+        status = DiagnosticStatus(name=diagnostic_name(self.get_namespace(), 'plant_sim'),
+                                  level=DiagnosticStatus.OK,
+                                  message=f'thruster {p.thruster_model}')
+        speed = (self.state[2] if p.thruster_model in ('yoerger', 'bessa')
+                 else self.active_command())
+        values = {'thruster_model': p.thruster_model, 'steps': str(self.step_count),
+                  'deadband_steps': str(self.deadband_steps),
+                  'rate_limited_steps': str(self.rate_limited_steps),
+                  'thrust_n': f'{float(thrust_newtons(self.state, p)):.6g}',
+                  'propeller_speed_rad_s': f'{float(speed):.6g}'}
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return status
 
     def integrate(self) -> None:
         """Advance the dynamics by one plant period with the active command held.
@@ -342,7 +392,15 @@ class PlantSimNode(Node):
         if change is not None:
             self._log_command_timeout(change)
         n = 0.0 if received is None or stale else float(self.n_command)
-        self.state = plant_step(self.state, n, self.plant_params, self.dt)
+        before, p = self.state, self.plant_params
+        self.state = plant_step(before, n, p, self.dt)
+        if not p.thruster_default:     # the paper's thruster has neither (no cost per step)
+            th = p.thruster()
+            limit = min(max(n, -p.max_propeller_speed), p.max_propeller_speed)
+            self.deadband_steps += bool(thruster.SCALAR.in_deadband(limit, self.state[2], th))
+            self.rate_limited_steps += bool(thruster.SCALAR.rate_limited(
+                float(thrust_of_state(before, p)), float(thrust_of_state(self.state, p)),
+                self.dt, th[4]))
         self.step_count += 1
 
     def advance(self) -> None:

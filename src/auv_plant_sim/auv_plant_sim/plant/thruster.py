@@ -99,12 +99,26 @@ def state_thrust(s: Any, th: tuple[Any, ...]) -> Any:
     return where(th[0] >= YOERGER, static_thrust(s, th[1], th[2], th[3]), s)
 
 
+def in_deadband(n: Any, s: Any, th: tuple[Any, ...]) -> Any:
+    """A demand the deadband swallows: ``0 < |w| < deadband`` with ``w`` the command ``n``
+    [rad/s] (first and zero order) or the propeller speed ``s`` (Yoerger, Bessa)."""
+    w = abs(where(th[0] >= YOERGER, s, n))
+    return (w > 0.0) & (w < th[2])
+
+
+def rate_limited(f_before: Any, f_after: Any, h: float, rate: Any) -> Any:
+    """The thrust per unit mass [m/s^2] moved at the rate limit over ``h`` [s]:
+    ``|f_after - f_before| >= rate h`` (to a relative 1e-9, the rounding of the step)."""
+    return abs(f_after - f_before) >= rate * h * (1.0 - 1e-9)
+
+
 __all__ = ['THRUSTER_MODELS', 'FIRST_ORDER', 'ZERO_ORDER', 'YOERGER', 'BESSA', 'static_thrust',
-           'propeller_accel', 'thrust_accel', 'slew', 'thruster_stages', 'state_thrust', 'RULES',
-           'SCALAR', 'ARRAY']
+           'propeller_accel', 'thrust_accel', 'slew', 'thruster_stages', 'state_thrust',
+           'in_deadband', 'rate_limited', 'RULES', 'SCALAR', 'ARRAY']
 
 #: The rules, each after those it calls (the compiled engine compiles them in this order).
-RULES = (static_thrust, propeller_accel, thrust_accel, slew, state_thrust, thruster_stages)
+RULES = (static_thrust, propeller_accel, thrust_accel, slew, state_thrust, thruster_stages,
+         in_deadband, rate_limited)
 #: The rules specialised to Python floats (a node) and to numpy arrays (a batch).
 SCALAR = specialise(SCALAR_OPS, *RULES)
 ARRAY = specialise(ARRAY_OPS, *RULES)
