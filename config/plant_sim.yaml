@@ -15,7 +15,7 @@
     thruster_model: first_order  # or zero_order (tau 0), yoerger, bessa (tau > 0)
     deadband: 0.0              # rad/s
     reverse_thrust_ratio: 1.0
-    thrust_rate_limit: .inf    # m/s^3 (thrust per unit mass)
+    thrust_rate_limit: 0.0     # m/s^3 (thrust per unit mass), 0 = none
     diagnostics_rate_hz: 1.0   # /diagnostics: thruster model, deadband and rate-limit steps
     target_position: 5.048
     noise_model: uniform

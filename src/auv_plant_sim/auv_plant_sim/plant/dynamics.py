@@ -85,7 +85,8 @@ class SurgeParams:
     reverse_thrust_ratio : float
         Reverse over forward thrust at the same propeller speed, > 0 (default 1).
     thrust_rate_limit : float
-        Largest rate of the thrust per unit mass [m/s^3], > 0 (default ``inf``: none).
+        Largest rate of the thrust per unit mass [m/s^3], >= 0; 0 (default) is none (as the
+        controller's ``setpoint_rate_limit``, and a ROS parameter cannot hold ``inf``).
     thruster_reference_speed : float
         Propeller speed ``w_r`` [rad/s], > 0, at which the Yoerger and Bessa thrusters' time
         constant is ``tau``; default the paper's trim, :data:`TRIM_PROPELLER_SPEED`.
@@ -103,7 +104,7 @@ class SurgeParams:
     thruster_model: str = 'first_order'
     deadband: Any = 0.0
     reverse_thrust_ratio: Any = 1.0
-    thrust_rate_limit: Any = math.inf
+    thrust_rate_limit: Any = 0.0
     thruster_reference_speed: Any = TRIM_PROPELLER_SPEED
     bessa_viscous_fraction: Any = 0.5
 
@@ -117,7 +118,7 @@ class SurgeParams:
             'mass': dict(gt=0.0, unit='kg'),
             'deadband': dict(ge=0.0, unit='rad/s'),
             'reverse_thrust_ratio': dict(gt=0.0, le=100.0),
-            'thrust_rate_limit': dict(gt=0.0, unit='m/s^3', allow_inf=True),
+            'thrust_rate_limit': dict(ge=0.0, unit='m/s^3', allow_inf=True),
             'thruster_reference_speed': dict(gt=0.0, unit='rad/s'),
             'bessa_viscous_fraction': dict(ge=0.0, le=1.0),
         }
@@ -139,7 +140,7 @@ class SurgeParams:
         object.__setattr__(self, '_thruster_default', model == 'first_order' and bool(
             np.all(np.asarray(self.deadband) == 0.0)
             and np.all(np.asarray(self.reverse_thrust_ratio) == 1.0)
-            and np.all(np.asarray(self.thrust_rate_limit) == math.inf)))
+            and np.all(np.asarray(self.thrust_rate_limit) == 0.0)))
 
     def replace(self, **changes: Any) -> 'SurgeParams':
         """Return a copy with some fields changed (validated again)."""
@@ -158,9 +159,9 @@ class SurgeParams:
 
     def thruster(self) -> tuple[Any, ...]:
         """The thruster constants :func:`thruster_rk4` takes: ``(model code, beta, deadband,
-        reverse_thrust_ratio, thrust_rate_limit, tau, k_l [1/s], k_q [1/rad])`` (floats, or
-        arrays of the batch), ``k_l`` and ``k_q`` as the class docstring derives them (0 for
-        first and zero order)."""
+        reverse_thrust_ratio, rate limit, tau, k_l [1/s], k_q [1/rad])`` (floats, or arrays
+        of the batch): the rate limit ``inf`` where ``thrust_rate_limit`` is 0 (none), ``k_l``
+        and ``k_q`` as the class docstring derives them (0 for first and zero order)."""
         cache = self.__dict__.setdefault('_batch_cache', {})
         if 'thruster' in cache:
             return cast(tuple, cache['thruster'])
@@ -171,8 +172,9 @@ class SurgeParams:
         k_l = phi / safe if model >= YOERGER else 0.0 * safe
         k_q = (1.0 - phi) / (2.0 * safe * self.thruster_reference_speed) if model >= YOERGER \
             else 0.0 * safe
+        rate = np.asarray(self.thrust_rate_limit, dtype=float)
         out = (float(model), self.beta, self.deadband, self.reverse_thrust_ratio,
-               self.thrust_rate_limit, self.tau, k_l, k_q)
+               np.where(rate > 0.0, rate, math.inf), self.tau, k_l, k_q)
         cache['thruster'] = tuple(float(v) if np.ndim(v) == 0 else v for v in out)
         return cast(tuple, cache['thruster'])
 

@@ -102,7 +102,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('reverse_thrust_ratio', float(_P.reverse_thrust_ratio), 'Reverse over forward '
               'thrust at the same propeller speed, > 0', 1e-3, 100.0),
     ParamSpec('thrust_rate_limit', float(_P.thrust_rate_limit), 'Largest rate of the thrust '
-              'per unit mass [m/s^3], > 0; .inf = none'),
+              'per unit mass [m/s^3]; 0 = none', 0.0, 1e6),
     ParamSpec('thruster_reference_speed', float(_P.thruster_reference_speed), 'Propeller '
               'speed at which the yoerger and bessa time constant is tau [rad/s]', 1e-3, 2000.0),
     ParamSpec('bessa_viscous_fraction', float(_P.bessa_viscous_fraction), 'Viscous share of '
