@@ -137,10 +137,12 @@ class SurgeParams:
         object.__setattr__(self, '_scalar', all(
             isinstance(getattr(self, f), float) for f in
             ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass') + THRUSTER_FIELDS))
-        object.__setattr__(self, '_thruster_default', model == 'first_order' and bool(
-            np.all(np.asarray(self.deadband) == 0.0)
-            and np.all(np.asarray(self.reverse_thrust_ratio) == 1.0)
-            and np.all(np.asarray(self.thrust_rate_limit) == 0.0)))
+        # the vehicles with the paper's thruster (a bool, or one per vehicle of a sweep)
+        paper = (model == 'first_order') & (np.asarray(self.deadband) == 0.0) & (
+            np.asarray(self.reverse_thrust_ratio) == 1.0) & (
+            np.asarray(self.thrust_rate_limit) == 0.0)
+        object.__setattr__(self, '_paper_thruster', paper)
+        object.__setattr__(self, '_thruster_default', bool(np.all(paper)))
 
     def replace(self, **changes: Any) -> 'SurgeParams':
         """Return a copy with some fields changed (validated again)."""
@@ -256,7 +258,16 @@ def surge_step(state: ArrayLike, n: ArrayLike, params: SurgeParams, dt: float,
     state = np.asarray(state, dtype=float)
     h = dt / substeps
     if not params.thruster_default:
-        return _thruster_step(state, n, params, h, substeps)
+        out = _thruster_step(state, n, params, h, substeps)
+        paper = params.__dict__['_paper_thruster']
+        if not np.any(paper):
+            return out
+        # a sweep with the paper's thruster in some vehicles: theirs as in a run of their own
+        cache = params.__dict__.setdefault('_batch_cache', {})
+        if 'paper' not in cache:
+            cache['paper'] = params.replace(deadband=0.0, reverse_thrust_ratio=1.0,
+                                            thrust_rate_limit=0.0)
+        return np.where(paper[..., None], surge_step(state, n, cache['paper'], dt, substeps), out)
     lag: Any
     if (state.shape == (STATE_SIZE,) and params.is_scalar
             and (isinstance(n, float) or np.ndim(n) == 0)):
@@ -426,9 +437,9 @@ PLANT_RULES = (surge_accel, rk4_stages, rk4, thruster_rk4)
 
 def thruster_rows(params: SurgeParams) -> dict[str, Any]:
     """:data:`THRUSTER_ROWS`: :meth:`SurgeParams.thruster`'s eight constants (the compiled
-    engine passes them as ``th``) and ``thruster_special``, 1.0 unless
-    :attr:`SurgeParams.thruster_default`."""
-    values = params.thruster() + (0.0 if params.thruster_default else 1.0,)
+    engine passes them as ``th``) and ``thruster_special``, 1.0 where a vehicle's thruster is
+    not the paper's (per vehicle of a sweep, as :func:`surge_step` chooses)."""
+    values = params.thruster() + (np.where(params.__dict__['_paper_thruster'], 0.0, 1.0),)
     return dict(zip(THRUSTER_ROWS, values))
 
 

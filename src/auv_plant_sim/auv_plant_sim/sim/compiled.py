@@ -351,9 +351,9 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                     f_inf = beta[j] * n * abs(n)
                     substeps = substeps_for_speed(alpha[j], max(abs(u[j]), floor[j]), dt)
                     h = dt / substeps
-                    if pv[_TM + 8, b] > 0.0:     # a thruster other than the paper's
+                    if pv[_TM + 8, g0 + j] > 0.0:     # a thruster other than the paper's
                         x[j], u[j], f_c[j] = thruster_rk4(x[j], u[j], f_c[j], n, pv[
-                            _TM:_TM + 8, b], neg_alpha[j], h * current[j], h, substeps)
+                            _TM:_TM + 8, g0 + j], neg_alpha[j], h * current[j], h, substeps)
                     elif substeps == 1 and tau[j] > 0.0:
                         x[j], u[j], f_c[j] = rk4(x[j], u[j], f_c[j], f_inf,
                                                  (True, decay_half[j], decay_full[j]),
