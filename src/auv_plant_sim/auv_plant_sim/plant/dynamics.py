@@ -42,7 +42,7 @@ X, U, F_C = 0, 1, 2
 STATE_SIZE = 3
 
 #: The paper's trim propeller speed [rad/s]: ``beta n^2 = alpha u^2`` at the -4 ft/s current
-#: (about 167 rad/s), the default ``thruster_reference_speed``.
+#: (about 92 rad/s), the default ``thruster_reference_speed``.
 TRIM_PROPELLER_SPEED: float = 4.0 * 0.3048 * math.sqrt(ALPHA_SI / BETA_SI)
 
 
@@ -72,7 +72,8 @@ class SurgeParams:
         ``tau``. ``zero_order``: the thrust is ``beta n|n|`` at once (needs ``tau = 0``).
         ``yoerger`` and ``bessa`` (need ``tau > 0``): the third state is the propeller speed
         ``w`` [rad/s], driven by the command ``n`` as Yoerger, Cooke & Slotine (1990) and
-        Bessa, Dutra & Kreuzer (2008) model the motor (:func:`propeller_accel`), the thrust
+        Bessa, Dutra & Kreuzer (2008) model the motor
+        (:func:`~auv_plant_sim.plant.thruster.propeller_accel`), the thrust
         ``beta w|w|``. Their constants are derived so that the steady state under a held
         ``n`` is ``w = n`` (the thrust the bollard thrust ``beta n|n|`` of the command) and
         the time constant of the linearisation at ``w = thruster_reference_speed`` is ``tau``:
@@ -409,8 +410,9 @@ def thruster_rk4(x: Any, u: Any, s: Any, n: Any, th: tuple[Any, ...], neg_alpha:
                  h_current: Any, h: float, substeps: int) -> tuple[Any, Any, Any]:
     """``substeps`` RK4 sub-steps of ``h`` [s] of the surge model with a thruster other than
     the paper's default (``th`` = :meth:`SurgeParams.thruster`, ``s`` the third state, ``n``
-    the held, clipped command [rad/s]): :func:`thruster_stages` then :func:`rk4_stages`, on
-    Python floats, batch arrays (``x`` updated in place) or compiled per vehicle."""
+    the held, clipped command [rad/s]): the stage thrusts of
+    :func:`~auv_plant_sim.plant.thruster.thruster_stages`, then :func:`rk4_stages`; on Python
+    floats, batch arrays (``x`` updated in place) or compiled per vehicle."""
     for _ in range(substeps):
         f1, f2, f3, f4, s = thruster_stages(s, n, th, h)
         x, u = rk4_stages(x, u, f1, f2, f3, f4, neg_alpha, h_current, h)
@@ -420,7 +422,7 @@ def thruster_rk4(x: Any, u: Any, s: Any, n: Any, th: tuple[Any, ...], neg_alpha:
 def thrust_of_state(state: ArrayLike, params: SurgeParams) -> np.ndarray:
     """The thrust per unit mass [m/s^2] of a state: its third component, or for the
     Yoerger and Bessa thrusters (whose third state is the propeller speed) its
-    :func:`static_thrust`."""
+    :func:`~auv_plant_sim.plant.thruster.static_thrust`."""
     s = np.asarray(state)[..., F_C]
     model = THRUSTER_MODELS.index(params.thruster_model)
     if model < YOERGER:
