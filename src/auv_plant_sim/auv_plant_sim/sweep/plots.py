@@ -34,7 +34,8 @@ _PROBABILITY = '1'
 FIELD_UNITS: dict[str, str] = {
     **{f'plant.{k}': u for k, u in (
         ('alpha', '1/m'), ('beta', 'm/(s^2 (rad/s)^2)'), ('current', 'm/s'), ('tau', 's'),
-        ('max_propeller_speed', 'rad/s'), ('mass', 'kg'))},
+        ('max_propeller_speed', 'rad/s'), ('mass', 'kg'), ('deadband', 'rad/s'),
+        ('thrust_rate_limit', 'm/s^3'), ('thruster_reference_speed', 'rad/s'))},
     **{f'controller.{k}': u for k, u in (
         ('lambda1', '1/s'), ('lambda2', '1/s^2'), ('eta', 'm/s^2'), ('phi', 'm/s'),
         ('z_limit', 'm s'), ('alpha_hat', '1/m'), ('beta_hat', 'm/(s^2 (rad/s)^2)'),
