@@ -34,7 +34,7 @@ pytestmark = pytest.mark.docs
 #: Pages the site must have (docnames); the toctree of index.md lists them.
 PAGES = ('index', 'getting_started', 'nodes', 'runs', 'cli', 'scenarios', 'paper_vs_ours',
          'beyond_the_paper', 'sweeps', 'failure_behaviour', 'benchmarks', 'architecture',
-         'control_law', 'testing', 'api')
+         'control_law', 'testing', 'api', 'thruster_models', 'sonar_quality', 'sonar_latency')
 
 
 def _auv_docs():
