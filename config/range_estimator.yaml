@@ -9,3 +9,4 @@
     stale_timeout_s: 0.5
     coast_timeout_s: 0.2
     confirm_count: 10          # returns that confirm a (re-)initialised filter before publishing
+    predict_to_arrival: false  # true: a late return's estimate predicted to its arrival (command-blind)

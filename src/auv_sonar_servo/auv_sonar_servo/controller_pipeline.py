@@ -12,6 +12,10 @@ Each cycle at ``now_ns``:
 3. otherwise the law (:class:`~auv_sonar_servo.sliding_mode.SlidingModeController`: surface,
    boundary layer, command limit, anti-windup) runs on the estimate.
 
+With the law's ``latency_horizon_s > 0`` the estimate is first carried from its stamp to now
+through the commands sent since (:mod:`auv_sonar_servo.latency_predictor`), and the failsafe
+allows that much more age.
+
 Batch-shaped: the ``sliding_mode_controller`` node steps shape ``()``, the closed-loop
 simulation a batch of vehicles, with the same code.
 """
@@ -25,6 +29,7 @@ from numpy.typing import ArrayLike
 
 from auv_msgs_util.validation import require_range
 from auv_sonar_servo.batch_ops import all_, any_, isfinite
+from auv_sonar_servo.latency_predictor import CommandHistory, predict_through_commands
 from auv_sonar_servo.sliding_mode import ControlOutput, SlidingModeController, SlidingModeParams
 
 NO_ESTIMATE_NS = np.iinfo(np.int64).min // 2
@@ -110,6 +115,7 @@ class ControllerPipeline:
                                                 gt=0.0, unit='s')
         self.batch_shape = tuple(batch_shape)
         self.last_control_ns: int | None = None
+        self.history = CommandHistory()     # the commands sent (latency predictor)
 
     def control_dt(self, now_ns: int) -> float:
         """Step length of a cycle at ``now_ns`` [s], and remember the cycle."""
@@ -131,8 +137,25 @@ class ControllerPipeline:
         setpoint : float or array
             Commanded position [m].
         """
+        horizon = self.controller.params.latency_horizon_s
+        if horizon > 0.0:
+            keep = horizon + self.estimate_timeout_s
+            ok = estimate_ok(now_ns, estimate_ns, x, xdot, keep)
+            p = self.controller.params
+            since = np.maximum(estimate_ns, now_ns - int(keep * 1e9))
+            x, xdot = predict_through_commands(x, xdot, since, now_ns, self.history,
+                                               p.alpha_hat, p.beta_hat, p.current_hat)
+            if not self.batch_shape:
+                x, xdot = float(x), float(xdot)
+            step = self._step(now_ns, ok, x, xdot, setpoint)
+            self.history.add(now_ns, step.n, keep)
+            return step
+        return self._step(now_ns, estimate_ok(now_ns, estimate_ns, x, xdot,
+                                              self.estimate_timeout_s), x, xdot, setpoint)
+
+    def _step(self, now_ns: int, ok: np.ndarray, x: ArrayLike, xdot: ArrayLike,
+              setpoint: ArrayLike) -> ControlStep:
         dt = self.control_dt(now_ns)
-        ok = estimate_ok(now_ns, estimate_ns, x, xdot, self.estimate_timeout_s)
         shape = self.batch_shape
         ctl = self.controller
         if not any_(ok):

@@ -23,7 +23,11 @@ frame and radiation type) goes through, in order:
 6. **confirm and coast**: after the filter (re-)initialises, the estimate is withheld until
    ``confirm_count`` returns (the initialising one included) were taken by the filter, so the
    controller stays in its failsafe until the rate estimate has converged; it is then
-   published while the last accepted return is at most ``coast_timeout_s`` old (by stamp).
+   published while the last accepted return is at most ``coast_timeout_s`` old (by stamp);
+7. **delayed update** (:mod:`auv_sonar_servo.delayed_update`): the filter stands at the last
+   return's stamp, a late return fused at its stamp; given the arrival time the delivery
+   delay and the delayed updates are counted, and with ``predict_to_arrival`` the estimate
+   handed on (:meth:`EstimatorPipeline.estimate`) is predicted to the arrival.
 
 Every array has a leading batch shape: the ``range_estimator`` node steps batch shape ``()``
 on each message, ``auv-servo reestimate`` on each recorded message, and the closed-loop
@@ -42,6 +46,7 @@ import numpy as np
 
 from auv_msgs_util.validation import require_int, require_range
 from auv_sonar_servo.batch_ops import all_, any_, logical_not, where
+from auv_sonar_servo.delayed_update import DelayStats, delayed_estimate
 from auv_sonar_servo.screening import frame_mismatch, too_fast, type_mismatch
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
                                              REJECTED, UNINITIALIZED, RangeEstimator,
@@ -273,6 +278,7 @@ class EstimatorPipeline:
         self.last_value: Any = math.nan if not shape else np.full(shape, np.nan)
         self.counts: dict[str, Any] = {
             k: ints(0) for k in ('received', 'processed', 'published') + SCREENED_NAMES}
+        self.delay = DelayStats(shape)      # delivery delay and delayed updates (step 7)
 
     # -- state queries -------------------------------------------------------------------
     @property
@@ -308,8 +314,18 @@ class EstimatorPipeline:
                 'invalid': c['invalid'], 'reacquired': c['reacquired']}
 
     # -- the rules -----------------------------------------------------------------------
-    def step(self, ret: SonarReturn) -> PipelineStep:
-        """Screen one return per element, then filter it and decide whether to publish."""
+    def estimate(self, now_ns: Any) -> tuple[np.ndarray, np.ndarray, Any]:
+        """The estimate handed on at ``now_ns`` [ns]: ``(x, P, stamp_ns)``, the filter (at
+        the last used return's stamp) predicted to ``now_ns`` with ``predict_to_arrival``
+        (:func:`~auv_sonar_servo.delayed_update.delayed_estimate`)."""
+        return delayed_estimate(self.estimator, self.last_stamp_ns, now_ns)
+
+    def step(self, ret: SonarReturn, now_ns: Any = None, present: Any = None) -> PipelineStep:
+        """Screen one return per element, then filter it and decide whether to publish.
+
+        ``now_ns`` [ns]: the return's arrival (None: at its stamp), for the delay statistics;
+        ``present`` (a batch's bool mask, None = all): the elements that receive a return
+        now, the others left as they are."""
         s, shape = self.screening, self.batch_shape
         # batch-shaped arrays, or Python scalars for one element
         stamp: Any
@@ -321,17 +337,21 @@ class EstimatorPipeline:
             kind = _batch(ret.radiation_type, np.int64, shape)
         else:
             stamp, value, kind = int(ret.stamp_ns), float(ret.range), int(ret.radiation_type)
-        self.counts['received'] += 1
+        self.counts['received'] += 1 if present is None else present
         foreign = frame_mismatch(ret.frame_id, s.expected_frame_id, s.frame_prefix) \
             | type_mismatch(kind, s.expected_radiation_type)
         if shape:
             foreign = _batch(foreign, bool, shape)
+        counted_foreign = foreign
+        if present is not None:      # an absent element is screened out without a trace
+            counted_foreign = foreign & present
+            foreign = foreign | ~present
         (out_of_order, flood, used, interval, dt, z, self.last_stamp_ns, self.prev_in_order_ns,
          self.identical_run, self.last_value) = screen(
             stamp, value, ret.min_range, ret.max_range, foreign, self.last_stamp_ns,
             self.prev_in_order_ns, self.identical_run, self.last_value, s.max_rate_hz,
             s.frozen_count, s.frozen_is_invalid)
-        for name, mask in zip(SCREENED_NAMES, (foreign, out_of_order, flood)):
+        for name, mask in zip(SCREENED_NAMES, (counted_foreign, out_of_order, flood)):
             self.counts[name] += mask
         status: Any = where(foreign, FOREIGN, where(out_of_order, OUT_OF_ORDER, FLOOD))
         nis: Any = math.nan if not shape else np.full(shape, np.nan)
@@ -353,6 +373,8 @@ class EstimatorPipeline:
             used, status, stamp, self.last_accepted_ns, self.last_valid_ns, self.confirmed,
             s.coast_timeout_s, s.confirm_count)
         self.counts['published'] += publish
+        if now_ns is not None:
+            self.delay.add(True if present is None else present, used, stamp, now_ns)
         return PipelineStep(status, nis, publish, interval)
 
     def _masked_step(self, z: np.ndarray, dt: np.ndarray, used: np.ndarray) -> Any:
@@ -438,6 +460,9 @@ def diagnostic_report(pipe: EstimatorPipeline, *, age_s: float | None,
         'range_m': f'{float(est.range):.4f}',
         'range_std_m': f'{float(est.range_std):.4g}',
         'sonar_age_s': 'never' if age_s is None else f'{age_s:.3f}',
+        'delivery_delay_mean_s': f'{float(pipe.delay.mean_s):.4g}',
+        'delivery_delay_max_s': f'{float(pipe.delay.max_s):.4g}',
+        'delayed_updates': int(pipe.delay.delayed_updates),
     }
     values.update({f'screening_{c}': text for c, text in explanations.items()})
     return level, message, {k: str(v) for k, v in values.items()}
@@ -461,7 +486,7 @@ def estimator_params(values: dict[str, Any],
 
 
 FILTER_FIELDS = ('process_noise', 'measurement_noise', 'gate_threshold', 'reacquire_count',
-                 'min_range', 'max_range')
+                 'min_range', 'max_range', 'predict_to_arrival')
 """Node parameters that are :class:`RangeEstimatorParams` fields."""
 SCREENING_FIELDS = ('expected_frame_id', 'expected_radiation_type', 'max_rate_hz',
                     'frozen_count', 'frozen_is_invalid', 'coast_timeout_s', 'confirm_count')

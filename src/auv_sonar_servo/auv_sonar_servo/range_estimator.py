@@ -117,6 +117,10 @@ class RangeEstimatorParams:
         Cap of the covariance diagonal, each >= the initial variance.
     min_range, max_range : float
         Valid return interval [m], 0 <= min_range < max_range.
+    predict_to_arrival : bool
+        The estimate handed on after a late return (fused at its stamp) is predicted to its
+        arrival by the filter's own model (:mod:`auv_sonar_servo.delayed_update`); off
+        (default), the posterior at the stamp is handed on, stamped then.
     """
 
     process_noise: Any = 1.0
@@ -127,6 +131,7 @@ class RangeEstimatorParams:
     max_variance: tuple[float, float, float] = (100.0, 100.0, 100.0)
     min_range: float = 0.0
     max_range: float = math.inf
+    predict_to_arrival: bool = False
 
     def __post_init__(self) -> None:
         # q, R and the gate may be batch-shaped (one value per sweep column), validated
@@ -153,6 +158,9 @@ class RangeEstimatorParams:
         require_range('min_range', self.min_range, ge=0.0, unit='m')
         require_range('max_range', self.max_range, gt=float(self.min_range), unit='m',
                       allow_inf=True)
+        if not isinstance(self.predict_to_arrival, (bool, np.bool_)):
+            raise UserError(f'predict_to_arrival = {self.predict_to_arrival!r} is not '
+                             'allowed: must be true or false')
 
     def replace(self, **changes: Any) -> 'RangeEstimatorParams':
         """Return a copy with some fields changed (validated again)."""
@@ -278,6 +286,15 @@ class RangeEstimator:
         x, P = rules.predict_parts(*self._parts(), dt, self.params.process_noise)
         self._store(x, rules.bound_covariance(P, self.params.max_variance),
                     None if not self.batch_shape else self.initialized)
+
+    def predicted(self, dt: Any) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance predicted by ``dt`` [s] (>= 0, may be batch-shaped), by
+        :meth:`predict`'s rule, the filter itself unchanged."""
+        x, P = self.x, self.P
+        self.predict(dt)
+        out = self.x, self.P
+        self.x, self.P = x, P
+        return out
 
     def update(self, z: ArrayLike) -> UpdateResult:
         """Incorporate one range return per filter, with validity check and innovation gate.

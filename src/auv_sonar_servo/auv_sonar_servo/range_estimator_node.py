@@ -29,6 +29,13 @@ re-activation when the gap exceeds ``coast_timeout_s``. Cleanup resets the filte
 count. Logged once per change: filter initialised or re-initialised (and why), re-acquired,
 estimate confirmed, STALE entered / left, estimate withheld / resumed, frozen sonar, flood,
 each transition.
+
+Latency: a return stamped at acquisition but delivered late is fused at its stamp and its
+estimate published with that stamp (the controller's latency predictor carries it to now); with
+``predict_to_arrival`` the estimate is instead predicted to the arrival (on the node's clock)
+and stamped then (:mod:`auv_sonar_servo.delayed_update`). ``/diagnostics`` reports the
+delivery delay (``delivery_delay_mean_s``, ``delivery_delay_max_s``: arrival minus stamp) and
+the ``delayed_updates``.
 """
 
 from __future__ import annotations
@@ -74,6 +81,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               'filter re-acquires on the newest return', 1, 1000000),
     ParamSpec('min_range', _E.min_range, 'Returns below this are invalid [m]', 0.0, 1e6),
     ParamSpec('max_range', 1000.0, 'Returns above this are invalid [m]', 0.0, 1e6),
+    ParamSpec('predict_to_arrival', _E.predict_to_arrival, 'After a late return (fused at '
+              'its stamp) publish the estimate predicted to its arrival, stamped then '
+              '(command-blind); false publishes the posterior at the return\'s stamp'),
     ParamSpec('max_range_variance', _E.max_variance[0], 'Cap of the range variance [m^2], '
               '>= the initial range variance', 1.0, 1e12),
     ParamSpec('stale_timeout_s', 0.5, 'No return for this long reports STALE [s]', 0.0, 3600.0),
@@ -278,7 +288,7 @@ class RangeEstimatorNode(LifecycleNode):
         last_accepted_ns, confirming = pipe.last_accepted_ns, bool(pipe.confirming)
         step = pipe.step(SonarReturn(
             stamp_to_ns(msg.header.stamp), msg.range, msg.min_range, msg.max_range,
-            msg.header.frame_id, msg.radiation_type))
+            msg.header.frame_id, msg.radiation_type), now_ns=self.last_receive_ns)
         if not math.isnan(step.interval_s):
             self._explain(self.explainer.observe_interval(float(step.interval_s),
                                                           screening.max_rate_hz))
@@ -310,13 +320,18 @@ class RangeEstimatorNode(LifecycleNode):
         self._explained = set(self.explainer.active)
 
     def _odometry(self, stamp: Any) -> Odometry:
-        est = self.estimator
+        # the filter's state at the return's stamp, predicted to the arrival when late
+        x, P, stamp_ns = self.pipeline.estimate(self.last_receive_ns)
         odom = self._odom_msg
-        odom.header.stamp = stamp
-        odom.pose.pose.position.x = -float(est.range)
-        odom.twist.twist.linear.x = -float(est.range_rate)
-        odom.pose.covariance[0] = float(est.P[0, 0])
-        odom.twist.covariance[0] = float(est.P[1, 1])
+        if stamp_ns == self.pipeline.last_stamp_ns:
+            odom.header.stamp = stamp
+        else:
+            odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(int(stamp_ns),
+                                                                      1_000_000_000)
+        odom.pose.pose.position.x = -float(x[0])
+        odom.twist.twist.linear.x = -float(x[1])
+        odom.pose.covariance[0] = float(P[0, 0])
+        odom.twist.covariance[0] = float(P[1, 1])
         return odom
 
     def diagnostic_status(self) -> DiagnosticStatus:

@@ -101,6 +101,9 @@ class SlidingModeParams:
         Spectral density of the disturbance random walk q_d [m^2/s^5], > 0.
     observer_measurement_noise : float
         Variance of the position input seen by the observer [m^2], > 0.
+    latency_horizon_s : float
+        Largest estimate age [s] the sonar-latency predictor bridges, >= 0; 0 = off
+        (:mod:`auv_sonar_servo.latency_predictor`, run by the controller pipeline).
     """
 
     lambda1: Any = 1.0
@@ -123,6 +126,7 @@ class SlidingModeParams:
     observer_state: bool = False
     observer_process_noise: Any = 0.01
     observer_measurement_noise: Any = 0.00774
+    latency_horizon_s: float = 0.0
 
     def __post_init__(self) -> None:
         checks: dict[str, dict[str, Any]] = {
@@ -147,6 +151,8 @@ class SlidingModeParams:
             object.__setattr__(self, name,
                                require_range_array(name, getattr(self, name), **bounds))
         require_choice('boundary_layer', self.boundary_layer, BOUNDARY_LAYERS)
+        object.__setattr__(self, 'latency_horizon_s', require_range(
+            'latency_horizon_s', self.latency_horizon_s, ge=0.0, le=60.0, unit='s'))
         for name in ('disturbance_observer', 'observer_state', 'thruster_tau_adaptive'):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f'{name} = {getattr(self, name)!r} is not allowed: must be '

@@ -29,7 +29,9 @@ still applies; ``/diagnostics`` shows it (``setpoint_m``) and where it came from
 
 Failsafe: when the newest estimate is older than ``estimate_timeout_s`` or not finite the
 node commands zero propeller speed, freezes the integrator and reports ERROR; it resumes from
-the held integrator, without a jump, when fresh estimates return.
+the held integrator, without a jump, when fresh estimates return. With ``latency_horizon_s``
+> 0 (a sonar with latency) the estimate is carried from its stamp to now through the commands
+sent since (:mod:`auv_sonar_servo.latency_predictor`) and may be that much older.
 
 Lifecycle (managed node): with ``autostart`` (default) the node is active at once. Inactive
 (``ros2 lifecycle set /sliding_mode_controller deactivate``) it sends one zero command, then
@@ -134,6 +136,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               read_only=True),
     ParamSpec('estimate_timeout_s', ESTIMATE_TIMEOUT_S,
               'Estimate older than this triggers the failsafe [s]', 1e-3, 3600.0),
+    ParamSpec('latency_horizon_s', 0.0, 'Sonar-latency predictor: the estimate is carried '
+              'from its stamp to now through the commands sent since, up to this age beyond '
+              'estimate_timeout_s [s]; 0 = off', 0.0, 60.0),
     ParamSpec('diagnostics_rate_hz', 2.0, 'Rate of /diagnostics [Hz]', 0.01, 100.0,
               read_only=True),
     AUTOSTART,
@@ -143,7 +148,8 @@ LAW_FIELDS = ('lambda1', 'lambda2', 'eta', 'phi', 'boundary_layer', 'z_limit', '
               'beta_hat', 'current_hat', 'max_propeller_speed', 'min_standoff', 'max_standoff',
               'setpoint_rate_limit', 'thruster_tau_hat', 'thrust_rolloff', 'thruster_tau_adaptive',
               'disturbance_observer',
-              'observer_state', 'observer_process_noise', 'observer_measurement_noise')
+              'observer_state', 'observer_process_noise', 'observer_measurement_noise',
+              'latency_horizon_s')
 STATE_NAMES = ('sigma', 'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'x_err', 'xdot_err',
                'n_unlimited', 'setpoint')
 
@@ -371,7 +377,8 @@ class SlidingModeControllerNode(LifecycleNode):
 
     def _failsafe_reason(self, now_ns: int) -> str | None:
         stamp_ns, x, xdot = self.estimate or (None, math.nan, math.nan)
-        timeout = self.pipeline.estimate_timeout_s
+        timeout = (self.pipeline.estimate_timeout_s
+                   + self.pipeline.controller.params.latency_horizon_s)
         reason = failsafe_reason(now_ns, stamp_ns, x, xdot, timeout)
         why = withheld_why(self.withheld, now_ns, timeout) if reason is not None else ''
         return reason if not why else f'{reason}; {why}'

@@ -18,6 +18,13 @@ sampled-data system the simulation runs:
   controller holds the newest posterior between returns. ``estimator = None`` feeds the
   controller the true state (perfect state).
 
+Sonar latency (``sonar.latency`` plus half its ``latency_jitter``, the mean delay, rounded to
+``D`` plant ticks): a register of the last ``D`` positions feeds the filter the position of
+``D`` ticks before; the controller reads the held posterior (no compensation), its prediction
+to arrival (``estimator.predict_to_arrival``: ``F(D dt)`` applied), or, with the law's
+``latency_horizon_s > 0``, the latency predictor linearised (``dx' = v``, ``dv' = n2 -
+2 alpha_hat |u_hat0| v`` over the commands held since the stamp, a register of them per tick).
+
 At each plant tick the simulation's order is kept: sonar return and filter update, control
 update, then the plant step under the held command. The product of these per-tick maps over
 one period of the rates (lcm of the sonar and control dividers) is the monodromy matrix; the
@@ -174,7 +181,8 @@ def _plant(alpha: float, u0: float, gain: float, tau: float, dt: float) -> tuple
 def monodromy(scenario: Scenario) -> tuple[np.ndarray, float]:
     """Linear map of the loop's state over one period of the rates, and that period [s].
 
-    The state is ``[plant (x, u[, f_c]), estimate (x, v, a) if any, z, held n2]``.
+    The state is ``[plant (x, u[, f_c]), estimate (x, v, a) if any, z, held n2, the last D
+    positions, the last commands (latency predictor)]``.
     """
     sc = scenario
     eq = equilibrium(sc)
@@ -188,7 +196,12 @@ def monodromy(scenario: Scenario) -> tuple[np.ndarray, float]:
     ns = len(Ad)
     ne = 3 if sc.estimator is not None else 0
     iz, iu = ns + ne, ns + ne + 1
-    N = ns + ne + 2
+    delay = (int(round((float(sc.sonar.latency) + 0.5 * float(sc.sonar.latency_jitter)) / dt))
+             if ne else 0)
+    predictor = bool(ne) and c.latency_horizon_s > 0.0
+    n_cmd = delay + sonar_div if predictor else 0
+    ir, ic = iu + 1, iu + 1 + delay          # position and command registers
+    N = ns + ne + 2 + delay + n_cmd
     lambda1, lambda2 = float(c.lambda1), float(c.lambda2)
     d_ctrl = 2.0 * float(c.alpha_hat) * abs(float(c.current_hat))
     c_x, c_v, c_z = -(lambda2 + eq.k * lambda1), -(lambda1 - d_ctrl + eq.k), -eq.k * lambda2
@@ -196,6 +209,11 @@ def monodromy(scenario: Scenario) -> tuple[np.ndarray, float]:
     plant = np.eye(N)
     plant[:ns, :ns] = Ad
     plant[:ns, iu] = Bd
+    for first, src, length in ((ir, 0, delay), (ic, iu, n_cmd)):   # shift in x, the command
+        if length:
+            plant[first:first + length] = 0.0
+            plant[first, src] = 1.0
+            plant[first + 1:first + length, first:first + length - 1] += np.eye(length - 1)
     sense = np.eye(N)
     if ne:
         dt_s = dt * sonar_div
@@ -203,22 +221,42 @@ def monodromy(scenario: Scenario) -> tuple[np.ndarray, float]:
                         dt_s)
         F = transition_matrix(dt_s)
         sense[ns:ns + 3, ns:ns + 3] = (np.eye(3) - np.outer(K, [1.0, 0.0, 0.0])) @ F
-        sense[ns:ns + 3, 0] = K
+        sense[ns:ns + 3, ir + delay - 1 if delay else 0] = K
         ix, iv = ns, ns + 1
     else:
         ix, iv = 0, 1                    # ground speed u + c: its deviation is du
-    control = np.eye(N)
-    control[iu, :] = 0.0
-    control[iu, ix] += c_x
-    control[iu, iv] += c_v
-    control[iu, iz] += c_z
-    control[iz, ix] += dt * control_div
+    def control_at(read: np.ndarray) -> np.ndarray:
+        # the law on the (x, v) the rows of ``read`` (2 x N) give, its integral on that x
+        control = np.eye(N)
+        control[iu, :] = c_x * read[0] + c_v * read[1]
+        control[iu, iz] += c_z
+        control[iz, :] += dt * control_div * read[0]
+        return control
+
+    read = np.zeros((2, N))
+    read[0, ix], read[1, iv] = 1.0, 1.0
+    if ne and delay and sc.estimator.predict_to_arrival and not predictor:
+        read = np.zeros((2, N))
+        read[:, ns:ns + 3] = transition_matrix(delay * dt)[:2]
+    control = control_at(read)
+    if predictor:
+        Am, Bm = _plant(float(c.alpha_hat), -float(c.current_hat), 1.0, 0.0, dt)
+
+    def predicted(age: int) -> np.ndarray:
+        # the estimate carried over ``age`` ticks through the commands held in them
+        out = read.copy()
+        for i in range(age):
+            out = Am @ out
+            out[:, ic + age - 1 - i] += Bm
+        return out
+
     phi_m = np.eye(N)
     for j in range(period):
         step = plant
         if j % control_div == 0:
-            step = step @ control
-        if ne and j % sonar_div == 0:
+            age = j - sonar_div * ((j - delay) // sonar_div)
+            step = step @ (control_at(predicted(age)) if predictor else control)
+        if ne and (j - delay) % sonar_div == 0:
             step = step @ sense
         phi_m = step @ phi_m
     return phi_m, period * dt

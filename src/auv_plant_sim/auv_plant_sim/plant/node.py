@@ -7,6 +7,9 @@ and ``/thruster/wrench`` (geometry_msgs/WrenchStamped, ``force.x`` = surge force
 controller's ``command_interface`` ``wrench``), whichever comes: a force becomes the propeller
 speed of that bollard thrust at the plant's ``mass`` and ``beta``
 (:func:`auv_plant_sim.plant.dynamics.propeller_speed_for_force`), then both are held alike.
+With sonar ``latency`` / ``latency_jitter`` each return is queued at acquisition and
+published, stamped at acquisition, at the first step on or after its due time, in order
+(:mod:`auv_plant_sim.plant.sonar_latency`).
 
 Time: with ``publish_clock`` false the plant steps on a timer of its own clock (wall time, or
 ``/clock`` if ``use_sim_time``). With ``publish_clock`` true it owns simulated time: each step
@@ -42,6 +45,7 @@ from auv_plant_sim.plant.dynamics import (SurgeParams, command_stale, held_comma
                                           initial_state, plant_step,
                                           propeller_speed_for_force, thrust_newtons)
 from auv_plant_sim.plant.sonar import NOISE_MODELS, SonarModel, SonarParams
+from auv_plant_sim.plant.sonar_latency import DeliveryQueue, has_latency
 
 __all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
            'flatten_windows']
@@ -50,7 +54,7 @@ PLANT_FIELDS = ('alpha', 'beta', 'current', 'tau', 'max_propeller_speed', 'mass'
 SONAR_FIELDS = ('target_position', 'noise_model', 'noise_amplitude', 'spike_probability',
                 'spike_min', 'spike_max', 'dropout_probability', 'dropout_duration',
                 'bad_value_probability', 'stamp_disorder_probability', 'min_range',
-                'max_range', 'field_of_view')
+                'max_range', 'field_of_view', 'latency', 'latency_jitter')
 WINDOW_FIELDS = ('dropout_windows', 'frozen_windows')
 
 _P = SurgeParams()
@@ -114,6 +118,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('stamp_disorder_probability', _S.stamp_disorder_probability,
               'Probability a sonar stamp is a duplicate of '
               'the previous one or one period behind it', 0.0, 1.0),
+    ParamSpec('latency', _S.latency, 'Sonar acquisition-to-publish delay [s]; the return '
+              'keeps its acquisition stamp', 0.0, 60.0),
+    ParamSpec('latency_jitter', _S.latency_jitter, 'Extra sonar delay, uniform in [0, '
+              'latency_jitter] per return, delivered in order [s]', 0.0, 60.0),
     ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
     FRAME_PREFIX,
 )
@@ -146,6 +154,7 @@ class PlantSimNode(Node):
         self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS},
                                             **{k: _windows(k, v[k]) for k in WINDOW_FIELDS}),
                                 seed=v['seed'])
+        self.sonar_queue = DeliveryQueue(v['seed'])   # returns in flight (sonar latency)
         self.plant_rate_hz = v['plant_rate_hz']
         self.dt = 1.0 / self.plant_rate_hz
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
@@ -312,8 +321,15 @@ class PlantSimNode(Node):
             msg.max_range = float(p.max_range)
             msg.range = float(self.sonar.measure(self.state[0], t))
             msg.variance = float(p.noise_variance)
-            self.range_pub.publish(msg)
-            self.published['/sonar/range'] += 1
+            if has_latency(p) or len(self.sonar_queue):
+                self.sonar_queue.push(self.sim_time_ns, stamp_ns, p.latency, p.latency_jitter,
+                                      msg.field_of_view, msg.min_range, msg.max_range,
+                                      msg.range, msg.variance)
+            else:
+                self.range_pub.publish(msg)
+                self.published['/sonar/range'] += 1
+        if len(self.sonar_queue):
+            self._deliver_late_returns()
         if self.step_count % self.truth_div == 0:
             odom = self._odom_msg
             odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nanosec
@@ -326,6 +342,17 @@ class PlantSimNode(Node):
             self.thrust_pub.publish(wrench)
             self.published['/truth/odom'] += 1
             self.published['/thruster/thrust'] += 1
+
+    def _deliver_late_returns(self) -> None:
+        # the returns due by now (sonar latency), in order, each with its acquisition stamp
+        msg = self._range_msg
+        for item in self.sonar_queue.pop_due(self.sim_time_ns):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(item.stamp_ns),
+                                                                    1_000_000_000)
+            (msg.field_of_view, msg.min_range, msg.max_range, msg.range,
+             msg.variance) = item.payload
+            self.range_pub.publish(msg)
+            self.published['/sonar/range'] += 1
 
     def integrate(self) -> None:
         """Advance the dynamics by one plant period with the active command held.

@@ -14,6 +14,10 @@ or Gaussian with standard deviation A) and may suffer a fault:
 
 Scheduled dropout windows ``[(t_start, t_end), ...]`` model a planned loss of signal.
 All random draws come from one seeded :class:`numpy.random.Generator`.
+
+Latency (``latency``, ``latency_jitter``): a return acquired at ``t`` is stamped ``t`` and
+delivered ``latency`` plus a jitter uniform in ``[0, latency_jitter]`` later, in the order of
+acquisition (:mod:`auv_plant_sim.plant.sonar_latency`; its jitter has a generator of its own).
 """
 
 from __future__ import annotations
@@ -65,6 +69,12 @@ class SonarParams:
         Measurable range [m], 0 <= min_range < max_range.
     field_of_view : float
         Beam width [rad], in (0, pi].
+    latency : float
+        Acquisition-to-publish delay of every return [s], >= 0 (the stamp stays the
+        acquisition time).
+    latency_jitter : float
+        Width of the uniform extra delay [s], >= 0, drawn per return from a stream of its own
+        (only when > 0).
     """
 
     target_position: float = 5.048
@@ -82,6 +92,9 @@ class SonarParams:
     min_range: float = 0.1
     max_range: float = 50.0
     field_of_view: float = 0.2
+    # -- latency (auv_plant_sim.plant.sonar_latency) --
+    latency: float = 0.0
+    latency_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         require_range('target_position', self.target_position, unit='m')
@@ -98,6 +111,8 @@ class SonarParams:
         require_range('min_range', self.min_range, ge=0.0, unit='m')
         require_range('max_range', self.max_range, gt=float(self.min_range), unit='m')
         require_range('field_of_view', self.field_of_view, gt=0.0, le=math.pi, unit='rad')
+        require_range('latency', self.latency, ge=0.0, le=60.0, unit='s')
+        require_range('latency_jitter', self.latency_jitter, ge=0.0, le=60.0, unit='s')
         for name in ('dropout_windows', 'frozen_windows'):
             windows = []
             for i, window in enumerate(getattr(self, name)):

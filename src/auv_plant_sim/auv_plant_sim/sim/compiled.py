@@ -421,6 +421,8 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
         (s.dropout_probability > 0.0, 'random sonar dropouts'),
         (s.bad_value_probability > 0.0, 'bad sonar values'),
         (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
+        (s.latency > 0.0 or s.latency_jitter > 0.0, 'sonar latency'),
+        (c.latency_horizon_s > 0.0, 'the latency predictor'),
         (bool(np.any(np.asarray(c.setpoint_rate_limit) > 0.0)), 'a setpoint rate limit'),
         (bool(c.beyond_paper), 'the beyond-the-paper controller features'),
     ]

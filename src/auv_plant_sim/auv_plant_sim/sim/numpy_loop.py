@@ -22,6 +22,12 @@ plant holds the command (zero after ``command_timeout_s``) over its RK4 sub-step
 (:func:`~auv_plant_sim.plant.dynamics.plant_step`). Times are integer nanoseconds, as in the nodes,
 so the graph on sim time and this simulation agree sample for sample. Foreign publishers and
 floods (returns from another frame, type or sender) do not exist in a simulated sonar.
+
+Sonar latency (``sonar.latency``, ``sonar.latency_jitter``): each return is queued at its
+ping (:class:`~auv_plant_sim.plant.sonar_latency.DeliveryQueue`) and reaches the estimator at
+the first tick on or after its due time, per vehicle, stamped at acquisition; the estimate
+the controller gets is then the pipeline's :meth:`~auv_sonar_servo.estimator_pipeline.
+EstimatorPipeline.estimate` at that tick (predicted to it with ``predict_to_arrival``).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import numpy as np
 from auv_plant_sim.plant.dynamics import (NO_COMMAND_NS, SurgeParams, held_command, initial_state,
                                           plant_step)
 from auv_plant_sim.plant.sonar import SonarModel
+from auv_plant_sim.plant.sonar_latency import DeliveryQueue, has_latency
 from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS,
                                                  ControllerPipeline)
 from auv_sonar_servo.estimator_pipeline import EstimatorPipeline, SonarReturn
@@ -62,6 +69,24 @@ def _f32(value: Any) -> np.ndarray:
     return np.asarray(value, dtype=np.float32).astype(float)
 
 
+def _feed_late(estimator: EstimatorPipeline, item: Any, now_ns: int, shape: tuple[int, ...],
+               last: dict[str, np.ndarray], estimate_ns: np.ndarray,
+               screening: Any) -> np.ndarray:
+    # one late return per present vehicle, arriving at now_ns; returns the estimate stamps
+    r, lo, hi = item.payload
+    present = item.present if shape else None
+    res = estimator.step(SonarReturn(item.stamp_ns, r, lo, hi, screening.expected_frame_id,
+                                     screening.expected_radiation_type), now_ns=now_ns,
+                         present=present)
+    x, P, stamp = estimator.estimate(now_ns)
+    publish = res.publish
+    last['nis'] = res.nis if present is None else np.where(present, res.nis, last['nis'])
+    last['x_est'] = np.where(publish, -x[..., 0], last['x_est'])
+    last['xdot_est'] = np.where(publish, -x[..., 1], last['xdot_est'])
+    last['x_est_std'] = np.where(publish, np.sqrt(P[..., 0, 0]), last['x_est_std'])
+    return np.where(publish, stamp, estimate_ns)
+
+
 def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
              record: bool | Collection[str] = True,
              seed: int | Sequence[int] | None = None,
@@ -85,6 +110,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
     n_cmd = np.zeros(shape)
     cmd_ns = NO_COMMAND_NS          # when the command was sent (at once to every vehicle)
     pending = sorted(sc.events, key=lambda e: e['t'])
+    queue = DeliveryQueue(sc.seed if seed is None else seed, shape)   # late sonar returns
 
     names = ('x', 'xdot', 'n', 'thrust', 'x_est', 'xdot_est', 'x_est_std', 'sigma',
              'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'range_measured', 'nis',
@@ -131,8 +157,11 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
             stamp = sonar.stamp_ns(t_ns, sonar_period_ns)
             r = sonar.measure(state[..., 0], t)
             last['range_measured'] = r
-            if estimator is not None:
-                p = sonar.params
+            p = sonar.params
+            if estimator is not None and (has_latency(p) or len(queue)):
+                queue.push(t_ns, stamp, p.latency, p.latency_jitter, _f32(r),
+                           _f32(p.min_range), _f32(p.max_range))
+            elif estimator is not None:
                 res = estimator.step(SonarReturn(stamp, _f32(r), _f32(p.min_range),
                                                  _f32(p.max_range), screening.expected_frame_id,
                                                  screening.expected_radiation_type))
@@ -143,6 +172,10 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
                 last['x_est'] = np.where(publish, -est.range, last['x_est'])
                 last['xdot_est'] = np.where(publish, -est.range_rate, last['xdot_est'])
                 last['x_est_std'] = np.where(publish, est.range_std, last['x_est_std'])
+        if len(queue) and estimator is not None:
+            for item in queue.pop_due(t_ns):
+                estimate_ns = _feed_late(estimator, item, t_ns, shape, last, estimate_ns,
+                                         screening)
         if control_due(k, steps, control_div):
             if estimator is None:
                 x_in, xdot_in, stamp_in = x_t, xdot_t, np.full(shape, t_ns, dtype=np.int64)
