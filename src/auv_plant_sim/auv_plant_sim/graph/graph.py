@@ -380,10 +380,16 @@ class Graph:
         sonar return reaches its estimator and the estimate its controller, then vehicle 1's
         plant moves the one ``/clock`` and every plant gets its command."""
         clock = self.plant
-        due = [v for v in self.vehicles if v.plant.step_count % v.plant.sonar_div == 0]
-        handled = [v.estimator.received + 1 for v in due]
+        # the returns sent at this step: one on a sonar tick, any number (or none) with latency
+        before = [(v.plant.published['/sonar/range'], v.estimator.received)
+                  for v in self.vehicles]
         for v in self.vehicles:
             v.plant.publish_sensors()
+        due, handled = [], []
+        for v, (sent, received) in zip(self.vehicles, before):
+            if v.plant.published['/sonar/range'] > sent:
+                due.append(v)
+                handled.append(received + v.plant.published['/sonar/range'] - sent)
         # Each wait is entered only when its message has not arrived yet (the condition and
         # the message naming the wait cost a call and a string per step otherwise).
         for v, count in zip(due, handled):
