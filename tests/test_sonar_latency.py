@@ -256,3 +256,75 @@ def test_graph_delivers_late_returns_with_their_acquisition_stamp(context):
     assert 43 <= est.received <= 45
     assert float(values['delivery_delay_mean_s']) == pytest.approx(float(d.mean_s), rel=1e-3)
     assert values['delayed_updates'] == str(est.processed)
+
+
+# -- evidence: 32 seeds, the late window [40, 60] s of the 60 s scenario ---------------------
+SEEDS = list(range(1, 33))
+WINDOW = (40.0, 60.0)
+
+
+def _late(sc, seeds=SEEDS):
+    """Late p2p [m] and mean position [m] per seed of ``sc`` (numpy engine)."""
+    from auv_plant_sim.sim.engine import simulate
+    run = simulate(sc, (len(seeds),), seed=seeds, record=['x'], engine='numpy')
+    t = np.arange(run.x.shape[0]) / sc.plant_rate_hz
+    sel = (t >= WINDOW[0]) & (t <= WINDOW[1])
+    return np.ptp(run.x[sel], axis=0), run.x[sel].mean(axis=0), run.x[-1]
+
+
+def _zero_latency(sc):
+    return sc.replace(sonar=sc.sonar.replace(latency=0.0, latency_jitter=0.0),
+                      controller=sc.controller.replace(latency_horizon_s=0.0))
+
+
+@pytest.mark.pure
+@pytest.mark.evidence
+def test_compensated_loop_settles_within_1_5x_the_zero_latency_peak_to_peak():
+    sc = load_scenario('sonar_latency')
+    p_zero, _, _ = _late(_zero_latency(sc))
+    p_comp, mean, _ = _late(sc)
+    ratio = p_comp.mean() / p_zero.mean()
+    within = p_comp <= 1.5 * p_zero.mean()
+    print(f'zero latency p2p {p_zero.mean():.4f} +- {p_zero.std():.4f} m; compensated '
+          f'{p_comp.mean():.4f} +- {p_comp.std():.4f} m; ratio {ratio:.3f}; seeds within '
+          f'1.5x: {within.mean():.2f}; mean position {mean.mean():.4f} +- {mean.std():.4f} m')
+    assert ratio <= 1.5
+    assert within.mean() >= 0.8
+    # settled at the stand-off: the predictor's model bias (current_hat off by 0.3 m/s)
+    # costs a few cm, far inside the noise band
+    assert np.all(np.abs(mean - sc.setpoint_m) <= 0.1)
+
+
+@pytest.mark.pure
+@pytest.mark.evidence
+def test_uncompensated_loop_oscillates_or_stays_in_failsafe():
+    sc = load_scenario('sonar_latency')
+    p_zero, _, _ = _late(_zero_latency(sc))
+    off = sc.replace(controller=sc.controller.replace(latency_horizon_s=0.0))
+    # with its timeout raised above the delay the law acts on the 0.8 s old estimate
+    p_none, _, _ = _late(off.replace(estimate_timeout_s=1.5))
+    print(f'uncompensated p2p {p_none.mean():.3f} +- {p_none.std():.3f} m '
+          f'(zero latency {p_zero.mean():.4f} m)')
+    assert np.all(p_none > 10.0 * p_zero.mean())
+    # with the default 0.25 s timeout every estimate is too old: zero command throughout,
+    # the current carries the vehicle away (-1.2192 m/s for 60 s from x = 0 in odom)
+    _, _, final = _late(off)
+    assert np.all(final < sc.initial_position_m - 50.0)
+
+
+@pytest.mark.pure
+@pytest.mark.evidence
+def test_linear_critical_latency_separates_the_simulated_verdicts():
+    from auv_plant_sim.analysis.latency import critical_latency, with_latency
+    sc = load_scenario('sonar_latency')         # k = eta/phi = 0.5 /s
+    crit_none = critical_latency(sc, mode='none', latency_max=1.6)
+    crit_pred = critical_latency(sc, mode='predictor', latency_max=1.6)
+    print(f'linear critical latency: uncompensated {crit_none:.2f} s, predictor {crit_pred} s')
+    assert 0.4 < crit_none < 0.8 and crit_pred > 1.2
+    below, _, _ = _late(with_latency(sc, 0.4, 'none'))
+    above, _, _ = _late(with_latency(sc, 0.8, 'none'))
+    predicted, _, _ = _late(with_latency(sc, 1.2, 'predictor'))
+    print(f'simulated p2p: none 0.4 s {below.mean():.3f} +- {below.std():.3f} m, none 0.8 s '
+          f'{above.mean():.3f} +- {above.std():.3f} m, predictor 1.2 s {predicted.mean():.3f} '
+          f'+- {predicted.std():.3f} m')
+    assert np.all(below < 0.5) and np.all(above > 1.0) and np.all(predicted < 0.5)

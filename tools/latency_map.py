@@ -68,19 +68,26 @@ def plot(result: dict, path: Path) -> None:
     modes = list(result['simulated'])
     ks, lats = result['k_per_s'], result['latency_s']
     fig, axes = plt.subplots(1, len(modes), figsize=(5.0 * len(modes), 4.0), squeeze=False)
+    lat = np.asarray(lats, dtype=float)
+    mid = 0.5 * (lat[1:] + lat[:-1])
+    edges = np.concatenate(([lat[0] - (mid[0] - lat[0]) if len(lat) > 1 else lat[0] - 0.1],
+                            mid, [lat[-1] + (lat[-1] - mid[-1]) if len(lat) > 1
+                                  else lat[-1] + 0.1]))
     for ax, m in zip(axes[0], modes):
         frac = np.array([row['fraction_settled'] for row in result['simulated'][m]])
-        mesh = ax.pcolormesh(np.arange(len(ks) + 1) - 0.5, np.arange(len(lats) + 1) - 0.5,
-                             frac, vmin=0.0, vmax=1.0, cmap='RdYlGn', shading='flat')
-        crit = result['critical_latency_linear_s'][m]
-        y = [np.interp(c, lats, np.arange(len(lats))) if c is not None else len(lats) - 0.5
-             for c in crit]
-        ax.plot(np.arange(len(ks)), y, 'k-o', label='linear critical latency')
+        mesh = ax.pcolormesh(np.arange(len(ks) + 1) - 0.5, edges, frac, vmin=0.0, vmax=1.0,
+                             cmap='RdYlGn', shading='flat')
+        crit = [np.inf if c is None else c for c in result['critical_latency_linear_s'][m]]
+        inside = [i for i, c in enumerate(crit) if c <= edges[-1]]
+        ax.plot(inside, [crit[i] for i in inside], 'k-o', label='linear critical latency')
+        above = [i for i, c in enumerate(crit) if c > edges[-1]]
+        if above:
+            ax.plot(above, [edges[-1]] * len(above), 'k^', label='linear: stable beyond')
+        ax.set_ylim(edges[0], edges[-1])
         ax.set_xticks(range(len(ks)), [f'{k:g}' for k in ks])
-        ax.set_yticks(range(len(lats)), [f'{v:g}' for v in lats])
         ax.set_xlabel('k = eta/phi [1/s]')
         ax.set_ylabel('sonar latency [s]')
-        ax.set_title(f'{m}: fraction of seeds settled')
+        ax.set_title(f"{m}: seeds with p2p <= {result['ratio']:g} x zero latency")
         ax.legend(loc='upper right', fontsize=8)
         fig.colorbar(mesh, ax=ax)
     fig.tight_layout()

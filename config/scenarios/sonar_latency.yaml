@@ -38,7 +38,7 @@ scenario:
   controller:
     lambda1: 1.0
     lambda2: 1.0
-    eta: 0.3048                  # 1 ft/s^2
+    eta: 0.1524                  # 0.5 ft/s^2: k = eta/phi = 0.5 /s (the latency x k map: docs/sonar_latency.md)
     phi: 0.3048                  # 1 ft/s
     boundary_layer: sat
     z_limit: 1.5
