@@ -92,10 +92,10 @@ class DeliveryQueue:
         (the acquisition time, or what a faulty driver stamps), ``latency`` [s] and
         ``latency_jitter`` [s]; returns its due time [ns] (per element)."""
         delay = latency + self._jitter(jitter)
-        due = acquired_ns + np.round(np.asarray(delay) * 1e9).astype(np.int64)
+        due_ns = acquired_ns + np.round(np.asarray(delay) * 1e9).astype(np.int64)
         if self._last_due is not None:
-            due = np.maximum(due, self._last_due)
-        due = due if self.batch_shape else int(due)
+            due_ns = np.maximum(due_ns, self._last_due)
+        due: Any = due_ns if self.batch_shape else int(due_ns)
         self._last_due = due
         delivered = np.zeros(self.batch_shape, dtype=bool) if self.batch_shape else False
         self._entries.append([due, stamp_ns, delivered, payload])
