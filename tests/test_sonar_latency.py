@@ -319,8 +319,11 @@ def test_linear_critical_latency_separates_the_simulated_verdicts():
     sc = load_scenario('sonar_latency')         # k = eta/phi = 0.5 /s
     crit_none = critical_latency(sc, mode='none', latency_max=1.6)
     crit_pred = critical_latency(sc, mode='predictor', latency_max=1.6)
-    print(f'linear critical latency: uncompensated {crit_none:.2f} s, predictor {crit_pred} s')
+    crit_arrival = critical_latency(sc, mode='arrival', latency_max=1.6)
+    print(f'linear critical latency: uncompensated {crit_none:.2f} s, predictor {crit_pred} s, '
+          f'command-blind prediction to arrival {crit_arrival:.2f} s')
     assert 0.4 < crit_none < 0.8 and crit_pred > 1.2
+    assert crit_arrival < crit_none
     below, _, _ = _late(with_latency(sc, 0.4, 'none'))
     above, _, _ = _late(with_latency(sc, 0.8, 'none'))
     predicted, _, _ = _late(with_latency(sc, 1.2, 'predictor'))
