@@ -44,6 +44,7 @@ import math
 import sys
 from typing import Any
 
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -325,9 +326,9 @@ class RangeEstimatorNode(LifecycleNode):
         odom = self._odom_msg
         if stamp_ns == self.pipeline.last_stamp_ns:
             odom.header.stamp = stamp
-        else:
-            odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(int(stamp_ns),
-                                                                      1_000_000_000)
+        else:                       # a Time of its own (``stamp`` may be the sender's object)
+            sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+            odom.header.stamp = TimeMsg(sec=sec, nanosec=nanosec)
         odom.pose.pose.position.x = -float(x[0])
         odom.twist.twist.linear.x = -float(x[1])
         odom.pose.covariance[0] = float(P[0, 0])
