@@ -44,7 +44,6 @@ import math
 import sys
 from typing import Any
 
-from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -328,7 +327,7 @@ class RangeEstimatorNode(LifecycleNode):
             odom.header.stamp = stamp
         else:                       # a Time of its own (``stamp`` may be the sender's object)
             sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-            odom.header.stamp = TimeMsg(sec=sec, nanosec=nanosec)
+            odom.header.stamp = type(stamp)(sec=sec, nanosec=nanosec)
         odom.pose.pose.position.x = -float(x[0])
         odom.twist.twist.linear.x = -float(x[1])
         odom.pose.covariance[0] = float(P[0, 0])
