@@ -9,6 +9,7 @@
     stale_timeout_s: 0.5
     coast_timeout_s: 0.2
     confirm_count: 10          # returns that confirm a (re-)initialised filter before publishing
+    predict_to_arrival: false  # true: a late return's estimate predicted to its arrival (command-blind)
     # signal quality and multipath (docs/sonar_quality.md), off by default:
     # max_return_variance: 0.1       # m^2: returns whose Range variance is above are dropped
     # use_return_variance: true      # R = each return's Range variance

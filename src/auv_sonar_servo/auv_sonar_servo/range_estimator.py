@@ -139,6 +139,10 @@ class RangeEstimatorParams:
         Largest difference between the candidate's and the predicted range rate [m/s], > 0.
     multipath_hold_s : float
         A refused candidate persisting this long [s] is re-acquired, > 0 (``inf``: never).
+    predict_to_arrival : bool
+        The estimate handed on after a late return (fused at its stamp) is predicted to its
+        arrival by the filter's own model (:mod:`auv_sonar_servo.delayed_update`); off
+        (default), the posterior at the stamp is handed on, stamped then.
     """
 
     process_noise: Any = 1.0
@@ -154,6 +158,7 @@ class RangeEstimatorParams:
     multipath_check: bool = False
     multipath_rate_tolerance: float = 0.3
     multipath_hold_s: float = 5.0
+    predict_to_arrival: bool = False
 
     def __post_init__(self) -> None:
         # q, R and the gate may be batch-shaped (one value per sweep column), validated
@@ -191,6 +196,9 @@ class RangeEstimatorParams:
                 raise UserError(f'{name} = {getattr(self, name)!r} is not allowed: must be '
                                 'true or false')
             object.__setattr__(self, name, bool(getattr(self, name)))
+        if not isinstance(self.predict_to_arrival, (bool, np.bool_)):
+            raise UserError(f'predict_to_arrival = {self.predict_to_arrival!r} is not '
+                             'allowed: must be true or false')
 
     @property
     def uses_variance(self) -> bool:
@@ -338,6 +346,15 @@ class RangeEstimator:
         x, P = rules.predict_parts(*self._parts(), dt, self.params.process_noise)
         self._store(x, rules.bound_covariance(P, self.params.max_variance),
                     None if not self.batch_shape else self.initialized)
+
+    def predicted(self, dt: Any) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance predicted by ``dt`` [s] (>= 0, may be batch-shaped), by
+        :meth:`predict`'s rule, the filter itself unchanged."""
+        x, P = self.x, self.P
+        self.predict(dt)
+        out = self.x, self.P
+        self.x, self.P = x, P
+        return out
 
     def update(self, z: ArrayLike, variance: ArrayLike | None = None) -> UpdateResult:
         """Incorporate one range return per filter, with validity check and innovation gate.

@@ -9,6 +9,9 @@ speed of that bollard thrust at the plant's ``mass`` and ``beta``
 (:func:`auv_plant_sim.plant.dynamics.propeller_speed_for_force`), then both are held alike.
 At ``diagnostics_rate_hz`` of simulated time it publishes ``/diagnostics``: the thruster model
 and the plant steps in its deadband and at its thrust rate limit (``docs/thruster_models.md``).
+With sonar ``latency`` / ``latency_jitter`` each return is queued at acquisition and
+published, stamped at acquisition, at the first step on or after its due time, in order
+(:mod:`auv_plant_sim.plant.sonar_latency`).
 
 Time: with ``publish_clock`` false the plant steps on a timer of its own clock (wall time, or
 ``/clock`` if ``use_sim_time``). With ``publish_clock`` true it owns simulated time: each step
@@ -48,6 +51,7 @@ from auv_plant_sim.plant.dynamics import (SurgeParams, command_stale, held_comma
 from auv_plant_sim.plant import thruster
 from auv_plant_sim.plant.sonar import (MULTIPATH_MODES, NOISE_MODELS, QUALITY_MODELS,
                                        SonarModel, SonarParams)
+from auv_plant_sim.plant.sonar_latency import DeliveryQueue, has_latency
 
 __all__ = ['PlantSimNode', 'PLANT_FIELDS', 'SONAR_FIELDS', 'WINDOW_FIELDS', 'PARAMS', 'main',
            'flatten_windows']
@@ -60,7 +64,7 @@ SONAR_FIELDS = ('target_position', 'noise_model', 'noise_amplitude', 'spike_prob
                 'bad_value_probability', 'stamp_disorder_probability', 'min_range',
                 'max_range', 'field_of_view', 'quality_model', 'variance_per_m',
                 'low_quality_probability', 'low_quality_noise', 'multipath_mode',
-                'multipath_range')
+                'multipath_range', 'latency', 'latency_jitter')
 WINDOW_FIELDS = ('dropout_windows', 'frozen_windows', 'multipath_windows')
 
 _P = SurgeParams()
@@ -153,6 +157,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('multipath_mode', _S.multipath_mode, "The false echo: 'double' = twice the range, "
               "'reflector' = the fixed range multipath_range", choices=MULTIPATH_MODES),
     ParamSpec('multipath_range', _S.multipath_range, 'Range of the reflector [m]', 1e-6, 1e4),
+    ParamSpec('latency', _S.latency, 'Sonar acquisition-to-publish delay [s]; the return '
+              'keeps its acquisition stamp', 0.0, 60.0),
+    ParamSpec('latency_jitter', _S.latency_jitter, 'Extra sonar delay, uniform in [0, '
+              'latency_jitter] per return, delivered in order [s]', 0.0, 60.0),
     ParamSpec('frame_id', 'sonar', 'frame_id of /sonar/range', read_only=True),
     FRAME_PREFIX,
 )
@@ -185,6 +193,7 @@ class PlantSimNode(Node):
         self.sonar = SonarModel(SonarParams(**{k: v[k] for k in SONAR_FIELDS},
                                             **{k: _windows(k, v[k]) for k in WINDOW_FIELDS}),
                                 seed=v['seed'])
+        self.sonar_queue = DeliveryQueue(v['seed'])   # returns in flight (sonar latency)
         self.plant_rate_hz = v['plant_rate_hz']
         self.dt = 1.0 / self.plant_rate_hz
         self.sonar_div = self._divider('sonar_rate_hz', v['sonar_rate_hz'])
@@ -357,8 +366,15 @@ class PlantSimNode(Node):
             msg.max_range = float(p.max_range)
             msg.range = float(self.sonar.measure(self.state[0], t))
             msg.variance = float(self.sonar.variance)   # the noise variance, or per return
-            self.range_pub.publish(msg)
-            self.published['/sonar/range'] += 1
+            if has_latency(p) or len(self.sonar_queue):
+                self.sonar_queue.push(self.sim_time_ns, stamp_ns, p.latency, p.latency_jitter,
+                                      msg.field_of_view, msg.min_range, msg.max_range,
+                                      msg.range, msg.variance)
+            else:
+                self.range_pub.publish(msg)
+                self.published['/sonar/range'] += 1
+        if len(self.sonar_queue):
+            self._deliver_late_returns()
         if self.step_count % self.truth_div == 0:
             odom = self._odom_msg
             odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nanosec
@@ -393,6 +409,17 @@ class PlantSimNode(Node):
                   'propeller_speed_rad_s': f'{float(speed):.6g}'}
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         return status
+
+    def _deliver_late_returns(self) -> None:
+        # the returns due by now (sonar latency), in order, each with its acquisition stamp
+        msg = self._range_msg
+        for item in self.sonar_queue.pop_due(self.sim_time_ns):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(item.stamp_ns),
+                                                                    1_000_000_000)
+            (msg.field_of_view, msg.min_range, msg.max_range, msg.range,
+             msg.variance) = item.payload
+            self.range_pub.publish(msg)
+            self.published['/sonar/range'] += 1
 
     def integrate(self) -> None:
         """Advance the dynamics by one plant period with the active command held.

@@ -24,6 +24,10 @@ Scheduled dropout windows ``[(t_start, t_end), ...]`` model a planned loss of si
 All random draws come from one seeded :class:`numpy.random.Generator`; the quality model's
 draws from a second one seeded from the same seed (:func:`quality_seed`), so that the others
 are the same with the model on or off.
+
+Latency (``latency``, ``latency_jitter``): a return acquired at ``t`` is stamped ``t`` and
+delivered ``latency`` plus a jitter uniform in ``[0, latency_jitter]`` later, in the order of
+acquisition (:mod:`auv_plant_sim.plant.sonar_latency`; its jitter has a generator of its own).
 """
 
 from __future__ import annotations
@@ -93,6 +97,12 @@ class SonarParams:
         fixed range ``multipath_range``.
     multipath_range : float
         Range of the reflector [m], > 0 ('reflector' mode).
+    latency : float
+        Acquisition-to-publish delay of every return [s], >= 0 (the stamp stays the
+        acquisition time).
+    latency_jitter : float
+        Width of the uniform extra delay [s], >= 0, drawn per return from a stream of its own
+        (only when > 0).
     """
 
     target_position: float = 5.048
@@ -117,6 +127,9 @@ class SonarParams:
     multipath_windows: tuple[tuple[float, float], ...] = field(default_factory=tuple)
     multipath_mode: str = 'double'
     multipath_range: float = 4.0
+    # -- latency (auv_plant_sim.plant.sonar_latency) --
+    latency: float = 0.0
+    latency_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         require_range('target_position', self.target_position, unit='m')
@@ -140,6 +153,8 @@ class SonarParams:
         require_range('low_quality_noise', self.low_quality_noise, ge=0.0, unit='m')
         require_choice('multipath_mode', self.multipath_mode, MULTIPATH_MODES)
         require_range('multipath_range', self.multipath_range, gt=0.0, unit='m')
+        require_range('latency', self.latency, ge=0.0, le=60.0, unit='s')
+        require_range('latency_jitter', self.latency_jitter, ge=0.0, le=60.0, unit='s')
         for name in ('dropout_windows', 'frozen_windows', 'multipath_windows'):
             windows = []
             for i, window in enumerate(getattr(self, name)):

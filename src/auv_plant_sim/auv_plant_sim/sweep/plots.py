@@ -42,7 +42,7 @@ FIELD_UNITS: dict[str, str] = {
         ('current_hat', 'm/s'), ('max_propeller_speed', 'rad/s'), ('min_standoff', 'm'),
         ('max_standoff', 'm'), ('setpoint_rate_limit', 'm/s'), ('thruster_tau_hat', 's'),
         ('thrust_rolloff', 's'), ('observer_process_noise', 'm^2/s^5'),
-        ('observer_measurement_noise', 'm^2'))},
+        ('observer_measurement_noise', 'm^2'), ('latency_horizon_s', 's'))},
     **{f'estimator.{k}': u for k, u in (
         ('process_noise', 'm^2/s^5'), ('measurement_noise', 'm^2'), ('gate_threshold', '1'),
         ('min_range', 'm'), ('max_range', 'm'), ('max_return_variance', 'm^2'),
@@ -53,7 +53,7 @@ FIELD_UNITS: dict[str, str] = {
         ('dropout_duration', 's'), ('bad_value_probability', _PROBABILITY),
         ('stamp_disorder_probability', _PROBABILITY), ('min_range', 'm'), ('max_range', 'm'),
         ('field_of_view', 'rad'), ('variance_per_m', 'm^2/m'), ('low_quality_noise', 'm'),
-        ('multipath_range', 'm'))},
+        ('multipath_range', 'm'), ('latency', 's'), ('latency_jitter', 's'))},
 }
 _SUFFIX_UNITS = (('_hz', 'Hz'), ('_s', 's'), ('_m', 'm'))
 
