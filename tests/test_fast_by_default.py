@@ -89,12 +89,26 @@ def test_ensemble_compiled_equals_the_numpy_path(monkeypatch):
             assert _bits(fast[case][key], slow[case][key]), (case, key)
 
 
-def _pool_process_state(i: int, report=None) -> tuple[bool, bool, bool]:
+def _pool_process_state(i: int, report=None) -> tuple[bool, bool, int, bool]:
     import sys
-    from numba.np import arraymath
+    from auv_plant_sim.sim import compiled
     from auv_plant_sim.sweep import warm
-    # numba's BLAS check (scipy.linalg) was refused while the fork server loaded the loop
-    return warm.WARM, 'auv_plant_sim.sim.compiled' in sys.modules, arraymath._HAVE_BLAS
+    # the fork server loaded the cached loop without numba's registries (lean_cache_load):
+    # numba's numpy support modules were never imported
+    return (warm.WARM, 'auv_plant_sim.sim.compiled' in sys.modules, len(compiled._run.overloads),
+            'numba.np.arraymath' in sys.modules)
+
+
+def _pool_process_run(seed: int, report=None) -> tuple[np.ndarray, ...]:
+    return _small_run(seed)
+
+
+def _small_run(seed: int) -> tuple[np.ndarray, ...]:
+    from auv_plant_sim.sim import compiled
+    sc = load_scenario('paper_step').replace(duration_s=4.0)
+    res = compiled.simulate(sc, (3, 2), seed=[seed, seed + 1, seed + 2],
+                            record=('x', 'n', 'x_est'))
+    return res.x, res.x_est, res.n, res.counts['accepted']
 
 
 @pytest.mark.process
@@ -110,10 +124,15 @@ def test_pool_processes_start_with_the_compiled_loop_loaded():
     try:
         states = [r for _, r in pool.map(_pool_process_state, [(Task(i), (i,))
                                                                 for i in range(2)])]
+        runs = dict(pool.map(_pool_process_run, [(Task(i), (7 * i + 1,)) for i in range(2)]))
     finally:
         pool.close()
     # forked from the fork server after its preload: the loop was loaded before any task
-    assert states == [(True, True, False), (True, True, False)]
+    assert states == [(True, True, 1, False), (True, True, 1, False)]
+    # the loop loaded that way runs as one loaded by numba itself (this process), bit for bit
+    for task, hist in runs.items():
+        here = _small_run(7 * task.index + 1)
+        assert all(_bits(a, b) for a, b in zip(hist, here)), task.index
 
 
 @pytest.mark.pure

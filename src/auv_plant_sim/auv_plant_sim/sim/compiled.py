@@ -61,7 +61,7 @@ from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
 
-_JIT: dict[str, Any] = dict(nogil=True, cache=False)
+_JIT: dict[str, Any] = dict(nogil=True, cache=False, error_model='numpy')
 
 
 def jit_rule(func: Callable[..., Any], **callees: Any) -> Any:

@@ -6,21 +6,34 @@ disk cache itself, about a second per process).
 The import runs one 1-vehicle, one-tick simulation of ``paper_step``. Nothing of it is kept:
 a pool process's results are functions of its chunk's arguments alone.
 
-numba's first compilation or cache load imports ``scipy.linalg`` (with ``numpy.f2py``) to
-check for a BLAS for ``np.dot`` and its kin in compiled code, which the compiled loop does not
-use; here that import is refused while the loop loads (:func:`without_module`), a third of
-the server's start-up. numba then compiles no ``np.dot`` in the pool's processes; an
-``import scipy.linalg`` there still works.
+The server's start-up is on every sweep's critical path (no chunk starts before it), so it
+loads only what the loop needs:
+
+* numba's cache load first refreshes its target context: it imports numba's support modules
+  (numpy, typed containers, jitclass, ``scipy.linalg`` for a BLAS check) and installs every
+  typing and lowering registry, which only a compilation uses. Here the cached loop is
+  loaded with only numba's runtime (NRT) initialised (:func:`lean_cache_load`), about a third
+  of the server's start-up; a compilation (a cache miss, or a pool process that compiles a
+  new signature) refreshes the contexts itself, as always;
+* ``coverage``, which numba imports to report compiled lines to a running coverage
+  measurement, is not imported unless it is already (:func:`without_module`); neither is
+  ``scipy.linalg`` while the loop loads (numba's BLAS check, for ``np.dot`` and its kin,
+  which the loop does not use).
 """
 
 from __future__ import annotations
 
 import contextlib
 import sys
-from typing import Iterator
+from typing import Any, Iterator
 
 #: The module numba imports to check for a BLAS (``numba.np.linalg.ensure_blas``).
 BLAS_CHECK_MODULE = 'scipy.linalg.cython_blas'
+#: The module numba imports to report compiled lines to coverage (``numba.misc.coverage_support``).
+COVERAGE_MODULE = 'coverage'
+#: The numba release whose cache load :func:`lean_cache_load` follows (the one
+#: ``requirements/runtime.txt`` pins); with another, the loop loads as numba loads it.
+LEAN_NUMBA = '0.68.'
 
 
 @contextlib.contextmanager
@@ -38,12 +51,39 @@ def without_module(name: str) -> Iterator[None]:
             del sys.modules[name]
 
 
+@contextlib.contextmanager
+def lean_cache_load(dispatcher: Any) -> Iterator[None]:
+    """For the duration, ``dispatcher`` (a numba dispatcher with a disk cache) loads a cached
+    compilation as numba's ``Cache.load_overload`` does, but with only the NRT of the target
+    context initialised instead of the whole context refreshed. Nothing changes with a numba
+    other than :data:`LEAN_NUMBA` or a dispatcher without that cache."""
+    import numba
+    cache = getattr(dispatcher, '_cache', None)
+    if not numba.__version__.startswith(LEAN_NUMBA) or not all(
+            hasattr(cache, a) for a in ('_load_overload', '_guard_against_spurious_io_errors')):
+        yield
+        return
+    from numba.core.runtime import rtsys
+
+    def load_overload(sig: Any, target_context: Any) -> Any:
+        rtsys.initialize(target_context)    # the loaded code allocates arrays
+        with cache._guard_against_spurious_io_errors():
+            return cache._load_overload(sig, target_context)
+    cache.load_overload = load_overload
+    try:
+        yield
+    finally:
+        del cache.load_overload
+
+
 #: Whether the compiled loop is loaded in this process (False where that failed: the pool's
 #: processes then load it themselves, as without this module).
 WARM = False
 
 with contextlib.suppress(Exception):   # a fork server that cannot warm still forks
     from auv_plant_sim.sweep.engines import load_compiled_loop
-    with without_module(BLAS_CHECK_MODULE):
-        load_compiled_loop()
+    with without_module(BLAS_CHECK_MODULE), without_module(COVERAGE_MODULE):
+        from auv_plant_sim.sim import compiled
+        with lean_cache_load(compiled._run):
+            load_compiled_loop()
     WARM = True
