@@ -485,6 +485,9 @@ def estimate_errors(position: ArrayLike, estimate: ArrayLike) -> tuple[Any, Any]
         suffix = partly & (np.count_nonzero(ok, axis=-1) == size - first)
         for k0 in np.unique(first[suffix]):
             sel = suffix & (first == k0)
+            if sel.all():    # every row from k0 on (a batch's usual case): no row copied out
+                rmse[...], worst[...] = rows(e[..., k0:] - x[..., k0:])
+                continue
             rmse[sel], worst[sel] = rows(np.ascontiguousarray(e[sel][..., k0:]
                                                               - x[sel][..., k0:]))
         for i in zip(*np.nonzero(partly & ~suffix)):

@@ -440,8 +440,11 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     wall0 = time.perf_counter()
     if jobs > 1 and len(rows) * spec.seeds > max_runs:
         # more than one chunk: the pool's fork server loads the compiled loop while this
-        # process plans the chunks (engines.pool_context)
+        # process plans the chunks (engines.pool_context) and imports the tables' library,
+        # which it needs for the first finished chunk: now the second core is idle, then
+        # it is the pool's
         pool_context()
+        import pyarrow.parquet
     dask = None
     engine: dict[str, Any] = {'kind': 'in-process', 'workers': jobs}
     if workers is not None or scheduler:   # connect before anything is written
