@@ -4,7 +4,9 @@
 The numpy path steps a whole batch one plant tick at a time, a few dozen array operations per
 tick, each a pass over memory. This engine runs a group of :data:`LANES` vehicles' whole runs
 in one compiled loop, their state in a few small arrays that stay in the processor's cache,
-each stage of a tick a loop over the group. It does not restate any rule: it compiles the cores' own
+each stage of a tick a loop over the group (the filter step of a sonar tick,
+:mod:`~auv_plant_sim.sim.lane_filter`, and the usual plant step are loops without branches
+that LLVM vectorises). It does not restate any rule: it compiles the cores' own
 scalar functions, the ones the nodes run on Python floats, by loading each function's code
 with its callees replaced by their compiled versions (:func:`jit_rule`):
 
@@ -56,7 +58,7 @@ import numpy as np
 
 from auv_plant_sim.plant import dynamics
 from auv_plant_sim.plant import sonar as sonar_module
-from auv_plant_sim.sim import tick
+from auv_plant_sim.sim import lane_filter, tick
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
@@ -122,6 +124,7 @@ _NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
 _OUT_OF_ORDER, _FLOOD = estimator_pipeline.OUT_OF_ORDER, estimator_pipeline.FLOOD
+_LF = lane_filter
 #: Rows of the loop's ``counts``: the filter statuses, then the pipeline's own counts.
 COUNT_NAMES = STATUS_NAMES + ('received', 'processed', 'published', 'foreign',
                               'out_of_order', 'flood')
@@ -165,6 +168,12 @@ _plant_usual = numba.njit(**_JIT)(_plant_usual_py)
 #: per CPU second of 8 lanes, the same as 256 (``benchmarks/bench_fast_default.py``); a
 #: group's per-tick working set (a history row and a dozen states per lane) stays in L1.
 LANES = 128
+# the estimator's filter step of a sonar tick over the lanes (not inlined: vectorised)
+_lane_state = lane_filter.compile_lanes(numba.njit(**_INLINE), lane_filter.lane_state, LANES)
+_filter_lanes = lane_filter.compile_lanes(
+    numba.njit(**_JIT), lane_filter.filter_lanes, LANES, stale_filter=stale_filter,
+    predict_parts=predict_parts, bound_covariance=bound_covariance,
+    filter_update=filter_update, select=_ops['select'])
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
@@ -179,8 +188,6 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
     # send time, the ping index). The plant phase of the usual tick (one RK4 sub-step for every
     # lane, the lag on in all lanes or in none) is a loop without branches over the lanes.
     nan = math.nan
-    v0, v1, v2 = initial_variance
-    P_init = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
     # the row of hist_plant of x, xdot, thrust and setpoint (-1: not kept)
     plant_row = np.full(4, -1, dtype=np.int64)
     for i in range(plant_ids.size):
@@ -219,14 +226,11 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         last_stamp = np.full(lanes, _NEVER)
         prev_in_order = np.full(lanes, _NEVER)
         last_accepted = np.full(lanes, _NEVER)
-        last_valid = np.full(lanes, _NEVER)
         confirmed = np.zeros(lanes, dtype=np.int64)
         identical_run = np.zeros(lanes, dtype=np.int64)
         last_value = np.full(lanes, nan)
-        xs = [(0.0, 0.0, 0.0)] * lanes
-        P = [P_init] * lanes
-        initialized = np.zeros(lanes, dtype=np.bool_)
-        rejects = np.zeros(lanes, dtype=np.int64)
+        fs, ints = _lane_state(lanes, pv[_Q, g0:g0 + lanes], pv[_R, g0:g0 + lanes],
+                               pv[_GATE, g0:g0 + lanes], initial_variance, _NEVER)
         estimate_ns = np.full(lanes, _NO_ESTIMATE)
         # controller
         z_int = np.zeros(lanes)
@@ -269,32 +273,30 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                         counts[_C_OUT_OF_ORDER, b] += 1
                     if flood:
                         counts[_C_FLOOD, b] += 1
-                    status = _FLOOD if flood else _OUT_OF_ORDER
-                    nis = nan
-                    if used:
-                        if stale_filter(used, z, est_min_range, est_max_range, now,
-                                        last_valid[j], coast_timeout):
-                            initialized[j] = False
-                        xj, Pj = xs[j], P[j]
-                        if initialized[j] and dt_f != 0.0:
-                            xj, Pj = predict_parts(xj, Pj, dt_f, pv[_Q, b])
-                            Pj = bound_covariance(Pj, max_variance)
-                        status, nis, xj, Pj, initialized[j], rejects[j] = filter_update(
-                            xj, Pj, initialized[j], rejects[j], z, est_min_range,
-                            est_max_range, pv[_R, b], pv[_GATE, b], reacquire_count,
-                            initial_variance)
-                        xs[j], P[j] = xj, Pj
-                        counts[status, b] += 1
-                        counts[_PROCESSED, b] += 1
-                    publish, last_accepted[j], last_valid[j], confirmed[j] = coast(
-                        used, status, now, last_accepted[j], last_valid[j], confirmed[j],
-                        coast_timeout, confirm_count)
-                    held[j, 4] = nis
-                    if publish:
-                        counts[_PUBLISHED, b] += 1
-                        estimate_ns[j] = now
-                        held[j, 0], held[j, 1] = -xs[j][0], -xs[j][1]
-                        held[j, 2] = math.sqrt(P[j][0][0])
+                    fs[_LF.Z * LANES + j], fs[_LF.DT * LANES + j] = z, dt_f
+                    fs[_LF.NIS * LANES + j] = nan
+                    ints[j], ints[_LF.STATUS * LANES + j] = used, (_FLOOD if flood else
+                                                                   _OUT_OF_ORDER)
+                if has_estimator:     # every lane's filter step, then each one's coast
+                    _filter_lanes(fs, ints, now, est_min_range, est_max_range, coast_timeout,
+                                  max_variance, reacquire_count, initial_variance, lanes)
+                    for j in range(lanes):
+                        b = g0 + j
+                        used, status = ints[j] != 0, ints[_LF.STATUS * LANES + j]
+                        if used:
+                            counts[status, b] += 1
+                            counts[_PROCESSED, b] += 1
+                        valid_ns = ints[_LF.LAST_VALID * LANES + j]
+                        publish, last_accepted[j], valid_ns, confirmed[j] = coast(
+                            used, status, now, last_accepted[j], valid_ns, confirmed[j],
+                            coast_timeout, confirm_count)
+                        ints[_LF.LAST_VALID * LANES + j] = valid_ns
+                        held[j, 4] = fs[_LF.NIS * LANES + j]
+                        if publish:
+                            counts[_PUBLISHED, b] += 1
+                            estimate_ns[j] = now
+                            held[j, 0], held[j, 1] = -fs[j], -fs[LANES + j]
+                            held[j, 2] = math.sqrt(fs[_LF.P00 * LANES + j])
             if control_tick:
                 for j in range(lanes):
                     b = g0 + j
@@ -380,7 +382,7 @@ def cache_dir() -> Path | None:
     digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
     for module in (sys.modules[__name__], dynamics, sonar_module, estimator_pipeline,
                    range_estimator, controller_pipeline, sliding_mode, screening, batch_ops,
-                   tick):
+                   tick, lane_filter):
         digest.update(Path(cast(str, module.__file__)).read_bytes())
     path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
     try:
