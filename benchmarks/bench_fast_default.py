@@ -15,7 +15,8 @@ tree is a checkout of the previous revision with its own ``.venv`` (e.g. the wor
   table, the points table and the Parquet files of the whole sweep, each in wall and CPU
   time (vehicle-steps per CPU second of the simulation and of the metrics); a pool's
   start-up to its first task, ``spawn`` against the warm ``forkserver``
-  (:mod:`auv_plant_sim.sweep.warm`), and the fork server's own start-up;
+  (:mod:`auv_plant_sim.sweep.warm`), and the fork server's own start-up with the part of it
+  that is numba's import;
 * ``auv-servo reproduce`` as ``make reproduce`` runs it (:data:`REPRODUCE_ARGS`), once per
   tree; its ``summary.json`` compared without the timing fields (same claims and numbers).
 
@@ -191,14 +192,27 @@ def _pool_start(method: str) -> dict[str, float]:
     return dict(start_s=time.perf_counter() - t0)
 
 
-def _warm_start() -> dict[str, float]:
+def _warm_start() -> dict[str, Any]:
     """The fork server's start-up: importing :mod:`auv_plant_sim.sweep.warm` (numba and the
-    compiled loop from numba's disk cache) in this (fresh) process."""
+    compiled loop from numba's disk cache) in this (fresh) process; whether numba's registries
+    were left unloaded (``lean``: its numpy support not imported)."""
     t0, c0 = time.perf_counter(), time.process_time()
     from auv_plant_sim.sweep import warm
     if not warm.WARM:
         raise RuntimeError('the fork server module did not load the compiled loop')
-    return dict(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
+    return dict(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
+                lean='numba.np.arraymath' not in sys.modules)
+
+
+def _numba_import() -> dict[str, float]:
+    """Importing numba (without coverage, as the fork server imports it) in this (fresh)
+    process, which has numpy: the part of the fork server's start-up that any process running
+    the compiled loop pays."""
+    # no coverage, as sweep.warm has it (importing that module would load the loop)
+    sys.modules.setdefault('coverage', None)   # type: ignore[arg-type]
+    c0 = time.process_time()
+    import numba  # noqa: F401
+    return dict(numba_cpu_s=time.process_time() - c0)
 
 
 def _load_and_pid(i: int, report: Any = None) -> int:
@@ -245,6 +259,7 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
         breakdown = _child('breakdown', str(seeds))
         pools = {m: _child('pool', m) for m in ('spawn', 'forkserver')}
         warm = _child('warm', '-')
+        imports = _child('numba', '-')
         repro: dict[str, dict[str, Any]] = {}
         summaries: dict[str, Any] = {}
         for name in (['current'] if quick else list(trees)):
@@ -310,7 +325,9 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f"({b['metrics_vehicle_steps_per_cpu_s']:.3g} per CPU s), chunk table "
               f"{b['chunk_table_cpu_s']:.2f} s; the sweep's tables {b['sweep_tables_cpu_s']:.2f} s",
               f"the fork server's start-up (import sweep.warm, fresh process): "
-              f"{warm['cpu_s']:.2f} s CPU, {warm['wall_s']:.2f} s wall",
+              f"{warm['cpu_s']:.2f} s CPU, {warm['wall_s']:.2f} s wall (numba's registries "
+              f"{'not loaded' if warm['lean'] else 'loaded'}); of it importing numba "
+              f"{imports['numba_cpu_s']:.2f} s CPU",
               f"2-process pool to both processes holding the compiled loop: spawn "
               f"{pools['spawn']['start_s']:.2f} s, warm forkserver "
               f"{pools['forkserver']['start_s']:.2f} s",
@@ -318,6 +335,7 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f'reproduce summary.json (without timings) equal to the base: {same_summary} '
               '(a list: the sections that differ)']
     return dict(sweeps=sweeps, reproduce=repro, breakdown=breakdown, pools=pools, warm=warm,
+                imports=imports,
                 figures=fig, identical_tables=same_tables, identical_summary=same_summary,
                 load_average=[load0, load1], table='\n'.join(lines))
 
@@ -332,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         mode, arg = args.child
         result = (_breakdown(int(arg)) if mode == 'breakdown' else _warm_start()
-                  if mode == 'warm' else _pool_start(arg))
+                  if mode == 'warm' else _numba_import() if mode == 'numba'
+                  else _pool_start(arg))
         print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                           for k, v in result.items()}))
         return 0
