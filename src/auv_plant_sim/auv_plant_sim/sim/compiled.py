@@ -4,7 +4,7 @@
 The numpy path steps a whole batch one plant tick at a time, a few dozen array operations per
 tick, each a pass over memory. This engine runs a group of :data:`LANES` vehicles' whole runs
 in one compiled loop, their state in a few small arrays that stay in the processor's cache,
-each stage of a tick a loop over the group (the filter step of a sonar tick,
+each stage of a tick a loop over the group (the estimator pipeline of a sonar tick,
 :mod:`~auv_plant_sim.sim.lane_filter`, and the usual plant step are loops without branches
 that LLVM vectorises). It does not restate any rule: it compiles the cores' own
 scalar functions, the ones the nodes run on Python floats, by loading each function's code
@@ -168,12 +168,14 @@ _plant_usual = numba.njit(**_JIT)(_plant_usual_py)
 #: per CPU second of 8 lanes, the same as 256 (``benchmarks/bench_fast_default.py``); a
 #: group's per-tick working set (a history row and a dozen states per lane) stays in L1.
 LANES = 128
-# the estimator's filter step of a sonar tick over the lanes (not inlined: vectorised)
-_lane_state = lane_filter.compile_lanes(numba.njit(**_INLINE), lane_filter.lane_state, LANES)
-_filter_lanes = lane_filter.compile_lanes(
-    numba.njit(**_JIT), lane_filter.filter_lanes, LANES, stale_filter=stale_filter,
-    predict_parts=predict_parts, bound_covariance=bound_covariance,
-    filter_update=filter_update, select=_ops['select'])
+# the estimator pipeline of a sonar tick over the lanes (not inlined: vectorised)
+_lane_state = lane_filter.compile_lanes(numba.njit(**_INLINE), lane_filter.lane_state, LANES,
+                                        NEVER_NS=_NEVER)
+_sonar_lanes = lane_filter.compile_lanes(
+    numba.njit(**_JIT), lane_filter.sonar_lanes, LANES, screen=screen, coast=coast,
+    stale_filter=stale_filter, predict_parts=predict_parts, bound_covariance=bound_covariance,
+    filter_update=filter_update, select=_ops['select'], FLOOD_STATUS=_FLOOD,
+    OUT_OF_ORDER_STATUS=_OUT_OF_ORDER)
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
@@ -223,14 +225,8 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         cmd_ns = _NO_COMMAND
         # sonar, estimator pipeline and filter
         last_return = np.full(lanes, nan)
-        last_stamp = np.full(lanes, _NEVER)
-        prev_in_order = np.full(lanes, _NEVER)
-        last_accepted = np.full(lanes, _NEVER)
-        confirmed = np.zeros(lanes, dtype=np.int64)
-        identical_run = np.zeros(lanes, dtype=np.int64)
-        last_value = np.full(lanes, nan)
         fs, ints = _lane_state(lanes, pv[_Q, g0:g0 + lanes], pv[_R, g0:g0 + lanes],
-                               pv[_GATE, g0:g0 + lanes], initial_variance, _NEVER)
+                               pv[_GATE, g0:g0 + lanes], initial_variance)
         estimate_ns = np.full(lanes, _NO_ESTIMATE)
         # controller
         z_int = np.zeros(lanes)
@@ -260,39 +256,22 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                         r = last_return[j]
                     last_return[j] = r
                     held[j, 3] = r
-                    if not has_estimator:
-                        continue
-                    value = float(np.float32(r))
-                    counts[_RECEIVED, b] += 1
-                    (out_of_order, flood, used, interval, dt_f, z, last_stamp[j],
-                     prev_in_order[j], identical_run[j], last_value[j]) = screen(
-                        now, value, min_range32, max_range32, False, last_stamp[j],
-                        prev_in_order[j], identical_run[j], last_value[j], max_rate_hz,
-                        frozen_count, frozen_is_invalid)
-                    if out_of_order:
-                        counts[_C_OUT_OF_ORDER, b] += 1
-                    if flood:
-                        counts[_C_FLOOD, b] += 1
-                    fs[_LF.Z * LANES + j], fs[_LF.DT * LANES + j] = z, dt_f
-                    fs[_LF.NIS * LANES + j] = nan
-                    ints[j], ints[_LF.STATUS * LANES + j] = used, (_FLOOD if flood else
-                                                                   _OUT_OF_ORDER)
-                if has_estimator:     # every lane's filter step, then each one's coast
-                    _filter_lanes(fs, ints, now, est_min_range, est_max_range, coast_timeout,
-                                  max_variance, reacquire_count, initial_variance, lanes)
+                    fs[_LF.VALUE * LANES + j] = float(np.float32(r))
+                if has_estimator:     # every lane's pipeline, then each one's counts
+                    _sonar_lanes(fs, ints, now, min_range32, max_range32, max_rate_hz,
+                                 frozen_count, frozen_is_invalid, est_min_range, est_max_range,
+                                 coast_timeout, confirm_count, max_variance, reacquire_count,
+                                 initial_variance, lanes)
                     for j in range(lanes):
                         b = g0 + j
-                        used, status = ints[j] != 0, ints[_LF.STATUS * LANES + j]
-                        if used:
-                            counts[status, b] += 1
+                        counts[_RECEIVED, b] += 1
+                        counts[_C_OUT_OF_ORDER, b] += ints[_LF.OUT_OF_ORDER * LANES + j]
+                        counts[_C_FLOOD, b] += ints[_LF.FLOOD * LANES + j]
+                        if ints[_LF.USED * LANES + j]:
+                            counts[ints[_LF.STATUS * LANES + j], b] += 1
                             counts[_PROCESSED, b] += 1
-                        valid_ns = ints[_LF.LAST_VALID * LANES + j]
-                        publish, last_accepted[j], valid_ns, confirmed[j] = coast(
-                            used, status, now, last_accepted[j], valid_ns, confirmed[j],
-                            coast_timeout, confirm_count)
-                        ints[_LF.LAST_VALID * LANES + j] = valid_ns
                         held[j, 4] = fs[_LF.NIS * LANES + j]
-                        if publish:
+                        if ints[_LF.PUBLISH * LANES + j]:
                             counts[_PUBLISHED, b] += 1
                             estimate_ns[j] = now
                             held[j, 0], held[j, 1] = -fs[j], -fs[LANES + j]
