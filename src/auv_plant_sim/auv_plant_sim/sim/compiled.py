@@ -4,9 +4,9 @@
 The numpy path steps a whole batch one plant tick at a time, a few dozen array operations per
 tick, each a pass over memory. This engine runs a group of :data:`LANES` vehicles' whole runs
 in one compiled loop, their state in a few small arrays that stay in the processor's cache,
-each stage of a tick a loop over the group (the estimator pipeline of a sonar tick,
-:mod:`~auv_plant_sim.sim.lane_filter`, and the usual plant step are loops without branches
-that LLVM vectorises). It does not restate any rule: it compiles the cores' own
+each stage of a tick a loop over the group (the estimator pipeline of a sonar tick and the
+controller, :mod:`~auv_plant_sim.sim.lane_steps`, and the usual plant step are loops without
+branches that LLVM vectorises). It does not restate any rule: it compiles the cores' own
 scalar functions, the ones the nodes run on Python floats, by loading each function's code
 with its callees replaced by their compiled versions (:func:`jit_rule`):
 
@@ -58,7 +58,7 @@ import numpy as np
 
 from auv_plant_sim.plant import dynamics
 from auv_plant_sim.plant import sonar as sonar_module
-from auv_plant_sim.sim import lane_filter, tick
+from auv_plant_sim.sim import lane_steps, tick
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
@@ -124,7 +124,7 @@ _NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
 _OUT_OF_ORDER, _FLOOD = estimator_pipeline.OUT_OF_ORDER, estimator_pipeline.FLOOD
-_LF = lane_filter
+_LF = lane_steps
 #: Rows of the loop's ``counts``: the filter statuses, then the pipeline's own counts.
 COUNT_NAMES = STATUS_NAMES + ('received', 'processed', 'published', 'foreign',
                               'out_of_order', 'flood')
@@ -169,13 +169,18 @@ _plant_usual = numba.njit(**_JIT)(_plant_usual_py)
 #: group's per-tick working set (a history row and a dozen states per lane) stays in L1.
 LANES = 128
 # the estimator pipeline of a sonar tick over the lanes (not inlined: vectorised)
-_lane_state = lane_filter.compile_lanes(numba.njit(**_INLINE), lane_filter.lane_state, LANES,
+_lane_state = lane_steps.compile_lanes(numba.njit(**_INLINE), lane_steps.lane_state, LANES,
                                         NEVER_NS=_NEVER)
-_sonar_lanes = lane_filter.compile_lanes(
-    numba.njit(**_JIT), lane_filter.sonar_lanes, LANES, screen=screen, coast=coast,
+_sonar_lanes = lane_steps.compile_lanes(
+    numba.njit(**_JIT), lane_steps.sonar_lanes, LANES, screen=screen, coast=coast,
     stale_filter=stale_filter, predict_parts=predict_parts, bound_covariance=bound_covariance,
     filter_update=filter_update, select=_ops['select'], FLOOD_STATUS=_FLOOD,
     OUT_OF_ORDER_STATUS=_OUT_OF_ORDER)
+_control_state = lane_steps.compile_lanes(numba.njit(**_INLINE), lane_steps.control_state,
+                                           LANES)
+_control_lanes = lane_steps.compile_lanes(
+    numba.njit(**_JIT), lane_steps.control_lanes, LANES, estimate_ok=estimate_ok,
+    law_step=law_step, select=_ops['select'])
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
@@ -229,7 +234,8 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                                pv[_GATE, g0:g0 + lanes], initial_variance)
         estimate_ns = np.full(lanes, _NO_ESTIMATE)
         # controller
-        z_int = np.zeros(lanes)
+        cs = _control_state(lanes, pv[_L1:_ZLIM + 1, g0:g0 + lanes])
+        stamps = np.empty(lanes, dtype=np.int64)
         last_control = _NEVER
         # the held values a history records: x_est, xdot_est, x_est_std, range_measured,
         # nis, n, sigma, lambda1_x_err, lambda2_z, z, switching
@@ -276,22 +282,18 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                             estimate_ns[j] = now
                             held[j, 0], held[j, 1] = -fs[j], -fs[LANES + j]
                             held[j, 2] = math.sqrt(fs[_LF.P00 * LANES + j])
-            if control_tick:
+            if control_tick:     # every lane's controller at once (lane_steps)
                 for j in range(lanes):
-                    b = g0 + j
                     if has_estimator:
-                        x_in, xdot_in, stamp_in = held[j, 0], held[j, 1], estimate_ns[j]
+                        cs[j], cs[LANES + j], stamps[j] = held[j, 0], held[j, 1], estimate_ns[j]
                     else:
-                        x_in, xdot_in, stamp_in = x[j] - target, u[j] + current[j], now
-                    if estimate_ok(now, stamp_in, x_in, xdot_in, estimate_timeout):
-                        (n_cmd[j], _, _, held[j, 6], held[j, 7], held[j, 8], held[j, 9],
-                         held[j, 10], _, _, z_int[j]) = law_step(
-                            z_int[j], x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, pv[_L1, b],
-                            pv[_L2, b], pv[_ETA, b], pv[_PHI, b], tanh_layer, pv[_AHAT, b],
-                            pv[_BHAT, b], pv[_CHAT, b], pv[_NMAX, b], pv[_ZLIM, b])
-                    else:
-                        n_cmd[j] = 0.0
-                    held[j, 5] = n_cmd[j]
+                        cs[j], cs[LANES + j], stamps[j] = x[j] - target, u[j] + current[j], now
+                _control_lanes(cs, stamps, now, step_dt, setpoint, estimate_timeout, tanh_layer,
+                               lanes)
+                for j in range(lanes):
+                    n_cmd[j] = held[j, 5] = cs[_LF.N_CMD * LANES + j]
+                    for i in range(5):
+                        held[j, 6 + i] = cs[(_LF.SIGMA + i) * LANES + j]
             for j in range(lanes):
                 b = g0 + j
                 if row_x >= 0:
@@ -361,7 +363,7 @@ def cache_dir() -> Path | None:
     digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
     for module in (sys.modules[__name__], dynamics, sonar_module, estimator_pipeline,
                    range_estimator, controller_pipeline, sliding_mode, screening, batch_ops,
-                   tick, lane_filter):
+                   tick, lane_steps):
         digest.update(Path(cast(str, module.__file__)).read_bytes())
     path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
     try:

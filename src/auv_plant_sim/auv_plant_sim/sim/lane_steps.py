@@ -1,16 +1,19 @@
-"""The range estimator's pipeline for one sonar tick over a group of vehicles, for the
-compiled closed loop (:mod:`auv_plant_sim.sim.compiled` compiles :func:`sonar_lanes` with its
-names bound to the cores' compiled rules: it restates no rule).
+"""The stages of a tick that run over a whole group of vehicles at once, for the compiled
+closed loop (:mod:`auv_plant_sim.sim.compiled` compiles them with their names bound to the
+cores' compiled rules: they restate no rule): the range estimator's pipeline of a sonar tick
+(:func:`sonar_lanes`) and the controller of a control tick (:func:`control_lanes`).
 
 A vehicle's operations and their order are those of the per-vehicle pipeline
-(:mod:`auv_sonar_servo.estimator_pipeline`): screening, the stale filter dropped, predict and
-bound (when initialised and the interval is not zero), the gated update, coast. Every lane
-computes them and keeps the filter's results only where its return is used (``select``), so
-the loop over the lanes has no branches and LLVM runs it four lanes per vector instruction
-(as the plant step); the kept values are those of the lane alone, bit for bit. Its data are
-in two flat arrays, one row of :data:`STRIDE` lanes per quantity (:data:`FLOAT_ROWS`,
-:data:`INT_ROWS`): rows a constant stride apart cannot overlap, so the loop needs no run-time
-alias checks, which numba's separate array arguments would (too many for LLVM to vectorise).
+(:mod:`auv_sonar_servo.estimator_pipeline`: screening, the stale filter dropped, predict and
+bound when initialised and the interval is not zero, the gated update, coast) and controller
+(:mod:`auv_sonar_servo.controller_pipeline`: the failsafe check, the sliding-mode law and its
+integrator). Every lane computes them and keeps the results only where they apply (a used
+return, a usable estimate: ``select``), so each loop over the lanes has no branches and LLVM
+runs it four lanes per vector instruction (as the plant step); the kept values are those of
+the lane alone, bit for bit. Their data are in flat arrays, one row of :data:`STRIDE` lanes
+per quantity (:data:`FLOAT_ROWS`, :data:`INT_ROWS`, :data:`CONTROL_ROWS`): rows a constant
+stride apart cannot overlap, so the loops need no run-time alias checks, which numba's
+separate array arguments would (too many for LLVM to vectorise).
 """
 
 from __future__ import annotations
@@ -40,7 +43,20 @@ X0, P00, VALUE, Q, R, GATE, NIS, LAST_VALUE = 0, 3, 12, 13, 14, 15, 16, 17
 (INIT, REJECTS, LAST_VALID, LAST_STAMP, PREV_IN_ORDER, LAST_ACCEPTED, IDENTICAL_RUN,
  CONFIRMED, STATUS, USED, OUT_OF_ORDER, FLOOD, PUBLISH) = range(len(INT_ROWS))
 
+#: The controller's float rows: its input estimate [m, m/s] and error integral [m s]; the
+#: law's parameters (the rows of ``compiled.VEHICLE_PARAMS`` from ``lambda1`` to ``z_limit``);
+#: out, the command [rad/s] and the law's terms the histories record.
+CONTROL_ROWS = ('x_in', 'xdot_in', 'z_int', 'lambda1', 'lambda2', 'eta', 'phi', 'alpha_hat',
+                'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit', 'n', 'sigma',
+                'lambda1_x_err', 'lambda2_z', 'z', 'switching')
+#: Row indices of :data:`CONTROL_ROWS`: the input, the integral, the first parameter, the
+#: command, the first recorded term (``sigma``; the others follow in order).
+X_IN, XDOT_IN, Z_INT, LAMBDA1, N_CMD, SIGMA = 0, 1, 2, 3, 12, 13
+LAW_PARAMS = 9
+
 # bound to the compiled rules and constants by :func:`compile_lanes` (plain names here)
+estimate_ok: Any = None
+law_step: Any = None
 screen: Any = None
 stale_filter: Any = None
 predict_parts: Any = None
@@ -117,6 +133,41 @@ def sonar_lanes(fs: Any, ints: Any, now: int, min_range32: float, max_range32: f
             coast_timeout, confirm_count)
         ints[USED * S + j], ints[OUT_OF_ORDER * S + j], ints[FLOOD * S + j] = (
             use, out_of_order, flood)
+
+
+def control_state(lanes: int, params: Any) -> Any:
+    """The controller rows of a group of ``lanes`` (:data:`CONTROL_ROWS`) before the first
+    control tick: zero integral and terms; ``params`` the law's parameters, shape
+    (:data:`LAW_PARAMS`, ``lanes``)."""
+    S = STRIDE
+    cs = np.zeros(len(CONTROL_ROWS) * S)
+    for i in range(LAW_PARAMS):
+        for j in range(lanes):
+            cs[(LAMBDA1 + i) * S + j] = params[i, j]
+    return cs
+
+
+def control_lanes(cs: Any, stamps: Any, now: int, step_dt: float, setpoint: float,
+                  estimate_timeout: float, tanh_layer: bool, lanes: int) -> None:
+    """One control tick for lanes ``0..lanes-1`` of ``cs`` (:func:`control_state`; each
+    lane's input estimate in its rows, its stamp [ns] in ``stamps``), in place: where the
+    estimate is usable (:func:`~auv_sonar_servo.controller_pipeline.estimate_ok`) the law's
+    command, terms and integral after the step ``step_dt`` [s]; elsewhere the failsafe's
+    zero command, the terms and integral as they were."""
+    S = STRIDE
+    for j in range(lanes):
+        x_in, xdot_in, z_int = cs[X_IN * S + j], cs[XDOT_IN * S + j], cs[Z_INT * S + j]
+        ok = estimate_ok(now, stamps[j], x_in, xdot_in, estimate_timeout)
+        p = LAMBDA1 * S + j
+        n, _, _, sigma, l1x, l2z, z, sw, _, _, z_next = law_step(
+            z_int, x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, cs[p], cs[p + S], cs[p + 2 * S],
+            cs[p + 3 * S], tanh_layer, cs[p + 4 * S], cs[p + 5 * S], cs[p + 6 * S],
+            cs[p + 7 * S], cs[p + 8 * S])
+        t = SIGMA * S + j
+        (cs[N_CMD * S + j], cs[t], cs[t + S], cs[t + 2 * S], cs[t + 3 * S], cs[t + 4 * S],
+         cs[Z_INT * S + j]) = select(
+            ok, (n, sigma, l1x, l2z, z, sw, z_next),
+            (0.0, cs[t], cs[t + S], cs[t + 2 * S], cs[t + 3 * S], cs[t + 4 * S], z_int))
 
 
 def compile_lanes(jit: Callable[[Any], Any], func: Any, stride: int, **names: Any) -> Any:
