@@ -280,14 +280,16 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                         if ints[_LF.PUBLISH * LANES + j]:
                             counts[_PUBLISHED, b] += 1
                             estimate_ns[j] = now
-                            held[j, 0], held[j, 1] = -fs[j], -fs[LANES + j]
+                            held[j, 0] = -fs[_LF.X0 * LANES + j]
+                            held[j, 1] = -fs[(_LF.X0 + 1) * LANES + j]
                             held[j, 2] = math.sqrt(fs[_LF.P00 * LANES + j])
             if control_tick:     # every lane's controller at once (lane_steps)
                 for j in range(lanes):
                     if has_estimator:
-                        cs[j], cs[LANES + j], stamps[j] = held[j, 0], held[j, 1], estimate_ns[j]
+                        x_in, xdot_in, stamps[j] = held[j, 0], held[j, 1], estimate_ns[j]
                     else:
-                        cs[j], cs[LANES + j], stamps[j] = x[j] - target, u[j] + current[j], now
+                        x_in, xdot_in, stamps[j] = x[j] - target, u[j] + current[j], now
+                    cs[_LF.X_IN * LANES + j], cs[_LF.XDOT_IN * LANES + j] = x_in, xdot_in
                 _control_lanes(cs, stamps, now, step_dt, setpoint, estimate_timeout, tanh_layer,
                                lanes)
                 for j in range(lanes):
