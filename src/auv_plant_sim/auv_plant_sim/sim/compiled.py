@@ -4,7 +4,9 @@
 The numpy path steps a whole batch one plant tick at a time, a few dozen array operations per
 tick, each a pass over memory. This engine runs a group of :data:`LANES` vehicles' whole runs
 in one compiled loop, their state in a few small arrays that stay in the processor's cache,
-each stage of a tick a loop over the group. It does not restate any rule: it compiles the cores' own
+each stage of a tick a loop over the group (the estimator pipeline of a sonar tick and the
+controller, :mod:`~auv_plant_sim.sim.lane_steps`, and the usual plant step are loops without
+branches that LLVM vectorises). It does not restate any rule: it compiles the cores' own
 scalar functions, the ones the nodes run on Python floats, by loading each function's code
 with its callees replaced by their compiled versions (:func:`jit_rule`):
 
@@ -56,12 +58,12 @@ import numpy as np
 
 from auv_plant_sim.plant import dynamics, thruster as thruster_module
 from auv_plant_sim.plant import sonar as sonar_module
-from auv_plant_sim.sim import tick
+from auv_plant_sim.sim import lane_steps, tick
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
 
-_JIT: dict[str, Any] = dict(nogil=True, cache=False)
+_JIT: dict[str, Any] = dict(nogil=True, cache=False, error_model='numpy')
 
 
 def jit_rule(func: Callable[..., Any], **callees: Any) -> Any:
@@ -126,6 +128,7 @@ _NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
 _OUT_OF_ORDER, _FLOOD = estimator_pipeline.OUT_OF_ORDER, estimator_pipeline.FLOOD
+_LF = lane_steps
 #: Rows of the loop's ``counts``: the filter statuses, then the pipeline's own counts.
 COUNT_NAMES = STATUS_NAMES + ('received', 'processed', 'published', 'foreign',
                               'out_of_order', 'flood')
@@ -169,6 +172,19 @@ _plant_usual = numba.njit(**_JIT)(_plant_usual_py)
 #: per CPU second of 8 lanes, the same as 256 (``benchmarks/bench_fast_default.py``); a
 #: group's per-tick working set (a history row and a dozen states per lane) stays in L1.
 LANES = 128
+# the estimator pipeline of a sonar tick over the lanes (not inlined: vectorised)
+_lane_state = lane_steps.compile_lanes(numba.njit(**_INLINE), lane_steps.lane_state, LANES,
+                                        NEVER_NS=_NEVER)
+_sonar_lanes = lane_steps.compile_lanes(
+    numba.njit(**_JIT), lane_steps.sonar_lanes, LANES, screen=screen, coast=coast,
+    stale_filter=stale_filter, predict_parts=predict_parts, bound_covariance=bound_covariance,
+    filter_update=filter_update, select=_ops['select'], FLOOD_STATUS=_FLOOD,
+    OUT_OF_ORDER_STATUS=_OUT_OF_ORDER)
+_control_state = lane_steps.compile_lanes(numba.njit(**_INLINE), lane_steps.control_state,
+                                           LANES)
+_control_lanes = lane_steps.compile_lanes(
+    numba.njit(**_JIT), lane_steps.control_lanes, LANES, estimate_ok=estimate_ok,
+    law_step=law_step, select=_ops['select'])
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
@@ -183,8 +199,6 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
     # send time, the ping index). The plant phase of the usual tick (one RK4 sub-step for every
     # lane, the lag on in all lanes or in none) is a loop without branches over the lanes.
     nan = math.nan
-    v0, v1, v2 = initial_variance
-    P_init = ((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2))
     # the row of hist_plant of x, xdot, thrust and setpoint (-1: not kept)
     plant_row = np.full(4, -1, dtype=np.int64)
     for i in range(plant_ids.size):
@@ -219,20 +233,12 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         cmd_ns = _NO_COMMAND
         # sonar, estimator pipeline and filter
         last_return = np.full(lanes, nan)
-        last_stamp = np.full(lanes, _NEVER)
-        prev_in_order = np.full(lanes, _NEVER)
-        last_accepted = np.full(lanes, _NEVER)
-        last_valid = np.full(lanes, _NEVER)
-        confirmed = np.zeros(lanes, dtype=np.int64)
-        identical_run = np.zeros(lanes, dtype=np.int64)
-        last_value = np.full(lanes, nan)
-        xs = [(0.0, 0.0, 0.0)] * lanes
-        P = [P_init] * lanes
-        initialized = np.zeros(lanes, dtype=np.bool_)
-        rejects = np.zeros(lanes, dtype=np.int64)
+        fs, ints = _lane_state(lanes, pv[_Q, g0:g0 + lanes], pv[_R, g0:g0 + lanes],
+                               pv[_GATE, g0:g0 + lanes], initial_variance)
         estimate_ns = np.full(lanes, _NO_ESTIMATE)
         # controller
-        z_int = np.zeros(lanes)
+        cs = _control_state(lanes, pv[_L1:_ZLIM + 1, g0:g0 + lanes])
+        stamps = np.empty(lanes, dtype=np.int64)
         last_control = _NEVER
         # the held values a history records: x_est, xdot_est, x_est_std, range_measured,
         # nis, n, sigma, lambda1_x_err, lambda2_z, z, switching
@@ -259,61 +265,40 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                         r = last_return[j]
                     last_return[j] = r
                     held[j, 3] = r
-                    if not has_estimator:
-                        continue
-                    value = float(np.float32(r))
-                    counts[_RECEIVED, b] += 1
-                    (out_of_order, flood, used, interval, dt_f, z, last_stamp[j],
-                     prev_in_order[j], identical_run[j], last_value[j]) = screen(
-                        now, value, min_range32, max_range32, False, last_stamp[j],
-                        prev_in_order[j], identical_run[j], last_value[j], max_rate_hz,
-                        frozen_count, frozen_is_invalid)
-                    if out_of_order:
-                        counts[_C_OUT_OF_ORDER, b] += 1
-                    if flood:
-                        counts[_C_FLOOD, b] += 1
-                    status = _FLOOD if flood else _OUT_OF_ORDER
-                    nis = nan
-                    if used:
-                        if stale_filter(used, z, est_min_range, est_max_range, now,
-                                        last_valid[j], coast_timeout):
-                            initialized[j] = False
-                        xj, Pj = xs[j], P[j]
-                        if initialized[j] and dt_f != 0.0:
-                            xj, Pj = predict_parts(xj, Pj, dt_f, pv[_Q, b])
-                            Pj = bound_covariance(Pj, max_variance)
-                        status, nis, xj, Pj, initialized[j], rejects[j] = filter_update(
-                            xj, Pj, initialized[j], rejects[j], z, est_min_range,
-                            est_max_range, pv[_R, b], pv[_GATE, b], reacquire_count,
-                            initial_variance)
-                        xs[j], P[j] = xj, Pj
-                        counts[status, b] += 1
-                        counts[_PROCESSED, b] += 1
-                    publish, last_accepted[j], last_valid[j], confirmed[j] = coast(
-                        used, status, now, last_accepted[j], last_valid[j], confirmed[j],
-                        coast_timeout, confirm_count)
-                    held[j, 4] = nis
-                    if publish:
-                        counts[_PUBLISHED, b] += 1
-                        estimate_ns[j] = now
-                        held[j, 0], held[j, 1] = -xs[j][0], -xs[j][1]
-                        held[j, 2] = math.sqrt(P[j][0][0])
-            if control_tick:
+                    fs[_LF.VALUE * LANES + j] = float(np.float32(r))
+                if has_estimator:     # every lane's pipeline, then each one's counts
+                    _sonar_lanes(fs, ints, now, min_range32, max_range32, max_rate_hz,
+                                 frozen_count, frozen_is_invalid, est_min_range, est_max_range,
+                                 coast_timeout, confirm_count, max_variance, reacquire_count,
+                                 initial_variance, lanes)
+                    for j in range(lanes):
+                        b = g0 + j
+                        counts[_RECEIVED, b] += 1
+                        counts[_C_OUT_OF_ORDER, b] += ints[_LF.OUT_OF_ORDER * LANES + j]
+                        counts[_C_FLOOD, b] += ints[_LF.FLOOD * LANES + j]
+                        if ints[_LF.USED * LANES + j]:
+                            counts[ints[_LF.STATUS * LANES + j], b] += 1
+                            counts[_PROCESSED, b] += 1
+                        held[j, 4] = fs[_LF.NIS * LANES + j]
+                        if ints[_LF.PUBLISH * LANES + j]:
+                            counts[_PUBLISHED, b] += 1
+                            estimate_ns[j] = now
+                            held[j, 0] = -fs[_LF.X0 * LANES + j]
+                            held[j, 1] = -fs[(_LF.X0 + 1) * LANES + j]
+                            held[j, 2] = math.sqrt(fs[_LF.P00 * LANES + j])
+            if control_tick:     # every lane's controller at once (lane_steps)
                 for j in range(lanes):
-                    b = g0 + j
                     if has_estimator:
-                        x_in, xdot_in, stamp_in = held[j, 0], held[j, 1], estimate_ns[j]
+                        x_in, xdot_in, stamps[j] = held[j, 0], held[j, 1], estimate_ns[j]
                     else:
-                        x_in, xdot_in, stamp_in = x[j] - target, u[j] + current[j], now
-                    if estimate_ok(now, stamp_in, x_in, xdot_in, estimate_timeout):
-                        (n_cmd[j], _, _, held[j, 6], held[j, 7], held[j, 8], held[j, 9],
-                         held[j, 10], _, _, z_int[j]) = law_step(
-                            z_int[j], x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, pv[_L1, b],
-                            pv[_L2, b], pv[_ETA, b], pv[_PHI, b], tanh_layer, pv[_AHAT, b],
-                            pv[_BHAT, b], pv[_CHAT, b], pv[_NMAX, b], pv[_ZLIM, b])
-                    else:
-                        n_cmd[j] = 0.0
-                    held[j, 5] = n_cmd[j]
+                        x_in, xdot_in, stamps[j] = x[j] - target, u[j] + current[j], now
+                    cs[_LF.X_IN * LANES + j], cs[_LF.XDOT_IN * LANES + j] = x_in, xdot_in
+                _control_lanes(cs, stamps, now, step_dt, setpoint, estimate_timeout, tanh_layer,
+                               lanes)
+                for j in range(lanes):
+                    n_cmd[j] = held[j, 5] = cs[_LF.N_CMD * LANES + j]
+                    for i in range(5):
+                        held[j, 6 + i] = cs[(_LF.SIGMA + i) * LANES + j]
             for j in range(lanes):
                 b = g0 + j
                 if row_x >= 0:
@@ -387,7 +372,7 @@ def cache_dir() -> Path | None:
     digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
     for module in (sys.modules[__name__], dynamics, thruster_module, sonar_module,
                    estimator_pipeline, range_estimator, controller_pipeline, sliding_mode,
-                   screening, batch_ops, tick):
+                   screening, batch_ops, tick, lane_steps):
         digest.update(Path(cast(str, module.__file__)).read_bytes())
     path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
     try:
