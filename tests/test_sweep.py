@@ -436,6 +436,34 @@ def _files(out: Path) -> dict[str, tuple[int, int]]:
             for p in (out / 'chunks').glob('chunk_*.parquet')}
 
 
+
+
+def _descendants(pid: int) -> list[int]:
+    # every process below pid (from /proc's parent links; Linux)
+    parents: dict[int, list[int]] = {}
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except OSError:
+            continue
+        parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        for child in parents.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    # running (a zombie has exited: only its parent has not reaped it yet)
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != 'Z'
+
+
 @pytest.mark.process
 def test_resume_after_kill_computes_no_run_twice_and_gives_the_same_tables(tmp_path, spawn):
     argv = ['sweep', '--grid', 'plant.tau=0,0.4,0.8,1.2', '--grid', 'controller.eta=0.3,0.6',
@@ -447,8 +475,16 @@ def test_resume_after_kill_computes_no_run_twice_and_gives_the_same_tables(tmp_p
         assert proc.poll() is None, proc.stderr_text()
         assert time.monotonic() < deadline, 'no chunk written'
         time.sleep(0.02)
+    pool = _descendants(proc.pid)     # the fork server, its pool processes, the tracker
+    assert pool, 'the sweep runs no pool'
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+    # nothing of the killed sweep lives on (sweep.lifetime): within a bounded wait every
+    # process it started has exited
+    deadline = time.monotonic() + 30
+    while (alive := [p for p in pool if _alive(p)]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not alive, f'processes of the killed sweep still run: {alive}'
     done = _files(killed)
     assert 3 <= len(done) < 16 and not (killed / 'runs.parquet').exists()
     assert cli.main([*argv, '--out', str(killed), '--resume']) == 0

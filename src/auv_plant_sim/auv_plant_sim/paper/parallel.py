@@ -73,8 +73,11 @@ class TaskPool:
         if self.jobs > 1:
             from concurrent.futures import ProcessPoolExecutor
             from auv_plant_sim.sweep.engines import pool_context
+            from auv_plant_sim.sweep.lifetime import exit_with_parent
+            # its processes end with the fork server, which ends with this process
             self._executor = ProcessPoolExecutor(max_workers=self.jobs,
-                                                 mp_context=pool_context())
+                                                 mp_context=pool_context(),
+                                                 initializer=exit_with_parent)
 
     def submit(self, fn: Callable[..., R], *args: Any, **kwargs: Any) -> Task[R]:
         """Queue ``fn(*args, **kwargs)`` (a module-level function, picklable arguments); pool

@@ -9,12 +9,14 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
+import os
 import signal
 import sys
 import threading
 from typing import Any, Callable, Iterable, Iterator
 
 from auv_msgs_util.errors import UserError
+from auv_plant_sim.sweep.lifetime import PARENT_ENV, exit_with_parent
 from auv_plant_sim.sweep.memory import batch_malloc
 
 #: Bound on each step of a LocalCluster's shutdown [s] (closing workers, scheduler, client).
@@ -131,6 +133,7 @@ POOL_BATCH_MALLOC = False
 
 def _pool_init(queue: Any) -> None:
     global _POOL_QUEUE, POOL_BATCH_MALLOC
+    exit_with_parent()          # ends with the fork server (a killed sweep leaves nothing)
     _POOL_QUEUE = queue
     POOL_BATCH_MALLOC = batch_malloc()
 
@@ -304,7 +307,14 @@ def pool_context() -> Any:
     ctx = multiprocessing.get_context('forkserver')
     ctx.set_forkserver_preload([WARM_MODULE])
     from multiprocessing import forkserver
-    forkserver.ensure_running()
+    # the server ends with this process (lifetime.exit_with_parent), when the thread that
+    # starts it lives as long: the main thread
+    if threading.current_thread() is threading.main_thread():
+        os.environ[PARENT_ENV] = str(os.getpid())
+    try:
+        forkserver.ensure_running()
+    finally:
+        os.environ.pop(PARENT_ENV, None)
     return ctx
 
 

@@ -4,7 +4,8 @@ a process that has them (instead of each importing numba and loading the loop fr
 disk cache itself, about a second per process).
 
 The import runs one 1-vehicle, one-tick simulation of ``paper_step``. Nothing of it is kept:
-a pool process's results are functions of its chunk's arguments alone.
+a pool process's results are functions of its chunk's arguments alone. First, the server asks
+to be killed when the command that started it exits (:mod:`.lifetime`).
 
 The server's start-up is on every sweep's critical path (no chunk starts before it), so it
 loads only what the loop needs:
@@ -24,8 +25,15 @@ loads only what the loop needs:
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 from typing import Any, Iterator
+
+from auv_plant_sim.sweep.lifetime import PARENT_ENV, exit_with_parent
+
+# in the fork server: end with the command that started it (a killed sweep leaves no server)
+if (_parent := os.environ.pop(PARENT_ENV, '')).isdigit():
+    exit_with_parent(int(_parent))
 
 #: The module numba imports to check for a BLAS (``numba.np.linalg.ensure_blas``).
 BLAS_CHECK_MODULE = 'scipy.linalg.cython_blas'
