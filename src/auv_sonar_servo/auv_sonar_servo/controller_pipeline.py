@@ -117,6 +117,12 @@ class ControllerPipeline:
         self.last_control_ns: int | None = None
         self.history = CommandHistory()     # the commands sent (latency predictor)
 
+    @property
+    def estimate_age_limit_s(self) -> float:
+        """Estimate age [s] beyond which the failsafe holds: ``estimate_timeout_s``, plus the
+        law's ``latency_horizon_s`` that the latency predictor bridges."""
+        return self.estimate_timeout_s + self.controller.params.latency_horizon_s
+
     def control_dt(self, now_ns: int) -> float:
         """Step length of a cycle at ``now_ns`` [s], and remember the cycle."""
         dt = (self.period_s if self.last_control_ns is None else
@@ -137,9 +143,8 @@ class ControllerPipeline:
         setpoint : float or array
             Commanded position [m].
         """
-        horizon = self.controller.params.latency_horizon_s
-        if horizon > 0.0:
-            keep = horizon + self.estimate_timeout_s
+        if self.controller.params.latency_horizon_s > 0.0:
+            keep = self.estimate_age_limit_s
             ok = estimate_ok(now_ns, estimate_ns, x, xdot, keep)
             p = self.controller.params
             since = np.maximum(estimate_ns, now_ns - int(keep * 1e9))

@@ -377,8 +377,7 @@ class SlidingModeControllerNode(LifecycleNode):
 
     def _failsafe_reason(self, now_ns: int) -> str | None:
         stamp_ns, x, xdot = self.estimate or (None, math.nan, math.nan)
-        timeout = (self.pipeline.estimate_timeout_s
-                   + self.pipeline.controller.params.latency_horizon_s)
+        timeout = self.pipeline.estimate_age_limit_s
         reason = failsafe_reason(now_ns, stamp_ns, x, xdot, timeout)
         why = withheld_why(self.withheld, now_ns, timeout) if reason is not None else ''
         return reason if not why else f'{reason}; {why}'
