@@ -58,6 +58,7 @@ import numpy as np
 
 from auv_plant_sim.plant import dynamics, thruster as thruster_module
 from auv_plant_sim.plant import sonar as sonar_module
+from auv_plant_sim.plant.sonar_latency import has_latency
 from auv_plant_sim.sim import lane_steps, tick
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
@@ -123,7 +124,8 @@ VEHICLE_PARAMS = ('alpha', 'beta', 'current', 'tau', 'plant_max_speed', 'speed_f
                   'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit'
                   ) + dynamics.THRUSTER_ROWS    # _TM: the first (th[0] .. th[7], special)
 (_ALPHA, _BETA, _CURRENT, _TAU, _PLANT_NMAX, _FLOOR, _DECAY_HALF, _DECAY_FULL, _Q, _R, _GATE,
- _L1, _L2, _ETA, _PHI, _AHAT, _BHAT, _CHAT, _NMAX, _ZLIM, _TM) = range(21)
+ _L1, _L2, _ETA, _PHI, _AHAT, _BHAT, _CHAT, _NMAX, _ZLIM, _TM) = range(
+    len(VEHICLE_PARAMS) - len(dynamics.THRUSTER_ROWS) + 1)
 _NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
@@ -413,7 +415,7 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
         (s.dropout_probability > 0.0, 'random sonar dropouts'),
         (s.bad_value_probability > 0.0, 'bad sonar values'),
         (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
-        (s.latency > 0.0 or s.latency_jitter > 0.0, 'sonar latency'),
+        (has_latency(s), 'sonar latency'),
         (c.latency_horizon_s > 0.0, 'the latency predictor'),
         (bool(np.any(np.asarray(c.setpoint_rate_limit) > 0.0)), 'a setpoint rate limit'),
         (bool(c.beyond_paper), 'the beyond-the-paper controller features'),
