@@ -47,17 +47,18 @@ def decode_range(data: bytes) -> tuple[float, float, float, float]:
     return t, r, rmin, rmax
 
 
-def decode_range_return(data: bytes) -> tuple[int, float, float, float, str, int]:
-    """(stamp [ns], range, min_range, max_range [m], frame_id, radiation_type) of a CDR
-    sensor_msgs/msg/Range: every field the range estimator's screening and validity use."""
+def decode_range_return(data: bytes) -> tuple[int, float, float, float, str, int, float]:
+    """(stamp [ns], range, min_range, max_range [m], frame_id, radiation_type, variance
+    [m^2]) of a CDR sensor_msgs/msg/Range: every field the range estimator's screening,
+    validity and signal-quality rules use (the order of its ``SonarReturn``)."""
     _t, p = _header(data)
     sec, nsec = _II.unpack_from(data, 4)
     (n,) = _U4.unpack_from(data, 12)
     frame_id = bytes(data[16:16 + max(n - 1, 0)]).decode('utf-8', errors='replace')
     kind = data[4 + p]
     p = _align(p + 1, 4)
-    _fov, rmin, rmax, r, _var = _RANGE_TAIL.unpack_from(data, p + 4)
-    return sec * 1_000_000_000 + nsec, r, rmin, rmax, frame_id, kind
+    _fov, rmin, rmax, r, var = _RANGE_TAIL.unpack_from(data, p + 4)
+    return sec * 1_000_000_000 + nsec, r, rmin, rmax, frame_id, kind, var
 
 
 def decode_range_variance(data: bytes) -> tuple[float, float, float]:

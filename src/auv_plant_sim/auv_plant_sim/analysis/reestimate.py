@@ -204,7 +204,7 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from auv_msgs_util.cdr import decode_range_return, decode_range_variance
+    from auv_msgs_util.cdr import decode_range_return
     from auv_plant_sim.analysis.metrics import compute_metrics
     from auv_plant_sim.analysis.series import load_series
     from auv_sonar_servo.estimator_pipeline import (SCREENED_NAMES, EstimatorPipeline,
@@ -258,12 +258,12 @@ def reestimate(bag: str, out: str, values: dict[str, Any], *, overwrite: bool = 
             if m.topic != sonar_topic:
                 continue
             try:
-                stamp_ns, z, rmin, rmax, sonar_frame, kind = decode_range_return(m.data)
+                stamp_ns, z, rmin, rmax, sonar_frame, kind, var = decode_range_return(m.data)
             except Exception:
                 raise ReestimateError(f'{bag}: a {sonar_topic} message does not decode') \
                     from None
             sec, nsec = divmod(stamp_ns, 10**9)
-            variance = decode_range_variance(m.data)[2] if est.params.uses_variance else 0.0
+            variance = var if est.params.uses_variance else 0.0
             step = pipe.step(SonarReturn(stamp_ns, z, rmin, rmax, sonar_frame, kind, variance))
             if step.publish:
                 odom.header.stamp.sec, odom.header.stamp.nanosec = sec, nsec
