@@ -211,7 +211,10 @@ def test_run_next_to_the_standalone_nodes(tmp_path, spawn):
                              tmp_path / 'private')
         assert private['ros_domain_id'] != int(env['ROS_DOMAIN_ID'])
         assert _trajectory_metrics(private) == _trajectory_metrics(reference)
-        visible = _start_run(spawn, tmp_path / 'visible', '--visible', env=env)
+        # the discovery wait ends at the first foreign publisher found; a long one keeps a
+        # loaded machine's slow discovery from letting the run start among them
+        visible = _start_run(spawn, tmp_path / 'visible', '--visible', '--discovery-wait', '60',
+                             env=env)
         stdout, stderr = visible.communicate(timeout=600)
         for p in nodes:
             assert p.poll() is None, p.stderr_text(2000)
@@ -255,7 +258,9 @@ def test_stalled_graph_is_one_line_error_with_the_bag_finalised(tmp_path, monkey
 @pytest.mark.graph
 @pytest.mark.parametrize('argv, field', [
     (['--domain', '233'], '--domain'), (['--domain', 'zero'], '--domain'),
-    (['--stall-timeout', '0'], '--stall-timeout')])
+    (['--stall-timeout', '0'], '--stall-timeout'),
+    (['--discovery-wait', '-1'], '--discovery-wait'),
+    (['--discovery-wait', 'inf'], '--discovery-wait')])
 def test_bad_isolation_arguments_are_one_line_errors(argv, field, tmp_path, capfd):
     from auv_plant_sim import cli
     assert cli.main(['run', '--out', str(tmp_path), *argv]) == 2

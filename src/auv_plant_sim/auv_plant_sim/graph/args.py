@@ -14,7 +14,8 @@ from auv_msgs_util.foxglove_channels import DEFAULT_MAX_RATE_HZ
 from auv_msgs_util.ros_domain import MAX_DOMAIN_ID
 from auv_plant_sim.scenario.files import available_scenarios
 
-__all__ = ['DEFAULT_SCENARIO', 'GRAPH_FAILURE_EXIT', 'STALL_TIMEOUT_S', 'add_arguments']
+__all__ = ['DEFAULT_SCENARIO', 'DISCOVERY_WAIT_S', 'GRAPH_FAILURE_EXIT', 'STALL_TIMEOUT_S',
+           'add_arguments']
 
 DEFAULT_SCENARIO = 'paper_step'
 #: Exit status of ``auv-servo run`` when the graph stalls or meets a foreign publisher.
@@ -22,6 +23,9 @@ GRAPH_FAILURE_EXIT = 3
 #: Wall seconds the graph may wait for a message before the run fails as stalled
 #: (:class:`auv_plant_sim.graph.graph.Graph`, ``--stall-timeout``).
 STALL_TIMEOUT_S = 5.0
+#: Wall seconds a run on a shared domain looks for foreign publishers before its first step
+#: (``--discovery-wait``); it stops at the first one found.
+DISCOVERY_WAIT_S = 2.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +56,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             'private domain no other process uses, localhost discovery)')
     where.add_argument('--domain', default=None, metavar='N',
                        help=f'run on ROS domain N (0..{MAX_DOMAIN_ID}), visible like --visible')
+    parser.add_argument('--discovery-wait', type=float, default=DISCOVERY_WAIT_S, metavar='S',
+                        help='with --visible or --domain: wall seconds to look for foreign '
+                             "publishers of the graph's topics before the first step (default "
+                             f'{DISCOVERY_WAIT_S:g}; raise it on a loaded machine or a network '
+                             'where discovery is slow; the run keeps checking every simulated '
+                             'second)')
     parser.add_argument('--vehicles', type=int, default=None, metavar='N',
                         help="N vehicles in namespaces /auv1 ... /auvN in one graph on one "
                              "/clock, vehicle i with seed + i - 1 (default: the scenario's "

@@ -28,8 +28,8 @@ from auv_msgs_util.stop_signals import EXIT_INCOMPLETE, StopSignals
 from auv_plant_sim.scenario.model import load_scenario
 from auv_plant_sim.graph.fleet import fleet_size, vehicle_scenarios
 from auv_plant_sim.graph.graph import GraphError
-from auv_plant_sim.graph.args import (DEFAULT_SCENARIO, GRAPH_FAILURE_EXIT, STALL_TIMEOUT_S,
-                                      add_arguments)
+from auv_plant_sim.graph.args import (DEFAULT_SCENARIO, DISCOVERY_WAIT_S, GRAPH_FAILURE_EXIT,
+                                      STALL_TIMEOUT_S, add_arguments)
 from auv_plant_sim.graph.run import RunResult, run_scenario
 from auv_sonar_servo.return_counts import describe_counts
 
@@ -132,6 +132,10 @@ def run(args: argparse.Namespace) -> int:
     if not (stall_timeout > 0 and math.isfinite(stall_timeout)):
         raise UserError(f'--stall-timeout = {stall_timeout} is not allowed: must be > 0 '
                          '(s)')
+    discovery_wait = getattr(args, 'discovery_wait', DISCOVERY_WAIT_S)
+    if not (discovery_wait >= 0 and math.isfinite(discovery_wait)):
+        raise UserError(f'--discovery-wait = {discovery_wait} is not allowed: must be >= 0 '
+                        '(s)')
     bag = check_out(args.out, record=not args.no_record, overwrite=args.overwrite)
     visible = getattr(args, 'visible', False) or getattr(args, 'domain', None) is not None
     try:
@@ -163,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
                                   progress=progress if sys.stderr.isatty() else None,
                                   should_stop=stop, stop_reason=lambda: stop.name,
                                   domain_id=domain, stall_timeout_s=stall_timeout,
+                                  discovery_wait_s=discovery_wait,
                                   shared_domain=visible, vehicles=n_vehicles,
                                   foxglove=foxglove)
         except BagError as exc:   # the bag cannot even be started (e.g. disk already full)

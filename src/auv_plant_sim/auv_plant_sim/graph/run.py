@@ -27,11 +27,11 @@ from auv_plant_sim.metrics.schema import schema_metrics
 from auv_plant_sim.metrics.step import setpoint_changes
 from auv_plant_sim.scenario.model import Scenario
 from auv_plant_sim.metrics.run import scenario_metrics
+from auv_plant_sim.graph.args import DISCOVERY_WAIT_S
 from auv_plant_sim.graph.graph import STALL_TIMEOUT_S, Graph, Vehicle
 
 __all__ = ['DISCOVERY_WAIT_S', 'RunResult', 'run_scenario', 'vehicle_metrics']
 
-DISCOVERY_WAIT_S = 2.0  # shared domain: wall seconds to discover foreign publishers first
 
 
 @dataclass
@@ -59,6 +59,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
                  stop_reason: Callable[[], str | None] | None = None,
                  domain_id: int | None = None, shared_domain: bool = False,
                  stall_timeout_s: float = STALL_TIMEOUT_S,
+                 discovery_wait_s: float = DISCOVERY_WAIT_S,
                  vehicles: int | None = None,
                  foxglove: tuple[str, int] | tuple[str, int, float] | None = None
                  ) -> RunResult:
@@ -74,8 +75,9 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
 
     ``domain_id`` is the ROS domain of the context created here (``ROS_DOMAIN_ID`` when None;
     ignored with ``context``). The graph checks for foreign publishers on its topics before it
-    returns; on a ``shared_domain`` also for :data:`DISCOVERY_WAIT_S` [s, wall] before the first
-    step and every simulated second. Raises GraphError (ForeignPublisherError) when the graph
+    returns; on a ``shared_domain`` also for ``discovery_wait_s`` [s, wall] before the first
+    step (:data:`DISCOVERY_WAIT_S` by default; it ends at the first foreign publisher found)
+    and every simulated second. Raises GraphError (ForeignPublisherError) when the graph
     stalls for ``stall_timeout_s`` [s, wall] or meets a foreign publisher; the bag is closed
     with everything recorded up to then.
 
@@ -135,7 +137,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
     wall0 = time.perf_counter()
     try:
         if shared_domain:
-            graph.watch_for_foreign(DISCOVERY_WAIT_S)
+            graph.watch_for_foreign(discovery_wait_s)
             wall0 = time.perf_counter()
         if not realtime:
             plant.publish_clock_now()
