@@ -22,6 +22,7 @@ from auv_plant_sim.scenario.model import load_scenario
 from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.analysis.reestimate import reestimate
 from auv_plant_sim.graph.run import run_scenario
+from auv_sonar_servo.range_estimator import FAULT_COUNT_NAMES
 from scenario_helpers import estimator_node_values
 
 KEYS = ('accepted', 'rejected', 'invalid', 'reacquired', 'out_of_order', 'published')
@@ -60,6 +61,13 @@ def test_graph_simulation_and_reestimate_agree(context, tmp_path, name):
         assert core_counts['out_of_order'] > 50          # the fault really is exercised
     if name == 'bad_ranges':
         assert core_counts['invalid'] > 50
+    # the signal-quality and multipath rules' counts in metrics.json (0 while they are off)
+    faults = {k: int(core.counts.get(k, 0)) for k in FAULT_COUNT_NAMES}
+    assert graph.metrics['estimator_faults'] == faults
+    if name == 'sonar_multipath':
+        assert faults['multipath_suspected'] > 0
+    if name == 'sonar_quality':
+        assert faults['low_quality'] > 0
 
     # estimates: the graph's recording, its re-estimation and the simulation, by stamp
     assert len(again) == re_counts['published']

@@ -71,8 +71,8 @@ from auv_sonar_servo.estimator_pipeline import (FILTER_FIELDS, SCREENED_NAMES,
                                                 ScreeningParams, SonarReturn,
                                                 diagnostic_report,
                                                 estimator_params, screening_params)
-from auv_sonar_servo.range_estimator import (INITIALIZED, REACQUIRED, RangeEstimator,
-                                             RangeEstimatorParams)
+from auv_sonar_servo.range_estimator import (FAULT_COUNT_NAMES, INITIALIZED, REACQUIRED,
+                                             RangeEstimator, RangeEstimatorParams)
 from auv_sonar_servo.return_counts import RETURN_STATUS_TOPIC, STATUS_FIELDS, ReturnTally
 from auv_sonar_servo.screening import PARAMETER, ScreeningExplainer
 
@@ -226,6 +226,15 @@ class RangeEstimatorNode(LifecycleNode):
         """Returns dropped before the filter, by reason
         (``estimator_pipeline.SCREENED_NAMES``: foreign, out_of_order, flood)."""
         return {k: int(self.pipeline.counts[k]) for k in SCREENED_NAMES}
+
+    @property
+    def faults(self) -> dict[str, int]:
+        """Returns the signal-quality and multipath rules acted on
+        (``range_estimator.FAULT_COUNT_NAMES``: ``low_quality``, returns dropped above
+        ``max_return_variance``; ``multipath_suspected``, re-acquires refused); 0 while those
+        rules are off."""
+        counts = self.pipeline.estimator.fault_counts
+        return {k: int(counts[k]) for k in FAULT_COUNT_NAMES}
 
     @property
     def return_counts(self) -> dict[str, int]:

@@ -54,6 +54,11 @@ def _print_metrics(metrics: dict[str, Any]) -> None:
             ('sonar accepted/rejected/invalid',
              describe_counts(metrics['estimator_counts'], 'returns the estimator took in')),
             ('failsafe cycles', str(metrics['failsafe_cycles']))]
+    faults = metrics.get('estimator_faults') or {}
+    if any(faults.values()):
+        rows.insert(-1, ('sonar faults acted on',
+                         f"low quality {faults['low_quality']} dropped, multipath "
+                         f"{faults['multipath_suspected']} re-acquires refused"))
     if 'ros_domain_id' in metrics:
         rows.append(('ROS domain', f"{metrics['ros_domain_id']} "
                                    f"({metrics.get('isolation', 'given')})"))

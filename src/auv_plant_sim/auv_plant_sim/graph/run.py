@@ -216,5 +216,6 @@ def vehicle_metrics(vehicle: Vehicle, t: np.ndarray, x: np.ndarray, n: np.ndarra
         # the statuses the node emitted, one per return (auv_sonar_servo.return_counts)
         estimator_counts=vehicle.estimator.return_counts,
         failsafe_cycles=vehicle.controller.failsafe_cycles,
-        estimator_screened=vehicle.estimator.screened)
+        estimator_screened=vehicle.estimator.screened,
+        estimator_faults=vehicle.estimator.faults)
 

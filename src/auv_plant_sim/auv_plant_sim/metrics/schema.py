@@ -148,6 +148,9 @@ QUANTITIES: tuple[Quantity, ...] = (
     Quantity('failsafe_cycles', '', 'int', 'control cycles in failsafe', ('run', 'analyze')),
     Quantity('estimator_screened', '', 'dict', 'returns dropped before the filter, by reason',
              ('run',)),
+    Quantity('estimator_faults', '', 'dict', 'returns the signal-quality and multipath rules '
+             'acted on: low_quality (dropped above max_return_variance), multipath_suspected '
+             '(re-acquires refused)', ('run',)),
     Quantity('estimator', '', 'dict', 'estimate against truth: samples compared and velocity '
              'RMSE (the position errors: estimate_rmse_m, estimate_max_abs_error_m)',
              ('analyze',)),
