@@ -13,7 +13,10 @@ tree is a checkout of the previous revision with its own ``.venv`` (e.g. the wor
 * where a sweep's time goes (this tree, a fresh process): importing the sweep, loading the
   compiled loop, simulating and the metrics of one chunk of the sweep's plan, the chunk's
   table, the points table and the Parquet files of the whole sweep, each in wall and CPU
-  time (vehicle-steps per CPU second of the simulation and of the metrics); a pool's
+  time (vehicle-steps per CPU second of the simulation and of the metrics); the engine's
+  floor for the sweep, what no scheduling or metrics work can beat: the fork server's
+  start-up plus the closed loop alone (the same chunk with no history kept) shared by the
+  processes; a pool's
   start-up to its first task, ``spawn`` against the warm ``forkserver``
   (:mod:`auv_plant_sim.sweep.warm`), and the fork server's own start-up with the part of it
   that is numba's import;
@@ -159,14 +162,25 @@ def _breakdown(seeds: int) -> dict[str, Any]:
         t8 = mark()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    # the same chunk with no history kept: the closed loop alone (the engine's floor)
+    kept = runner.METRIC_HISTORIES
+    runner.METRIC_HISTORIES = ()      # type: ignore[assignment]
+    try:
+        bare0 = time.process_time()
+        runner.simulate_chunk(base, spec.fields, args[2], args[4])
+        bare_cpu = time.process_time() - bare0
+    finally:
+        runner.METRIC_HISTORIES = kept    # type: ignore[assignment]
     steps = int(round(base.duration_s * base.plant_rate_hz)) * c.runs
     names = ('import', 'load_compiled', 'plan', 'simulate', 'metrics', 'chunk_table')
     cpu = {f'{n}_cpu_s': marks[i + 1][1] - marks[i][1] for i, n in enumerate(names)}
     cpu['sweep_tables_cpu_s'] = marks[8][1] - marks[7][1]
     cpu['simulate_vehicle_steps_per_cpu_s'] = steps / cpu['simulate_cpu_s']
     cpu['metrics_vehicle_steps_per_cpu_s'] = steps / cpu['metrics_cpu_s']
+    cpu['bare_loop_vehicle_steps_per_cpu_s'] = steps / bare_cpu
     return dict(**cpu, import_s=t1 - t0, load_compiled_s=t2 - t1, plan_s=t3 - t2,
                 chunk_runs=c.runs, chunks=len(chunks), jobs=jobs, simulate_s=t4 - t3,
+                run_steps=int(round(base.duration_s * base.plant_rate_hz)),
                 simulate_vehicle_steps_per_s=steps / (t4 - t3), metrics_s=t5 - t4,
                 chunk_table_s=t6 - t5, sweep_tables_s=t8 - t7,
                 sweep_table_runs=runs.num_rows)
@@ -312,6 +326,9 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
                                             if cur.get(k) != bas.get(k))
     b = breakdown
     steps = b['simulate_vehicle_steps_per_s']
+    # the sweep's vehicle-steps over (start-up + its share of the bare loop per process)
+    total = float(seeds * len(PHI.split(',')) * b['run_steps'])
+    floor = total / (warm['cpu_s'] + total / (b['jobs'] * b['bare_loop_vehicle_steps_per_cpu_s']))
     lines += ['', f"where one sweep process's time goes (this tree; the largest chunk of "
               f"{b['chunks']}, {b['chunk_runs']} runs, {b['jobs']} processes):",
               f"import {b['import_s']:.2f} s, load the compiled loop {b['load_compiled_s']:.2f} "
@@ -328,6 +345,10 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f"{warm['cpu_s']:.2f} s CPU, {warm['wall_s']:.2f} s wall (numba's registries "
               f"{'not loaded' if warm['lean'] else 'loaded'}); of it importing numba "
               f"{imports['numba_cpu_s']:.2f} s CPU",
+              f"the engine's floor for this sweep: the fork server's start-up, then the closed "
+              f"loop alone (no history kept, {b['bare_loop_vehicle_steps_per_cpu_s']:.3g} "
+              f"vehicle-steps per CPU s) on {b['jobs']} processes, no metrics, tables or "
+              f"scheduling: {floor:.3g} vehicle-steps/s",
               f"2-process pool to both processes holding the compiled loop: spawn "
               f"{pools['spawn']['start_s']:.2f} s, warm forkserver "
               f"{pools['forkserver']['start_s']:.2f} s",
@@ -335,7 +356,7 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f'reproduce summary.json (without timings) equal to the base: {same_summary} '
               '(a list: the sections that differ)']
     return dict(sweeps=sweeps, reproduce=repro, breakdown=breakdown, pools=pools, warm=warm,
-                imports=imports,
+                imports=imports, floor_vehicle_steps_per_s=floor,
                 figures=fig, identical_tables=same_tables, identical_summary=same_summary,
                 load_average=[load0, load1], table='\n'.join(lines))
 
