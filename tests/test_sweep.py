@@ -628,5 +628,49 @@ def test_the_command_runs_on_every_usable_core_by_default_and_jobs_1_opts_out(tm
         out = tmp_path / f'sweep{len(argv)}{workers}'
         assert cli.main(['sweep', '--out', str(out), *TINY, *argv]) == 0
         summary = json.loads((out / 'summary.json').read_text())
-        assert summary['engine'] == {'kind': 'in-process', 'workers': workers}
+        assert {k: summary['engine'][k] for k in ('kind', 'workers')} == {
+            'kind': 'in-process', 'workers': workers}
         assert summary['plan_parallel'] == workers
+
+
+@pytest.mark.pure
+def test_engine_for_names_the_engine_and_why_not_compiled():
+    from auv_plant_sim.sim.engine import AUTO_COMPILED_VEHICLES, engine_for
+    step, late = load_scenario('paper_step'), load_scenario('sonar_latency')
+    n = AUTO_COMPILED_VEHICLES
+    assert engine_for(step, (n,), ('x',)) == ('compiled', None)
+    assert engine_for(step, (n - 1,), ('x',)) == (
+        'numpy', f'a batch of {n - 1} vehicles (< {n}) is not worth compiling')
+    assert engine_for(step, (n,), True) == (
+        'numpy', 'the compiled engine does not run full histories (record=True)')
+    assert engine_for(late, (n,), ('x',)) == (
+        'numpy', 'the compiled engine does not run sonar latency, the latency predictor')
+    assert engine_for(late, (n,), ('x',), engine='numpy') == ('numpy', None)
+    with pytest.raises(ValueError, match="engine = 'fast' is not allowed"):
+        engine_for(step, (n,), ('x',), engine='fast')
+
+
+@pytest.mark.pure
+def test_a_sweep_says_which_engine_ran_it_and_why_the_slower_one(tmp_path, capsys):
+    # 2 latencies x 40 seeds, --jobs 1: one chunk per latency (a field the batch cannot
+    # vary), 40 runs each, both on the numpy engine for the latency; the paper's step of
+    # 2 x 40 runs in one 80-run chunk: the compiled engine
+    late = ['sweep', '--scenario', 'sonar_latency', '--grid', 'sonar.latency=0,0.8',
+            '--seeds', '40', '--duration', '6', '--window', '2', '--jobs', '1']
+    assert cli.main([*late, '--out', str(tmp_path / 'late')]) == 0
+    out, err = capsys.readouterr()
+    sim = json.loads((tmp_path / 'late' / 'summary.json').read_text())['engine']['simulation']
+    assert sim['runs'] == {'compiled': 0, 'numpy': 80} and sim['unsupported'] == 80
+    assert sim['numpy_because'] == [
+        'the compiled engine does not run sonar latency, the latency predictor']
+    assert ('auv-servo sweep: 80 of 80 runs on the numpy simulation engine (slower): the '
+            'compiled engine does not run sonar latency, the latency predictor') in err
+    assert ' on in-process (numpy engine) in ' in out
+    step = ['sweep', '--scenario', 'paper_step', '--grid', 'controller.phi=0.2,0.4',
+            '--seeds', '40', '--duration', '30', '--jobs', '1']
+    assert cli.main([*step, '--out', str(tmp_path / 'step')]) == 0
+    out, err = capsys.readouterr()
+    sim = json.loads((tmp_path / 'step' / 'summary.json').read_text())['engine']['simulation']
+    assert sim == {'runs': {'compiled': 80, 'numpy': 0}, 'numpy_because': None,
+                   'unsupported': 0}
+    assert 'numpy simulation engine' not in err and ' (compiled engine) in ' in out

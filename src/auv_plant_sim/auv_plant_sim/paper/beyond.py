@@ -25,6 +25,7 @@ from auv_plant_sim.sim.result import SimulationResult
 from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.paper.cases import FT, KF_FAST_Q, paper_filter, paper_scenario
 from auv_plant_sim.paper.parallel import Task, TaskPool
+from auv_plant_sim.sim import support
 
 #: Length of every beyond-the-paper run [s].
 WINDOW_S = 120.0
@@ -126,9 +127,8 @@ OBSERVER_RECORD = ('x', 'xdot', 'd_hat')
 
 def numpy_reason(scenario: Scenario, record: tuple[str, ...] = ENSEMBLE_RECORD) -> str | None:
     """Why :func:`run` takes the numpy path for ``scenario`` (the feature
-    :func:`~auv_plant_sim.sim.compiled.unsupported` names), None when it compiles it."""
-    from auv_plant_sim.sim import compiled   # imports numba: only when a run is planned
-    return compiled.unsupported(scenario, record)
+    :func:`~auv_plant_sim.sim.support.unsupported` names), None when it compiles it."""
+    return support.unsupported(scenario, record)
 
 
 def run(scenario: Scenario, batch_shape: tuple[int, ...] = (),

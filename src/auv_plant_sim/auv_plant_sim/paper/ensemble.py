@@ -25,6 +25,7 @@ from auv_plant_sim.scenario.overrides import apply_overrides
 # seeds per noisy case and window [s]: shown by auv-servo reproduce --help
 from auv_plant_sim.paper.args import ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S
 from auv_plant_sim.sweep.runner import METRIC_HISTORIES, run_metrics
+from auv_plant_sim.sim import support
 
 __all__ = ['FT', 'ENSEMBLE_SEEDS', 'ENSEMBLE_WINDOW_S', 'LATE_WINDOW_S', 'NO_CLAMP_M_S',
            'BATCH_BYTES', 'POINT_FIELDS', 'Ens', 'is_noisy', 'run_seed_metrics', 'run_ensemble']
@@ -69,8 +70,7 @@ RECORD = METRIC_HISTORIES
 def _engine(sc: Scenario) -> str:
     """The compiled loop for a batch it runs (the same results as the numpy path, bit for bit,
     at any batch size), else the numpy path."""
-    from auv_plant_sim.sim import compiled   # imports numba: only when an ensemble runs
-    return 'compiled' if compiled.unsupported(sc, RECORD) is None else 'numpy'
+    return 'compiled' if support.unsupported(sc, RECORD) is None else 'numpy'
 
 
 def batch_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,

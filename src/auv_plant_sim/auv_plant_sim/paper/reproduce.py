@@ -29,6 +29,7 @@ from auv_plant_sim.paper.judge import judge
 from auv_plant_sim.paper.parallel import TaskPool, resolve_jobs
 from auv_plant_sim.paper.args import (ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, ROBUST_SEEDS,
                                       ROBUST_WINDOW_S)
+from auv_plant_sim.sim import support
 
 
 def full_run(sc: Scenario) -> SimulationResult:
@@ -36,9 +37,8 @@ def full_run(sc: Scenario) -> SimulationResult:
     through the compiled loop when it runs ``sc`` (its histories kept at their update rates
     and expanded, :meth:`~auv_plant_sim.sim.result.SimulationResult.history`), else the
     numpy path (:func:`~auv_plant_sim.paper.cases.run_case`'s run, several times faster)."""
-    from auv_plant_sim.sim import compiled   # imports numba: only for a run
-    names = compiled.HISTORIES + ('d_hat', 'tau_estimate')
-    if compiled.unsupported(sc, names) is not None:
+    names = support.HISTORIES + ('d_hat', 'tau_estimate')
+    if support.unsupported(sc, names) is not None:
         return simulate(sc)
     res = simulate(sc, record=names, engine='compiled')
     expanded: dict[str, Any] = {k: res.history(k) for k in res.every}

@@ -32,11 +32,12 @@ What the loop itself decides is only the order of a tick, which is
 controller, record, plant step. The sonar noise is drawn before the run from the same seeded
 generators, in the same order (:func:`draw_noise`).
 
-Scope: what :func:`unsupported` does not name. Random sonar faults (spikes, random dropouts,
-bad values, stamp disorder), events, the beyond-the-paper controller features, a setpoint
-rate limit and full histories (``record=True``) take the numpy path; ``simulate`` chooses
-(its ``engine`` argument). Dropout and frozen windows, thruster lag, perfect-state runs and
-per-vehicle parameters (a sweep point per column) are compiled. One difference by design:
+Scope: what :func:`~auv_plant_sim.sim.support.unsupported` does not name. Random sonar faults
+(spikes, random dropouts, bad values, stamp disorder), events, the beyond-the-paper
+controller features, a setpoint rate limit and full histories (``record=True``) take the
+numpy path; ``simulate`` chooses (its ``engine`` argument). Dropout and frozen windows,
+thruster lag, perfect-state runs and per-vehicle parameters (a sweep point per column) are
+compiled. One difference by design:
 the numpy path takes the RK4 sub-step count of the fastest vehicle of the batch, this one
 each vehicle's own (a run does not depend on its chunk); both give 1 sub-step except for a
 diverged vehicle or a far larger step than the shipped scenarios.
@@ -58,8 +59,8 @@ import numpy as np
 
 from auv_plant_sim.plant import dynamics, thruster as thruster_module
 from auv_plant_sim.plant import sonar as sonar_module
-from auv_plant_sim.plant.sonar_latency import has_latency
 from auv_plant_sim.sim import lane_steps, tick
+from auv_plant_sim.sim.support import HISTORIES, unsupported
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
@@ -112,11 +113,6 @@ for _rule in thruster_module.RULES + dynamics.PLANT_RULES:
     _plant[_rule.__name__] = jit_rule(_rule, **_plant)
 rk4, thruster_rk4, state_thrust = _plant['rk4'], _plant['thruster_rk4'], _plant['state_thrust']
 
-#: Histories the compiled loop keeps, in the order of its ``hist`` argument (``d_hat`` and
-#: ``tau_estimate`` are NaN throughout without the beyond-the-paper features).
-HISTORIES = ('x', 'xdot', 'thrust', 'setpoint', 'x_est', 'xdot_est', 'x_est_std',
-             'range_measured', 'nis', 'n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z',
-             'switching')
 #: Per-vehicle parameters, the rows of the loop's ``pv`` argument.
 VEHICLE_PARAMS = ('alpha', 'beta', 'current', 'tau', 'plant_max_speed', 'speed_floor',
                   'decay_half', 'decay_full', 'process_noise', 'measurement_noise',
@@ -402,36 +398,6 @@ def _compile_loop(func: Callable[..., Any]) -> Any:
 _run = _compile_loop(_run_py)
 
 
-def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | None:
-    """Why ``scenario`` (with ``simulate``'s ``record``) needs the numpy path; None when this
-    engine runs it."""
-    sc = scenario
-    s, c = sc.sonar, sc.controller
-    reasons = [
-        (record is True, 'full histories (record=True)'),
-        (bool(sc.events), 'events'),
-        (s.noise_model not in ('uniform', 'gaussian', 'none'), f'noise_model {s.noise_model}'),
-        (s.spike_probability > 0.0, 'sonar spikes'),
-        (s.dropout_probability > 0.0, 'random sonar dropouts'),
-        (s.bad_value_probability > 0.0, 'bad sonar values'),
-        (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
-        (has_latency(s), 'sonar latency'),
-        (c.latency_horizon_s > 0.0, 'the latency predictor'),
-        (bool(np.any(np.asarray(c.setpoint_rate_limit) > 0.0)), 'a setpoint rate limit'),
-        (bool(c.beyond_paper), 'the beyond-the-paper controller features'),
-        (s.quality_model != 'none', 'the sonar quality model'),
-        (bool(s.multipath_windows), 'sonar multipath windows'),
-        (sc.estimator is not None and (sc.estimator.uses_variance
-                                       or sc.estimator.multipath_check),
-         'the estimator\'s signal-quality or multipath rules'),
-    ]
-    if not isinstance(record, bool):
-        extra = sorted(set(record) - set(HISTORIES) - {'d_hat', 'tau_estimate'})
-        reasons.append((bool(extra), f'histories {extra}'))
-    found = [why for bad, why in reasons if bad]
-    return ', '.join(found) if found else None
-
-
 def draw_noise(scenario: Any, shape: tuple[int, ...], seed: int | Sequence[int],
                pings: int) -> tuple[np.ndarray, np.ndarray]:
     """The sonar noise of every ping, drawn as :class:`~auv_plant_sim.plant.sonar.SonarModel` draws
@@ -511,7 +477,8 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
              record: bool | Collection[str] = False, seed: int | Sequence[int] | None = None,
              progress: Callable[[float], None] | None = None) -> Any:
     """:func:`auv_plant_sim.sim.engine.simulate` of a scenario this engine runs
-    (:func:`unsupported` is None), compiled per vehicle; the same arguments and result."""
+    (:func:`~auv_plant_sim.sim.support.unsupported` is None), compiled per vehicle; the same
+    arguments and result."""
     from auv_plant_sim.sim.result import CONTROL_RATE, SONAR_RATE, SimulationResult
 
     sc = scenario

@@ -9,7 +9,7 @@ from typing import Callable, Collection, Sequence
 import numpy as np
 
 from auv_plant_sim.scenario.model import Scenario
-from auv_plant_sim.sim import numpy_loop
+from auv_plant_sim.sim import numpy_loop, support
 from auv_plant_sim.sim.result import SimulationResult
 
 #: Engines of :func:`simulate`.
@@ -48,15 +48,32 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         ``numpy`` steps the batch with the cores' array code; ``compiled`` runs each vehicle
         through the cores' scalar rules compiled with numba (:mod:`auv_plant_sim.sim.compiled`: the
         same results, several times faster; not for every scenario, see
-        :func:`auv_plant_sim.sim.compiled.unsupported`); ``auto`` compiles batches of at least
+        :func:`auv_plant_sim.sim.support.unsupported`); ``auto`` compiles batches of at least
         :data:`AUTO_COMPILED_VEHICLES` vehicles that it can run.
     """
+    if engine_for(scenario, batch_shape, record, engine)[0] == 'compiled':
+        from auv_plant_sim.sim import compiled   # imports numba: only when it is used
+        return compiled.simulate(scenario, batch_shape, record=record, seed=seed,
+                                 progress=progress)
+    return numpy_loop.simulate(scenario, batch_shape, record=record, seed=seed, progress=progress)
+
+
+def engine_for(scenario: Scenario, batch_shape: tuple[int, ...] = (),
+               record: bool | Collection[str] = True, engine: str = 'auto'
+               ) -> tuple[str, str | None]:
+    """The engine :func:`simulate` runs with these arguments, ``'compiled'`` or ``'numpy'``,
+    and for ``'numpy'`` under ``engine='auto'`` why (a few words: what the compiled engine
+    does not run, :func:`~auv_plant_sim.sim.support.unsupported`, or a batch too small to be
+    worth compiling); None otherwise. Light: no numba import."""
     if engine not in ENGINES:
         raise ValueError(f'engine = {engine!r} is not allowed: one of ' + ', '.join(ENGINES))
-    if engine == 'compiled' or (engine == 'auto' and record is not True and int(np.prod(
-            batch_shape, dtype=np.int64)) >= AUTO_COMPILED_VEHICLES):
-        from auv_plant_sim.sim import compiled   # imports numba: only when it may be used
-        if engine == 'compiled' or compiled.unsupported(scenario, record) is None:
-            return compiled.simulate(scenario, batch_shape, record=record, seed=seed,
-                                     progress=progress)
-    return numpy_loop.simulate(scenario, batch_shape, record=record, seed=seed, progress=progress)
+    if engine != 'auto':
+        return engine, None
+    why = support.unsupported(scenario, record)
+    if why is not None:
+        return 'numpy', f'the compiled engine does not run {why}'
+    vehicles = int(np.prod(batch_shape, dtype=np.int64))
+    if vehicles < AUTO_COMPILED_VEHICLES:
+        return 'numpy', (f'a batch of {vehicles} vehicles (< {AUTO_COMPILED_VEHICLES}) is not '
+                         'worth compiling')
+    return 'compiled', None

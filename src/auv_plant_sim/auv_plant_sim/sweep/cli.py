@@ -114,6 +114,16 @@ def resume_command(args: argparse.Namespace) -> str:
     return shlex.join([_program(), *argv])
 
 
+def _simulation(sim: dict[str, Any] | None) -> str:
+    """`` (compiled engine)``, `` (numpy engine)`` or `` (compiled N, numpy M runs)``."""
+    if not sim:
+        return ''
+    runs = {k: v for k, v in sim['runs'].items() if v}
+    if len(runs) == 1:
+        return f' ({next(iter(runs))} engine)'
+    return ' (' + ', '.join(f'{k} {v}' for k, v in runs.items()) + ' runs)' if runs else ''
+
+
 def run(args: argparse.Namespace) -> int:
     """``auv-servo sweep``; interrupted (SIGINT, SIGTERM), it closes its engine and prints one
     line naming the ``--resume`` command that continues it (exit 130 / 143)."""
@@ -123,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = sweep(spec, args.out, workers=args.workers, scheduler=args.scheduler,
                         resume=args.resume, progress=sys.stderr.isatty(), overlay=overlay,
-                        jobs=args.jobs)
+                        jobs=args.jobs,
+                        note=lambda line: print(f'auv-servo sweep: {line}', file=sys.stderr))
     except KeyboardInterrupt as exc:    # SIGTERM too (stop_signals.Terminated)
         line = interrupted_line('auv-servo sweep', exc)
         if (Path(args.out) / 'spec.json').is_file():    # the sweep has started: resumable
@@ -132,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
         return interrupt_status(exc)
     rate = summary['vehicle_steps_per_s']
     print(f"{summary['runs']} runs ({summary['points']} points x {summary['seeds']} seeds, "
-          f"{summary['runs_resumed']} resumed) on {summary['engine']['kind']} in "
+          f"{summary['runs_resumed']} resumed) on {summary['engine']['kind']}"
+          f"{_simulation(summary['engine'].get('simulation'))} in "
           f"{summary['wall_time_s']:.1f} s" + (f', {rate:.3g} vehicle-steps/s' if rate else ''))
     print(f"stable {summary['fraction_stable']:.0%}, unstable {summary['fraction_unstable']:.0%}"
           f", undetermined {summary['fraction_undetermined']:.0%}, "

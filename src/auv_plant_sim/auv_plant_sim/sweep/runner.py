@@ -71,7 +71,8 @@ from auv_plant_sim.metrics.step import (SETTLING_RULE, Setpoints, estimate_error
                                         saturation_fraction, step_response_metrics)
 from auv_plant_sim.sim.tick import control_ticks
 from auv_plant_sim.scenario.model import Scenario, load_scenario
-from auv_plant_sim.sim.engine import simulate
+from auv_plant_sim.sim.engine import engine_for, simulate
+from auv_plant_sim.sim.support import unsupported as unsupported_features
 from auv_plant_sim.sim.result import SimulationResult
 from auv_plant_sim.scenario.overrides import apply_overrides, is_vector
 from auv_plant_sim.sweep.verdict import (STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES,
@@ -289,14 +290,42 @@ def simulate_chunk(base: Scenario, names: Sequence[str], rows: Sequence[tuple[An
                    ) -> SimulationResult:
     """The simulation of :func:`run_chunk` (batch ``(len(seeds), len(rows))``, the
     :data:`METRIC_HISTORIES` at their update rates)."""
+    sc = chunk_scenario(base, names, rows)
+    return simulate(sc, (len(seeds), len(rows)), seed=[int(s) for s in seeds],
+                    record=METRIC_HISTORIES, progress=report)
+
+
+def chunk_scenario(base: Scenario, names: Sequence[str],
+                   rows: Sequence[tuple[Any, ...]]) -> Scenario:
+    """The scenario a chunk of the points ``rows`` simulates: ``base`` with the swept fields,
+    a vector field one value per point (the batch's second axis), any other the first row's
+    (the rows of a chunk share it: :func:`~auv_plant_sim.sweep.plan.point_groups`)."""
     overrides: dict[str, Any] = {}
     for i, name in enumerate(names):
         values = [row[i] for row in rows]
         overrides[name] = (np.array(values, dtype=float) if is_vector(name, values[0])
                            else values[0])
-    sc = apply_overrides(base, overrides, where='--grid')
-    return simulate(sc, (len(seeds), len(rows)), seed=[int(s) for s in seeds],
-                    record=METRIC_HISTORIES, progress=report)
+    return apply_overrides(base, overrides, where='--grid')
+
+
+def chunk_engines(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ...]],
+                  chunks: Sequence[Chunk]) -> dict[str, Any]:
+    """Which simulation engine runs the ``chunks`` (:func:`auv_plant_sim.sim.engine.engine_for`
+    of each chunk's scenario and batch), for ``summary.json``: the runs on each engine, when
+    some run on the numpy engine why (the distinct reasons, sorted), and ``unsupported``, the
+    runs whose scenario the compiled engine does not run (not merely a small chunk)."""
+    runs = {'compiled': 0, 'numpy': 0}
+    why: set[str] = set()
+    unsupported = 0
+    for c in chunks:
+        sc = chunk_scenario(base, names, [rows[p] for p in c.points])
+        engine, reason = engine_for(sc, (len(c.seed_indices), len(c.points)), METRIC_HISTORIES)
+        runs[engine] += c.runs
+        if reason is not None:
+            why.add(reason)
+        if unsupported_features(sc, METRIC_HISTORIES) is not None:
+            unsupported += c.runs
+    return {'runs': runs, 'numpy_because': sorted(why) or None, 'unsupported': unsupported}
 
 
 def chunk_columns(res: SimulationResult, names: Sequence[str],
@@ -386,7 +415,7 @@ def usable_cores() -> int:
 def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
           scheduler: str | None = None, resume: bool = False, progress: bool = False,
           overlay: Callable[..., None] | None = None, plots: bool = True,
-          jobs: int | None = 1) -> dict[str, Any]:
+          jobs: int | None = 1, note: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run (or continue) a sweep into ``out`` and return its summary.
 
     Parameters
@@ -409,6 +438,9 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         process; None or 0: one per core, ``auv-servo sweep``'s default; a sweep of one chunk
         runs in this process). The tables are the same bit for bit whatever the engine and
         ``jobs``.
+    note : callable, optional
+        Called with one line before the chunks run when some of them run on the numpy
+        simulation engine, saying why (``summary['engine']['simulation']``).
     """
     dask_engine = workers is not None or bool(scheduler)
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 0):
@@ -478,6 +510,11 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         return chunk_dir / f'chunk_{c.index:06d}.parquet'
 
     todo = [c for c in chunks if not chunk_path(c).is_file()]
+    engine['simulation'] = chunk_engines(base, spec.fields, rows, todo)
+    slow = engine['simulation']['unsupported']
+    if slow and note is not None:     # (a chunk too small to compile is fast anyway)
+        note(f"{slow} of {sum(c.runs for c in todo)} runs on the numpy simulation engine "
+             f"(slower): {'; '.join(engine['simulation']['numpy_because'])}")
     if resume and len(todo) < len(chunks):
         _check_resumed_chunks([chunk_path(c) for c in chunks if c not in todo], out, dask)
     total_runs = sum(c.runs for c in chunks)
