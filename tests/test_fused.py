@@ -59,6 +59,13 @@ def _variants():
             controller=c.replace(max_propeller_speed=60.0, z_limit=0.2)),
         'two RK4 sub-steps': sc.replace(plant=p.replace(alpha=60.0)),
         'slow sonar, fast control': sc.replace(sonar_rate_hz=10.0, control_rate_hz=50.0),
+        # events the compiled loop applies: two at one tick, one between ticks (due at the
+        # next), one after the end; worked out by hand in
+        # test_events_fall_due_at_the_numpy_paths_ticks
+        'events': sc.replace(events=(
+            {'t': 4.0, 'setpoint_m': -3.0}, {'t': 4.0, 'plant': {'current': -0.5}},
+            {'t': 7.005, 'sonar': {'target_position': 5.5}, 'setpoint_m': -2.5},
+            {'t': 100.0, 'setpoint_m': -1.0})),
     }
 
 
@@ -146,8 +153,25 @@ def test_auto_compiles_large_batches_and_keeps_the_rest_on_numpy(monkeypatch):
     assert calls == [(n,)]
 
 
+def test_events_fall_due_at_the_numpy_paths_ticks():
+    # 100 Hz: t = 4.0 s is tick 400 (both events, in their order), 7.005 s falls between
+    # ticks 700 and 701: due at 701; 100 s is after the last tick (1200 at 12 s): never
+    ticks, setpoint, current, target = fused._event_schedule(
+        _variants()['events'].events, 0.01, 1200)
+    assert list(ticks) == [400, 400, 701]
+    assert list(setpoint[:1]) == [-3.0] and np.isnan(setpoint[1]) and setpoint[2] == -2.5
+    assert np.isnan(current[0]) and current[1] == -0.5 and np.isnan(current[2])
+    assert list(np.isnan(target)) == [True, True, False] and target[2] == 5.5
+    sc = _variants()['events']
+    res = simulate(sc, (4,), record=('setpoint',), seed=[3, 17, 101, 7], engine='compiled')
+    sp = res.history('setpoint')[:, 0]
+    assert sp[399] == -2.0 and sp[400] == -3.0 and sp[700] == -3.0 and sp[701] == -2.5
+    assert sp[-1] == -2.5
+
+
 @pytest.mark.parametrize('change, words', [
-    (dict(events=({'t': 1.0, 'setpoint_m': -3.0},)), 'events'),
+    (dict(events=({'t': 1.0, 'estimator': {'gate_threshold': 5.0}},)), 'events changing'),
+    (dict(events=({'t': 1.0, 'plant': {'tau': 0.5}},)), 'events changing'),
     (dict(sonar='spike_probability'), 'sonar spikes'),
     (dict(sonar='stamp_disorder_probability'), 'stamp disorder'),
     (dict(controller='disturbance_observer'), 'beyond-the-paper'),

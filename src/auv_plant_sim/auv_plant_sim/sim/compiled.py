@@ -28,12 +28,13 @@ command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_spee
 ========================================  ================================================
 
 What the loop itself decides is only the order of a tick, which is
-:func:`~auv_plant_sim.sim.engine.simulate`'s: events (none here), sonar return, estimator,
+:func:`~auv_plant_sim.sim.engine.simulate`'s: events (those changing the setpoint, the
+current or the target position, :func:`_event_schedule`), sonar return, estimator,
 controller, record, plant step. The sonar noise is drawn before the run from the same seeded
 generators, in the same order (:func:`draw_noise`).
 
 Scope: what :func:`~auv_plant_sim.sim.support.unsupported` does not name. Random sonar faults
-(spikes, random dropouts, bad values, stamp disorder), events, the beyond-the-paper
+(spikes, random dropouts, bad values, stamp disorder), other events, the beyond-the-paper
 controller features, a setpoint rate limit and full histories (``record=True``) take the
 numpy path; ``simulate`` chooses (its ``engine`` argument). Dropout and frozen windows,
 thruster lag, perfect-state runs and per-vehicle parameters (a sweep point per column) are
@@ -186,7 +187,8 @@ _control_lanes = lane_steps.compile_lanes(
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
-         dt, control_period, x0, setpoint, target, min_range, max_range, min_range32,
+         dt, control_period, x0, setpoint0, target0, ev_k, ev_setpoint, ev_current, ev_target,
+         min_range, max_range, min_range32,
          max_range32, has_estimator, est_min_range, est_max_range, reacquire_count,
          initial_variance, max_variance, max_rate_hz, frozen_count, frozen_is_invalid,
          coast_timeout, confirm_count, estimate_timeout, command_timeout, tanh_layer, plant_ids,
@@ -204,6 +206,7 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
     row_x, row_xdot, row_f, row_sp = plant_row[0], plant_row[1], plant_row[2], plant_row[3]
     for g0 in range(b0, b1, LANES):
         lanes = min(LANES, b1 - g0)
+        setpoint, target, ev = setpoint0, target0, 0     # (events change them)
         # the lanes' plant constants, out of the tick loop (the same values as per tick)
         current = np.empty(lanes)
         alpha = np.empty(lanes)
@@ -245,6 +248,16 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         ping = 0
         for k in range(steps + 1):
             now = t_ns[k]
+            while ev < ev_k.size and ev_k[ev] == k:      # the events due at this tick, first
+                if not math.isnan(ev_setpoint[ev]):
+                    setpoint = ev_setpoint[ev]
+                if not math.isnan(ev_target[ev]):
+                    target = ev_target[ev]
+                if not math.isnan(ev_current[ev]):
+                    for j in range(lanes):
+                        current[j] = ev_current[ev]
+                        h_current[j] = dt * current[j]
+                ev += 1
             sonar_tick = sonar_due(k, steps, sonar_div)
             control_tick = control_due(k, steps, control_div)
             at_sonar, at_control = on_period(k, sonar_div), on_period(k, control_div)
@@ -473,6 +486,27 @@ def _f32(v: float) -> float:
 BLOCK = 256
 
 
+def _event_schedule(events: Any, dt: float, steps: int) -> tuple[np.ndarray, ...]:
+    """The events the loop applies (:func:`~auv_plant_sim.sim.support.compiled_events`), in
+    the numpy path's order (by time, stably) and at its tick, the first ``k`` with
+    ``t <= k dt + 1e-12``: the tick index and the new setpoint, current and target position
+    (NaN: unchanged); events after the last tick are left out."""
+    ticks, values = [], []
+    for e in sorted(events, key=lambda e: e['t']):
+        k = max(0, int(math.floor(e['t'] / dt)) - 1)
+        while e['t'] > k * dt + 1e-12:
+            k += 1
+        if k > steps:
+            continue
+        ticks.append(k)
+        values.append((float(e.get('setpoint_m', math.nan)),
+                       float(e.get('plant', {}).get('current', math.nan)),
+                       float(e.get('sonar', {}).get('target_position', math.nan))))
+    table = np.array(values, dtype=float).reshape(-1, 3)
+    return (np.array(ticks, dtype=np.int64), table[:, 0].copy(), table[:, 1].copy(),
+            table[:, 2].copy())
+
+
 def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
              record: bool | Collection[str] = False, seed: int | Sequence[int] | None = None,
              progress: Callable[[float], None] | None = None) -> Any:
@@ -522,6 +556,7 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
     args = (_vehicle_params(sc, shape, dt), noise, noise_row.astype(np.int64), t_ns, dropped,
             frozen, steps, sonar_div, control_div, dt, 1.0 / sc.control_rate_hz,
             float(sc.initial_position_m), float(sc.setpoint_m), float(p.target_position),
+            *_event_schedule(sc.events, dt, steps),
             float(p.min_range), float(p.max_range), _f32(p.min_range), _f32(p.max_range),
             est is not None, float(est.min_range) if est else 0.0,
             float(est.max_range) if est else math.inf, int(est.reacquire_count) if est else 1,

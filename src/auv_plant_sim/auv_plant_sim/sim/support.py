@@ -13,13 +13,32 @@ import numpy as np
 
 from auv_plant_sim.plant.sonar_latency import has_latency
 
-__all__ = ['HISTORIES', 'unsupported']
+__all__ = ['COMPILED_EVENT_FIELDS', 'HISTORIES', 'compiled_events', 'unsupported']
+
+#: What a scenario event may change in the compiled engine: the setpoint, and these fields.
+COMPILED_EVENT_FIELDS = {'plant': ('current',), 'sonar': ('target_position',)}
 
 #: Histories the compiled loop keeps, in the order of its ``hist`` argument (``d_hat`` and
 #: ``tau_estimate`` are NaN throughout without the beyond-the-paper features).
 HISTORIES = ('x', 'xdot', 'thrust', 'setpoint', 'x_est', 'xdot_est', 'x_est_std',
              'range_measured', 'nis', 'n', 'sigma', 'lambda1_x_err', 'lambda2_z', 'z',
              'switching')
+
+
+def compiled_events(events: Any) -> bool:
+    """True when every event of ``events`` changes only what the compiled engine applies
+    (``setpoint_m`` and :data:`COMPILED_EVENT_FIELDS`), each to one value for the batch."""
+    for event in events:
+        for key, value in event.items():
+            if key in ('t', 'setpoint_m'):
+                continue
+            allowed = COMPILED_EVENT_FIELDS.get(key)
+            if allowed is None or not set(value) <= set(allowed) or any(
+                    np.ndim(v) for v in value.values()):
+                return False
+        if np.ndim(event.get('setpoint_m', 0.0)):
+            return False
+    return True
 
 
 def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | None:
@@ -29,7 +48,8 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
     s, c = sc.sonar, sc.controller
     reasons = [
         (record is True, 'full histories (record=True)'),
-        (bool(sc.events), 'events'),
+        (not compiled_events(sc.events),
+         'events changing more than setpoint_m, plant.current and sonar.target_position'),
         (s.noise_model not in ('uniform', 'gaussian', 'none'), f'noise_model {s.noise_model}'),
         (s.spike_probability > 0.0, 'sonar spikes'),
         (s.dropout_probability > 0.0, 'random sonar dropouts'),
