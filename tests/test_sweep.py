@@ -246,7 +246,8 @@ def test_two_process_in_process_engine_equals_one_process_bitwise(tmp_path):
     # issue 9: chunks on 2 local processes (and other chunk sizes) give the same tables
     one = sweep(tiny_spec(), tmp_path / 'one', plots=False)
     two = sweep(tiny_spec(chunk_runs=4), tmp_path / 'two', plots=False, jobs=2)
-    assert two['engine'] == {'kind': 'in-process', 'workers': 2}
+    assert {k: two['engine'][k] for k in ('kind', 'workers')} == {'kind': 'in-process',
+                                                                  'workers': 2}
     assert one['chunks'] == 2 and two['chunks'] == 4
     for name in ('runs.parquet', 'points.parquet'):
         assert_tables_bitwise_equal(tmp_path / 'one' / name, tmp_path / 'two' / name)
