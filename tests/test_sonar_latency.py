@@ -7,6 +7,7 @@ kinematics); the ensembles (>= 32 seeds) are marked ``evidence``.
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -23,6 +24,7 @@ from auv_sonar_servo.latency_predictor import CommandHistory, predict_through_co
 from auv_sonar_servo.range_estimator import (RangeEstimator, RangeEstimatorParams,
                                              process_covariance, transition_matrix)
 from auv_sonar_servo.sliding_mode import SlidingModeParams
+from tools_loader import load_tool
 
 MS = 1_000_000
 PING_NS = 50 * MS                       # 20 Hz sonar
@@ -259,75 +261,64 @@ def test_graph_delivers_late_returns_with_their_acquisition_stamp(context):
 
 
 # -- evidence: 32 seeds, the late window [40, 60] s of the 60 s scenario ---------------------
-SEEDS = list(range(1, 33))
-WINDOW = (40.0, 60.0)
+# tools/latency_evidence.py runs the ensembles and renders docs/sonar_latency.md's block from
+# docs/sonar_latency.json; the fast gate checks the page, the evidence test the JSON and claims.
+evidence_tool = load_tool('latency_evidence')
 
 
-def _late(sc, seeds=SEEDS):
-    """Late p2p [m] and mean position [m] per seed of ``sc`` (numpy engine)."""
-    from auv_plant_sim.sim.engine import simulate
-    run = simulate(sc, (len(seeds),), seed=seeds, record=['x'], engine='numpy')
-    t = np.arange(run.x.shape[0]) / sc.plant_rate_hz
-    sel = (t >= WINDOW[0]) & (t <= WINDOW[1])
-    return np.ptp(run.x[sel], axis=0), run.x[sel].mean(axis=0), run.x[-1]
-
-
-def _zero_latency(sc):
-    return sc.replace(sonar=sc.sonar.replace(latency=0.0, latency_jitter=0.0),
-                      controller=sc.controller.replace(latency_horizon_s=0.0))
+@pytest.mark.pure
+def test_latency_page_block_is_the_rendering_of_the_committed_summary():
+    summary = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
+    text = (evidence_tool.REPO / evidence_tool.PAGE).read_text()
+    assert evidence_tool.rewrite(text, summary) == text, \
+        'docs/sonar_latency.md is stale: run tools/latency_evidence.py --render'
+    assert summary['seeds'] >= 32
 
 
 @pytest.mark.pure
 @pytest.mark.evidence
-def test_compensated_loop_settles_within_1_5x_the_zero_latency_peak_to_peak():
-    sc = load_scenario('sonar_latency')
-    p_zero, _, _ = _late(_zero_latency(sc))
-    p_comp, mean, _ = _late(sc)
-    ratio = p_comp.mean() / p_zero.mean()
-    within = p_comp <= 1.5 * p_zero.mean()
-    print(f'zero latency p2p {p_zero.mean():.4f} +- {p_zero.std():.4f} m; compensated '
-          f'{p_comp.mean():.4f} +- {p_comp.std():.4f} m; ratio {ratio:.3f}; seeds within '
-          f'1.5x: {within.mean():.2f}; mean position {mean.mean():.4f} +- {mean.std():.4f} m')
-    assert ratio <= 1.5
-    assert within.mean() >= 0.8
-    # settled at the stand-off: the predictor's model bias (current_hat off by 0.3 m/s)
-    # costs a few cm, far inside the noise band
-    assert np.all(np.abs(mean - sc.setpoint_m) <= 0.1)
-
-
-@pytest.mark.pure
-@pytest.mark.evidence
-def test_uncompensated_loop_oscillates_or_stays_in_failsafe():
-    sc = load_scenario('sonar_latency')
-    p_zero, _, _ = _late(_zero_latency(sc))
-    off = sc.replace(controller=sc.controller.replace(latency_horizon_s=0.0))
-    # with its timeout raised above the delay the law acts on the 0.8 s old estimate
-    p_none, _, _ = _late(off.replace(estimate_timeout_s=1.5))
-    print(f'uncompensated p2p {p_none.mean():.3f} +- {p_none.std():.3f} m '
-          f'(zero latency {p_zero.mean():.4f} m)')
-    assert np.all(p_none > 10.0 * p_zero.mean())
+def test_latency_evidence_reproduces_and_its_claims_hold():
+    """sonar_latency, seeds 1-32, late window 40-60 s of the 60 s run
+    (``tools/latency_evidence.py``): the committed summary is this run's, and, with margins,
+    the claims of docs/sonar_latency.md, each a count of the 32 seeds or a mean over them."""
+    fresh = evidence_tool.run()
+    committed = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
+    assert load_tool('evidence_block').same_summary(fresh, committed), \
+        'docs/sonar_latency.json is stale: run tools/latency_evidence.py'
+    n = fresh['seeds']
+    assert n >= 32 and fresh['window_s'] == [40.0, 60.0]
+    comp, zero = fresh['compensated'], fresh['zero']
+    # compensated: the mean late p2p within 1.5 times the zero-latency loop's (measured
+    # well inside), most seeds within 1.5 times its mean, every seed settled at the stand-off
+    # (the predictor's model bias, current_hat off by 0.3 m/s, costs a few cm)
+    assert comp['ratio'] <= 0.9 * 1.5
+    assert comp['within'] >= 0.8 * n
+    assert comp['settled'] == n
+    assert 0.01 < abs(comp['position_mean_m'] - fresh['setpoint_m']) < 0.1
+    # uncompensated with the timeout raised above the delay: oscillates in every seed, far
+    # beyond 10 times the zero-latency p2p
+    assert fresh['uncompensated']['oscillating'] == n
+    assert fresh['uncompensated']['p2p_mean_m'] > 20.0 * zero['p2p_mean_m']
     # with the default 0.25 s timeout every estimate is too old: zero command throughout,
     # the current carries the vehicle away (-1.2192 m/s for 60 s from x = 0 in odom)
-    _, _, final = _late(off)
-    assert np.all(final < sc.initial_position_m - 50.0)
-
-
-@pytest.mark.pure
-@pytest.mark.evidence
-def test_linear_critical_latency_separates_the_simulated_verdicts():
-    from auv_plant_sim.analysis.latency import critical_latency, with_latency
-    sc = load_scenario('sonar_latency')         # k = eta/phi = 0.5 /s
-    crit_none = critical_latency(sc, mode='none', latency_max=1.6)
-    crit_pred = critical_latency(sc, mode='predictor', latency_max=1.6)
-    crit_arrival = critical_latency(sc, mode='arrival', latency_max=1.6)
-    print(f'linear critical latency: uncompensated {crit_none:.2f} s, predictor {crit_pred} s, '
-          f'command-blind prediction to arrival {crit_arrival:.2f} s')
-    assert 0.4 < crit_none < 0.8 and crit_pred > 1.2
-    assert crit_arrival < crit_none
-    below, _, _ = _late(with_latency(sc, 0.4, 'none'))
-    above, _, _ = _late(with_latency(sc, 0.8, 'none'))
-    predicted, _, _ = _late(with_latency(sc, 1.2, 'predictor'))
-    print(f'simulated p2p: none 0.4 s {below.mean():.3f} +- {below.std():.3f} m, none 0.8 s '
-          f'{above.mean():.3f} +- {above.std():.3f} m, predictor 1.2 s {predicted.mean():.3f} '
-          f'+- {predicted.std():.3f} m')
-    assert np.all(below < 0.5) and np.all(above > 1.0) and np.all(predicted < 0.5)
+    assert fresh['failsafe']['carried'] == n
+    assert fresh['failsafe']['final_mean_m'] < fresh['initial_position_m'] - 60.0
+    # the simulated verdicts without jitter, in every seed
+    by = {(v['mode'], v['latency_s']): v for v in fresh['verdicts']}
+    assert by['none', 0.4]['settled'] == n and by['none', 0.8]['oscillating'] == n
+    assert by['predictor', 1.2]['settled'] == n
+    assert by['none', 0.8]['p2p_mean_m'] > 2.0 * fresh['verdict_oscillates_m']
+    # the linear loop: the uncompensated critical latency between the settled and the
+    # oscillating simulated delay; the predictor stable beyond 1.2 s at the scenario's gain
+    lin = fresh['linear']
+    i = lin['k_per_s'].index(fresh['k_per_s'])
+    assert 0.4 < lin['none'][i] < 0.8
+    assert lin['predictor'][i] is None or lin['predictor'][i] > 1.2
+    # per gain: uncompensated shorter the higher the gain (one plant tick at k = 2 /s), the
+    # predictor longer than it, the command-blind prediction to arrival shorter than it
+    assert lin['none'] == sorted(lin['none'], reverse=True) and len(set(lin['none'])) == 3
+    assert lin['none'][lin['k_per_s'].index(2.0)] == pytest.approx(fresh['plant_dt_s'])
+    for k_none, k_pred, k_arr in zip(lin['none'], lin['predictor'], lin['arrival']):
+        assert k_pred is None or k_pred > k_none + 0.3
+        assert k_arr <= k_none
+    assert lin['arrival'][i] < lin['none'][i]

@@ -301,17 +301,6 @@ def test_page_block_is_the_rendering_of_the_committed_summary():
     assert summary['seeds'] >= 32
 
 
-def _close(a, b):
-    """The same structure with numbers equal to 1e-9 relative (NaN equal to NaN)."""
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
-    if isinstance(a, list):
-        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
-    if isinstance(a, float):
-        return (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, rel=1e-9, abs=1e-12)
-    return a == b
-
-
 def _row(summary, plant):
     return next(r for r in summary['mismatch'] if r['plant'] == plant)
 
@@ -325,7 +314,7 @@ def test_mismatch_evidence_reproduces_and_its_claims_hold():
     mean over them."""
     fresh = evidence_tool.run()
     committed = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
-    assert _close(fresh, committed), \
+    assert load_tool('evidence_block').same_summary(fresh, committed), \
         'docs/thruster_models.json is stale: run tools/thruster_evidence.py'
     assert fresh['seeds'] >= 32
     first = _row(fresh, 'first_order')

@@ -17,15 +17,16 @@ last :data:`LATE_WINDOW_S` s; a run is stable when that peak-to-peak is at most
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
 import sys
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import evidence_block  # the block rewrite and command line of every evidence tool
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE = Path('docs/thruster_models.md')
@@ -50,7 +51,8 @@ PLANTS: dict[str, dict[str, Any]] = {
 #: The stability map: the models with a lag, over the nominal lag ``tau`` [s].
 MAP_MODELS = ('first_order', 'yoerger', 'bessa')
 MAP_TAUS = (0.25, 0.5, 1.0, 2.0, 4.0)
-BEGIN, END = '<!-- thruster-evidence:begin -->', '<!-- thruster-evidence:end -->'
+BLOCK = 'thruster-evidence'
+BEGIN, END = evidence_block.markers(BLOCK)
 
 
 def base_scenario() -> Any:
@@ -137,27 +139,12 @@ def render(summary: dict[str, Any]) -> str:
 
 def rewrite(text: str, summary: dict[str, Any]) -> str:
     """``text`` with the block between :data:`BEGIN` and :data:`END` rendered anew."""
-    head, rest = text.split(BEGIN, 1)
-    _old, tail = rest.split(END, 1)
-    return f'{head}{BEGIN}\n{render(summary)}\n{END}{tail}'
+    return evidence_block.rewrite_block(text, BLOCK, render(summary))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    group = parser.add_mutually_exclusive_group()
-    group.add_argument('--render', action='store_true', help='re-render the page only')
-    group.add_argument('--check', action='store_true', help='exit 1 if the page is stale')
-    args = parser.parse_args(argv)
-    page, path = REPO / PAGE, REPO / SUMMARY
-    if not (args.render or args.check):
-        path.write_text(json.dumps(run(), indent=1) + '\n', encoding='utf-8')
-    summary = json.loads(path.read_text(encoding='utf-8'))
-    text = page.read_text(encoding='utf-8')
-    new = rewrite(text, summary)
-    if args.check:
-        return 0 if new == text else 1
-    page.write_text(new, encoding='utf-8')
-    return 0
+    return evidence_block.main(argv, doc=__doc__, run=run, rewrite=rewrite, page=REPO / PAGE,
+                               summary=REPO / SUMMARY)
 
 
 if __name__ == '__main__':
