@@ -8,6 +8,7 @@ the rule's decision is known in advance); the evidence tests run ``sonar_multipa
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -26,6 +27,9 @@ from auv_sonar_servo.multipath import candidate_add, candidate_rate, looks_doubl
 from auv_sonar_servo.range_estimator import (ACCEPTED, INITIALIZED, INVALID, REACQUIRED,
                                              REJECTED, RangeEstimator, RangeEstimatorParams,
                                              transition_matrix)
+from tools_loader import load_tool
+
+evidence_tool = load_tool('quality_evidence')
 
 DT = 0.05                  # a 20 Hz sonar
 SEEDS = 32
@@ -283,102 +287,55 @@ def test_shipped_multipath_scenario_fails_safe_in_a_short_seeded_run():
     run = simulate(sc, batch_shape=(4,), seed=[0, 1, 2, 3])
     assert np.all(run.counts['multipath_suspected'] > 0)
     assert np.min(-run.x) >= float(sc.controller.min_standoff)
-    assert np.max(_published_error(run)) <= 0.5
+    assert np.max(evidence_tool.published_error(run)) <= 0.5
 
 
-def _published_error(run):
-    """Per vehicle, the largest |estimate - truth| [m] at the samples where a new estimate
-    was published (the recorded estimate changes)."""
-    xe, x = run.x_est, run.x
-    new = np.vstack([np.isfinite(xe[:1]), np.diff(xe, axis=0) != 0]) & np.isfinite(xe)
-    return np.where(new, np.abs(xe - x), 0.0).max(axis=0)
-
-
-def _summary(values):
-    return f'{np.mean(values):.3g} +- {np.std(values):.3g}'
-
-
-# -- evidence ----------------------------------------------------------------------------------
+# -- evidence: tools/quality_evidence.py runs the ensembles and renders the two blocks of
+# docs/sonar_quality.md from docs/sonar_quality.json; the fast gate checks the page, the
+# evidence test the JSON and the claims
 @pytest.mark.pure
-@pytest.mark.evidence
-def test_sonar_multipath_never_locks_on_over_32_seeds():
-    """Window 0-60 s, seeds 0-31: error of every published estimate <= 0.5 m, range >=
-    min_standoff, the fault counted in every seed; without the check the same sonar locks on."""
-    sc = load_scenario('sonar_multipath')
-    seeds = list(range(SEEDS))
-    run = simulate(sc, batch_shape=(SEEDS,), seed=seeds)
-    err, closest = _published_error(run), np.min(-run.x, axis=0)
-    suspected = run.counts['multipath_suspected']
-    print(f'\nsonar_multipath, {SEEDS} seeds, 0-60 s: max published error {_summary(err)} m '
-          f'(<= 0.5 m in {np.mean(err <= 0.5):.0%}), closest range {_summary(closest)} m '
-          f'(>= min_standoff in {np.mean(closest >= sc.controller.min_standoff):.0%}), '
-          f'multipath_suspected {_summary(suspected)}')
-    assert np.all(err <= 0.5)
-    assert np.all(closest >= float(sc.controller.min_standoff))
-    assert np.all(suspected > 0)
-    plain = sc.replace(estimator=sc.estimator.replace(multipath_check=False))
-    off = simulate(plain, batch_shape=(SEEDS,), seed=seeds)
-    err_off, closest_off = _published_error(off), np.min(-off.x, axis=0)
-    print(f'without multipath_check: max published error {_summary(err_off)} m, closest '
-          f'range {_summary(closest_off)} m, re-acquired {_summary(off.counts["reacquired"])}')
-    assert np.all(err_off > 0.5) and np.all(off.counts['reacquired'] > 0)
+def test_quality_page_blocks_are_the_rendering_of_the_committed_summary():
+    summary = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
+    text = (evidence_tool.REPO / evidence_tool.PAGE).read_text()
+    assert evidence_tool.rewrite(text, summary) == text, \
+        'docs/sonar_quality.md is stale: run tools/quality_evidence.py --render'
+    assert summary['seeds'] >= 32
 
 
 @pytest.mark.pure
 @pytest.mark.evidence
-def test_target_moved_still_reacquires_with_the_check_over_32_seeds():
-    """target_moved (2 m -> 4 m at 30 s, at hover: the second-bounce geometry exactly) with
-    multipath_check: refused for multipath_hold_s, then re-acquired; the last 10 s settle."""
-    sc = load_scenario('target_moved')
-    sc = sc.replace(estimator=sc.estimator.replace(multipath_check=True))
-    run = simulate(sc, batch_shape=(SEEDS,), seed=list(range(SEEDS)))
-    late = run.t >= 50.0
-    err = np.max(np.abs(run.x[late] - sc.setpoint_m), axis=0)
-    print(f'\ntarget_moved + multipath_check, {SEEDS} seeds: re-acquired '
-          f'{_summary(run.counts["reacquired"])}, multipath_suspected '
-          f'{_summary(run.counts["multipath_suspected"])}, |x - setpoint| 50-60 s '
-          f'{_summary(err)} m')
-    assert np.all(run.counts['reacquired'] >= 1)
-    assert np.all(err < 0.5)
-
-
-@pytest.mark.pure
-@pytest.mark.evidence
-def test_sonar_quality_dropping_and_weighting_improve_the_estimate_over_32_seeds():
-    """sonar_quality, window 20-60 s, seeds 0-31: estimate RMS error with the threshold and
-    return-variance R against the same sonar with neither."""
-    sc = load_scenario('sonar_quality')
-    plain = sc.replace(estimator=sc.estimator.replace(max_return_variance=math.inf,
-                                                      use_return_variance=False))
-    seeds = list(range(SEEDS))
-    rms = {}
-    for name, s in (('quality rules', sc), ('neither', plain)):
-        run = simulate(s, batch_shape=(SEEDS,), seed=seeds)
-        k = run.t >= 20.0
-        rms[name] = np.sqrt(np.nanmean((run.x_est[k] - run.x[k]) ** 2, axis=0))
-        if name == 'quality rules':
-            dropped = run.counts['low_quality']
-    print(f'\nsonar_quality, {SEEDS} seeds, 20-60 s: estimate RMS error with the rules '
-          f'{_summary(rms["quality rules"])} m, without {_summary(rms["neither"])} m; '
-          f'better in {np.mean(rms["quality rules"] < rms["neither"]):.0%}; dropped '
-          f'{_summary(dropped)} of 1200 returns')
-    assert np.all(rms['quality rules'] < rms['neither'])
-    assert np.all(dropped > 60)            # ~10 % of 1200 returns
-
-
-@pytest.mark.pure
-@pytest.mark.evidence
-def test_sonar_multipath_with_a_reflector_stays_clear_of_the_target_over_32_seeds():
-    """sonar_multipath's windows with a reflector at 3.5 m instead of the second bounce,
-    seeds 0-31, 0-60 s: never closer than min_standoff; the published error is reported (at
-    rest a fixed-range echo is what a moved target looks like, the documented limitation)."""
-    sc = load_scenario('sonar_multipath')
-    sc = sc.replace(sonar=sc.sonar.replace(multipath_mode='reflector', multipath_range=3.5))
-    run = simulate(sc, batch_shape=(SEEDS,), seed=list(range(SEEDS)))
-    err, closest = _published_error(run), np.min(-run.x, axis=0)
-    print(f'\nsonar_multipath, reflector at 3.5 m, {SEEDS} seeds: max published error '
-          f'{_summary(err)} m (<= 0.5 m in {np.mean(err <= 0.5):.0%}), closest range '
-          f'{_summary(closest)} m, multipath_suspected '
-          f'{_summary(run.counts["multipath_suspected"])}')
-    assert np.all(closest >= float(sc.controller.min_standoff))
-    assert np.mean(err <= 0.5) >= 0.9
+def test_quality_evidence_reproduces_and_its_claims_hold():
+    """Seeds 0-31 of sonar_quality (window 20-60 s), sonar_multipath with and without the
+    check and with a reflector (0-60 s) and target_moved with the check (window 50-60 s)
+    (``tools/quality_evidence.py``): the committed summary is this run's, and, with margins,
+    the claims of docs/sonar_quality.md, each a count of the 32 seeds or a mean over them."""
+    fresh = evidence_tool.run()
+    committed = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
+    assert load_tool('evidence_block').same_summary(fresh, committed), \
+        'docs/sonar_quality.json is stale: run tools/quality_evidence.py'
+    n = fresh['seeds']
+    assert n >= SEEDS
+    q = fresh['quality']
+    # the threshold and the return variance as R: a smaller RMS error in every seed, by far
+    # on the mean; about 10 % of the 1200 returns dropped in every seed
+    assert q['better'] == n
+    assert q['rms_rules_mean_m'] < 0.75 * q['rms_neither_mean_m']
+    assert q['received_min'] == q['received_max'] == 1200
+    assert q['dropped_min'] > 60 and 0.05 * 1200 < q['dropped_mean'] < 0.15 * 1200
+    m = fresh['multipath']
+    check, plain, refl, moved = m['check'], m['plain'], m['reflector'], m['moved']
+    # with the check: never locks on (every published estimate within 0.5 m, with margin on
+    # the mean), never closer than min_standoff, the fault counted in every seed
+    assert check['error_ok'] == n and check['closest_ok'] == n and check['suspected_in'] == n
+    assert check['error_mean_m'] < 0.6 * m['error_limit_m']
+    assert check['closest_mean_m'] > 1.2 * m['min_standoff_m']
+    # without it the same sonar locks on in every seed: re-acquired on the echo, the error
+    # about the echo's extra range, the vehicle driven through the target (range < 0)
+    assert plain['error_ok'] == 0 and plain['reacquired_in'] == n
+    assert plain['error_mean_m'] > 4.0 * m['error_limit_m'] and plain['closest_mean_m'] < 0.0
+    # a reflector: never closer than min_standoff; most seeds keep the error (the documented
+    # limitation takes the echo in the others)
+    assert refl['closest_ok'] == n and refl['error_ok'] >= 0.9 * n
+    # target_moved with the check: re-acquired once in every seed, settled in the late window
+    assert moved['reacquired_once'] == n and moved['reacquired_in'] == n
+    assert moved['error_ok'] == n and moved['error_mean_m'] < 0.3 * m['error_limit_m']
