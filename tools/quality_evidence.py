@@ -59,12 +59,18 @@ def _spread(values: np.ndarray, key: str, unit: str = '_m') -> dict[str, float]:
     return {f'{key}_mean{unit}': float(v.mean()), f'{key}_sd{unit}': float(v.std())}
 
 
+def _with_estimator(sc: Any, **changes: Any) -> Any:
+    """``sc`` with its (tracking) estimator's ``changes``."""
+    if sc.estimator is None:
+        raise ValueError(f'{sc.name}: the evidence needs a tracking estimator')
+    return sc.replace(estimator=sc.estimator.replace(**changes))
+
+
 def quality() -> dict[str, Any]:
     """``sonar_quality`` with its rules (threshold, return variance as R) and with neither."""
     from auv_plant_sim.scenario.model import load_scenario
-    sc = load_scenario('sonar_quality')
-    plain = sc.replace(estimator=sc.estimator.replace(max_return_variance=math.inf,
-                                                      use_return_variance=False))
+    sc: Any = load_scenario('sonar_quality')
+    plain = _with_estimator(sc, max_return_variance=math.inf, use_return_variance=False)
     rms, runs = {}, {}
     for name, s in (('rules', sc), ('neither', plain)):
         runs[name] = _simulate(s)
@@ -104,11 +110,11 @@ def multipath() -> dict[str, Any]:
     from auv_plant_sim.scenario.model import load_scenario
     sc = load_scenario('sonar_multipath')
     standoff = float(sc.controller.min_standoff)
-    plain = sc.replace(estimator=sc.estimator.replace(multipath_check=False))
+    plain = _with_estimator(sc, multipath_check=False)
     reflector = sc.replace(sonar=sc.sonar.replace(multipath_mode='reflector',
                                                   multipath_range=REFLECTOR_M))
     moved = load_scenario('target_moved')
-    moved = moved.replace(estimator=moved.estimator.replace(multipath_check=True))
+    moved = _with_estimator(moved, multipath_check=True)
     run = _simulate(moved)
     t = np.asarray(run.t)
     late = (t >= MOVED_WINDOW_S[0]) & (t <= MOVED_WINDOW_S[1])
