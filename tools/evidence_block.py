@@ -30,19 +30,19 @@ def rewrite_block(text: str, name: str, body: str) -> str:
     for marker in (begin, end):
         if text.count(marker) != 1:
             raise ValueError(f'{marker} must occur once in the page, found {text.count(marker)}')
+    if text.index(end) < text.index(begin):
+        raise ValueError(f'{end} comes before {begin}')
     head, rest = text.split(begin, 1)
     _old, tail = rest.split(end, 1)
-    if end in head:
-        raise ValueError(f'{end} comes before {begin}')
     return f'{head}{begin}\n{body}\n{end}{tail}'
 
 
 def pm(mean: float, sd: float) -> str:
     """``mean ± sd`` with the sd to two significant digits and the mean to the same place
-    (three significant digits of the mean when the sd is 0)."""
+    (three significant digits of the mean when the sd is 0 to 1e-9 relative)."""
     if not (math.isfinite(mean) and math.isfinite(sd)):
         return f'{mean:g} ± {sd:g}'
-    if sd == 0.0:
+    if sd <= 1e-9 * abs(mean):            # the same in every seed, to rounding
         return f'{mean:.3g} ± 0'
     places = max(0, 1 - math.floor(math.log10(sd)))
     return f'{mean:.{places}f} ± {sd:.{places}f}'
