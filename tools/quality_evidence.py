@@ -146,7 +146,7 @@ def render_quality(s: dict[str, Any]) -> str:
     q, n = s['quality'], s['seeds']
     returns = (f"{q['received_min']}" if q['received_min'] == q['received_max']
                else f"{q['received_min']}-{q['received_max']}")
-    return (f"`sonar_quality` ({q['low_quality_probability']:.0%} of the returns with "
+    return (f"`sonar_quality` ({100 * q['low_quality_probability']:g} % of the returns with "
             f"{q['low_quality_noise_m']:g} m extra noise, threshold "
             f"{q['max_return_variance_m2']:g} m², return variance as R), {_seeds(s)}, window "
             f"{q['window_s'][0]:g}-{q['window_s'][1]:g} s, estimate RMS error against the "
