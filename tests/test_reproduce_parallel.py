@@ -32,7 +32,7 @@ def test_kept_histories_equal_the_full_numpy_histories():
     runs = beyond.plan(2, 6.0)
     compiled = [k for k, (sc, _, record, _) in runs.items()
                 if beyond.numpy_reason(sc, record) is None]
-    assert len(compiled) == 6
+    assert len(compiled) == 7      # current_step_paper_integral too (its current event)
     for key in compiled + list(NUMPY_RUNS):
         sc, shape, record, seed = runs[key]
         fast = beyond.run(sc, shape, record, seed)

@@ -187,8 +187,8 @@ _control_lanes = lane_steps.compile_lanes(
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
-         dt, control_period, x0, setpoint0, target0, ev_k, ev_setpoint, ev_current, ev_target,
-         min_range, max_range, min_range32,
+         dt, control_period, x0, setpoint0, target0, ev_k, ev_setpoint, ev_current, ev_floor,
+         ev_target, min_range, max_range, min_range32,
          max_range32, has_estimator, est_min_range, est_max_range, reacquire_count,
          initial_variance, max_variance, max_rate_hz, frozen_count, frozen_is_invalid,
          coast_timeout, confirm_count, estimate_timeout, command_timeout, tanh_layer, plant_ids,
@@ -253,10 +253,11 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                     setpoint = ev_setpoint[ev]
                 if not math.isnan(ev_target[ev]):
                     target = ev_target[ev]
-                if not math.isnan(ev_current[ev]):
+                if not math.isnan(ev_current[ev]):     # and the sub-step rule's floor
                     for j in range(lanes):
                         current[j] = ev_current[ev]
                         h_current[j] = dt * current[j]
+                        floor[j] = ev_floor[ev, g0 + j]
                 ev += 1
             sonar_tick = sonar_due(k, steps, sonar_div)
             control_tick = control_due(k, steps, control_div)
@@ -486,11 +487,14 @@ def _f32(v: float) -> float:
 BLOCK = 256
 
 
-def _event_schedule(events: Any, dt: float, steps: int) -> tuple[np.ndarray, ...]:
+def _event_schedule(events: Any, dt: float, steps: int,
+                    pv: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """The events the loop applies (:func:`~auv_plant_sim.sim.support.compiled_events`), in
     the numpy path's order (by time, stably) and at its tick, the first ``k`` with
-    ``t <= k dt + 1e-12``: the tick index and the new setpoint, current and target position
-    (NaN: unchanged); events after the last tick are left out."""
+    ``t <= k dt + 1e-12``: the tick index, the new setpoint and current, each vehicle's speed
+    floor with that current (:func:`~auv_plant_sim.plant.dynamics.speed_floor` of the
+    vehicle parameters ``pv``, rows :data:`VEHICLE_PARAMS`; shape (events, vehicles)), and
+    the new target position (NaN: unchanged); events after the last tick are left out."""
     ticks, values = [], []
     for e in sorted(events, key=lambda e: e['t']):
         k = max(0, int(math.floor(e['t'] / dt)) - 1)
@@ -503,7 +507,13 @@ def _event_schedule(events: Any, dt: float, steps: int) -> tuple[np.ndarray, ...
                        float(e.get('plant', {}).get('current', math.nan)),
                        float(e.get('sonar', {}).get('target_position', math.nan))))
     table = np.array(values, dtype=float).reshape(-1, 3)
-    return (np.array(ticks, dtype=np.int64), table[:, 0].copy(), table[:, 1].copy(),
+    size = 0 if pv is None else pv.shape[1]
+    floors = np.zeros((len(ticks), size))
+    for i, current in enumerate(table[:, 1]):
+        if pv is not None and not math.isnan(current):     # as _vehicle_params has it
+            floors[i] = dynamics.speed_floor(np.full(size, current), pv[_PLANT_NMAX],
+                                             pv[_BETA], pv[_ALPHA])
+    return (np.array(ticks, dtype=np.int64), table[:, 0].copy(), table[:, 1].copy(), floors,
             table[:, 2].copy())
 
 
@@ -553,10 +563,11 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
     counts = np.zeros((len(COUNT_NAMES), size), dtype=np.int64)
     est = sc.estimator
     screening_params = sc.screening
-    args = (_vehicle_params(sc, shape, dt), noise, noise_row.astype(np.int64), t_ns, dropped,
+    pv = _vehicle_params(sc, shape, dt)
+    args = (pv, noise, noise_row.astype(np.int64), t_ns, dropped,
             frozen, steps, sonar_div, control_div, dt, 1.0 / sc.control_rate_hz,
             float(sc.initial_position_m), float(sc.setpoint_m), float(p.target_position),
-            *_event_schedule(sc.events, dt, steps),
+            *_event_schedule(sc.events, dt, steps, pv),
             float(p.min_range), float(p.max_range), _f32(p.min_range), _f32(p.max_range),
             est is not None, float(est.min_range) if est else 0.0,
             float(est.max_range) if est else math.inf, int(est.reacquire_count) if est else 1,
