@@ -62,13 +62,13 @@ lint: setup
 # waiting for the processes they start); each worker leases a ROS domain of its own
 JOBS ?= $(shell echo $$(( $$(nproc 2>/dev/null || echo 1) + 1 )))
 test: setup
-	$(BIN)/python -m pytest -q -n $(JOBS) -m "not evidence and not docs" tests
+	$(BIN)/python -m pytest -q -n $(JOBS) -m "not evidence and not docs" tests tools/tests
 
 test-evidence: setup
 	$(BIN)/python -m pytest -q -n $(JOBS) -m evidence tests
 
 test-pure test-graph test-process: test-%: setup
-	$(BIN)/python -m pytest -q -n $(JOBS) -m "$* and not evidence and not docs" tests
+	$(BIN)/python -m pytest -q -n $(JOBS) -m "$* and not evidence and not docs" tests tools/tests
 
 bench: setup
 	$(BIN)/python benchmarks/run_all.py

@@ -76,3 +76,20 @@ def test_run_analyze_and_reestimate_counts_agree(tmp_path):
     assert run_counts['published'] == run_counts['returns'] - 9
     # the re-estimated bag carries its statuses too: analyze of it counts the same again
     assert _pick(load_series(again, progress=False).estimator_counts) == re_counts
+
+
+@pytest.mark.graph
+def test_the_run_table_names_the_fault_rules_counts_only_when_they_acted(context, capfd):
+    # sonar_quality's estimator drops low-quality returns; paper_step has neither rule on
+    from auv_plant_sim.graph.cli import _print_metrics
+    for name, shown in (('sonar_quality', True), ('paper_step', False)):
+        m = run_scenario(load_scenario(name).replace(duration_s=6.0), context=context).metrics
+        m.update(wall_time_s=1.0, real_time_factor=6.0)
+        _print_metrics(m)
+        table = capfd.readouterr().out
+        faults = m['estimator_faults']
+        assert (faults['low_quality'] > 0) is shown and faults['multipath_suspected'] == 0
+        rows = [r[len('sonar faults acted on'):].strip() for r in table.splitlines()
+                if r.startswith('sonar faults acted on')]
+        assert rows == ([f"low quality {faults['low_quality']} dropped, multipath 0 "
+                         're-acquires refused'] if shown else []), table

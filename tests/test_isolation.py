@@ -259,13 +259,14 @@ def test_stalled_graph_is_one_line_error_with_the_bag_finalised(tmp_path, monkey
 @pytest.mark.parametrize('argv, field', [
     (['--domain', '233'], '--domain'), (['--domain', 'zero'], '--domain'),
     (['--stall-timeout', '0'], '--stall-timeout'),
-    (['--discovery-wait', '-1'], '--discovery-wait'),
-    (['--discovery-wait', 'inf'], '--discovery-wait')])
+    (['--visible', '--discovery-wait', '-1'], '--discovery-wait'),
+    (['--domain', '7', '--discovery-wait', 'inf'], '--discovery-wait'),
+    (['--discovery-wait', '5'], '--discovery-wait')])
 def test_bad_isolation_arguments_are_one_line_errors(argv, field, tmp_path, capfd):
     from auv_plant_sim import cli
     assert cli.main(['run', '--out', str(tmp_path), *argv]) == 2
     err = capfd.readouterr().err.strip()
-    assert err.startswith(f'auv-servo: error: {field} = ') and '\n' not in err
+    assert err.startswith(f'auv-servo: error: {field} ') and '\n' not in err
 
 
 @pytest.mark.graph
@@ -298,3 +299,22 @@ def test_shared_domain_run_refuses_a_foreign_publisher_but_not_a_setpoint_publis
         node.destroy_node()
         rclpy.try_shutdown(context=user)
         rclpy.try_shutdown(context=graph_ctx)
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize('argv, wait', [(['--discovery-wait', '0'], 0.0),
+                                        (['--discovery-wait', '0.3'], 0.3)])
+def test_discovery_wait_is_the_shared_domain_runs_wait(argv, wait, tmp_path, monkeypatch):
+    # the option's value is what the graph spins for before the first step (0 allowed)
+    from auv_plant_sim import cli
+    from auv_plant_sim.graph.graph import Graph
+    seen = []
+    watch = Graph.watch_for_foreign
+
+    def spy(self, duration_s):
+        seen.append(duration_s)
+        return watch(self, duration_s)
+    monkeypatch.setattr(Graph, 'watch_for_foreign', spy)
+    assert cli.main(['run', '--visible', *argv, '--duration', '1', '--no-record',
+                     '--out', str(tmp_path)]) == 0
+    assert seen == [wait]

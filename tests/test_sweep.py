@@ -664,7 +664,7 @@ def test_a_sweep_says_which_engine_ran_it_and_why_the_slower_one(tmp_path, capsy
     assert sim['runs'] == {'compiled': 0, 'numpy': 80} and sim['unsupported'] == 80
     assert sim['numpy_because'] == [
         'the compiled engine does not run sonar latency, the latency predictor']
-    assert ('auv-servo sweep: 80 of 80 runs on the numpy simulation engine (slower): the '
+    assert ('auv-servo sweep: 80 of 80 runs need the numpy simulation engine (slower): the '
             'compiled engine does not run sonar latency, the latency predictor') in err
     assert ' on in-process (numpy engine) in ' in out
     step = ['sweep', '--scenario', 'paper_step', '--grid', 'controller.phi=0.2,0.4',
@@ -673,5 +673,34 @@ def test_a_sweep_says_which_engine_ran_it_and_why_the_slower_one(tmp_path, capsy
     out, err = capsys.readouterr()
     sim = json.loads((tmp_path / 'step' / 'summary.json').read_text())['engine']['simulation']
     assert sim == {'runs': {'compiled': 80, 'numpy': 0}, 'numpy_because': None,
-                   'unsupported': 0}
+                   'unsupported': 0, 'unsupported_because': None}
     assert 'numpy simulation engine' not in err and ' (compiled engine) in ' in out
+
+
+@pytest.mark.pure
+def test_a_mixed_sweep_counts_each_engine_and_warns_only_of_what_is_not_compiled(
+        tmp_path, capsys):
+    # the paper's step at two latencies: latency 0 compiles (70 runs >= 64), latency 0.8 s
+    # needs the numpy engine; with 40 seeds the latency-0 chunk is too small to compile
+    # (numpy too, not warned about: fast anyway)
+    def go(seeds, out):
+        argv = ['sweep', '--scenario', 'paper_step', '--grid', 'sonar.latency=0,0.8',
+                '--seeds', str(seeds), '--duration', '6', '--window', '2', '--jobs', '1',
+                '--out', str(tmp_path / out)]
+        assert cli.main(argv) == 0
+        text, err = capsys.readouterr()
+        return json.loads((tmp_path / out / 'summary.json').read_text())['engine'][
+            'simulation'], text, err
+    late = 'the compiled engine does not run sonar latency'
+    sim, out, err = go(70, 'mixed')
+    assert sim == {'runs': {'compiled': 70, 'numpy': 70}, 'numpy_because': [late],
+                   'unsupported': 70, 'unsupported_because': [late]}
+    assert f'auv-servo sweep: 70 of 140 runs need the numpy simulation engine (slower): {late}' \
+        in err
+    assert ' on in-process (compiled 70, numpy 70 runs) in ' in out
+    sim, out, err = go(40, 'small')
+    assert sim['runs'] == {'compiled': 0, 'numpy': 80} and sim['unsupported'] == 40
+    assert sim['numpy_because'] == [
+        'a batch of 40 vehicles (< 64) is not worth compiling', late]
+    assert sim['unsupported_because'] == [late]
+    assert f'40 of 80 runs need the numpy simulation engine (slower): {late}' in err

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import math
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -81,6 +82,9 @@ def main(argv: Sequence[str] | None, *, doc: str, run: Callable[[], dict[str, An
     text = page.read_text(encoding='utf-8')
     new = rewrite(text, committed)
     if args.check:
+        if new != text:
+            print(f'{page} is stale against {summary}: render it with --render',
+                  file=sys.stderr)
         return 0 if new == text else 1
     page.write_text(new, encoding='utf-8')
     return 0

@@ -135,7 +135,8 @@ def render(s: dict[str, Any]) -> str:
         f"{s['seeds']} seeds ({s['first_seed']}-{s['first_seed'] + s['seeds'] - 1}), the "
         f"late window {s['window_s'][0]:g}-{s['window_s'][1]:g} s of the {s['duration_s']:g} s "
         'run, the late peak-to-peak (p2p) of the position, mean ± sd over the seeds; the '
-        'zero-latency loop is the same scenario with `latency` and `latency_jitter` 0 (same '
+        'zero-latency loop is the same scenario with `latency` and `latency_jitter` 0 and no '
+        'predictor (`latency_horizon_s` 0; same '
         f"seeds): late p2p {pm(z['p2p_mean_m'], z['p2p_sd_m'])} m.", '',
         f"* compensated (`{s['scenario']}`: latency {s['latency_s']:g} s, jitter "
         f"{s['jitter_s']:g} s, `latency_horizon_s` {s['horizon_s']:g} s, `k = "

@@ -177,7 +177,8 @@ def render_multipath(s: dict[str, Any]) -> str:
         _row('same, `multipath_check: false`', m['plain'], n),
         _row(f"same windows, reflector at {m['reflector_m']:g} m", m['reflector'], n), '',
         f"With the check `multipath_suspected` is counted in {c['suspected_in']} of {n} seeds "
-        f"({pm(c['suspected_mean'], c['suspected_sd'])} returns with the second bounce); "
+        f"({pm(c['suspected_mean'], c['suspected_sd'])} re-acquires refused: returns past "
+        "`reacquire_count` that did not agree with the motion); "
         f"without it the filter re-acquires on the echo in {m['plain']['reacquired_in']} of "
         f"{n} seeds ({pm(m['plain']['reacquired_mean'], m['plain']['reacquired_sd'])} "
         f"re-acquires). `target_moved` with `multipath_check: true`: re-acquired once in "

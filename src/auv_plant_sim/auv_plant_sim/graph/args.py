@@ -56,12 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             'private domain no other process uses, localhost discovery)')
     where.add_argument('--domain', default=None, metavar='N',
                        help=f'run on ROS domain N (0..{MAX_DOMAIN_ID}), visible like --visible')
-    parser.add_argument('--discovery-wait', type=float, default=DISCOVERY_WAIT_S, metavar='S',
+    parser.add_argument('--discovery-wait', type=float, default=None, metavar='S',
                         help='with --visible or --domain: wall seconds to look for foreign '
                              "publishers of the graph's topics before the first step (default "
-                             f'{DISCOVERY_WAIT_S:g}; raise it on a loaded machine or a network '
-                             'where discovery is slow; the run keeps checking every simulated '
-                             'second)')
+                             f'{DISCOVERY_WAIT_S:g}; the run fails at the first one found, '
+                             'else starts when the wait is over; raise it on a loaded machine '
+                             'or a network where discovery is slow; the run keeps checking '
+                             'every simulated second)')
     parser.add_argument('--vehicles', type=int, default=None, metavar='N',
                         help="N vehicles in namespaces /auv1 ... /auvN in one graph on one "
                              "/clock, vehicle i with seed + i - 1 (default: the scenario's "

@@ -137,12 +137,16 @@ def run(args: argparse.Namespace) -> int:
     if not (stall_timeout > 0 and math.isfinite(stall_timeout)):
         raise UserError(f'--stall-timeout = {stall_timeout} is not allowed: must be > 0 '
                          '(s)')
-    discovery_wait = getattr(args, 'discovery_wait', DISCOVERY_WAIT_S)
-    if not (discovery_wait >= 0 and math.isfinite(discovery_wait)):
-        raise UserError(f'--discovery-wait = {discovery_wait} is not allowed: must be >= 0 '
-                        '(s)')
-    bag = check_out(args.out, record=not args.no_record, overwrite=args.overwrite)
     visible = getattr(args, 'visible', False) or getattr(args, 'domain', None) is not None
+    discovery_wait = getattr(args, 'discovery_wait', None)
+    if discovery_wait is not None and not visible:
+        raise UserError('--discovery-wait is not allowed without --visible or --domain: a '
+                        'private domain has no foreign publishers to look for')
+    discovery_wait = DISCOVERY_WAIT_S if discovery_wait is None else discovery_wait
+    if not (discovery_wait >= 0 and math.isfinite(discovery_wait)):
+        raise UserError(f'--discovery-wait = {discovery_wait} is not allowed: must be a finite '
+                        'number >= 0 (s)')
+    bag = check_out(args.out, record=not args.no_record, overwrite=args.overwrite)
     try:
         domain, lease, header = select_domain(getattr(args, 'visible', False),
                                               getattr(args, 'domain', None))

@@ -308,14 +308,20 @@ def chunk_scenario(base: Scenario, names: Sequence[str],
     return apply_overrides(base, overrides, where='--grid')
 
 
+def _chunk_path(chunk_dir: Path, c: Chunk) -> Path:
+    return chunk_dir / f'chunk_{c.index:06d}.parquet'
+
+
 def chunk_engines(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any, ...]],
                   chunks: Sequence[Chunk]) -> dict[str, Any]:
     """Which simulation engine runs the ``chunks`` (:func:`auv_plant_sim.sim.engine.engine_for`
     of each chunk's scenario and batch), for ``summary.json``: the runs on each engine, when
-    some run on the numpy engine why (the distinct reasons, sorted), and ``unsupported``, the
-    runs whose scenario the compiled engine does not run (not merely a small chunk)."""
+    some run on the numpy engine why (the distinct reasons, sorted), ``unsupported``, the runs
+    whose scenario the compiled engine does not run (not merely a small chunk), and
+    ``unsupported_because``, those reasons alone."""
     runs = {'compiled': 0, 'numpy': 0}
     why: set[str] = set()
+    features: set[str] = set()
     unsupported = 0
     for c in chunks:
         sc = chunk_scenario(base, names, [rows[p] for p in c.points])
@@ -323,9 +329,11 @@ def chunk_engines(base: Scenario, names: Sequence[str], rows: Sequence[tuple[Any
         runs[engine] += c.runs
         if reason is not None:
             why.add(reason)
-        if unsupported_features(sc, METRIC_HISTORIES) is not None:
-            unsupported += c.runs
-    return {'runs': runs, 'numpy_because': sorted(why) or None, 'unsupported': unsupported}
+            if unsupported_features(sc, METRIC_HISTORIES) is not None:
+                unsupported += c.runs
+                features.add(reason)
+    return {'runs': runs, 'numpy_because': sorted(why) or None, 'unsupported': unsupported,
+            'unsupported_because': sorted(features) or None}
 
 
 def chunk_columns(res: SimulationResult, names: Sequence[str],
@@ -501,20 +509,19 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
                 tmp = path.with_name(f'.{path.name}.tmp')
                 tmp.write_text(json.dumps(doc, indent=2) + '\n')
                 os.replace(tmp, path)
+        todo = [c for c in chunks if not _chunk_path(chunk_dir, c).is_file()]
+        engine['simulation'] = sim = chunk_engines(base, spec.fields, rows, todo)
     except BaseException:
         if dask is not None:
             dask.close()
         raise
 
     def chunk_path(c: Chunk) -> Path:
-        return chunk_dir / f'chunk_{c.index:06d}.parquet'
+        return _chunk_path(chunk_dir, c)
 
-    todo = [c for c in chunks if not chunk_path(c).is_file()]
-    engine['simulation'] = chunk_engines(base, spec.fields, rows, todo)
-    slow = engine['simulation']['unsupported']
-    if slow and note is not None:     # (a chunk too small to compile is fast anyway)
-        note(f"{slow} of {sum(c.runs for c in todo)} runs on the numpy simulation engine "
-             f"(slower): {'; '.join(engine['simulation']['numpy_because'])}")
+    if sim['unsupported'] and note is not None:    # (a chunk too small to compile: fast anyway)
+        note(f"{sim['unsupported']} of {sum(c.runs for c in todo)} runs need the numpy "
+             f"simulation engine (slower): {'; '.join(sim['unsupported_because'])}")
     if resume and len(todo) < len(chunks):
         _check_resumed_chunks([chunk_path(c) for c in chunks if c not in todo], out, dask)
     total_runs = sum(c.runs for c in chunks)
