@@ -159,7 +159,8 @@ def test_auto_compiles_large_batches_and_keeps_the_rest_on_numpy(monkeypatch):
 def test_events_fall_due_at_the_numpy_paths_ticks():
     # 100 Hz: t = 4.0 s is tick 400 (both events, in their order), 7.005 s falls between
     # ticks 700 and 701: due at 701; 100 s is after the last tick (1200 at 12 s): never
-    ticks, setpoint, current, _floor, target = fused._event_schedule(
+    from auv_plant_sim.sim.support import event_schedule
+    ticks, setpoint, current, _floor, target = event_schedule(
         _variants()['events'].events, 0.01, 1200)
     assert list(ticks) == [400, 400, 701]
     assert list(setpoint[:1]) == [-3.0] and np.isnan(setpoint[1]) and setpoint[2] == -2.5

@@ -29,7 +29,8 @@ command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_spee
 
 What the loop itself decides is only the order of a tick, which is
 :func:`~auv_plant_sim.sim.engine.simulate`'s: events (those changing the setpoint, the
-current or the target position, :func:`_event_schedule`), sonar return, estimator,
+current or the target position, :func:`~auv_plant_sim.sim.support.event_schedule`), sonar
+return, estimator,
 controller, record, plant step. The sonar noise is drawn before the run from the same seeded
 generators, in the same order (:func:`draw_noise`).
 
@@ -61,7 +62,7 @@ import numpy as np
 from auv_plant_sim.plant import dynamics, thruster as thruster_module
 from auv_plant_sim.plant import sonar as sonar_module
 from auv_plant_sim.sim import lane_steps, tick
-from auv_plant_sim.sim.support import HISTORIES, unsupported
+from auv_plant_sim.sim.support import HISTORIES, event_schedule, unsupported
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
@@ -487,36 +488,6 @@ def _f32(v: float) -> float:
 BLOCK = 256
 
 
-def _event_schedule(events: Any, dt: float, steps: int,
-                    pv: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
-    """The events the loop applies (:func:`~auv_plant_sim.sim.support.compiled_events`), in
-    the numpy path's order (by time, stably) and at its tick, the first ``k`` with
-    ``t <= k dt + 1e-12``: the tick index, the new setpoint and current, each vehicle's speed
-    floor with that current (:func:`~auv_plant_sim.plant.dynamics.speed_floor` of the
-    vehicle parameters ``pv``, rows :data:`VEHICLE_PARAMS`; shape (events, vehicles)), and
-    the new target position (NaN: unchanged); events after the last tick are left out."""
-    ticks, values = [], []
-    for e in sorted(events, key=lambda e: e['t']):
-        k = max(0, int(math.floor(e['t'] / dt)) - 1)
-        while e['t'] > k * dt + 1e-12:
-            k += 1
-        if k > steps:
-            continue
-        ticks.append(k)
-        values.append((float(e.get('setpoint_m', math.nan)),
-                       float(e.get('plant', {}).get('current', math.nan)),
-                       float(e.get('sonar', {}).get('target_position', math.nan))))
-    table = np.array(values, dtype=float).reshape(-1, 3)
-    size = 0 if pv is None else pv.shape[1]
-    floors = np.zeros((len(ticks), size))
-    for i, current in enumerate(table[:, 1]):
-        if pv is not None and not math.isnan(current):     # as _vehicle_params has it
-            floors[i] = dynamics.speed_floor(np.full(size, current), pv[_PLANT_NMAX],
-                                             pv[_BETA], pv[_ALPHA])
-    return (np.array(ticks, dtype=np.int64), table[:, 0].copy(), table[:, 1].copy(), floors,
-            table[:, 2].copy())
-
-
 def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
              record: bool | Collection[str] = False, seed: int | Sequence[int] | None = None,
              progress: Callable[[float], None] | None = None) -> Any:
@@ -567,7 +538,7 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
     args = (pv, noise, noise_row.astype(np.int64), t_ns, dropped,
             frozen, steps, sonar_div, control_div, dt, 1.0 / sc.control_rate_hz,
             float(sc.initial_position_m), float(sc.setpoint_m), float(p.target_position),
-            *_event_schedule(sc.events, dt, steps, pv),
+            *event_schedule(sc.events, dt, steps, pv[_PLANT_NMAX], pv[_BETA], pv[_ALPHA]),
             float(p.min_range), float(p.max_range), _f32(p.min_range), _f32(p.max_range),
             est is not None, float(est.min_range) if est else 0.0,
             float(est.max_range) if est else math.inf, int(est.reacquire_count) if est else 1,

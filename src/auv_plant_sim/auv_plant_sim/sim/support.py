@@ -1,4 +1,5 @@
-"""What the compiled engine (:mod:`auv_plant_sim.sim.compiled`) runs, and why not otherwise.
+"""What the compiled engine (:mod:`auv_plant_sim.sim.compiled`) runs, and why not otherwise;
+the schedule of the scenario events it applies.
 
 Light: numpy and the scenario's own types only, no numba, so the engine choice of
 :func:`auv_plant_sim.sim.engine.simulate` and a sweep's report of the engine that ran its chunks
@@ -9,11 +10,15 @@ from __future__ import annotations
 
 from typing import Any, Collection
 
+import math
+
 import numpy as np
 
+from auv_plant_sim.plant.dynamics import speed_floor
 from auv_plant_sim.plant.sonar_latency import has_latency
 
-__all__ = ['COMPILED_EVENT_FIELDS', 'HISTORIES', 'compiled_events', 'unsupported']
+__all__ = ['COMPILED_EVENT_FIELDS', 'HISTORIES', 'compiled_events', 'event_schedule',
+           'unsupported']
 
 #: What a scenario event may change in the compiled engine: the setpoint, and these fields.
 COMPILED_EVENT_FIELDS = {'plant': ('current',), 'sonar': ('target_position',)}
@@ -70,3 +75,35 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
         reasons.append((bool(extra), f'histories {extra}'))
     found = [why for bad, why in reasons if bad]
     return ', '.join(found) if found else None
+
+
+def event_schedule(events: Any, dt: float, steps: int, plant_max_speed: Any = None,
+                   beta: Any = None, alpha: Any = None) -> tuple[np.ndarray, ...]:
+    """The events the compiled loop applies (:func:`compiled_events`), in the numpy path's
+    order (by time, stably) and at its tick, the first ``k`` with ``t <= k dt + 1e-12``.
+
+    Returns the tick indices, the new setpoints [m] and currents [m/s], each vehicle's speed
+    floor [m/s] with that current (:func:`~auv_plant_sim.plant.dynamics.speed_floor` of the
+    per-vehicle ``plant_max_speed``, ``beta`` and ``alpha``, one array each; shape (events,
+    vehicles), zero width without them) and the new target positions [m]; NaN where an event
+    leaves a value unchanged. Events after the last tick (``steps``) are left out.
+    """
+    ticks, values = [], []
+    for e in sorted(events, key=lambda e: e['t']):
+        k = max(0, int(math.floor(e['t'] / dt)) - 1)
+        while e['t'] > k * dt + 1e-12:
+            k += 1
+        if k > steps:
+            continue
+        ticks.append(k)
+        values.append((float(e.get('setpoint_m', math.nan)),
+                       float(e.get('plant', {}).get('current', math.nan)),
+                       float(e.get('sonar', {}).get('target_position', math.nan))))
+    table = np.array(values, dtype=float).reshape(-1, 3)
+    size = 0 if plant_max_speed is None else int(np.size(plant_max_speed))
+    floors = np.zeros((len(ticks), size))
+    for i, current in enumerate(table[:, 1]):
+        if size and not math.isnan(current):     # as the vehicle parameters have it
+            floors[i] = speed_floor(np.full(size, current), plant_max_speed, beta, alpha)
+    return (np.array(ticks, dtype=np.int64), table[:, 0].copy(), table[:, 1].copy(), floors,
+            table[:, 2].copy())
