@@ -66,6 +66,15 @@ def _variants():
             {'t': 4.0, 'setpoint_m': -3.0}, {'t': 4.0, 'plant': {'current': -0.5}},
             {'t': 7.005, 'sonar': {'target_position': 5.5}, 'setpoint_m': -2.5},
             {'t': 100.0, 'setpoint_m': -1.0})),
+        # the setpoint rate limit (the ramp from where the vehicle is at the first step), with
+        # a dropout window: the commanded position is held through the failsafe
+        'setpoint rate limit': sc.replace(
+            controller=c.replace(setpoint_rate_limit=0.3),
+            sonar=s.replace(dropout_windows=((3.0, 4.0),)), coast_timeout_s=0.2,
+            estimate_timeout_s=0.3),
+        'rate limit, setpoint event': sc.replace(
+            controller=c.replace(setpoint_rate_limit=0.5),
+            events=({'t': 6.0, 'setpoint_m': -3.5},)),
         # a current event changes the RK4 sub-step rule's speed floor too
         'current event, two sub-steps': sc.replace(plant=p.replace(alpha=60.0), events=(
             {'t': 4.0, 'plant': {'current': -0.5}}, {'t': 8.0, 'plant': {'current': -2.5}})),
@@ -211,3 +220,19 @@ def test_the_cache_folder_follows_the_rule_sources(tmp_path, monkeypatch):
     blocked.write_text('not a folder')
     monkeypatch.setenv('AUV_SERVO_CACHE_DIR', str(blocked))
     assert fused.cache_dir() is None
+
+
+def test_a_rate_limit_per_point_and_its_absence_in_one_chunk_equal_the_numpy_path():
+    # a sweep chunk's points as columns: no limit (0), 0.2 and 0.6 m/s
+    sc = _paper()
+    sc = sc.replace(controller=sc.controller.replace(
+        setpoint_rate_limit=np.array([0.0, 0.2, 0.6])))
+    rec = ('x', 'setpoint') + SONAR_RATE + CONTROL_RATE
+    a = simulate(sc, (4, 3), record=rec, seed=[3, 17, 101, 7], engine='compiled')
+    b = simulate(sc, (4, 3), record=rec, seed=[3, 17, 101, 7], engine='numpy')
+    _same(a, b)
+    # the limit-0 column is the plain law's run, bit for bit; the limited ones differ
+    plain = simulate(_paper(), (4,), record=rec, seed=[3, 17, 101, 7], engine='compiled')
+    assert np.array_equal(a.x[:, :, 0], plain.x) and np.array_equal(a.n[:, :, 0], plain.n)
+    assert not np.array_equal(a.x[:, :, 1], plain.x) and not np.array_equal(a.x[:, :, 2],
+                                                                            a.x[:, :, 1])

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from auv_msgs_util.errors import UserError
+from auv_sonar_servo.batch_ops import maximum, minimum, where
 
 #: Measurable interval of the simulated sonar [m] (``SonarParams`` defaults).
 SONAR_MIN_RANGE_M = 0.1
@@ -101,32 +102,32 @@ def check_setpoint_frame(frame_id: str, target_frame: str = TARGET_FRAME) -> str
     return frame_id
 
 
-def reference_step(x_ref: ArrayLike, setpoint: ArrayLike, rate_limit: ArrayLike,
-                   dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Advance the rate-limited commanded position by ``dt`` [s].
+def reference_step(x_ref: Any, setpoint: Any, rate_limit: Any, dt: float) -> tuple[Any, Any]:
+    """Advance the rate-limited commanded position by ``dt`` [s]: THE rule, one text on
+    Python floats (a node), on arrays (a batch; the :mod:`~auv_sonar_servo.batch_ops` names)
+    and compiled per vehicle (:mod:`auv_plant_sim.sim.compiled`).
 
     Parameters
     ----------
-    x_ref : array_like
+    x_ref : float or array
         Commanded position so far [m].
-    setpoint : array_like
+    setpoint : float or array
         Where the command is going [m].
-    rate_limit : array_like
+    rate_limit : float or array
         Largest commanded speed [m/s]; ``0`` jumps to the setpoint (no limit).
     dt : float
         Step [s].
 
     Returns
     -------
-    x_ref_new, xdot_ref : ndarray
+    x_ref_new, xdot_ref : float or array
         New commanded position [m] and the commanded speed that reaches it [m/s] (0 where the
         limit is off or the setpoint is reached).
     """
-    x_ref = np.asarray(x_ref, dtype=float)
-    setpoint = np.asarray(setpoint, dtype=float)
-    rate_limit = np.asarray(rate_limit, dtype=float)
-    step = np.clip(setpoint - x_ref, -rate_limit * dt, rate_limit * dt)
-    limited = (rate_limit > 0.0) & (np.abs(setpoint - x_ref) > rate_limit * dt)
-    x_new = np.where(limited, x_ref + step, setpoint)
-    xdot = np.where(limited, np.sign(step) * rate_limit, 0.0)
+    reach = rate_limit * dt
+    gap = setpoint - x_ref
+    step = minimum(maximum(gap, -reach), reach)
+    limited = (rate_limit > 0.0) & (abs(gap) > reach)
+    x_new = where(limited, x_ref + step, setpoint)
+    xdot = where(limited, where(step > 0.0, rate_limit, -rate_limit), 0.0)
     return x_new, xdot

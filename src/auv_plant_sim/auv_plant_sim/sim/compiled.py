@@ -23,6 +23,7 @@ confirm and coast (publish or withhold)   ``coast`` (:mod:`~auv_sonar_servo.esti
 controller step length, failsafe          ``control_interval``, ``estimate_ok``
                                           (:mod:`~auv_sonar_servo.controller_pipeline`)
 sliding-mode law, anti-windup integrator  ``law_step`` (:mod:`~auv_sonar_servo.sliding_mode`)
+setpoint rate limit                       ``reference_step`` (:mod:`~auv_sonar_servo.standoff`)
 command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_speed``,
                                           ``rk4``, ``thruster_rk4`` (:mod:`.dynamics`)
 ========================================  ================================================
@@ -30,19 +31,18 @@ command timeout, RK4 sub-steps, plant     ``command_stale``, ``substeps_for_spee
 What the loop itself decides is only the order of a tick, which is
 :func:`~auv_plant_sim.sim.engine.simulate`'s: events (those changing the setpoint, the
 current or the target position, :func:`~auv_plant_sim.sim.support.event_schedule`), sonar
-return, estimator,
-controller, record, plant step. The sonar noise is drawn before the run from the same seeded
-generators, in the same order (:func:`draw_noise`).
+return, estimator, controller, record, plant step. The sonar noise is drawn before the run
+from the same seeded generators, in the same order (:func:`draw_noise`).
 
 Scope: what :func:`~auv_plant_sim.sim.support.unsupported` does not name. Random sonar faults
 (spikes, random dropouts, bad values, stamp disorder), other events, the beyond-the-paper
-controller features, a setpoint rate limit and full histories (``record=True``) take the
-numpy path; ``simulate`` chooses (its ``engine`` argument). Dropout and frozen windows,
-thruster lag, perfect-state runs and per-vehicle parameters (a sweep point per column) are
-compiled. One difference by design:
-the numpy path takes the RK4 sub-step count of the fastest vehicle of the batch, this one
-each vehicle's own (a run does not depend on its chunk); both give 1 sub-step except for a
-diverged vehicle or a far larger step than the shipped scenarios.
+controller features and full histories (``record=True``) take the numpy path; ``simulate``
+chooses (its ``engine`` argument). Dropout and frozen windows, thruster lag, the setpoint
+rate limit, perfect-state runs and per-vehicle parameters (a sweep point per column) are
+compiled. One difference by design: the numpy path takes the RK4 sub-step count of the
+fastest vehicle of the batch, this one each vehicle's own (a run does not depend on its
+chunk); both give 1 sub-step except for a diverged vehicle or a far larger step than the
+shipped scenarios.
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ from auv_plant_sim.plant import sonar as sonar_module
 from auv_plant_sim.sim import lane_steps, tick
 from auv_plant_sim.sim.support import HISTORIES, event_schedule, unsupported
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
-                             range_estimator, screening, sliding_mode)
+                             range_estimator, screening, sliding_mode, standoff)
 from auv_sonar_servo.range_estimator import STATUS_NAMES
 
 _JIT: dict[str, Any] = dict(nogil=True, cache=False, error_model='numpy')
@@ -120,10 +120,12 @@ VEHICLE_PARAMS = ('alpha', 'beta', 'current', 'tau', 'plant_max_speed', 'speed_f
                   'decay_half', 'decay_full', 'process_noise', 'measurement_noise',
                   'gate_threshold', 'lambda1', 'lambda2', 'eta', 'phi', 'alpha_hat',
                   'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit'
-                  ) + dynamics.THRUSTER_ROWS    # _TM: the first (th[0] .. th[7], special)
+                  ) + dynamics.THRUSTER_ROWS + (    # _TM: the first (th[0] .. th[7], special)
+                  'setpoint_rate_limit',)
 (_ALPHA, _BETA, _CURRENT, _TAU, _PLANT_NMAX, _FLOOR, _DECAY_HALF, _DECAY_FULL, _Q, _R, _GATE,
  _L1, _L2, _ETA, _PHI, _AHAT, _BHAT, _CHAT, _NMAX, _ZLIM, _TM) = range(
-    len(VEHICLE_PARAMS) - len(dynamics.THRUSTER_ROWS) + 1)
+    len(VEHICLE_PARAMS) - len(dynamics.THRUSTER_ROWS))
+_RATE = VEHICLE_PARAMS.index('setpoint_rate_limit')
 _NEVER = int(estimator_pipeline.NEVER_NS)
 _NO_ESTIMATE = int(controller_pipeline.NO_ESTIMATE_NS)
 _NO_COMMAND = int(dynamics.NO_COMMAND_NS)
@@ -184,7 +186,8 @@ _control_state = lane_steps.compile_lanes(numba.njit(**_INLINE), lane_steps.cont
                                            LANES)
 _control_lanes = lane_steps.compile_lanes(
     numba.njit(**_JIT), lane_steps.control_lanes, LANES, estimate_ok=estimate_ok,
-    law_step=law_step, select=_ops['select'])
+    law_step=law_step, select=_ops['select'],
+    reference_step=jit_rule(standoff.reference_step, **_ops))
 
 
 def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
@@ -239,7 +242,7 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
                                pv[_GATE, g0:g0 + lanes], initial_variance)
         estimate_ns = np.full(lanes, _NO_ESTIMATE)
         # controller
-        cs = _control_state(lanes, pv[_L1:_ZLIM + 1, g0:g0 + lanes])
+        cs = _control_state(lanes, pv[_L1:_ZLIM + 1, g0:g0 + lanes], pv[_RATE, g0:g0 + lanes])
         stamps = np.empty(lanes, dtype=np.int64)
         last_control = _NEVER
         # the held values a history records: x_est, xdot_est, x_est_std, range_measured,
@@ -468,7 +471,7 @@ def _vehicle_params(sc: Any, shape: tuple[int, ...], dt: float) -> np.ndarray:
         'lambda1': c.lambda1, 'lambda2': c.lambda2, 'eta': c.eta, 'phi': c.phi,
         'alpha_hat': c.alpha_hat, 'beta_hat': c.beta_hat, 'current_hat': c.current_hat,
         'max_propeller_speed': c.max_propeller_speed, 'z_limit': c.z_limit,
-        **dynamics.thruster_rows(p)}.items()}
+        'setpoint_rate_limit': c.setpoint_rate_limit, **dynamics.thruster_rows(p)}.items()}
     tau = rows['tau']
     lag_on = tau > 0.0
     safe_tau = np.where(lag_on, tau, 1.0)

@@ -45,18 +45,21 @@ X0, P00, VALUE, Q, R, GATE, NIS, LAST_VALUE = 0, 3, 12, 13, 14, 15, 16, 17
 
 #: The controller's float rows: its input estimate [m, m/s] and error integral [m s]; the
 #: law's parameters (the rows of ``compiled.VEHICLE_PARAMS`` from ``lambda1`` to ``z_limit``);
-#: out, the command [rad/s] and the law's terms the histories record.
+#: out, the command [rad/s] and the law's terms the histories record; the setpoint rate limit
+#: [m/s] and the rate-limited commanded position [m] (NaN: none yet, or no limit).
 CONTROL_ROWS = ('x_in', 'xdot_in', 'z_int', 'lambda1', 'lambda2', 'eta', 'phi', 'alpha_hat',
                 'beta_hat', 'current_hat', 'max_propeller_speed', 'z_limit', 'n', 'sigma',
-                'lambda1_x_err', 'lambda2_z', 'z', 'switching')
+                'lambda1_x_err', 'lambda2_z', 'z', 'switching', 'rate_limit', 'x_ref')
 #: Row indices of :data:`CONTROL_ROWS`: the input, the integral, the first parameter, the
-#: command, the first recorded term (``sigma``; the others follow in order).
-X_IN, XDOT_IN, Z_INT, LAMBDA1, N_CMD, SIGMA = 0, 1, 2, 3, 12, 13
+#: command, the first recorded term (``sigma``; the others follow in order), the rate limit
+#: and the commanded position.
+X_IN, XDOT_IN, Z_INT, LAMBDA1, N_CMD, SIGMA, RATE_LIMIT, X_REF = 0, 1, 2, 3, 12, 13, 18, 19
 LAW_PARAMS = 9
 
 # bound to the compiled rules and constants by :func:`compile_lanes` (plain names here)
 estimate_ok: Any = None
 law_step: Any = None
+reference_step: Any = None
 screen: Any = None
 stale_filter: Any = None
 predict_parts: Any = None
@@ -135,15 +138,19 @@ def sonar_lanes(fs: Any, ints: Any, now: int, min_range32: float, max_range32: f
             use, out_of_order, flood)
 
 
-def control_state(lanes: int, params: Any) -> Any:
+def control_state(lanes: int, params: Any, rate_limit: Any) -> Any:
     """The controller rows of a group of ``lanes`` (:data:`CONTROL_ROWS`) before the first
-    control tick: zero integral and terms; ``params`` the law's parameters, shape
-    (:data:`LAW_PARAMS`, ``lanes``)."""
+    control tick: zero integral and terms, no commanded position yet; ``params`` the law's
+    parameters, shape (:data:`LAW_PARAMS`, ``lanes``), ``rate_limit`` the setpoint rate limit
+    [m/s] per lane."""
     S = STRIDE
     cs = np.zeros(len(CONTROL_ROWS) * S)
     for i in range(LAW_PARAMS):
         for j in range(lanes):
             cs[(LAMBDA1 + i) * S + j] = params[i, j]
+    for j in range(lanes):
+        cs[RATE_LIMIT * S + j] = rate_limit[j]
+        cs[X_REF * S + j] = math.nan
     return cs
 
 
@@ -152,22 +159,30 @@ def control_lanes(cs: Any, stamps: Any, now: int, step_dt: float, setpoint: floa
     """One control tick for lanes ``0..lanes-1`` of ``cs`` (:func:`control_state`; each
     lane's input estimate in its rows, its stamp [ns] in ``stamps``), in place: where the
     estimate is usable (:func:`~auv_sonar_servo.controller_pipeline.estimate_ok`) the law's
-    command, terms and integral after the step ``step_dt`` [s]; elsewhere the failsafe's
-    zero command, the terms and integral as they were."""
+    command, terms and integral after the step ``step_dt`` [s], toward the commanded position
+    the setpoint rate limit leaves (:func:`~auv_sonar_servo.standoff.reference_step`, from the
+    estimate at a lane's first step; ``setpoint`` itself where the limit is 0, as
+    ``SlidingModeController`` has it); elsewhere the failsafe's zero command, the terms,
+    integral and commanded position as they were."""
     S = STRIDE
     for j in range(lanes):
         x_in, xdot_in, z_int = cs[X_IN * S + j], cs[XDOT_IN * S + j], cs[Z_INT * S + j]
         ok = estimate_ok(now, stamps[j], x_in, xdot_in, estimate_timeout)
+        rate, x_ref = cs[RATE_LIMIT * S + j], cs[X_REF * S + j]
+        on = rate > 0.0
+        x_com, xdot_com = reference_step(select(math.isnan(x_ref), x_in, x_ref), setpoint,
+                                         rate, step_dt)
+        xdot_com = select(on, xdot_com, 0.0)
         p = LAMBDA1 * S + j
         n, _, _, sigma, l1x, l2z, z, sw, _, _, z_next = law_step(
-            z_int, x_in, xdot_in, step_dt, setpoint, 0.0, 0.0, cs[p], cs[p + S], cs[p + 2 * S],
-            cs[p + 3 * S], tanh_layer, cs[p + 4 * S], cs[p + 5 * S], cs[p + 6 * S],
-            cs[p + 7 * S], cs[p + 8 * S])
+            z_int, x_in, xdot_in, step_dt, x_com, xdot_com, 0.0, cs[p], cs[p + S],
+            cs[p + 2 * S], cs[p + 3 * S], tanh_layer, cs[p + 4 * S], cs[p + 5 * S],
+            cs[p + 6 * S], cs[p + 7 * S], cs[p + 8 * S])
         t = SIGMA * S + j
         (cs[N_CMD * S + j], cs[t], cs[t + S], cs[t + 2 * S], cs[t + 3 * S], cs[t + 4 * S],
-         cs[Z_INT * S + j]) = select(
-            ok, (n, sigma, l1x, l2z, z, sw, z_next),
-            (0.0, cs[t], cs[t + S], cs[t + 2 * S], cs[t + 3 * S], cs[t + 4 * S], z_int))
+         cs[Z_INT * S + j], cs[X_REF * S + j]) = select(
+            ok, (n, sigma, l1x, l2z, z, sw, z_next, select(on, x_com, math.nan)),
+            (0.0, cs[t], cs[t + S], cs[t + 2 * S], cs[t + 3 * S], cs[t + 4 * S], z_int, x_ref))
 
 
 def compile_lanes(jit: Callable[[Any], Any], func: Any, stride: int, **names: Any) -> Any:

@@ -62,7 +62,6 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
         (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
         (has_latency(s), 'sonar latency'),
         (c.latency_horizon_s > 0.0, 'the latency predictor'),
-        (bool(np.any(np.asarray(c.setpoint_rate_limit) > 0.0)), 'a setpoint rate limit'),
         (bool(c.beyond_paper), 'the beyond-the-paper controller features'),
         (s.quality_model != 'none', 'the sonar quality model'),
         (bool(s.multipath_windows), 'sonar multipath windows'),
