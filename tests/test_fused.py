@@ -75,6 +75,12 @@ def _variants():
         'rate limit, setpoint event': sc.replace(
             controller=c.replace(setpoint_rate_limit=0.5),
             events=({'t': 6.0, 'setpoint_m': -3.5},)),
+        # random faults: their draws interleave with the noise in each row's stream
+        'sonar spikes': sc.replace(sonar=s.replace(spike_probability=0.08)),
+        'random dropouts': sc.replace(sonar=s.replace(dropout_probability=0.03,
+                                                      dropout_duration=0.4)),
+        'spikes and dropouts, no noise': sc.replace(sonar=s.replace(
+            noise_model='none', spike_probability=0.1, dropout_probability=0.05)),
         # a current event changes the RK4 sub-step rule's speed floor too
         'current event, two sub-steps': sc.replace(plant=p.replace(alpha=60.0), events=(
             {'t': 4.0, 'plant': {'current': -0.5}}, {'t': 8.0, 'plant': {'current': -2.5}})),
@@ -160,8 +166,8 @@ def test_auto_compiles_large_batches_and_keeps_the_rest_on_numpy(monkeypatch):
     simulate(sc, (n,), record=False, seed=list(range(n)))
     simulate(sc, (n - 1,), record=False, seed=list(range(n - 1)))      # too small
     simulate(sc, (n,), record=True, seed=list(range(n)))               # full histories
-    spikes = sc.replace(sonar=sc.sonar.replace(spike_probability=0.1))
-    simulate(spikes, (n,), record=False, seed=list(range(n)))          # not compiled
+    bad = sc.replace(sonar=sc.sonar.replace(bad_value_probability=0.1))
+    simulate(bad, (n,), record=False, seed=list(range(n)))             # not compiled
     assert calls == [(n,)]
 
 
@@ -185,7 +191,7 @@ def test_events_fall_due_at_the_numpy_paths_ticks():
 @pytest.mark.parametrize('change, words', [
     (dict(events=({'t': 1.0, 'estimator': {'gate_threshold': 5.0}},)), 'events changing'),
     (dict(events=({'t': 1.0, 'plant': {'tau': 0.5}},)), 'events changing'),
-    (dict(sonar='spike_probability'), 'sonar spikes'),
+    (dict(sonar='bad_value_probability'), 'bad sonar values'),
     (dict(sonar='stamp_disorder_probability'), 'stamp disorder'),
     (dict(controller='disturbance_observer'), 'beyond-the-paper'),
 ])
@@ -236,3 +242,15 @@ def test_a_rate_limit_per_point_and_its_absence_in_one_chunk_equal_the_numpy_pat
     assert np.array_equal(a.x[:, :, 0], plain.x) and np.array_equal(a.n[:, :, 0], plain.n)
     assert not np.array_equal(a.x[:, :, 1], plain.x) and not np.array_equal(a.x[:, :, 2],
                                                                             a.x[:, :, 1])
+
+
+@pytest.mark.parametrize('seed', [11, [3, 17]])
+def test_faults_of_one_generator_for_the_batch_or_one_per_row_equal_the_numpy_path(seed):
+    sc = _paper()
+    sc = sc.replace(sonar=sc.sonar.replace(spike_probability=0.1, dropout_probability=0.05))
+    rec = ('x', 'range_measured') + CONTROL_RATE
+    a = simulate(sc, (2, 3), record=rec, seed=seed, engine='compiled')
+    b = simulate(sc, (2, 3), record=rec, seed=seed, engine='numpy')
+    _same(a, b, names=rec)
+    r = a.history('range_measured')
+    assert np.isinf(r).any() and np.isfinite(r).any()        # the dropouts really happen

@@ -32,17 +32,18 @@ What the loop itself decides is only the order of a tick, which is
 :func:`~auv_plant_sim.sim.engine.simulate`'s: events (those changing the setpoint, the
 current or the target position, :func:`~auv_plant_sim.sim.support.event_schedule`), sonar
 return, estimator, controller, record, plant step. The sonar noise is drawn before the run
-from the same seeded generators, in the same order (:func:`draw_noise`).
+from the same seeded generators, in the same order, with the spikes' and random dropouts'
+draws (:func:`~auv_plant_sim.sim.draws.draw_noise`).
 
-Scope: what :func:`~auv_plant_sim.sim.support.unsupported` does not name. Random sonar faults
-(spikes, random dropouts, bad values, stamp disorder), other events, the beyond-the-paper
-controller features and full histories (``record=True``) take the numpy path; ``simulate``
-chooses (its ``engine`` argument). Dropout and frozen windows, thruster lag, the setpoint
-rate limit, perfect-state runs and per-vehicle parameters (a sweep point per column) are
-compiled. One difference by design: the numpy path takes the RK4 sub-step count of the
-fastest vehicle of the batch, this one each vehicle's own (a run does not depend on its
-chunk); both give 1 sub-step except for a diverged vehicle or a far larger step than the
-shipped scenarios.
+Scope: what :func:`~auv_plant_sim.sim.support.unsupported` does not name. Bad sonar values,
+stamp disorder, spikes or random dropouts with Gaussian noise, other events, the
+beyond-the-paper controller features and full histories (``record=True``) take the numpy
+path; ``simulate`` chooses (its ``engine`` argument). Spikes and random dropouts (with uniform
+or no noise), dropout and frozen windows, thruster lag, the setpoint rate limit, perfect-state
+runs and per-vehicle parameters (a sweep point per column) are compiled. One difference by
+design: the numpy path takes the RK4 sub-step count of the fastest vehicle of the batch,
+this one each vehicle's own (a run does not depend on its chunk); both give 1 sub-step
+except for a diverged vehicle or a far larger step than the shipped scenarios.
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ import numpy as np
 from auv_plant_sim.plant import dynamics, thruster as thruster_module
 from auv_plant_sim.plant import sonar as sonar_module
 from auv_plant_sim.sim import lane_steps, tick
+from auv_plant_sim.sim.draws import draw_noise
 from auv_plant_sim.sim.support import HISTORIES, event_schedule, unsupported
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
                              range_estimator, screening, sliding_mode, standoff)
@@ -190,7 +192,8 @@ _control_lanes = lane_steps.compile_lanes(
     reference_step=jit_rule(standoff.reference_step, **_ops))
 
 
-def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_div, control_div,
+def _run_py(b0, b1, pv, noise, noise_row, spike_p, spike_u, spike_off, drop_p, drop_u,
+            drop_s, t_ns, dropped, frozen, steps, sonar_div, control_div,
          dt, control_period, x0, setpoint0, target0, ev_k, ev_setpoint, ev_current, ev_floor,
          ev_target, min_range, max_range, min_range32,
          max_range32, has_estimator, est_min_range, est_max_range, reacquire_count,
@@ -238,6 +241,7 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
         cmd_ns = _NO_COMMAND
         # sonar, estimator pipeline and filter
         last_return = np.full(lanes, nan)
+        dropout_until = np.full(lanes, -math.inf)       # random dropouts
         fs, ints = _lane_state(lanes, pv[_Q, g0:g0 + lanes], pv[_R, g0:g0 + lanes],
                                pv[_GATE, g0:g0 + lanes], initial_variance)
         estimate_ns = np.full(lanes, _NO_ESTIMATE)
@@ -275,8 +279,16 @@ def _run_py(b0, b1, pv, noise, noise_row, t_ns, dropped, frozen, steps, sonar_di
             if sonar_tick:
                 for j in range(lanes):
                     b = g0 + j
-                    r = target - x[j] + noise[noise_row[b], ping]
-                    r = no_return_codes(r, min_range, max_range, dropped[ping])
+                    row = noise_row[b]
+                    r = target - x[j] + noise[row, ping]
+                    if spike_p > 0.0 and spike_u[row, ping] < spike_p:
+                        r = r + spike_off[row, ping]
+                    t_ping = k * dt
+                    if drop_p > 0.0 and drop_u[row, ping] < drop_p and \
+                            dropout_until[j] < t_ping:
+                        dropout_until[j] = t_ping + drop_s
+                    r = no_return_codes(r, min_range, max_range,
+                                        dropped[ping] or dropout_until[j] > t_ping)
                     if ping > 0 and frozen[ping]:
                         r = last_return[j]
                     last_return[j] = r
@@ -416,42 +428,6 @@ def _compile_loop(func: Callable[..., Any]) -> Any:
 _run = _compile_loop(_run_py)
 
 
-def draw_noise(scenario: Any, shape: tuple[int, ...], seed: int | Sequence[int],
-               pings: int) -> tuple[np.ndarray, np.ndarray]:
-    """The sonar noise of every ping, drawn as :class:`~auv_plant_sim.plant.sonar.SonarModel` draws
-    it: ``(noise, row)`` with ``noise[row[b], i]`` the noise [m] of vehicle ``b`` (C order
-    over ``shape``) at ping ``i``.
-
-    One seed per batch row (:class:`~auv_plant_sim.plant.sonar.RowStreams`): each row's generator
-    draws one value per ping, shared by the row's vehicles. One seed for the batch: one
-    generator draws the whole batch each ping. Uniform and Gaussian draws of one generator are
-    the same values whether drawn one at a time or as a block.
-    """
-    p = scenario.sonar
-    size = int(np.prod(shape, dtype=np.int64))
-    per_row = not isinstance(seed, (int, np.integer))
-    if per_row:
-        gens = [np.random.default_rng(int(s)) for s in seed]   # type: ignore[union-attr]
-        shape_rows, block = (len(gens), pings), None
-    else:
-        gens = [np.random.default_rng(int(cast(int, seed)))]
-        shape_rows, block = (size, pings), (pings,) + tuple(shape)
-    if p.noise_model == 'none':
-        noise = np.zeros(shape_rows)
-    else:
-        a = p.noise_amplitude
-
-        def draw(g: np.random.Generator, n: Any) -> np.ndarray:
-            return g.uniform(-a, a, n) if p.noise_model == 'uniform' else g.normal(0.0, a, n)
-        if per_row:
-            noise = np.array([draw(g, pings) for g in gens]).reshape(shape_rows)
-        else:
-            noise = np.ascontiguousarray(draw(gens[0], block).reshape(pings, size).T)
-    if per_row:
-        rows = np.repeat(np.arange(len(gens)), size // max(len(gens), 1))
-    else:
-        rows = np.arange(size)
-    return noise, rows
 
 
 def _vehicle_params(sc: Any, shape: tuple[int, ...], dt: float) -> np.ndarray:
@@ -515,7 +491,7 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
             raise ValueError(f'seed has {len(seed)} values, not allowed: one per row of '
                              f'batch_shape {shape} is needed')
     pings = len(range(0, steps, sonar_div))
-    noise, noise_row = draw_noise(sc, shape, seed, pings)
+    noise, spike_u, spike_off, drop_u, noise_row = draw_noise(sc, shape, seed, pings)
     t_ns = np.array([int(round(k * dt * 1e9)) for k in range(steps + 1)], dtype=np.int64)
     p = sc.sonar
     ping_t = [k * dt for k in range(0, steps, sonar_div)]
@@ -538,7 +514,9 @@ def simulate(scenario: Any, batch_shape: tuple[int, ...] = (), *,
     est = sc.estimator
     screening_params = sc.screening
     pv = _vehicle_params(sc, shape, dt)
-    args = (pv, noise, noise_row.astype(np.int64), t_ns, dropped,
+    args = (pv, noise, noise_row.astype(np.int64), float(p.spike_probability), spike_u,
+            spike_off, float(p.dropout_probability), drop_u, float(p.dropout_duration), t_ns,
+            dropped,
             frozen, steps, sonar_div, control_div, dt, 1.0 / sc.control_rate_hz,
             float(sc.initial_position_m), float(sc.setpoint_m), float(p.target_position),
             *event_schedule(sc.events, dt, steps, pv[_PLANT_NMAX], pv[_BETA], pv[_ALPHA]),

@@ -56,8 +56,9 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
         (not compiled_events(sc.events),
          'events changing more than setpoint_m, plant.current and sonar.target_position'),
         (s.noise_model not in ('uniform', 'gaussian', 'none'), f'noise_model {s.noise_model}'),
-        (s.spike_probability > 0.0, 'sonar spikes'),
-        (s.dropout_probability > 0.0, 'random sonar dropouts'),
+        (s.noise_model == 'gaussian' and (s.spike_probability > 0.0
+                                          or s.dropout_probability > 0.0),
+         'sonar spikes or random dropouts with gaussian noise'),
         (s.bad_value_probability > 0.0, 'bad sonar values'),
         (s.stamp_disorder_probability > 0.0, 'stamp disorder'),
         (has_latency(s), 'sonar latency'),
