@@ -128,6 +128,12 @@ def test_the_variants_exercise_the_rules_they_name():
     sat = runs['saturation and windup']
     assert np.any(np.abs(sat.n) == 60.0) and np.all(np.abs(sat.z) <= 0.2)
     assert fused.dynamics.substeps_for_speed(60.0, 1.2192, 0.01) == 2
+    assert runs['sonar spikes'].counts['rejected'].min() > 0          # the gate meets them
+    assert runs['random dropouts'].counts['invalid'].min() > 0        # +inf returns
+    both = runs['spikes and dropouts, no noise'].counts
+    assert both['rejected'].min() > 0 and both['invalid'].min() > 0
+    ramp = runs['setpoint rate limit']
+    assert ramp.counts['invalid'].min() > 0 and np.any(ramp.n[1:] == 0.0)   # the failsafe
 
 
 def test_sweep_batches_per_point_parameters_and_seed_rows():
@@ -192,6 +198,7 @@ def test_events_fall_due_at_the_numpy_paths_ticks():
     (dict(events=({'t': 1.0, 'estimator': {'gate_threshold': 5.0}},)), 'events changing'),
     (dict(events=({'t': 1.0, 'plant': {'tau': 0.5}},)), 'events changing'),
     (dict(sonar='bad_value_probability'), 'bad sonar values'),
+    (dict(sonar='spike_probability', gaussian=True), 'with gaussian noise'),
     (dict(sonar='stamp_disorder_probability'), 'stamp disorder'),
     (dict(controller='disturbance_observer'), 'beyond-the-paper'),
 ])
@@ -199,6 +206,8 @@ def test_compiled_refuses_what_it_does_not_run(change, words):
     sc = _paper(1.0)
     if 'sonar' in change:
         sc = sc.replace(sonar=sc.sonar.replace(**{change['sonar']: 0.1}))
+        if change.get('gaussian'):
+            sc = sc.replace(sonar=sc.sonar.replace(noise_model='gaussian'))
     elif 'controller' in change:
         sc = sc.replace(controller=sc.controller.replace(**{change['controller']: True}))
     else:
@@ -254,3 +263,21 @@ def test_faults_of_one_generator_for_the_batch_or_one_per_row_equal_the_numpy_pa
     _same(a, b, names=rec)
     r = a.history('range_measured')
     assert np.isinf(r).any() and np.isfinite(r).any()        # the dropouts really happen
+
+
+def test_faults_and_the_rate_limit_across_lane_groups_with_a_partial_failsafe():
+    # 300 vehicles (3 lane groups of 128, 2 compiled blocks): the dropout state and the
+    # commanded position start afresh in each group; random dropouts put some vehicles in
+    # failsafe while others run (the commanded position held per vehicle)
+    sc = _paper(8.0)
+    sc = sc.replace(sonar=sc.sonar.replace(spike_probability=0.05, dropout_probability=0.04,
+                                           dropout_duration=0.5),
+                    controller=sc.controller.replace(setpoint_rate_limit=0.4),
+                    coast_timeout_s=0.2, estimate_timeout_s=0.3)
+    assert fused.LANES < 300
+    rec = ('x', 'range_measured') + CONTROL_RATE
+    a = simulate(sc, (300,), record=rec, seed=list(range(300)), engine='compiled')
+    b = simulate(sc, (300,), record=rec, seed=list(range(300)), engine='numpy')
+    _same(a, b, names=rec)
+    zero = a.history('n')[1:] == 0.0
+    assert np.any(zero.any(axis=1) & ~zero.all(axis=1))   # ticks with some vehicles failsafe

@@ -125,6 +125,9 @@ def test_reference_step_ramps_at_the_limit_and_lands_exactly():
     # off: jumps to the setpoint with zero commanded speed
     x_new, xdot = reference_step(-5.048, sp, 0.0, dt)
     assert float(x_new) == sp and float(xdot) == 0.0
+    # a zero step (dt = 0): the commanded position stays, at zero commanded speed
+    assert reference_step(0.0, 1.0, 0.5, 0.0) == (0.0, 0.0)
+    assert reference_step(0.0, -1.0, 0.5, 0.0) == (0.0, 0.0)
 
 
 @pytest.mark.pure

@@ -129,5 +129,7 @@ def reference_step(x_ref: Any, setpoint: Any, rate_limit: Any, dt: float) -> tup
     step = minimum(maximum(gap, -reach), reach)
     limited = (rate_limit > 0.0) & (abs(gap) > reach)
     x_new = where(limited, x_ref + step, setpoint)
-    xdot = where(limited, where(step > 0.0, rate_limit, -rate_limit), 0.0)
+    # the sign of the step times the limit (0 for a zero step: dt = 0)
+    xdot = where(limited, where(step > 0.0, rate_limit, where(step < 0.0, -rate_limit, 0.0)),
+                 0.0)
     return x_new, xdot

@@ -428,8 +428,6 @@ def _compile_loop(func: Callable[..., Any]) -> Any:
 _run = _compile_loop(_run_py)
 
 
-
-
 def _vehicle_params(sc: Any, shape: tuple[int, ...], dt: float) -> np.ndarray:
     p, c = sc.plant, sc.controller
     est = sc.estimator

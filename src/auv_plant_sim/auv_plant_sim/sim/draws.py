@@ -21,7 +21,8 @@ def draw_noise(scenario: Any, shape: tuple[int, ...], seed: int | Sequence[int],
     (zero width where that fault is off).
 
     One seed per batch row (:class:`~auv_plant_sim.plant.sonar.RowStreams`): each row's generator
-    draws one value per ping, shared by the row's vehicles. One seed for the batch: one
+    draws its values of a ping (the noise, then the faults' draws), shared by the row's
+    vehicles. One seed for the batch: one
     generator draws the whole batch each ping. Uniform and Gaussian draws of one generator are
     the same values whether drawn one at a time or as a block; with spikes or random dropouts
     the uniform noise and the faults' draws interleave, each one 64-bit word, so they are one
@@ -39,7 +40,10 @@ def draw_noise(scenario: Any, shape: tuple[int, ...], seed: int | Sequence[int],
     rows = np.repeat(np.arange(len(gens)), size // max(len(gens), 1)) if per_row else \
         np.arange(size)
     faults = (p.spike_probability > 0.0, p.dropout_probability > 0.0)
-    if any(faults):     # (unsupported() leaves Gaussian noise out: its draws vary in length)
+    if any(faults):
+        if p.noise_model not in ('uniform', 'none'):    # a normal draw's length varies
+            raise ValueError(f'noise_model {p.noise_model!r} with spikes or random dropouts is '
+                             'not allowed here: only uniform or none interleave as one block')
         noisy = p.noise_model == 'uniform'
         k = int(noisy) + 2 * int(faults[0]) + int(faults[1])
         if per_row:
