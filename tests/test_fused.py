@@ -181,6 +181,8 @@ def test_events_fall_due_at_the_numpy_paths_ticks():
     # 100 Hz: t = 4.0 s is tick 400 (both events, in their order), 7.005 s falls between
     # ticks 700 and 701: due at 701; 100 s is after the last tick (1200 at 12 s): never
     from auv_plant_sim.sim.support import event_schedule
+    from auv_plant_sim.sim.tick import event_due
+    assert event_due(4.0, 4.0) and event_due(4.0 + 5e-13, 4.0) and not event_due(7.005, 7.0)
     ticks, setpoint, current, _floor, target = event_schedule(
         _variants()['events'].events, 0.01, 1200)
     assert list(ticks) == [400, 400, 701]

@@ -29,6 +29,7 @@ from auv_plant_sim.scenario.model import Scenario
 from auv_plant_sim.metrics.run import scenario_metrics
 from auv_plant_sim.graph.args import DISCOVERY_WAIT_S
 from auv_plant_sim.graph.graph import STALL_TIMEOUT_S, Graph, Vehicle
+from auv_plant_sim.sim.tick import event_due
 
 __all__ = ['DISCOVERY_WAIT_S', 'RunResult', 'run_scenario', 'vehicle_metrics']
 
@@ -114,7 +115,7 @@ def run_scenario(scenario: Scenario, *, duration_s: float | None = None,
 
     def sample(elapsed: float) -> None:
         # scenario events fall due on the run's own time axis, in both modes
-        while pending and pending[0]['t'] <= elapsed + 1e-12:
+        while pending and event_due(pending[0]['t'], elapsed):
             graph.apply_event(pending.pop(0))
         t.append(elapsed)
         for i, v in enumerate(graph.vehicles):

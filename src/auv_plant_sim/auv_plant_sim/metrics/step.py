@@ -61,7 +61,8 @@ BAND_FRACTION = 0.02
 #: The noise floor of the settling band, in standard deviations of the position sensor noise.
 NOISE_FLOOR_SIGMAS = 2.0
 #: A sample at most this long [s] before a setpoint change already belongs to the new segment
-#: (the simulation applies an event at the first plant tick at or after its time, to 1e-12 s).
+#: (the simulation applies an event at the first plant tick at or after its time,
+#: ``sim.tick.event_due``).
 SEGMENT_TOLERANCE_S = 1e-9
 #: The one rule of the settling band, in words (sweep summaries, help texts).
 SETTLING_RULE = (f'inside the settling band until the end: the larger of '

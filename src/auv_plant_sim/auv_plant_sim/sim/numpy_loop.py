@@ -44,7 +44,7 @@ from auv_sonar_servo.controller_pipeline import (NO_ESTIMATE_NS,
                                                  ControllerPipeline)
 from auv_sonar_servo.estimator_pipeline import EstimatorPipeline, SonarReturn
 from auv_plant_sim.scenario.model import Scenario
-from auv_plant_sim.sim.tick import control_due, plant_due, sonar_due
+from auv_plant_sim.sim.tick import control_due, event_due, plant_due, sonar_due
 from auv_plant_sim.sim.result import CONTROL_RATE, PROGRESS_CALLS, SONAR_RATE, SimulationResult
 
 
@@ -146,7 +146,7 @@ def simulate(scenario: Scenario, batch_shape: tuple[int, ...] = (), *,
         if progress is not None and k % report_every == 0 and k:
             progress(k / steps)
         t_ns = int(round(k * dt * 1e9))
-        while pending and pending[0]['t'] <= t + 1e-12:
+        while pending and event_due(pending[0]['t'], t):
             event = pending.pop(0)
             plant = _apply_event(event, plant, sonar, estimator, controller)
             setpoint = float(event.get('setpoint_m', setpoint))

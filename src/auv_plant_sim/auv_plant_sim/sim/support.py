@@ -16,6 +16,7 @@ import numpy as np
 
 from auv_plant_sim.plant.dynamics import speed_floor
 from auv_plant_sim.plant.sonar_latency import has_latency
+from auv_plant_sim.sim.tick import event_due
 
 __all__ = ['COMPILED_EVENT_FIELDS', 'HISTORIES', 'compiled_events', 'event_schedule',
            'unsupported']
@@ -80,7 +81,8 @@ def unsupported(scenario: Any, record: bool | Collection[str] = True) -> str | N
 def event_schedule(events: Any, dt: float, steps: int, plant_max_speed: Any = None,
                    beta: Any = None, alpha: Any = None) -> tuple[np.ndarray, ...]:
     """The events the compiled loop applies (:func:`compiled_events`), in the numpy path's
-    order (by time, stably) and at its tick, the first ``k`` with ``t <= k dt + 1e-12``.
+    order (by time, stably) and at its tick, the first ``k`` where it is
+    :func:`~auv_plant_sim.sim.tick.event_due` at ``k dt``.
 
     Returns the tick indices, the new setpoints [m] and currents [m/s], each vehicle's speed
     floor [m/s] with that current (:func:`~auv_plant_sim.plant.dynamics.speed_floor` of the
@@ -91,7 +93,7 @@ def event_schedule(events: Any, dt: float, steps: int, plant_max_speed: Any = No
     ticks, values = [], []
     for e in sorted(events, key=lambda e: e['t']):
         k = max(0, int(math.floor(e['t'] / dt)) - 1)
-        while e['t'] > k * dt + 1e-12:
+        while not event_due(e['t'], k * dt):
             k += 1
         if k > steps:
             continue

@@ -2,7 +2,7 @@
 loop) steps ``k = 0 .. steps`` and at each tick ``t_k = k / plant_rate_hz`` runs, in
 :data:`TICK_ORDER`:
 
-1. ``events``: the scenario's timed events due at ``t_k`` apply;
+1. ``events``: the scenario's timed events due at ``t_k`` (:func:`event_due`) apply;
 2. ``sonar``: on a sonar tick (:func:`sonar_due`) the sonar measures and the return goes through
    the estimator;
 3. ``control``: on a control tick (:func:`control_due`, the first one control period in, like a
@@ -17,9 +17,18 @@ rules are plain integer arithmetic, so the compiled loop runs these texts under 
 
 from __future__ import annotations
 
-__all__ = ['TICK_ORDER', 'sonar_due', 'control_due', 'control_ticks', 'plant_due', 'on_period']
+__all__ = ['EVENT_TOLERANCE_S', 'TICK_ORDER', 'event_due', 'sonar_due', 'control_due',
+           'control_ticks', 'plant_due', 'on_period']
 
 TICK_ORDER = ('events', 'sonar', 'control', 'record', 'plant')
+#: An event this long [s] after a tick's time is due at that tick (float time axes).
+EVENT_TOLERANCE_S = 1e-12
+
+
+def event_due(t_event: float, t: float) -> bool:
+    """Whether a scenario event at ``t_event`` [s] is due at the tick at ``t`` [s]: it applies
+    at the first tick at or after its time, to :data:`EVENT_TOLERANCE_S`."""
+    return t_event <= t + EVENT_TOLERANCE_S
 
 
 def sonar_due(k: int, steps: int, sonar_div: int) -> bool:
