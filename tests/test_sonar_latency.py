@@ -267,15 +267,6 @@ evidence_tool = load_tool('latency_evidence')
 
 
 @pytest.mark.pure
-def test_latency_page_block_is_the_rendering_of_the_committed_summary():
-    summary = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
-    text = (evidence_tool.REPO / evidence_tool.PAGE).read_text()
-    assert evidence_tool.rewrite(text, summary) == text, \
-        'docs/sonar_latency.md is stale: run tools/latency_evidence.py --render'
-    assert summary['seeds'] >= 32
-
-
-@pytest.mark.pure
 @pytest.mark.evidence
 def test_latency_evidence_reproduces_and_its_claims_hold():
     """sonar_latency, seeds 1-32, late window 40-60 s of the 60 s run

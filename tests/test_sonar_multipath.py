@@ -294,15 +294,6 @@ def test_shipped_multipath_scenario_fails_safe_in_a_short_seeded_run():
 # docs/sonar_quality.md from docs/sonar_quality.json; the fast gate checks the page, the
 # evidence test the JSON and the claims
 @pytest.mark.pure
-def test_quality_page_blocks_are_the_rendering_of_the_committed_summary():
-    summary = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
-    text = (evidence_tool.REPO / evidence_tool.PAGE).read_text()
-    assert evidence_tool.rewrite(text, summary) == text, \
-        'docs/sonar_quality.md is stale: run tools/quality_evidence.py --render'
-    assert summary['seeds'] >= 32
-
-
-@pytest.mark.pure
 @pytest.mark.evidence
 def test_quality_evidence_reproduces_and_its_claims_hold():
     """Seeds 0-31 of sonar_quality (window 20-60 s), sonar_multipath with and without the

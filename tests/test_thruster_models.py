@@ -292,15 +292,6 @@ def test_plant_node_counts_deadband_and_rate_limited_steps_on_diagnostics(contex
         paper.destroy_node()
 
 
-@pytest.mark.pure
-def test_page_block_is_the_rendering_of_the_committed_summary():
-    summary = json.loads((evidence_tool.REPO / evidence_tool.SUMMARY).read_text())
-    text = (evidence_tool.REPO / evidence_tool.PAGE).read_text()
-    assert evidence_tool.rewrite(text, summary) == text, \
-        'docs/thruster_models.md is stale: run tools/thruster_evidence.py --render'
-    assert summary['seeds'] >= 32
-
-
 def _row(summary, plant):
     return next(r for r in summary['mismatch'] if r['plant'] == plant)
 

@@ -5,8 +5,9 @@ latency per gain.
 ``python tools/latency_evidence.py`` runs the ensembles (:data:`SEEDS` seeds, under a CPU
 minute), writes :data:`SUMMARY` and renders it into the marked block of :data:`PAGE`;
 ``--render`` only re-renders the page from the committed summary and ``--check`` exits 1 when
-the page differs from that rendering. ``tests/test_sonar_latency.py`` checks the page against
-the summary (fast) and the summary against a fresh run with its claims (evidence).
+the page differs from that rendering. ``tests/test_evidence_pages.py`` checks the page against
+the summary (fast), ``tests/test_sonar_latency.py`` the summary against a fresh run with its
+claims (evidence).
 
 Every simulated run: the numpy engine, the late window :data:`WINDOW_S` of the 60 s run, its
 late peak-to-peak (p2p) and mean position. The zero-latency loop is the scenario with

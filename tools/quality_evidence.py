@@ -6,8 +6,8 @@ and ``target_moved`` with the check, over seeds.
 seconds), writes :data:`SUMMARY` and renders it into the two marked blocks of :data:`PAGE`
 (:data:`QUALITY_BLOCK`, :data:`MULTIPATH_BLOCK`); ``--render`` only re-renders the page from
 the committed summary and ``--check`` exits 1 when the page differs from that rendering.
-``tests/test_sonar_multipath.py`` checks the page against the summary (fast) and the summary
-against a fresh run with its claims (evidence).
+``tests/test_evidence_pages.py`` checks the page against the summary (fast),
+``tests/test_sonar_multipath.py`` the summary against a fresh run with its claims (evidence).
 
 Every run: ``simulate`` (the numpy engine: the compiled one does not run these rules) over
 the whole scenario. The estimate RMS error is over :data:`QUALITY_WINDOW_S`; the largest

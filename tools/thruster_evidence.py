@@ -4,8 +4,9 @@ costs the lag-compensated loop, and each model's stability over the nominal lag.
 ``python tools/thruster_evidence.py`` runs the ensembles (:data:`SEEDS` seeds each, a few CPU
 minutes), writes :data:`SUMMARY` and renders its tables into the marked blocks of
 :data:`PAGE`; ``--render`` only re-renders the page from the committed summary and ``--check``
-exits 1 when the page differs from that rendering. ``tests/test_thruster_models.py`` checks the
-page against the summary (fast) and the summary against a fresh run with its claims (evidence).
+exits 1 when the page differs from that rendering. ``tests/test_evidence_pages.py`` checks
+the page against the summary (fast), ``tests/test_thruster_models.py`` the summary against a
+fresh run with its claims (evidence).
 
 Every run: the ``beyond_lag_tau1`` setting (the paper step, -4 ft/s current, +-0.5 ft sonar
 noise, 20 Hz sonar and control) for :data:`DURATION_S` s, its lag estimate and observer state
