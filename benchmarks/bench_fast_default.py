@@ -126,7 +126,7 @@ def _breakdown(seeds: int) -> dict[str, Any]:
         marks.append((time.perf_counter(), time.process_time()))
         return marks[-1][0]
     t0 = mark()
-    from auv_plant_sim.sweep import runner, tables
+    from auv_plant_sim.sweep import chunk, runner, tables
     from auv_plant_sim.sweep.engines import load_compiled_loop
     from auv_plant_sim.sweep.memory import batch_malloc
     from auv_plant_sim.sweep.plan import plan_chunks
@@ -144,9 +144,9 @@ def _breakdown(seeds: int) -> dict[str, Any]:
     c = max(chunks, key=lambda c: c.runs)
     args = runner._chunk_args(c, base, spec, rows)
     t3 = mark()
-    res = runner.simulate_chunk(base, spec.fields, args[2], args[4])
+    res = chunk.simulate_chunk(base, spec.fields, args[2], args[4])
     t4 = mark()
-    cols = runner.chunk_columns(res, spec.fields, *args[2:])
+    cols = chunk.chunk_columns(res, spec.fields, *args[2:])
     t5 = mark()
     table = tables.arrow_table(cols, spec.fields)
     tmp = Path(tempfile.mkdtemp(prefix='bench_fast_'))
@@ -163,14 +163,14 @@ def _breakdown(seeds: int) -> dict[str, Any]:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     # the same chunk with no history kept: the closed loop alone (the engine's floor)
-    kept = runner.METRIC_HISTORIES
-    runner.METRIC_HISTORIES = ()      # type: ignore[assignment]
+    kept = chunk.METRIC_HISTORIES
+    chunk.METRIC_HISTORIES = ()      # type: ignore[assignment]
     try:
         bare0 = time.process_time()
-        runner.simulate_chunk(base, spec.fields, args[2], args[4])
+        chunk.simulate_chunk(base, spec.fields, args[2], args[4])
         bare_cpu = time.process_time() - bare0
     finally:
-        runner.METRIC_HISTORIES = kept    # type: ignore[assignment]
+        chunk.METRIC_HISTORIES = kept    # type: ignore[assignment]
     steps = int(round(base.duration_s * base.plant_rate_hz)) * c.runs
     names = ('import', 'load_compiled', 'plan', 'simulate', 'metrics', 'chunk_table')
     cpu = {f'{n}_cpu_s': marks[i + 1][1] - marks[i][1] for i, n in enumerate(names)}

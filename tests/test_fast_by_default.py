@@ -14,7 +14,7 @@ from auv_plant_sim.paper.cases import PAPER_CASES
 from auv_plant_sim.paper.reproduce import full_run
 from auv_plant_sim.scenario.model import load_scenario
 from auv_plant_sim.sim.engine import simulate
-from auv_plant_sim.sweep import runner
+from auv_plant_sim.sweep import chunk as runner
 
 def _bits(a, b) -> bool:
     a, b = np.asarray(a), np.asarray(b)
@@ -39,6 +39,29 @@ def test_sweep_chunk_columns_do_not_depend_on_the_metric_blocks(monkeypatch):
     # runs in (point, seed) order
     assert whole['run_id'][:5] == [24, 25, 26, 27, 42]
     assert whole['seed'][:5] == [11, 12, 13, 14, 11]
+
+
+@pytest.mark.pure
+def test_a_compiled_chunk_in_seed_slices_equals_the_chunk_as_one_batch(monkeypatch):
+    # 3 points x 24 seeds: compiled; slices of 7 runs are 2 seed rows (6 runs) at a time
+    base = load_scenario('paper_step').replace(duration_s=12.0)
+    seeds = list(range(40, 64))
+    args = (base, ['controller.phi'], [(0.2,), (0.4,), (0.6,)], [0, 1, 2], seeds,
+            list(range(24)), 24, 4.0)
+    res = runner.simulate_chunk(base, args[1], args[2], seeds)
+    whole = runner.chunk_columns(res, *args[1:])
+    monkeypatch.setattr(runner, 'SIM_SLICE_RUNS', 7)
+    assert runner.seed_slices(24, 3, 'compiled') == [slice(s, s + 2) for s in range(0, 24, 2)]
+    assert runner.seed_slices(24, 3, 'numpy') == [slice(0, 24)]
+    assert runner.seed_slices(5, 100, 'compiled') == [slice(s, s + 1) for s in range(5)]
+    seen: list[float] = []
+    sliced = runner.run_chunk(*args, report=seen.append)
+    assert whole.keys() == sliced.keys()
+    for key in whole:
+        assert whole[key] == sliced[key] or _bits(whole[key], sliced[key]), key
+    # the runs differ (so the comparison saw distinct values) and the progress is the chunk's
+    assert len(set(whole['late_p2p_m'])) == 72
+    assert seen == sorted(seen) and seen[-1] == 1.0 and len(seen) >= 12
 
 
 @pytest.mark.pure

@@ -16,8 +16,9 @@ from auv_plant_sim.paper.cases import (PAPER_CASES, PAPER_UNITS, SUMMARY_KEYS, p
                                        summarize, to_paper_units)
 from auv_plant_sim.paper.units import FT_TO_M, RPM_TO_RAD_S
 from auv_plant_sim.sim.engine import simulate
-from auv_plant_sim.sweep.runner import (BOOL_METRICS, FLOAT_METRICS, VERDICT_METRICS, SweepSpec,
-                                        run_metrics, sweep)
+from auv_plant_sim.sweep.chunk import run_metrics
+from auv_plant_sim.sweep.runner import SweepSpec, sweep
+from auv_plant_sim.sweep.tables import BOOL_METRICS, FLOAT_METRICS, VERDICT_METRICS
 
 #: Columns of a sweep's tables that are not run metrics: its keys and the swept fields.
 SWEEP_KEYS = ('run_id', 'point_id', 'seed')

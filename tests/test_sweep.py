@@ -23,7 +23,8 @@ from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.scenario.overrides import apply_overrides, parse_sets
 from auv_plant_sim.plant.sonar import RowStreams
 from auv_plant_sim.sweep.verdict import STABLE, UNDETERMINED, UNSTABLE, VERDICT_NAMES
-from auv_plant_sim.sweep.runner import SweepSpec, build_points, run_chunk, run_metrics, sweep
+from auv_plant_sim.sweep.chunk import run_chunk, run_metrics
+from auv_plant_sim.sweep.runner import SweepSpec, build_points, sweep
 from auv_plant_sim.sweep.engines import ChunkProgress, DaskEngine, quiet_shutdown
 from auv_plant_sim.sweep.plan import makespan, plan_chunks
 

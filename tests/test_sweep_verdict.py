@@ -18,7 +18,8 @@ from auv_plant_sim.scenario.model import load_scenario
 from auv_plant_sim.analysis.linear import critical_tau
 from auv_plant_sim.sweep.verdict import (FLOOR_NOISE_SIGMAS, STABLE, UNDETERMINED, UNSTABLE,
                                          stability_verdict)
-from auv_plant_sim.sweep.runner import SweepSpec, build_points, run_chunk, run_metrics, sweep
+from auv_plant_sim.sweep.chunk import run_chunk, run_metrics
+from auv_plant_sim.sweep.runner import SweepSpec, build_points, sweep
 from auv_plant_sim.sweep.cli import undetermined_warning
 
 #: The reproduced point: tau = 1.3 s, eta = 0.1524 m/s^2 (k = eta/phi = 0.5 /s).

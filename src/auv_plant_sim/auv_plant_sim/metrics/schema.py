@@ -122,7 +122,7 @@ QUANTITIES: tuple[Quantity, ...] = (
     Quantity('saturation_fraction', '1', 'float', 'fraction of the control ticks whose '
              "command is at the controller's limit, |n| >= max_propeller_speed",
              ('sweep', 'run', 'analyze')),
-    # sweep and ensemble (sweep.runner.run_metrics)
+    # sweep and ensemble (sweep.chunk.run_metrics)
     Quantity('amplitude_first_m', 'm', 'float',
              'peak-to-peak position over the first of the verdict windows', ('sweep', 'ensemble')),
     Quantity('amplitude_last_m', 'm', 'float',

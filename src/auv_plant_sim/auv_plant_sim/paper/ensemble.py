@@ -5,7 +5,7 @@ case) runs for ``window_s`` seconds with seeds ``SEED .. SEED + seeds - 1`` (noi
 are deterministic and run once). The runs of one sonar/estimator/rate configuration go in one
 vectorised batch ``(seeds, points)`` of ``sim.engine.simulate`` (the sweep engine's layout:
 each seed row its own sonar generator, each point column its own plant / controller values),
-and each run is judged by the sweep's :func:`~auv_plant_sim.sweep.runner.run_metrics` (stability
+and each run is judged by the sweep's :func:`~auv_plant_sim.sweep.chunk.run_metrics` (stability
 verdict over three late windows, the step metrics over the late window
 :data:`~auv_plant_sim.metrics.schema.LATE_WINDOW_S`), in the paper's units
 (:func:`~auv_plant_sim.paper.cases.to_paper_units`).
@@ -24,7 +24,7 @@ from auv_plant_sim.sim.engine import simulate
 from auv_plant_sim.scenario.overrides import apply_overrides
 # seeds per noisy case and window [s]: shown by auv-servo reproduce --help
 from auv_plant_sim.paper.args import ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S
-from auv_plant_sim.sweep.runner import METRIC_HISTORIES, run_metrics
+from auv_plant_sim.sweep.chunk import METRIC_HISTORIES, run_metrics
 from auv_plant_sim.sim import support
 
 __all__ = ['FT', 'ENSEMBLE_SEEDS', 'ENSEMBLE_WINDOW_S', 'LATE_WINDOW_S', 'NO_CLAMP_M_S',
@@ -78,7 +78,7 @@ def batch_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.nd
                        window_s: float) -> list[dict[str, float]]:
     """:func:`run_seed_metrics` of a batch of runs of ``sc`` (histories ``(runs, T)``, each
     at every plant tick; ``sigma_end`` of shape ``(runs,)``), one dict per run, equal bit for
-    bit to the runs one at a time (:func:`~auv_plant_sim.sweep.runner.run_metrics` on a
+    bit to the runs one at a time (:func:`~auv_plant_sim.sweep.chunk.run_metrics` on a
     batch)."""
     initial = sc.initial_position_m - sc.sonar.target_position
     v = run_metrics(t, x, n, x_est, sc.setpoint_m, initial, window_s, sc.control_div,
@@ -100,7 +100,7 @@ def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndar
     run_metrics`, SI, ``settling_time_s`` NaN if never) by the ensemble names of the
     run-metrics schema, in the paper's units (ft, rpm; ``stable`` and ``verdict`` as floats).
 
-    ``window_s`` is the verdict window of :func:`~auv_plant_sim.sweep.runner.run_metrics` [s];
+    ``window_s`` is the verdict window of :func:`~auv_plant_sim.sweep.chunk.run_metrics` [s];
     ``sigma_end`` the sliding surface at the end [m/s].
     """
     initial = sc.initial_position_m - sc.sonar.target_position

@@ -3,7 +3,7 @@
 A *trial* is one candidate value of each ``--tune`` field (a controller or estimator node
 parameter). It runs on every plant *sample* (one uniform draw of each ``--uncertain`` plant or
 sonar field; the nominal plant without them) times every noise seed, as points of the sweep's
-chunks (:func:`auv_plant_sim.sweep.runner.run_chunk`: batch shape ``(seeds, points)``, the
+chunks (:func:`auv_plant_sim.sweep.chunk.run_chunk`: batch shape ``(seeds, points)``, the
 compiled engine; several trials share a batch), with the sweep's metrics and stability
 verdict. Its *objective* is the mean over those runs of a weighted sum of ``iae`` (IAE [m s]),
 ``settling`` (settling time [s], the run's duration when it never settles) and ``chatter``
@@ -52,7 +52,7 @@ from auv_plant_sim.scenario.model import Scenario, load_scenario
 from auv_plant_sim.scenario.overrides import apply_overrides, check_name
 from auv_plant_sim.sweep.engines import DaskEngine, PoolEngine
 from auv_plant_sim.sweep.plan import default_chunk_runs, plan_chunks
-from auv_plant_sim.sweep.runner import run_chunk
+from auv_plant_sim.sweep.chunk import run_chunk
 from auv_plant_sim.sweep.verdict import VERDICT_WINDOWS
 from auv_plant_sim.tune.args import INFEASIBLE_VALUE, SAMPLERS
 from auv_plant_sim.tune.params import CONTROLLER_NODE, ESTIMATOR_NODE, NODE_FIELDS
