@@ -56,6 +56,8 @@ QUICK_REPRODUCE_ARGS = ['reproduce', '--no-plots', '--seeds', '4', '--robust-see
                         '--beyond-seeds', '0']
 #: Columns renamed since the base revision (base name: current name), compared as one.
 RENAMED = {'propeller_std_rad_s': 'late_propeller_std_rad_s'}
+#: The sweep's target: vehicle-steps/s of its ``summary.json`` on a quiet 2-core machine.
+TARGET_STEPS_PER_S = 5e7
 #: Fields of reproduce's summary.json that are timings of the run, not results.
 TIMING_KEYS = ('wall_time_s', 'cpu_time_s', 'load_average_1min')
 
@@ -162,6 +164,11 @@ def _breakdown(seeds: int) -> dict[str, Any]:
         t8 = mark()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    # the chunk as a sweep's process runs it (run_chunk: on the compiled engine in seed slices,
+    # each simulated and its metrics computed in turn), once the loop is loaded
+    run0 = time.process_time()
+    chunk.run_chunk(*args)
+    run_cpu = time.process_time() - run0
     # the same chunk with no history kept: the closed loop alone (the engine's floor)
     kept = chunk.METRIC_HISTORIES
     chunk.METRIC_HISTORIES = ()      # type: ignore[assignment]
@@ -178,6 +185,8 @@ def _breakdown(seeds: int) -> dict[str, Any]:
     cpu['simulate_vehicle_steps_per_cpu_s'] = steps / cpu['simulate_cpu_s']
     cpu['metrics_vehicle_steps_per_cpu_s'] = steps / cpu['metrics_cpu_s']
     cpu['bare_loop_vehicle_steps_per_cpu_s'] = steps / bare_cpu
+    cpu['run_chunk_cpu_s'] = run_cpu
+    cpu['run_chunk_vehicle_steps_per_cpu_s'] = steps / run_cpu
     return dict(**cpu, import_s=t1 - t0, load_compiled_s=t2 - t1, plan_s=t3 - t2,
                 chunk_runs=c.runs, chunks=len(chunks), jobs=jobs, simulate_s=t4 - t3,
                 run_steps=int(round(base.duration_s * base.plant_rate_hz)),
@@ -329,6 +338,8 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
     # the sweep's vehicle-steps over (start-up + its share of the bare loop per process)
     total = float(seeds * len(PHI.split(',')) * b['run_steps'])
     floor = total / (warm['cpu_s'] + total / (b['jobs'] * b['bare_loop_vehicle_steps_per_cpu_s']))
+    # the CPU per vehicle-step a sweep at TARGET_STEPS_PER_S may spend after the start-up
+    budget_ns = (total / TARGET_STEPS_PER_S - warm['wall_s']) * b['jobs'] / total * 1e9
     lines += ['', f"where one sweep process's time goes (this tree; the largest chunk of "
               f"{b['chunks']}, {b['chunk_runs']} runs, {b['jobs']} processes):",
               f"import {b['import_s']:.2f} s, load the compiled loop {b['load_compiled_s']:.2f} "
@@ -349,6 +360,13 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f"loop alone (no history kept, {b['bare_loop_vehicle_steps_per_cpu_s']:.3g} "
               f"vehicle-steps per CPU s) on {b['jobs']} processes, no metrics, tables or "
               f"scheduling: {floor:.3g} vehicle-steps/s",
+              f"the chunk as a sweep process runs it (run_chunk: seed slices, each simulated, "
+              f"then its metrics): {b['run_chunk_cpu_s']:.2f} s CPU, "
+              f"{1e9 / b['run_chunk_vehicle_steps_per_cpu_s']:.1f} ns per vehicle-step; the "
+              f"closed loop alone {1e9 / b['bare_loop_vehicle_steps_per_cpu_s']:.1f} ns",
+              f"the 5e7 vehicle-steps/s target for this sweep leaves {budget_ns:.1f} ns of CPU "
+              f"per vehicle-step on {b['jobs']} processes after the fork server's start-up "
+              f"({warm['wall_s']:.2f} s wall)",
               f"2-process pool to both processes holding the compiled loop: spawn "
               f"{pools['spawn']['start_s']:.2f} s, warm forkserver "
               f"{pools['forkserver']['start_s']:.2f} s",
@@ -356,7 +374,7 @@ def run(quick: bool = False, base_dir: str | None = None, rounds: int = 2) -> di
               f'reproduce summary.json (without timings) equal to the base: {same_summary} '
               '(a list: the sections that differ)']
     return dict(sweeps=sweeps, reproduce=repro, breakdown=breakdown, pools=pools, warm=warm,
-                imports=imports, floor_vehicle_steps_per_s=floor,
+                imports=imports, floor_vehicle_steps_per_s=floor, target_budget_ns=budget_ns,
                 figures=fig, identical_tables=same_tables, identical_summary=same_summary,
                 load_average=[load0, load1], table='\n'.join(lines))
 

@@ -203,3 +203,22 @@ def test_resuming_chunks_from_before_the_verdict_is_refused(tmp_path):
     with pytest.raises(UserError, match='older auv-servo sweep'):
         sweep(spec, out, resume=True, plots=False)
     assert not chunks[1].exists()
+
+
+@pytest.mark.pure
+def test_window_amplitudes_are_the_peak_to_peak_of_the_window_samples():
+    from auv_plant_sim.sweep import verdict
+    mask = np.zeros(10, dtype=bool)
+    mask[3:7] = True
+    assert verdict._as_slice(mask) == slice(3, 7)
+    mask[8] = True                      # not consecutive: the mask itself
+    assert verdict._as_slice(mask) is mask
+    empty = np.zeros(4, dtype=bool)
+    assert verdict._as_slice(empty) is empty
+    # the three windows' amplitudes, worked out from the samples the masks select
+    t = np.arange(301) * 0.1
+    x = np.random.default_rng(5).normal(size=(4, 301))
+    v = verdict.stability_verdict(t, x, 1.0, 0.0, 0.0, 10.0)
+    for k, (lo, hi) in enumerate(((0.0, 10.0), (10.0, 20.0), (20.0, 31.0))):
+        sel = (t >= lo - 1e-9) & (t < hi - 1e-9)
+        assert np.array_equal(v.amplitudes[:, k], x[:, sel].max(axis=1) - x[:, sel].min(axis=1))
