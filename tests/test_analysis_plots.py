@@ -292,3 +292,25 @@ def test_sweep_lines_have_units_and_one_legend_outside():
     legends = [a.get_legend() for a in fig.axes if a.get_legend() is not None]
     assert len(legends) == 1 and not any(_inside(fig, legends[0], a) for a in fig.axes)
     close_all()
+
+
+def test_plottable_is_whether_the_sweep_figures_draw_anything():
+    from auv_plant_sim.sweep.plots import plottable, prefetch_pyplot
+    phi, tau = ('controller.phi', [0.1, 0.2]), ('plant.tau', [0.0, 1.0])
+    cases = [([], False), ([phi], True), ([phi, tau], True),
+             ([phi, tau, ('controller.eta', [0.3])], False),
+             ([('sonar.noise_model', ['gaussian', 'uniform'])], False)]
+    for grid, expected in cases:
+        spec = SimpleNamespace(grid=grid, random=(), seeds=2)
+        assert plottable(spec) is expected, grid
+        figs = sweep_figures(_points(grid) if expected else None, spec, Scenario())
+        assert bool(figs) is expected, grid
+    random = SimpleNamespace(grid=[phi], random=(('plant.tau', 0.0, 1.0),), seeds=2)
+    assert not plottable(random) and sweep_figures(None, random, Scenario()) == {}
+    # the prefetch thread imports pyplot on the Agg backend and ends
+    thread = prefetch_pyplot()
+    thread.join(timeout=60)
+    import matplotlib
+    assert not thread.is_alive() and not thread.daemon
+    assert matplotlib.get_backend().lower() == 'agg'
+    close_all()

@@ -7,6 +7,8 @@ grid (undetermined points marked on each panel). Axes carry the swept field's un
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from pathlib import Path
 from typing import Any, Callable
 
@@ -105,6 +107,35 @@ def _edges(values: np.ndarray) -> np.ndarray:
     return np.concatenate([[2 * values[0] - mid[0]], mid, [2 * values[-1] - mid[-1]]])
 
 
+def plottable(spec: Any) -> bool:
+    """Whether :func:`plot_sweep` draws anything for ``spec``: a numeric grid of one or two
+    fields without random fields."""
+    grid = list(spec.grid)
+    return not spec.random and 0 < len(grid) <= 2 and not any(
+        isinstance(v, str) for _, values in grid for v in values)
+
+
+def import_pyplot() -> Any:
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (imported once; about half a
+    second the first time, which a sweep spends while its pool starts: ``prefetch_pyplot``)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def prefetch_pyplot() -> threading.Thread:
+    """Import :func:`import_pyplot` in a thread (started; a failed import is left to the later
+    call to report). Not a daemon: an interpreter that exits meanwhile waits for the import
+    to end instead of finalizing under it."""
+    def run() -> None:
+        with contextlib.suppress(Exception):
+            import_pyplot()
+    thread = threading.Thread(target=run, name='sweep-import-pyplot')
+    thread.start()
+    return thread
+
+
 def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
                overlay: Callable[..., None] | None = None) -> list[str]:
     """Write the plots that fit the sweep's shape into ``out``; return their file names.
@@ -123,14 +154,10 @@ def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,
 def sweep_figures(points: Any, spec: Any, scenario: Scenario,
                   overlay: Callable[..., None] | None = None) -> dict[str, Any]:
     """The figures of :func:`plot_sweep` by file name (``points``: the points table)."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    grid = [(name, values) for name, values in spec.grid]
-    if spec.random or not grid or len(grid) > 2 \
-            or any(isinstance(v, str) for _, values in grid for v in values):
+    if not plottable(spec):
         return {}
+    plt = import_pyplot()
+    grid = [(name, values) for name, values in spec.grid]
     cols = {name: points.column(name).to_numpy(zero_copy_only=False)
             for name in points.column_names}
     figs: dict[str, Any] = {}

@@ -77,6 +77,7 @@ from auv_plant_sim.sweep.engines import (ChunkProgress, DaskEngine, PoolEngine, 
                                          task_report)
 from auv_plant_sim.sweep.chunk import METRIC_HISTORIES, chunk_scenario, run_chunk
 from auv_plant_sim.sweep.plan import Chunk, default_chunk_runs, plan_chunks
+from auv_plant_sim.sweep.plots import plottable, prefetch_pyplot
 from auv_plant_sim.sweep.tables import (BOOL_METRICS, FLOAT_METRICS, VERDICT_METRICS,
                                         arrow_table, points_table, write_atomic)
 
@@ -289,6 +290,8 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
         # it is the pool's
         pool_context()
         import pyarrow.parquet
+        if plots and plottable(spec):    # (the plots' library too, in the idle core's time)
+            prefetch_pyplot()
     dask = None
     engine: dict[str, Any] = {'kind': 'in-process', 'workers': jobs}
     if workers is not None or scheduler:   # connect before anything is written
