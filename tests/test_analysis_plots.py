@@ -295,7 +295,7 @@ def test_sweep_lines_have_units_and_one_legend_outside():
 
 
 def test_plottable_is_whether_the_sweep_figures_draw_anything():
-    from auv_plant_sim.sweep.plots import plottable, prefetch_pyplot
+    from auv_plant_sim.sweep.plots import import_pyplot, plottable
     phi, tau = ('controller.phi', [0.1, 0.2]), ('plant.tau', [0.0, 1.0])
     cases = [([], False), ([phi], True), ([phi, tau], True),
              ([phi, tau, ('controller.eta', [0.3])], False),
@@ -307,10 +307,5 @@ def test_plottable_is_whether_the_sweep_figures_draw_anything():
         assert bool(figs) is expected, grid
     random = SimpleNamespace(grid=[phi], random=(('plant.tau', 0.0, 1.0),), seeds=2)
     assert not plottable(random) and sweep_figures(None, random, Scenario()) == {}
-    # the prefetch thread imports pyplot on the Agg backend and ends
-    thread = prefetch_pyplot()
-    thread.join(timeout=60)
-    import matplotlib
-    assert not thread.is_alive() and not thread.daemon
-    assert matplotlib.get_backend().lower() == 'agg'
+    assert import_pyplot().get_backend().lower() == 'agg'
     close_all()

@@ -133,3 +133,24 @@ def test_an_interrupted_dask_sweep_names_its_resume_command_which_completes_it(
     assert 'Traceback' not in again.stderr_text(None)
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['runs'] == 16 and summary['runs_resumed'] == kept > 0
+
+
+@pytest.mark.process
+@pytest.mark.parametrize('sig, group, point', [(signal.SIGTERM, False, 0.4),
+                                               (signal.SIGTERM, False, 0.8),
+                                               (signal.SIGINT, True, 0.6),
+                                               (signal.SIGINT, True, 1.2)])
+def test_an_interrupt_while_a_jobs_pool_starts_ends_with_one_line(tmp_path, spawn, sig, group,
+                                                                   point):
+    # 8 compiled chunks of 1000 runs (4.8e7 vehicle-steps) on the --jobs pool: the signal
+    # arrives while its fork server loads the compiled loop and this process imports the
+    # tables' and plots' libraries, or as the first chunks run (to the command's pid alone, as
+    # `timeout` sends it, or to the group, as Ctrl-C does)
+    out = tmp_path / 'sweep'
+    proc = spawn([BIN / 'auv-servo', 'sweep', '--grid', 'controller.phi=0.2,0.4', '--seeds',
+                  '4000', '--duration', '60', '--chunk-runs', '1000', '--jobs', '2',
+                  '--out', out], env=ENV)
+    _wait_caught(proc, signal.SIGINT)
+    time.sleep(point)
+    (os.killpg if group else os.kill)(proc.pid, sig)
+    _one_line(proc, 128 + sig, r'auv-servo( sweep)?: interrupted( by SIGTERM)?(; .*--resume)?')

@@ -7,8 +7,6 @@ grid (undetermined points marked on each panel). Axes carry the swept field's un
 
 from __future__ import annotations
 
-import contextlib
-import threading
 from pathlib import Path
 from typing import Any, Callable
 
@@ -116,24 +114,13 @@ def plottable(spec: Any) -> bool:
 
 
 def import_pyplot() -> Any:
-    """``matplotlib.pyplot`` on the non-interactive Agg backend (imported once; about half a
-    second the first time, which a sweep spends while its pool starts: ``prefetch_pyplot``)."""
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (imported once: about half a
+    second the first time, which a sweep with a ``--jobs`` pool spends while the pool's fork
+    server starts, on the core that is idle then)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     return plt
-
-
-def prefetch_pyplot() -> threading.Thread:
-    """Import :func:`import_pyplot` in a thread (started; a failed import is left to the later
-    call to report). Not a daemon: an interpreter that exits meanwhile waits for the import
-    to end instead of finalizing under it."""
-    def run() -> None:
-        with contextlib.suppress(Exception):
-            import_pyplot()
-    thread = threading.Thread(target=run, name='sweep-import-pyplot')
-    thread.start()
-    return thread
 
 
 def plot_sweep(points: Any, spec: Any, scenario: Scenario, out: Path,

@@ -77,7 +77,7 @@ from auv_plant_sim.sweep.engines import (ChunkProgress, DaskEngine, PoolEngine, 
                                          task_report)
 from auv_plant_sim.sweep.chunk import METRIC_HISTORIES, chunk_scenario, run_chunk
 from auv_plant_sim.sweep.plan import Chunk, default_chunk_runs, plan_chunks
-from auv_plant_sim.sweep.plots import plottable, prefetch_pyplot
+from auv_plant_sim.sweep.plots import import_pyplot, plottable
 from auv_plant_sim.sweep.tables import (BOOL_METRICS, FLOAT_METRICS, VERDICT_METRICS,
                                         arrow_table, points_table, write_atomic)
 
@@ -286,12 +286,14 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     if jobs > 1 and len(rows) * spec.seeds > max_runs:
         # more than one chunk: the pool's fork server loads the compiled loop while this
         # process plans the chunks (engines.pool_context) and imports the tables' library,
-        # which it needs for the first finished chunk: now the second core is idle, then
-        # it is the pool's
+        # which it needs for the first finished chunk, and the plots' (else imported after
+        # the chunks): now the second core is idle, then it is the pool's. (In this thread:
+        # an import thread still running when the pool started made a SIGTERM then leave a
+        # pool process's traceback.)
         pool_context()
         import pyarrow.parquet
-        if plots and plottable(spec):    # (the plots' library too, in the idle core's time)
-            prefetch_pyplot()
+        if plots and plottable(spec):
+            import_pyplot()
     dask = None
     engine: dict[str, Any] = {'kind': 'in-process', 'workers': jobs}
     if workers is not None or scheduler:   # connect before anything is written

@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import sys
+import threading
 from typing import Any, Iterator
 
 from auv_plant_sim.sweep.lifetime import PARENT_ENV, exit_with_parent
@@ -88,10 +90,21 @@ def lean_cache_load(dispatcher: Any) -> Iterator[None]:
 #: processes then load it themselves, as without this module).
 WARM = False
 
-with contextlib.suppress(Exception):   # a fork server that cannot warm still forks
-    from auv_plant_sim.sweep.engines import load_compiled_loop
-    with without_module(BLAS_CHECK_MODULE), without_module(COVERAGE_MODULE):
-        from auv_plant_sim.sim import compiled
-        with lean_cache_load(compiled._run):
-            load_compiled_loop()
-    WARM = True
+# A Ctrl-C reaches the whole process group, this server too: while it loads, ignored (the
+# command reports the interrupt in one line and the server ends with it; multiprocessing
+# ignores SIGINT in the server only once this import is done, and a KeyboardInterrupt here
+# printed the server's traceback), then restored, so the pool processes get the handler the
+# server had.
+_main = threading.current_thread() is threading.main_thread()   # (where signals are set)
+_sigint = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main else None
+try:
+    with contextlib.suppress(Exception):   # a fork server that cannot warm still forks
+        from auv_plant_sim.sweep.engines import load_compiled_loop
+        with without_module(BLAS_CHECK_MODULE), without_module(COVERAGE_MODULE):
+            from auv_plant_sim.sim import compiled
+            with lean_cache_load(compiled._run):
+                load_compiled_loop()
+        WARM = True
+finally:
+    if _main:
+        signal.signal(signal.SIGINT, _sigint)
