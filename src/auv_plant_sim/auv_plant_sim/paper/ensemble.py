@@ -96,7 +96,7 @@ def batch_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.nd
 
 def run_seed_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
                      sigma_end: float, sc: Scenario, window_s: float) -> dict[str, float]:
-    """Per-run metrics of the ensemble: the sweep's (:func:`~auv_plant_sim.sweep.runner.
+    """Per-run metrics of the ensemble: the sweep's (:func:`~auv_plant_sim.sweep.chunk.
     run_metrics`, SI, ``settling_time_s`` NaN if never) by the ensemble names of the
     run-metrics schema, in the paper's units (ft, rpm; ``stable`` and ``verdict`` as floats).
 

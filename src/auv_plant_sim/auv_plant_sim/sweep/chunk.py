@@ -34,8 +34,8 @@ def run_metrics(t: np.ndarray, x: np.ndarray, n: np.ndarray, x_est: np.ndarray,
                 late_window_s: float | None = None,
                 max_propeller_speed: Any = math.inf) -> dict[str, Any]:
     """Metrics and verdicts of one run from its histories (positions in the target frame, m;
-    ``n`` in rad/s), as documented in the module docstring, by the sweep's names of the
-    run-metrics schema (:func:`~auv_plant_sim.metrics.schema.schema_metrics`).
+    ``n`` in rad/s), as :mod:`auv_plant_sim.sweep.runner` documents them, by the sweep's names
+    of the run-metrics schema (:func:`~auv_plant_sim.metrics.schema.schema_metrics`).
 
     ``window_s`` [s] is the verdict's window and, unless ``late_window_s`` [s] is given, the
     late window of ``late_p2p_m`` and ``late_propeller_std_rad_s``.

@@ -308,13 +308,24 @@ def pool_context() -> Any:
     ctx.set_forkserver_preload([WARM_MODULE])
     from multiprocessing import forkserver
     # the server ends with this process (lifetime.exit_with_parent), when the thread that
-    # starts it lives as long: the main thread
-    if threading.current_thread() is threading.main_thread():
+    # starts it lives as long: the main thread. It starts with SIGINT blocked: a Ctrl-C
+    # reaches the whole process group, and the server, still importing, would print a
+    # KeyboardInterrupt traceback (warm unblocks it once loaded). Blocked, not ignored: a
+    # Ctrl-C meanwhile reaches this process when its mask is restored.
+    main = threading.current_thread() is threading.main_thread()
+    mask = None
+    if main:
         os.environ[PARENT_ENV] = str(os.getpid())
+        # (multiprocessing's resource tracker first: starting it unblocks SIGINT)
+        from multiprocessing import resource_tracker
+        resource_tracker.ensure_running()
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         forkserver.ensure_running()
     finally:
         os.environ.pop(PARENT_ENV, None)
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     return ctx
 
 

@@ -33,6 +33,16 @@ from typing import Any, Iterator
 
 from auv_plant_sim.sweep.lifetime import PARENT_ENV, exit_with_parent
 
+# A Ctrl-C reaches the whole process group, this server too: while it loads, ignored (the
+# command reports the interrupt in one line and the server ends with it; multiprocessing
+# ignores SIGINT in the server only once this import is done, and a KeyboardInterrupt here
+# printed the server's traceback). The server started with SIGINT blocked (engines.
+# pool_context: a Ctrl-C during the interpreter's start-up); at the end a pending one is
+# discarded (ignored while pending), SIGINT unblocked and the handler restored, which the
+# pool processes inherit.
+_main = threading.current_thread() is threading.main_thread()   # (where signals are set)
+_sigint = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main else None
+
 # in the fork server: end with the command that started it (a killed sweep leaves no server)
 if (_parent := os.environ.pop(PARENT_ENV, '')).isdigit():
     exit_with_parent(int(_parent))
@@ -90,13 +100,6 @@ def lean_cache_load(dispatcher: Any) -> Iterator[None]:
 #: processes then load it themselves, as without this module).
 WARM = False
 
-# A Ctrl-C reaches the whole process group, this server too: while it loads, ignored (the
-# command reports the interrupt in one line and the server ends with it; multiprocessing
-# ignores SIGINT in the server only once this import is done, and a KeyboardInterrupt here
-# printed the server's traceback), then restored, so the pool processes get the handler the
-# server had.
-_main = threading.current_thread() is threading.main_thread()   # (where signals are set)
-_sigint = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main else None
 try:
     with contextlib.suppress(Exception):   # a fork server that cannot warm still forks
         from auv_plant_sim.sweep.engines import load_compiled_loop
@@ -107,4 +110,6 @@ try:
         WARM = True
 finally:
     if _main:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         signal.signal(signal.SIGINT, _sigint)
