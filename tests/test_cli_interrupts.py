@@ -154,3 +154,50 @@ def test_an_interrupt_while_a_jobs_pool_starts_ends_with_one_line(tmp_path, spaw
     time.sleep(point)
     (os.killpg if group else os.kill)(proc.pid, sig)
     _one_line(proc, 128 + sig, r'auv-servo( sweep)?: interrupted( by SIGTERM)?(; .*--resume)?')
+
+
+SWALLOWED = '''
+import os, signal, sys, time, weakref
+from auv_msgs_util.stop_signals import Terminated, install_interrupt_handlers
+if sys.argv[1] == 'installed':
+    install_interrupt_handlers()
+else:           # the handlers alone, as before: the interrupt is lost in the callback
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, lambda s, f: (_ for _ in ()).throw(Terminated()))
+SIG = getattr(signal, sys.argv[2])
+
+
+def callback(ref):      # the signal arrives while a weakref callback runs
+    os.kill(os.getpid(), SIG)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.2:
+        pass
+
+
+class Held:
+    pass
+
+
+held = Held()
+ref = weakref.ref(held, callback)
+try:
+    del held
+    for _ in range(200):
+        time.sleep(0.001)
+    print('finished')
+except KeyboardInterrupt as exc:
+    print(type(exc).__name__)
+'''
+
+
+@pytest.mark.process
+@pytest.mark.parametrize('sig, name', [('SIGTERM', 'Terminated'),
+                                       ('SIGINT', 'KeyboardInterrupt')])
+def test_an_interrupt_raised_inside_a_callback_reaches_the_command(sig, name):
+    import subprocess
+    run = [sys.executable, '-c', SWALLOWED]
+    got = subprocess.run(run + ['installed', sig], capture_output=True, text=True, timeout=60)
+    assert got.stdout.split() == [name] and 'Exception ignored' not in got.stderr, got.stderr
+    # the check could fail: without the hook Python prints "Exception ignored" and goes on
+    lost = subprocess.run(run + ['bare', sig], capture_output=True, text=True, timeout=60)
+    assert lost.stdout.split() == ['finished'] and 'Exception ignored' in lost.stderr

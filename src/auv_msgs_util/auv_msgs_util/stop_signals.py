@@ -21,10 +21,12 @@ with :func:`interrupt_status`.
 
 from __future__ import annotations
 
+import _thread
 import signal
+import sys
 import threading
 from types import FrameType, TracebackType
-from typing import Any
+from typing import Any, Callable
 
 __all__ = ['EXIT_INCOMPLETE', 'EXIT_OK', 'EXIT_USAGE', 'STOP_SIGNALS', 'StopSignals',
            'Terminated', 'install_interrupt_handlers', 'interrupt_status', 'interrupted_line']
@@ -45,11 +47,41 @@ def _raise_terminated(signum: int, frame: FrameType | None) -> None:
 
 def install_interrupt_handlers() -> None:
     """SIGINT raises ``KeyboardInterrupt``, SIGTERM :class:`Terminated`; a signal the process
-    was started with ignored (``nohup``, a background job) stays ignored. Main thread only."""
+    was started with ignored (``nohup``, a background job) stays ignored. Main thread only.
+
+    An interrupt raised where Python cannot propagate it (a handler that runs inside a weakref
+    callback or ``__del__``: Python prints "Exception ignored" and goes on, so a SIGTERM
+    would be lost and the command end with status 0) is sent again as its signal, so it
+    reaches the command."""
     for s, handler in ((signal.SIGINT, signal.default_int_handler),
                        (signal.SIGTERM, _raise_terminated)):
         if signal.getsignal(s) is not signal.SIG_IGN:
             signal.signal(s, handler)
+    if not isinstance(sys.unraisablehook, _Redeliver):
+        sys.unraisablehook = _Redeliver(sys.unraisablehook)
+
+
+#: After an interrupt was swallowed, the delay before it is signalled again [s].
+REDELIVER_DELAY_S = 0.01
+
+
+class _Redeliver:
+    # sys.unraisablehook: an interrupt that a callback swallowed is signalled again from a
+    # timer thread, so its handler runs at one of the main thread's checks after this hook
+    # (any signal sent from the hook itself has its handler run in the hook, and lost again);
+    # swallowed again, it is sent again
+    def __init__(self, previous: Callable[[Any], object]) -> None:
+        self.previous = previous
+
+    def __call__(self, unraisable: Any) -> None:
+        exc = unraisable.exc_value
+        if isinstance(exc, KeyboardInterrupt):
+            again = threading.Timer(REDELIVER_DELAY_S, _thread.interrupt_main, args=(
+                signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT,))
+            again.daemon = True
+            again.start()
+            return
+        self.previous(unraisable)
 
 
 def interrupt_status(exc: BaseException | int) -> int:
