@@ -171,3 +171,45 @@ def test_without_module_refuses_an_import_for_its_duration_only():
     assert importlib.import_module(name).__name__ == name
     with without_module(name):    # imported already: left alone
         assert importlib.import_module(name) is sys.modules[name]
+
+
+def _sigint_ignored(i: int) -> tuple[int, bool]:
+    import os
+    import signal
+    import time
+    time.sleep(0.2)        # (both processes take one)
+    return os.getpid(), signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+def _start_then_sleep(started: str, done: str) -> None:
+    import time
+    from pathlib import Path
+    Path(started).write_text('started')
+    time.sleep(60)
+    Path(done).write_text('done')
+
+
+@pytest.mark.process
+def test_pool_processes_ignore_sigint_and_an_interrupted_close_ends_their_tasks(tmp_path):
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+    from auv_plant_sim.sweep import engines
+    executor = ProcessPoolExecutor(2, mp_context=engines.pool_context(),
+                                   initializer=engines.pool_process_start)
+    try:
+        states = dict(executor.map(_sigint_ignored, range(2)))
+        # a Ctrl-C reaches the whole group: the pool processes leave it to the command
+        assert len(states) == 2 and all(states.values())
+        paths = [(tmp_path / f'started{i}', tmp_path / f'done{i}') for i in range(2)]
+        for started, done in paths:
+            executor.submit(_start_then_sleep, str(started), str(done))
+        deadline = time.monotonic() + 60
+        while not all(s.exists() for s, _ in paths):
+            assert time.monotonic() < deadline, 'the tasks never started'
+            time.sleep(0.01)
+        processes = list(executor._processes.values())
+    finally:
+        # as the command's close does while an interrupt propagates: the running tasks end
+        engines.end_pool(executor, interrupted=True)
+    assert processes and not any(p.is_alive() for p in processes)
+    assert not any(d.exists() for _, d in paths)

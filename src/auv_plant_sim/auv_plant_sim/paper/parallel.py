@@ -11,6 +11,7 @@ fixed order, so ``summary.json`` is the same whatever the number of jobs.
 from __future__ import annotations
 
 import functools
+import sys
 import time
 from typing import Any, Callable, Generic, TypeVar, cast
 
@@ -72,12 +73,11 @@ class TaskPool:
         self._executor: Any = None
         if self.jobs > 1:
             from concurrent.futures import ProcessPoolExecutor
-            from auv_plant_sim.sweep.engines import pool_context
-            from auv_plant_sim.sweep.lifetime import exit_with_parent
+            from auv_plant_sim.sweep.engines import pool_context, pool_process_start
             # its processes end with the fork server, which ends with this process
             self._executor = ProcessPoolExecutor(max_workers=self.jobs,
                                                  mp_context=pool_context(),
-                                                 initializer=exit_with_parent)
+                                                 initializer=pool_process_start)
 
     def submit(self, fn: Callable[..., R], *args: Any, **kwargs: Any) -> Task[R]:
         """Queue ``fn(*args, **kwargs)`` (a module-level function, picklable arguments); pool
@@ -87,9 +87,12 @@ class TaskPool:
         return Task(self, None, self._executor.submit(_timed, fn, args, kwargs))
 
     def close(self) -> None:
-        """Cancel what has not started and wait for the processes."""
+        """Cancel what has not started and wait for the processes; called while an interrupt
+        propagates, the processes are ended at once
+        (:func:`~auv_plant_sim.sweep.engines.end_pool`)."""
         if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
+            from auv_plant_sim.sweep.engines import end_pool
+            end_pool(self._executor, isinstance(sys.exc_info()[1], KeyboardInterrupt))
             self._executor = None
 
     def __enter__(self) -> 'TaskPool':

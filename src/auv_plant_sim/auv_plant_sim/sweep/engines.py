@@ -131,9 +131,41 @@ _POOL_QUEUE: Any = None
 POOL_BATCH_MALLOC = False
 
 
+def pool_process_start() -> None:
+    """The start of a ``--jobs`` pool process: it ends with the fork server (a killed command
+    leaves nothing) and ignores SIGINT (a Ctrl-C reaches the whole process group; the command
+    then ends its pool, :func:`end_pool`)."""
+    exit_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def end_pool(executor: Any, interrupted: bool) -> None:
+    """Shut ``executor`` (a ``ProcessPoolExecutor`` of :func:`pool_context`) down: the tasks
+    not started cancelled, then the processes waited for. After an interrupt the running
+    tasks' results are not wanted: the processes are killed first, and this side of the
+    pool's result pipe closed, so its manager thread, had a process died while writing a
+    result, reads the end of the pipe instead of waiting for the rest of it (a pool process
+    that a Ctrl-C interrupted while it wrote a result used to leave the command waiting
+    forever). The processes and the pipe are ``concurrent.futures``' own attributes
+    (``_processes``, ``_result_queue``); without them, the shutdown alone."""
+    if interrupted:
+        processes = list((getattr(executor, '_processes', None) or {}).values())
+        for proc in processes:
+            with contextlib.suppress(Exception):
+                proc.kill()
+        for proc in processes:
+            with contextlib.suppress(Exception):
+                proc.join(CLOSE_TIMEOUT_S)
+        writer = getattr(getattr(executor, '_result_queue', None), '_writer', None)
+        with contextlib.suppress(Exception):
+            if writer is not None:
+                writer.close()
+    executor.shutdown(wait=True, cancel_futures=True)
+
+
 def _pool_init(queue: Any) -> None:
     global _POOL_QUEUE, POOL_BATCH_MALLOC
-    exit_with_parent()          # ends with the fork server (a killed sweep leaves nothing)
+    pool_process_start()
     _POOL_QUEUE = queue
     POOL_BATCH_MALLOC = batch_malloc()
 
@@ -361,8 +393,9 @@ class PoolEngine:
             progress.report(*item)
 
     def close(self) -> None:
-        """Cancel what has not started, wait for the processes and the progress reader."""
-        self.executor.shutdown(wait=True, cancel_futures=True)
+        """Cancel what has not started, wait for the processes and the progress reader; called
+        while an interrupt propagates, the processes are ended at once (:func:`end_pool`)."""
+        end_pool(self.executor, isinstance(sys.exc_info()[1], KeyboardInterrupt))
         self.queue.put(None)
         if self.reader is not None:
             self.reader.join(timeout=CLOSE_TIMEOUT_S)
