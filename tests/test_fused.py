@@ -229,10 +229,14 @@ def test_the_cache_folder_follows_the_rule_sources(tmp_path, monkeypatch):
     monkeypatch.setenv('AUV_SERVO_CACHE_DIR', str(tmp_path / 'cache'))
     first = fused.cache_dir()
     assert first is not None and first.parent == tmp_path / 'cache'
-    real = fused.Path.read_bytes
-    monkeypatch.setattr(fused.Path, 'read_bytes', lambda self: real(self) + (
+    from pathlib import Path
+    real = Path.read_bytes
+    monkeypatch.setattr(Path, 'read_bytes', lambda self: real(self) + (
         b'# edited' if self.name == 'dynamics.py' else b''))
     assert fused.cache_dir() not in (None, first)
+    monkeypatch.setattr(Path, 'read_bytes', lambda self: real(self) + (
+        b'# edited' if self.name == 'compiled.py' else b''))
+    assert fused.cache_dir() not in (None, first)      # the loop's own module is hashed too
     blocked = tmp_path / 'file'
     blocked.write_text('not a folder')
     monkeypatch.setenv('AUV_SERVO_CACHE_DIR', str(blocked))

@@ -705,3 +705,27 @@ def test_a_mixed_sweep_counts_each_engine_and_warns_only_of_what_is_not_compiled
         'a batch of 40 vehicles (< 64) is not worth compiling', late]
     assert sim['unsupported_because'] == [late]
     assert f'40 of 80 runs need the numpy simulation engine (slower): {late}' in err
+
+
+@pytest.mark.pure
+def test_a_sweep_says_when_its_first_compiled_run_compiles_the_loop(tmp_path, capsys,
+                                                                   monkeypatch):
+    from auv_plant_sim.sim import cache
+    from auv_plant_sim.sweep import runner
+    # the cache folder's rule: no index of the loop, a note naming the folder; with one, none
+    monkeypatch.setenv('AUV_SERVO_CACHE_DIR', str(tmp_path / 'cache'))
+    where = cache.cache_dir()
+    assert where is not None and not cache.loop_cached(where)
+    assert cache.compile_note() == ('compiling the closed loop for this installation first '
+                                    f'(about 20 s, once; kept in {where})')
+    (where / 'sim_0123').mkdir()
+    (where / 'sim_0123' / 'compiled._run_py-195.py311.nbi').write_bytes(b'')
+    assert cache.loop_cached(where) and cache.compile_note() is None
+    # the sweep prints it before a compiled chunk, not before numpy-only ones
+    monkeypatch.setattr(runner, 'compile_note', lambda: 'compiling the closed loop (test)')
+    step = ['sweep', '--scenario', 'paper_step', '--grid', 'controller.phi=0.2,0.4',
+            '--duration', '6', '--window', '2', '--jobs', '1']
+    assert cli.main([*step, '--seeds', '40', '--out', str(tmp_path / 'compiled')]) == 0
+    assert 'auv-servo sweep: compiling the closed loop (test)' in capsys.readouterr().err
+    assert cli.main([*step, '--seeds', '4', '--out', str(tmp_path / 'numpy')]) == 0
+    assert 'compiling' not in capsys.readouterr().err

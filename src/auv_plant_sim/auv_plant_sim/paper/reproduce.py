@@ -27,6 +27,7 @@ from auv_plant_sim.paper.cases import (PAPER_CASES, SEED, SUMMARY_KEYS, summariz
 from auv_plant_sim.paper.figures import draw_figures
 from auv_plant_sim.paper.judge import judge
 from auv_plant_sim.paper.parallel import TaskPool, resolve_jobs
+from auv_plant_sim.sim.cache import compile_note
 from auv_plant_sim.paper.args import (ENSEMBLE_SEEDS, ENSEMBLE_WINDOW_S, ROBUST_SEEDS,
                                       ROBUST_WINDOW_S)
 from auv_plant_sim.sim import support
@@ -92,6 +93,8 @@ def reproduce(out_dir: Path, cases: Iterable[str] | None = None, progress: bool 
     out_dir.mkdir(parents=True, exist_ok=True)
     wall, cpu = time.perf_counter(), time.process_time()
     run_claims = claims and names == list(PAPER_CASES)
+    if progress and names and (line := compile_note()) is not None:   # (the figure runs)
+        print(f'auv-servo reproduce: {line}', file=sys.stderr, flush=True)
     pool = TaskPool(jobs if run_claims or beyond_seeds > 0 else 1)
 
     def say(text: str) -> None:

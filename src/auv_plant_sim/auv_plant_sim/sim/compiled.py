@@ -48,13 +48,8 @@ except for a diverged vehicle or a far larger step than the shipped scenarios.
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
-import sys
-import tempfile
 import types
-from pathlib import Path
 from typing import Any, Callable, cast, Collection, Sequence
 
 import numba
@@ -63,6 +58,7 @@ import numpy as np
 from auv_plant_sim.plant import dynamics, thruster as thruster_module
 from auv_plant_sim.plant import sonar as sonar_module
 from auv_plant_sim.sim import lane_steps, tick
+from auv_plant_sim.sim.cache import cache_dir
 from auv_plant_sim.sim.draws import draw_noise
 from auv_plant_sim.sim.support import HISTORIES, event_schedule, unsupported
 from auv_sonar_servo import (batch_ops, controller_pipeline, estimator_pipeline,
@@ -386,30 +382,6 @@ def _run_py(b0, b1, pv, noise, noise_row, spike_p, spike_u, spike_off, drop_p, d
                 cmd_ns = now
             if sonar_tick:
                 ping += 1
-
-
-def cache_dir() -> Path | None:
-    """Where the compiled loop is kept between processes: ``$AUV_SERVO_CACHE_DIR``, else
-    ``$XDG_CACHE_HOME/auv_servo`` (``~/.cache/auv_servo``), in a folder named by a hash of the
-    sources of every rule it compiles and of the numba and numpy versions (an edited rule is
-    compiled anew, never taken stale from the cache); None when that folder cannot be made
-    (then every process compiles, a few seconds)."""
-    base = os.environ.get('AUV_SERVO_CACHE_DIR') or os.path.join(
-        os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
-        'auv_servo')
-    digest = hashlib.sha256(f'{numba.__version__} {np.__version__}'.encode())
-    for module in (sys.modules[__name__], dynamics, thruster_module, sonar_module,
-                   estimator_pipeline, range_estimator, controller_pipeline, sliding_mode,
-                   screening, batch_ops, tick, lane_steps):
-        digest.update(Path(cast(str, module.__file__)).read_bytes())
-    path = Path(base) / f'numba-{digest.hexdigest()[:16]}'
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError:
-        return None
-    return path
 
 
 def _compile_loop(func: Callable[..., Any]) -> Any:

@@ -68,6 +68,7 @@ from auv_msgs_util.errors import UserError
 from auv_plant_sim.metrics.schema import LATE_WINDOW_S
 from auv_plant_sim.metrics.step import SETTLING_RULE
 from auv_plant_sim.scenario.model import Scenario, load_scenario
+from auv_plant_sim.sim.cache import compile_note
 from auv_plant_sim.sim.engine import engine_for
 from auv_plant_sim.sim.support import unsupported as unsupported_features
 from auv_plant_sim.scenario.overrides import apply_overrides
@@ -328,6 +329,9 @@ def sweep(spec: SweepSpec, out: Path, *, workers: int | None = None,
     def chunk_path(c: Chunk) -> Path:
         return _chunk_path(chunk_dir, c)
 
+    if sim['runs']['compiled'] and dask is None and note is not None and (
+            line := compile_note()) is not None:    # (a Dask worker has its own cache)
+        note(line)
     if sim['unsupported'] and note is not None:    # (a chunk too small to compile: fast anyway)
         note(f"{sim['unsupported']} of {sum(c.runs for c in todo)} runs need the numpy "
              f"simulation engine (slower): {'; '.join(sim['unsupported_because'])}")

@@ -53,12 +53,26 @@ def _row(label: str, s: dict[str, Any] | None) -> str:
             f"saturated {s['saturation_fraction']:.1%} of the control ticks")
 
 
+def _compile_note(spec: TuneSpec) -> None:
+    # before a first compiled run: the loop is compiled once per installation (about 20 s)
+    from auv_plant_sim.scenario.model import load_scenario
+    from auv_plant_sim.sim.cache import compile_note
+    from auv_plant_sim.sim.engine import engine_for
+    from auv_plant_sim.sweep.chunk import METRIC_HISTORIES
+    base = load_scenario(spec.scenario)
+    if engine_for(base, (spec.seeds, spec.samples), METRIC_HISTORIES)[0] == 'compiled' and (
+            line := compile_note()) is not None:
+        print(f'auv-servo tune: {line}', file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     """``auv-servo tune``; interrupted (SIGINT, SIGTERM) once its study exists, it prints one
     line naming the ``--resume`` command that continues it (exit 130 / 143)."""
     spec = spec_from_args(args)
     out = Path(args.out)
     started = []
+    if not args.scheduler:      # (a Dask cluster's workers have their own cache)
+        _compile_note(spec)
     batch_malloc()
     try:
         report = run_tune(spec, out, resume=args.resume, workers=args.workers,
