@@ -40,8 +40,10 @@ def _wait_for(proc, pattern: str, timeout_s: float = 60.0) -> re.Match:
 def test_duration_runs_two_vehicles_and_finishes_the_bag(spawn, tmp_path):
     bag = tmp_path / 'bag'
     # at real-time speed: the recorder subscribes as it discovers each topic, a fraction of a
-    # second of wall time after the nodes start, so the bag holds the seconds after that
-    p = spawn([AUV_SERVO, 'up', '--vehicles', '2', '--duration', '3', '--sim-speed', '1',
+    # second of wall time after the nodes start (on a loaded machine up to a few seconds: a
+    # 3 s run left one vehicle's commands unrecorded in about 1 run of 5), so the bag holds
+    # the seconds after that
+    p = spawn([AUV_SERVO, 'up', '--vehicles', '2', '--duration', '8', '--sim-speed', '1',
                '--record', bag])
     assert p.wait(timeout=120) == 0, p.stderr_text()
     log = p.stderr_text(None)
@@ -57,8 +59,8 @@ def test_duration_runs_two_vehicles_and_finishes_the_bag(spawn, tmp_path):
     for ns in ('/auv1', '/auv2'):
         assert info.topics[f'{ns}/thruster/command'].message_count > 0
         assert info.topics[f'{ns}/truth/odom'].message_count > 0
-    # it ran to 3 s of sim time: the recorder logs on /clock
-    assert info.end_ns * 1e-9 >= 3.0 - 0.1
+    # it ran to 8 s of sim time: the recorder logs on /clock
+    assert info.end_ns * 1e-9 >= 8.0 - 0.1
 
 
 def test_sigint_stops_every_node_cleanly_and_the_bag_is_readable(spawn, tmp_path):
