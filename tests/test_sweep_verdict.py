@@ -207,14 +207,15 @@ def test_resuming_chunks_from_before_the_verdict_is_refused(tmp_path):
 
 @pytest.mark.pure
 def test_window_amplitudes_are_the_peak_to_peak_of_the_window_samples():
+    from auv_plant_sim.metrics.step import mask_as_slice
     from auv_plant_sim.sweep import verdict
     mask = np.zeros(10, dtype=bool)
     mask[3:7] = True
-    assert verdict._as_slice(mask) == slice(3, 7)
+    assert mask_as_slice(mask) == slice(3, 7)
     mask[8] = True                      # not consecutive: the mask itself
-    assert verdict._as_slice(mask) is mask
+    assert mask_as_slice(mask) is mask
     empty = np.zeros(4, dtype=bool)
-    assert verdict._as_slice(empty) is empty
+    assert mask_as_slice(empty) is empty
     # the three windows' amplitudes, worked out from the samples the masks select
     t = np.arange(301) * 0.1
     x = np.random.default_rng(5).normal(size=(4, 301))

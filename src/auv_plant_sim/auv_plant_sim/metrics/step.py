@@ -193,12 +193,14 @@ def _trapezoid_rows(y: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.asarray(s.sum(axis=-1))
 
 
-def _tail(t: np.ndarray, late: np.ndarray) -> slice | np.ndarray:
-    """The samples of the mask ``late`` as a slice when they are the trailing ones (a late
-    window of increasing times: a view instead of a copy), else the mask."""
-    first = int(np.argmax(late)) if late.size else 0
-    return slice(first, None) if late.size and late[first:].all() and \
-        not late[:first].any() else late
+def mask_as_slice(mask: np.ndarray) -> slice | np.ndarray:
+    """The samples of the 1-D boolean ``mask`` as a slice when they are consecutive (a window
+    of increasing times: indexing gives a view instead of a copy, the same values), else the
+    mask itself (none selected included)."""
+    where = np.flatnonzero(mask)
+    if where.size and where[-1] - where[0] + 1 == where.size:
+        return slice(int(where[0]), int(where[-1]) + 1)
+    return mask
 
 
 def _runs(t: ArrayLike, position: ArrayLike) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -323,7 +325,7 @@ def step_response_metrics(t: ArrayLike, position: ArrayLike, setpoint: float, in
     history = [(float(t[0]), setpoint)] if setpoints is None else setpoints
     segments = segment_metrics(t, x, history, initial, noise_std=noise_std,
                                band_fraction=band_fraction)
-    late = _tail(t, t >= t[-1] - late_window)
+    late = mask_as_slice(t >= t[-1] - late_window)
     overshoot, iae = segments[0]['overshoot_m'], segments[0]['iae_m_s']
     for seg in segments[1:]:        # in time order, so a run alone sums as in a batch
         overshoot = np.maximum(overshoot, seg['overshoot_m'])

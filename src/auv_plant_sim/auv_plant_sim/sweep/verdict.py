@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auv_plant_sim.metrics.step import mask_as_slice
+
 __all__ = ['STABLE', 'UNDETERMINED', 'UNSTABLE', 'VERDICT_NAMES', 'VERDICT_WINDOWS',
            'FLOOR_STEP_FRACTION', 'FLOOR_NOISE_SIGMAS', 'SUSTAINED_RATIO', 'Verdict',
            'amplitude_floor', 'stability_verdict', 'verdict_name', 'describe_rule']
@@ -127,14 +129,6 @@ def _half_cycles(y: np.ndarray, h: np.ndarray) -> np.ndarray:
     return np.count_nonzero((filled[:, 1:] != filled[:, :-1]) & (filled[:, :-1] != 0), axis=1)
 
 
-def _as_slice(mask: np.ndarray) -> slice | np.ndarray:
-    # the samples of ``mask`` as a slice when they are consecutive, else the mask itself
-    where = np.flatnonzero(mask)
-    if where.size and where[-1] - where[0] + 1 == where.size:
-        return slice(int(where[0]), int(where[-1]) + 1)
-    return mask
-
-
 def _round_up(v: np.ndarray) -> np.ndarray:
     return np.ceil(v / _ROUND_S - 1e-9) * _ROUND_S
 
@@ -184,7 +178,7 @@ def stability_verdict(t: np.ndarray, position: np.ndarray, setpoint: float, init
         sel = (t >= end - i * window_s - 1e-9) & (t < end - (i - 1) * window_s - 1e-9) \
             if i > 1 else (t >= end - window_s - 1e-9)
         if sel.any():    # (a window of increasing times: a view, not a copy of its samples)
-            amps[:, k] = np.ptp(x[:, _as_slice(sel)], axis=-1)
+            amps[:, k] = np.ptp(x[:, mask_as_slice(sel)], axis=-1)
     finite = np.all(np.isfinite(x), axis=-1)
     first, last = amps[:, 0], amps[:, -1]
     with np.errstate(divide='ignore', invalid='ignore'):
